@@ -1,0 +1,3 @@
+//! One module per `pvla` subcommand.
+
+pub mod check;

@@ -1,0 +1,32 @@
+//! The `pvla` command.
+//!
+//! Each subcommand lives in its own module under `commands/`, with an `Args`
+//! struct (clap) and a `run` function returning the process exit code, so a
+//! new subcommand is a new file plus one line in [`Command`].
+
+mod commands;
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+/// Typed spatial grounding for robot manipulation.
+#[derive(Debug, Parser)]
+#[command(name = "pvla", version, about, propagate_version = true)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Validate a pipeline file and print the resolved pipeline.
+    Check(commands::check::Args),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Check(args) => commands::check::run(args),
+    }
+}

@@ -1,0 +1,16 @@
+//! Typed interfaces of Pointing-VLA.
+//!
+//! - [`kinds`]: the geometry kinds heads emit and slots consume.
+//! - [`execution`]: the plain data that crosses an executor boundary (in
+//!   process, through the C ABI as JSON, or over a transport): slot targets in
+//!   the robot frame, robot state, scene, observations and outcomes.
+
+pub mod execution;
+pub mod kinds;
+
+pub use execution::{
+    CameraModel, DepthImage, EXECUTION_SCHEMA_VERSION, EpisodeSpec, EpisodeStart, ExecuteOutcome,
+    ExecuteRequest, ExecutionTimings, Failure, FailureStage, Heatmap, JointTrajectory, Observation,
+    RgbImage, RobotState, Scene, SceneBox, SlotTarget,
+};
+pub use kinds::GeometryKind;

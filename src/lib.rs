@@ -1,0 +1,7 @@
+//! Pointing-VLA: typed spatial grounding for robot manipulation.
+//!
+//! This root crate re-exports the workspace's crates so that cross-crate
+//! tests (`tests/`) and benchmarks (`benches/`) have one import point.
+
+pub use pvla_contracts as contracts;
+pub use pvla_geometry as geometry;
