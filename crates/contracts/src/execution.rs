@@ -234,3 +234,25 @@ pub struct EpisodeStart {
     #[serde(default)]
     pub scene: Scene,
 }
+
+/// A slot an executor consumes, and the geometry it needs there.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ConsumedSlot {
+    pub slot: String,
+    /// `point` or `trajectory`: the geometry the executor needs for this slot
+    /// (an OFG heatmap reaches a `point` slot as its peak).
+    pub kind: GeometryKind,
+}
+
+/// What an executor says about itself (`describe`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ExecutorDescription {
+    pub name: String,
+    pub version: String,
+    /// The slots it consumes, in execution order.
+    pub slots: Vec<ConsumedSlot>,
+    /// Free-form capability tags, e.g. `"observation"` for an executor whose
+    /// `reset` returns the first observation, `"collision_aware"`.
+    #[serde(default)]
+    pub capabilities: Vec<String>,
+}

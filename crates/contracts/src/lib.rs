@@ -9,8 +9,8 @@ pub mod execution;
 pub mod kinds;
 
 pub use execution::{
-    CameraModel, DepthImage, EXECUTION_SCHEMA_VERSION, EpisodeSpec, EpisodeStart, ExecuteOutcome,
-    ExecuteRequest, ExecutionTimings, Failure, FailureStage, Heatmap, JointTrajectory, Observation,
-    RgbImage, RobotState, Scene, SceneBox, SlotTarget,
+    CameraModel, ConsumedSlot, DepthImage, EXECUTION_SCHEMA_VERSION, EpisodeSpec, EpisodeStart,
+    ExecuteOutcome, ExecuteRequest, ExecutionTimings, ExecutorDescription, Failure, FailureStage,
+    Heatmap, JointTrajectory, Observation, RgbImage, RobotState, Scene, SceneBox, SlotTarget,
 };
 pub use kinds::GeometryKind;

@@ -1,0 +1,83 @@
+//! Executors: whatever turns slot targets in the robot frame into motion.
+//!
+//! An executor implements [`Executor`]. Built-in executors register a
+//! [`BuiltinExecutor`] with `inventory::submit!` and are found by the name a
+//! pipeline's `[executor]` gives; third-party executors are plugins behind a
+//! C ABI (later in this crate).
+
+use pvla_contracts::{
+    EpisodeSpec, EpisodeStart, ExecuteOutcome, ExecuteRequest, ExecutorDescription,
+};
+
+/// Errors of this crate: an executor refusing a call, or the host failing to
+/// reach or load one.
+#[derive(Debug, thiserror::Error)]
+pub enum ExecutorError {
+    /// The executor's `config` table was rejected; the message names the key.
+    #[error("invalid executor config: {0}")]
+    InvalidConfig(String),
+    /// A request the executor cannot act on (non-finite target, missing slot, ...).
+    #[error("invalid request: {0}")]
+    InvalidRequest(String),
+    /// No built-in executor has this name.
+    #[error("unknown executor `{name}` (built-ins: {known})")]
+    UnknownExecutor { name: String, known: String },
+    /// The executor failed in a way that is not the task's outcome.
+    #[error("executor `{executor}` failed: {message}")]
+    Internal { executor: String, message: String },
+}
+
+/// A thing that executes PICK/PLACE (or other slot) targets.
+///
+/// Lifecycle: constructed from its config, then `reset` at the start of every
+/// episode, then one or more `execute` calls. A task failure (a missed grasp)
+/// is an `Ok` outcome with `success == false`; `Err` is for calls that could
+/// not be carried out at all.
+pub trait Executor: Send {
+    /// Name, version, consumed slots and capabilities.
+    fn describe(&self) -> ExecutorDescription;
+    /// Set up an episode. An executor that is also the world returns the first
+    /// observation in [`EpisodeStart::observation`].
+    fn reset(&mut self, episode: &EpisodeSpec) -> Result<EpisodeStart, ExecutorError>;
+    /// Carry out one request and report what happened.
+    fn execute(&mut self, request: &ExecuteRequest) -> Result<ExecuteOutcome, ExecutorError>;
+}
+
+/// Constructor of a built-in executor from its pipeline `config` table (JSON).
+pub type CreateExecutor = fn(&serde_json::Value) -> Result<Box<dyn Executor>, ExecutorError>;
+
+/// A built-in executor, registered with `inventory::submit!`.
+pub struct BuiltinExecutor {
+    /// The name a pipeline's `[executor] builtin = "..."` uses.
+    pub name: &'static str,
+    pub create: CreateExecutor,
+}
+
+inventory::collect!(BuiltinExecutor);
+
+/// Names of every built-in executor linked into this binary, sorted.
+pub fn builtin_names() -> Vec<&'static str> {
+    let mut names: Vec<_> = inventory::iter::<BuiltinExecutor>
+        .into_iter()
+        .map(|b| b.name)
+        .collect();
+    names.sort_unstable();
+    names
+}
+
+/// Construct the built-in executor `name` with `config`.
+pub fn create_builtin(
+    name: &str,
+    config: &serde_json::Value,
+) -> Result<Box<dyn Executor>, ExecutorError> {
+    match inventory::iter::<BuiltinExecutor>
+        .into_iter()
+        .find(|b| b.name == name)
+    {
+        Some(builtin) => (builtin.create)(config),
+        None => Err(ExecutorError::UnknownExecutor {
+            name: name.to_string(),
+            known: builtin_names().join(", "),
+        }),
+    }
+}
