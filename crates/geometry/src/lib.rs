@@ -1,6 +1,36 @@
 //! Geometry between image space and the robot frame.
 //!
 //! Conventions (see `ARCHITECTURE.md`): normalized image coordinates are
-//! (x, y) in [0,1]^2, x right, y down; pixel (u, v) = ((W-1)x, (H-1)y).
-//! Camera frame is OpenCV (x right, y down, z forward); robot frame is
-//! right-handed, metres, z up, origin at `base_link`.
+//! (x, y) in [0,1]^2, x right, y down; pixel (u, v) = ((W-1)x, (H-1)y), with
+//! integer pixel coordinates at pixel centres. Camera frame is OpenCV
+//! (x right, y down, z forward); robot frame is right-handed, metres, z up,
+//! origin at `base_link`. Depth is z-depth along the optical axis.
+//!
+//! - [`pixel`]: [`NormalizedPoint`] <-> [`PixelPoint`], [`HeatmapPeak`].
+//! - [`camera`]: [`PinholeCamera`], [`FieldOfView`], [`CameraPreset`].
+//! - [`depth`]: [`DepthView`], [`DepthPolicy`] ([`DepthLookup`] + [`DepthRange`]).
+//! - [`transform`]: [`RigidTransform`].
+//! - [`lift`](mod@lift): [`lift()`], [`lift_pixel`], [`lift_depth_image`].
+//! - [`calibration`]: T_r<-c from point correspondences.
+//! - `strategies` (feature `proptest`): proptest strategies for all of these.
+
+pub mod calibration;
+pub mod camera;
+pub mod depth;
+pub mod error;
+pub mod lift;
+pub mod pixel;
+pub mod transform;
+
+#[cfg(feature = "proptest")]
+pub mod strategies;
+
+pub use calibration::{Calibration, PointCorrespondence, calibrate_robot_from_camera};
+pub use camera::{CAMERA_PRESET_NAMES, CameraPreset, FieldOfView, PinholeCamera};
+pub use depth::{DepthLookup, DepthPolicy, DepthRange, DepthSample, DepthSource, DepthView};
+pub use error::{GeometryError, InvalidDepthReason, Result};
+pub use lift::{
+    LiftedPoint, PointCloud, lift, lift_depth_image, lift_depth_image_into, lift_pixel,
+};
+pub use pixel::{HeatmapPeak, NormalizedPoint, PixelPoint};
+pub use transform::RigidTransform;
