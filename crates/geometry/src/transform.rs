@@ -236,11 +236,22 @@ impl RigidTransform {
         Self::new(DQuat::from_mat3(&r), m.w_axis.truncate())
     }
 
+    /// The angle (radians, in [0, pi]) of the rotation taking this
+    /// transform's orientation to `other`'s. Computed from the chord
+    /// |q1 -+ q2| = 2 sin(angle / 4), which stays accurate for tiny angles
+    /// where an arccos of the dot product loses half the digits.
+    pub fn rotation_angle_to(&self, other: &Self) -> f64 {
+        let chord = (self.rotation - other.rotation)
+            .length()
+            .min((self.rotation + other.rotation).length());
+        4.0 * (chord / 2.0).min(1.0).asin()
+    }
+
     /// Whether two transforms agree within `tolerance` on translation
     /// (metres) and rotation angle (radians).
     pub fn abs_diff_eq(&self, other: &Self, tolerance: f64) -> bool {
         (self.translation - other.translation).length() <= tolerance
-            && self.rotation.angle_between(other.rotation) <= tolerance
+            && self.rotation_angle_to(other) <= tolerance
     }
 }
 
@@ -317,6 +328,22 @@ mod tests {
         }
         let wxyz = u.to_quat_wxyz();
         assert_eq!([wxyz[1], wxyz[2], wxyz[3], wxyz[0]], back);
+    }
+
+    #[test]
+    fn rotation_angle_is_accurate_for_small_and_large_angles() {
+        let a = RigidTransform::IDENTITY;
+        for angle in [1e-13, 1e-7, 0.5, 3.0] {
+            let b = RigidTransform::new(DQuat::from_rotation_y(angle), DVec3::ZERO).unwrap();
+            let got = a.rotation_angle_to(&b);
+            assert!(
+                (got - angle).abs() <= 1e-15 + 1e-12 * angle,
+                "{angle}: {got}"
+            );
+            // -q is the same rotation.
+            let flipped = RigidTransform::new(-b.rotation(), DVec3::ZERO).unwrap();
+            assert!((a.rotation_angle_to(&flipped) - angle).abs() <= 1e-12);
+        }
     }
 
     #[test]
