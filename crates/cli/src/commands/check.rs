@@ -1,7 +1,22 @@
-//! `pvla check <pipeline.toml>`.
+//! `pvla check <pipeline.toml>`: validate a pipeline file and print it resolved.
+//!
+//! Everything the contracts crate can check from the file alone happens in
+//! [`Pipeline::load`]. This command adds what only a binary knows: whether a
+//! `builtin` executor is linked into it (the registry of
+//! `pvla-executors`). Errors are printed with miette as `file:line:column`
+//! plus the offending line; the exit status is 0 for a valid pipeline and 1
+//! otherwise.
 
+use std::fmt::Write as _;
+use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::process::ExitCode;
+
+use miette::{Diagnostic, GraphicalReportHandler, GraphicalTheme};
+use pvla_contracts::camera::{CameraSetup, DepthLookup};
+use pvla_contracts::{
+    Backbone, ContractsError, ExecutorSource, Pipeline, PipelineDiagnostic, Readout, Transport,
+};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -10,9 +25,219 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> ExitCode {
-    eprintln!(
-        "pvla check: pipeline validation is not built yet ({})",
-        args.pipeline.display()
+    match check(&args) {
+        Ok(pipeline) => {
+            print!("{}", describe(&pipeline));
+            ExitCode::SUCCESS
+        }
+        Err(error) => {
+            eprint!("{}", render(&error));
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn check(args: &Args) -> Result<Pipeline, ContractsError> {
+    let pipeline = Pipeline::load(&args.pipeline)?;
+    check_linked_executor(&pipeline)?;
+    Ok(pipeline)
+}
+
+/// A `builtin` executor must be linked into this binary.
+fn check_linked_executor(pipeline: &Pipeline) -> Result<(), ContractsError> {
+    let ExecutorSource::Builtin { name } = &pipeline.executor.source else {
+        return Ok(());
+    };
+    let linked = pvla_executors::builtin_names();
+    if linked.contains(&name.value.as_str()) {
+        return Ok(());
+    }
+    let help = if linked.is_empty() {
+        "this pvla binary links no built-in executors".to_string()
+    } else {
+        format!(
+            "built-in executors linked into this pvla: {}",
+            linked.join(", ")
+        )
+    };
+    Err(PipelineDiagnostic::new(
+        name.at.clone(),
+        format!("unknown built-in executor `{}`", name.value),
+    )
+    .with_label("not a built-in executor of this binary")
+    .with_help(help)
+    .into())
+}
+
+/// The diagnostic as text: colours only on a terminal.
+fn render(error: &ContractsError) -> String {
+    let theme = if std::io::stderr().is_terminal() {
+        GraphicalTheme::unicode()
+    } else {
+        GraphicalTheme::unicode_nocolor()
+    };
+    let mut out = String::new();
+    let handler = GraphicalReportHandler::new_themed(theme);
+    if handler
+        .render_report(&mut out, error as &dyn Diagnostic)
+        .is_err()
+    {
+        // miette failed to lay out the source: fall back to one plain line.
+        out = match error.location() {
+            Some(at) => format!("error: {at}: {error}\n"),
+            None => format!("error: {error}\n"),
+        };
+    }
+    out
+}
+
+/// The resolved pipeline, one section per block.
+fn describe(pipeline: &Pipeline) -> String {
+    let mut s = String::new();
+    let _ = writeln!(s, "{}: valid pipeline", pipeline.path.display());
+    let _ = writeln!(s, "\nbackbone");
+    match &pipeline.backbone {
+        Backbone::Embedded { weights } => {
+            let _ = writeln!(s, "  embedded, weights {}", weights.value.display());
+        }
+        Backbone::Qwen25Vl { checkpoint } => {
+            let _ = writeln!(s, "  qwen2_5_vl, checkpoint {}", checkpoint.value.display());
+        }
+    }
+
+    let _ = writeln!(s, "\nslots (execution order): slot -> head -> geometry");
+    for slot in &pipeline.contract.slots {
+        let head = &pipeline.heads[&slot.head];
+        let readout = match slot.readout {
+            Readout::Direct => String::new(),
+            Readout::HeatmapPeak => " via its peak".to_string(),
+        };
+        let lora = head
+            .spec
+            .lora()
+            .map(|l| format!(", lora {l}"))
+            .unwrap_or_default();
+        let _ = writeln!(
+            s,
+            "  {}. {} -> {} ({}{lora}) -> {}; consumes a {}{readout}",
+            slot.order,
+            slot.name,
+            slot.head,
+            head.spec.kind(),
+            slot.emits,
+            slot.consumes,
+        );
+        let default = if slot.default_template {
+            " (default)"
+        } else {
+            ""
+        };
+        let _ = writeln!(s, "     template{default}: {:?}", slot.template.text());
+    }
+    let unused: Vec<&str> = pipeline
+        .heads
+        .keys()
+        .filter(|h| !pipeline.contract.slots.iter().any(|s| &s.head == *h))
+        .map(String::as_str)
+        .collect();
+    if !unused.is_empty() {
+        let _ = writeln!(s, "  heads bound to no slot: {}", unused.join(", "));
+    }
+    if !pipeline.contract.task_fields.is_empty() {
+        let _ = writeln!(
+            s,
+            "  task fields: {}",
+            pipeline.contract.task_fields.join(", ")
+        );
+    }
+
+    describe_camera(&mut s, &pipeline.camera);
+
+    let _ = writeln!(s, "\nexecutor");
+    match &pipeline.executor.source {
+        ExecutorSource::Builtin { name } => {
+            let _ = writeln!(s, "  built-in `{}` (linked)", name.value);
+        }
+        ExecutorSource::Plugin { path, sha256 } => {
+            let _ = writeln!(s, "  plugin {}", path.value.display());
+            if let Some(sha) = sha256 {
+                let _ = writeln!(s, "  sha256 {}", sha.value);
+            }
+        }
+        ExecutorSource::Remote { key, timeout_ms } => {
+            let _ = writeln!(s, "  remote `{}`, timeout {timeout_ms} ms", key.value);
+        }
+    }
+    let _ = writeln!(s, "  config {}", pipeline.executor.config);
+
+    let _ = writeln!(s, "\ntransport");
+    match &pipeline.transport {
+        Transport::Local => {
+            let _ = writeln!(s, "  local (in process)");
+        }
+        Transport::Zenoh {
+            listen,
+            connect,
+            config_file,
+        } => {
+            let _ = writeln!(
+                s,
+                "  zenoh, listen [{}], connect [{}]",
+                listen.join(", "),
+                connect.join(", ")
+            );
+            if let Some(file) = config_file {
+                let _ = writeln!(s, "  config file {}", file.value.display());
+            }
+        }
+        Transport::Lcm { url } => {
+            let _ = writeln!(s, "  lcm, url {}", url.value);
+        }
+    }
+
+    let run = &pipeline.run;
+    let tasks: Vec<&str> = run.tasks.iter().map(|t| t.value.as_str()).collect();
+    let _ = writeln!(s, "\nrun");
+    let _ = writeln!(s, "  tasks {}", tasks.join(", "));
+    let _ = writeln!(
+        s,
+        "  {} episodes per task, seed {}, output {}",
+        run.episodes,
+        run.seed,
+        run.output.value.display()
     );
-    ExitCode::FAILURE
+    s
+}
+
+fn describe_camera(s: &mut String, camera: &CameraSetup) {
+    let k = camera.intrinsics;
+    let pose = camera.robot_from_camera;
+    let _ = writeln!(s, "\ncamera");
+    if let Some(preset) = &camera.preset {
+        let _ = writeln!(s, "  preset {preset}");
+    }
+    let _ = writeln!(s, "  {} x {} px", k.width, k.height);
+    let _ = writeln!(
+        s,
+        "  K = [[{}, 0, {}], [0, {}, {}], [0, 0, 1]]",
+        k.fx, k.cx, k.fy, k.cy
+    );
+    let _ = writeln!(
+        s,
+        "  robot_from_camera: translation {:?} m, rotation xyzw {:?}",
+        pose.translation,
+        pose.rotation_xyzw.map(|c| (c * 1e9).round() / 1e9)
+    );
+    let lookup = match camera.depth.lookup {
+        DepthLookup::Exact => "the pixel's own depth".to_string(),
+        DepthLookup::WindowMedian { size } => format!("the median of a {size}x{size} window"),
+        DepthLookup::ExactOrWindowMedian { size } => {
+            format!("the pixel's depth, else the median of a {size}x{size} window")
+        }
+    };
+    let _ = writeln!(
+        s,
+        "  depth: {lookup}, valid in [{}, {}] m",
+        camera.depth.min_m, camera.depth.max_m
+    );
 }

@@ -1,0 +1,889 @@
+//! The pipeline file: its schema, and loading it into a validated [`Pipeline`].
+//!
+//! ```toml
+//! [backbone]            # kind = "embedded" (weights) | "qwen2_5_vl" (checkpoint)
+//! [heads.<name>]        # kind = "pointing" | "ofg" | "vtg" | "attention" | "text", plus settings
+//! [contract]            # task_fields = [...] (optional extra template variables)
+//! [contract.slots.<name>]  # head, consumes, order, template
+//! [camera]              # preset, or width/height/fx/fy/cx/cy + [camera.robot_from_camera]
+//! [camera.depth]        # policy, k, min_m/max_m
+//! [executor]            # builtin | plugin (+ sha256) | remote (+ timeout_ms), config = {...}
+//! [transport]           # kind = "local" | "zenoh" | "lcm", [transport.zenoh] / [transport.lcm]
+//! [run]                 # tasks, episodes, seed, output
+//! ```
+//!
+//! `extends = "base.toml"` composes files (see [`crate::document`]). Unknown
+//! keys and wrong value types are errors; relative paths are relative to the
+//! file that wrote them. Every check that needs only the file happens here;
+//! values that a later stage validates against something the file cannot
+//! know (the built-in executors linked into a binary, a plugin on disk, the
+//! task keys an executor offers) are kept [`Located`], so that stage reports
+//! them at their place in the file.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use crate::camera::{self, CameraSetup};
+use crate::document::{self, Node, Value};
+use crate::error::{ContractsError, PipelineDiagnostic};
+use crate::heads::{
+    DEFAULT_MAX_NEW_TOKENS, DEFAULT_QUERIES, DEFAULT_WAYPOINTS, Head, HeadKind, HeadSpec,
+    TextOutput,
+};
+use crate::kinds::{GeometryKind, Readout, TargetGeometry, readout};
+use crate::reader::{self, Result, TableReader, string_array};
+use crate::source::{Located, Location};
+use crate::template::{self, BUILTIN_VARIABLES, QueryTemplate, is_identifier, offset_in_literal};
+
+/// A validated pipeline.
+#[derive(Debug, Clone)]
+pub struct Pipeline {
+    /// The file that was loaded (the last link of its `extends` chain).
+    pub path: PathBuf,
+    pub backbone: Backbone,
+    pub heads: BTreeMap<String, Head>,
+    pub contract: Contract,
+    pub camera: CameraSetup,
+    pub executor: ExecutorConfig,
+    pub transport: Transport,
+    pub run: RunConfig,
+}
+
+/// The vision-language backbone.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Backbone {
+    /// The small backbone built into `pvla-grounding`, from a safetensors file.
+    Embedded { weights: Located<PathBuf> },
+    /// Qwen2.5-VL (Embodied-R1's architecture) from a checkpoint directory.
+    Qwen25Vl { checkpoint: Located<PathBuf> },
+}
+
+impl Backbone {
+    pub const KINDS: [&str; 2] = ["embedded", "qwen2_5_vl"];
+
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Backbone::Embedded { .. } => "embedded",
+            Backbone::Qwen25Vl { .. } => "qwen2_5_vl",
+        }
+    }
+}
+
+/// The slot contract: which head feeds which execution slot.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Contract {
+    /// Slots in execution order (ascending `order`).
+    pub slots: Vec<Slot>,
+    /// Template variables the pipeline adds to the built-in ones.
+    pub task_fields: Vec<String>,
+}
+
+/// One `[contract.slots.<name>]`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Slot {
+    pub name: String,
+    pub head: String,
+    /// What the slot's executor stage needs.
+    pub consumes: GeometryKind,
+    /// What the head emits, with its size.
+    pub emits: TargetGeometry,
+    /// How the slot reads the head's output.
+    pub readout: Readout,
+    pub template: QueryTemplate,
+    /// Whether the template is the slot's default (no `template` key).
+    pub default_template: bool,
+    pub order: u32,
+    /// The `[contract.slots.<name>]` key.
+    pub at: Location,
+}
+
+/// `[executor]`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ExecutorConfig {
+    pub source: ExecutorSource,
+    /// The free `config` table, passed to the executor as JSON (`{}` when absent).
+    pub config: serde_json::Value,
+}
+
+/// Where the executor comes from.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ExecutorSource {
+    /// A built-in executor linked into the binary, by registry name.
+    Builtin { name: Located<String> },
+    /// A shared library implementing the C ABI.
+    Plugin {
+        path: Located<PathBuf>,
+        /// Expected SHA-256 of the library, lowercase hex.
+        sha256: Option<Located<String>>,
+    },
+    /// An executor served over the transport under `pvla/executor/<name>`.
+    Remote {
+        key: Located<String>,
+        timeout_ms: u64,
+    },
+}
+
+/// Prefix of a remote executor's key expression.
+pub const REMOTE_EXECUTOR_PREFIX: &str = "pvla/executor/";
+/// How long a remote call may take when `timeout_ms` is not given.
+pub const DEFAULT_REMOTE_TIMEOUT_MS: u64 = 10_000;
+
+/// `[transport]`.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Transport {
+    /// Everything in one process.
+    Local,
+    Zenoh {
+        /// Endpoints to listen on, e.g. `tcp/127.0.0.1:7447`.
+        listen: Vec<String>,
+        /// Endpoints to connect to.
+        connect: Vec<String>,
+        /// A Zenoh JSON5 configuration file, applied before `listen`/`connect`.
+        config_file: Option<Located<PathBuf>>,
+    },
+    Lcm {
+        /// LCM provider URL, e.g. `udpm://239.255.76.67:7667?ttl=0` or `memq://`.
+        url: Located<String>,
+    },
+}
+
+impl Transport {
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Transport::Local => "local",
+            Transport::Zenoh { .. } => "zenoh",
+            Transport::Lcm { .. } => "lcm",
+        }
+    }
+}
+
+/// `[run]`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunConfig {
+    /// Task keys; the executor checks them.
+    pub tasks: Vec<Located<String>>,
+    /// Episodes per task.
+    pub episodes: u32,
+    pub seed: u64,
+    pub output: Located<PathBuf>,
+}
+
+const TOP_LEVEL_KEYS: &[&str] = &[
+    "backbone",
+    "heads",
+    "contract",
+    "camera",
+    "executor",
+    "transport",
+    "run",
+];
+
+impl Pipeline {
+    /// Load `path` (and every file it extends) and validate it.
+    pub fn load(path: impl AsRef<Path>) -> std::result::Result<Pipeline, ContractsError> {
+        let path = path.as_ref();
+        let root = document::load(path)?;
+        Pipeline::from_document(path, &root)
+    }
+
+    fn from_document(path: &Path, root: &Node) -> Result<Pipeline> {
+        let top = TableReader::new(root, "the pipeline", TOP_LEVEL_KEYS)?;
+        let section = |key: &str| {
+            top.get(key).ok_or_else(|| {
+                ContractsError::from(
+                    PipelineDiagnostic::new(
+                        root.at.narrowed(0..0),
+                        format!("missing [{key}] section"),
+                    )
+                    .with_label("in this pipeline")
+                    .with_help(format!(
+                        "a pipeline needs [{}] (its `extends` chain may provide them)",
+                        ["backbone", "heads", "contract", "camera", "executor", "run"].join("], [")
+                    )),
+                )
+            })
+        };
+        let backbone = read_backbone(section("backbone")?)?;
+        let heads = read_heads(section("heads")?)?;
+        let contract = read_contract(section("contract")?, &heads)?;
+        let camera = camera::read(section("camera")?)?;
+        let executor = read_executor(section("executor")?)?;
+        let transport = match top.get("transport") {
+            Some(node) => read_transport(node)?,
+            None => Transport::Local,
+        };
+        if let (ExecutorSource::Remote { key, .. }, Transport::Local) =
+            (&executor.source, &transport)
+        {
+            return Err(PipelineDiagnostic::new(
+                key.at.clone(),
+                format!(
+                    "remote executor `{}` needs a transport, but [transport] is local",
+                    key.value
+                ),
+            )
+            .with_help("set [transport] kind = \"zenoh\" or \"lcm\"")
+            .into());
+        }
+        let run = read_run(section("run")?)?;
+        Ok(Pipeline {
+            path: path.to_path_buf(),
+            backbone,
+            heads,
+            contract,
+            camera,
+            executor,
+            transport,
+            run,
+        })
+    }
+}
+
+fn read_kind(t: &TableReader<'_>, kinds: &[&str]) -> Result<Located<String>> {
+    let kind = t.string("kind")?;
+    if !kinds.contains(&kind.value.as_str()) {
+        return Err(unknown_kind(&kind, &t.name, kinds));
+    }
+    Ok(kind)
+}
+
+fn unknown_kind(kind: &Located<String>, section: &str, kinds: &[&str]) -> ContractsError {
+    PipelineDiagnostic::new(
+        kind.at.clone(),
+        format!("unknown kind `{}` in {section}", kind.value),
+    )
+    .with_label("unknown kind")
+    .with_help(format!("known kinds: {}", kinds.join(", ")))
+    .into()
+}
+
+/// Peek at `kind` so the table's allowed keys can depend on it.
+fn kind_of(node: &Node) -> Option<&str> {
+    match &node.value {
+        Value::Table(t) => match t.entries.get("kind").map(|e| &e.node.value) {
+            Some(Value::String(s)) => Some(s),
+            _ => None,
+        },
+        _ => None,
+    }
+}
+
+fn read_backbone(node: &Node) -> Result<Backbone> {
+    let allowed: &[&str] = match kind_of(node) {
+        Some("embedded") => &["kind", "weights"],
+        Some("qwen2_5_vl") => &["kind", "checkpoint"],
+        _ => &["kind", "weights", "checkpoint"],
+    };
+    let t = TableReader::new(node, "[backbone]", allowed)?;
+    let kind = t.string("kind")?;
+    Ok(match kind.value.as_str() {
+        "embedded" => Backbone::Embedded {
+            weights: t.path("weights")?,
+        },
+        "qwen2_5_vl" => Backbone::Qwen25Vl {
+            checkpoint: t.path("checkpoint")?,
+        },
+        _ => return Err(unknown_kind(&kind, &t.name, &Backbone::KINDS)),
+    })
+}
+
+fn head_kinds() -> Vec<&'static str> {
+    HeadKind::ALL.iter().map(|k| k.as_str()).collect()
+}
+
+fn read_heads(node: &Node) -> Result<BTreeMap<String, Head>> {
+    let Value::Table(table) = &node.value else {
+        return Err(reader::type_error(node, "[heads] must be a table of heads"));
+    };
+    if table.entries.is_empty() {
+        return Err(ContractsError::at(&node.at, "[heads] declares no head"));
+    }
+    let mut heads = BTreeMap::new();
+    for (name, entry) in &table.entries {
+        let spec = read_head(&entry.node, name)?;
+        heads.insert(
+            name.clone(),
+            Head {
+                name: name.clone(),
+                spec,
+                at: entry.key_at.clone(),
+            },
+        );
+    }
+    Ok(heads)
+}
+
+fn read_head(node: &Node, name: &str) -> Result<HeadSpec> {
+    let section = format!("[heads.{name}]");
+    let allowed: &[&str] = match kind_of(node).and_then(HeadKind::from_name) {
+        Some(HeadKind::Pointing) => &["kind", "queries", "lora"],
+        Some(HeadKind::Ofg) => &["kind", "queries", "lora", "heatmap"],
+        Some(HeadKind::Vtg) => &["kind", "waypoints", "lora"],
+        Some(HeadKind::Attention) => &["kind", "lora"],
+        Some(HeadKind::Text) => &["kind", "output", "waypoints", "max_new_tokens", "lora"],
+        None => &[
+            "kind",
+            "queries",
+            "lora",
+            "heatmap",
+            "waypoints",
+            "output",
+            "max_new_tokens",
+        ],
+    };
+    let t = TableReader::new(node, section, allowed)?;
+    let kind_name = t.string("kind")?;
+    let Some(kind) = HeadKind::from_name(&kind_name.value) else {
+        return Err(unknown_kind(&kind_name, &t.name, &head_kinds()));
+    };
+    let lora = t.opt_string("lora")?.map(|l| l.value);
+    let positive = |key: &str, default: u32| -> Result<u32> {
+        match t.opt_u32(key)? {
+            Some(v) if v.value == 0 => Err(ContractsError::at(
+                &v.at,
+                format!("{} must be at least 1", t.field(key)),
+            )),
+            Some(v) => Ok(v.value),
+            None => Ok(default),
+        }
+    };
+    Ok(match kind {
+        HeadKind::Pointing => HeadSpec::Pointing {
+            queries: positive("queries", DEFAULT_QUERIES)?,
+            lora,
+        },
+        HeadKind::Ofg => {
+            let heatmap = t.required("heatmap")?;
+            let field = t.field("heatmap");
+            let (items, at) = reader::as_array(heatmap, &field)?;
+            let dims: Vec<u32> = items
+                .iter()
+                .map(|i| reader::as_u32(i, &format!("each element of {field}")).map(|v| v.value))
+                .collect::<Result<_>>()?;
+            let [height, width] = dims[..] else {
+                return Err(ContractsError::at(
+                    at,
+                    format!(
+                        "{field} must be [height, width], got {} numbers",
+                        dims.len()
+                    ),
+                ));
+            };
+            if height < 2 || width < 2 {
+                return Err(ContractsError::at(
+                    at,
+                    format!(
+                        "{field} must be at least [2, 2] (the peak maps through H_o - 1 and W_o - 1), got [{height}, {width}]"
+                    ),
+                ));
+            }
+            HeadSpec::Ofg {
+                queries: positive("queries", DEFAULT_QUERIES)?,
+                lora,
+                heatmap_height: height,
+                heatmap_width: width,
+            }
+        }
+        HeadKind::Vtg => HeadSpec::Vtg {
+            waypoints: positive("waypoints", DEFAULT_WAYPOINTS)?,
+            lora,
+        },
+        HeadKind::Attention => HeadSpec::Attention { lora },
+        HeadKind::Text => {
+            let output = t.string("output")?;
+            let output = match output.value.as_str() {
+                "point" => {
+                    if let Some(at) = t.key_at("waypoints") {
+                        return Err(ContractsError::at(
+                            at,
+                            format!(
+                                "`waypoints` in {} applies only to output = \"trajectory\"",
+                                t.name
+                            ),
+                        ));
+                    }
+                    TextOutput::Point
+                }
+                "trajectory" => TextOutput::Trajectory {
+                    waypoints: positive("waypoints", DEFAULT_WAYPOINTS)?,
+                },
+                other => {
+                    return Err(PipelineDiagnostic::new(
+                        output.at.clone(),
+                        format!("unknown text output `{other}` in {}", t.name),
+                    )
+                    .with_help("a text head's output is \"point\" or \"trajectory\"")
+                    .into());
+                }
+            };
+            HeadSpec::Text {
+                output,
+                max_new_tokens: positive("max_new_tokens", DEFAULT_MAX_NEW_TOKENS)?,
+                lora,
+            }
+        }
+    })
+}
+
+fn read_contract(node: &Node, heads: &BTreeMap<String, Head>) -> Result<Contract> {
+    let t = TableReader::new(node, "[contract]", &["slots", "task_fields"])?;
+    let mut task_fields = Vec::new();
+    if let Some((items, _)) = t.opt_array("task_fields")? {
+        for field in string_array(items, &t.field("task_fields"))? {
+            let name = field.value.as_str();
+            let problem = if BUILTIN_VARIABLES.contains(&name) {
+                Some(format!("`{name}` is a built-in template variable"))
+            } else if task_fields.contains(&field.value) {
+                Some(format!("task field `{name}` is declared twice"))
+            } else if !is_identifier(name) {
+                Some(format!(
+                    "task field `{name}` is not a name (letters, digits and `_`, not starting with a digit)"
+                ))
+            } else {
+                None
+            };
+            if let Some(problem) = problem {
+                return Err(ContractsError::at(&field.at, problem));
+            }
+            task_fields.push(field.value);
+        }
+    }
+    let known: Vec<&str> = BUILTIN_VARIABLES
+        .iter()
+        .copied()
+        .chain(task_fields.iter().map(String::as_str))
+        .collect();
+
+    let slots_node = t.required("slots")?;
+    let Value::Table(slots_table) = &slots_node.value else {
+        return Err(reader::type_error(
+            slots_node,
+            "`slots` in [contract] must be a table of slots",
+        ));
+    };
+    if slots_table.entries.is_empty() {
+        return Err(ContractsError::at(
+            &slots_node.at,
+            "[contract.slots] declares no slot",
+        ));
+    }
+    let mut slots: Vec<Slot> = Vec::new();
+    let mut orders: BTreeMap<u32, (String, Location)> = BTreeMap::new();
+    for (name, entry) in &slots_table.entries {
+        let slot = read_slot(name, entry, heads, &known)?;
+        let order_at = match &entry.node.value {
+            Value::Table(t) => t.entries.get("order").map(|e| e.node.at.clone()),
+            _ => None,
+        }
+        .unwrap_or_else(|| entry.key_at.clone());
+        if let Some((other, _)) = orders.get(&slot.order) {
+            return Err(PipelineDiagnostic::new(
+                order_at,
+                format!(
+                    "slots `{other}` and `{name}` both have order {}",
+                    slot.order
+                ),
+            )
+            .with_label("duplicate order")
+            .with_help("each slot needs its own `order`: it is the execution order")
+            .into());
+        }
+        orders.insert(slot.order, (name.clone(), order_at));
+        slots.push(slot);
+    }
+    slots.sort_by_key(|s| s.order);
+    Ok(Contract { slots, task_fields })
+}
+
+fn read_slot(
+    name: &str,
+    entry: &document::Entry,
+    heads: &BTreeMap<String, Head>,
+    known: &[&str],
+) -> Result<Slot> {
+    let section = format!("[contract.slots.{name}]");
+    let t = TableReader::new(
+        &entry.node,
+        section,
+        &["head", "consumes", "order", "template"],
+    )?;
+    let head_name = t.string("head")?;
+    let Some(head) = heads.get(&head_name.value) else {
+        return Err(PipelineDiagnostic::new(
+            head_name.at.clone(),
+            format!(
+                "slot `{name}` names head `{}`, which is not declared",
+                head_name.value
+            ),
+        )
+        .with_label("unknown head")
+        .with_help(format!(
+            "declared heads: {}",
+            heads.keys().cloned().collect::<Vec<_>>().join(", ")
+        ))
+        .into());
+    };
+    let consumes_value = t.string("consumes")?;
+    let consumes = match consumes_value.value.as_str() {
+        "point" => GeometryKind::Point,
+        "heatmap" => GeometryKind::Heatmap,
+        "trajectory" => GeometryKind::Trajectory,
+        other => {
+            return Err(PipelineDiagnostic::new(
+                consumes_value.at.clone(),
+                format!("unknown geometry kind `{other}` in {}", t.name),
+            )
+            .with_help("a slot consumes a point, a heatmap or a trajectory")
+            .into());
+        }
+    };
+    let emits = head.spec.emits();
+    let Some(readout) = readout(consumes, emits.kind()) else {
+        let mismatch = ContractsError::KindMismatch {
+            slot: name.to_string(),
+            head: head_name.value.clone(),
+            consumed: consumes,
+            emitted: emits.kind(),
+        };
+        return Err(
+            PipelineDiagnostic::new(head_name.at.clone(), mismatch.to_string())
+                .with_label(format!(
+                    "head `{}` is a {} head, which emits a {}",
+                    head_name.value,
+                    head.spec.kind(),
+                    emits.kind()
+                ))
+                .into(),
+        );
+    };
+    let order = t.u32("order")?.value;
+    let (template, default_template) = match t.opt_string("template")? {
+        Some(text) => (parse_template_at(&text, known)?, false),
+        None => match template::default_template(name) {
+            Some(text) => (QueryTemplate::parse(text, known)?, true),
+            None => {
+                return Err(PipelineDiagnostic::new(
+                    entry.key_at.clone(),
+                    format!("missing key `template` in [contract.slots.{name}]"),
+                )
+                .with_help("only the slots `pick` and `place` have default templates")
+                .into());
+            }
+        },
+    };
+    Ok(Slot {
+        name: name.to_string(),
+        head: head_name.value,
+        consumes,
+        emits,
+        readout,
+        template,
+        default_template,
+        order,
+        at: entry.key_at.clone(),
+    })
+}
+
+/// Parse a template written in a file, reporting errors at their span
+/// inside the string literal.
+fn parse_template_at(text: &Located<String>, known: &[&str]) -> Result<QueryTemplate> {
+    QueryTemplate::parse_spanned(&text.value, known).map_err(|e| {
+        let raw = text.at.raw();
+        let at = match (
+            offset_in_literal(raw, e.span.start),
+            offset_in_literal(raw, e.span.end),
+        ) {
+            (Some(start), Some(end)) => text.at.narrowed(start..end.max(start + 1)),
+            _ => text.at.clone(),
+        };
+        PipelineDiagnostic::new(at, format!("invalid query template: {}", e.message))
+            .with_label("here")
+            .into()
+    })
+}
+
+fn read_executor(node: &Node) -> Result<ExecutorConfig> {
+    let t = TableReader::new(
+        node,
+        "[executor]",
+        &[
+            "builtin",
+            "plugin",
+            "sha256",
+            "remote",
+            "timeout_ms",
+            "config",
+        ],
+    )?;
+    let given: Vec<&str> = ["builtin", "plugin", "remote"]
+        .into_iter()
+        .filter(|k| t.has(k))
+        .collect();
+    let source = match given[..] {
+        ["builtin"] => {
+            let name = t.string("builtin")?;
+            if name.value.trim().is_empty() {
+                return Err(ContractsError::at(
+                    &name.at,
+                    "`builtin` in [executor] must not be empty",
+                ));
+            }
+            ExecutorSource::Builtin { name }
+        }
+        ["plugin"] => {
+            let sha256 = t.opt_string("sha256")?;
+            if let Some(sha) = &sha256
+                && !(sha.value.len() == 64 && sha.value.bytes().all(|b| b.is_ascii_hexdigit()))
+            {
+                return Err(ContractsError::at(
+                    &sha.at,
+                    format!(
+                        "`sha256` in [executor] must be 64 hexadecimal digits, got `{}`",
+                        sha.value
+                    ),
+                ));
+            }
+            ExecutorSource::Plugin {
+                path: t.path("plugin")?,
+                sha256: sha256.map(|s| Located::new(s.value.to_ascii_lowercase(), s.at)),
+            }
+        }
+        ["remote"] => {
+            let key = t.string("remote")?;
+            let name = key.value.strip_prefix(REMOTE_EXECUTOR_PREFIX).unwrap_or("");
+            if name.is_empty() || name.contains(['*', '$', '?', '#', '/']) {
+                return Err(PipelineDiagnostic::new(
+                    key.at.clone(),
+                    format!(
+                        "`remote` in [executor] must be `{REMOTE_EXECUTOR_PREFIX}<name>` with a plain name, got `{}`",
+                        key.value
+                    ),
+                )
+                .into());
+            }
+            let timeout_ms = match t.get("timeout_ms") {
+                Some(n) => {
+                    let v = reader::as_integer(n, &t.field("timeout_ms"))?;
+                    u64::try_from(v.value)
+                        .ok()
+                        .filter(|&ms| ms > 0)
+                        .ok_or_else(|| {
+                            ContractsError::at(
+                                &v.at,
+                                format!(
+                                    "`timeout_ms` in [executor] must be positive, got {}",
+                                    v.value
+                                ),
+                            )
+                        })?
+                }
+                None => DEFAULT_REMOTE_TIMEOUT_MS,
+            };
+            ExecutorSource::Remote { key, timeout_ms }
+        }
+        [] => {
+            return Err(PipelineDiagnostic::new(
+                node.at.clone(),
+                "[executor] names no executor",
+            )
+            .with_help("give one of `builtin = \"name\"`, `plugin = \"path\"` or `remote = \"pvla/executor/<name>\"`")
+            .into());
+        }
+        _ => {
+            let second = t.key_at(given[1]).unwrap_or(&node.at);
+            return Err(ContractsError::at(
+                second,
+                format!(
+                    "[executor] gives both `{}` and `{}`: give exactly one",
+                    given[0], given[1]
+                ),
+            ));
+        }
+    };
+    // Settings of one source are errors on another, rather than ignored.
+    for (key, belongs) in [("sha256", "plugin"), ("timeout_ms", "remote")] {
+        if let Some(at) = t.key_at(key)
+            && !t.has(belongs)
+        {
+            return Err(ContractsError::at(
+                at,
+                format!("`{key}` in [executor] applies only to a `{belongs}` executor"),
+            ));
+        }
+    }
+    let config = match t.get("config") {
+        Some(
+            n @ Node {
+                value: Value::Table(_),
+                ..
+            },
+        ) => to_json(n)?,
+        Some(n) => {
+            return Err(reader::type_error(
+                n,
+                "`config` in [executor] must be a table",
+            ));
+        }
+        None => serde_json::Value::Object(Default::default()),
+    };
+    Ok(ExecutorConfig { source, config })
+}
+
+/// A TOML value as JSON, for the executor's free `config` table.
+fn to_json(node: &Node) -> Result<serde_json::Value> {
+    Ok(match &node.value {
+        Value::String(s) | Value::Datetime(s) => serde_json::Value::String(s.clone()),
+        Value::Integer(i) => serde_json::Value::from(*i),
+        Value::Float(f) => serde_json::Number::from_f64(*f)
+            .map(serde_json::Value::Number)
+            .ok_or_else(|| {
+                ContractsError::at(
+                    &node.at,
+                    format!("{f} cannot be passed to an executor: JSON has no NaN or infinity"),
+                )
+            })?,
+        Value::Boolean(b) => serde_json::Value::Bool(*b),
+        Value::Array(items) => {
+            serde_json::Value::Array(items.iter().map(to_json).collect::<Result<_>>()?)
+        }
+        Value::Table(t) => serde_json::Value::Object(
+            t.entries
+                .iter()
+                .map(|(k, e)| Ok((k.clone(), to_json(&e.node)?)))
+                .collect::<Result<_>>()?,
+        ),
+    })
+}
+
+fn read_transport(node: &Node) -> Result<Transport> {
+    let t = TableReader::new(node, "[transport]", &["kind", "zenoh", "lcm"])?;
+    let kind = read_kind(&t, &["local", "zenoh", "lcm"])?;
+    for section in ["zenoh", "lcm"] {
+        if let Some(at) = t.key_at(section)
+            && kind.value != section
+        {
+            return Err(ContractsError::at(
+                at,
+                format!(
+                    "[transport.{section}] is given, but [transport] kind = \"{}\"",
+                    kind.value
+                ),
+            ));
+        }
+    }
+    Ok(match kind.value.as_str() {
+        "zenoh" => {
+            let Some(zenoh) = t.get("zenoh") else {
+                return Err(t.missing("zenoh"));
+            };
+            let z = TableReader::new(
+                zenoh,
+                "[transport.zenoh]",
+                &["listen", "connect", "config_file"],
+            )?;
+            let endpoints = |key: &str| -> Result<Vec<String>> {
+                let Some((items, _)) = z.opt_array(key)? else {
+                    return Ok(Vec::new());
+                };
+                string_array(items, &z.field(key))?
+                    .into_iter()
+                    .map(|e| check_endpoint(e, &z.field(key)))
+                    .collect()
+            };
+            let listen = endpoints("listen")?;
+            let connect = endpoints("connect")?;
+            let config_file = z.opt_path("config_file")?;
+            if listen.is_empty() && connect.is_empty() && config_file.is_none() {
+                return Err(ContractsError::at(
+                    &zenoh.at.narrowed(0..0),
+                    "[transport.zenoh] gives no `listen`, `connect` or `config_file`: a session with multicast scouting off would reach nobody",
+                ));
+            }
+            Transport::Zenoh {
+                listen,
+                connect,
+                config_file,
+            }
+        }
+        "lcm" => {
+            let Some(lcm) = t.get("lcm") else {
+                return Err(t.missing("lcm"));
+            };
+            let l = TableReader::new(lcm, "[transport.lcm]", &["url"])?;
+            let url = l.string("url")?;
+            let scheme = url.value.split_once("://").map(|(s, _)| s);
+            if !matches!(scheme, Some("udpm" | "memq" | "file" | "tcpq")) {
+                return Err(PipelineDiagnostic::new(
+                    url.at.clone(),
+                    format!(
+                        "`url` in [transport.lcm] is not an LCM provider URL: `{}`",
+                        url.value
+                    ),
+                )
+                .with_help("LCM URLs look like `udpm://239.255.76.67:7667?ttl=0` or `memq://`")
+                .into());
+            }
+            Transport::Lcm { url }
+        }
+        _ => Transport::Local,
+    })
+}
+
+/// A Zenoh endpoint is `<protocol>/<address>`, e.g. `tcp/127.0.0.1:7447`.
+fn check_endpoint(endpoint: Located<String>, field: &str) -> Result<String> {
+    match endpoint.value.split_once('/') {
+        Some((protocol, address))
+            if !protocol.is_empty()
+                && !address.is_empty()
+                && protocol.bytes().all(|b| b.is_ascii_alphanumeric()) =>
+        {
+            Ok(endpoint.value)
+        }
+        _ => Err(PipelineDiagnostic::new(
+            endpoint.at.clone(),
+            format!("{field}: `{}` is not a Zenoh endpoint", endpoint.value),
+        )
+        .with_help("endpoints are `<protocol>/<address>`, e.g. `tcp/127.0.0.1:7447`")
+        .into()),
+    }
+}
+
+fn read_run(node: &Node) -> Result<RunConfig> {
+    let t = TableReader::new(node, "[run]", &["tasks", "episodes", "seed", "output"])?;
+    let (items, tasks_at) = t.array("tasks")?;
+    let tasks = string_array(items, &t.field("tasks"))?;
+    if tasks.is_empty() {
+        return Err(ContractsError::at(tasks_at, "`tasks` in [run] is empty"));
+    }
+    for (i, task) in tasks.iter().enumerate() {
+        if task.value.trim().is_empty() {
+            return Err(ContractsError::at(&task.at, "a task key must not be empty"));
+        }
+        if tasks[..i].iter().any(|t| t.value == task.value) {
+            return Err(ContractsError::at(
+                &task.at,
+                format!("task `{}` is listed twice in [run]", task.value),
+            ));
+        }
+    }
+    let episodes = t.u32("episodes")?;
+    if episodes.value == 0 {
+        return Err(ContractsError::at(
+            &episodes.at,
+            "`episodes` in [run] must be at least 1",
+        ));
+    }
+    let seed = t.integer("seed")?;
+    let seed_value = u64::try_from(seed.value).map_err(|_| {
+        ContractsError::at(
+            &seed.at,
+            format!("`seed` in [run] must be non-negative, got {}", seed.value),
+        )
+    })?;
+    Ok(RunConfig {
+        tasks,
+        episodes: episodes.value,
+        seed: seed_value,
+        output: t.path("output")?,
+    })
+}
