@@ -74,6 +74,14 @@ pub(crate) fn parse(file: &Arc<SourceFile>) -> Result<Node, ContractsError> {
     let document = DeTable::parse(text).map_err(|error| {
         let span = error.span().unwrap_or(0..0);
         let at = Location::new(file.clone(), span);
+        if error.message() == "duplicate key" {
+            return PipelineDiagnostic::new(
+                at.clone(),
+                format!("TOML syntax error: duplicate key `{}`", at.raw()),
+            )
+            .with_label("defined before in this file")
+            .with_help("a key or table is defined once per file; a file that `extends` another may override it");
+        }
         PipelineDiagnostic::new(at, format!("TOML syntax error: {}", error.message()))
             .with_label("here")
     })?;

@@ -1,0 +1,197 @@
+//! `pvla check` as a user runs it: the built binary on the example pipelines,
+//! on valid fixtures, and on every broken pipeline in
+//! `tests/fixtures/bad_pipelines/`.
+//!
+//! Each broken fixture states what it expects in its first line:
+//! `# expect-error: <file>:<line>:<column> <message substring>`, the file
+//! relative to the fixture directory (an error may lie in a base the fixture
+//! extends). The binary runs in that directory, so the paths it prints are
+//! those of the expectation.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn workspace_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+fn pvla(dir: &Path, args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_pvla"))
+        .args(args)
+        .current_dir(dir)
+        .output()
+        .expect("the pvla binary runs")
+}
+
+fn text(bytes: &[u8]) -> String {
+    String::from_utf8_lossy(bytes).into_owned()
+}
+
+struct Expectation {
+    location: String,
+    message: String,
+}
+
+fn expectation(path: &Path) -> Expectation {
+    let source = std::fs::read_to_string(path).unwrap();
+    let line = source.lines().next().unwrap_or("");
+    let rest = line.strip_prefix("# expect-error: ").unwrap_or_else(|| {
+        panic!(
+            "{} does not open with `# expect-error: <file>:<line>:<col> <message>`",
+            path.display()
+        )
+    });
+    let (location, message) = rest.split_once(' ').unwrap_or((rest, ""));
+    Expectation {
+        location: location.to_string(),
+        message: message.to_string(),
+    }
+}
+
+#[test]
+fn every_bad_pipeline_fails_at_its_place() {
+    let dir = workspace_root().join("tests/fixtures/bad_pipelines");
+    let mut fixtures: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "toml"))
+        .collect();
+    fixtures.sort();
+    assert!(fixtures.len() >= 12, "only {} bad fixtures", fixtures.len());
+    let mut failures = Vec::new();
+    for path in &fixtures {
+        let name = path.file_name().unwrap().to_str().unwrap();
+        let expected = expectation(path);
+        let out = pvla(&dir, &["check", name]);
+        let stderr = text(&out.stderr);
+        // miette prints the place as `[file:line:column]` above the line.
+        let location = format!("[{}]", expected.location);
+        if out.status.success() {
+            failures.push(format!("{name}: exited 0\n{}", text(&out.stdout)));
+        } else if out.status.code() != Some(1) {
+            failures.push(format!("{name}: exit status {:?}, not 1", out.status.code()));
+        } else if !stderr.contains(&location) {
+            failures.push(format!("{name}: no `{location}` in\n{stderr}"));
+        } else if !stderr.contains(&expected.message) {
+            failures.push(format!("{name}: no `{}` in\n{stderr}", expected.message));
+        } else if !stderr.contains('│') || !stderr.contains('─') {
+            failures.push(format!("{name}: no source line with a caret in\n{stderr}"));
+        }
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n\n"));
+}
+
+/// The base the bad fixtures extend is itself valid, so each fixture fails
+/// for the one thing it changes.
+#[test]
+fn the_base_of_the_bad_fixtures_is_valid() {
+    let dir = workspace_root().join("tests/fixtures/bad_pipelines/bases");
+    let out = pvla(&dir, &["check", "base.toml"]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+}
+
+#[test]
+fn a_valid_pipeline_prints_its_resolved_contract() {
+    let dir = workspace_root().join("tests/fixtures/good_pipelines");
+    let out = pvla(&dir, &["check", "remote_text_trace.toml"]);
+    let stdout = text(&out.stdout);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    for expected in [
+        "remote_text_trace.toml: valid pipeline",
+        "0. pick -> pick_text (text) -> point; consumes a point",
+        "1. place -> place (pointing, lora pt) -> point; consumes a point",
+        "2. approach -> trace (vtg, lora vtg) -> trajectory (8 waypoints); consumes a trajectory",
+        "template: \"{instruction}: point at the {color} {source}, written as {{x, y}}\"",
+        "template (default): \"{instruction}. Place it on the {goal}.\"",
+        "task fields: color",
+        "320 x 240 px",
+        "K = [[311.794, 0, 159.75], [0, 311.794, 119.77], [0, 0, 1]]",
+        "translation [0.0, -0.16, 0.36] m, rotation xyzw [0.0, 0.0, 1.0, 0.0]",
+        "the median of a 3x3 window",
+        "remote `pvla/executor/widowx`, timeout 2500 ms",
+        r#"config {"gripper":{"close":-1.0,"open":1.0},"joints":["waist","shoulder"]}"#,
+        "zenoh, listen [tcp/127.0.0.1:0], connect [tcp/127.0.0.1:7447]",
+        "tasks stack_cube",
+        "3 episodes per task, seed 11, output runs/remote",
+    ] {
+        assert!(stdout.contains(expected), "no `{expected}` in\n{stdout}");
+    }
+}
+
+/// Every example pipeline passes `pvla check`.
+///
+/// The examples run on the built-in `widowx-sim` executor, which lives in
+/// `plugins/widowx-sim` and is linked into `pvla` when that crate lands. A
+/// `pvla` that links no built-in executor at all cannot accept the name and
+/// says so; only in that state is the example's sole admissible error the
+/// unknown executor, at the `builtin` line of the base file. Once any
+/// built-in is linked the check is strict: exit 0.
+#[test]
+fn every_example_passes_check() {
+    let root = workspace_root();
+    let mut examples = Vec::new();
+    let mut dirs = vec![root.join("examples")];
+    while let Some(dir) = dirs.pop() {
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.is_dir() {
+                dirs.push(path);
+            } else if path.extension().is_some_and(|e| e == "toml") {
+                examples.push(path.strip_prefix(&root).unwrap().to_path_buf());
+            }
+        }
+    }
+    examples.sort();
+    for required in [
+        "examples/bridge_widowx.toml",
+        "examples/ablation/attention_attention.toml",
+        "examples/ablation/attention_pointing.toml",
+        "examples/ablation/ofg_attention.toml",
+        "examples/ablation/ofg_pointing.toml",
+    ] {
+        assert!(
+            examples.contains(&PathBuf::from(required)),
+            "{required} is missing"
+        );
+    }
+    for example in &examples {
+        let out = pvla(&root, &["check", example.to_str().unwrap()]);
+        let stderr = text(&out.stderr);
+        if out.status.success() {
+            assert!(text(&out.stdout).contains("valid pipeline"));
+            continue;
+        }
+        let sim_not_linked = stderr.contains("unknown built-in executor `widowx-sim`")
+            && stderr.contains("this pvla binary links no built-in executors")
+            && stderr.contains("[examples/bridge_widowx.toml:");
+        assert!(
+            sim_not_linked,
+            "{} fails `pvla check`:\n{stderr}",
+            example.display()
+        );
+    }
+}
+
+#[test]
+fn help_and_version() {
+    let root = workspace_root();
+    let help = pvla(&root, &["--help"]);
+    assert!(help.status.success());
+    assert!(text(&help.stdout).contains("check"));
+    let check_help = pvla(&root, &["check", "--help"]);
+    assert!(text(&check_help.stdout).contains("<PIPELINE>"));
+    let version = pvla(&root, &["--version"]);
+    assert!(version.status.success());
+    assert_eq!(
+        text(&version.stdout).trim(),
+        format!("pvla {}", env!("CARGO_PKG_VERSION"))
+    );
+}
+
+#[test]
+fn a_missing_file_is_an_error_naming_it() {
+    let root = workspace_root();
+    let out = pvla(&root, &["check", "no/such/pipeline.toml"]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(text(&out.stderr).contains("cannot read pipeline file `no/such/pipeline.toml`"));
+}
