@@ -13,7 +13,8 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use miette::{Diagnostic, GraphicalReportHandler, GraphicalTheme};
-use pvla_contracts::camera::{CameraSetup, DepthLookup};
+use pvla_contracts::camera::CameraSetup;
+use pvla_geometry::DepthLookup;
 use pvla_contracts::{
     Backbone, ContractsError, ExecutorSource, Pipeline, PipelineDiagnostic, Readout, Transport,
 };
@@ -209,26 +210,29 @@ fn describe(pipeline: &Pipeline) -> String {
     s
 }
 
-fn describe_camera(s: &mut String, camera: &CameraSetup) {
-    let k = camera.intrinsics;
-    let pose = camera.robot_from_camera;
+fn describe_camera(s: &mut String, setup: &CameraSetup) {
+    let k = &setup.camera;
+    let pose = &setup.robot_from_camera;
     let _ = writeln!(s, "\ncamera");
-    if let Some(preset) = &camera.preset {
+    if let Some(preset) = &setup.preset {
         let _ = writeln!(s, "  preset {preset}");
     }
-    let _ = writeln!(s, "  {} x {} px", k.width, k.height);
+    let _ = writeln!(s, "  {} x {} px", k.width(), k.height());
     let _ = writeln!(
         s,
         "  K = [[{}, 0, {}], [0, {}, {}], [0, 0, 1]]",
-        k.fx, k.cx, k.fy, k.cy
+        k.fx(),
+        k.cx(),
+        k.fy(),
+        k.cy()
     );
     let _ = writeln!(
         s,
         "  robot_from_camera: translation {:?} m, rotation xyzw {:?}",
-        pose.translation,
-        pose.rotation_xyzw.map(|c| (c * 1e9).round() / 1e9)
+        pose.translation().to_array(),
+        pose.to_quat_xyzw().map(|c| (c * 1e9).round() / 1e9)
     );
-    let lookup = match camera.depth.lookup {
+    let lookup = match setup.depth.lookup {
         DepthLookup::Exact => "the pixel's own depth".to_string(),
         DepthLookup::WindowMedian { size } => format!("the median of a {size}x{size} window"),
         DepthLookup::ExactOrWindowMedian { size } => {
@@ -238,6 +242,7 @@ fn describe_camera(s: &mut String, camera: &CameraSetup) {
     let _ = writeln!(
         s,
         "  depth: {lookup}, valid in [{}, {}] m",
-        camera.depth.min_m, camera.depth.max_m
+        setup.depth.range.min_m(),
+        setup.depth.range.max_m()
     );
 }
