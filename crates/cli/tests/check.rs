@@ -69,7 +69,10 @@ fn every_bad_pipeline_fails_at_its_place() {
         if out.status.success() {
             failures.push(format!("{name}: exited 0\n{}", text(&out.stdout)));
         } else if out.status.code() != Some(1) {
-            failures.push(format!("{name}: exit status {:?}, not 1", out.status.code()));
+            failures.push(format!(
+                "{name}: exit status {:?}, not 1",
+                out.status.code()
+            ));
         } else if !stderr.contains(&location) {
             failures.push(format!("{name}: no `{location}` in\n{stderr}"));
         } else if !stderr.contains(&expected.message) {

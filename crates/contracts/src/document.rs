@@ -169,12 +169,15 @@ pub(crate) fn merge(parent: Node, child: Node) -> Node {
 }
 
 /// The variant a table chooses, if it is a table with variants: its `kind`
-/// (backbone, heads, transport), which executor source it sets (`builtin`,
-/// `plugin`, `remote`), or whether a camera is a `preset` or explicit.
+/// (backbone, heads, transport) or `policy` (depth), which executor source
+/// it sets (`builtin`, `plugin`, `remote`), or whether a camera is a
+/// `preset` or explicit.
 fn variant(table: &Table) -> Option<String> {
     let has = |k: &str| table.entries.contains_key(k);
-    if let Some(Value::String(kind)) = table.entries.get("kind").map(|e| &e.node.value) {
-        return Some(format!("kind {kind}"));
+    for selector in ["kind", "policy"] {
+        if let Some(Value::String(v)) = table.entries.get(selector).map(|e| &e.node.value) {
+            return Some(format!("{selector} {v}"));
+        }
     }
     if let Some(key) = ["builtin", "plugin", "remote", "preset"]
         .into_iter()
@@ -275,6 +278,227 @@ fn load_file(file: Arc<SourceFile>, chain: &mut Vec<Link>) -> Result<Node, Contr
         .with_label("this closes the cycle")
         .into());
     }
-    let parent = load_file(SourceFile::new(parent_shown, parent_text), chain)?;
+    let depth = chain.len();
+    let parent = load_file(
+        SourceFile::in_chain(parent_shown, parent_text, depth),
+        chain,
+    )?;
     Ok(merge(parent, node))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
+        let path = dir.join(name);
+        std::fs::write(&path, text).unwrap();
+        path
+    }
+
+    fn get<'a>(node: &'a Node, path: &[&str]) -> &'a Node {
+        path.iter().fold(node, |n, key| match &n.value {
+            Value::Table(t) => &t.entries[*key].node,
+            other => panic!("{key}: not a table but {}", other.type_name()),
+        })
+    }
+
+    fn string(node: &Node) -> &str {
+        match &node.value {
+            Value::String(s) => s,
+            other => panic!("not a string but {}", other.type_name()),
+        }
+    }
+
+    #[test]
+    fn child_overrides_keys_and_tables_merge_deeply() {
+        let dir = tempfile::tempdir().unwrap();
+        write(
+            dir.path(),
+            "base.toml",
+            "[a]\nx = 1\ny = \"base\"\nlist = [1, 2]\n[a.inner]\nkeep = true\n",
+        );
+        let child = write(
+            dir.path(),
+            "child.toml",
+            "extends = \"base.toml\"\n[a]\ny = \"child\"\nlist = [3]\n[a.inner]\nadded = 1\n",
+        );
+        let root = load(&child).unwrap();
+        assert!(matches!(get(&root, &["a", "x"]).value, Value::Integer(1)));
+        assert_eq!(string(get(&root, &["a", "y"])), "child");
+        let Value::Array(list) = &get(&root, &["a", "list"]).value else {
+            panic!("list is not an array")
+        };
+        assert_eq!(list.len(), 1, "arrays are replaced, not appended");
+        assert!(matches!(
+            get(&root, &["a", "inner", "keep"]).value,
+            Value::Boolean(true)
+        ));
+        assert!(matches!(
+            get(&root, &["a", "inner", "added"]).value,
+            Value::Integer(1)
+        ));
+        // `extends` itself is consumed, not merged.
+        let Value::Table(top) = &root.value else {
+            panic!()
+        };
+        assert!(!top.entries.contains_key("extends"));
+    }
+
+    #[test]
+    fn each_value_keeps_the_file_it_came_from() {
+        let dir = tempfile::tempdir().unwrap();
+        write(dir.path(), "base.toml", "[a]\nx = 1\n");
+        let child = write(
+            dir.path(),
+            "child.toml",
+            "extends = \"base.toml\"\n\n[a]\ny = 2\n",
+        );
+        let root = load(&child).unwrap();
+        let x = get(&root, &["a", "x"]);
+        assert!(x.at.path().ends_with("base.toml"));
+        assert_eq!(x.at.line_column(), (2, 5));
+        let y = get(&root, &["a", "y"]);
+        assert!(y.at.path().ends_with("child.toml"));
+        assert_eq!(y.at.line_column(), (4, 5));
+    }
+
+    #[test]
+    fn chains_of_extends_compose_in_order() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::create_dir(dir.path().join("sub")).unwrap();
+        write(dir.path(), "root.toml", "v = \"root\"\nr = 1\n");
+        write(
+            dir.path(),
+            "sub/mid.toml",
+            "extends = \"../root.toml\"\nv = \"mid\"\nm = 1\n",
+        );
+        let leaf = write(
+            dir.path(),
+            "leaf.toml",
+            "extends = \"sub/mid.toml\"\nv = \"leaf\"\n",
+        );
+        let root = load(&leaf).unwrap();
+        assert_eq!(string(get(&root, &["v"])), "leaf");
+        assert!(matches!(get(&root, &["r"]).value, Value::Integer(1)));
+        assert!(matches!(get(&root, &["m"]).value, Value::Integer(1)));
+        // `..` is resolved in displayed paths.
+        assert_eq!(
+            get(&root, &["r"]).at.path(),
+            normalize(&dir.path().join("root.toml"))
+        );
+    }
+
+    #[test]
+    fn a_changed_kind_replaces_the_table() {
+        let dir = tempfile::tempdir().unwrap();
+        write(
+            dir.path(),
+            "base.toml",
+            "[head]\nkind = \"ofg\"\nheatmap = [64, 64]\n[exec]\nbuiltin = \"sim\"\n",
+        );
+        let child = write(
+            dir.path(),
+            "child.toml",
+            "extends = \"base.toml\"\n[head]\nkind = \"attention\"\n[exec]\nremote = \"pvla/executor/x\"\n",
+        );
+        let root = load(&child).unwrap();
+        let Value::Table(head) = &get(&root, &["head"]).value else {
+            panic!()
+        };
+        assert_eq!(head.entries.keys().collect::<Vec<_>>(), ["kind"]);
+        let Value::Table(exec) = &get(&root, &["exec"]).value else {
+            panic!()
+        };
+        assert_eq!(exec.entries.keys().collect::<Vec<_>>(), ["remote"]);
+    }
+
+    #[test]
+    fn the_same_kind_still_merges() {
+        let dir = tempfile::tempdir().unwrap();
+        write(
+            dir.path(),
+            "base.toml",
+            "[head]\nkind = \"ofg\"\nheatmap = [64, 64]\n",
+        );
+        let child = write(
+            dir.path(),
+            "child.toml",
+            "extends = \"base.toml\"\n[head]\nkind = \"ofg\"\nlora = \"ofg\"\n",
+        );
+        let root = load(&child).unwrap();
+        let Value::Table(head) = &get(&root, &["head"]).value else {
+            panic!()
+        };
+        assert_eq!(head.entries.len(), 3);
+    }
+
+    #[test]
+    fn a_cycle_is_an_error_naming_the_chain() {
+        let dir = tempfile::tempdir().unwrap();
+        write(dir.path(), "a.toml", "extends = \"b.toml\"\n");
+        write(dir.path(), "b.toml", "extends = \"c.toml\"\n");
+        write(
+            dir.path(),
+            "c.toml",
+            "# back to the start\nextends = \"a.toml\"\n",
+        );
+        let err = load(&dir.path().join("a.toml")).unwrap_err();
+        let message = err.to_string();
+        assert!(message.starts_with("`extends` cycle: "), "{message}");
+        let chain: Vec<&str> = message
+            .trim_start_matches("`extends` cycle: ")
+            .split(" -> ")
+            .map(|p| p.rsplit('/').next().unwrap())
+            .collect();
+        assert_eq!(chain, ["a.toml", "b.toml", "c.toml", "a.toml"]);
+        let at = err.location().unwrap();
+        assert!(at.path().ends_with("c.toml"));
+        assert_eq!(at.line_column(), (2, 11));
+    }
+
+    #[test]
+    fn a_file_extending_itself_is_a_cycle() {
+        let dir = tempfile::tempdir().unwrap();
+        let me = write(dir.path(), "me.toml", "extends = \"./me.toml\"\n");
+        let err = load(&me).unwrap_err();
+        assert!(err.to_string().contains("`extends` cycle"), "{err}");
+    }
+
+    #[test]
+    fn extends_must_be_a_readable_string() {
+        let dir = tempfile::tempdir().unwrap();
+        let bad = write(dir.path(), "bad.toml", "extends = 3\n");
+        let err = load(&bad).unwrap_err();
+        assert!(
+            err.to_string().contains("`extends` must be a string"),
+            "{err}"
+        );
+        assert_eq!(err.location().unwrap().line_column(), (1, 11));
+        let missing = write(dir.path(), "missing.toml", "\nextends = \"nope.toml\"\n");
+        let err = load(&missing).unwrap_err();
+        assert!(err.to_string().contains("nope.toml"), "{err}");
+        assert_eq!(err.location().unwrap().line_column(), (2, 11));
+    }
+
+    #[test]
+    fn syntax_errors_are_located() {
+        let dir = tempfile::tempdir().unwrap();
+        let bad = write(dir.path(), "bad.toml", "a = 1\nb = = 2\n");
+        let err = load(&bad).unwrap_err();
+        assert!(err.to_string().starts_with("TOML syntax error"), "{err}");
+        assert_eq!(err.location().unwrap().line_column().0, 2);
+        let dup = write(dir.path(), "dup.toml", "[t]\nk = 1\n[t]\nk = 2\n");
+        let err = load(&dup).unwrap_err();
+        assert!(err.to_string().contains("duplicate key `t`"), "{err}");
+        assert_eq!(err.location().unwrap().line_column(), (3, 2));
+    }
+
+    #[test]
+    fn integers_that_do_not_fit_are_errors() {
+        let dir = tempfile::tempdir().unwrap();
+        let big = write(dir.path(), "big.toml", "n = 0xffffffffffffffff\n");
+        let err = load(&big).unwrap_err();
+        assert!(err.to_string().contains("does not fit in 64 bits"), "{err}");
+    }
 }

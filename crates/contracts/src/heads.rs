@@ -149,6 +149,8 @@ pub struct Head {
     pub spec: HeadSpec,
     /// The `[heads.<name>]` key.
     pub at: Location,
+    /// The `kind` value.
+    pub kind_at: Location,
 }
 
 #[cfg(test)]

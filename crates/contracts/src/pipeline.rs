@@ -32,7 +32,7 @@ use crate::heads::{
 };
 use crate::kinds::{GeometryKind, Readout, TargetGeometry, readout};
 use crate::reader::{self, Result, TableReader, string_array};
-use crate::source::{Located, Location};
+use crate::source::{Located, Location, most_derived};
 use crate::template::{self, BUILTIN_VARIABLES, QueryTemplate, is_identifier, offset_in_literal};
 
 /// A validated pipeline.
@@ -300,20 +300,21 @@ fn read_heads(node: &Node) -> Result<BTreeMap<String, Head>> {
     }
     let mut heads = BTreeMap::new();
     for (name, entry) in &table.entries {
-        let spec = read_head(&entry.node, name)?;
+        let (spec, kind_at) = read_head(&entry.node, name)?;
         heads.insert(
             name.clone(),
             Head {
                 name: name.clone(),
                 spec,
                 at: entry.key_at.clone(),
+                kind_at,
             },
         );
     }
     Ok(heads)
 }
 
-fn read_head(node: &Node, name: &str) -> Result<HeadSpec> {
+fn read_head(node: &Node, name: &str) -> Result<(HeadSpec, Location)> {
     let section = format!("[heads.{name}]");
     let allowed: &[&str] = match kind_of(node).and_then(HeadKind::from_name) {
         Some(HeadKind::Pointing) => &["kind", "queries", "lora"],
@@ -347,7 +348,7 @@ fn read_head(node: &Node, name: &str) -> Result<HeadSpec> {
             None => Ok(default),
         }
     };
-    Ok(match kind {
+    let spec = match kind {
         HeadKind::Pointing => HeadSpec::Pointing {
             queries: positive("queries", DEFAULT_QUERIES)?,
             lora,
@@ -422,7 +423,8 @@ fn read_head(node: &Node, name: &str) -> Result<HeadSpec> {
                 lora,
             }
         }
-    })
+    };
+    Ok((spec, kind_name.at))
 }
 
 fn read_contract(node: &Node, heads: &BTreeMap<String, Head>) -> Result<Contract> {
@@ -545,16 +547,16 @@ fn read_slot(
             consumed: consumes,
             emitted: emits.kind(),
         };
-        return Err(
-            PipelineDiagnostic::new(head_name.at.clone(), mismatch.to_string())
-                .with_label(format!(
-                    "head `{}` is a {} head, which emits a {}",
-                    head_name.value,
-                    head.spec.kind(),
-                    emits.kind()
-                ))
-                .into(),
-        );
+        // Report where the user last touched one of the three values involved.
+        let at = most_derived(&[&head_name.at, &consumes_value.at, &head.kind_at]);
+        return Err(PipelineDiagnostic::new(at.clone(), mismatch.to_string())
+            .with_label(format!(
+                "head `{}` ({}) emits a {}; slot `{name}` consumes a {consumes}",
+                head_name.value,
+                head.spec.kind(),
+                emits.kind()
+            ))
+            .into());
     };
     let order = t.u32("order")?.value;
     let (template, default_template) = match t.opt_string("template")? {
@@ -886,4 +888,424 @@ fn read_run(node: &Node) -> Result<RunConfig> {
         seed: seed_value,
         output: t.path("output")?,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use pvla_geometry::DepthLookup;
+
+    const BASE: &str = r#"
+[backbone]
+kind = "embedded"
+weights = "w/backbone.safetensors"
+
+[heads.pick]
+kind = "ofg"
+heatmap = [32, 48]
+
+[heads.place]
+kind = "pointing"
+
+[contract.slots.place]
+head = "place"
+consumes = "point"
+order = 1
+
+[contract.slots.pick]
+head = "pick"
+consumes = "point"
+order = 0
+
+[camera]
+preset = "simpler_env_3rd_view"
+
+[camera.depth]
+policy = "window"
+k = 5
+
+[executor]
+builtin = "widowx-sim"
+
+[run]
+tasks = ["spoon_on_towel"]
+episodes = 2
+seed = 3
+output = "runs/test"
+"#;
+
+    /// Load `BASE` with `extra` appended through a child file, so `extra`
+    /// overrides keys of a valid pipeline.
+    fn load_with(extra: &str) -> std::result::Result<Pipeline, ContractsError> {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(dir.path().join("base.toml"), BASE).unwrap();
+        let child = dir.path().join("child.toml");
+        std::fs::write(&child, format!("extends = \"base.toml\"\n{extra}")).unwrap();
+        Pipeline::load(&child)
+    }
+
+    /// The error of `extra`, with its (line, column) in the child file.
+    fn error_of(extra: &str) -> (String, (usize, usize)) {
+        let err = load_with(extra).expect_err("the pipeline should be rejected");
+        let at = err.location().expect("a pipeline error has a location");
+        assert!(
+            at.path().ends_with("child.toml"),
+            "error in {}: {err}",
+            at.path().display()
+        );
+        // Lines of the child file, minus its `extends` line.
+        let (line, column) = at.line_column();
+        (err.to_string(), (line - 1, column))
+    }
+
+    /// The error of `BASE` with `from` replaced by `to`, in one file.
+    fn error_in_one_file(from: &str, to: &str) -> String {
+        assert!(BASE.contains(from));
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("p.toml");
+        std::fs::write(&path, BASE.replace(from, to)).unwrap();
+        Pipeline::load(&path).unwrap_err().to_string()
+    }
+
+    #[test]
+    fn a_valid_pipeline_resolves() {
+        let p = load_with("").unwrap();
+        let names: Vec<&str> = p.contract.slots.iter().map(|s| s.name.as_str()).collect();
+        assert_eq!(names, ["pick", "place"], "slots run in `order`");
+        let pick = &p.contract.slots[0];
+        assert_eq!(pick.readout, Readout::HeatmapPeak);
+        assert_eq!(
+            pick.emits,
+            TargetGeometry::Heatmap {
+                height: 32,
+                width: 48
+            }
+        );
+        assert!(pick.default_template);
+        assert_eq!(pick.template.variables(), ["instruction", "source"]);
+        assert_eq!(p.contract.slots[1].readout, Readout::Direct);
+        assert_eq!(p.camera.camera.width(), 640);
+        assert_eq!(p.camera.depth.lookup, DepthLookup::WindowMedian { size: 5 });
+        assert_eq!(p.transport, Transport::Local);
+        assert_eq!(p.executor.config, serde_json::json!({}));
+        let Backbone::Embedded { weights } = &p.backbone else {
+            panic!("{:?}", p.backbone)
+        };
+        assert!(weights.value.ends_with("w/backbone.safetensors"));
+        assert!(weights.at.path().ends_with("base.toml"));
+        assert_eq!(p.run.seed, 3);
+        assert_eq!(p.run.tasks[0].value, "spoon_on_towel");
+    }
+
+    #[test]
+    fn the_executor_config_passes_through_as_json() {
+        let p = load_with(
+            "[executor.config]\nspeed = 0.5\nmode = \"fast\"\nlimits = [1, 2]\n[executor.config.nested]\nok = true\n",
+        )
+        .unwrap();
+        assert_eq!(
+            p.executor.config,
+            serde_json::json!({"speed": 0.5, "mode": "fast", "limits": [1, 2], "nested": {"ok": true}})
+        );
+        let (message, _) = error_of("[executor.config]\nx = nan\n");
+        assert!(message.contains("JSON has no NaN"), "{message}");
+    }
+
+    #[test]
+    fn unknown_keys_are_errors_at_the_key() {
+        let (message, at) = error_of("[camera.depth]\npolcy = \"exact\"\n");
+        assert!(
+            message.contains("unknown key `polcy` in [camera.depth]"),
+            "{message}"
+        );
+        assert_eq!(at, (2, 1));
+        let err = load_with("[camera.depth]\npolcy = \"exact\"\n").unwrap_err();
+        let help = miette::Diagnostic::help(&err).unwrap().to_string();
+        assert!(help.contains("did you mean `policy`?"), "{help}");
+        let (message, at) = error_of("[contract.slots.pick]\nhaed = \"pick\"\n");
+        assert!(message.contains("unknown key `haed`"), "{message}");
+        assert_eq!(at, (2, 1));
+    }
+
+    #[test]
+    fn wrong_types_are_errors_at_the_value() {
+        let (message, at) = error_of("[contract.slots.pick]\norder = \"0\"\n");
+        assert_eq!(
+            message,
+            "`order` in [contract.slots.pick] must be an integer, found a string"
+        );
+        assert_eq!(at, (2, 9));
+        let (message, _) = error_of("[heads.pick]\nheatmap = 64\n");
+        assert!(
+            message.contains("must be an array, found an integer"),
+            "{message}"
+        );
+        let (message, _) = error_of("heads = 3\n");
+        assert!(message.contains("[heads] must be a table"), "{message}");
+    }
+
+    #[test]
+    fn a_kind_mismatch_names_slot_head_and_both_kinds() {
+        let (message, at) =
+            error_of("[heads.trace]\nkind = \"vtg\"\n[contract.slots.place]\nhead = \"trace\"\n");
+        assert_eq!(
+            message,
+            "slot `place` consumes a point, but head `trace` emits a trajectory \
+             (a point slot accepts a point, or a heatmap through its peak)"
+        );
+        assert_eq!(at, (4, 8));
+        let (message, _) = error_of("[contract.slots.pick]\nconsumes = \"trajectory\"\n");
+        assert!(message.contains("consumes a trajectory, but head `pick` emits a heatmap"));
+    }
+
+    #[test]
+    fn text_heads_emit_their_declared_output() {
+        let p = load_with(
+            "[heads.trace]\nkind = \"text\"\noutput = \"trajectory\"\nwaypoints = 8\n\
+             [contract.slots.approach]\nhead = \"trace\"\nconsumes = \"trajectory\"\norder = 2\n\
+             template = \"trace the {source}\"\n",
+        )
+        .unwrap();
+        assert_eq!(
+            p.contract.slots[2].emits,
+            TargetGeometry::Trajectory { waypoints: 8 }
+        );
+        let (message, _) = error_of("[heads.place]\nkind = \"text\"\noutput = \"trajectory\"\n");
+        assert!(
+            message.contains("head `place` emits a trajectory"),
+            "{message}"
+        );
+        let (message, _) =
+            error_of("[heads.place]\nkind = \"text\"\noutput = \"point\"\nwaypoints = 8\n");
+        assert!(
+            message.contains("applies only to output = \"trajectory\""),
+            "{message}"
+        );
+        let (message, _) = error_of("[heads.place]\nkind = \"text\"\noutput = \"heatmap\"\n");
+        assert!(
+            message.contains("unknown text output `heatmap`"),
+            "{message}"
+        );
+    }
+
+    #[test]
+    fn slot_rules() {
+        let (message, at) = error_of("[contract.slots.place]\norder = 0\n");
+        assert_eq!(message, "slots `pick` and `place` both have order 0");
+        assert_eq!(at, (2, 9));
+        let (message, _) =
+            error_of("[contract.slots.push]\nhead = \"place\"\nconsumes = \"point\"\norder = 5\n");
+        assert!(
+            message.contains("missing key `template` in [contract.slots.push]"),
+            "{message}"
+        );
+        let (message, _) = error_of("[contract.slots.pick]\nhead = \"nope\"\n");
+        assert!(
+            message.contains("names head `nope`, which is not declared"),
+            "{message}"
+        );
+        let (message, _) = error_of("[contract.slots.pick]\nconsumes = \"pose\"\n");
+        assert!(
+            message.contains("unknown geometry kind `pose`"),
+            "{message}"
+        );
+    }
+
+    #[test]
+    fn templates_are_checked_against_declared_fields() {
+        let p = load_with(
+            "[contract]\ntask_fields = [\"color\"]\n[contract.slots.pick]\ntemplate = \"the {color} {source}\"\n",
+        )
+        .unwrap();
+        assert_eq!(p.contract.task_fields, ["color"]);
+        assert_eq!(
+            p.contract.slots[0].template.variables(),
+            ["color", "source"]
+        );
+        let (message, at) =
+            error_of("[contract.slots.pick]\ntemplate = \"the {color} {source}\"\n");
+        assert!(
+            message.contains("unknown template variable `color`"),
+            "{message}"
+        );
+        // The caret is under `color`: after `template = "the {`.
+        assert_eq!(at, (2, 18));
+        let (message, _) = error_of("[contract]\ntask_fields = [\"goal\"]\n");
+        assert!(
+            message.contains("`goal` is a built-in template variable"),
+            "{message}"
+        );
+    }
+
+    #[test]
+    fn executor_sources_are_exclusive() {
+        let message = error_in_one_file("[executor]\n", "[executor]\nplugin = \"libx.so\"\n");
+        assert!(
+            message.contains("gives both `builtin` and `plugin`"),
+            "{message}"
+        );
+        // In a child, another source replaces the base's executor table.
+        let p = load_with("[executor]\nplugin = \"libx.so\"\n").unwrap();
+        assert!(matches!(&p.executor.source, ExecutorSource::Plugin { .. }));
+        let (message, _) = error_of("[executor]\ntimeout_ms = 5\n");
+        assert!(
+            message.contains("applies only to a `remote` executor"),
+            "{message}"
+        );
+        let p = load_with("[executor]\nremote = \"pvla/executor/sim\"\n[transport]\nkind = \"lcm\"\n[transport.lcm]\nurl = \"memq://\"\n").unwrap();
+        assert!(matches!(
+            &p.executor.source,
+            ExecutorSource::Remote {
+                timeout_ms: DEFAULT_REMOTE_TIMEOUT_MS,
+                ..
+            }
+        ));
+        let (message, _) = error_of(
+            "[executor]\nremote = \"executors/sim\"\n[transport]\nkind = \"lcm\"\n[transport.lcm]\nurl = \"memq://\"\n",
+        );
+        assert!(
+            message.contains("must be `pvla/executor/<name>`"),
+            "{message}"
+        );
+    }
+
+    #[test]
+    fn plugins_resolve_relative_to_their_file_and_check_the_hash_format() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::create_dir(dir.path().join("conf")).unwrap();
+        let base = BASE.replace("builtin = \"widowx-sim\"", "plugin = \"../lib/libsim.so\"");
+        let path = dir.path().join("conf/p.toml");
+        std::fs::write(&path, &base).unwrap();
+        let p = Pipeline::load(&path).unwrap();
+        let ExecutorSource::Plugin { path: lib, sha256 } = &p.executor.source else {
+            panic!("{:?}", p.executor.source)
+        };
+        assert_eq!(lib.value, dir.path().join("lib/libsim.so"));
+        assert!(sha256.is_none());
+        let (message, _) = error_of("[executor]\nplugin = \"x.so\"\nsha256 = \"abc\"\n");
+        assert!(
+            message.contains("must be 64 hexadecimal digits"),
+            "{message}"
+        );
+    }
+
+    #[test]
+    fn transport_settings_match_the_kind() {
+        let p = load_with(
+            "[transport]\nkind = \"zenoh\"\n[transport.zenoh]\nlisten = [\"tcp/127.0.0.1:7447\"]\n",
+        )
+        .unwrap();
+        assert!(
+            matches!(&p.transport, Transport::Zenoh { listen, .. } if listen == &["tcp/127.0.0.1:7447"])
+        );
+        let (message, _) = error_of(
+            "[transport]\nkind = \"lcm\"\n[transport.zenoh]\nlisten = [\"tcp/127.0.0.1:7447\"]\n",
+        );
+        assert!(
+            message.contains("[transport.zenoh] is given, but [transport] kind = \"lcm\""),
+            "{message}"
+        );
+        let (message, _) = error_of(
+            "[transport]\nkind = \"zenoh\"\n[transport.zenoh]\nconnect = [\"127.0.0.1:7447\"]\n",
+        );
+        assert!(message.contains("is not a Zenoh endpoint"), "{message}");
+        let (message, _) = error_of(
+            "[transport]\nkind = \"lcm\"\n[transport.lcm]\nurl = \"239.255.76.67:7667\"\n",
+        );
+        assert!(message.contains("not an LCM provider URL"), "{message}");
+        let (message, _) = error_of("[transport]\nkind = \"ros\"\n");
+        assert!(
+            message.contains("unknown kind `ros` in [transport]"),
+            "{message}"
+        );
+    }
+
+    #[test]
+    fn camera_rules() {
+        let message = error_in_one_file("[camera]\n", "[camera]\nfx = 600.0\n");
+        assert!(message.contains("sets both `preset` and `fx`"), "{message}");
+        // In a child, explicit intrinsics replace the base's preset camera whole.
+        let (message, _) = error_of("[camera]\nfx = 600.0\n");
+        assert!(
+            message.contains("missing key `width` in [camera]"),
+            "{message}"
+        );
+        let (message, _) = error_of("[camera]\npreset = \"kinect\"\n");
+        assert!(
+            message.contains("unknown camera preset `kinect`"),
+            "{message}"
+        );
+        let (message, at) = error_of("[camera.depth]\nk = 4\n");
+        assert!(message.contains("window size 4 is invalid"), "{message}");
+        assert_eq!(at, (2, 5));
+        let message = error_in_one_file("policy = \"window\"", "policy = \"exact\"");
+        assert!(
+            message.contains("`k` in [camera.depth] applies only to the window policies"),
+            "{message}"
+        );
+        // In a child, another policy replaces the base's depth table whole.
+        let p = load_with("[camera.depth]\npolicy = \"exact\"\n").unwrap();
+        assert_eq!(p.camera.depth.lookup, DepthLookup::Exact);
+        let (message, _) = error_of("[camera.depth]\nmin_m = 2.0\nmax_m = 1.0\n");
+        assert!(
+            message.contains("max must be greater than min"),
+            "{message}"
+        );
+        let (message, _) = error_of("[camera.depth]\nmin_m = 0.1\n");
+        assert!(message.contains("missing key `max_m`"), "{message}");
+    }
+
+    #[test]
+    fn run_rules() {
+        let (message, _) = error_of("[run]\nseed = -1\n");
+        assert!(
+            message.contains("`seed` in [run] must be non-negative, got -1"),
+            "{message}"
+        );
+        let (message, _) = error_of("[run]\nepisodes = 0\n");
+        assert!(message.contains("must be at least 1"), "{message}");
+        let (message, at) = error_of("[run]\ntasks = [\"a\", \"b\", \"a\"]\n");
+        assert!(message.contains("task `a` is listed twice"), "{message}");
+        assert_eq!(at, (2, 20));
+        let (message, _) = error_of("[run]\ntasks = []\n");
+        assert!(message.contains("`tasks` in [run] is empty"), "{message}");
+    }
+
+    #[test]
+    fn backbone_and_head_kinds() {
+        let p = load_with("[backbone]\nkind = \"qwen2_5_vl\"\ncheckpoint = \"ckpt\"\n").unwrap();
+        assert_eq!(p.backbone.kind(), "qwen2_5_vl");
+        let (message, _) = error_of("[backbone]\nkind = \"qwen2_5_vl\"\n");
+        assert!(
+            message.contains("missing key `checkpoint` in [backbone]"),
+            "{message}"
+        );
+        let (message, _) = error_of("[heads.place]\nkind = \"pointer\"\n");
+        assert!(
+            message.contains("unknown kind `pointer` in [heads.place]"),
+            "{message}"
+        );
+        let (message, _) = error_of("[heads.pick]\nheatmap = [1, 64]\n");
+        assert!(message.contains("must be at least [2, 2]"), "{message}");
+        let (message, _) = error_of("[heads.place]\nqueries = 0\n");
+        assert!(
+            message.contains("`queries` in [heads.place] must be at least 1"),
+            "{message}"
+        );
+    }
+
+    #[test]
+    fn a_missing_section_is_reported_at_the_top_of_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("p.toml");
+        std::fs::write(&path, BASE.replace("[run]", "[old_run]")).unwrap();
+        let err = Pipeline::load(&path).unwrap_err();
+        // `[old_run]` is an unknown key before `[run]` is missed.
+        assert!(err.to_string().contains("unknown key `old_run`"), "{err}");
+        let cut = BASE.split("[run]").next().unwrap();
+        std::fs::write(&path, cut).unwrap();
+        let err = Pipeline::load(&path).unwrap_err();
+        assert_eq!(err.to_string(), "missing [run] section");
+        assert_eq!(err.location().unwrap().line_column(), (1, 1));
+    }
 }

@@ -19,14 +19,30 @@ use miette::NamedSource;
 pub struct SourceFile {
     path: PathBuf,
     named: NamedSource<String>,
+    /// 0 for the file that was loaded, 1 for the base it extends, and so on.
+    extends_depth: usize,
 }
 
 impl SourceFile {
     /// `path` is the path as the user (or the `extends` that led here) wrote
     /// it; it is what diagnostics print.
     pub fn new(path: PathBuf, text: String) -> Arc<Self> {
+        Self::in_chain(path, text, 0)
+    }
+
+    /// A file `extends_depth` links up an `extends` chain.
+    pub(crate) fn in_chain(path: PathBuf, text: String, extends_depth: usize) -> Arc<Self> {
         let named = NamedSource::new(path.display().to_string(), text);
-        Arc::new(SourceFile { path, named })
+        Arc::new(SourceFile {
+            path,
+            named,
+            extends_depth,
+        })
+    }
+
+    /// How far up the `extends` chain this file is (0: the loaded file).
+    pub fn extends_depth(&self) -> usize {
+        self.extends_depth
     }
 
     pub fn path(&self) -> &Path {
@@ -121,6 +137,19 @@ impl PartialEq for Location {
     fn eq(&self, other: &Self) -> bool {
         self.span == other.span && self.file.path == other.file.path
     }
+}
+
+/// Of several locations that together cause an error, the one written
+/// lowest in the `extends` chain (the earliest on a tie): where the user
+/// last changed something.
+pub(crate) fn most_derived<'a>(locations: &[&'a Location]) -> &'a Location {
+    let mut best = locations[0];
+    for at in &locations[1..] {
+        if at.file.extends_depth < best.file.extends_depth {
+            best = at;
+        }
+    }
+    best
 }
 
 /// A value together with where it was written, for values that a later

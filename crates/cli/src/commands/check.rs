@@ -14,10 +14,10 @@ use std::process::ExitCode;
 
 use miette::{Diagnostic, GraphicalReportHandler, GraphicalTheme};
 use pvla_contracts::camera::CameraSetup;
-use pvla_geometry::DepthLookup;
 use pvla_contracts::{
     Backbone, ContractsError, ExecutorSource, Pipeline, PipelineDiagnostic, Readout, Transport,
 };
+use pvla_geometry::DepthLookup;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
