@@ -175,6 +175,21 @@ fn every_example_passes_check() {
     }
 }
 
+/// An ablation differs from the base in its heads only, so its results
+/// measure the interface and nothing else.
+#[test]
+fn ablations_change_only_the_heads() {
+    let dir = workspace_root().join("examples/ablation");
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let path = entry.unwrap().path();
+        let text = std::fs::read_to_string(&path).unwrap();
+        let table: toml::Table = toml::from_str(&text).unwrap();
+        let keys: Vec<&str> = table.keys().map(String::as_str).collect();
+        assert_eq!(keys, ["extends", "heads"], "{}", path.display());
+        assert_eq!(table["extends"].as_str(), Some("../bridge_widowx.toml"));
+    }
+}
+
 #[test]
 fn help_and_version() {
     let root = workspace_root();

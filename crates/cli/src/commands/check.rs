@@ -70,15 +70,18 @@ fn check_linked_executor(pipeline: &Pipeline) -> Result<(), ContractsError> {
     .into())
 }
 
-/// The diagnostic as text: colours only on a terminal.
+/// The diagnostic as text. On a terminal: colours, and long messages
+/// wrapped to its width; otherwise plain and unwrapped, so that a tool
+/// reading the output finds each message and `[file:line:column]` whole.
 fn render(error: &ContractsError) -> String {
-    let theme = if std::io::stderr().is_terminal() {
+    let terminal = std::io::stderr().is_terminal();
+    let theme = if terminal {
         GraphicalTheme::unicode()
     } else {
         GraphicalTheme::unicode_nocolor()
     };
     let mut out = String::new();
-    let handler = GraphicalReportHandler::new_themed(theme);
+    let handler = GraphicalReportHandler::new_themed(theme).with_wrap_lines(terminal);
     if handler
         .render_report(&mut out, error as &dyn Diagnostic)
         .is_err()
