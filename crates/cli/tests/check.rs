@@ -94,6 +94,14 @@ fn the_base_of_the_bad_fixtures_is_valid() {
 }
 
 #[test]
+fn a_plugin_with_its_pinned_hash_passes() {
+    let dir = workspace_root().join("tests/fixtures/good_pipelines");
+    let out = pvla(&dir, &["check", "pinned_plugin.toml"]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    assert!(text(&out.stdout).contains("plugin ../bad_pipelines/bases/stand_in_plugin.bin"));
+}
+
+#[test]
 fn a_valid_pipeline_prints_its_resolved_contract() {
     let dir = workspace_root().join("tests/fixtures/good_pipelines");
     let out = pvla(&dir, &["check", "remote_text_trace.toml"]);

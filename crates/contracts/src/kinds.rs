@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum GeometryKind {
-    /// One normalized image point (x, y) in [0,1]^2.
+    /// One normalized image point (x, y) in \[0,1\]^2.
     Point,
     /// A dense heatmap of logits (h x w); its peak is a contact point.
     Heatmap,

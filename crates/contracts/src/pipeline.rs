@@ -1,24 +1,44 @@
 //! The pipeline file: its schema, and loading it into a validated [`Pipeline`].
 //!
-//! ```toml
-//! [backbone]            # kind = "embedded" (weights) | "qwen2_5_vl" (checkpoint)
-//! [heads.<name>]        # kind = "pointing" | "ofg" | "vtg" | "attention" | "text", plus settings
-//! [contract]            # task_fields = [...] (optional extra template variables)
-//! [contract.slots.<name>]  # head, consumes, order, template
-//! [camera]              # preset, or width/height/fx/fy/cx/cy + [camera.robot_from_camera]
-//! [camera.depth]        # policy, k, min_m/max_m
-//! [executor]            # builtin | plugin (+ sha256) | remote (+ timeout_ms), config = {...}
-//! [transport]           # kind = "local" | "zenoh" | "lcm", [transport.zenoh] / [transport.lcm]
-//! [run]                 # tasks, episodes, seed, output
-//! ```
+//! A pipeline is one TOML file, optionally composed from others with
+//! `extends`. Sections and keys (every key not listed is an error; a value
+//! of the wrong type is an error at the value):
 //!
-//! `extends = "base.toml"` composes files (see [`crate::document`]). Unknown
-//! keys and wrong value types are errors; relative paths are relative to the
-//! file that wrote them. Every check that needs only the file happens here;
+//! | section | keys |
+//! |---|---|
+//! | `[backbone]` | `kind = "embedded"` with `weights` (safetensors file), or `kind = "qwen2_5_vl"` with `checkpoint` (directory) |
+//! | `[heads.<name>]` | `kind` and its settings: `pointing`: `queries`, `lora`; `ofg`: `heatmap = [H_o, W_o]` (required), `queries`, `lora`; `vtg`: `waypoints`, `lora`; `attention`: `lora`; `text`: `output = "point" \| "trajectory"` (required), `waypoints` (trajectory only), `max_new_tokens`, `lora` |
+//! | `[contract]` | `task_fields`: names of extra template variables the episodes provide |
+//! | `[contract.slots.<name>]` | `head` (a declared head), `consumes = "point" \| "heatmap" \| "trajectory"`, `order` (execution order, unique), `template` (optional for `pick` and `place`, which default to the paper's T_pick / T_place) |
+//! | `[camera]` | `preset = "simpler_env_3rd_view"`, or `width`, `height`, `fx`, `fy`, `cx`, `cy` and `[camera.robot_from_camera]` with `translation` and `rotation_xyzw` or `rotation_wxyz` |
+//! | `[camera.depth]` | `policy = "exact" \| "window" \| "exact_or_window"`, `k` (odd window size, window policies), `min_m` and `max_m` (both or neither) |
+//! | `[executor]` | exactly one of `builtin = "<name>"`, `plugin = "<path>"` (with optional `sha256`), `remote = "pvla/executor/<name>"` (with optional `timeout_ms`, default 10 000); `config`: a free table passed to the executor as JSON |
+//! | `[transport]` (optional, default local) | `kind = "local" \| "zenoh" \| "lcm"`; `[transport.zenoh]`: `listen`, `connect` (endpoints such as `tcp/127.0.0.1:7447`), `config_file`; `[transport.lcm]`: `url` (`udpm://...`, `memq://`) |
+//! | `[run]` | `tasks` (task keys), `episodes` (per task), `seed`, `output` (directory) |
+//!
+//! Defaults where a key is optional: `queries = 8` (the paper's best),
+//! `waypoints = 8` (T = 8), `max_new_tokens = 256`, no LoRA, no depth range
+//! (any positive depth). `pvla check` prints every resolved value.
+//!
+//! **Composition.** `extends = "base.toml"` (relative to the file that says
+//! it) loads the base first and overlays the file on it: tables merge key by
+//! key, other values (arrays too) are replaced. Where the two choose
+//! different variants of a table (another head or transport `kind`, another
+//! depth `policy`, another executor source, a preset camera against an
+//! explicit one) the file's table replaces the base's whole, so an ablation
+//! that turns an OFG head into an attention head writes only
+//! `[heads.pick] kind = "attention"`. Chains are allowed; a cycle is an error
+//! naming the chain. Every value keeps the file it was written in, so an
+//! error points into the right file of the chain.
+//!
+//! **Paths** are relative to the file that wrote them.
+//!
+//! **Later checks.** Every check that needs only the file happens here;
 //! values that a later stage validates against something the file cannot
 //! know (the built-in executors linked into a binary, a plugin on disk, the
 //! task keys an executor offers) are kept [`Located`], so that stage reports
-//! them at their place in the file.
+//! them at their place in the file, e.g.
+//! [`ContractsError::at`]`(&name.at, "unknown built-in executor")`.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};

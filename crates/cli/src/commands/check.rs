@@ -1,9 +1,10 @@
 //! `pvla check <pipeline.toml>`: validate a pipeline file and print it resolved.
 //!
 //! Everything the contracts crate can check from the file alone happens in
-//! [`Pipeline::load`]. This command adds what only a binary knows: whether a
-//! `builtin` executor is linked into it (the registry of
-//! `pvla-executors`). Errors are printed with miette as `file:line:column`
+//! [`Pipeline::load`]. This command adds what only the machine and the
+//! binary know: whether a `builtin` executor is linked into this binary (the
+//! registry of `pvla-executors`), and whether a `plugin` library exists and
+//! has the `sha256` the pipeline pins. Errors are printed with miette as `file:line:column`
 //! plus the offending line; the exit status is 0 for a valid pipeline and 1
 //! otherwise.
 
@@ -18,6 +19,7 @@ use pvla_contracts::{
     Backbone, ContractsError, ExecutorSource, Pipeline, PipelineDiagnostic, Readout, Transport,
 };
 use pvla_geometry::DepthLookup;
+use sha2::{Digest, Sha256};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -41,7 +43,45 @@ pub fn run(args: Args) -> ExitCode {
 fn check(args: &Args) -> Result<Pipeline, ContractsError> {
     let pipeline = Pipeline::load(&args.pipeline)?;
     check_linked_executor(&pipeline)?;
+    check_plugin_file(&pipeline)?;
     Ok(pipeline)
+}
+
+/// A `plugin` executor's library must exist, with the pinned hash if any.
+fn check_plugin_file(pipeline: &Pipeline) -> Result<(), ContractsError> {
+    let ExecutorSource::Plugin { path, sha256 } = &pipeline.executor.source else {
+        return Ok(());
+    };
+    let bytes = std::fs::read(&path.value).map_err(|error| {
+        ContractsError::from(
+            PipelineDiagnostic::new(
+                path.at.clone(),
+                format!("cannot read plugin `{}`: {error}", path.value.display()),
+            )
+            .with_label("plugin library")
+            .with_help("a plugin path is relative to the file that names it"),
+        )
+    })?;
+    if let Some(expected) = sha256 {
+        let actual: String = Sha256::digest(&bytes)
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect();
+        if actual != expected.value {
+            return Err(PipelineDiagnostic::new(
+                expected.at.clone(),
+                format!(
+                    "plugin `{}` has sha256 {actual}, but the pipeline pins {}",
+                    path.value.display(),
+                    expected.value
+                ),
+            )
+            .with_label("pinned hash")
+            .with_help("rebuild the plugin you meant, or update `sha256`")
+            .into());
+        }
+    }
+    Ok(())
 }
 
 /// A `builtin` executor must be linked into this binary.
