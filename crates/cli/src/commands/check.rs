@@ -4,9 +4,9 @@
 //! [`Pipeline::load`]. This command adds what only the machine and the
 //! binary know: whether a `builtin` executor is linked into this binary (the
 //! registry of `pvla-executors`), and whether a `plugin` library exists and
-//! has the `sha256` the pipeline pins. Errors are printed with miette as `file:line:column`
-//! plus the offending line; the exit status is 0 for a valid pipeline and 1
-//! otherwise.
+//! has the `sha256` the pipeline pins. Errors are printed with miette as
+//! `file:line:column` plus the offending line under a caret; the exit status
+//! is 0 for a valid pipeline and 1 otherwise.
 
 use std::fmt::Write as _;
 use std::io::IsTerminal;
