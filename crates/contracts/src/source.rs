@@ -195,3 +195,49 @@ pub(crate) fn normalize(path: &Path) -> PathBuf {
     }
     out
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn line_and_column_count_characters_from_one() {
+        let file = SourceFile::new("p.toml".into(), "a = 1\nname = \"é{x}\"\n".into());
+        assert_eq!(file.line_column(0), (1, 1));
+        assert_eq!(file.line_column(6), (2, 1));
+        // `{` follows the two-byte `é`: byte 16, character column 10.
+        let brace = file.text().find('{').unwrap();
+        assert_eq!(file.line_column(brace), (2, 10));
+        let at = Location::new(file.clone(), 13..20);
+        assert_eq!(at.to_string(), "p.toml:2:8");
+        assert_eq!(at.raw(), "\"é{x}\"");
+        assert_eq!(at.narrowed(1..3).raw(), "é");
+    }
+
+    #[test]
+    fn the_most_derived_location_is_lowest_in_the_chain() {
+        let child = SourceFile::in_chain("child.toml".into(), "x = 1\n".into(), 0);
+        let base = SourceFile::in_chain("base.toml".into(), "x = 1\n".into(), 1);
+        let in_base = Location::new(base, 0..1);
+        let in_child = Location::new(child, 4..5);
+        assert_eq!(most_derived(&[&in_base, &in_child]), &in_child);
+        assert_eq!(most_derived(&[&in_child, &in_base]), &in_child);
+        assert_eq!(most_derived(&[&in_base]), &in_base);
+    }
+
+    #[test]
+    fn paths_are_normalized_lexically() {
+        assert_eq!(
+            normalize(Path::new("examples/ablation/../base.toml")),
+            PathBuf::from("examples/base.toml")
+        );
+        assert_eq!(
+            normalize(Path::new("./a/./b.toml")),
+            PathBuf::from("a/b.toml")
+        );
+        assert_eq!(
+            normalize(Path::new("../up.toml")),
+            PathBuf::from("../up.toml")
+        );
+    }
+}
