@@ -1,7 +1,25 @@
-//! `pvla check <pipeline.toml>`.
+//! `pvla check <pipeline.toml>`: validate a pipeline file and print it resolved.
+//!
+//! Everything the contracts crate can check from the file alone happens in
+//! [`Pipeline::load`]. This command adds what only the machine and the
+//! binary know: whether a `builtin` executor is linked into this binary (the
+//! registry of `pvla-executors`), and whether a `plugin` library exists and
+//! has the `sha256` the pipeline pins. Errors are printed with miette as
+//! `file:line:column` plus the offending line under a caret; the exit status
+//! is 0 for a valid pipeline and 1 otherwise.
 
+use std::fmt::Write as _;
+use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::process::ExitCode;
+
+use miette::{Diagnostic, GraphicalReportHandler, GraphicalTheme};
+use pvla_contracts::camera::CameraSetup;
+use pvla_contracts::{
+    Backbone, ContractsError, ExecutorSource, Pipeline, PipelineDiagnostic, Readout, Transport,
+};
+use pvla_geometry::DepthLookup;
+use sha2::{Digest, Sha256};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -10,9 +28,264 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> ExitCode {
-    eprintln!(
-        "pvla check: pipeline validation is not built yet ({})",
-        args.pipeline.display()
+    match check(&args) {
+        Ok(pipeline) => {
+            print!("{}", describe(&pipeline));
+            ExitCode::SUCCESS
+        }
+        Err(error) => {
+            eprint!("{}", render(&error));
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn check(args: &Args) -> Result<Pipeline, ContractsError> {
+    let pipeline = Pipeline::load(&args.pipeline)?;
+    check_linked_executor(&pipeline)?;
+    check_plugin_file(&pipeline)?;
+    Ok(pipeline)
+}
+
+/// A `plugin` executor's library must exist, with the pinned hash if any.
+fn check_plugin_file(pipeline: &Pipeline) -> Result<(), ContractsError> {
+    let ExecutorSource::Plugin { path, sha256 } = &pipeline.executor.source else {
+        return Ok(());
+    };
+    let bytes = std::fs::read(&path.value).map_err(|error| {
+        ContractsError::from(
+            PipelineDiagnostic::new(
+                path.at.clone(),
+                format!("cannot read plugin `{}`: {error}", path.value.display()),
+            )
+            .with_label("plugin library")
+            .with_help("a plugin path is relative to the file that names it"),
+        )
+    })?;
+    if let Some(expected) = sha256 {
+        let actual: String = Sha256::digest(&bytes)
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect();
+        if actual != expected.value {
+            return Err(PipelineDiagnostic::new(
+                expected.at.clone(),
+                format!(
+                    "plugin `{}` has sha256 {actual}, but the pipeline pins {}",
+                    path.value.display(),
+                    expected.value
+                ),
+            )
+            .with_label("pinned hash")
+            .with_help("rebuild the plugin you meant, or update `sha256`")
+            .into());
+        }
+    }
+    Ok(())
+}
+
+/// A `builtin` executor must be linked into this binary.
+fn check_linked_executor(pipeline: &Pipeline) -> Result<(), ContractsError> {
+    let ExecutorSource::Builtin { name } = &pipeline.executor.source else {
+        return Ok(());
+    };
+    let linked = pvla_executors::builtin_names();
+    if linked.contains(&name.value.as_str()) {
+        return Ok(());
+    }
+    let help = if linked.is_empty() {
+        "this pvla binary links no built-in executors".to_string()
+    } else {
+        format!(
+            "built-in executors linked into this pvla: {}",
+            linked.join(", ")
+        )
+    };
+    Err(PipelineDiagnostic::new(
+        name.at.clone(),
+        format!("unknown built-in executor `{}`", name.value),
+    )
+    .with_label("not a built-in executor of this binary")
+    .with_help(help)
+    .into())
+}
+
+/// The diagnostic as text. On a terminal: colours, and long messages
+/// wrapped to its width; otherwise plain and unwrapped, so that a tool
+/// reading the output finds each message and `[file:line:column]` whole.
+fn render(error: &ContractsError) -> String {
+    let terminal = std::io::stderr().is_terminal();
+    let theme = if terminal {
+        GraphicalTheme::unicode()
+    } else {
+        GraphicalTheme::unicode_nocolor()
+    };
+    let mut out = String::new();
+    let handler = GraphicalReportHandler::new_themed(theme).with_wrap_lines(terminal);
+    if handler
+        .render_report(&mut out, error as &dyn Diagnostic)
+        .is_err()
+    {
+        // miette failed to lay out the source: fall back to one plain line.
+        out = match error.location() {
+            Some(at) => format!("error: {at}: {error}\n"),
+            None => format!("error: {error}\n"),
+        };
+    }
+    out
+}
+
+/// The resolved pipeline, one section per block.
+fn describe(pipeline: &Pipeline) -> String {
+    let mut s = String::new();
+    let _ = writeln!(s, "{}: valid pipeline", pipeline.path.display());
+    let _ = writeln!(s, "\nbackbone");
+    match &pipeline.backbone {
+        Backbone::Embedded { weights } => {
+            let _ = writeln!(s, "  embedded, weights {}", weights.value.display());
+        }
+        Backbone::Qwen25Vl { checkpoint } => {
+            let _ = writeln!(s, "  qwen2_5_vl, checkpoint {}", checkpoint.value.display());
+        }
+    }
+
+    let _ = writeln!(s, "\nslots (execution order): slot -> head -> geometry");
+    for slot in &pipeline.contract.slots {
+        let head = &pipeline.heads[&slot.head];
+        let readout = match slot.readout {
+            Readout::Direct => String::new(),
+            Readout::HeatmapPeak => " via its peak".to_string(),
+        };
+        let lora = head
+            .spec
+            .lora()
+            .map(|l| format!(", lora {l}"))
+            .unwrap_or_default();
+        let _ = writeln!(
+            s,
+            "  {}. {} -> {} ({}{lora}) -> {}; consumes a {}{readout}",
+            slot.order,
+            slot.name,
+            slot.head,
+            head.spec.kind(),
+            slot.emits,
+            slot.consumes,
+        );
+        let default = if slot.default_template {
+            " (default)"
+        } else {
+            ""
+        };
+        let _ = writeln!(s, "     template{default}: {:?}", slot.template.text());
+    }
+    let unused: Vec<&str> = pipeline
+        .heads
+        .keys()
+        .filter(|h| !pipeline.contract.slots.iter().any(|s| &s.head == *h))
+        .map(String::as_str)
+        .collect();
+    if !unused.is_empty() {
+        let _ = writeln!(s, "  heads bound to no slot: {}", unused.join(", "));
+    }
+    if !pipeline.contract.task_fields.is_empty() {
+        let _ = writeln!(
+            s,
+            "  task fields: {}",
+            pipeline.contract.task_fields.join(", ")
+        );
+    }
+
+    describe_camera(&mut s, &pipeline.camera);
+
+    let _ = writeln!(s, "\nexecutor");
+    match &pipeline.executor.source {
+        ExecutorSource::Builtin { name } => {
+            let _ = writeln!(s, "  built-in `{}` (linked)", name.value);
+        }
+        ExecutorSource::Plugin { path, sha256 } => {
+            let _ = writeln!(s, "  plugin {}", path.value.display());
+            if let Some(sha) = sha256 {
+                let _ = writeln!(s, "  sha256 {}", sha.value);
+            }
+        }
+        ExecutorSource::Remote { key, timeout_ms } => {
+            let _ = writeln!(s, "  remote `{}`, timeout {timeout_ms} ms", key.value);
+        }
+    }
+    let _ = writeln!(s, "  config {}", pipeline.executor.config);
+
+    let _ = writeln!(s, "\ntransport");
+    match &pipeline.transport {
+        Transport::Local => {
+            let _ = writeln!(s, "  local (in process)");
+        }
+        Transport::Zenoh {
+            listen,
+            connect,
+            config_file,
+        } => {
+            let _ = writeln!(
+                s,
+                "  zenoh, listen [{}], connect [{}]",
+                listen.join(", "),
+                connect.join(", ")
+            );
+            if let Some(file) = config_file {
+                let _ = writeln!(s, "  config file {}", file.value.display());
+            }
+        }
+        Transport::Lcm { url } => {
+            let _ = writeln!(s, "  lcm, url {}", url.value);
+        }
+    }
+
+    let run = &pipeline.run;
+    let tasks: Vec<&str> = run.tasks.iter().map(|t| t.value.as_str()).collect();
+    let _ = writeln!(s, "\nrun");
+    let _ = writeln!(s, "  tasks {}", tasks.join(", "));
+    let _ = writeln!(
+        s,
+        "  {} episodes per task, seed {}, output {}",
+        run.episodes,
+        run.seed,
+        run.output.value.display()
     );
-    ExitCode::FAILURE
+    s
+}
+
+fn describe_camera(s: &mut String, setup: &CameraSetup) {
+    let k = &setup.camera;
+    let pose = &setup.robot_from_camera;
+    let _ = writeln!(s, "\ncamera");
+    if let Some(preset) = &setup.preset {
+        let _ = writeln!(s, "  preset {preset}");
+    }
+    let _ = writeln!(s, "  {} x {} px", k.width(), k.height());
+    let _ = writeln!(
+        s,
+        "  K = [[{}, 0, {}], [0, {}, {}], [0, 0, 1]]",
+        k.fx(),
+        k.cx(),
+        k.fy(),
+        k.cy()
+    );
+    let _ = writeln!(
+        s,
+        "  robot_from_camera: translation {:?} m, rotation xyzw {:?}",
+        pose.translation().to_array(),
+        pose.to_quat_xyzw().map(|c| (c * 1e9).round() / 1e9)
+    );
+    let lookup = match setup.depth.lookup {
+        DepthLookup::Exact => "the pixel's own depth".to_string(),
+        DepthLookup::WindowMedian { size } => format!("the median of a {size}x{size} window"),
+        DepthLookup::ExactOrWindowMedian { size } => {
+            format!("the pixel's depth, else the median of a {size}x{size} window")
+        }
+    };
+    let _ = writeln!(
+        s,
+        "  depth: {lookup}, valid in [{}, {}] m",
+        setup.depth.range.min_m(),
+        setup.depth.range.max_m()
+    );
 }
