@@ -12,7 +12,7 @@ use crate::error::{GeometryError, InvalidDepthReason, Result};
 
 /// The storage behind a depth view.
 #[derive(Debug, Clone, Copy, PartialEq)]
-enum DepthData<'a> {
+pub(crate) enum DepthData<'a> {
     Metres(&'a [f32]),
     Scaled {
         values: &'a [u16],
@@ -35,7 +35,8 @@ impl<'a> DepthView<'a> {
     /// use pvla_geometry::DepthView;
     /// let depth = [1.0f32; 6];
     /// let view = DepthView::metres(3, 2, &depth).unwrap();
-    /// assert_eq!(view.raw_metres(2, 1), 1.0);
+    /// assert_eq!(view.raw_metres(2, 1).unwrap(), 1.0);
+    /// assert!(view.raw_metres(3, 0).is_err());
     /// assert!(DepthView::metres(4, 2, &depth).is_err());
     /// ```
     pub fn metres(width: u32, height: u32, values: &'a [f32]) -> Result<Self> {
@@ -83,13 +84,21 @@ impl<'a> DepthView<'a> {
     }
 
     /// The reading at (`col`, `row`) in metres, unchecked for validity
-    /// (0 or NaN pass through). Panics if the pixel is outside the image,
-    /// like slice indexing; [`DepthView::lookup`] checks instead.
-    pub fn raw_metres(&self, col: u32, row: u32) -> f64 {
-        assert!(
-            col < self.width && row < self.height,
-            "pixel outside the depth image"
-        );
+    /// (0 or NaN pass through); a pixel outside the image is an error.
+    pub fn raw_metres(&self, col: u32, row: u32) -> Result<f64> {
+        if col >= self.width || row >= self.height {
+            return Err(GeometryError::PixelOutsideImage {
+                col: i64::from(col),
+                row: i64::from(row),
+                width: self.width,
+                height: self.height,
+            });
+        }
+        Ok(self.at(col, row))
+    }
+
+    /// The reading at a pixel the caller has checked is inside the image.
+    fn at(&self, col: u32, row: u32) -> f64 {
         let index = row as usize * self.width as usize + col as usize;
         match self.data {
             DepthData::Metres(values) => f64::from(values[index]),
@@ -100,30 +109,9 @@ impl<'a> DepthView<'a> {
         }
     }
 
-    /// Calls `f(row, depths_of_row_in_metres)` for every row, converting
-    /// scaled rows through `scratch`; the batch lift's inner loop.
-    pub(crate) fn for_each_row_f32(&self, scratch: &mut Vec<f32>, mut f: impl FnMut(u32, &[f32])) {
-        let width = self.width as usize;
-        match self.data {
-            DepthData::Metres(values) => {
-                for (row, depths) in values.chunks_exact(width).enumerate() {
-                    f(row as u32, depths);
-                }
-            }
-            DepthData::Scaled {
-                values,
-                metres_per_unit,
-            } => {
-                let scale = metres_per_unit as f32;
-                scratch.resize(width, 0.0);
-                for (row, raw) in values.chunks_exact(width).enumerate() {
-                    for (out, &r) in scratch.iter_mut().zip(raw) {
-                        *out = f32::from(r) * scale;
-                    }
-                    f(row as u32, scratch);
-                }
-            }
-        }
+    /// The borrowed buffer, for the batch lift's inner loop.
+    pub(crate) fn data(&self) -> DepthData<'a> {
+        self.data
     }
 
     /// The depth at (`col`, `row`) under `policy`, with how it was obtained.
@@ -144,15 +132,7 @@ impl<'a> DepthView<'a> {
     /// assert_eq!(sample.valid_in_window, 8);
     /// ```
     pub fn lookup(&self, col: u32, row: u32, policy: &DepthPolicy) -> Result<DepthSample> {
-        if col >= self.width || row >= self.height {
-            return Err(GeometryError::PixelOutsideImage {
-                col: i64::from(col),
-                row: i64::from(row),
-                width: self.width,
-                height: self.height,
-            });
-        }
-        let centre = policy.range.check(self.raw_metres(col, row));
+        let centre = policy.range.check(self.raw_metres(col, row)?);
         match (policy.lookup, centre) {
             (DepthLookup::Exact | DepthLookup::ExactOrWindowMedian { .. }, Ok(depth_m)) => {
                 Ok(DepthSample {
@@ -204,7 +184,7 @@ impl<'a> DepthView<'a> {
         let mut valid = Vec::with_capacity(((c1 - c0 + 1) * (r1 - r0 + 1)) as usize);
         for r in r0..=r1 {
             for c in c0..=c1 {
-                if let Ok(d) = range.check(self.raw_metres(c, r)) {
+                if let Ok(d) = range.check(self.at(c, r)) {
                     valid.push(d);
                 }
             }

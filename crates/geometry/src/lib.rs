@@ -25,6 +25,9 @@ pub mod transform;
 #[cfg(feature = "proptest")]
 pub mod strategies;
 
+/// The glam version this crate's types use, for callers that build them.
+pub use glam;
+
 pub use calibration::{Calibration, PointCorrespondence, calibrate_robot_from_camera};
 pub use camera::{CAMERA_PRESET_NAMES, CameraPreset, FieldOfView, PinholeCamera};
 pub use depth::{DepthLookup, DepthPolicy, DepthRange, DepthSample, DepthSource, DepthView};
@@ -34,3 +37,8 @@ pub use lift::{
 };
 pub use pixel::{HeatmapPeak, NormalizedPoint, PixelPoint};
 pub use transform::RigidTransform;
+
+/// Runs the README's examples as doctests, so the documentation cannot rot.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+struct ReadmeDoctests;

@@ -11,7 +11,7 @@
 use glam::{DVec3, Vec3};
 
 use crate::camera::PinholeCamera;
-use crate::depth::{DepthPolicy, DepthRange, DepthSample, DepthView};
+use crate::depth::{DepthData, DepthPolicy, DepthRange, DepthSample, DepthView};
 use crate::error::{GeometryError, Result};
 use crate::pixel::{NormalizedPoint, PixelPoint};
 use crate::transform::RigidTransform;
@@ -82,10 +82,19 @@ pub fn lift_pixel(
 
 /// A point cloud in the robot frame, f32 metres, one point per valid pixel
 /// in row-major order.
-#[derive(Debug, Clone, Default, PartialEq)]
+#[derive(Debug, Clone, Default)]
 pub struct PointCloud {
-    points: Vec<[f32; 3]>,
+    /// Room for one point per pixel; the first `len` are the cloud. Kept at
+    /// full size between calls so a reused cloud is never re-zeroed.
+    storage: Vec<[f32; 3]>,
+    len: usize,
     skipped: usize,
+}
+
+impl PartialEq for PointCloud {
+    fn eq(&self, other: &Self) -> bool {
+        self.points() == other.points() && self.skipped == other.skipped
+    }
 }
 
 impl PointCloud {
@@ -94,20 +103,20 @@ impl PointCloud {
     }
 
     pub fn points(&self) -> &[[f32; 3]] {
-        &self.points
+        &self.storage[..self.len]
     }
 
     /// The points as one flat `[x0, y0, z0, x1, ...]` buffer.
     pub fn as_flat(&self) -> &[f32] {
-        self.points.as_flattened()
+        self.points().as_flattened()
     }
 
     pub fn len(&self) -> usize {
-        self.points.len()
+        self.len
     }
 
     pub fn is_empty(&self) -> bool {
-        self.points.is_empty()
+        self.len == 0
     }
 
     /// Pixels left out because their depth was invalid (0, NaN, infinite,
@@ -116,8 +125,9 @@ impl PointCloud {
         self.skipped
     }
 
-    pub fn into_points(self) -> Vec<[f32; 3]> {
-        self.points
+    pub fn into_points(mut self) -> Vec<[f32; 3]> {
+        self.storage.truncate(self.len);
+        self.storage
     }
 }
 
@@ -178,26 +188,79 @@ pub fn lift_depth_image_into(
     };
     let hi = (range.max_m() as f32).min(f32::MAX);
 
-    cloud.points.clear();
-    cloud
-        .points
-        .reserve(depth.width() as usize * depth.height() as usize);
-    cloud.skipped = 0;
-    let mut scratch = Vec::new();
-    let points = &mut cloud.points;
-    let skipped = &mut cloud.skipped;
-    depth.for_each_row_f32(&mut scratch, |row, depths| {
-        let row_term = ey * ((f64::from(row) - camera.cy()) / camera.fy()) as f32 + ez;
-        for (&d, &column_term) in depths.iter().zip(&column_terms) {
-            if d >= lo && d <= hi {
-                let p = (column_term + row_term) * d + translation;
-                points.push(p.to_array());
-            } else {
-                *skipped += 1;
-            }
+    let pixels = depth.width() as usize * depth.height() as usize;
+    if cloud.storage.len() < pixels {
+        cloud.storage.resize(pixels, [0.0; 3]);
+    }
+    let frame = RowFrame {
+        column_terms: &column_terms,
+        ey,
+        ez,
+        translation,
+        cy: camera.cy(),
+        fy: camera.fy(),
+        lo,
+        hi,
+    };
+    let written = match depth.data() {
+        DepthData::Metres(values) => frame.lift_rows(values, &mut cloud.storage, |d| d),
+        DepthData::Scaled {
+            values,
+            metres_per_unit,
+        } => {
+            let scale = metres_per_unit as f32;
+            frame.lift_rows(values, &mut cloud.storage, |raw| f32::from(raw) * scale)
         }
-    });
+    };
+    cloud.len = written;
+    cloud.skipped = pixels - written;
     Ok(())
+}
+
+/// What every row of the batch lift shares.
+struct RowFrame<'a> {
+    /// a_u R e_x for each column u.
+    column_terms: &'a [Vec3],
+    /// R e_y and R e_z.
+    ey: Vec3,
+    ez: Vec3,
+    translation: Vec3,
+    cy: f64,
+    fy: f64,
+    /// Valid depths are lo <= d <= hi.
+    lo: f32,
+    hi: f32,
+}
+
+impl RowFrame<'_> {
+    /// Lifts all rows of `values` into `out`, returning how many points it
+    /// kept. Generic over the stored depth type so the unit conversion is
+    /// fused into the loop rather than a separate pass.
+    fn lift_rows<T: Copy>(
+        &self,
+        values: &[T],
+        out: &mut [[f32; 3]],
+        to_metres: impl Fn(T) -> f32,
+    ) -> usize {
+        let width = self.column_terms.len();
+        let mut written = 0usize;
+        for (row, depths) in values.chunks_exact(width).enumerate() {
+            let b = ((row as f64 - self.cy) / self.fy) as f32;
+            let row_term = self.ey * b + self.ez;
+            // Branch-free compaction: every pixel writes its slot, and the
+            // write position only moves past valid ones. This row's slots
+            // are `written..written + width`, never past the pixel count.
+            let slots = &mut out[written..written + width];
+            let mut k = 0usize;
+            for (&raw, &column_term) in depths.iter().zip(self.column_terms) {
+                let d = to_metres(raw);
+                slots[k] = ((column_term + row_term) * d + self.translation).to_array();
+                k += usize::from(d >= self.lo && d <= self.hi);
+            }
+            written += k;
+        }
+        written
+    }
 }
 
 fn check_sizes(depth: &DepthView<'_>, camera: &PinholeCamera) -> Result<()> {

@@ -1,0 +1,129 @@
+//! Back-projection speed: a full 640x480 depth image to a robot-frame point
+//! cloud and a single point, next to a plain copy of the same depth image
+//! (the floor any per-pixel pass pays) measured in the same run.
+
+use std::hint::black_box;
+
+use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use pointing_vla::geometry::glam::DVec3;
+use pointing_vla::geometry::{
+    CameraPreset, DepthLookup, DepthPolicy, DepthRange, DepthView, NormalizedPoint, PointCloud,
+    lift, lift_depth_image_into,
+};
+
+/// The table plane (robot z = 0) as the SimplerEnv camera sees it, with a
+/// hole every 37 pixels so the validity test is exercised.
+fn table_depth(preset: &CameraPreset) -> Vec<f32> {
+    let cam = preset.camera;
+    let t = preset.robot_from_camera;
+    let mut depth = Vec::with_capacity((cam.width() * cam.height()) as usize);
+    for v in 0..cam.height() {
+        for u in 0..cam.width() {
+            let ray = DVec3::new(
+                (f64::from(u) - cam.cx()) / cam.fx(),
+                (f64::from(v) - cam.cy()) / cam.fy(),
+                1.0,
+            );
+            let down = t.transform_vector(ray).z;
+            let d = if down < 0.0 {
+                -t.translation().z / down
+            } else {
+                0.0
+            };
+            depth.push(d as f32);
+        }
+    }
+    for d in depth.iter_mut().step_by(37) {
+        *d = 0.0;
+    }
+    depth
+}
+
+fn bench_depth_image(c: &mut Criterion) {
+    let preset = CameraPreset::simpler_env_3rd_view();
+    let (w, h) = (preset.camera.width(), preset.camera.height());
+    let depth_m = table_depth(&preset);
+    let depth_mm: Vec<u16> = depth_m
+        .iter()
+        .map(|d| (d * 1000.0).round() as u16)
+        .collect();
+    let range = DepthRange::new(0.1, 5.0).unwrap();
+    let mut cloud = PointCloud::new();
+    let mut copy = vec![0.0f32; depth_m.len()];
+
+    let mut group = c.benchmark_group("depth_image_640x480");
+    group.throughput(Throughput::Elements(u64::from(w * h)));
+    group.bench_function("memcpy_f32", |b| {
+        b.iter(|| {
+            copy.copy_from_slice(black_box(&depth_m));
+            black_box(&copy);
+        })
+    });
+    group.bench_function("lift_metres_f32", |b| {
+        let view = DepthView::metres(w, h, &depth_m).unwrap();
+        b.iter(|| {
+            lift_depth_image_into(
+                black_box(&view),
+                &preset.camera,
+                &preset.robot_from_camera,
+                &range,
+                &mut cloud,
+            )
+            .unwrap();
+            black_box(cloud.len())
+        })
+    });
+    group.bench_function("lift_millimetres_u16", |b| {
+        let view = DepthView::millimetres(w, h, &depth_mm).unwrap();
+        b.iter(|| {
+            lift_depth_image_into(
+                black_box(&view),
+                &preset.camera,
+                &preset.robot_from_camera,
+                &range,
+                &mut cloud,
+            )
+            .unwrap();
+            black_box(cloud.len())
+        })
+    });
+    group.finish();
+
+    let view = DepthView::metres(w, h, &depth_m).unwrap();
+    let exact = DepthPolicy::new(DepthLookup::Exact, range);
+    let window = DepthPolicy::new(DepthLookup::exact_or_window_median(5).unwrap(), range);
+    // Pixel (col 370, row 296) is a hole (index divisible by 37): the
+    // fallback policy takes the window median there.
+    let hole = NormalizedPoint::new(370.0 / 639.0, 296.0 / 479.0).unwrap();
+    let valid = NormalizedPoint::new(0.5, 0.7).unwrap();
+    let mut group = c.benchmark_group("lift_single_point");
+    group.throughput(Throughput::Elements(1));
+    group.bench_function("exact", |b| {
+        b.iter(|| {
+            lift(
+                black_box(valid),
+                &view,
+                &preset.camera,
+                &preset.robot_from_camera,
+                &exact,
+            )
+            .unwrap()
+        })
+    });
+    group.bench_function("window_median_5x5_fallback", |b| {
+        b.iter(|| {
+            lift(
+                black_box(hole),
+                &view,
+                &preset.camera,
+                &preset.robot_from_camera,
+                &window,
+            )
+            .unwrap()
+        })
+    });
+    group.finish();
+}
+
+criterion_group!(benches, bench_depth_image);
+criterion_main!(benches);
