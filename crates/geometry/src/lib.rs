@@ -1,18 +1,18 @@
 //! Geometry between image space and the robot frame.
 //!
 //! Conventions (see `ARCHITECTURE.md`): normalized image coordinates are
-//! (x, y) in [0,1]^2, x right, y down; pixel (u, v) = ((W-1)x, (H-1)y), with
+//! (x, y) in \[0, 1\]^2, x right, y down; pixel (u, v) = ((W-1)x, (H-1)y), with
 //! integer pixel coordinates at pixel centres. Camera frame is OpenCV
 //! (x right, y down, z forward); robot frame is right-handed, metres, z up,
 //! origin at `base_link`. Depth is z-depth along the optical axis.
 //!
-//! - [`pixel`]: [`NormalizedPoint`] <-> [`PixelPoint`], [`HeatmapPeak`].
-//! - [`camera`]: [`PinholeCamera`], [`FieldOfView`], [`CameraPreset`].
-//! - [`depth`]: [`DepthView`], [`DepthPolicy`] ([`DepthLookup`] + [`DepthRange`]).
-//! - [`transform`]: [`RigidTransform`].
-//! - [`lift`](mod@lift): [`lift()`], [`lift_pixel`], [`lift_depth_image`].
-//! - [`calibration`]: T_r<-c from point correspondences.
-//! - `strategies` (feature `proptest`): proptest strategies for all of these.
+//! - [`pixel`] maps [`NormalizedPoint`] <-> [`PixelPoint`] and finds a [`HeatmapPeak`].
+//! - [`camera`] holds [`PinholeCamera`], [`FieldOfView`] and [`CameraPreset`].
+//! - [`depth`] reads a [`DepthView`] under a [`DepthPolicy`] ([`DepthLookup`] + [`DepthRange`]).
+//! - [`transform`] holds [`RigidTransform`].
+//! - [`lift`](mod@lift) holds [`lift()`], [`lift_pixel`] and [`lift_depth_image`].
+//! - [`calibration`] estimates T_r<-c from point correspondences.
+//! - `strategies` (feature `proptest`) has proptest strategies for all of these.
 
 pub mod calibration;
 pub mod camera;
