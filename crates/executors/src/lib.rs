@@ -2,12 +2,36 @@
 //!
 //! An executor implements [`Executor`]. Built-in executors register a
 //! [`BuiltinExecutor`] with `inventory::submit!` and are found by the name a
-//! pipeline's `[executor]` gives; third-party executors are plugins behind a
-//! C ABI (later in this crate).
+//! pipeline's `[executor]` gives; third-party executors are shared libraries
+//! behind the C ABI of [`abi`] (header `include/pvla_executor.h`), loaded by
+//! [`PluginLibrary`] and driven through [`PluginExecutor`], which implements
+//! [`Executor`] too, so the rest of the system does not care which kind it
+//! holds.
+//!
+//! - [`abi`]: the `#[repr(C)]` ABI types and constants.
+//! - [`host`]: loading a plugin (version check, symbols, sha256 pin).
+//! - [`sdk`] and [`export_executor!`]: turning a Rust [`Executor`] into a plugin.
+//! - [`conformance`]: the checks `pvla plugin check` runs on a plugin.
+//! - [`validate_request`] / [`validate_outcome`]: the boundary checks both
+//!   sides run.
+//!
+//! The plugin author's guide is this crate's `README.md`.
+
+pub mod abi;
+pub mod conformance;
+pub mod host;
+pub mod sdk;
+mod validate;
+
+use std::path::PathBuf;
 
 use pvla_contracts::{
     EpisodeSpec, EpisodeStart, ExecuteOutcome, ExecuteRequest, ExecutorDescription,
 };
+
+pub use host::{PluginExecutor, PluginLibrary};
+pub use sdk::FromConfig;
+pub use validate::{validate_outcome, validate_request};
 
 /// Errors of this crate: an executor refusing a call, or the host failing to
 /// reach or load one.
@@ -25,6 +49,39 @@ pub enum ExecutorError {
     /// The executor failed in a way that is not the task's outcome.
     #[error("executor `{executor}` failed: {message}")]
     Internal { executor: String, message: String },
+    /// An outcome that contradicts itself (success with a failure, NaN timings, ...).
+    #[error("invalid outcome: {0}")]
+    InvalidOutcome(String),
+    /// The plugin file could not be read or opened as a shared library.
+    #[error("cannot load executor plugin `{path}`: {message}")]
+    PluginLoad { path: PathBuf, message: String },
+    /// The plugin was built against another version of `pvla_executor.h`.
+    #[error(
+        "executor plugin `{path}` speaks executor ABI version {plugin}, this host speaks version {host}; rebuild it against pvla_executor.h version {host}"
+    )]
+    AbiMismatch { path: PathBuf, plugin: u32, host: u32 },
+    /// A required export is absent.
+    #[error("executor plugin `{path}` does not export `{symbol}` ({message})")]
+    MissingSymbol {
+        path: PathBuf,
+        symbol: String,
+        message: String,
+    },
+    /// The file is not the one the pipeline pinned.
+    #[error("executor plugin `{path}` does not match its pinned sha256: expected {expected}, the file has {actual}")]
+    HashMismatch {
+        path: PathBuf,
+        expected: String,
+        actual: String,
+    },
+    /// The plugin broke the ABI's rules (a NULL where a string was due,
+    /// malformed JSON, invalid UTF-8, an unknown status code).
+    #[error("executor plugin `{path}` broke the ABI in `{function}`: {message}")]
+    PluginProtocol {
+        path: PathBuf,
+        function: &'static str,
+        message: String,
+    },
 }
 
 /// A thing that executes PICK/PLACE (or other slot) targets.
