@@ -1,0 +1,42 @@
+/* The parts every broken test plugin shares: a handle holding nothing,
+ * malloc'd strings, and the two exports. A plugin defines its own
+ * describe and execute and includes this after them. */
+#include <stdlib.h>
+#include <string.h>
+
+#include "pvla_executor.h"
+
+static char *copy_string(const char *s) {
+    char *copy = malloc(strlen(s) + 1);
+    if (copy != NULL) strcpy(copy, s);
+    return copy;
+}
+
+static int32_t plugin_create(const char *config_json, void **executor_out, char **error_out) {
+    (void)config_json;
+    (void)error_out;
+    *executor_out = malloc(1);
+    return PVLA_STATUS_OK;
+}
+
+static int32_t plugin_reset(void *executor, const char *episode_json, char **out) {
+    (void)executor;
+    (void)episode_json;
+    *out = copy_string("{\"scene\":{\"obstacles\":[]}}");
+    return PVLA_STATUS_OK;
+}
+
+static void plugin_destroy(void *executor) { free(executor); }
+
+static void plugin_free_string(char *s) { free(s); }
+
+static int32_t plugin_describe(void *executor, char **out);
+static int32_t plugin_execute(void *executor, const PvlaExecuteRequest *request, char **out);
+
+static const PvlaExecutorVtable VTABLE = {
+    plugin_create, plugin_describe, plugin_reset, plugin_execute, plugin_destroy, plugin_free_string,
+};
+
+uint32_t pvla_executor_abi_version(void) { return PVLA_EXECUTOR_ABI_VERSION; }
+
+const PvlaExecutorVtable *pvla_executor_vtable(void) { return &VTABLE; }

@@ -1,0 +1,17 @@
+/* A plugin that crashes the process on every execute, as a plugin with a
+ * memory bug might. The isolated conformance runner must report it. */
+#include "common.h"
+
+static int32_t plugin_describe(void *executor, char **out) {
+    (void)executor;
+    *out = copy_string("{\"name\":\"crashes\",\"version\":\"0.1.0\","
+                       "\"slots\":[{\"slot\":\"pick\",\"kind\":\"point\"}]}");
+    return PVLA_STATUS_OK;
+}
+
+static int32_t plugin_execute(void *executor, const PvlaExecuteRequest *request, char **out) {
+    (void)executor;
+    (void)request;
+    (void)out;
+    abort();
+}

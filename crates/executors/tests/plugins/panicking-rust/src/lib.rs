@@ -1,0 +1,48 @@
+//! An SDK plugin whose `execute` panics, to show that the panic comes back
+//! to the host as an error instead of unwinding across the C ABI.
+
+use pvla_contracts::{
+    ConsumedSlot, EpisodeSpec, EpisodeStart, ExecuteOutcome, ExecuteRequest, ExecutorDescription,
+    GeometryKind,
+};
+use pvla_executors::{Executor, ExecutorError, FromConfig};
+
+pub struct Panicking;
+
+impl FromConfig for Panicking {
+    fn from_config(config: &serde_json::Value) -> Result<Self, ExecutorError> {
+        match config.as_object() {
+            Some(map) if map.is_empty() => Ok(Panicking),
+            _ => Err(ExecutorError::InvalidConfig(format!(
+                "this plugin takes no config, got {config}"
+            ))),
+        }
+    }
+}
+
+impl Executor for Panicking {
+    fn describe(&self) -> ExecutorDescription {
+        ExecutorDescription {
+            name: "panicking".into(),
+            version: "0.1.0".into(),
+            slots: vec![ConsumedSlot {
+                slot: "pick".into(),
+                kind: GeometryKind::Point,
+            }],
+            capabilities: vec![],
+        }
+    }
+
+    fn reset(&mut self, _episode: &EpisodeSpec) -> Result<EpisodeStart, ExecutorError> {
+        Ok(EpisodeStart::default())
+    }
+
+    fn execute(&mut self, request: &ExecuteRequest) -> Result<ExecuteOutcome, ExecutorError> {
+        panic!(
+            "deliberate panic while executing {} targets",
+            request.targets.len()
+        )
+    }
+}
+
+pvla_executors::export_executor!(Panicking);

@@ -1,0 +1,137 @@
+//! Builds plugins for the integration tests: C files with the system C
+//! compiler, Rust plugin crates with the cargo running the tests.
+
+#![allow(dead_code)] // each test binary uses part of this module
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+/// The workspace root.
+pub fn workspace_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+/// `crates/executors/include`, where `pvla_executor.h` lives.
+pub fn include_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("include")
+}
+
+/// A path for a new build output. Never reused: overwriting a shared
+/// library that is loaded in this process would crash it.
+fn fresh_output(stem: &str, extension: &str) -> PathBuf {
+    static COUNTER: AtomicUsize = AtomicUsize::new(0);
+    let n = COUNTER.fetch_add(1, Ordering::Relaxed);
+    Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!(
+        "{stem}-{}-{n}.{extension}",
+        std::process::id()
+    ))
+}
+
+fn run_cc(args: &[&std::ffi::OsStr]) {
+    let cc = std::env::var("CC").unwrap_or_else(|_| "cc".into());
+    let output = Command::new(&cc)
+        .args(args)
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run the C compiler `{cc}`: {e}"));
+    assert!(
+        output.status.success(),
+        "{cc} {args:?} failed:\n{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+}
+
+/// Compiles `source` (relative to the workspace root) into a shared library
+/// with `cc -shared -fPIC`, warnings as errors, and returns its path.
+pub fn compile_c_plugin(source: &str) -> PathBuf {
+    let source = workspace_root().join(source);
+    let stem = source.file_stem().unwrap().to_string_lossy().into_owned();
+    let out = fresh_output(&stem, "so");
+    let include = include_dir();
+    run_cc(&[
+        "-std=c11".as_ref(),
+        "-Wall".as_ref(),
+        "-Wextra".as_ref(),
+        "-Werror".as_ref(),
+        "-O2".as_ref(),
+        "-shared".as_ref(),
+        "-fPIC".as_ref(),
+        "-I".as_ref(),
+        include.as_os_str(),
+        source.as_os_str(),
+        "-o".as_ref(),
+        out.as_os_str(),
+        "-lm".as_ref(),
+    ]);
+    out
+}
+
+/// Compiles and links an executable from `source`, returns its path.
+pub fn compile_c_program(source: &Path) -> PathBuf {
+    let stem = source.file_stem().unwrap().to_string_lossy().into_owned();
+    let out = fresh_output(&stem, "bin");
+    let include = include_dir();
+    run_cc(&[
+        "-std=c11".as_ref(),
+        "-Wall".as_ref(),
+        "-Wextra".as_ref(),
+        "-Werror".as_ref(),
+        "-I".as_ref(),
+        include.as_os_str(),
+        source.as_os_str(),
+        "-o".as_ref(),
+        out.as_os_str(),
+    ]);
+    out
+}
+
+/// Builds the cdylib of workspace package `package` with the cargo that runs
+/// these tests, in the same profile, and returns the library's path.
+pub fn build_rust_plugin(package: &str) -> PathBuf {
+    // One cargo build at a time from this process; cargo's own lock would
+    // serialise them anyway, this keeps the output readable.
+    static BUILD: Mutex<()> = Mutex::new(());
+    let _guard = BUILD.lock().unwrap_or_else(|e| e.into_inner());
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let mut command = Command::new(&cargo);
+    command
+        .current_dir(workspace_root())
+        .args(["build", "-p", package, "--message-format=json-render-diagnostics"]);
+    if !cfg!(debug_assertions) {
+        command.arg("--release");
+    }
+    let output = command
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run `{cargo}`: {e}"));
+    assert!(
+        output.status.success(),
+        "cargo build -p {package} failed:\n{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    stdout
+        .lines()
+        .filter_map(|line| serde_json::from_str::<serde_json::Value>(line).ok())
+        .filter(|m| m["reason"] == "compiler-artifact")
+        .filter(|m| {
+            m["package_id"]
+                .as_str()
+                .is_some_and(|id| id.contains(&format!("#{package}@")))
+        })
+        .filter(|m| {
+            m["target"]["kind"]
+                .as_array()
+                .is_some_and(|kinds| kinds.iter().any(|k| k == "cdylib"))
+        })
+        .flat_map(|m| {
+            m["filenames"]
+                .as_array()
+                .cloned()
+                .unwrap_or_default()
+                .into_iter()
+                .filter_map(|f| f.as_str().map(PathBuf::from))
+        })
+        .find(|f| f.extension().is_some_and(|e| e == "so"))
+        .unwrap_or_else(|| panic!("cargo built no cdylib for {package}:\n{stdout}"))
+}

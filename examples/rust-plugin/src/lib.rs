@@ -1,0 +1,140 @@
+//! A reachability executor as a plugin, written with the Rust SDK: the
+//! template to copy for a new executor.
+//!
+//! It succeeds when the `pick` and `place` targets both lie inside a
+//! workspace sphere, and fails with stage `planning` otherwise. Config
+//! (the pipeline's `[executor] config` table):
+//!
+//! ```toml
+//! [executor]
+//! plugin = "target/release/libpvla_example_reachability.so"
+//! config = { center = [0.3, 0.0, 0.1], radius = 0.5 }
+//! ```
+//!
+//! Everything plugin-specific is the two trait impls below; the last line
+//! exports them through the C ABI.
+
+use std::time::Instant;
+
+use pvla_contracts::{
+    ConsumedSlot, EpisodeSpec, EpisodeStart, ExecuteOutcome, ExecuteRequest, ExecutionTimings,
+    ExecutorDescription, Failure, FailureStage, GeometryKind, SlotTarget,
+};
+use pvla_executors::{Executor, ExecutorError, FromConfig, validate_request};
+use serde::Deserialize;
+
+/// The slots this executor consumes, in execution order.
+const SLOTS: [&str; 2] = ["pick", "place"];
+
+/// The `config` table. Unknown keys are refused, as the conformance suite
+/// requires.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ReachabilityConfig {
+    /// Centre of the workspace sphere, robot frame, metres.
+    pub center: [f64; 3],
+    /// Radius of the workspace sphere, metres.
+    pub radius: f64,
+}
+
+/// Succeeds when every target is within `radius` of `center`.
+#[derive(Debug, Clone)]
+pub struct ReachabilityExecutor {
+    config: ReachabilityConfig,
+}
+
+impl ReachabilityExecutor {
+    pub fn new(config: ReachabilityConfig) -> Result<Self, ExecutorError> {
+        if let Some((i, v)) = config.center.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+            return Err(ExecutorError::InvalidConfig(format!("center[{i}] is {v}")));
+        }
+        if !(config.radius.is_finite() && config.radius > 0.0) {
+            return Err(ExecutorError::InvalidConfig(format!(
+                "radius is {}, must be finite and > 0",
+                config.radius
+            )));
+        }
+        Ok(ReachabilityExecutor { config })
+    }
+
+    /// The target of `slot`, which the request must contain.
+    fn target<'r>(request: &'r ExecuteRequest, slot: &str) -> Result<&'r SlotTarget, ExecutorError> {
+        request
+            .targets
+            .iter()
+            .find(|t| t.slot == slot)
+            .ok_or_else(|| ExecutorError::InvalidRequest(format!("the request has no `{slot}` target")))
+    }
+}
+
+impl FromConfig for ReachabilityExecutor {
+    fn from_config(config: &serde_json::Value) -> Result<Self, ExecutorError> {
+        let config = ReachabilityConfig::deserialize(config).map_err(|e| {
+            ExecutorError::InvalidConfig(format!(
+                "{e} in {config} (expected {{\"center\": [x, y, z], \"radius\": r}})"
+            ))
+        })?;
+        ReachabilityExecutor::new(config)
+    }
+}
+
+impl Executor for ReachabilityExecutor {
+    fn describe(&self) -> ExecutorDescription {
+        ExecutorDescription {
+            name: "reachability-rust".into(),
+            version: env!("CARGO_PKG_VERSION").into(),
+            slots: SLOTS
+                .map(|slot| ConsumedSlot {
+                    slot: slot.into(),
+                    kind: GeometryKind::Point,
+                })
+                .to_vec(),
+            capabilities: vec![],
+        }
+    }
+
+    fn reset(&mut self, _episode: &EpisodeSpec) -> Result<EpisodeStart, ExecutorError> {
+        // Nothing carries over between episodes, and no obstacles are known.
+        Ok(EpisodeStart::default())
+    }
+
+    fn execute(&mut self, request: &ExecuteRequest) -> Result<ExecuteOutcome, ExecutorError> {
+        let started = Instant::now();
+        // The SDK checks requests that come through the C ABI; checking here
+        // too keeps direct (in-process) callers from planning towards a NaN.
+        validate_request(request)?;
+        if let Some(t) = request.targets.iter().find(|t| !SLOTS.contains(&t.slot.as_str())) {
+            return Err(ExecutorError::InvalidRequest(format!(
+                "unknown slot `{}` (this executor consumes {})",
+                t.slot,
+                SLOTS.join(" and ")
+            )));
+        }
+        let mut failure = None;
+        for slot in SLOTS {
+            let p = Self::target(request, slot)?.position;
+            let c = self.config.center;
+            let distance = ((p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2) + (p[2] - c[2]).powi(2)).sqrt();
+            if failure.is_none() && distance > self.config.radius {
+                failure = Some(Failure {
+                    stage: FailureStage::Planning,
+                    reason: format!(
+                        "{slot} target ({:.4}, {:.4}, {:.4}) is {distance:.4} m from the workspace centre, beyond its radius {:.4} m",
+                        p[0], p[1], p[2], self.config.radius
+                    ),
+                });
+            }
+        }
+        Ok(ExecuteOutcome {
+            success: failure.is_none(),
+            failure,
+            trajectory: None,
+            timings: ExecutionTimings {
+                planning_s: started.elapsed().as_secs_f64(),
+                execution_s: 0.0,
+            },
+        })
+    }
+}
+
+pvla_executors::export_executor!(ReachabilityExecutor);
