@@ -4,4 +4,5 @@
 //! tests (`tests/`) and benchmarks (`benches/`) have one import point.
 
 pub use pvla_contracts as contracts;
+pub use pvla_executors as executors;
 pub use pvla_geometry as geometry;

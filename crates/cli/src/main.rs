@@ -22,11 +22,17 @@ struct Cli {
 enum Command {
     /// Validate a pipeline file and print the resolved pipeline.
     Check(commands::check::Args),
+    /// List the built-in executors and a pipeline's executor, with their describe.
+    Plugins(commands::plugins::Args),
+    /// Work with executor plugins (`pvla plugin check <path>`).
+    Plugin(commands::plugin::Args),
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
         Command::Check(args) => commands::check::run(args),
+        Command::Plugins(args) => commands::plugins::run(args),
+        Command::Plugin(args) => commands::plugin::run(args),
     }
 }

@@ -69,6 +69,12 @@ impl ReachabilityExecutor {
 
 impl FromConfig for ReachabilityExecutor {
     fn from_config(config: &serde_json::Value) -> Result<Self, ExecutorError> {
+        // serde would also read a struct from an array; a config is a table.
+        if !config.is_object() {
+            return Err(ExecutorError::InvalidConfig(format!(
+                "config must be a table, got {config}"
+            )));
+        }
         let config = ReachabilityConfig::deserialize(config).map_err(|e| {
             ExecutorError::InvalidConfig(format!(
                 "{e} in {config} (expected {{\"center\": [x, y, z], \"radius\": r}})"

@@ -1,5 +1,7 @@
 //! Builds plugins for the integration tests: C files with the system C
-//! compiler, Rust plugin crates with the cargo running the tests.
+//! compiler, Rust plugin crates with the cargo running the tests. Shared
+//! with the CLI's tests and the root benchmarks (`#[path]`), so paths are
+//! taken from the workspace root.
 
 #![allow(dead_code)] // each test binary uses part of this module
 
@@ -8,14 +10,19 @@ use std::process::Command;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-/// The workspace root.
+/// The workspace root: the nearest directory at or above the crate that
+/// holds `crates/executors`.
 pub fn workspace_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .ancestors()
+        .find(|dir| dir.join("crates/executors/include").is_dir())
+        .expect("the crate lives inside the pointing-vla workspace")
+        .to_path_buf()
 }
 
 /// `crates/executors/include`, where `pvla_executor.h` lives.
 pub fn include_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("include")
+    workspace_root().join("crates/executors/include")
 }
 
 /// A path for a new build output. Never reused: overwriting a shared

@@ -1,0 +1,186 @@
+//! `pvla plugin check <path>`: the executor plugin conformance suite.
+//!
+//! Each case runs in a child process (`pvla plugin run-case`, hidden), so a
+//! plugin that crashes or hangs on bad input shows up as a failed row, and
+//! the table is still printed. `--in-process` runs the cases in this
+//! process instead (faster, but a crash ends the check).
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
+
+use pvla_contracts::EpisodeSpec;
+use pvla_executors::conformance::{
+    self, Case, CaseResult, ConformanceOptions, SubprocessRunner,
+};
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    #[command(subcommand)]
+    command: PluginCommand,
+}
+
+#[derive(Debug, clap::Subcommand)]
+enum PluginCommand {
+    /// Run the conformance suite on a plugin library and print a table of results.
+    Check(CheckArgs),
+    /// Run one conformance case and print its result as JSON (used by `check`).
+    #[command(hide = true)]
+    RunCase(RunCaseArgs),
+}
+
+/// The plugin under test and the inputs the cases use.
+#[derive(Debug, Clone, clap::Args)]
+struct Target {
+    /// The plugin shared library.
+    path: PathBuf,
+    /// A config the plugin accepts, as a JSON object (the pipeline's
+    /// `[executor] config` table).
+    #[arg(long, default_value = "{}")]
+    config: String,
+    /// Refuse the file unless its sha256 is this (64 hex digits).
+    #[arg(long)]
+    sha256: Option<String>,
+    /// Task key passed to `reset`.
+    #[arg(long, default_value = "conformance")]
+    task: String,
+    /// Episode index passed to `reset`.
+    #[arg(long, default_value_t = 0)]
+    episode: u32,
+}
+
+impl Target {
+    fn options(&self) -> Result<ConformanceOptions, String> {
+        let config: serde_json::Value = serde_json::from_str(&self.config)
+            .map_err(|e| format!("--config {:?} is not JSON: {e}", self.config))?;
+        if !config.is_object() {
+            return Err(format!("--config must be a JSON object, got {config}"));
+        }
+        Ok(ConformanceOptions {
+            plugin: self.path.clone(),
+            sha256: self.sha256.clone(),
+            config,
+            episode: EpisodeSpec {
+                task: self.task.clone(),
+                episode: self.episode,
+                seed: None,
+            },
+        })
+    }
+
+    /// The same target as command-line arguments, for a child process.
+    fn to_args(&self) -> Vec<std::ffi::OsString> {
+        let mut args: Vec<std::ffi::OsString> = vec![
+            self.path.clone().into(),
+            "--config".into(),
+            self.config.clone().into(),
+            "--task".into(),
+            self.task.clone().into(),
+            "--episode".into(),
+            self.episode.to_string().into(),
+        ];
+        if let Some(sha) = &self.sha256 {
+            args.extend(["--sha256".into(), sha.into()]);
+        }
+        args
+    }
+}
+
+#[derive(Debug, clap::Args)]
+struct CheckArgs {
+    #[command(flatten)]
+    target: Target,
+    /// Run every case in this process instead of one child process per case.
+    #[arg(long)]
+    in_process: bool,
+    /// Seconds a case may run before its process is killed.
+    #[arg(long, default_value_t = 30)]
+    timeout_s: u64,
+}
+
+#[derive(Debug, clap::Args)]
+struct RunCaseArgs {
+    #[command(flatten)]
+    target: Target,
+    /// The case to run.
+    #[arg(long)]
+    case: String,
+}
+
+pub fn run(args: Args) -> ExitCode {
+    match args.command {
+        PluginCommand::Check(args) => check(args),
+        PluginCommand::RunCase(args) => run_case(args),
+    }
+}
+
+fn check(args: CheckArgs) -> ExitCode {
+    let options = match args.target.options() {
+        Ok(options) => options,
+        Err(message) => {
+            eprintln!("pvla plugin check: {message}");
+            return ExitCode::from(2);
+        }
+    };
+    let report = if args.in_process {
+        println!("pvla plugin check {} (in process)", options.plugin.display());
+        conformance::run_suite(&options, |case| conformance::run_case(case, &options))
+    } else {
+        let program = match std::env::current_exe() {
+            Ok(program) => program,
+            Err(e) => {
+                eprintln!("pvla plugin check: cannot find the pvla executable to isolate cases: {e}");
+                return ExitCode::from(2);
+            }
+        };
+        let mut child_args: Vec<std::ffi::OsString> = vec!["plugin".into(), "run-case".into()];
+        child_args.extend(args.target.to_args());
+        let runner = SubprocessRunner {
+            program,
+            args: child_args,
+            timeout: Duration::from_secs(args.timeout_s),
+        };
+        println!(
+            "pvla plugin check {} (each case in its own process)",
+            options.plugin.display()
+        );
+        conformance::run_suite(&options, |case| runner.run(case))
+    };
+    print!("{}", report.table());
+    println!(
+        "{} cases, {} passed, {} failed",
+        report.results.len(),
+        report.results.len() - report.failures(),
+        report.failures()
+    );
+    if report.passed() {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::FAILURE
+    }
+}
+
+fn run_case(args: RunCaseArgs) -> ExitCode {
+    let (case, options) = match (Case::from_name(&args.case), args.target.options()) {
+        (Ok(case), Ok(options)) => (case, options),
+        (Err(e), _) => {
+            eprintln!("pvla plugin run-case: {e}");
+            return ExitCode::from(2);
+        }
+        (_, Err(message)) => {
+            eprintln!("pvla plugin run-case: {message}");
+            return ExitCode::from(2);
+        }
+    };
+    let result: CaseResult = conformance::run_case(case, &options);
+    match serde_json::to_string(&result) {
+        Ok(line) => {
+            println!("{line}");
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("pvla plugin run-case: cannot encode the result: {e}");
+            ExitCode::from(2)
+        }
+    }
+}

@@ -1,0 +1,133 @@
+//! `pvla plugin check` and `pvla plugins` run as a user runs them, on plugins
+//! built for real.
+
+#[path = "../../executors/tests/support/mod.rs"]
+mod support;
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+const WORKSPACE_CONFIG: &str = r#"{"center": [0.3, 0.0, 0.1], "radius": 0.5}"#;
+
+fn pvla(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_pvla"))
+        .args(args)
+        .output()
+        .expect("run pvla")
+}
+
+fn stdout(output: &Output) -> String {
+    String::from_utf8_lossy(&output.stdout).into_owned()
+}
+
+/// The table row of `case`.
+fn row<'a>(table: &'a str, case: &str) -> &'a str {
+    table
+        .lines()
+        .find(|l| l.split_whitespace().next() == Some(case))
+        .unwrap_or_else(|| panic!("no row {case} in\n{table}"))
+}
+
+fn check_passes(plugin: &Path) {
+    let output = pvla(&[
+        "plugin",
+        "check",
+        plugin.to_str().unwrap(),
+        "--config",
+        WORKSPACE_CONFIG,
+    ]);
+    let table = stdout(&output);
+    assert!(output.status.success(), "{table}\n{}", String::from_utf8_lossy(&output.stderr));
+    assert!(table.contains("13 cases, 13 passed, 0 failed"), "{table}");
+    assert!(row(&table, "execute_nan_position").contains("pass"), "{table}");
+}
+
+#[test]
+fn the_c_plugin_passes_plugin_check() {
+    check_passes(&support::compile_c_plugin("examples/c-plugin/reachability.c"));
+}
+
+#[test]
+fn the_rust_plugin_passes_plugin_check() {
+    check_passes(&support::build_rust_plugin("pvla-example-reachability"));
+}
+
+#[test]
+fn a_crashing_plugin_is_reported_and_the_checker_survives() {
+    let plugin = support::compile_c_plugin("crates/executors/tests/plugins/crashes_in_execute.c");
+    let output = pvla(&["plugin", "check", plugin.to_str().unwrap()]);
+    let table = stdout(&output);
+    assert_eq!(output.status.code(), Some(1), "{table}");
+    assert!(row(&table, "describe").contains("pass"), "{table}");
+    // abort() raises SIGABRT (6).
+    let crashed = row(&table, "execute_valid");
+    assert!(crashed.contains("FAIL") && crashed.contains("crashed: killed by signal 6"), "{table}");
+    assert!(row(&table, "destroy").contains("crashed"), "{table}");
+    assert!(table.contains("13 cases"), "{table}");
+}
+
+#[test]
+fn a_wrong_abi_version_fails_the_check_with_both_versions() {
+    let plugin = support::compile_c_plugin("crates/executors/tests/plugins/wrong_abi.c");
+    let output = pvla(&["plugin", "check", plugin.to_str().unwrap()]);
+    let table = stdout(&output);
+    assert_eq!(output.status.code(), Some(1), "{table}");
+    let abi = row(&table, "abi_version");
+    assert!(abi.contains("version 42") && abi.contains("version 1"), "{table}");
+    assert!(row(&table, "execute_valid").contains("not run"), "{table}");
+}
+
+#[test]
+fn a_bad_config_argument_is_a_usage_error() {
+    let output = pvla(&["plugin", "check", "/nonexistent.so", "--config", "{radius"]);
+    assert_eq!(output.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&output.stderr).contains("--config \"{radius\" is not JSON"));
+}
+
+#[test]
+fn plugins_describes_the_pipeline_executor() {
+    let plugin = support::compile_c_plugin("examples/c-plugin/reachability.c");
+    let sha256 = sha256sum(&plugin);
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::copy(&plugin, dir.path().join("libreach.so")).unwrap();
+    // The plugin path is relative to the file; the child pins the hash and
+    // keeps the parent's config.
+    std::fs::write(
+        dir.path().join("base.toml"),
+        "[executor]\nplugin = \"libreach.so\"\nconfig = { center = [0.3, 0.0, 0.1], radius = 0.5 }\n",
+    )
+    .unwrap();
+    std::fs::write(
+        dir.path().join("pinned.toml"),
+        format!("extends = \"base.toml\"\n[executor]\nplugin = \"libreach.so\"\nsha256 = \"{sha256}\"\n"),
+    )
+    .unwrap();
+    let output = pvla(&["plugins", "--pipeline", dir.path().join("pinned.toml").to_str().unwrap()]);
+    let text = stdout(&output);
+    assert!(output.status.success(), "{text}");
+    assert!(text.contains("built-in executors:"), "{text}");
+    assert!(
+        text.contains("reachability-c 0.1.0; slots pick:point, place:point"),
+        "{text}"
+    );
+    assert!(text.contains(&sha256), "{text}");
+
+    std::fs::write(
+        dir.path().join("wrong.toml"),
+        format!("extends = \"base.toml\"\n[executor]\nplugin = \"libreach.so\"\nsha256 = \"{}\"\n", "a".repeat(64)),
+    )
+    .unwrap();
+    let output = pvla(&["plugins", "--pipeline", dir.path().join("wrong.toml").to_str().unwrap()]);
+    let text = stdout(&output);
+    assert_eq!(output.status.code(), Some(1), "{text}");
+    assert!(text.contains("does not match its pinned sha256"), "{text}");
+}
+
+fn sha256sum(path: &Path) -> String {
+    let output = Command::new("sha256sum").arg(path).output().expect("sha256sum");
+    String::from_utf8_lossy(&output.stdout)
+        .split_whitespace()
+        .next()
+        .unwrap()
+        .to_string()
+}
