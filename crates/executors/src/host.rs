@@ -332,9 +332,8 @@ pub(crate) struct PluginInstance {
 }
 
 // SAFETY: the ABI lets a handle move between threads as long as one thread
-// uses it at a time, which `&mut self` on every mutating call guarantees;
-// `describe(&self)` is only reached through `PluginExecutor`, which reads its
-// cached description instead.
+// uses it at a time. `PluginInstance` is not `Sync`, so a `&self` call and a
+// `&mut self` call can never overlap on two threads.
 unsafe impl Send for PluginInstance {}
 
 impl PluginInstance {

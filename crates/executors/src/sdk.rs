@@ -1,10 +1,48 @@
 //! The plugin SDK: a Rust [`Executor`] becomes a C ABI plugin in one line.
 //!
-//! ```ignore
-//! // Cargo.toml: [lib] crate-type = ["cdylib"]
-//! impl pvla_executors::FromConfig for MyExecutor { /* config JSON -> Self */ }
-//! impl pvla_executors::Executor for MyExecutor { /* describe, reset, execute */ }
-//! pvla_executors::export_executor!(MyExecutor);
+//! ```
+//! use pvla_contracts::{
+//!     ConsumedSlot, EpisodeSpec, EpisodeStart, ExecuteOutcome, ExecuteRequest,
+//!     ExecutorDescription, GeometryKind,
+//! };
+//! use pvla_executors::{Executor, ExecutorError, FromConfig};
+//!
+//! /// Succeeds at everything (a real executor plans and moves here).
+//! struct AlwaysSucceeds;
+//!
+//! impl FromConfig for AlwaysSucceeds {
+//!     fn from_config(config: &serde_json::Value) -> Result<Self, ExecutorError> {
+//!         match config.as_object() {
+//!             Some(keys) if keys.is_empty() => Ok(AlwaysSucceeds),
+//!             _ => Err(ExecutorError::InvalidConfig(format!("takes no config, got {config}"))),
+//!         }
+//!     }
+//! }
+//!
+//! impl Executor for AlwaysSucceeds {
+//!     fn describe(&self) -> ExecutorDescription {
+//!         ExecutorDescription {
+//!             name: "always-succeeds".into(),
+//!             version: "0.1.0".into(),
+//!             slots: vec![ConsumedSlot { slot: "pick".into(), kind: GeometryKind::Point }],
+//!             capabilities: vec![],
+//!         }
+//!     }
+//!     fn reset(&mut self, _: &EpisodeSpec) -> Result<EpisodeStart, ExecutorError> {
+//!         Ok(EpisodeStart::default())
+//!     }
+//!     fn execute(&mut self, _: &ExecuteRequest) -> Result<ExecuteOutcome, ExecutorError> {
+//!         Ok(ExecuteOutcome { success: true, failure: None, trajectory: None, timings: Default::default() })
+//!     }
+//! }
+//!
+//! // In a crate with `crate-type = ["cdylib"]`, this line is the whole C ABI.
+//! pvla_executors::export_executor!(AlwaysSucceeds);
+//!
+//! assert_eq!(pvla_executor_abi_version(), pvla_executors::abi::PVLA_EXECUTOR_ABI_VERSION);
+//! // SAFETY: the vtable is a static.
+//! let vtable = unsafe { &*pvla_executor_vtable() };
+//! assert!(vtable.create.is_some() && vtable.free_string.is_some());
 //! ```
 //!
 //! The generated functions convert the C request to an [`ExecuteRequest`],
