@@ -26,7 +26,11 @@ fn execute_overhead(c: &mut Criterion) {
     let c_plugin = support::compile_c_plugin("examples/c-plugin/reachability.c");
     let mut c_through_abi = PluginExecutor::open(&c_plugin, None, &config).unwrap();
     let request = valid_request(&direct.describe().slots).unwrap();
-    for executor in [&mut direct as &mut dyn Executor, &mut through_abi, &mut c_through_abi] {
+    for executor in [
+        &mut direct as &mut dyn Executor,
+        &mut through_abi,
+        &mut c_through_abi,
+    ] {
         assert!(executor.execute(&request).unwrap().success);
     }
 

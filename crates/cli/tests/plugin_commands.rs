@@ -37,14 +37,23 @@ fn check_passes(plugin: &Path) {
         WORKSPACE_CONFIG,
     ]);
     let table = stdout(&output);
-    assert!(output.status.success(), "{table}\n{}", String::from_utf8_lossy(&output.stderr));
+    assert!(
+        output.status.success(),
+        "{table}\n{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
     assert!(table.contains("13 cases, 13 passed, 0 failed"), "{table}");
-    assert!(row(&table, "execute_nan_position").contains("pass"), "{table}");
+    assert!(
+        row(&table, "execute_nan_position").contains("pass"),
+        "{table}"
+    );
 }
 
 #[test]
 fn the_c_plugin_passes_plugin_check() {
-    check_passes(&support::compile_c_plugin("examples/c-plugin/reachability.c"));
+    check_passes(&support::compile_c_plugin(
+        "examples/c-plugin/reachability.c",
+    ));
 }
 
 #[test]
@@ -61,7 +70,10 @@ fn a_crashing_plugin_is_reported_and_the_checker_survives() {
     assert!(row(&table, "describe").contains("pass"), "{table}");
     // abort() raises SIGABRT (6).
     let crashed = row(&table, "execute_valid");
-    assert!(crashed.contains("FAIL") && crashed.contains("crashed: killed by signal 6"), "{table}");
+    assert!(
+        crashed.contains("FAIL") && crashed.contains("crashed: killed by signal 6"),
+        "{table}"
+    );
     assert!(row(&table, "destroy").contains("crashed"), "{table}");
     assert!(table.contains("13 cases"), "{table}");
 }
@@ -73,7 +85,10 @@ fn a_wrong_abi_version_fails_the_check_with_both_versions() {
     let table = stdout(&output);
     assert_eq!(output.status.code(), Some(1), "{table}");
     let abi = row(&table, "abi_version");
-    assert!(abi.contains("version 42") && abi.contains("version 1"), "{table}");
+    assert!(
+        abi.contains("version 42") && abi.contains("version 1"),
+        "{table}"
+    );
     assert!(row(&table, "execute_valid").contains("not run"), "{table}");
 }
 
@@ -99,10 +114,16 @@ fn plugins_describes_the_pipeline_executor() {
     .unwrap();
     std::fs::write(
         dir.path().join("pinned.toml"),
-        format!("extends = \"base.toml\"\n[executor]\nplugin = \"libreach.so\"\nsha256 = \"{sha256}\"\n"),
+        format!(
+            "extends = \"base.toml\"\n[executor]\nplugin = \"libreach.so\"\nsha256 = \"{sha256}\"\n"
+        ),
     )
     .unwrap();
-    let output = pvla(&["plugins", "--pipeline", dir.path().join("pinned.toml").to_str().unwrap()]);
+    let output = pvla(&[
+        "plugins",
+        "--pipeline",
+        dir.path().join("pinned.toml").to_str().unwrap(),
+    ]);
     let text = stdout(&output);
     assert!(output.status.success(), "{text}");
     assert!(text.contains("built-in executors:"), "{text}");
@@ -114,17 +135,27 @@ fn plugins_describes_the_pipeline_executor() {
 
     std::fs::write(
         dir.path().join("wrong.toml"),
-        format!("extends = \"base.toml\"\n[executor]\nplugin = \"libreach.so\"\nsha256 = \"{}\"\n", "a".repeat(64)),
+        format!(
+            "extends = \"base.toml\"\n[executor]\nplugin = \"libreach.so\"\nsha256 = \"{}\"\n",
+            "a".repeat(64)
+        ),
     )
     .unwrap();
-    let output = pvla(&["plugins", "--pipeline", dir.path().join("wrong.toml").to_str().unwrap()]);
+    let output = pvla(&[
+        "plugins",
+        "--pipeline",
+        dir.path().join("wrong.toml").to_str().unwrap(),
+    ]);
     let text = stdout(&output);
     assert_eq!(output.status.code(), Some(1), "{text}");
     assert!(text.contains("does not match its pinned sha256"), "{text}");
 }
 
 fn sha256sum(path: &Path) -> String {
-    let output = Command::new("sha256sum").arg(path).output().expect("sha256sum");
+    let output = Command::new("sha256sum")
+        .arg(path)
+        .output()
+        .expect("sha256sum");
     String::from_utf8_lossy(&output.stdout)
         .split_whitespace()
         .next()

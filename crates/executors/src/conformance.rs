@@ -155,7 +155,10 @@ impl ConformanceReport {
             let verdict = if r.passed { "pass" } else { "FAIL" };
             // Keep each row on one line: a plugin's message may span several.
             let detail = r.detail.replace('\n', " | ");
-            out.push_str(&format!("{:width$}  {verdict:6}  {detail}\n", r.case.name()));
+            out.push_str(&format!(
+                "{:width$}  {verdict:6}  {detail}\n",
+                r.case.name()
+            ));
         }
         out
     }
@@ -202,10 +205,14 @@ pub fn run_case(case: Case, options: &ConformanceOptions) -> CaseResult {
 type Checked = Result<String, String>;
 
 fn check(case: Case, options: &ConformanceOptions) -> Checked {
-    let library =
-        PluginLibrary::load(&options.plugin, options.sha256.as_deref()).map_err(|e| e.to_string())?;
+    let library = PluginLibrary::load(&options.plugin, options.sha256.as_deref())
+        .map_err(|e| e.to_string())?;
     let config = options.config.to_string();
-    let create = || library.instantiate(&config).map_err(|e| format!("create failed: {e}"));
+    let create = || {
+        library
+            .instantiate(&config)
+            .map_err(|e| format!("create failed: {e}"))
+    };
     let ready = || -> Result<(PluginInstance, ExecutorDescription), String> {
         let mut instance = create()?;
         let description = instance
@@ -235,7 +242,10 @@ fn check(case: Case, options: &ConformanceOptions) -> Checked {
         Case::CreateNonObjectConfig => expect_config_refusal(library.instantiate("[]"), "[]"),
         Case::CreateUnknownKey => {
             let mut object = options.config.as_object().cloned().ok_or_else(|| {
-                format!("the config to check with is not an object: {}", options.config)
+                format!(
+                    "the config to check with is not an object: {}",
+                    options.config
+                )
             })?;
             object.insert(UNKNOWN_CONFIG_KEY.into(), serde_json::Value::Bool(true));
             let text = serde_json::Value::Object(object).to_string();
@@ -321,7 +331,12 @@ fn check_description(d: &ExecutorDescription) -> Checked {
         .iter()
         .map(|s| format!("{}:{}", s.slot, s.kind))
         .collect();
-    Ok(format!("{} {}, slots {}", d.name, d.version, slots.join(", ")))
+    Ok(format!(
+        "{} {}, slots {}",
+        d.name,
+        d.version,
+        slots.join(", ")
+    ))
 }
 
 fn expect_config_refusal<T>(result: Result<T, ExecutorError>, config: &str) -> Checked {
@@ -435,9 +450,15 @@ fn peaked_heatmap(height: usize, width: usize, peak: [f64; 2]) -> Heatmap {
 
 /// A valid request with one non-finite number put in the last target, and a
 /// description of what was put where.
-fn non_finite_request(case: Case, slots: &[ConsumedSlot]) -> Result<(ExecuteRequest, String), String> {
+fn non_finite_request(
+    case: Case,
+    slots: &[ConsumedSlot],
+) -> Result<(ExecuteRequest, String), String> {
     let mut request = valid_request(slots)?;
-    let target = request.targets.last_mut().expect("valid_request has a target per slot");
+    let target = request
+        .targets
+        .last_mut()
+        .expect("valid_request has a target per slot");
     let slot = target.slot.clone();
     let what = match case {
         Case::ExecuteNanPosition => {
@@ -505,8 +526,18 @@ impl SubprocessRunner {
                 text
             })
         };
-        let stdout = drain(child.stdout.take().map(|p| Box::new(p) as Box<dyn Read + Send>));
-        let stderr = drain(child.stderr.take().map(|p| Box::new(p) as Box<dyn Read + Send>));
+        let stdout = drain(
+            child
+                .stdout
+                .take()
+                .map(|p| Box::new(p) as Box<dyn Read + Send>),
+        );
+        let stderr = drain(
+            child
+                .stderr
+                .take()
+                .map(|p| Box::new(p) as Box<dyn Read + Send>),
+        );
         let started = Instant::now();
         let status = loop {
             match child.try_wait() {

@@ -138,9 +138,10 @@ impl PluginLibrary {
         // SAFETY: as above; the version matched, so the vtable has the
         // layout of `PvlaExecutorVtable`.
         let table: *const PvlaExecutorVtable = unsafe {
-            let vtable: libloading::Symbol<VtableFn> = library
-                .get(abi::VTABLE_SYMBOL.as_bytes())
-                .map_err(|e| symbol_error(abi::VTABLE_SYMBOL, e))?;
+            let vtable: libloading::Symbol<VtableFn> =
+                library
+                    .get(abi::VTABLE_SYMBOL.as_bytes())
+                    .map_err(|e| symbol_error(abi::VTABLE_SYMBOL, e))?;
             vtable()
         };
         let protocol = |message: String| ExecutorError::PluginProtocol {
@@ -505,5 +506,22 @@ impl Executor for PluginExecutor {
     fn execute(&mut self, request: &ExecuteRequest) -> Result<ExecuteOutcome, ExecutorError> {
         validate_request(request)?;
         self.instance.execute_unchecked(request)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn long_replies_are_cut_at_a_character_boundary() {
+        let reply = "é".repeat(SHOWN_REPLY_CHARS + 10);
+        let shown = truncate(&reply);
+        assert!(
+            shown.ends_with(&format!("... ({} bytes in all)", reply.len())),
+            "{shown}"
+        );
+        assert_eq!(shown.matches('é').count(), SHOWN_REPLY_CHARS);
+        assert_eq!(truncate("{oops"), "\"{oops\"");
     }
 }

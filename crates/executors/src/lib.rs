@@ -59,7 +59,11 @@ pub enum ExecutorError {
     #[error(
         "executor plugin `{path}` speaks executor ABI version {plugin}, this host speaks version {host}; rebuild it against pvla_executor.h version {host}"
     )]
-    AbiMismatch { path: PathBuf, plugin: u32, host: u32 },
+    AbiMismatch {
+        path: PathBuf,
+        plugin: u32,
+        host: u32,
+    },
     /// A required export is absent.
     #[error("executor plugin `{path}` does not export `{symbol}` ({message})")]
     MissingSymbol {
@@ -68,7 +72,9 @@ pub enum ExecutorError {
         message: String,
     },
     /// The file is not the one the pipeline pinned.
-    #[error("executor plugin `{path}` does not match its pinned sha256: expected {expected}, the file has {actual}")]
+    #[error(
+        "executor plugin `{path}` does not match its pinned sha256: expected {expected}, the file has {actual}"
+    )]
     HashMismatch {
         path: PathBuf,
         expected: String,

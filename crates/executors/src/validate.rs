@@ -100,7 +100,12 @@ fn validate_target(index: usize, target: &SlotTarget) -> Result<(), ExecutorErro
                 heatmap.data.len()
             )));
         }
-        if let Some((i, v)) = heatmap.data.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+        if let Some((i, v)) = heatmap
+            .data
+            .iter()
+            .enumerate()
+            .find(|(_, v)| !v.is_finite())
+        {
             return Err(invalid(format!(
                 "slot `{slot}` heatmap value {i} (row {}, column {}) is {v}",
                 i / heatmap.width,
@@ -130,7 +135,10 @@ pub fn validate_outcome(outcome: &ExecuteOutcome) -> Result<(), ExecutorError> {
         }
         (None, false) => return bad("success is false but no failure is given".into()),
         (Some(failure), false) if failure.reason.trim().is_empty() => {
-            return bad(format!("failure at stage {} has an empty reason", failure.stage));
+            return bad(format!(
+                "failure at stage {} has an empty reason",
+                failure.stage
+            ));
         }
         _ => {}
     }
@@ -184,7 +192,11 @@ fn finite_all(values: &[f64], what: impl Fn() -> String) -> Result<(), ExecutorE
 
 fn normalized_point(point: &[f64; 2], what: impl Fn() -> String) -> Result<(), ExecutorError> {
     finite_all(point, &what)?;
-    match point.iter().enumerate().find(|(_, v)| !(0.0..=1.0).contains(*v)) {
+    match point
+        .iter()
+        .enumerate()
+        .find(|(_, v)| !(0.0..=1.0).contains(*v))
+    {
         Some((i, v)) => Err(invalid(format!(
             "{}[{i}] is {v}, outside the normalized range [0, 1]",
             what()
@@ -251,7 +263,10 @@ mod tests {
         let mut place = target("place");
         place.position[2] = f64::NAN;
         let message = refusal(&request(vec![target("pick"), place]));
-        assert!(message.contains("slot `place` position[2] is NaN"), "{message}");
+        assert!(
+            message.contains("slot `place` position[2] is NaN"),
+            "{message}"
+        );
     }
 
     #[test]

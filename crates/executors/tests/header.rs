@@ -24,16 +24,47 @@ fn rust_layout() -> BTreeMap<String, i64> {
         };
     }
     layout!(PvlaSlotTarget {
-        slot, head, kind, has_orientation, position, orientation_xyzw, image_point,
-        heatmap, heatmap_height, heatmap_width, trajectory, trajectory_len
+        slot,
+        head,
+        kind,
+        has_orientation,
+        position,
+        orientation_xyzw,
+        image_point,
+        heatmap,
+        heatmap_height,
+        heatmap_width,
+        trajectory,
+        trajectory_len
     });
-    layout!(PvlaExecuteRequest { targets, target_count, robot_json, scene_json });
-    layout!(PvlaExecutorVtable { create, describe, reset, execute, destroy, free_string });
+    layout!(PvlaExecuteRequest {
+        targets,
+        target_count,
+        robot_json,
+        scene_json
+    });
+    layout!(PvlaExecutorVtable {
+        create,
+        describe,
+        reset,
+        execute,
+        destroy,
+        free_string
+    });
     for (name, value) in [
-        ("PVLA_EXECUTOR_ABI_VERSION", i64::from(PVLA_EXECUTOR_ABI_VERSION)),
+        (
+            "PVLA_EXECUTOR_ABI_VERSION",
+            i64::from(PVLA_EXECUTOR_ABI_VERSION),
+        ),
         ("PVLA_STATUS_OK", i64::from(PVLA_STATUS_OK)),
-        ("PVLA_STATUS_INVALID_CONFIG", i64::from(PVLA_STATUS_INVALID_CONFIG)),
-        ("PVLA_STATUS_INVALID_REQUEST", i64::from(PVLA_STATUS_INVALID_REQUEST)),
+        (
+            "PVLA_STATUS_INVALID_CONFIG",
+            i64::from(PVLA_STATUS_INVALID_CONFIG),
+        ),
+        (
+            "PVLA_STATUS_INVALID_REQUEST",
+            i64::from(PVLA_STATUS_INVALID_REQUEST),
+        ),
         ("PVLA_STATUS_INTERNAL", i64::from(PVLA_STATUS_INTERNAL)),
         ("PVLA_KIND_POINT", i64::from(PVLA_KIND_POINT)),
         ("PVLA_KIND_HEATMAP", i64::from(PVLA_KIND_HEATMAP)),
@@ -49,7 +80,9 @@ fn header_and_rust_definitions_agree() {
     let program = support::compile_c_program(
         &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/header/layout.c"),
     );
-    let output = Command::new(&program).output().expect("run the layout program");
+    let output = Command::new(&program)
+        .output()
+        .expect("run the layout program");
     assert!(output.status.success());
     let c: BTreeMap<String, i64> = String::from_utf8(output.stdout)
         .unwrap()
@@ -68,5 +101,9 @@ fn header_and_rust_definitions_agree() {
         .filter(|k| rust.get(*k) != c.get(*k))
         .map(|k| format!("{k}: header {:?}, Rust {:?}", c.get(k), rust.get(k)))
         .collect();
-    assert!(mismatches.is_empty(), "header and abi.rs drifted:\n{}", mismatches.join("\n"));
+    assert!(
+        mismatches.is_empty(),
+        "header and abi.rs drifted:\n{}",
+        mismatches.join("\n")
+    );
 }

@@ -54,7 +54,12 @@ fn check_reachability(plugin: &Path, name: &str) {
     let mut executor: Box<dyn Executor> =
         Box::new(PluginExecutor::open(plugin, None, &workspace_config()).unwrap());
     assert_eq!(executor.describe().name, name);
-    let slots: Vec<_> = executor.describe().slots.into_iter().map(|s| s.slot).collect();
+    let slots: Vec<_> = executor
+        .describe()
+        .slots
+        .into_iter()
+        .map(|s| s.slot)
+        .collect();
     assert_eq!(slots, ["pick", "place"]);
     executor
         .reset(&EpisodeSpec {
@@ -75,7 +80,11 @@ fn check_reachability(plugin: &Path, name: &str) {
     assert!(!outcome.success);
     let failure = outcome.failure.unwrap();
     assert_eq!(failure.stage, FailureStage::Planning);
-    assert!(failure.reason.contains("place target"), "{}", failure.reason);
+    assert!(
+        failure.reason.contains("place target"),
+        "{}",
+        failure.reason
+    );
     assert!(failure.reason.contains("0.5100 m"), "{}", failure.reason);
 
     let mut missing_place = inside.clone();
@@ -90,8 +99,14 @@ fn check_reachability(plugin: &Path, name: &str) {
         (json!({}), "center"),
         (json!({"center": [0.0, 0.0], "radius": 1.0}), "center"),
         (json!({"center": [0.0, 0.0, 0.0], "radius": -1.0}), "radius"),
-        (json!({"center": [0.0, 0.0, 0.0], "radius": "far"}), "radius"),
-        (json!({"center": [0.0, 0.0, 0.0], "radius": 1.0, "speed": 2}), "speed"),
+        (
+            json!({"center": [0.0, 0.0, 0.0], "radius": "far"}),
+            "radius",
+        ),
+        (
+            json!({"center": [0.0, 0.0, 0.0], "radius": 1.0, "speed": 2}),
+            "speed",
+        ),
     ] {
         let err = PluginExecutor::open(plugin, None, &config).err().unwrap();
         assert!(
@@ -141,9 +156,14 @@ fn raw_create(vtable: &PvlaExecutorVtable, text: &[u8]) -> (i32, String) {
         unsafe { (vtable.destroy.unwrap())(handle) };
         return (status, String::new());
     }
-    assert!(!error.is_null(), "status {status} without a message for {text:?}");
+    assert!(
+        !error.is_null(),
+        "status {status} without a message for {text:?}"
+    );
     // SAFETY: the plugin's NUL-terminated message, then freed by the plugin.
-    let message = unsafe { CStr::from_ptr(error) }.to_string_lossy().into_owned();
+    let message = unsafe { CStr::from_ptr(error) }
+        .to_string_lossy()
+        .into_owned();
     unsafe { (vtable.free_string.unwrap())(error) };
     (status, message)
 }
@@ -152,7 +172,9 @@ fn raw_create(vtable: &PvlaExecutorVtable, text: &[u8]) -> (i32, String) {
 fn c_plugin_config_parser_refuses_malformed_text() {
     let plugin = c_reachability();
     // SAFETY: the library is leaked below, as the host does.
-    let library = Box::leak(Box::new(unsafe { libloading::Library::new(&plugin) }.unwrap()));
+    let library = Box::leak(Box::new(
+        unsafe { libloading::Library::new(&plugin) }.unwrap(),
+    ));
     // SAFETY: the header's signature.
     let vtable = unsafe {
         let f = library.get::<VtableFn>(b"pvla_executor_vtable").unwrap();
@@ -164,17 +186,41 @@ fn c_plugin_config_parser_refuses_malformed_text() {
         (&b""[..], "expected a JSON object"),
         (b"{", "expected a key string"),
         (b"[1, 2]", "expected a JSON object"),
-        (br#"{"center": [0, 0, 0], "radius": NaN}"#, "expected a number"),
-        (br#"{"center": [0, 0, 0], "radius": 1e999}"#, "out of the range"),
-        (br#"{"center": [0, 0, 0], "radius": +1}"#, "expected a number"),
+        (
+            br#"{"center": [0, 0, 0], "radius": NaN}"#,
+            "expected a number",
+        ),
+        (
+            br#"{"center": [0, 0, 0], "radius": 1e999}"#,
+            "out of the range",
+        ),
+        (
+            br#"{"center": [0, 0, 0], "radius": +1}"#,
+            "expected a number",
+        ),
         (br#"{"center": [0, 0, 0], "radius": 1.}"#, "decimal point"),
-        (br#"{"center": [0, 0, 0, 0], "radius": 1}"#, "after 3 numbers"),
-        (br#"{"center": [0, 0, 0], "radius": 1, "radius": 2}"#, "duplicate key `radius`"),
-        (br#"{"center": [0, 0, 0], "radius": 1} trailing"#, "after the object"),
-        (br#"{"centre": [0, 0, 0], "radius": 1}"#, "unknown key `centre`"),
+        (
+            br#"{"center": [0, 0, 0, 0], "radius": 1}"#,
+            "after 3 numbers",
+        ),
+        (
+            br#"{"center": [0, 0, 0], "radius": 1, "radius": 2}"#,
+            "duplicate key `radius`",
+        ),
+        (
+            br#"{"center": [0, 0, 0], "radius": 1} trailing"#,
+            "after the object",
+        ),
+        (
+            br#"{"centre": [0, 0, 0], "radius": 1}"#,
+            "unknown key `centre`",
+        ),
         (br#"{"center": [0, 0, 0]}"#, "missing `radius`"),
         (br#"{"center": [0, 0, 0], "radius": 0}"#, "must be > 0"),
-        (br#"{"center": [0, 0, 0], "radius": 1"#, "expected ',' or '}'"),
+        (
+            br#"{"center": [0, 0, 0], "radius": 1"#,
+            "expected ',' or '}'",
+        ),
         (br#"{"cen"#, "unterminated key"),
     ] {
         let (status, message) = raw_create(vtable, bad);
@@ -195,7 +241,9 @@ fn c_plugin_config_parser_refuses_malformed_text() {
     }
     assert_eq!(accepted, 0, "a truncated config was accepted");
     for at in 0..valid.len() {
-        for byte in [b'"', b'{', b'}', b'[', b',', b':', b'-', b'e', b'x', 0x7f, 0xff] {
+        for byte in [
+            b'"', b'{', b'}', b'[', b',', b':', b'-', b'e', b'x', 0x7f, 0xff,
+        ] {
             let mut corrupted = valid.to_vec();
             corrupted[at] = byte;
             let (status, message) = raw_create(vtable, &corrupted);
@@ -213,10 +261,20 @@ fn wrong_abi_version_is_refused_with_both_versions() {
     let err = PluginLibrary::load(&plugin, None).unwrap_err();
     let message = err.to_string();
     assert!(
-        matches!(err, ExecutorError::AbiMismatch { plugin: 42, host: 1, .. }),
+        matches!(
+            err,
+            ExecutorError::AbiMismatch {
+                plugin: 42,
+                host: 1,
+                ..
+            }
+        ),
         "{message}"
     );
-    assert!(message.contains("version 42") && message.contains("version 1"), "{message}");
+    assert!(
+        message.contains("version 42") && message.contains("version 1"),
+        "{message}"
+    );
 }
 
 #[test]
@@ -259,10 +317,18 @@ fn panic_in_execute_is_an_error_and_the_host_goes_on() {
 #[test]
 fn garbage_describe_is_an_error_showing_the_text() {
     let plugin = support::compile_c_plugin("crates/executors/tests/plugins/garbage_describe.c");
-    let err = PluginExecutor::open(&plugin, None, &json!({})).err().unwrap();
+    let err = PluginExecutor::open(&plugin, None, &json!({}))
+        .err()
+        .unwrap();
     let message = err.to_string();
     assert!(
-        matches!(err, ExecutorError::PluginProtocol { function: "describe", .. }),
+        matches!(
+            err,
+            ExecutorError::PluginProtocol {
+                function: "describe",
+                ..
+            }
+        ),
         "{message}"
     );
     assert!(message.contains("not an ExecutorDescription"), "{message}");
@@ -307,7 +373,39 @@ fn nan_targets_are_refused_by_the_host_and_flagged_by_conformance() {
         "\n{}",
         report.table()
     );
-    assert!(report.table().contains("executed a request with slot `pick` position[0] = NaN"));
+    assert!(
+        report
+            .table()
+            .contains("executed a request with slot `pick` position[0] = NaN")
+    );
+}
+
+#[test]
+fn contradictory_outcomes_are_refused_by_the_host() {
+    let plugin =
+        support::compile_c_plugin("crates/executors/tests/plugins/contradictory_outcome.c");
+    let mut executor = PluginExecutor::open(&plugin, None, &json!({})).unwrap();
+    let mut request = conformance::valid_request(&executor.describe().slots).unwrap();
+    let err = executor.execute(&request).unwrap_err().to_string();
+    assert!(err.contains("broke the ABI in `execute`"), "{err}");
+    assert!(
+        err.contains("success is false but no failure is given"),
+        "{err}"
+    );
+    request.targets[0].position[0] = -0.1;
+    let err = executor.execute(&request).unwrap_err().to_string();
+    assert!(err.contains("timings.planning_s is -0.5"), "{err}");
+}
+
+#[test]
+fn a_plugin_executor_moves_to_another_thread() {
+    let mut executor = PluginExecutor::open(&c_reachability(), None, &workspace_config()).unwrap();
+    let request = pick_place(&executor, [0.4, 0.1, 0.1]);
+    let outcome = std::thread::spawn(move || executor.execute(&request))
+        .join()
+        .unwrap()
+        .unwrap();
+    assert!(outcome.success);
 }
 
 #[test]
@@ -320,8 +418,14 @@ fn sha256_pin_is_enforced() {
     let wrong = "0".repeat(64);
     let err = PluginLibrary::load(&plugin, Some(&wrong)).unwrap_err();
     let message = err.to_string();
-    assert!(matches!(err, ExecutorError::HashMismatch { .. }), "{message}");
-    assert!(message.contains(&wrong) && message.contains(&actual), "{message}");
+    assert!(
+        matches!(err, ExecutorError::HashMismatch { .. }),
+        "{message}"
+    );
+    assert!(
+        message.contains(&wrong) && message.contains(&actual),
+        "{message}"
+    );
 
     let err = PluginLibrary::load(&plugin, Some("abc")).unwrap_err();
     assert!(err.to_string().contains("\"abc\" for"), "{err}");

@@ -45,7 +45,12 @@ pub struct ReachabilityExecutor {
 
 impl ReachabilityExecutor {
     pub fn new(config: ReachabilityConfig) -> Result<Self, ExecutorError> {
-        if let Some((i, v)) = config.center.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+        if let Some((i, v)) = config
+            .center
+            .iter()
+            .enumerate()
+            .find(|(_, v)| !v.is_finite())
+        {
             return Err(ExecutorError::InvalidConfig(format!("center[{i}] is {v}")));
         }
         if !(config.radius.is_finite() && config.radius > 0.0) {
@@ -58,12 +63,17 @@ impl ReachabilityExecutor {
     }
 
     /// The target of `slot`, which the request must contain.
-    fn target<'r>(request: &'r ExecuteRequest, slot: &str) -> Result<&'r SlotTarget, ExecutorError> {
+    fn target<'r>(
+        request: &'r ExecuteRequest,
+        slot: &str,
+    ) -> Result<&'r SlotTarget, ExecutorError> {
         request
             .targets
             .iter()
             .find(|t| t.slot == slot)
-            .ok_or_else(|| ExecutorError::InvalidRequest(format!("the request has no `{slot}` target")))
+            .ok_or_else(|| {
+                ExecutorError::InvalidRequest(format!("the request has no `{slot}` target"))
+            })
     }
 }
 
@@ -109,7 +119,11 @@ impl Executor for ReachabilityExecutor {
         // The SDK checks requests that come through the C ABI; checking here
         // too keeps direct (in-process) callers from planning towards a NaN.
         validate_request(request)?;
-        if let Some(t) = request.targets.iter().find(|t| !SLOTS.contains(&t.slot.as_str())) {
+        if let Some(t) = request
+            .targets
+            .iter()
+            .find(|t| !SLOTS.contains(&t.slot.as_str()))
+        {
             return Err(ExecutorError::InvalidRequest(format!(
                 "unknown slot `{}` (this executor consumes {})",
                 t.slot,
@@ -120,7 +134,8 @@ impl Executor for ReachabilityExecutor {
         for slot in SLOTS {
             let p = Self::target(request, slot)?.position;
             let c = self.config.center;
-            let distance = ((p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2) + (p[2] - c[2]).powi(2)).sqrt();
+            let distance =
+                ((p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2) + (p[2] - c[2]).powi(2)).sqrt();
             if failure.is_none() && distance > self.config.radius {
                 failure = Some(Failure {
                     stage: FailureStage::Planning,

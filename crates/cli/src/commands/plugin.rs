@@ -10,9 +10,7 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use pvla_contracts::EpisodeSpec;
-use pvla_executors::conformance::{
-    self, Case, CaseResult, ConformanceOptions, SubprocessRunner,
-};
+use pvla_executors::conformance::{self, Case, CaseResult, ConformanceOptions, SubprocessRunner};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -123,13 +121,18 @@ fn check(args: CheckArgs) -> ExitCode {
         }
     };
     let report = if args.in_process {
-        println!("pvla plugin check {} (in process)", options.plugin.display());
+        println!(
+            "pvla plugin check {} (in process)",
+            options.plugin.display()
+        );
         conformance::run_suite(&options, |case| conformance::run_case(case, &options))
     } else {
         let program = match std::env::current_exe() {
             Ok(program) => program,
             Err(e) => {
-                eprintln!("pvla plugin check: cannot find the pvla executable to isolate cases: {e}");
+                eprintln!(
+                    "pvla plugin check: cannot find the pvla executable to isolate cases: {e}"
+                );
                 return ExitCode::from(2);
             }
         };

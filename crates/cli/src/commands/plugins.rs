@@ -79,19 +79,21 @@ fn describe_pipeline_executor(pipeline: &Path) -> Result<String, String> {
         match executor.get(key) {
             None => Ok(None),
             Some(toml::Value::String(s)) => Ok(Some(s)),
-            Some(other) => Err(format!(
-                "[executor] {key} must be a string, got {other}"
-            )),
+            Some(other) => Err(format!("[executor] {key} must be a string, got {other}")),
         }
     };
     match (text("builtin")?, text("plugin")?, text("remote")?) {
         (Some(name), None, None) => {
-            let executor = pvla_executors::create_builtin(name, &config).map_err(|e| e.to_string())?;
-            Ok(format!("built-in {name}: {}", summary(&executor.describe())))
+            let executor =
+                pvla_executors::create_builtin(name, &config).map_err(|e| e.to_string())?;
+            Ok(format!(
+                "built-in {name}: {}",
+                summary(&executor.describe())
+            ))
         }
         (None, Some(path), None) => {
-            let library = PluginLibrary::load(Path::new(path), text("sha256")?)
-                .map_err(|e| e.to_string())?;
+            let library =
+                PluginLibrary::load(Path::new(path), text("sha256")?).map_err(|e| e.to_string())?;
             let executor = library.create(&config).map_err(|e| e.to_string())?;
             Ok(format!(
                 "plugin {} (ABI {}, sha256 {}): {}",

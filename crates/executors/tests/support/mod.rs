@@ -30,10 +30,8 @@ pub fn include_dir() -> PathBuf {
 fn fresh_output(stem: &str, extension: &str) -> PathBuf {
     static COUNTER: AtomicUsize = AtomicUsize::new(0);
     let n = COUNTER.fetch_add(1, Ordering::Relaxed);
-    Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!(
-        "{stem}-{}-{n}.{extension}",
-        std::process::id()
-    ))
+    Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join(format!("{stem}-{}-{n}.{extension}", std::process::id()))
 }
 
 fn run_cc(args: &[&std::ffi::OsStr]) {
@@ -102,9 +100,12 @@ pub fn build_rust_plugin(package: &str) -> PathBuf {
     let _guard = BUILD.lock().unwrap_or_else(|e| e.into_inner());
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
     let mut command = Command::new(&cargo);
-    command
-        .current_dir(workspace_root())
-        .args(["build", "-p", package, "--message-format=json-render-diagnostics"]);
+    command.current_dir(workspace_root()).args([
+        "build",
+        "-p",
+        package,
+        "--message-format=json-render-diagnostics",
+    ]);
     if !cfg!(debug_assertions) {
         command.arg("--release");
     }
