@@ -79,6 +79,25 @@ fn a_crashing_plugin_is_reported_and_the_checker_survives() {
 }
 
 #[test]
+fn a_hanging_plugin_is_killed_and_reported() {
+    let plugin = support::compile_c_plugin("crates/executors/tests/plugins/hangs_in_execute.c");
+    let output = pvla(&[
+        "plugin",
+        "check",
+        plugin.to_str().unwrap(),
+        "--timeout-s",
+        "1",
+    ]);
+    let table = stdout(&output);
+    assert_eq!(output.status.code(), Some(1), "{table}");
+    assert!(row(&table, "reset").contains("pass"), "{table}");
+    assert!(
+        row(&table, "execute_valid").contains("timed out after 1 s and was killed"),
+        "{table}"
+    );
+}
+
+#[test]
 fn a_wrong_abi_version_fails_the_check_with_both_versions() {
     let plugin = support::compile_c_plugin("crates/executors/tests/plugins/wrong_abi.c");
     let output = pvla(&["plugin", "check", plugin.to_str().unwrap()]);
