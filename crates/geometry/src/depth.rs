@@ -132,6 +132,8 @@ impl<'a> DepthView<'a> {
     /// assert_eq!(sample.valid_in_window, 8);
     /// ```
     pub fn lookup(&self, col: u32, row: u32, policy: &DepthPolicy) -> Result<DepthSample> {
+        // The variants are public, so an even window can be built directly.
+        policy.lookup.validate()?;
         let centre = policy.range.check(self.raw_metres(col, row)?);
         match (policy.lookup, centre) {
             (DepthLookup::Exact | DepthLookup::ExactOrWindowMedian { .. }, Ok(depth_m)) => {
@@ -478,6 +480,12 @@ mod tests {
         );
         assert!(DepthLookup::exact_or_window_median(0).is_err());
         assert!(DepthLookup::WindowMedian { size: 2 }.validate().is_err());
+        let view = DepthView::metres(1, 1, &[1.0]).unwrap();
+        let even = DepthPolicy::new(DepthLookup::ExactOrWindowMedian { size: 2 }, range());
+        assert_eq!(
+            view.lookup(0, 0, &even),
+            Err(GeometryError::InvalidWindowSize { size: 2 })
+        );
         assert!(DepthLookup::window_median(1).is_ok());
     }
 
