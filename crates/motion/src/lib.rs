@@ -12,10 +12,12 @@ mod error;
 pub mod ik;
 pub mod kinematics;
 pub mod model;
+pub mod plan;
 mod qp;
 
 pub use collision::OrientedBox;
 pub use error::MotionError;
 pub use ik::{IkFailure, IkOptions, IkOutcome, IkSolution, IkTarget, OrientationTarget};
 pub use kinematics::{ForwardKinematics, Jacobian, Pose};
+pub use plan::{MotionPlan, PlanMethod, PlanOptions, PlanStatus, Planner};
 pub use model::{JointType, RobotDescription, RobotModel, WX250S_TOML};
