@@ -186,16 +186,16 @@ pub fn solve(
     obstacles: &[OrientedBox],
     options: &IkOptions,
 ) -> Result<IkOutcome, MotionError> {
-    let mut solutions = solve_many(model, target, seed, obstacles, options, 1)?;
-    Ok(match solutions.pop() {
-        Some(Ok(s)) => IkOutcome::Solved(s),
-        Some(Err(f)) => IkOutcome::Failed(f),
-        None => unreachable!("solve_many returns one entry or more"),
+    let (solutions, failure) = solve_many(model, target, seed, obstacles, options, 1)?;
+    Ok(match solutions.into_iter().next() {
+        Some(solution) => IkOutcome::Solved(solution),
+        None => IkOutcome::Failed(failure),
     })
 }
 
 /// Collects up to `wanted` distinct solutions (joint distance > 0.05 rad apart),
-/// ordered by how far they are from `seed`, or one failure if none is found.
+/// ordered by how far they are from `seed`, with the statistics of the search
+/// (what a failure reports when the list is empty).
 pub(crate) fn solve_many(
     model: &RobotModel,
     target: &IkTarget,
@@ -203,7 +203,7 @@ pub(crate) fn solve_many(
     obstacles: &[OrientedBox],
     options: &IkOptions,
     wanted: usize,
-) -> Result<Vec<Result<IkSolution, IkFailure>>, MotionError> {
+) -> Result<(Vec<IkSolution>, IkFailure), MotionError> {
     model.check_joints(seed, "IK seed")?;
     target.check()?;
     let mut failure = IkFailure {
@@ -213,10 +213,11 @@ pub(crate) fn solve_many(
         best_position_error: f64::INFINITY,
         best_orientation_error: f64::INFINITY,
     };
-    if target.position.length() > reach_bound(model) {
+    let reach = reach_bound(model);
+    if target.position.length() > reach {
         failure.beyond_reach = true;
-        failure.best_position_error = target.position.length() - reach_bound(model);
-        return Ok(vec![Err(failure)]);
+        failure.best_position_error = target.position.length() - reach;
+        return Ok((Vec::new(), failure));
     }
     let mut rng = ChaCha8Rng::seed_from_u64(options.seed);
     let mut solutions: Vec<IkSolution> = Vec::new();
@@ -263,11 +264,8 @@ pub(crate) fn solve_many(
             }
         }
     }
-    if solutions.is_empty() {
-        return Ok(vec![Err(failure)]);
-    }
     solutions.sort_by(|a, b| joint_distance(&a.q, seed).total_cmp(&joint_distance(&b.q, seed)));
-    Ok(solutions.into_iter().map(Ok).collect())
+    Ok((solutions, failure))
 }
 
 /// Largest joint-wise difference.

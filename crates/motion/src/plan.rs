@@ -137,6 +137,10 @@ pub struct PlanOptions {
     pub velocity_scale: f64,
     /// Shortest motion (s).
     pub min_duration: f64,
+    /// Least motion time (s), e.g. to move a grasped object gently; plans are
+    /// always slow enough for the scaled velocity limits, so a shorter value
+    /// is raised to what they need. `None`: as fast as the limits allow.
+    pub duration: Option<f64>,
     pub max_sqp_iterations: usize,
     /// Distinct IK solutions to try as goals before giving up.
     pub ik_solutions: usize,
@@ -164,6 +168,7 @@ impl Default for PlanOptions {
             interpolation_dt: 0.02,
             velocity_scale: 0.5,
             min_duration: 0.5,
+            duration: None,
             max_sqp_iterations: 40,
             ik_solutions: 3,
             ik: IkOptions::default(),
@@ -204,6 +209,9 @@ impl PlanOptions {
         positive("interpolation_dt", self.interpolation_dt)?;
         positive("velocity_scale", self.velocity_scale)?;
         positive("min_duration", self.min_duration)?;
+        if let Some(duration) = self.duration {
+            positive("duration", duration)?;
+        }
         positive("collision_penalty", self.collision_penalty)?;
         positive("cartesian_step", self.cartesian_step)?;
         positive("cartesian_speed", self.cartesian_speed)?;
@@ -278,21 +286,33 @@ impl Planner {
             return Ok(self.failure(status, clock));
         }
         let ik_options = self.ik_options();
-        let goals = ik::solve_many(
-            &self.model,
-            target,
-            start,
-            &self.obstacles,
-            &ik_options,
-            self.options.ik_solutions.max(1),
-        )?;
-        let goals: Vec<Vec<f64>> = goals.into_iter().filter_map(|g| g.ok()).map(|s| s.q).collect();
-        if goals.is_empty() {
+        // The solution nearest the start first; other IK branches only if
+        // that goal cannot be connected, since collecting them costs restarts.
+        let first = ik::solve(&self.model, target, start, &self.obstacles, &ik_options)?;
+        let Some(first) = first.solution().map(|s| s.q.clone()) else {
             return Ok(self.failure(PlanStatus::IkFail, clock));
+        };
+        if let Some(plan) = self.connect(start, &first, clock) {
+            return Ok(plan);
         }
-        for goal in &goals {
-            if let Some(plan) = self.connect(start, goal, clock) {
-                return Ok(plan);
+        if self.options.ik_solutions > 1 {
+            let (alternatives, _) = ik::solve_many(
+                &self.model,
+                target,
+                start,
+                &self.obstacles,
+                &IkOptions {
+                    seed: ik_options.seed.wrapping_add(1),
+                    ..ik_options
+                },
+                self.options.ik_solutions,
+            )?;
+            for goal in alternatives {
+                if joint_distance(&goal.q, &first) > 0.05
+                    && let Some(plan) = self.connect(start, &goal.q, clock)
+                {
+                    return Ok(plan);
+                }
             }
         }
         Ok(self.failure(PlanStatus::TrajOptFail, clock))
@@ -537,7 +557,7 @@ impl Planner {
     fn optimise(&self, seed: Vec<Vec<f64>>) -> Option<Vec<Vec<f64>>> {
         let k = seed.len();
         // Room for the optimiser to lengthen the path around obstacles.
-        let duration = 1.5 * self.min_duration(&seed);
+        let duration = (1.5 * self.min_duration(&seed)).max(self.options.duration.unwrap_or(0.0));
         let step_limits = self.step_limits(duration, k - 1);
         let mut path = seed;
         let mut merit = self.merit(&path);
@@ -748,7 +768,10 @@ impl Planner {
     /// smallest exact clearance along it. `path_time` is a lower bound on the
     /// duration (0 for none); `None` if the path leaves the joint limits.
     fn timed_plan(&self, path: &[Vec<f64>], path_time: f64) -> Option<(Vec<Vec<f64>>, f64, f64)> {
-        let duration = self.min_duration(path).max(path_time * SMOOTHSTEP_PEAK);
+        let duration = self
+            .min_duration(path)
+            .max(path_time * SMOOTHSTEP_PEAK)
+            .max(self.options.duration.unwrap_or(0.0));
         let dt = self.options.interpolation_dt;
         let steps = ((duration / dt).ceil() as usize).max(1);
         let motion_time = steps as f64 * dt;
