@@ -32,7 +32,14 @@ fn bench_ik(c: &mut Criterion) {
     let top_down = IkTarget::top_down(DVec3::new(0.3, 0.1, 0.05));
     group.bench_function("top_down_from_initial", |b| {
         b.iter(|| {
-            ik::solve(&model, black_box(&top_down), &SIMPLER_ENV_INITIAL, &[], &options).unwrap()
+            ik::solve(
+                &model,
+                black_box(&top_down),
+                &SIMPLER_ENV_INITIAL,
+                &[],
+                &options,
+            )
+            .unwrap()
         })
     });
     let pose = model
@@ -88,8 +95,11 @@ fn bench_plan(c: &mut Criterion) {
     });
     group.bench_function("approach_from_initial", |b| {
         b.iter(|| {
-            free.plan_to_pose(black_box(&SIMPLER_ENV_INITIAL), &IkTarget::top_down(above_pick))
-                .unwrap()
+            free.plan_to_pose(
+                black_box(&SIMPLER_ENV_INITIAL),
+                &IkTarget::top_down(above_pick),
+            )
+            .unwrap()
         })
     });
     group.bench_function("cartesian_descend_10cm", |b| {

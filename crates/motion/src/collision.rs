@@ -72,11 +72,7 @@ impl OrientedBox {
         let excess = local.abs() - self.half_extents;
         let outside = excess.max(DVec3::ZERO);
         let outside_len = outside.length();
-        let sign = DVec3::new(
-            local.x.signum(),
-            local.y.signum(),
-            local.z.signum(),
-        );
+        let sign = DVec3::new(local.x.signum(), local.y.signum(), local.z.signum());
         if outside_len > 0.0 {
             let gradient = self.orientation * (outside * sign / outside_len);
             return (outside_len, gradient);

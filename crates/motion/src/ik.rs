@@ -270,7 +270,10 @@ pub(crate) fn solve_many(
 
 /// Largest joint-wise difference.
 pub(crate) fn joint_distance(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max)
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max)
 }
 
 /// No configuration puts the end effector farther from the base origin than

@@ -4,11 +4,11 @@
 //! geometric one: column j maps joint j's velocity to the end effector's
 //! linear velocity (of its origin) and angular velocity, both in the base frame.
 
-use glam::{DAffine3, DMat3, DQuat, DVec3};
+use glam::{DAffine3, DQuat, DVec3};
 use serde::{Deserialize, Serialize};
 
-use crate::model::{JointType, RobotModel};
 use crate::MotionError;
+use crate::model::{JointType, RobotModel};
 
 /// A rigid pose in the base frame.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -28,7 +28,7 @@ impl Pose {
     pub fn from_affine(frame: &DAffine3) -> Pose {
         Pose {
             position: frame.translation,
-            orientation: DQuat::from_mat3(&DMat3::from(frame.matrix3)).normalize(),
+            orientation: DQuat::from_mat3(&frame.matrix3).normalize(),
         }
     }
 

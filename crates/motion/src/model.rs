@@ -384,7 +384,10 @@ fn link_joint(links: &[String], link: &str, owner: &str) -> Result<Option<usize>
         Some(i) => Ok(Some(i - 1)),
         None => Err(MotionError::InvalidEntry {
             owner: owner.to_string(),
-            message: format!("link `{link}` is not in the chain (links: {})", links.join(", ")),
+            message: format!(
+                "link `{link}` is not in the chain (links: {})",
+                links.join(", ")
+            ),
         }),
     }
 }

@@ -280,7 +280,11 @@ impl Planner {
     }
 
     /// Plans from `start` to an end-effector target.
-    pub fn plan_to_pose(&self, start: &[f64], target: &IkTarget) -> Result<MotionPlan, MotionError> {
+    pub fn plan_to_pose(
+        &self,
+        start: &[f64],
+        target: &IkTarget,
+    ) -> Result<MotionPlan, MotionError> {
         let clock = Instant::now();
         if let Some(status) = self.check_start(start)? {
             return Ok(self.failure(status, clock));
@@ -369,7 +373,10 @@ impl Planner {
         }
         let distance = (target.position - start_pose.position).length();
         let angle = start_pose.orientation.angle_between(goal_orientation);
-        let steps = ((distance / self.options.cartesian_step).max(angle / 0.05).ceil() as usize).max(1);
+        let steps = ((distance / self.options.cartesian_step)
+            .max(angle / 0.05)
+            .ceil() as usize)
+            .max(1);
         let step_options = IkOptions {
             restarts: 1,
             ..self.ik_options()
@@ -403,13 +410,9 @@ impl Planner {
         let step_time = (distance / steps as f64) / self.options.cartesian_speed;
         let plan = self.timed_plan(&path, step_time * steps as f64);
         Ok(match plan {
-            Some((rows, motion_time, clearance)) if clearance >= 0.0 => self.success(
-                PlanMethod::Cartesian,
-                rows,
-                motion_time,
-                clearance,
-                clock,
-            ),
+            Some((rows, motion_time, clearance)) if clearance >= 0.0 => {
+                self.success(PlanMethod::Cartesian, rows, motion_time, clearance, clock)
+            }
             _ => self.failure(PlanStatus::TrajOptFail, clock),
         })
     }
@@ -545,8 +548,9 @@ impl Planner {
         for pair in path.windows(2) {
             for (i, j) in self.model.joints.iter().enumerate() {
                 let dq = (pair[1][i] - pair[0][i]).abs();
-                duration = duration
-                    .max(dq * segments * SMOOTHSTEP_PEAK / (j.velocity * self.options.velocity_scale));
+                duration = duration.max(
+                    dq * segments * SMOOTHSTEP_PEAK / (j.velocity * self.options.velocity_scale),
+                );
             }
         }
         duration
@@ -598,8 +602,12 @@ impl Planner {
         let mut violation = 0.0;
         for q in sample_configurations(path) {
             let fk = self.model.fk(&q);
-            for pair in close_pairs(&self.model, &fk, &self.obstacles, self.options.collision_margin)
-            {
+            for pair in close_pairs(
+                &self.model,
+                &fk,
+                &self.obstacles,
+                self.options.collision_margin,
+            ) {
                 violation += self.options.collision_margin - pair.distance;
             }
         }
@@ -611,16 +619,15 @@ impl Planner {
     }
 
     fn smoothness(&self, path: &[Vec<f64>]) -> f64 {
-        let n = self.model.dof();
         let mut cost = 0.0;
         for w in path.windows(3) {
-            for i in 0..n {
-                cost += self.options.acceleration_weight * (w[2][i] - 2.0 * w[1][i] + w[0][i]).powi(2);
+            for ((a, b), c) in w[0].iter().zip(&w[1]).zip(&w[2]) {
+                cost += self.options.acceleration_weight * (c - 2.0 * b + a).powi(2);
             }
         }
         for w in path.windows(2) {
-            for i in 0..n {
-                cost += self.options.velocity_weight * (w[1][i] - w[0][i]).powi(2);
+            for (a, b) in w[0].iter().zip(&w[1]) {
+                cost += self.options.velocity_weight * (b - a).powi(2);
             }
         }
         cost
@@ -635,7 +642,12 @@ impl Planner {
     }
 
     /// One QP of the SQP: returns the new path.
-    fn sqp_step(&self, path: &[Vec<f64>], step_limits: &[f64], radius: f64) -> Option<Vec<Vec<f64>>> {
+    fn sqp_step(
+        &self,
+        path: &[Vec<f64>],
+        step_limits: &[f64],
+        radius: f64,
+    ) -> Option<Vec<Vec<f64>>> {
         let n = self.model.dof();
         let k = path.len();
         let interior = k - 2;
@@ -678,11 +690,15 @@ impl Planner {
                 }
             }
         };
-        for w in 1..=interior {
-            add_rows(&path[w], &[(w, 1.0)]);
+        for (w, q) in path.iter().enumerate().take(k - 1).skip(1) {
+            add_rows(q, &[(w, 1.0)]);
         }
         for w in 0..k - 1 {
-            let mid: Vec<f64> = path[w].iter().zip(&path[w + 1]).map(|(a, b)| 0.5 * (a + b)).collect();
+            let mid: Vec<f64> = path[w]
+                .iter()
+                .zip(&path[w + 1])
+                .map(|(a, b)| 0.5 * (a + b))
+                .collect();
             add_rows(&mid, &[(w, 0.5), (w + 1, 0.5)]);
         }
 
@@ -716,16 +732,23 @@ impl Planner {
                 );
             }
             for w in 0..k - 1 {
-                add_square(&[(w, -1.0), (w + 1, 1.0)], self.options.velocity_weight, i, &mut qp);
+                add_square(
+                    &[(w, -1.0), (w + 1, 1.0)],
+                    self.options.velocity_weight,
+                    i,
+                    &mut qp,
+                );
             }
         }
         // Joint limits and the trust region, as bounds.
-        for w in 1..=interior {
-            for (i, joint) in self.model.joints.iter().enumerate() {
+        for (w, q) in path.iter().enumerate().take(k - 1).skip(1) {
+            for (i, (joint, value)) in self.model.joints.iter().zip(q).enumerate() {
                 let v = var(w, i).expect("interior waypoint");
-                let lower = joint.lower.max(path[w][i] - radius);
-                let upper = joint.upper.min(path[w][i] + radius);
-                qp.add_bounds(v, lower, upper);
+                qp.add_bounds(
+                    v,
+                    joint.lower.max(value - radius),
+                    joint.upper.min(value + radius),
+                );
             }
         }
         // Velocity limits between consecutive waypoints.
@@ -791,7 +814,11 @@ impl Planner {
             if self.model.limit_violation(&q, 1e-6).is_some() {
                 return None;
             }
-            clearance = clearance.min(min_distance(&self.model, &self.model.fk(&q), &self.obstacles));
+            clearance = clearance.min(min_distance(
+                &self.model,
+                &self.model.fk(&q),
+                &self.obstacles,
+            ));
             rows.push(q);
         }
         Some((rows, motion_time, clearance))

@@ -11,13 +11,25 @@ fn shipped_wx250s_matches_the_reference_chain() {
     let model = RobotModel::wx250s();
     assert_eq!(
         model.joint_names(),
-        ["waist", "shoulder", "elbow", "forearm_roll", "wrist_angle", "wrist_rotate"]
+        [
+            "waist",
+            "shoulder",
+            "elbow",
+            "forearm_roll",
+            "wrist_angle",
+            "wrist_rotate"
+        ]
     );
     assert_eq!(model.end_effector_name, "ee_gripper_link");
     assert_eq!(model.end_effector_joint, 5);
     assert!((model.joints[2].lower + 2.14675).abs() < 1e-12);
     assert!((model.joints[4].upper - 2.14675).abs() < 1e-12);
-    assert!(model.joints.iter().all(|j| (j.velocity - std::f64::consts::PI).abs() < 1e-12));
+    assert!(
+        model
+            .joints
+            .iter()
+            .all(|j| (j.velocity - std::f64::consts::PI).abs() < 1e-12)
+    );
     assert!(!model.spheres.is_empty());
 }
 
@@ -45,16 +57,25 @@ fn zero_axis_names_the_joint() {
 fn unknown_parent_names_the_joint_and_the_link() {
     let err = error_for(|d| d.joints[2].parent = "upper_arm".to_string());
     let message = err.to_string();
-    assert!(message.contains("elbow") && message.contains("`upper_arm`"), "{message}");
+    assert!(
+        message.contains("elbow") && message.contains("`upper_arm`"),
+        "{message}"
+    );
 }
 
 #[test]
 fn nan_in_toml_names_the_joint_and_field() {
-    let text = WX250S_TOML.replacen("origin_xyz = [0.175, 0.0, 0.0]", "origin_xyz = [nan, 0.0, 0.0]", 1);
+    let text = WX250S_TOML.replacen(
+        "origin_xyz = [0.175, 0.0, 0.0]",
+        "origin_xyz = [nan, 0.0, 0.0]",
+        1,
+    );
     let err = RobotModel::from_toml_str(&text, "bad.toml").unwrap_err();
     let message = err.to_string();
     assert!(
-        message.contains("forearm_roll") && message.contains("origin_xyz") && message.contains("NaN"),
+        message.contains("forearm_roll")
+            && message.contains("origin_xyz")
+            && message.contains("NaN"),
         "{message}"
     );
 }

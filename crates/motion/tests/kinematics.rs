@@ -34,7 +34,10 @@ fn fk_at_simpler_env_initial_matches_reference() {
     assert!((p - expected).abs().max_element() < 1e-4, "{p}");
     let tool_x = fk.end_effector.matrix3.x_axis;
     let angle = tool_x.dot(DVec3::NEG_Z).acos().to_degrees();
-    assert!(angle > 3.0 && angle < 5.0, "tool x-axis {tool_x} is {angle} deg from down");
+    assert!(
+        angle > 3.0 && angle < 5.0,
+        "tool x-axis {tool_x} is {angle} deg from down"
+    );
 }
 
 #[test]
@@ -85,28 +88,41 @@ fn ik_reaches_200_random_reachable_poses() {
     for i in 0..200 {
         let q_true = random_q(&model, &mut rng);
         let goal = model.end_effector_pose(&q_true).unwrap();
-        let outcome = ik::solve(&model, &IkTarget::pose(goal), &model.retract, &[], &options)
-            .unwrap();
+        let outcome =
+            ik::solve(&model, &IkTarget::pose(goal), &model.retract, &[], &options).unwrap();
         match outcome {
             IkOutcome::Solved(s) => {
                 let reached = model.end_effector_pose(&s.q).unwrap();
                 let dp = (reached.position - goal.position).length();
-                let da = reached.orientation.angle_between(goal.orientation).to_degrees();
+                let da = reached
+                    .orientation
+                    .angle_between(goal.orientation)
+                    .to_degrees();
                 assert!(dp < 1e-3 && da < 1.0, "pose {i}: {dp} m, {da} deg");
                 assert!(model.limit_violation(&s.q, 1e-9).is_none());
             }
             IkOutcome::Failed(f) => failures.push((i, f)),
         }
     }
-    assert!(failures.is_empty(), "{} failures: {failures:?}", failures.len());
+    assert!(
+        failures.is_empty(),
+        "{} failures: {failures:?}",
+        failures.len()
+    );
 }
 
 #[test]
 fn ik_top_down_free_yaw_points_the_tool_down() {
     let model = RobotModel::wx250s();
     let target = IkTarget::top_down(DVec3::new(0.3, 0.1, 0.05));
-    let outcome = ik::solve(&model, &target, &SIMPLER_ENV_INITIAL, &[], &IkOptions::default())
-        .unwrap();
+    let outcome = ik::solve(
+        &model,
+        &target,
+        &SIMPLER_ENV_INITIAL,
+        &[],
+        &IkOptions::default(),
+    )
+    .unwrap();
     let s = outcome.solution().expect("reachable top-down pose");
     let fk = model.forward_kinematics(&s.q).unwrap();
     assert!((fk.end_effector.translation - target.position).length() < 1e-3);
@@ -118,14 +134,23 @@ fn ik_top_down_with_yaw_reaches_that_orientation() {
     let model = RobotModel::wx250s();
     for yaw in [-1.0, 0.0, 0.7] {
         let target = IkTarget::top_down_yaw(DVec3::new(0.32, -0.05, 0.08), yaw);
-        let s = ik::solve(&model, &target, &SIMPLER_ENV_INITIAL, &[], &IkOptions::default())
-            .unwrap()
-            .solution()
-            .cloned()
-            .expect("reachable");
+        let s = ik::solve(
+            &model,
+            &target,
+            &SIMPLER_ENV_INITIAL,
+            &[],
+            &IkOptions::default(),
+        )
+        .unwrap()
+        .solution()
+        .cloned()
+        .expect("reachable");
         let reached = model.end_effector_pose(&s.q).unwrap();
         let goal = OrientationTarget::top_down_orientation(yaw);
-        assert!(reached.orientation.angle_between(goal).to_degrees() < 1.0, "yaw {yaw}");
+        assert!(
+            reached.orientation.angle_between(goal).to_degrees() < 1.0,
+            "yaw {yaw}"
+        );
     }
 }
 

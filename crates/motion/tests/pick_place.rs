@@ -53,7 +53,11 @@ fn run_sequence(model: &RobotModel, rng: &mut ChaCha8Rng) -> Vec<(String, Motion
             ("approach", false, IkTarget::top_down(pick + DVec3::Z * 0.1)),
             ("descend", true, IkTarget::top_down(pick)),
             ("lift", true, IkTarget::top_down(pick + DVec3::Z * 0.1)),
-            ("transfer", false, IkTarget::top_down(place + DVec3::Z * 0.12)),
+            (
+                "transfer",
+                false,
+                IkTarget::top_down(place + DVec3::Z * 0.12),
+            ),
             ("lower", true, IkTarget::top_down(place + DVec3::Z * 0.04)),
             ("retreat", true, IkTarget::top_down(place + DVec3::Z * 0.14)),
         ];
@@ -72,11 +76,21 @@ fn run_sequence(model: &RobotModel, rng: &mut ChaCha8Rng) -> Vec<(String, Motion
                 planner.obstacles(),
                 plan.status
             );
-            assert_eq!(plan.interpolated_plan[0], q, "{name} does not start where the last ended");
+            assert_eq!(
+                plan.interpolated_plan[0], q,
+                "{name} does not start where the last ended"
+            );
             for row in &plan.interpolated_plan {
-                assert!(model.min_obstacle_distance(row, planner.obstacles()).unwrap() >= 0.0);
+                assert!(
+                    model
+                        .min_obstacle_distance(row, planner.obstacles())
+                        .unwrap()
+                        >= 0.0
+                );
             }
-            let end = model.end_effector_pose(plan.final_configuration().unwrap()).unwrap();
+            let end = model
+                .end_effector_pose(plan.final_configuration().unwrap())
+                .unwrap();
             assert!((end.position - target.position).length() < 1e-3, "{name}");
             q = plan.final_configuration().unwrap().to_vec();
             plans.push((name.to_string(), plan));

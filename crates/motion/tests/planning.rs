@@ -79,7 +79,11 @@ fn trajectory_goes_around_a_wall_the_straight_line_hits() {
     let goal_q = top_down_configuration(&model, goal_position);
     let straight_hits = (0..=100).any(|i| {
         let s = i as f64 / 100.0;
-        let q: Vec<f64> = start.iter().zip(&goal_q).map(|(a, b)| a + s * (b - a)).collect();
+        let q: Vec<f64> = start
+            .iter()
+            .zip(&goal_q)
+            .map(|(a, b)| a + s * (b - a))
+            .collect();
         min_sphere_aabb_distance(&model, &q, wall_center, wall_half) < 0.0
     });
     assert!(straight_hits, "the test wall must block the straight line");
@@ -94,7 +98,10 @@ fn trajectory_goes_around_a_wall_the_straight_line_hits() {
     for (t, q) in plan.interpolated_plan.iter().enumerate() {
         let d = min_sphere_aabb_distance(&model, q, wall_center, wall_half);
         assert!(d >= 0.0, "step {t} penetrates the wall by {}", -d);
-        assert!(model.limit_violation(q, 1e-9).is_none(), "step {t} out of limits");
+        assert!(
+            model.limit_violation(q, 1e-9).is_none(),
+            "step {t} out of limits"
+        );
     }
     // Velocity limits hold between interpolated steps.
     let dt = plan.interpolation_dt;
@@ -163,7 +170,10 @@ fn goal_inside_an_obstacle_is_ik_fail() {
     .unwrap();
     let planner = planner(vec![block]);
     let plan = planner
-        .plan_to_pose(&SIMPLER_ENV_INITIAL, &IkTarget::top_down(DVec3::new(0.3, 0.0, 0.05)))
+        .plan_to_pose(
+            &SIMPLER_ENV_INITIAL,
+            &IkTarget::top_down(DVec3::new(0.3, 0.0, 0.05)),
+        )
         .unwrap();
     assert_eq!(plan.status, PlanStatus::IkFail);
 }
@@ -171,13 +181,23 @@ fn goal_inside_an_obstacle_is_ik_fail() {
 #[test]
 fn start_in_collision_is_reported() {
     let model = RobotModel::wx250s();
-    let ee = model.end_effector_pose(&SIMPLER_ENV_INITIAL).unwrap().position;
+    let ee = model
+        .end_effector_pose(&SIMPLER_ENV_INITIAL)
+        .unwrap()
+        .position;
     // A box around the wrist at the start configuration.
-    let wrist = model.forward_kinematics(&SIMPLER_ENV_INITIAL).unwrap().link_frames[4].translation;
+    let wrist = model
+        .forward_kinematics(&SIMPLER_ENV_INITIAL)
+        .unwrap()
+        .link_frames[4]
+        .translation;
     let block = OrientedBox::axis_aligned("block", wrist, DVec3::splat(0.02)).unwrap();
     let planner = planner(vec![block]);
     let plan = planner
-        .plan_to_pose(&SIMPLER_ENV_INITIAL, &IkTarget::top_down(ee + DVec3::new(0.0, 0.1, 0.0)))
+        .plan_to_pose(
+            &SIMPLER_ENV_INITIAL,
+            &IkTarget::top_down(ee + DVec3::new(0.0, 0.1, 0.0)),
+        )
         .unwrap();
     assert_eq!(plan.status, PlanStatus::StartColliding);
 }
@@ -240,7 +260,10 @@ fn scene_boxes_convert_and_are_validated() {
         ..good
     };
     let err = planner.set_scene(&[bad]).unwrap_err().to_string();
-    assert!(err.contains("plate") && err.contains("half extents"), "{err}");
+    assert!(
+        err.contains("plate") && err.contains("half extents"),
+        "{err}"
+    );
 }
 
 #[test]
