@@ -137,6 +137,43 @@ impl Default for IkOptions {
     }
 }
 
+impl IkOptions {
+    pub(crate) fn check(&self) -> Result<(), MotionError> {
+        let values = [
+            ("position_weight", self.position_weight),
+            ("orientation_weight", self.orientation_weight),
+            ("damping", self.damping),
+            ("max_step", self.max_step),
+            ("position_tolerance", self.position_tolerance),
+            ("orientation_tolerance", self.orientation_tolerance),
+        ];
+        for (option, value) in values {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(MotionError::InvalidOption {
+                    option,
+                    message: format!("{value} must be finite and positive"),
+                });
+            }
+        }
+        if !(self.collision_margin.is_finite() && self.collision_margin >= 0.0) {
+            return Err(MotionError::InvalidOption {
+                option: "collision_margin",
+                message: format!("{} must be finite and non-negative", self.collision_margin),
+            });
+        }
+        if self.restarts == 0 || self.max_iterations == 0 {
+            return Err(MotionError::InvalidOption {
+                option: "restarts / max_iterations",
+                message: format!(
+                    "{} restarts x {} iterations: both must be at least 1",
+                    self.restarts, self.max_iterations
+                ),
+            });
+        }
+        Ok(())
+    }
+}
+
 /// A configuration that reaches the target.
 #[derive(Debug, Clone, PartialEq)]
 pub struct IkSolution {
@@ -157,6 +194,8 @@ pub struct IkFailure {
     pub beyond_reach: bool,
     pub starts_tried: usize,
     pub iterations: usize,
+    /// Starts that converged to a configuration penetrating an obstacle.
+    pub in_collision: usize,
     /// The best errors any start reached.
     pub best_position_error: f64,
     pub best_orientation_error: f64,
@@ -206,10 +245,12 @@ pub(crate) fn solve_many(
 ) -> Result<(Vec<IkSolution>, IkFailure), MotionError> {
     model.check_joints(seed, "IK seed")?;
     target.check()?;
+    options.check()?;
     let mut failure = IkFailure {
         beyond_reach: false,
         starts_tried: 0,
         iterations: 0,
+        in_collision: 0,
         best_position_error: f64::INFINITY,
         best_orientation_error: f64::INFINITY,
     };
@@ -221,7 +262,7 @@ pub(crate) fn solve_many(
     }
     let mut rng = ChaCha8Rng::seed_from_u64(options.seed);
     let mut solutions: Vec<IkSolution> = Vec::new();
-    for start in 0..options.restarts.max(1) {
+    for start in 0..options.restarts {
         let mut q0 = match start {
             0 => seed.to_vec(),
             1 => model.retract.clone(),
@@ -245,6 +286,7 @@ pub(crate) fn solve_many(
         let fk = model.fk(&run.q);
         let clearance = min_distance(model, &fk, obstacles);
         if clearance < 0.0 {
+            failure.in_collision += 1;
             continue;
         }
         let distinct = solutions

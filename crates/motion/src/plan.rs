@@ -184,6 +184,7 @@ impl Default for PlanOptions {
 
 impl PlanOptions {
     fn check(&self) -> Result<(), MotionError> {
+        self.ik.check()?;
         let positive = |option: &'static str, v: f64| {
             if v.is_finite() && v > 0.0 {
                 Ok(())

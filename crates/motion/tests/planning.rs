@@ -275,3 +275,59 @@ fn wrong_joint_count_is_an_error() {
         .to_string();
     assert!(err.contains("5") && err.contains("6"), "{err}");
 }
+
+#[test]
+fn bad_options_are_errors_naming_the_option() {
+    let err = Planner::new(
+        RobotModel::wx250s(),
+        PlanOptions {
+            waypoints: 2,
+            ..PlanOptions::default()
+        },
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains("waypoints") && err.contains('2'), "{err}");
+    let err = Planner::new(
+        RobotModel::wx250s(),
+        PlanOptions {
+            ik: IkOptions {
+                damping: f64::NAN,
+                ..IkOptions::default()
+            },
+            ..PlanOptions::default()
+        },
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains("damping") && err.contains("NaN"), "{err}");
+}
+
+#[test]
+fn ik_goal_inside_an_obstacle_fails_only_because_of_it() {
+    let model = RobotModel::wx250s();
+    let goal = DVec3::new(0.3, 0.0, 0.05);
+    let block = OrientedBox::axis_aligned("block", goal, DVec3::new(0.05, 0.05, 0.05)).unwrap();
+    let outcome = ik::solve(
+        &model,
+        &IkTarget::top_down(goal),
+        &SIMPLER_ENV_INITIAL,
+        &[block],
+        &IkOptions::default(),
+    )
+    .unwrap();
+    match outcome {
+        pvla_motion::IkOutcome::Failed(f) => assert!(!f.beyond_reach),
+        pvla_motion::IkOutcome::Solved(s) => panic!("solved inside the block: {s:?}"),
+    }
+    // The same target without the block is reachable: the obstacle made it fail.
+    let free = ik::solve(
+        &model,
+        &IkTarget::top_down(goal),
+        &SIMPLER_ENV_INITIAL,
+        &[],
+        &IkOptions::default(),
+    )
+    .unwrap();
+    assert!(free.solution().is_some());
+}
