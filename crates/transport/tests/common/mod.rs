@@ -1,0 +1,231 @@
+//! Sample messages shared by the integration tests: one of each kind, with
+//! every optional part present in at least one of them.
+#![allow(dead_code)]
+
+use std::collections::BTreeMap;
+
+use pvla_contracts::{
+    CameraModel, DepthImage, ExecuteOutcome, ExecuteRequest, ExecutionTimings, Failure,
+    FailureStage, GeometryKind, Heatmap, JointTrajectory, Observation, RgbImage, RobotState, Scene,
+    SceneBox, SlotTarget,
+};
+use pvla_transport::{
+    ExecuteRequestMsg, ExecuteResult, Header, Heartbeat, Message, ObservationMsg, SpatialTarget,
+};
+
+pub fn header(frame: &str, stamp_ns: i64) -> Header {
+    Header {
+        stamp_ns,
+        frame_id: frame.to_string(),
+        correlation_id: 0,
+    }
+}
+
+pub fn heatmap(h: usize, w: usize) -> Heatmap {
+    Heatmap {
+        height: h,
+        width: w,
+        data: (0..h * w).map(|i| (i as f32) * 0.25 - 3.0).collect(),
+    }
+}
+
+pub fn point_target() -> SpatialTarget {
+    SpatialTarget {
+        header: header("camera", 1_700_000_000_123_456_789),
+        slot: "place".into(),
+        head: "pointing".into(),
+        kind: GeometryKind::Point,
+        image_point: [0.625, 0.4375],
+        heatmap: None,
+        trajectory: None,
+        robot_position: Some([0.31, -0.05, 0.02]),
+    }
+}
+
+pub fn heatmap_target() -> SpatialTarget {
+    SpatialTarget {
+        header: header("camera", 1_700_000_000_000_000_001),
+        slot: "pick".into(),
+        head: "ofg".into(),
+        kind: GeometryKind::Heatmap,
+        image_point: [0.25, 0.75],
+        heatmap: Some(heatmap(4, 6)),
+        trajectory: None,
+        robot_position: None,
+    }
+}
+
+pub fn trajectory_target() -> SpatialTarget {
+    SpatialTarget {
+        header: header("camera", 42),
+        slot: "trace".into(),
+        head: "vtg".into(),
+        kind: GeometryKind::Trajectory,
+        image_point: [0.1, 0.2],
+        heatmap: None,
+        trajectory: Some((0..8).map(|i| [0.1 * i as f64, 0.05 * i as f64]).collect()),
+        robot_position: None,
+    }
+}
+
+pub fn camera(width: u32, height: u32) -> CameraModel {
+    CameraModel {
+        width,
+        height,
+        fx: 623.588,
+        fy: 623.588,
+        cx: 319.501,
+        cy: 239.545,
+        robot_from_camera_translation: [0.0, -0.16, 0.36],
+        robot_from_camera_rotation_xyzw: [-0.09263245, 0.35892478, 0.23209205, 0.8992917],
+    }
+}
+
+pub fn robot() -> RobotState {
+    RobotState {
+        joint_names: ["waist", "shoulder", "elbow", "forearm_roll", "wrist_angle", "wrist_rotate"]
+            .map(String::from)
+            .to_vec(),
+        positions: vec![-0.0184, 0.0399, 0.2224, -0.0046, 1.3652, 0.0015],
+    }
+}
+
+/// An RGB-D observation of `width` x `height` with deterministic content.
+pub fn observation(width: u32, height: u32) -> ObservationMsg {
+    let n = (width * height) as usize;
+    let mut fields = BTreeMap::new();
+    fields.insert("source".to_string(), "the spoon".to_string());
+    fields.insert("goal".to_string(), "the towel".to_string());
+    ObservationMsg {
+        header: header("3rd_view_camera", 1_700_000_000_500_000_000),
+        observation: Observation {
+            rgb: RgbImage {
+                width,
+                height,
+                data: (0..n * 3).map(|i| (i * 7 % 251) as u8).collect(),
+            },
+            depth: Some(DepthImage {
+                width,
+                height,
+                data: (0..n).map(|i| 0.5 + (i % 97) as f32 * 0.01).collect(),
+            }),
+            camera: camera(width, height),
+            robot: robot(),
+            instruction: "put the spoon on the towel".into(),
+            fields,
+        },
+    }
+}
+
+pub fn execute_request() -> ExecuteRequestMsg {
+    ExecuteRequestMsg {
+        header: header("base_link", 7),
+        request: ExecuteRequest {
+            targets: vec![
+                SlotTarget {
+                    slot: "pick".into(),
+                    head: "ofg".into(),
+                    kind: GeometryKind::Heatmap,
+                    position: [0.3, 0.02, 0.01],
+                    orientation_xyzw: Some([0.0, 0.7071067811865476, 0.0, 0.7071067811865476]),
+                    image_point: [0.4, 0.6],
+                    heatmap: Some(heatmap(3, 3)),
+                    trajectory: None,
+                },
+                SlotTarget {
+                    slot: "place".into(),
+                    head: "pointing".into(),
+                    kind: GeometryKind::Point,
+                    position: [0.25, -0.1, 0.03],
+                    orientation_xyzw: None,
+                    image_point: [0.7, 0.55],
+                    heatmap: None,
+                    trajectory: Some(vec![[0.4, 0.6], [0.7, 0.55]]),
+                },
+            ],
+            robot: robot(),
+            scene: Scene {
+                obstacles: vec![SceneBox {
+                    name: "table".into(),
+                    center: [0.3, 0.0, -0.01],
+                    half_extents: [0.4, 0.6, 0.01],
+                    orientation_xyzw: [0.0, 0.0, 0.0, 1.0],
+                }],
+            },
+        },
+    }
+}
+
+pub fn execute_result() -> ExecuteResult {
+    ExecuteResult {
+        header: header("base_link", 8),
+        outcome: ExecuteOutcome {
+            success: false,
+            failure: Some(Failure {
+                stage: FailureStage::Grasp,
+                reason: "fingers closed on nothing".into(),
+            }),
+            trajectory: Some(JointTrajectory {
+                joint_names: vec!["waist".into(), "shoulder".into()],
+                dt: 0.2,
+                positions: vec![vec![0.0, 0.1], vec![0.05, 0.15], vec![0.1, 0.2]],
+            }),
+            timings: ExecutionTimings {
+                planning_s: 0.031,
+                execution_s: 2.5,
+            },
+        },
+    }
+}
+
+pub fn heartbeat() -> Heartbeat {
+    Heartbeat {
+        header: header("", 9),
+        node: "executor/widowx-sim".into(),
+        sequence: 12345,
+    }
+}
+
+/// One message of every kind (and of every target geometry).
+pub fn samples() -> Vec<Message> {
+    vec![
+        point_target().into(),
+        heatmap_target().into(),
+        trajectory_target().into(),
+        observation(8, 6).into(),
+        execute_request().into(),
+        execute_result().into(),
+        ExecuteResult {
+            header: header("base_link", 10),
+            outcome: ExecuteOutcome {
+                success: true,
+                failure: None,
+                trajectory: None,
+                timings: ExecutionTimings::default(),
+            },
+        }
+        .into(),
+        heartbeat().into(),
+    ]
+}
+
+/// Whether the external tools a test needs are here. Under CI (`CI=true`)
+/// a missing tool fails the test; elsewhere the test is skipped, loudly.
+pub fn require(what: &str, available: bool) -> bool {
+    if available {
+        return true;
+    }
+    if std::env::var("CI").is_ok_and(|v| v == "true") {
+        panic!("{what} is required under CI=true but missing (see .ci/run)");
+    }
+    eprintln!("\n*** SKIPPED: {what} is missing (this test is mandatory under CI=true) ***\n");
+    false
+}
+
+/// Whether `python3 -c "import <modules>"` succeeds.
+pub fn python_has(modules: &str) -> bool {
+    std::process::Command::new("python3")
+        .args(["-c", &format!("import {modules}")])
+        .output()
+        .is_ok_and(|o| o.status.success())
+}
