@@ -52,7 +52,10 @@ enum Command {
         handler: ChannelHandler,
         done: std_mpsc::Sender<Result<u64, TransportError>>,
     },
-    Unsubscribe(u64),
+    Unsubscribe {
+        id: u64,
+        done: std_mpsc::Sender<()>,
+    },
 }
 
 /// The `lcm_t` pointer, shared by the receive thread and publishers.
@@ -358,8 +361,14 @@ struct SubscriptionGuard {
 
 impl Drop for SubscriptionGuard {
     fn drop(&mut self) {
+        // Wait until the receive thread has unsubscribed, so that nothing is
+        // delivered to (or answered by) a dropped subscription or service.
         // If the thread is gone, so is the subscription.
-        let _ = lock(&self.inner.commands).send(Command::Unsubscribe(self.id));
+        let (done, unsubscribed) = std_mpsc::channel();
+        let sent = lock(&self.inner.commands).send(Command::Unsubscribe { id: self.id, done });
+        if sent.is_ok() {
+            let _ = unsubscribed.recv();
+        }
     }
 }
 
@@ -435,10 +444,11 @@ fn receive_loop(lcm: Lcm, commands: std_mpsc::Receiver<Command>, stop: Arc<Atomi
                     });
                     let _ = done.send(result);
                 }
-                Command::Unsubscribe(id) => {
+                Command::Unsubscribe { id, done } => {
                     if let Some(r) = registered.remove(&id) {
                         unsubscribe(r);
                     }
+                    let _ = done.send(());
                 }
             }
         }
