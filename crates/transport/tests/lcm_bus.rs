@@ -186,13 +186,15 @@ fn udpm_between_two_instances_in_a_private_namespace() {
     }
     let runtime = tokio::runtime::Runtime::new().unwrap();
     runtime.block_on(async {
-        let a = LcmTransport::open(&LcmConfig { url: UDPM.into() }).unwrap();
-        let b = LcmTransport::open(&LcmConfig { url: UDPM.into() }).unwrap();
+        // A receive buffer that holds a whole observation's fragments (the
+        // kernel default of about 200 KB drops most of them).
+        let url = format!("{UDPM}&recv_buf_size=4194304");
+        let a = LcmTransport::open(&LcmConfig { url: url.clone() }).unwrap();
+        let b = LcmTransport::open(&LcmConfig { url }).unwrap();
         let mut subscription = b.subscribe("pvla/test/udpm").await.unwrap();
-        // Includes a multi-fragment message (a 64x48 RGB-D observation is 21 KB;
-        // the execute request and result are small).
+        // A 640x480 RGB-D observation (2.1 MB) travels in LC03 fragments.
         let mut messages = common::samples();
-        messages.push(common::observation(64, 48).into());
+        messages.push(common::observation(640, 480).into());
         for m in &messages {
             a.publish("pvla/test/udpm", m).await.unwrap();
         }
