@@ -4,7 +4,10 @@ use std::path::PathBuf;
 
 fn main() {
     println!("cargo:rerun-if-changed=wrapper.h");
-    let lib = match pkg_config::Config::new().atleast_version("1.3").probe("lcm") {
+    let lib = match pkg_config::Config::new()
+        .atleast_version("1.3")
+        .probe("lcm")
+    {
         Ok(lib) => lib,
         Err(e) => {
             eprintln!(

@@ -27,7 +27,8 @@ mod tests {
             unsafe {
                 let got = &mut *(user as *mut Vec<u8>);
                 let rbuf = &*rbuf;
-                let data = std::slice::from_raw_parts(rbuf.data as *const u8, rbuf.data_size as usize);
+                let data =
+                    std::slice::from_raw_parts(rbuf.data as *const u8, rbuf.data_size as usize);
                 got.extend_from_slice(data);
             }
         }
@@ -44,7 +45,10 @@ mod tests {
             );
             assert!(!sub.is_null());
             let payload = [1u8, 2, 3, 250];
-            assert_eq!(lcm_publish(lcm, c"TEST".as_ptr(), payload.as_ptr() as *const _, 4), 0);
+            assert_eq!(
+                lcm_publish(lcm, c"TEST".as_ptr(), payload.as_ptr() as *const _, 4),
+                0
+            );
             assert!(lcm_handle_timeout(lcm, 1000) > 0);
             lcm_unsubscribe(lcm, sub);
             lcm_destroy(lcm);

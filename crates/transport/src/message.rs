@@ -284,9 +284,9 @@ fn check_target_geometry(
         GeometryKind::Heatmap if heatmap.is_none() => {
             Err(format!("{what} is of kind heatmap but carries no heatmap"))
         }
-        GeometryKind::Trajectory if trajectory.is_none() => {
-            Err(format!("{what} is of kind trajectory but carries no trajectory"))
-        }
+        GeometryKind::Trajectory if trajectory.is_none() => Err(format!(
+            "{what} is of kind trajectory but carries no trajectory"
+        )),
         _ => Ok(()),
     }
 }

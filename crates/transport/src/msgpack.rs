@@ -77,13 +77,12 @@ pub fn decode(bytes: &[u8]) -> Result<Message, TransportError> {
             supported: SCHEMA_VERSION,
         });
     }
-    let kind = MessageKind::from_wire(&head.kind).ok_or_else(|| {
-        TransportError::UnknownMessageType {
+    let kind =
+        MessageKind::from_wire(&head.kind).ok_or_else(|| TransportError::UnknownMessageType {
             format: FORMAT,
             found: head.kind.clone(),
             known: MessageKind::known(),
-        }
-    })?;
+        })?;
     let what = kind.as_str();
     let message = match kind {
         MessageKind::SpatialTarget => {

@@ -37,7 +37,8 @@ pub trait Transport: Send + Sync {
     ) -> BoxFuture<'a, Result<(), TransportError>>;
 
     /// Receives every message published on `key` from now on.
-    fn subscribe<'a>(&'a self, key: &'a str) -> BoxFuture<'a, Result<Subscription, TransportError>>;
+    fn subscribe<'a>(&'a self, key: &'a str)
+    -> BoxFuture<'a, Result<Subscription, TransportError>>;
 
     /// Sends `message` to the service on `key` and waits at most `timeout`
     /// for its reply. The request's correlation id is set here; the reply
@@ -99,7 +100,12 @@ impl SubscriptionSender {
 
 impl Subscription {
     /// A subscription on `key` and the sender its backend feeds.
-    pub(crate) fn channel(key: &str) -> (SubscriptionSender, impl FnOnce(Box<dyn Send + Sync>) -> Subscription) {
+    pub(crate) fn channel(
+        key: &str,
+    ) -> (
+        SubscriptionSender,
+        impl FnOnce(Box<dyn Send + Sync>) -> Subscription,
+    ) {
         let (tx, rx) = mpsc::channel(SUBSCRIPTION_QUEUE);
         let dropped = Arc::new(AtomicU64::new(0));
         let sender = SubscriptionSender {
@@ -127,10 +133,12 @@ impl Subscription {
 
     /// The next message (or decode error) on this key.
     pub async fn recv(&mut self) -> Result<Received, TransportError> {
-        self.rx
-            .recv()
-            .await
-            .unwrap_or_else(|| Err(TransportError::Closed(format!("subscription on `{}`", self.key))))
+        self.rx.recv().await.unwrap_or_else(|| {
+            Err(TransportError::Closed(format!(
+                "subscription on `{}`",
+                self.key
+            )))
+        })
     }
 
     /// The next message, or [`TransportError::Timeout`] after `timeout`.

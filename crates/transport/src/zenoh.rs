@@ -47,7 +47,9 @@ pub fn zenoh_config(settings: &ZenohConfig) -> Result<zenoh::Config, TransportEr
     };
     let mut set = |key: &str, value: String| {
         config.insert_json5(key, &value).map_err(|e| {
-            TransportError::Config(format!("transport.zenoh: cannot set `{key}` to {value}: {e}"))
+            TransportError::Config(format!(
+                "transport.zenoh: cannot set `{key}` to {value}: {e}"
+            ))
         })
     };
     set("mode", "\"peer\"".to_string())?;
@@ -86,7 +88,11 @@ impl ZenohTransport {
     /// Waits until at least one subscriber anywhere matches `key` (Zenoh
     /// routes a publication only to subscribers it knows of, so a publisher
     /// that must not lose its first message waits here first).
-    pub async fn wait_for_subscribers(&self, key: &str, timeout: Duration) -> Result<(), TransportError> {
+    pub async fn wait_for_subscribers(
+        &self,
+        key: &str,
+        timeout: Duration,
+    ) -> Result<(), TransportError> {
         let publisher = self
             .session
             .declare_publisher(key.to_string())
@@ -112,7 +118,11 @@ impl ZenohTransport {
     }
 
     /// Waits until a queryable anywhere matches `key`.
-    pub async fn wait_for_service(&self, key: &str, timeout: Duration) -> Result<(), TransportError> {
+    pub async fn wait_for_service(
+        &self,
+        key: &str,
+        timeout: Duration,
+    ) -> Result<(), TransportError> {
         let querier = self
             .session
             .declare_querier(key.to_string())
@@ -184,10 +194,13 @@ impl ZenohTransport {
         // The reply channel closes without a reply when the query times out
         // or when every peer that could answer has gone: both are "no reply
         // within the timeout" to the caller.
-        let reply = replies.recv_async().await.map_err(|_| TransportError::Timeout {
-            key: key.to_string(),
-            timeout,
-        })?;
+        let reply = replies
+            .recv_async()
+            .await
+            .map_err(|_| TransportError::Timeout {
+                key: key.to_string(),
+                timeout,
+            })?;
         match reply.result() {
             Ok(sample) => {
                 let reply = msgpack::decode(&sample.payload().to_bytes())?;
@@ -207,7 +220,11 @@ impl ZenohTransport {
         }
     }
 
-    async fn serve_key(&self, key: &str, mut handler: RequestHandler) -> Result<Service, TransportError> {
+    async fn serve_key(
+        &self,
+        key: &str,
+        mut handler: RequestHandler,
+    ) -> Result<Service, TransportError> {
         let (tx, rx) = std_mpsc::channel::<Query>();
         let queryable = self
             .session
@@ -257,11 +274,18 @@ impl Transport for ZenohTransport {
         "zenoh"
     }
 
-    fn publish<'a>(&'a self, key: &'a str, message: &'a Message) -> BoxFuture<'a, Result<(), TransportError>> {
+    fn publish<'a>(
+        &'a self,
+        key: &'a str,
+        message: &'a Message,
+    ) -> BoxFuture<'a, Result<(), TransportError>> {
         Box::pin(self.publish_message(key, message))
     }
 
-    fn subscribe<'a>(&'a self, key: &'a str) -> BoxFuture<'a, Result<Subscription, TransportError>> {
+    fn subscribe<'a>(
+        &'a self,
+        key: &'a str,
+    ) -> BoxFuture<'a, Result<Subscription, TransportError>> {
         Box::pin(self.subscribe_key(key))
     }
 
@@ -274,7 +298,11 @@ impl Transport for ZenohTransport {
         Box::pin(self.request_message(key, message, timeout))
     }
 
-    fn serve<'a>(&'a self, key: &'a str, handler: RequestHandler) -> BoxFuture<'a, Result<Service, TransportError>> {
+    fn serve<'a>(
+        &'a self,
+        key: &'a str,
+        handler: RequestHandler,
+    ) -> BoxFuture<'a, Result<Service, TransportError>> {
         Box::pin(self.serve_key(key, handler))
     }
 }

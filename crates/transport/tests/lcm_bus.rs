@@ -17,7 +17,7 @@ use std::time::Duration;
 
 use pvla_transport::lcm::LcmTransport;
 use pvla_transport::{
-    BlockingTransport, Backend, Heartbeat, Header, LcmConfig, Message, Transport, TransportConfig,
+    Backend, BlockingTransport, Header, Heartbeat, LcmConfig, Message, Transport, TransportConfig,
     TransportError, lcm::codec,
 };
 
@@ -26,7 +26,10 @@ const UDPM: &str = "udpm://239.255.76.67:7667?ttl=0";
 const IN_NAMESPACE: &str = "PVLA_TEST_LCM_IN_NETNS";
 
 fn memq() -> LcmTransport {
-    LcmTransport::open(&LcmConfig { url: "memq://".into() }).unwrap()
+    LcmTransport::open(&LcmConfig {
+        url: "memq://".into(),
+    })
+    .unwrap()
 }
 
 fn executor_handler() -> pvla_transport::RequestHandler {
@@ -36,7 +39,10 @@ fn executor_handler() -> pvla_transport::RequestHandler {
             result.outcome.success = r.request.targets.len() == 2;
             Ok(result.into())
         }
-        other => Err(format!("this service takes execute requests, not {}", other.kind())),
+        other => Err(format!(
+            "this service takes execute requests, not {}",
+            other.kind()
+        )),
     })
 }
 
@@ -56,17 +62,31 @@ async fn memq_publish_subscribe_delivers_every_kind_in_order() {
     }
     // A channel name is matched exactly, not as a regular expression.
     let mut exact = lcm.subscribe("pvla.test").await.unwrap();
-    lcm.publish("pvlaXtest", &common::heartbeat().into()).await.unwrap();
-    lcm.publish("pvla.test", &common::heartbeat().into()).await.unwrap();
+    lcm.publish("pvlaXtest", &common::heartbeat().into())
+        .await
+        .unwrap();
+    lcm.publish("pvla.test", &common::heartbeat().into())
+        .await
+        .unwrap();
     assert_eq!(exact.recv_timeout(WAIT).await.unwrap().key, "pvla.test");
-    assert!(exact.recv_timeout(Duration::from_millis(100)).await.is_err());
+    assert!(
+        exact
+            .recv_timeout(Duration::from_millis(100))
+            .await
+            .is_err()
+    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn memq_late_subscriber_gets_what_follows() {
     let lcm = memq();
     let beat = |sequence| -> Message {
-        Heartbeat { header: Header::now("t"), node: "n".into(), sequence }.into()
+        Heartbeat {
+            header: Header::now("t"),
+            node: "n".into(),
+            sequence,
+        }
+        .into()
     };
     lcm.publish("pvla/test/late", &beat(0)).await.unwrap();
     let mut subscription = lcm.subscribe("pvla/test/late").await.unwrap();
@@ -80,7 +100,10 @@ async fn memq_late_subscriber_gets_what_follows() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn memq_request_reply_remote_error_and_timeout() {
     let lcm = memq();
-    let service = lcm.serve("pvla/test/execute", executor_handler()).await.unwrap();
+    let service = lcm
+        .serve("pvla/test/execute", executor_handler())
+        .await
+        .unwrap();
     let reply = lcm
         .request("pvla/test/execute", &common::execute_request().into(), WAIT)
         .await
@@ -96,10 +119,17 @@ async fn memq_request_reply_remote_error_and_timeout() {
         .request("pvla/test/execute", &common::heartbeat().into(), WAIT)
         .await
         .unwrap_err();
-    assert!(matches!(&err, TransportError::Remote { message, .. } if message.contains("not heartbeat")), "{err}");
+    assert!(
+        matches!(&err, TransportError::Remote { message, .. } if message.contains("not heartbeat")),
+        "{err}"
+    );
     drop(service);
     let err = lcm
-        .request("pvla/test/execute", &common::execute_request().into(), Duration::from_millis(300))
+        .request(
+            "pvla/test/execute",
+            &common::execute_request().into(),
+            Duration::from_millis(300),
+        )
         .await
         .unwrap_err();
     assert!(matches!(err, TransportError::Timeout { .. }), "{err}");
@@ -110,14 +140,21 @@ async fn memq_garbage_reaches_the_subscriber_as_decode_errors() {
     let lcm = memq();
     let mut subscription = lcm.subscribe("pvla/test/garbage").await.unwrap();
     let valid = codec::encode(&common::execute_request().into()).unwrap();
-    lcm.publish_raw("pvla/test/garbage", &valid[..valid.len() - 3]).unwrap();
+    lcm.publish_raw("pvla/test/garbage", &valid[..valid.len() - 3])
+        .unwrap();
     lcm.publish_raw("pvla/test/garbage", &[1, 2, 3]).unwrap();
     let mut foreign = valid.clone();
     foreign[3] ^= 0x5a;
     lcm.publish_raw("pvla/test/garbage", &foreign).unwrap();
     for _ in 0..3 {
         let err = subscription.recv_timeout(WAIT).await.unwrap_err();
-        assert!(matches!(err, TransportError::Decode { .. } | TransportError::UnknownMessageType { .. }), "{err}");
+        assert!(
+            matches!(
+                err,
+                TransportError::Decode { .. } | TransportError::UnknownMessageType { .. }
+            ),
+            "{err}"
+        );
     }
 }
 
@@ -125,19 +162,32 @@ async fn memq_garbage_reaches_the_subscriber_as_decode_errors() {
 fn the_blocking_facade_opens_lcm_from_config() {
     let transport = BlockingTransport::open(&TransportConfig {
         backend: Backend::Lcm,
-        lcm: LcmConfig { url: "memq://".into() },
+        lcm: LcmConfig {
+            url: "memq://".into(),
+        },
         ..TransportConfig::default()
     })
     .unwrap();
     assert_eq!(transport.backend(), "lcm");
-    let _service = transport.serve("pvla/test/blocking", executor_handler()).unwrap();
-    match transport.request("pvla/test/blocking", &common::execute_request().into(), WAIT).unwrap() {
+    let _service = transport
+        .serve("pvla/test/blocking", executor_handler())
+        .unwrap();
+    match transport
+        .request(
+            "pvla/test/blocking",
+            &common::execute_request().into(),
+            WAIT,
+        )
+        .unwrap()
+    {
         Message::ExecuteResult(r) => assert!(r.outcome.success),
         other => panic!("{other:?}"),
     }
     let err = BlockingTransport::open(&TransportConfig {
         backend: Backend::Lcm,
-        lcm: LcmConfig { url: "bogus://nowhere".into() },
+        lcm: LcmConfig {
+            url: "bogus://nowhere".into(),
+        },
         ..TransportConfig::default()
     })
     .err()
@@ -159,9 +209,15 @@ fn run_in_namespace(test: &str) {
         .unwrap();
     let stdout = String::from_utf8_lossy(&output.stdout);
     let stderr = String::from_utf8_lossy(&output.stderr);
-    assert!(output.status.success(), "{test} in a network namespace failed:\n{stdout}\n{stderr}");
+    assert!(
+        output.status.success(),
+        "{test} in a network namespace failed:\n{stdout}\n{stderr}"
+    );
     // The harness prints the child's own result; make sure it ran for real.
-    assert!(stdout.contains(&format!("RAN {test}")), "{test} did not run:\n{stdout}\n{stderr}");
+    assert!(
+        stdout.contains(&format!("RAN {test}")),
+        "{test} did not run:\n{stdout}\n{stderr}"
+    );
 }
 
 fn in_namespace() -> bool {
@@ -170,14 +226,24 @@ fn in_namespace() -> bool {
 
 fn namespaces_available() -> bool {
     Command::new("unshare")
-        .args(["-rn", "sh", "-c", "ip link set lo up && ip route add 224.0.0.0/4 dev lo"])
+        .args([
+            "-rn",
+            "sh",
+            "-c",
+            "ip link set lo up && ip route add 224.0.0.0/4 dev lo",
+        ])
         .status()
         .is_ok_and(|s| s.success())
 }
 
 #[test]
 fn udpm_between_two_instances_in_a_private_namespace() {
-    if in_namespace() || common::require("unshare -rn (user and network namespaces) and ip", namespaces_available()) {
+    if in_namespace()
+        || common::require(
+            "unshare -rn (user and network namespaces) and ip",
+            namespaces_available(),
+        )
+    {
         if !in_namespace() {
             return run_in_namespace("udpm_between_two_instances_in_a_private_namespace");
         }
@@ -201,8 +267,19 @@ fn udpm_between_two_instances_in_a_private_namespace() {
         for m in &messages {
             assert_eq!(&subscription.recv_timeout(WAIT).await.unwrap().message, m);
         }
-        let _service = b.serve("pvla/test/udpm/execute", executor_handler()).await.unwrap();
-        match a.request("pvla/test/udpm/execute", &common::execute_request().into(), WAIT).await.unwrap() {
+        let _service = b
+            .serve("pvla/test/udpm/execute", executor_handler())
+            .await
+            .unwrap();
+        match a
+            .request(
+                "pvla/test/udpm/execute",
+                &common::execute_request().into(),
+                WAIT,
+            )
+            .await
+            .unwrap()
+        {
             Message::ExecuteResult(r) => assert!(r.outcome.success),
             other => panic!("{other:?}"),
         }
@@ -215,6 +292,7 @@ const HANGING_SERVER_ENV: &str = "PVLA_TEST_LCM_HANGING_SERVER";
 /// Not a test on its own: the child process of
 /// `udpm_server_killed_mid_request_gives_a_timeout`, serving a key and never answering.
 #[test]
+#[ignore = "child process of a killed-server test; run by it"]
 fn lcm_hanging_server_child() {
     if std::env::var(HANGING_SERVER_ENV).is_err() {
         return;
@@ -244,7 +322,12 @@ fn lcm_hanging_server_child() {
 
 #[test]
 fn udpm_server_killed_mid_request_gives_a_timeout() {
-    if in_namespace() || common::require("unshare -rn (user and network namespaces) and ip", namespaces_available()) {
+    if in_namespace()
+        || common::require(
+            "unshare -rn (user and network namespaces) and ip",
+            namespaces_available(),
+        )
+    {
         if !in_namespace() {
             return run_in_namespace("udpm_server_killed_mid_request_gives_a_timeout");
         }
@@ -252,7 +335,13 @@ fn udpm_server_killed_mid_request_gives_a_timeout() {
         return;
     }
     let mut child = Command::new(std::env::current_exe().unwrap())
-        .args(["--exact", "lcm_hanging_server_child", "--nocapture", "--test-threads=1"])
+        .args([
+            "--exact",
+            "lcm_hanging_server_child",
+            "--ignored",
+            "--nocapture",
+            "--test-threads=1",
+        ])
         .env(HANGING_SERVER_ENV, "1")
         .stdout(Stdio::piped())
         .spawn()
@@ -272,7 +361,11 @@ fn udpm_server_killed_mid_request_gives_a_timeout() {
         saw
     });
     let err = client
-        .request("pvla/test/hang", &common::execute_request().into(), Duration::from_secs(3))
+        .request(
+            "pvla/test/hang",
+            &common::execute_request().into(),
+            Duration::from_secs(3),
+        )
         .unwrap_err();
     assert!(watcher.join().unwrap(), "the server never got the request");
     assert!(matches!(err, TransportError::Timeout { .. }), "{err}");
@@ -282,9 +375,16 @@ fn udpm_server_killed_mid_request_gives_a_timeout() {
 #[test]
 fn a_python_lcm_peer_exchanges_every_kind_over_udpm() {
     if !in_namespace() {
-        let ready = common::require("unshare -rn (user and network namespaces) and ip", namespaces_available())
-            && common::require("python3 with the PyPI lcm package", common::python_has("lcm"))
-            && common::require("lcm-gen", Command::new("lcm-gen").arg("--version").output().is_ok());
+        let ready = common::require(
+            "unshare -rn (user and network namespaces) and ip",
+            namespaces_available(),
+        ) && common::require(
+            "python3 with the PyPI lcm package",
+            common::python_has("lcm"),
+        ) && common::require(
+            "lcm-gen",
+            Command::new("lcm-gen").arg("--version").output().is_ok(),
+        );
         if ready {
             run_in_namespace("a_python_lcm_peer_exchanges_every_kind_over_udpm");
         }
@@ -325,17 +425,22 @@ fn a_python_lcm_peer_exchanges_every_kind_over_udpm() {
     }
     for m in &messages {
         let got = line();
-        let json: serde_json::Value = serde_json::from_str(got.strip_prefix("GOT ").unwrap()).unwrap();
+        let json: serde_json::Value =
+            serde_json::from_str(got.strip_prefix("GOT ").unwrap()).unwrap();
         summary::assert_same(&json, &summary::summary(m), m.kind().as_str());
     }
     for _ in 0..5 {
         let sent = line();
-        let want: serde_json::Value = serde_json::from_str(sent.strip_prefix("SENT ").unwrap()).unwrap();
+        let want: serde_json::Value =
+            serde_json::from_str(sent.strip_prefix("SENT ").unwrap()).unwrap();
         let got = from_python.recv_timeout(WAIT).unwrap().message;
         summary::assert_same(&summary::summary(&got), &want, got.kind().as_str());
     }
     let request = common::execute_request();
-    match transport.request("pvla/interop/execute", &request.clone().into(), WAIT).unwrap() {
+    match transport
+        .request("pvla/interop/execute", &request.clone().into(), WAIT)
+        .unwrap()
+    {
         Message::ExecuteResult(r) => {
             assert_eq!(r.header.frame_id, "python");
             assert!(r.outcome.success);

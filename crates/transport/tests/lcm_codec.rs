@@ -54,7 +54,10 @@ fn every_bundled_file_is_embedded_and_parses() {
     let embedded: Vec<&str> = schema::LCM_SOURCES.iter().map(|(f, _)| *f).collect();
     for file in lcm_files() {
         let name = file.file_name().unwrap().to_str().unwrap().to_string();
-        assert!(embedded.contains(&name.as_str()), "{name} is not in LCM_SOURCES");
+        assert!(
+            embedded.contains(&name.as_str()),
+            "{name} is not in LCM_SOURCES"
+        );
     }
     for (file, text) in schema::LCM_SOURCES {
         assert_eq!(schema::parse(file, text).unwrap().len(), 1, "{file}");
@@ -74,13 +77,20 @@ fn base_hashes_equal_the_constants_lcm_gen_writes() {
     for (name, def) in schema::definitions() {
         let c = std::fs::read_to_string(dir.path().join(format!("{}.c", c_name(name)))).unwrap();
         let marker = "uint64_t hash = (uint64_t)0x";
-        let at = c.find(marker).unwrap_or_else(|| panic!("no hash constant for {name}"));
+        let at = c
+            .find(marker)
+            .unwrap_or_else(|| panic!("no hash constant for {name}"));
         let hex: String = c[at + marker.len()..]
             .chars()
             .take_while(|c| c.is_ascii_hexdigit())
             .collect();
         let expected = u64::from_str_radix(&hex, 16).unwrap();
-        assert_eq!(schema::base_hash(def), expected, "{name}: ours {:#x}, lcm-gen {expected:#x}", schema::base_hash(def));
+        assert_eq!(
+            schema::base_hash(def),
+            expected,
+            "{name}: ours {:#x}, lcm-gen {expected:#x}",
+            schema::base_hash(def)
+        );
     }
 }
 
@@ -109,7 +119,10 @@ fn build_c_roundtrip(dir: &Path) -> PathBuf {
     }
     main += "  return 1;\n}\n";
     std::fs::write(dir.join("main.c"), main).unwrap();
-    let flags = Command::new("pkg-config").args(["--cflags", "--libs", "lcm"]).output().unwrap();
+    let flags = Command::new("pkg-config")
+        .args(["--cflags", "--libs", "lcm"])
+        .output()
+        .unwrap();
     assert!(flags.status.success(), "pkg-config lcm");
     let flags = String::from_utf8(flags.stdout).unwrap();
     let exe = dir.join("roundtrip");
@@ -120,13 +133,20 @@ fn build_c_roundtrip(dir: &Path) -> PathBuf {
     }
     cc.args(flags.split_whitespace());
     let out = cc.output().unwrap();
-    assert!(out.status.success(), "cc: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "cc: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     exe
 }
 
 #[test]
 fn fingerprints_and_encodings_are_those_of_lcm_gen_c_code() {
-    if !common::require("lcm-gen, cc and liblcm-dev", have("lcm-gen", "--version") && have("cc", "--version")) {
+    if !common::require(
+        "lcm-gen, cc and liblcm-dev",
+        have("lcm-gen", "--version") && have("cc", "--version"),
+    ) {
         return;
     }
     let dir = tempfile::tempdir().unwrap();
@@ -151,7 +171,11 @@ fn fingerprints_and_encodings_are_those_of_lcm_gen_c_code() {
         std::fs::write(&input, &bytes).unwrap();
         let ty = c_name(codec::lcm_type(message.kind()));
         let out = Command::new(&exe).arg(&ty).arg(&input).output().unwrap();
-        assert!(out.status.success(), "{ty}: {}", String::from_utf8_lossy(&out.stderr));
+        assert!(
+            out.status.success(),
+            "{ty}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
         assert_eq!(out.stdout, bytes, "{ty}: lcm-gen C re-encodes differently");
         assert_eq!(codec::decode(&bytes).unwrap(), Payload::Message(message));
     }
@@ -163,7 +187,13 @@ fn every_truncation_is_a_decode_error() {
         let bytes = codec::encode(&message).unwrap();
         for cut in 0..bytes.len() {
             let err = codec::decode(&bytes[..cut]).unwrap_err();
-            assert!(matches!(err, TransportError::Decode { .. } | TransportError::UnknownMessageType { .. }), "cut {cut}: {err}");
+            assert!(
+                matches!(
+                    err,
+                    TransportError::Decode { .. } | TransportError::UnknownMessageType { .. }
+                ),
+                "cut {cut}: {err}"
+            );
         }
     }
 }
@@ -173,10 +203,16 @@ fn an_unknown_fingerprint_and_a_newer_schema_are_named() {
     let mut bytes = codec::encode(&common::heartbeat().into()).unwrap();
     bytes[8..12].copy_from_slice(&99i32.to_be_bytes());
     let err = codec::decode(&bytes).unwrap_err();
-    assert!(matches!(err, TransportError::UnsupportedVersion { found: 99, .. }), "{err}");
+    assert!(
+        matches!(err, TransportError::UnsupportedVersion { found: 99, .. }),
+        "{err}"
+    );
     bytes[0] ^= 0xff;
     let err = codec::decode(&bytes).unwrap_err();
-    assert!(matches!(err, TransportError::UnknownMessageType { .. }), "{err}");
+    assert!(
+        matches!(err, TransportError::UnknownMessageType { .. }),
+        "{err}"
+    );
     assert!(err.to_string().contains("pvla.heartbeat_t"), "{err}");
 }
 
@@ -185,10 +221,19 @@ fn ragged_trajectories_and_nul_strings_are_refused_by_the_encoder() {
     let mut result = common::execute_result();
     result.outcome.trajectory.as_mut().unwrap().positions[1].push(9.0);
     let err = codec::encode(&result.into()).unwrap_err();
-    assert!(err.to_string().contains("positions[1] has 3 values but there are 2 joint names"), "{err}");
+    assert!(
+        err.to_string()
+            .contains("positions[1] has 3 values but there are 2 joint names"),
+        "{err}"
+    );
     let mut beat = common::heartbeat();
     beat.node = "a\0b".into();
-    assert!(codec::encode(&beat.into()).unwrap_err().to_string().contains("NUL"));
+    assert!(
+        codec::encode(&beat.into())
+            .unwrap_err()
+            .to_string()
+            .contains("NUL")
+    );
 }
 
 proptest! {

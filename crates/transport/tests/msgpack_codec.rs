@@ -11,7 +11,12 @@ use serde::Serialize;
 fn every_sample_round_trips() {
     for message in common::samples() {
         let bytes = msgpack::encode(&message).unwrap();
-        assert_eq!(msgpack::decode(&bytes).unwrap(), message, "{:?}", message.kind());
+        assert_eq!(
+            msgpack::decode(&bytes).unwrap(),
+            message,
+            "{:?}",
+            message.kind()
+        );
     }
 }
 
@@ -21,7 +26,11 @@ fn a_640x480_rgbd_observation_is_compact() {
     let bytes = msgpack::encode(&message).unwrap();
     let raw = 640 * 480 * 3 + 640 * 480 * 4;
     // bin payloads: the envelope adds only field names and small values.
-    assert!(bytes.len() > raw && bytes.len() < raw + 1024, "{} bytes", bytes.len());
+    assert!(
+        bytes.len() > raw && bytes.len() < raw + 1024,
+        "{} bytes",
+        bytes.len()
+    );
     assert_eq!(msgpack::decode(&bytes).unwrap(), message);
 }
 
@@ -86,7 +95,10 @@ fn an_unknown_version_is_named() {
 #[test]
 fn an_unknown_type_is_named() {
     let err = msgpack::decode(&heartbeat_envelope(SCHEMA_VERSION, "joystick")).unwrap_err();
-    assert!(matches!(err, TransportError::UnknownMessageType { .. }), "{err}");
+    assert!(
+        matches!(err, TransportError::UnknownMessageType { .. }),
+        "{err}"
+    );
     assert!(err.to_string().contains("`joystick`"), "{err}");
 }
 
@@ -96,11 +108,17 @@ fn every_truncation_of_every_sample_is_a_decode_error() {
         let bytes = msgpack::encode(&message).unwrap();
         for cut in 0..bytes.len() {
             let err = msgpack::decode(&bytes[..cut]).unwrap_err();
-            assert!(matches!(err, TransportError::Decode { .. }), "cut {cut}: {err}");
+            assert!(
+                matches!(err, TransportError::Decode { .. }),
+                "cut {cut}: {err}"
+            );
         }
         let mut longer = bytes.clone();
         longer.push(0xc0);
-        assert!(msgpack::decode(&longer).is_err(), "a trailing byte is an error");
+        assert!(
+            msgpack::decode(&longer).is_err(),
+            "a trailing byte is an error"
+        );
     }
 }
 
@@ -110,7 +128,10 @@ fn a_heatmap_of_the_wrong_size_is_rejected() {
     target.heatmap.as_mut().unwrap().data.pop();
     let bytes = msgpack::encode(&target.into()).unwrap();
     let err = msgpack::decode(&bytes).unwrap_err();
-    assert!(err.to_string().contains("23 values, expected 4x6 = 24"), "{err}");
+    assert!(
+        err.to_string().contains("23 values, expected 4x6 = 24"),
+        "{err}"
+    );
 }
 
 proptest! {

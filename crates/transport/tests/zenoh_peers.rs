@@ -43,8 +43,14 @@ fn connector_config(port: u16) -> ZenohConfig {
 fn the_session_config_is_peer_mode_without_multicast() {
     let config = pvla_transport::zenoh::zenoh_config(&listener_config(7447)).unwrap();
     assert_eq!(config.get_json("mode").unwrap(), "\"peer\"");
-    assert_eq!(config.get_json("scouting/multicast/enabled").unwrap(), "false");
-    assert_eq!(config.get_json("listen/endpoints").unwrap(), "[\"tcp/127.0.0.1:7447\"]");
+    assert_eq!(
+        config.get_json("scouting/multicast/enabled").unwrap(),
+        "false"
+    );
+    assert_eq!(
+        config.get_json("listen/endpoints").unwrap(),
+        "[\"tcp/127.0.0.1:7447\"]"
+    );
     assert_eq!(config.get_json("connect/endpoints").unwrap(), "[]");
     let bad = ZenohConfig {
         listen: vec!["127.0.0.1:7447".into()],
@@ -57,7 +63,10 @@ fn the_session_config_is_peer_mode_without_multicast() {
         ..ZenohConfig::default()
     };
     let err = pvla_transport::zenoh::zenoh_config(&missing).unwrap_err();
-    assert!(err.to_string().contains("/nonexistent/zenoh.json5"), "{err}");
+    assert!(
+        err.to_string().contains("/nonexistent/zenoh.json5"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -76,10 +85,19 @@ fn a_config_file_is_the_base_and_scouting_stays_off() {
     };
     let config = pvla_transport::zenoh::zenoh_config(&settings).unwrap();
     assert_eq!(config.get_json("mode").unwrap(), "\"peer\"");
-    assert_eq!(config.get_json("scouting/multicast/enabled").unwrap(), "false");
+    assert_eq!(
+        config.get_json("scouting/multicast/enabled").unwrap(),
+        "false"
+    );
     // The file's connect endpoint stays; listen is replaced.
-    assert_eq!(config.get_json("connect/endpoints").unwrap(), "[\"tcp/127.0.0.1:9\"]");
-    assert_eq!(config.get_json("listen/endpoints").unwrap(), "[\"tcp/127.0.0.1:7448\"]");
+    assert_eq!(
+        config.get_json("connect/endpoints").unwrap(),
+        "[\"tcp/127.0.0.1:9\"]"
+    );
+    assert_eq!(
+        config.get_json("listen/endpoints").unwrap(),
+        "[\"tcp/127.0.0.1:7448\"]"
+    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -88,11 +106,17 @@ async fn subscriber_started_before_the_publisher_gets_every_message() {
     let subscriber_side = ZenohTransport::open(&listener_config(port)).await.unwrap();
     let mut subscription = subscriber_side.subscribe("pvla/test/before").await.unwrap();
     let publisher = ZenohTransport::open(&connector_config(port)).await.unwrap();
-    publisher.wait_for_subscribers("pvla/test/before", WAIT).await.unwrap();
+    publisher
+        .wait_for_subscribers("pvla/test/before", WAIT)
+        .await
+        .unwrap();
     let mut samples = common::samples();
     samples.push(common::observation(640, 480).into());
     for message in &samples {
-        publisher.publish("pvla/test/before", message).await.unwrap();
+        publisher
+            .publish("pvla/test/before", message)
+            .await
+            .unwrap();
     }
     for message in &samples {
         let got = subscription.recv_timeout(WAIT).await.unwrap();
@@ -128,7 +152,10 @@ async fn subscriber_started_after_the_publisher_gets_what_follows() {
         Message::Heartbeat(h) => h.sequence,
         other => panic!("{other:?}"),
     };
-    assert!(first > 0, "the late subscriber cannot see what was published before it");
+    assert!(
+        first > 0,
+        "the late subscriber cannot see what was published before it"
+    );
     for expected in first + 1..first + 5 {
         match subscription.recv_timeout(WAIT).await.unwrap().message {
             Message::Heartbeat(h) => assert_eq!(h.sequence, expected),
@@ -147,7 +174,10 @@ fn executor_handler() -> pvla_transport::RequestHandler {
             Ok(result.into())
         }
         Message::Observation(o) => Ok(o.into()),
-        other => Err(format!("this service takes execute requests, not {}", other.kind())),
+        other => Err(format!(
+            "this service takes execute requests, not {}",
+            other.kind()
+        )),
     })
 }
 
@@ -155,9 +185,15 @@ fn executor_handler() -> pvla_transport::RequestHandler {
 async fn request_reply_round_trips_and_remote_errors() {
     let port = free_port();
     let server = ZenohTransport::open(&listener_config(port)).await.unwrap();
-    let _service = server.serve("pvla/test/execute", executor_handler()).await.unwrap();
+    let _service = server
+        .serve("pvla/test/execute", executor_handler())
+        .await
+        .unwrap();
     let client = ZenohTransport::open(&connector_config(port)).await.unwrap();
-    client.wait_for_service("pvla/test/execute", WAIT).await.unwrap();
+    client
+        .wait_for_service("pvla/test/execute", WAIT)
+        .await
+        .unwrap();
 
     let reply = client
         .request("pvla/test/execute", &common::execute_request().into(), WAIT)
@@ -172,9 +208,14 @@ async fn request_reply_round_trips_and_remote_errors() {
     }
 
     let observation: Message = common::observation(640, 480).into();
-    let echoed = client.request("pvla/test/execute", &observation, WAIT).await.unwrap();
+    let echoed = client
+        .request("pvla/test/execute", &observation, WAIT)
+        .await
+        .unwrap();
     match (&echoed, &observation) {
-        (Message::Observation(a), Message::Observation(b)) => assert_eq!(a.observation, b.observation),
+        (Message::Observation(a), Message::Observation(b)) => {
+            assert_eq!(a.observation, b.observation)
+        }
         other => panic!("{other:?}"),
     }
 
@@ -194,7 +235,10 @@ async fn garbage_payloads_reach_the_subscriber_as_decode_errors() {
     let receiver = ZenohTransport::open(&listener_config(port)).await.unwrap();
     let mut subscription = receiver.subscribe("pvla/test/garbage").await.unwrap();
     let sender = ZenohTransport::open(&connector_config(port)).await.unwrap();
-    sender.wait_for_subscribers("pvla/test/garbage", WAIT).await.unwrap();
+    sender
+        .wait_for_subscribers("pvla/test/garbage", WAIT)
+        .await
+        .unwrap();
     let valid = msgpack::encode(&common::observation(8, 6).into()).unwrap();
     let payloads: Vec<Vec<u8>> = vec![
         vec![0xde, 0xad, 0xbe, 0xef, 0x00, 0x13],
@@ -202,22 +246,36 @@ async fn garbage_payloads_reach_the_subscriber_as_decode_errors() {
         Vec::new(),
     ];
     for payload in &payloads {
-        sender.session().put("pvla/test/garbage", payload.clone()).await.unwrap();
+        sender
+            .session()
+            .put("pvla/test/garbage", payload.clone())
+            .await
+            .unwrap();
     }
     for _ in &payloads {
         let err = subscription.recv_timeout(WAIT).await.unwrap_err();
         assert!(matches!(err, TransportError::Decode { .. }), "{err}");
     }
     // A valid message after the garbage still arrives.
-    sender.publish("pvla/test/garbage", &common::heartbeat().into()).await.unwrap();
-    assert_eq!(subscription.recv_timeout(WAIT).await.unwrap().message, common::heartbeat().into());
+    sender
+        .publish("pvla/test/garbage", &common::heartbeat().into())
+        .await
+        .unwrap();
+    assert_eq!(
+        subscription.recv_timeout(WAIT).await.unwrap().message,
+        common::heartbeat().into()
+    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_request_nobody_serves_times_out() {
     let client = ZenohTransport::open(&ZenohConfig::default()).await.unwrap();
     let err = client
-        .request("pvla/test/nobody", &common::heartbeat().into(), Duration::from_millis(300))
+        .request(
+            "pvla/test/nobody",
+            &common::heartbeat().into(),
+            Duration::from_millis(300),
+        )
         .await
         .unwrap_err();
     assert!(matches!(err, TransportError::Timeout { .. }), "{err}");
@@ -229,6 +287,7 @@ const HANGING_SERVER_ENV: &str = "PVLA_TEST_ZENOH_HANGING_SERVER_PORT";
 /// `a_server_killed_mid_request_gives_a_timeout`, which serves a key and
 /// never answers.
 #[test]
+#[ignore = "child process of a killed-server test; run by it"]
 fn hanging_server_child() {
     let Ok(port) = std::env::var(HANGING_SERVER_ENV) else {
         return;
@@ -259,7 +318,13 @@ fn hanging_server_child() {
 async fn a_server_killed_mid_request_gives_a_timeout() {
     let port = free_port();
     let mut child = Command::new(std::env::current_exe().unwrap())
-        .args(["--exact", "hanging_server_child", "--nocapture", "--test-threads=1"])
+        .args([
+            "--exact",
+            "hanging_server_child",
+            "--ignored",
+            "--nocapture",
+            "--test-threads=1",
+        ])
         .env(HANGING_SERVER_ENV, port.to_string())
         .stdout(Stdio::piped())
         .spawn()
@@ -267,15 +332,23 @@ async fn a_server_killed_mid_request_gives_a_timeout() {
     let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
     assert!(lines.any(|l| l.unwrap().contains("READY")));
     let client = ZenohTransport::open(&connector_config(port)).await.unwrap();
-    client.wait_for_service("pvla/test/hang", WAIT).await.unwrap();
-    let request = tokio::spawn(async move {
-        client
-            .request("pvla/test/hang", &common::heartbeat().into(), Duration::from_secs(3))
-            .await
-    });
-    let saw_request = tokio::task::spawn_blocking(move || lines.any(|l| l.unwrap().contains("REQUEST")))
+    client
+        .wait_for_service("pvla/test/hang", WAIT)
         .await
         .unwrap();
+    let request = tokio::spawn(async move {
+        client
+            .request(
+                "pvla/test/hang",
+                &common::heartbeat().into(),
+                Duration::from_secs(3),
+            )
+            .await
+    });
+    let saw_request =
+        tokio::task::spawn_blocking(move || lines.any(|l| l.unwrap().contains("REQUEST")))
+            .await
+            .unwrap();
     assert!(saw_request, "the server never got the request");
     child.kill().unwrap();
     child.wait().unwrap();
@@ -288,16 +361,29 @@ fn the_blocking_facade_publishes_subscribes_and_requests() {
     let transport = BlockingTransport::open(&TransportConfig::default()).unwrap();
     assert_eq!(transport.backend(), "zenoh");
     let mut subscription = transport.subscribe("pvla/test/blocking").unwrap();
-    transport.publish("pvla/test/blocking", &common::heartbeat().into()).unwrap();
-    assert_eq!(subscription.recv_timeout(WAIT).unwrap().message, common::heartbeat().into());
-    let _service = transport.serve("pvla/test/blocking/execute", executor_handler()).unwrap();
+    transport
+        .publish("pvla/test/blocking", &common::heartbeat().into())
+        .unwrap();
+    assert_eq!(
+        subscription.recv_timeout(WAIT).unwrap().message,
+        common::heartbeat().into()
+    );
+    let _service = transport
+        .serve("pvla/test/blocking/execute", executor_handler())
+        .unwrap();
     match transport
-        .request("pvla/test/blocking/execute", &common::execute_request().into(), WAIT)
+        .request(
+            "pvla/test/blocking/execute",
+            &common::execute_request().into(),
+            WAIT,
+        )
         .unwrap()
     {
         Message::ExecuteResult(r) => assert!(r.outcome.success),
         other => panic!("{other:?}"),
     }
-    let err = subscription.recv_timeout(Duration::from_millis(50)).unwrap_err();
+    let err = subscription
+        .recv_timeout(Duration::from_millis(50))
+        .unwrap_err();
     assert!(matches!(err, TransportError::Timeout { .. }), "{err}");
 }

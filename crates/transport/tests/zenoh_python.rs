@@ -22,7 +22,10 @@ fn script() -> std::path::PathBuf {
 }
 
 fn python_ready() -> bool {
-    common::require("python3 with eclipse-zenoh and msgpack", common::python_has("zenoh, msgpack"))
+    common::require(
+        "python3 with eclipse-zenoh and msgpack",
+        common::python_has("zenoh, msgpack"),
+    )
 }
 
 struct Peer {
@@ -44,7 +47,10 @@ impl Peer {
     }
 
     fn line(&mut self) -> String {
-        self.lines.next().expect("the python peer ended early").unwrap()
+        self.lines
+            .next()
+            .expect("the python peer ended early")
+            .unwrap()
     }
 
     fn finish(mut self) {
@@ -61,7 +67,11 @@ fn listener(port: u16) -> ZenohConfig {
 }
 
 fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -80,9 +90,13 @@ async fn a_python_subscriber_decodes_every_message_kind() {
     })
     .await
     .unwrap();
-    rust.wait_for_subscribers("pvla/interop/messages", WAIT).await.unwrap();
+    rust.wait_for_subscribers("pvla/interop/messages", WAIT)
+        .await
+        .unwrap();
     for message in &messages {
-        rust.publish("pvla/interop/messages", message).await.unwrap();
+        rust.publish("pvla/interop/messages", message)
+            .await
+            .unwrap();
     }
     let (peer, lines) = tokio::task::spawn_blocking(move || {
         let lines: Vec<String> = (0..messages.len()).map(|_| peer.line()).collect();
@@ -106,10 +120,14 @@ async fn a_python_queryable_answers_a_rust_request() {
     let port = free_port();
     let rust = ZenohTransport::open(&listener(port)).await.unwrap();
     let endpoint = format!("tcp/127.0.0.1:{port}");
-    let peer = tokio::task::spawn_blocking(move || Peer::start(&["queryable", &endpoint, "pvla/interop/execute"]))
+    let peer = tokio::task::spawn_blocking(move || {
+        Peer::start(&["queryable", &endpoint, "pvla/interop/execute"])
+    })
+    .await
+    .unwrap();
+    rust.wait_for_service("pvla/interop/execute", WAIT)
         .await
         .unwrap();
-    rust.wait_for_service("pvla/interop/execute", WAIT).await.unwrap();
     let request = common::execute_request();
     let reply = rust
         .request("pvla/interop/execute", &request.clone().into(), WAIT)
@@ -126,7 +144,10 @@ async fn a_python_queryable_answers_a_rust_request() {
     assert_eq!(failure.reason, "slots: pick,place");
     let trajectory = result.outcome.trajectory.unwrap();
     assert_eq!(trajectory.joint_names, request.request.robot.joint_names);
-    assert_eq!(trajectory.positions, vec![request.request.robot.positions.clone()]);
+    assert_eq!(
+        trajectory.positions,
+        vec![request.request.robot.positions.clone()]
+    );
     assert_eq!(result.outcome.timings.execution_s, 1.5);
     tokio::task::spawn_blocking(move || {
         let mut peer = peer;

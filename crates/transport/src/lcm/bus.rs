@@ -205,7 +205,10 @@ impl LcmTransport {
                 key: key.to_string(),
                 message,
             }),
-            Ok(Err(_)) => Err(TransportError::Closed(format!("lcm transport on `{}`", self.inner.url))),
+            Ok(Err(_)) => Err(TransportError::Closed(format!(
+                "lcm transport on `{}`",
+                self.inner.url
+            ))),
             Err(_) => Err(TransportError::Timeout {
                 key: key.to_string(),
                 timeout,
@@ -239,7 +242,9 @@ impl LcmTransport {
                         Err(e) => {
                             // No correlation id to answer to: say it where an
                             // operator sees it.
-                            eprintln!("pvla-transport: lcm service `{service_key}` skipped a request: {e}");
+                            eprintln!(
+                                "pvla-transport: lcm service `{service_key}` skipped a request: {e}"
+                            );
                             continue;
                         }
                     };
@@ -254,7 +259,9 @@ impl LcmTransport {
                     };
                     let sent = bytes.and_then(|b| inner.publish_raw(&reply_to, &b));
                     if let Err(e) = sent {
-                        eprintln!("pvla-transport: lcm service `{service_key}` could not reply: {e}");
+                        eprintln!(
+                            "pvla-transport: lcm service `{service_key}` could not reply: {e}"
+                        );
                     }
                 }
             })
@@ -278,18 +285,32 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
 impl Inner {
     fn publish_raw(&self, channel: &str, bytes: &[u8]) -> Result<(), TransportError> {
         let c_channel = c_string("publish", channel)?;
-        let len = u32::try_from(bytes.len())
-            .map_err(|_| lcm_error("publish", channel, format!("{} bytes is too large", bytes.len())))?;
+        let len = u32::try_from(bytes.len()).map_err(|_| {
+            lcm_error(
+                "publish",
+                channel,
+                format!("{} bytes is too large", bytes.len()),
+            )
+        })?;
         let _guard = lock(&self.publish_lock);
         // SAFETY: the instance lives as long as `self`; pointers are valid for the call.
         let rc = unsafe {
-            lcm_sys::lcm_publish(self.lcm.0, c_channel.as_ptr(), bytes.as_ptr() as *const c_void, len)
+            lcm_sys::lcm_publish(
+                self.lcm.0,
+                c_channel.as_ptr(),
+                bytes.as_ptr() as *const c_void,
+                len,
+            )
         };
         if rc != 0 {
             return Err(lcm_error(
                 "publish",
                 channel,
-                format!("lcm_publish returned {rc} for {} bytes on `{}`", bytes.len(), self.url),
+                format!(
+                    "lcm_publish returned {rc} for {} bytes on `{}`",
+                    bytes.len(),
+                    self.url
+                ),
             ));
         }
         Ok(())
@@ -321,7 +342,9 @@ impl Inner {
             let payload = match codec::decode(bytes) {
                 Ok(p) => p,
                 Err(e) => {
-                    eprintln!("pvla-transport: skipped a reply on `{route_channel}` that does not decode: {e}");
+                    eprintln!(
+                        "pvla-transport: skipped a reply on `{route_channel}` that does not decode: {e}"
+                    );
                     return;
                 }
             };
@@ -419,29 +442,39 @@ fn receive_loop(lcm: Lcm, commands: std_mpsc::Receiver<Command>, stop: Arc<Atomi
                     handler,
                     done,
                 } => {
-                    let result = c_string("subscribe", &channel_regex(&channel)).and_then(|regex| {
-                        let boxed = Box::into_raw(Box::new(HandlerBox(handler)));
-                        // SAFETY: valid instance, C string and callback; the
-                        // user pointer stays valid until unsubscribed.
-                        let sub = unsafe {
-                            lcm_sys::lcm_subscribe(lcm.0, regex.as_ptr(), Some(dispatch), boxed as *mut c_void)
-                        };
-                        if sub.is_null() {
-                            // SAFETY: liblcm did not keep the pointer.
-                            unsafe { drop(Box::from_raw(boxed)) };
-                            return Err(lcm_error("subscribe", &channel, "lcm_subscribe returned NULL"));
-                        }
-                        let id = next_id;
-                        next_id += 1;
-                        registered.insert(
-                            id,
-                            Registered {
-                                subscription: sub,
-                                handler: boxed,
-                            },
-                        );
-                        Ok(id)
-                    });
+                    let result =
+                        c_string("subscribe", &channel_regex(&channel)).and_then(|regex| {
+                            let boxed = Box::into_raw(Box::new(HandlerBox(handler)));
+                            // SAFETY: valid instance, C string and callback; the
+                            // user pointer stays valid until unsubscribed.
+                            let sub = unsafe {
+                                lcm_sys::lcm_subscribe(
+                                    lcm.0,
+                                    regex.as_ptr(),
+                                    Some(dispatch),
+                                    boxed as *mut c_void,
+                                )
+                            };
+                            if sub.is_null() {
+                                // SAFETY: liblcm did not keep the pointer.
+                                unsafe { drop(Box::from_raw(boxed)) };
+                                return Err(lcm_error(
+                                    "subscribe",
+                                    &channel,
+                                    "lcm_subscribe returned NULL",
+                                ));
+                            }
+                            let id = next_id;
+                            next_id += 1;
+                            registered.insert(
+                                id,
+                                Registered {
+                                    subscription: sub,
+                                    handler: boxed,
+                                },
+                            );
+                            Ok(id)
+                        });
                     let _ = done.send(result);
                 }
                 Command::Unsubscribe { id, done } => {
@@ -470,11 +503,18 @@ impl Transport for LcmTransport {
         "lcm"
     }
 
-    fn publish<'a>(&'a self, key: &'a str, message: &'a Message) -> BoxFuture<'a, Result<(), TransportError>> {
+    fn publish<'a>(
+        &'a self,
+        key: &'a str,
+        message: &'a Message,
+    ) -> BoxFuture<'a, Result<(), TransportError>> {
         Box::pin(async move { self.inner.publish_raw(key, &codec::encode(message)?) })
     }
 
-    fn subscribe<'a>(&'a self, key: &'a str) -> BoxFuture<'a, Result<Subscription, TransportError>> {
+    fn subscribe<'a>(
+        &'a self,
+        key: &'a str,
+    ) -> BoxFuture<'a, Result<Subscription, TransportError>> {
         Box::pin(async move { self.subscribe_channel(key) })
     }
 
@@ -487,7 +527,11 @@ impl Transport for LcmTransport {
         Box::pin(self.request_message(key, message, timeout))
     }
 
-    fn serve<'a>(&'a self, key: &'a str, handler: RequestHandler) -> BoxFuture<'a, Result<Service, TransportError>> {
+    fn serve<'a>(
+        &'a self,
+        key: &'a str,
+        handler: RequestHandler,
+    ) -> BoxFuture<'a, Result<Service, TransportError>> {
         Box::pin(async move { self.serve_key(key, handler) })
     }
 }

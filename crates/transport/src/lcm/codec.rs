@@ -8,6 +8,7 @@
 //! Optional values are a `has_*` boolean plus the value (zeroed when absent).
 
 use std::collections::BTreeMap;
+use std::sync::OnceLock;
 
 use pvla_contracts::{
     CameraModel, DepthImage, ExecuteOutcome, ExecuteRequest, ExecutionTimings, Failure,
@@ -15,7 +16,7 @@ use pvla_contracts::{
     SceneBox, SlotTarget,
 };
 
-use super::schema::fingerprint;
+use super::schema::{definitions, fingerprint};
 use crate::error::TransportError;
 use crate::message::{
     ExecuteRequestMsg, ExecuteResult, Header, Heartbeat, Message, MessageKind, ObservationMsg,
@@ -43,9 +44,20 @@ pub enum Payload {
 }
 
 fn type_fingerprint(name: &str) -> u64 {
-    // Every name passed here is one of the bundled types; a test checks
-    // that each fingerprint computes.
-    fingerprint(name).unwrap_or_else(|e| panic!("bundled lcm type: {e}"))
+    static FINGERPRINTS: OnceLock<BTreeMap<String, u64>> = OnceLock::new();
+    let all = FINGERPRINTS.get_or_init(|| {
+        definitions()
+            .keys()
+            .map(|n| {
+                // The bundled types are parsed and hashed by a test; a
+                // failure here is a build defect, not bad input.
+                let f = fingerprint(n).unwrap_or_else(|e| panic!("bundled lcm type: {e}"));
+                (n.clone(), f)
+            })
+            .collect()
+    });
+    // Every name passed here is one of the bundled types.
+    all[name]
 }
 
 /// Encodes `message` as its LCM type.
@@ -80,7 +92,10 @@ pub fn decode(bytes: &[u8]) -> Result<Payload, TransportError> {
     if bytes.len() < 8 {
         return Err(TransportError::decode(
             FORMAT,
-            format!("{} bytes is shorter than the 8-byte fingerprint", bytes.len()),
+            format!(
+                "{} bytes is shorter than the 8-byte fingerprint",
+                bytes.len()
+            ),
         ));
     }
     let found = u64::from_be_bytes(bytes[..8].try_into().expect("8 bytes"));
@@ -192,7 +207,8 @@ impl Writer {
 
     /// An array length or other count as LCM's int32.
     fn count(&self, field: &str, n: usize) -> Result<i32, TransportError> {
-        i32::try_from(n).map_err(|_| self.error(format!("{field} has {n} entries, more than int32 holds")))
+        i32::try_from(n)
+            .map_err(|_| self.error(format!("{field} has {n} entries, more than int32 holds")))
     }
 
     /// An unsigned value as LCM's int64.
@@ -220,7 +236,10 @@ struct Reader<'a> {
 
 impl<'a> Reader<'a> {
     fn error(&self, reason: String) -> TransportError {
-        TransportError::decode(FORMAT, format!("{} at byte {}: {reason}", self.what, self.pos))
+        TransportError::decode(
+            FORMAT,
+            format!("{} at byte {}: {reason}", self.what, self.pos),
+        )
     }
 
     fn take(&mut self, n: usize) -> Result<&'a [u8], TransportError> {
@@ -323,10 +342,14 @@ impl<'a> Reader<'a> {
 
     fn kind(&mut self, field: &str) -> Result<GeometryKind, TransportError> {
         let s = self.string(field)?;
-        [GeometryKind::Point, GeometryKind::Heatmap, GeometryKind::Trajectory]
-            .into_iter()
-            .find(|k| k.as_str() == s)
-            .ok_or_else(|| self.error(format!("{field} `{s}` is not point, heatmap or trajectory")))
+        [
+            GeometryKind::Point,
+            GeometryKind::Heatmap,
+            GeometryKind::Trajectory,
+        ]
+        .into_iter()
+        .find(|k| k.as_str() == s)
+        .ok_or_else(|| self.error(format!("{field} `{s}` is not point, heatmap or trajectory")))
     }
 }
 
@@ -386,7 +409,11 @@ fn read_heatmap(r: &mut Reader, field: &str) -> Result<Option<Heatmap>, Transpor
     }))
 }
 
-fn trajectory(w: &mut Writer, field: &str, t: Option<&Vec<[f64; 2]>>) -> Result<(), TransportError> {
+fn trajectory(
+    w: &mut Writer,
+    field: &str,
+    t: Option<&Vec<[f64; 2]>>,
+) -> Result<(), TransportError> {
     w.bool(t.is_some());
     let points = t.map_or(&[][..], |t| &t[..]);
     let n = w.count(field, points.len())?;
@@ -591,7 +618,11 @@ fn slot_target(w: &mut Writer, i: usize, t: &SlotTarget) -> Result<(), Transport
     w.f64s(&t.orientation_xyzw.unwrap_or_default());
     w.f64s(&t.image_point);
     heatmap(w, &format!("targets[{i}].heatmap"), t.heatmap.as_ref())?;
-    trajectory(w, &format!("targets[{i}].trajectory"), t.trajectory.as_ref())
+    trajectory(
+        w,
+        &format!("targets[{i}].trajectory"),
+        t.trajectory.as_ref(),
+    )
 }
 
 fn read_slot_target(r: &mut Reader, i: usize) -> Result<SlotTarget, TransportError> {

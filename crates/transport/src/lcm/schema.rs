@@ -13,19 +13,58 @@ use std::sync::OnceLock;
 
 /// The `.lcm` sources, as `(file name, text)`.
 pub const LCM_SOURCES: &[(&str, &str)] = &[
-    ("pvla_header_t.lcm", include_str!("../../lcmtypes/pvla_header_t.lcm")),
-    ("pvla_heatmap_t.lcm", include_str!("../../lcmtypes/pvla_heatmap_t.lcm")),
-    ("pvla_spatial_target_t.lcm", include_str!("../../lcmtypes/pvla_spatial_target_t.lcm")),
-    ("pvla_robot_state_t.lcm", include_str!("../../lcmtypes/pvla_robot_state_t.lcm")),
-    ("pvla_camera_model_t.lcm", include_str!("../../lcmtypes/pvla_camera_model_t.lcm")),
-    ("pvla_observation_t.lcm", include_str!("../../lcmtypes/pvla_observation_t.lcm")),
-    ("pvla_slot_target_t.lcm", include_str!("../../lcmtypes/pvla_slot_target_t.lcm")),
-    ("pvla_scene_box_t.lcm", include_str!("../../lcmtypes/pvla_scene_box_t.lcm")),
-    ("pvla_execute_request_t.lcm", include_str!("../../lcmtypes/pvla_execute_request_t.lcm")),
-    ("pvla_joint_trajectory_t.lcm", include_str!("../../lcmtypes/pvla_joint_trajectory_t.lcm")),
-    ("pvla_execute_result_t.lcm", include_str!("../../lcmtypes/pvla_execute_result_t.lcm")),
-    ("pvla_heartbeat_t.lcm", include_str!("../../lcmtypes/pvla_heartbeat_t.lcm")),
-    ("pvla_error_t.lcm", include_str!("../../lcmtypes/pvla_error_t.lcm")),
+    (
+        "pvla_header_t.lcm",
+        include_str!("../../lcmtypes/pvla_header_t.lcm"),
+    ),
+    (
+        "pvla_heatmap_t.lcm",
+        include_str!("../../lcmtypes/pvla_heatmap_t.lcm"),
+    ),
+    (
+        "pvla_spatial_target_t.lcm",
+        include_str!("../../lcmtypes/pvla_spatial_target_t.lcm"),
+    ),
+    (
+        "pvla_robot_state_t.lcm",
+        include_str!("../../lcmtypes/pvla_robot_state_t.lcm"),
+    ),
+    (
+        "pvla_camera_model_t.lcm",
+        include_str!("../../lcmtypes/pvla_camera_model_t.lcm"),
+    ),
+    (
+        "pvla_observation_t.lcm",
+        include_str!("../../lcmtypes/pvla_observation_t.lcm"),
+    ),
+    (
+        "pvla_slot_target_t.lcm",
+        include_str!("../../lcmtypes/pvla_slot_target_t.lcm"),
+    ),
+    (
+        "pvla_scene_box_t.lcm",
+        include_str!("../../lcmtypes/pvla_scene_box_t.lcm"),
+    ),
+    (
+        "pvla_execute_request_t.lcm",
+        include_str!("../../lcmtypes/pvla_execute_request_t.lcm"),
+    ),
+    (
+        "pvla_joint_trajectory_t.lcm",
+        include_str!("../../lcmtypes/pvla_joint_trajectory_t.lcm"),
+    ),
+    (
+        "pvla_execute_result_t.lcm",
+        include_str!("../../lcmtypes/pvla_execute_result_t.lcm"),
+    ),
+    (
+        "pvla_heartbeat_t.lcm",
+        include_str!("../../lcmtypes/pvla_heartbeat_t.lcm"),
+    ),
+    (
+        "pvla_error_t.lcm",
+        include_str!("../../lcmtypes/pvla_error_t.lcm"),
+    ),
 ];
 
 const PRIMITIVES: [&str; 9] = [

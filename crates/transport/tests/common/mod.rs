@@ -83,9 +83,16 @@ pub fn camera(width: u32, height: u32) -> CameraModel {
 
 pub fn robot() -> RobotState {
     RobotState {
-        joint_names: ["waist", "shoulder", "elbow", "forearm_roll", "wrist_angle", "wrist_rotate"]
-            .map(String::from)
-            .to_vec(),
+        joint_names: [
+            "waist",
+            "shoulder",
+            "elbow",
+            "forearm_roll",
+            "wrist_angle",
+            "wrist_rotate",
+        ]
+        .map(String::from)
+        .to_vec(),
         positions: vec![-0.0184, 0.0399, 0.2224, -0.0046, 1.3652, 0.0015],
     }
 }

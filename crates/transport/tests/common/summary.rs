@@ -75,7 +75,10 @@ pub fn assert_same(got: &Value, want: &Value, path: &str) {
     match (got, want) {
         (Value::Number(a), Value::Number(b)) if a.is_f64() || b.is_f64() => {
             let (a, b) = (a.as_f64().unwrap(), b.as_f64().unwrap());
-            assert!((a - b).abs() <= 1e-9 * b.abs().max(1.0), "{path}: {a} != {b}");
+            assert!(
+                (a - b).abs() <= 1e-9 * b.abs().max(1.0),
+                "{path}: {a} != {b}"
+            );
         }
         (Value::Object(a), Value::Object(b)) => {
             let mut ka: Vec<_> = a.keys().collect();
