@@ -260,7 +260,7 @@ impl Visitor<'_> for F32BinVisitor {
     }
 
     fn visit_bytes<E: de::Error>(self, v: &[u8]) -> Result<Vec<f32>, E> {
-        if v.len() % 4 != 0 {
+        if !v.len().is_multiple_of(4) {
             return Err(E::custom(format!(
                 "f32 bin of {} bytes is not a multiple of 4",
                 v.len()

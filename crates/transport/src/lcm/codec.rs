@@ -38,6 +38,8 @@ pub fn lcm_type(kind: MessageKind) -> &'static str {
 
 /// What arrives on an LCM reply channel: a message, or a service's error.
 #[derive(Debug, Clone, PartialEq)]
+// Moved once per received message; boxing would only add an allocation.
+#[allow(clippy::large_enum_variant)]
 pub enum Payload {
     Message(Message),
     Error { header: Header, message: String },
@@ -525,7 +527,7 @@ fn observation(w: &mut Writer, m: &ObservationMsg) -> Result<(), TransportError>
     robot_state(w, &o.robot)?;
     w.string("instruction", &o.instruction)?;
     w.i32(w.count("fields", o.fields.len())?);
-    for (k, _) in &o.fields {
+    for k in o.fields.keys() {
         w.string("fields key", k)?;
     }
     for (k, v) in &o.fields {

@@ -134,7 +134,12 @@ pub fn execute_request() -> ExecuteRequestMsg {
                     head: "ofg".into(),
                     kind: GeometryKind::Heatmap,
                     position: [0.3, 0.02, 0.01],
-                    orientation_xyzw: Some([0.0, 0.7071067811865476, 0.0, 0.7071067811865476]),
+                    orientation_xyzw: Some([
+                        0.0,
+                        std::f64::consts::FRAC_1_SQRT_2,
+                        0.0,
+                        std::f64::consts::FRAC_1_SQRT_2,
+                    ]),
                     image_point: [0.4, 0.6],
                     heatmap: Some(heatmap(3, 3)),
                     trajectory: None,
