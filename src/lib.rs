@@ -4,5 +4,6 @@
 //! tests (`tests/`) and benchmarks (`benches/`) have one import point.
 
 pub use pvla_contracts as contracts;
+pub use pvla_executors as executors;
 pub use pvla_geometry as geometry;
 pub use pvla_transport as transport;

@@ -47,14 +47,14 @@ pub use transport::{Received, RequestHandler, Service, Subscription, Transport};
 
 /// Opens the backend `config` names.
 pub async fn open(config: &TransportConfig) -> Result<Arc<dyn Transport>, TransportError> {
-    match config.backend {
+    match config.kind {
         #[cfg(feature = "zenoh")]
         Backend::Zenoh => Ok(Arc::new(zenoh::ZenohTransport::open(&config.zenoh).await?)),
         #[cfg(feature = "lcm")]
         Backend::Lcm => Ok(Arc::new(lcm::LcmTransport::open(&config.lcm)?)),
         #[allow(unreachable_patterns)]
         other => Err(TransportError::Config(format!(
-            "transport.backend = \"{}\" needs pvla-transport built with feature `{}`",
+            "transport kind = \"{}\" needs pvla-transport built with feature `{}`",
             backend_name(other),
             backend_name(other)
         ))),

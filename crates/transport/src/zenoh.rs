@@ -36,7 +36,7 @@ fn zenoh_error(operation: &'static str, key: &str, e: impl std::fmt::Display) ->
 
 /// The Zenoh config `settings` describe (see [`ZenohConfig`] for the rules).
 pub fn zenoh_config(settings: &ZenohConfig) -> Result<zenoh::Config, TransportError> {
-    let mut config = match &settings.config {
+    let mut config = match &settings.config_file {
         Some(path) => zenoh::Config::from_file(path).map_err(|e| {
             TransportError::Config(format!(
                 "cannot load zenoh config file `{}`: {e}",
@@ -57,10 +57,10 @@ pub fn zenoh_config(settings: &ZenohConfig) -> Result<zenoh::Config, TransportEr
         "scouting/multicast/enabled",
         settings.multicast_scouting.to_string(),
     )?;
-    if !settings.listen.is_empty() || settings.config.is_none() {
+    if !settings.listen.is_empty() || settings.config_file.is_none() {
         set("listen/endpoints", json_strings(&settings.listen))?;
     }
-    if !settings.connect.is_empty() || settings.config.is_none() {
+    if !settings.connect.is_empty() || settings.config_file.is_none() {
         set("connect/endpoints", json_strings(&settings.connect))?;
     }
     Ok(config)

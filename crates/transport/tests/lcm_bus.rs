@@ -161,7 +161,7 @@ async fn memq_garbage_reaches_the_subscriber_as_decode_errors() {
 #[test]
 fn the_blocking_facade_opens_lcm_from_config() {
     let transport = BlockingTransport::open(&TransportConfig {
-        backend: Backend::Lcm,
+        kind: Backend::Lcm,
         lcm: LcmConfig {
             url: "memq://".into(),
         },
@@ -184,7 +184,7 @@ fn the_blocking_facade_opens_lcm_from_config() {
         other => panic!("{other:?}"),
     }
     let err = BlockingTransport::open(&TransportConfig {
-        backend: Backend::Lcm,
+        kind: Backend::Lcm,
         lcm: LcmConfig {
             url: "bogus://nowhere".into(),
         },
@@ -298,7 +298,7 @@ fn lcm_hanging_server_child() {
         return;
     }
     let transport = BlockingTransport::open(&TransportConfig {
-        backend: Backend::Lcm,
+        kind: Backend::Lcm,
         lcm: LcmConfig { url: UDPM.into() },
         ..TransportConfig::default()
     })
@@ -349,7 +349,7 @@ fn udpm_server_killed_mid_request_gives_a_timeout() {
     let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
     assert!(lines.any(|l| l.unwrap().contains("READY")));
     let client = BlockingTransport::open(&TransportConfig {
-        backend: Backend::Lcm,
+        kind: Backend::Lcm,
         lcm: LcmConfig { url: UDPM.into() },
         ..TransportConfig::default()
     })
@@ -400,7 +400,7 @@ fn a_python_lcm_peer_exchanges_every_kind_over_udpm() {
     assert!(lcm_gen.status().unwrap().success(), "lcm-gen -p");
 
     let transport = BlockingTransport::open(&TransportConfig {
-        backend: Backend::Lcm,
+        kind: Backend::Lcm,
         lcm: LcmConfig { url: UDPM.into() },
         ..TransportConfig::default()
     })

@@ -59,7 +59,7 @@ fn the_session_config_is_peer_mode_without_multicast() {
     let err = pvla_transport::zenoh::zenoh_config(&bad).unwrap_err();
     assert!(err.to_string().contains("127.0.0.1:7447"), "{err}");
     let missing = ZenohConfig {
-        config: Some("/nonexistent/zenoh.json5".into()),
+        config_file: Some("/nonexistent/zenoh.json5".into()),
         ..ZenohConfig::default()
     };
     let err = pvla_transport::zenoh::zenoh_config(&missing).unwrap_err();
@@ -79,7 +79,7 @@ fn a_config_file_is_the_base_and_scouting_stays_off() {
     )
     .unwrap();
     let settings = ZenohConfig {
-        config: Some(path),
+        config_file: Some(path),
         listen: vec!["tcp/127.0.0.1:7448".into()],
         ..ZenohConfig::default()
     };
