@@ -131,8 +131,9 @@ async fn subscriber_started_after_the_publisher_gets_what_follows() {
     let port = free_port();
     let publisher = ZenohTransport::open(&listener_config(port)).await.unwrap();
     let key = "pvla/test/after";
+    let (published, mut progress) = tokio::sync::watch::channel(0u64);
     let beats = tokio::spawn(async move {
-        for sequence in 0..2000u64 {
+        for sequence in 0..5000u64 {
             let beat = Heartbeat {
                 header: Header::now("test"),
                 node: "publisher".into(),
@@ -141,11 +142,12 @@ async fn subscriber_started_after_the_publisher_gets_what_follows() {
             if publisher.publish(key, &beat.into()).await.is_err() {
                 break;
             }
+            let _ = published.send(sequence);
             tokio::time::sleep(Duration::from_millis(10)).await;
         }
     });
-    // Let the publisher run alone first.
-    tokio::time::sleep(Duration::from_millis(300)).await;
+    // Let the publisher run alone first: five heartbeats go to nobody.
+    progress.wait_for(|&sequence| sequence >= 5).await.unwrap();
     let late = ZenohTransport::open(&connector_config(port)).await.unwrap();
     let mut subscription = late.subscribe(key).await.unwrap();
     let first = match subscription.recv_timeout(WAIT).await.unwrap().message {
@@ -153,8 +155,8 @@ async fn subscriber_started_after_the_publisher_gets_what_follows() {
         other => panic!("{other:?}"),
     };
     assert!(
-        first > 0,
-        "the late subscriber cannot see what was published before it"
+        first > 5,
+        "the late subscriber cannot see what was published before it: {first}"
     );
     for expected in first + 1..first + 5 {
         match subscription.recv_timeout(WAIT).await.unwrap().message {
