@@ -63,7 +63,7 @@ pub struct SpatialTarget {
     pub head: String,
     /// Geometry kind the head emitted.
     pub kind: GeometryKind,
-    /// The normalized image point (x, y) in [0,1]^2: the point itself, the
+    /// The normalized image point (x, y) in `[0,1]^2`: the point itself, the
     /// heatmap's peak, or the trajectory's first waypoint.
     pub image_point: [f64; 2],
     /// The heatmap of logits, present when `kind` is `heatmap`.
