@@ -5,3 +5,4 @@
 
 pub use pvla_contracts as contracts;
 pub use pvla_geometry as geometry;
+pub use pvla_grounding as grounding;

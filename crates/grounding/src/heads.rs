@@ -1,0 +1,325 @@
+//! Typed spatial heads (paper, Method 3.2).
+//!
+//! * [`PointingHead`]: a pointer query attends over G_pt, then
+//!   `(x, y) = sigmoid(W_p LN(z) + b_p)`; it also carries the GRPO policy's
+//!   log standard deviation `s` (sigma = exp(s)).
+//! * [`OfgHead`]: FiLM of F_vis by g_ofg, `F' = gamma(g) * F_vis + beta(g)`
+//!   with `gamma = 1 + W_gamma g` (identity at initialisation), then a
+//!   convolutional decoder to heatmap logits at `upsample` times the patch grid.
+//!   The peak (i*, j*) maps to (j*/(W_o-1), i*/(H_o-1)).
+//! * [`VtgHead`]: T learned waypoint queries plus fixed sinusoidal temporal
+//!   encodings attend H_mm directly; `tau_t = sigmoid(W_tau z_t + b_tau)`.
+//! * [`attention_readout`]: the ablation baseline, the argmax of one adapter
+//!   query's attention over the visual tokens, mapped to that patch's centre.
+//!
+//! Tensor names (`head_{expert}.safetensors`):
+//! pointing: `pointer_query` [1, d], `w_q.weight`, `w_k.weight`, `w_v.weight`
+//! [d, d], `ln.{weight,bias}` [d], `proj.{weight [2, d], bias [2]}`, `log_sigma` [2];
+//! ofg: `film.{weight [2C, d], bias [2C]}`, `conv1.{weight [c, C, 3, 3], bias}`,
+//! `conv2.{weight [c, c, 3, 3], bias}`, `out.{weight [1, c, 1, 1], bias [1]}`;
+//! vtg: `queries` [T, d_v], `w_q.weight` [d_v, d_v], `w_k.weight`, `w_v.weight`
+//! [d_v, D], `proj.{weight [2, d_v], bias [2]}`.
+
+use candle_core::{D, DType, Device, IndexOp, Module, Tensor};
+use candle_nn::{Conv2d, Conv2dConfig, Linear, VarBuilder};
+use serde::{Deserialize, Serialize};
+
+use crate::error::{GroundingError, Result};
+use crate::layers::{LayerNorm, key_padding_mask, softmax};
+
+/// Sizes of the heads.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HeadsConfig {
+    /// OFG decoder channels.
+    pub ofg_channels: usize,
+    /// OFG heatmap resolution as a multiple of the patch grid (H_o = s h, W_o = s w).
+    pub ofg_upsample: usize,
+    /// VTG waypoints T.
+    pub waypoints: usize,
+    /// VTG attention width d_v.
+    pub vtg_dim: usize,
+    /// VTG attention heads.
+    pub vtg_heads: usize,
+    /// Initial GRPO log standard deviation s.
+    pub initial_log_sigma: f64,
+}
+
+impl Default for HeadsConfig {
+    fn default() -> Self {
+        Self {
+            ofg_channels: 32,
+            ofg_upsample: 4,
+            waypoints: 8,
+            vtg_dim: 128,
+            vtg_heads: 4,
+            initial_log_sigma: -3.0,
+        }
+    }
+}
+
+impl HeadsConfig {
+    /// Rejects sizes the heads cannot be built with.
+    pub fn validate(&self) -> Result<()> {
+        if self.ofg_upsample == 0 {
+            return Err(GroundingError::config("heads.ofg_upsample", self.ofg_upsample, "must be at least 1"));
+        }
+        if self.waypoints < 2 {
+            return Err(GroundingError::config("heads.waypoints", self.waypoints, "must be at least 2"));
+        }
+        if self.vtg_heads == 0 || self.vtg_dim % self.vtg_heads != 0 {
+            return Err(GroundingError::config(
+                "heads.vtg_dim",
+                self.vtg_dim,
+                &format!("must be divisible by the {} heads", self.vtg_heads),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Pointer query -> attention over G_pt -> LN -> linear -> sigmoid.
+#[derive(Debug, Clone)]
+pub struct PointingHead {
+    pointer_query: Tensor,
+    w_q: Linear,
+    w_k: Linear,
+    w_v: Linear,
+    ln: LayerNorm,
+    proj: Linear,
+    log_sigma: Tensor,
+}
+
+impl PointingHead {
+    /// A head over grounded tokens of width `dim`.
+    pub fn new(cfg: &HeadsConfig, dim: usize, vb: VarBuilder) -> Result<Self> {
+        Ok(Self {
+            pointer_query: vb.get_with_hints((1, dim), "pointer_query", candle_nn::Init::Randn { mean: 0.0, stdev: 1.0 })?,
+            w_q: candle_nn::linear_no_bias(dim, dim, vb.pp("w_q"))?,
+            w_k: candle_nn::linear_no_bias(dim, dim, vb.pp("w_k"))?,
+            w_v: candle_nn::linear_no_bias(dim, dim, vb.pp("w_v"))?,
+            ln: LayerNorm::new(dim, vb.pp("ln"))?,
+            proj: candle_nn::linear(dim, 2, vb.pp("proj"))?,
+            log_sigma: vb.get_with_hints(2, "log_sigma", candle_nn::Init::Const(cfg.initial_log_sigma))?,
+        })
+    }
+
+    /// G_pt [B, n_q, d] -> (x, y) [B, 2] in [0, 1].
+    pub fn forward(&self, grounded: &Tensor) -> Result<Tensor> {
+        let d = grounded.dim(D::Minus1)?;
+        let q = self.w_q.forward(&self.pointer_query)?; // [1, d]
+        let k = self.w_k.forward(grounded)?; // [B, n, d]
+        let v = self.w_v.forward(grounded)?;
+        let a = softmax(&(k.broadcast_matmul(&q.t()?)?.transpose(1, 2)? / (d as f64).sqrt())?)?; // [B, 1, n]
+        let z = a.matmul(&v)?.squeeze(1)?; // [B, d]
+        Ok(candle_nn::ops::sigmoid(&self.proj.forward(&self.ln.forward(&z)?)?)?)
+    }
+
+    /// s, the GRPO policy's log standard deviation [2].
+    pub fn log_sigma(&self) -> &Tensor {
+        &self.log_sigma
+    }
+}
+
+/// FiLM-modulated convolutional heatmap decoder.
+#[derive(Debug, Clone)]
+pub struct OfgHead {
+    film: Linear,
+    conv1: Conv2d,
+    conv2: Conv2d,
+    out: Conv2d,
+    channels: usize,
+    upsample: usize,
+}
+
+impl OfgHead {
+    /// A head over F_vis with `channels` channels, modulated by g of width `dim`.
+    pub fn new(cfg: &HeadsConfig, dim: usize, channels: usize, vb: VarBuilder) -> Result<Self> {
+        let pad = Conv2dConfig {
+            padding: 1,
+            ..Default::default()
+        };
+        let c = cfg.ofg_channels;
+        Ok(Self {
+            film: candle_nn::linear(dim, 2 * channels, vb.pp("film"))?,
+            conv1: candle_nn::conv2d(channels, c, 3, pad, vb.pp("conv1"))?,
+            conv2: candle_nn::conv2d(c, c, 3, pad, vb.pp("conv2"))?,
+            out: candle_nn::conv2d(c, 1, 1, Conv2dConfig::default(), vb.pp("out"))?,
+            channels,
+            upsample: cfg.ofg_upsample,
+        })
+    }
+
+    /// F_vis [B, C, h, w], g_ofg [B, d] -> heatmap logits [B, s h, s w].
+    pub fn forward(&self, visual: &Tensor, pooled: &Tensor) -> Result<Tensor> {
+        let (b, c, h, w) = visual.dims4()?;
+        if c != self.channels {
+            return Err(GroundingError::Shape {
+                what: "F_vis".into(),
+                got: visual.dims().to_vec(),
+                expected: format!("[B, {}, h, w]", self.channels),
+            });
+        }
+        let film = self.film.forward(pooled)?.reshape((b, 2 * c, 1, 1))?;
+        let gamma = (film.narrow(1, 0, c)? + 1.0)?;
+        let beta = film.narrow(1, c, c)?;
+        let f = visual.broadcast_mul(&gamma)?.broadcast_add(&beta)?;
+        let x = self.conv1.forward(&f)?.gelu_erf()?;
+        let x = x.upsample_nearest2d(h * self.upsample, w * self.upsample)?;
+        let x = self.conv2.forward(&x)?.gelu_erf()?;
+        Ok(self.out.forward(&x)?.squeeze(1)?)
+    }
+}
+
+/// The heatmap peak (i*, j*) of `logits` [H_o, W_o] as (j*/(W_o-1), i*/(H_o-1)).
+///
+/// Ties go to the first maximum in row-major order. The geometry crate will
+/// own this mapping; this private copy keeps the head self-contained until then.
+pub(crate) fn heatmap_peak(logits: &[f32], h: usize, w: usize) -> Result<[f32; 2]> {
+    if h < 2 || w < 2 || logits.len() != h * w {
+        return Err(GroundingError::Shape {
+            what: "heatmap".into(),
+            got: vec![logits.len()],
+            expected: format!("{h}x{w} values with both sides at least 2"),
+        });
+    }
+    let mut best = 0;
+    for (i, v) in logits.iter().enumerate() {
+        if !v.is_finite() {
+            return Err(GroundingError::NonFinite {
+                what: "heatmap".into(),
+                value: *v,
+                index: i,
+            });
+        }
+        if *v > logits[best] {
+            best = i;
+        }
+    }
+    let (i, j) = (best / w, best % w);
+    Ok([j as f32 / (w - 1) as f32, i as f32 / (h - 1) as f32])
+}
+
+/// Peaks of a batch of heatmaps [B, H_o, W_o].
+pub fn heatmap_peaks(logits: &Tensor) -> Result<Vec<[f32; 2]>> {
+    let (_, h, w) = logits.dims3()?;
+    logits
+        .to_vec3::<f32>()?
+        .into_iter()
+        .map(|m| heatmap_peak(&m.concat(), h, w))
+        .collect()
+}
+
+/// Fixed sinusoidal encodings [T, d] of the waypoint index.
+fn temporal_encoding(t: usize, d: usize, device: &Device) -> Result<Tensor> {
+    let data: Vec<f32> = (0..t)
+        .flat_map(|p| {
+            (0..d).map(move |i| {
+                let freq = 1.0 / 10000f64.powf((2 * (i / 2)) as f64 / d as f64);
+                let a = p as f64 * freq;
+                (if i % 2 == 0 { a.sin() } else { a.cos() }) as f32
+            })
+        })
+        .collect();
+    Ok(Tensor::from_vec(data, (t, d), device)?)
+}
+
+/// Learned temporal queries attending H_mm directly.
+#[derive(Debug, Clone)]
+pub struct VtgHead {
+    queries: Tensor,
+    temporal: Tensor,
+    w_q: Linear,
+    w_k: Linear,
+    w_v: Linear,
+    proj: Linear,
+    heads: usize,
+}
+
+impl VtgHead {
+    /// A head over H_mm of width `hidden`.
+    pub fn new(cfg: &HeadsConfig, hidden: usize, vb: VarBuilder) -> Result<Self> {
+        let d = cfg.vtg_dim;
+        Ok(Self {
+            queries: vb.get_with_hints((cfg.waypoints, d), "queries", candle_nn::Init::Randn { mean: 0.0, stdev: 1.0 })?,
+            temporal: temporal_encoding(cfg.waypoints, d, vb.device())?,
+            w_q: candle_nn::linear_no_bias(d, d, vb.pp("w_q"))?,
+            w_k: candle_nn::linear_no_bias(hidden, d, vb.pp("w_k"))?,
+            w_v: candle_nn::linear_no_bias(hidden, d, vb.pp("w_v"))?,
+            proj: candle_nn::linear(d, 2, vb.pp("proj"))?,
+            heads: cfg.vtg_heads,
+        })
+    }
+
+    /// H_mm [B, N, D], key_mask [B, N] -> waypoints [B, T, 2] in [0, 1].
+    pub fn forward(&self, hidden: &Tensor, key_mask: &Tensor) -> Result<Tensor> {
+        let (b, n, _) = hidden.dims3()?;
+        let (t, d) = self.queries.dims2()?;
+        let (h, hd) = (self.heads, d / self.heads);
+        let q = self.w_q.forward(&(&self.queries + &self.temporal)?)?;
+        let q = q.reshape((1, t, h, hd))?.transpose(1, 2)?.broadcast_as((b, h, t, hd))?.contiguous()?;
+        let split = |x: Tensor| -> Result<Tensor> { Ok(x.reshape((b, n, h, hd))?.transpose(1, 2)?.contiguous()?) };
+        let k = split(self.w_k.forward(hidden)?)?;
+        let v = split(self.w_v.forward(hidden)?)?;
+        let scores = (q.matmul(&k.t()?)? / (hd as f64).sqrt())?.broadcast_add(&key_padding_mask(key_mask)?)?;
+        let z = softmax(&scores)?.matmul(&v)?.transpose(1, 2)?.reshape((b, t, d))?;
+        Ok(candle_nn::ops::sigmoid(&self.proj.forward(&z)?)?)
+    }
+}
+
+/// Attention-readout scores over the visual tokens: query 0's scores [B, n_vis].
+pub fn attention_visual_scores(scores: &Tensor, visual: std::ops::Range<usize>) -> Result<Tensor> {
+    Ok(scores.i((.., 0, visual.start..visual.end))?.contiguous()?)
+}
+
+/// The attention readout: argmax over visual tokens -> that patch's centre, normalized.
+///
+/// Patch (r, c) of a (gh, gw) grid over a W x H image covers pixels
+/// [c p, (c + 1) p); its centre u = c p + (p - 1) / 2 maps to x = u / (W - 1).
+pub fn attention_readout(visual_scores: &Tensor, grid: (usize, usize), image: (u32, u32)) -> Result<Vec<[f32; 2]>> {
+    let (gh, gw) = grid;
+    let idx = visual_scores.argmax(D::Minus1)?.to_dtype(DType::U32)?.to_vec1::<u32>()?;
+    let (w, h) = (image.0 as f32, image.1 as f32);
+    let (pw, ph) = (w / gw as f32, h / gh as f32);
+    Ok(idx
+        .into_iter()
+        .map(|k| {
+            let (r, c) = ((k as usize / gw) as f32, (k as usize % gw) as f32);
+            [(c * pw + (pw - 1.0) / 2.0) / (w - 1.0), (r * ph + (ph - 1.0) / 2.0) / (h - 1.0)]
+        })
+        .collect())
+}
+
+/// The visual-token index whose patch contains normalized point p (the attention head's target).
+pub fn patch_index(p: [f32; 2], grid: (usize, usize)) -> usize {
+    let (gh, gw) = grid;
+    let c = ((p[0].clamp(0.0, 1.0) * gw as f32) as usize).min(gw - 1);
+    let r = ((p[1].clamp(0.0, 1.0) * gh as f32) as usize).min(gh - 1);
+    r * gw + c
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn heatmap_peak_uses_the_paper_mapping() {
+        // 3 x 5 map, peak at row 2, column 1 -> (1/4, 2/2).
+        let mut m = vec![0f32; 15];
+        m[2 * 5 + 1] = 3.0;
+        assert_eq!(heatmap_peak(&m, 3, 5).unwrap(), [0.25, 1.0]);
+        m[7] = f32::NAN;
+        assert!(heatmap_peak(&m, 3, 5).unwrap_err().to_string().contains("NaN"));
+    }
+
+    #[test]
+    fn attention_readout_maps_patch_centres() {
+        // Grid 2 x 4 over a 32 x 16 image (8 px patches); token 6 = row 1, col 2.
+        let mut s = vec![0f32; 8];
+        s[6] = 1.0;
+        let t = Tensor::from_vec(s, (1, 8), &Device::Cpu).unwrap();
+        let p = attention_readout(&t, (2, 4), (32, 16)).unwrap()[0];
+        assert!((p[0] - 19.5 / 31.0).abs() < 1e-6 && (p[1] - 11.5 / 15.0).abs() < 1e-6, "{p:?}");
+        assert_eq!(patch_index(p, (2, 4)), 6);
+    }
+}
