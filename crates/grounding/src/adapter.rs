@@ -16,7 +16,7 @@
 //! [d, d] (no bias), `ffn.fc1.*`, `ffn.fc2.*`, and per expert
 //! `queries.{expert}` [n_queries, d].
 
-use candle_core::{D, Module, Tensor};
+use candle_core::{Module, Tensor};
 use candle_nn::{Embedding, Linear, VarBuilder};
 use serde::{Deserialize, Serialize};
 
@@ -165,11 +165,4 @@ impl GroundingAdapter {
             scores: scores.mean(1)?,
         })
     }
-}
-
-/// Mean of `t` [B, N, ..] over N, counting only positions where key_mask [B, N] is 1.
-pub fn masked_mean(t: &Tensor, key_mask: &Tensor) -> Result<Tensor> {
-    let m = key_mask.unsqueeze(D::Minus1)?;
-    let s = t.broadcast_mul(&m)?.sum(1)?;
-    Ok(s.broadcast_div(&m.sum(1)?)?)
 }

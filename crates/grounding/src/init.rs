@@ -27,6 +27,12 @@ impl SeededVarMap {
         Self { map, seed }
     }
 
+    /// A map for parameter group `group`: the group name is mixed into the seed so that
+    /// equal tensor names in different groups get different values.
+    pub fn for_group(map: VarMap, seed: u64, group: &str) -> Self {
+        Self::new(map, stream_seed(seed, group))
+    }
+
     /// A `VarBuilder` (f32, CPU) over this map.
     pub fn var_builder(&self, device: &Device) -> VarBuilder<'static> {
         VarBuilder::from_backend(Box::new(self.clone()), DType::F32, device.clone())

@@ -11,6 +11,7 @@
 
 pub mod adapter;
 pub mod backbone;
+pub mod dataset;
 pub mod embedded;
 pub mod error;
 pub mod heads;
@@ -19,6 +20,7 @@ pub mod layers;
 pub mod lora;
 pub mod losses;
 pub mod metrics;
+pub mod model;
 pub mod text_baseline;
 pub mod tokenizer;
 

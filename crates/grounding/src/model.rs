@@ -1,0 +1,421 @@
+//! The grounding model: a backbone, the shared adapter, per-expert queries, heads and LoRA.
+//!
+//! Parameters live in named groups, one `VarMap` each, so that training can
+//! freeze by group and checkpoints keep each part in its own file:
+//!
+//! | group | file | contents |
+//! |---|---|---|
+//! | `backbone` | `backbone.safetensors` | vision tower, multimodal transformer, LM head |
+//! | `adapter` | `adapter.safetensors` | the shared Grounding Adapter body |
+//! | `queries.{e}` | `adapter.safetensors` | expert e's learned queries, tensor `queries.{e}` |
+//! | `head.{e}` | `head_{e}.safetensors` | expert e's decoder (names in [`crate::heads`]) |
+//! | `lora.{e}` | `lora_{e}.safetensors` | expert e's LoRA (names in [`crate::lora`]) |
+//!
+//! `model.json` holds the [`ModelConfig`] and `tokenizer.json` the vocabulary.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use candle_core::{Device, Tensor};
+use candle_nn::VarMap;
+use image::RgbImage;
+use serde::{Deserialize, Serialize};
+
+use crate::adapter::{AdapterConfig, AdapterOutput, ExpertQueries, GroundingAdapter};
+use crate::backbone::{Backbone, BatchedOutput, Expert};
+use crate::embedded::{EmbeddedBackbone, EmbeddedConfig};
+use crate::error::{GroundingError, Result};
+use crate::heads::{
+    HeadsConfig, OfgHead, PointingHead, VtgHead, attention_readout, attention_visual_scores, heatmap_peaks,
+};
+use crate::init::SeededVarMap;
+use crate::tokenizer::Tokenizer;
+
+/// Everything needed to rebuild a model's structure (`model.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelConfig {
+    /// The embedded backbone's sizes.
+    #[serde(default)]
+    pub backbone: EmbeddedConfig,
+    /// The adapter's sizes.
+    #[serde(default)]
+    pub adapter: AdapterConfig,
+    /// The heads' sizes.
+    #[serde(default)]
+    pub heads: HeadsConfig,
+    /// The experts the model carries.
+    #[serde(default = "all_experts")]
+    pub experts: Vec<Expert>,
+}
+
+fn all_experts() -> Vec<Expert> {
+    Expert::ALL.to_vec()
+}
+
+impl Default for ModelConfig {
+    fn default() -> Self {
+        Self {
+            backbone: EmbeddedConfig::default(),
+            adapter: AdapterConfig::default(),
+            heads: HeadsConfig::default(),
+            experts: all_experts(),
+        }
+    }
+}
+
+/// The query prompt of an expert: T_pick(instruction, source) for OFG,
+/// T_place(instruction, goal) for Pointing and the attention readout, and the
+/// instruction with the source for VTG.
+pub fn query_prompt(expert: Expert, instruction: &str, source: &str, goal: &str) -> String {
+    match expert {
+        Expert::Ofg => format!("{instruction}. pick: {source}"),
+        Expert::Pointing | Expert::Attention => format!("{instruction}. place: {goal}"),
+        Expert::Vtg => format!("{instruction}. trace: {source}"),
+    }
+}
+
+/// A typed prediction of one expert for one sample.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Prediction {
+    /// A normalized point (Pointing, attention readout).
+    Point([f32; 2]),
+    /// Heatmap logits [H_o][W_o] and their normalized peak (OFG).
+    Heatmap { logits: Vec<Vec<f32>>, peak: [f32; 2] },
+    /// Normalized waypoints (VTG).
+    Trajectory(Vec<[f32; 2]>),
+}
+
+impl Prediction {
+    /// The point a slot would consume: the point, the peak, or the final waypoint.
+    pub fn point(&self) -> [f32; 2] {
+        match self {
+            Prediction::Point(p) => *p,
+            Prediction::Heatmap { peak, .. } => *peak,
+            Prediction::Trajectory(t) => t[t.len() - 1],
+        }
+    }
+}
+
+/// The raw head output of a batch.
+#[derive(Debug, Clone)]
+pub enum HeadOutput {
+    /// [B, 2].
+    Points(Tensor),
+    /// [B, H_o, W_o] logits.
+    Heatmaps(Tensor),
+    /// [B, T, 2].
+    Trajectories(Tensor),
+    /// [B, n_vis] attention scores of the readout query.
+    Attention(Tensor),
+}
+
+/// Backbone, adapter, queries, heads and LoRA, with their parameter groups.
+pub struct GroundingModel {
+    cfg: ModelConfig,
+    backbone: EmbeddedBackbone,
+    adapter: GroundingAdapter,
+    queries: BTreeMap<Expert, ExpertQueries>,
+    pointing: Option<PointingHead>,
+    ofg: Option<OfgHead>,
+    vtg: Option<VtgHead>,
+    groups: BTreeMap<String, VarMap>,
+    device: Device,
+}
+
+impl GroundingModel {
+    /// A freshly initialised model, deterministic in `seed`.
+    pub fn new(cfg: ModelConfig, tokenizer: Tokenizer, seed: u64, device: &Device) -> Result<Self> {
+        let mut groups = BTreeMap::new();
+        let mut vb = |name: String| {
+            let map = VarMap::new();
+            let vb = SeededVarMap::for_group(map.clone(), seed, &name).var_builder(device);
+            groups.insert(name, map);
+            vb
+        };
+        let lora_vbs: Vec<_> = cfg.experts.iter().map(|e| (*e, vb(format!("lora.{e}")))).collect();
+        let backbone = EmbeddedBackbone::new(cfg.backbone.clone(), tokenizer, vb("backbone".into()), &lora_vbs)?;
+        let d_h = backbone.hidden_size();
+        let adapter = GroundingAdapter::new(cfg.adapter, d_h, vb("adapter".into()))?;
+        let mut queries = BTreeMap::new();
+        let (mut pointing, mut ofg, mut vtg) = (None, None, None);
+        cfg.heads.validate()?;
+        for &e in &cfg.experts {
+            if e.uses_adapter() {
+                queries.insert(e, ExpertQueries::new(&cfg.adapter, e.as_str(), vb(format!("queries.{e}")))?);
+            }
+            match e {
+                Expert::Pointing => {
+                    pointing = Some(PointingHead::new(&cfg.heads, cfg.adapter.dim, vb(format!("head.{e}")))?)
+                }
+                Expert::Ofg => {
+                    ofg = Some(OfgHead::new(
+                        &cfg.heads,
+                        cfg.adapter.dim,
+                        backbone.visual_channels(),
+                        vb(format!("head.{e}")),
+                    )?)
+                }
+                Expert::Vtg => vtg = Some(VtgHead::new(&cfg.heads, d_h, vb(format!("head.{e}")))?),
+                // The attention readout decodes the adapter's own attention: no parameters.
+                Expert::Attention => {}
+            }
+        }
+        Ok(Self {
+            cfg,
+            backbone,
+            adapter,
+            queries,
+            pointing,
+            ofg,
+            vtg,
+            groups,
+            device: device.clone(),
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &ModelConfig {
+        &self.cfg
+    }
+
+    /// The backbone.
+    pub fn backbone(&self) -> &EmbeddedBackbone {
+        &self.backbone
+    }
+
+    /// The device.
+    pub fn device(&self) -> &Device {
+        &self.device
+    }
+
+    /// Parameter groups by name.
+    pub fn groups(&self) -> &BTreeMap<String, VarMap> {
+        &self.groups
+    }
+
+    /// Total parameter count per group.
+    pub fn parameter_counts(&self) -> BTreeMap<String, usize> {
+        self.groups
+            .iter()
+            .map(|(k, m)| (k.clone(), m.all_vars().iter().map(|v| v.elem_count()).sum()))
+            .collect()
+    }
+
+    fn has(&self, e: Expert) -> Result<()> {
+        if self.cfg.experts.contains(&e) {
+            Ok(())
+        } else {
+            Err(GroundingError::Unsupported(format!(
+                "the model was built without the `{e}` expert (it has {:?})",
+                self.cfg.experts
+            )))
+        }
+    }
+
+    /// Encodes a batch with expert `e`'s LoRA state.
+    pub fn encode(&self, images: &[&RgbImage], prompts: &[&str], e: Expert) -> Result<BatchedOutput> {
+        self.has(e)?;
+        self.backbone.encode_batch(images, prompts, Some(e))
+    }
+
+    /// The adapter readout of expert `e` (not VTG).
+    pub fn adapt(&self, enc: &BatchedOutput, e: Expert) -> Result<AdapterOutput> {
+        let q = self
+            .queries
+            .get(&e)
+            .ok_or_else(|| GroundingError::Unsupported(format!("expert `{e}` does not read through the adapter")))?;
+        self.adapter.forward(&enc.hidden, &enc.key_mask, q)
+    }
+
+    /// Head output of expert `e` given the encoding (the "heads-only" path given H).
+    pub fn heads_forward(&self, enc: &BatchedOutput, e: Expert) -> Result<HeadOutput> {
+        self.has(e)?;
+        Ok(match e {
+            Expert::Pointing => {
+                let a = self.adapt(enc, e)?;
+                HeadOutput::Points(self.pointing_head()?.forward(&a.grounded)?)
+            }
+            Expert::Ofg => {
+                let a = self.adapt(enc, e)?;
+                let head = self.ofg.as_ref().ok_or_else(|| missing_head(e))?;
+                HeadOutput::Heatmaps(head.forward(&enc.visual_features, &a.pooled)?)
+            }
+            Expert::Vtg => {
+                let head = self.vtg.as_ref().ok_or_else(|| missing_head(e))?;
+                HeadOutput::Trajectories(head.forward(&enc.hidden, &enc.key_mask)?)
+            }
+            Expert::Attention => {
+                let a = self.adapt(enc, e)?;
+                HeadOutput::Attention(attention_visual_scores(&a.scores, enc.visual_range.clone())?)
+            }
+        })
+    }
+
+    /// The Pointing head (for GRPO).
+    pub fn pointing_head(&self) -> Result<&PointingHead> {
+        self.pointing.as_ref().ok_or_else(|| missing_head(Expert::Pointing))
+    }
+
+    /// Typed predictions of a batch.
+    pub fn predict(&self, images: &[&RgbImage], prompts: &[&str], e: Expert) -> Result<Vec<Prediction>> {
+        let enc = self.encode(images, prompts, e)?;
+        self.decode(&self.heads_forward(&enc, e)?)
+    }
+
+    /// Turns raw head outputs into typed predictions, rejecting non-finite values.
+    pub fn decode(&self, out: &HeadOutput) -> Result<Vec<Prediction>> {
+        Ok(match out {
+            HeadOutput::Points(t) => {
+                crate::backbone::ensure_finite("pointing output", t)?;
+                t.to_vec2::<f32>()?.into_iter().map(|p| Prediction::Point([p[0], p[1]])).collect()
+            }
+            HeadOutput::Heatmaps(t) => {
+                let peaks = heatmap_peaks(t)?;
+                t.to_vec3::<f32>()?
+                    .into_iter()
+                    .zip(peaks)
+                    .map(|(logits, peak)| Prediction::Heatmap { logits, peak })
+                    .collect()
+            }
+            HeadOutput::Trajectories(t) => {
+                crate::backbone::ensure_finite("VTG output", t)?;
+                t.to_vec3::<f32>()?
+                    .into_iter()
+                    .map(|w| Prediction::Trajectory(w.into_iter().map(|p| [p[0], p[1]]).collect()))
+                    .collect()
+            }
+            HeadOutput::Attention(t) => {
+                crate::backbone::ensure_finite("attention scores", t)?;
+                let c = &self.cfg.backbone;
+                attention_readout(t, c.grid(), (c.image_width, c.image_height))?
+                    .into_iter()
+                    .map(Prediction::Point)
+                    .collect()
+            }
+        })
+    }
+
+    /// Which file a group is stored in.
+    pub fn group_file(group: &str) -> String {
+        if group == "adapter" || group.starts_with("queries.") {
+            "adapter.safetensors".into()
+        } else if let Some(e) = group.strip_prefix("head.") {
+            format!("head_{e}.safetensors")
+        } else if let Some(e) = group.strip_prefix("lora.") {
+            format!("lora_{e}.safetensors")
+        } else {
+            format!("{group}.safetensors")
+        }
+    }
+
+    fn files(&self) -> BTreeMap<String, Vec<&VarMap>> {
+        let mut files: BTreeMap<String, Vec<&VarMap>> = BTreeMap::new();
+        for (g, m) in &self.groups {
+            if !m.all_vars().is_empty() {
+                files.entry(Self::group_file(g)).or_default().push(m);
+            }
+        }
+        files
+    }
+
+    /// Writes `model.json`, `tokenizer.json` and one safetensors file per part into `dir`.
+    pub fn save(&self, dir: &Path) -> Result<()> {
+        std::fs::create_dir_all(dir).map_err(|e| GroundingError::io(dir, e))?;
+        let json = serde_json::to_string_pretty(&self.cfg).map_err(|e| GroundingError::Format {
+            path: dir.join("model.json"),
+            message: e.to_string(),
+        })?;
+        std::fs::write(dir.join("model.json"), json).map_err(|e| GroundingError::io(dir.join("model.json"), e))?;
+        self.backbone.tokenizer().save(&dir.join("tokenizer.json"))?;
+        for (file, maps) in self.files() {
+            let mut tensors: BTreeMap<String, Tensor> = BTreeMap::new();
+            for m in maps {
+                for (k, v) in m.data().lock().expect("var map lock poisoned").iter() {
+                    tensors.insert(k.clone(), v.as_tensor().clone());
+                }
+            }
+            let path = dir.join(&file);
+            candle_core::safetensors::save(&tensors.into_iter().collect(), &path)?;
+        }
+        Ok(())
+    }
+
+    /// Reads a model saved by [`GroundingModel::save`].
+    pub fn load(dir: &Path, device: &Device) -> Result<Self> {
+        let path = dir.join("model.json");
+        let text = std::fs::read_to_string(&path).map_err(|e| GroundingError::io(&path, e))?;
+        let cfg: ModelConfig = serde_json::from_str(&text).map_err(|e| GroundingError::Format {
+            path: path.clone(),
+            message: e.to_string(),
+        })?;
+        let tok = Tokenizer::load(&dir.join("tokenizer.json"))?;
+        let model = Self::new(cfg, tok, 0, device)?;
+        model.load_weights(dir)?;
+        Ok(model)
+    }
+
+    /// Overwrites every parameter from the files in `dir`; a missing, mis-shaped or
+    /// unknown tensor is an error naming it and the file.
+    pub fn load_weights(&self, dir: &Path) -> Result<()> {
+        for (file, maps) in self.files() {
+            self.load_file(&dir.join(file), &maps)?;
+        }
+        Ok(())
+    }
+
+    /// Loads only the parts stored in `file` (e.g. a head trained elsewhere).
+    pub fn load_part(&self, file: &Path) -> Result<()> {
+        let name = file.file_name().and_then(|n| n.to_str()).unwrap_or_default().to_string();
+        let files = self.files();
+        let maps = files.get(&name).ok_or_else(|| GroundingError::Unknown {
+            what: "checkpoint part",
+            name: name.clone(),
+            known: files.keys().cloned().collect::<Vec<_>>().join(", "),
+        })?;
+        self.load_file(file, maps)
+    }
+
+    fn load_file(&self, path: &Path, maps: &[&VarMap]) -> Result<()> {
+        let loaded = candle_core::safetensors::load(path, &self.device).map_err(|e| GroundingError::Format {
+            path: path.to_path_buf(),
+            message: format!("cannot read safetensors: {e}"),
+        })?;
+        let mut known = std::collections::BTreeSet::new();
+        // Check everything before writing anything, so a bad file leaves the model untouched.
+        let mut updates = Vec::new();
+        for m in maps {
+            let data = m.data().lock().expect("var map lock poisoned");
+            for (name, var) in data.iter() {
+                known.insert(name.clone());
+                let t = loaded.get(name).ok_or_else(|| GroundingError::MissingTensor {
+                    file: PathBuf::from(path),
+                    tensor: name.clone(),
+                })?;
+                if t.dims() != var.dims() {
+                    return Err(GroundingError::TensorShape {
+                        file: PathBuf::from(path),
+                        tensor: name.clone(),
+                        got: t.dims().to_vec(),
+                        expected: var.dims().to_vec(),
+                    });
+                }
+                updates.push((var.clone(), t.to_dtype(var.dtype())?));
+            }
+        }
+        if let Some(extra) = loaded.keys().find(|k| !known.contains(*k)) {
+            return Err(GroundingError::UnexpectedTensor {
+                file: PathBuf::from(path),
+                tensor: extra.clone(),
+            });
+        }
+        for (var, t) in updates {
+            var.set(&t)?;
+        }
+        Ok(())
+    }
+}
+
+fn missing_head(e: Expert) -> GroundingError {
+    GroundingError::Unsupported(format!("the model has no `{e}` head"))
+}
