@@ -14,6 +14,8 @@ pub mod backbone;
 pub mod dataset;
 pub mod embedded;
 pub mod error;
+pub mod eval;
+pub mod grpo;
 pub mod heads;
 pub mod init;
 pub mod layers;
@@ -21,6 +23,7 @@ pub mod lora;
 pub mod losses;
 pub mod metrics;
 pub mod model;
+pub mod objective;
 pub mod text_baseline;
 pub mod tokenizer;
 

@@ -1,0 +1,270 @@
+//! Evaluation of typed heads and the text-coordinate baseline on a data set.
+//!
+//! Per head: Pointing and the attention readout are scored on the PLACE target
+//! (PIB on `goal_bbox`, PIM on `goal_mask`), OFG on the PICK target (PIB on
+//! `part_bbox`, PIM on `part_mask`), VTG on the trace (RMSE per coordinate,
+//! ADE, FDE in normalized coordinates, and VABench-V RMSE/MAE). The text
+//! baseline answers the RRG prompt; its accuracy is Embodied-R1's VABench-P
+//! rule (points inside the goal box over all predicted points, a parse
+//! failure counting as one missed point) and parse failures are counted apart.
+
+use std::fmt;
+
+use serde::Serialize;
+
+use crate::backbone::Expert;
+use crate::dataset::Sample;
+use crate::error::{GroundingError, Result};
+use crate::metrics::{Rate, point_in_box, point_in_mask, trajectory_errors, vabench_v};
+use crate::model::{GroundingModel, Prediction};
+use crate::objective::{prompts, text_example};
+use crate::text_baseline::{Parsed, parse};
+
+/// What `pvla eval` can score.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub enum HeadKind {
+    /// A typed expert head.
+    Typed(Expert),
+    /// The text-coordinate baseline.
+    Text,
+}
+
+impl HeadKind {
+    /// Parses `pointing`, `ofg`, `vtg`, `attention` or `text`.
+    pub fn parse(name: &str) -> Result<Self> {
+        if name == "text" {
+            return Ok(HeadKind::Text);
+        }
+        Expert::parse(name).map(HeadKind::Typed).map_err(|_| GroundingError::Unknown {
+            what: "head kind",
+            name: name.to_string(),
+            known: "pointing, ofg, vtg, attention, text".into(),
+        })
+    }
+
+    /// The name.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            HeadKind::Typed(e) => e.as_str(),
+            HeadKind::Text => "text",
+        }
+    }
+}
+
+/// Scores of one head.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct HeadReport {
+    /// Head name.
+    pub head: String,
+    /// Samples scored.
+    pub samples: usize,
+    /// Point in box, percent.
+    pub pib: Option<f64>,
+    /// Point in mask, percent.
+    pub pim: Option<f64>,
+    /// Trajectory RMSE in x, y and overall (normalized).
+    pub rmse: Option<[f64; 3]>,
+    /// ADE (normalized).
+    pub ade: Option<f64>,
+    /// FDE (normalized).
+    pub fde: Option<f64>,
+    /// VABench-V RMSE and MAE (0..999 scale).
+    pub vabench_v: Option<[f64; 2]>,
+    /// Text baseline: VABench-P accuracy, percent.
+    pub text_accuracy: Option<f64>,
+    /// Text baseline: parse failures, percent of samples.
+    pub parse_failure_rate: Option<f64>,
+}
+
+/// Scores of several heads on the same samples.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct EvalReport {
+    /// One row per head.
+    pub heads: Vec<HeadReport>,
+}
+
+/// Scores `kinds` on `samples`, in batches of `batch` for the typed heads.
+pub fn evaluate(
+    model: &GroundingModel,
+    samples: &[&Sample],
+    kinds: &[HeadKind],
+    batch: usize,
+    max_new_tokens: usize,
+) -> Result<EvalReport> {
+    let mut report = EvalReport::default();
+    for &k in kinds {
+        report.heads.push(match k {
+            HeadKind::Typed(e) => evaluate_expert(model, samples, e, batch.max(1))?,
+            HeadKind::Text => evaluate_text(model, samples, max_new_tokens)?,
+        });
+    }
+    Ok(report)
+}
+
+fn evaluate_expert(model: &GroundingModel, samples: &[&Sample], e: Expert, batch: usize) -> Result<HeadReport> {
+    let (mut pib, mut pim) = (Rate::default(), Rate::default());
+    let mut traj = [0f64; 5];
+    let mut vab = [0f64; 2];
+    for chunk in samples.chunks(batch) {
+        let images: Vec<_> = chunk.iter().map(|s| &s.image).collect();
+        let ps = prompts(chunk, e);
+        let pr: Vec<&str> = ps.iter().map(String::as_str).collect();
+        for (s, pred) in chunk.iter().zip(model.predict(&images, &pr, e)?) {
+            let r = &s.record;
+            match (&pred, e) {
+                (Prediction::Trajectory(t), _) => {
+                    let te = trajectory_errors(t, &r.trace)?;
+                    for (acc, v) in traj.iter_mut().zip([te.rmse_x, te.rmse_y, te.rmse, te.ade, te.fde]) {
+                        *acc += v;
+                    }
+                    let (w, h) = s.image.dimensions();
+                    let px = |t: &[[f32; 2]]| -> Vec<[f64; 2]> {
+                        t.iter()
+                            .map(|p| [f64::from(p[0]) * f64::from(w - 1), f64::from(p[1]) * f64::from(h - 1)])
+                            .collect()
+                    };
+                    let (rm, ma) = vabench_v(&px(t), &px(&r.trace), w, h)?;
+                    vab[0] += rm;
+                    vab[1] += ma;
+                }
+                (_, Expert::Ofg) => {
+                    pib.record(point_in_box(pred.point(), r.part_bbox));
+                    pim.record(point_in_mask(pred.point(), &s.part_mask));
+                }
+                _ => {
+                    pib.record(point_in_box(pred.point(), r.goal_bbox));
+                    pim.record(point_in_mask(pred.point(), &s.goal_mask));
+                }
+            }
+        }
+    }
+    let n = samples.len();
+    let mut rep = HeadReport {
+        head: e.as_str().into(),
+        samples: n,
+        ..HeadReport::default()
+    };
+    if e == Expert::Vtg {
+        let m = |v: f64| v / n.max(1) as f64;
+        rep.rmse = Some([m(traj[0]), m(traj[1]), m(traj[2])]);
+        rep.ade = Some(m(traj[3]));
+        rep.fde = Some(m(traj[4]));
+        rep.vabench_v = Some([m(vab[0]), m(vab[1])]);
+    } else {
+        rep.pib = Some(pib.percent());
+        rep.pim = Some(pim.percent());
+    }
+    Ok(rep)
+}
+
+/// The text baseline's tallies.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct TextTally {
+    /// Predicted points inside the box (VABench-P numerator).
+    pub points_in_box: usize,
+    /// Predicted points, a failure counting as one.
+    pub points: usize,
+    /// Outputs that yielded no point.
+    pub failures: usize,
+    /// Outputs scored.
+    pub outputs: usize,
+}
+
+impl TextTally {
+    /// Scores one output against a normalized box on a W x H image.
+    pub fn record(&mut self, output: &str, bbox: [f32; 4], width: u32, height: u32) {
+        self.outputs += 1;
+        match parse(output) {
+            Parsed::Points { points, .. } => {
+                for p in points {
+                    let n = [(p[0] / f64::from(width - 1)) as f32, (p[1] / f64::from(height - 1)) as f32];
+                    self.points += 1;
+                    self.points_in_box += usize::from(point_in_box(n, bbox));
+                }
+            }
+            Parsed::Failed(_) => {
+                self.failures += 1;
+                self.points += 1;
+            }
+        }
+    }
+}
+
+fn evaluate_text(model: &GroundingModel, samples: &[&Sample], max_new_tokens: usize) -> Result<HeadReport> {
+    let mut tally = TextTally::default();
+    for s in samples {
+        let (prompt, _) = text_example(s);
+        let out = model.backbone().generate_with(
+            &s.image,
+            &prompt,
+            crate::embedded::DecodeOptions {
+                max_new_tokens,
+                ..Default::default()
+            },
+        )?;
+        let (w, h) = s.image.dimensions();
+        tally.record(&out.text, s.record.goal_bbox, w, h);
+    }
+    let pct = |a: usize, b: usize| if b == 0 { 0.0 } else { 100.0 * a as f64 / b as f64 };
+    Ok(HeadReport {
+        head: "text".into(),
+        samples: samples.len(),
+        text_accuracy: Some(pct(tally.points_in_box, tally.points)),
+        parse_failure_rate: Some(pct(tally.failures, tally.outputs)),
+        ..HeadReport::default()
+    })
+}
+
+impl fmt::Display for EvalReport {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let o = |v: Option<f64>, p: usize| v.map_or("-".to_string(), |x| format!("{x:.p$}"));
+        writeln!(
+            f,
+            "{:<10} {:>6} {:>7} {:>7} {:>8} {:>8} {:>8} {:>7} {:>7} {:>9} {:>8} {:>8} {:>9}",
+            "head", "n", "PIB%", "PIM%", "RMSE_x", "RMSE_y", "RMSE", "ADE", "FDE", "VAB-RMSE", "VAB-MAE", "text-acc%", "parse-fail%"
+        )?;
+        for r in &self.heads {
+            writeln!(
+                f,
+                "{:<10} {:>6} {:>7} {:>7} {:>8} {:>8} {:>8} {:>7} {:>7} {:>9} {:>8} {:>8} {:>9}",
+                r.head,
+                r.samples,
+                o(r.pib, 1),
+                o(r.pim, 1),
+                o(r.rmse.map(|v| v[0]), 4),
+                o(r.rmse.map(|v| v[1]), 4),
+                o(r.rmse.map(|v| v[2]), 4),
+                o(r.ade, 4),
+                o(r.fde, 4),
+                o(r.vabench_v.map(|v| v[0]), 2),
+                o(r.vabench_v.map(|v| v[1]), 2),
+                o(r.text_accuracy, 1),
+                o(r.parse_failure_rate, 1),
+            )?;
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn text_tally_counts_failures_apart_from_wrong_points() {
+        let b = [0.5, 0.5, 1.0, 1.0];
+        let mut t = TextTally::default();
+        t.record("<answer><point>[[80, 80], [10, 10]]</point></answer>", b, 101, 101);
+        t.record("no answer at all", b, 101, 101);
+        t.record("<answer><point>[[90, 60]]</point></answer>", b, 101, 101);
+        assert_eq!(
+            t,
+            TextTally {
+                points_in_box: 2,
+                points: 4,
+                failures: 1,
+                outputs: 3
+            }
+        );
+    }
+}

@@ -1,0 +1,188 @@
+//! Per-expert training objectives on a batch of samples.
+//!
+//! Each function encodes the batch with the expert's LoRA state, runs its
+//! head and returns the weighted loss of the paper's objective for that
+//! expert. The text objective trains the backbone's LM head on Embodied-R1
+//! formatted answers (the text-coordinate baseline and the backbone's
+//! pre-training, since a random backbone has nothing to read out).
+
+use candle_core::{D, DType, Device, IndexOp, Tensor};
+
+use crate::backbone::Expert;
+use crate::dataset::Sample;
+use crate::error::{GroundingError, Result};
+use crate::heads::patch_index;
+use crate::losses::{self, LossWeights};
+use crate::metrics::Mask;
+use crate::model::{GroundingModel, HeadOutput, query_prompt};
+use crate::text_baseline::{Ability, format_answer, prompt};
+use crate::tokenizer::{BOS, EOS, PAD};
+
+/// The prompts of `batch` for expert `e`.
+pub fn prompts(batch: &[&Sample], e: Expert) -> Vec<String> {
+    batch
+        .iter()
+        .map(|s| query_prompt(e, &s.record.instruction, &s.record.source, &s.record.goal))
+        .collect()
+}
+
+/// The normalized point a sample asks of expert `e` (the place point, or the pick point for OFG).
+pub fn target_point(s: &Sample, e: Expert) -> [f32; 2] {
+    match e {
+        Expert::Ofg => s.record.pick_point,
+        _ => s.record.place_point,
+    }
+}
+
+fn points_tensor(points: &[[f32; 2]], device: &Device) -> Result<Tensor> {
+    let flat: Vec<f32> = points.iter().flatten().copied().collect();
+    Ok(Tensor::from_vec(flat, (points.len(), 2), device)?)
+}
+
+/// A mask sampled at heatmap cell (i, j) <- pixel (round(j (W-1)/(W_o-1)), round(i (H-1)/(H_o-1))).
+pub fn mask_at_heatmap(mask: &Mask, h: usize, w: usize) -> Vec<f32> {
+    let mut out = Vec::with_capacity(h * w);
+    for i in 0..h {
+        for j in 0..w {
+            let u = j as f32 * (mask.width - 1) as f32 / (w - 1) as f32;
+            let v = i as f32 * (mask.height - 1) as f32 / (h - 1) as f32;
+            out.push(if mask.contains_pixel(u, v) { 1.0 } else { 0.0 });
+        }
+    }
+    out
+}
+
+fn distractor_cells(s: &Sample, source: &[f32], h: usize, w: usize) -> Vec<f32> {
+    let mut out = Vec::with_capacity(h * w);
+    for i in 0..h {
+        for j in 0..w {
+            let p = [j as f32 / (w - 1) as f32, i as f32 / (h - 1) as f32];
+            let inside = s.record.distractors.iter().any(|d| crate::metrics::point_in_box(p, d.bbox));
+            out.push(if inside && source[i * w + j] == 0.0 { 1.0 } else { 0.0 });
+        }
+    }
+    out
+}
+
+/// The loss of expert `e` on `batch`, already weighted by the lambdas.
+pub fn expert_loss(model: &GroundingModel, batch: &[&Sample], e: Expert, w: &LossWeights) -> Result<Tensor> {
+    let dev = model.device();
+    let images: Vec<_> = batch.iter().map(|s| &s.image).collect();
+    let ps = prompts(batch, e);
+    let pr: Vec<&str> = ps.iter().map(String::as_str).collect();
+    let enc = model.encode(&images, &pr, e)?;
+    match model.heads_forward(&enc, e)? {
+        HeadOutput::Points(p) => {
+            let target = points_tensor(&batch.iter().map(|s| target_point(s, e)).collect::<Vec<_>>(), dev)?;
+            let mut loss = (losses::smooth_l1(&p, &target, w.smooth_l1_beta)? * w.pt)?;
+            if w.r#box > 0.0 {
+                let boxes: Vec<f32> = batch.iter().flat_map(|s| s.record.goal_bbox).collect();
+                let boxes = Tensor::from_vec(boxes, (batch.len(), 4), dev)?;
+                loss = (loss + (losses::box_distance(&p, &boxes)? * w.r#box)?)?;
+            }
+            Ok(loss)
+        }
+        HeadOutput::Heatmaps(logits) => {
+            let (b, h, wd) = logits.dims3()?;
+            let picks: Vec<[f32; 2]> = batch.iter().map(|s| s.record.pick_point).collect();
+            let gauss = losses::gaussian_targets(&picks, h, wd, w.gaussian_sigma, dev)?;
+            let mut part = Vec::new();
+            let mut src = Vec::new();
+            let mut dis = Vec::new();
+            for s in batch {
+                part.extend(mask_at_heatmap(&s.part_mask, h, wd));
+                let sm = mask_at_heatmap(&s.source_mask, h, wd);
+                dis.extend(distractor_cells(s, &sm, h, wd));
+                src.extend(sm);
+            }
+            let part = Tensor::from_vec(part, (b, h, wd), dev)?;
+            let src = Tensor::from_vec(src, (b, h, wd), dev)?;
+            let dis = Tensor::from_vec(dis, (b, h, wd), dev)?;
+            let hm = (losses::mse(&logits, &gauss)? + (losses::balanced_bce(&logits, &part)? * w.ofg_mask)?)?;
+            let mut loss = (hm * w.ofg)?;
+            if w.rank > 0.0 {
+                loss = (loss + (losses::ranking(&logits, &src, &dis, w.rank_margin)? * w.rank)?)?;
+            }
+            if w.suppress > 0.0 {
+                loss = (loss + (losses::suppression(&logits, &dis)? * w.suppress)?)?;
+            }
+            Ok(loss)
+        }
+        HeadOutput::Trajectories(t) => {
+            let (_, n_t, _) = t.dims3()?;
+            let mut flat = Vec::new();
+            for s in batch {
+                if s.record.trace.len() != n_t {
+                    return Err(GroundingError::Shape {
+                        what: format!("trace of sample {}", s.record.id),
+                        got: vec![s.record.trace.len()],
+                        expected: format!("{n_t} waypoints"),
+                    });
+                }
+                flat.extend(s.record.trace.iter().flatten().copied());
+            }
+            let target = Tensor::from_vec(flat, (batch.len(), n_t, 2), dev)?;
+            Ok((losses::smooth_l1(&t, &target, w.smooth_l1_beta)? * w.vtg)?)
+        }
+        HeadOutput::Attention(scores) => {
+            let grid = model.config().backbone.grid();
+            let idx: Vec<u32> = batch.iter().map(|s| patch_index(target_point(s, e), grid) as u32).collect();
+            let target = Tensor::from_vec(idx, batch.len(), dev)?;
+            Ok((losses::cross_entropy(&scores, &target)? * w.aux)?)
+        }
+    }
+}
+
+/// The prompt and answer of the text baseline for one sample (RRG template, place point in pixels).
+pub fn text_example(s: &Sample) -> (String, String) {
+    let (w, h) = s.image.dimensions();
+    let p = s.record.place_point;
+    let px = [f64::from(p[0]) * f64::from(w - 1), f64::from(p[1]) * f64::from(h - 1)];
+    (prompt(Ability::Rrg, &s.record.instruction), format_answer(&[px]))
+}
+
+/// Teacher-forced cross-entropy of the answer tokens (and EOS) given image and prompt.
+pub fn text_loss(model: &GroundingModel, batch: &[&Sample]) -> Result<Tensor> {
+    let bb = model.backbone();
+    let tok = bb.tokenizer();
+    let dev = model.device();
+    let mut seqs = Vec::new();
+    let mut starts = Vec::new();
+    for s in batch {
+        let (p, a) = text_example(s);
+        let mut ids = tok.encode(&p);
+        ids.push(BOS);
+        starts.push(ids.len());
+        ids.extend(tok.encode(&a));
+        ids.push(EOS);
+        seqs.push(ids);
+    }
+    let l = seqs.iter().map(Vec::len).max().unwrap_or(1);
+    let n_vis = bb.visual_tokens();
+    let mut ids = Vec::new();
+    let mut targets = Vec::new();
+    let mut mask = Vec::new();
+    for (seq, &start) in seqs.iter().zip(&starts) {
+        for j in 0..l {
+            ids.push(*seq.get(j).unwrap_or(&PAD));
+        }
+        // Position n_vis + j predicts token j + 1; only answer tokens and EOS are supervised.
+        for j in 0..l {
+            let next = seq.get(j + 1).copied();
+            let supervised = j + 1 >= start && next.is_some();
+            targets.push(next.unwrap_or(PAD));
+            mask.push(if supervised { 1f32 } else { 0.0 });
+        }
+    }
+    let b = batch.len();
+    let images: Vec<_> = batch.iter().map(|s| &s.image).collect();
+    let img = bb.image_batch(&images)?;
+    let ids = Tensor::from_vec(ids, (b, l), dev)?;
+    let logits = bb.lm_logits(&img, &ids)?.i((.., n_vis.., ..))?; // [B, L, V]
+    let logp = losses::log_softmax(&logits)?;
+    let targets = Tensor::from_vec(targets, (b, l, 1), dev)?;
+    let picked = logp.gather(&targets, D::Minus1)?.squeeze(D::Minus1)?;
+    let mask = Tensor::from_vec(mask, (b, l), dev)?;
+    let n = mask.sum_all()?.to_dtype(DType::F32)?.maximum(1.0)?;
+    Ok(((picked * mask)?.sum_all()?.neg()? / n)?)
+}
