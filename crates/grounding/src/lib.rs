@@ -26,5 +26,6 @@ pub mod model;
 pub mod objective;
 pub mod text_baseline;
 pub mod tokenizer;
+pub mod train;
 
 pub use error::{GroundingError, Result};

@@ -1,0 +1,622 @@
+//! Staged training: the schedule of the paper, driven by a TOML file.
+//!
+//! ```toml
+//! seed = 0
+//! dataset = "data/train"          # relative to this file
+//! eval_dataset = "data/val"       # optional
+//! out = "runs/demo"
+//! batch_size = 16
+//! eval_every = 100                # steps; 0 = only at the end of a stage
+//! checkpoint_every = 200          # steps; 0 = only at the end of a stage
+//! resume = true                   # continue from out/checkpoint if it exists
+//!
+//! [optimizer]                     # AdamW, linear warm-up then cosine decay
+//! lr = 1e-3
+//! grad_clip = 1.0
+//!
+//! [[stage]]
+//! name = "backbone-pretrain"
+//! kind = "text"                   # trains the backbone on Embodied-R1 answers
+//! steps = 400
+//! train = ["backbone"]
+//!
+//! [[stage]]
+//! name = "geometry-warmup"        # adapter, queries and heads
+//! experts = ["pointing", "ofg", "vtg", "attention"]
+//! train = ["adapter", "queries", "head"]
+//! steps = 300
+//!
+//! [[stage]]
+//! name = "lora-specialization"    # LoRA only
+//! experts = ["pointing", "ofg", "vtg"]
+//! train = ["lora"]
+//! steps = 200
+//!
+//! [[stage]]
+//! name = "ofg-source"             # task continuation on a named subset
+//! experts = ["ofg"]
+//! train = ["lora.ofg", "adapter", "queries.ofg", "head.ofg"]
+//! steps = 100
+//!
+//! [[stage]]
+//! name = "pointing-grpo"
+//! kind = "grpo"
+//! experts = ["pointing"]
+//! train = ["head.pointing"]
+//! steps = 100
+//! grpo = { samples = 8, rho = 0.2 }
+//! ```
+//!
+//! `train` names parameter groups (see [`crate::model`]); `queries`, `head`
+//! and `lora` expand to that group of every expert of the stage. Only the
+//! named groups reach the optimizer: everything else is frozen. Batches and
+//! GRPO noise are drawn from streams keyed by (seed, stage, step), so a run
+//! is reproducible and a resumed run sees the same batches; AdamW moments
+//! restart on resume (candle does not expose them).
+
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+
+use candle_core::{Device, Tensor, Var};
+use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarBuilder};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::backbone::Expert;
+use crate::dataset::{Dataset, Sample};
+use crate::error::{GroundingError, Result};
+use crate::eval::{EvalReport, HeadKind, evaluate};
+use crate::grpo::{GrpoConfig, GrpoStats, grpo_loss};
+use crate::heads::PointingHead;
+use crate::losses::LossWeights;
+use crate::model::{GroundingModel, ModelConfig};
+use crate::objective::{expert_loss, prompts, text_loss};
+use crate::tokenizer::Tokenizer;
+
+/// AdamW and its schedule.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OptimizerConfig {
+    /// Peak learning rate.
+    pub lr: f64,
+    /// Decoupled weight decay.
+    pub weight_decay: f64,
+    /// Linear warm-up steps at the start of each stage.
+    pub warmup_steps: usize,
+    /// Final learning rate of the cosine decay, as a fraction of `lr`.
+    pub min_lr_ratio: f64,
+    /// Global gradient-norm clip (0 = off).
+    pub grad_clip: f64,
+}
+
+impl Default for OptimizerConfig {
+    fn default() -> Self {
+        Self {
+            lr: 1e-3,
+            weight_decay: 0.01,
+            warmup_steps: 10,
+            min_lr_ratio: 0.1,
+            grad_clip: 1.0,
+        }
+    }
+}
+
+impl OptimizerConfig {
+    /// Learning rate at `step` of a stage of `total` steps with peak `lr`.
+    pub fn lr_at(&self, lr: f64, step: usize, total: usize) -> f64 {
+        if step < self.warmup_steps {
+            return lr * (step + 1) as f64 / self.warmup_steps as f64;
+        }
+        let span = total.saturating_sub(self.warmup_steps).max(1) as f64;
+        let t = ((step - self.warmup_steps) as f64 / span).min(1.0);
+        let min = lr * self.min_lr_ratio;
+        min + 0.5 * (lr - min) * (1.0 + (std::f64::consts::PI * t).cos())
+    }
+}
+
+/// What a stage optimises.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StageKind {
+    /// The experts' weighted spatial objective.
+    #[default]
+    Supervised,
+    /// The LM objective on Embodied-R1 formatted answers (backbone and text baseline).
+    Text,
+    /// GRPO refinement of the Pointing head.
+    Grpo,
+}
+
+/// One stage of the schedule.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StageConfig {
+    /// Name for logs and the progress bar.
+    pub name: String,
+    /// What it optimises.
+    #[serde(default)]
+    pub kind: StageKind,
+    /// Optimizer steps.
+    pub steps: usize,
+    /// Experts trained (unused for `text`).
+    #[serde(default)]
+    pub experts: Vec<Expert>,
+    /// Parameter groups the optimizer may change.
+    pub train: Vec<String>,
+    /// Peak learning rate override.
+    #[serde(default)]
+    pub lr: Option<f64>,
+    /// GRPO hyper-parameters (for `kind = "grpo"`).
+    #[serde(default)]
+    pub grpo: GrpoConfig,
+}
+
+/// Vocabulary options.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TokenizerConfig {
+    /// Minimum count for a word to enter the vocabulary.
+    pub min_count: usize,
+    /// Largest vocabulary.
+    pub max_size: usize,
+}
+
+impl Default for TokenizerConfig {
+    fn default() -> Self {
+        Self {
+            min_count: 1,
+            max_size: 4096,
+        }
+    }
+}
+
+/// `train.toml`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Seed of initialisation, batches and GRPO noise.
+    #[serde(default)]
+    pub seed: u64,
+    /// Training data set directory.
+    pub dataset: PathBuf,
+    /// Evaluation data set directory (defaults to the training set).
+    #[serde(default)]
+    pub eval_dataset: Option<PathBuf>,
+    /// Output directory (checkpoints, `log.jsonl`).
+    pub out: PathBuf,
+    /// Use only the first samples of the training set.
+    #[serde(default)]
+    pub limit: Option<usize>,
+    /// Samples scored at each evaluation.
+    #[serde(default = "default_eval_samples")]
+    pub eval_samples: usize,
+    /// Samples per step and expert.
+    #[serde(default = "default_batch")]
+    pub batch_size: usize,
+    /// Evaluate every K steps (0: at the end of each stage only).
+    #[serde(default)]
+    pub eval_every: usize,
+    /// Checkpoint every K steps (0: at the end of each stage only).
+    #[serde(default)]
+    pub checkpoint_every: usize,
+    /// Continue from `out/checkpoint` when it exists.
+    #[serde(default)]
+    pub resume: bool,
+    /// Model sizes.
+    #[serde(default)]
+    pub model: ModelConfig,
+    /// Vocabulary options.
+    #[serde(default)]
+    pub tokenizer: TokenizerConfig,
+    /// Optimizer.
+    #[serde(default)]
+    pub optimizer: OptimizerConfig,
+    /// Loss weights.
+    #[serde(default)]
+    pub loss: LossWeights,
+    /// The stage schedule, in order.
+    #[serde(rename = "stage")]
+    pub stages: Vec<StageConfig>,
+}
+
+fn default_eval_samples() -> usize {
+    64
+}
+
+fn default_batch() -> usize {
+    16
+}
+
+impl TrainConfig {
+    /// Reads and validates a TOML file; relative paths are resolved against its directory.
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| GroundingError::io(path, e))?;
+        let mut cfg: TrainConfig = toml::from_str(&text).map_err(|e| GroundingError::Format {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })?;
+        let base = path.parent().unwrap_or(Path::new("."));
+        let abs = |p: &Path| if p.is_absolute() { p.to_path_buf() } else { base.join(p) };
+        cfg.dataset = abs(&cfg.dataset);
+        cfg.out = abs(&cfg.out);
+        cfg.eval_dataset = cfg.eval_dataset.as_deref().map(abs);
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Rejects empty schedules, zero batch sizes and stages that train nothing.
+    pub fn validate(&self) -> Result<()> {
+        if self.batch_size == 0 {
+            return Err(GroundingError::config("batch_size", 0, "must be at least 1"));
+        }
+        if self.stages.is_empty() {
+            return Err(GroundingError::config("stage", "[]", "at least one [[stage]] is required"));
+        }
+        for (i, s) in self.stages.iter().enumerate() {
+            let field = |f: &str| format!("stage[{i}] ({}).{f}", s.name);
+            if s.train.is_empty() {
+                return Err(GroundingError::config(&field("train"), "[]", "names no parameter group"));
+            }
+            if s.kind != StageKind::Text && s.experts.is_empty() {
+                return Err(GroundingError::config(&field("experts"), "[]", "a non-text stage needs experts"));
+            }
+            if let Some(e) = s.experts.iter().find(|e| !self.model.experts.contains(e)) {
+                return Err(GroundingError::config(&field("experts"), e, "the model does not carry this expert"));
+            }
+            if s.kind == StageKind::Grpo {
+                if s.experts != [Expert::Pointing] {
+                    return Err(GroundingError::config(&field("experts"), format!("{:?}", s.experts), "GRPO refines the pointing expert only"));
+                }
+                if s.train.iter().any(|g| g != "head" && g != "head.pointing") {
+                    return Err(GroundingError::config(
+                        &field("train"),
+                        format!("{:?}", s.train),
+                        "GRPO acts on the pointing head only (its frozen copy is the KL reference)",
+                    ));
+                }
+                if s.grpo.samples < 2 || !(s.grpo.rho > 0.0) {
+                    return Err(GroundingError::config(&field("grpo"), format!("{:?}", s.grpo), "needs samples >= 2 and rho > 0"));
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Expands a stage's `train` list into existing group names.
+pub fn resolve_groups(model: &GroundingModel, stage: &StageConfig) -> Result<Vec<String>> {
+    let groups = model.groups();
+    let mut out = BTreeSet::new();
+    for g in &stage.train {
+        if matches!(g.as_str(), "queries" | "head" | "lora") {
+            for e in &stage.experts {
+                let name = format!("{g}.{e}");
+                if groups.get(&name).is_some_and(|m| !m.all_vars().is_empty()) {
+                    out.insert(name);
+                }
+            }
+        } else if groups.contains_key(g) {
+            out.insert(g.clone());
+        } else {
+            return Err(GroundingError::Unknown {
+                what: "parameter group",
+                name: g.clone(),
+                known: groups.keys().cloned().collect::<Vec<_>>().join(", "),
+            });
+        }
+    }
+    Ok(out.into_iter().collect())
+}
+
+/// The variables of `groups`, in a stable order.
+pub fn trainable_vars(model: &GroundingModel, groups: &[String]) -> Vec<Var> {
+    let mut vars = Vec::new();
+    for g in groups {
+        if let Some(m) = model.groups().get(g) {
+            let data = m.data().lock().expect("var map lock poisoned");
+            let mut named: Vec<_> = data.iter().collect();
+            named.sort_by(|a, b| a.0.cmp(b.0));
+            vars.extend(named.into_iter().map(|(_, v)| v.clone()));
+        }
+    }
+    vars
+}
+
+/// Backward, clip the global gradient norm of `vars` to `clip`, and step. Returns the pre-clip norm.
+pub fn optimizer_step(opt: &mut AdamW, vars: &[Var], loss: &Tensor, clip: f64) -> Result<f64> {
+    let mut grads = loss.backward()?;
+    let mut sq = 0f64;
+    for v in vars {
+        if let Some(g) = grads.get(v.as_tensor()) {
+            sq += f64::from(g.sqr()?.sum_all()?.to_scalar::<f32>()?);
+        }
+    }
+    let norm = sq.sqrt();
+    if !norm.is_finite() {
+        return Err(GroundingError::NonFinite {
+            what: "gradient norm".into(),
+            value: norm as f32,
+            index: 0,
+        });
+    }
+    if clip > 0.0 && norm > clip {
+        let scale = clip / norm;
+        for v in vars {
+            if let Some(g) = grads.remove(v.as_tensor()) {
+                grads.insert(v.as_tensor(), (g * scale)?);
+            }
+        }
+    }
+    opt.step(&grads)?;
+    Ok(norm)
+}
+
+fn stream(seed: u64, stage: usize, step: usize, salt: u64) -> ChaCha8Rng {
+    let k = seed
+        ^ (stage as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        ^ (step as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F)
+        ^ salt.wrapping_mul(0x1656_67B1_9E37_79F9);
+    ChaCha8Rng::seed_from_u64(k)
+}
+
+/// A batch of `n` sample indices drawn with replacement.
+fn draw(rng: &mut ChaCha8Rng, len: usize, n: usize) -> Vec<usize> {
+    (0..n).map(|_| rng.random_range(0..len)).collect()
+}
+
+/// A frozen copy of the Pointing head: the KL reference of GRPO.
+pub fn snapshot_pointing(model: &GroundingModel) -> Result<PointingHead> {
+    let map = model
+        .groups()
+        .get("head.pointing")
+        .ok_or_else(|| GroundingError::Unsupported("the model has no pointing head".into()))?;
+    let tensors = map
+        .data()
+        .lock()
+        .expect("var map lock poisoned")
+        .iter()
+        .map(|(k, v)| Ok((k.clone(), v.as_tensor().copy()?.detach())))
+        .collect::<Result<std::collections::HashMap<_, _>>>()?;
+    let vb = VarBuilder::from_tensors(tensors, candle_core::DType::F32, model.device());
+    PointingHead::new(&model.config().heads, model.config().adapter.dim, vb)
+}
+
+/// One GRPO step's loss on `batch` against the reference head.
+pub fn grpo_step_loss(
+    model: &GroundingModel,
+    reference: &PointingHead,
+    batch: &[&Sample],
+    cfg: &GrpoConfig,
+    seed: u64,
+) -> Result<(Tensor, GrpoStats)> {
+    let images: Vec<_> = batch.iter().map(|s| &s.image).collect();
+    let ps = prompts(batch, Expert::Pointing);
+    let pr: Vec<&str> = ps.iter().map(String::as_str).collect();
+    let enc = model.encode(&images, &pr, Expert::Pointing)?;
+    let a = model.adapt(&enc, Expert::Pointing)?;
+    let head = model.pointing_head()?;
+    let mu = head.forward(&a.grounded)?;
+    let mu_ref = reference.forward(&a.grounded.detach())?.detach();
+    let boxes: Vec<[f32; 4]> = batch.iter().map(|s| s.record.goal_bbox).collect();
+    let targets: Vec<[f32; 2]> = batch.iter().map(|s| s.record.place_point).collect();
+    grpo_loss(&mu, head.log_sigma(), &mu_ref, &reference.log_sigma().detach(), &boxes, &targets, cfg, seed)
+}
+
+/// Where a run stands (`out/checkpoint/train_state.json`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct TrainState {
+    /// Index of the stage in progress.
+    pub stage: usize,
+    /// Steps of that stage already taken.
+    pub step: usize,
+}
+
+/// A summary of a finished run.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TrainSummary {
+    /// Final loss of each stage.
+    pub final_loss: Vec<(String, f64)>,
+    /// Samples processed per second over the run (backbone passes, all experts).
+    pub samples_per_second: f64,
+    /// The last evaluation.
+    pub last_eval: Option<EvalReport>,
+}
+
+/// Runs a [`TrainConfig`].
+pub struct Trainer {
+    cfg: TrainConfig,
+    model: GroundingModel,
+    train: Dataset,
+    eval: Option<Dataset>,
+}
+
+impl Trainer {
+    /// Loads the data, builds the tokenizer from the training text and the model (or resumes).
+    pub fn new(cfg: TrainConfig, device: &Device) -> Result<Self> {
+        let waypoints = cfg.model.heads.waypoints;
+        let train = Dataset::load(&cfg.dataset, cfg.limit, waypoints)?;
+        let eval = match &cfg.eval_dataset {
+            Some(p) => Some(Dataset::load(p, Some(cfg.eval_samples), waypoints)?),
+            None => None,
+        };
+        let ckpt = cfg.out.join("checkpoint");
+        let model = if cfg.resume && ckpt.join("train_state.json").exists() {
+            GroundingModel::load(&ckpt, device)?
+        } else {
+            let corpus = train.corpus();
+            let tok = Tokenizer::build(corpus.iter().map(String::as_str), cfg.tokenizer.min_count, cfg.tokenizer.max_size);
+            GroundingModel::new(cfg.model.clone(), tok, cfg.seed, device)?
+        };
+        Ok(Self { cfg, model, train, eval })
+    }
+
+    /// The model being trained.
+    pub fn model(&self) -> &GroundingModel {
+        &self.model
+    }
+
+    fn resume_state(&self) -> Result<TrainState> {
+        let p = self.cfg.out.join("checkpoint").join("train_state.json");
+        if !(self.cfg.resume && p.exists()) {
+            return Ok(TrainState { stage: 0, step: 0 });
+        }
+        let text = std::fs::read_to_string(&p).map_err(|e| GroundingError::io(&p, e))?;
+        serde_json::from_str(&text).map_err(|e| GroundingError::Format {
+            path: p.clone(),
+            message: e.to_string(),
+        })
+    }
+
+    fn checkpoint(&self, state: TrainState) -> Result<()> {
+        let dir = self.cfg.out.join("checkpoint");
+        self.model.save(&dir)?;
+        let p = dir.join("train_state.json");
+        let text = serde_json::to_string(&state).map_err(|e| GroundingError::Format {
+            path: p.clone(),
+            message: e.to_string(),
+        })?;
+        std::fs::write(&p, text).map_err(|e| GroundingError::io(&p, e))
+    }
+
+    fn log(&self, value: serde_json::Value) -> Result<()> {
+        use std::io::Write;
+        let p = self.cfg.out.join("log.jsonl");
+        let mut f = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&p)
+            .map_err(|e| GroundingError::io(&p, e))?;
+        writeln!(f, "{value}").map_err(|e| GroundingError::io(&p, e))
+    }
+
+    /// Scores the heads a stage trains on the evaluation set.
+    pub fn evaluate_stage(&self, stage: &StageConfig) -> Result<EvalReport> {
+        let ds = self.eval.as_ref().unwrap_or(&self.train);
+        let samples: Vec<&Sample> = ds.samples.iter().take(self.cfg.eval_samples).collect();
+        let kinds: Vec<HeadKind> = match stage.kind {
+            StageKind::Text => vec![HeadKind::Text],
+            _ => stage.experts.iter().map(|e| HeadKind::Typed(*e)).collect(),
+        };
+        evaluate(&self.model, &samples, &kinds, self.cfg.batch_size, 32)
+    }
+
+    /// Runs every stage from where the checkpoint left off.
+    pub fn run(&mut self, show_progress: bool) -> Result<TrainSummary> {
+        std::fs::create_dir_all(&self.cfg.out).map_err(|e| GroundingError::io(&self.cfg.out, e))?;
+        let start = self.resume_state()?;
+        let mut summary = TrainSummary {
+            final_loss: Vec::new(),
+            samples_per_second: 0.0,
+            last_eval: None,
+        };
+        let clock = std::time::Instant::now();
+        let mut processed = 0usize;
+        for (si, stage) in self.cfg.stages.clone().iter().enumerate() {
+            if si < start.stage {
+                continue;
+            }
+            let first = if si == start.stage { start.step } else { 0 };
+            let groups = resolve_groups(&self.model, stage)?;
+            let vars = trainable_vars(&self.model, &groups);
+            let lr = stage.lr.unwrap_or(self.cfg.optimizer.lr);
+            let mut opt = AdamW::new(
+                vars.clone(),
+                ParamsAdamW {
+                    lr,
+                    weight_decay: self.cfg.optimizer.weight_decay,
+                    ..ParamsAdamW::default()
+                },
+            )?;
+            let reference = if stage.kind == StageKind::Grpo { Some(snapshot_pointing(&self.model)?) } else { None };
+            let bar = if show_progress {
+                indicatif::ProgressBar::new(stage.steps as u64)
+            } else {
+                indicatif::ProgressBar::hidden()
+            };
+            bar.set_style(
+                indicatif::ProgressStyle::with_template("{prefix:>22} [{bar:30}] {pos}/{len} {msg} ({eta})")
+                    .expect("valid template")
+                    .progress_chars("=> "),
+            );
+            bar.set_prefix(stage.name.clone());
+            bar.set_position(first as u64);
+            let mut metric = String::new();
+            let mut last_loss = f64::NAN;
+            for step in first..stage.steps {
+                opt.set_learning_rate(self.cfg.optimizer.lr_at(lr, step, stage.steps));
+                let mut rng = stream(self.cfg.seed, si, step, 0);
+                let n = self.train.samples.len();
+                let (loss, extra) = match stage.kind {
+                    StageKind::Text => {
+                        let idx = draw(&mut rng, n, self.cfg.batch_size);
+                        let batch: Vec<&Sample> = idx.iter().map(|&i| &self.train.samples[i]).collect();
+                        processed += batch.len();
+                        (text_loss(&self.model, &batch)?, String::new())
+                    }
+                    StageKind::Supervised => {
+                        let mut total: Option<Tensor> = None;
+                        for &e in &stage.experts {
+                            let idx = draw(&mut rng, n, self.cfg.batch_size);
+                            let batch: Vec<&Sample> = idx.iter().map(|&i| &self.train.samples[i]).collect();
+                            processed += batch.len();
+                            let l = expert_loss(&self.model, &batch, e, &self.cfg.loss)?;
+                            total = Some(match total {
+                                Some(t) => (t + l)?,
+                                None => l,
+                            });
+                        }
+                        (total.expect("validated: a supervised stage has experts"), String::new())
+                    }
+                    StageKind::Grpo => {
+                        let idx = draw(&mut rng, n, self.cfg.batch_size);
+                        let batch: Vec<&Sample> = idx.iter().map(|&i| &self.train.samples[i]).collect();
+                        processed += batch.len();
+                        let noise_seed = rng.random::<u64>();
+                        let reference = reference.as_ref().expect("made for GRPO stages");
+                        let (l, st) = grpo_step_loss(&self.model, reference, &batch, &stage.grpo, noise_seed)?;
+                        (l, format!(" reward {:.3} in-box {:.0}%", st.mean_reward, 100.0 * st.in_box))
+                    }
+                };
+                last_loss = f64::from(loss.to_scalar::<f32>()?);
+                if !last_loss.is_finite() {
+                    return Err(GroundingError::NonFinite {
+                        what: format!("loss of stage `{}` at step {step}", stage.name),
+                        value: last_loss as f32,
+                        index: 0,
+                    });
+                }
+                let gnorm = optimizer_step(&mut opt, &vars, &loss, self.cfg.optimizer.grad_clip)?;
+                let done = step + 1;
+                let end = done == stage.steps;
+                if (self.cfg.eval_every > 0 && done % self.cfg.eval_every == 0) || end {
+                    let rep = self.evaluate_stage(stage)?;
+                    metric = rep
+                        .heads
+                        .iter()
+                        .map(|h| match (h.pib, h.ade, h.text_accuracy) {
+                            (Some(p), _, _) => format!("{} PIB {p:.0}%", h.head),
+                            (_, Some(a), _) => format!("{} ADE {a:.3}", h.head),
+                            (_, _, Some(t)) => format!("text acc {t:.0}%"),
+                            _ => h.head.clone(),
+                        })
+                        .collect::<Vec<_>>()
+                        .join(" ");
+                    self.log(serde_json::json!({"stage": stage.name, "step": done, "eval": rep}))?;
+                    summary.last_eval = Some(rep);
+                }
+                self.log(serde_json::json!({"stage": stage.name, "step": done, "loss": last_loss, "grad_norm": gnorm}))?;
+                bar.set_message(format!("loss {last_loss:.4}{extra} {metric}"));
+                bar.inc(1);
+                if (self.cfg.checkpoint_every > 0 && done % self.cfg.checkpoint_every == 0) || end {
+                    let next = if end { TrainState { stage: si + 1, step: 0 } } else { TrainState { stage: si, step: done } };
+                    self.checkpoint(next)?;
+                }
+            }
+            bar.finish();
+            summary.final_loss.push((stage.name.clone(), last_loss));
+        }
+        summary.samples_per_second = processed as f64 / clock.elapsed().as_secs_f64().max(1e-9);
+        Ok(summary)
+    }
+}
