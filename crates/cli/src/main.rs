@@ -22,11 +22,17 @@ struct Cli {
 enum Command {
     /// Validate a pipeline file and print the resolved pipeline.
     Check(commands::check::Args),
+    /// Train the grounding experts through the configured stage schedule.
+    Train(commands::train::Args),
+    /// Score typed heads and the text-coordinate baseline on a data set.
+    Eval(commands::eval::Args),
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
         Command::Check(args) => commands::check::run(args),
+        Command::Train(args) => commands::train::run(args),
+        Command::Eval(args) => commands::eval::run(args),
     }
 }

@@ -228,6 +228,9 @@ pub struct DecodeOptions {
     /// Embodied-R1 decodes greedily with a repetition penalty of 1.05; with
     /// digit-level tokens a coordinate repeats digits by design, so 1.0 is the default here.
     pub repetition_penalty: f32,
+    /// EOS is suppressed until this many tokens are out (as in Hugging Face's
+    /// `min_new_tokens`); benchmarks use it to decode a full-length answer.
+    pub min_new_tokens: usize,
 }
 
 impl Default for DecodeOptions {
@@ -235,6 +238,7 @@ impl Default for DecodeOptions {
         Self {
             max_new_tokens: 96,
             repetition_penalty: 1.0,
+            min_new_tokens: 0,
         }
     }
 }
@@ -389,6 +393,9 @@ impl EmbeddedBackbone {
                     let v = &mut l[t as usize];
                     *v = if *v > 0.0 { *v / opts.repetition_penalty } else { *v * opts.repetition_penalty };
                 }
+            }
+            if out.len() < opts.min_new_tokens {
+                l[EOS as usize] = f32::NEG_INFINITY;
             }
             let next = l
                 .iter()

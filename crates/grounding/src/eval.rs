@@ -246,6 +246,76 @@ impl fmt::Display for EvalReport {
     }
 }
 
+/// `eval.toml`: what to score and on which data.
+///
+/// ```toml
+/// checkpoint = "runs/demo/checkpoint"   # relative to this file
+/// dataset = "data/test"
+/// limit = 200                            # optional: first samples only
+/// heads = ["pointing", "ofg", "vtg", "attention", "text"]
+/// batch_size = 16
+/// max_new_tokens = 32
+/// ```
+#[derive(Debug, Clone, PartialEq, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EvalConfig {
+    /// Checkpoint directory written by training.
+    pub checkpoint: std::path::PathBuf,
+    /// Data set directory.
+    pub dataset: std::path::PathBuf,
+    /// Score only the first samples.
+    #[serde(default)]
+    pub limit: Option<usize>,
+    /// Head kinds to score.
+    #[serde(default = "default_heads")]
+    pub heads: Vec<String>,
+    /// Batch size of the typed heads.
+    #[serde(default = "default_batch")]
+    pub batch_size: usize,
+    /// Longest text answer.
+    #[serde(default = "default_tokens")]
+    pub max_new_tokens: usize,
+}
+
+fn default_heads() -> Vec<String> {
+    ["pointing", "ofg", "vtg", "attention", "text"].map(String::from).to_vec()
+}
+
+fn default_batch() -> usize {
+    16
+}
+
+fn default_tokens() -> usize {
+    32
+}
+
+impl EvalConfig {
+    /// Reads a TOML file; relative paths are resolved against its directory.
+    pub fn load(path: &std::path::Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| GroundingError::io(path, e))?;
+        let mut cfg: EvalConfig = toml::from_str(&text).map_err(|e| GroundingError::Format {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })?;
+        let base = path.parent().unwrap_or(std::path::Path::new("."));
+        for p in [&mut cfg.checkpoint, &mut cfg.dataset] {
+            if p.is_relative() {
+                *p = base.join(&*p);
+            }
+        }
+        Ok(cfg)
+    }
+
+    /// Loads the model and data and scores every head on the same samples.
+    pub fn run(&self, device: &candle_core::Device) -> Result<EvalReport> {
+        let kinds = self.heads.iter().map(|h| HeadKind::parse(h)).collect::<Result<Vec<_>>>()?;
+        let model = GroundingModel::load(&self.checkpoint, device)?;
+        let ds = crate::dataset::Dataset::load(&self.dataset, self.limit, model.config().heads.waypoints)?;
+        let samples: Vec<&Sample> = ds.samples.iter().collect();
+        evaluate(&model, &samples, &kinds, self.batch_size, self.max_new_tokens)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

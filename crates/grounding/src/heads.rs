@@ -144,7 +144,13 @@ impl OfgHead {
             film: candle_nn::linear(dim, 2 * channels, vb.pp("film"))?,
             conv1: candle_nn::conv2d(channels, c, 3, pad, vb.pp("conv1"))?,
             conv2: candle_nn::conv2d(c, c, 3, pad, vb.pp("conv2"))?,
-            out: candle_nn::conv2d(c, 1, 1, Conv2dConfig::default(), vb.pp("out"))?,
+            // The logit layer starts at zero: a random one makes the first steps'
+            // large MSE gradients drive the GELU decoder into its flat negative range.
+            out: Conv2d::new(
+                vb.pp("out").get_with_hints((1, c, 1, 1), "weight", candle_nn::init::ZERO)?,
+                Some(vb.pp("out").get_with_hints(1, "bias", candle_nn::init::ZERO)?),
+                Conv2dConfig::default(),
+            ),
             channels,
             upsample: cfg.ofg_upsample,
         })

@@ -126,12 +126,12 @@ fn ofg_head_overfits_a_tiny_batch() {
     // The Gaussian keypoint objective alone: it can reach zero (the class-balanced mask BCE
     // and the ranking hinge have positive floors on a coarse heatmap).
     let w = LossWeights { ofg_mask: 0.0, rank: 0.0, suppress: 0.0, ..LossWeights::default() };
-    let (first, last) = fit(&model, &batch, Expert::Ofg, &all_groups(&model), 120, 5e-3, &w);
-    assert!(last < 0.01 && last < first / 20.0, "ofg loss {first} -> {last}");
-    // With the full source-conditioned objective the loss still falls and the peak stays on the part.
+    let (first, last) = fit(&model, &batch, Expert::Ofg, &all_groups(&model), 80, 5e-3, &w);
+    assert!(last < 2e-3 && last < first / 10.0, "ofg loss {first} -> {last}");
+    assert_eq!(pib(&model, &batch, Expert::Ofg), 100.0);
+    // The full source-conditioned objective (mask BCE, ranking, suppression) also descends.
     let (first, last) = fit(&model, &batch, Expert::Ofg, &all_groups(&model), 30, 2e-3, &LossWeights::default());
     assert!(last < first, "full ofg loss {first} -> {last}");
-    assert_eq!(pib(&model, &batch, Expert::Ofg), 100.0);
 }
 
 #[test]
@@ -177,7 +177,7 @@ fn text_baseline_overfits_and_decodes_parseable_answers() {
     // KV-cached greedy decoding gives exactly the uncached result.
     let (p, _) = pvla_grounding::objective::text_example(batch[0]);
     let bb = model.backbone();
-    let cached = bb.generate_with(&batch[0].image, &p, DecodeOptions { max_new_tokens: 24, repetition_penalty: 1.0 }).unwrap();
+    let cached = bb.generate_with(&batch[0].image, &p, DecodeOptions { max_new_tokens: 24, repetition_penalty: 1.0, min_new_tokens: 0 }).unwrap();
     let uncached = bb.generate_uncached(&batch[0].image, &p, 24).unwrap();
     assert_eq!(cached, uncached);
 }
@@ -285,13 +285,11 @@ fn same_seed_same_model_and_lora_switches_outputs() {
     let batch: Vec<&Sample> = ds.samples.iter().collect();
     assert_eq!(predictions(&a, &batch, Expert::Pointing), predictions(&b, &batch, Expert::Pointing));
     assert_ne!(predictions(&a, &batch, Expert::Pointing), predictions(&c, &batch, Expert::Pointing));
-    // Train only the OFG LoRA: the pointing expert's encoding is untouched, the OFG one changes.
+    // Train only the Pointing LoRA: the OFG expert's encoding is untouched, the Pointing one changes.
     let img = &ds.samples[0].image;
-    let before_pt = a.backbone().encode(img, "q", Some(Expert::Pointing)).unwrap().hidden.to_vec2::<f32>().unwrap();
-    let before_ofg = a.backbone().encode(img, "q", Some(Expert::Ofg)).unwrap().hidden.to_vec2::<f32>().unwrap();
-    fit(&a, &batch, Expert::Ofg, &["lora.ofg".to_string()], 3, 1e-2, &LossWeights::default());
-    let after_pt = a.backbone().encode(img, "q", Some(Expert::Pointing)).unwrap().hidden.to_vec2::<f32>().unwrap();
-    let after_ofg = a.backbone().encode(img, "q", Some(Expert::Ofg)).unwrap().hidden.to_vec2::<f32>().unwrap();
-    assert_eq!(before_pt, after_pt);
-    assert_ne!(before_ofg, after_ofg);
+    let enc = |e| a.backbone().encode(img, "q", Some(e)).unwrap().hidden.to_vec2::<f32>().unwrap();
+    let (before_pt, before_ofg) = (enc(Expert::Pointing), enc(Expert::Ofg));
+    fit(&a, &batch, Expert::Pointing, &["lora.pointing".to_string()], 3, 1e-2, &LossWeights::default());
+    assert_ne!(before_pt, enc(Expert::Pointing));
+    assert_eq!(before_ofg, enc(Expert::Ofg));
 }

@@ -1,0 +1,101 @@
+//! Grounding latency and training throughput (criterion).
+//!
+//! * `readout_vs_text`: per-sample latency of the typed readout (backbone +
+//!   adapter + Pointing head) against text decoding of an Embodied-R1 answer
+//!   on the same backbone and samples. Text decoding is held to the length of
+//!   the correct answer (`min_new_tokens` = `max_new_tokens` = its token
+//!   count), so an untrained backbone decodes as many tokens as a trained one.
+//!   The ratio of the two medians is the figure of merit.
+//! * `heads_only`: each head given precomputed H_mm (batch 1).
+//! * `train_step`: one supervised optimizer step of the Pointing expert over a
+//!   batch (throughput in samples per second).
+
+use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use pointing_vla::grounding::backbone::Expert;
+use pointing_vla::grounding::dataset::{Dataset, Sample, write_synthetic};
+use pointing_vla::grounding::embedded::DecodeOptions;
+use pointing_vla::grounding::losses::LossWeights;
+use pointing_vla::grounding::model::{GroundingModel, ModelConfig};
+use pointing_vla::grounding::objective::{expert_loss, prompts, text_example};
+use pointing_vla::grounding::tokenizer::{EOS, Tokenizer};
+use pointing_vla::grounding::train::{optimizer_step, trainable_vars};
+
+struct Fixture {
+    _dir: tempfile::TempDir,
+    data: Dataset,
+    model: GroundingModel,
+}
+
+fn fixture() -> Fixture {
+    let cfg = ModelConfig::default();
+    let dir = tempfile::tempdir().expect("tempdir");
+    write_synthetic(dir.path(), 16, cfg.backbone.image_width, cfg.backbone.image_height, 7).expect("dataset");
+    let data = Dataset::load(dir.path(), None, cfg.heads.waypoints).expect("load");
+    let corpus = data.corpus();
+    let tok = Tokenizer::build(corpus.iter().map(String::as_str), 1, 4096);
+    let model = GroundingModel::new(cfg, tok, 0, &candle_core::Device::Cpu).expect("model");
+    Fixture { _dir: dir, data, model }
+}
+
+fn readout_vs_text(c: &mut Criterion) {
+    let f = fixture();
+    let samples: Vec<&Sample> = f.data.samples.iter().take(4).collect();
+    let mut g = c.benchmark_group("readout_vs_text");
+    g.sample_size(20);
+    g.bench_function("typed_pointing", |b| {
+        b.iter(|| {
+            for s in &samples {
+                let ps = prompts(&[s], Expert::Pointing);
+                f.model.predict(&[&s.image], &[ps[0].as_str()], Expert::Pointing).expect("predict");
+            }
+        })
+    });
+    g.bench_function("text_decoding", |b| {
+        b.iter(|| {
+            for s in &samples {
+                let (prompt, answer) = text_example(s);
+                let mut ids = f.model.backbone().tokenizer().encode(&answer);
+                ids.push(EOS);
+                let n = ids.len();
+                let opts = DecodeOptions { max_new_tokens: n, min_new_tokens: n, ..DecodeOptions::default() };
+                f.model.backbone().generate_with(&s.image, &prompt, opts).expect("generate");
+            }
+        })
+    });
+    g.finish();
+}
+
+fn heads_only(c: &mut Criterion) {
+    let f = fixture();
+    let s = &f.data.samples[0];
+    let mut g = c.benchmark_group("heads_only");
+    for e in Expert::ALL {
+        let ps = prompts(&[s], e);
+        let enc = f.model.encode(&[&s.image], &[ps[0].as_str()], e).expect("encode");
+        g.bench_function(e.as_str(), |b| {
+            b.iter(|| f.model.decode(&f.model.heads_forward(&enc, e).expect("head")).expect("decode"))
+        });
+    }
+    g.finish();
+}
+
+fn train_step(c: &mut Criterion) {
+    let f = fixture();
+    let batch: Vec<&Sample> = f.data.samples.iter().collect();
+    let groups: Vec<String> = f.model.groups().keys().cloned().collect();
+    let vars = trainable_vars(&f.model, &groups);
+    let mut opt = candle_nn::AdamW::new_lr(vars.clone(), 1e-4).expect("optimizer");
+    let mut g = c.benchmark_group("train_step");
+    g.sample_size(10);
+    g.throughput(Throughput::Elements(batch.len() as u64));
+    g.bench_function("pointing_all_groups", |b| {
+        b.iter(|| {
+            let loss = expert_loss(&f.model, &batch, Expert::Pointing, &LossWeights::default()).expect("loss");
+            optimizer_step(&mut opt, &vars, &loss, 1.0).expect("step")
+        })
+    });
+    g.finish();
+}
+
+criterion_group!(benches, readout_vs_text, heads_only, train_step);
+criterion_main!(benches);

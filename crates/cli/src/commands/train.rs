@@ -1,0 +1,44 @@
+//! `pvla train <train.toml>`: run the grounding stage schedule.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use pvla_grounding::train::{TrainConfig, Trainer};
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The training configuration (see the `pvla_grounding::train` docs).
+    pub config: PathBuf,
+    /// Hide the progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+pub fn run(args: Args) -> ExitCode {
+    let result = TrainConfig::load(&args.config).and_then(|cfg| {
+        let out = cfg.out.clone();
+        let mut trainer = Trainer::new(cfg, &candle_core::Device::Cpu)?;
+        for (group, n) in trainer.model().parameter_counts() {
+            eprintln!("{group:>18}: {n} parameters");
+        }
+        let summary = trainer.run(!args.quiet)?;
+        Ok((out, summary))
+    });
+    match result {
+        Ok((out, summary)) => {
+            for (stage, loss) in &summary.final_loss {
+                println!("{stage}: final loss {loss:.5}");
+            }
+            println!("{:.1} samples/s", summary.samples_per_second);
+            if let Some(rep) = &summary.last_eval {
+                print!("{rep}");
+            }
+            println!("checkpoint: {}", out.join("checkpoint").display());
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("pvla train: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,125 @@
+//! The staged trainer end to end: config parsing, determinism, resume, eval.
+
+use pvla_grounding::dataset::write_synthetic;
+use pvla_grounding::eval::EvalConfig;
+use pvla_grounding::train::{TrainConfig, Trainer};
+
+const MODEL: &str = r#"
+[model]
+experts = ["pointing", "ofg", "vtg", "attention"]
+[model.backbone]
+image_width = 32
+image_height = 24
+patch_size = 8
+vision_hidden = 16
+vision_layers = 1
+vision_heads = 2
+hidden = 32
+layers = 2
+heads = 2
+ffn = 64
+max_positions = 220
+hidden_layer = 2
+lora = { rank = 2, alpha = 4.0 }
+[model.adapter]
+dim = 32
+queries = 8
+heads = 1
+ffn = 64
+max_positions = 220
+[model.heads]
+ofg_channels = 8
+ofg_upsample = 2
+waypoints = 8
+vtg_dim = 32
+vtg_heads = 2
+initial_log_sigma = -3.0
+"#;
+
+const STAGES: &str = r#"
+[[stage]]
+name = "pretrain"
+kind = "text"
+steps = 2
+train = ["backbone"]
+
+[[stage]]
+name = "warmup"
+experts = ["pointing", "ofg", "vtg", "attention"]
+train = ["adapter", "queries", "head"]
+steps = 2
+
+[[stage]]
+name = "lora"
+experts = ["pointing", "ofg"]
+train = ["lora"]
+steps = 2
+
+[[stage]]
+name = "grpo"
+kind = "grpo"
+experts = ["pointing"]
+train = ["head.pointing"]
+steps = 2
+grpo = { samples = 4 }
+"#;
+
+fn write_config(dir: &std::path::Path, out: &str, resume: bool) -> std::path::PathBuf {
+    let text = format!(
+        "seed = 5\ndataset = \"data\"\nout = \"{out}\"\nbatch_size = 2\neval_every = 0\neval_samples = 2\nresume = {resume}\n{MODEL}\n{STAGES}"
+    );
+    let p = dir.join(format!("{out}.toml"));
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+fn losses(log: &std::path::Path) -> Vec<f64> {
+    std::fs::read_to_string(log)
+        .unwrap()
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok()?.get("loss")?.as_f64())
+        .collect()
+}
+
+#[test]
+fn a_run_is_deterministic_resumable_and_evaluable() {
+    let dir = tempfile::tempdir().unwrap();
+    write_synthetic(&dir.path().join("data"), 4, 32, 24, 3).unwrap();
+    let run = |out: &str, resume: bool| {
+        let cfg = TrainConfig::load(&write_config(dir.path(), out, resume)).unwrap();
+        Trainer::new(cfg, &candle_core::Device::Cpu).unwrap().run(false).unwrap()
+    };
+    let a = run("a", false);
+    run("b", false);
+    let la = losses(&dir.path().join("a/log.jsonl"));
+    assert_eq!(la.len(), 8);
+    assert_eq!(la, losses(&dir.path().join("b/log.jsonl")));
+    assert_eq!(a.final_loss.len(), 4);
+    // Resuming a finished run trains nothing more.
+    let resumed = run("a", true);
+    assert!(resumed.final_loss.is_empty());
+    assert_eq!(losses(&dir.path().join("a/log.jsonl")).len(), 8);
+    // The checkpoint evaluates with every head kind.
+    let eval = dir.path().join("eval.toml");
+    std::fs::write(&eval, "checkpoint = \"a/checkpoint\"\ndataset = \"data\"\nmax_new_tokens = 4\n").unwrap();
+    let rep = EvalConfig::load(&eval).unwrap().run(&candle_core::Device::Cpu).unwrap();
+    let heads: Vec<&str> = rep.heads.iter().map(|h| h.head.as_str()).collect();
+    assert_eq!(heads, ["pointing", "ofg", "vtg", "attention", "text"]);
+    assert!(rep.heads[2].ade.is_some() && rep.heads[4].parse_failure_rate.is_some());
+    assert!(rep.to_string().contains("parse-fail%"));
+}
+
+#[test]
+fn bad_configs_are_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("t.toml");
+    let base = "dataset = \"d\"\nout = \"o\"\n";
+    std::fs::write(&p, format!("{base}[[stage]]\nname = \"s\"\nkind = \"grpo\"\nexperts = [\"pointing\"]\ntrain = [\"adapter\"]\nsteps = 1\n")).unwrap();
+    let err = TrainConfig::load(&p).unwrap_err().to_string();
+    assert!(err.contains("stage[0] (s).train") && err.contains("pointing head only"), "{err}");
+    std::fs::write(&p, format!("{base}[[stage]]\nname = \"s\"\nexperts = [\"laser\"]\ntrain = [\"head\"]\nsteps = 1\n")).unwrap();
+    let err = TrainConfig::load(&p).unwrap_err().to_string();
+    assert!(err.contains("t.toml") && err.contains("laser"), "{err}");
+    std::fs::write(&p, format!("{base}batch_size = 0\n[[stage]]\nname = \"s\"\nexperts = [\"ofg\"]\ntrain = [\"head\"]\nsteps = 1\n")).unwrap();
+    assert!(TrainConfig::load(&p).unwrap_err().to_string().contains("batch_size = 0"));
+}
