@@ -29,12 +29,23 @@ struct Fixture {
 fn fixture() -> Fixture {
     let cfg = ModelConfig::default();
     let dir = tempfile::tempdir().expect("tempdir");
-    write_synthetic(dir.path(), 16, cfg.backbone.image_width, cfg.backbone.image_height, 7).expect("dataset");
+    write_synthetic(
+        dir.path(),
+        16,
+        cfg.backbone.image_width,
+        cfg.backbone.image_height,
+        7,
+    )
+    .expect("dataset");
     let data = Dataset::load(dir.path(), None, cfg.heads.waypoints).expect("load");
     let corpus = data.corpus();
     let tok = Tokenizer::build(corpus.iter().map(String::as_str), 1, 4096);
     let model = GroundingModel::new(cfg, tok, 0, &candle_core::Device::Cpu).expect("model");
-    Fixture { _dir: dir, data, model }
+    Fixture {
+        _dir: dir,
+        data,
+        model,
+    }
 }
 
 fn readout_vs_text(c: &mut Criterion) {
@@ -46,7 +57,9 @@ fn readout_vs_text(c: &mut Criterion) {
         b.iter(|| {
             for s in &samples {
                 let ps = prompts(&[s], Expert::Pointing);
-                f.model.predict(&[&s.image], &[ps[0].as_str()], Expert::Pointing).expect("predict");
+                f.model
+                    .predict(&[&s.image], &[ps[0].as_str()], Expert::Pointing)
+                    .expect("predict");
             }
         })
     });
@@ -57,8 +70,15 @@ fn readout_vs_text(c: &mut Criterion) {
                 let mut ids = f.model.backbone().tokenizer().encode(&answer);
                 ids.push(EOS);
                 let n = ids.len();
-                let opts = DecodeOptions { max_new_tokens: n, min_new_tokens: n, ..DecodeOptions::default() };
-                f.model.backbone().generate_with(&s.image, &prompt, opts).expect("generate");
+                let opts = DecodeOptions {
+                    max_new_tokens: n,
+                    min_new_tokens: n,
+                    ..DecodeOptions::default()
+                };
+                f.model
+                    .backbone()
+                    .generate_with(&s.image, &prompt, opts)
+                    .expect("generate");
             }
         })
     });
@@ -71,9 +91,16 @@ fn heads_only(c: &mut Criterion) {
     let mut g = c.benchmark_group("heads_only");
     for e in Expert::ALL {
         let ps = prompts(&[s], e);
-        let enc = f.model.encode(&[&s.image], &[ps[0].as_str()], e).expect("encode");
+        let enc = f
+            .model
+            .encode(&[&s.image], &[ps[0].as_str()], e)
+            .expect("encode");
         g.bench_function(e.as_str(), |b| {
-            b.iter(|| f.model.decode(&f.model.heads_forward(&enc, e).expect("head")).expect("decode"))
+            b.iter(|| {
+                f.model
+                    .decode(&f.model.heads_forward(&enc, e).expect("head"))
+                    .expect("decode")
+            })
         });
     }
     g.finish();
@@ -90,7 +117,8 @@ fn train_step(c: &mut Criterion) {
     g.throughput(Throughput::Elements(batch.len() as u64));
     g.bench_function("pointing_all_groups", |b| {
         b.iter(|| {
-            let loss = expert_loss(&f.model, &batch, Expert::Pointing, &LossWeights::default()).expect("loss");
+            let loss = expert_loss(&f.model, &batch, Expert::Pointing, &LossWeights::default())
+                .expect("loss");
             optimizer_step(&mut opt, &vars, &loss, 1.0).expect("step")
         })
     });

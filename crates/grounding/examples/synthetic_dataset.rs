@@ -8,12 +8,20 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     if args.len() != 3 && args.len() != 5 {
         return Err("usage: synthetic_dataset DIR N SEED [WIDTH HEIGHT]".into());
     }
-    let n: usize = args[1].parse().map_err(|e| format!("N = {:?}: {e}", args[1]))?;
-    let seed: u64 = args[2].parse().map_err(|e| format!("SEED = {:?}: {e}", args[2]))?;
+    let n: usize = args[1]
+        .parse()
+        .map_err(|e| format!("N = {:?}: {e}", args[1]))?;
+    let seed: u64 = args[2]
+        .parse()
+        .map_err(|e| format!("SEED = {:?}: {e}", args[2]))?;
     let (w, h) = if args.len() == 5 {
         (
-            args[3].parse().map_err(|e| format!("WIDTH = {:?}: {e}", args[3]))?,
-            args[4].parse().map_err(|e| format!("HEIGHT = {:?}: {e}", args[4]))?,
+            args[3]
+                .parse()
+                .map_err(|e| format!("WIDTH = {:?}: {e}", args[3]))?,
+            args[4]
+                .parse()
+                .map_err(|e| format!("HEIGHT = {:?}: {e}", args[4]))?,
         )
     } else {
         (128, 96)

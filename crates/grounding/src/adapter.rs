@@ -55,7 +55,11 @@ impl AdapterConfig {
     /// Rejects sizes the adapter cannot be built with.
     pub fn validate(&self) -> Result<()> {
         if self.queries == 0 {
-            return Err(GroundingError::config("adapter.queries", self.queries, "must be at least 1"));
+            return Err(GroundingError::config(
+                "adapter.queries",
+                self.queries,
+                "must be at least 1",
+            ));
         }
         if self.heads == 0 || self.dim % self.heads != 0 {
             return Err(GroundingError::config(
@@ -80,7 +84,10 @@ impl ExpertQueries {
         let q = vb.pp("queries").get_with_hints(
             (cfg.queries, cfg.dim),
             name,
-            candle_nn::Init::Randn { mean: 0.0, stdev: 1.0 },
+            candle_nn::Init::Randn {
+                mean: 0.0,
+                stdev: 1.0,
+            },
         )?;
         Ok(Self { q })
     }
@@ -133,16 +140,26 @@ impl GroundingAdapter {
     }
 
     /// hidden [B, N, D], key_mask [B, N] (1 real, 0 pad), the expert's queries.
-    pub fn forward(&self, hidden: &Tensor, key_mask: &Tensor, queries: &ExpertQueries) -> Result<AdapterOutput> {
+    pub fn forward(
+        &self,
+        hidden: &Tensor,
+        key_mask: &Tensor,
+        queries: &ExpertQueries,
+    ) -> Result<AdapterOutput> {
         let (b, n, _) = hidden.dims3()?;
         if n > self.cfg.max_positions {
             return Err(GroundingError::Shape {
                 what: "H_mm".into(),
                 got: hidden.dims().to_vec(),
-                expected: format!("at most adapter.max_positions = {} tokens", self.cfg.max_positions),
+                expected: format!(
+                    "at most adapter.max_positions = {} tokens",
+                    self.cfg.max_positions
+                ),
             });
         }
-        let pos = self.pos.forward(&Tensor::arange(0u32, n as u32, hidden.device())?)?;
+        let pos = self
+            .pos
+            .forward(&Tensor::arange(0u32, n as u32, hidden.device())?)?;
         let x = self.w_h.forward(hidden)?.broadcast_add(&pos)?; // X_e
         let (nq, d) = queries.q.dims2()?;
         let h = self.cfg.heads;
@@ -150,10 +167,18 @@ impl GroundingAdapter {
         let split = |t: Tensor, l: usize| -> Result<Tensor> {
             Ok(t.reshape((b, l, h, hd))?.transpose(1, 2)?.contiguous()?)
         };
-        let q = split(self.w_q.forward(&queries.q)?.unsqueeze(0)?.broadcast_as((b, nq, d))?.contiguous()?, nq)?;
+        let q = split(
+            self.w_q
+                .forward(&queries.q)?
+                .unsqueeze(0)?
+                .broadcast_as((b, nq, d))?
+                .contiguous()?,
+            nq,
+        )?;
         let k = split(self.w_k.forward(&x)?, n)?;
         let v = split(self.w_v.forward(&x)?, n)?;
-        let scores = (q.matmul(&k.t()?)? / (hd as f64).sqrt())?.broadcast_add(&key_padding_mask(key_mask)?)?;
+        let scores = (q.matmul(&k.t()?)? / (hd as f64).sqrt())?
+            .broadcast_add(&key_padding_mask(key_mask)?)?;
         let att = softmax(&scores)?;
         let z = att.matmul(&v)?.transpose(1, 2)?.reshape((b, nq, d))?;
         let grounded = self.ffn.forward(&z)?;

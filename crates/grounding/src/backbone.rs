@@ -39,7 +39,12 @@ pub enum Expert {
 
 impl Expert {
     /// Every expert, in checkpoint order.
-    pub const ALL: [Expert; 4] = [Expert::Pointing, Expert::Ofg, Expert::Vtg, Expert::Attention];
+    pub const ALL: [Expert; 4] = [
+        Expert::Pointing,
+        Expert::Ofg,
+        Expert::Vtg,
+        Expert::Attention,
+    ];
 
     /// The head-kind name used in configs and tensor names.
     pub fn as_str(self) -> &'static str {
@@ -53,11 +58,14 @@ impl Expert {
 
     /// Parses a head-kind name.
     pub fn parse(name: &str) -> Result<Self> {
-        Expert::ALL.into_iter().find(|e| e.as_str() == name).ok_or_else(|| GroundingError::Unknown {
-            what: "expert",
-            name: name.to_string(),
-            known: Expert::ALL.map(Expert::as_str).join(", "),
-        })
+        Expert::ALL
+            .into_iter()
+            .find(|e| e.as_str() == name)
+            .ok_or_else(|| GroundingError::Unknown {
+                what: "expert",
+                name: name.to_string(),
+                known: Expert::ALL.map(Expert::as_str).join(", "),
+            })
     }
 
     /// Whether the expert reads through the Grounding Adapter (VTG attends `H_mm` directly).
@@ -112,7 +120,10 @@ impl BackboneOutput {
         let n = dims[0];
         if self.visual_range.end > n || self.text_range.end > n || self.visual_range.is_empty() {
             return Err(GroundingError::Shape {
-                what: format!("token ranges visual {:?} text {:?}", self.visual_range, self.text_range),
+                what: format!(
+                    "token ranges visual {:?} text {:?}",
+                    self.visual_range, self.text_range
+                ),
                 got: dims.to_vec(),
                 expected: "non-empty visual range inside N".into(),
             });
@@ -133,22 +144,37 @@ impl BackboneOutput {
         let first = outputs
             .first()
             .ok_or_else(|| GroundingError::Unsupported("cannot batch zero encodings".into()))?;
-        let n_max = outputs.iter().map(|o| o.hidden.dim(0)).collect::<candle_core::Result<Vec<_>>>()?;
+        let n_max = outputs
+            .iter()
+            .map(|o| o.hidden.dim(0))
+            .collect::<candle_core::Result<Vec<_>>>()?;
         let n_max = n_max.into_iter().max().unwrap_or(0);
         let dev = first.hidden.device();
         let mut hidden = Vec::with_capacity(outputs.len());
         let mut masks = Vec::with_capacity(outputs.len());
         for (i, o) in outputs.iter().enumerate() {
-            if o.visual_range != first.visual_range || o.visual_features.dims() != first.visual_features.dims() {
+            if o.visual_range != first.visual_range
+                || o.visual_features.dims() != first.visual_features.dims()
+            {
                 return Err(GroundingError::Shape {
                     what: format!("encoding {i} of the batch"),
                     got: o.visual_features.dims().to_vec(),
-                    expected: format!("{:?} with visual range {:?}", first.visual_features.dims(), first.visual_range),
+                    expected: format!(
+                        "{:?} with visual range {:?}",
+                        first.visual_features.dims(),
+                        first.visual_range
+                    ),
                 });
             }
             let (n, d) = o.hidden.dims2()?;
             let h = if n < n_max {
-                Tensor::cat(&[o.hidden.clone(), Tensor::zeros((n_max - n, d), DType::F32, dev)?], 0)?
+                Tensor::cat(
+                    &[
+                        o.hidden.clone(),
+                        Tensor::zeros((n_max - n, d), DType::F32, dev)?,
+                    ],
+                    0,
+                )?
             } else {
                 o.hidden.clone()
             };
@@ -193,10 +219,20 @@ pub trait Backbone {
     /// The device its tensors live on.
     fn device(&self) -> &Device;
     /// Encodes one image and prompt with the LoRA state of `expert` (base weights for `None`).
-    fn encode(&self, image: &RgbImage, prompt: &str, expert: Option<Expert>) -> Result<BackboneOutput>;
+    fn encode(
+        &self,
+        image: &RgbImage,
+        prompt: &str,
+        expert: Option<Expert>,
+    ) -> Result<BackboneOutput>;
 
     /// Encodes a batch; the default encodes one by one and pads.
-    fn encode_batch(&self, images: &[&RgbImage], prompts: &[&str], expert: Option<Expert>) -> Result<BatchedOutput> {
+    fn encode_batch(
+        &self,
+        images: &[&RgbImage],
+        prompts: &[&str],
+        expert: Option<Expert>,
+    ) -> Result<BatchedOutput> {
         if images.len() != prompts.len() {
             return Err(GroundingError::Shape {
                 what: "prompts".into(),
@@ -225,7 +261,8 @@ pub struct Generation {
 /// A backbone that can also answer in text (the text-coordinate baseline).
 pub trait TextGenerator: Backbone {
     /// Greedy decoding of at most `max_new_tokens` tokens after `prompt`.
-    fn generate(&self, image: &RgbImage, prompt: &str, max_new_tokens: usize) -> Result<Generation>;
+    fn generate(&self, image: &RgbImage, prompt: &str, max_new_tokens: usize)
+    -> Result<Generation>;
 }
 
 /// Checks an image against a fixed backbone size.
@@ -245,8 +282,14 @@ pub fn check_image_size(backbone: &str, image: &RgbImage, want: (u32, u32)) -> R
 /// An RGB image as a [3, H, W] tensor scaled to [-1, 1].
 pub fn image_tensor(image: &RgbImage, device: &Device) -> Result<Tensor> {
     let (w, h) = image.dimensions();
-    let data: Vec<f32> = image.as_raw().iter().map(|&b| f32::from(b) / 127.5 - 1.0).collect();
-    Ok(Tensor::from_vec(data, (h as usize, w as usize, 3), device)?.permute((2, 0, 1))?.contiguous()?)
+    let data: Vec<f32> = image
+        .as_raw()
+        .iter()
+        .map(|&b| f32::from(b) / 127.5 - 1.0)
+        .collect();
+    Ok(Tensor::from_vec(data, (h as usize, w as usize, 3), device)?
+        .permute((2, 0, 1))?
+        .contiguous()?)
 }
 
 #[cfg(test)]
@@ -263,7 +306,10 @@ mod tests {
             text_range: 1..2,
         };
         let err = out.validate().unwrap_err().to_string();
-        assert!(err.contains("H_mm contains a non-finite value (NaN) at flat index 2"), "{err}");
+        assert!(
+            err.contains("H_mm contains a non-finite value (NaN) at flat index 2"),
+            "{err}"
+        );
     }
 
     #[test]
@@ -272,6 +318,9 @@ mod tests {
             assert_eq!(Expert::parse(e.as_str()).unwrap(), e);
         }
         let err = Expert::parse("laser").unwrap_err().to_string();
-        assert!(err.contains("`laser`") && err.contains("pointing, ofg, vtg, attention"), "{err}");
+        assert!(
+            err.contains("`laser`") && err.contains("pointing, ofg, vtg, attention"),
+            "{err}"
+        );
     }
 }

@@ -118,7 +118,10 @@ fn format_err(path: &Path, message: String) -> GroundingError {
 
 fn check_unit(path: &Path, line: usize, field: &str, values: &[f32]) -> Result<()> {
     if let Some(v) = values.iter().find(|v| !(0.0..=1.0).contains(*v)) {
-        return Err(format_err(path, format!("line {line}: `{field}` value {v} is outside [0, 1]")));
+        return Err(format_err(
+            path,
+            format!("line {line}: `{field}` value {v} is outside [0, 1]"),
+        ));
     }
     Ok(())
 }
@@ -126,7 +129,10 @@ fn check_unit(path: &Path, line: usize, field: &str, values: &[f32]) -> Result<(
 fn check_box(path: &Path, line: usize, field: &str, b: &[f32; 4]) -> Result<()> {
     check_unit(path, line, field, b)?;
     if b[0] > b[2] || b[1] > b[3] {
-        return Err(format_err(path, format!("line {line}: `{field}` {b:?} has min > max")));
+        return Err(format_err(
+            path,
+            format!("line {line}: `{field}` {b:?} has min > max"),
+        ));
     }
     Ok(())
 }
@@ -141,7 +147,10 @@ impl SampleRecord {
         if self.trace.len() != waypoints {
             return Err(format_err(
                 path,
-                format!("line {line}: `trace` has {} waypoints, expected {waypoints}", self.trace.len()),
+                format!(
+                    "line {line}: `trace` has {} waypoints, expected {waypoints}",
+                    self.trace.len()
+                ),
             ));
         }
         for p in &self.trace {
@@ -171,7 +180,13 @@ fn load_rgb(path: &Path, want: (u32, u32)) -> Result<RgbImage> {
     if img.dimensions() != want {
         return Err(GroundingError::Image {
             path: path.to_path_buf(),
-            message: format!("image is {}x{}, the manifest says {}x{}", img.width(), img.height(), want.0, want.1),
+            message: format!(
+                "image is {}x{}, the manifest says {}x{}",
+                img.width(),
+                img.height(),
+                want.0,
+                want.1
+            ),
         });
     }
     Ok(img)
@@ -191,7 +206,13 @@ fn load_mask(path: &Path, want: (u32, u32)) -> Result<Mask> {
     if g.dimensions() != want {
         return Err(GroundingError::Image {
             path: path.to_path_buf(),
-            message: format!("mask is {}x{}, the manifest says {}x{}", g.width(), g.height(), want.0, want.1),
+            message: format!(
+                "mask is {}x{}, the manifest says {}x{}",
+                g.width(),
+                g.height(),
+                want.0,
+                want.1
+            ),
         });
     }
     Ok(Mask {
@@ -206,11 +227,15 @@ impl Dataset {
     pub fn load(dir: &Path, limit: Option<usize>, waypoints: usize) -> Result<Self> {
         let mpath = dir.join("manifest.json");
         let text = std::fs::read_to_string(&mpath).map_err(|e| GroundingError::io(&mpath, e))?;
-        let manifest: Manifest = serde_json::from_str(&text).map_err(|e| format_err(&mpath, e.to_string()))?;
+        let manifest: Manifest =
+            serde_json::from_str(&text).map_err(|e| format_err(&mpath, e.to_string()))?;
         if manifest.schema_version != 1 {
             return Err(format_err(
                 &mpath,
-                format!("schema_version {} is not supported (expected 1)", manifest.schema_version),
+                format!(
+                    "schema_version {} is not supported (expected 1)",
+                    manifest.schema_version
+                ),
             ));
         }
         let spath = dir.join("samples.jsonl");
@@ -224,8 +249,8 @@ impl Dataset {
             if limit.is_some_and(|l| samples.len() >= l) {
                 break;
             }
-            let record: SampleRecord =
-                serde_json::from_str(line).map_err(|e| format_err(&spath, format!("line {}: {e}", i + 1)))?;
+            let record: SampleRecord = serde_json::from_str(line)
+                .map_err(|e| format_err(&spath, format!("line {}: {e}", i + 1)))?;
             record.validate(&spath, i + 1, waypoints)?;
             samples.push(Sample {
                 image: load_rgb(&dir.join(&record.rgb), size)?,
@@ -251,9 +276,17 @@ impl Dataset {
         for s in &self.samples {
             let r = &s.record;
             for e in crate::backbone::Expert::ALL {
-                out.push(crate::model::query_prompt(e, &r.instruction, &r.source, &r.goal));
+                out.push(crate::model::query_prompt(
+                    e,
+                    &r.instruction,
+                    &r.source,
+                    &r.goal,
+                ));
             }
-            out.push(crate::text_baseline::prompt(crate::text_baseline::Ability::Rrg, &r.instruction));
+            out.push(crate::text_baseline::prompt(
+                crate::text_baseline::Ability::Rrg,
+                &r.instruction,
+            ));
             for d in &r.distractors {
                 out.push(d.description.clone());
             }
@@ -294,12 +327,26 @@ pub fn write_synthetic(dir: &Path, n: usize, width: u32, height: u32, seed: u64)
     };
     for id in 0..n {
         // Source in the left half, goal in the right half, distractor in the lower band.
-        let src = to_box(rng.random_range(0.05..0.3), rng.random_range(0.05..0.45), 0.16, 0.22);
+        let src = to_box(
+            rng.random_range(0.05..0.3),
+            rng.random_range(0.05..0.45),
+            0.16,
+            0.22,
+        );
         let part = [src[0], src[1], src[0] + 0.08, src[3]];
-        let goal = to_box(rng.random_range(0.55..0.8), rng.random_range(0.05..0.55), 0.16, 0.22);
+        let goal = to_box(
+            rng.random_range(0.55..0.8),
+            rng.random_range(0.05..0.55),
+            0.16,
+            0.22,
+        );
         let dis = to_box(rng.random_range(0.05..0.8), 0.75, 0.14, 0.2);
         let mut rgb = RgbImage::from_pixel(width, height, image::Rgb([120, 120, 120]));
-        let mut masks = [image::GrayImage::new(width, height), image::GrayImage::new(width, height), image::GrayImage::new(width, height)];
+        let mut masks = [
+            image::GrayImage::new(width, height),
+            image::GrayImage::new(width, height),
+            image::GrayImage::new(width, height),
+        ];
         for v in 0..height {
             for u in 0..width {
                 if inside(dis, u, v) {
@@ -326,7 +373,10 @@ pub fn write_synthetic(dir: &Path, n: usize, width: u32, height: u32, seed: u64)
             .map(|t| {
                 let f = t as f32 / 7.0;
                 let lift = 0.15 * (std::f32::consts::PI * f).sin();
-                [start[0] + f * (place[0] - start[0]), (start[1] + f * (place[1] - start[1]) - lift).max(0.0)]
+                [
+                    start[0] + f * (place[0] - start[0]),
+                    (start[1] + f * (place[1] - start[1]) - lift).max(0.0),
+                ]
             })
             .collect();
         let name = format!("{id:06}");
@@ -337,13 +387,23 @@ pub fn write_synthetic(dir: &Path, n: usize, width: u32, height: u32, seed: u64)
                 message: e.to_string(),
             })
         };
-        save(&image::DynamicImage::ImageRgb8(rgb), &format!("rgb/{name}.png"))?;
         save(
-            &image::DynamicImage::ImageLuma16(image::ImageBuffer::from_pixel(width, height, image::Luma([800u16]))),
+            &image::DynamicImage::ImageRgb8(rgb),
+            &format!("rgb/{name}.png"),
+        )?;
+        save(
+            &image::DynamicImage::ImageLuma16(image::ImageBuffer::from_pixel(
+                width,
+                height,
+                image::Luma([800u16]),
+            )),
             &format!("depth/{name}.png"),
         )?;
         for (m, kind) in masks.iter().zip(["source", "part", "goal"]) {
-            save(&image::DynamicImage::ImageLuma8(m.clone()), &format!("masks/{name}_{kind}.png"))?;
+            save(
+                &image::DynamicImage::ImageLuma8(m.clone()),
+                &format!("masks/{name}_{kind}.png"),
+            )?;
         }
         let rec = SampleRecord {
             id: id as u32,
@@ -385,8 +445,14 @@ mod tests {
         let ds = Dataset::load(dir.path(), None, 8).unwrap();
         assert_eq!(ds.samples.len(), 3);
         let s = &ds.samples[0];
-        assert!(crate::metrics::point_in_mask(s.record.place_point, &s.goal_mask));
-        assert!(crate::metrics::point_in_mask(s.record.pick_point, &s.part_mask));
+        assert!(crate::metrics::point_in_mask(
+            s.record.place_point,
+            &s.goal_mask
+        ));
+        assert!(crate::metrics::point_in_mask(
+            s.record.pick_point,
+            &s.part_mask
+        ));
         // Corrupt line 2: a point outside [0, 1].
         let p = dir.path().join("samples.jsonl");
         let text = std::fs::read_to_string(&p).unwrap();
@@ -396,14 +462,28 @@ mod tests {
         lines[1] = serde_json::to_string(&rec).unwrap();
         std::fs::write(&p, lines.join("\n")).unwrap();
         let err = Dataset::load(dir.path(), None, 8).unwrap_err().to_string();
-        assert!(err.contains("line 2") && err.contains("place_point") && err.contains("1.5"), "{err}");
+        assert!(
+            err.contains("line 2") && err.contains("place_point") && err.contains("1.5"),
+            "{err}"
+        );
         // Wrong image size against the manifest.
-        let err = Dataset::load(dir.path(), Some(1), 8).map(|_| ()).and_then(|_| {
-            let m = dir.path().join("manifest.json");
-            std::fs::write(&m, std::fs::read_to_string(&m).unwrap().replace("\"width\":32", "\"width\":40")).unwrap();
-            Dataset::load(dir.path(), Some(1), 8).map(|_| ())
-        });
+        let err = Dataset::load(dir.path(), Some(1), 8)
+            .map(|_| ())
+            .and_then(|_| {
+                let m = dir.path().join("manifest.json");
+                std::fs::write(
+                    &m,
+                    std::fs::read_to_string(&m)
+                        .unwrap()
+                        .replace("\"width\":32", "\"width\":40"),
+                )
+                .unwrap();
+                Dataset::load(dir.path(), Some(1), 8).map(|_| ())
+            });
         let err = err.unwrap_err().to_string();
-        assert!(err.contains("image is 32x24, the manifest says 40x24"), "{err}");
+        assert!(
+            err.contains("image is 32x24, the manifest says 40x24"),
+            "{err}"
+        );
     }
 }

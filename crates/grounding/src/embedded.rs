@@ -29,7 +29,8 @@ use image::RgbImage;
 use serde::{Deserialize, Serialize};
 
 use crate::backbone::{
-    Backbone, BackboneOutput, BatchedOutput, Expert, Generation, TextGenerator, check_image_size, image_tensor,
+    Backbone, BackboneOutput, BatchedOutput, Expert, Generation, TextGenerator, check_image_size,
+    image_tensor,
 };
 use crate::error::{GroundingError, Result};
 use crate::init::SeededVarMap;
@@ -106,13 +107,19 @@ impl EmbeddedConfig {
             ffn: 64,
             max_positions: 96,
             hidden_layer: 2,
-            lora: LoraConfig { rank: 2, alpha: 4.0 },
+            lora: LoraConfig {
+                rank: 2,
+                alpha: 4.0,
+            },
         }
     }
 
     /// The patch grid (h, w).
     pub fn grid(&self) -> (usize, usize) {
-        (self.image_height as usize / self.patch_size, self.image_width as usize / self.patch_size)
+        (
+            self.image_height as usize / self.patch_size,
+            self.image_width as usize / self.patch_size,
+        )
     }
 
     /// Rejects sizes the model cannot be built with.
@@ -124,15 +131,26 @@ impl EmbeddedConfig {
             return Err(GroundingError::config(
                 "backbone.patch_size",
                 self.patch_size,
-                &format!("must divide the image size {}x{}", self.image_width, self.image_height),
+                &format!(
+                    "must divide the image size {}x{}",
+                    self.image_width, self.image_height
+                ),
             ));
         }
         for (field, dim, heads) in [
-            ("backbone.vision_hidden", self.vision_hidden, self.vision_heads),
+            (
+                "backbone.vision_hidden",
+                self.vision_hidden,
+                self.vision_heads,
+            ),
             ("backbone.hidden", self.hidden, self.heads),
         ] {
             if heads == 0 || dim % heads != 0 {
-                return Err(GroundingError::config(field, dim, &format!("must be divisible by the {heads} heads")));
+                return Err(GroundingError::config(
+                    field,
+                    dim,
+                    &format!("must be divisible by the {heads} heads"),
+                ));
             }
         }
         if self.hidden_layer == 0 || self.hidden_layer > self.layers {
@@ -173,11 +191,24 @@ impl VisionTower {
         };
         let grid = cfg.grid();
         Ok(Self {
-            patch_embed: candle_nn::conv2d(3, cfg.vision_hidden, cfg.patch_size, conv, vb.pp("patch_embed"))?,
+            patch_embed: candle_nn::conv2d(
+                3,
+                cfg.vision_hidden,
+                cfg.patch_size,
+                conv,
+                vb.pp("patch_embed"),
+            )?,
             row_embed: candle_nn::embedding(grid.0, cfg.vision_hidden, vb.pp("row_embed"))?,
             col_embed: candle_nn::embedding(grid.1, cfg.vision_hidden, vb.pp("col_embed"))?,
             blocks: (0..cfg.vision_layers)
-                .map(|i| Block::new(cfg.vision_hidden, cfg.vision_heads, cfg.ffn, vb.pp("blocks").pp(i)))
+                .map(|i| {
+                    Block::new(
+                        cfg.vision_hidden,
+                        cfg.vision_heads,
+                        cfg.ffn,
+                        vb.pp("blocks").pp(i),
+                    )
+                })
                 .collect::<Result<_>>()?,
             norm: LayerNorm::new(cfg.vision_hidden, vb.pp("norm"))?,
             grid,
@@ -191,9 +222,16 @@ impl VisionTower {
         let (b, c, _, _) = x.dims4()?;
         let x = x.flatten_from(2)?.transpose(1, 2)?; // [B, h*w, C]
         let dev = images.device();
-        let rows = self.row_embed.forward(&Tensor::arange(0u32, gh as u32, dev)?)?; // [h, C]
-        let cols = self.col_embed.forward(&Tensor::arange(0u32, gw as u32, dev)?)?; // [w, C]
-        let pos = rows.unsqueeze(1)?.broadcast_add(&cols.unsqueeze(0)?)?.reshape((gh * gw, c))?;
+        let rows = self
+            .row_embed
+            .forward(&Tensor::arange(0u32, gh as u32, dev)?)?; // [h, C]
+        let cols = self
+            .col_embed
+            .forward(&Tensor::arange(0u32, gw as u32, dev)?)?; // [w, C]
+        let pos = rows
+            .unsqueeze(1)?
+            .broadcast_add(&cols.unsqueeze(0)?)?
+            .reshape((gh * gw, c))?;
         let mut x = x.broadcast_add(&pos)?;
         for block in &self.blocks {
             x = block.forward(&x, None, None, None)?;
@@ -258,13 +296,20 @@ impl EmbeddedBackbone {
             .collect::<Result<_>>()?;
         let mut loras = BTreeMap::new();
         for (e, lvb) in lora_vbs {
-            loras.insert(*e, ExpertLora::new(&cfg.lora, cfg.layers, cfg.hidden, lvb.clone())?);
+            loras.insert(
+                *e,
+                ExpertLora::new(&cfg.lora, cfg.layers, cfg.hidden, lvb.clone())?,
+            );
         }
         Ok(Self {
             vision: VisionTower::new(&cfg, vb.pp("vision"))?,
             vis_proj: candle_nn::linear(cfg.vision_hidden, cfg.hidden, vb.pp("vis_proj"))?,
             embed_tokens: candle_nn::embedding(v, cfg.hidden, vb.pp("embed_tokens"))?,
-            embed_positions: candle_nn::embedding(cfg.max_positions, cfg.hidden, vb.pp("embed_positions"))?,
+            embed_positions: candle_nn::embedding(
+                cfg.max_positions,
+                cfg.hidden,
+                vb.pp("embed_positions"),
+            )?,
             layers,
             norm: LayerNorm::new(cfg.hidden, vb.pp("norm"))?,
             lm_head: candle_nn::linear_no_bias(cfg.hidden, v, vb.pp("lm_head"))?,
@@ -276,11 +321,22 @@ impl EmbeddedBackbone {
     }
 
     /// A freshly initialised model (seeded), with LoRA for `experts`; its variables are not kept.
-    pub fn fresh(cfg: EmbeddedConfig, tokenizer: Tokenizer, experts: &[Expert], seed: u64, device: &Device) -> Result<Self> {
+    pub fn fresh(
+        cfg: EmbeddedConfig,
+        tokenizer: Tokenizer,
+        experts: &[Expert],
+        seed: u64,
+        device: &Device,
+    ) -> Result<Self> {
         let vb = SeededVarMap::new(VarMap::new(), seed).var_builder(device);
         let lvbs: Vec<_> = experts
             .iter()
-            .map(|e| (*e, SeededVarMap::new(VarMap::new(), seed).var_builder(device)))
+            .map(|e| {
+                (
+                    *e,
+                    SeededVarMap::new(VarMap::new(), seed).var_builder(device),
+                )
+            })
             .collect();
         Self::new(cfg, tokenizer, vb, &lvbs)
     }
@@ -305,7 +361,9 @@ impl EmbeddedBackbone {
         match expert {
             None => Ok(None),
             Some(e) => self.loras.get(&e).map(Some).ok_or_else(|| {
-                GroundingError::Unsupported(format!("the backbone has no LoRA state for expert `{e}`"))
+                GroundingError::Unsupported(format!(
+                    "the backbone has no LoRA state for expert `{e}`"
+                ))
             }),
         }
     }
@@ -318,7 +376,11 @@ impl EmbeddedBackbone {
         let x = Tensor::cat(&[vis, txt], 1)?;
         let n = x.dim(1)?;
         self.check_positions(offset + n)?;
-        let pos = self.embed_positions.forward(&Tensor::arange(offset as u32, (offset + n) as u32, &self.device)?)?;
+        let pos = self.embed_positions.forward(&Tensor::arange(
+            offset as u32,
+            (offset + n) as u32,
+            &self.device,
+        )?)?;
         Ok((x.broadcast_add(&pos)?, fvis))
     }
 
@@ -341,8 +403,15 @@ impl EmbeddedBackbone {
         mut caches: Option<&mut Vec<KvCache>>,
     ) -> Result<(Tensor, Tensor)> {
         let l = x.dim(1)?;
-        let offset = caches.as_ref().and_then(|c| c.first()).map_or(0, KvCache::len);
-        let mask = if l > 1 { Some(causal_mask(l, offset, &self.device)?) } else { None };
+        let offset = caches
+            .as_ref()
+            .and_then(|c| c.first())
+            .map_or(0, KvCache::len);
+        let mask = if l > 1 {
+            Some(causal_mask(l, offset, &self.device)?)
+        } else {
+            None
+        };
         let mut x = x;
         let mut h_mm = None;
         for (i, layer) in self.layers.iter().enumerate() {
@@ -359,7 +428,12 @@ impl EmbeddedBackbone {
     /// Batched encoding for training: images [B, 3, H, W], ids [B, L] (right-padded).
     /// Returns `H_mm` [B, n_vis + L, D] and F_vis [B, C, h, w]. Causal attention keeps
     /// the right padding invisible to real tokens.
-    pub fn forward_batch(&self, images: &Tensor, ids: &Tensor, expert: Option<Expert>) -> Result<(Tensor, Tensor)> {
+    pub fn forward_batch(
+        &self,
+        images: &Tensor,
+        ids: &Tensor,
+        expert: Option<Expert>,
+    ) -> Result<(Tensor, Tensor)> {
         let (x, fvis) = self.embed(images, ids, 0)?;
         let (h, _) = self.run_layers(x, self.lora(expert)?, None)?;
         Ok((h, fvis))
@@ -374,7 +448,12 @@ impl EmbeddedBackbone {
 
     /// Greedy decoding with a KV cache: the prompt and BOS are processed once,
     /// then one token per step attends to the cached keys and values.
-    pub fn generate_with(&self, image: &RgbImage, prompt: &str, opts: DecodeOptions) -> Result<Generation> {
+    pub fn generate_with(
+        &self,
+        image: &RgbImage,
+        prompt: &str,
+        opts: DecodeOptions,
+    ) -> Result<Generation> {
         self.check_image(image)?;
         let img = image_tensor(image, &self.device)?.unsqueeze(0)?;
         let mut ids = self.tokenizer.encode(prompt);
@@ -384,14 +463,21 @@ impl EmbeddedBackbone {
         let mut pos = x.dim(1)?;
         let mut caches = vec![KvCache::default(); self.layers.len()];
         let (_, normed) = self.run_layers(x, None, Some(&mut caches))?;
-        let mut logits = self.lm_head.forward(&normed.i((0, pos - 1))?.unsqueeze(0)?)?.squeeze(0)?;
+        let mut logits = self
+            .lm_head
+            .forward(&normed.i((0, pos - 1))?.unsqueeze(0)?)?
+            .squeeze(0)?;
         let mut out: Vec<u32> = Vec::new();
         for _ in 0..opts.max_new_tokens {
             let mut l = logits.to_vec1::<f32>()?;
             if opts.repetition_penalty != 1.0 {
                 for &t in &out {
                     let v = &mut l[t as usize];
-                    *v = if *v > 0.0 { *v / opts.repetition_penalty } else { *v * opts.repetition_penalty };
+                    *v = if *v > 0.0 {
+                        *v / opts.repetition_penalty
+                    } else {
+                        *v * opts.repetition_penalty
+                    };
                 }
             }
             if out.len() < opts.min_new_tokens {
@@ -400,18 +486,27 @@ impl EmbeddedBackbone {
             let next = l
                 .iter()
                 .enumerate()
-                .fold((0usize, f32::NEG_INFINITY), |acc, (i, &v)| if v > acc.1 { (i, v) } else { acc })
+                .fold((0usize, f32::NEG_INFINITY), |acc, (i, &v)| {
+                    if v > acc.1 { (i, v) } else { acc }
+                })
                 .0 as u32;
             out.push(next);
             if next == EOS {
                 break;
             }
             self.check_positions(pos + 1)?;
-            let emb = self.embed_tokens.forward(&Tensor::new(&[[next]], &self.device)?)?;
-            let p = self.embed_positions.forward(&Tensor::new(&[pos as u32], &self.device)?)?;
+            let emb = self
+                .embed_tokens
+                .forward(&Tensor::new(&[[next]], &self.device)?)?;
+            let p = self
+                .embed_positions
+                .forward(&Tensor::new(&[pos as u32], &self.device)?)?;
             let x = emb.broadcast_add(&p)?;
             let (_, normed) = self.run_layers(x, None, Some(&mut caches))?;
-            logits = self.lm_head.forward(&normed.i((0, 0))?.unsqueeze(0)?)?.squeeze(0)?;
+            logits = self
+                .lm_head
+                .forward(&normed.i((0, 0))?.unsqueeze(0)?)?
+                .squeeze(0)?;
             pos += 1;
         }
         Ok(Generation {
@@ -422,7 +517,12 @@ impl EmbeddedBackbone {
 
     /// Greedy decoding without a cache (recomputes the whole sequence each step);
     /// the reference the cached decoder is tested against.
-    pub fn generate_uncached(&self, image: &RgbImage, prompt: &str, max_new_tokens: usize) -> Result<Generation> {
+    pub fn generate_uncached(
+        &self,
+        image: &RgbImage,
+        prompt: &str,
+        max_new_tokens: usize,
+    ) -> Result<Generation> {
         self.check_image(image)?;
         let img = image_tensor(image, &self.device)?.unsqueeze(0)?;
         let mut ids = self.tokenizer.encode(prompt);
@@ -432,7 +532,10 @@ impl EmbeddedBackbone {
             let t = Tensor::new(ids.as_slice(), &self.device)?.unsqueeze(0)?;
             let logits = self.lm_logits(&img, &t)?;
             let n = logits.dim(1)?;
-            let next = logits.i((0, n - 1))?.argmax(D::Minus1)?.to_scalar::<u32>()?;
+            let next = logits
+                .i((0, n - 1))?
+                .argmax(D::Minus1)?
+                .to_scalar::<u32>()?;
             out.push(next);
             ids.push(next);
             if next == EOS {
@@ -446,7 +549,11 @@ impl EmbeddedBackbone {
     }
 
     fn check_image(&self, image: &RgbImage) -> Result<()> {
-        check_image_size("embedded", image, (self.cfg.image_width, self.cfg.image_height))
+        check_image_size(
+            "embedded",
+            image,
+            (self.cfg.image_width, self.cfg.image_height),
+        )
     }
 
     /// Stacks images into [B, 3, H, W], checking each size.
@@ -473,7 +580,10 @@ impl EmbeddedBackbone {
                 e
             })
             .collect();
-        Ok((Tensor::from_vec(flat, (prompts.len(), l), &self.device)?, lens))
+        Ok((
+            Tensor::from_vec(flat, (prompts.len(), l), &self.device)?,
+            lens,
+        ))
     }
 }
 
@@ -498,7 +608,12 @@ impl Backbone for EmbeddedBackbone {
         &self.device
     }
 
-    fn encode(&self, image: &RgbImage, prompt: &str, expert: Option<Expert>) -> Result<BackboneOutput> {
+    fn encode(
+        &self,
+        image: &RgbImage,
+        prompt: &str,
+        expert: Option<Expert>,
+    ) -> Result<BackboneOutput> {
         let images = self.image_batch(&[image])?;
         let ids = self.tokenizer.encode(prompt);
         let ids_t = Tensor::from_vec(ids.clone(), (1, ids.len()), &self.device)?;
@@ -514,7 +629,12 @@ impl Backbone for EmbeddedBackbone {
         Ok(out)
     }
 
-    fn encode_batch(&self, images: &[&RgbImage], prompts: &[&str], expert: Option<Expert>) -> Result<BatchedOutput> {
+    fn encode_batch(
+        &self,
+        images: &[&RgbImage],
+        prompts: &[&str],
+        expert: Option<Expert>,
+    ) -> Result<BatchedOutput> {
         let imgs = self.image_batch(images)?;
         let (ids, lens) = self.token_batch(prompts)?;
         let (h, fvis) = self.forward_batch(&imgs, &ids, expert)?;
@@ -535,7 +655,12 @@ impl Backbone for EmbeddedBackbone {
 }
 
 impl TextGenerator for EmbeddedBackbone {
-    fn generate(&self, image: &RgbImage, prompt: &str, max_new_tokens: usize) -> Result<Generation> {
+    fn generate(
+        &self,
+        image: &RgbImage,
+        prompt: &str,
+        max_new_tokens: usize,
+    ) -> Result<Generation> {
         self.generate_with(
             image,
             prompt,

@@ -9,7 +9,9 @@ pub enum GroundingError {
     #[error("tensor operation failed: {0}")]
     Tensor(#[from] candle_core::Error),
     /// The input image does not have the size the backbone was built for.
-    #[error("image is {got_width}x{got_height} but the backbone `{backbone}` expects {want_width}x{want_height}")]
+    #[error(
+        "image is {got_width}x{got_height} but the backbone `{backbone}` expects {want_width}x{want_height}"
+    )]
     ImageSize {
         backbone: String,
         got_width: u32,
@@ -35,7 +37,9 @@ pub enum GroundingError {
     #[error("checkpoint {file}: tensor `{tensor}` is missing")]
     MissingTensor { file: PathBuf, tensor: String },
     /// A checkpoint tensor has the wrong shape.
-    #[error("checkpoint {file}: tensor `{tensor}` has shape {got:?}, the model expects {expected:?}")]
+    #[error(
+        "checkpoint {file}: tensor `{tensor}` has shape {got:?}, the model expects {expected:?}"
+    )]
     TensorShape {
         file: PathBuf,
         tensor: String,

@@ -35,11 +35,13 @@ impl HeadKind {
         if name == "text" {
             return Ok(HeadKind::Text);
         }
-        Expert::parse(name).map(HeadKind::Typed).map_err(|_| GroundingError::Unknown {
-            what: "head kind",
-            name: name.to_string(),
-            known: "pointing, ofg, vtg, attention, text".into(),
-        })
+        Expert::parse(name)
+            .map(HeadKind::Typed)
+            .map_err(|_| GroundingError::Unknown {
+                what: "head kind",
+                name: name.to_string(),
+                known: "pointing, ofg, vtg, attention, text".into(),
+            })
     }
 
     /// The name.
@@ -101,7 +103,12 @@ pub fn evaluate(
     Ok(report)
 }
 
-fn evaluate_expert(model: &GroundingModel, samples: &[&Sample], e: Expert, batch: usize) -> Result<HeadReport> {
+fn evaluate_expert(
+    model: &GroundingModel,
+    samples: &[&Sample],
+    e: Expert,
+    batch: usize,
+) -> Result<HeadReport> {
     let (mut pib, mut pim) = (Rate::default(), Rate::default());
     let mut traj = [0f64; 5];
     let mut vab = [0f64; 2];
@@ -114,13 +121,21 @@ fn evaluate_expert(model: &GroundingModel, samples: &[&Sample], e: Expert, batch
             match (&pred, e) {
                 (Prediction::Trajectory(t), _) => {
                     let te = trajectory_errors(t, &r.trace)?;
-                    for (acc, v) in traj.iter_mut().zip([te.rmse_x, te.rmse_y, te.rmse, te.ade, te.fde]) {
+                    for (acc, v) in traj
+                        .iter_mut()
+                        .zip([te.rmse_x, te.rmse_y, te.rmse, te.ade, te.fde])
+                    {
                         *acc += v;
                     }
                     let (w, h) = s.image.dimensions();
                     let px = |t: &[[f32; 2]]| -> Vec<[f64; 2]> {
                         t.iter()
-                            .map(|p| [f64::from(p[0]) * f64::from(w - 1), f64::from(p[1]) * f64::from(h - 1)])
+                            .map(|p| {
+                                [
+                                    f64::from(p[0]) * f64::from(w - 1),
+                                    f64::from(p[1]) * f64::from(h - 1),
+                                ]
+                            })
                             .collect()
                     };
                     let (rm, ma) = vabench_v(&px(t), &px(&r.trace), w, h)?;
@@ -177,7 +192,10 @@ impl TextTally {
         match parse(output) {
             Parsed::Points { points, .. } => {
                 for p in points {
-                    let n = [(p[0] / f64::from(width - 1)) as f32, (p[1] / f64::from(height - 1)) as f32];
+                    let n = [
+                        (p[0] / f64::from(width - 1)) as f32,
+                        (p[1] / f64::from(height - 1)) as f32,
+                    ];
                     self.points += 1;
                     self.points_in_box += usize::from(point_in_box(n, bbox));
                 }
@@ -190,7 +208,11 @@ impl TextTally {
     }
 }
 
-fn evaluate_text(model: &GroundingModel, samples: &[&Sample], max_new_tokens: usize) -> Result<HeadReport> {
+fn evaluate_text(
+    model: &GroundingModel,
+    samples: &[&Sample],
+    max_new_tokens: usize,
+) -> Result<HeadReport> {
     let mut tally = TextTally::default();
     for s in samples {
         let (prompt, _) = text_example(s);
@@ -205,7 +227,13 @@ fn evaluate_text(model: &GroundingModel, samples: &[&Sample], max_new_tokens: us
         let (w, h) = s.image.dimensions();
         tally.record(&out.text, s.record.goal_bbox, w, h);
     }
-    let pct = |a: usize, b: usize| if b == 0 { 0.0 } else { 100.0 * a as f64 / b as f64 };
+    let pct = |a: usize, b: usize| {
+        if b == 0 {
+            0.0
+        } else {
+            100.0 * a as f64 / b as f64
+        }
+    };
     Ok(HeadReport {
         head: "text".into(),
         samples: samples.len(),
@@ -221,7 +249,19 @@ impl fmt::Display for EvalReport {
         writeln!(
             f,
             "{:<10} {:>6} {:>7} {:>7} {:>8} {:>8} {:>8} {:>7} {:>7} {:>9} {:>8} {:>8} {:>9}",
-            "head", "n", "PIB%", "PIM%", "RMSE_x", "RMSE_y", "RMSE", "ADE", "FDE", "VAB-RMSE", "VAB-MAE", "text-acc%", "parse-fail%"
+            "head",
+            "n",
+            "PIB%",
+            "PIM%",
+            "RMSE_x",
+            "RMSE_y",
+            "RMSE",
+            "ADE",
+            "FDE",
+            "VAB-RMSE",
+            "VAB-MAE",
+            "text-acc%",
+            "parse-fail%"
         )?;
         for r in &self.heads {
             writeln!(
@@ -278,7 +318,9 @@ pub struct EvalConfig {
 }
 
 fn default_heads() -> Vec<String> {
-    ["pointing", "ofg", "vtg", "attention", "text"].map(String::from).to_vec()
+    ["pointing", "ofg", "vtg", "attention", "text"]
+        .map(String::from)
+        .to_vec()
 }
 
 fn default_batch() -> usize {
@@ -308,11 +350,25 @@ impl EvalConfig {
 
     /// Loads the model and data and scores every head on the same samples.
     pub fn run(&self, device: &candle_core::Device) -> Result<EvalReport> {
-        let kinds = self.heads.iter().map(|h| HeadKind::parse(h)).collect::<Result<Vec<_>>>()?;
+        let kinds = self
+            .heads
+            .iter()
+            .map(|h| HeadKind::parse(h))
+            .collect::<Result<Vec<_>>>()?;
         let model = GroundingModel::load(&self.checkpoint, device)?;
-        let ds = crate::dataset::Dataset::load(&self.dataset, self.limit, model.config().heads.waypoints)?;
+        let ds = crate::dataset::Dataset::load(
+            &self.dataset,
+            self.limit,
+            model.config().heads.waypoints,
+        )?;
         let samples: Vec<&Sample> = ds.samples.iter().collect();
-        evaluate(&model, &samples, &kinds, self.batch_size, self.max_new_tokens)
+        evaluate(
+            &model,
+            &samples,
+            &kinds,
+            self.batch_size,
+            self.max_new_tokens,
+        )
     }
 }
 
@@ -324,7 +380,12 @@ mod tests {
     fn text_tally_counts_failures_apart_from_wrong_points() {
         let b = [0.5, 0.5, 1.0, 1.0];
         let mut t = TextTally::default();
-        t.record("<answer><point>[[80, 80], [10, 10]]</point></answer>", b, 101, 101);
+        t.record(
+            "<answer><point>[[80, 80], [10, 10]]</point></answer>",
+            b,
+            101,
+            101,
+        );
         t.record("no answer at all", b, 101, 101);
         t.record("<answer><point>[[90, 60]]</point></answer>", b, 101, 101);
         assert_eq!(

@@ -72,7 +72,11 @@ pub fn box_gap(p: [f32; 2], b: [f32; 4]) -> f64 {
 
 /// The paper's reward of one action.
 pub fn reward(a: [f32; 2], b: [f32; 4], rho: f64) -> f64 {
-    if point_in_box(a, b) { 1.0 } else { 0.5 * (1.0 - box_gap(a, b) / rho).max(0.0) }
+    if point_in_box(a, b) {
+        1.0
+    } else {
+        0.5 * (1.0 - box_gap(a, b) / rho).max(0.0)
+    }
 }
 
 /// Group-normalized advantages of one group.
@@ -136,19 +140,27 @@ pub fn grpo_loss(
     let sigma = s.exp()?;
     let diff = actions.broadcast_sub(&mu.unsqueeze(1)?)?;
     let z2 = diff.broadcast_div(&sigma)?.sqr()?;
-    let log_pi = ((z2 * -0.5)?.broadcast_sub(s)? - 0.5 * (2.0 * std::f64::consts::PI).ln())?.sum(2)?; // [B, M]
+    let log_pi =
+        ((z2 * -0.5)?.broadcast_sub(s)? - 0.5 * (2.0 * std::f64::consts::PI).ln())?.sum(2)?; // [B, M]
     let pg = (adv * log_pi)?.mean_all()?.neg()?;
-    let target = Tensor::from_vec(targets.iter().flatten().copied().collect::<Vec<f32>>(), (b, 2), dev)?;
+    let target = Tensor::from_vec(
+        targets.iter().flatten().copied().collect::<Vec<f32>>(),
+        (b, 2),
+        dev,
+    )?;
     let sft = losses::smooth_l1(mu, &target, cfg.smooth_l1_beta)?;
     // KL(N(mu, sigma) || N(mu_ref, sigma_ref)) per dimension, summed, mean over the batch.
     let sigma_ref = s_ref.exp()?;
     let var_ratio = sigma.sqr()?.broadcast_div(&sigma_ref.sqr()?)?; // [2]
-    let mean_term = (mu - mu_ref)?.sqr()?.broadcast_div(&(sigma_ref.sqr()? * 2.0)?)?; // [B, 2]
+    let mean_term = (mu - mu_ref)?
+        .sqr()?
+        .broadcast_div(&(sigma_ref.sqr()? * 2.0)?)?; // [B, 2]
     let log_term = (s_ref - s)?; // [2]
     let per_dim = mean_term.broadcast_add(&((log_term + (var_ratio * 0.5)?)? - 0.5)?)?;
     let kl = per_dim.sum(1)?.mean_all()?;
     let sig_reg = sigma.sqr()?.mean_all()?;
-    let loss = (((pg + (sft * cfg.lambda_sft)?)? + (kl * cfg.lambda_kl)?)? + (sig_reg * cfg.lambda_sigma)?)?;
+    let loss = (((pg + (sft * cfg.lambda_sft)?)? + (kl * cfg.lambda_kl)?)?
+        + (sig_reg * cfg.lambda_sigma)?)?;
     Ok((
         loss,
         GrpoStats {
@@ -176,10 +188,27 @@ mod tests {
     #[test]
     fn policy_gradient_moves_the_centre_towards_reward() {
         let dev = Device::Cpu;
-        let mu = candle_core::Var::from_tensor(&Tensor::new(&[[0.7f32, 0.5]], &dev).unwrap()).unwrap();
+        let mu =
+            candle_core::Var::from_tensor(&Tensor::new(&[[0.7f32, 0.5]], &dev).unwrap()).unwrap();
         let s = Tensor::new(&[-2.5f32, -2.5], &dev).unwrap();
-        let cfg = GrpoConfig { lambda_sft: 0.0, lambda_kl: 1.0, lambda_sigma: 0.0, samples: 64, ..GrpoConfig::default() };
-        let (loss, _) = grpo_loss(mu.as_tensor(), &s, &mu.as_tensor().detach(), &s, &[[0.4, 0.4, 0.6, 0.6]], &[[0.5, 0.5]], &cfg, 3).unwrap();
+        let cfg = GrpoConfig {
+            lambda_sft: 0.0,
+            lambda_kl: 1.0,
+            lambda_sigma: 0.0,
+            samples: 64,
+            ..GrpoConfig::default()
+        };
+        let (loss, _) = grpo_loss(
+            mu.as_tensor(),
+            &s,
+            &mu.as_tensor().detach(),
+            &s,
+            &[[0.4, 0.4, 0.6, 0.6]],
+            &[[0.5, 0.5]],
+            &cfg,
+            3,
+        )
+        .unwrap();
         let g = loss.backward().unwrap();
         let gx = g.get(mu.as_tensor()).unwrap().to_vec2::<f32>().unwrap()[0][0];
         // Actions to the left are rewarded more: descending the loss moves mu left (gradient > 0).

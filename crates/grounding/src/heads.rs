@@ -62,10 +62,18 @@ impl HeadsConfig {
     /// Rejects sizes the heads cannot be built with.
     pub fn validate(&self) -> Result<()> {
         if self.ofg_upsample == 0 {
-            return Err(GroundingError::config("heads.ofg_upsample", self.ofg_upsample, "must be at least 1"));
+            return Err(GroundingError::config(
+                "heads.ofg_upsample",
+                self.ofg_upsample,
+                "must be at least 1",
+            ));
         }
         if self.waypoints < 2 {
-            return Err(GroundingError::config("heads.waypoints", self.waypoints, "must be at least 2"));
+            return Err(GroundingError::config(
+                "heads.waypoints",
+                self.waypoints,
+                "must be at least 2",
+            ));
         }
         if self.vtg_heads == 0 || self.vtg_dim % self.vtg_heads != 0 {
             return Err(GroundingError::config(
@@ -94,13 +102,24 @@ impl PointingHead {
     /// A head over grounded tokens of width `dim`.
     pub fn new(cfg: &HeadsConfig, dim: usize, vb: VarBuilder) -> Result<Self> {
         Ok(Self {
-            pointer_query: vb.get_with_hints((1, dim), "pointer_query", candle_nn::Init::Randn { mean: 0.0, stdev: 1.0 })?,
+            pointer_query: vb.get_with_hints(
+                (1, dim),
+                "pointer_query",
+                candle_nn::Init::Randn {
+                    mean: 0.0,
+                    stdev: 1.0,
+                },
+            )?,
             w_q: candle_nn::linear_no_bias(dim, dim, vb.pp("w_q"))?,
             w_k: candle_nn::linear_no_bias(dim, dim, vb.pp("w_k"))?,
             w_v: candle_nn::linear_no_bias(dim, dim, vb.pp("w_v"))?,
             ln: LayerNorm::new(dim, vb.pp("ln"))?,
             proj: candle_nn::linear(dim, 2, vb.pp("proj"))?,
-            log_sigma: vb.get_with_hints(2, "log_sigma", candle_nn::Init::Const(cfg.initial_log_sigma))?,
+            log_sigma: vb.get_with_hints(
+                2,
+                "log_sigma",
+                candle_nn::Init::Const(cfg.initial_log_sigma),
+            )?,
         })
     }
 
@@ -112,7 +131,9 @@ impl PointingHead {
         let v = self.w_v.forward(grounded)?;
         let a = softmax(&(k.broadcast_matmul(&q.t()?)?.transpose(1, 2)? / (d as f64).sqrt())?)?; // [B, 1, n]
         let z = a.matmul(&v)?.squeeze(1)?; // [B, d]
-        Ok(candle_nn::ops::sigmoid(&self.proj.forward(&self.ln.forward(&z)?)?)?)
+        Ok(candle_nn::ops::sigmoid(
+            &self.proj.forward(&self.ln.forward(&z)?)?,
+        )?)
     }
 
     /// s, the GRPO policy's log standard deviation [2].
@@ -147,8 +168,12 @@ impl OfgHead {
             // The logit layer starts at zero: a random one makes the first steps'
             // large MSE gradients drive the GELU decoder into its flat negative range.
             out: Conv2d::new(
-                vb.pp("out").get_with_hints((1, c, 1, 1), "weight", candle_nn::init::ZERO)?,
-                Some(vb.pp("out").get_with_hints(1, "bias", candle_nn::init::ZERO)?),
+                vb.pp("out")
+                    .get_with_hints((1, c, 1, 1), "weight", candle_nn::init::ZERO)?,
+                Some(
+                    vb.pp("out")
+                        .get_with_hints(1, "bias", candle_nn::init::ZERO)?,
+                ),
                 Conv2dConfig::default(),
             ),
             channels,
@@ -247,7 +272,14 @@ impl VtgHead {
     pub fn new(cfg: &HeadsConfig, hidden: usize, vb: VarBuilder) -> Result<Self> {
         let d = cfg.vtg_dim;
         Ok(Self {
-            queries: vb.get_with_hints((cfg.waypoints, d), "queries", candle_nn::Init::Randn { mean: 0.0, stdev: 1.0 })?,
+            queries: vb.get_with_hints(
+                (cfg.waypoints, d),
+                "queries",
+                candle_nn::Init::Randn {
+                    mean: 0.0,
+                    stdev: 1.0,
+                },
+            )?,
             temporal: temporal_encoding(cfg.waypoints, d, vb.device())?,
             w_q: candle_nn::linear_no_bias(d, d, vb.pp("w_q"))?,
             w_k: candle_nn::linear_no_bias(hidden, d, vb.pp("w_k"))?,
@@ -263,12 +295,22 @@ impl VtgHead {
         let (t, d) = self.queries.dims2()?;
         let (h, hd) = (self.heads, d / self.heads);
         let q = self.w_q.forward(&(&self.queries + &self.temporal)?)?;
-        let q = q.reshape((1, t, h, hd))?.transpose(1, 2)?.broadcast_as((b, h, t, hd))?.contiguous()?;
-        let split = |x: Tensor| -> Result<Tensor> { Ok(x.reshape((b, n, h, hd))?.transpose(1, 2)?.contiguous()?) };
+        let q = q
+            .reshape((1, t, h, hd))?
+            .transpose(1, 2)?
+            .broadcast_as((b, h, t, hd))?
+            .contiguous()?;
+        let split = |x: Tensor| -> Result<Tensor> {
+            Ok(x.reshape((b, n, h, hd))?.transpose(1, 2)?.contiguous()?)
+        };
         let k = split(self.w_k.forward(hidden)?)?;
         let v = split(self.w_v.forward(hidden)?)?;
-        let scores = (q.matmul(&k.t()?)? / (hd as f64).sqrt())?.broadcast_add(&key_padding_mask(key_mask)?)?;
-        let z = softmax(&scores)?.matmul(&v)?.transpose(1, 2)?.reshape((b, t, d))?;
+        let scores = (q.matmul(&k.t()?)? / (hd as f64).sqrt())?
+            .broadcast_add(&key_padding_mask(key_mask)?)?;
+        let z = softmax(&scores)?
+            .matmul(&v)?
+            .transpose(1, 2)?
+            .reshape((b, t, d))?;
         Ok(candle_nn::ops::sigmoid(&self.proj.forward(&z)?)?)
     }
 }
@@ -282,16 +324,26 @@ pub fn attention_visual_scores(scores: &Tensor, visual: std::ops::Range<usize>) 
 ///
 /// Patch (r, c) of a (gh, gw) grid over a W x H image covers pixels
 /// [c p, (c + 1) p); its centre u = c p + (p - 1) / 2 maps to x = u / (W - 1).
-pub fn attention_readout(visual_scores: &Tensor, grid: (usize, usize), image: (u32, u32)) -> Result<Vec<[f32; 2]>> {
+pub fn attention_readout(
+    visual_scores: &Tensor,
+    grid: (usize, usize),
+    image: (u32, u32),
+) -> Result<Vec<[f32; 2]>> {
     let (gh, gw) = grid;
-    let idx = visual_scores.argmax(D::Minus1)?.to_dtype(DType::U32)?.to_vec1::<u32>()?;
+    let idx = visual_scores
+        .argmax(D::Minus1)?
+        .to_dtype(DType::U32)?
+        .to_vec1::<u32>()?;
     let (w, h) = (image.0 as f32, image.1 as f32);
     let (pw, ph) = (w / gw as f32, h / gh as f32);
     Ok(idx
         .into_iter()
         .map(|k| {
             let (r, c) = ((k as usize / gw) as f32, (k as usize % gw) as f32);
-            [(c * pw + (pw - 1.0) / 2.0) / (w - 1.0), (r * ph + (ph - 1.0) / 2.0) / (h - 1.0)]
+            [
+                (c * pw + (pw - 1.0) / 2.0) / (w - 1.0),
+                (r * ph + (ph - 1.0) / 2.0) / (h - 1.0),
+            ]
         })
         .collect())
 }
@@ -315,7 +367,12 @@ mod tests {
         m[2 * 5 + 1] = 3.0;
         assert_eq!(heatmap_peak(&m, 3, 5).unwrap(), [0.25, 1.0]);
         m[7] = f32::NAN;
-        assert!(heatmap_peak(&m, 3, 5).unwrap_err().to_string().contains("NaN"));
+        assert!(
+            heatmap_peak(&m, 3, 5)
+                .unwrap_err()
+                .to_string()
+                .contains("NaN")
+        );
     }
 
     #[test]
@@ -325,7 +382,10 @@ mod tests {
         s[6] = 1.0;
         let t = Tensor::from_vec(s, (1, 8), &Device::Cpu).unwrap();
         let p = attention_readout(&t, (2, 4), (32, 16)).unwrap()[0];
-        assert!((p[0] - 19.5 / 31.0).abs() < 1e-6 && (p[1] - 11.5 / 15.0).abs() < 1e-6, "{p:?}");
+        assert!(
+            (p[0] - 19.5 / 31.0).abs() < 1e-6 && (p[1] - 11.5 / 15.0).abs() < 1e-6,
+            "{p:?}"
+        );
         assert_eq!(patch_index(p, (2, 4)), 6);
     }
 }

@@ -116,16 +116,27 @@ impl SimpleBackend for SeededVarMap {
         Ok(out)
     }
 
-    fn get_unchecked(&self, name: &str, _dtype: DType, _dev: &Device) -> candle_core::Result<Tensor> {
+    fn get_unchecked(
+        &self,
+        name: &str,
+        _dtype: DType,
+        _dev: &Device,
+    ) -> candle_core::Result<Tensor> {
         let data = self.map.data().lock().expect("var map lock poisoned");
         match data.get(name) {
             Some(var) => Ok(var.as_tensor().clone()),
-            None => candle_core::bail!("variable {name} does not exist and has no shape to create it"),
+            None => {
+                candle_core::bail!("variable {name} does not exist and has no shape to create it")
+            }
         }
     }
 
     fn contains_tensor(&self, name: &str) -> bool {
-        self.map.data().lock().expect("var map lock poisoned").contains_key(name)
+        self.map
+            .data()
+            .lock()
+            .expect("var map lock poisoned")
+            .contains_key(name)
     }
 }
 

@@ -27,7 +27,12 @@ impl LayerNorm {
 
     /// Normalises over the last dimension.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        Ok(candle_nn::ops::layer_norm_slow(x, &self.weight, &self.bias, 1e-5)?)
+        Ok(candle_nn::ops::layer_norm_slow(
+            x,
+            &self.weight,
+            &self.bias,
+            1e-5,
+        )?)
     }
 }
 
@@ -107,7 +112,9 @@ impl SelfAttention {
 
     fn split(&self, x: &Tensor) -> Result<Tensor> {
         let (b, l, d) = x.dims3()?;
-        Ok(x.reshape((b, l, self.heads, d / self.heads))?.transpose(1, 2)?.contiguous()?)
+        Ok(x.reshape((b, l, self.heads, d / self.heads))?
+            .transpose(1, 2)?
+            .contiguous()?)
     }
 
     /// x [B, L, D]; `mask` additive, broadcastable to [B, heads, L, L_total];
@@ -169,7 +176,9 @@ impl Block {
         lora: Option<&LayerLora>,
         cache: Option<&mut KvCache>,
     ) -> Result<Tensor> {
-        let x = (x + self.self_attn.forward(&self.ln1.forward(x)?, mask, lora, cache)?)?;
+        let x = (x + self
+            .self_attn
+            .forward(&self.ln1.forward(x)?, mask, lora, cache)?)?;
         Ok((&x + self.mlp.forward(&self.ln2.forward(&x)?)?)?)
     }
 }
@@ -178,7 +187,15 @@ impl Block {
 pub fn causal_mask(l: usize, offset: usize, device: &candle_core::Device) -> Result<Tensor> {
     let total = offset + l;
     let data: Vec<f32> = (0..l)
-        .flat_map(|i| (0..total).map(move |j| if j <= offset + i { 0.0 } else { f32::NEG_INFINITY }))
+        .flat_map(|i| {
+            (0..total).map(move |j| {
+                if j <= offset + i {
+                    0.0
+                } else {
+                    f32::NEG_INFINITY
+                }
+            })
+        })
         .collect();
     Ok(Tensor::from_vec(data, (1, 1, l, total), device)?)
 }

@@ -24,7 +24,10 @@ pub struct LoraConfig {
 
 impl Default for LoraConfig {
     fn default() -> Self {
-        Self { rank: 4, alpha: 8.0 }
+        Self {
+            rank: 4,
+            alpha: 8.0,
+        }
     }
 }
 
@@ -32,10 +35,18 @@ impl LoraConfig {
     /// Rejects a zero rank or a non-finite alpha.
     pub fn validate(&self) -> Result<()> {
         if self.rank == 0 {
-            return Err(GroundingError::config("lora.rank", self.rank, "must be at least 1"));
+            return Err(GroundingError::config(
+                "lora.rank",
+                self.rank,
+                "must be at least 1",
+            ));
         }
         if !self.alpha.is_finite() {
-            return Err(GroundingError::config("lora.alpha", self.alpha, "must be finite"));
+            return Err(GroundingError::config(
+                "lora.alpha",
+                self.alpha,
+                "must be finite",
+            ));
         }
         Ok(())
     }
@@ -52,8 +63,14 @@ pub struct LoraWeights {
 impl LoraWeights {
     /// Creates A (Kaiming-uniform) and B (zeros) under `vb`.
     pub fn new(cfg: &LoraConfig, in_dim: usize, out_dim: usize, vb: VarBuilder) -> Result<Self> {
-        let a = vb.pp("lora_A").get_with_hints((cfg.rank, in_dim), "weight", candle_nn::init::DEFAULT_KAIMING_UNIFORM)?;
-        let b = vb.pp("lora_B").get_with_hints((out_dim, cfg.rank), "weight", candle_nn::init::ZERO)?;
+        let a = vb.pp("lora_A").get_with_hints(
+            (cfg.rank, in_dim),
+            "weight",
+            candle_nn::init::DEFAULT_KAIMING_UNIFORM,
+        )?;
+        let b =
+            vb.pp("lora_B")
+                .get_with_hints((out_dim, cfg.rank), "weight", candle_nn::init::ZERO)?;
         Ok(Self {
             a,
             b,
@@ -64,7 +81,9 @@ impl LoraWeights {
     /// `base(x) + scale * B A x` for x [.., in].
     pub fn apply(&self, base: &Linear, x: &Tensor) -> Result<Tensor> {
         let y = base.forward(x)?;
-        let low = x.broadcast_matmul(&self.a.t()?)?.broadcast_matmul(&self.b.t()?)?;
+        let low = x
+            .broadcast_matmul(&self.a.t()?)?
+            .broadcast_matmul(&self.b.t()?)?;
         Ok((y + (low * self.scale)?)?)
     }
 }

@@ -78,10 +78,19 @@ pub fn box_distance(points: &Tensor, boxes: &Tensor) -> Result<Tensor> {
 }
 
 /// Gaussian keypoint targets [B, H_o, W_o] peaking at 1 on each point's cell (j = x (W_o-1), i = y (H_o-1)).
-pub fn gaussian_targets(points: &[[f32; 2]], h: usize, w: usize, sigma: f64, device: &Device) -> Result<Tensor> {
+pub fn gaussian_targets(
+    points: &[[f32; 2]],
+    h: usize,
+    w: usize,
+    sigma: f64,
+    device: &Device,
+) -> Result<Tensor> {
     let mut data = Vec::with_capacity(points.len() * h * w);
     for p in points {
-        let (cx, cy) = (f64::from(p[0]) * (w - 1) as f64, f64::from(p[1]) * (h - 1) as f64);
+        let (cx, cy) = (
+            f64::from(p[0]) * (w - 1) as f64,
+            f64::from(p[1]) * (h - 1) as f64,
+        );
         for i in 0..h {
             for j in 0..w {
                 let d2 = (j as f64 - cx).powi(2) + (i as f64 - cy).powi(2);
@@ -128,7 +137,12 @@ fn masked_mean_2d(x: &Tensor, m: &Tensor) -> Result<Tensor> {
 ///
 /// `source` and `distractor` are [B, H_o, W_o] region masks; a sample whose
 /// distractor mask is empty contributes nothing.
-pub fn ranking(logits: &Tensor, source: &Tensor, distractor: &Tensor, margin: f64) -> Result<Tensor> {
+pub fn ranking(
+    logits: &Tensor,
+    source: &Tensor,
+    distractor: &Tensor,
+    margin: f64,
+) -> Result<Tensor> {
     let s = masked_mean_2d(logits, source)?;
     let d = masked_mean_2d(logits, distractor)?;
     let active = distractor.flatten_from(1)?.max(1)?;
@@ -192,7 +206,11 @@ mod tests {
     fn balanced_bce_weights_each_class_by_half() {
         // One positive among four cells, logits all 0: every element's BCE is ln 2; the
         // balanced sum is ln 2 (1/2 from the positive, 3 * 1/6 from the negatives).
-        let l = balanced_bce(&t(&[0.0; 4], &[1, 2, 2]), &t(&[1.0, 0.0, 0.0, 0.0], &[1, 2, 2])).unwrap();
+        let l = balanced_bce(
+            &t(&[0.0; 4], &[1, 2, 2]),
+            &t(&[1.0, 0.0, 0.0, 0.0], &[1, 2, 2]),
+        )
+        .unwrap();
         assert!((scalar(l) - 2f32.ln()).abs() < 1e-6);
     }
 
@@ -207,6 +225,9 @@ mod tests {
         let sp = (1.0f32 + 1.5f32.exp()).ln();
         assert!((scalar(suppression(&logits, &dis).unwrap()) - sp).abs() < 1e-5);
         // No distractors: ranking contributes 0.
-        assert_eq!(scalar(ranking(&logits, &src, &t(&[0.0; 4], &[1, 2, 2]), 1.0).unwrap()), 0.0);
+        assert_eq!(
+            scalar(ranking(&logits, &src, &t(&[0.0; 4], &[1, 2, 2]), 1.0).unwrap()),
+            0.0
+        );
     }
 }

@@ -43,7 +43,10 @@ impl Mask {
 
 /// Point-in-mask for normalized `p`.
 pub fn point_in_mask(p: [f32; 2], mask: &Mask) -> bool {
-    mask.contains_pixel(p[0] * (mask.width - 1) as f32, p[1] * (mask.height - 1) as f32)
+    mask.contains_pixel(
+        p[0] * (mask.width - 1) as f32,
+        p[1] * (mask.height - 1) as f32,
+    )
 }
 
 /// Trajectory errors in normalized image coordinates.
@@ -67,7 +70,10 @@ pub fn trajectory_errors(pred: &[[f32; 2]], gt: &[[f32; 2]]) -> Result<Trajector
         return Err(GroundingError::Shape {
             what: "predicted trajectory".into(),
             got: vec![pred.len()],
-            expected: format!("{} waypoints (non-empty, as many as the ground truth)", gt.len()),
+            expected: format!(
+                "{} waypoints (non-empty, as many as the ground truth)",
+                gt.len()
+            ),
         });
     }
     let n = gt.len() as f64;
@@ -79,7 +85,10 @@ pub fn trajectory_errors(pred: &[[f32; 2]], gt: &[[f32; 2]]) -> Result<Trajector
         sy += dy * dy;
         sd += (dx * dx + dy * dy).sqrt();
     }
-    let last = (f64::from(pred[pred.len() - 1][0] - gt[gt.len() - 1][0]), f64::from(pred[pred.len() - 1][1] - gt[gt.len() - 1][1]));
+    let last = (
+        f64::from(pred[pred.len() - 1][0] - gt[gt.len() - 1][0]),
+        f64::from(pred[pred.len() - 1][1] - gt[gt.len() - 1][1]),
+    );
     Ok(TrajectoryErrors {
         rmse_x: (sx / n).sqrt(),
         rmse_y: (sy / n).sqrt(),
@@ -108,7 +117,12 @@ pub fn resample_linear(points: &[[f64; 2]], n: usize) -> Vec<[f64; 2]> {
 }
 
 /// VABench-V errors (RMSE, MAE) on the 0..999 scale for traces in absolute pixels of a W x H image.
-pub fn vabench_v(pred_px: &[[f64; 2]], gt_px: &[[f64; 2]], width: u32, height: u32) -> Result<(f64, f64)> {
+pub fn vabench_v(
+    pred_px: &[[f64; 2]],
+    gt_px: &[[f64; 2]],
+    width: u32,
+    height: u32,
+) -> Result<(f64, f64)> {
     if pred_px.is_empty() || gt_px.is_empty() {
         return Err(GroundingError::Shape {
             what: "VABench-V traces".into(),
@@ -117,7 +131,14 @@ pub fn vabench_v(pred_px: &[[f64; 2]], gt_px: &[[f64; 2]], width: u32, height: u
         });
     }
     let scale = |t: &[[f64; 2]]| -> Vec<[f64; 2]> {
-        t.iter().map(|p| [p[0] / f64::from(width) * 999.0, p[1] / f64::from(height) * 999.0]).collect()
+        t.iter()
+            .map(|p| {
+                [
+                    p[0] / f64::from(width) * 999.0,
+                    p[1] / f64::from(height) * 999.0,
+                ]
+            })
+            .collect()
     };
     let n = pred_px.len().max(gt_px.len());
     let p = resample_linear(&scale(pred_px), n);
@@ -149,7 +170,11 @@ impl Rate {
 
     /// hits / total in percent (0 with no trials).
     pub fn percent(&self) -> f64 {
-        if self.total == 0 { 0.0 } else { 100.0 * self.hits as f64 / self.total as f64 }
+        if self.total == 0 {
+            0.0
+        } else {
+            100.0 * self.hits as f64 / self.total as f64
+        }
     }
 }
 
@@ -169,7 +194,11 @@ mod tests {
         // 5 x 3 mask, only pixel (u=3, v=1) set. x = 0.7 -> u = 2.8 -> 3; y = 0.5 -> v = 1.
         let mut data = vec![0u8; 15];
         data[5 + 3] = 255;
-        let m = Mask { width: 5, height: 3, data };
+        let m = Mask {
+            width: 5,
+            height: 3,
+            data,
+        };
         assert!(point_in_mask([0.7, 0.5], &m));
         assert!(!point_in_mask([0.6, 0.5], &m)); // u = 2.4 -> 2
         assert!(!m.contains_pixel(-0.6, 1.0));

@@ -26,7 +26,8 @@ use crate::backbone::{Backbone, BatchedOutput, Expert};
 use crate::embedded::{EmbeddedBackbone, EmbeddedConfig};
 use crate::error::{GroundingError, Result};
 use crate::heads::{
-    HeadsConfig, OfgHead, PointingHead, VtgHead, attention_readout, attention_visual_scores, heatmap_peaks,
+    HeadsConfig, OfgHead, PointingHead, VtgHead, attention_readout, attention_visual_scores,
+    heatmap_peaks,
 };
 use crate::init::SeededVarMap;
 use crate::tokenizer::Tokenizer;
@@ -81,7 +82,10 @@ pub enum Prediction {
     /// A normalized point (Pointing, attention readout).
     Point([f32; 2]),
     /// Heatmap logits [H_o][W_o] and their normalized peak (OFG).
-    Heatmap { logits: Vec<Vec<f32>>, peak: [f32; 2] },
+    Heatmap {
+        logits: Vec<Vec<f32>>,
+        peak: [f32; 2],
+    },
     /// Normalized waypoints (VTG).
     Trajectory(Vec<[f32; 2]>),
 }
@@ -133,8 +137,17 @@ impl GroundingModel {
             groups.insert(name, map);
             vb
         };
-        let lora_vbs: Vec<_> = cfg.experts.iter().map(|e| (*e, vb(format!("lora.{e}")))).collect();
-        let backbone = EmbeddedBackbone::new(cfg.backbone.clone(), tokenizer, vb("backbone".into()), &lora_vbs)?;
+        let lora_vbs: Vec<_> = cfg
+            .experts
+            .iter()
+            .map(|e| (*e, vb(format!("lora.{e}"))))
+            .collect();
+        let backbone = EmbeddedBackbone::new(
+            cfg.backbone.clone(),
+            tokenizer,
+            vb("backbone".into()),
+            &lora_vbs,
+        )?;
         let d_h = backbone.hidden_size();
         let adapter = GroundingAdapter::new(cfg.adapter, d_h, vb("adapter".into()))?;
         let mut queries = BTreeMap::new();
@@ -142,11 +155,18 @@ impl GroundingModel {
         cfg.heads.validate()?;
         for &e in &cfg.experts {
             if e.uses_adapter() {
-                queries.insert(e, ExpertQueries::new(&cfg.adapter, e.as_str(), vb(format!("queries.{e}")))?);
+                queries.insert(
+                    e,
+                    ExpertQueries::new(&cfg.adapter, e.as_str(), vb(format!("queries.{e}")))?,
+                );
             }
             match e {
                 Expert::Pointing => {
-                    pointing = Some(PointingHead::new(&cfg.heads, cfg.adapter.dim, vb(format!("head.{e}")))?)
+                    pointing = Some(PointingHead::new(
+                        &cfg.heads,
+                        cfg.adapter.dim,
+                        vb(format!("head.{e}")),
+                    )?)
                 }
                 Expert::Ofg => {
                     ofg = Some(OfgHead::new(
@@ -214,17 +234,21 @@ impl GroundingModel {
     }
 
     /// Encodes a batch with expert `e`'s LoRA state.
-    pub fn encode(&self, images: &[&RgbImage], prompts: &[&str], e: Expert) -> Result<BatchedOutput> {
+    pub fn encode(
+        &self,
+        images: &[&RgbImage],
+        prompts: &[&str],
+        e: Expert,
+    ) -> Result<BatchedOutput> {
         self.has(e)?;
         self.backbone.encode_batch(images, prompts, Some(e))
     }
 
     /// The adapter readout of expert `e` (not VTG).
     pub fn adapt(&self, enc: &BatchedOutput, e: Expert) -> Result<AdapterOutput> {
-        let q = self
-            .queries
-            .get(&e)
-            .ok_or_else(|| GroundingError::Unsupported(format!("expert `{e}` does not read through the adapter")))?;
+        let q = self.queries.get(&e).ok_or_else(|| {
+            GroundingError::Unsupported(format!("expert `{e}` does not read through the adapter"))
+        })?;
         self.adapter.forward(&enc.hidden, &enc.key_mask, q)
     }
 
@@ -247,18 +271,28 @@ impl GroundingModel {
             }
             Expert::Attention => {
                 let a = self.adapt(enc, e)?;
-                HeadOutput::Attention(attention_visual_scores(&a.scores, enc.visual_range.clone())?)
+                HeadOutput::Attention(attention_visual_scores(
+                    &a.scores,
+                    enc.visual_range.clone(),
+                )?)
             }
         })
     }
 
     /// The Pointing head (for GRPO).
     pub fn pointing_head(&self) -> Result<&PointingHead> {
-        self.pointing.as_ref().ok_or_else(|| missing_head(Expert::Pointing))
+        self.pointing
+            .as_ref()
+            .ok_or_else(|| missing_head(Expert::Pointing))
     }
 
     /// Typed predictions of a batch.
-    pub fn predict(&self, images: &[&RgbImage], prompts: &[&str], e: Expert) -> Result<Vec<Prediction>> {
+    pub fn predict(
+        &self,
+        images: &[&RgbImage],
+        prompts: &[&str],
+        e: Expert,
+    ) -> Result<Vec<Prediction>> {
         let enc = self.encode(images, prompts, e)?;
         self.decode(&self.heads_forward(&enc, e)?)
     }
@@ -268,7 +302,10 @@ impl GroundingModel {
         Ok(match out {
             HeadOutput::Points(t) => {
                 crate::backbone::ensure_finite("pointing output", t)?;
-                t.to_vec2::<f32>()?.into_iter().map(|p| Prediction::Point([p[0], p[1]])).collect()
+                t.to_vec2::<f32>()?
+                    .into_iter()
+                    .map(|p| Prediction::Point([p[0], p[1]]))
+                    .collect()
             }
             HeadOutput::Heatmaps(t) => {
                 let peaks = heatmap_peaks(t)?;
@@ -326,8 +363,11 @@ impl GroundingModel {
             path: dir.join("model.json"),
             message: e.to_string(),
         })?;
-        std::fs::write(dir.join("model.json"), json).map_err(|e| GroundingError::io(dir.join("model.json"), e))?;
-        self.backbone.tokenizer().save(&dir.join("tokenizer.json"))?;
+        std::fs::write(dir.join("model.json"), json)
+            .map_err(|e| GroundingError::io(dir.join("model.json"), e))?;
+        self.backbone
+            .tokenizer()
+            .save(&dir.join("tokenizer.json"))?;
         for (file, maps) in self.files() {
             let mut tensors: BTreeMap<String, Tensor> = BTreeMap::new();
             for m in maps {
@@ -366,7 +406,11 @@ impl GroundingModel {
 
     /// Loads only the parts stored in `file` (e.g. a head trained elsewhere).
     pub fn load_part(&self, file: &Path) -> Result<()> {
-        let name = file.file_name().and_then(|n| n.to_str()).unwrap_or_default().to_string();
+        let name = file
+            .file_name()
+            .and_then(|n| n.to_str())
+            .unwrap_or_default()
+            .to_string();
         let files = self.files();
         let maps = files.get(&name).ok_or_else(|| GroundingError::Unknown {
             what: "checkpoint part",
@@ -377,9 +421,11 @@ impl GroundingModel {
     }
 
     fn load_file(&self, path: &Path, maps: &[&VarMap]) -> Result<()> {
-        let loaded = candle_core::safetensors::load(path, &self.device).map_err(|e| GroundingError::Format {
-            path: path.to_path_buf(),
-            message: format!("cannot read safetensors: {e}"),
+        let loaded = candle_core::safetensors::load(path, &self.device).map_err(|e| {
+            GroundingError::Format {
+                path: path.to_path_buf(),
+                message: format!("cannot read safetensors: {e}"),
+            }
         })?;
         let mut known = std::collections::BTreeSet::new();
         // Check everything before writing anything, so a bad file leaves the model untouched.
@@ -388,10 +434,12 @@ impl GroundingModel {
             let data = m.data().lock().expect("var map lock poisoned");
             for (name, var) in data.iter() {
                 known.insert(name.clone());
-                let t = loaded.get(name).ok_or_else(|| GroundingError::MissingTensor {
-                    file: PathBuf::from(path),
-                    tensor: name.clone(),
-                })?;
+                let t = loaded
+                    .get(name)
+                    .ok_or_else(|| GroundingError::MissingTensor {
+                        file: PathBuf::from(path),
+                        tensor: name.clone(),
+                    })?;
                 if t.dims() != var.dims() {
                     return Err(GroundingError::TensorShape {
                         file: PathBuf::from(path),

@@ -57,15 +57,28 @@ fn distractor_cells(s: &Sample, source: &[f32], h: usize, w: usize) -> Vec<f32> 
     for i in 0..h {
         for j in 0..w {
             let p = [j as f32 / (w - 1) as f32, i as f32 / (h - 1) as f32];
-            let inside = s.record.distractors.iter().any(|d| crate::metrics::point_in_box(p, d.bbox));
-            out.push(if inside && source[i * w + j] == 0.0 { 1.0 } else { 0.0 });
+            let inside = s
+                .record
+                .distractors
+                .iter()
+                .any(|d| crate::metrics::point_in_box(p, d.bbox));
+            out.push(if inside && source[i * w + j] == 0.0 {
+                1.0
+            } else {
+                0.0
+            });
         }
     }
     out
 }
 
 /// The loss of expert `e` on `batch`, already weighted by the lambdas.
-pub fn expert_loss(model: &GroundingModel, batch: &[&Sample], e: Expert, w: &LossWeights) -> Result<Tensor> {
+pub fn expert_loss(
+    model: &GroundingModel,
+    batch: &[&Sample],
+    e: Expert,
+    w: &LossWeights,
+) -> Result<Tensor> {
     let dev = model.device();
     let images: Vec<_> = batch.iter().map(|s| &s.image).collect();
     let ps = prompts(batch, e);
@@ -73,7 +86,10 @@ pub fn expert_loss(model: &GroundingModel, batch: &[&Sample], e: Expert, w: &Los
     let enc = model.encode(&images, &pr, e)?;
     match model.heads_forward(&enc, e)? {
         HeadOutput::Points(p) => {
-            let target = points_tensor(&batch.iter().map(|s| target_point(s, e)).collect::<Vec<_>>(), dev)?;
+            let target = points_tensor(
+                &batch.iter().map(|s| target_point(s, e)).collect::<Vec<_>>(),
+                dev,
+            )?;
             let mut loss = (losses::smooth_l1(&p, &target, w.smooth_l1_beta)? * w.pt)?;
             if w.r#box > 0.0 {
                 let boxes: Vec<f32> = batch.iter().flat_map(|s| s.record.goal_bbox).collect();
@@ -98,7 +114,8 @@ pub fn expert_loss(model: &GroundingModel, batch: &[&Sample], e: Expert, w: &Los
             let part = Tensor::from_vec(part, (b, h, wd), dev)?;
             let src = Tensor::from_vec(src, (b, h, wd), dev)?;
             let dis = Tensor::from_vec(dis, (b, h, wd), dev)?;
-            let hm = (losses::mse(&logits, &gauss)? + (losses::balanced_bce(&logits, &part)? * w.ofg_mask)?)?;
+            let hm = (losses::mse(&logits, &gauss)?
+                + (losses::balanced_bce(&logits, &part)? * w.ofg_mask)?)?;
             let mut loss = (hm * w.ofg)?;
             if w.rank > 0.0 {
                 loss = (loss + (losses::ranking(&logits, &src, &dis, w.rank_margin)? * w.rank)?)?;
@@ -126,7 +143,10 @@ pub fn expert_loss(model: &GroundingModel, batch: &[&Sample], e: Expert, w: &Los
         }
         HeadOutput::Attention(scores) => {
             let grid = model.config().backbone.grid();
-            let idx: Vec<u32> = batch.iter().map(|s| patch_index(target_point(s, e), grid) as u32).collect();
+            let idx: Vec<u32> = batch
+                .iter()
+                .map(|s| patch_index(target_point(s, e), grid) as u32)
+                .collect();
             let target = Tensor::from_vec(idx, batch.len(), dev)?;
             Ok((losses::cross_entropy(&scores, &target)? * w.aux)?)
         }
@@ -137,8 +157,14 @@ pub fn expert_loss(model: &GroundingModel, batch: &[&Sample], e: Expert, w: &Los
 pub fn text_example(s: &Sample) -> (String, String) {
     let (w, h) = s.image.dimensions();
     let p = s.record.place_point;
-    let px = [f64::from(p[0]) * f64::from(w - 1), f64::from(p[1]) * f64::from(h - 1)];
-    (prompt(Ability::Rrg, &s.record.instruction), format_answer(&[px]))
+    let px = [
+        f64::from(p[0]) * f64::from(w - 1),
+        f64::from(p[1]) * f64::from(h - 1),
+    ];
+    (
+        prompt(Ability::Rrg, &s.record.instruction),
+        format_answer(&[px]),
+    )
 }
 
 /// Teacher-forced cross-entropy of the answer tokens (and EOS) given image and prompt.

@@ -73,31 +73,41 @@ pub enum ParseFailure {
 #[derive(Debug, Clone, PartialEq)]
 pub enum Parsed {
     /// Points in absolute pixels, in output order; `fallback` when the JSON parse failed.
-    Points { points: Vec<[f64; 2]>, fallback: bool },
+    Points {
+        points: Vec<[f64; 2]>,
+        fallback: bool,
+    },
     /// A parse failure, counted apart from wrong points.
     Failed(ParseFailure),
 }
 
-static ANSWER: LazyLock<Regex> = LazyLock::new(|| Regex::new(r"<answer>(.*?)</answer>").expect("valid regex"));
-static POINT: LazyLock<Regex> = LazyLock::new(|| Regex::new(r"<point>\[(.*?)\]</point>").expect("valid regex"));
+static ANSWER: LazyLock<Regex> =
+    LazyLock::new(|| Regex::new(r"<answer>(.*?)</answer>").expect("valid regex"));
+static POINT: LazyLock<Regex> =
+    LazyLock::new(|| Regex::new(r"<point>\[(.*?)\]</point>").expect("valid regex"));
 static FALLBACK: LazyLock<Regex> =
     LazyLock::new(|| Regex::new(r"\[(\d+\.?\d*),\s*(\d+\.?\d*)\]").expect("valid regex"));
 
 /// Parses a model output the way Embodied-R1's evaluation does.
 pub fn parse(output: &str) -> Parsed {
-    let Some(answer) = ANSWER.captures(output).and_then(|c| c.get(1)).map(|m| m.as_str()) else {
+    let Some(answer) = ANSWER
+        .captures(output)
+        .and_then(|c| c.get(1))
+        .map(|m| m.as_str())
+    else {
         return Parsed::Failed(ParseFailure::NoAnswer);
     };
-    if let Some(inner) = POINT.captures(answer).and_then(|c| c.get(1)) {
-        let wrapped = format!("[{}]", inner.as_str());
-        if let Ok(list) = serde_json::from_str::<Vec<Vec<f64>>>(&wrapped) {
-            if !list.is_empty() && list.iter().all(|p| p.len() == 2 && p.iter().all(|v| v.is_finite())) {
-                return Parsed::Points {
-                    points: list.into_iter().map(|p| [p[0], p[1]]).collect(),
-                    fallback: false,
-                };
-            }
-        }
+    if let Some(inner) = POINT.captures(answer).and_then(|c| c.get(1))
+        && let Ok(list) = serde_json::from_str::<Vec<Vec<f64>>>(&format!("[{}]", inner.as_str()))
+        && !list.is_empty()
+        && list
+            .iter()
+            .all(|p| p.len() == 2 && p.iter().all(|v| v.is_finite()))
+    {
+        return Parsed::Points {
+            points: list.into_iter().map(|p| [p[0], p[1]]).collect(),
+            fallback: false,
+        };
     }
     let points: Vec<[f64; 2]> = FALLBACK
         .captures_iter(answer)
@@ -106,7 +116,10 @@ pub fn parse(output: &str) -> Parsed {
     if points.is_empty() {
         Parsed::Failed(ParseFailure::NoPoints)
     } else {
-        Parsed::Points { points, fallback: true }
+        Parsed::Points {
+            points,
+            fallback: true,
+        }
     }
 }
 
@@ -131,44 +144,85 @@ mod tests {
                 fallback: false
             }
         );
-        assert_eq!(points(parse(&format_answer(&[[12.4, 7.6]]))), vec![[12.0, 8.0]]);
-        assert_eq!(points(parse("<answer><point>[[1.5, 2.25]]</point></answer>")), vec![[1.5, 2.25]]);
+        assert_eq!(
+            points(parse(&format_answer(&[[12.4, 7.6]]))),
+            vec![[12.0, 8.0]]
+        );
+        assert_eq!(
+            points(parse("<answer><point>[[1.5, 2.25]]</point></answer>")),
+            vec![[1.5, 2.25]]
+        );
     }
 
     #[test]
     fn malformed_json_uses_the_fallback_regex() {
         // Trailing comma: not JSON; the fallback finds the pair.
         let p = parse("<answer><point>[[10, 20],]</point></answer>");
-        assert_eq!(p, Parsed::Points { points: vec![[10.0, 20.0]], fallback: true });
+        assert_eq!(
+            p,
+            Parsed::Points {
+                points: vec![[10.0, 20.0]],
+                fallback: true
+            }
+        );
         // Missing </point>: the point regex fails, the fallback still finds both pairs.
-        assert_eq!(points(parse("<answer>[[1, 2], [3,4]]</answer>")), vec![[1.0, 2.0], [3.0, 4.0]]);
+        assert_eq!(
+            points(parse("<answer>[[1, 2], [3,4]]</answer>")),
+            vec![[1.0, 2.0], [3.0, 4.0]]
+        );
         // A triple is not a point list; the fallback regex does not match "[1, 2, 3]" either.
-        assert_eq!(parse("<answer><point>[[1, 2, 3]]</point></answer>"), Parsed::Failed(ParseFailure::NoPoints));
+        assert_eq!(
+            parse("<answer><point>[[1, 2, 3]]</point></answer>"),
+            Parsed::Failed(ParseFailure::NoPoints)
+        );
     }
 
     #[test]
     fn empty_and_missing_answers_are_failures() {
         assert_eq!(parse(""), Parsed::Failed(ParseFailure::NoAnswer));
-        assert_eq!(parse("<point>[[1, 2]]</point>"), Parsed::Failed(ParseFailure::NoAnswer));
-        assert_eq!(parse("<answer></answer>"), Parsed::Failed(ParseFailure::NoPoints));
-        assert_eq!(parse("<answer><point>[]</point></answer>"), Parsed::Failed(ParseFailure::NoPoints));
+        assert_eq!(
+            parse("<point>[[1, 2]]</point>"),
+            Parsed::Failed(ParseFailure::NoAnswer)
+        );
+        assert_eq!(
+            parse("<answer></answer>"),
+            Parsed::Failed(ParseFailure::NoPoints)
+        );
+        assert_eq!(
+            parse("<answer><point>[]</point></answer>"),
+            Parsed::Failed(ParseFailure::NoPoints)
+        );
     }
 
     #[test]
     fn adversarial_outputs() {
         // Only the first answer counts.
         assert_eq!(
-            points(parse("<answer><point>[[5, 6]]</point></answer><answer><point>[[7, 8]]</point></answer>")),
+            points(parse(
+                "<answer><point>[[5, 6]]</point></answer><answer><point>[[7, 8]]</point></answer>"
+            )),
             vec![[5.0, 6.0]]
         );
         // `.` does not cross a newline, as in Python's re without DOTALL.
-        assert_eq!(parse("<answer><point>[[5,\n 6]]</point></answer>"), Parsed::Failed(ParseFailure::NoAnswer));
+        assert_eq!(
+            parse("<answer><point>[[5,\n 6]]</point></answer>"),
+            Parsed::Failed(ParseFailure::NoAnswer)
+        );
         // Negative coordinates are JSON but the fallback regex would not take them; JSON wins.
-        assert_eq!(points(parse("<answer><point>[[-5, 6]]</point></answer>")), vec![[-5.0, 6.0]]);
+        assert_eq!(
+            points(parse("<answer><point>[[-5, 6]]</point></answer>")),
+            vec![[-5.0, 6.0]]
+        );
         // Injected text around numbers: the fallback takes only well-formed pairs.
-        assert_eq!(points(parse("<answer>[x, 3] then [12.5, 4] and [7,]</answer>")), vec![[12.5, 4.0]]);
+        assert_eq!(
+            points(parse("<answer>[x, 3] then [12.5, 4] and [7,]</answer>")),
+            vec![[12.5, 4.0]]
+        );
         // A huge number parses but stays a number; non-finite JSON is impossible, so is NaN.
-        assert_eq!(parse("<answer><point>[[NaN, 1]]</point></answer>"), Parsed::Failed(ParseFailure::NoPoints));
+        assert_eq!(
+            parse("<answer><point>[[NaN, 1]]</point></answer>"),
+            Parsed::Failed(ParseFailure::NoPoints)
+        );
     }
 
     #[test]

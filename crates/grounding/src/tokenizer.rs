@@ -27,8 +27,26 @@ pub const EOS: u32 = 3;
 const SPECIALS: [&str; 4] = ["<pad>", "<unk>", "<bos>", "<eos>"];
 /// Pieces every vocabulary holds so that any Embodied-R1 answer can be written.
 const FORMAT_PIECES: [&str; 20] = [
-    "<answer>", "</answer>", "<point>", "</point>", "<think>", "</think>", "[", "]", ",", ".",
-    "0", "1", "2", "3", "4", "5", "6", "7", "8", "9",
+    "<answer>",
+    "</answer>",
+    "<point>",
+    "</point>",
+    "<think>",
+    "</think>",
+    "[",
+    "]",
+    ",",
+    ".",
+    "0",
+    "1",
+    "2",
+    "3",
+    "4",
+    "5",
+    "6",
+    "7",
+    "8",
+    "9",
 ];
 
 /// Splits text into tokenizer pieces (see the module docs).
@@ -62,7 +80,9 @@ pub fn pieces(text: &str) -> Vec<String> {
             i += 1;
         } else if c.is_alphabetic() || c == '\'' || c == '_' {
             let mut j = i;
-            while j < chars.len() && (chars[j].is_alphabetic() || chars[j] == '\'' || chars[j] == '_') {
+            while j < chars.len()
+                && (chars[j].is_alphabetic() || chars[j] == '\'' || chars[j] == '_')
+            {
                 j += 1;
             }
             out.push(chars[i..j].iter().collect::<String>().to_lowercase());
@@ -76,7 +96,10 @@ pub fn pieces(text: &str) -> Vec<String> {
 }
 
 fn is_wordlike(piece: &str) -> bool {
-    piece.chars().next().is_some_and(|c| c.is_alphabetic() || c == '\'' || c == '_')
+    piece
+        .chars()
+        .next()
+        .is_some_and(|c| c.is_alphabetic() || c == '\'' || c == '_')
 }
 
 /// A word-level vocabulary with `<unk>` handling.
@@ -93,14 +116,22 @@ impl Tokenizer {
     /// Builds the vocabulary from a training corpus: specials, the answer
     /// format pieces, then every piece seen at least `min_count` times, most
     /// frequent first (ties alphabetical), up to `max_size` tokens in all.
-    pub fn build<'a>(corpus: impl IntoIterator<Item = &'a str>, min_count: usize, max_size: usize) -> Self {
+    pub fn build<'a>(
+        corpus: impl IntoIterator<Item = &'a str>,
+        min_count: usize,
+        max_size: usize,
+    ) -> Self {
         let mut counts: HashMap<String, usize> = HashMap::new();
         for text in corpus {
             for p in pieces(text) {
                 *counts.entry(p).or_default() += 1;
             }
         }
-        let mut tokens: Vec<String> = SPECIALS.iter().chain(FORMAT_PIECES.iter()).map(|s| s.to_string()).collect();
+        let mut tokens: Vec<String> = SPECIALS
+            .iter()
+            .chain(FORMAT_PIECES.iter())
+            .map(|s| s.to_string())
+            .collect();
         let mut words: Vec<(String, usize)> = counts
             .into_iter()
             .filter(|(w, c)| *c >= min_count.max(1) && !tokens.contains(w))
@@ -116,7 +147,11 @@ impl Tokenizer {
     }
 
     fn from_tokens(tokens: Vec<String>) -> Self {
-        let index = tokens.iter().enumerate().map(|(i, t)| (t.clone(), i as u32)).collect();
+        let index = tokens
+            .iter()
+            .enumerate()
+            .map(|(i, t)| (t.clone(), i as u32))
+            .collect();
         Self {
             version: 1,
             tokens,
@@ -131,7 +166,10 @@ impl Tokenizer {
 
     /// Token ids of `text`; unknown pieces map to [`UNK`].
     pub fn encode(&self, text: &str) -> Vec<u32> {
-        pieces(text).iter().map(|p| self.index.get(p).copied().unwrap_or(UNK)).collect()
+        pieces(text)
+            .iter()
+            .map(|p| self.index.get(p).copied().unwrap_or(UNK))
+            .collect()
     }
 
     /// The piece of one id, or `None` if out of range.
@@ -151,10 +189,10 @@ impl Tokenizer {
                 continue;
             }
             let p = self.piece(id).unwrap_or("<unk>");
-            if let Some(q) = prev {
-                if q == "," || (is_wordlike(q) && is_wordlike(p)) {
-                    out.push(' ');
-                }
+            if let Some(q) = prev
+                && (q == "," || (is_wordlike(q) && is_wordlike(p)))
+            {
+                out.push(' ');
             }
             out.push_str(p);
             prev = Some(p);
@@ -181,7 +219,10 @@ impl Tokenizer {
         if raw.version != 1 {
             return Err(GroundingError::Format {
                 path: path.to_path_buf(),
-                message: format!("tokenizer version {} is not supported (expected 1)", raw.version),
+                message: format!(
+                    "tokenizer version {} is not supported (expected 1)",
+                    raw.version
+                ),
             });
         }
         for (i, s) in SPECIALS.iter().enumerate() {
@@ -204,7 +245,22 @@ mod tests {
     fn pieces_split_tags_digits_words_punctuation() {
         assert_eq!(
             pieces("<answer><point>[[12, 3]]</point></answer> Put carrot"),
-            vec!["<answer>", "<point>", "[", "[", "1", "2", ",", "3", "]", "]", "</point>", "</answer>", "put", "carrot"]
+            vec![
+                "<answer>",
+                "<point>",
+                "[",
+                "[",
+                "1",
+                "2",
+                ",",
+                "3",
+                "]",
+                "]",
+                "</point>",
+                "</answer>",
+                "put",
+                "carrot"
+            ]
         );
         assert_eq!(pieces("a<b"), vec!["a", "<", "b"]);
     }
@@ -217,7 +273,10 @@ mod tests {
         assert_ne!(ids[0], UNK);
         let answer = "<answer><point>[[12, 34], [5, 6]]</point></answer>";
         assert_eq!(t.decode(&t.encode(answer)), answer);
-        assert_eq!(t.decode(&t.encode("put carrot on plate")), "put carrot on plate");
+        assert_eq!(
+            t.decode(&t.encode("put carrot on plate")),
+            "put carrot on plate"
+        );
     }
 
     #[test]

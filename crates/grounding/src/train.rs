@@ -237,7 +237,13 @@ impl TrainConfig {
             message: e.to_string(),
         })?;
         let base = path.parent().unwrap_or(Path::new("."));
-        let abs = |p: &Path| if p.is_absolute() { p.to_path_buf() } else { base.join(p) };
+        let abs = |p: &Path| {
+            if p.is_absolute() {
+                p.to_path_buf()
+            } else {
+                base.join(p)
+            }
+        };
         cfg.dataset = abs(&cfg.dataset);
         cfg.out = abs(&cfg.out);
         cfg.eval_dataset = cfg.eval_dataset.as_deref().map(abs);
@@ -248,25 +254,49 @@ impl TrainConfig {
     /// Rejects empty schedules, zero batch sizes and stages that train nothing.
     pub fn validate(&self) -> Result<()> {
         if self.batch_size == 0 {
-            return Err(GroundingError::config("batch_size", 0, "must be at least 1"));
+            return Err(GroundingError::config(
+                "batch_size",
+                0,
+                "must be at least 1",
+            ));
         }
         if self.stages.is_empty() {
-            return Err(GroundingError::config("stage", "[]", "at least one [[stage]] is required"));
+            return Err(GroundingError::config(
+                "stage",
+                "[]",
+                "at least one [[stage]] is required",
+            ));
         }
         for (i, s) in self.stages.iter().enumerate() {
             let field = |f: &str| format!("stage[{i}] ({}).{f}", s.name);
             if s.train.is_empty() {
-                return Err(GroundingError::config(&field("train"), "[]", "names no parameter group"));
+                return Err(GroundingError::config(
+                    &field("train"),
+                    "[]",
+                    "names no parameter group",
+                ));
             }
             if s.kind != StageKind::Text && s.experts.is_empty() {
-                return Err(GroundingError::config(&field("experts"), "[]", "a non-text stage needs experts"));
+                return Err(GroundingError::config(
+                    &field("experts"),
+                    "[]",
+                    "a non-text stage needs experts",
+                ));
             }
             if let Some(e) = s.experts.iter().find(|e| !self.model.experts.contains(e)) {
-                return Err(GroundingError::config(&field("experts"), e, "the model does not carry this expert"));
+                return Err(GroundingError::config(
+                    &field("experts"),
+                    e,
+                    "the model does not carry this expert",
+                ));
             }
             if s.kind == StageKind::Grpo {
                 if s.experts != [Expert::Pointing] {
-                    return Err(GroundingError::config(&field("experts"), format!("{:?}", s.experts), "GRPO refines the pointing expert only"));
+                    return Err(GroundingError::config(
+                        &field("experts"),
+                        format!("{:?}", s.experts),
+                        "GRPO refines the pointing expert only",
+                    ));
                 }
                 if s.train.iter().any(|g| g != "head" && g != "head.pointing") {
                     return Err(GroundingError::config(
@@ -275,8 +305,12 @@ impl TrainConfig {
                         "GRPO acts on the pointing head only (its frozen copy is the KL reference)",
                     ));
                 }
-                if s.grpo.samples < 2 || !(s.grpo.rho > 0.0) {
-                    return Err(GroundingError::config(&field("grpo"), format!("{:?}", s.grpo), "needs samples >= 2 and rho > 0"));
+                if s.grpo.samples < 2 || s.grpo.rho.is_nan() || s.grpo.rho <= 0.0 {
+                    return Err(GroundingError::config(
+                        &field("grpo"),
+                        format!("{:?}", s.grpo),
+                        "needs samples >= 2 and rho > 0",
+                    ));
                 }
             }
         }
@@ -400,7 +434,16 @@ pub fn grpo_step_loss(
     let mu_ref = reference.forward(&a.grounded.detach())?.detach();
     let boxes: Vec<[f32; 4]> = batch.iter().map(|s| s.record.goal_bbox).collect();
     let targets: Vec<[f32; 2]> = batch.iter().map(|s| s.record.place_point).collect();
-    grpo_loss(&mu, head.log_sigma(), &mu_ref, &reference.log_sigma().detach(), &boxes, &targets, cfg, seed)
+    grpo_loss(
+        &mu,
+        head.log_sigma(),
+        &mu_ref,
+        &reference.log_sigma().detach(),
+        &boxes,
+        &targets,
+        cfg,
+        seed,
+    )
 }
 
 /// Where a run stands (`out/checkpoint/train_state.json`).
@@ -445,10 +488,19 @@ impl Trainer {
             GroundingModel::load(&ckpt, device)?
         } else {
             let corpus = train.corpus();
-            let tok = Tokenizer::build(corpus.iter().map(String::as_str), cfg.tokenizer.min_count, cfg.tokenizer.max_size);
+            let tok = Tokenizer::build(
+                corpus.iter().map(String::as_str),
+                cfg.tokenizer.min_count,
+                cfg.tokenizer.max_size,
+            );
             GroundingModel::new(cfg.model.clone(), tok, cfg.seed, device)?
         };
-        Ok(Self { cfg, model, train, eval })
+        Ok(Self {
+            cfg,
+            model,
+            train,
+            eval,
+        })
     }
 
     /// The model being trained.
@@ -528,16 +580,22 @@ impl Trainer {
                     ..ParamsAdamW::default()
                 },
             )?;
-            let reference = if stage.kind == StageKind::Grpo { Some(snapshot_pointing(&self.model)?) } else { None };
+            let reference = if stage.kind == StageKind::Grpo {
+                Some(snapshot_pointing(&self.model)?)
+            } else {
+                None
+            };
             let bar = if show_progress {
                 indicatif::ProgressBar::new(stage.steps as u64)
             } else {
                 indicatif::ProgressBar::hidden()
             };
             bar.set_style(
-                indicatif::ProgressStyle::with_template("{prefix:>22} [{bar:30}] {pos}/{len} {msg} ({eta})")
-                    .expect("valid template")
-                    .progress_chars("=> "),
+                indicatif::ProgressStyle::with_template(
+                    "{prefix:>22} [{bar:30}] {pos}/{len} {msg} ({eta})",
+                )
+                .expect("valid template")
+                .progress_chars("=> "),
             );
             bar.set_prefix(stage.name.clone());
             bar.set_position(first as u64);
@@ -550,7 +608,8 @@ impl Trainer {
                 let (loss, extra) = match stage.kind {
                     StageKind::Text => {
                         let idx = draw(&mut rng, n, self.cfg.batch_size);
-                        let batch: Vec<&Sample> = idx.iter().map(|&i| &self.train.samples[i]).collect();
+                        let batch: Vec<&Sample> =
+                            idx.iter().map(|&i| &self.train.samples[i]).collect();
                         processed += batch.len();
                         (text_loss(&self.model, &batch)?, String::new())
                     }
@@ -558,7 +617,8 @@ impl Trainer {
                         let mut total: Option<Tensor> = None;
                         for &e in &stage.experts {
                             let idx = draw(&mut rng, n, self.cfg.batch_size);
-                            let batch: Vec<&Sample> = idx.iter().map(|&i| &self.train.samples[i]).collect();
+                            let batch: Vec<&Sample> =
+                                idx.iter().map(|&i| &self.train.samples[i]).collect();
                             processed += batch.len();
                             let l = expert_loss(&self.model, &batch, e, &self.cfg.loss)?;
                             total = Some(match total {
@@ -566,16 +626,33 @@ impl Trainer {
                                 None => l,
                             });
                         }
-                        (total.expect("validated: a supervised stage has experts"), String::new())
+                        (
+                            total.expect("validated: a supervised stage has experts"),
+                            String::new(),
+                        )
                     }
                     StageKind::Grpo => {
                         let idx = draw(&mut rng, n, self.cfg.batch_size);
-                        let batch: Vec<&Sample> = idx.iter().map(|&i| &self.train.samples[i]).collect();
+                        let batch: Vec<&Sample> =
+                            idx.iter().map(|&i| &self.train.samples[i]).collect();
                         processed += batch.len();
                         let noise_seed = rng.random::<u64>();
                         let reference = reference.as_ref().expect("made for GRPO stages");
-                        let (l, st) = grpo_step_loss(&self.model, reference, &batch, &stage.grpo, noise_seed)?;
-                        (l, format!(" reward {:.3} in-box {:.0}%", st.mean_reward, 100.0 * st.in_box))
+                        let (l, st) = grpo_step_loss(
+                            &self.model,
+                            reference,
+                            &batch,
+                            &stage.grpo,
+                            noise_seed,
+                        )?;
+                        (
+                            l,
+                            format!(
+                                " reward {:.3} in-box {:.0}%",
+                                st.mean_reward,
+                                100.0 * st.in_box
+                            ),
+                        )
                     }
                 };
                 last_loss = f64::from(loss.to_scalar::<f32>()?);
@@ -605,11 +682,27 @@ impl Trainer {
                     self.log(serde_json::json!({"stage": stage.name, "step": done, "eval": rep}))?;
                     summary.last_eval = Some(rep);
                 }
-                self.log(serde_json::json!({"stage": stage.name, "step": done, "loss": last_loss, "grad_norm": gnorm}))?;
+                self.log(serde_json::json!({
+                    "stage": stage.name,
+                    "step": done,
+                    "loss": last_loss,
+                    "grad_norm": gnorm,
+                    "elapsed_s": clock.elapsed().as_secs_f64(),
+                }))?;
                 bar.set_message(format!("loss {last_loss:.4}{extra} {metric}"));
                 bar.inc(1);
                 if (self.cfg.checkpoint_every > 0 && done % self.cfg.checkpoint_every == 0) || end {
-                    let next = if end { TrainState { stage: si + 1, step: 0 } } else { TrainState { stage: si, step: done } };
+                    let next = if end {
+                        TrainState {
+                            stage: si + 1,
+                            step: 0,
+                        }
+                    } else {
+                        TrainState {
+                            stage: si,
+                            step: done,
+                        }
+                    };
                     self.checkpoint(next)?;
                 }
             }

@@ -11,8 +11,8 @@ use pvla_grounding::embedded::{DecodeOptions, EmbeddedConfig};
 use pvla_grounding::eval::{HeadKind, evaluate};
 use pvla_grounding::grpo::GrpoConfig;
 use pvla_grounding::heads::HeadsConfig;
-use pvla_grounding::losses::LossWeights;
 use pvla_grounding::lora::LoraConfig;
+use pvla_grounding::losses::LossWeights;
 use pvla_grounding::metrics::point_in_box;
 use pvla_grounding::model::{GroundingModel, ModelConfig, Prediction};
 use pvla_grounding::objective::{expert_loss, prompts, text_loss};
@@ -37,7 +37,10 @@ fn model_config() -> ModelConfig {
             ffn: 64,
             max_positions: 256,
             hidden_layer: 2,
-            lora: LoraConfig { rank: 2, alpha: 4.0 },
+            lora: LoraConfig {
+                rank: 2,
+                alpha: 4.0,
+            },
         },
         adapter: AdapterConfig {
             dim: 32,
@@ -75,10 +78,29 @@ fn all_groups(model: &GroundingModel) -> Vec<String> {
     model.groups().keys().cloned().collect()
 }
 
-fn fit(model: &GroundingModel, batch: &[&Sample], e: Expert, groups: &[String], steps: usize, lr: f64, w: &LossWeights) -> (f32, f32) {
+fn fit(
+    model: &GroundingModel,
+    batch: &[&Sample],
+    e: Expert,
+    groups: &[String],
+    steps: usize,
+    lr: f64,
+    w: &LossWeights,
+) -> (f32, f32) {
     let vars = trainable_vars(model, groups);
-    let mut opt = AdamW::new(vars.clone(), ParamsAdamW { lr, weight_decay: 0.0, ..Default::default() }).unwrap();
-    let first = expert_loss(model, batch, e, w).unwrap().to_scalar::<f32>().unwrap();
+    let mut opt = AdamW::new(
+        vars.clone(),
+        ParamsAdamW {
+            lr,
+            weight_decay: 0.0,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let first = expert_loss(model, batch, e, w)
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap();
     let mut last = first;
     for _ in 0..steps {
         let loss = expert_loss(model, batch, e, w).unwrap();
@@ -101,7 +123,11 @@ fn pib(model: &GroundingModel, batch: &[&Sample], e: Expert) -> f64 {
         .iter()
         .zip(batch)
         .filter(|(p, s)| {
-            let b = if e == Expert::Ofg { s.record.part_bbox } else { s.record.goal_bbox };
+            let b = if e == Expert::Ofg {
+                s.record.part_bbox
+            } else {
+                s.record.goal_bbox
+            };
             point_in_box(p.point(), b)
         })
         .count();
@@ -113,8 +139,19 @@ fn pointing_head_overfits_a_tiny_batch() {
     let (_d, ds) = dataset(4, 11);
     let model = model_for(&ds, 1);
     let batch: Vec<&Sample> = ds.samples.iter().collect();
-    let (first, last) = fit(&model, &batch, Expert::Pointing, &all_groups(&model), 100, 5e-3, &LossWeights::default());
-    assert!(last < 1e-3 && last < first / 20.0, "pointing loss {first} -> {last}");
+    let (first, last) = fit(
+        &model,
+        &batch,
+        Expert::Pointing,
+        &all_groups(&model),
+        100,
+        5e-3,
+        &LossWeights::default(),
+    );
+    assert!(
+        last < 1e-3 && last < first / 20.0,
+        "pointing loss {first} -> {last}"
+    );
     assert_eq!(pib(&model, &batch, Expert::Pointing), 100.0);
 }
 
@@ -125,12 +162,36 @@ fn ofg_head_overfits_a_tiny_batch() {
     let batch: Vec<&Sample> = ds.samples.iter().collect();
     // The Gaussian keypoint objective alone: it can reach zero (the class-balanced mask BCE
     // and the ranking hinge have positive floors on a coarse heatmap).
-    let w = LossWeights { ofg_mask: 0.0, rank: 0.0, suppress: 0.0, ..LossWeights::default() };
-    let (first, last) = fit(&model, &batch, Expert::Ofg, &all_groups(&model), 80, 5e-3, &w);
-    assert!(last < 2e-3 && last < first / 10.0, "ofg loss {first} -> {last}");
+    let w = LossWeights {
+        ofg_mask: 0.0,
+        rank: 0.0,
+        suppress: 0.0,
+        ..LossWeights::default()
+    };
+    let (first, last) = fit(
+        &model,
+        &batch,
+        Expert::Ofg,
+        &all_groups(&model),
+        80,
+        5e-3,
+        &w,
+    );
+    assert!(
+        last < 2e-3 && last < first / 10.0,
+        "ofg loss {first} -> {last}"
+    );
     assert_eq!(pib(&model, &batch, Expert::Ofg), 100.0);
     // The full source-conditioned objective (mask BCE, ranking, suppression) also descends.
-    let (first, last) = fit(&model, &batch, Expert::Ofg, &all_groups(&model), 30, 2e-3, &LossWeights::default());
+    let (first, last) = fit(
+        &model,
+        &batch,
+        Expert::Ofg,
+        &all_groups(&model),
+        30,
+        2e-3,
+        &LossWeights::default(),
+    );
     assert!(last < first, "full ofg loss {first} -> {last}");
 }
 
@@ -139,8 +200,19 @@ fn vtg_head_overfits_a_tiny_batch() {
     let (_d, ds) = dataset(4, 13);
     let model = model_for(&ds, 3);
     let batch: Vec<&Sample> = ds.samples.iter().collect();
-    let (first, last) = fit(&model, &batch, Expert::Vtg, &all_groups(&model), 100, 5e-3, &LossWeights::default());
-    assert!(last < 1e-3 && last < first / 20.0, "vtg loss {first} -> {last}");
+    let (first, last) = fit(
+        &model,
+        &batch,
+        Expert::Vtg,
+        &all_groups(&model),
+        100,
+        5e-3,
+        &LossWeights::default(),
+    );
+    assert!(
+        last < 1e-3 && last < first / 20.0,
+        "vtg loss {first} -> {last}"
+    );
     let rep = evaluate(&model, &batch, &[HeadKind::Typed(Expert::Vtg)], 4, 8).unwrap();
     let ade = rep.heads[0].ade.unwrap();
     assert!(ade < 0.02, "ADE {ade}");
@@ -153,8 +225,19 @@ fn attention_readout_overfits_a_tiny_batch() {
     let (_d, ds) = dataset(4, 14);
     let model = model_for(&ds, 4);
     let batch: Vec<&Sample> = ds.samples.iter().collect();
-    let (first, last) = fit(&model, &batch, Expert::Attention, &all_groups(&model), 100, 5e-3, &LossWeights::default());
-    assert!(last < 0.05 && last < first / 20.0, "attention loss {first} -> {last}");
+    let (first, last) = fit(
+        &model,
+        &batch,
+        Expert::Attention,
+        &all_groups(&model),
+        100,
+        5e-3,
+        &LossWeights::default(),
+    );
+    assert!(
+        last < 0.05 && last < first / 20.0,
+        "attention loss {first} -> {last}"
+    );
     assert_eq!(pib(&model, &batch, Expert::Attention), 100.0);
 }
 
@@ -164,12 +247,23 @@ fn text_baseline_overfits_and_decodes_parseable_answers() {
     let model = model_for(&ds, 5);
     let batch: Vec<&Sample> = ds.samples.iter().collect();
     let vars = trainable_vars(&model, &["backbone".to_string()]);
-    let mut opt = AdamW::new(vars.clone(), ParamsAdamW { lr: 5e-3, weight_decay: 0.0, ..Default::default() }).unwrap();
+    let mut opt = AdamW::new(
+        vars.clone(),
+        ParamsAdamW {
+            lr: 5e-3,
+            weight_decay: 0.0,
+            ..Default::default()
+        },
+    )
+    .unwrap();
     for _ in 0..80 {
         let loss = text_loss(&model, &batch).unwrap();
         optimizer_step(&mut opt, &vars, &loss, 1.0).unwrap();
     }
-    let loss = text_loss(&model, &batch).unwrap().to_scalar::<f32>().unwrap();
+    let loss = text_loss(&model, &batch)
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap();
     assert!(loss < 0.05, "text loss {loss}");
     let rep = evaluate(&model, &batch, &[HeadKind::Text], 2, 32).unwrap();
     assert_eq!(rep.heads[0].parse_failure_rate, Some(0.0));
@@ -177,7 +271,17 @@ fn text_baseline_overfits_and_decodes_parseable_answers() {
     // KV-cached greedy decoding gives exactly the uncached result.
     let (p, _) = pvla_grounding::objective::text_example(batch[0]);
     let bb = model.backbone();
-    let cached = bb.generate_with(&batch[0].image, &p, DecodeOptions { max_new_tokens: 24, repetition_penalty: 1.0, min_new_tokens: 0 }).unwrap();
+    let cached = bb
+        .generate_with(
+            &batch[0].image,
+            &p,
+            DecodeOptions {
+                max_new_tokens: 24,
+                repetition_penalty: 1.0,
+                min_new_tokens: 0,
+            },
+        )
+        .unwrap();
     let uncached = bb.generate_uncached(&batch[0].image, &p, 24).unwrap();
     assert_eq!(cached, uncached);
 }
@@ -193,21 +297,45 @@ fn grpo_raises_the_in_box_rate_of_an_offset_head() {
         s.record.place_point = [(b[2] + 0.05).min(1.0), s.record.place_point[1]];
     }
     let sb: Vec<&Sample> = shifted.iter().collect();
-    fit(&model, &sb, Expert::Pointing, &all_groups(&model), 100, 5e-3, &LossWeights::default());
+    fit(
+        &model,
+        &sb,
+        Expert::Pointing,
+        &all_groups(&model),
+        100,
+        5e-3,
+        &LossWeights::default(),
+    );
     let batch: Vec<&Sample> = ds.samples.iter().collect();
     let before = pib(&model, &batch, Expert::Pointing);
     assert_eq!(before, 0.0, "the offset head should miss every box");
     // Refine with GRPO only (no SFT term), on the true boxes, the pointing head alone.
     let reference = snapshot_pointing(&model).unwrap();
     let vars = trainable_vars(&model, &["head.pointing".to_string()]);
-    let mut opt = AdamW::new(vars.clone(), ParamsAdamW { lr: 5e-3, weight_decay: 0.0, ..Default::default() }).unwrap();
-    let cfg = GrpoConfig { samples: 16, lambda_sft: 0.0, lambda_kl: 0.0, ..GrpoConfig::default() };
+    let mut opt = AdamW::new(
+        vars.clone(),
+        ParamsAdamW {
+            lr: 5e-3,
+            weight_decay: 0.0,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let cfg = GrpoConfig {
+        samples: 16,
+        lambda_sft: 0.0,
+        lambda_kl: 0.0,
+        ..GrpoConfig::default()
+    };
     for step in 0..100u64 {
         let (loss, _) = grpo_step_loss(&model, &reference, &batch, &cfg, step).unwrap();
         optimizer_step(&mut opt, &vars, &loss, 1.0).unwrap();
     }
     let after = pib(&model, &batch, Expert::Pointing);
-    assert!(after > before && after >= 75.0, "in-box rate {before}% -> {after}%");
+    assert!(
+        after > before && after >= 75.0,
+        "in-box rate {before}% -> {after}%"
+    );
 }
 
 #[test]
@@ -216,15 +344,37 @@ fn checkpoint_round_trip_gives_identical_outputs() {
     let model = model_for(&ds, 7);
     let batch: Vec<&Sample> = ds.samples.iter().collect();
     // Move every LoRA off zero so the round trip covers it.
-    fit(&model, &batch, Expert::Pointing, &all_groups(&model), 3, 1e-2, &LossWeights::default());
+    fit(
+        &model,
+        &batch,
+        Expert::Pointing,
+        &all_groups(&model),
+        3,
+        1e-2,
+        &LossWeights::default(),
+    );
     let dir = tempfile::tempdir().unwrap();
     model.save(dir.path()).unwrap();
-    for f in ["backbone", "adapter", "head_pointing", "head_ofg", "head_vtg", "lora_pointing", "lora_ofg", "lora_vtg", "lora_attention"] {
+    for f in [
+        "backbone",
+        "adapter",
+        "head_pointing",
+        "head_ofg",
+        "head_vtg",
+        "lora_pointing",
+        "lora_ofg",
+        "lora_vtg",
+        "lora_attention",
+    ] {
         assert!(dir.path().join(format!("{f}.safetensors")).exists(), "{f}");
     }
     let loaded = GroundingModel::load(dir.path(), &Device::Cpu).unwrap();
     for e in Expert::ALL {
-        assert_eq!(predictions(&model, &batch, e), predictions(&loaded, &batch, e), "{e}");
+        assert_eq!(
+            predictions(&model, &batch, e),
+            predictions(&loaded, &batch, e),
+            "{e}"
+        );
     }
     let (p, _) = pvla_grounding::objective::text_example(batch[0]);
     assert_eq!(
@@ -244,17 +394,35 @@ fn missing_or_misshaped_tensors_are_named() {
     tensors.remove("ln.weight");
     candle_core::safetensors::save(&tensors, &file).unwrap();
     let err = model.load_part(&file).unwrap_err();
-    assert!(matches!(err, GroundingError::MissingTensor { ref tensor, .. } if tensor == "ln.weight"), "{err}");
+    assert!(
+        matches!(err, GroundingError::MissingTensor { ref tensor, .. } if tensor == "ln.weight"),
+        "{err}"
+    );
     assert!(err.to_string().contains("head_pointing.safetensors"));
-    tensors.insert("ln.weight".into(), Tensor::zeros(7, candle_core::DType::F32, &Device::Cpu).unwrap());
+    tensors.insert(
+        "ln.weight".into(),
+        Tensor::zeros(7, candle_core::DType::F32, &Device::Cpu).unwrap(),
+    );
     candle_core::safetensors::save(&tensors, &file).unwrap();
     let err = model.load_part(&file).unwrap_err().to_string();
-    assert!(err.contains("`ln.weight` has shape [7], the model expects [32]"), "{err}");
-    tensors.insert("ln.weight".into(), Tensor::zeros(32, candle_core::DType::F32, &Device::Cpu).unwrap());
-    tensors.insert("extra.bias".into(), Tensor::zeros(2, candle_core::DType::F32, &Device::Cpu).unwrap());
+    assert!(
+        err.contains("`ln.weight` has shape [7], the model expects [32]"),
+        "{err}"
+    );
+    tensors.insert(
+        "ln.weight".into(),
+        Tensor::zeros(32, candle_core::DType::F32, &Device::Cpu).unwrap(),
+    );
+    tensors.insert(
+        "extra.bias".into(),
+        Tensor::zeros(2, candle_core::DType::F32, &Device::Cpu).unwrap(),
+    );
     candle_core::safetensors::save(&tensors, &file).unwrap();
     let err = model.load_part(&file).unwrap_err().to_string();
-    assert!(err.contains("`extra.bias` is not part of the model"), "{err}");
+    assert!(
+        err.contains("`extra.bias` is not part of the model"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -262,18 +430,37 @@ fn wrong_image_size_and_non_finite_states_are_errors() {
     let (_d, ds) = dataset(1, 19);
     let model = model_for(&ds, 9);
     let small = image::RgbImage::new(W - 8, H);
-    let err = model.backbone().encode(&small, "put carrot on plate", None).unwrap_err().to_string();
-    assert!(err.contains("image is 56x48 but the backbone `embedded` expects 64x48"), "{err}");
+    let err = model
+        .backbone()
+        .encode(&small, "put carrot on plate", None)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("image is 56x48 but the backbone `embedded` expects 64x48"),
+        "{err}"
+    );
     // Poison the final norm: H_mm becomes NaN and encoding refuses to hand it on.
     let data = model.groups()["backbone"].data().lock().unwrap();
     let w = data.get("norm.weight").unwrap();
-    w.set(&Tensor::full(f32::NAN, 32, &Device::Cpu).unwrap()).unwrap();
+    w.set(&Tensor::full(f32::NAN, 32, &Device::Cpu).unwrap())
+        .unwrap();
     drop(data);
-    let err = model.backbone().encode(&ds.samples[0].image, "put carrot on plate", Some(Expert::Pointing)).unwrap_err();
+    let err = model
+        .backbone()
+        .encode(
+            &ds.samples[0].image,
+            "put carrot on plate",
+            Some(Expert::Pointing),
+        )
+        .unwrap_err();
     assert!(matches!(err, GroundingError::NonFinite { .. }), "{err}");
     let batch: Vec<&Sample> = ds.samples.iter().collect();
     let images: Vec<_> = batch.iter().map(|s| &s.image).collect();
-    assert!(model.predict(&images, &["put carrot on plate"], Expert::Pointing).is_err());
+    assert!(
+        model
+            .predict(&images, &["put carrot on plate"], Expert::Pointing)
+            .is_err()
+    );
 }
 
 #[test]
@@ -283,13 +470,34 @@ fn same_seed_same_model_and_lora_switches_outputs() {
     let b = model_for(&ds, 42);
     let c = model_for(&ds, 43);
     let batch: Vec<&Sample> = ds.samples.iter().collect();
-    assert_eq!(predictions(&a, &batch, Expert::Pointing), predictions(&b, &batch, Expert::Pointing));
-    assert_ne!(predictions(&a, &batch, Expert::Pointing), predictions(&c, &batch, Expert::Pointing));
+    assert_eq!(
+        predictions(&a, &batch, Expert::Pointing),
+        predictions(&b, &batch, Expert::Pointing)
+    );
+    assert_ne!(
+        predictions(&a, &batch, Expert::Pointing),
+        predictions(&c, &batch, Expert::Pointing)
+    );
     // Train only the Pointing LoRA: the OFG expert's encoding is untouched, the Pointing one changes.
     let img = &ds.samples[0].image;
-    let enc = |e| a.backbone().encode(img, "q", Some(e)).unwrap().hidden.to_vec2::<f32>().unwrap();
+    let enc = |e| {
+        a.backbone()
+            .encode(img, "q", Some(e))
+            .unwrap()
+            .hidden
+            .to_vec2::<f32>()
+            .unwrap()
+    };
     let (before_pt, before_ofg) = (enc(Expert::Pointing), enc(Expert::Ofg));
-    fit(&a, &batch, Expert::Pointing, &["lora.pointing".to_string()], 3, 1e-2, &LossWeights::default());
+    fit(
+        &a,
+        &batch,
+        Expert::Pointing,
+        &["lora.pointing".to_string()],
+        3,
+        1e-2,
+        &LossWeights::default(),
+    );
     assert_ne!(before_pt, enc(Expert::Pointing));
     assert_eq!(before_ofg, enc(Expert::Ofg));
 }

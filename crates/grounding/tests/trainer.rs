@@ -77,7 +77,12 @@ fn losses(log: &std::path::Path) -> Vec<f64> {
     std::fs::read_to_string(log)
         .unwrap()
         .lines()
-        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok()?.get("loss")?.as_f64())
+        .filter_map(|l| {
+            serde_json::from_str::<serde_json::Value>(l)
+                .ok()?
+                .get("loss")?
+                .as_f64()
+        })
         .collect()
 }
 
@@ -87,7 +92,10 @@ fn a_run_is_deterministic_resumable_and_evaluable() {
     write_synthetic(&dir.path().join("data"), 4, 32, 24, 3).unwrap();
     let run = |out: &str, resume: bool| {
         let cfg = TrainConfig::load(&write_config(dir.path(), out, resume)).unwrap();
-        Trainer::new(cfg, &candle_core::Device::Cpu).unwrap().run(false).unwrap()
+        Trainer::new(cfg, &candle_core::Device::Cpu)
+            .unwrap()
+            .run(false)
+            .unwrap()
     };
     let a = run("a", false);
     run("b", false);
@@ -101,8 +109,15 @@ fn a_run_is_deterministic_resumable_and_evaluable() {
     assert_eq!(losses(&dir.path().join("a/log.jsonl")).len(), 8);
     // The checkpoint evaluates with every head kind.
     let eval = dir.path().join("eval.toml");
-    std::fs::write(&eval, "checkpoint = \"a/checkpoint\"\ndataset = \"data\"\nmax_new_tokens = 4\n").unwrap();
-    let rep = EvalConfig::load(&eval).unwrap().run(&candle_core::Device::Cpu).unwrap();
+    std::fs::write(
+        &eval,
+        "checkpoint = \"a/checkpoint\"\ndataset = \"data\"\nmax_new_tokens = 4\n",
+    )
+    .unwrap();
+    let rep = EvalConfig::load(&eval)
+        .unwrap()
+        .run(&candle_core::Device::Cpu)
+        .unwrap();
     let heads: Vec<&str> = rep.heads.iter().map(|h| h.head.as_str()).collect();
     assert_eq!(heads, ["pointing", "ofg", "vtg", "attention", "text"]);
     assert!(rep.heads[2].ade.is_some() && rep.heads[4].parse_failure_rate.is_some());
@@ -116,10 +131,24 @@ fn bad_configs_are_named() {
     let base = "dataset = \"d\"\nout = \"o\"\n";
     std::fs::write(&p, format!("{base}[[stage]]\nname = \"s\"\nkind = \"grpo\"\nexperts = [\"pointing\"]\ntrain = [\"adapter\"]\nsteps = 1\n")).unwrap();
     let err = TrainConfig::load(&p).unwrap_err().to_string();
-    assert!(err.contains("stage[0] (s).train") && err.contains("pointing head only"), "{err}");
-    std::fs::write(&p, format!("{base}[[stage]]\nname = \"s\"\nexperts = [\"laser\"]\ntrain = [\"head\"]\nsteps = 1\n")).unwrap();
+    assert!(
+        err.contains("stage[0] (s).train") && err.contains("pointing head only"),
+        "{err}"
+    );
+    std::fs::write(
+        &p,
+        format!(
+            "{base}[[stage]]\nname = \"s\"\nexperts = [\"laser\"]\ntrain = [\"head\"]\nsteps = 1\n"
+        ),
+    )
+    .unwrap();
     let err = TrainConfig::load(&p).unwrap_err().to_string();
     assert!(err.contains("t.toml") && err.contains("laser"), "{err}");
     std::fs::write(&p, format!("{base}batch_size = 0\n[[stage]]\nname = \"s\"\nexperts = [\"ofg\"]\ntrain = [\"head\"]\nsteps = 1\n")).unwrap();
-    assert!(TrainConfig::load(&p).unwrap_err().to_string().contains("batch_size = 0"));
+    assert!(
+        TrainConfig::load(&p)
+            .unwrap_err()
+            .to_string()
+            .contains("batch_size = 0")
+    );
 }
