@@ -79,11 +79,28 @@ pub fn expert_loss(
     e: Expert,
     w: &LossWeights,
 ) -> Result<Tensor> {
+    expert_loss_with(model, batch, e, w, true)
+}
+
+/// [`expert_loss`]; with `through_backbone = false` the encoding is detached,
+/// so backward stops at the adapter (a stage that trains neither the
+/// backbone nor this expert's LoRA need not differentiate through them).
+pub fn expert_loss_with(
+    model: &GroundingModel,
+    batch: &[&Sample],
+    e: Expert,
+    w: &LossWeights,
+    through_backbone: bool,
+) -> Result<Tensor> {
     let dev = model.device();
     let images: Vec<_> = batch.iter().map(|s| &s.image).collect();
     let ps = prompts(batch, e);
     let pr: Vec<&str> = ps.iter().map(String::as_str).collect();
-    let enc = model.encode(&images, &pr, e)?;
+    let mut enc = model.encode(&images, &pr, e)?;
+    if !through_backbone {
+        enc.hidden = enc.hidden.detach();
+        enc.visual_features = enc.visual_features.detach();
+    }
     match model.heads_forward(&enc, e)? {
         HeadOutput::Points(p) => {
             let target = points_tensor(

@@ -71,7 +71,7 @@ use crate::grpo::{GrpoConfig, GrpoStats, grpo_loss};
 use crate::heads::PointingHead;
 use crate::losses::LossWeights;
 use crate::model::{GroundingModel, ModelConfig};
-use crate::objective::{expert_loss, prompts, text_loss};
+use crate::objective::{expert_loss_with, prompts, text_loss};
 use crate::tokenizer::Tokenizer;
 
 /// AdamW and its schedule.
@@ -430,8 +430,10 @@ pub fn grpo_step_loss(
     let enc = model.encode(&images, &pr, Expert::Pointing)?;
     let a = model.adapt(&enc, Expert::Pointing)?;
     let head = model.pointing_head()?;
-    let mu = head.forward(&a.grounded)?;
-    let mu_ref = reference.forward(&a.grounded.detach())?.detach();
+    // Validation keeps GRPO stages to the Pointing head, so the adapter output is a constant here.
+    let grounded = a.grounded.detach();
+    let mu = head.forward(&grounded)?;
+    let mu_ref = reference.forward(&grounded)?.detach();
     let boxes: Vec<[f32; 4]> = batch.iter().map(|s| s.record.goal_bbox).collect();
     let targets: Vec<[f32; 2]> = batch.iter().map(|s| s.record.place_point).collect();
     grpo_loss(
@@ -620,7 +622,11 @@ impl Trainer {
                             let batch: Vec<&Sample> =
                                 idx.iter().map(|&i| &self.train.samples[i]).collect();
                             processed += batch.len();
-                            let l = expert_loss(&self.model, &batch, e, &self.cfg.loss)?;
+                            let through = groups
+                                .iter()
+                                .any(|g| g == "backbone" || *g == format!("lora.{e}"));
+                            let l =
+                                expert_loss_with(&self.model, &batch, e, &self.cfg.loss, through)?;
                             total = Some(match total {
                                 Some(t) => (t + l)?,
                                 None => l,
