@@ -61,7 +61,7 @@ impl AdapterConfig {
                 "must be at least 1",
             ));
         }
-        if self.heads == 0 || self.dim % self.heads != 0 {
+        if self.heads == 0 || !self.dim.is_multiple_of(self.heads) {
             return Err(GroundingError::config(
                 "adapter.dim",
                 self.dim,

@@ -125,8 +125,8 @@ impl EmbeddedConfig {
     /// Rejects sizes the model cannot be built with.
     pub fn validate(&self) -> Result<()> {
         if self.patch_size == 0
-            || self.image_width as usize % self.patch_size != 0
-            || self.image_height as usize % self.patch_size != 0
+            || !(self.image_width as usize).is_multiple_of(self.patch_size)
+            || !(self.image_height as usize).is_multiple_of(self.patch_size)
         {
             return Err(GroundingError::config(
                 "backbone.patch_size",
@@ -145,7 +145,7 @@ impl EmbeddedConfig {
             ),
             ("backbone.hidden", self.hidden, self.heads),
         ] {
-            if heads == 0 || dim % heads != 0 {
+            if heads == 0 || !dim.is_multiple_of(heads) {
                 return Err(GroundingError::config(
                     field,
                     dim,
@@ -460,12 +460,12 @@ impl EmbeddedBackbone {
         ids.push(BOS);
         let ids_t = Tensor::new(ids.as_slice(), &self.device)?.unsqueeze(0)?;
         let (x, _) = self.embed(&img, &ids_t, 0)?;
-        let mut pos = x.dim(1)?;
+        let prefix = x.dim(1)?;
         let mut caches = vec![KvCache::default(); self.layers.len()];
         let (_, normed) = self.run_layers(x, None, Some(&mut caches))?;
         let mut logits = self
             .lm_head
-            .forward(&normed.i((0, pos - 1))?.unsqueeze(0)?)?
+            .forward(&normed.i((0, prefix - 1))?.unsqueeze(0)?)?
             .squeeze(0)?;
         let mut out: Vec<u32> = Vec::new();
         for _ in 0..opts.max_new_tokens {
@@ -494,6 +494,8 @@ impl EmbeddedBackbone {
             if next == EOS {
                 break;
             }
+            // The token just chosen sits at this position of the sequence.
+            let pos = prefix + out.len() - 1;
             self.check_positions(pos + 1)?;
             let emb = self
                 .embed_tokens
@@ -507,7 +509,6 @@ impl EmbeddedBackbone {
                 .lm_head
                 .forward(&normed.i((0, 0))?.unsqueeze(0)?)?
                 .squeeze(0)?;
-            pos += 1;
         }
         Ok(Generation {
             text: self.tokenizer.decode(&out),

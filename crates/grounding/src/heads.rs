@@ -75,7 +75,7 @@ impl HeadsConfig {
                 "must be at least 2",
             ));
         }
-        if self.vtg_heads == 0 || self.vtg_dim % self.vtg_heads != 0 {
+        if self.vtg_heads == 0 || !self.vtg_dim.is_multiple_of(self.vtg_heads) {
             return Err(GroundingError::config(
                 "heads.vtg_dim",
                 self.vtg_dim,
