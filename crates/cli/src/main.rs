@@ -26,6 +26,10 @@ enum Command {
     Plugins(commands::plugins::Args),
     /// Work with executor plugins (`pvla plugin check <path>`).
     Plugin(commands::plugin::Args),
+    /// Train the grounding experts through the configured stage schedule.
+    Train(commands::train::Args),
+    /// Score typed heads and the text-coordinate baseline on a data set.
+    Eval(commands::eval::Args),
 }
 
 fn main() -> ExitCode {
@@ -34,5 +38,7 @@ fn main() -> ExitCode {
         Command::Check(args) => commands::check::run(args),
         Command::Plugins(args) => commands::plugins::run(args),
         Command::Plugin(args) => commands::plugin::run(args),
+        Command::Train(args) => commands::train::run(args),
+        Command::Eval(args) => commands::eval::run(args),
     }
 }
