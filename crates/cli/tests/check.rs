@@ -140,14 +140,13 @@ fn a_valid_pipeline_prints_its_resolved_contract() {
 #[test]
 fn every_example_passes_check() {
     let root = workspace_root();
+    // Pipelines live in `examples/` and `examples/ablation/`; the other
+    // folders hold training configs (`examples/train/`) and plugin crates.
     let mut examples = Vec::new();
-    let mut dirs = vec![root.join("examples")];
-    while let Some(dir) = dirs.pop() {
-        for entry in std::fs::read_dir(&dir).unwrap() {
+    for dir in ["examples", "examples/ablation"] {
+        for entry in std::fs::read_dir(root.join(dir)).unwrap() {
             let path = entry.unwrap().path();
-            if path.is_dir() {
-                dirs.push(path);
-            } else if path.extension().is_some_and(|e| e == "toml") {
+            if path.is_file() && path.extension().is_some_and(|e| e == "toml") {
                 examples.push(path.strip_prefix(&root).unwrap().to_path_buf());
             }
         }
