@@ -1,0 +1,39 @@
+//! A simulated WidowX 250s on the SimplerEnv Bridge tasks.
+//!
+//! The crate is the embedded default executor (`widowx-sim`) and the source of
+//! the heads' training data:
+//! - [`tasks`]: the four tasks, their instructions, step limits and 24
+//!   canonical layouts (with the SimplerEnv world -> `base_link` conversion);
+//! - [`objects`] and [`mesh`]: the objects with real dimensions, as meshes;
+//! - [`physics`]: rapier3d scene with a kinematic arm following planned joint
+//!   trajectories and kinematic finger pads closing by position, dynamic objects;
+//! - [`render`] and [`camera`]: a software rasterizer from the SimplerEnv
+//!   third-view camera giving RGB, depth and instance / part ids;
+//! - [`success`]: the Bridge success checks;
+//! - [`executor`]: the `widowx-sim` executor (PICK / PLACE, planned with
+//!   `pvla-motion`);
+//! - [`dataset`]: randomized labelled scenes for training the heads.
+
+pub mod camera;
+pub mod mesh;
+pub mod objects;
+pub mod render;
+pub mod success;
+pub mod tasks;
+
+/// Errors of the simulator.
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    #[error("unknown task `{task}` (known: {known})")]
+    UnknownTask { task: String, known: String },
+    #[error("episode {episode} of task `{task}` is out of range (0..{count})")]
+    EpisodeOutOfRange {
+        task: String,
+        episode: u32,
+        count: u32,
+    },
+    #[error("invalid argument: {0}")]
+    InvalidArgument(String),
+    #[error("{path}: {message}")]
+    Io { path: String, message: String },
+}

@@ -1,0 +1,361 @@
+//! The four SimplerEnv Bridge tasks: instructions, step limits, success
+//! thresholds and their 24 canonical episode layouts, plus randomized layouts.
+//!
+//! # Frames
+//! SimplerEnv gives object positions in its world frame, where the WidowX
+//! base stands at (0.147, 0.028, 0.870) turned half a turn about z (its
+//! quaternion wxyz is [0, 0, 0, 1]): the arm faces world -x, and the camera,
+//! mounted on `base_link`, looks along base +x. This crate works in
+//! `base_link`, so a world point p maps to
+//! `R_z(pi)^T (p - base) = (0.147 - p_x, 0.028 - p_y, p_z - 0.870)` and a world
+//! yaw `psi` becomes `psi - pi`. The layout centre (-0.16, 0) of the spoon and
+//! carrot tasks lands at (0.307, 0.028), 31 cm in front of the base, where the
+//! camera and the initial gripper point. The table top is at z = 0 in
+//! `base_link` (the base is mounted on it).
+
+use std::f64::consts::{FRAC_PI_2, PI};
+
+use rand::Rng;
+
+use crate::SimError;
+use crate::objects::{DISTRACTORS, ObjectKind};
+
+/// SimplerEnv's WidowX base position in its world frame.
+pub const SIMPLER_BASE_IN_WORLD: [f64; 3] = [0.147, 0.028, 0.870];
+/// Control rate of the Bridge tasks.
+pub const CONTROL_HZ: f64 = 5.0;
+/// Physics rate.
+pub const PHYSICS_HZ: f64 = 500.0;
+/// Canonical episodes per task.
+pub const EPISODES_PER_TASK: u32 = 24;
+
+/// `base_link` xy of a SimplerEnv world xy.
+pub fn robot_xy_from_simpler_world(world: [f64; 2]) -> [f64; 2] {
+    [
+        SIMPLER_BASE_IN_WORLD[0] - world[0],
+        SIMPLER_BASE_IN_WORLD[1] - world[1],
+    ]
+}
+
+/// `base_link` yaw of a SimplerEnv world yaw.
+pub fn robot_yaw_from_simpler_world(yaw: f64) -> f64 {
+    wrap_angle(yaw - PI)
+}
+
+fn wrap_angle(a: f64) -> f64 {
+    (a + PI).rem_euclid(2.0 * PI) - PI
+}
+
+/// One of the Bridge tasks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Task {
+    SpoonOnTowel,
+    CarrotOnPlate,
+    StackCube,
+    EggplantInBasket,
+}
+
+impl Task {
+    pub const ALL: [Task; 4] = [
+        Task::SpoonOnTowel,
+        Task::CarrotOnPlate,
+        Task::StackCube,
+        Task::EggplantInBasket,
+    ];
+
+    /// The task key, e.g. `"carrot_on_plate"`.
+    pub fn key(self) -> &'static str {
+        match self {
+            Task::SpoonOnTowel => "spoon_on_towel",
+            Task::CarrotOnPlate => "carrot_on_plate",
+            Task::StackCube => "stack_cube",
+            Task::EggplantInBasket => "eggplant_in_basket",
+        }
+    }
+
+    /// The task from its key.
+    pub fn from_key(key: &str) -> Result<Task, SimError> {
+        Task::ALL
+            .into_iter()
+            .find(|t| t.key() == key)
+            .ok_or_else(|| SimError::UnknownTask {
+                task: key.to_string(),
+                known: Task::ALL.map(Task::key).join(", "),
+            })
+    }
+
+    /// SimplerEnv's instruction.
+    pub fn instruction(self) -> &'static str {
+        match self {
+            Task::SpoonOnTowel => "put the spoon on the towel",
+            Task::CarrotOnPlate => "put carrot on plate",
+            Task::StackCube => "stack the green block on the yellow block",
+            Task::EggplantInBasket => "put eggplant into yellow basket",
+        }
+    }
+
+    /// Control steps (at 5 Hz) before the episode ends.
+    pub fn max_steps(self) -> u32 {
+        match self {
+            Task::EggplantInBasket => 120,
+            _ => 60,
+        }
+    }
+
+    pub fn source(self) -> ObjectKind {
+        match self {
+            Task::SpoonOnTowel => ObjectKind::Spoon,
+            Task::CarrotOnPlate => ObjectKind::Carrot,
+            Task::StackCube => ObjectKind::GreenCube,
+            Task::EggplantInBasket => ObjectKind::Eggplant,
+        }
+    }
+
+    pub fn goal(self) -> ObjectKind {
+        match self {
+            Task::SpoonOnTowel => ObjectKind::Towel,
+            Task::CarrotOnPlate => ObjectKind::Plate,
+            Task::StackCube => ObjectKind::YellowCube,
+            Task::EggplantInBasket => ObjectKind::YellowBasket,
+        }
+    }
+
+    /// Upper bound of the z gap between source and target (REFERENCE.md section 2).
+    pub fn z_threshold(self) -> f64 {
+        match self {
+            Task::EggplantInBasket => 0.06,
+            _ => 0.02,
+        }
+    }
+
+    /// Whether the source must touch nothing but the target or the robot.
+    pub fn requires_exclusive_contact(self) -> bool {
+        matches!(self, Task::CarrotOnPlate | Task::StackCube)
+    }
+
+    /// The canonical layout of episode `episode` (0..24).
+    pub fn canonical_layout(self, episode: u32) -> Result<Layout, SimError> {
+        if episode >= EPISODES_PER_TASK {
+            return Err(SimError::EpisodeOutOfRange {
+                task: self.key().to_string(),
+                episode,
+                count: EPISODES_PER_TASK,
+            });
+        }
+        let e = episode as usize;
+        Ok(match self {
+            Task::SpoonOnTowel | Task::CarrotOnPlate => {
+                // 12 ordered pairs of distinct grid corners x 2 source yaws:
+                // episodes 0..12 use the first orientation, 12..24 the second.
+                let (pair, orientation) = (e % 12, e / 12);
+                let (src, tgt) = corner_pair(pair, [-0.16, 0.0], 0.075);
+                let world_yaw = match (self, orientation) {
+                    (Task::SpoonOnTowel, 0) => 0.0,
+                    (Task::SpoonOnTowel, _) => FRAC_PI_2,
+                    (_, 0) => PI,
+                    (_, _) => -FRAC_PI_2,
+                };
+                Layout {
+                    source: Placement::world(src, world_yaw),
+                    goal: Placement::world(tgt, 0.0),
+                    distractors: vec![],
+                }
+            }
+            Task::StackCube => {
+                // 12 ordered corner pairs on two grid sizes (half edges 5 and 10 cm).
+                let (pair, size) = (e % 12, e / 12);
+                let half = [0.05, 0.1][size];
+                let (src, tgt) = corner_pair(pair, [-0.16, 0.0], half);
+                Layout {
+                    source: Placement::world(src, 0.0),
+                    goal: Placement::world(tgt, 0.0),
+                    distractors: vec![],
+                }
+            }
+            Task::EggplantInBasket => {
+                // 8 eggplant positions (a 4 x 2 grid to the left of the
+                // basket) x 3 yaws; the basket stays put, as in the sink scene.
+                let (position, yaw) = (e % 8, e / 8);
+                let xy = [0.25 + 0.045 * (position % 4) as f64, 0.075 + 0.05 * (position / 4) as f64];
+                Layout {
+                    source: Placement {
+                        xy,
+                        yaw: [0.0, PI / 3.0, 2.0 * PI / 3.0][yaw],
+                    },
+                    goal: Placement {
+                        xy: EGGPLANT_BASKET_XY,
+                        yaw: 0.0,
+                    },
+                    distractors: vec![],
+                }
+            }
+        })
+    }
+
+    /// A random layout in the task's workspace: source and goal apart, and up
+    /// to `max_distractors` distractors clear of both.
+    pub fn random_layout(self, rng: &mut impl Rng, max_distractors: usize) -> Layout {
+        let region = |rng: &mut dyn rand::RngCore| {
+            [rng.random_range(0.22..0.40), rng.random_range(-0.08..0.13)]
+        };
+        let clearance = self.layout_clearance();
+        let (source, goal) = loop {
+            let s = region(rng);
+            let g = region(rng);
+            if dist(s, g) >= clearance {
+                break (
+                    Placement {
+                        xy: s,
+                        yaw: rng.random_range(-PI..PI),
+                    },
+                    Placement {
+                        xy: g,
+                        yaw: if self == Task::StackCube || self == Task::EggplantInBasket {
+                            rng.random_range(-0.4..0.4)
+                        } else {
+                            rng.random_range(-PI..PI)
+                        },
+                    },
+                );
+            }
+        };
+        let n = rng.random_range(0..=max_distractors);
+        let mut distractors: Vec<(ObjectKind, Placement)> = Vec::with_capacity(n);
+        let mut attempts = 0;
+        while distractors.len() < n && attempts < 200 {
+            attempts += 1;
+            let xy = [rng.random_range(0.16..0.46), rng.random_range(-0.16..0.22)];
+            let clear_of_task = dist(xy, source.xy) > 0.11 && dist(xy, goal.xy) > 0.13;
+            let clear_of_others = distractors.iter().all(|(_, p)| dist(p.xy, xy) > 0.08);
+            // Keep the corridor between source and goal free so the scripted
+            // episode that labels the trace cannot be blocked.
+            let off_path = segment_distance(xy, source.xy, goal.xy) > 0.08;
+            if clear_of_task && clear_of_others && off_path {
+                let kind = ObjectKind::Distractor(rng.random_range(0..DISTRACTORS.len()));
+                distractors.push((
+                    kind,
+                    Placement {
+                        xy,
+                        yaw: rng.random_range(-PI..PI),
+                    },
+                ));
+            }
+        }
+        Layout {
+            source,
+            goal,
+            distractors,
+        }
+    }
+
+    /// Smallest source-goal centre distance that keeps the two from overlapping.
+    fn layout_clearance(self) -> f64 {
+        match self {
+            Task::SpoonOnTowel => 0.16,
+            Task::CarrotOnPlate => 0.16,
+            Task::StackCube => 0.08,
+            Task::EggplantInBasket => 0.17,
+        }
+    }
+}
+
+/// Where the basket stands in the eggplant task (robot frame).
+pub const EGGPLANT_BASKET_XY: [f64; 2] = [0.31, -0.07];
+
+/// An object's place on the table: robot-frame xy and yaw.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Placement {
+    pub xy: [f64; 2],
+    pub yaw: f64,
+}
+
+impl Placement {
+    fn world(xy: [f64; 2], world_yaw: f64) -> Placement {
+        Placement {
+            xy: robot_xy_from_simpler_world(xy),
+            yaw: robot_yaw_from_simpler_world(world_yaw),
+        }
+    }
+}
+
+/// Where everything starts in one episode.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Layout {
+    pub source: Placement,
+    pub goal: Placement,
+    pub distractors: Vec<(ObjectKind, Placement)>,
+}
+
+/// SimplerEnv's grid: the 4 corners of a square of half edge `half` around
+/// `centre` (world frame), and the 12 ordered pairs of distinct corners.
+fn corner_pair(index: usize, centre: [f64; 2], half: f64) -> ([f64; 2], [f64; 2]) {
+    let corners = [[-1.0, -1.0], [-1.0, 1.0], [1.0, -1.0], [1.0, 1.0]];
+    let pairs: Vec<(usize, usize)> = (0..4)
+        .flat_map(|i| (0..4).filter(move |&j| j != i).map(move |j| (i, j)))
+        .collect();
+    let (i, j) = pairs[index];
+    let at = |c: [f64; 2]| [centre[0] + c[0] * half, centre[1] + c[1] * half];
+    (at(corners[i]), at(corners[j]))
+}
+
+fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
+}
+
+fn segment_distance(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
+    let ab = [b[0] - a[0], b[1] - a[1]];
+    let len2 = ab[0] * ab[0] + ab[1] * ab[1];
+    let t = if len2 > 0.0 {
+        (((p[0] - a[0]) * ab[0] + (p[1] - a[1]) * ab[1]) / len2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    dist(p, [a[0] + t * ab[0], a[1] + t * ab[1]])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    #[test]
+    fn simpler_layout_centre_is_in_front_of_the_robot() {
+        let c = robot_xy_from_simpler_world([-0.16, 0.0]);
+        assert!((c[0] - 0.307).abs() < 1e-12 && (c[1] - 0.028).abs() < 1e-12);
+        assert!((robot_yaw_from_simpler_world(PI)).abs() < 1e-12);
+    }
+
+    /// Every task has 24 distinct layouts and refuses episode 24.
+    #[test]
+    fn twenty_four_distinct_layouts() {
+        for task in Task::ALL {
+            let layouts: Vec<Layout> = (0..24).map(|e| task.canonical_layout(e).unwrap()).collect();
+            for i in 0..24 {
+                for j in 0..i {
+                    assert_ne!(layouts[i], layouts[j], "{} episodes {i} and {j}", task.key());
+                }
+                let l = &layouts[i];
+                assert!(dist(l.source.xy, l.goal.xy) > 0.09, "{} episode {i}", task.key());
+            }
+            let err = task.canonical_layout(24).unwrap_err().to_string();
+            assert!(err.contains("24"), "{err}");
+        }
+    }
+
+    #[test]
+    fn task_keys_round_trip_and_unknown_is_named() {
+        for task in Task::ALL {
+            assert_eq!(Task::from_key(task.key()).unwrap(), task);
+        }
+        let err = Task::from_key("fold_towel").unwrap_err().to_string();
+        assert!(err.contains("fold_towel") && err.contains("stack_cube"), "{err}");
+    }
+
+    #[test]
+    fn random_layouts_are_seeded() {
+        let a = Task::CarrotOnPlate.random_layout(&mut rand_chacha::ChaCha8Rng::seed_from_u64(3), 3);
+        let b = Task::CarrotOnPlate.random_layout(&mut rand_chacha::ChaCha8Rng::seed_from_u64(3), 3);
+        assert_eq!(a, b);
+        assert!(dist(a.source.xy, a.goal.xy) >= 0.16);
+    }
+}
