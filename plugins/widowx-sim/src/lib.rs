@@ -14,9 +14,11 @@
 //!   `pvla-motion`);
 //! - [`dataset`]: randomized labelled scenes for training the heads.
 
+pub mod arm;
 pub mod camera;
 pub mod mesh;
 pub mod objects;
+pub mod physics;
 pub mod render;
 pub mod success;
 pub mod tasks;

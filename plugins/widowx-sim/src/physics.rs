@@ -1,0 +1,470 @@
+//! The rapier3d world of one episode: table, arm, finger pads and objects.
+//!
+//! The arm's links are kinematic position-based bodies that follow the
+//! planned joint trajectory: they push objects through real contacts but are
+//! not pushed back. The two finger pads are kinematic too and close by
+//! position, like a position-controlled gripper with a force limit: each pad
+//! moves in at [`FINGER_SPEED`] until its inner face touches an object (a
+//! contact whose normal is along the closing direction), then goes
+//! [`SQUEEZE`] further and stops there. A pad that meets nothing closes fully.
+//! Objects are dynamic; a grasp holds only by contact and friction (REFERENCE.md
+//! section 9 measured that this lifts a 3 cm cube and a 1 cm handle). There
+//! is no grasp aid of any kind.
+
+use std::collections::HashMap;
+
+use glam::{DAffine3, DQuat, DVec3};
+use rapier3d::prelude::*;
+
+use crate::arm::{self, ArmSolid, FINGER_MAX, FINGER_MIN, Finger, LinkRef, PAD_HALF};
+use crate::mesh::Primitive;
+use crate::objects::ObjectModel;
+use crate::tasks::PHYSICS_HZ;
+
+/// Finger closing / opening speed, m/s.
+pub const FINGER_SPEED: f64 = 0.06;
+/// How far past first contact a pad goes, metres (REFERENCE.md section 9: 2 mm).
+pub const SQUEEZE: f64 = 0.002;
+/// A contact point closer than this counts as touching, metres.
+pub const TOUCH_DISTANCE: f32 = 1e-3;
+/// Table top half extents; its top face is z = 0.
+pub const TABLE_HALF: DVec3 = DVec3::new(0.45, 0.6, 0.02);
+pub const TABLE_CENTER: DVec3 = DVec3::new(0.25, 0.0, -0.02);
+
+const OBJECT_FRICTION: f32 = 1.0;
+const PAD_FRICTION: f32 = 1.5;
+const TABLE_FRICTION: f32 = 0.8;
+
+/// Who owns a collider.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Owner {
+    Table,
+    Arm,
+    Finger(Finger),
+    /// Object index and part index.
+    Object(usize, usize),
+}
+
+/// What the gripper is asked to do.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GripperCommand {
+    Open,
+    Close,
+}
+
+/// An object in the world.
+#[derive(Debug, Clone)]
+pub struct WorldObject {
+    pub model: ObjectModel,
+    pub body: RigidBodyHandle,
+    pub colliders: Vec<ColliderHandle>,
+}
+
+/// The state of the arm that the physics follows.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ArmFrames {
+    /// Child-link frame of each of the 6 joints, robot frame.
+    pub links: [DAffine3; 6],
+    /// Finger joint positions (left, right), metres.
+    pub fingers: [f64; 2],
+}
+
+/// The simulated world.
+pub struct World {
+    physics: PhysicsWorld,
+    owners: HashMap<ColliderHandle, Owner>,
+    arm_solids: Vec<ArmSolid>,
+    arm_bodies: Vec<RigidBodyHandle>,
+    pad_bodies: [RigidBodyHandle; 2],
+    pad_colliders: [ColliderHandle; 2],
+    pub objects: Vec<WorldObject>,
+    frames: ArmFrames,
+    command: GripperCommand,
+    /// Finger position at which each pad first touched, while closing.
+    contact_at: [Option<f64>; 2],
+    steps: u64,
+}
+
+// rapier re-exports its own glam (f32); the crate's geometry is glam f64.
+// These convert at the boundary.
+fn to_vector(v: DVec3) -> Vector {
+    Vector::new(v.x as f32, v.y as f32, v.z as f32)
+}
+
+fn to_pose(rotation: DQuat, translation: DVec3) -> Pose {
+    let q = rotation.normalize();
+    let rotation =
+        rapier3d::glamx::Quat::from_xyzw(q.x as f32, q.y as f32, q.z as f32, q.w as f32).normalize();
+    Pose::from_parts(to_vector(translation), rotation)
+}
+
+fn affine_to_pose(a: &DAffine3) -> Pose {
+    let (_, rotation, translation) = a.to_scale_rotation_translation();
+    to_pose(rotation, translation)
+}
+
+/// A collider of a primitive: boxes exactly, round shapes as the convex hull
+/// of the rendered mesh.
+fn collider_of(primitive: &Primitive) -> ColliderBuilder {
+    match primitive {
+        Primitive::Box { half } => ColliderBuilder::cuboid(half.x as f32, half.y as f32, half.z as f32),
+        other => {
+            let points: Vec<Vector> = other.mesh().vertices.iter().map(|v| to_vector(*v)).collect();
+            ColliderBuilder::convex_hull(&points)
+                .expect("the mesh of a round primitive has a non-degenerate hull")
+        }
+    }
+}
+
+impl World {
+    /// A world with the table, the arm at `frames`, and `objects` at their poses.
+    pub fn new(objects: Vec<(ObjectModel, DVec3, DQuat)>, frames: ArmFrames) -> World {
+        let mut physics = PhysicsWorld::new();
+        physics.gravity = Vector::new(0.0, 0.0, -9.81);
+        physics.integration_parameters.dt = (1.0 / PHYSICS_HZ) as f32;
+        physics.integration_parameters.num_solver_iterations = 8;
+        // Contact recycling keeps a manifold while the bodies move little;
+        // the pads close 0.12 mm per step and must see fresh distances.
+        physics.integration_parameters.contact_recycling = false;
+        let mut owners = HashMap::new();
+
+        let table = physics.bodies.insert(
+            RigidBodyBuilder::fixed().pose(to_pose(DQuat::IDENTITY, TABLE_CENTER)),
+        );
+        let h = physics.colliders.insert_with_parent(
+            ColliderBuilder::cuboid(TABLE_HALF.x as f32, TABLE_HALF.y as f32, TABLE_HALF.z as f32)
+                .friction(TABLE_FRICTION),
+            table,
+            &mut physics.bodies,
+        );
+        owners.insert(h, Owner::Table);
+
+        let arm_solids = arm::link_solids();
+        let mut arm_bodies = Vec::with_capacity(arm_solids.len());
+        for solid in &arm_solids {
+            let body = physics.bodies.insert(RigidBodyBuilder::kinematic_position_based());
+            let h = physics.colliders.insert_with_parent(
+                collider_of(&solid.primitive).position(to_pose(solid.rotation, solid.offset)),
+                body,
+                &mut physics.bodies,
+            );
+            owners.insert(h, Owner::Arm);
+            arm_bodies.push(body);
+        }
+        let mut pad_bodies = Vec::new();
+        let mut pad_colliders = Vec::new();
+        for finger in Finger::BOTH {
+            let body = physics.bodies.insert(RigidBodyBuilder::kinematic_position_based());
+            let h = physics.colliders.insert_with_parent(
+                ColliderBuilder::cuboid(PAD_HALF.x as f32, PAD_HALF.y as f32, PAD_HALF.z as f32)
+                    .friction(PAD_FRICTION),
+                body,
+                &mut physics.bodies,
+            );
+            owners.insert(h, Owner::Finger(finger));
+            pad_bodies.push(body);
+            pad_colliders.push(h);
+        }
+
+        let mut world_objects = Vec::with_capacity(objects.len());
+        for (index, (model, position, rotation)) in objects.into_iter().enumerate() {
+            let body = physics.bodies.insert(
+                RigidBodyBuilder::dynamic()
+                    .pose(to_pose(rotation, position))
+                    .ccd_enabled(true)
+                    // A sleeping body keeps stale contacts with the kinematic
+                    // pads moving into it; objects stay awake.
+                    .can_sleep(false)
+                    .linear_damping(0.1)
+                    .angular_damping(0.5),
+            );
+            let mut colliders = Vec::with_capacity(model.parts.len());
+            for (p, part) in model.parts.iter().enumerate() {
+                let h = physics.colliders.insert_with_parent(
+                    collider_of(&part.primitive)
+                        .position(to_pose(part.rotation, part.offset))
+                        .density(model.density as f32)
+                        .friction(OBJECT_FRICTION),
+                    body,
+                    &mut physics.bodies,
+                );
+                owners.insert(h, Owner::Object(index, p));
+                colliders.push(h);
+            }
+            world_objects.push(WorldObject {
+                model,
+                body,
+                colliders,
+            });
+        }
+
+        let mut world = World {
+            physics,
+            owners,
+            arm_solids,
+            arm_bodies,
+            pad_bodies: [pad_bodies[0], pad_bodies[1]],
+            pad_colliders: [pad_colliders[0], pad_colliders[1]],
+            objects: world_objects,
+            frames,
+            command: GripperCommand::Open,
+            contact_at: [None, None],
+            steps: 0,
+        };
+        world.place_arm(true);
+        world
+    }
+
+    /// Where the kinematic bodies should be after the next step.
+    fn place_arm(&mut self, teleport: bool) {
+        let frames = self.frames;
+        for (solid, body) in self.arm_solids.iter().zip(&self.arm_bodies) {
+            let frame = match solid.link {
+                LinkRef::Base => DAffine3::IDENTITY,
+                LinkRef::Joint(j) => frames.links[j],
+            };
+            let pose = affine_to_pose(&frame);
+            let rb = &mut self.physics.bodies[*body];
+            if teleport {
+                rb.set_position(pose, true);
+            }
+            rb.set_next_kinematic_position(pose);
+        }
+        for finger in Finger::BOTH {
+            let i = finger.index();
+            let pose = affine_to_pose(&arm::pad_frame(&frames.links[5], finger, frames.fingers[i]));
+            let rb = &mut self.physics.bodies[self.pad_bodies[i]];
+            if teleport {
+                rb.set_position(pose, true);
+            }
+            rb.set_next_kinematic_position(pose);
+        }
+    }
+
+    /// Set the arm's link frames for the next physics step (the finger
+    /// positions are the gripper controller's).
+    pub fn set_arm_links(&mut self, links: [DAffine3; 6]) {
+        self.frames.links = links;
+    }
+
+    pub fn set_gripper(&mut self, command: GripperCommand) {
+        if command != self.command && command == GripperCommand::Open {
+            self.contact_at = [None, None];
+        }
+        self.command = command;
+    }
+
+    pub fn gripper_command(&self) -> GripperCommand {
+        self.command
+    }
+
+    pub fn frames(&self) -> &ArmFrames {
+        &self.frames
+    }
+
+    pub fn arm_solids(&self) -> &[ArmSolid] {
+        &self.arm_solids
+    }
+
+    /// Physics steps taken so far.
+    pub fn steps(&self) -> u64 {
+        self.steps
+    }
+
+    /// Advance one physics step (1/500 s).
+    pub fn step(&mut self) {
+        self.update_fingers();
+        self.place_arm(false);
+        self.physics.step();
+        self.steps += 1;
+    }
+
+    /// The gripper controller: move each pad towards its target.
+    fn update_fingers(&mut self) {
+        let dt = 1.0 / PHYSICS_HZ;
+        let closing_axis = self.frames.links[5].matrix3.y_axis;
+        for finger in Finger::BOTH {
+            let i = finger.index();
+            let target = match self.command {
+                GripperCommand::Open => FINGER_MAX,
+                GripperCommand::Close => {
+                    if self.contact_at[i].is_none() && self.pad_pushes_object(finger, closing_axis) {
+                        self.contact_at[i] = Some(self.frames.fingers[i]);
+                    }
+                    self.contact_at[i].map_or(FINGER_MIN, |c| (c - SQUEEZE).max(FINGER_MIN))
+                }
+            };
+            let d = self.frames.fingers[i];
+            let step = FINGER_SPEED * dt;
+            self.frames.fingers[i] = d + (target - d).clamp(-step, step);
+        }
+    }
+
+    /// Whether the pad's inner face is touching an object: a touching contact
+    /// whose normal lies along the closing axis.
+    fn pad_pushes_object(&self, finger: Finger, closing_axis: DVec3) -> bool {
+        let pad = self.pad_colliders[finger.index()];
+        let axis = to_vector(closing_axis);
+        self.physics.narrow_phase.contact_pairs_with(pad).any(|pair| {
+            let other = if pair.collider1 == pad { pair.collider2 } else { pair.collider1 };
+            matches!(self.owners.get(&other), Some(Owner::Object(..)))
+                && pair.manifolds().iter().any(|m| {
+                    m.data.normal.dot(axis).abs() > 0.6
+                        && m.points.iter().any(|p| p.dist <= 0.0)
+                })
+        })
+    }
+
+    /// Whether two colliders have a contact point within [`TOUCH_DISTANCE`].
+    fn touching(&self, a: ColliderHandle, b: ColliderHandle) -> bool {
+        self.physics.narrow_phase.contact_pair(a, b).is_some_and(|pair| {
+            pair.manifolds()
+                .iter()
+                .any(|m| m.points.iter().any(|p| p.dist <= TOUCH_DISTANCE))
+        })
+    }
+
+    /// Which fingers touch object `index`.
+    pub fn fingers_touching(&self, index: usize) -> [bool; 2] {
+        let object = &self.objects[index];
+        Finger::BOTH.map(|f| {
+            object
+                .colliders
+                .iter()
+                .any(|&c| self.touching(self.pad_colliders[f.index()], c))
+        })
+    }
+
+    /// Whether object `index` touches anything other than object `allowed`,
+    /// the arm or the fingers.
+    pub fn touches_other_than(&self, index: usize, allowed: usize) -> bool {
+        self.objects[index].colliders.iter().any(|&c| {
+            self.physics.narrow_phase.contact_pairs_with(c).any(|pair| {
+                let other = if pair.collider1 == c { pair.collider2 } else { pair.collider1 };
+                let exempt = match self.owners.get(&other) {
+                    Some(Owner::Arm | Owner::Finger(_)) => true,
+                    Some(Owner::Object(o, _)) => *o == allowed || *o == index,
+                    _ => false,
+                };
+                !exempt
+                    && pair
+                        .manifolds()
+                        .iter()
+                        .any(|m| m.points.iter().any(|p| p.dist <= TOUCH_DISTANCE))
+            })
+        })
+    }
+
+    /// Pose of object `index`: rotation and bounding-box centre.
+    pub fn object_pose(&self, index: usize) -> (DQuat, DVec3) {
+        let p = self.physics.bodies[self.objects[index].body].position();
+        let (q, t) = (p.rotation, p.translation);
+        (
+            DQuat::from_xyzw(f64::from(q.x), f64::from(q.y), f64::from(q.z), f64::from(q.w)),
+            DVec3::new(f64::from(t.x), f64::from(t.y), f64::from(t.z)),
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::objects::ObjectKind;
+
+    /// A gripper frame pointing down (tool x = -z) with closing axis y,
+    /// end-effector point at `ee`.
+    fn top_down(ee: DVec3) -> DAffine3 {
+        let rotation = DQuat::from_rotation_y(std::f64::consts::FRAC_PI_2);
+        DAffine3::from_rotation_translation(rotation, ee - rotation * DVec3::new(arm::EE_OFFSET, 0.0, 0.0))
+    }
+
+    /// Arm links parked far away, gripper at `gripper`.
+    fn frames(gripper: DAffine3) -> ArmFrames {
+        let away = DAffine3::from_translation(DVec3::new(-0.3, 0.0, 0.5));
+        ArmFrames {
+            links: [away, away, away, away, away, gripper],
+            fingers: [FINGER_MAX, FINGER_MAX],
+        }
+    }
+
+    fn settle(world: &mut World, steps: usize) {
+        for _ in 0..steps {
+            world.step();
+        }
+    }
+
+    /// Close on the object with the pads 1.5 cm below its top, then lift 10 cm
+    /// and move 10 cm sideways over 2 s; returns how far the object's centre
+    /// ended from where a held object would be.
+    fn grasp_and_lift(kind: ObjectKind, grasp_at: DVec3, yaw: f64) -> (f64, [bool; 2]) {
+        let model = ObjectModel::of(kind);
+        let half = model.half_extents();
+        let start = DVec3::new(0.3, 0.0, half.z + 0.0005);
+        let gripper = top_down(grasp_at);
+        let mut world = World::new(
+            vec![(model, start, DQuat::from_rotation_z(yaw))],
+            frames(gripper),
+        );
+        settle(&mut world, 100);
+        let rest = world.object_pose(0).1;
+        world.set_gripper(GripperCommand::Close);
+        settle(&mut world, 300);
+        let touching = world.fingers_touching(0);
+        let lift = DVec3::new(0.0, 0.1, 0.1);
+        for k in 1..=1000 {
+            let s = k as f64 / 1000.0;
+            world.set_arm_links(frames(DAffine3::from_translation(lift * s) * gripper).links);
+            world.step();
+        }
+        let end = world.object_pose(0).1;
+        ((end - (rest + lift)).length(), touching)
+    }
+
+    #[test]
+    fn closing_on_the_cube_holds_while_lifting() {
+        let (err, touching) = grasp_and_lift(ObjectKind::GreenCube, DVec3::new(0.3, 0.0, 0.015), 0.0);
+        assert_eq!(touching, [true, true]);
+        assert!(err < 0.005, "cube ended {err} m from the held position");
+    }
+
+    #[test]
+    fn closing_on_the_spoon_handle_holds_while_lifting() {
+        // Spoon along x: the handle's centre is 2.5 cm behind the spoon's centre.
+        let (err, touching) = grasp_and_lift(ObjectKind::Spoon, DVec3::new(0.275, 0.0, 0.002), 0.0);
+        assert_eq!(touching, [true, true]);
+        assert!(err < 0.01, "spoon ended {err} m from the held position");
+    }
+
+    #[test]
+    fn closing_on_air_lifts_nothing() {
+        let (err, touching) = grasp_and_lift(ObjectKind::GreenCube, DVec3::new(0.3, 0.06, 0.015), 0.0);
+        assert_eq!(touching, [false, false]);
+        assert!(err > 0.1, "the cube moved with an empty gripper ({err})");
+    }
+
+    /// Closing along the spoon's length (the wrong way) cannot take it: the
+    /// spoon is longer than the open gripper.
+    #[test]
+    fn closing_across_the_wrong_axis_fails() {
+        let (err, _) = grasp_and_lift(
+            ObjectKind::Spoon,
+            DVec3::new(0.3, 0.0, 0.004),
+            std::f64::consts::FRAC_PI_2,
+        );
+        assert!(err > 0.1, "a spoon grasped end-on followed the gripper ({err})");
+    }
+
+    #[test]
+    fn objects_rest_on_the_table() {
+        let model = ObjectModel::of(ObjectKind::YellowBasket);
+        let half = model.half_extents();
+        let mut world = World::new(
+            vec![(model, DVec3::new(0.3, 0.0, half.z + 0.001), DQuat::IDENTITY)],
+            frames(top_down(DVec3::new(0.0, 0.0, 0.4))),
+        );
+        settle(&mut world, 500);
+        let z = world.object_pose(0).1.z;
+        assert!((z - half.z).abs() < 0.002, "basket centre at {z}");
+        assert!(world.touches_other_than(0, usize::MAX));
+    }
+}
