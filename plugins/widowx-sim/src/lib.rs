@@ -16,8 +16,12 @@
 
 pub mod arm;
 pub mod camera;
+pub mod episode;
+pub mod executor;
+pub mod imaging;
 pub mod mesh;
 pub mod objects;
+pub mod oracle;
 pub mod physics;
 pub mod render;
 pub mod success;

@@ -1,0 +1,73 @@
+//! Ground-truth targets read from the simulator, and the oracle run over the
+//! canonical episodes that proves the simulator and the planner.
+//!
+//! The pick target is the top centre of the source's functional part (what a
+//! depth lookup at the right pixel would give), the place target the top
+//! centre of the goal's functional part (the towel, the plate, the cube's top,
+//! the basket's floor). Only positions are passed, as a learned pipeline
+//! would: the executor works out the grasp yaw itself.
+
+use glam::DVec3;
+use pvla_contracts::EpisodeSpec;
+
+use crate::SimError;
+use crate::episode::{Episode, GOAL, SOURCE};
+use crate::executor::{PickPlace, RunReport, SimConfig, WidowXSim};
+use crate::tasks::{EPISODES_PER_TASK, Task};
+
+/// Top centre of object `index`'s functional part, robot frame.
+pub fn functional_top(episode: &Episode, index: usize) -> DVec3 {
+    let (rotation, position) = episode.world.object_pose(index);
+    let model = &episode.world.objects[index].model;
+    let part = &model.parts[model.functional_part];
+    let (_, half) = model.part_box(model.functional_part);
+    let centre = position + rotation * part.offset;
+    DVec3::new(centre.x, centre.y, centre.z + half.z)
+}
+
+/// The ground-truth pick and place of the episode as it is now.
+pub fn ground_truth(episode: &Episode) -> PickPlace {
+    PickPlace {
+        pick: functional_top(episode, SOURCE),
+        pick_orientation: None,
+        place: functional_top(episode, GOAL),
+    }
+}
+
+/// One oracle episode.
+#[derive(Debug, Clone, PartialEq)]
+pub struct OracleEpisode {
+    pub task: Task,
+    pub episode: u32,
+    pub report: RunReport,
+}
+
+/// Run the oracle on `episodes` of `task`.
+pub fn run_task(task: Task, episodes: std::ops::Range<u32>) -> Result<Vec<OracleEpisode>, SimError> {
+    if episodes.end > EPISODES_PER_TASK {
+        return Err(SimError::EpisodeOutOfRange {
+            task: task.key().into(),
+            episode: episodes.end - 1,
+            count: EPISODES_PER_TASK,
+        });
+    }
+    let mut sim = WidowXSim::new(SimConfig {
+        width: 160,
+        height: 120,
+    })?;
+    episodes
+        .map(|episode| {
+            sim.start(&EpisodeSpec {
+                task: task.key().into(),
+                episode,
+                seed: None,
+            })?;
+            let targets = ground_truth(sim.episode().expect("start set the episode"));
+            Ok(OracleEpisode {
+                task,
+                episode,
+                report: sim.run(&targets)?,
+            })
+        })
+        .collect()
+}
