@@ -22,11 +22,17 @@ struct Cli {
 enum Command {
     /// Validate a pipeline file and print the resolved pipeline.
     Check(commands::check::Args),
+    /// The WidowX Bridge simulator: oracle success table, renders.
+    Sim(commands::sim::Args),
+    /// Generate labelled training data from the simulator.
+    Dataset(commands::dataset::Args),
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
         Command::Check(args) => commands::check::run(args),
+        Command::Sim(args) => commands::sim::run(args),
+        Command::Dataset(args) => commands::dataset::run(args),
     }
 }

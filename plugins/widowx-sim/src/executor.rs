@@ -42,6 +42,9 @@ const RELEASE_GAP: f64 = 0.01;
 const MIN_EE_HEIGHT: f64 = 0.002;
 /// Grasp depth below the pick point when no scene box is under it.
 const DEFAULT_GRASP_DEPTH: f64 = 0.02;
+/// Fraction of the joint velocity limits used while carrying the object: a
+/// friction grasp slips under the accelerations of a full-speed move.
+const CARRY_VELOCITY_SCALE: f64 = 0.25;
 /// Physics steps to wait for the fingers to close / open.
 const CLOSE_STEPS: usize = 240;
 const OPEN_STEPS: usize = 150;
@@ -117,6 +120,8 @@ pub struct RunReport {
 pub struct WidowXSim {
     camera: Camera,
     planner: Planner,
+    /// The same planner, slower, for moves with the object in the gripper.
+    carry_planner: Planner,
     episode: Option<Episode>,
 }
 
@@ -124,7 +129,17 @@ impl WidowXSim {
     pub fn new(config: SimConfig) -> Result<WidowXSim, SimError> {
         let planner = Planner::new(RobotModel::wx250s(), PlanOptions::default())
             .map_err(|e| SimError::InvalidArgument(format!("planner: {e}")))?;
+        let carry_planner = Planner::new(
+            RobotModel::wx250s(),
+            PlanOptions {
+                velocity_scale: CARRY_VELOCITY_SCALE,
+                cartesian_speed: 0.06,
+                ..PlanOptions::default()
+            },
+        )
+        .map_err(|e| SimError::InvalidArgument(format!("planner: {e}")))?;
         Ok(WidowXSim {
+            carry_planner,
             camera: Camera::simpler_env().scaled(config.width, config.height)?,
             planner,
             episode: None,
@@ -147,6 +162,11 @@ impl WidowXSim {
             Some(seed) => task.random_layout(&mut rand_chacha::ChaCha8Rng::seed_from_u64(seed), 0),
             None => task.canonical_layout(spec.episode)?,
         };
+        self.start_with(task, layout)
+    }
+
+    /// Set up an episode of `task` with an explicit layout.
+    pub fn start_with(&mut self, task: Task, layout: crate::tasks::Layout) -> Result<Observation, SimError> {
         let episode = Episode::new(task, layout)?;
         let observation = observe(&episode, &self.camera);
         self.episode = Some(episode);
@@ -162,6 +182,7 @@ impl WidowXSim {
         let mut run = Run {
             episode,
             planner: &mut self.planner,
+            carry_planner: &mut self.carry_planner,
             planning: Vec::new(),
             trajectory: Vec::new(),
             started: Instant::now(),
@@ -247,6 +268,7 @@ pub fn observe(episode: &Episode, camera: &Camera) -> Observation {
 struct Run<'a> {
     episode: &'a mut Episode,
     planner: &'a mut Planner,
+    carry_planner: &'a mut Planner,
     planning: Vec<f64>,
     trajectory: Vec<Vec<f64>>,
     started: Instant,
@@ -255,6 +277,10 @@ struct Run<'a> {
 enum Segment {
     Free,
     Straight,
+    /// Free-space move carrying the object.
+    CarryFree,
+    /// Straight move carrying the object.
+    CarryStraight,
 }
 
 impl Run<'_> {
@@ -288,7 +314,7 @@ impl Run<'_> {
         if let Some(f) = self.wait("close", CLOSE_STEPS) {
             return Ok(Some(f));
         }
-        if let Some(f) = self.move_to("lift", &Segment::Straight, &target(t.pick, grasp_z + LIFT_HEIGHT), &[&source_key])? {
+        if let Some(f) = self.move_to("lift", &Segment::CarryStraight, &target(t.pick, grasp_z + LIFT_HEIGHT), &[&source_key])? {
             return Ok(Some(f));
         }
         if !self.episode.source_grasped() {
@@ -298,10 +324,10 @@ impl Run<'_> {
             }));
         }
         let above_place = target(t.place, release_z + APPROACH_HEIGHT);
-        if let Some(f) = self.move_to("transfer", &Segment::Free, &above_place, &[&source_key])? {
+        if let Some(f) = self.move_to("transfer", &Segment::CarryFree, &above_place, &[&source_key])? {
             return Ok(Some(f));
         }
-        if let Some(f) = self.move_to("lower", &Segment::Straight, &target(t.place, release_z), &[&source_key, &goal_key])? {
+        if let Some(f) = self.move_to("lower", &Segment::CarryStraight, &target(t.place, release_z), &[&source_key, &goal_key])? {
             return Ok(Some(f));
         }
         if !self.episode.source_grasped() {
@@ -332,13 +358,17 @@ impl Run<'_> {
             .into_iter()
             .filter(|b| !excluded.iter().any(|prefix| b.name.starts_with(prefix)))
             .collect();
-        self.planner
+        let planner = match kind {
+            Segment::Free | Segment::Straight => &mut *self.planner,
+            Segment::CarryFree | Segment::CarryStraight => &mut *self.carry_planner,
+        };
+        planner
             .set_scene(&boxes)
             .map_err(|e| SimError::InvalidArgument(format!("scene for `{name}`: {e}")))?;
         let start = self.episode.q().to_vec();
         let plan = match kind {
-            Segment::Free => self.planner.plan_to_pose(&start, goal),
-            Segment::Straight => self.planner.plan_cartesian(&start, goal),
+            Segment::Free | Segment::CarryFree => planner.plan_to_pose(&start, goal),
+            Segment::Straight | Segment::CarryStraight => planner.plan_cartesian(&start, goal),
         }
         .map_err(|e| SimError::InvalidArgument(format!("planning `{name}`: {e}")))?;
         self.planning.push(plan.solve_time);

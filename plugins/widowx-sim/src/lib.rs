@@ -16,6 +16,7 @@
 
 pub mod arm;
 pub mod camera;
+pub mod dataset;
 pub mod episode;
 pub mod executor;
 pub mod imaging;

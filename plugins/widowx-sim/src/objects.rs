@@ -78,13 +78,14 @@ fn cube(color: [f32; 3], description: &str, kind: ObjectKind) -> ObjectModel {
     }
 }
 
-/// Spoon: 9 cm handle (1.4 cm wide, 8 mm thick) along -x, 5 x 3.5 cm bowl at +x.
+/// Spoon (a plastic one, as on the Bridge table): 9 cm handle (1.4 cm wide,
+/// 1 cm thick) along -x, 5 x 3.5 cm bowl at +x.
 /// The object's frame is centred on the whole spoon's bounding box.
 fn spoon() -> ObjectModel {
     let (handle_len, bowl_len) = (0.09, 0.05);
     let total = handle_len + bowl_len;
-    let bowl_half_height = 0.006;
-    let handle_half_height = 0.004;
+    let bowl_half_height = 0.007;
+    let handle_half_height = 0.005;
     ObjectModel {
         kind: ObjectKind::Spoon,
         description: "the spoon".into(),
@@ -111,7 +112,7 @@ fn spoon() -> ObjectModel {
             ),
         ],
         functional_part: 0,
-        density: 2000.0,
+        density: 1000.0,
     }
 }
 

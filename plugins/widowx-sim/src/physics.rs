@@ -24,7 +24,7 @@ use crate::tasks::PHYSICS_HZ;
 /// Finger closing / opening speed, m/s.
 pub const FINGER_SPEED: f64 = 0.06;
 /// How far past first contact a pad goes, metres (REFERENCE.md section 9: 2 mm).
-pub const SQUEEZE: f64 = 0.002;
+pub const SQUEEZE: f64 = 0.003;
 /// A contact point closer than this counts as touching, metres.
 pub const TOUCH_DISTANCE: f32 = 1e-3;
 /// Table top half extents; its top face is z = 0.
@@ -32,7 +32,7 @@ pub const TABLE_HALF: DVec3 = DVec3::new(0.45, 0.6, 0.02);
 pub const TABLE_CENTER: DVec3 = DVec3::new(0.25, 0.0, -0.02);
 
 const OBJECT_FRICTION: f32 = 1.0;
-const PAD_FRICTION: f32 = 1.5;
+const PAD_FRICTION: f32 = 2.0;
 const TABLE_FRICTION: f32 = 0.8;
 
 /// Who owns a collider.
@@ -157,7 +157,9 @@ impl World {
             let body = physics.bodies.insert(RigidBodyBuilder::kinematic_position_based());
             let h = physics.colliders.insert_with_parent(
                 ColliderBuilder::cuboid(PAD_HALF.x as f32, PAD_HALF.y as f32, PAD_HALF.z as f32)
-                    .friction(PAD_FRICTION),
+                    .friction(PAD_FRICTION)
+                    // Rubber pads: the pad's friction decides the grip.
+                    .friction_combine_rule(CoefficientCombineRule::Max),
                 body,
                 &mut physics.bodies,
             );
@@ -355,6 +357,12 @@ impl World {
         })
     }
 
+    /// Centre of mass of object `index`, robot frame.
+    pub fn center_of_mass(&self, index: usize) -> DVec3 {
+        let c = self.physics.bodies[self.objects[index].body].center_of_mass();
+        DVec3::new(f64::from(c.x), f64::from(c.y), f64::from(c.z))
+    }
+
     /// Pose of object `index`: rotation and bounding-box centre.
     pub fn object_pose(&self, index: usize) -> (DQuat, DVec3) {
         let p = self.physics.bodies[self.objects[index].body].position();
@@ -373,8 +381,8 @@ mod tests {
 
     /// A gripper frame pointing down (tool x = -z) with closing axis y,
     /// end-effector point at `ee`.
-    fn top_down(ee: DVec3) -> DAffine3 {
-        let rotation = DQuat::from_rotation_y(std::f64::consts::FRAC_PI_2);
+    fn top_down(ee: DVec3, yaw: f64) -> DAffine3 {
+        let rotation = DQuat::from_rotation_z(yaw) * DQuat::from_rotation_y(std::f64::consts::FRAC_PI_2);
         DAffine3::from_rotation_translation(rotation, ee - rotation * DVec3::new(arm::EE_OFFSET, 0.0, 0.0))
     }
 
@@ -387,6 +395,8 @@ mod tests {
         }
     }
 
+    const CENTRE: DVec3 = DVec3::new(0.3, 0.0, 0.0);
+
     fn settle(world: &mut World, steps: usize) {
         for _ in 0..steps {
             world.step();
@@ -396,11 +406,11 @@ mod tests {
     /// Close on the object with the pads 1.5 cm below its top, then lift 10 cm
     /// and move 10 cm sideways over 2 s; returns how far the object's centre
     /// ended from where a held object would be.
-    fn grasp_and_lift(kind: ObjectKind, grasp_at: DVec3, yaw: f64) -> (f64, [bool; 2]) {
+    fn grasp_and_lift(kind: ObjectKind, at: DVec3, grasp: DVec3, yaw: f64, gripper_yaw: f64) -> (f64, [bool; 2]) {
         let model = ObjectModel::of(kind);
         let half = model.half_extents();
-        let start = DVec3::new(0.3, 0.0, half.z + 0.0005);
-        let gripper = top_down(grasp_at);
+        let start = DVec3::new(at.x, at.y, half.z + 0.0005);
+        let gripper = top_down(grasp, gripper_yaw);
         let mut world = World::new(
             vec![(model, start, DQuat::from_rotation_z(yaw))],
             frames(gripper),
@@ -422,7 +432,7 @@ mod tests {
 
     #[test]
     fn closing_on_the_cube_holds_while_lifting() {
-        let (err, touching) = grasp_and_lift(ObjectKind::GreenCube, DVec3::new(0.3, 0.0, 0.015), 0.0);
+        let (err, touching) = grasp_and_lift(ObjectKind::GreenCube, CENTRE, DVec3::new(0.3, 0.0, 0.015), 0.0, 0.0);
         assert_eq!(touching, [true, true]);
         assert!(err < 0.005, "cube ended {err} m from the held position");
     }
@@ -430,14 +440,29 @@ mod tests {
     #[test]
     fn closing_on_the_spoon_handle_holds_while_lifting() {
         // Spoon along x: the handle's centre is 2.5 cm behind the spoon's centre.
-        let (err, touching) = grasp_and_lift(ObjectKind::Spoon, DVec3::new(0.275, 0.0, 0.002), 0.0);
+        let (err, touching) = grasp_and_lift(ObjectKind::Spoon, CENTRE, DVec3::new(0.275, 0.0, 0.002), 0.0, 0.0);
+        assert_eq!(touching, [true, true]);
+        assert!(err < 0.01, "spoon ended {err} m from the held position");
+    }
+
+    /// The same grasp with the spoon turned a quarter and the gripper with it.
+    #[test]
+    fn closing_on_a_turned_spoon_handle_holds_while_lifting() {
+        let half_pi = std::f64::consts::FRAC_PI_2;
+        let (err, touching) = grasp_and_lift(
+            ObjectKind::Spoon,
+            DVec3::new(0.382, -0.047, 0.0),
+            DVec3::new(0.382, -0.022, 0.002),
+            -half_pi,
+            half_pi,
+        );
         assert_eq!(touching, [true, true]);
         assert!(err < 0.01, "spoon ended {err} m from the held position");
     }
 
     #[test]
     fn closing_on_air_lifts_nothing() {
-        let (err, touching) = grasp_and_lift(ObjectKind::GreenCube, DVec3::new(0.3, 0.06, 0.015), 0.0);
+        let (err, touching) = grasp_and_lift(ObjectKind::GreenCube, CENTRE, DVec3::new(0.3, 0.06, 0.015), 0.0, 0.0);
         assert_eq!(touching, [false, false]);
         assert!(err > 0.1, "the cube moved with an empty gripper ({err})");
     }
@@ -448,8 +473,10 @@ mod tests {
     fn closing_across_the_wrong_axis_fails() {
         let (err, _) = grasp_and_lift(
             ObjectKind::Spoon,
+            CENTRE,
             DVec3::new(0.3, 0.0, 0.004),
             std::f64::consts::FRAC_PI_2,
+            0.0,
         );
         assert!(err > 0.1, "a spoon grasped end-on followed the gripper ({err})");
     }
@@ -460,7 +487,7 @@ mod tests {
         let half = model.half_extents();
         let mut world = World::new(
             vec![(model, DVec3::new(0.3, 0.0, half.z + 0.001), DQuat::IDENTITY)],
-            frames(top_down(DVec3::new(0.0, 0.0, 0.4))),
+            frames(top_down(DVec3::new(0.0, 0.0, 0.4), 0.0)),
         );
         settle(&mut world, 500);
         let z = world.object_pose(0).1.z;

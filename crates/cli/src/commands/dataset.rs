@@ -1,0 +1,53 @@
+//! `pvla dataset generate`: labelled training scenes from the WidowX simulator.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    #[command(subcommand)]
+    pub command: DatasetCommand,
+}
+
+#[derive(Debug, clap::Subcommand)]
+pub enum DatasetCommand {
+    /// Write N randomized, labelled scenes (manifest.json, samples.jsonl, rgb/,
+    /// depth/, masks/) into a directory.
+    Generate {
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long)]
+        n: u32,
+        #[arg(long)]
+        seed: u64,
+        #[arg(long, default_value_t = 640)]
+        width: u32,
+        #[arg(long, default_value_t = 480)]
+        height: u32,
+    },
+}
+
+pub fn run(args: Args) -> ExitCode {
+    let DatasetCommand::Generate {
+        out,
+        n,
+        seed,
+        width,
+        height,
+    } = args.command;
+    let result = pvla_widowx_sim::dataset::generate(&out, n, seed, width, height, |done| {
+        if done % 10 == 0 || done == n {
+            eprintln!("pvla dataset: {done}/{n} samples");
+        }
+    });
+    match result {
+        Ok(_) => {
+            println!("wrote {n} samples to {}", out.display());
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("pvla dataset generate: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,340 @@
+//! Labelled training scenes for the heads (the shared dataset format of the
+//! helper brief / ARCHITECTURE: manifest.json, samples.jsonl, rgb/, depth/,
+//! masks/).
+//!
+//! Each sample is a random layout of a task (cycling through the four tasks)
+//! with up to three distractors and jittered lighting, rendered at the
+//! requested size. Labels come from the simulator: the instance and part
+//! buffers give the masks and boxes; the pick point is the grasp point on the
+//! functional part (projected, then snapped to the nearest functional-part
+//! pixel so it always lies on the mask); the place point is the goal's top
+//! centre; the trace is the source object's centre over a scripted
+//! (ground-truth) episode, projected and resampled to 8 points by arc length.
+//! A layout whose scripted episode fails is redrawn, so every trace comes from
+//! a successful episode. Everything is drawn from one ChaCha8 stream seeded by
+//! `seed`, so a seed gives the same files.
+
+use std::fs;
+use std::io::Write;
+use std::path::Path;
+
+use glam::DVec3;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+use crate::SimError;
+use crate::camera::Camera;
+use crate::episode::{Episode, GOAL, SOURCE};
+use crate::executor::{SimConfig, WidowXSim};
+use crate::imaging;
+use crate::oracle;
+use crate::render::{Frame, Lighting};
+use crate::tasks::Task;
+
+/// Version of the dataset layout.
+pub const SCHEMA_VERSION: u32 = 1;
+/// Waypoints per trace.
+pub const TRACE_POINTS: usize = 8;
+/// Scripted episodes tried per sample before giving up.
+const MAX_ATTEMPTS: usize = 20;
+const MAX_DISTRACTORS: usize = 3;
+
+/// `manifest.json`.
+#[derive(Debug, Clone, Serialize)]
+pub struct Manifest {
+    pub schema_version: u32,
+    pub generator: String,
+    pub seed: u64,
+    pub n: u32,
+    pub width: u32,
+    pub height: u32,
+    pub camera: pvla_contracts::CameraModel,
+}
+
+/// One distractor's label.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct DistractorLabel {
+    pub description: String,
+    pub bbox: [f64; 4],
+}
+
+/// One line of `samples.jsonl`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Sample {
+    pub id: u32,
+    pub task: String,
+    pub instruction: String,
+    pub source: String,
+    pub goal: String,
+    pub rgb: String,
+    pub depth: String,
+    pub source_mask: String,
+    pub part_mask: String,
+    pub goal_mask: String,
+    pub pick_point: [f64; 2],
+    pub source_bbox: [f64; 4],
+    pub part_bbox: [f64; 4],
+    pub goal_bbox: [f64; 4],
+    pub place_point: [f64; 2],
+    pub trace: Vec<[f64; 2]>,
+    pub distractors: Vec<DistractorLabel>,
+}
+
+/// A rendered, labelled sample before it is written.
+pub struct LabelledScene {
+    pub sample: Sample,
+    pub frame: Frame,
+    pub source_mask: Vec<bool>,
+    pub part_mask: Vec<bool>,
+    pub goal_mask: Vec<bool>,
+}
+
+fn bbox(mask: &[bool], width: u32, height: u32) -> Option<[f64; 4]> {
+    let (mut x0, mut y0, mut x1, mut y1) = (u32::MAX, u32::MAX, 0, 0);
+    for (i, _) in mask.iter().enumerate().filter(|(_, m)| **m) {
+        let (x, y) = (i as u32 % width, i as u32 / width);
+        x0 = x0.min(x);
+        y0 = y0.min(y);
+        x1 = x1.max(x);
+        y1 = y1.max(y);
+    }
+    (x0 != u32::MAX).then(|| {
+        let (w, h) = (f64::from(width - 1), f64::from(height - 1));
+        [f64::from(x0) / w, f64::from(y0) / h, f64::from(x1) / w, f64::from(y1) / h]
+    })
+}
+
+/// The mask pixel nearest the normalized point, as a normalized point.
+fn snap_to_mask(point: [f64; 2], mask: &[bool], width: u32, height: u32) -> Option<[f64; 2]> {
+    let (w, h) = (f64::from(width - 1), f64::from(height - 1));
+    let (u, v) = (point[0] * w, point[1] * h);
+    mask.iter()
+        .enumerate()
+        .filter(|(_, m)| **m)
+        .map(|(i, _)| ((i as u32 % width) as f64, (i as u32 / width) as f64))
+        .min_by(|a, b| {
+            let da = (a.0 - u).powi(2) + (a.1 - v).powi(2);
+            let db = (b.0 - u).powi(2) + (b.1 - v).powi(2);
+            da.total_cmp(&db)
+        })
+        .map(|(x, y)| [x / w, y / h])
+}
+
+/// Linear resampling of a polyline to `n` points equally spaced by arc length.
+pub fn resample(points: &[[f64; 2]], n: usize) -> Vec<[f64; 2]> {
+    if points.len() < 2 {
+        return vec![points.first().copied().unwrap_or([0.0, 0.0]); n];
+    }
+    let mut cumulative = vec![0.0];
+    for w in points.windows(2) {
+        let d = ((w[1][0] - w[0][0]).powi(2) + (w[1][1] - w[0][1]).powi(2)).sqrt();
+        cumulative.push(cumulative.last().expect("non-empty") + d);
+    }
+    let total = *cumulative.last().expect("non-empty");
+    if total <= 0.0 {
+        return vec![points[0]; n];
+    }
+    (0..n)
+        .map(|k| {
+            let s = total * k as f64 / (n - 1) as f64;
+            let i = cumulative.partition_point(|&c| c <= s).clamp(1, points.len() - 1);
+            let (a, b) = (points[i - 1], points[i]);
+            let span = cumulative[i] - cumulative[i - 1];
+            let t = if span > 0.0 { ((s - cumulative[i - 1]) / span).clamp(0.0, 1.0) } else { 0.0 };
+            [a[0] + (b[0] - a[0]) * t, a[1] + (b[1] - a[1]) * t]
+        })
+        .collect()
+}
+
+fn jittered_lighting(rng: &mut ChaCha8Rng) -> Lighting {
+    let base = Lighting::default();
+    Lighting {
+        direction: DVec3::new(
+            rng.random_range(-0.6..0.6),
+            rng.random_range(-0.6..0.6),
+            1.0,
+        )
+        .normalize(),
+        ambient: base.ambient * rng.random_range(0.8..1.2),
+        diffuse: base.diffuse * rng.random_range(0.8..1.2),
+        noise: base.noise,
+        background: base.background,
+    }
+}
+
+/// Make the labelled scene `id`, drawing from `rng`.
+pub fn labelled_scene(
+    id: u32,
+    camera: &Camera,
+    rng: &mut ChaCha8Rng,
+) -> Result<LabelledScene, SimError> {
+    let task = Task::ALL[id as usize % Task::ALL.len()];
+    let mut sim = WidowXSim::new(SimConfig {
+        width: camera.width,
+        height: camera.height,
+    })?;
+    for _ in 0..MAX_ATTEMPTS {
+        let layout = task.random_layout(rng, MAX_DISTRACTORS);
+        let lighting = jittered_lighting(rng);
+        let episode = Episode::new(task, layout.clone())?;
+        let frame = episode.render(camera, &lighting);
+        let (w, h) = (frame.width, frame.height);
+        let source_id = Episode::instance_of(SOURCE);
+        let goal_id = Episode::instance_of(GOAL);
+        let functional = episode.world.objects[SOURCE].model.functional_part as u8;
+        let source_mask = frame.mask(|i, _| i == source_id);
+        let part_mask = frame.mask(|i, p| i == source_id && p == functional);
+        let goal_mask = frame.mask(|i, _| i == goal_id);
+        let (Some(source_bbox), Some(part_bbox), Some(goal_bbox)) = (
+            bbox(&source_mask, w, h),
+            bbox(&part_mask, w, h),
+            bbox(&goal_mask, w, h),
+        ) else {
+            continue;
+        };
+        let targets = oracle::ground_truth(&episode);
+        let Some(pick_projected) = camera.project_normalized(targets.pick) else {
+            continue;
+        };
+        let Some(pick_point) = snap_to_mask(pick_projected, &part_mask, w, h) else {
+            continue;
+        };
+        let Some(place_point) = camera.project_normalized(targets.place) else {
+            continue;
+        };
+        let mut distractors = Vec::new();
+        for index in 2..episode.world.objects.len() {
+            let mask = frame.mask(|i, _| i == Episode::instance_of(index));
+            if let Some(b) = bbox(&mask, w, h) {
+                distractors.push(DistractorLabel {
+                    description: episode.world.objects[index].model.description.clone(),
+                    bbox: b,
+                });
+            }
+        }
+        // The scripted episode that gives the trace.
+        sim.start_with(task, layout)?;
+        let report = sim.run(&targets)?;
+        if !report.outcome.success {
+            continue;
+        }
+        let track: Vec<[f64; 2]> = sim
+            .episode()
+            .expect("run keeps the episode")
+            .source_track()
+            .iter()
+            .filter_map(|p| camera.project_normalized(*p))
+            .collect();
+        let trace = resample(&track, TRACE_POINTS);
+        let source = &episode.world.objects[SOURCE].model.description;
+        let goal = &episode.world.objects[GOAL].model.description;
+        let stem = format!("{id:06}");
+        return Ok(LabelledScene {
+            sample: Sample {
+                id,
+                task: task.key().into(),
+                instruction: task.instruction().into(),
+                source: source.clone(),
+                goal: goal.clone(),
+                rgb: format!("rgb/{stem}.png"),
+                depth: format!("depth/{stem}.png"),
+                source_mask: format!("masks/{stem}_source.png"),
+                part_mask: format!("masks/{stem}_part.png"),
+                goal_mask: format!("masks/{stem}_goal.png"),
+                pick_point,
+                source_bbox,
+                part_bbox,
+                goal_bbox,
+                place_point,
+                trace,
+                distractors,
+            },
+            frame,
+            source_mask,
+            part_mask,
+            goal_mask,
+        });
+    }
+    Err(SimError::InvalidArgument(format!(
+        "sample {id} ({}): no successful scripted episode in {MAX_ATTEMPTS} random layouts",
+        task.key()
+    )))
+}
+
+fn io_error(path: &Path, e: std::io::Error) -> SimError {
+    SimError::Io {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    }
+}
+
+/// Write `n` samples of size `width` x `height` from `seed` into `out`.
+/// `progress` is called after each sample.
+pub fn generate(
+    out: &Path,
+    n: u32,
+    seed: u64,
+    width: u32,
+    height: u32,
+    mut progress: impl FnMut(u32),
+) -> Result<Manifest, SimError> {
+    let camera = Camera::simpler_env().scaled(width, height)?;
+    for dir in ["rgb", "depth", "masks"] {
+        let d = out.join(dir);
+        fs::create_dir_all(&d).map_err(|e| io_error(&d, e))?;
+    }
+    let manifest = Manifest {
+        schema_version: SCHEMA_VERSION,
+        generator: format!("pvla-widowx-sim {}", env!("CARGO_PKG_VERSION")),
+        seed,
+        n,
+        width,
+        height,
+        camera: camera.model(),
+    };
+    let manifest_path = out.join("manifest.json");
+    fs::write(
+        &manifest_path,
+        serde_json::to_string_pretty(&manifest).expect("the manifest serializes"),
+    )
+    .map_err(|e| io_error(&manifest_path, e))?;
+    let samples_path = out.join("samples.jsonl");
+    let mut samples = fs::File::create(&samples_path).map_err(|e| io_error(&samples_path, e))?;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    for id in 0..n {
+        let scene = labelled_scene(id, &camera, &mut rng)?;
+        let s = &scene.sample;
+        imaging::save_rgb(&scene.frame, &out.join(&s.rgb))?;
+        imaging::save_depth_mm(&scene.frame, &out.join(&s.depth))?;
+        imaging::save_mask(&scene.source_mask, width, height, &out.join(&s.source_mask))?;
+        imaging::save_mask(&scene.part_mask, width, height, &out.join(&s.part_mask))?;
+        imaging::save_mask(&scene.goal_mask, width, height, &out.join(&s.goal_mask))?;
+        writeln!(
+            samples,
+            "{}",
+            serde_json::to_string(s).expect("a sample serializes")
+        )
+        .map_err(|e| io_error(&samples_path, e))?;
+        progress(id + 1);
+    }
+    Ok(manifest)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn resample_keeps_ends_and_spacing() {
+        let line = [[0.0, 0.0], [0.5, 0.0], [0.5, 0.5]];
+        let r = resample(&line, 8);
+        assert_eq!(r.len(), 8);
+        assert_eq!(r[0], [0.0, 0.0]);
+        assert!((r[7][0] - 0.5).abs() < 1e-12 && (r[7][1] - 0.5).abs() < 1e-12);
+        let step = |a: [f64; 2], b: [f64; 2]| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
+        for k in 1..8 {
+            assert!((step(r[k - 1], r[k]) - 1.0 / 7.0).abs() < 1e-9);
+        }
+    }
+}
