@@ -46,7 +46,14 @@ const FRAME_COLOR: [f32; 3] = [0.16, 0.16, 0.18];
 const ACCENT_COLOR: [f32; 3] = [0.30, 0.30, 0.34];
 
 /// A box spanning the segment `a -> b` with cross-section half size `t`.
-fn segment(name: &'static str, link: LinkRef, a: DVec3, b: DVec3, t: f64, color: [f32; 3]) -> ArmSolid {
+fn segment(
+    name: &'static str,
+    link: LinkRef,
+    a: DVec3,
+    b: DVec3,
+    t: f64,
+    color: [f32; 3],
+) -> ArmSolid {
     let d = b - a;
     ArmSolid {
         name,

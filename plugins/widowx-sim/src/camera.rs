@@ -94,7 +94,13 @@ impl Camera {
     /// behind the camera.
     pub fn project(&self, p_robot: DVec3) -> Option<(f64, f64, f64)> {
         let p = self.to_optical(p_robot);
-        (p.z > 1e-6).then(|| (self.fx * p.x / p.z + self.cx, self.fy * p.y / p.z + self.cy, p.z))
+        (p.z > 1e-6).then(|| {
+            (
+                self.fx * p.x / p.z + self.cx,
+                self.fy * p.y / p.z + self.cy,
+                p.z,
+            )
+        })
     }
 
     /// Normalized image point (x right, y down, in [0,1] on the image) of a

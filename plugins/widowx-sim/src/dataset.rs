@@ -101,7 +101,12 @@ fn bbox(mask: &[bool], width: u32, height: u32) -> Option<[f64; 4]> {
     }
     (x0 != u32::MAX).then(|| {
         let (w, h) = (f64::from(width - 1), f64::from(height - 1));
-        [f64::from(x0) / w, f64::from(y0) / h, f64::from(x1) / w, f64::from(y1) / h]
+        [
+            f64::from(x0) / w,
+            f64::from(y0) / h,
+            f64::from(x1) / w,
+            f64::from(y1) / h,
+        ]
     })
 }
 
@@ -138,10 +143,16 @@ pub fn resample(points: &[[f64; 2]], n: usize) -> Vec<[f64; 2]> {
     (0..n)
         .map(|k| {
             let s = total * k as f64 / (n - 1) as f64;
-            let i = cumulative.partition_point(|&c| c <= s).clamp(1, points.len() - 1);
+            let i = cumulative
+                .partition_point(|&c| c <= s)
+                .clamp(1, points.len() - 1);
             let (a, b) = (points[i - 1], points[i]);
             let span = cumulative[i] - cumulative[i - 1];
-            let t = if span > 0.0 { ((s - cumulative[i - 1]) / span).clamp(0.0, 1.0) } else { 0.0 };
+            let t = if span > 0.0 {
+                ((s - cumulative[i - 1]) / span).clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
             [a[0] + (b[0] - a[0]) * t, a[1] + (b[1] - a[1]) * t]
         })
         .collect()
@@ -332,7 +343,8 @@ mod tests {
         assert_eq!(r.len(), 8);
         assert_eq!(r[0], [0.0, 0.0]);
         assert!((r[7][0] - 0.5).abs() < 1e-12 && (r[7][1] - 0.5).abs() < 1e-12);
-        let step = |a: [f64; 2], b: [f64; 2]| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
+        let step =
+            |a: [f64; 2], b: [f64; 2]| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
         for k in 1..8 {
             assert!((step(r[k - 1], r[k]) - 1.0 / 7.0).abs() < 1e-9);
         }

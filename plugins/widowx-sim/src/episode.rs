@@ -87,7 +87,11 @@ impl Episode {
         let mut objects = Vec::with_capacity(2 + layout.distractors.len());
         let place = |model: ObjectModel, p: &crate::tasks::Placement| {
             let z = model.half_extents().z + 0.0005;
-            (model, DVec3::new(p.xy[0], p.xy[1], z), DQuat::from_rotation_z(p.yaw))
+            (
+                model,
+                DVec3::new(p.xy[0], p.xy[1], z),
+                DQuat::from_rotation_z(p.yaw),
+            )
         };
         objects.push(place(ObjectModel::of(task.source()), &layout.source));
         objects.push(place(ObjectModel::of(task.goal()), &layout.goal));
@@ -102,7 +106,10 @@ impl Episode {
                 .iter()
                 .map(|s| s.primitive.mesh().transformed(s.rotation, s.offset))
                 .collect(),
-            pad: Primitive::Box { half: arm::PAD_HALF }.mesh(),
+            pad: Primitive::Box {
+                half: arm::PAD_HALF,
+            }
+            .mesh(),
             finger_bar: {
                 let (p, offset) = arm::finger_bar();
                 p.mesh().transformed(DQuat::IDENTITY, offset)
@@ -125,7 +132,9 @@ impl Episode {
         for _ in 0..PHYSICS_PER_CONTROL {
             episode.world.step();
         }
-        episode.source_track.push(episode.world.object_pose(SOURCE).1);
+        episode
+            .source_track
+            .push(episode.world.object_pose(SOURCE).1);
         Ok(episode)
     }
 
@@ -288,7 +297,13 @@ impl Episode {
         }
         for (i, object) in self.world.objects.iter().enumerate() {
             let (rotation, translation) = self.world.object_pose(i);
-            for (p, (part, mesh)) in object.model.parts.iter().zip(&self.meshes.objects[i]).enumerate() {
+            for (p, (part, mesh)) in object
+                .model
+                .parts
+                .iter()
+                .zip(&self.meshes.objects[i])
+                .enumerate()
+            {
                 items.push(RenderItem {
                     mesh,
                     rotation,
@@ -332,7 +347,10 @@ mod tests {
         let robot = RobotModel::wx250s();
         let links = link_frames(&robot, &INITIAL_QPOS).unwrap();
         let ee = links[5].transform_point3(DVec3::new(arm::EE_OFFSET, 0.0, 0.0));
-        assert!((ee - DVec3::new(0.29207, -0.00609, 0.13532)).length() < 2e-3, "{ee}");
+        assert!(
+            (ee - DVec3::new(0.29207, -0.00609, 0.13532)).length() < 2e-3,
+            "{ee}"
+        );
         assert!(links[5].matrix3.x_axis.z < -0.95);
     }
 

@@ -15,9 +15,9 @@ use std::time::Instant;
 
 use glam::{DQuat, DVec3};
 use pvla_contracts::{
-    ConsumedSlot, EpisodeSpec, EpisodeStart, ExecuteOutcome, ExecuteRequest, ExecutionTimings,
-    ExecutorDescription, Failure, FailureStage, GeometryKind, JointTrajectory, Observation,
-    RgbImage, DepthImage, Scene, SceneBox, SlotTarget,
+    ConsumedSlot, DepthImage, EpisodeSpec, EpisodeStart, ExecuteOutcome, ExecuteRequest,
+    ExecutionTimings, ExecutorDescription, Failure, FailureStage, GeometryKind, JointTrajectory,
+    Observation, RgbImage, Scene, SceneBox, SlotTarget,
 };
 use pvla_executors::{BuiltinExecutor, Executor, ExecutorError};
 use pvla_motion::{IkTarget, MotionPlan, PlanOptions, Planner, RobotModel};
@@ -166,7 +166,11 @@ impl WidowXSim {
     }
 
     /// Set up an episode of `task` with an explicit layout.
-    pub fn start_with(&mut self, task: Task, layout: crate::tasks::Layout) -> Result<Observation, SimError> {
+    pub fn start_with(
+        &mut self,
+        task: Task,
+        layout: crate::tasks::Layout,
+    ) -> Result<Observation, SimError> {
         let episode = Episode::new(task, layout)?;
         let observation = observe(&episode, &self.camera);
         self.episode = Some(episode);
@@ -304,17 +308,32 @@ impl Run<'_> {
         let goal_key = format!("{}/", object_key(&self.episode.world.objects[GOAL].model));
         let target = |xy: DVec3, z: f64| IkTarget::top_down_yaw(DVec3::new(xy.x, xy.y, z), yaw);
 
-        if let Some(f) = self.move_to("approach", &Segment::Free, &target(t.pick, grasp_z + APPROACH_HEIGHT), &[])? {
+        if let Some(f) = self.move_to(
+            "approach",
+            &Segment::Free,
+            &target(t.pick, grasp_z + APPROACH_HEIGHT),
+            &[],
+        )? {
             return Ok(Some(f));
         }
-        if let Some(f) = self.move_to("descend", &Segment::Straight, &target(t.pick, grasp_z), &[&source_key])? {
+        if let Some(f) = self.move_to(
+            "descend",
+            &Segment::Straight,
+            &target(t.pick, grasp_z),
+            &[&source_key],
+        )? {
             return Ok(Some(f));
         }
         self.episode.set_gripper(GripperCommand::Close);
         if let Some(f) = self.wait("close", CLOSE_STEPS) {
             return Ok(Some(f));
         }
-        if let Some(f) = self.move_to("lift", &Segment::CarryStraight, &target(t.pick, grasp_z + LIFT_HEIGHT), &[&source_key])? {
+        if let Some(f) = self.move_to(
+            "lift",
+            &Segment::CarryStraight,
+            &target(t.pick, grasp_z + LIFT_HEIGHT),
+            &[&source_key],
+        )? {
             return Ok(Some(f));
         }
         if !self.episode.source_grasped() {
@@ -324,10 +343,20 @@ impl Run<'_> {
             }));
         }
         let above_place = target(t.place, release_z + APPROACH_HEIGHT);
-        if let Some(f) = self.move_to("transfer", &Segment::CarryFree, &above_place, &[&source_key])? {
+        if let Some(f) = self.move_to(
+            "transfer",
+            &Segment::CarryFree,
+            &above_place,
+            &[&source_key],
+        )? {
             return Ok(Some(f));
         }
-        if let Some(f) = self.move_to("lower", &Segment::CarryStraight, &target(t.place, release_z), &[&source_key, &goal_key])? {
+        if let Some(f) = self.move_to(
+            "lower",
+            &Segment::CarryStraight,
+            &target(t.place, release_z),
+            &[&source_key, &goal_key],
+        )? {
             return Ok(Some(f));
         }
         if !self.episode.source_grasped() {
@@ -340,7 +369,12 @@ impl Run<'_> {
         if let Some(f) = self.wait("release", OPEN_STEPS) {
             return Ok(Some(f));
         }
-        self.move_to("retreat", &Segment::Straight, &target(t.place, release_z + APPROACH_HEIGHT), &[&source_key, &goal_key])
+        self.move_to(
+            "retreat",
+            &Segment::Straight,
+            &target(t.place, release_z + APPROACH_HEIGHT),
+            &[&source_key, &goal_key],
+        )
     }
 
     /// Plan one segment against the scene without the `excluded` objects
@@ -453,7 +487,8 @@ fn scene_box_under(scene: &[SceneBox], p: DVec3) -> Option<SceneBox> {
 fn box_bottom(b: &SceneBox) -> f64 {
     let q = DQuat::from_array(b.orientation_xyzw).normalize();
     let h = DVec3::from_array(b.half_extents);
-    let reach = (q * DVec3::X).z.abs() * h.x + (q * DVec3::Y).z.abs() * h.y + (q * DVec3::Z).z.abs() * h.z;
+    let reach =
+        (q * DVec3::X).z.abs() * h.x + (q * DVec3::Y).z.abs() * h.y + (q * DVec3::Z).z.abs() * h.z;
     b.center[2] - reach
 }
 
@@ -480,9 +515,15 @@ fn grasp_yaw(support: Option<&SceneBox>, pick: DVec3) -> f64 {
     };
     // Closing axis y = (-sin yaw, cos yaw).
     let yaw = (-axis.x).atan2(axis.y);
-    let wrap = |a: f64| (a + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI) - std::f64::consts::PI;
+    let wrap = |a: f64| {
+        (a + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI) - std::f64::consts::PI
+    };
     let (a, b) = (wrap(yaw), wrap(yaw + std::f64::consts::PI));
-    if wrap(a - radial).abs() <= wrap(b - radial).abs() { a } else { b }
+    if wrap(a - radial).abs() <= wrap(b - radial).abs() {
+        a
+    } else {
+        b
+    }
 }
 
 /// Check a request and pull out the pick and place targets.

@@ -50,10 +50,19 @@ pub fn save_depth_mm(frame: &Frame, path: &Path) -> Result<(), SimError> {
 
 /// 8-bit mask, 255 inside.
 pub fn save_mask(mask: &[bool], width: u32, height: u32, path: &Path) -> Result<(), SimError> {
-    image::GrayImage::from_raw(width, height, mask.iter().map(|&m| if m { 255 } else { 0 }).collect())
-        .ok_or_else(|| SimError::InvalidArgument(format!("mask of {} pixels is not {width}x{height}", mask.len())))?
-        .save(path)
-        .map_err(|e| save_error(path, e))
+    image::GrayImage::from_raw(
+        width,
+        height,
+        mask.iter().map(|&m| if m { 255 } else { 0 }).collect(),
+    )
+    .ok_or_else(|| {
+        SimError::InvalidArgument(format!(
+            "mask of {} pixels is not {width}x{height}",
+            mask.len()
+        ))
+    })?
+    .save(path)
+    .map_err(|e| save_error(path, e))
 }
 
 /// Depth as a colour map (near = warm, far = cool, no reading = black).

@@ -114,7 +114,12 @@ fn box_mesh(h: DVec3) -> TriMesh {
 
 /// A prism between two rings (`ring(t)` gives the ring at end `t` = 0 or 1),
 /// capped at both ends. Ring 0 is at the low end of the prism's axis.
-fn capped_prism(n: usize, ring: impl Fn(usize, usize) -> DVec3, low: DVec3, high: DVec3) -> TriMesh {
+fn capped_prism(
+    n: usize,
+    ring: impl Fn(usize, usize) -> DVec3,
+    low: DVec3,
+    high: DVec3,
+) -> TriMesh {
     let mut vertices = Vec::with_capacity(2 * n + 2);
     for end in 0..2 {
         for i in 0..n {

@@ -219,7 +219,8 @@ fn plate() -> ObjectModel {
 fn basket() -> ObjectModel {
     let (half_outer, half_height, wall, floor) = (0.09, 0.02, 0.006, 0.004);
     let color = [0.95, 0.80, 0.10];
-    let wall_part = |name, half: DVec3, offset: DVec3| part(name, Primitive::Box { half }, offset, color);
+    let wall_part =
+        |name, half: DVec3, offset: DVec3| part(name, Primitive::Box { half }, offset, color);
     let wall_half_height = half_height - floor / 2.0;
     let wall_z = floor / 2.0;
     ObjectModel {

@@ -45,7 +45,8 @@ pub fn grasp_point(episode: &Episode, index: usize) -> DVec3 {
         let m = PART_END_MARGIN.min(h * 0.5);
         v.clamp(-h + m, h - m)
     };
-    let on_part = part_centre + part_rotation * DVec3::new(clamp(local.x, half.x), clamp(local.y, half.y), 0.0);
+    let on_part = part_centre
+        + part_rotation * DVec3::new(clamp(local.x, half.x), clamp(local.y, half.y), 0.0);
     let (_, box_half) = model.part_box(model.functional_part);
     DVec3::new(on_part.x, on_part.y, part_centre.z + box_half.z)
 }
@@ -68,7 +69,10 @@ pub struct OracleEpisode {
 }
 
 /// Run the oracle on `episodes` of `task`.
-pub fn run_task(task: Task, episodes: std::ops::Range<u32>) -> Result<Vec<OracleEpisode>, SimError> {
+pub fn run_task(
+    task: Task,
+    episodes: std::ops::Range<u32>,
+) -> Result<Vec<OracleEpisode>, SimError> {
     if episodes.end > EPISODES_PER_TASK {
         return Err(SimError::EpisodeOutOfRange {
             task: task.key().into(),

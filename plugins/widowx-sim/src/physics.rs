@@ -93,8 +93,8 @@ fn to_vector(v: DVec3) -> Vector {
 
 fn to_pose(rotation: DQuat, translation: DVec3) -> Pose {
     let q = rotation.normalize();
-    let rotation =
-        rapier3d::glamx::Quat::from_xyzw(q.x as f32, q.y as f32, q.z as f32, q.w as f32).normalize();
+    let rotation = rapier3d::glamx::Quat::from_xyzw(q.x as f32, q.y as f32, q.z as f32, q.w as f32)
+        .normalize();
     Pose::from_parts(to_vector(translation), rotation)
 }
 
@@ -107,9 +107,16 @@ fn affine_to_pose(a: &DAffine3) -> Pose {
 /// of the rendered mesh.
 fn collider_of(primitive: &Primitive) -> ColliderBuilder {
     match primitive {
-        Primitive::Box { half } => ColliderBuilder::cuboid(half.x as f32, half.y as f32, half.z as f32),
+        Primitive::Box { half } => {
+            ColliderBuilder::cuboid(half.x as f32, half.y as f32, half.z as f32)
+        }
         other => {
-            let points: Vec<Vector> = other.mesh().vertices.iter().map(|v| to_vector(*v)).collect();
+            let points: Vec<Vector> = other
+                .mesh()
+                .vertices
+                .iter()
+                .map(|v| to_vector(*v))
+                .collect();
             ColliderBuilder::convex_hull(&points)
                 .expect("the mesh of a round primitive has a non-degenerate hull")
         }
@@ -128,12 +135,16 @@ impl World {
         physics.integration_parameters.contact_recycling = false;
         let mut owners = HashMap::new();
 
-        let table = physics.bodies.insert(
-            RigidBodyBuilder::fixed().pose(to_pose(DQuat::IDENTITY, TABLE_CENTER)),
-        );
+        let table = physics
+            .bodies
+            .insert(RigidBodyBuilder::fixed().pose(to_pose(DQuat::IDENTITY, TABLE_CENTER)));
         let h = physics.colliders.insert_with_parent(
-            ColliderBuilder::cuboid(TABLE_HALF.x as f32, TABLE_HALF.y as f32, TABLE_HALF.z as f32)
-                .friction(TABLE_FRICTION),
+            ColliderBuilder::cuboid(
+                TABLE_HALF.x as f32,
+                TABLE_HALF.y as f32,
+                TABLE_HALF.z as f32,
+            )
+            .friction(TABLE_FRICTION),
             table,
             &mut physics.bodies,
         );
@@ -142,7 +153,9 @@ impl World {
         let arm_solids = arm::link_solids();
         let mut arm_bodies = Vec::with_capacity(arm_solids.len());
         for solid in &arm_solids {
-            let body = physics.bodies.insert(RigidBodyBuilder::kinematic_position_based());
+            let body = physics
+                .bodies
+                .insert(RigidBodyBuilder::kinematic_position_based());
             let h = physics.colliders.insert_with_parent(
                 collider_of(&solid.primitive).position(to_pose(solid.rotation, solid.offset)),
                 body,
@@ -154,7 +167,9 @@ impl World {
         let mut pad_bodies = Vec::new();
         let mut pad_colliders = Vec::new();
         for finger in Finger::BOTH {
-            let body = physics.bodies.insert(RigidBodyBuilder::kinematic_position_based());
+            let body = physics
+                .bodies
+                .insert(RigidBodyBuilder::kinematic_position_based());
             let h = physics.colliders.insert_with_parent(
                 ColliderBuilder::cuboid(PAD_HALF.x as f32, PAD_HALF.y as f32, PAD_HALF.z as f32)
                     .friction(PAD_FRICTION)
@@ -290,7 +305,8 @@ impl World {
             let target = match self.command {
                 GripperCommand::Open => FINGER_MAX,
                 GripperCommand::Close => {
-                    if self.contact_at[i].is_none() && self.pad_pushes_object(finger, closing_axis) {
+                    if self.contact_at[i].is_none() && self.pad_pushes_object(finger, closing_axis)
+                    {
                         self.contact_at[i] = Some(self.frames.fingers[i]);
                     }
                     self.contact_at[i].map_or(FINGER_MIN, |c| (c - SQUEEZE).max(FINGER_MIN))
@@ -307,23 +323,33 @@ impl World {
     fn pad_pushes_object(&self, finger: Finger, closing_axis: DVec3) -> bool {
         let pad = self.pad_colliders[finger.index()];
         let axis = to_vector(closing_axis);
-        self.physics.narrow_phase.contact_pairs_with(pad).any(|pair| {
-            let other = if pair.collider1 == pad { pair.collider2 } else { pair.collider1 };
-            matches!(self.owners.get(&other), Some(Owner::Object(..)))
-                && pair.manifolds().iter().any(|m| {
-                    m.data.normal.dot(axis).abs() > 0.6
-                        && m.points.iter().any(|p| p.dist <= 0.0)
-                })
-        })
+        self.physics
+            .narrow_phase
+            .contact_pairs_with(pad)
+            .any(|pair| {
+                let other = if pair.collider1 == pad {
+                    pair.collider2
+                } else {
+                    pair.collider1
+                };
+                matches!(self.owners.get(&other), Some(Owner::Object(..)))
+                    && pair.manifolds().iter().any(|m| {
+                        m.data.normal.dot(axis).abs() > 0.6
+                            && m.points.iter().any(|p| p.dist <= 0.0)
+                    })
+            })
     }
 
     /// Whether two colliders have a contact point within [`TOUCH_DISTANCE`].
     fn touching(&self, a: ColliderHandle, b: ColliderHandle) -> bool {
-        self.physics.narrow_phase.contact_pair(a, b).is_some_and(|pair| {
-            pair.manifolds()
-                .iter()
-                .any(|m| m.points.iter().any(|p| p.dist <= TOUCH_DISTANCE))
-        })
+        self.physics
+            .narrow_phase
+            .contact_pair(a, b)
+            .is_some_and(|pair| {
+                pair.manifolds()
+                    .iter()
+                    .any(|m| m.points.iter().any(|p| p.dist <= TOUCH_DISTANCE))
+            })
     }
 
     /// Which fingers touch object `index`.
@@ -342,7 +368,11 @@ impl World {
     pub fn touches_other_than(&self, index: usize, allowed: usize) -> bool {
         self.objects[index].colliders.iter().any(|&c| {
             self.physics.narrow_phase.contact_pairs_with(c).any(|pair| {
-                let other = if pair.collider1 == c { pair.collider2 } else { pair.collider1 };
+                let other = if pair.collider1 == c {
+                    pair.collider2
+                } else {
+                    pair.collider1
+                };
                 let exempt = match self.owners.get(&other) {
                     Some(Owner::Arm | Owner::Finger(_)) => true,
                     Some(Owner::Object(o, _)) => *o == allowed || *o == index,
@@ -368,7 +398,12 @@ impl World {
         let p = self.physics.bodies[self.objects[index].body].position();
         let (q, t) = (p.rotation, p.translation);
         (
-            DQuat::from_xyzw(f64::from(q.x), f64::from(q.y), f64::from(q.z), f64::from(q.w)),
+            DQuat::from_xyzw(
+                f64::from(q.x),
+                f64::from(q.y),
+                f64::from(q.z),
+                f64::from(q.w),
+            ),
             DVec3::new(f64::from(t.x), f64::from(t.y), f64::from(t.z)),
         )
     }
@@ -382,8 +417,12 @@ mod tests {
     /// A gripper frame pointing down (tool x = -z) with closing axis y,
     /// end-effector point at `ee`.
     fn top_down(ee: DVec3, yaw: f64) -> DAffine3 {
-        let rotation = DQuat::from_rotation_z(yaw) * DQuat::from_rotation_y(std::f64::consts::FRAC_PI_2);
-        DAffine3::from_rotation_translation(rotation, ee - rotation * DVec3::new(arm::EE_OFFSET, 0.0, 0.0))
+        let rotation =
+            DQuat::from_rotation_z(yaw) * DQuat::from_rotation_y(std::f64::consts::FRAC_PI_2);
+        DAffine3::from_rotation_translation(
+            rotation,
+            ee - rotation * DVec3::new(arm::EE_OFFSET, 0.0, 0.0),
+        )
     }
 
     /// Arm links parked far away, gripper at `gripper`.
@@ -406,7 +445,13 @@ mod tests {
     /// Close on the object with the pads 1.5 cm below its top, then lift 10 cm
     /// and move 10 cm sideways over 2 s; returns how far the object's centre
     /// ended from where a held object would be.
-    fn grasp_and_lift(kind: ObjectKind, at: DVec3, grasp: DVec3, yaw: f64, gripper_yaw: f64) -> (f64, [bool; 2]) {
+    fn grasp_and_lift(
+        kind: ObjectKind,
+        at: DVec3,
+        grasp: DVec3,
+        yaw: f64,
+        gripper_yaw: f64,
+    ) -> (f64, [bool; 2]) {
         let model = ObjectModel::of(kind);
         let half = model.half_extents();
         let start = DVec3::new(at.x, at.y, half.z + 0.0005);
@@ -432,7 +477,13 @@ mod tests {
 
     #[test]
     fn closing_on_the_cube_holds_while_lifting() {
-        let (err, touching) = grasp_and_lift(ObjectKind::GreenCube, CENTRE, DVec3::new(0.3, 0.0, 0.015), 0.0, 0.0);
+        let (err, touching) = grasp_and_lift(
+            ObjectKind::GreenCube,
+            CENTRE,
+            DVec3::new(0.3, 0.0, 0.015),
+            0.0,
+            0.0,
+        );
         assert_eq!(touching, [true, true]);
         assert!(err < 0.005, "cube ended {err} m from the held position");
     }
@@ -440,7 +491,13 @@ mod tests {
     #[test]
     fn closing_on_the_spoon_handle_holds_while_lifting() {
         // Spoon along x: the handle's centre is 2.5 cm behind the spoon's centre.
-        let (err, touching) = grasp_and_lift(ObjectKind::Spoon, CENTRE, DVec3::new(0.275, 0.0, 0.002), 0.0, 0.0);
+        let (err, touching) = grasp_and_lift(
+            ObjectKind::Spoon,
+            CENTRE,
+            DVec3::new(0.275, 0.0, 0.002),
+            0.0,
+            0.0,
+        );
         assert_eq!(touching, [true, true]);
         assert!(err < 0.01, "spoon ended {err} m from the held position");
     }
@@ -462,7 +519,13 @@ mod tests {
 
     #[test]
     fn closing_on_air_lifts_nothing() {
-        let (err, touching) = grasp_and_lift(ObjectKind::GreenCube, CENTRE, DVec3::new(0.3, 0.06, 0.015), 0.0, 0.0);
+        let (err, touching) = grasp_and_lift(
+            ObjectKind::GreenCube,
+            CENTRE,
+            DVec3::new(0.3, 0.06, 0.015),
+            0.0,
+            0.0,
+        );
         assert_eq!(touching, [false, false]);
         assert!(err > 0.1, "the cube moved with an empty gripper ({err})");
     }
@@ -478,7 +541,10 @@ mod tests {
             std::f64::consts::FRAC_PI_2,
             0.0,
         );
-        assert!(err > 0.1, "a spoon grasped end-on followed the gripper ({err})");
+        assert!(
+            err > 0.1,
+            "a spoon grasped end-on followed the gripper ({err})"
+        );
     }
 
     #[test]

@@ -198,8 +198,7 @@ fn clip_near(t: [Vec3; 3]) -> [Option<[Vec3; 3]>; 2] {
 
 /// Deterministic per-pixel noise in [-1, 1].
 fn hash_noise(x: u32, y: u32, instance: u16) -> f32 {
-    let mut h = x
-        .wrapping_mul(0x9E37_79B1)
+    let mut h = x.wrapping_mul(0x9E37_79B1)
         ^ y.wrapping_mul(0x85EB_CA77)
         ^ u32::from(instance).wrapping_mul(0xC2B2_AE3D);
     h ^= h >> 15;
@@ -215,10 +214,30 @@ fn rasterize(frame: &mut Frame, k: &Intrinsics, t: &[Vec3; 3], style: &Style) {
     if area.abs() < 1e-12 {
         return;
     }
-    let min_x = p.iter().map(|q| q.0).fold(f32::INFINITY, f32::min).ceil().max(0.0) as i64;
-    let max_x = (p.iter().map(|q| q.0).fold(f32::NEG_INFINITY, f32::max).floor() as i64).min(w - 1);
-    let min_y = p.iter().map(|q| q.1).fold(f32::INFINITY, f32::min).ceil().max(0.0) as i64;
-    let max_y = (p.iter().map(|q| q.1).fold(f32::NEG_INFINITY, f32::max).floor() as i64).min(h - 1);
+    let min_x = p
+        .iter()
+        .map(|q| q.0)
+        .fold(f32::INFINITY, f32::min)
+        .ceil()
+        .max(0.0) as i64;
+    let max_x = (p
+        .iter()
+        .map(|q| q.0)
+        .fold(f32::NEG_INFINITY, f32::max)
+        .floor() as i64)
+        .min(w - 1);
+    let min_y = p
+        .iter()
+        .map(|q| q.1)
+        .fold(f32::INFINITY, f32::min)
+        .ceil()
+        .max(0.0) as i64;
+    let max_y = (p
+        .iter()
+        .map(|q| q.1)
+        .fold(f32::NEG_INFINITY, f32::max)
+        .floor() as i64)
+        .min(h - 1);
     if min_x > max_x || min_y > max_y {
         return;
     }

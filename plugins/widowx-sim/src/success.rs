@@ -56,8 +56,8 @@ pub struct Criteria {
 /// (this one included) with both fingers on the source.
 pub fn check(criteria: &Criteria, m: &Measurement, grasp_steps: u32) -> SuccessFlags {
     let offset = m.source_position - m.target_position;
-    let xy_flag = offset.truncate().length()
-        <= m.target_half_extents.truncate().length() + XY_TOLERANCE;
+    let xy_flag =
+        offset.truncate().length() <= m.target_half_extents.truncate().length() + XY_TOLERANCE;
     let gap = offset.z - m.target_half_extents.z - m.source_half_extents.z;
     let z_flag = offset.z > 0.0 && gap <= criteria.z_threshold;
     let contact_flag = !criteria.exclusive_contact || !m.source_touches_other;
@@ -102,16 +102,25 @@ mod tests {
     #[test]
     fn source_beside_target_fails() {
         let flags = check(&STACK, &on_target(0.03, 0.0), 0);
-        assert!(!flags.xy_flag && !flags.z_flag && !flags.success, "{flags:?}");
+        assert!(
+            !flags.xy_flag && !flags.z_flag && !flags.success,
+            "{flags:?}"
+        );
         // Just outside the xy bound: norm(0.015, 0.015) + 0.003 = 0.0242.
         let flags = check(&STACK, &on_target(0.025, 0.03), 0);
-        assert!(!flags.xy_flag && flags.z_flag && !flags.success, "{flags:?}");
+        assert!(
+            !flags.xy_flag && flags.z_flag && !flags.success,
+            "{flags:?}"
+        );
     }
 
     #[test]
     fn floating_source_fails() {
         let flags = check(&STACK, &on_target(0.0, 0.03 + 0.021), 0);
-        assert!(flags.xy_flag && !flags.z_flag && !flags.success, "{flags:?}");
+        assert!(
+            flags.xy_flag && !flags.z_flag && !flags.success,
+            "{flags:?}"
+        );
         // The eggplant's looser threshold lets 5 cm pass.
         let loose = Criteria {
             z_threshold: 0.06,

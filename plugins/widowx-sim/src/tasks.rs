@@ -176,7 +176,10 @@ impl Task {
                 // 8 eggplant positions (a 4 x 2 grid to the left of the
                 // basket) x 3 yaws; the basket stays put, as in the sink scene.
                 let (position, yaw) = (e % 8, e / 8);
-                let xy = [0.25 + 0.045 * (position % 4) as f64, 0.075 + 0.05 * (position / 4) as f64];
+                let xy = [
+                    0.25 + 0.045 * (position % 4) as f64,
+                    0.075 + 0.05 * (position / 4) as f64,
+                ];
                 Layout {
                     source: Placement {
                         xy,
@@ -332,10 +335,19 @@ mod tests {
             let layouts: Vec<Layout> = (0..24).map(|e| task.canonical_layout(e).unwrap()).collect();
             for i in 0..24 {
                 for j in 0..i {
-                    assert_ne!(layouts[i], layouts[j], "{} episodes {i} and {j}", task.key());
+                    assert_ne!(
+                        layouts[i],
+                        layouts[j],
+                        "{} episodes {i} and {j}",
+                        task.key()
+                    );
                 }
                 let l = &layouts[i];
-                assert!(dist(l.source.xy, l.goal.xy) > 0.09, "{} episode {i}", task.key());
+                assert!(
+                    dist(l.source.xy, l.goal.xy) > 0.09,
+                    "{} episode {i}",
+                    task.key()
+                );
             }
             let err = task.canonical_layout(24).unwrap_err().to_string();
             assert!(err.contains("24"), "{err}");
@@ -348,13 +360,18 @@ mod tests {
             assert_eq!(Task::from_key(task.key()).unwrap(), task);
         }
         let err = Task::from_key("fold_towel").unwrap_err().to_string();
-        assert!(err.contains("fold_towel") && err.contains("stack_cube"), "{err}");
+        assert!(
+            err.contains("fold_towel") && err.contains("stack_cube"),
+            "{err}"
+        );
     }
 
     #[test]
     fn random_layouts_are_seeded() {
-        let a = Task::CarrotOnPlate.random_layout(&mut rand_chacha::ChaCha8Rng::seed_from_u64(3), 3);
-        let b = Task::CarrotOnPlate.random_layout(&mut rand_chacha::ChaCha8Rng::seed_from_u64(3), 3);
+        let a =
+            Task::CarrotOnPlate.random_layout(&mut rand_chacha::ChaCha8Rng::seed_from_u64(3), 3);
+        let b =
+            Task::CarrotOnPlate.random_layout(&mut rand_chacha::ChaCha8Rng::seed_from_u64(3), 3);
         assert_eq!(a, b);
         assert!(dist(a.source.xy, a.goal.xy) >= 0.16);
     }

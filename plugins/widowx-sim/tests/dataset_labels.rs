@@ -18,7 +18,12 @@ fn point(v: &serde_json::Value) -> [f64; 2] {
 }
 
 fn inside(p: [f64; 2], b: &serde_json::Value, tol: f64) -> bool {
-    let b: Vec<f64> = b.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
+    let b: Vec<f64> = b
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect();
     p[0] >= b[0] - tol && p[0] <= b[2] + tol && p[1] >= b[1] - tol && p[1] <= b[3] + tol
 }
 
@@ -31,42 +36,79 @@ fn labels_match_images_and_seed_is_deterministic() {
     dataset::generate(b.path(), 4, 11, w, h, |_| {}).unwrap();
 
     let manifest: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(a.path().join("manifest.json")).unwrap()).unwrap();
+        serde_json::from_str(&std::fs::read_to_string(a.path().join("manifest.json")).unwrap())
+            .unwrap();
     assert_eq!(manifest["schema_version"], 1);
     assert_eq!(manifest["n"], 4);
     assert_eq!(manifest["camera"]["width"], w);
 
     let samples = read_json_lines(&a.path().join("samples.jsonl"));
     assert_eq!(samples.len(), 4);
-    let tasks: std::collections::BTreeSet<_> = samples.iter().map(|s| s["task"].as_str().unwrap().to_string()).collect();
+    let tasks: std::collections::BTreeSet<_> = samples
+        .iter()
+        .map(|s| s["task"].as_str().unwrap().to_string())
+        .collect();
     assert_eq!(tasks.len(), 4, "every task appears: {tasks:?}");
     let px = 1.0 / f64::from(w - 1);
     for s in &samples {
-        let mask = |key: &str| image::open(a.path().join(s[key].as_str().unwrap())).unwrap().into_luma8();
+        let mask = |key: &str| {
+            image::open(a.path().join(s[key].as_str().unwrap()))
+                .unwrap()
+                .into_luma8()
+        };
         let (source, part, goal) = (mask("source_mask"), mask("part_mask"), mask("goal_mask"));
         for (name, m) in [("source", &source), ("part", &part), ("goal", &goal)] {
-            assert!(m.pixels().any(|p| p.0[0] == 255), "sample {}: empty {name} mask", s["id"]);
+            assert!(
+                m.pixels().any(|p| p.0[0] == 255),
+                "sample {}: empty {name} mask",
+                s["id"]
+            );
         }
         // The pick point lies on the functional part.
         let pick = point(&s["pick_point"]);
-        let (u, v) = ((pick[0] * f64::from(w - 1)).round() as u32, (pick[1] * f64::from(h - 1)).round() as u32);
-        assert_eq!(part.get_pixel(u, v).0[0], 255, "sample {}: pick {pick:?} off the part mask", s["id"]);
+        let (u, v) = (
+            (pick[0] * f64::from(w - 1)).round() as u32,
+            (pick[1] * f64::from(h - 1)).round() as u32,
+        );
+        assert_eq!(
+            part.get_pixel(u, v).0[0],
+            255,
+            "sample {}: pick {pick:?} off the part mask",
+            s["id"]
+        );
         // The part is inside the source.
         assert_eq!(source.get_pixel(u, v).0[0], 255);
         // The trace starts on the source and ends in the goal region.
         let trace: Vec<[f64; 2]> = s["trace"].as_array().unwrap().iter().map(point).collect();
         assert_eq!(trace.len(), 8);
-        assert!(inside(trace[0], &s["source_bbox"], 2.0 * px), "sample {}: trace starts at {:?}", s["id"], trace[0]);
-        assert!(inside(trace[7], &s["goal_bbox"], 2.0 * px), "sample {}: trace ends at {:?}", s["id"], trace[7]);
+        assert!(
+            inside(trace[0], &s["source_bbox"], 2.0 * px),
+            "sample {}: trace starts at {:?}",
+            s["id"],
+            trace[0]
+        );
+        assert!(
+            inside(trace[7], &s["goal_bbox"], 2.0 * px),
+            "sample {}: trace ends at {:?}",
+            s["id"],
+            trace[7]
+        );
         assert!(inside(point(&s["place_point"]), &s["goal_bbox"], 2.0 * px));
         // Depth is 16-bit millimetres with valid readings on the table.
-        let depth = image::open(a.path().join(s["depth"].as_str().unwrap())).unwrap().into_luma16();
+        let depth = image::open(a.path().join(s["depth"].as_str().unwrap()))
+            .unwrap()
+            .into_luma16();
         let centre = depth.get_pixel(w / 2, h / 2).0[0];
         assert!((200..2000).contains(&centre), "centre depth {centre} mm");
     }
 
     // Same seed, same bytes.
-    for entry in ["samples.jsonl", "rgb/000002.png", "depth/000003.png", "masks/000001_part.png"] {
+    for entry in [
+        "samples.jsonl",
+        "rgb/000002.png",
+        "depth/000003.png",
+        "masks/000001_part.png",
+    ] {
         assert_eq!(
             std::fs::read(a.path().join(entry)).unwrap(),
             std::fs::read(b.path().join(entry)).unwrap(),

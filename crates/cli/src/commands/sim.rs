@@ -82,7 +82,13 @@ fn run_oracle(key: &str) -> Result<ExitCode, SimError> {
         let stage = |s: pvla_contracts::FailureStage| {
             results
                 .iter()
-                .filter(|r| r.report.outcome.failure.as_ref().is_some_and(|f| f.stage == s))
+                .filter(|r| {
+                    r.report
+                        .outcome
+                        .failure
+                        .as_ref()
+                        .is_some_and(|f| f.stage == s)
+                })
                 .count()
         };
         let planning: f64 = results
@@ -112,13 +118,21 @@ fn run_oracle(key: &str) -> Result<ExitCode, SimError> {
     Ok(ExitCode::SUCCESS)
 }
 
-fn render(key: &str, episode: u32, out: &std::path::Path, width: u32, height: u32) -> Result<ExitCode, SimError> {
+fn render(
+    key: &str,
+    episode: u32,
+    out: &std::path::Path,
+    width: u32,
+    height: u32,
+) -> Result<ExitCode, SimError> {
     let task = Task::from_key(key)?;
     let camera = Camera::simpler_env().scaled(width, height)?;
     let scene = Episode::new(task, task.canonical_layout(episode)?)?;
     let frame = scene.render(&camera, &Lighting::default());
     imaging::save_rgb(&frame, out)?;
-    let stem = out.file_stem().map_or("render".into(), |s| s.to_string_lossy().into_owned());
+    let stem = out
+        .file_stem()
+        .map_or("render".into(), |s| s.to_string_lossy().into_owned());
     let depth = out.with_file_name(format!("{stem}_depth.png"));
     imaging::save_depth_visualisation(&frame, &depth)?;
     println!("wrote {} and {}", out.display(), depth.display());
