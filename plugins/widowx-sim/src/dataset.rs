@@ -343,10 +343,13 @@ mod tests {
         assert_eq!(r.len(), 8);
         assert_eq!(r[0], [0.0, 0.0]);
         assert!((r[7][0] - 0.5).abs() < 1e-12 && (r[7][1] - 0.5).abs() < 1e-12);
-        let step =
-            |a: [f64; 2], b: [f64; 2]| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
+        // On a straight line, equal arc steps are equal point distances.
+        let straight = resample(&[[0.0, 0.0], [0.2, 0.0], [0.7, 0.0]], 8);
         for k in 1..8 {
-            assert!((step(r[k - 1], r[k]) - 1.0 / 7.0).abs() < 1e-9);
+            assert!(
+                (straight[k][0] - straight[k - 1][0] - 0.1).abs() < 1e-9,
+                "{straight:?}"
+            );
         }
     }
 }
