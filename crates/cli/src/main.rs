@@ -30,6 +30,10 @@ enum Command {
     Train(commands::train::Args),
     /// Score typed heads and the text-coordinate baseline on a data set.
     Eval(commands::eval::Args),
+    /// The WidowX Bridge simulator: oracle success table, renders.
+    Sim(commands::sim::Args),
+    /// Generate labelled training data from the simulator.
+    Dataset(commands::dataset::Args),
 }
 
 fn main() -> ExitCode {
@@ -40,5 +44,7 @@ fn main() -> ExitCode {
         Command::Plugin(args) => commands::plugin::run(args),
         Command::Train(args) => commands::train::run(args),
         Command::Eval(args) => commands::eval::run(args),
+        Command::Sim(args) => commands::sim::run(args),
+        Command::Dataset(args) => commands::dataset::run(args),
     }
 }

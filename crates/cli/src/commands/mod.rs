@@ -1,7 +1,9 @@
 //! One module per `pvla` subcommand.
 
 pub mod check;
+pub mod dataset;
 pub mod eval;
 pub mod plugin;
 pub mod plugins;
+pub mod sim;
 pub mod train;
