@@ -165,7 +165,7 @@ impl Episode {
     /// Advance one physics step with the arm where it is.
     pub fn step(&mut self) {
         self.world.step();
-        if self.world.steps() % PHYSICS_PER_CONTROL == 0 {
+        if self.world.steps().is_multiple_of(PHYSICS_PER_CONTROL) {
             self.control_step();
         }
     }

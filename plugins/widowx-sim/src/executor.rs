@@ -301,7 +301,7 @@ impl Run<'_> {
             None => (t.pick.z - DEFAULT_GRASP_DEPTH).max(MIN_EE_HEIGHT),
         };
         // How far the end effector sits above the held object's bottom.
-        let held_bottom = support.as_ref().map_or(0.0, |b| box_bottom(b)).max(0.0);
+        let held_bottom = support.as_ref().map_or(0.0, box_bottom).max(0.0);
         let held_offset = grasp_z - held_bottom;
         let release_z = (t.place.z + held_offset + RELEASE_GAP).max(MIN_EE_HEIGHT);
         let source_key = format!("{}/", object_key(&self.episode.world.objects[SOURCE].model));
@@ -459,7 +459,12 @@ impl Run<'_> {
             }
             None => self.episode.step(),
         }
-        if self.episode.world.steps() % PLAN_ROW_STRIDE as u64 == 0 {
+        if self
+            .episode
+            .world
+            .steps()
+            .is_multiple_of(PLAN_ROW_STRIDE as u64)
+        {
             self.trajectory.push(self.episode.q().to_vec());
         }
         None
