@@ -24,6 +24,7 @@ pub mod losses;
 pub mod metrics;
 pub mod model;
 pub mod objective;
+pub mod optim;
 pub mod text_baseline;
 pub mod tokenizer;
 pub mod train;

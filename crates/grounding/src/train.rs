@@ -51,14 +51,15 @@
 //! and `lora` expand to that group of every expert of the stage. Only the
 //! named groups reach the optimizer: everything else is frozen. Batches and
 //! GRPO noise are drawn from streams keyed by (seed, stage, step), so a run
-//! is reproducible and a resumed run sees the same batches; AdamW moments
-//! restart on resume (candle does not expose them).
+//! is reproducible and a resumed run sees the same batches; the AdamW moments
+//! are checkpointed too ([`crate::optim`]), so a run stopped mid-stage and
+//! resumed takes exactly the steps of the uninterrupted run.
 
-use std::collections::BTreeSet;
+use std::collections::{BTreeSet, HashMap};
 use std::path::{Path, PathBuf};
 
 use candle_core::{Device, Tensor, Var};
-use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarBuilder};
+use candle_nn::{Optimizer, VarBuilder};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -72,6 +73,7 @@ use crate::heads::PointingHead;
 use crate::losses::LossWeights;
 use crate::model::{GroundingModel, ModelConfig};
 use crate::objective::{expert_loss_with, prompts, text_loss};
+use crate::optim::{AdamWParams, CheckpointedAdamW};
 use crate::tokenizer::Tokenizer;
 
 /// AdamW and its schedule.
@@ -358,7 +360,12 @@ pub fn trainable_vars(model: &GroundingModel, groups: &[String]) -> Vec<Var> {
 }
 
 /// Backward, clip the global gradient norm of `vars` to `clip`, and step. Returns the pre-clip norm.
-pub fn optimizer_step(opt: &mut AdamW, vars: &[Var], loss: &Tensor, clip: f64) -> Result<f64> {
+pub fn optimizer_step(
+    opt: &mut impl Optimizer,
+    vars: &[Var],
+    loss: &Tensor,
+    clip: f64,
+) -> Result<f64> {
     let mut grads = loss.backward()?;
     let mut sq = 0f64;
     for v in vars {
@@ -401,17 +408,28 @@ fn draw(rng: &mut ChaCha8Rng, len: usize, n: usize) -> Vec<usize> {
 
 /// A frozen copy of the Pointing head: the KL reference of GRPO.
 pub fn snapshot_pointing(model: &GroundingModel) -> Result<PointingHead> {
+    reference_head(model, pointing_tensors(model)?)
+}
+
+/// Detached copies of the Pointing head's tensors, by checkpoint name.
+fn pointing_tensors(model: &GroundingModel) -> Result<HashMap<String, Tensor>> {
     let map = model
         .groups()
         .get("head.pointing")
         .ok_or_else(|| GroundingError::Unsupported("the model has no pointing head".into()))?;
-    let tensors = map
-        .data()
+    map.data()
         .lock()
         .expect("var map lock poisoned")
         .iter()
         .map(|(k, v)| Ok((k.clone(), v.as_tensor().copy()?.detach())))
-        .collect::<Result<std::collections::HashMap<_, _>>>()?;
+        .collect()
+}
+
+/// A Pointing head built from `tensors` (a snapshot or a saved reference).
+fn reference_head(
+    model: &GroundingModel,
+    tensors: HashMap<String, Tensor>,
+) -> Result<PointingHead> {
     let vb = VarBuilder::from_tensors(tensors, candle_core::DType::F32, model.device());
     PointingHead::new(&model.config().heads, model.config().adapter.dim, vb)
 }
@@ -522,9 +540,37 @@ impl Trainer {
         })
     }
 
-    fn checkpoint(&self, state: TrainState) -> Result<()> {
+    fn optimizer_state_path(&self) -> PathBuf {
+        self.cfg
+            .out
+            .join("checkpoint")
+            .join("optimizer.safetensors")
+    }
+
+    fn reference_path(&self) -> PathBuf {
+        self.cfg
+            .out
+            .join("checkpoint")
+            .join("grpo_reference.safetensors")
+    }
+
+    /// Saves the model, the state of a stage in progress (optimizer moments,
+    /// and GRPO's reference head; none at a stage boundary, where the next
+    /// stage starts afresh), then the state file last, so a crash mid-write
+    /// leaves the previous state valid.
+    fn checkpoint(
+        &self,
+        state: TrainState,
+        in_progress: Option<(&CheckpointedAdamW, Option<&HashMap<String, Tensor>>)>,
+    ) -> Result<()> {
         let dir = self.cfg.out.join("checkpoint");
         self.model.save(&dir)?;
+        if let Some((opt, reference)) = in_progress {
+            opt.save(&self.optimizer_state_path())?;
+            if let Some(tensors) = reference {
+                candle_core::safetensors::save(tensors, self.reference_path())?;
+            }
+        }
         let p = dir.join("train_state.json");
         let text = serde_json::to_string(&state).map_err(|e| GroundingError::Format {
             path: p.clone(),
@@ -557,6 +603,17 @@ impl Trainer {
 
     /// Runs every stage from where the checkpoint left off.
     pub fn run(&mut self, show_progress: bool) -> Result<TrainSummary> {
+        self.run_limited(show_progress, None)
+    }
+
+    /// Like [`Self::run`], but stops after `max_steps` optimizer steps (if
+    /// given), with a checkpoint, so a long schedule can be trained in parts.
+    pub fn run_limited(
+        &mut self,
+        show_progress: bool,
+        max_steps: Option<usize>,
+    ) -> Result<TrainSummary> {
+        let mut budget = max_steps;
         std::fs::create_dir_all(&self.cfg.out).map_err(|e| GroundingError::io(&self.cfg.out, e))?;
         let start = self.resume_state()?;
         let mut summary = TrainSummary {
@@ -574,19 +631,38 @@ impl Trainer {
             let groups = resolve_groups(&self.model, stage)?;
             let vars = trainable_vars(&self.model, &groups);
             let lr = stage.lr.unwrap_or(self.cfg.optimizer.lr);
-            let mut opt = AdamW::new(
+            let mut opt = CheckpointedAdamW::new(
                 vars.clone(),
-                ParamsAdamW {
+                AdamWParams {
                     lr,
                     weight_decay: self.cfg.optimizer.weight_decay,
-                    ..ParamsAdamW::default()
+                    ..AdamWParams::default()
                 },
             )?;
-            let reference = if stage.kind == StageKind::Grpo {
-                Some(snapshot_pointing(&self.model)?)
-            } else {
+            if first > 0 {
+                opt.load(&self.optimizer_state_path(), first)?;
+            }
+            // GRPO's KL reference is the Pointing head as the stage began; a
+            // stage resumed mid-way reads it back instead of re-snapshotting.
+            let reference_tensors = if stage.kind != StageKind::Grpo {
                 None
+            } else if first > 0 {
+                let p = self.reference_path();
+                Some(
+                    candle_core::safetensors::load(&p, self.model.device()).map_err(|e| {
+                        GroundingError::Format {
+                            path: p.clone(),
+                            message: format!("cannot read the GRPO reference head: {e}"),
+                        }
+                    })?,
+                )
+            } else {
+                Some(pointing_tensors(&self.model)?)
             };
+            let reference = reference_tensors
+                .clone()
+                .map(|t| reference_head(&self.model, t))
+                .transpose()?;
             let bar = if show_progress {
                 indicatif::ProgressBar::new(stage.steps as u64)
             } else {
@@ -604,6 +680,13 @@ impl Trainer {
             let mut metric = String::new();
             let mut last_loss = f64::NAN;
             for step in first..stage.steps {
+                if budget == Some(0) {
+                    // Stopped mid-stage; the last step wrote a checkpoint.
+                    bar.abandon();
+                    summary.samples_per_second =
+                        processed as f64 / clock.elapsed().as_secs_f64().max(1e-9);
+                    return Ok(summary);
+                }
                 opt.set_learning_rate(self.cfg.optimizer.lr_at(lr, step, stage.steps));
                 let mut rng = stream(self.cfg.seed, si, step, 0);
                 let n = self.train.samples.len();
@@ -697,7 +780,14 @@ impl Trainer {
                 }))?;
                 bar.set_message(format!("loss {last_loss:.4}{extra} {metric}"));
                 bar.inc(1);
-                if (self.cfg.checkpoint_every > 0 && done % self.cfg.checkpoint_every == 0) || end {
+                if let Some(b) = budget.as_mut() {
+                    *b = b.saturating_sub(1);
+                }
+                let out_of_budget = budget == Some(0);
+                if (self.cfg.checkpoint_every > 0 && done % self.cfg.checkpoint_every == 0)
+                    || end
+                    || out_of_budget
+                {
                     let next = if end {
                         TrainState {
                             stage: si + 1,
@@ -709,11 +799,14 @@ impl Trainer {
                             step: done,
                         }
                     };
-                    self.checkpoint(next)?;
+                    self.checkpoint(next, (!end).then_some((&opt, reference_tensors.as_ref())))?;
                 }
             }
             bar.finish();
             summary.final_loss.push((stage.name.clone(), last_loss));
+            if budget == Some(0) {
+                break;
+            }
         }
         summary.samples_per_second = processed as f64 / clock.elapsed().as_secs_f64().max(1e-9);
         Ok(summary)

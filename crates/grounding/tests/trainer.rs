@@ -124,6 +124,41 @@ fn a_run_is_deterministic_resumable_and_evaluable() {
     assert!(rep.to_string().contains("parse-fail%"));
 }
 
+/// A run stopped mid-stage and resumed takes exactly the steps of the
+/// uninterrupted run: same batches, same weights, same AdamW moments.
+#[test]
+fn a_run_stopped_mid_stage_resumes_exactly() {
+    let dir = tempfile::tempdir().unwrap();
+    write_synthetic(&dir.path().join("data"), 4, 32, 24, 3).unwrap();
+    let trainer = |out: &str, resume: bool| {
+        let cfg = TrainConfig::load(&write_config(dir.path(), out, resume)).unwrap();
+        Trainer::new(cfg, &candle_core::Device::Cpu).unwrap()
+    };
+    trainer("whole", false).run(false).unwrap();
+    // 3 of the 8 steps: stops inside the second stage (2 steps per stage).
+    let partial = trainer("parts", true).run_limited(false, Some(3)).unwrap();
+    assert_eq!(partial.final_loss.len(), 1);
+    assert_eq!(losses(&dir.path().join("parts/log.jsonl")).len(), 3);
+    assert!(
+        dir.path()
+            .join("parts/checkpoint/optimizer.safetensors")
+            .exists()
+    );
+    // Then 4 more: stops inside the last stage (GRPO), whose KL reference
+    // must come back from the checkpoint, not from the half-trained head.
+    trainer("parts", true).run_limited(false, Some(4)).unwrap();
+    assert!(
+        dir.path()
+            .join("parts/checkpoint/grpo_reference.safetensors")
+            .exists()
+    );
+    trainer("parts", true).run(false).unwrap();
+    assert_eq!(
+        losses(&dir.path().join("parts/log.jsonl")),
+        losses(&dir.path().join("whole/log.jsonl"))
+    );
+}
+
 #[test]
 fn bad_configs_are_named() {
     let dir = tempfile::tempdir().unwrap();

@@ -12,6 +12,10 @@ pub struct Args {
     /// Hide the progress bar.
     #[arg(long)]
     pub quiet: bool,
+    /// Stop after this many optimizer steps (with a checkpoint); rerun with
+    /// `resume = true` to continue exactly where it stopped.
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+    pub max_steps: Option<u64>,
 }
 
 pub fn run(args: Args) -> ExitCode {
@@ -21,7 +25,7 @@ pub fn run(args: Args) -> ExitCode {
         for (group, n) in trainer.model().parameter_counts() {
             eprintln!("{group:>18}: {n} parameters");
         }
-        let summary = trainer.run(!args.quiet)?;
+        let summary = trainer.run_limited(!args.quiet, args.max_steps.map(|n| n as usize))?;
         Ok((out, summary))
     });
     match result {
