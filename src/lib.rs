@@ -7,3 +7,4 @@ pub use pvla_contracts as contracts;
 pub use pvla_executors as executors;
 pub use pvla_geometry as geometry;
 pub use pvla_motion as motion;
+pub use pvla_transport as transport;
