@@ -14,12 +14,18 @@
 //! - [`conformance`]: the checks `pvla plugin check` runs on a plugin.
 //! - [`validate_request`] / [`validate_outcome`]: the boundary checks both
 //!   sides run.
+//! - `remote` (feature `remote`, default): an executor served in its own
+//!   process over `pvla-transport` and reached with a timeout. Crates that
+//!   need only the trait use `default-features = false` and do not build the
+//!   transport.
 //!
 //! The plugin author's guide is this crate's `README.md`.
 
 pub mod abi;
 pub mod conformance;
 pub mod host;
+#[cfg(feature = "remote")]
+pub mod remote;
 pub mod sdk;
 mod validate;
 
@@ -88,6 +94,23 @@ pub enum ExecutorError {
         function: &'static str,
         message: String,
     },
+    /// A remote executor gave no reply within the timeout: nobody serves the
+    /// key, or the serving process died mid-request. An episode loop records
+    /// it as a failed episode (`remote::unreachable_outcome`) and goes on.
+    #[error("remote executor `{key}` unreachable: no reply within {timeout:?} ({message})")]
+    Unreachable {
+        key: String,
+        timeout: std::time::Duration,
+        message: String,
+    },
+    /// The remote executor answered with an error (the executor's own error
+    /// text, or its server refusing the request).
+    #[error("remote executor `{key}` answered with an error: {message}")]
+    Remote { key: String, message: String },
+    /// The transport to a remote executor failed other than by silence (it
+    /// could not be opened, a reply did not decode or was of the wrong kind).
+    #[error("transport to remote executor `{key}` failed: {message}")]
+    Transport { key: String, message: String },
 }
 
 /// A thing that executes PICK/PLACE (or other slot) targets.
