@@ -26,6 +26,8 @@ enum Command {
     Plugins(commands::plugins::Args),
     /// Work with executor plugins (`pvla plugin check <path>`).
     Plugin(commands::plugin::Args),
+    /// Host an executor in this process and serve it over a transport key.
+    ServeExecutor(commands::serve_executor::Args),
 }
 
 fn main() -> ExitCode {
@@ -34,5 +36,6 @@ fn main() -> ExitCode {
         Command::Check(args) => commands::check::run(args),
         Command::Plugins(args) => commands::plugins::run(args),
         Command::Plugin(args) => commands::plugin::run(args),
+        Command::ServeExecutor(args) => commands::serve_executor::run(args),
     }
 }

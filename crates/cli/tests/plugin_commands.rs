@@ -126,9 +126,14 @@ fn plugins_describes_the_pipeline_executor() {
     std::fs::copy(&plugin, dir.path().join("libreach.so")).unwrap();
     // The plugin path is relative to the file; the child pins the hash and
     // keeps the parent's config.
+    // The full pipeline of the example, with its executor replaced.
+    let example = support::workspace_root().join("examples/bridge_widowx.toml");
     std::fs::write(
         dir.path().join("base.toml"),
-        "[executor]\nplugin = \"libreach.so\"\nconfig = { center = [0.3, 0.0, 0.1], radius = 0.5 }\n",
+        format!(
+            "extends = {:?}\n[executor]\nplugin = \"libreach.so\"\nconfig = {{ center = [0.3, 0.0, 0.1], radius = 0.5 }}\n",
+            example.to_str().unwrap()
+        ),
     )
     .unwrap();
     std::fs::write(

@@ -3,3 +3,4 @@
 pub mod check;
 pub mod plugin;
 pub mod plugins;
+pub mod serve_executor;
