@@ -1,7 +1,10 @@
 //! Per-call overhead of an executor plugin: the same `execute` called
 //! directly through the `Executor` trait, through the C ABI into the Rust
-//! SDK build of that type, and through the C ABI into the C plugin that
-//! implements the same reachability check.
+//! SDK build of that type, through the C ABI into the C plugin that
+//! implements the same reachability check, and as a round trip to a remote
+//! executor (the Rust type served by `ExecutorServer`) over Zenoh on
+//! loopback: two sessions in this process, TCP 127.0.0.1, multicast
+//! scouting off, msgpack both ways.
 //!
 //! Run: `cargo bench --bench executors`. The request is the conformance
 //! suite's pick/place request (an 8x8 OFG heatmap on `pick`, an oriented
@@ -11,11 +14,17 @@
 mod support;
 
 use std::hint::black_box;
+use std::net::TcpListener;
+use std::sync::Arc;
 use std::time::Duration;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use pointing_vla::executors::conformance::valid_request;
-use pointing_vla::executors::{Executor, FromConfig, PluginExecutor};
+use pointing_vla::executors::remote::{
+    BlockingTransport, ExecutorServer, RemoteExecutor, TransportConfig,
+};
+use pointing_vla::executors::{Executor, ExecutorError, FromConfig, PluginExecutor};
+use pointing_vla::transport::ZenohConfig;
 use pvla_example_reachability::ReachabilityExecutor;
 
 fn execute_overhead(c: &mut Criterion) {
@@ -26,10 +35,48 @@ fn execute_overhead(c: &mut Criterion) {
     let c_plugin = support::compile_c_plugin("examples/c-plugin/reachability.c");
     let mut c_through_abi = PluginExecutor::open(&c_plugin, None, &config).unwrap();
     let request = valid_request(&direct.describe().slots).unwrap();
+
+    let endpoint = {
+        let listener = TcpListener::bind("127.0.0.1:0").unwrap();
+        format!("tcp/{}", listener.local_addr().unwrap())
+    };
+    let zenoh = |listen: Vec<String>, connect: Vec<String>| TransportConfig {
+        zenoh: ZenohConfig {
+            listen,
+            connect,
+            ..ZenohConfig::default()
+        },
+        ..TransportConfig::default()
+    };
+    let server_transport = BlockingTransport::open(&zenoh(vec![endpoint.clone()], vec![])).unwrap();
+    let key = format!("pvla/executor/bench{}", std::process::id());
+    let _server = ExecutorServer::serve(
+        &server_transport,
+        &key,
+        Box::new(ReachabilityExecutor::from_config(&config).unwrap()),
+    )
+    .unwrap();
+    let client = Arc::new(BlockingTransport::open(&zenoh(vec![], vec![endpoint])).unwrap());
+    // The server's services reach the client's routing table shortly after
+    // the sessions connect.
+    let mut remote = (0..400)
+        .find_map(
+            |_| match RemoteExecutor::connect(client.clone(), &key, Duration::from_secs(2)) {
+                Ok(remote) => Some(remote),
+                Err(ExecutorError::Unreachable { .. }) => {
+                    std::thread::sleep(Duration::from_millis(25));
+                    None
+                }
+                Err(other) => panic!("connect to {key}: {other}"),
+            },
+        )
+        .expect("the in-process server becomes reachable");
+
     for executor in [
         &mut direct as &mut dyn Executor,
         &mut through_abi,
         &mut c_through_abi,
+        &mut remote,
     ] {
         assert!(executor.execute(&request).unwrap().success);
     }
@@ -44,6 +91,9 @@ fn execute_overhead(c: &mut Criterion) {
     });
     group.bench_function("c_abi_c_plugin", |b| {
         b.iter(|| c_through_abi.execute(black_box(&request)).unwrap())
+    });
+    group.bench_function("remote_zenoh_loopback", |b| {
+        b.iter(|| remote.execute(black_box(&request)).unwrap())
     });
     group.finish();
 }

@@ -235,18 +235,24 @@ impl ExecutorServer {
 /// An executor in another process, reached over a transport. Every call
 /// waits at most its timeout.
 pub struct RemoteExecutor {
+    link: Link,
+    description: ExecutorDescription,
+}
+
+/// Where a [`RemoteExecutor`] sends its calls. Holds no session state: each
+/// call is one request and its reply.
+struct Link {
     transport: Arc<BlockingTransport>,
     key: String,
     timeout: Duration,
-    description: ExecutorDescription,
 }
 
 impl std::fmt::Debug for RemoteExecutor {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("RemoteExecutor")
-            .field("key", &self.key)
-            .field("timeout", &self.timeout)
-            .field("backend", &self.transport.backend())
+            .field("key", &self.link.key)
+            .field("timeout", &self.link.timeout)
+            .field("backend", &self.link.transport.backend())
             .finish()
     }
 }
@@ -261,19 +267,13 @@ impl RemoteExecutor {
         timeout: Duration,
     ) -> Result<Self, ExecutorError> {
         check_key(key)?;
-        let mut remote = RemoteExecutor {
+        let link = Link {
             transport,
             key: key.to_string(),
             timeout,
-            description: ExecutorDescription {
-                name: String::new(),
-                version: String::new(),
-                slots: Vec::new(),
-                capabilities: Vec::new(),
-            },
         };
-        remote.description = remote.fetch_description()?;
-        Ok(remote)
+        let description = link.describe()?;
+        Ok(RemoteExecutor { link, description })
     }
 
     /// The remote executor a pipeline's `[executor]` and `[transport]` name:
@@ -315,17 +315,23 @@ impl RemoteExecutor {
 
     /// The key the executor is served on.
     pub fn key(&self) -> &str {
-        &self.key
+        &self.link.key
     }
 
     /// How long each call waits for its reply.
     pub fn timeout(&self) -> Duration {
-        self.timeout
+        self.link.timeout
     }
 
     /// Asks the server for its description now (`describe` returns the one
     /// read at connection).
     pub fn fetch_description(&self) -> Result<ExecutorDescription, ExecutorError> {
+        self.link.describe()
+    }
+}
+
+impl Link {
+    fn describe(&self) -> Result<ExecutorDescription, ExecutorError> {
         let reply = self.control("describe", String::new())?;
         let reply: DescribeReply = serde_json::from_str(&reply).map_err(|e| {
             self.protocol_error(format!("`describe` reply is not a description: {e}"))
@@ -388,9 +394,9 @@ impl Executor for RemoteExecutor {
     fn reset(&mut self, episode: &EpisodeSpec) -> Result<EpisodeStart, ExecutorError> {
         let body = serde_json::to_string(episode)
             .map_err(|e| ExecutorError::InvalidRequest(format!("cannot encode {episode:?}: {e}")))?;
-        let reply = self.control("reset", body)?;
+        let reply = self.link.control("reset", body)?;
         serde_json::from_str(&reply).map_err(|e| {
-            self.protocol_error(format!("`reset` reply is not an episode start: {e}"))
+            self.link.protocol_error(format!("`reset` reply is not an episode start: {e}"))
         })
     }
 
@@ -400,12 +406,12 @@ impl Executor for RemoteExecutor {
             header: Header::now("base_link"),
             request: request.clone(),
         });
-        match self.call("execute", &message)? {
+        match self.link.call("execute", &message)? {
             Message::ExecuteResult(result) => {
                 validate_outcome(&result.outcome)?;
                 Ok(result.outcome)
             }
-            other => Err(self.protocol_error(format!(
+            other => Err(self.link.protocol_error(format!(
                 "`execute` answered with a {} message instead of an execute_result",
                 other.kind()
             ))),
