@@ -107,9 +107,7 @@ fn wait_reachable(remote: &RemoteExecutor) -> String {
     for _ in 0..400 {
         match remote.fetch_description() {
             Ok(description) => return description.name,
-            Err(ExecutorError::Unreachable { .. }) => {
-                std::thread::sleep(Duration::from_millis(25))
-            }
+            Err(ExecutorError::Unreachable { .. }) => std::thread::sleep(Duration::from_millis(25)),
             Err(other) => panic!("unexpected error while waiting for the server: {other}"),
         }
     }
@@ -141,9 +139,7 @@ fn a_killed_server_is_unreachable_and_a_restarted_one_serves_the_next_request() 
     let mut remote = loop {
         match RemoteExecutor::connect(transport.clone(), &key, Duration::from_secs(3)) {
             Ok(remote) => break remote,
-            Err(ExecutorError::Unreachable { .. }) => {
-                std::thread::sleep(Duration::from_millis(25))
-            }
+            Err(ExecutorError::Unreachable { .. }) => std::thread::sleep(Duration::from_millis(25)),
             Err(other) => panic!("connect: {other}"),
         }
     };

@@ -34,6 +34,7 @@ use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
 
+use pvla_contracts::pipeline::REMOTE_EXECUTOR_PREFIX;
 use pvla_contracts::{
     EpisodeSpec, EpisodeStart, ExecuteOutcome, ExecuteRequest, ExecutionTimings,
     ExecutorDescription, ExecutorSource, Failure, FailureStage,
@@ -42,7 +43,6 @@ pub use pvla_transport::{BlockingTransport, TransportConfig};
 use pvla_transport::{
     ExecuteRequestMsg, ExecuteResult, Header, Heartbeat, Message, Service, TransportError,
 };
-use pvla_contracts::pipeline::REMOTE_EXECUTOR_PREFIX;
 use serde::{Deserialize, Serialize};
 
 use crate::{Executor, ExecutorError, validate_outcome, validate_request};
@@ -392,11 +392,13 @@ impl Executor for RemoteExecutor {
     }
 
     fn reset(&mut self, episode: &EpisodeSpec) -> Result<EpisodeStart, ExecutorError> {
-        let body = serde_json::to_string(episode)
-            .map_err(|e| ExecutorError::InvalidRequest(format!("cannot encode {episode:?}: {e}")))?;
+        let body = serde_json::to_string(episode).map_err(|e| {
+            ExecutorError::InvalidRequest(format!("cannot encode {episode:?}: {e}"))
+        })?;
         let reply = self.link.control("reset", body)?;
         serde_json::from_str(&reply).map_err(|e| {
-            self.link.protocol_error(format!("`reset` reply is not an episode start: {e}"))
+            self.link
+                .protocol_error(format!("`reset` reply is not an episode start: {e}"))
         })
     }
 
@@ -493,6 +495,9 @@ mod tests {
             sequence: 7,
         });
         let err = expect_control(beat, "describe").unwrap_err();
-        assert!(err.contains("version 7") && err.contains("version 1"), "{err}");
+        assert!(
+            err.contains("version 7") && err.contains("version 1"),
+            "{err}"
+        );
     }
 }

@@ -77,9 +77,11 @@ fn serve(args: Args) -> Result<std::convert::Infallible, String> {
         calls: AtomicU64::new(0),
     });
     let transport = Arc::new(
-        BlockingTransport::open(&settings).map_err(|e| format!("cannot open the transport: {e}"))?,
+        BlockingTransport::open(&settings)
+            .map_err(|e| format!("cannot open the transport: {e}"))?,
     );
-    let server = ExecutorServer::serve(&transport, &args.key, executor).map_err(|e| e.to_string())?;
+    let server =
+        ExecutorServer::serve(&transport, &args.key, executor).map_err(|e| e.to_string())?;
     let d = server.description();
     println!(
         "serving {} {} on {} over {} (describe, reset, execute)",
