@@ -34,6 +34,8 @@ enum Command {
     Sim(commands::sim::Args),
     /// Generate labelled training data from the simulator.
     Dataset(commands::dataset::Args),
+    /// Host an executor in this process and serve it over a transport key.
+    ServeExecutor(commands::serve_executor::Args),
 }
 
 fn main() -> ExitCode {
@@ -46,5 +48,6 @@ fn main() -> ExitCode {
         Command::Eval(args) => commands::eval::run(args),
         Command::Sim(args) => commands::sim::run(args),
         Command::Dataset(args) => commands::dataset::run(args),
+        Command::ServeExecutor(args) => commands::serve_executor::run(args),
     }
 }

@@ -5,5 +5,6 @@ pub mod dataset;
 pub mod eval;
 pub mod plugin;
 pub mod plugins;
+pub mod serve_executor;
 pub mod sim;
 pub mod train;
