@@ -19,7 +19,7 @@ use pvla_contracts::{
     ExecutionTimings, ExecutorDescription, Failure, FailureStage, GeometryKind, JointTrajectory,
     Observation, RgbImage, Scene, SceneBox, SlotTarget,
 };
-use pvla_executors::{BuiltinExecutor, Executor, ExecutorError};
+use pvla_executors::{BuiltinExecutor, Executor, ExecutorError, FromConfig};
 use pvla_motion::{IkTarget, MotionPlan, PlanOptions, Planner, RobotModel};
 use rand::SeedableRng;
 
@@ -647,3 +647,15 @@ fn create(config: &serde_json::Value) -> Result<Box<dyn Executor>, ExecutorError
 }
 
 inventory::submit!(BuiltinExecutor { name: NAME, create });
+
+/// The plugin build (`libpvla_widowx_sim.so`) takes the same config table as
+/// the built-in executor.
+impl FromConfig for WidowXSim {
+    fn from_config(config: &serde_json::Value) -> Result<Self, ExecutorError> {
+        WidowXSim::new(SimConfig::from_json(config)?).map_err(internal)
+    }
+}
+
+// The cdylib of this crate is a C ABI executor plugin: a pipeline can load
+// the simulator from `libpvla_widowx_sim.so` as it loads a third-party one.
+pvla_executors::export_executor!(WidowXSim);

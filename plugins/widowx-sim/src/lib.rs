@@ -11,7 +11,8 @@
 //!   third-view camera giving RGB, depth and instance / part ids;
 //! - [`success`]: the Bridge success checks;
 //! - [`executor`]: the `widowx-sim` executor (PICK / PLACE, planned with
-//!   `pvla-motion`);
+//!   `pvla-motion`), built in and, as this crate's cdylib
+//!   (`libpvla_widowx_sim.so`), a C ABI executor plugin;
 //! - [`dataset`]: randomized labelled scenes for training the heads.
 
 pub mod arm;
