@@ -133,6 +133,10 @@ impl World {
         // Contact recycling keeps a manifold while the bodies move little;
         // the pads close 0.12 mm per step and must see fresh distances.
         physics.integration_parameters.contact_recycling = false;
+        // Stiffer contacts (3x rapier's 30 Hz default, like stiff rubber
+        // pads): the pads' squeeze then presses harder, so the friction that
+        // holds a carried object is larger and a thin handle slips less.
+        physics.integration_parameters.contact_softness.natural_frequency *= 3.0;
         let mut owners = HashMap::new();
 
         let table = physics
