@@ -136,7 +136,10 @@ impl World {
         // Stiffer contacts (3x rapier's 30 Hz default, like stiff rubber
         // pads): the pads' squeeze then presses harder, so the friction that
         // holds a carried object is larger and a thin handle slips less.
-        physics.integration_parameters.contact_softness.natural_frequency *= 3.0;
+        physics
+            .integration_parameters
+            .contact_softness
+            .natural_frequency *= 3.0;
         let mut owners = HashMap::new();
 
         let table = physics
