@@ -98,23 +98,15 @@ impl ZenohTransport {
             .declare_publisher(key.to_string())
             .await
             .map_err(|e| zenoh_error("declare_publisher", key, e))?;
-        let deadline = Instant::now() + timeout;
-        loop {
-            let status = publisher
+        let publisher = &publisher;
+        poll_matching(key, timeout, move || async move {
+            publisher
                 .matching_status()
                 .await
-                .map_err(|e| zenoh_error("matching_status", key, e))?;
-            if status.matching() {
-                return Ok(());
-            }
-            if Instant::now() >= deadline {
-                return Err(TransportError::Timeout {
-                    key: key.to_string(),
-                    timeout,
-                });
-            }
-            tokio::time::sleep(Duration::from_millis(10)).await;
-        }
+                .map(|s| s.matching())
+                .map_err(|e| zenoh_error("matching_status", key, e))
+        })
+        .await
     }
 
     /// Waits until a queryable anywhere matches `key`.
@@ -128,23 +120,15 @@ impl ZenohTransport {
             .declare_querier(key.to_string())
             .await
             .map_err(|e| zenoh_error("declare_querier", key, e))?;
-        let deadline = Instant::now() + timeout;
-        loop {
-            let status = querier
+        let querier = &querier;
+        poll_matching(key, timeout, move || async move {
+            querier
                 .matching_status()
                 .await
-                .map_err(|e| zenoh_error("matching_status", key, e))?;
-            if status.matching() {
-                return Ok(());
-            }
-            if Instant::now() >= deadline {
-                return Err(TransportError::Timeout {
-                    key: key.to_string(),
-                    timeout,
-                });
-            }
-            tokio::time::sleep(Duration::from_millis(10)).await;
-        }
+                .map(|s| s.matching())
+                .map_err(|e| zenoh_error("matching_status", key, e))
+        })
+        .await
     }
 
     async fn publish_message(&self, key: &str, message: &Message) -> Result<(), TransportError> {
@@ -304,5 +288,32 @@ impl Transport for ZenohTransport {
         handler: RequestHandler,
     ) -> BoxFuture<'a, Result<Service, TransportError>> {
         Box::pin(self.serve_key(key, handler))
+    }
+}
+
+/// Polls `matching` every 10 ms until it reports a match, or fails with
+/// `Timeout` once `timeout` has passed (the wait shared by publishers waiting
+/// for subscribers and clients waiting for a service).
+async fn poll_matching<F, Fut>(
+    key: &str,
+    timeout: Duration,
+    mut matching: F,
+) -> Result<(), TransportError>
+where
+    F: FnMut() -> Fut,
+    Fut: std::future::Future<Output = Result<bool, TransportError>>,
+{
+    let deadline = Instant::now() + timeout;
+    loop {
+        if matching().await? {
+            return Ok(());
+        }
+        if Instant::now() >= deadline {
+            return Err(TransportError::Timeout {
+                key: key.to_string(),
+                timeout,
+            });
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
     }
 }
