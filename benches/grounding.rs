@@ -38,7 +38,7 @@ fn fixture() -> Fixture {
     )
     .expect("dataset");
     let data = Dataset::load(dir.path(), None, cfg.heads.waypoints).expect("load");
-    let corpus = data.corpus();
+    let corpus = data.corpus().unwrap();
     let tok = Tokenizer::build(corpus.iter().map(String::as_str), 1, 4096);
     let model = GroundingModel::new(cfg, tok, 0, &candle_core::Device::Cpu).expect("model");
     Fixture {
@@ -56,7 +56,7 @@ fn readout_vs_text(c: &mut Criterion) {
     g.bench_function("typed_pointing", |b| {
         b.iter(|| {
             for s in &samples {
-                let ps = prompts(&[s], Expert::Pointing);
+                let ps = prompts(&[s], Expert::Pointing).unwrap();
                 f.model
                     .predict(&[&s.image], &[ps[0].as_str()], Expert::Pointing)
                     .expect("predict");
@@ -66,7 +66,7 @@ fn readout_vs_text(c: &mut Criterion) {
     g.bench_function("text_decoding", |b| {
         b.iter(|| {
             for s in &samples {
-                let (prompt, answer) = text_example(s);
+                let (prompt, answer) = text_example(s).unwrap();
                 let mut ids = f.model.backbone().tokenizer().encode(&answer);
                 ids.push(EOS);
                 let n = ids.len();
@@ -90,7 +90,7 @@ fn heads_only(c: &mut Criterion) {
     let s = &f.data.samples[0];
     let mut g = c.benchmark_group("heads_only");
     for e in Expert::ALL {
-        let ps = prompts(&[s], e);
+        let ps = prompts(&[s], e).unwrap();
         let enc = f
             .model
             .encode(&[&s.image], &[ps[0].as_str()], e)

@@ -26,6 +26,8 @@ enum Command {
     Plugins(commands::plugins::Args),
     /// Work with executor plugins (`pvla plugin check <path>`).
     Plugin(commands::plugin::Args),
+    /// Run a pipeline over its episodes and print the success table.
+    Run(commands::run::Args),
     /// Train the grounding experts through the configured stage schedule.
     Train(commands::train::Args),
     /// Score typed heads and the text-coordinate baseline on a data set.
@@ -44,6 +46,7 @@ fn main() -> ExitCode {
         Command::Check(args) => commands::check::run(args),
         Command::Plugins(args) => commands::plugins::run(args),
         Command::Plugin(args) => commands::plugin::run(args),
+        Command::Run(args) => commands::run::run(args),
         Command::Train(args) => commands::train::run(args),
         Command::Eval(args) => commands::eval::run(args),
         Command::Sim(args) => commands::sim::run(args),

@@ -123,7 +123,7 @@ fn a_valid_pipeline_prints_its_resolved_contract() {
         r#"config {"gripper":{"close":-1.0,"open":1.0},"joints":["waist","shoulder"]}"#,
         "zenoh, listen [tcp/127.0.0.1:0], connect [tcp/127.0.0.1:7447]",
         "tasks stack_cube",
-        "3 episodes per task, seed 11, output runs/remote",
+        "3 episodes per task, randomized layouts from seed 11, output runs/remote",
     ] {
         assert!(stdout.contains(expected), "no `{expected}` in\n{stdout}");
     }

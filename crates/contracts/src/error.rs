@@ -51,6 +51,9 @@ pub enum ContractsError {
         consumed: GeometryKind,
         emitted: GeometryKind,
     },
+    /// An image whose buffer does not match its size, or a resize to zero.
+    #[error("invalid image: {0}")]
+    Image(String),
 }
 
 /// What a slot of the given kind accepts, for the mismatch message.

@@ -14,6 +14,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::error::ContractsError;
 use crate::kinds::GeometryKind;
 
 /// Version of the JSON schema of the types in this module. Bumped on any
@@ -186,6 +187,97 @@ pub struct RgbImage {
     pub data: Vec<u8>,
 }
 
+impl RgbImage {
+    /// Check that the buffer holds `width * height * 3` bytes.
+    pub fn validate(&self) -> Result<(), ContractsError> {
+        let want = self.width as usize * self.height as usize * 3;
+        if self.width == 0 || self.height == 0 || self.data.len() != want {
+            return Err(ContractsError::Image(format!(
+                "{}x{} RGB image needs {want} bytes, has {}",
+                self.width,
+                self.height,
+                self.data.len()
+            )));
+        }
+        Ok(())
+    }
+
+    /// Area-resample to `width` x `height`: each output pixel is the mean of
+    /// the source area it covers (fractional coverage at the edges).
+    ///
+    /// This is the one resize between a camera image and a backbone's input
+    /// size, used both where training images are made and where a pipeline
+    /// feeds an observation to a backbone, so the two see the same pixels.
+    pub fn resized_area(&self, width: u32, height: u32) -> Result<RgbImage, ContractsError> {
+        self.validate()?;
+        if width == 0 || height == 0 {
+            return Err(ContractsError::Image(format!(
+                "cannot resize a {}x{} image to {width}x{height}",
+                self.width, self.height
+            )));
+        }
+        if (width, height) == (self.width, self.height) {
+            return Ok(self.clone());
+        }
+        let (sw, sh) = (self.width as usize, self.height as usize);
+        let (dw, dh) = (width as usize, height as usize);
+        let cols = area_weights(sw, dw);
+        let rows = area_weights(sh, dh);
+        // Horizontal pass into f32 rows, then vertical.
+        let mut horizontal = vec![0f32; sh * dw * 3];
+        for y in 0..sh {
+            let src = &self.data[y * sw * 3..(y + 1) * sw * 3];
+            for (x, taps) in cols.iter().enumerate() {
+                let mut acc = [0f32; 3];
+                for &(i, w) in taps {
+                    for c in 0..3 {
+                        acc[c] += w * f32::from(src[i * 3 + c]);
+                    }
+                }
+                horizontal[(y * dw + x) * 3..(y * dw + x) * 3 + 3].copy_from_slice(&acc);
+            }
+        }
+        let mut data = vec![0u8; dh * dw * 3];
+        for (y, taps) in rows.iter().enumerate() {
+            for x in 0..dw {
+                let mut acc = [0f32; 3];
+                for &(i, w) in taps {
+                    for c in 0..3 {
+                        acc[c] += w * horizontal[(i * dw + x) * 3 + c];
+                    }
+                }
+                for c in 0..3 {
+                    data[(y * dw + x) * 3 + c] = acc[c].round().clamp(0.0, 255.0) as u8;
+                }
+            }
+        }
+        Ok(RgbImage {
+            width,
+            height,
+            data,
+        })
+    }
+}
+
+/// For each of `dst` output cells, the source indices it covers and their
+/// normalised coverage weights.
+fn area_weights(src: usize, dst: usize) -> Vec<Vec<(usize, f32)>> {
+    let scale = src as f64 / dst as f64;
+    (0..dst)
+        .map(|o| {
+            let (a, b) = (o as f64 * scale, (o + 1) as f64 * scale);
+            let first = a.floor() as usize;
+            let last = (b.ceil() as usize).min(src);
+            (first..last)
+                .filter_map(|i| {
+                    let cover = (b.min(i as f64 + 1.0) - a.max(i as f64)).max(0.0);
+                    (cover > 1e-9).then_some((i, (cover / scale) as f32))
+                })
+                .collect()
+        })
+        .collect()
+}
+
 /// A depth image in metres, row-major; 0 or non-finite means no reading.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DepthImage {
@@ -255,4 +347,81 @@ pub struct ExecutorDescription {
     /// `reset` returns the first observation, `"collision_aware"`.
     #[serde(default)]
     pub capabilities: Vec<String>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn image(width: u32, height: u32, f: impl Fn(u32, u32, u32) -> u8) -> RgbImage {
+        let mut data = Vec::new();
+        for y in 0..height {
+            for x in 0..width {
+                for c in 0..3 {
+                    data.push(f(x, y, c));
+                }
+            }
+        }
+        RgbImage {
+            width,
+            height,
+            data,
+        }
+    }
+
+    #[test]
+    fn integer_factor_resize_is_the_block_mean() {
+        let src = image(10, 6, |x, y, c| (x * 20 + y * 7 + c * 3) as u8);
+        let out = src.resized_area(5, 3).unwrap();
+        for y in 0..3 {
+            for x in 0..5 {
+                for c in 0..3 {
+                    let mut sum = 0.0;
+                    for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
+                        let i = (((2 * y + dy) * 10 + 2 * x + dx) * 3 + c) as usize;
+                        sum += f64::from(src.data[i]);
+                    }
+                    let got = out.data[((y * 5 + x) * 3 + c) as usize];
+                    assert_eq!(
+                        f64::from(got),
+                        (sum / 4.0).round(),
+                        "pixel ({x}, {y}) channel {c}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn fractional_resize_keeps_constants_and_the_mean() {
+        let flat = image(640, 480, |_, _, c| [40, 120, 200][c as usize]);
+        let out = flat.resized_area(123, 77).unwrap();
+        assert!(out.data.chunks(3).all(|p| p == [40, 120, 200]));
+        let ramp = image(640, 480, |x, _, _| (x * 255 / 639) as u8);
+        let small = ramp.resized_area(128, 96).unwrap();
+        let mean = |im: &RgbImage| {
+            im.data.iter().map(|&v| f64::from(v)).sum::<f64>() / im.data.len() as f64
+        };
+        assert!((mean(&ramp) - mean(&small)).abs() < 0.5);
+        // Monotone along x.
+        let row: Vec<u8> = small.data.chunks(3).take(128).map(|p| p[0]).collect();
+        assert!(row.windows(2).all(|w| w[0] <= w[1]), "{row:?}");
+    }
+
+    #[test]
+    fn bad_buffers_and_sizes_are_errors() {
+        let bad = RgbImage {
+            width: 4,
+            height: 4,
+            data: vec![0; 47],
+        };
+        let e = bad.resized_area(2, 2).unwrap_err().to_string();
+        assert!(
+            e.contains("4x4") && e.contains("48") && e.contains("47"),
+            "{e}"
+        );
+        let good = image(4, 4, |_, _, _| 1);
+        let e = good.resized_area(0, 2).unwrap_err().to_string();
+        assert!(e.contains("0x2"), "{e}");
+    }
 }

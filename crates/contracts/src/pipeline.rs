@@ -6,7 +6,7 @@
 //!
 //! | section | keys |
 //! |---|---|
-//! | `[backbone]` | `kind = "embedded"` with `weights` (safetensors file), or `kind = "qwen2_5_vl"` with `checkpoint` (directory) |
+//! | `[backbone]` | `kind = "embedded"` with `weights` (the model directory `pvla train` writes: model.json, tokenizer.json, one safetensors file per part), or `kind = "qwen2_5_vl"` with `checkpoint` (directory) |
 //! | `[heads.<name>]` | `kind` and its settings: `pointing`: `queries`, `lora`; `ofg`: `heatmap = [H_o, W_o]` (required), `queries`, `lora`; `vtg`: `waypoints`, `lora`; `attention`: `lora`; `text`: `output = "point" \| "trajectory"` (required), `waypoints` (trajectory only), `max_new_tokens`, `lora` |
 //! | `[contract]` | `task_fields`: names of extra template variables the episodes provide |
 //! | `[contract.slots.<name>]` | `head` (a declared head), `consumes = "point" \| "heatmap" \| "trajectory"`, `order` (execution order, unique), `template` (optional for `pick` and `place`, which default to the paper's T_pick / T_place) |
@@ -14,7 +14,7 @@
 //! | `[camera.depth]` | `policy = "exact" \| "window" \| "exact_or_window"`, `k` (odd window size, window policies), `min_m` and `max_m` (both or neither) |
 //! | `[executor]` | exactly one of `builtin = "<name>"`, `plugin = "<path>"` (with optional `sha256`), `remote = "pvla/executor/<name>"` (with optional `timeout_ms`, default 10 000); `config`: a free table passed to the executor as JSON |
 //! | `[transport]` (optional, default local) | `kind = "local" \| "zenoh" \| "lcm"`; `[transport.zenoh]`: `listen`, `connect` (endpoints such as `tcp/127.0.0.1:7447`), `config_file`; `[transport.lcm]`: `url` (`udpm://...`, `memq://`) |
-//! | `[run]` | `tasks` (task keys), `episodes` (per task), `seed`, `output` (directory) |
+//! | `[run]` | `tasks` (task keys), `episodes` (per task), `seed` (optional: randomized layouts from this seed instead of the canonical ones), `output` (directory) |
 //!
 //! Defaults where a key is optional: `queries = 8` (the paper's best),
 //! `waypoints = 8` (T = 8), `max_new_tokens = 256`, no LoRA, no depth range
@@ -184,7 +184,9 @@ pub struct RunConfig {
     pub tasks: Vec<Located<String>>,
     /// Episodes per task.
     pub episodes: u32,
-    pub seed: u64,
+    /// Randomized layouts drawn from this seed; `None`: the executor's
+    /// canonical layouts.
+    pub seed: Option<u64>,
     pub output: Located<PathBuf>,
 }
 
@@ -895,17 +897,21 @@ fn read_run(node: &Node) -> Result<RunConfig> {
             "`episodes` in [run] must be at least 1",
         ));
     }
-    let seed = t.integer("seed")?;
-    let seed_value = u64::try_from(seed.value).map_err(|_| {
-        ContractsError::at(
-            &seed.at,
-            format!("`seed` in [run] must be non-negative, got {}", seed.value),
-        )
-    })?;
+    let seed = if t.has("seed") {
+        let seed = t.integer("seed")?;
+        Some(u64::try_from(seed.value).map_err(|_| {
+            ContractsError::at(
+                &seed.at,
+                format!("`seed` in [run] must be non-negative, got {}", seed.value),
+            )
+        })?)
+    } else {
+        None
+    };
     Ok(RunConfig {
         tasks,
         episodes: episodes.value,
-        seed: seed_value,
+        seed,
         output: t.path("output")?,
     })
 }
@@ -1013,7 +1019,7 @@ output = "runs/test"
         };
         assert!(weights.value.ends_with("w/backbone.safetensors"));
         assert!(weights.at.path().ends_with("base.toml"));
-        assert_eq!(p.run.seed, 3);
+        assert_eq!(p.run.seed, Some(3));
         assert_eq!(p.run.tasks[0].value, "spoon_on_towel");
     }
 

@@ -12,8 +12,11 @@ use std::path::{Path, PathBuf};
 use image::RgbImage;
 use serde::{Deserialize, Serialize};
 
+use pvla_contracts::TextOutput;
+
 use crate::error::{GroundingError, Result};
 use crate::metrics::Mask;
+use crate::model::QueryTarget;
 
 /// `manifest.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -271,27 +274,20 @@ impl Dataset {
     }
 
     /// All instruction, description and template text, for building the tokenizer.
-    pub fn corpus(&self) -> Vec<String> {
+    pub fn corpus(&self) -> Result<Vec<String>> {
         let mut out = Vec::new();
         for s in &self.samples {
             let r = &s.record;
-            for e in crate::backbone::Expert::ALL {
-                out.push(crate::model::query_prompt(
-                    e,
-                    &r.instruction,
-                    &r.source,
-                    &r.goal,
-                ));
+            for target in [QueryTarget::Pick, QueryTarget::Place, QueryTarget::Trace] {
+                let q = target.query(&r.instruction, &r.source, &r.goal)?;
+                out.push(crate::text_baseline::slot_prompt(&q, TextOutput::Point));
+                out.push(q);
             }
-            out.push(crate::text_baseline::prompt(
-                crate::text_baseline::Ability::Rrg,
-                &r.instruction,
-            ));
             for d in &r.distractors {
                 out.push(d.description.clone());
             }
         }
-        out
+        Ok(out)
     }
 }
 

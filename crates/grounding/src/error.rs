@@ -78,6 +78,9 @@ pub enum GroundingError {
     /// The model has no component for the requested operation.
     #[error("{0}")]
     Unsupported(String),
+    /// A query could not be built from its template.
+    #[error(transparent)]
+    Query(#[from] pvla_contracts::ContractsError),
 }
 
 /// The crate's result type.

@@ -1,12 +1,15 @@
 //! Evaluation of typed heads and the text-coordinate baseline on a data set.
 //!
-//! Per head: Pointing and the attention readout are scored on the PLACE target
-//! (PIB on `goal_bbox`, PIM on `goal_mask`), OFG on the PICK target (PIB on
-//! `part_bbox`, PIM on `part_mask`), VTG on the trace (RMSE per coordinate,
-//! ADE, FDE in normalized coordinates, and VABench-V RMSE/MAE). The text
-//! baseline answers the RRG prompt; its accuracy is Embodied-R1's VABench-P
-//! rule (points inside the goal box over all predicted points, a parse
-//! failure counting as one missed point) and parse failures are counted apart.
+//! Per head, on the target each sample asks of it
+//! ([`crate::model::QueryTarget::for_expert`]): a PLACE is scored on the goal
+//! (PIB on `goal_bbox`, PIM on `goal_mask`), a PICK on the functional part
+//! (PIB on `part_bbox`, PIM on `part_mask`); Pointing answers places, OFG
+//! picks, the attention readout and the text baseline both, alternating. VTG
+//! is scored on the trace (RMSE per coordinate, ADE, FDE in normalized
+//! coordinates, and VABench-V RMSE/MAE). The text baseline's accuracy is
+//! Embodied-R1's VABench-P rule (points inside the target box over all
+//! predicted points, a parse failure counting as one missed point) and parse
+//! failures are counted apart.
 
 use std::fmt;
 
@@ -17,7 +20,7 @@ use crate::dataset::Sample;
 use crate::error::{GroundingError, Result};
 use crate::metrics::{Rate, point_in_box, point_in_mask, trajectory_errors, vabench_v};
 use crate::model::{GroundingModel, Prediction};
-use crate::objective::{prompts, text_example};
+use crate::objective::{prompts, target_region, text_example};
 use crate::text_baseline::{Parsed, parse};
 
 /// What `pvla eval` can score.
@@ -114,7 +117,7 @@ fn evaluate_expert(
     let mut vab = [0f64; 2];
     for chunk in samples.chunks(batch) {
         let images: Vec<_> = chunk.iter().map(|s| &s.image).collect();
-        let ps = prompts(chunk, e);
+        let ps = prompts(chunk, e)?;
         let pr: Vec<&str> = ps.iter().map(String::as_str).collect();
         for (s, pred) in chunk.iter().zip(model.predict(&images, &pr, e)?) {
             let r = &s.record;
@@ -142,13 +145,10 @@ fn evaluate_expert(
                     vab[0] += rm;
                     vab[1] += ma;
                 }
-                (_, Expert::Ofg) => {
-                    pib.record(point_in_box(pred.point(), r.part_bbox));
-                    pim.record(point_in_mask(pred.point(), &s.part_mask));
-                }
                 _ => {
-                    pib.record(point_in_box(pred.point(), r.goal_bbox));
-                    pim.record(point_in_mask(pred.point(), &s.goal_mask));
+                    let (bbox, mask) = target_region(s, Some(e));
+                    pib.record(point_in_box(pred.point(), bbox));
+                    pim.record(point_in_mask(pred.point(), mask));
                 }
             }
         }
@@ -215,7 +215,7 @@ fn evaluate_text(
 ) -> Result<HeadReport> {
     let mut tally = TextTally::default();
     for s in samples {
-        let (prompt, _) = text_example(s);
+        let (prompt, _) = text_example(s)?;
         let out = model.backbone().generate_with(
             &s.image,
             &prompt,
@@ -225,7 +225,7 @@ fn evaluate_text(
             },
         )?;
         let (w, h) = s.image.dimensions();
-        tally.record(&out.text, s.record.goal_bbox, w, h);
+        tally.record(&out.text, target_region(s, None).0, w, h);
     }
     let pct = |a: usize, b: usize| {
         if b == 0 {

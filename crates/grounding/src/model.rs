@@ -19,6 +19,9 @@ use std::path::{Path, PathBuf};
 use candle_core::{Device, Tensor};
 use candle_nn::VarMap;
 use image::RgbImage;
+use pvla_contracts::template::{
+    BUILTIN_VARIABLES, DEFAULT_PICK_TEMPLATE, DEFAULT_PLACE_TEMPLATE, QueryTemplate, QueryValues,
+};
 use serde::{Deserialize, Serialize};
 
 use crate::adapter::{AdapterConfig, AdapterOutput, ExpertQueries, GroundingAdapter};
@@ -65,14 +68,48 @@ impl Default for ModelConfig {
     }
 }
 
-/// The query prompt of an expert: T_pick(instruction, source) for OFG,
-/// T_place(instruction, goal) for Pointing and the attention readout, and the
-/// instruction with the source for VTG.
-pub fn query_prompt(expert: Expert, instruction: &str, source: &str, goal: &str) -> String {
-    match expert {
-        Expert::Ofg => format!("{instruction}. pick: {source}"),
-        Expert::Pointing | Expert::Attention => format!("{instruction}. place: {goal}"),
-        Expert::Vtg => format!("{instruction}. trace: {source}"),
+/// What a query asks a head to locate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum QueryTarget {
+    /// The source's functional contact point (the PICK slot).
+    Pick,
+    /// The placement point on the goal (the PLACE slot).
+    Place,
+    /// The source object's path over the task (a trajectory slot).
+    Trace,
+}
+
+impl QueryTarget {
+    /// The query text: the paper's `T_pick(instruction, source)` and
+    /// `T_place(instruction, goal)`, which are the pipeline's default `pick`
+    /// and `place` slot templates (so a model trained here reads the queries a
+    /// default contract builds), or the bare instruction for a trace.
+    pub fn query(self, instruction: &str, source: &str, goal: &str) -> Result<String> {
+        let template = match self {
+            QueryTarget::Pick => DEFAULT_PICK_TEMPLATE,
+            QueryTarget::Place => DEFAULT_PLACE_TEMPLATE,
+            QueryTarget::Trace => return Ok(instruction.to_string()),
+        };
+        let fields = BTreeMap::from([
+            ("source".to_string(), source.to_string()),
+            ("goal".to_string(), goal.to_string()),
+        ]);
+        let t = QueryTemplate::parse(template, &BUILTIN_VARIABLES)?;
+        Ok(t.render(&QueryValues::new(instruction, &fields))?)
+    }
+
+    /// The target expert `e` learns from the sample with id `id`: OFG the
+    /// pick, Pointing the place, VTG the trace; the attention readout and the
+    /// text baseline serve either slot in the ablations, so they alternate
+    /// (even ids pick, odd ids place).
+    pub fn for_expert(e: Option<Expert>, id: u32) -> QueryTarget {
+        match e {
+            Some(Expert::Ofg) => QueryTarget::Pick,
+            Some(Expert::Pointing) => QueryTarget::Place,
+            Some(Expert::Vtg) => QueryTarget::Trace,
+            Some(Expert::Attention) | None if id.is_multiple_of(2) => QueryTarget::Pick,
+            Some(Expert::Attention) | None => QueryTarget::Place,
+        }
     }
 }
 
@@ -294,6 +331,25 @@ impl GroundingModel {
         e: Expert,
     ) -> Result<Vec<Prediction>> {
         let enc = self.encode(images, prompts, e)?;
+        self.decode(&self.heads_forward(&enc, e)?)
+    }
+
+    /// Typed predictions of head `e` with the backbone run under `lora`'s
+    /// LoRA state (`None`: the backbone alone), as a pipeline's
+    /// `[heads.<name>] lora` asks. [`GroundingModel::predict`] is the trained
+    /// pairing, `lora = Some(e)`.
+    pub fn predict_with_lora(
+        &self,
+        images: &[&RgbImage],
+        prompts: &[&str],
+        e: Expert,
+        lora: Option<Expert>,
+    ) -> Result<Vec<Prediction>> {
+        self.has(e)?;
+        if let Some(l) = lora {
+            self.has(l)?;
+        }
+        let enc = self.backbone.encode_batch(images, prompts, lora)?;
         self.decode(&self.heads_forward(&enc, e)?)
     }
 

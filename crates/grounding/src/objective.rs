@@ -7,6 +7,7 @@
 //! pre-training, since a random backbone has nothing to read out).
 
 use candle_core::{D, DType, Device, IndexOp, Tensor};
+use pvla_contracts::TextOutput;
 
 use crate::backbone::Expert;
 use crate::dataset::Sample;
@@ -14,23 +15,42 @@ use crate::error::{GroundingError, Result};
 use crate::heads::patch_index;
 use crate::losses::{self, LossWeights};
 use crate::metrics::Mask;
-use crate::model::{GroundingModel, HeadOutput, query_prompt};
-use crate::text_baseline::{Ability, format_answer, prompt};
+use crate::model::{GroundingModel, HeadOutput, QueryTarget};
+use crate::text_baseline::{self, format_answer};
 use crate::tokenizer::{BOS, EOS, PAD};
 
-/// The prompts of `batch` for expert `e`.
-pub fn prompts(batch: &[&Sample], e: Expert) -> Vec<String> {
-    batch
-        .iter()
-        .map(|s| query_prompt(e, &s.record.instruction, &s.record.source, &s.record.goal))
-        .collect()
+/// The queries of `batch` for expert `e` (see [`QueryTarget::for_expert`]).
+pub fn prompts(batch: &[&Sample], e: Expert) -> Result<Vec<String>> {
+    batch.iter().map(|s| query(s, Some(e))).collect()
 }
 
-/// The normalized point a sample asks of expert `e` (the place point, or the pick point for OFG).
-pub fn target_point(s: &Sample, e: Expert) -> [f32; 2] {
-    match e {
-        Expert::Ofg => s.record.pick_point,
-        _ => s.record.place_point,
+/// The query of sample `s` for expert `e` (`None`: the text baseline).
+pub fn query(s: &Sample, e: Option<Expert>) -> Result<String> {
+    let r = &s.record;
+    QueryTarget::for_expert(e, r.id).query(&r.instruction, &r.source, &r.goal)
+}
+
+/// The normalized point a sample asks of expert `e` (`None`: the text
+/// baseline): the pick point or the place point. A trace's point is its end.
+pub fn target_point(s: &Sample, e: Option<Expert>) -> [f32; 2] {
+    match QueryTarget::for_expert(e, s.record.id) {
+        QueryTarget::Pick => s.record.pick_point,
+        QueryTarget::Place => s.record.place_point,
+        QueryTarget::Trace => s
+            .record
+            .trace
+            .last()
+            .copied()
+            .unwrap_or(s.record.place_point),
+    }
+}
+
+/// The region a point answer of expert `e` should fall in: the functional
+/// part for a pick, the goal for a place (box and mask).
+pub fn target_region(s: &Sample, e: Option<Expert>) -> ([f32; 4], &Mask) {
+    match QueryTarget::for_expert(e, s.record.id) {
+        QueryTarget::Pick => (s.record.part_bbox, &s.part_mask),
+        QueryTarget::Place | QueryTarget::Trace => (s.record.goal_bbox, &s.goal_mask),
     }
 }
 
@@ -94,7 +114,7 @@ pub fn expert_loss_with(
 ) -> Result<Tensor> {
     let dev = model.device();
     let images: Vec<_> = batch.iter().map(|s| &s.image).collect();
-    let ps = prompts(batch, e);
+    let ps = prompts(batch, e)?;
     let pr: Vec<&str> = ps.iter().map(String::as_str).collect();
     let mut enc = model.encode(&images, &pr, e)?;
     if !through_backbone {
@@ -104,12 +124,18 @@ pub fn expert_loss_with(
     match model.heads_forward(&enc, e)? {
         HeadOutput::Points(p) => {
             let target = points_tensor(
-                &batch.iter().map(|s| target_point(s, e)).collect::<Vec<_>>(),
+                &batch
+                    .iter()
+                    .map(|s| target_point(s, Some(e)))
+                    .collect::<Vec<_>>(),
                 dev,
             )?;
             let mut loss = (losses::smooth_l1(&p, &target, w.smooth_l1_beta)? * w.pt)?;
             if w.r#box > 0.0 {
-                let boxes: Vec<f32> = batch.iter().flat_map(|s| s.record.goal_bbox).collect();
+                let boxes: Vec<f32> = batch
+                    .iter()
+                    .flat_map(|s| target_region(s, Some(e)).0)
+                    .collect();
                 let boxes = Tensor::from_vec(boxes, (batch.len(), 4), dev)?;
                 loss = (loss + (losses::box_distance(&p, &boxes)? * w.r#box)?)?;
             }
@@ -162,7 +188,7 @@ pub fn expert_loss_with(
             let grid = model.config().backbone.grid();
             let idx: Vec<u32> = batch
                 .iter()
-                .map(|s| patch_index(target_point(s, e), grid) as u32)
+                .map(|s| patch_index(target_point(s, Some(e)), grid) as u32)
                 .collect();
             let target = Tensor::from_vec(idx, batch.len(), dev)?;
             Ok((losses::cross_entropy(&scores, &target)? * w.aux)?)
@@ -170,18 +196,20 @@ pub fn expert_loss_with(
     }
 }
 
-/// The prompt and answer of the text baseline for one sample (RRG template, place point in pixels).
-pub fn text_example(s: &Sample) -> (String, String) {
+/// The prompt and answer of the text baseline for one sample: the slot query
+/// wrapped as by [`text_baseline::slot_prompt`], the answer its target point
+/// in pixels (pick and place alternate, as in [`QueryTarget::for_expert`]).
+pub fn text_example(s: &Sample) -> Result<(String, String)> {
     let (w, h) = s.image.dimensions();
-    let p = s.record.place_point;
+    let p = target_point(s, None);
     let px = [
         f64::from(p[0]) * f64::from(w - 1),
         f64::from(p[1]) * f64::from(h - 1),
     ];
-    (
-        prompt(Ability::Rrg, &s.record.instruction),
+    Ok((
+        text_baseline::slot_prompt(&query(s, None)?, TextOutput::Point),
         format_answer(&[px]),
-    )
+    ))
 }
 
 /// Teacher-forced cross-entropy of the answer tokens (and EOS) given image and prompt.
@@ -192,7 +220,7 @@ pub fn text_loss(model: &GroundingModel, batch: &[&Sample]) -> Result<Tensor> {
     let mut seqs = Vec::new();
     let mut starts = Vec::new();
     for s in batch {
-        let (p, a) = text_example(s);
+        let (p, a) = text_example(s)?;
         let mut ids = tok.encode(&p);
         ids.push(BOS);
         starts.push(ids.len());

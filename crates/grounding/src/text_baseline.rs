@@ -10,6 +10,7 @@
 
 use std::sync::LazyLock;
 
+use pvla_contracts::TextOutput;
 use regex::Regex;
 
 /// Embodied-R1's shared reasoning-format suffix S.
@@ -49,6 +50,17 @@ pub fn prompt(ability: Ability, instruction: &str) -> String {
         ),
     };
     format!("{body}{SUFFIX}")
+}
+
+/// The prompt a text head gives for a slot query (the text a slot's template
+/// rendered): a point is asked with the OFG ability's region template, which
+/// takes free text ("...this sentence describes: {query}"), so one rule serves
+/// the pick and the place query alike; a trajectory with the VTG template.
+pub fn slot_prompt(query: &str, output: TextOutput) -> String {
+    match output {
+        TextOutput::Point => prompt(Ability::Ofg, query),
+        TextOutput::Trajectory { .. } => prompt(Ability::Vtg, query),
+    }
 }
 
 /// An answer in Embodied-R1's format, pixels rounded to integers.

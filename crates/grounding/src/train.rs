@@ -443,7 +443,7 @@ pub fn grpo_step_loss(
     seed: u64,
 ) -> Result<(Tensor, GrpoStats)> {
     let images: Vec<_> = batch.iter().map(|s| &s.image).collect();
-    let ps = prompts(batch, Expert::Pointing);
+    let ps = prompts(batch, Expert::Pointing)?;
     let pr: Vec<&str> = ps.iter().map(String::as_str).collect();
     let enc = model.encode(&images, &pr, Expert::Pointing)?;
     let a = model.adapt(&enc, Expert::Pointing)?;
@@ -507,7 +507,7 @@ impl Trainer {
         let model = if cfg.resume && ckpt.join("train_state.json").exists() {
             GroundingModel::load(&ckpt, device)?
         } else {
-            let corpus = train.corpus();
+            let corpus = train.corpus()?;
             let tok = Tokenizer::build(
                 corpus.iter().map(String::as_str),
                 cfg.tokenizer.min_count,

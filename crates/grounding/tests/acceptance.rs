@@ -15,7 +15,7 @@ use pvla_grounding::lora::LoraConfig;
 use pvla_grounding::losses::LossWeights;
 use pvla_grounding::metrics::point_in_box;
 use pvla_grounding::model::{GroundingModel, ModelConfig, Prediction};
-use pvla_grounding::objective::{expert_loss, prompts, text_loss};
+use pvla_grounding::objective::{expert_loss, prompts, target_region, text_loss};
 use pvla_grounding::tokenizer::Tokenizer;
 use pvla_grounding::train::{grpo_step_loss, optimizer_step, snapshot_pointing, trainable_vars};
 
@@ -69,7 +69,7 @@ fn dataset(n: usize, seed: u64) -> (tempfile::TempDir, Dataset) {
 }
 
 fn model_for(ds: &Dataset, seed: u64) -> GroundingModel {
-    let corpus = ds.corpus();
+    let corpus = ds.corpus().unwrap();
     let tok = Tokenizer::build(corpus.iter().map(String::as_str), 1, 512);
     GroundingModel::new(model_config(), tok, seed, &Device::Cpu).unwrap()
 }
@@ -112,7 +112,7 @@ fn fit(
 
 fn predictions(model: &GroundingModel, batch: &[&Sample], e: Expert) -> Vec<Prediction> {
     let images: Vec<_> = batch.iter().map(|s| &s.image).collect();
-    let ps = prompts(batch, e);
+    let ps = prompts(batch, e).unwrap();
     let pr: Vec<&str> = ps.iter().map(String::as_str).collect();
     model.predict(&images, &pr, e).unwrap()
 }
@@ -122,14 +122,7 @@ fn pib(model: &GroundingModel, batch: &[&Sample], e: Expert) -> f64 {
     let hits = preds
         .iter()
         .zip(batch)
-        .filter(|(p, s)| {
-            let b = if e == Expert::Ofg {
-                s.record.part_bbox
-            } else {
-                s.record.goal_bbox
-            };
-            point_in_box(p.point(), b)
-        })
+        .filter(|(p, s)| point_in_box(p.point(), target_region(s, Some(e)).0))
         .count();
     100.0 * hits as f64 / batch.len() as f64
 }
@@ -269,7 +262,7 @@ fn text_baseline_overfits_and_decodes_parseable_answers() {
     assert_eq!(rep.heads[0].parse_failure_rate, Some(0.0));
     assert_eq!(rep.heads[0].text_accuracy, Some(100.0));
     // KV-cached greedy decoding gives exactly the uncached result.
-    let (p, _) = pvla_grounding::objective::text_example(batch[0]);
+    let (p, _) = pvla_grounding::objective::text_example(batch[0]).unwrap();
     let bb = model.backbone();
     let cached = bb
         .generate_with(
@@ -376,7 +369,7 @@ fn checkpoint_round_trip_gives_identical_outputs() {
             "{e}"
         );
     }
-    let (p, _) = pvla_grounding::objective::text_example(batch[0]);
+    let (p, _) = pvla_grounding::objective::text_example(batch[0]).unwrap();
     assert_eq!(
         model.backbone().generate(&batch[0].image, &p, 8).unwrap(),
         loaded.backbone().generate(&batch[0].image, &p, 8).unwrap()

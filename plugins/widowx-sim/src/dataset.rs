@@ -3,16 +3,22 @@
 //! masks/).
 //!
 //! Each sample is a random layout of a task (cycling through the four tasks)
-//! with up to three distractors and jittered lighting, rendered at the
-//! requested size. Labels come from the simulator: the instance and part
-//! buffers give the masks and boxes; the pick point is the grasp point on the
+//! with up to three distractors and jittered lighting. The RGB image is
+//! rendered at the camera's native 640x480 and area-resampled to the
+//! requested size with [`RgbImage::resized_area`], the same resize a pipeline
+//! applies to a live observation before the backbone sees it, so training and
+//! run-time images match; depth and the label buffers are rendered at the
+//! requested size directly (the scaled intrinsics put the small image's pixel
+//! centres where the resample's areas are centred). Labels come from the
+//! simulator: the instance and part buffers give the masks and boxes; the pick point is the grasp point on the
 //! functional part (projected, then snapped to the nearest functional-part
 //! pixel so it always lies on the mask); the place point is the goal's top
 //! centre; the trace is the source object's centre over a scripted
 //! (ground-truth) episode, projected and resampled to 8 points by arc length.
 //! A layout whose scripted episode fails is redrawn, so every trace comes from
-//! a successful episode. Everything is drawn from one ChaCha8 stream seeded by
-//! `seed`, so a seed gives the same files.
+//! a successful episode. Sample `id` draws from ChaCha8 seeded by `seed` on
+//! stream `id`, so a seed gives the same files however many threads make
+//! them.
 
 use std::fs;
 use std::io::Write;
@@ -22,6 +28,8 @@ use glam::DVec3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
+
+use pvla_contracts::RgbImage;
 
 use crate::SimError;
 use crate::camera::Camera;
@@ -84,7 +92,10 @@ pub struct Sample {
 /// A rendered, labelled sample before it is written.
 pub struct LabelledScene {
     pub sample: Sample,
+    /// At the requested size: depth and the label buffers.
     pub frame: Frame,
+    /// The native render, area-resampled to the requested size.
+    pub rgb: RgbImage,
     pub source_mask: Vec<bool>,
     pub part_mask: Vec<bool>,
     pub goal_mask: Vec<bool>,
@@ -174,12 +185,13 @@ fn jittered_lighting(rng: &mut ChaCha8Rng) -> Lighting {
     }
 }
 
-/// Make the labelled scene `id`, drawing from `rng`.
+/// Make the labelled scene `id` at `camera`'s size, drawing from `rng`.
 pub fn labelled_scene(
     id: u32,
     camera: &Camera,
     rng: &mut ChaCha8Rng,
 ) -> Result<LabelledScene, SimError> {
+    let native = Camera::simpler_env();
     let task = Task::ALL[id as usize % Task::ALL.len()];
     let mut sim = WidowXSim::new(SimConfig {
         width: camera.width,
@@ -241,7 +253,17 @@ pub fn labelled_scene(
         let source = &episode.world.objects[SOURCE].model.description;
         let goal = &episode.world.objects[GOAL].model.description;
         let stem = format!("{id:06}");
+        let rgb = if (native.width, native.height) == (w, h) {
+            frame.rgb_image()
+        } else {
+            episode
+                .render(&native, &lighting)
+                .rgb_image()
+                .resized_area(w, h)
+                .map_err(|e| SimError::InvalidArgument(e.to_string()))?
+        };
         return Ok(LabelledScene {
+            rgb,
             sample: Sample {
                 id,
                 task: task.key().into(),
@@ -280,14 +302,15 @@ fn io_error(path: &Path, e: std::io::Error) -> SimError {
     }
 }
 
-/// Write `n` samples of size `width` x `height` from `seed` into `out`.
-/// `progress` is called after each sample.
+/// Write `n` samples of size `width` x `height` from `seed` into `out`, made
+/// by `threads` workers (at least one). `progress` is called with the number
+/// of samples written so far; `samples.jsonl` is written in id order.
 pub fn generate(
     out: &Path,
     n: u32,
     seed: u64,
-    width: u32,
-    height: u32,
+    (width, height): (u32, u32),
+    threads: usize,
     mut progress: impl FnMut(u32),
 ) -> Result<Manifest, SimError> {
     let camera = Camera::simpler_env().scaled(width, height)?;
@@ -312,24 +335,65 @@ pub fn generate(
     .map_err(|e| io_error(&manifest_path, e))?;
     let samples_path = out.join("samples.jsonl");
     let mut samples = fs::File::create(&samples_path).map_err(|e| io_error(&samples_path, e))?;
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    for id in 0..n {
-        let scene = labelled_scene(id, &camera, &mut rng)?;
-        let s = &scene.sample;
-        imaging::save_rgb(&scene.frame, &out.join(&s.rgb))?;
-        imaging::save_depth_mm(&scene.frame, &out.join(&s.depth))?;
-        imaging::save_mask(&scene.source_mask, width, height, &out.join(&s.source_mask))?;
-        imaging::save_mask(&scene.part_mask, width, height, &out.join(&s.part_mask))?;
-        imaging::save_mask(&scene.goal_mask, width, height, &out.join(&s.goal_mask))?;
-        writeln!(
-            samples,
-            "{}",
-            serde_json::to_string(s).expect("a sample serializes")
-        )
-        .map_err(|e| io_error(&samples_path, e))?;
-        progress(id + 1);
-    }
+
+    // Workers take ids from a shared counter and send finished samples back;
+    // this thread writes the JSONL lines in id order as they become ready.
+    let next = std::sync::atomic::AtomicU32::new(0);
+    let (tx, rx) = std::sync::mpsc::channel::<(u32, Result<Sample, SimError>)>();
+    std::thread::scope(|scope| {
+        for _ in 0..threads.max(1) {
+            let tx = tx.clone();
+            let (next, camera) = (&next, &camera);
+            scope.spawn(move || {
+                loop {
+                    let id = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    if id >= n {
+                        break;
+                    }
+                    let result = write_sample(out, id, seed, camera);
+                    let failed = result.is_err();
+                    if tx.send((id, result)).is_err() || failed {
+                        // Stop taking ids: the writer has what it needs to report.
+                        next.store(n, std::sync::atomic::Ordering::Relaxed);
+                        break;
+                    }
+                }
+            });
+        }
+        drop(tx);
+        let mut ready = std::collections::BTreeMap::new();
+        let mut written = 0u32;
+        for (id, result) in rx {
+            ready.insert(id, result?);
+            while let Some(sample) = ready.remove(&written) {
+                writeln!(
+                    samples,
+                    "{}",
+                    serde_json::to_string(&sample).expect("a sample serializes")
+                )
+                .map_err(|e| io_error(&samples_path, e))?;
+                written += 1;
+                progress(written);
+            }
+        }
+        Ok::<(), SimError>(())
+    })?;
     Ok(manifest)
+}
+
+/// Make sample `id` and write its images; returns its JSONL record.
+fn write_sample(out: &Path, id: u32, seed: u64, camera: &Camera) -> Result<Sample, SimError> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream(u64::from(id));
+    let scene = labelled_scene(id, camera, &mut rng)?;
+    let s = scene.sample;
+    let (w, h) = (camera.width, camera.height);
+    imaging::save_rgb_image(&scene.rgb, &out.join(&s.rgb))?;
+    imaging::save_depth_mm(&scene.frame, &out.join(&s.depth))?;
+    imaging::save_mask(&scene.source_mask, w, h, &out.join(&s.source_mask))?;
+    imaging::save_mask(&scene.part_mask, w, h, &out.join(&s.part_mask))?;
+    imaging::save_mask(&scene.goal_mask, w, h, &out.join(&s.goal_mask))?;
+    Ok(s)
 }
 
 #[cfg(test)]

@@ -3,6 +3,8 @@
 
 use std::path::Path;
 
+use pvla_contracts::RgbImage;
+
 use crate::SimError;
 use crate::render::Frame;
 
@@ -13,10 +15,17 @@ fn save_error(path: &Path, e: image::ImageError) -> SimError {
     }
 }
 
-/// 8-bit RGB.
+/// 8-bit RGB of a frame.
 pub fn save_rgb(frame: &Frame, path: &Path) -> Result<(), SimError> {
-    image::RgbImage::from_raw(frame.width, frame.height, frame.rgb.clone())
-        .expect("a frame's RGB buffer is width * height * 3")
+    save_rgb_image(&frame.rgb_image(), path)
+}
+
+/// 8-bit RGB.
+pub fn save_rgb_image(rgb: &RgbImage, path: &Path) -> Result<(), SimError> {
+    rgb.validate()
+        .map_err(|e| SimError::InvalidArgument(format!("{}: {e}", path.display())))?;
+    image::RgbImage::from_raw(rgb.width, rgb.height, rgb.data.clone())
+        .expect("validated: the buffer is width * height * 3")
         .save(path)
         .map_err(|e| save_error(path, e))
 }

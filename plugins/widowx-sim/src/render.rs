@@ -95,6 +95,15 @@ impl Frame {
             .map(|(&i, &p)| i != BACKGROUND && select(i, p))
             .collect()
     }
+
+    /// The RGB buffer as the contracts' image type.
+    pub fn rgb_image(&self) -> pvla_contracts::RgbImage {
+        pvla_contracts::RgbImage {
+            width: self.width,
+            height: self.height,
+            data: self.rgb.clone(),
+        }
+    }
 }
 
 /// A vertex in the optical frame.

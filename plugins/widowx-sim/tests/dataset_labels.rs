@@ -32,8 +32,9 @@ fn labels_match_images_and_seed_is_deterministic() {
     let (w, h) = (160u32, 120u32);
     let a = tempfile::tempdir().unwrap();
     let b = tempfile::tempdir().unwrap();
-    dataset::generate(a.path(), 4, 11, w, h, |_| {}).unwrap();
-    dataset::generate(b.path(), 4, 11, w, h, |_| {}).unwrap();
+    // Determinism for a seed holds whatever the number of workers.
+    dataset::generate(a.path(), 4, 11, (w, h), 1, |_| {}).unwrap();
+    dataset::generate(b.path(), 4, 11, (w, h), 2, |_| {}).unwrap();
 
     let manifest: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(a.path().join("manifest.json")).unwrap())

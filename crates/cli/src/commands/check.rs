@@ -113,7 +113,7 @@ fn check_linked_executor(pipeline: &Pipeline) -> Result<(), ContractsError> {
 /// The diagnostic as text. On a terminal: colours, and long messages
 /// wrapped to its width; otherwise plain and unwrapped, so that a tool
 /// reading the output finds each message and `[file:line:column]` whole.
-fn render(error: &ContractsError) -> String {
+pub(crate) fn render(error: &ContractsError) -> String {
     let terminal = std::io::stderr().is_terminal();
     let theme = if terminal {
         GraphicalTheme::unicode()
@@ -243,11 +243,14 @@ fn describe(pipeline: &Pipeline) -> String {
     let tasks: Vec<&str> = run.tasks.iter().map(|t| t.value.as_str()).collect();
     let _ = writeln!(s, "\nrun");
     let _ = writeln!(s, "  tasks {}", tasks.join(", "));
+    let layouts = match run.seed {
+        Some(seed) => format!("randomized layouts from seed {seed}"),
+        None => "canonical layouts".to_string(),
+    };
     let _ = writeln!(
         s,
-        "  {} episodes per task, seed {}, output {}",
+        "  {} episodes per task, {layouts}, output {}",
         run.episodes,
-        run.seed,
         run.output.value.display()
     );
     s

@@ -24,6 +24,10 @@ pub enum DatasetCommand {
         width: u32,
         #[arg(long, default_value_t = 480)]
         height: u32,
+        /// Worker threads (default: the machine's available parallelism).
+        /// The files do not depend on it.
+        #[arg(long)]
+        threads: Option<usize>,
     },
 }
 
@@ -34,12 +38,17 @@ pub fn run(args: Args) -> ExitCode {
         seed,
         width,
         height,
+        threads,
     } = args.command;
-    let result = pvla_widowx_sim::dataset::generate(&out, n, seed, width, height, |done| {
-        if done % 10 == 0 || done == n {
-            eprintln!("pvla dataset: {done}/{n} samples");
-        }
-    });
+    let threads = threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, usize::from))
+        .max(1);
+    let result =
+        pvla_widowx_sim::dataset::generate(&out, n, seed, (width, height), threads, |done| {
+            if done % 50 == 0 || done == n {
+                eprintln!("pvla dataset: {done}/{n} samples");
+            }
+        });
     match result {
         Ok(_) => {
             println!("wrote {n} samples to {}", out.display());

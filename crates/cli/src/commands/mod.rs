@@ -5,6 +5,7 @@ pub mod dataset;
 pub mod eval;
 pub mod plugin;
 pub mod plugins;
+pub mod run;
 pub mod serve_executor;
 pub mod sim;
 pub mod train;

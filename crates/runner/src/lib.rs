@@ -1,0 +1,84 @@
+//! Runs a pipeline over episodes: the loop of ARCHITECTURE.md's data flow.
+//!
+//! For each episode of the plan ([`plan`]): reset the executor (which, for a
+//! simulator, returns the first observation), build every slot's query from
+//! the contract's template, read the slot's typed head ([`perception`]), lift
+//! the image point to the robot frame with the pipeline's camera and the
+//! observation's depth ([`episode`]), execute, and append the episode's
+//! record to `episodes.jsonl` ([`record`]) as soon as it ends. [`summary`]
+//! turns the records into the paper's table; [`overlay`] draws what each
+//! slot pointed at.
+//!
+//! A record that reaches disk is never lost: the log is appended and flushed
+//! per episode, and a resumed run skips exactly the episodes already there.
+
+pub mod episode;
+pub mod overlay;
+pub mod perception;
+pub mod plan;
+pub mod record;
+pub mod run;
+pub mod summary;
+
+use std::path::PathBuf;
+
+pub use episode::{EpisodeRunner, open_executor};
+pub use perception::{Perception, Reading};
+pub use plan::{EpisodePlan, EpisodeSelection, PlannedEpisode};
+pub use record::{EpisodeLog, EpisodeRecord, SlotRecord};
+pub use run::{RunOptions, RunProgress, run_dir, run_pipeline};
+pub use summary::Summary;
+
+/// Everything that stops a run (an episode that fails is a record, not an error).
+#[derive(Debug, thiserror::Error)]
+pub enum RunnerError {
+    /// The pipeline asks for something the loaded model or executor cannot give.
+    #[error("{0}")]
+    Pipeline(#[from] pvla_contracts::ContractsError),
+    /// The model could not be loaded or run.
+    #[error("grounding: {0}")]
+    Grounding(#[from] pvla_grounding::GroundingError),
+    /// The executor refused a call that is not an episode outcome.
+    #[error("executor: {0}")]
+    Executor(#[from] pvla_executors::ExecutorError),
+    /// A pipeline head that does not fit the model it is read from.
+    #[error("[heads.{head}]: {message}")]
+    Head { head: String, message: String },
+    /// A contract slot the executor cannot consume, or a slot it needs that
+    /// the contract lacks.
+    #[error("contract and executor disagree: {0}")]
+    SlotMismatch(String),
+    /// The executor's reset gave no observation to ground on.
+    #[error(
+        "executor `{executor}` returned no observation on reset; `pvla run` needs an executor that is also the world (capability `observation`)"
+    )]
+    NoObservation { executor: String },
+    /// An argument such as `--episodes` or `--tasks` that does not parse.
+    #[error("invalid argument {argument}: {message}")]
+    Argument { argument: String, message: String },
+    /// A file of the run directory could not be read or written.
+    #[error("{}: {message}", path.display())]
+    Io { path: PathBuf, message: String },
+    /// `episodes.jsonl` holds a line that is not a record (other than a
+    /// truncated last line, which a resume drops).
+    #[error("{}:{line}: {message}", path.display())]
+    Log {
+        path: PathBuf,
+        line: usize,
+        message: String,
+    },
+    /// `--resume` against a run directory of another pipeline or plan.
+    #[error("cannot resume in {}: {message}", dir.display())]
+    Resume { dir: PathBuf, message: String },
+}
+
+impl RunnerError {
+    pub(crate) fn io(path: impl Into<PathBuf>, e: impl std::fmt::Display) -> Self {
+        RunnerError::Io {
+            path: path.into(),
+            message: e.to_string(),
+        }
+    }
+}
+
+pub type Result<T, E = RunnerError> = std::result::Result<T, E>;

@@ -1,0 +1,358 @@
+//! The perception side of a pipeline: the backbone and the typed heads its
+//! slots read, bound and checked against the model that is loaded.
+//!
+//! A pipeline names heads by kind and size; the model directory says what was
+//! trained. Binding checks the two agree (query count, heatmap size, waypoint
+//! count, the LoRA state a head runs with) and reports a disagreement at the
+//! head, so a pipeline never silently reads a head it did not describe.
+//!
+//! The observation is area-resampled to the backbone's input size with
+//! [`RgbImage::resized_area`], the resize the data set generator applies to
+//! its training images. Text heads are the Embodied-R1 baseline: the slot's
+//! query wrapped by [`text_baseline::slot_prompt`], greedy decoding, and the
+//! reference parser; an answer that does not parse is a failed reading, not a
+//! point.
+
+use std::collections::BTreeMap;
+use std::time::Instant;
+
+use candle_core::Device;
+use pvla_contracts::{
+    Backbone, ContractsError, GeometryKind, HeadSpec, Heatmap, Pipeline, RgbImage, Slot, TextOutput,
+};
+use pvla_grounding::backbone::Expert;
+use pvla_grounding::embedded::DecodeOptions;
+use pvla_grounding::model::{GroundingModel, Prediction};
+use pvla_grounding::text_baseline::{self, Parsed};
+
+use crate::{Result, RunnerError};
+
+/// How a pipeline head is read from the model.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum BoundHead {
+    /// A typed head, with the backbone under `lora`'s LoRA state.
+    Typed {
+        expert: Expert,
+        lora: Option<Expert>,
+    },
+    /// Text decoding, parsed into points.
+    Text {
+        output: TextOutput,
+        max_new_tokens: usize,
+    },
+}
+
+/// What a slot read from its head.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Reading {
+    /// The pipeline head read.
+    pub head: String,
+    /// What that head emitted.
+    pub emitted: GeometryKind,
+    /// The normalized image point the slot consumes (the point, the heatmap
+    /// peak, a trajectory's last waypoint); `None` when a text answer gave none.
+    pub point: Option<[f64; 2]>,
+    pub heatmap: Option<Heatmap>,
+    pub trajectory: Option<Vec<[f64; 2]>>,
+    /// A text head's raw output.
+    pub text: Option<String>,
+    /// Why no point came out (a text answer that did not parse, or parsed
+    /// outside the image).
+    pub failure: Option<String>,
+    /// Seconds from the query to the typed value (encode plus head, or
+    /// decode plus parse).
+    pub readout_s: f64,
+}
+
+/// A loaded backbone with the heads of a pipeline bound to it.
+pub struct Perception {
+    model: GroundingModel,
+    heads: BTreeMap<String, BoundHead>,
+}
+
+impl Perception {
+    /// Load the pipeline's backbone and bind the heads its slots use.
+    pub fn open(pipeline: &Pipeline) -> Result<Self> {
+        let model = match &pipeline.backbone {
+            Backbone::Embedded { weights } => {
+                if !weights.value.join("model.json").is_file() {
+                    return Err(ContractsError::at(
+                        &weights.at,
+                        format!(
+                            "no embedded model at `{}` (a directory with model.json, tokenizer.json and the part files that `pvla train` writes to <out>/final)",
+                            weights.value.display()
+                        ),
+                    )
+                    .into());
+                }
+                GroundingModel::load(&weights.value, &Device::Cpu)?
+            }
+            Backbone::Qwen25Vl { checkpoint } => {
+                return Err(ContractsError::at(
+                    &checkpoint.at,
+                    "`pvla run` reads typed heads trained on the embedded backbone; heads for qwen2_5_vl hidden states are not shipped",
+                )
+                .into());
+            }
+        };
+        let mut heads = BTreeMap::new();
+        for slot in &pipeline.contract.slots {
+            let head = pipeline
+                .heads
+                .get(&slot.head)
+                .expect("the contracts crate checks that a slot's head is declared");
+            heads.insert(slot.head.clone(), bind(&model, &head.name, &head.spec)?);
+        }
+        Ok(Perception { model, heads })
+    }
+
+    /// The backbone's input size.
+    pub fn input_size(&self) -> (u32, u32) {
+        let c = &self.model.config().backbone;
+        (c.image_width, c.image_height)
+    }
+
+    /// Read `slot`'s head for `query` on `image` (any size; it is resampled).
+    pub fn read(&self, slot: &Slot, image: &RgbImage, query: &str) -> Result<Reading> {
+        let bound = *self
+            .heads
+            .get(&slot.head)
+            .ok_or_else(|| RunnerError::Head {
+                head: slot.head.clone(),
+                message: "not bound: Perception::open was given another pipeline".into(),
+            })?;
+        let (w, h) = self.input_size();
+        let small = image.resized_area(w, h)?;
+        let input = image::RgbImage::from_raw(w, h, small.data)
+            .expect("resized_area returns width * height * 3 bytes");
+        let started = Instant::now();
+        let mut reading = Reading {
+            head: slot.head.clone(),
+            emitted: slot.emits.kind(),
+            point: None,
+            heatmap: None,
+            trajectory: None,
+            text: None,
+            failure: None,
+            readout_s: 0.0,
+        };
+        match bound {
+            BoundHead::Typed { expert, lora } => {
+                let prediction = self
+                    .model
+                    .predict_with_lora(&[&input], &[query], expert, lora)?
+                    .pop()
+                    .expect("one prediction per image");
+                reading.readout_s = started.elapsed().as_secs_f64();
+                fill_typed(&mut reading, prediction);
+            }
+            BoundHead::Text {
+                output,
+                max_new_tokens,
+            } => {
+                let prompt = text_baseline::slot_prompt(query, output);
+                let generation = self.model.backbone().generate_with(
+                    &input,
+                    &prompt,
+                    DecodeOptions {
+                        max_new_tokens,
+                        ..DecodeOptions::default()
+                    },
+                )?;
+                reading.readout_s = started.elapsed().as_secs_f64();
+                fill_text(&mut reading, &generation.text, (w, h), slot);
+                reading.text = Some(generation.text);
+            }
+        }
+        Ok(reading)
+    }
+}
+
+/// A point slot reads a heatmap through its peak and a trajectory slot the
+/// whole trajectory; the contracts crate allows no other pairing.
+fn fill_typed(reading: &mut Reading, prediction: Prediction) {
+    let f = |p: [f32; 2]| [f64::from(p[0]), f64::from(p[1])];
+    match prediction {
+        Prediction::Point(p) => reading.point = Some(f(p)),
+        Prediction::Heatmap { logits, peak } => {
+            let height = logits.len();
+            let width = logits.first().map_or(0, Vec::len);
+            reading.heatmap = Some(Heatmap {
+                height,
+                width,
+                data: logits.concat(),
+            });
+            reading.point = Some(f(peak));
+        }
+        Prediction::Trajectory(t) => {
+            let t: Vec<[f64; 2]> = t.into_iter().map(f).collect();
+            reading.point = t.last().copied();
+            reading.trajectory = Some(t);
+        }
+    }
+}
+
+fn fill_text(reading: &mut Reading, text: &str, (w, h): (u32, u32), slot: &Slot) {
+    let points = match text_baseline::parse(text) {
+        Parsed::Points { points, .. } => points,
+        Parsed::Failed(why) => {
+            reading.failure = Some(format!("text answer did not parse ({why:?})"));
+            return;
+        }
+    };
+    let normalized: Vec<[f64; 2]> = points
+        .iter()
+        .map(|p| [p[0] / f64::from(w - 1), p[1] / f64::from(h - 1)])
+        .collect();
+    if let Some((p, n)) = points
+        .iter()
+        .zip(&normalized)
+        .find(|(_, n)| !(0.0..=1.0).contains(&n[0]) || !(0.0..=1.0).contains(&n[1]))
+    {
+        reading.failure = Some(format!(
+            "text point ({}, {}) lies outside the {w}x{h} input image (normalized {:?})",
+            p[0], p[1], n
+        ));
+        return;
+    }
+    if slot.consumes == GeometryKind::Trajectory {
+        reading.point = normalized.last().copied();
+        reading.trajectory = Some(normalized);
+    } else {
+        // Embodied-R1's point answers may list several; the first is the target.
+        reading.point = normalized.first().copied();
+    }
+}
+
+fn head_error(head: &str, message: String) -> RunnerError {
+    RunnerError::Head {
+        head: head.to_string(),
+        message,
+    }
+}
+
+/// Check a pipeline head against the model and decide how to read it.
+fn bind(model: &GroundingModel, name: &str, spec: &HeadSpec) -> Result<BoundHead> {
+    let cfg = model.config();
+    let lora = |lora: Option<&str>| -> Result<Option<Expert>> {
+        lora.map(|l| {
+            Expert::parse(l)
+                .ok()
+                .filter(|e| cfg.experts.contains(e))
+                .ok_or_else(|| {
+                    head_error(
+                        name,
+                        format!(
+                            "lora `{l}` is not a LoRA state of this model (it has {})",
+                            names(&cfg.experts)
+                        ),
+                    )
+                })
+        })
+        .transpose()
+    };
+    let expert = |e: Expert| -> Result<Expert> {
+        if cfg.experts.contains(&e) {
+            Ok(e)
+        } else {
+            Err(head_error(
+                name,
+                format!(
+                    "the model has no trained `{e}` head (it has {})",
+                    names(&cfg.experts)
+                ),
+            ))
+        }
+    };
+    let queries = |q: u32| -> Result<()> {
+        let have = cfg.adapter.queries;
+        if q as usize == have {
+            Ok(())
+        } else {
+            Err(head_error(
+                name,
+                format!("queries = {q}, but the model's adapter was trained with {have} queries"),
+            ))
+        }
+    };
+    Ok(match spec {
+        HeadSpec::Pointing {
+            queries: q,
+            lora: l,
+        } => {
+            queries(*q)?;
+            BoundHead::Typed {
+                expert: expert(Expert::Pointing)?,
+                lora: lora(l.as_deref())?,
+            }
+        }
+        HeadSpec::Ofg {
+            queries: q,
+            lora: l,
+            heatmap_height,
+            heatmap_width,
+        } => {
+            queries(*q)?;
+            let (gh, gw) = cfg.backbone.grid();
+            let s = cfg.heads.ofg_upsample;
+            let (mh, mw) = (gh * s, gw * s);
+            if (*heatmap_height as usize, *heatmap_width as usize) != (mh, mw) {
+                return Err(head_error(
+                    name,
+                    format!(
+                        "heatmap = [{heatmap_height}, {heatmap_width}], but the model's OFG decoder emits [{mh}, {mw}]"
+                    ),
+                ));
+            }
+            BoundHead::Typed {
+                expert: expert(Expert::Ofg)?,
+                lora: lora(l.as_deref())?,
+            }
+        }
+        HeadSpec::Vtg { waypoints, lora: l } => {
+            if *waypoints as usize != cfg.heads.waypoints {
+                return Err(head_error(
+                    name,
+                    format!(
+                        "waypoints = {waypoints}, but the model's VTG head emits {}",
+                        cfg.heads.waypoints
+                    ),
+                ));
+            }
+            BoundHead::Typed {
+                expert: expert(Expert::Vtg)?,
+                lora: lora(l.as_deref())?,
+            }
+        }
+        HeadSpec::Attention { lora: l } => BoundHead::Typed {
+            expert: expert(Expert::Attention)?,
+            lora: lora(l.as_deref())?,
+        },
+        HeadSpec::Text {
+            output,
+            max_new_tokens,
+            lora: l,
+        } => {
+            if let Some(l) = l {
+                return Err(head_error(
+                    name,
+                    format!(
+                        "lora `{l}`: the embedded backbone decodes text without LoRA (its language head was trained that way)"
+                    ),
+                ));
+            }
+            BoundHead::Text {
+                output: *output,
+                max_new_tokens: *max_new_tokens as usize,
+            }
+        }
+    })
+}
+
+fn names(experts: &[Expert]) -> String {
+    experts
+        .iter()
+        .map(|e| e.as_str())
+        .collect::<Vec<_>>()
+        .join(", ")
+}

@@ -1,0 +1,320 @@
+//! `episodes.jsonl`: one line per finished episode, appended and flushed as
+//! each ends, and `run.json`, which says what run the lines belong to.
+//!
+//! A run killed mid-way leaves every finished episode on disk and at most a
+//! partial last line; [`EpisodeLog::resume`] drops that fragment and returns
+//! the episodes already recorded, so the resumed run neither redoes nor loses
+//! one. Any other line that is not a record is an error naming the line:
+//! nothing recorded is rewritten or discarded behind the user's back.
+
+use std::collections::BTreeSet;
+use std::fs::{File, OpenOptions};
+use std::io::{Read, Seek, SeekFrom, Write};
+use std::path::{Path, PathBuf};
+
+use pvla_contracts::{ExecuteOutcome, Failure, GeometryKind};
+use serde::{Deserialize, Serialize};
+
+use crate::perception::Reading;
+use crate::plan::PlannedEpisode;
+use crate::{Result, RunnerError};
+
+/// Version of the record layout.
+pub const RECORD_SCHEMA_VERSION: u32 = 1;
+
+/// Prefix of the failure reason of an `execute` call that returned an error.
+pub const EXECUTION_FAILED: &str = "execute failed";
+
+/// What one slot read and where it sent the robot.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SlotRecord {
+    pub slot: String,
+    pub head: String,
+    /// What the head emitted.
+    pub kind: GeometryKind,
+    /// The query the slot's template built.
+    pub query: String,
+    /// The normalized image point the slot consumed.
+    pub image_point: Option<[f64; 2]>,
+    /// The lifted target, robot frame, metres.
+    pub position: Option<[f64; 3]>,
+    /// The depth the lift used, metres.
+    pub depth_m: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub trajectory: Option<Vec<[f64; 2]>>,
+    /// A text head's raw answer.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub text: Option<String>,
+    /// Why the slot gave no target.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub failure: Option<String>,
+    pub readout_s: f64,
+}
+
+impl SlotRecord {
+    /// The reading's part of the record (position and depth come from the lift).
+    pub fn from_reading(slot: &str, query: &str, reading: &Reading) -> Self {
+        SlotRecord {
+            slot: slot.to_string(),
+            head: reading.head.clone(),
+            kind: reading.emitted,
+            query: query.to_string(),
+            image_point: reading.point,
+            position: None,
+            depth_m: None,
+            trajectory: reading.trajectory.clone(),
+            text: reading.text.clone(),
+            failure: reading.failure.clone(),
+            readout_s: reading.readout_s,
+        }
+    }
+}
+
+/// One line of `episodes.jsonl`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeRecord {
+    pub schema_version: u32,
+    #[serde(flatten)]
+    pub episode: PlannedEpisode,
+    pub success: bool,
+    /// The failed stage and why, when `success` is false.
+    pub failure: Option<Failure>,
+    pub slots: Vec<SlotRecord>,
+    /// Sum of the slots' readout seconds.
+    pub readout_s: f64,
+    pub planning_s: f64,
+    pub execution_s: f64,
+    /// The overlay picture, relative to the run directory.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub overlay: Option<String>,
+}
+
+impl EpisodeRecord {
+    pub fn new(episode: &PlannedEpisode, slots: Vec<SlotRecord>, outcome: &ExecuteOutcome) -> Self {
+        EpisodeRecord {
+            schema_version: RECORD_SCHEMA_VERSION,
+            episode: episode.clone(),
+            success: outcome.success,
+            failure: outcome.failure.clone(),
+            readout_s: slots.iter().map(|s| s.readout_s).sum(),
+            slots,
+            planning_s: outcome.timings.planning_s,
+            execution_s: outcome.timings.execution_s,
+            overlay: None,
+        }
+    }
+}
+
+/// What a run directory holds (`run.json`): a resume must be the same run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunIdentity {
+    /// The pipeline file, as given.
+    pub pipeline: PathBuf,
+    /// Every planned episode, in order.
+    pub plan: Vec<PlannedEpisode>,
+}
+
+/// The append-only episode log of a run directory.
+pub struct EpisodeLog {
+    path: PathBuf,
+    file: File,
+}
+
+impl EpisodeLog {
+    /// Start a fresh run in `dir`. An existing `episodes.jsonl` is refused:
+    /// it holds recorded episodes, and only `--resume` may add to it.
+    pub fn create(dir: &Path, identity: &RunIdentity) -> Result<Self> {
+        std::fs::create_dir_all(dir).map_err(|e| RunnerError::io(dir, e))?;
+        let path = dir.join("episodes.jsonl");
+        if path.exists() {
+            return Err(RunnerError::Resume {
+                dir: dir.to_path_buf(),
+                message: format!(
+                    "{} already holds a run; pass --resume to continue it, or choose another --out",
+                    path.display()
+                ),
+            });
+        }
+        write_identity(dir, identity)?;
+        let file = OpenOptions::new()
+            .create_new(true)
+            .append(true)
+            .open(&path)
+            .map_err(|e| RunnerError::io(&path, e))?;
+        Ok(EpisodeLog { path, file })
+    }
+
+    /// Continue the run in `dir`: check it is the same run, drop a partial
+    /// last line, and return the records already there.
+    pub fn resume(dir: &Path, identity: &RunIdentity) -> Result<(Self, Vec<EpisodeRecord>)> {
+        let path = dir.join("episodes.jsonl");
+        if !path.exists() {
+            return Ok((EpisodeLog::create(dir, identity)?, Vec::new()));
+        }
+        let identity_path = dir.join("run.json");
+        let text = std::fs::read_to_string(&identity_path)
+            .map_err(|e| RunnerError::io(&identity_path, e))?;
+        let recorded: RunIdentity =
+            serde_json::from_str(&text).map_err(|e| RunnerError::io(&identity_path, e))?;
+        if recorded.plan != identity.plan {
+            return Err(RunnerError::Resume {
+                dir: dir.to_path_buf(),
+                message: format!(
+                    "it holds a run of {} episodes of `{}` with another plan (tasks, episodes or seed differ)",
+                    recorded.plan.len(),
+                    recorded.pipeline.display()
+                ),
+            });
+        }
+        let mut file = OpenOptions::new()
+            .read(true)
+            .append(true)
+            .open(&path)
+            .map_err(|e| RunnerError::io(&path, e))?;
+        let mut bytes = Vec::new();
+        file.read_to_end(&mut bytes)
+            .map_err(|e| RunnerError::io(&path, e))?;
+        let complete = bytes.iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
+        let mut records = Vec::new();
+        let mut seen = BTreeSet::new();
+        for (i, line) in bytes[..complete].split(|&b| b == b'\n').enumerate() {
+            if line.is_empty() {
+                continue;
+            }
+            let record: EpisodeRecord =
+                serde_json::from_slice(line).map_err(|e| RunnerError::Log {
+                    path: path.clone(),
+                    line: i + 1,
+                    message: format!("not an episode record: {e}"),
+                })?;
+            if !identity.plan.contains(&record.episode) {
+                return Err(RunnerError::Log {
+                    path: path.clone(),
+                    line: i + 1,
+                    message: format!("episode {:?} is not in this run's plan", record.episode),
+                });
+            }
+            if !seen.insert(record.episode.clone()) {
+                return Err(RunnerError::Log {
+                    path: path.clone(),
+                    line: i + 1,
+                    message: format!("episode {:?} is recorded twice", record.episode),
+                });
+            }
+            records.push(record);
+        }
+        if complete < bytes.len() {
+            // The fragment a kill left behind: the episode it belonged to
+            // was not recorded, so the resumed run does it again.
+            file.set_len(complete as u64)
+                .map_err(|e| RunnerError::io(&path, e))?;
+            file.seek(SeekFrom::End(0))
+                .map_err(|e| RunnerError::io(&path, e))?;
+        }
+        Ok((EpisodeLog { path, file }, records))
+    }
+
+    /// Append one record and flush it to the file.
+    pub fn append(&mut self, record: &EpisodeRecord) -> Result<()> {
+        let mut line = serde_json::to_vec(record).expect("records serialize");
+        line.push(b'\n');
+        self.file
+            .write_all(&line)
+            .and_then(|()| self.file.flush())
+            .and_then(|()| self.file.sync_data())
+            .map_err(|e| RunnerError::io(&self.path, e))
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+}
+
+fn write_identity(dir: &Path, identity: &RunIdentity) -> Result<()> {
+    let path = dir.join("run.json");
+    let text = serde_json::to_string_pretty(identity).expect("the run identity serializes");
+    std::fs::write(&path, text).map_err(|e| RunnerError::io(&path, e))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use pvla_contracts::ExecutionTimings;
+
+    fn episode(i: u32) -> PlannedEpisode {
+        PlannedEpisode {
+            task: "t".into(),
+            episode: i,
+            seed: None,
+        }
+    }
+
+    fn record(i: u32) -> EpisodeRecord {
+        let outcome = ExecuteOutcome {
+            success: i % 2 == 0,
+            failure: (i % 2 == 1).then(|| Failure {
+                stage: pvla_contracts::FailureStage::Grasp,
+                reason: "slipped".into(),
+            }),
+            trajectory: None,
+            timings: ExecutionTimings {
+                planning_s: 0.5,
+                execution_s: 1.0,
+            },
+        };
+        EpisodeRecord::new(&episode(i), Vec::new(), &outcome)
+    }
+
+    fn identity(n: u32) -> RunIdentity {
+        RunIdentity {
+            pipeline: "p.toml".into(),
+            plan: (0..n).map(episode).collect(),
+        }
+    }
+
+    #[test]
+    fn resume_keeps_records_and_drops_a_partial_line() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut log = EpisodeLog::create(dir.path(), &identity(4)).unwrap();
+        log.append(&record(0)).unwrap();
+        log.append(&record(1)).unwrap();
+        drop(log);
+        // A kill in the middle of the third line.
+        let path = dir.path().join("episodes.jsonl");
+        let mut f = OpenOptions::new().append(true).open(&path).unwrap();
+        f.write_all(b"{\"schema_version\":1,\"task\":\"t\",\"epi")
+            .unwrap();
+        drop(f);
+
+        assert!(EpisodeLog::create(dir.path(), &identity(4)).is_err());
+        let (mut log, done) = EpisodeLog::resume(dir.path(), &identity(4)).unwrap();
+        assert_eq!(done, vec![record(0), record(1)]);
+        log.append(&record(2)).unwrap();
+        drop(log);
+        let (_, done) = EpisodeLog::resume(dir.path(), &identity(4)).unwrap();
+        assert_eq!(done, vec![record(0), record(1), record(2)]);
+    }
+
+    #[test]
+    fn resume_refuses_another_plan_and_corrupt_lines() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut log = EpisodeLog::create(dir.path(), &identity(3)).unwrap();
+        log.append(&record(0)).unwrap();
+        drop(log);
+        let e = EpisodeLog::resume(dir.path(), &identity(5))
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("another plan"), "{e}");
+
+        let path = dir.path().join("episodes.jsonl");
+        let mut f = OpenOptions::new().append(true).open(&path).unwrap();
+        f.write_all(b"not json\n").unwrap();
+        drop(f);
+        let e = EpisodeLog::resume(dir.path(), &identity(3))
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("episodes.jsonl:2"), "{e}");
+    }
+}

@@ -1,0 +1,131 @@
+//! A whole run: the plan, the log, the overlays and the summary.
+
+use std::path::{Path, PathBuf};
+
+use pvla_contracts::Pipeline;
+
+use crate::episode::{EpisodeRunner, open_executor};
+use crate::overlay;
+use crate::perception::Perception;
+use crate::plan::{EpisodePlan, EpisodeSelection};
+use crate::record::{EpisodeLog, EpisodeRecord, RunIdentity};
+use crate::summary::Summary;
+use crate::{Result, RunnerError};
+
+/// What the command line may change of the pipeline's `[run]`.
+#[derive(Debug, Clone, Default)]
+pub struct RunOptions {
+    /// Run directory (default: `[run] output`).
+    pub out: Option<PathBuf>,
+    /// Randomized layouts from this seed (default: `[run] seed`, and without
+    /// one the canonical layouts).
+    pub seed: Option<u64>,
+    /// Only these tasks (default: `[run] tasks`).
+    pub tasks: Option<Vec<String>>,
+    /// Only these episodes of each task (default: the first `[run] episodes`).
+    pub episodes: Option<EpisodeSelection>,
+    /// Continue the run in the directory instead of refusing it.
+    pub resume: bool,
+    /// Write `overlays/<episode>.png`.
+    pub overlays: bool,
+}
+
+/// Where a run stands, for a progress display.
+#[derive(Debug, Clone)]
+pub enum RunProgress<'a> {
+    /// The plan is known; `done` episodes were already recorded (resume).
+    Started { total: usize, done: usize },
+    /// An episode was recorded.
+    Episode {
+        record: &'a EpisodeRecord,
+        done: usize,
+        total: usize,
+    },
+}
+
+/// The run directory a pipeline and options write to.
+pub fn run_dir(pipeline: &Pipeline, options: &RunOptions) -> PathBuf {
+    options
+        .out
+        .clone()
+        .unwrap_or_else(|| pipeline.run.output.value.clone())
+}
+
+/// Run `pipeline`: every planned episode not yet in the log, then
+/// `summary.json`. Returns the summary of all the run's episodes.
+pub fn run_pipeline(
+    pipeline: &Pipeline,
+    options: &RunOptions,
+    mut progress: impl FnMut(RunProgress<'_>),
+) -> Result<Summary> {
+    let tasks = options
+        .tasks
+        .clone()
+        .unwrap_or_else(|| pipeline.run.tasks.iter().map(|t| t.value.clone()).collect());
+    let selection = options
+        .episodes
+        .clone()
+        .unwrap_or(EpisodeSelection::First(pipeline.run.episodes));
+    let seed = options.seed.or(pipeline.run.seed);
+    let plan = EpisodePlan::new(&tasks, &selection, seed)?;
+    let dir = run_dir(pipeline, options);
+    let identity = RunIdentity {
+        pipeline: pipeline.path.clone(),
+        plan: plan.episodes.clone(),
+    };
+    // Load the model and executor before touching the directory, so a
+    // pipeline that cannot run leaves no half-made run behind.
+    let perception = Perception::open(pipeline)?;
+    let executor = open_executor(pipeline)?;
+    let mut runner = EpisodeRunner::new(pipeline, &perception, executor)?;
+    let (mut log, mut records) = if options.resume {
+        EpisodeLog::resume(&dir, &identity)?
+    } else {
+        (EpisodeLog::create(&dir, &identity)?, Vec::new())
+    };
+    if options.overlays {
+        let d = dir.join("overlays");
+        std::fs::create_dir_all(&d).map_err(|e| RunnerError::io(&d, e))?;
+    }
+    let total = plan.episodes.len();
+    progress(RunProgress::Started {
+        total,
+        done: records.len(),
+    });
+    for planned in &plan.episodes {
+        if records.iter().any(|r| &r.episode == planned) {
+            continue;
+        }
+        let run = runner.run(planned)?;
+        let mut record = run.record;
+        if options.overlays {
+            let name = format!("overlays/{}.png", planned.stem());
+            let picture = overlay::draw(&run.observation.rgb, &run.readings)?;
+            overlay::save(&picture, &dir.join(&name))?;
+            record.overlay = Some(name);
+        }
+        log.append(&record)?;
+        records.push(record);
+        progress(RunProgress::Episode {
+            record: records.last().expect("just pushed"),
+            done: records.len(),
+            total,
+        });
+    }
+    // Plan order, whatever order a resumed log has.
+    records.sort_by_key(|r| plan.episodes.iter().position(|p| p == &r.episode));
+    let summary = Summary::new(
+        pipeline.path.display().to_string(),
+        seed,
+        &plan.tasks(),
+        &records,
+    );
+    write_summary(&dir, &summary)?;
+    Ok(summary)
+}
+
+fn write_summary(dir: &Path, summary: &Summary) -> Result<()> {
+    let path = dir.join("summary.json");
+    let text = serde_json::to_string_pretty(summary).expect("the summary serializes");
+    std::fs::write(&path, text).map_err(|e| RunnerError::io(&path, e))
+}
