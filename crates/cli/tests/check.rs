@@ -113,7 +113,7 @@ fn a_valid_pipeline_prints_its_resolved_contract() {
         "1. place -> place (pointing, lora pt) -> point; consumes a point",
         "2. approach -> trace (vtg, lora vtg) -> trajectory (8 waypoints); consumes a trajectory",
         "template: \"{instruction}: point at the {color} {source}, written as {{x, y}}\"",
-        "template (default): \"{instruction}. Place it on the {goal}.\"",
+        "template (default): \"{instruction}. Place it on {goal}.\"",
         "task fields: color",
         "320 x 240 px",
         "K = [[311.794, 0, 159.75], [0, 311.794, 119.77], [0, 0, 1]]",
@@ -158,6 +158,7 @@ fn every_example_passes_check() {
         "examples/ablation/attention_pointing.toml",
         "examples/ablation/ofg_attention.toml",
         "examples/ablation/ofg_pointing.toml",
+        "examples/ablation/text_text.toml",
     ] {
         assert!(
             examples.contains(&PathBuf::from(required)),

@@ -30,12 +30,13 @@ use crate::execution::Observation;
 pub const BUILTIN_VARIABLES: [&str; 3] = ["instruction", "source", "goal"];
 
 /// The paper's `T_pick(instruction, source)`, used when a slot named `pick`
-/// gives no template.
-pub const DEFAULT_PICK_TEMPLATE: &str = "{instruction}. Pick up the {source}.";
+/// gives no template. Task fields are noun phrases with their article, as
+/// Bridge instructions write them (`source = "the spoon"`).
+pub const DEFAULT_PICK_TEMPLATE: &str = "{instruction}. Pick up {source}.";
 
 /// The paper's `T_place(instruction, goal)`, used when a slot named `place`
 /// gives no template.
-pub const DEFAULT_PLACE_TEMPLATE: &str = "{instruction}. Place it on the {goal}.";
+pub const DEFAULT_PLACE_TEMPLATE: &str = "{instruction}. Place it on {goal}.";
 
 /// The default template of a slot, by slot name.
 pub fn default_template(slot: &str) -> Option<&'static str> {

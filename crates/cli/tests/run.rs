@@ -1,0 +1,159 @@
+//! `pvla run` end to end on the embedded WidowX sim with the shipped model:
+//! a run killed mid-way and resumed has every episode exactly once.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+fn workspace_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+fn pvla(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_pvla"))
+        .current_dir(workspace_root())
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+fn records(dir: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(dir.join("episodes.jsonl"))
+        .unwrap_or_default()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+const PIPELINE: &str = "examples/bridge_widowx.toml";
+
+#[test]
+fn a_killed_run_resumes_without_duplicates_or_gaps() {
+    let out = tempfile::tempdir().unwrap();
+    let dir = out.path().join("run");
+    let dir_s = dir.to_str().unwrap();
+    let args = [
+        "run",
+        PIPELINE,
+        "--out",
+        dir_s,
+        "--tasks",
+        "stack_cube,carrot_on_plate",
+        "--episodes",
+        "2",
+        "--quiet",
+    ];
+    let mut child = Command::new(env!("CARGO_BIN_EXE_pvla"))
+        .current_dir(workspace_root())
+        .args(args)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Kill it as soon as the first episode is on disk.
+    let started = Instant::now();
+    while records(&dir).is_empty() {
+        if let Some(status) = child.try_wait().unwrap() {
+            let mut err = String::new();
+            std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
+            panic!("pvla run ended before its first episode ({status}): {err}");
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(900),
+            "no episode recorded"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let before = records(&dir);
+    assert!(!before.is_empty() && before.len() < 4, "{}", before.len());
+
+    // Without --resume the recorded run is refused, not overwritten.
+    let refused = pvla(&args);
+    assert!(!refused.status.success());
+    assert!(
+        text(&refused.stderr).contains("--resume"),
+        "{}",
+        text(&refused.stderr)
+    );
+    assert_eq!(records(&dir), before);
+
+    let mut resumed_args = args.to_vec();
+    resumed_args.push("--resume");
+    let resumed = pvla(&resumed_args);
+    assert!(resumed.status.success(), "{}", text(&resumed.stderr));
+    let after = records(&dir);
+    assert_eq!(
+        &after[..before.len()],
+        &before[..],
+        "recorded episodes are kept as they were"
+    );
+    let mut keys: Vec<(String, u64)> = after
+        .iter()
+        .map(|r| {
+            (
+                r["task"].as_str().unwrap().to_string(),
+                r["episode"].as_u64().unwrap(),
+            )
+        })
+        .collect();
+    keys.sort();
+    assert_eq!(
+        keys,
+        [
+            ("carrot_on_plate".to_string(), 0),
+            ("carrot_on_plate".to_string(), 1),
+            ("stack_cube".to_string(), 0),
+            ("stack_cube".to_string(), 1),
+        ]
+    );
+    for r in &after {
+        assert_eq!(r["slots"].as_array().unwrap().len(), 2);
+        assert!(dir.join(r["overlay"].as_str().unwrap()).is_file());
+    }
+    let stdout = text(&resumed.stdout);
+    assert!(
+        stdout.contains("Stack") && stdout.contains("Carrot") && stdout.contains("Avg"),
+        "{stdout}"
+    );
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["episodes"], 4);
+}
+
+#[test]
+fn bad_arguments_and_mismatched_heads_are_errors_naming_them() {
+    let out = tempfile::tempdir().unwrap();
+    let dir = out.path().to_str().unwrap();
+    let bad = pvla(&["run", PIPELINE, "--out", dir, "--episodes", "3-1"]);
+    assert!(!bad.status.success());
+    assert!(
+        text(&bad.stderr).contains("--episodes `3-1`"),
+        "{}",
+        text(&bad.stderr)
+    );
+
+    // A pipeline whose OFG heatmap is not the model's.
+    let pipeline = out.path().join("wrong_heatmap.toml");
+    let base = workspace_root().join(PIPELINE).canonicalize().unwrap();
+    std::fs::write(
+        &pipeline,
+        format!(
+            "extends = {:?}\n[heads.pick]\nkind = \"ofg\"\nheatmap = [64, 64]\nlora = \"ofg\"\n",
+            base.display().to_string()
+        ),
+    )
+    .unwrap();
+    let wrong = pvla(&["run", pipeline.to_str().unwrap(), "--out", dir]);
+    assert!(!wrong.status.success());
+    let err = text(&wrong.stderr);
+    assert!(
+        err.contains("[heads.pick]") && err.contains("[48, 64]"),
+        "{err}"
+    );
+}
