@@ -73,7 +73,7 @@ fn put(image: &mut RgbImage, x: i64, y: i64, colour: [u8; 3], alpha: f64) {
 }
 
 /// Min-max normalised heatmap, bilinearly sampled at every pixel, blended
-/// as a black-red-yellow ramp with opacity rising with the value.
+/// as a red-yellow ramp with opacity rising with the value.
 fn blend_heatmap(image: &mut RgbImage, h: &Heatmap) {
     if h.width < 2 || h.height < 2 || h.data.len() != h.width * h.height {
         return;
@@ -102,7 +102,9 @@ fn blend_heatmap(image: &mut RgbImage, h: &Heatmap) {
                 (255.0 * (2.0 * value - 1.0).clamp(0.0, 1.0)) as u8,
                 0,
             ];
-            put(image, u as i64, v as i64, colour, 0.6 * value);
+            // The lower third stays clear so the scene remains visible.
+            let alpha = 0.7 * ((value - 0.33) / 0.67).max(0.0);
+            put(image, u as i64, v as i64, colour, alpha);
         }
     }
 }
