@@ -49,6 +49,13 @@ pub enum GroundingError {
     /// A checkpoint holds a tensor the model does not know (a renamed or foreign head).
     #[error("checkpoint {file}: tensor `{tensor}` is not part of the model")]
     UnexpectedTensor { file: PathBuf, tensor: String },
+    /// A checkpoint directory lacks a file the backbone needs.
+    #[error("checkpoint directory {dir}: {file} is missing; {hint}")]
+    MissingCheckpointFile {
+        dir: PathBuf,
+        file: String,
+        hint: String,
+    },
     /// Reading or writing a file failed.
     #[error("{path}: {source}")]
     Io {

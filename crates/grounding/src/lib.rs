@@ -25,6 +25,7 @@ pub mod metrics;
 pub mod model;
 pub mod objective;
 pub mod optim;
+pub mod qwen2_5_vl;
 pub mod text_baseline;
 pub mod tokenizer;
 pub mod train;
