@@ -408,7 +408,7 @@ mod tests {
     }
 
     #[test]
-    fn bicubic_keeps_a_constant_image_and_interpolates_between_edges() {
+    fn bicubic_keeps_a_constant_image_constant_and_a_ramp_monotonic() {
         let flat = RgbImage::from_pixel(7, 5, image::Rgb([10, 200, 77]));
         let up = resize_bicubic(&flat, 19, 11);
         assert!(up.pixels().all(|p| p.0 == [10, 200, 77]));
