@@ -29,7 +29,11 @@ fn load(model: &str, case: &str) -> (Qwen25Vl, image::RgbImage, String) {
     )
     .expect("json");
     let image = image::open(dir.join("image.png")).expect("image").to_rgb8();
-    (model, image, meta["prompt"].as_str().expect("prompt").to_string())
+    (
+        model,
+        image,
+        meta["prompt"].as_str().expect("prompt").to_string(),
+    )
 }
 
 fn bench(c: &mut Criterion) {
@@ -52,11 +56,19 @@ fn bench(c: &mut Criterion) {
     let mut g = c.benchmark_group("qwen2_5_vl_generate");
     g.throughput(Throughput::Elements(tokens as u64));
     g.bench_function("16_tokens_kv_cache", |b| {
-        b.iter(|| model.generate_ids(image, prompt, 16, 1.05).expect("generate"))
+        b.iter(|| {
+            model
+                .generate_ids(image, prompt, 16, 1.05)
+                .expect("generate")
+        })
     });
     g.throughput(Throughput::Elements(1));
     g.bench_function("prefill_only", |b| {
-        b.iter(|| model.generate_ids(image, prompt, 1, 1.05).expect("generate"))
+        b.iter(|| {
+            model
+                .generate_ids(image, prompt, 1, 1.05)
+                .expect("generate")
+        })
     });
     g.finish();
 }

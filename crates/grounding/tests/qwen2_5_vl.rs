@@ -70,10 +70,13 @@ fn check_preprocessing(name: &str) {
     let c = case(name);
     let pv = preprocess::preprocess(&c.image, c.model.preprocessor()).unwrap();
     let grid: Vec<i64> = pv.grid_thw.iter().map(|&g| g as i64).collect();
-    assert_eq!(grid, ids(&c.reference["image_grid_thw"]), "{name}: grid_thw");
+    assert_eq!(
+        grid,
+        ids(&c.reference["image_grid_thw"]),
+        "{name}: grid_thw"
+    );
     let shape = (pv.patches(), pv.patch_dim);
-    let got = Tensor::from_vec(pv.values, shape, &Device::Cpu)
-        .unwrap();
+    let got = Tensor::from_vec(pv.values, shape, &Device::Cpu).unwrap();
     let d = max_abs_diff(&got, &c.reference["pixel_values"]);
     eprintln!("{name}: pixel values max |diff| {d:e}");
     assert!(d <= 1e-6, "{name}: pixel values differ by {d}");
@@ -280,7 +283,13 @@ fn a_tensor_missing_from_the_index_is_named_with_the_file() {
     let mut v: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&index).unwrap()).unwrap();
     let name = "model.visual.blocks.2.attn.qkv.bias";
-    assert!(v["weight_map"].as_object_mut().unwrap().remove(name).is_some());
+    assert!(
+        v["weight_map"]
+            .as_object_mut()
+            .unwrap()
+            .remove(name)
+            .is_some()
+    );
     std::fs::write(&index, v.to_string()).unwrap();
     match open_err(tmp.path()) {
         GroundingError::MissingTensor { file, tensor } => {
@@ -315,7 +324,10 @@ fn a_tensor_of_the_wrong_shape_is_named_with_its_file() {
         }
         e => panic!("unexpected error {e}"),
     }
-    assert!(msg.contains(name) && msg.contains("model.safetensors"), "{msg}");
+    assert!(
+        msg.contains(name) && msg.contains("model.safetensors"),
+        "{msg}"
+    );
 }
 
 fn with_config_edit(model: &str, edit: impl FnOnce(&mut serde_json::Value)) -> String {
@@ -335,7 +347,10 @@ fn unsupported_config_fields_are_errors_naming_the_field() {
     let e = with_config_edit("model_single", |v| {
         v["rope_scaling"]["type"] = "yarn".into();
     });
-    assert!(e.contains("`rope_scaling.type`") && e.contains("yarn"), "{e}");
+    assert!(
+        e.contains("`rope_scaling.type`") && e.contains("yarn"),
+        "{e}"
+    );
     let e = with_config_edit("model_sharded", |v| {
         v["text_config"]["rope_parameters"]["rope_type"] = "linear".into();
     });
@@ -357,14 +372,21 @@ fn unsupported_config_fields_are_errors_naming_the_field() {
     let e = with_config_edit("model_single", |v| {
         v["rope_scaling"]["mrope_section"] = serde_json::json!([2, 3, 4]);
     });
-    assert!(e.contains("`mrope_section`") && e.contains("[2, 3, 4]"), "{e}");
+    assert!(
+        e.contains("`mrope_section`") && e.contains("[2, 3, 4]"),
+        "{e}"
+    );
 }
 
 #[test]
 fn missing_checkpoint_files_are_named_with_where_to_get_the_weights() {
     for (model, file, expect) in [
         ("model_sharded", "config.json", "config.json is missing"),
-        ("model_sharded", "tokenizer.json", "tokenizer.json is missing"),
+        (
+            "model_sharded",
+            "tokenizer.json",
+            "tokenizer.json is missing",
+        ),
         (
             "model_sharded",
             "model-00002-of-00002.safetensors",

@@ -119,7 +119,10 @@ impl ChatTokenizer {
         let start = ids.iter().position(|&t| t == self.image_pad);
         let count = ids.iter().filter(|&&t| t == self.image_pad).count();
         let image_range = match start {
-            Some(s) if count == image_tokens && ids[s..s + count].iter().all(|&t| t == self.image_pad) => {
+            Some(s)
+                if count == image_tokens
+                    && ids[s..s + count].iter().all(|&t| t == self.image_pad) =>
+            {
                 s..s + count
             }
             _ => {

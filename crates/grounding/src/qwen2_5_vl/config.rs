@@ -501,7 +501,12 @@ fn read_text(f: &mut Fields, tie_default: bool) -> Result<TextConfig> {
         }
         (Some(p), _) if !p.is_null() => ("rope_parameters", f.get("rope_parameters")),
         (_, Some(s)) if !s.is_null() => ("rope_scaling", f.get("rope_scaling")),
-        _ => return Err(f.error("rope_scaling", "is missing (mrope_section is needed)".into())),
+        _ => {
+            return Err(f.error(
+                "rope_scaling",
+                "is missing (mrope_section is needed)".into(),
+            ));
+        }
     };
     let rope = rope
         .and_then(Value::as_object)

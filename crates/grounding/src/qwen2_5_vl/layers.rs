@@ -88,7 +88,11 @@ pub fn attention(q: &Tensor, k: &Tensor, v: &Tensor, mask: Option<&Tensor>) -> R
 }
 
 /// cos and sin [L, 2 * freqs.len() / L] from per-position angles, duplicated over both halves.
-pub fn cos_sin(angles: &[f32], rows: usize, device: &candle_core::Device) -> Result<(Tensor, Tensor)> {
+pub fn cos_sin(
+    angles: &[f32],
+    rows: usize,
+    device: &candle_core::Device,
+) -> Result<(Tensor, Tensor)> {
     let half = angles.len() / rows;
     let t = Tensor::from_slice(angles, (rows, half), device)?;
     let t = Tensor::cat(&[&t, &t], 1)?;

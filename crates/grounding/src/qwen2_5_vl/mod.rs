@@ -362,10 +362,7 @@ impl Qwen25Vl {
             Some(&mut caches),
         )?;
         let n = input.tokens.ids.len();
-        let mut logits = self
-            .text
-            .logits(&out.last.i((0, n - 1..n))?)?
-            .squeeze(0)?;
+        let mut logits = self.text.logits(&out.last.i((0, n - 1..n))?)?.squeeze(0)?;
         let mut seen = input.tokens.ids.clone();
         let mut generated = Vec::new();
         for _ in 0..max_new_tokens {

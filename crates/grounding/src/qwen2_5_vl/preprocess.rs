@@ -392,7 +392,10 @@ mod tests {
     #[test]
     fn smart_resize_rounds_scales_up_and_scales_down() {
         // Plain rounding to multiples of 28 (ties to even as in Python).
-        assert_eq!(smart_resize(480, 640, 28, 3136, 1 << 30).unwrap(), (476, 644));
+        assert_eq!(
+            smart_resize(480, 640, 28, 3136, 1 << 30).unwrap(),
+            (476, 644)
+        );
         assert_eq!(smart_resize(42, 70, 28, 0, 1 << 30).unwrap(), (56, 56));
         // Too few pixels: scaled up with ceil.
         assert_eq!(smart_resize(30, 40, 28, 3136, 50176).unwrap(), (56, 84));
@@ -403,7 +406,9 @@ mod tests {
             smart_resize(480, 640, 28, 256 * 28 * 28, 1605632).unwrap(),
             (476, 644)
         );
-        let err = smart_resize(1, 300, 28, 0, 1 << 30).unwrap_err().to_string();
+        let err = smart_resize(1, 300, 28, 0, 1 << 30)
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("at most 200:1"), "{err}");
     }
 

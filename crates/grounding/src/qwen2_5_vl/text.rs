@@ -65,10 +65,12 @@ impl MultimodalRope {
     pub fn cos_sin(&self, positions: &[Vec<i64>; 3], device: &Device) -> Result<(Tensor, Tensor)> {
         let l = positions[0].len();
         let mut angles = Vec::with_capacity(l * self.inv_freq.len());
-        for i in 0..l {
+        let [t, h, w] = positions;
+        for ((&pt, &ph), &pw) in t.iter().zip(h).zip(w) {
+            let ids = [pt, ph, pw];
             let mut j = 0;
             for (chunk, &len) in self.section.iter().enumerate() {
-                let p = positions[chunk % 3][i] as f32;
+                let p = ids[chunk % 3] as f32;
                 angles.extend(self.inv_freq[j..j + len].iter().map(|f| p * f));
                 j += len;
             }
@@ -196,15 +198,14 @@ impl DecoderLayer {
         lora: Option<&LayerLora>,
         cache: Option<&mut KvCache>,
     ) -> Result<Tensor> {
-        let h = self.self_attn.forward(
-            &self.input_layernorm.forward(x)?,
-            rope,
-            mask,
-            lora,
-            cache,
-        )?;
+        let h =
+            self.self_attn
+                .forward(&self.input_layernorm.forward(x)?, rope, mask, lora, cache)?;
         let x = (x + h)?;
-        Ok((&x + self.mlp.forward(&self.post_attention_layernorm.forward(&x)?)?)?)
+        Ok((&x
+            + self
+                .mlp
+                .forward(&self.post_attention_layernorm.forward(&x)?)?)?)
     }
 }
 
@@ -408,7 +409,10 @@ mod tests {
 
     #[test]
     fn causal_mask_with_offset_sees_the_cache() {
-        let m = causal_mask(2, 3, &Device::Cpu).unwrap().to_vec2::<f32>().unwrap();
+        let m = causal_mask(2, 3, &Device::Cpu)
+            .unwrap()
+            .to_vec2::<f32>()
+            .unwrap();
         assert_eq!(m[0][..4], [0.0, 0.0, 0.0, 0.0]);
         assert_eq!(m[0][4], f32::NEG_INFINITY);
         assert_eq!(m[1], vec![0.0; 5]);

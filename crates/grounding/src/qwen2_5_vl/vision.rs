@@ -90,7 +90,11 @@ impl VisionAttention {
         // [N, 3, H, hd] -> three [H, N, hd].
         let qkv = self.qkv.forward(x)?.reshape((n, 3, self.heads, hd))?;
         let part = |i: usize| -> Result<Tensor> {
-            Ok(qkv.narrow(1, i, 1)?.squeeze(1)?.transpose(0, 1)?.contiguous()?)
+            Ok(qkv
+                .narrow(1, i, 1)?
+                .squeeze(1)?
+                .transpose(0, 1)?
+                .contiguous()?)
         };
         let q = apply_rotary(&part(0)?, cos, sin)?;
         let k = apply_rotary(&part(1)?, cos, sin)?;
@@ -131,7 +135,9 @@ impl VisionBlock {
     }
 
     fn forward(&self, x: &Tensor, cos: &Tensor, sin: &Tensor, bounds: &[usize]) -> Result<Tensor> {
-        let x = (x + self.attn.forward(&self.norm1.forward(x)?, cos, sin, bounds)?)?;
+        let x = (x + self
+            .attn
+            .forward(&self.norm1.forward(x)?, cos, sin, bounds)?)?;
         Ok((&x + self.mlp.forward(&self.norm2.forward(&x)?)?)?)
     }
 }
@@ -259,12 +265,19 @@ impl VisionTower {
             .flat_map(|&b| (0..unit).map(move |u| (b * unit + u) as u32))
             .collect();
         let order = Tensor::from_vec(patch_order.clone(), n, device)?;
-        let x = self.patch_embed.forward(pixel_values)?.index_select(&order, 0)?;
+        let x = self
+            .patch_embed
+            .forward(pixel_values)?
+            .index_select(&order, 0)?;
         let angles = self.rotary_angles(grid_thw);
         let half = angles.len() / n;
         let reordered: Vec<f32> = patch_order
             .iter()
-            .flat_map(|&p| angles[p as usize * half..(p as usize + 1) * half].iter().copied())
+            .flat_map(|&p| {
+                angles[p as usize * half..(p as usize + 1) * half]
+                    .iter()
+                    .copied()
+            })
             .collect();
         let (cos, sin) = cos_sin(&reordered, n, device)?;
         let full: Vec<usize> = (0..=t).map(|i| i * h * w).collect();

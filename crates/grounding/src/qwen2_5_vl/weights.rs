@@ -111,12 +111,11 @@ impl CheckpointFiles {
             index_path
         } else if single.is_file() {
             // SAFETY: checkpoint files are not modified while mapped.
-            let st = unsafe { MmapedSafetensors::new(&single) }.map_err(|e| {
-                GroundingError::Format {
+            let st =
+                unsafe { MmapedSafetensors::new(&single) }.map_err(|e| GroundingError::Format {
                     path: single.clone(),
                     message: format!("not a safetensors file: {e}"),
-                }
-            })?;
+                })?;
             for (name, _) in st.tensors() {
                 routing.insert(name, single.clone());
             }
@@ -147,12 +146,11 @@ impl CheckpointFiles {
         files.sort();
         files.dedup();
         // SAFETY: checkpoint files are not modified while mapped.
-        let tensors = unsafe { MmapedSafetensors::multi(&files) }.map_err(|e| {
-            GroundingError::Format {
+        let tensors =
+            unsafe { MmapedSafetensors::multi(&files) }.map_err(|e| GroundingError::Format {
                 path: self.weights_manifest.clone(),
                 message: format!("cannot map the weights: {e}"),
-            }
-        })?;
+            })?;
         let errors = LoadErrors::default();
         let backend = CheckedSafetensors {
             tensors,
@@ -161,7 +159,10 @@ impl CheckpointFiles {
             errors: errors.clone(),
         };
         let backend: Box<dyn SimpleBackend> = Box::new(backend);
-        Ok((VarBuilder::from_backend(backend, dtype, device.clone()), errors))
+        Ok((
+            VarBuilder::from_backend(backend, dtype, device.clone()),
+            errors,
+        ))
     }
 }
 
@@ -198,7 +199,13 @@ struct CheckedSafetensors {
 }
 
 impl CheckedSafetensors {
-    fn load(&self, name: &str, shape: Option<&Shape>, dtype: DType, dev: &Device) -> candle_core::Result<Tensor> {
+    fn load(
+        &self,
+        name: &str,
+        shape: Option<&Shape>,
+        dtype: DType,
+        dev: &Device,
+    ) -> candle_core::Result<Tensor> {
         let file = self.routing.get(name).ok_or_else(|| {
             self.errors.record(GroundingError::MissingTensor {
                 file: self.manifest.clone(),
