@@ -379,6 +379,54 @@ fn unsupported_config_fields_are_errors_naming_the_field() {
 }
 
 #[test]
+fn generic_transformers_fields_are_accepted_and_quantization_is_not() {
+    // Some transformers versions write every generic config attribute into
+    // vision_config, and 4.52+ repeat the text fields beside text_config.
+    let tmp = copy_model("model_single");
+    let path = tmp.path().join("config.json");
+    let mut v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    for (k, x) in [
+        ("return_dict", serde_json::json!(true)),
+        ("pruned_heads", serde_json::json!({})),
+        ("bad_words_ids", serde_json::Value::Null),
+        ("temperature", serde_json::json!(1.0)),
+        (
+            "_name_or_path",
+            serde_json::json!("Qwen/Qwen2.5-VL-3B-Instruct"),
+        ),
+    ] {
+        v["vision_config"][k] = x.clone();
+        v[k] = x;
+    }
+    std::fs::write(&path, v.to_string()).unwrap();
+    let model = open_qwen2_5_vl(tmp.path(), Qwen25VlOptions::default()).unwrap();
+    assert_eq!(model.config().text.num_key_value_heads, 2);
+
+    let mut nested: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(fixtures().join("model_sharded/config.json")).unwrap(),
+    )
+    .unwrap();
+    nested["hidden_size"] = 64.into();
+    nested["rope_theta"] = 1e6.into();
+    let tmp = copy_model("model_sharded");
+    std::fs::write(tmp.path().join("config.json"), nested.to_string()).unwrap();
+    assert!(open_qwen2_5_vl(tmp.path(), Qwen25VlOptions::default()).is_ok());
+
+    let e = with_config_edit("model_single", |v| {
+        v["quantization_config"] = serde_json::json!({"quant_method": "awq"});
+    });
+    assert!(
+        e.contains("`quantization_config`") && e.contains("not supported"),
+        "{e}"
+    );
+    let e = with_config_edit("model_single", |v| {
+        v["vision_config"]["pruned_heads"] = serde_json::json!({"0": [1]});
+    });
+    assert!(e.contains("`vision_config.pruned_heads`"), "{e}");
+}
+
+#[test]
 fn missing_checkpoint_files_are_named_with_where_to_get_the_weights() {
     for (model, file, expect) in [
         ("model_sharded", "config.json", "config.json is missing"),

@@ -20,35 +20,98 @@ use serde_json::{Map, Value};
 
 use crate::error::{GroundingError, Result};
 
-/// Top-level and `text_config` fields that do not change what inference computes.
+/// Top-level and `text_config` fields that do not change what inference computes:
+/// checkpoint metadata, training-only settings, and the generation defaults every
+/// transformers config carries (decoding options are [`super::Qwen25VlOptions`]).
 const IGNORED_TOP: &[&str] = &[
     "_name_or_path",
+    "_commit_hash",
+    "_attn_implementation_autoset",
     "architectures",
     "model_type",
     "transformers_version",
     "torch_dtype",
     "dtype",
+    "use_bfloat16",
     "initializer_range",
     "use_cache",
     "bos_token_id",
     "eos_token_id",
     "pad_token_id",
+    "sep_token_id",
+    "decoder_start_token_id",
     "vision_token_id",
     "attention_dropout",
     "max_window_layers",
     "max_position_embeddings",
     "sliding_window",
+    "return_dict",
+    "output_hidden_states",
+    "output_attentions",
+    "torchscript",
+    "tf_legacy_loss",
+    "chunk_size_feed_forward",
+    "is_encoder_decoder",
+    "is_decoder",
+    "cross_attention_hidden_size",
+    "add_cross_attention",
+    "tie_encoder_decoder",
+    "finetuning_task",
+    "id2label",
+    "label2id",
+    "tokenizer_class",
+    "prefix",
+    "task_specific_params",
+    "problem_type",
+    "max_length",
+    "min_length",
+    "do_sample",
+    "early_stopping",
+    "num_beams",
+    "num_beam_groups",
+    "diversity_penalty",
+    "temperature",
+    "top_k",
+    "top_p",
+    "typical_p",
+    "repetition_penalty",
+    "length_penalty",
+    "no_repeat_ngram_size",
+    "encoder_no_repeat_ngram_size",
+    "bad_words_ids",
+    "num_return_sequences",
+    "output_scores",
+    "return_dict_in_generate",
+    "forced_bos_token_id",
+    "forced_eos_token_id",
+    "remove_invalid_values",
+    "exponential_decay_length_penalty",
+    "suppress_tokens",
+    "begin_suppress_tokens",
 ];
 
-/// `vision_config` fields that do not change what inference on images computes.
-const IGNORED_VISION: &[&str] = &[
-    "_name_or_path",
-    "model_type",
-    "torch_dtype",
-    "dtype",
-    "initializer_range",
-    "tokens_per_second",
+/// Text fields transformers ignores at the top level when `text_config` is present
+/// (4.52-4.57 write both); they are ignored here too in that case.
+const TEXT_FIELDS: &[&str] = &[
+    "vocab_size",
+    "hidden_size",
+    "intermediate_size",
+    "num_hidden_layers",
+    "num_attention_heads",
+    "num_key_value_heads",
+    "head_dim",
+    "hidden_act",
+    "rms_norm_eps",
+    "rope_theta",
+    "rope_scaling",
+    "rope_parameters",
+    "use_sliding_window",
+    "layer_types",
 ];
+
+/// `vision_config` fields that do not change what inference on images computes
+/// (besides the generic ones of [`IGNORED_TOP`]).
+const IGNORED_VISION: &[&str] = &["tokens_per_second", "tie_word_embeddings"];
 
 /// The vision tower's sizes.
 #[derive(Debug, Clone, PartialEq)]
@@ -246,6 +309,18 @@ impl<'a> Fields<'a> {
         }
     }
 
+    /// `pruned_heads`, a generic transformers field, must be empty when present.
+    fn no_pruned_heads(&mut self) -> Result<()> {
+        match self.get("pruned_heads") {
+            None | Some(Value::Null) => Ok(()),
+            Some(Value::Object(m)) if m.is_empty() => Ok(()),
+            Some(v) => Err(self.error(
+                "pruned_heads",
+                format!("= {v} is not supported (pruned attention heads)"),
+            )),
+        }
+    }
+
     /// Fails on the first field neither consumed nor in `ignored`.
     fn finish(&self, ignored: &[&str]) -> Result<()> {
         for key in self.map.keys() {
@@ -279,6 +354,7 @@ impl Qwen25VlConfig {
             message: "the configuration is not a JSON object".into(),
         })?;
         let mut top = Fields::new(path, "", root);
+        top.no_pruned_heads()?;
         top.expect_str("model_type", "qwen2_5_vl", false)?;
         let image_token_id = top.u32("image_token_id")?;
         let video_token_id = top.u32("video_token_id")?;
@@ -286,13 +362,17 @@ impl Qwen25VlConfig {
         let vision_end_token_id = top.u32("vision_end_token_id")?;
         let vision_map = object(&mut top, "vision_config")?;
         let mut vision_fields = Fields::new(path, "vision_config.", vision_map);
+        vision_fields.no_pruned_heads()?;
         let vision = read_vision(&mut vision_fields)?;
-        vision_fields.finish(IGNORED_VISION)?;
+        let ignored_vision: Vec<&str> = IGNORED_TOP.iter().chain(IGNORED_VISION).copied().collect();
+        vision_fields.finish(&ignored_vision)?;
 
+        let nested = root.contains_key("text_config");
         let text = match root.get("text_config") {
             Some(_) => {
                 let map = object(&mut top, "text_config")?;
                 let mut fields = Fields::new(path, "text_config.", map);
+                fields.no_pruned_heads()?;
                 let tie_default = top.bool_or("tie_word_embeddings", false)?;
                 let t = read_text(&mut fields, tie_default)?;
                 fields.finish(IGNORED_TOP)?;
@@ -300,7 +380,12 @@ impl Qwen25VlConfig {
             }
             None => read_text(&mut top, false)?,
         };
-        top.finish(IGNORED_TOP)?;
+        if nested {
+            let ignored: Vec<&str> = IGNORED_TOP.iter().chain(TEXT_FIELDS).copied().collect();
+            top.finish(&ignored)?;
+        } else {
+            top.finish(IGNORED_TOP)?;
+        }
         let cfg = Self {
             text,
             vision,
