@@ -165,6 +165,27 @@ fn greedy_generation_with_kv_cache_matches_the_reference_large() {
 }
 
 #[test]
+fn the_fixture_prompts_are_embodied_r1_prompts_and_the_chat_is_the_reference_text() {
+    use pvla_grounding::qwen2_5_vl::chat::chat_text;
+    use pvla_grounding::text_baseline::{Ability, prompt};
+    for (name, ability, instruction) in [
+        ("case_small", Ability::Rrg, "put carrot on plate"),
+        ("case_large", Ability::Reg, "the spoon next to the towel"),
+    ] {
+        let meta: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(fixtures().join(name).join("reference.json")).unwrap(),
+        )
+        .unwrap();
+        assert_eq!(meta["prompt"], prompt(ability, instruction).as_str());
+        // The reference template renders one <|image_pad|> before the processor expands it.
+        assert_eq!(
+            meta["chat_text"],
+            chat_text(meta["prompt"].as_str().unwrap(), 1).as_str()
+        );
+    }
+}
+
+#[test]
 fn encode_returns_h_mm_and_the_merged_patch_grid() {
     let c = case("case_large");
     let out = c.model.encode(&c.image, &c.prompt, None).unwrap();

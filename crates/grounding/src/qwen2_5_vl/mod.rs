@@ -28,7 +28,6 @@ pub mod vision;
 pub mod weights;
 
 use std::collections::BTreeMap;
-use std::ops::Range;
 use std::path::Path;
 
 use candle_core::{DType, Device, IndexOp, Tensor};
@@ -433,7 +432,7 @@ impl Backbone for Qwen25Vl {
             hidden,
             visual_features,
             visual_range: input.tokens.image_range.clone(),
-            text_range: Range::clone(&input.tokens.prompt_range),
+            text_range: input.tokens.prompt_range.clone(),
         };
         out.validate()?;
         Ok(out)

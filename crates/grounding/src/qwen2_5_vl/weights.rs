@@ -228,7 +228,11 @@ impl CheckedSafetensors {
                 expected: shape.dims().to_vec(),
             }));
         }
-        self.tensors.load(name, dev)?.to_dtype(dtype)
+        // Converted on the CPU, then moved: a GPU never holds the bf16 copy.
+        self.tensors
+            .load(name, &Device::Cpu)?
+            .to_dtype(dtype)?
+            .to_device(dev)
     }
 }
 
