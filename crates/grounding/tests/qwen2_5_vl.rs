@@ -221,6 +221,44 @@ fn encode_returns_h_mm_and_the_merged_patch_grid() {
     assert!(max_abs_diff(&out1.hidden, &c.reference["hidden_states_1"]) <= 1e-4);
     let err = model.set_hidden_layer(3).unwrap_err().to_string();
     assert!(err.contains("hidden_layer = 3"), "{err}");
+    let err = model
+        .encode(&c.image, "look <|vision_start|> here", None)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("special token <|vision_start|>"), "{err}");
+}
+
+#[test]
+fn image_sizing_can_be_overridden_as_embodied_r1_evaluates() {
+    let dir = fixtures().join("model_sharded");
+    let image = image::RgbImage::from_pixel(640, 480, image::Rgb([90, 120, 30]));
+    // Embodied-R1's evaluation sizing: a 640x480 camera image stays 644x476.
+    let model = open_qwen2_5_vl(
+        &dir,
+        Qwen25VlOptions {
+            min_pixels: Some(256 * 28 * 28),
+            max_pixels: Some(1605632),
+            ..Qwen25VlOptions::default()
+        },
+    )
+    .unwrap();
+    let input = model.prepare(&image, "put carrot on plate").unwrap();
+    assert_eq!(input.pixel_values.grid_thw, [1, 34, 46]);
+    assert_eq!(input.tokens.image_range.len(), 17 * 23);
+    let err = open_qwen2_5_vl(
+        &dir,
+        Qwen25VlOptions {
+            min_pixels: Some(10_000),
+            max_pixels: Some(5_000),
+            ..Qwen25VlOptions::default()
+        },
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        err.contains("min_pixels = 10000 exceeds max_pixels = 5000"),
+        "{err}"
+    );
 }
 
 #[test]

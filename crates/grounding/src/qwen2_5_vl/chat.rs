@@ -29,6 +29,17 @@ const ENDOFTEXT: &str = "<|endoftext|>";
 const VISION_START: &str = "<|vision_start|>";
 const VISION_END: &str = "<|vision_end|>";
 const IMAGE_PAD: &str = "<|image_pad|>";
+/// Tokens that structure the conversation; a prompt holding one would break it.
+const STRUCTURAL: [&str; 8] = [
+    IM_START,
+    IM_END,
+    ENDOFTEXT,
+    VISION_START,
+    VISION_END,
+    IMAGE_PAD,
+    "<|video_pad|>",
+    "<|vision_pad|>",
+];
 
 /// The chat text for one image of `image_tokens` merged tokens and a prompt.
 pub fn chat_text(prompt: &str, image_tokens: usize) -> String {
@@ -109,6 +120,11 @@ impl ChatTokenizer {
 
     /// Tokenizes the templated conversation for one image and one prompt.
     pub fn encode_chat(&self, prompt: &str, image_tokens: usize) -> Result<ChatTokens> {
+        if let Some(token) = STRUCTURAL.iter().find(|t| prompt.contains(**t)) {
+            return Err(GroundingError::Unsupported(format!(
+                "the prompt contains the special token {token}, which the chat template places itself: {prompt:?}"
+            )));
+        }
         let text = chat_text(prompt, image_tokens);
         let ids = self
             .tokenizer
@@ -127,7 +143,7 @@ impl ChatTokenizer {
             }
             _ => {
                 return Err(GroundingError::Unsupported(format!(
-                    "the prompt must not contain image tokens: found {count} <|image_pad|> where the image has {image_tokens}"
+                    "the tokenizer did not keep the {image_tokens} <|image_pad|> tokens together (found {count})"
                 )));
             }
         };

@@ -118,6 +118,13 @@ pub fn open_qwen2_5_vl(dir: &Path, options: Qwen25VlOptions) -> Result<Qwen25Vl>
     if let Some(m) = options.max_pixels {
         preprocessor.max_pixels = m;
     }
+    preprocessor.validate().map_err(|reason| {
+        GroundingError::config(
+            "min_pixels/max_pixels",
+            format!("{}/{}", preprocessor.min_pixels, preprocessor.max_pixels),
+            &reason,
+        )
+    })?;
     let tokenizer = ChatTokenizer::from_file(&files.tokenizer, &cfg)?;
     let layout = TensorLayout::detect(&files)?;
     let (vb, errors) = files.var_builder(DType::F32, &options.device)?;

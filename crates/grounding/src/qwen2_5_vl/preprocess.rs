@@ -153,7 +153,8 @@ impl PreprocessorConfig {
         Ok(cfg)
     }
 
-    fn validate(&self) -> std::result::Result<(), String> {
+    /// Rejects zero patch sizes, `min_pixels > max_pixels` and a zero or non-finite std.
+    pub fn validate(&self) -> std::result::Result<(), String> {
         if self.patch_size == 0 || self.merge_size == 0 || self.temporal_patch_size == 0 {
             return Err(format!(
                 "patch_size {}, merge_size {} and temporal_patch_size {} must be positive",
