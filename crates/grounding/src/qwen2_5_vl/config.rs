@@ -543,9 +543,6 @@ fn read_vision(f: &mut Fields) -> Result<VisionConfig> {
 
 fn read_text(f: &mut Fields, tie_default: bool) -> Result<TextConfig> {
     f.expect_str("hidden_act", "silu", true)?;
-    if f.map.contains_key("model_type") {
-        f.get("model_type");
-    }
     if f.bool_or("use_sliding_window", false)? {
         return Err(f.error(
             "use_sliding_window",

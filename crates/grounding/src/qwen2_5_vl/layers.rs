@@ -87,7 +87,8 @@ pub fn attention(q: &Tensor, k: &Tensor, v: &Tensor, mask: Option<&Tensor>) -> R
     Ok(weights.matmul(v)?)
 }
 
-/// cos and sin [L, 2 * freqs.len() / L] from per-position angles, duplicated over both halves.
+/// cos and sin [rows, 2 * angles.len() / rows] of row-major angles [rows, n], each row
+/// duplicated over both halves of the rotated dimension.
 pub fn cos_sin(
     angles: &[f32],
     rows: usize,
