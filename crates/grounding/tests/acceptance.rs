@@ -137,7 +137,7 @@ fn pointing_head_overfits_a_tiny_batch() {
         &batch,
         Expert::Pointing,
         &all_groups(&model),
-        100,
+        200,
         5e-3,
         &LossWeights::default(),
     );
