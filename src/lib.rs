@@ -8,5 +8,5 @@ pub use pvla_executors as executors;
 pub use pvla_geometry as geometry;
 pub use pvla_grounding as grounding;
 pub use pvla_motion as motion;
-pub use pvla_transport as transport;
 pub use pvla_runner as runner;
+pub use pvla_transport as transport;

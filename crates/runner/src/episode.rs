@@ -188,7 +188,7 @@ fn camera_for(
     height: u32,
 ) -> std::result::Result<PinholeCamera, String> {
     if (camera.width(), camera.height()) == (width, height) {
-        return Ok(camera.clone());
+        return Ok(*camera);
     }
     camera.rescaled(width, height).map_err(|e| {
         format!(

@@ -66,9 +66,9 @@ fn put(image: &mut RgbImage, x: i64, y: i64, colour: [u8; 3], alpha: f64) {
         return;
     }
     let i = ((y as usize) * image.width as usize + x as usize) * 3;
-    for c in 0..3 {
-        let old = f64::from(image.data[i + c]);
-        image.data[i + c] = (old + (f64::from(colour[c]) - old) * alpha).round() as u8;
+    for (value, &target) in image.data[i..i + 3].iter_mut().zip(&colour) {
+        let old = f64::from(*value);
+        *value = (old + (f64::from(target) - old) * alpha).round() as u8;
     }
 }
 

@@ -6,9 +6,10 @@
 //! count, the LoRA state a head runs with) and reports a disagreement at the
 //! head, so a pipeline never silently reads a head it did not describe.
 //!
-//! The observation is area-resampled to the backbone's input size with
-//! [`RgbImage::resized_area`], the resize the data set generator applies to
-//! its training images. Text heads are the Embodied-R1 baseline: the slot's
+//! For the embedded backbone the observation is area-resampled to its input
+//! size with [`RgbImage::resized_area`], the resize the data set generator
+//! applies to its training images; Qwen2.5-VL does its own preprocessing and
+//! runs text heads only (no typed heads trained on its hidden states ship). Text heads are the Embodied-R1 baseline: the slot's
 //! query wrapped by [`text_baseline::slot_prompt`], greedy decoding, and the
 //! reference parser; an answer that does not parse is a failed reading, not a
 //! point.
@@ -20,9 +21,11 @@ use candle_core::Device;
 use pvla_contracts::{
     Backbone, ContractsError, GeometryKind, HeadSpec, Heatmap, Pipeline, RgbImage, Slot, TextOutput,
 };
-use pvla_grounding::backbone::Expert;
+use pvla_grounding::backbone::{Expert, TextGenerator};
 use pvla_grounding::embedded::DecodeOptions;
 use pvla_grounding::model::{GroundingModel, Prediction};
+use pvla_grounding::qwen2_5_vl::preprocess::smart_resize;
+use pvla_grounding::qwen2_5_vl::{Qwen25Vl, Qwen25VlOptions, open_qwen2_5_vl};
 use pvla_grounding::text_baseline::{self, Parsed};
 
 use crate::{Result, RunnerError};
@@ -64,9 +67,18 @@ pub struct Reading {
     pub readout_s: f64,
 }
 
+/// The loaded backbone.
+enum Model {
+    /// The embedded backbone with its trained adapter, heads and LoRA states.
+    Embedded(Box<GroundingModel>),
+    /// Qwen2.5-VL from a Hugging Face checkpoint: text heads only, since no
+    /// typed heads trained on its hidden states are shipped.
+    Qwen(Box<Qwen25Vl>),
+}
+
 /// A loaded backbone with the heads of a pipeline bound to it.
 pub struct Perception {
-    model: GroundingModel,
+    model: Model,
     heads: BTreeMap<String, BoundHead>,
 }
 
@@ -85,15 +97,15 @@ impl Perception {
                     )
                     .into());
                 }
-                GroundingModel::load(&weights.value, &Device::Cpu)?
+                Model::Embedded(Box::new(GroundingModel::load(
+                    &weights.value,
+                    &Device::Cpu,
+                )?))
             }
-            Backbone::Qwen25Vl { checkpoint } => {
-                return Err(ContractsError::at(
-                    &checkpoint.at,
-                    "`pvla run` reads typed heads trained on the embedded backbone; heads for qwen2_5_vl hidden states are not shipped",
-                )
-                .into());
-            }
+            Backbone::Qwen25Vl { checkpoint } => Model::Qwen(Box::new(open_qwen2_5_vl(
+                &checkpoint.value,
+                Qwen25VlOptions::default(),
+            )?)),
         };
         let mut heads = BTreeMap::new();
         for slot in &pipeline.contract.slots {
@@ -101,15 +113,13 @@ impl Perception {
                 .heads
                 .get(&slot.head)
                 .expect("the contracts crate checks that a slot's head is declared");
-            heads.insert(slot.head.clone(), bind(&model, &head.name, &head.spec)?);
+            let bound = match &model {
+                Model::Embedded(m) => bind(m, &head.name, &head.spec)?,
+                Model::Qwen(_) => bind_text_only(&head.name, &head.spec)?,
+            };
+            heads.insert(slot.head.clone(), bound);
         }
         Ok(Perception { model, heads })
-    }
-
-    /// The backbone's input size.
-    pub fn input_size(&self) -> (u32, u32) {
-        let c = &self.model.config().backbone;
-        (c.image_width, c.image_height)
     }
 
     /// Read `slot`'s head for `query` on `image` (any size; it is resampled).
@@ -121,10 +131,6 @@ impl Perception {
                 head: slot.head.clone(),
                 message: "not bound: Perception::open was given another pipeline".into(),
             })?;
-        let (w, h) = self.input_size();
-        let small = image.resized_area(w, h)?;
-        let input = image::RgbImage::from_raw(w, h, small.data)
-            .expect("resized_area returns width * height * 3 bytes");
         let started = Instant::now();
         let mut reading = Reading {
             head: slot.head.clone(),
@@ -136,22 +142,26 @@ impl Perception {
             failure: None,
             readout_s: 0.0,
         };
-        match bound {
-            BoundHead::Typed { expert, lora } => {
-                let prediction = self
-                    .model
+        match (&self.model, bound) {
+            (Model::Embedded(model), BoundHead::Typed { expert, lora }) => {
+                let input = embedded_input(model, image)?;
+                let prediction = model
                     .predict_with_lora(&[&input], &[query], expert, lora)?
                     .pop()
                     .expect("one prediction per image");
                 reading.readout_s = started.elapsed().as_secs_f64();
                 fill_typed(&mut reading, prediction);
             }
-            BoundHead::Text {
-                output,
-                max_new_tokens,
-            } => {
+            (
+                Model::Embedded(model),
+                BoundHead::Text {
+                    output,
+                    max_new_tokens,
+                },
+            ) => {
+                let input = embedded_input(model, image)?;
                 let prompt = text_baseline::slot_prompt(query, output);
-                let generation = self.model.backbone().generate_with(
+                let generation = model.backbone().generate_with(
                     &input,
                     &prompt,
                     DecodeOptions {
@@ -160,8 +170,36 @@ impl Perception {
                     },
                 )?;
                 reading.readout_s = started.elapsed().as_secs_f64();
-                fill_text(&mut reading, &generation.text, (w, h), slot);
+                fill_text(&mut reading, &generation.text, input.dimensions(), slot);
                 reading.text = Some(generation.text);
+            }
+            (
+                Model::Qwen(model),
+                BoundHead::Text {
+                    output,
+                    max_new_tokens,
+                },
+            ) => {
+                let input =
+                    image::RgbImage::from_raw(image.width, image.height, image.data.clone())
+                        .expect("validated by the caller's observation check");
+                let prompt = text_baseline::slot_prompt(query, output);
+                let generation = model.generate(&input, &prompt, max_new_tokens)?;
+                reading.readout_s = started.elapsed().as_secs_f64();
+                // Qwen2.5-VL answers in pixels of its resized input.
+                let p = model.preprocessor();
+                let (rh, rw) = smart_resize(
+                    image.height,
+                    image.width,
+                    p.factor(),
+                    p.min_pixels,
+                    p.max_pixels,
+                )?;
+                fill_text(&mut reading, &generation.text, (rw, rh), slot);
+                reading.text = Some(generation.text);
+            }
+            (Model::Qwen(_), BoundHead::Typed { .. }) => {
+                unreachable!("bind_text_only binds only text heads on qwen2_5_vl")
             }
         }
         Ok(reading)
@@ -228,6 +266,42 @@ fn head_error(head: &str, message: String) -> RunnerError {
     RunnerError::Head {
         head: head.to_string(),
         message,
+    }
+}
+
+/// The observation at the embedded backbone's input size.
+fn embedded_input(model: &GroundingModel, image: &RgbImage) -> Result<image::RgbImage> {
+    let c = &model.config().backbone;
+    let small = image.resized_area(c.image_width, c.image_height)?;
+    Ok(
+        image::RgbImage::from_raw(c.image_width, c.image_height, small.data)
+            .expect("resized_area returns width * height * 3 bytes"),
+    )
+}
+
+/// On Qwen2.5-VL only text heads run: the typed heads of this project are
+/// trained on the embedded backbone's hidden states.
+fn bind_text_only(name: &str, spec: &HeadSpec) -> Result<BoundHead> {
+    match spec {
+        HeadSpec::Text {
+            output,
+            max_new_tokens,
+            lora: None,
+        } => Ok(BoundHead::Text {
+            output: *output,
+            max_new_tokens: *max_new_tokens as usize,
+        }),
+        HeadSpec::Text { lora: Some(l), .. } => Err(head_error(
+            name,
+            format!("lora `{l}`: no LoRA states are shipped for qwen2_5_vl"),
+        )),
+        other => Err(head_error(
+            name,
+            format!(
+                "a `{}` head needs head weights trained on qwen2_5_vl hidden states, which are not shipped; on this backbone `pvla run` reads `text` heads (the Embodied-R1 baseline)",
+                other.kind()
+            ),
+        )),
     }
 }
 

@@ -251,7 +251,7 @@ mod tests {
 
     fn record(i: u32) -> EpisodeRecord {
         let outcome = ExecuteOutcome {
-            success: i % 2 == 0,
+            success: i.is_multiple_of(2),
             failure: (i % 2 == 1).then(|| Failure {
                 stage: pvla_contracts::FailureStage::Grasp,
                 reason: "slipped".into(),
