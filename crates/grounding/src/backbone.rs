@@ -104,6 +104,9 @@ pub struct BatchedOutput {
     pub visual_features: Tensor,
     /// Visual token positions (the same for every sample of a batch).
     pub visual_range: Range<usize>,
+    /// The input images [B, 3, H, W] in [-1, 1], from a backbone with a fixed
+    /// input size; an OFG head with a pixel skip reads them.
+    pub pixels: Option<Tensor>,
 }
 
 impl BackboneOutput {
@@ -189,6 +192,7 @@ impl BackboneOutput {
             key_mask: Tensor::stack(&masks, 0)?,
             visual_features: Tensor::stack(&vis, 0)?,
             visual_range: first.visual_range.clone(),
+            pixels: None,
         })
     }
 }

@@ -651,6 +651,7 @@ impl Backbone for EmbeddedBackbone {
             key_mask: Tensor::from_vec(mask, (images.len(), n_vis + l), &self.device)?,
             visual_features: fvis,
             visual_range: 0..n_vis,
+            pixels: Some(imgs),
         })
     }
 }

@@ -6,6 +6,10 @@
 //! * [`OfgHead`]: FiLM of F_vis by g_ofg, `F' = gamma(g) * F_vis + beta(g)`
 //!   with `gamma = 1 + W_gamma g` (identity at initialisation), then a
 //!   convolutional decoder to heatmap logits at `upsample` times the patch grid.
+//!   With `ofg_pixel_channels > 0` the decoder also reads the input image
+//!   through a small convolutional skip at the heatmap's resolution (a U-Net
+//!   style shortcut): F_vis alone is one vector per 16x16 patch, too coarse
+//!   for a contact point on a spoon handle a few pixels wide.
 //!   The peak (i*, j*) maps to (j*/(W_o-1), i*/(H_o-1)).
 //! * [`VtgHead`]: T learned waypoint queries plus fixed sinusoidal temporal
 //!   encodings attend H_mm directly; `tau_t = sigmoid(W_tau z_t + b_tau)`.
@@ -16,7 +20,9 @@
 //! pointing: `pointer_query` [1, d], `w_q.weight`, `w_k.weight`, `w_v.weight`
 //! [d, d], `ln.{weight,bias}` [d], `proj.{weight [2, d], bias [2]}`, `log_sigma` [2];
 //! ofg: `film.{weight [2C, d], bias [2C]}`, `conv1.{weight [c, C, 3, 3], bias}`,
-//! `conv2.{weight [c, c, 3, 3], bias}`, `out.{weight [1, c, 1, 1], bias [1]}`;
+//! `conv2.{weight [c, c, 3, 3], bias}`, `out.{weight [1, c, 1, 1], bias [1]}`,
+//! and with a pixel skip of k channels `pixel_stem.{weight [k, 3, 3, 3], bias}`,
+//! `pixel_conv.{weight [k, k, 3, 3], bias}`, `fuse.{weight [c, c + k, 3, 3], bias}`;
 //! vtg: `queries` [T, d_v], `w_q.weight` [d_v, d_v], `w_k.weight`, `w_v.weight`
 //! [d_v, D], `proj.{weight [2, d_v], bias [2]}`.
 
@@ -35,6 +41,10 @@ pub struct HeadsConfig {
     pub ofg_channels: usize,
     /// OFG heatmap resolution as a multiple of the patch grid (H_o = s h, W_o = s w).
     pub ofg_upsample: usize,
+    /// Channels of the OFG decoder's pixel skip (0: none, F_vis only). The
+    /// input image size must then be a multiple of the heatmap size.
+    #[serde(default)]
+    pub ofg_pixel_channels: usize,
     /// VTG waypoints T.
     pub waypoints: usize,
     /// VTG attention width d_v.
@@ -50,6 +60,7 @@ impl Default for HeadsConfig {
         Self {
             ofg_channels: 32,
             ofg_upsample: 4,
+            ofg_pixel_channels: 0,
             waypoints: 8,
             vtg_dim: 128,
             vtg_heads: 4,
@@ -142,6 +153,14 @@ impl PointingHead {
     }
 }
 
+/// The OFG decoder's shortcut from the input pixels.
+#[derive(Debug, Clone)]
+struct PixelSkip {
+    stem: Conv2d,
+    conv: Conv2d,
+    fuse: Conv2d,
+}
+
 /// FiLM-modulated convolutional heatmap decoder.
 #[derive(Debug, Clone)]
 pub struct OfgHead {
@@ -149,6 +168,7 @@ pub struct OfgHead {
     conv1: Conv2d,
     conv2: Conv2d,
     out: Conv2d,
+    pixel_skip: Option<PixelSkip>,
     channels: usize,
     upsample: usize,
 }
@@ -165,6 +185,14 @@ impl OfgHead {
             film: candle_nn::linear(dim, 2 * channels, vb.pp("film"))?,
             conv1: candle_nn::conv2d(channels, c, 3, pad, vb.pp("conv1"))?,
             conv2: candle_nn::conv2d(c, c, 3, pad, vb.pp("conv2"))?,
+            pixel_skip: match cfg.ofg_pixel_channels {
+                0 => None,
+                k => Some(PixelSkip {
+                    stem: candle_nn::conv2d(3, k, 3, pad, vb.pp("pixel_stem"))?,
+                    conv: candle_nn::conv2d(k, k, 3, pad, vb.pp("pixel_conv"))?,
+                    fuse: candle_nn::conv2d(c + k, c, 3, pad, vb.pp("fuse"))?,
+                }),
+            },
             // The logit layer starts at zero: a random one makes the first steps'
             // large MSE gradients drive the GELU decoder into its flat negative range.
             out: Conv2d::new(
@@ -181,8 +209,14 @@ impl OfgHead {
         })
     }
 
-    /// F_vis [B, C, h, w], g_ofg [B, d] -> heatmap logits [B, s h, s w].
-    pub fn forward(&self, visual: &Tensor, pooled: &Tensor) -> Result<Tensor> {
+    /// F_vis [B, C, h, w], g_ofg [B, d] and, for a head with a pixel skip,
+    /// the input images [B, 3, H, W] -> heatmap logits [B, s h, s w].
+    pub fn forward(
+        &self,
+        visual: &Tensor,
+        pooled: &Tensor,
+        pixels: Option<&Tensor>,
+    ) -> Result<Tensor> {
         let (b, c, h, w) = visual.dims4()?;
         if c != self.channels {
             return Err(GroundingError::Shape {
@@ -197,7 +231,27 @@ impl OfgHead {
         let f = visual.broadcast_mul(&gamma)?.broadcast_add(&beta)?;
         let x = self.conv1.forward(&f)?.gelu_erf()?;
         let x = x.upsample_nearest2d(h * self.upsample, w * self.upsample)?;
-        let x = self.conv2.forward(&x)?.gelu_erf()?;
+        let mut x = self.conv2.forward(&x)?.gelu_erf()?;
+        if let Some(skip) = &self.pixel_skip {
+            let (ho, wo) = (h * self.upsample, w * self.upsample);
+            let pixels = pixels.ok_or_else(|| {
+                GroundingError::Unsupported(
+                    "this OFG head reads the input pixels, but the backbone gave none (it has no fixed input size)".into(),
+                )
+            })?;
+            let (_, _, ih, iw) = pixels.dims4()?;
+            if ih % ho != 0 || iw % wo != 0 {
+                return Err(GroundingError::Shape {
+                    what: "OFG pixel skip input".into(),
+                    got: pixels.dims().to_vec(),
+                    expected: format!("an image size that is a multiple of the {ho}x{wo} heatmap"),
+                });
+            }
+            let p = skip.stem.forward(pixels)?.gelu_erf()?;
+            let p = p.avg_pool2d((ih / ho, iw / wo))?;
+            let p = skip.conv.forward(&p)?.gelu_erf()?;
+            x = skip.fuse.forward(&Tensor::cat(&[&x, &p], 1)?)?.gelu_erf()?;
+        }
         Ok(self.out.forward(&x)?.squeeze(1)?)
     }
 }
@@ -373,6 +427,53 @@ mod tests {
                 .to_string()
                 .contains("NaN")
         );
+    }
+
+    #[test]
+    fn the_ofg_pixel_skip_reads_the_image_at_heatmap_resolution() {
+        let dev = Device::Cpu;
+        let cfg = HeadsConfig {
+            ofg_upsample: 2,
+            ofg_pixel_channels: 4,
+            ..HeadsConfig::default()
+        };
+        let map = candle_nn::VarMap::new();
+        let vb = VarBuilder::from_varmap(&map, DType::F32, &dev);
+        let head = OfgHead::new(&cfg, 8, 6, vb).unwrap();
+        let names: Vec<String> = map.data().lock().unwrap().keys().cloned().collect();
+        for n in ["pixel_stem.weight", "pixel_conv.weight", "fuse.weight"] {
+            assert!(names.iter().any(|k| k == n), "{n} in {names:?}");
+        }
+        // The logit layer starts at zero; move it so the output depends on the input.
+        for (k, v) in map.data().lock().unwrap().iter() {
+            if k.starts_with("out.") {
+                v.set(&v.ones_like().unwrap()).unwrap();
+            }
+        }
+        let visual = Tensor::zeros((1, 6, 3, 4), DType::F32, &dev).unwrap();
+        let pooled = Tensor::zeros((1, 8), DType::F32, &dev).unwrap();
+        // 12 x 16 image, heatmap 6 x 8: a 2x2 pooling of the stem.
+        let dark = Tensor::zeros((1, 3, 12, 16), DType::F32, &dev).unwrap();
+        let bright = Tensor::ones((1, 3, 12, 16), DType::F32, &dev).unwrap();
+        let a = head.forward(&visual, &pooled, Some(&dark)).unwrap();
+        let b = head.forward(&visual, &pooled, Some(&bright)).unwrap();
+        assert_eq!(a.dims(), [1, 6, 8]);
+        let diff = (a - b).unwrap().abs().unwrap().sum_all().unwrap();
+        assert!(
+            diff.to_scalar::<f32>().unwrap() > 1e-4,
+            "the pixels change the heatmap"
+        );
+        let e = head
+            .forward(&visual, &pooled, None)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("pixels"), "{e}");
+        let odd = Tensor::zeros((1, 3, 13, 16), DType::F32, &dev).unwrap();
+        let e = head
+            .forward(&visual, &pooled, Some(&odd))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("6x8"), "{e}");
     }
 
     #[test]

@@ -190,6 +190,25 @@ impl GroundingModel {
         let mut queries = BTreeMap::new();
         let (mut pointing, mut ofg, mut vtg) = (None, None, None);
         cfg.heads.validate()?;
+        if cfg.heads.ofg_pixel_channels > 0 {
+            let (gh, gw) = cfg.backbone.grid();
+            let s = cfg.heads.ofg_upsample;
+            let (ih, iw) = (
+                cfg.backbone.image_height as usize,
+                cfg.backbone.image_width as usize,
+            );
+            if ih % (gh * s) != 0 || iw % (gw * s) != 0 {
+                return Err(GroundingError::config(
+                    "heads.ofg_pixel_channels",
+                    cfg.heads.ofg_pixel_channels,
+                    &format!(
+                        "a pixel skip needs the {iw}x{ih} input to be a multiple of the {}x{} heatmap",
+                        gw * s,
+                        gh * s
+                    ),
+                ));
+            }
+        }
         for &e in &cfg.experts {
             if e.uses_adapter() {
                 queries.insert(
@@ -300,7 +319,11 @@ impl GroundingModel {
             Expert::Ofg => {
                 let a = self.adapt(enc, e)?;
                 let head = self.ofg.as_ref().ok_or_else(|| missing_head(e))?;
-                HeadOutput::Heatmaps(head.forward(&enc.visual_features, &a.pooled)?)
+                HeadOutput::Heatmaps(head.forward(
+                    &enc.visual_features,
+                    &a.pooled,
+                    enc.pixels.as_ref(),
+                )?)
             }
             Expert::Vtg => {
                 let head = self.vtg.as_ref().ok_or_else(|| missing_head(e))?;
