@@ -2,14 +2,28 @@
 //!
 //! The arm's links are kinematic position-based bodies that follow the
 //! planned joint trajectory: they push objects through real contacts but are
-//! not pushed back. The two finger pads are kinematic too and close by
-//! position, like a position-controlled gripper with a force limit: each pad
-//! moves in at [`FINGER_SPEED`] until its inner face touches an object (a
-//! contact whose normal is along the closing direction), then goes
-//! [`SQUEEZE`] further and stops there. A pad that meets nothing closes fully.
-//! Objects are dynamic; a grasp holds only by contact and friction (REFERENCE.md
-//! section 9 measured that this lifts a 3 cm cube and a 1 cm handle). There
-//! is no grasp aid of any kind.
+//! not pushed back. The two finger pads are kinematic too and close like the
+//! WidowX's position-controlled gripper servo with a force limit: the fingers
+//! are coupled (one servo drives both) and move in at [`FINGER_SPEED`] until
+//! both pads touch an object, then creep in at [`SQUEEZE_SPEED`] until the
+//! pads' mean normal force reaches [`GRIP_FORCE`], hold there, and back off
+//! when the force rises above the band. Fingers that meet nothing close
+//! fully. Objects are dynamic; a grasp holds only by contact and friction.
+//! There is no grasp aid of any kind.
+//!
+//! Why a force limit rather than a fixed squeeze past first contact: the
+//! pads are kinematic, so a squeeze is a penetration the solver never
+//! resolves. The former 3 mm squeeze past first contact ran the pads into
+//! their closed stop on the 1.4 cm spoon handle, about 3 mm deep into each
+//! side and some 70 N of normal force; deep box-box overlaps have
+//! ill-defined normals, and once the held spoon turned a few degrees in the
+//! pinch that force pushed it sideways out of the fingers mid-transfer.
+//! Holding a set force keeps the overlap under a millimetre on every object.
+//! The force (20 N, with friction 2 on the pads 40 N of grip per pad against
+//! 0.25 N for the spoon and 0.42 N for the eggplant) is set by the eggplant:
+//! its convex hull meets a pad in a small patch, and at 5 N the patch is too
+//! small to stop it pivoting out of the pinch (18/24 canonical episodes held
+//! at 5 N, 22/24 at 10 N, 24/24 at 20 N).
 
 use std::collections::HashMap;
 
@@ -23,8 +37,14 @@ use crate::tasks::PHYSICS_HZ;
 
 /// Finger closing / opening speed, m/s.
 pub const FINGER_SPEED: f64 = 0.06;
-/// How far past first contact a pad goes, metres (REFERENCE.md section 9: 2 mm).
-pub const SQUEEZE: f64 = 0.003;
+/// Closing speed once both pads touch, m/s: 20 micrometres a step, about a
+/// newton of force per step on the stiffest contact.
+pub const SQUEEZE_SPEED: f64 = 0.01;
+/// Normal force the pads hold an object with, newtons.
+pub const GRIP_FORCE: f64 = 20.0;
+/// The fingers back off only above `GRIP_FORCE * (1 + GRIP_FORCE_BAND)`, so
+/// they do not chatter around the set point.
+pub const GRIP_FORCE_BAND: f64 = 0.5;
 /// A contact point closer than this counts as touching, metres.
 pub const TOUCH_DISTANCE: f32 = 1e-3;
 /// Table top half extents; its top face is z = 0.
@@ -80,8 +100,6 @@ pub struct World {
     pub objects: Vec<WorldObject>,
     frames: ArmFrames,
     command: GripperCommand,
-    /// Finger position at which each pad first touched, while closing.
-    contact_at: [Option<f64>; 2],
     steps: u64,
 }
 
@@ -133,9 +151,18 @@ impl World {
         // Contact recycling keeps a manifold while the bodies move little;
         // the pads close 0.12 mm per step and must see fresh distances.
         physics.integration_parameters.contact_recycling = false;
+        // Solve friction in the biased pass too. The squeeze of the
+        // kinematic pads is a penetration, so its normal impulses come from
+        // the biased (penetration-correcting) pass; rapier's default solves
+        // friction only in the unbiased pass, and there the friction anchor
+        // that keeps a pinched object from creeping is not applied. Measured
+        // on the 24 spoon episodes with the force-limited grip: 14/24 held
+        // with the default, 24/24 with friction in the biased pass. (The
+        // default protects tall stacks from a lean mode; the tasks stack at
+        // most one cube on another.)
+        physics.integration_parameters.friction_in_bias_pass = true;
         // Stiffer contacts (3x rapier's 30 Hz default, like stiff rubber
-        // pads): the pads' squeeze then presses harder, so the friction that
-        // holds a carried object is larger and a thin handle slips less.
+        // pads): the grip force is reached with a shallower overlap.
         physics
             .integration_parameters
             .contact_softness
@@ -232,7 +259,6 @@ impl World {
             objects: world_objects,
             frames,
             command: GripperCommand::Open,
-            contact_at: [None, None],
             steps: 0,
         };
         world.place_arm(true);
@@ -272,9 +298,6 @@ impl World {
     }
 
     pub fn set_gripper(&mut self, command: GripperCommand) {
-        if command != self.command && command == GripperCommand::Open {
-            self.contact_at = [None, None];
-        }
         self.command = command;
     }
 
@@ -303,48 +326,82 @@ impl World {
         self.steps += 1;
     }
 
-    /// The gripper controller: move each pad towards its target.
+    /// The gripper controller: open fully, or close with a force limit. The
+    /// two fingers are coupled, as the WidowX's single gripper servo drives
+    /// both: they move together, so an object off the gripper's mid plane
+    /// is pushed by the first pad until the second one meets it.
     fn update_fingers(&mut self) {
         let dt = 1.0 / PHYSICS_HZ;
         let closing_axis = self.frames.links[5].matrix3.y_axis;
-        for finger in Finger::BOTH {
-            let i = finger.index();
-            let target = match self.command {
-                GripperCommand::Open => FINGER_MAX,
-                GripperCommand::Close => {
-                    if self.contact_at[i].is_none() && self.pad_pushes_object(finger, closing_axis)
-                    {
-                        self.contact_at[i] = Some(self.frames.fingers[i]);
-                    }
-                    self.contact_at[i].map_or(FINGER_MIN, |c| (c - SQUEEZE).max(FINGER_MIN))
+        // Positive closes (the finger joint position shrinks).
+        let closing = match self.command {
+            GripperCommand::Open => -FINGER_SPEED * dt,
+            GripperCommand::Close => {
+                // The load the servo feels: the mean squeeze of the two pads.
+                let force = Finger::BOTH
+                    .map(|f| self.pad_force(f, closing_axis))
+                    .iter()
+                    .sum::<f64>()
+                    / 2.0;
+                if force > GRIP_FORCE * (1.0 + GRIP_FORCE_BAND) {
+                    -SQUEEZE_SPEED * dt
+                } else if force >= GRIP_FORCE {
+                    0.0
+                } else if Finger::BOTH
+                    .iter()
+                    .all(|&f| self.pad_pushes_object(f, closing_axis))
+                {
+                    SQUEEZE_SPEED * dt
+                } else {
+                    FINGER_SPEED * dt
                 }
-            };
-            let d = self.frames.fingers[i];
-            let step = FINGER_SPEED * dt;
-            self.frames.fingers[i] = d + (target - d).clamp(-step, step);
-        }
+            }
+        };
+        let d = (self.frames.fingers[0] - closing).clamp(FINGER_MIN, FINGER_MAX);
+        self.frames.fingers = [d, d];
     }
 
-    /// Whether the pad's inner face is touching an object: a touching contact
-    /// whose normal lies along the closing axis.
-    fn pad_pushes_object(&self, finger: Finger, closing_axis: DVec3) -> bool {
+    /// The object contacts of a pad's inner face: the manifolds with an
+    /// object whose normal lies along the closing axis.
+    fn pad_face_manifolds(
+        &self,
+        finger: Finger,
+        closing_axis: DVec3,
+    ) -> impl Iterator<Item = &ContactManifold> {
         let pad = self.pad_colliders[finger.index()];
         let axis = to_vector(closing_axis);
         self.physics
             .narrow_phase
             .contact_pairs_with(pad)
-            .any(|pair| {
+            .filter(move |pair| {
                 let other = if pair.collider1 == pad {
                     pair.collider2
                 } else {
                     pair.collider1
                 };
                 matches!(self.owners.get(&other), Some(Owner::Object(..)))
-                    && pair.manifolds().iter().any(|m| {
-                        m.data.normal.dot(axis).abs() > 0.6
-                            && m.points.iter().any(|p| p.dist <= 0.0)
-                    })
             })
+            .flat_map(|pair| pair.manifolds().iter())
+            .filter(move |m| m.data.normal.dot(axis).abs() > 0.6)
+    }
+
+    /// Whether the pad's inner face is touching an object.
+    fn pad_pushes_object(&self, finger: Finger, closing_axis: DVec3) -> bool {
+        self.pad_face_manifolds(finger, closing_axis)
+            .any(|m| m.points.iter().any(|p| p.dist <= 0.0))
+    }
+
+    /// The force along the closing axis with which the pad's inner face
+    /// pressed on objects in the last step, newtons.
+    fn pad_force(&self, finger: Finger, closing_axis: DVec3) -> f64 {
+        let axis = to_vector(closing_axis);
+        let impulse: f32 = self
+            .pad_face_manifolds(finger, closing_axis)
+            .map(|m| {
+                m.data.normal.dot(axis).abs() * m.points.iter().map(|p| p.data.impulse).sum::<f32>()
+            })
+            .sum();
+        f64::from(impulse.abs()) * PHYSICS_HZ
     }
 
     /// Whether two colliders have a contact point within [`TOUCH_DISTANCE`].
@@ -522,6 +579,44 @@ mod tests {
         );
         assert_eq!(touching, [true, true]);
         assert!(err < 0.01, "spoon ended {err} m from the held position");
+    }
+
+    /// Closed on the cube, the coupled fingers stop at the set force instead
+    /// of running into their stop, and the pads barely overlap the cube.
+    #[test]
+    fn the_grip_holds_the_set_force() {
+        let model = ObjectModel::of(ObjectKind::GreenCube);
+        let start = DVec3::new(CENTRE.x, CENTRE.y, model.half_extents().z + 0.0005);
+        let gripper = top_down(DVec3::new(CENTRE.x, CENTRE.y, 0.015), 0.0);
+        let mut world = World::new(vec![(model, start, DQuat::IDENTITY)], frames(gripper));
+        settle(&mut world, 100);
+        world.set_gripper(GripperCommand::Close);
+        settle(&mut world, 300);
+        let axis = world.frames().links[5].matrix3.y_axis;
+        let force: Vec<f64> = (0..10)
+            .map(|_| {
+                world.step();
+                Finger::BOTH
+                    .map(|f| world.pad_force(f, axis))
+                    .iter()
+                    .sum::<f64>()
+                    / 2.0
+            })
+            .collect();
+        let mean = force.iter().sum::<f64>() / force.len() as f64;
+        assert!(
+            (0.5 * GRIP_FORCE..=2.0 * GRIP_FORCE).contains(&mean),
+            "mean pad force {mean} N over 10 steps ({force:?})"
+        );
+        let [left, right] = world.frames().fingers;
+        assert_eq!(left, right);
+        // The cube's faces are 15 mm from the mid plane; the pad faces stop
+        // within a millimetre of them, far from the closed stop (4 mm).
+        let face = left - arm::PAD_FACE_INSET;
+        assert!(
+            (0.014..0.0155).contains(&face),
+            "pad face at {face} m from the mid plane"
+        );
     }
 
     #[test]
