@@ -80,21 +80,45 @@ pub fn run_task(
             count: EPISODES_PER_TASK,
         });
     }
+    run_specs(
+        task,
+        episodes.map(|episode| EpisodeSpec {
+            task: task.key().into(),
+            episode,
+            seed: None,
+        }),
+    )
+}
+
+/// Run the oracle on `count` random layouts of `task` (no distractors):
+/// episode `i` is the layout of `EpisodeSpec { seed: Some(seed + i) }`, so
+/// any one of them can be replayed through the executor's `reset`.
+pub fn run_random(task: Task, seed: u64, count: u32) -> Result<Vec<OracleEpisode>, SimError> {
+    run_specs(
+        task,
+        (0..count).map(|i| EpisodeSpec {
+            task: task.key().into(),
+            episode: i,
+            seed: Some(seed.wrapping_add(u64::from(i))),
+        }),
+    )
+}
+
+fn run_specs(
+    task: Task,
+    specs: impl Iterator<Item = EpisodeSpec>,
+) -> Result<Vec<OracleEpisode>, SimError> {
     let mut sim = WidowXSim::new(SimConfig {
         width: 160,
         height: 120,
     })?;
-    episodes
-        .map(|episode| {
-            sim.start(&EpisodeSpec {
-                task: task.key().into(),
-                episode,
-                seed: None,
-            })?;
+    specs
+        .map(|spec| {
+            sim.start(&spec)?;
             let targets = ground_truth(sim.episode().expect("start set the episode"));
             Ok(OracleEpisode {
                 task,
-                episode,
+                episode: spec.episode,
                 report: sim.run(&targets)?,
             })
         })

@@ -25,6 +25,13 @@ pub enum SimCommand {
         /// eggplant_in_basket) or `all`.
         #[arg(long, default_value = "all")]
         task: String,
+        /// Run random layouts instead of the canonical episodes: episode `i`
+        /// is the layout of seed `S + i`.
+        #[arg(long)]
+        seed: Option<u64>,
+        /// How many random layouts per task (with `--seed`).
+        #[arg(long, requires = "seed", default_value_t = EPISODES_PER_TASK)]
+        episodes: u32,
     },
     /// Render one canonical episode's first frame: RGB and a depth picture
     /// (`<out stem>_depth.png`).
@@ -44,7 +51,11 @@ pub enum SimCommand {
 
 pub fn run(args: Args) -> ExitCode {
     let result = match args.command {
-        SimCommand::Oracle { task } => run_oracle(&task),
+        SimCommand::Oracle {
+            task,
+            seed,
+            episodes,
+        } => run_oracle(&task, seed, episodes),
         SimCommand::Render {
             task,
             episode,
@@ -70,13 +81,25 @@ fn tasks(key: &str) -> Result<Vec<Task>, SimError> {
     }
 }
 
-fn run_oracle(key: &str) -> Result<ExitCode, SimError> {
+fn run_oracle(key: &str, seed: Option<u64>, episodes: u32) -> Result<ExitCode, SimError> {
+    if seed.is_some() && episodes == 0 {
+        return Err(SimError::InvalidArgument(
+            "--episodes must be at least 1".into(),
+        ));
+    }
+    match seed {
+        Some(seed) => println!("random layouts: seed {seed}, {episodes} per task"),
+        None => println!("canonical layouts: {EPISODES_PER_TASK} per task"),
+    }
     println!(
         "{:<20} {:>8} {:>9} {:>6} {:>9} {:>6} {:>9} {:>12}",
         "task", "success", "rate", "grasp", "transfer", "place", "planning", "plan s/ep"
     );
     for task in tasks(key)? {
-        let results = oracle::run_task(task, 0..EPISODES_PER_TASK)?;
+        let results = match seed {
+            Some(seed) => oracle::run_random(task, seed, episodes)?,
+            None => oracle::run_task(task, 0..EPISODES_PER_TASK)?,
+        };
         let n = results.len();
         let ok = results.iter().filter(|r| r.report.outcome.success).count();
         let stage = |s: pvla_contracts::FailureStage| {
