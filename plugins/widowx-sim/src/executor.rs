@@ -658,4 +658,7 @@ impl FromConfig for WidowXSim {
 
 // The cdylib of this crate is a C ABI executor plugin: a pipeline can load
 // the simulator from `libpvla_widowx_sim.so` as it loads a third-party one.
+// Behind the `plugin` feature so that the rlib linked into other binaries
+// does not carry the exported symbols (see Cargo.toml).
+#[cfg(feature = "plugin")]
 pvla_executors::export_executor!(WidowXSim);
