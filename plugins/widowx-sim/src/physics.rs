@@ -18,7 +18,9 @@
 //! side and some 70 N of normal force; deep box-box overlaps have
 //! ill-defined normals, and once the held spoon turned a few degrees in the
 //! pinch that force pushed it sideways out of the fingers mid-transfer.
-//! Holding a set force keeps the overlap under a millimetre on every object.
+//! Holding a set force keeps the overlap small and bounded: about 1 mm on the
+//! spoon handle (the solver's contact stiffness grows with the body's mass,
+//! so the 13.5 g cube takes about 2.5 mm).
 //! The force (20 N, with friction 2 on the pads 40 N of grip per pad against
 //! 0.25 N for the spoon and 0.42 N for the eggplant) is set by the eggplant:
 //! its convex hull meets a pad in a small patch, and at 5 N the patch is too
@@ -610,11 +612,12 @@ mod tests {
         );
         let [left, right] = world.frames().fingers;
         assert_eq!(left, right);
-        // The cube's faces are 15 mm from the mid plane; the pad faces stop
-        // within a millimetre of them, far from the closed stop (4 mm).
+        // The cube's faces are 15 mm from the mid plane: the pad faces press
+        // into them by a few millimetres at most and stay well clear of the
+        // closed stop (4 mm), where the former fixed squeeze could end.
         let face = left - arm::PAD_FACE_INSET;
         assert!(
-            (0.014..0.0155).contains(&face),
+            (0.011..0.015).contains(&face),
             "pad face at {face} m from the mid plane"
         );
     }
