@@ -1,9 +1,15 @@
-//! Finds liblcm with pkg-config and generates bindings to `lcm/lcm.h`.
-
-use std::path::PathBuf;
+//! With the `link` feature: finds liblcm with pkg-config and generates
+//! bindings to `lcm/lcm.h`.
 
 fn main() {
     println!("cargo:rerun-if-changed=wrapper.h");
+    // Without `link` the crate declares nothing and needs no liblcm.
+    #[cfg(feature = "link")]
+    generate();
+}
+
+#[cfg(feature = "link")]
+fn generate() {
     let lib = match pkg_config::Config::new()
         .atleast_version("1.3")
         .probe("lcm")
@@ -34,7 +40,7 @@ fn main() {
             std::process::exit(1);
         }
     };
-    let out = PathBuf::from(std::env::var("OUT_DIR").expect("cargo sets OUT_DIR"));
+    let out = std::path::PathBuf::from(std::env::var("OUT_DIR").expect("cargo sets OUT_DIR"));
     if let Err(e) = bindings.write_to_file(out.join("bindings.rs")) {
         eprintln!("lcm-sys: cannot write bindings: {e}");
         std::process::exit(1);

@@ -5,7 +5,11 @@
 //! declares the C functions (`lcm_create`, `lcm_publish`, `lcm_subscribe`,
 //! `lcm_unsubscribe`, `lcm_handle_timeout`, `lcm_get_fileno`, `lcm_destroy`,
 //! ...) and types (`lcm_t`, `lcm_recv_buf_t`, `lcm_subscription_t`).
+//!
+//! All of it is behind the `link` feature (off by default, so a workspace
+//! build needs no liblcm); without it the crate is empty.
 
+#![cfg(feature = "link")]
 #![allow(non_upper_case_globals, non_camel_case_types, non_snake_case)]
 
 include!(concat!(env!("OUT_DIR"), "/bindings.rs"));

@@ -102,9 +102,15 @@ impl Perception {
                     &Device::Cpu,
                 )?))
             }
+            // The GPU when pvla-grounding's `cuda` feature is built in and a
+            // device is present (the 3B model in f32 needs ~15 GB), else the CPU.
             Backbone::Qwen25Vl { checkpoint } => Model::Qwen(Box::new(open_qwen2_5_vl(
                 &checkpoint.value,
-                Qwen25VlOptions::default(),
+                Qwen25VlOptions {
+                    device: Device::cuda_if_available(0)
+                        .map_err(pvla_grounding::GroundingError::from)?,
+                    ..Qwen25VlOptions::default()
+                },
             )?)),
         };
         let mut heads = BTreeMap::new();

@@ -8,7 +8,8 @@
 //! object being handled (and, when lowering, the goal) is left out of the
 //! obstacles of the segments that must touch it. The grasp yaw comes from the
 //! pick slot's orientation when it has one, otherwise from the scene box under
-//! the pick point (close across its narrower horizontal side). After the
+//! the pick point (close across its narrower horizontal side); the pinch is
+//! centred on that box along the closing axis. After the
 //! motion the episode runs to its step limit and the task's check decides.
 
 use std::time::Instant;
@@ -300,6 +301,7 @@ impl Run<'_> {
             Some(b) => (b.center[2] - 0.005).max(MIN_EE_HEIGHT),
             None => (t.pick.z - DEFAULT_GRASP_DEPTH).max(MIN_EE_HEIGHT),
         };
+        let pinch = centred_pinch(support.as_ref(), t.pick, yaw);
         // How far the end effector sits above the held object's bottom.
         let held_bottom = support.as_ref().map_or(0.0, box_bottom).max(0.0);
         let held_offset = grasp_z - held_bottom;
@@ -311,7 +313,7 @@ impl Run<'_> {
         if let Some(f) = self.move_to(
             "approach",
             &Segment::Free,
-            &target(t.pick, grasp_z + APPROACH_HEIGHT),
+            &target(pinch, grasp_z + APPROACH_HEIGHT),
             &[],
         )? {
             return Ok(Some(f));
@@ -319,7 +321,7 @@ impl Run<'_> {
         if let Some(f) = self.move_to(
             "descend",
             &Segment::Straight,
-            &target(t.pick, grasp_z),
+            &target(pinch, grasp_z),
             &[&source_key],
         )? {
             return Ok(Some(f));
@@ -331,7 +333,7 @@ impl Run<'_> {
         if let Some(f) = self.move_to(
             "lift",
             &Segment::CarryStraight,
-            &target(t.pick, grasp_z + LIFT_HEIGHT),
+            &target(pinch, grasp_z + LIFT_HEIGHT),
             &[&source_key],
         )? {
             return Ok(Some(f));
@@ -487,6 +489,21 @@ fn scene_box_under(scene: &[SceneBox], p: DVec3) -> Option<SceneBox> {
             top(a).total_cmp(&top(b))
         })
         .cloned()
+}
+
+/// The pinch point: the pick point moved along the closing axis onto the
+/// centre line of the box under it, as a parallel gripper centres an object it
+/// closes on (the fingers then meet it together instead of one pushing it
+/// across the table first). Along the jaws' length the point stays where the
+/// slot put it, so which part is taken is still the slot's choice; with no box
+/// under the point it is used as it is.
+fn centred_pinch(support: Option<&SceneBox>, pick: DVec3, yaw: f64) -> DVec3 {
+    let Some(b) = support else {
+        return pick;
+    };
+    let closing = DVec3::new(-yaw.sin(), yaw.cos(), 0.0);
+    let off_centre = (pick - DVec3::from_array(b.center)).dot(closing);
+    pick - closing * off_centre
 }
 
 fn box_bottom(b: &SceneBox) -> f64 {
