@@ -52,6 +52,7 @@ fn model_config() -> ModelConfig {
         heads: HeadsConfig {
             ofg_channels: 8,
             ofg_upsample: 2,
+            ofg_pixel_channels: 0,
             waypoints: 8,
             vtg_dim: 32,
             vtg_heads: 2,

@@ -91,7 +91,7 @@ impl Perception {
                     return Err(ContractsError::at(
                         &weights.at,
                         format!(
-                            "no embedded model at `{}` (a directory with model.json, tokenizer.json and the part files that `pvla train` writes to <out>/final)",
+                            "no embedded model at `{}` (a directory with model.json, tokenizer.json and the part files that `pvla train` writes to <out>/checkpoint)",
                             weights.value.display()
                         ),
                     )
