@@ -193,11 +193,14 @@ proptest! {
                 w, h, 1.2 * f64::from(w), 1.2 * f64::from(w),
                 f64::from(w - 1) / 2.0, f64::from(h - 1) / 2.0,
             ).unwrap();
+            // Readings in tenths of a millimetre: proptest 1.12's f32 range
+            // sampler can trip its own assertion on some seeds.
+            let tenth_mm = |lo: u32, hi: u32| (lo..hi).prop_map(|t| t as f32 * 1e-4);
             let reading = prop_oneof![
-                4 => 0.2f32..5.0,
+                4 => tenth_mm(2_000, 50_000),
                 1 => Just(0.0f32),
                 1 => Just(f32::NAN),
-                1 => 6.0f32..9.0,
+                1 => tenth_mm(60_000, 90_000),
             ];
             (Just(cam), prop::collection::vec(reading, (w * h) as usize))
         }),
