@@ -28,6 +28,7 @@
 
 use candle_core::{D, DType, Device, IndexOp, Module, Tensor};
 use candle_nn::{Conv2d, Conv2dConfig, Linear, VarBuilder};
+use pvla_geometry::HeatmapPeak;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{GroundingError, Result};
@@ -256,33 +257,28 @@ impl OfgHead {
     }
 }
 
-/// The heatmap peak (i*, j*) of `logits` [H_o, W_o] as (j*/(W_o-1), i*/(H_o-1)).
-///
-/// Ties go to the first maximum in row-major order. The geometry crate will
-/// own this mapping; this private copy keeps the head self-contained until then.
+/// The heatmap peak (i*, j*) of `logits` [H_o, W_o] as (j*/(W_o-1), i*/(H_o-1)):
+/// the geometry crate's peak and mapping (ties go to the first maximum in
+/// row-major order). Logits must also be finite here: an infinite logit is a
+/// broken head, not a confident one.
 pub(crate) fn heatmap_peak(logits: &[f32], h: usize, w: usize) -> Result<[f32; 2]> {
-    if h < 2 || w < 2 || logits.len() != h * w {
-        return Err(GroundingError::Shape {
+    if let Some((index, &value)) = logits.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+        return Err(GroundingError::NonFinite {
             what: "heatmap".into(),
-            got: vec![logits.len()],
-            expected: format!("{h}x{w} values with both sides at least 2"),
+            value,
+            index,
         });
     }
-    let mut best = 0;
-    for (i, v) in logits.iter().enumerate() {
-        if !v.is_finite() {
-            return Err(GroundingError::NonFinite {
-                what: "heatmap".into(),
-                value: *v,
-                index: i,
-            });
-        }
-        if *v > logits[best] {
-            best = i;
-        }
-    }
-    let (i, j) = (best / w, best % w);
-    Ok([j as f32 / (w - 1) as f32, i as f32 / (h - 1) as f32])
+    let shape_error = |why: String| GroundingError::Shape {
+        what: "heatmap".into(),
+        got: vec![logits.len()],
+        expected: format!("{h}x{w} values with both sides at least 2 ({why})"),
+    };
+    let side = |n: usize| u32::try_from(n).map_err(|e| shape_error(e.to_string()));
+    let point = HeatmapPeak::find(logits, side(w)?, side(h)?)
+        .and_then(|peak| peak.normalized())
+        .map_err(|e| shape_error(e.to_string()))?;
+    Ok([point.x() as f32, point.y() as f32])
 }
 
 /// Peaks of a batch of heatmaps [B, H_o, W_o].
