@@ -79,6 +79,17 @@ impl KvCache {
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
+
+    /// Append this step's keys and values [B, heads, L, head_dim]; returns
+    /// all keys and values so far.
+    pub(crate) fn append(&mut self, k: Tensor, v: Tensor) -> Result<(Tensor, Tensor)> {
+        let kv = match self.kv.take() {
+            None => (k, v),
+            Some((pk, pv)) => (Tensor::cat(&[pk, k], 2)?, Tensor::cat(&[pv, v], 2)?),
+        };
+        self.kv = Some(kv.clone());
+        Ok(kv)
+    }
 }
 
 /// Multi-head self-attention with q/k/v/o projections that LoRA can update.
@@ -128,15 +139,12 @@ impl SelfAttention {
     ) -> Result<Tensor> {
         let (b, l, d) = x.dims3()?;
         let q = self.split(&project(&self.q_proj, lora.map(|l| &l.q_proj), x)?)?;
-        let mut k = self.split(&project(&self.k_proj, lora.map(|l| &l.k_proj), x)?)?;
-        let mut v = self.split(&project(&self.v_proj, lora.map(|l| &l.v_proj), x)?)?;
-        if let Some(cache) = cache {
-            if let Some((pk, pv)) = &cache.kv {
-                k = Tensor::cat(&[pk, &k], 2)?;
-                v = Tensor::cat(&[pv, &v], 2)?;
-            }
-            cache.kv = Some((k.clone(), v.clone()));
-        }
+        let k = self.split(&project(&self.k_proj, lora.map(|l| &l.k_proj), x)?)?;
+        let v = self.split(&project(&self.v_proj, lora.map(|l| &l.v_proj), x)?)?;
+        let (k, v) = match cache {
+            Some(cache) => cache.append(k, v)?,
+            None => (k, v),
+        };
         let scale = 1.0 / ((d / self.heads) as f64).sqrt();
         let mut att = (q.matmul(&k.t()?)? * scale)?;
         if let Some(m) = mask {

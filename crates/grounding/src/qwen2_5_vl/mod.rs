@@ -43,7 +43,8 @@ pub use config::{Qwen25VlConfig, TextConfig, VisionConfig};
 pub use preprocess::{PixelValues, PreprocessorConfig};
 pub use weights::{CheckpointFiles, EMBODIED_R1_HF_ID, TensorLayout};
 
-use text::{KvCache, TextModel, apply_repetition_penalty, argmax};
+use crate::layers::KvCache;
+use text::{TextModel, apply_repetition_penalty, argmax};
 use vision::VisionTower;
 
 /// Embodied-R1's repetition penalty (greedy decoding, REFERENCE.md).

@@ -13,34 +13,8 @@ use candle_nn::{Embedding, Linear, VarBuilder};
 use super::config::TextConfig;
 use super::layers::{RmsNorm, SwiGlu, apply_rotary, attention, cos_sin};
 use crate::error::{GroundingError, Result};
+use crate::layers::KvCache;
 use crate::lora::{ExpertLora, LayerLora, LoraConfig, LoraWeights};
-
-/// Keys and values of one layer for the tokens seen so far.
-#[derive(Debug, Clone, Default)]
-pub struct KvCache {
-    kv: Option<(Tensor, Tensor)>,
-}
-
-impl KvCache {
-    /// Tokens cached.
-    pub fn len(&self) -> usize {
-        self.kv.as_ref().map_or(0, |(k, _)| k.dim(2).unwrap_or(0))
-    }
-
-    /// Whether nothing is cached yet.
-    pub fn is_empty(&self) -> bool {
-        self.len() == 0
-    }
-
-    fn append(&mut self, k: Tensor, v: Tensor) -> Result<(Tensor, Tensor)> {
-        let kv = match self.kv.take() {
-            None => (k, v),
-            Some((pk, pv)) => (Tensor::cat(&[pk, k], 2)?, Tensor::cat(&[pv, v], 2)?),
-        };
-        self.kv = Some(kv.clone());
-        Ok(kv)
-    }
-}
 
 /// The rotary angles of a batch of positions: [L, head_dim / 2] per sequence.
 #[derive(Debug, Clone)]
