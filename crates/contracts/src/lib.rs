@@ -9,14 +9,14 @@
 //!   [`Pipeline`]; [`camera`] is its `[camera]` section.
 //! - [`source`]: where each value of a pipeline file came from, for errors
 //!   that name `file:line:column`.
-//! - [`execution`]: the plain data that crosses an executor boundary (in
-//!   process, through the C ABI as JSON, or over a transport): slot targets in
-//!   the robot frame, robot state, scene, observations and outcomes.
+//!
+//! The plain data that crosses world and executor boundaries lives in
+//! `pvla-interface` (so that worlds, executors and plugins build without the
+//! TOML front-end); it is re-exported here for the pipeline's users.
 
 pub mod camera;
 mod document;
 pub mod error;
-pub mod execution;
 pub mod heads;
 pub mod kinds;
 pub mod pipeline;
@@ -25,10 +25,12 @@ pub mod source;
 pub mod template;
 
 pub use error::{ContractsError, PipelineDiagnostic};
-pub use execution::{
-    CameraModel, ConsumedSlot, DepthImage, EXECUTION_SCHEMA_VERSION, EpisodeSpec, EpisodeStart,
-    ExecuteOutcome, ExecuteRequest, ExecutionTimings, ExecutorDescription, Failure, FailureStage,
-    Heatmap, JointTrajectory, Observation, RgbImage, RobotState, Scene, SceneBox, SlotTarget,
+pub use pvla_interface::{
+    CameraModel, CollisionSource, CollisionWorld, ConsumedSlot, DepthImage,
+    EXECUTION_SCHEMA_VERSION, EpisodeSpec, ExecuteOutcome, ExecuteRequest, ExecuteStep,
+    ExecutionTimings, ExecutorDescription, ExecutorKind, Failure, FailureStage, GraspPose,
+    GraspSource, Heatmap, JointTrajectory, Observation, Pose, RgbImage, RobotState, SceneBox,
+    SlotTarget, execution,
 };
 pub use heads::{Head, HeadKind, HeadSpec, TextOutput};
 pub use kinds::{GeometryKind, Readout, TargetGeometry};

@@ -31,16 +31,17 @@ mod validate;
 
 use std::path::PathBuf;
 
-use pvla_contracts::{
-    EpisodeSpec, EpisodeStart, ExecuteOutcome, ExecuteRequest, ExecutorDescription,
+use pvla_interface::{
+    ApplyReport, Command, EpisodeSpec, Evaluation, ExecuteRequest, ExecuteStep,
+    ExecutorDescription, GraspPose, Observation, SceneBox, WorldDescription,
 };
 
 pub use host::{PluginExecutor, PluginLibrary};
 pub use sdk::FromConfig;
 pub use validate::{validate_outcome, validate_request};
 
-/// Errors of this crate: an executor refusing a call, or the host failing to
-/// reach or load one.
+/// Errors of this crate: an executor or a world refusing a call, or the host
+/// failing to reach or load one.
 #[derive(Debug, thiserror::Error)]
 pub enum ExecutorError {
     /// The executor's `config` table was rejected; the message names the key.
@@ -52,6 +53,12 @@ pub enum ExecutorError {
     /// No built-in executor has this name.
     #[error("unknown executor `{name}` (built-ins: {known})")]
     UnknownExecutor { name: String, known: String },
+    /// No built-in world has this name.
+    #[error("unknown world `{name}` (built-ins: {known})")]
+    UnknownWorld { name: String, known: String },
+    /// A world was asked for an aid it does not offer.
+    #[error("world `{world}` does not offer `{what}`")]
+    NotOffered { world: String, what: &'static str },
     /// The executor failed in a way that is not the task's outcome.
     #[error("executor `{executor}` failed: {message}")]
     Internal { executor: String, message: String },
@@ -113,20 +120,64 @@ pub enum ExecutorError {
     Transport { key: String, message: String },
 }
 
-/// A thing that executes PICK/PLACE (or other slot) targets.
+/// A thing that turns slot targets into commands for a world: a planner
+/// (targets -> grasp and place poses -> collision-aware joint trajectories)
+/// or a policy (observation + typed guidance -> action chunks).
 ///
 /// Lifecycle: constructed from its config, then `reset` at the start of every
-/// episode, then one or more `execute` calls. A task failure (a missed grasp)
-/// is an `Ok` outcome with `success == false`; `Err` is for calls that could
-/// not be carried out at all.
+/// episode, then `execute` with `step` 0, 1, 2, ...: the runner applies each
+/// answer's commands to the world and calls again with the robot's new state
+/// until an answer is `done`. An executor never sees the world's object
+/// state: only the observation, the slot targets (with a grasp computed from
+/// perception where it asks for one) and a collision world whose source is
+/// named. Giving up (a planning failure) is an `Ok` step with `done` and a
+/// `failure`; `Err` is for calls that could not be carried out at all.
 pub trait Executor: Send {
-    /// Name, version, consumed slots and capabilities.
+    /// Name, version, kind, consumed slots, commands sent, capabilities.
     fn describe(&self) -> ExecutorDescription;
-    /// Set up an episode. An executor that is also the world returns the first
-    /// observation in [`EpisodeStart::observation`].
-    fn reset(&mut self, episode: &EpisodeSpec) -> Result<EpisodeStart, ExecutorError>;
-    /// Carry out one request and report what happened.
-    fn execute(&mut self, request: &ExecuteRequest) -> Result<ExecuteOutcome, ExecutorError>;
+    /// Forget the previous episode and get ready for `episode`.
+    fn reset(&mut self, episode: &EpisodeSpec) -> Result<(), ExecutorError>;
+    /// Decide the next commands.
+    fn execute(&mut self, request: &ExecuteRequest) -> Result<ExecuteStep, ExecutorError>;
+}
+
+/// The scene an executor acts in: a simulator, or a robot with its cameras.
+///
+/// Lifecycle: constructed from its config, then per episode `reset`, any
+/// number of `observe` and `apply`, and `evaluate`, which ends the episode
+/// (the world runs out its clock if the benchmark says so) and judges it.
+/// What the world knows beyond what a robot sees stays inside it, except
+/// through the two explicitly named aids below, which a pipeline must ask
+/// for by name and which `pvla run` prints and records.
+pub trait World: Send {
+    /// Name, version, tasks, accepted commands, robot, camera, capabilities.
+    fn describe(&self) -> WorldDescription;
+    /// Set up `episode` and return the first observation.
+    fn reset(&mut self, episode: &EpisodeSpec) -> Result<Observation, ExecutorError>;
+    /// What the robot sees now.
+    fn observe(&mut self) -> Result<Observation, ExecutorError>;
+    /// Carry out one command (refused when the world does not accept its
+    /// kind, or the episode is over).
+    fn apply(&mut self, command: &Command) -> Result<ApplyReport, ExecutorError>;
+    /// End the episode and judge it.
+    fn evaluate(&mut self) -> Result<Evaluation, ExecutorError>;
+    /// The world's own obstacle boxes (capability `collision_boxes`), for
+    /// `[executor] collision = "simulator"`: collision avoidance only.
+    fn collision_boxes(&mut self) -> Result<Vec<SceneBox>, ExecutorError> {
+        Err(ExecutorError::NotOffered {
+            world: self.describe().name,
+            what: "collision_boxes",
+        })
+    }
+    /// A ground-truth grasp of the object under `pick` (robot frame;
+    /// capability `grasp_hint`): a debugging aid, never a reported figure.
+    fn grasp_hint(&mut self, pick: [f64; 3]) -> Result<GraspPose, ExecutorError> {
+        let _ = pick;
+        Err(ExecutorError::NotOffered {
+            world: self.describe().name,
+            what: "grasp_hint",
+        })
+    }
 }
 
 /// Constructor of a built-in executor from its pipeline `config` table (JSON).
@@ -149,6 +200,45 @@ pub fn builtin_names() -> Vec<&'static str> {
         .collect();
     names.sort_unstable();
     names
+}
+
+/// Constructor of a built-in world from its pipeline `config` table (JSON).
+pub type CreateWorld = fn(&serde_json::Value) -> Result<Box<dyn World>, ExecutorError>;
+
+/// A built-in world, registered with `inventory::submit!`.
+pub struct BuiltinWorld {
+    /// The name a pipeline's `[world] builtin = "..."` uses.
+    pub name: &'static str,
+    pub create: CreateWorld,
+}
+
+inventory::collect!(BuiltinWorld);
+
+/// Names of every built-in world linked into this binary, sorted.
+pub fn builtin_world_names() -> Vec<&'static str> {
+    let mut names: Vec<_> = inventory::iter::<BuiltinWorld>
+        .into_iter()
+        .map(|b| b.name)
+        .collect();
+    names.sort_unstable();
+    names
+}
+
+/// Construct the built-in world `name` with `config`.
+pub fn create_builtin_world(
+    name: &str,
+    config: &serde_json::Value,
+) -> Result<Box<dyn World>, ExecutorError> {
+    match inventory::iter::<BuiltinWorld>
+        .into_iter()
+        .find(|b| b.name == name)
+    {
+        Some(builtin) => (builtin.create)(config),
+        None => Err(ExecutorError::UnknownWorld {
+            name: name.to_string(),
+            known: builtin_world_names().join(", "),
+        }),
+    }
 }
 
 /// Construct the built-in executor `name` with `config`.

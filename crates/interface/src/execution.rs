@@ -1,25 +1,24 @@
-//! Data that crosses an executor boundary.
+//! Observations, slot targets, grasps, collision worlds and what an
+//! executor is asked and answers.
 //!
-//! These are plain, serde-serializable values with no behaviour beyond
-//! validation, because the same values travel in process (the `Executor`
-//! trait), through the C ABI (as UTF-8 JSON), and over Zenoh / LCM (as the
-//! transport's versioned messages). Every array is spelled out with its frame
-//! and unit in the field name or its doc, so that a third-party plugin written
-//! from the JSON alone gets it right.
-//!
-//! Frames: positions are in the robot frame (`base_link`, metres, z up) unless
-//! a field says otherwise. Quaternions are unit quaternions in **xyzw** order
-//! (field names end in `_xyzw`); a wire format that wants wxyz converts at its
-//! own boundary.
+//! One episode, as the runner drives it: the world's `reset` gives the first
+//! [`Observation`]; the pipeline's heads read it into [`SlotTarget`]s (with a
+//! [`GraspPose`] from perception on the slots where the executor closes the
+//! gripper); the executor is then called with an [`ExecuteRequest`] again and
+//! again, each [`ExecuteStep`] it answers carrying [`crate::Command`]s that the
+//! world applies, until the executor says `done` (or the world's episode is
+//! over); the world's `evaluate` judges the episode, and the runner records
+//! an [`ExecuteOutcome`].
 
 use serde::{Deserialize, Serialize};
 
-use crate::error::ContractsError;
+use crate::command::{Command, CommandKind};
+use crate::error::InterfaceError;
 use crate::kinds::GeometryKind;
 
 /// Version of the JSON schema of the types in this module. Bumped on any
 /// change that an older reader could misread.
-pub const EXECUTION_SCHEMA_VERSION: u32 = 1;
+pub const EXECUTION_SCHEMA_VERSION: u32 = 2;
 
 /// A dense heatmap of logits, row-major, `data.len() == height * width`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -52,6 +51,62 @@ pub struct SlotTarget {
     /// Normalized image waypoints, when the head emitted a trajectory.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub trajectory: Option<Vec<[f64; 2]>>,
+    /// The grasp computed for this slot, present on the slots the executor
+    /// describes with `grasp = true` (see [`ConsumedSlot::grasp`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub grasp: Option<GraspPose>,
+}
+
+/// Where a [`GraspPose`] came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GraspSource {
+    /// Computed from the depth image, the camera and the slot's target
+    /// (`pvla_geometry::grasp`): what a robot can do.
+    Perception,
+    /// Read from the simulator's object state: a debugging aid a world may
+    /// offer (`grasp_hint = "simulator"`), never a reported figure.
+    Simulator,
+}
+
+impl GraspSource {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            GraspSource::Perception => "perception",
+            GraspSource::Simulator => "simulator",
+        }
+    }
+}
+
+/// A parallel-jaw grasp in the robot frame, for a top-down gripper.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GraspPose {
+    /// The pinch point: between the jaws, at the height to close at, metres.
+    pub position: [f64; 3],
+    /// Unit horizontal axis along which the jaws close.
+    pub closing_axis: [f64; 3],
+    /// Gripper yaw about z, radians, in (-pi/2, pi/2]: the closing axis is
+    /// (-sin yaw, cos yaw, 0). A parallel gripper is symmetric, so yaw and
+    /// yaw + pi are the same grasp.
+    pub yaw: f64,
+    /// The object's width across the jaws, metres.
+    pub object_width_m: f64,
+    /// How far to open the jaws before closing, metres (width plus margin).
+    pub opening_m: f64,
+    /// Height of the surface the object rests on, metres.
+    pub support_z: f64,
+    /// Height of the object's top near the pinch point, metres.
+    pub surface_z: f64,
+    pub source: GraspSource,
+}
+
+/// A pose in the robot frame.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Pose {
+    /// Metres.
+    pub position: [f64; 3],
+    /// Unit quaternion, xyzw.
+    pub orientation_xyzw: [f64; 4],
 }
 
 /// The robot's joint state at the time of a request.
@@ -61,6 +116,10 @@ pub struct RobotState {
     pub joint_names: Vec<String>,
     /// Joint positions, radians for revolute joints and metres for prismatic ones.
     pub positions: Vec<f64>,
+    /// The tool frame's pose (for a WidowX, `ee_gripper_link`), when the
+    /// world reports it: what end-effector-delta executors act on.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub end_effector: Option<Pose>,
 }
 
 /// An oriented box obstacle in the robot frame.
@@ -75,19 +134,88 @@ pub struct SceneBox {
     pub orientation_xyzw: [f64; 4],
 }
 
-/// What the executor must avoid.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
-pub struct Scene {
+/// Where the obstacles of a [`CollisionWorld`] came from. The pipeline
+/// names it (`[executor] collision`); `pvla run` prints and records it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CollisionSource {
+    /// The simulator's object boxes, as SimplerEnv + cuRobo setups pass
+    /// them: for collision avoidance only.
+    Simulator,
+    /// Built from the depth image (`pvla_geometry::obstacles`): what a robot has.
+    Depth,
+    /// No obstacles.
+    None,
+}
+
+impl CollisionSource {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            CollisionSource::Simulator => "simulator",
+            CollisionSource::Depth => "depth",
+            CollisionSource::None => "none",
+        }
+    }
+}
+
+impl std::fmt::Display for CollisionSource {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// What the executor must avoid, and where that knowledge came from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CollisionWorld {
+    pub source: CollisionSource,
     pub obstacles: Vec<SceneBox>,
 }
 
-/// One call to an executor: the targets of every slot of the contract.
+impl CollisionWorld {
+    /// No obstacles.
+    pub fn empty() -> CollisionWorld {
+        CollisionWorld {
+            source: CollisionSource::None,
+            obstacles: Vec::new(),
+        }
+    }
+}
+
+/// One call to an executor within an episode. The runner calls `execute`
+/// with `step` 0, 1, 2, ... and applies the commands of each answer to the
+/// world before the next call, until an answer is `done`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ExecuteRequest {
-    /// Targets in slot order (the contract's `order`).
+    /// 0 on the first call of an episode, then one more per call.
+    pub step: u32,
+    /// Targets in slot order (the contract's `order`); the same on every
+    /// call of an episode.
     pub targets: Vec<SlotTarget>,
+    /// The robot's state now (after the previous answer's commands).
     pub robot: RobotState,
-    pub scene: Scene,
+    /// What the robot sees: always on step 0; on later steps only for an
+    /// executor that describes `observe_every_step` (a policy).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub observation: Option<Observation>,
+    /// The obstacles to avoid (the same on every call of an episode).
+    pub collision: CollisionWorld,
+}
+
+/// An executor's answer to one [`ExecuteRequest`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ExecuteStep {
+    /// Commands for the world, applied in order before the next call.
+    #[serde(default)]
+    pub commands: Vec<Command>,
+    /// No further call is wanted this episode (after these commands).
+    pub done: bool,
+    /// Why the executor gave up (a planning failure, say); only with `done`.
+    /// The world's evaluation still judges the episode.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub failure: Option<Failure>,
+    /// Time the executor spent on this call (planning, policy inference).
+    #[serde(default)]
+    pub timings: ExecutionTimings,
 }
 
 /// Which stage of a pick-and-place failed.
@@ -148,11 +276,14 @@ pub struct JointTrajectory {
 /// Wall-clock seconds spent per phase.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
 pub struct ExecutionTimings {
+    /// Deciding what to do: planning, policy inference.
     pub planning_s: f64,
+    /// Carrying it out: the world applying commands.
     pub execution_s: f64,
 }
 
-/// The result of one `execute` call.
+/// How one episode's execution ended: the world's judgement, the executor's
+/// failure if it gave up, the executed joint trajectory.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ExecuteOutcome {
     pub success: bool,
@@ -173,7 +304,7 @@ pub struct EpisodeSpec {
     /// Index of a canonical layout of the task (0..24 for the Bridge tasks).
     pub episode: u32,
     /// When set, the layout is drawn at random from this seed instead of the
-    /// canonical one.
+    /// canonical one. A full 64-bit unsigned integer.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub seed: Option<u64>,
 }
@@ -189,10 +320,10 @@ pub struct RgbImage {
 
 impl RgbImage {
     /// Check that the buffer holds `width * height * 3` bytes.
-    pub fn validate(&self) -> Result<(), ContractsError> {
+    pub fn validate(&self) -> Result<(), InterfaceError> {
         let want = self.width as usize * self.height as usize * 3;
         if self.width == 0 || self.height == 0 || self.data.len() != want {
-            return Err(ContractsError::Image(format!(
+            return Err(InterfaceError::Image(format!(
                 "{}x{} RGB image needs {want} bytes, has {}",
                 self.width,
                 self.height,
@@ -208,10 +339,10 @@ impl RgbImage {
     /// This is the one resize between a camera image and a backbone's input
     /// size, used both where training images are made and where a pipeline
     /// feeds an observation to a backbone, so the two see the same pixels.
-    pub fn resized_area(&self, width: u32, height: u32) -> Result<RgbImage, ContractsError> {
+    pub fn resized_area(&self, width: u32, height: u32) -> Result<RgbImage, InterfaceError> {
         self.validate()?;
         if width == 0 || height == 0 {
-            return Err(ContractsError::Image(format!(
+            return Err(InterfaceError::Image(format!(
                 "cannot resize a {}x{} image to {width}x{height}",
                 self.width, self.height
             )));
@@ -316,17 +447,6 @@ pub struct Observation {
     pub fields: std::collections::BTreeMap<String, String>,
 }
 
-/// What an executor reports after `reset`: an executor that is also the world
-/// (a simulator, a robot with a camera) returns the first observation.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
-pub struct EpisodeStart {
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub observation: Option<Observation>,
-    /// Obstacles the executor knows of, for planners that take them.
-    #[serde(default)]
-    pub scene: Scene,
-}
-
 /// A slot an executor consumes, and the geometry it needs there.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct ConsumedSlot {
@@ -334,6 +454,31 @@ pub struct ConsumedSlot {
     /// `point` or `trajectory`: the geometry the executor needs for this slot
     /// (an OFG heatmap reaches a `point` slot as its peak).
     pub kind: GeometryKind,
+    /// The executor closes the gripper on this slot's target and wants a
+    /// [`GraspPose`] with it, computed by the runner from perception.
+    #[serde(default)]
+    pub grasp: bool,
+}
+
+/// The two kinds of executor.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ExecutorKind {
+    /// Slot targets -> poses -> collision-aware segments -> joint
+    /// trajectories (the built-in `pvla-motion` planner, the cuRobo bridge).
+    Planner,
+    /// Closed loop: observation (+ typed guidance) -> action chunk, until the
+    /// policy or a step budget ends the episode (pi0.5, NORA-1.5).
+    Policy,
+}
+
+impl ExecutorKind {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ExecutorKind::Planner => "planner",
+            ExecutorKind::Policy => "policy",
+        }
+    }
 }
 
 /// What an executor says about itself (`describe`).
@@ -341,10 +486,16 @@ pub struct ConsumedSlot {
 pub struct ExecutorDescription {
     pub name: String,
     pub version: String,
+    pub kind: ExecutorKind,
     /// The slots it consumes, in execution order.
     pub slots: Vec<ConsumedSlot>,
-    /// Free-form capability tags, e.g. `"observation"` for an executor whose
-    /// `reset` returns the first observation, `"collision_aware"`.
+    /// The commands it sends; the world must accept every one.
+    pub commands: Vec<CommandKind>,
+    /// Whether every request (not only the first of an episode) must carry
+    /// the observation: true for a closed-loop policy.
+    #[serde(default)]
+    pub observe_every_step: bool,
+    /// Free-form capability tags, e.g. `"collision_aware"`.
     #[serde(default)]
     pub capabilities: Vec<String>,
 }
