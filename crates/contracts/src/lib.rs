@@ -35,7 +35,8 @@ pub use pvla_interface::{
 pub use heads::{Head, HeadKind, HeadSpec, TextOutput};
 pub use kinds::{GeometryKind, Readout, TargetGeometry};
 pub use pipeline::{
-    Backbone, Contract, ExecutorConfig, ExecutorSource, Pipeline, RunConfig, Slot, Transport,
+    Backbone, ComponentSource, Contract, ExecutorConfig, Pipeline, RunConfig, Slot, Transport,
+    WorldConfig,
 };
 pub use source::{Located, Location, SourceFile};
 pub use template::{QueryTemplate, QueryValues};

@@ -53,6 +53,8 @@ use crate::heads::{
 use crate::kinds::{GeometryKind, Readout, TargetGeometry, readout};
 use crate::reader::{self, Result, TableReader, string_array};
 use crate::source::{Located, Location, most_derived};
+use pvla_interface::CollisionSource;
+
 use crate::template::{self, BUILTIN_VARIABLES, QueryTemplate, is_identifier, offset_in_literal};
 
 /// A validated pipeline.
@@ -64,6 +66,7 @@ pub struct Pipeline {
     pub heads: BTreeMap<String, Head>,
     pub contract: Contract,
     pub camera: CameraSetup,
+    pub world: WorldConfig,
     pub executor: ExecutorConfig,
     pub transport: Transport,
     pub run: RunConfig,
@@ -120,14 +123,31 @@ pub struct Slot {
 /// `[executor]`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ExecutorConfig {
-    pub source: ExecutorSource,
+    pub source: ComponentSource,
     /// The free `config` table, passed to the executor as JSON (`{}` when absent).
+    pub config: serde_json::Value,
+    /// Where the executor's collision world comes from (`collision`,
+    /// default `"depth"`: built from the depth image, what a robot has).
+    pub collision: CollisionSource,
+    /// Executor calls per episode at most (`max_calls`, default 2000).
+    pub max_calls: u32,
+}
+
+/// `[world]`: where observations come from and commands go. Absent: the
+/// embedded WidowX simulator (`builtin = "widowx-sim"`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct WorldConfig {
+    pub source: ComponentSource,
+    /// The free `config` table, passed to the world as JSON (`{}` when absent).
     pub config: serde_json::Value,
 }
 
-/// Where the executor comes from.
+/// The world a pipeline without `[world]` runs against.
+pub const DEFAULT_WORLD: &str = "widowx-sim";
+
+/// Where an executor or a world comes from.
 #[derive(Debug, Clone, PartialEq)]
-pub enum ExecutorSource {
+pub enum ComponentSource {
     /// A built-in executor linked into the binary, by registry name.
     Builtin { name: Located<String> },
     /// A shared library implementing the C ABI.
@@ -136,7 +156,8 @@ pub enum ExecutorSource {
         /// Expected SHA-256 of the library, lowercase hex.
         sha256: Option<Located<String>>,
     },
-    /// An executor served over the transport under `pvla/executor/<name>`.
+    /// An executor (world) served over the transport under
+    /// `pvla/executor/<name>` (`pvla/world/<name>`).
     Remote {
         key: Located<String>,
         timeout_ms: u64,
@@ -145,6 +166,10 @@ pub enum ExecutorSource {
 
 /// Prefix of a remote executor's key expression.
 pub const REMOTE_EXECUTOR_PREFIX: &str = "pvla/executor/";
+/// Prefix of a remote world's key expression.
+pub const REMOTE_WORLD_PREFIX: &str = "pvla/world/";
+/// Default of `[executor] max_calls`.
+pub const DEFAULT_MAX_CALLS: u32 = 2000;
 /// How long a remote call may take when `timeout_ms` is not given.
 pub const DEFAULT_REMOTE_TIMEOUT_MS: u64 = 10_000;
 
@@ -195,6 +220,7 @@ const TOP_LEVEL_KEYS: &[&str] = &[
     "heads",
     "contract",
     "camera",
+    "world",
     "executor",
     "transport",
     "run",
@@ -230,22 +256,35 @@ impl Pipeline {
         let contract = read_contract(section("contract")?, &heads)?;
         let camera = camera::read(section("camera")?)?;
         let executor = read_executor(section("executor")?)?;
+        let world = match top.get("world") {
+            Some(node) => {
+                let t = TableReader::new(node, "[world]", &COMPONENT_KEYS)?;
+                let (source, config) = read_component(node, &t, "world", REMOTE_WORLD_PREFIX)?;
+                WorldConfig { source, config }
+            }
+            None => WorldConfig {
+                source: ComponentSource::Builtin {
+                    name: Located::new(DEFAULT_WORLD.to_string(), root.at.narrowed(0..0)),
+                },
+                config: serde_json::Value::Object(Default::default()),
+            },
+        };
         let transport = match top.get("transport") {
             Some(node) => read_transport(node)?,
             None => Transport::Local,
         };
-        if let (ExecutorSource::Remote { key, .. }, Transport::Local) =
-            (&executor.source, &transport)
-        {
-            return Err(PipelineDiagnostic::new(
-                key.at.clone(),
-                format!(
-                    "remote executor `{}` needs a transport, but [transport] is local",
-                    key.value
-                ),
-            )
-            .with_help("set [transport] kind = \"zenoh\" or \"lcm\"")
-            .into());
+        for (what, source) in [("executor", &executor.source), ("world", &world.source)] {
+            if let (ComponentSource::Remote { key, .. }, Transport::Local) = (source, &transport) {
+                return Err(PipelineDiagnostic::new(
+                    key.at.clone(),
+                    format!(
+                        "remote {what} `{}` needs a transport, but [transport] is local",
+                        key.value
+                    ),
+                )
+                .with_help("set [transport] kind = \"zenoh\" or \"lcm\"")
+                .into());
+            }
         }
         let run = read_run(section("run")?)?;
         Ok(Pipeline {
@@ -254,6 +293,7 @@ impl Pipeline {
             heads,
             contract,
             camera,
+            world,
             executor,
             transport,
             run,
@@ -626,19 +666,60 @@ fn parse_template_at(text: &Located<String>, known: &[&str]) -> Result<QueryTemp
     })
 }
 
+/// Keys of `[world]`; `[{what}]` adds `collision` and `max_calls`.
+const COMPONENT_KEYS: [&str; 6] = ["builtin", "plugin", "sha256", "remote", "timeout_ms", "config"];
+
 fn read_executor(node: &Node) -> Result<ExecutorConfig> {
-    let t = TableReader::new(
-        node,
-        "[executor]",
-        &[
-            "builtin",
-            "plugin",
-            "sha256",
-            "remote",
-            "timeout_ms",
-            "config",
-        ],
-    )?;
+    let mut keys = COMPONENT_KEYS.to_vec();
+    keys.extend(["collision", "max_calls"]);
+    let t = TableReader::new(node, "[{what}]", &keys)?;
+    let (source, config) = read_component(node, &t, "executor", REMOTE_EXECUTOR_PREFIX)?;
+    let collision = match t.opt_string("collision")? {
+        None => CollisionSource::Depth,
+        Some(c) => match c.value.as_str() {
+            "depth" => CollisionSource::Depth,
+            "simulator" => CollisionSource::Simulator,
+            "none" => CollisionSource::None,
+            other => {
+                return Err(ContractsError::at(
+                    &c.at,
+                    format!(
+                        "`collision` in [executor] must be \"depth\", \"simulator\" or \"none\", got `{other}`"
+                    ),
+                ));
+            }
+        },
+    };
+    let max_calls = match t.get("max_calls") {
+        Some(n) => {
+            let v = reader::as_integer(n, &t.field("max_calls"))?;
+            u32::try_from(v.value)
+                .ok()
+                .filter(|&c| c > 0)
+                .ok_or_else(|| {
+                    ContractsError::at(
+                        &v.at,
+                        format!("`max_calls` in [executor] must be a positive integer, got {}", v.value),
+                    )
+                })?
+        }
+        None => DEFAULT_MAX_CALLS,
+    };
+    Ok(ExecutorConfig {
+        source,
+        config,
+        collision,
+        max_calls,
+    })
+}
+
+/// The source and config of `[{what}]` or `[world]` (`what`).
+fn read_component(
+    node: &Node,
+    t: &TableReader,
+    what: &str,
+    prefix: &str,
+) -> Result<(ComponentSource, serde_json::Value)> {
     let given: Vec<&str> = ["builtin", "plugin", "remote"]
         .into_iter()
         .filter(|k| t.has(k))
@@ -649,10 +730,10 @@ fn read_executor(node: &Node) -> Result<ExecutorConfig> {
             if name.value.trim().is_empty() {
                 return Err(ContractsError::at(
                     &name.at,
-                    "`builtin` in [executor] must not be empty",
+                    format!("`builtin` in [{what}] must not be empty"),
                 ));
             }
-            ExecutorSource::Builtin { name }
+            ComponentSource::Builtin { name }
         }
         ["plugin"] => {
             let sha256 = t.opt_string("sha256")?;
@@ -662,24 +743,24 @@ fn read_executor(node: &Node) -> Result<ExecutorConfig> {
                 return Err(ContractsError::at(
                     &sha.at,
                     format!(
-                        "`sha256` in [executor] must be 64 hexadecimal digits, got `{}`",
+                        "`sha256` in [{what}] must be 64 hexadecimal digits, got `{}`",
                         sha.value
                     ),
                 ));
             }
-            ExecutorSource::Plugin {
+            ComponentSource::Plugin {
                 path: t.path("plugin")?,
                 sha256: sha256.map(|s| Located::new(s.value.to_ascii_lowercase(), s.at)),
             }
         }
         ["remote"] => {
             let key = t.string("remote")?;
-            let name = key.value.strip_prefix(REMOTE_EXECUTOR_PREFIX).unwrap_or("");
+            let name = key.value.strip_prefix(prefix).unwrap_or("");
             if name.is_empty() || name.contains(['*', '$', '?', '#', '/']) {
                 return Err(PipelineDiagnostic::new(
                     key.at.clone(),
                     format!(
-                        "`remote` in [executor] must be `{REMOTE_EXECUTOR_PREFIX}<name>` with a plain name, got `{}`",
+                        "`remote` in [{what}] must be `{prefix}<name>` with a plain name, got `{}`",
                         key.value
                     ),
                 )
@@ -695,7 +776,7 @@ fn read_executor(node: &Node) -> Result<ExecutorConfig> {
                             ContractsError::at(
                                 &v.at,
                                 format!(
-                                    "`timeout_ms` in [executor] must be positive, got {}",
+                                    "`timeout_ms` in [{what}] must be positive, got {}",
                                     v.value
                                 ),
                             )
@@ -703,14 +784,14 @@ fn read_executor(node: &Node) -> Result<ExecutorConfig> {
                 }
                 None => DEFAULT_REMOTE_TIMEOUT_MS,
             };
-            ExecutorSource::Remote { key, timeout_ms }
+            ComponentSource::Remote { key, timeout_ms }
         }
         [] => {
             return Err(PipelineDiagnostic::new(
                 node.at.clone(),
-                "[executor] names no executor",
+                format!("[{what}] names no {what}"),
             )
-            .with_help("give one of `builtin = \"name\"`, `plugin = \"path\"` or `remote = \"pvla/executor/<name>\"`")
+            .with_help(format!("give one of `builtin = \"name\"`, `plugin = \"path\"` or `remote = \"{prefix}<name>\"`"))
             .into());
         }
         _ => {
@@ -718,7 +799,7 @@ fn read_executor(node: &Node) -> Result<ExecutorConfig> {
             return Err(ContractsError::at(
                 second,
                 format!(
-                    "[executor] gives both `{}` and `{}`: give exactly one",
+                    "[{what}] gives both `{}` and `{}`: give exactly one",
                     given[0], given[1]
                 ),
             ));
@@ -731,7 +812,7 @@ fn read_executor(node: &Node) -> Result<ExecutorConfig> {
         {
             return Err(ContractsError::at(
                 at,
-                format!("`{key}` in [executor] applies only to a `{belongs}` executor"),
+                format!("`{key}` in [{what}] applies only to a `{belongs}` {what}"),
             ));
         }
     }
@@ -745,12 +826,12 @@ fn read_executor(node: &Node) -> Result<ExecutorConfig> {
         Some(n) => {
             return Err(reader::type_error(
                 n,
-                "`config` in [executor] must be a table",
+                &format!("`config` in [{what}] must be a table"),
             ));
         }
         None => serde_json::Value::Object(Default::default()),
     };
-    Ok(ExecutorConfig { source, config })
+    Ok((source, config))
 }
 
 /// A TOML value as JSON, for the executor's free `config` table.
@@ -1172,7 +1253,7 @@ output = "runs/test"
         );
         // In a child, another source replaces the base's executor table.
         let p = load_with("[executor]\nplugin = \"libx.so\"\n").unwrap();
-        assert!(matches!(&p.executor.source, ExecutorSource::Plugin { .. }));
+        assert!(matches!(&p.executor.source, ComponentSource::Plugin { .. }));
         let (message, _) = error_of("[executor]\ntimeout_ms = 5\n");
         assert!(
             message.contains("applies only to a `remote` executor"),
@@ -1181,7 +1262,7 @@ output = "runs/test"
         let p = load_with("[executor]\nremote = \"pvla/executor/sim\"\n[transport]\nkind = \"lcm\"\n[transport.lcm]\nurl = \"memq://\"\n").unwrap();
         assert!(matches!(
             &p.executor.source,
-            ExecutorSource::Remote {
+            ComponentSource::Remote {
                 timeout_ms: DEFAULT_REMOTE_TIMEOUT_MS,
                 ..
             }
@@ -1203,7 +1284,7 @@ output = "runs/test"
         let path = dir.path().join("conf/p.toml");
         std::fs::write(&path, &base).unwrap();
         let p = Pipeline::load(&path).unwrap();
-        let ExecutorSource::Plugin { path: lib, sha256 } = &p.executor.source else {
+        let ComponentSource::Plugin { path: lib, sha256 } = &p.executor.source else {
             panic!("{:?}", p.executor.source)
         };
         assert_eq!(lib.value, dir.path().join("lib/libsim.so"));

@@ -21,13 +21,8 @@
 //!
 //! The plugin author's guide is this crate's `README.md`.
 
-pub mod abi;
-pub mod conformance;
-pub mod host;
-#[cfg(feature = "remote")]
-pub mod remote;
-pub mod sdk;
-mod validate;
+
+pub mod drive;
 
 use std::path::PathBuf;
 
@@ -36,9 +31,13 @@ use pvla_interface::{
     ExecutorDescription, GraspPose, Observation, SceneBox, WorldDescription,
 };
 
-pub use host::{PluginExecutor, PluginLibrary};
-pub use sdk::FromConfig;
-pub use validate::{validate_outcome, validate_request};
+pub use drive::{DriveLimits, DriveReport, drive};
+
+/// Construction from a pipeline's `config` table (JSON), what plugins and
+/// built-ins share.
+pub trait FromConfig: Sized {
+    fn from_config(config: &serde_json::Value) -> Result<Self, ExecutorError>;
+}
 
 /// Errors of this crate: an executor or a world refusing a call, or the host
 /// failing to reach or load one.

@@ -37,7 +37,7 @@ use std::time::Duration;
 use pvla_contracts::pipeline::REMOTE_EXECUTOR_PREFIX;
 use pvla_contracts::{
     EpisodeSpec, EpisodeStart, ExecuteOutcome, ExecuteRequest, ExecutionTimings,
-    ExecutorDescription, ExecutorSource, Failure, FailureStage,
+    ExecutorDescription, ComponentSource, Failure, FailureStage,
 };
 pub use pvla_transport::{BlockingTransport, TransportConfig};
 use pvla_transport::{
@@ -284,7 +284,7 @@ impl RemoteExecutor {
         executor: &pvla_contracts::ExecutorConfig,
         transport: &pvla_contracts::Transport,
     ) -> Result<Self, ExecutorError> {
-        let ExecutorSource::Remote { key, timeout_ms } = &executor.source else {
+        let ComponentSource::Remote { key, timeout_ms } = &executor.source else {
             return Err(ExecutorError::InvalidConfig(
                 "[executor] does not name a `remote` executor".to_string(),
             ));

@@ -6,7 +6,7 @@
 //! the IK and trajectory QPs use to linearise the constraint d(q) >= margin.
 
 use glam::{DQuat, DVec3};
-use pvla_contracts::SceneBox;
+use pvla_interface::SceneBox;
 use serde::{Deserialize, Serialize};
 
 use crate::MotionError;

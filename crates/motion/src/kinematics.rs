@@ -32,7 +32,7 @@ impl Pose {
         }
     }
 
-    /// From a position and an xyzw quaternion (the `pvla_contracts` order).
+    /// From a position and an xyzw quaternion (the `pvla_interface` order).
     pub fn from_position_xyzw(position: [f64; 3], xyzw: [f64; 4]) -> Pose {
         Pose::new(DVec3::from_array(position), DQuat::from_array(xyzw))
     }

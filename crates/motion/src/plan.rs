@@ -28,7 +28,7 @@ use std::fmt;
 use std::time::Instant;
 
 use glam::DVec3;
-use pvla_contracts::{JointTrajectory, SceneBox};
+use pvla_interface::{JointTrajectory, SceneBox};
 use serde::{Deserialize, Serialize};
 
 use crate::MotionError;

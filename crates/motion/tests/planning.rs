@@ -247,7 +247,7 @@ fn cartesian_descent_stays_on_the_vertical_line() {
 #[test]
 fn scene_boxes_convert_and_are_validated() {
     let mut planner = planner(Vec::new());
-    let good = pvla_contracts::SceneBox {
+    let good = pvla_interface::SceneBox {
         name: "plate".into(),
         center: [0.3, 0.0, 0.01],
         half_extents: [0.05, 0.05, 0.01],
@@ -255,7 +255,7 @@ fn scene_boxes_convert_and_are_validated() {
     };
     planner.set_scene(std::slice::from_ref(&good)).unwrap();
     assert_eq!(planner.obstacles().len(), 1);
-    let bad = pvla_contracts::SceneBox {
+    let bad = pvla_interface::SceneBox {
         half_extents: [0.05, -0.05, 0.01],
         ..good
     };

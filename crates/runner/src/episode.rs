@@ -1,7 +1,7 @@
 //! One episode: reset, query every slot, lift, execute.
 
 use pvla_contracts::{
-    ConsumedSlot, ContractsError, DepthImage, ExecuteOutcome, ExecuteRequest, ExecutorSource,
+    ConsumedSlot, ContractsError, DepthImage, ExecuteOutcome, ExecuteRequest, ComponentSource,
     Failure, FailureStage, Observation, Pipeline, QueryValues, SlotTarget,
 };
 use pvla_executors::remote::{RemoteExecutor, unreachable_outcome};
@@ -17,7 +17,7 @@ use crate::{Result, RunnerError};
 pub fn open_executor(pipeline: &Pipeline) -> Result<Box<dyn Executor>> {
     let config = &pipeline.executor.config;
     match &pipeline.executor.source {
-        ExecutorSource::Builtin { name } => {
+        ComponentSource::Builtin { name } => {
             create_builtin(&name.value, config).map_err(|e| match e {
                 ExecutorError::UnknownExecutor { .. } => {
                     ContractsError::at(&name.at, e.to_string()).into()
@@ -25,12 +25,12 @@ pub fn open_executor(pipeline: &Pipeline) -> Result<Box<dyn Executor>> {
                 other => other.into(),
             })
         }
-        ExecutorSource::Plugin { path, sha256 } => Ok(Box::new(PluginExecutor::open(
+        ComponentSource::Plugin { path, sha256 } => Ok(Box::new(PluginExecutor::open(
             &path.value,
             sha256.as_ref().map(|s| s.value.as_str()),
             config,
         )?)),
-        ExecutorSource::Remote { .. } => Ok(Box::new(RemoteExecutor::from_pipeline(
+        ComponentSource::Remote { .. } => Ok(Box::new(RemoteExecutor::from_pipeline(
             &pipeline.executor,
             &pipeline.transport,
         )?)),

@@ -3,13 +3,13 @@
 //! SimplerEnv mounts `3rd_view_camera` on `base_link` at p = [0, -0.16, 0.36]
 //! with the ManiSkill quaternion (wxyz) [0.8992917, -0.09263245, 0.35892478,
 //! 0.23209205]. A ManiSkill camera link has x forward, y left, z up; the
-//! OpenCV optical frame used here (and in `pvla_contracts::CameraModel`) has
+//! OpenCV optical frame used here (and in `pvla_interface::CameraModel`) has
 //! x right, y down, z forward. So optical x = -link y, optical y = -link z,
 //! optical z = link x, and `R_robot<-optical = R_robot<-link * M` with the
 //! columns of `M` being the optical axes written in link coordinates.
 
 use glam::{DMat3, DQuat, DVec3};
-use pvla_contracts::CameraModel;
+use pvla_interface::CameraModel;
 
 use crate::SimError;
 

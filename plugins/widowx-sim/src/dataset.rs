@@ -29,12 +29,15 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use pvla_contracts::RgbImage;
+use pvla_interface::RgbImage;
 
 use crate::SimError;
 use crate::camera::Camera;
 use crate::episode::{Episode, GOAL, SOURCE};
-use crate::executor::{SimConfig, WidowXSim};
+use crate::world::{SimConfig, WidowXWorld};
+use pvla_executors::{DriveLimits, World, drive};
+use pvla_interface::{CollisionSource, CollisionWorld, EpisodeSpec, GeometryKind, SlotTarget};
+use pvla_motion_planner::{MotionPlanner, PlannerConfig};
 use crate::imaging;
 use crate::oracle;
 use crate::render::{Frame, Lighting};
@@ -57,7 +60,7 @@ pub struct Manifest {
     pub n: u32,
     pub width: u32,
     pub height: u32,
-    pub camera: pvla_contracts::CameraModel,
+    pub camera: pvla_interface::CameraModel,
 }
 
 /// One distractor's label.
@@ -193,10 +196,13 @@ pub fn labelled_scene(
 ) -> Result<LabelledScene, SimError> {
     let native = Camera::simpler_env();
     let task = Task::ALL[id as usize % Task::ALL.len()];
-    let mut sim = WidowXSim::new(SimConfig {
+    let mut sim = WidowXWorld::new(SimConfig {
         width: camera.width,
         height: camera.height,
+        grasp_hint: true,
     })?;
+    let mut planner = MotionPlanner::new(PlannerConfig::default())
+        .map_err(|e| SimError::InvalidArgument(e.to_string()))?;
     for _ in 0..MAX_ATTEMPTS {
         let layout = task.random_layout(rng, MAX_DISTRACTORS);
         let lighting = jittered_lighting(rng);
@@ -237,9 +243,8 @@ pub fn labelled_scene(
             }
         }
         // The scripted episode that gives the trace.
-        sim.start_with(task, layout)?;
-        let report = sim.run(&targets)?;
-        if !report.outcome.success {
+        let observation = sim.start_with(task, layout)?;
+        if !scripted_episode(&mut sim, &mut planner, task, &observation, &targets)? {
             continue;
         }
         let track: Vec<[f64; 2]> = sim
@@ -293,6 +298,57 @@ pub fn labelled_scene(
         "sample {id} ({}): no successful scripted episode in {MAX_ATTEMPTS} random layouts",
         task.key()
     )))
+}
+
+/// The labelled episode's demonstration: the built-in planner with the
+/// simulator's ground-truth grasp and obstacle boxes (labels may use what
+/// the simulator knows). Whether it succeeded.
+fn scripted_episode(
+    sim: &mut WidowXWorld,
+    planner: &mut MotionPlanner,
+    task: Task,
+    observation: &pvla_interface::Observation,
+    targets: &oracle::OracleTargets,
+) -> Result<bool, SimError> {
+    let sim_error = |e: pvla_executors::ExecutorError| SimError::InvalidArgument(e.to_string());
+    let grasp = sim.grasp_hint(targets.pick.to_array()).ok();
+    let Some(grasp) = grasp else {
+        return Ok(false);
+    };
+    let target = |slot: &str, position: glam::DVec3, grasp| SlotTarget {
+        slot: slot.into(),
+        head: "ground_truth".into(),
+        kind: GeometryKind::Point,
+        position: position.to_array(),
+        orientation_xyzw: None,
+        image_point: [0.0, 0.0],
+        heatmap: None,
+        trajectory: None,
+        grasp,
+    };
+    let collision = CollisionWorld {
+        source: CollisionSource::Simulator,
+        obstacles: sim.collision_boxes().map_err(sim_error)?,
+    };
+    let spec = EpisodeSpec {
+        task: task.key().into(),
+        episode: 0,
+        seed: None,
+    };
+    let report = drive(
+        sim,
+        planner,
+        &spec,
+        vec![
+            target("pick", targets.pick, Some(grasp)),
+            target("place", targets.place, None),
+        ],
+        observation,
+        collision,
+        DriveLimits::default(),
+    )
+    .map_err(sim_error)?;
+    Ok(report.outcome.success)
 }
 
 fn io_error(path: &Path, e: std::io::Error) -> SimError {

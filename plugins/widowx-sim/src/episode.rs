@@ -6,7 +6,7 @@
 //! the task's step limit; the flags of the last control step are the result.
 
 use glam::{DAffine3, DQuat, DVec3};
-use pvla_contracts::{RobotState, SceneBox};
+use pvla_interface::{RobotState, SceneBox};
 use pvla_motion::RobotModel;
 
 use crate::SimError;
@@ -223,6 +223,7 @@ impl Episode {
         RobotState {
             joint_names,
             positions,
+            end_effector: None,
         }
     }
 

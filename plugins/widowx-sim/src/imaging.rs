@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use pvla_contracts::RgbImage;
+use pvla_interface::RgbImage;
 
 use crate::SimError;
 use crate::render::Frame;

@@ -1,7 +1,8 @@
 //! A simulated WidowX 250s on the SimplerEnv Bridge tasks.
 //!
-//! The crate is the embedded default executor (`widowx-sim`) and the source of
-//! the heads' training data:
+//! The crate is the embedded default world (`widowx-sim`: observations in,
+//! commands out, its own success check; it makes no decision) and the
+//! source of the heads' training data:
 //! - [`tasks`]: the four tasks, their instructions, step limits and 24
 //!   canonical layouts (with the SimplerEnv world -> `base_link` conversion);
 //! - [`objects`] and [`mesh`]: the objects with real dimensions, as meshes;
@@ -10,16 +11,15 @@
 //! - [`render`] and [`camera`]: a software rasterizer from the SimplerEnv
 //!   third-view camera giving RGB, depth and instance / part ids;
 //! - [`success`]: the Bridge success checks;
-//! - [`executor`]: the `widowx-sim` executor (PICK / PLACE, planned with
-//!   `pvla-motion`), built in and, as this crate's cdylib
-//!   (`libpvla_widowx_sim.so`), a C ABI executor plugin;
+//! - [`world`]: the `widowx-sim` world, built in and, as this crate's cdylib
+//!   (`libpvla_widowx_sim.so`), a C ABI world plugin;
+//! - [`oracle`]: ground-truth targets for the oracle run;
 //! - [`dataset`]: randomized labelled scenes for training the heads.
 
 pub mod arm;
 pub mod camera;
 pub mod dataset;
 pub mod episode;
-pub mod executor;
 pub mod imaging;
 pub mod mesh;
 pub mod objects;
@@ -28,6 +28,7 @@ pub mod physics;
 pub mod render;
 pub mod success;
 pub mod tasks;
+pub mod world;
 
 /// Errors of the simulator.
 #[derive(Debug, thiserror::Error)]

@@ -97,8 +97,8 @@ impl Frame {
     }
 
     /// The RGB buffer as the contracts' image type.
-    pub fn rgb_image(&self) -> pvla_contracts::RgbImage {
-        pvla_contracts::RgbImage {
+    pub fn rgb_image(&self) -> pvla_interface::RgbImage {
+        pvla_interface::RgbImage {
             width: self.width,
             height: self.height,
             data: self.rgb.clone(),

@@ -16,7 +16,7 @@ use std::process::ExitCode;
 use miette::{Diagnostic, GraphicalReportHandler, GraphicalTheme};
 use pvla_contracts::camera::CameraSetup;
 use pvla_contracts::{
-    Backbone, ContractsError, ExecutorSource, Pipeline, PipelineDiagnostic, Readout, Transport,
+    Backbone, ContractsError, ComponentSource, Pipeline, PipelineDiagnostic, Readout, Transport,
 };
 use pvla_geometry::DepthLookup;
 use sha2::{Digest, Sha256};
@@ -49,7 +49,7 @@ fn check(args: &Args) -> Result<Pipeline, ContractsError> {
 
 /// A `plugin` executor's library must exist, with the pinned hash if any.
 fn check_plugin_file(pipeline: &Pipeline) -> Result<(), ContractsError> {
-    let ExecutorSource::Plugin { path, sha256 } = &pipeline.executor.source else {
+    let ComponentSource::Plugin { path, sha256 } = &pipeline.executor.source else {
         return Ok(());
     };
     let bytes = std::fs::read(&path.value).map_err(|error| {
@@ -86,7 +86,7 @@ fn check_plugin_file(pipeline: &Pipeline) -> Result<(), ContractsError> {
 
 /// A `builtin` executor must be linked into this binary.
 fn check_linked_executor(pipeline: &Pipeline) -> Result<(), ContractsError> {
-    let ExecutorSource::Builtin { name } = &pipeline.executor.source else {
+    let ComponentSource::Builtin { name } = &pipeline.executor.source else {
         return Ok(());
     };
     let linked = pvla_executors::builtin_names();
@@ -203,16 +203,16 @@ fn describe(pipeline: &Pipeline) -> String {
 
     let _ = writeln!(s, "\nexecutor");
     match &pipeline.executor.source {
-        ExecutorSource::Builtin { name } => {
+        ComponentSource::Builtin { name } => {
             let _ = writeln!(s, "  built-in `{}` (linked)", name.value);
         }
-        ExecutorSource::Plugin { path, sha256 } => {
+        ComponentSource::Plugin { path, sha256 } => {
             let _ = writeln!(s, "  plugin {}", path.value.display());
             if let Some(sha) = sha256 {
                 let _ = writeln!(s, "  sha256 {}", sha.value);
             }
         }
-        ExecutorSource::Remote { key, timeout_ms } => {
+        ComponentSource::Remote { key, timeout_ms } => {
             let _ = writeln!(s, "  remote `{}`, timeout {timeout_ms} ms", key.value);
         }
     }

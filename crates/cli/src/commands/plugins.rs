@@ -11,7 +11,7 @@
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
-use pvla_contracts::{ExecutorDescription, ExecutorSource, Pipeline};
+use pvla_contracts::{ExecutorDescription, ComponentSource, Pipeline};
 use pvla_executors::remote::RemoteExecutor;
 use pvla_executors::{Executor, PluginLibrary};
 
@@ -78,7 +78,7 @@ fn describe_pipeline_executor(path: &Path) -> Result<String, String> {
     })?;
     let config = &pipeline.executor.config;
     match &pipeline.executor.source {
-        ExecutorSource::Builtin { name } => {
+        ComponentSource::Builtin { name } => {
             let executor = pvla_executors::create_builtin(&name.value, config)
                 .map_err(|e| format!("{}: {e}", name.at))?;
             Ok(format!(
@@ -87,7 +87,7 @@ fn describe_pipeline_executor(path: &Path) -> Result<String, String> {
                 summary(&executor.describe())
             ))
         }
-        ExecutorSource::Plugin { path, sha256 } => {
+        ComponentSource::Plugin { path, sha256 } => {
             let library =
                 PluginLibrary::load(&path.value, sha256.as_ref().map(|s| s.value.as_str()))
                     .map_err(|e| format!("{}: {e}", path.at))?;
@@ -102,7 +102,7 @@ fn describe_pipeline_executor(path: &Path) -> Result<String, String> {
                 summary(&executor.describe())
             ))
         }
-        ExecutorSource::Remote { key, timeout_ms } => {
+        ComponentSource::Remote { key, timeout_ms } => {
             let executor = RemoteExecutor::from_pipeline(&pipeline.executor, &pipeline.transport)
                 .map_err(|e| format!("{}: {e}", key.at))?;
             Ok(format!(

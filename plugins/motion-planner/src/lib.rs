@@ -1,0 +1,507 @@
+//! The built-in planner executor (`motion-planner`): a PICK grasp and a
+//! PLACE point become collision-aware joint trajectories for a WidowX 250s,
+//! planned with `pvla-motion`.
+//!
+//! It sees what a robot has: the slot targets (the PICK slot with the
+//! [`GraspPose`] the runner computed from perception), the robot's joint
+//! state, and a collision world whose source is named. Segments, one per
+//! `execute` call so that each is planned from the state the world reports:
+//! approach above the grasp, descend, close, lift, transfer above the place,
+//! lower, release, retreat. Free-space moves use
+//! `Planner::plan_to_pose`, straight vertical ones `plan_cartesian`. The
+//! obstacle being grasped is left out of the segments that must touch it,
+//! and the goal out of those that lower onto it: an obstacle is "the
+//! source" when the pinch point lies within [`SOURCE_MARGIN`] of its
+//! footprint, "the goal" when the place point lies within [`GOAL_MARGIN`]
+//! of it; no obstacle is recognised by name.
+
+use glam::{DQuat, DVec3};
+use pvla_executors::{BuiltinExecutor, Executor, ExecutorError, FromConfig};
+use pvla_interface::{
+    Command, CommandKind, ConsumedSlot, EpisodeSpec, ExecuteRequest, ExecuteStep,
+    ExecutionTimings, ExecutorDescription, ExecutorKind, Failure, FailureStage, GeometryKind,
+    GraspPose, GripperAction, GripperCommand, RobotState, SceneBox, SlotTarget,
+};
+use pvla_motion::{IkTarget, PlanOptions, Planner, RobotModel};
+
+/// Executor name in the built-in registry.
+pub const NAME: &str = "motion-planner";
+/// An obstacle whose footprint is this close (m, in xy) to the pinch point
+/// is the object being grasped.
+pub const SOURCE_MARGIN: f64 = 0.03;
+/// An obstacle whose footprint is this close (m, in xy) to the place point
+/// is the goal.
+pub const GOAL_MARGIN: f64 = 0.02;
+/// Gap under the held object when it is released.
+const RELEASE_GAP: f64 = 0.01;
+/// Lowest end-effector point above the support.
+const MIN_EE_HEIGHT: f64 = 0.002;
+
+/// Settings from the pipeline's `[executor] config` table.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlannerConfig {
+    /// Height of the approach and transfer poses above the grasp / release.
+    pub approach_height_m: f64,
+    /// Lift after closing.
+    pub lift_height_m: f64,
+    /// Fraction of the joint velocity limits used while carrying: a friction
+    /// grasp slips under the accelerations of a full-speed move.
+    pub carry_velocity_scale: f64,
+    /// Cartesian speed while carrying, m/s.
+    pub carry_cartesian_speed: f64,
+}
+
+impl Default for PlannerConfig {
+    fn default() -> PlannerConfig {
+        PlannerConfig {
+            approach_height_m: 0.08,
+            lift_height_m: 0.10,
+            carry_velocity_scale: 0.25,
+            carry_cartesian_speed: 0.06,
+        }
+    }
+}
+
+impl PlannerConfig {
+    /// Parse the config table; every key optional, unknown keys refused.
+    pub fn from_json(config: &serde_json::Value) -> Result<PlannerConfig, ExecutorError> {
+        let mut out = PlannerConfig::default();
+        let table = match config {
+            serde_json::Value::Null => return Ok(out),
+            serde_json::Value::Object(t) => t,
+            other => {
+                return Err(ExecutorError::InvalidConfig(format!(
+                    "{NAME} config must be a table, got {other}"
+                )));
+            }
+        };
+        for (key, value) in table {
+            let slot = match key.as_str() {
+                "approach_height_m" => &mut out.approach_height_m,
+                "lift_height_m" => &mut out.lift_height_m,
+                "carry_velocity_scale" => &mut out.carry_velocity_scale,
+                "carry_cartesian_speed" => &mut out.carry_cartesian_speed,
+                _ => {
+                    return Err(ExecutorError::InvalidConfig(format!(
+                        "unknown key `{key}` in {NAME} config (known: approach_height_m, lift_height_m, carry_velocity_scale, carry_cartesian_speed)"
+                    )));
+                }
+            };
+            *slot = value
+                .as_f64()
+                .filter(|v| v.is_finite() && *v > 0.0)
+                .ok_or_else(|| {
+                    ExecutorError::InvalidConfig(format!(
+                        "{NAME} config `{key}` must be a positive number, got {value}"
+                    ))
+                })?;
+        }
+        if out.carry_velocity_scale > 1.0 {
+            return Err(ExecutorError::InvalidConfig(format!(
+                "{NAME} config `carry_velocity_scale` must be at most 1, got {}",
+                out.carry_velocity_scale
+            )));
+        }
+        Ok(out)
+    }
+}
+
+/// The segments of a pick-and-place, in order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Segment {
+    Approach,
+    Descend,
+    Close,
+    Lift,
+    Transfer,
+    Lower,
+    Release,
+    Retreat,
+}
+
+impl Segment {
+    const ORDER: [Segment; 8] = [
+        Segment::Approach,
+        Segment::Descend,
+        Segment::Close,
+        Segment::Lift,
+        Segment::Transfer,
+        Segment::Lower,
+        Segment::Release,
+        Segment::Retreat,
+    ];
+
+    fn name(self) -> &'static str {
+        match self {
+            Segment::Approach => "approach",
+            Segment::Descend => "descend",
+            Segment::Close => "close",
+            Segment::Lift => "lift",
+            Segment::Transfer => "transfer",
+            Segment::Lower => "lower",
+            Segment::Release => "release",
+            Segment::Retreat => "retreat",
+        }
+    }
+
+    /// Whether the object is in the gripper during the segment.
+    fn carrying(self) -> bool {
+        matches!(self, Segment::Lift | Segment::Transfer | Segment::Lower)
+    }
+}
+
+/// One episode's plan parameters, fixed at step 0.
+#[derive(Debug, Clone)]
+struct Episode {
+    pinch: DVec3,
+    yaw: f64,
+    grasp_z: f64,
+    place: DVec3,
+    release_z: f64,
+    obstacles: Vec<SceneBox>,
+    /// Indices into `obstacles` of the grasped object and of the goal.
+    source: Vec<usize>,
+    goal: Vec<usize>,
+    next: usize,
+    /// Planning seconds per planned segment.
+    planning_s: Vec<f64>,
+}
+
+/// The planner executor.
+pub struct MotionPlanner {
+    config: PlannerConfig,
+    model: RobotModel,
+    planner: Planner,
+    /// The same planner, slower, for moves with the object in the gripper.
+    carry_planner: Planner,
+    episode: Option<Episode>,
+}
+
+impl MotionPlanner {
+    pub fn new(config: PlannerConfig) -> Result<MotionPlanner, ExecutorError> {
+        let model = RobotModel::wx250s();
+        let planner = Planner::new(model.clone(), PlanOptions::default()).map_err(internal)?;
+        let carry_planner = Planner::new(
+            model.clone(),
+            PlanOptions {
+                velocity_scale: config.carry_velocity_scale,
+                cartesian_speed: config.carry_cartesian_speed,
+                ..PlanOptions::default()
+            },
+        )
+        .map_err(internal)?;
+        Ok(MotionPlanner {
+            config,
+            model,
+            planner,
+            carry_planner,
+            episode: None,
+        })
+    }
+
+    /// Planning seconds of every segment planned so far this episode.
+    pub fn segment_planning_s(&self) -> &[f64] {
+        self.episode.as_ref().map_or(&[], |e| &e.planning_s)
+    }
+
+    fn start(&self, request: &ExecuteRequest) -> Result<Episode, ExecutorError> {
+        let pick = slot(request, "pick")?;
+        let place = slot(request, "place")?;
+        let grasp: &GraspPose = pick.grasp.as_ref().ok_or_else(|| {
+            ExecutorError::InvalidRequest(format!(
+                "{NAME}: slot `pick` carries no grasp (the runner computes one for slots described with grasp = true)"
+            ))
+        })?;
+        let finite = |v: &[f64], what: &str| {
+            if v.iter().all(|x| x.is_finite()) {
+                Ok(())
+            } else {
+                Err(ExecutorError::InvalidRequest(format!(
+                    "{NAME}: {what} {v:?} is not finite"
+                )))
+            }
+        };
+        finite(&grasp.position, "slot `pick` grasp position")?;
+        finite(&[grasp.yaw, grasp.support_z], "slot `pick` grasp yaw/support")?;
+        finite(&place.position, "slot `place` position")?;
+        let yaw = match pick.orientation_xyzw {
+            Some(q) => {
+                finite(&q, "slot `pick` orientation")?;
+                let y = DQuat::from_array(q).normalize() * DVec3::Y;
+                (-y.x).atan2(y.y)
+            }
+            None => grasp.yaw,
+        };
+        let pinch = DVec3::from_array(grasp.position);
+        let grasp_z = pinch.z.max(grasp.support_z + MIN_EE_HEIGHT);
+        // How far the pinch sits above the held object's bottom (the support).
+        let held_offset = (grasp_z - grasp.support_z).max(0.0);
+        let place_p = DVec3::from_array(place.position);
+        let release_z = (place_p.z + held_offset + RELEASE_GAP).max(MIN_EE_HEIGHT);
+        let obstacles = request.collision.obstacles.clone();
+        let near = |p: DVec3, margin: f64| -> Vec<usize> {
+            obstacles
+                .iter()
+                .enumerate()
+                .filter(|(_, b)| footprint_distance(b, p) <= margin)
+                .map(|(i, _)| i)
+                .collect()
+        };
+        let source = near(pinch, SOURCE_MARGIN);
+        let goal = near(place_p, GOAL_MARGIN);
+        Ok(Episode {
+            pinch,
+            yaw,
+            grasp_z,
+            place: place_p,
+            release_z,
+            source,
+            goal,
+            obstacles,
+            next: 0,
+            planning_s: Vec::new(),
+        })
+    }
+
+    /// The command of the next segment, planned from `robot`.
+    fn next_command(
+        &mut self,
+        robot: &RobotState,
+    ) -> Result<(Segment, Result<Command, Failure>), ExecutorError> {
+        let joints = arm_joints(&self.model, robot)?;
+        let episode = self
+            .episode
+            .as_mut()
+            .ok_or_else(|| ExecutorError::InvalidRequest(format!("{NAME}: no episode started (send step 0 first)")))?;
+        let segment = *Segment::ORDER.get(episode.next).ok_or_else(|| {
+            ExecutorError::InvalidRequest(format!(
+                "{NAME}: the episode's pick-and-place is done; reset for the next one"
+            ))
+        })?;
+        episode.next += 1;
+        let target = |xy: DVec3, z: f64| IkTarget::top_down_yaw(DVec3::new(xy.x, xy.y, z), episode.yaw);
+        let (goal, straight, excluded): (IkTarget, bool, Vec<usize>) = match segment {
+            Segment::Close | Segment::Release => {
+                let action = if segment == Segment::Close {
+                    GripperAction::Close
+                } else {
+                    GripperAction::Open
+                };
+                return Ok((
+                    segment,
+                    Ok(Command::Gripper(GripperCommand {
+                        action,
+                        force_limit_n: None,
+                    })),
+                ));
+            }
+            Segment::Approach => (
+                target(episode.pinch, episode.grasp_z + self.config.approach_height_m),
+                false,
+                Vec::new(),
+            ),
+            Segment::Descend => (
+                target(episode.pinch, episode.grasp_z),
+                true,
+                episode.source.clone(),
+            ),
+            Segment::Lift => (
+                target(episode.pinch, episode.grasp_z + self.config.lift_height_m),
+                true,
+                episode.source.clone(),
+            ),
+            Segment::Transfer => (
+                target(episode.place, episode.release_z + self.config.approach_height_m),
+                false,
+                episode.source.clone(),
+            ),
+            Segment::Lower | Segment::Retreat => {
+                let z = if segment == Segment::Lower {
+                    episode.release_z
+                } else {
+                    episode.release_z + self.config.approach_height_m
+                };
+                let mut ex = episode.source.clone();
+                ex.extend(&episode.goal);
+                (target(episode.place, z), true, ex)
+            }
+        };
+        let boxes: Vec<SceneBox> = episode
+            .obstacles
+            .iter()
+            .enumerate()
+            .filter(|(i, _)| !excluded.contains(i))
+            .map(|(_, b)| b.clone())
+            .collect();
+        let planner = if segment.carrying() {
+            &mut self.carry_planner
+        } else {
+            &mut self.planner
+        };
+        planner.set_scene(&boxes).map_err(|e| {
+            ExecutorError::InvalidRequest(format!("{NAME}: collision world for `{}`: {e}", segment.name()))
+        })?;
+        let plan = if straight {
+            planner.plan_cartesian(&joints, &goal)
+        } else {
+            planner.plan_to_pose(&joints, &goal)
+        }
+        .map_err(|e| {
+            ExecutorError::InvalidRequest(format!("{NAME}: planning `{}`: {e}", segment.name()))
+        })?;
+        episode.planning_s.push(plan.solve_time);
+        if !plan.success() {
+            return Ok((
+                segment,
+                Err(Failure {
+                    stage: FailureStage::Planning,
+                    reason: format!("{}: {}", segment.name(), plan.status),
+                }),
+            ));
+        }
+        Ok((segment, Ok(Command::JointTrajectory(plan.to_joint_trajectory()))))
+    }
+}
+
+/// The arm's joints of `robot`, in the model's order, found by name.
+fn arm_joints(model: &RobotModel, robot: &RobotState) -> Result<Vec<f64>, ExecutorError> {
+    if robot.joint_names.len() != robot.positions.len() {
+        return Err(ExecutorError::InvalidRequest(format!(
+            "{NAME}: robot state has {} joint names and {} positions",
+            robot.joint_names.len(),
+            robot.positions.len()
+        )));
+    }
+    model
+        .joint_names()
+        .iter()
+        .map(|name| {
+            let i = robot
+                .joint_names
+                .iter()
+                .position(|n| n == name)
+                .ok_or_else(|| {
+                    ExecutorError::InvalidRequest(format!(
+                        "{NAME}: robot state has no joint `{name}` (it has {:?}); this planner drives a wx250s",
+                        robot.joint_names
+                    ))
+                })?;
+            let v = robot.positions[i];
+            if v.is_finite() {
+                Ok(v)
+            } else {
+                Err(ExecutorError::InvalidRequest(format!(
+                    "{NAME}: joint `{name}` position {v} is not finite"
+                )))
+            }
+        })
+        .collect()
+}
+
+/// Distance in xy from `p` to the footprint of box `b` (0 inside).
+fn footprint_distance(b: &SceneBox, p: DVec3) -> f64 {
+    let q = DQuat::from_array(b.orientation_xyzw).normalize();
+    let local = q.inverse() * (p - DVec3::from_array(b.center));
+    let dx = (local.x.abs() - b.half_extents[0]).max(0.0);
+    let dy = (local.y.abs() - b.half_extents[1]).max(0.0);
+    (dx * dx + dy * dy).sqrt()
+}
+
+fn slot<'a>(request: &'a ExecuteRequest, name: &str) -> Result<&'a SlotTarget, ExecutorError> {
+    request
+        .targets
+        .iter()
+        .find(|t| t.slot == name)
+        .ok_or_else(|| {
+            ExecutorError::InvalidRequest(format!(
+                "{NAME} needs a `{name}` target; the request has [{}]",
+                request
+                    .targets
+                    .iter()
+                    .map(|t| t.slot.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ))
+        })
+}
+
+fn internal(e: pvla_motion::MotionError) -> ExecutorError {
+    ExecutorError::Internal {
+        executor: NAME.into(),
+        message: e.to_string(),
+    }
+}
+
+impl Executor for MotionPlanner {
+    fn describe(&self) -> ExecutorDescription {
+        ExecutorDescription {
+            name: NAME.into(),
+            version: env!("CARGO_PKG_VERSION").into(),
+            kind: ExecutorKind::Planner,
+            slots: vec![
+                ConsumedSlot {
+                    slot: "pick".into(),
+                    kind: GeometryKind::Point,
+                    grasp: true,
+                },
+                ConsumedSlot {
+                    slot: "place".into(),
+                    kind: GeometryKind::Point,
+                    grasp: false,
+                },
+            ],
+            commands: vec![CommandKind::JointTrajectory, CommandKind::Gripper],
+            observe_every_step: false,
+            capabilities: vec!["collision_aware".into()],
+        }
+    }
+
+    fn reset(&mut self, _episode: &EpisodeSpec) -> Result<(), ExecutorError> {
+        self.episode = None;
+        Ok(())
+    }
+
+    fn execute(&mut self, request: &ExecuteRequest) -> Result<ExecuteStep, ExecutorError> {
+        if request.step == 0 {
+            self.episode = Some(self.start(request)?);
+        }
+        let before: f64 = self.segment_planning_s().iter().sum();
+        let (segment, command) = self.next_command(&request.robot)?;
+        let planning_s = self.segment_planning_s().iter().sum::<f64>() - before;
+        let timings = ExecutionTimings {
+            planning_s,
+            execution_s: 0.0,
+        };
+        Ok(match command {
+            Ok(command) => ExecuteStep {
+                commands: vec![command],
+                done: segment == Segment::Retreat,
+                failure: None,
+                timings,
+            },
+            Err(failure) => ExecuteStep {
+                commands: Vec::new(),
+                done: true,
+                failure: Some(failure),
+                timings,
+            },
+        })
+    }
+}
+
+fn create(config: &serde_json::Value) -> Result<Box<dyn Executor>, ExecutorError> {
+    Ok(Box::new(MotionPlanner::from_config(config)?))
+}
+
+inventory::submit!(BuiltinExecutor { name: NAME, create });
+
+impl FromConfig for MotionPlanner {
+    fn from_config(config: &serde_json::Value) -> Result<Self, ExecutorError> {
+        MotionPlanner::new(PlannerConfig::from_json(config)?)
+    }
+}
+
+// The cdylib is a C ABI executor plugin; behind `plugin` so that binaries
+// linking the rlib carry no exported symbols.
+#[cfg(feature = "plugin")]
+pvla_executors::export_executor!(MotionPlanner);
