@@ -130,13 +130,6 @@ fn a_valid_pipeline_prints_its_resolved_contract() {
 }
 
 /// Every example pipeline passes `pvla check`.
-///
-/// The examples run on the built-in `widowx-sim` executor, which lives in
-/// `plugins/widowx-sim` and is linked into `pvla` when that crate lands. A
-/// `pvla` that links no built-in executor at all cannot accept the name and
-/// says so; only in that state is the example's sole admissible error the
-/// unknown executor, at the `builtin` line of the base file. Once any
-/// built-in is linked the check is strict: exit 0.
 #[test]
 fn every_example_passes_check() {
     let root = workspace_root();
@@ -167,18 +160,11 @@ fn every_example_passes_check() {
     }
     for example in &examples {
         let out = pvla(&root, &["check", example.to_str().unwrap()]);
-        let stderr = text(&out.stderr);
-        if out.status.success() {
-            assert!(text(&out.stdout).contains("valid pipeline"));
-            continue;
-        }
-        let sim_not_linked = stderr.contains("unknown built-in executor `widowx-sim`")
-            && stderr.contains("this pvla binary links no built-in executors")
-            && stderr.contains("[examples/bridge_widowx.toml:");
         assert!(
-            sim_not_linked,
-            "{} fails `pvla check`:\n{stderr}",
-            example.display()
+            out.status.success() && text(&out.stdout).contains("valid pipeline"),
+            "{} fails `pvla check`:\n{}",
+            example.display(),
+            text(&out.stderr)
         );
     }
 }

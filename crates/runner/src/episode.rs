@@ -1,12 +1,21 @@
-//! One episode: reset, query every slot, lift, execute.
+//! One episode: reset the world, query every slot, lift, grasp from
+//! perception, drive the executor against the world, record.
 
 use pvla_contracts::{
-    ConsumedSlot, ContractsError, DepthImage, ExecuteOutcome, ExecuteRequest, ComponentSource,
-    Failure, FailureStage, Observation, Pipeline, QueryValues, SlotTarget,
+    CollisionSource, CollisionWorld, ComponentSource, ConsumedSlot, ContractsError, DepthImage,
+    ExecuteOutcome, ExecutorDescription, Failure, FailureStage, GraspPose, GraspSource,
+    Observation, Pipeline, QueryValues, SceneBox, SlotTarget,
 };
-use pvla_executors::remote::{RemoteExecutor, unreachable_outcome};
-use pvla_executors::{Executor, ExecutorError, PluginExecutor, create_builtin};
-use pvla_geometry::{DepthView, NormalizedPoint, PinholeCamera, lift_pixel};
+use pvla_executors::remote::{RemoteExecutor, RemoteWorld, unreachable_outcome};
+use pvla_executors::{
+    DriveLimits, Executor, ExecutorError, PluginExecutor, PluginWorld, World, create_builtin,
+    create_builtin_world, drive,
+};
+use pvla_geometry::{
+    DepthView, GraspOptions, GraspTarget, GraspHeatmap, NormalizedPoint, ObstacleOptions,
+    PinholeCamera, RigidTransform, compute_grasp, lift_pixel, obstacles_from_depth,
+};
+use pvla_interface::WorldDescription;
 
 use crate::perception::{Perception, Reading};
 use crate::plan::PlannedEpisode;
@@ -20,7 +29,12 @@ pub fn open_executor(pipeline: &Pipeline) -> Result<Box<dyn Executor>> {
         ComponentSource::Builtin { name } => {
             create_builtin(&name.value, config).map_err(|e| match e {
                 ExecutorError::UnknownExecutor { .. } => {
-                    ContractsError::at(&name.at, e.to_string()).into()
+                    let hint = if pvla_executors::builtin_world_names().contains(&name.value.as_str()) {
+                        format!(" (`{}` is a world: name it in [world], and an executor such as `motion-planner` here)", name.value)
+                    } else {
+                        String::new()
+                    };
+                    ContractsError::at(&name.at, format!("{e}{hint}")).into()
                 }
                 other => other.into(),
             })
@@ -37,118 +51,263 @@ pub fn open_executor(pipeline: &Pipeline) -> Result<Box<dyn Executor>> {
     }
 }
 
+/// Construct the pipeline's world: built in, a plugin, or remote.
+pub fn open_world(pipeline: &Pipeline) -> Result<Box<dyn World>> {
+    let config = &pipeline.world.config;
+    match &pipeline.world.source {
+        ComponentSource::Builtin { name } => {
+            create_builtin_world(&name.value, config).map_err(|e| match e {
+                ExecutorError::UnknownWorld { .. } => {
+                    ContractsError::at(&name.at, e.to_string()).into()
+                }
+                other => other.into(),
+            })
+        }
+        ComponentSource::Plugin { path, sha256 } => Ok(Box::new(PluginWorld::open(
+            &path.value,
+            sha256.as_ref().map(|s| s.value.as_str()),
+            config,
+        )?)),
+        ComponentSource::Remote { key, timeout_ms } => Ok(Box::new(RemoteWorld::from_pipeline(
+            &key.value,
+            std::time::Duration::from_millis(*timeout_ms),
+            &pipeline.transport,
+        )?)),
+    }
+}
+
 /// Everything an episode produced, for the record and the overlay.
 pub struct EpisodeRun {
     pub record: EpisodeRecord,
     pub observation: Observation,
     /// Per contract slot, in order.
     pub readings: Vec<(String, Reading)>,
+    /// The robot's joints at the start and after every command.
+    pub robot_states: Vec<Vec<f64>>,
 }
 
-/// Runs episodes of one pipeline against one executor.
+/// Where grasps come from in a run: perception, or the world's debugging
+/// hint when its config turns that on.
+pub fn grasp_source(world: &WorldDescription) -> GraspSource {
+    if world.capabilities.iter().any(|c| c == "grasp_hint") {
+        GraspSource::Simulator
+    } else {
+        GraspSource::Perception
+    }
+}
+
+/// Runs episodes of one pipeline: one world, one executor.
 pub struct EpisodeRunner<'a> {
     pipeline: &'a Pipeline,
     perception: &'a Perception,
+    world: Box<dyn World>,
     executor: Box<dyn Executor>,
-    executor_name: String,
+    executor_description: ExecutorDescription,
+    world_description: WorldDescription,
+    grasps: GraspSource,
 }
 
 impl<'a> EpisodeRunner<'a> {
-    /// Check that the contract's slots are the executor's and set up.
+    /// Check that the contract's slots are the executor's, that the world
+    /// accepts the executor's commands and offers what the pipeline asks of
+    /// it, and set up.
     pub fn new(
         pipeline: &'a Pipeline,
         perception: &'a Perception,
+        world: Box<dyn World>,
         executor: Box<dyn Executor>,
     ) -> Result<Self> {
-        let description = executor.describe();
-        check_slots(pipeline, &description.name, &description.slots)?;
+        let executor_description = executor.describe();
+        let world_description = world.describe();
+        check_slots(pipeline, &executor_description.name, &executor_description.slots)?;
+        check_agreement(pipeline, &executor_description, &world_description)?;
         Ok(EpisodeRunner {
             pipeline,
             perception,
+            grasps: grasp_source(&world_description),
+            world,
             executor,
-            executor_name: description.name,
+            executor_description,
+            world_description,
         })
     }
 
-    /// Run one episode to its end. Task failures, a slot that cannot be read
-    /// or lifted, and a failed `execute` call are recorded outcomes; an
-    /// executor that cannot set the episode up stops the run.
+    pub fn world_description(&self) -> &WorldDescription {
+        &self.world_description
+    }
+
+    pub fn executor_description(&self) -> &ExecutorDescription {
+        &self.executor_description
+    }
+
+    /// Where this run's grasps come from.
+    pub fn grasp_source(&self) -> GraspSource {
+        self.grasps
+    }
+
+    /// Run one episode to its end. Task failures, a slot that cannot be
+    /// read, lifted or grasped, and a failed executor or world call during
+    /// execution are recorded outcomes; a world that cannot set the episode
+    /// up stops the run.
     pub fn run(&mut self, planned: &PlannedEpisode) -> Result<EpisodeRun> {
-        let start = self.executor.reset(&planned.spec())?;
-        let observation = start
-            .observation
-            .ok_or_else(|| RunnerError::NoObservation {
-                executor: self.executor_name.clone(),
-            })?;
+        let spec = planned.spec();
+        let observation = self.world.reset(&spec)?;
+        check_camera(self.pipeline, &observation)?;
         let values = QueryValues::from_observation(&observation);
         let mut readings = Vec::new();
         let mut slots = Vec::new();
         let mut targets = Vec::new();
-        let mut slot_failure = None;
+        let mut slot_failure: Option<Failure> = None;
         for slot in &self.pipeline.contract.slots {
             let query = slot.template.render(&values)?;
             let reading = self.perception.read(slot, &observation.rgb, &query)?;
             let mut record = SlotRecord::from_reading(&slot.name, &query, &reading);
-            match reading.point.ok_or_else(|| {
-                reading
-                    .failure
-                    .clone()
-                    .unwrap_or_else(|| "the head gave no point".into())
-            }) {
-                Ok(p) => match self.lift(p, &observation) {
-                    Ok((position, depth_m)) => {
-                        record.position = Some(position);
-                        record.depth_m = Some(depth_m);
-                        targets.push(SlotTarget {
-                            slot: slot.name.clone(),
-                            head: slot.head.clone(),
-                            kind: reading.emitted,
-                            position,
-                            orientation_xyzw: None,
-                            image_point: p,
-                            heatmap: reading.heatmap.clone(),
-                            trajectory: reading.trajectory.clone(),
-                        });
-                    }
-                    Err(why) => {
-                        record.failure = Some(why.clone());
-                        slot_failure.get_or_insert(format!("slot `{}`: {why}", slot.name));
-                    }
-                },
+            let wants_grasp = self
+                .executor_description
+                .slots
+                .iter()
+                .any(|c| c.slot == slot.name && c.grasp);
+            let target = reading
+                .point
+                .ok_or_else(|| {
+                    reading
+                        .failure
+                        .clone()
+                        .unwrap_or_else(|| "the head gave no point".into())
+                })
+                .and_then(|p| {
+                    let (position, depth_m) = self.lift(p, &observation)?;
+                    record.position = Some(position);
+                    record.depth_m = Some(depth_m);
+                    Ok((p, position))
+                });
+            match target {
+                Ok((p, position)) => {
+                    let grasp = if wants_grasp {
+                        match self.grasp(p, position, reading.heatmap.as_ref(), &observation) {
+                            Ok(g) => Some(g),
+                            Err(why) => {
+                                record.failure = Some(why.clone());
+                                slot_failure.get_or_insert(Failure {
+                                    stage: FailureStage::Grasp,
+                                    reason: format!("slot `{}`: {why}", slot.name),
+                                });
+                                None
+                            }
+                        }
+                    } else {
+                        None
+                    };
+                    record.grasp = grasp.clone();
+                    targets.push(SlotTarget {
+                        slot: slot.name.clone(),
+                        head: slot.head.clone(),
+                        kind: reading.emitted,
+                        position,
+                        orientation_xyzw: None,
+                        image_point: p,
+                        heatmap: reading.heatmap.clone(),
+                        trajectory: reading.trajectory.clone(),
+                        grasp,
+                    });
+                }
                 Err(why) => {
-                    slot_failure.get_or_insert(format!("slot `{}`: {why}", slot.name));
+                    if record.failure.is_none() {
+                        record.failure = Some(why.clone());
+                    }
+                    slot_failure.get_or_insert(Failure {
+                        stage: FailureStage::Other,
+                        reason: format!("slot `{}`: {why}", slot.name),
+                    });
                 }
             }
             slots.push(record);
             readings.push((slot.name.clone(), reading));
         }
-        let outcome = match slot_failure {
-            Some(reason) => ExecuteOutcome {
-                success: false,
-                failure: Some(Failure {
-                    stage: FailureStage::Other,
-                    reason,
-                }),
-                trajectory: None,
-                timings: Default::default(),
+        let (outcome, robot_states) = match slot_failure {
+            Some(failure) => (
+                ExecuteOutcome {
+                    success: false,
+                    failure: Some(failure),
+                    trajectory: None,
+                    timings: Default::default(),
+                },
+                vec![observation.robot.positions.clone()],
+            ),
+            None => match self.execute(&spec, targets, &observation) {
+                Ok(report) => (report.outcome, report.robot_states),
+                Err(e) => (failed_call(&e), Vec::new()),
             },
-            None => {
-                let request = ExecuteRequest {
-                    targets,
-                    robot: observation.robot.clone(),
-                    scene: start.scene,
-                };
-                self.executor
-                    .execute(&request)
-                    .unwrap_or_else(|e| failed_call(&e))
-            }
         };
         let record = EpisodeRecord::new(planned, slots, &outcome);
         Ok(EpisodeRun {
             record,
             observation,
             readings,
+            robot_states,
         })
+    }
+
+    /// The collision world the pipeline names, then the drive loop.
+    fn execute(
+        &mut self,
+        spec: &pvla_contracts::EpisodeSpec,
+        targets: Vec<SlotTarget>,
+        observation: &Observation,
+    ) -> std::result::Result<pvla_executors::DriveReport, ExecutorError> {
+        let collision = match self.pipeline.executor.collision {
+            CollisionSource::Simulator => CollisionWorld {
+                source: CollisionSource::Simulator,
+                obstacles: self.world.collision_boxes()?,
+            },
+            CollisionSource::Depth => CollisionWorld {
+                source: CollisionSource::Depth,
+                obstacles: self
+                    .depth_obstacles(observation)
+                    .map_err(ExecutorError::InvalidRequest)?,
+            },
+            CollisionSource::None => CollisionWorld::empty(),
+        };
+        drive(
+            self.world.as_mut(),
+            self.executor.as_mut(),
+            spec,
+            targets,
+            observation,
+            collision,
+            DriveLimits {
+                max_calls: self.pipeline.executor.max_calls,
+            },
+        )
+    }
+
+    /// The grasp for a slot target: the world's hint when the run uses one,
+    /// otherwise from the depth image, the camera and the target.
+    fn grasp(
+        &mut self,
+        point: [f64; 2],
+        position: [f64; 3],
+        heatmap: Option<&pvla_contracts::Heatmap>,
+        observation: &Observation,
+    ) -> std::result::Result<GraspPose, String> {
+        if self.grasps == GraspSource::Simulator {
+            return self
+                .world
+                .grasp_hint(position)
+                .map_err(|e| format!("grasp hint: {e}"));
+        }
+        let setup = &self.pipeline.camera;
+        grasp_from_depth(observation, &setup.camera, &setup.robot_from_camera, point, heatmap)
+    }
+
+    /// Obstacles built from the depth image: the support and one box per
+    /// object cluster.
+    fn depth_obstacles(
+        &self,
+        observation: &Observation,
+    ) -> std::result::Result<Vec<SceneBox>, String> {
+        let setup = &self.pipeline.camera;
+        depth_collision_world(observation, &setup.camera, &setup.robot_from_camera)
     }
 
     /// Lift a normalized point with the pipeline's camera and the
@@ -199,8 +358,8 @@ fn camera_for(
     })
 }
 
-/// The outcome recorded for an `execute` call that failed: the remote
-/// proxy's "executor unreachable", or the executor's error text.
+/// The outcome recorded for an executor or world call that failed during
+/// execution: the remote proxy's "unreachable", or the error text.
 fn failed_call(error: &ExecutorError) -> ExecuteOutcome {
     if let Some(outcome) = unreachable_outcome(error) {
         return outcome;
@@ -264,4 +423,178 @@ fn slot_names(pipeline: &Pipeline) -> String {
         .map(|s| s.name.as_str())
         .collect::<Vec<_>>()
         .join(", ")
+}
+
+/// The grasp at normalized image `point` (weighted by the OFG heatmap when
+/// there is one) from the observation's depth, with `camera` (rescaled to
+/// the depth image) at `robot_from_camera`: what a robot can compute.
+pub fn grasp_from_depth(
+    observation: &Observation,
+    camera: &PinholeCamera,
+    robot_from_camera: &RigidTransform,
+    point: [f64; 2],
+    heatmap: Option<&pvla_contracts::Heatmap>,
+) -> std::result::Result<GraspPose, String> {
+    let depth = observation
+        .depth
+        .as_ref()
+        .ok_or("the observation has no depth image")?;
+    let camera = camera_for(camera, depth.width, depth.height)?;
+    let view = DepthView::metres(depth.width, depth.height, &depth.data)
+        .map_err(|e| format!("depth image: {e}"))?;
+    let mut target = GraspTarget::new(
+        NormalizedPoint::new(point[0], point[1]).map_err(|e| format!("image point: {e}"))?,
+    );
+    if let Some(h) = heatmap {
+        let (w, hh) = (
+            u32::try_from(h.width).map_err(|_| format!("heatmap width {}", h.width))?,
+            u32::try_from(h.height).map_err(|_| format!("heatmap height {}", h.height))?,
+        );
+        target = target
+            .with_heatmap(GraspHeatmap::new(&h.data, w, hh).map_err(|e| format!("heatmap: {e}"))?);
+    }
+    let g = compute_grasp(
+        &view,
+        &camera,
+        robot_from_camera,
+        &target,
+        &GraspOptions::default(),
+    )
+    .map_err(|e| format!("grasp from perception: {e}"))?;
+    Ok(GraspPose {
+        position: g.position.to_array(),
+        closing_axis: g.closing_axis.to_array(),
+        yaw: g.yaw_rad,
+        object_width_m: g.object_width_m,
+        opening_m: g.opening_m,
+        support_z: g.support_z_m,
+        surface_z: g.top_z_m,
+        source: GraspSource::Perception,
+    })
+}
+
+/// The collision boxes built from an observation's depth image (the
+/// support and one box per object cluster) with `camera` at
+/// `robot_from_camera`.
+pub fn depth_collision_world(
+    observation: &Observation,
+    camera: &PinholeCamera,
+    robot_from_camera: &RigidTransform,
+) -> std::result::Result<Vec<SceneBox>, String> {
+    let depth: &DepthImage = observation
+        .depth
+        .as_ref()
+        .ok_or("collision = \"depth\" needs a depth image, and the observation has none")?;
+    let camera = camera_for(camera, depth.width, depth.height)?;
+    let view = DepthView::metres(depth.width, depth.height, &depth.data)
+        .map_err(|e| format!("depth image: {e}"))?;
+    let world = obstacles_from_depth(
+        &view,
+        &camera,
+        robot_from_camera,
+        &ObstacleOptions::default(),
+    )
+    .map_err(|e| format!("collision world from depth: {e}"))?;
+    Ok(std::iter::once(&world.support)
+        .chain(&world.objects)
+        .map(|b| {
+            let q = b.rotation;
+            SceneBox {
+                name: b.name.clone(),
+                center: b.center.to_array(),
+                half_extents: b.half_extents.to_array(),
+                orientation_xyzw: [q.x, q.y, q.z, q.w],
+            }
+        })
+        .collect())
+}
+
+/// The world must accept every command the executor sends, and offer its
+/// obstacle boxes when the pipeline asks for `collision = "simulator"`.
+pub fn check_agreement(
+    pipeline: &Pipeline,
+    executor: &ExecutorDescription,
+    world: &WorldDescription,
+) -> Result<()> {
+    if let Some(c) = executor.commands.iter().find(|c| !world.commands.contains(c)) {
+        return Err(RunnerError::WorldMismatch(format!(
+            "executor `{}` sends `{c}` commands, which world `{}` does not accept (it accepts {})",
+            executor.name,
+            world.name,
+            world
+                .commands
+                .iter()
+                .map(|c| c.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
+        )));
+    }
+    if pipeline.executor.collision == CollisionSource::Simulator
+        && !world.capabilities.iter().any(|c| c == "collision_boxes")
+    {
+        return Err(RunnerError::WorldMismatch(format!(
+            "[executor] collision = \"simulator\", but world `{}` offers no obstacle boxes (capability `collision_boxes`); use collision = \"depth\"",
+            world.name
+        )));
+    }
+    for task in &pipeline.run.tasks {
+        if !world.tasks.iter().any(|t| t == &task.value) {
+            return Err(ContractsError::at(
+                &task.at,
+                format!(
+                    "world `{}` has no task `{}` (it has {})",
+                    world.name,
+                    task.value,
+                    world.tasks.join(", ")
+                ),
+            )
+            .into());
+        }
+    }
+    Ok(())
+}
+
+/// The world's camera must be the pipeline's (at the observation's size):
+/// the pipeline's camera lifts the targets, so a disagreement would put
+/// them in the wrong place.
+fn check_camera(pipeline: &Pipeline, observation: &Observation) -> Result<()> {
+    let seen = &observation.camera;
+    let setup = &pipeline.camera;
+    let k = camera_for(&setup.camera, seen.width, seen.height).map_err(RunnerError::CameraMismatch)?;
+    let t = setup.robot_from_camera.translation().to_array();
+    let q = setup.robot_from_camera.to_quat_xyzw();
+    let close = |a: f64, b: f64, tol: f64| (a - b).abs() <= tol;
+    let intrinsics_agree = close(k.fx(), seen.fx, 1e-3 * k.fx())
+        && close(k.fy(), seen.fy, 1e-3 * k.fy())
+        && close(k.cx(), seen.cx, 0.5)
+        && close(k.cy(), seen.cy, 0.5);
+    let dot: f64 = q
+        .iter()
+        .zip(&seen.robot_from_camera_rotation_xyzw)
+        .map(|(a, b)| a * b)
+        .sum();
+    let pose_agrees = t
+        .iter()
+        .zip(&seen.robot_from_camera_translation)
+        .all(|(a, b)| close(*a, *b, 1e-3))
+        && dot.abs() > 1.0 - 1e-6;
+    if intrinsics_agree && pose_agrees {
+        return Ok(());
+    }
+    Err(RunnerError::CameraMismatch(format!(
+        "the world's camera (fx {:.3}, fy {:.3}, cx {:.3}, cy {:.3} at {}x{}, at {:?} rotated {:?} xyzw) disagrees with the pipeline's [camera] ({}) (fx {:.3}, fy {:.3}, cx {:.3}, cy {:.3} at that size, at {t:?} rotated {q:?}); the pipeline's camera lifts the targets, so fix [camera] to match the world",
+        seen.fx,
+        seen.fy,
+        seen.cx,
+        seen.cy,
+        seen.width,
+        seen.height,
+        seen.robot_from_camera_translation,
+        seen.robot_from_camera_rotation_xyzw,
+        pipeline.camera.at,
+        k.fx(),
+        k.fy(),
+        k.cx(),
+        k.cy(),
+    )))
 }

@@ -22,7 +22,7 @@ pub mod summary;
 
 use std::path::PathBuf;
 
-pub use episode::{EpisodeRunner, open_executor};
+pub use episode::{EpisodeRunner, open_executor, open_world};
 pub use perception::{Perception, Reading};
 pub use plan::{EpisodePlan, EpisodeSelection, PlannedEpisode};
 pub use record::{EpisodeLog, EpisodeRecord, SlotRecord};
@@ -48,11 +48,13 @@ pub enum RunnerError {
     /// the contract lacks.
     #[error("contract and executor disagree: {0}")]
     SlotMismatch(String),
-    /// The executor's reset gave no observation to ground on.
-    #[error(
-        "executor `{executor}` returned no observation on reset; `pvla run` needs an executor that is also the world (capability `observation`)"
-    )]
-    NoObservation { executor: String },
+    /// The executor and the world cannot work together (a command the
+    /// world does not accept, an aid it does not offer).
+    #[error("executor and world disagree: {0}")]
+    WorldMismatch(String),
+    /// The world's camera contradicts the pipeline's `[camera]`.
+    #[error("{0}")]
+    CameraMismatch(String),
     /// An argument such as `--episodes` or `--tasks` that does not parse.
     #[error("invalid argument {argument}: {message}")]
     Argument { argument: String, message: String },

@@ -12,7 +12,7 @@ use std::fs::{File, OpenOptions};
 use std::io::{Read, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 
-use pvla_contracts::{ExecuteOutcome, Failure, GeometryKind};
+use pvla_contracts::{ExecuteOutcome, Failure, GeometryKind, GraspPose};
 use serde::{Deserialize, Serialize};
 
 use crate::perception::Reading;
@@ -20,7 +20,7 @@ use crate::plan::PlannedEpisode;
 use crate::{Result, RunnerError};
 
 /// Version of the record layout.
-pub const RECORD_SCHEMA_VERSION: u32 = 1;
+pub const RECORD_SCHEMA_VERSION: u32 = 2;
 
 /// Prefix of the failure reason of an `execute` call that returned an error.
 pub const EXECUTION_FAILED: &str = "execute failed";
@@ -48,6 +48,9 @@ pub struct SlotRecord {
     /// Why the slot gave no target.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub failure: Option<String>,
+    /// The grasp computed for the slot (with its source).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub grasp: Option<GraspPose>,
     pub readout_s: f64,
 }
 
@@ -65,6 +68,7 @@ impl SlotRecord {
             trajectory: reading.trajectory.clone(),
             text: reading.text.clone(),
             failure: reading.failure.clone(),
+            grasp: None,
             readout_s: reading.readout_s,
         }
     }

@@ -4,12 +4,12 @@ use std::path::{Path, PathBuf};
 
 use pvla_contracts::Pipeline;
 
-use crate::episode::{EpisodeRunner, open_executor};
+use crate::episode::{EpisodeRunner, open_executor, open_world};
 use crate::overlay;
 use crate::perception::Perception;
 use crate::plan::{EpisodePlan, EpisodeSelection};
 use crate::record::{EpisodeLog, EpisodeRecord, RunIdentity};
-use crate::summary::Summary;
+use crate::summary::{ExecutionSetup, Summary};
 use crate::{Result, RunnerError};
 
 /// What the command line may change of the pipeline's `[run]`.
@@ -76,8 +76,15 @@ pub fn run_pipeline(
     // Load the model and executor before touching the directory, so a
     // pipeline that cannot run leaves no half-made run behind.
     let perception = Perception::open(pipeline)?;
+    let world = open_world(pipeline)?;
     let executor = open_executor(pipeline)?;
-    let mut runner = EpisodeRunner::new(pipeline, &perception, executor)?;
+    let mut runner = EpisodeRunner::new(pipeline, &perception, world, executor)?;
+    let setup = ExecutionSetup {
+        world: runner.world_description().name.clone(),
+        executor: runner.executor_description().name.clone(),
+        grasp: runner.grasp_source().as_str().into(),
+        collision: pipeline.executor.collision.as_str().into(),
+    };
     let (mut log, mut records) = if options.resume {
         EpisodeLog::resume(&dir, &identity)?
     } else {
@@ -116,6 +123,7 @@ pub fn run_pipeline(
     records.sort_by_key(|r| plan.episodes.iter().position(|p| p == &r.episode));
     let summary = Summary::new(
         pipeline.path.display().to_string(),
+        setup,
         seed,
         &plan.tasks(),
         &records,

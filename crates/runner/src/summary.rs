@@ -29,12 +29,27 @@ pub struct TaskSummary {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Summary {
     pub pipeline: String,
+    /// What executed the episodes, and from what knowledge.
+    pub setup: ExecutionSetup,
     /// `None`: the canonical layouts.
     pub seed: Option<u64>,
     pub tasks: Vec<TaskSummary>,
     /// Mean of the per-task success rates, percent (the paper's Avg).
     pub average_success_rate: f64,
     pub episodes: usize,
+}
+
+/// The world, the executor, and where grasps and obstacles came from:
+/// printed in the table header and written to `summary.json`, so a figure
+/// that used a simulator aid says so.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ExecutionSetup {
+    pub world: String,
+    pub executor: String,
+    /// `perception`, or `simulator` when the world's grasp hint was on.
+    pub grasp: String,
+    /// `depth`, `simulator` or `none`.
+    pub collision: String,
 }
 
 fn mean(values: impl Iterator<Item = f64>) -> f64 {
@@ -47,6 +62,7 @@ impl Summary {
     /// records gets an empty column).
     pub fn new(
         pipeline: String,
+        setup: ExecutionSetup,
         seed: Option<u64>,
         tasks: &[String],
         records: &[EpisodeRecord],
@@ -83,6 +99,7 @@ impl Summary {
             .collect();
         Summary {
             pipeline,
+            setup,
             seed,
             average_success_rate: mean(
                 columns
@@ -117,6 +134,16 @@ impl fmt::Display for Summary {
             f,
             "{} ({} episodes, {layouts})",
             self.pipeline, self.episodes
+        )?;
+        let hint = if self.setup.grasp == "perception" {
+            ""
+        } else {
+            " [DEBUG AID: not a reported figure]"
+        };
+        writeln!(
+            f,
+            "world {}, executor {}, grasps from {}{hint}, collision world from {}",
+            self.setup.world, self.setup.executor, self.setup.grasp, self.setup.collision
         )?;
         let width = self
             .tasks

@@ -42,14 +42,48 @@ pub fn run(args: Args) -> ExitCode {
 
 fn check(args: &Args) -> Result<Pipeline, ContractsError> {
     let pipeline = Pipeline::load(&args.pipeline)?;
-    check_linked_executor(&pipeline)?;
-    check_plugin_file(&pipeline)?;
+    check_linked(
+        &pipeline.executor.source,
+        "executor",
+        &pvla_executors::builtin_names(),
+    )?;
+    check_linked(
+        &pipeline.world.source,
+        "world",
+        &pvla_executors::builtin_world_names(),
+    )?;
+    check_plugin_file(&pipeline.executor.source)?;
+    check_plugin_file(&pipeline.world.source)?;
+    check_builtin_agreement(&pipeline)?;
     Ok(pipeline)
 }
 
-/// A `plugin` executor's library must exist, with the pinned hash if any.
-fn check_plugin_file(pipeline: &Pipeline) -> Result<(), ContractsError> {
-    let ComponentSource::Plugin { path, sha256 } = &pipeline.executor.source else {
+/// When executor and world are both built in, create them with their
+/// configs and check that they agree with each other and the contract, as
+/// `pvla run` does before its first episode.
+fn check_builtin_agreement(pipeline: &Pipeline) -> Result<(), ContractsError> {
+    let (ComponentSource::Builtin { name: executor }, ComponentSource::Builtin { name: world }) =
+        (&pipeline.executor.source, &pipeline.world.source)
+    else {
+        return Ok(());
+    };
+    let at_executor = |e: String| ContractsError::from(PipelineDiagnostic::new(executor.at.clone(), e));
+    let at_world = |e: String| ContractsError::from(PipelineDiagnostic::new(world.at.clone(), e));
+    let e = pvla_executors::create_builtin(&executor.value, &pipeline.executor.config)
+        .map_err(|e| at_executor(e.to_string()))?;
+    let w = pvla_executors::create_builtin_world(&world.value, &pipeline.world.config)
+        .map_err(|e| at_world(e.to_string()))?;
+    pvla_runner::episode::check_agreement(pipeline, &e.describe(), &w.describe()).map_err(
+        |e| match e {
+            pvla_runner::RunnerError::Pipeline(c) => c,
+            other => at_executor(other.to_string()),
+        },
+    )
+}
+
+/// A `plugin` library must exist, with the pinned hash if any.
+fn check_plugin_file(source: &ComponentSource) -> Result<(), ContractsError> {
+    let ComponentSource::Plugin { path, sha256 } = source else {
         return Ok(());
     };
     let bytes = std::fs::read(&path.value).map_err(|error| {
@@ -84,30 +118,53 @@ fn check_plugin_file(pipeline: &Pipeline) -> Result<(), ContractsError> {
     Ok(())
 }
 
-/// A `builtin` executor must be linked into this binary.
-fn check_linked_executor(pipeline: &Pipeline) -> Result<(), ContractsError> {
-    let ComponentSource::Builtin { name } = &pipeline.executor.source else {
+/// A `builtin` executor (world) must be linked into this binary.
+fn check_linked(
+    source: &ComponentSource,
+    what: &str,
+    linked: &[&'static str],
+) -> Result<(), ContractsError> {
+    let ComponentSource::Builtin { name } = source else {
         return Ok(());
     };
-    let linked = pvla_executors::builtin_names();
     if linked.contains(&name.value.as_str()) {
         return Ok(());
     }
-    let help = if linked.is_empty() {
-        "this pvla binary links no built-in executors".to_string()
+    let mut help = if linked.is_empty() {
+        format!("this pvla binary links no built-in {what}s")
     } else {
-        format!(
-            "built-in executors linked into this pvla: {}",
-            linked.join(", ")
-        )
+        format!("built-in {what}s linked into this pvla: {}", linked.join(", "))
     };
+    if what == "executor" && pvla_executors::builtin_world_names().contains(&name.value.as_str()) {
+        help = format!(
+            "`{}` is a world: name it in [world], and an executor such as `motion-planner` in [executor]",
+            name.value
+        );
+    }
     Err(PipelineDiagnostic::new(
         name.at.clone(),
-        format!("unknown built-in executor `{}`", name.value),
+        format!("unknown built-in {what} `{}`", name.value),
     )
-    .with_label("not a built-in executor of this binary")
+    .with_label(format!("not a built-in {what} of this binary"))
     .with_help(help)
     .into())
+}
+
+fn describe_source(s: &mut String, source: &ComponentSource) {
+    match source {
+        ComponentSource::Builtin { name } => {
+            let _ = writeln!(s, "  built-in `{}` (linked)", name.value);
+        }
+        ComponentSource::Plugin { path, sha256 } => {
+            let _ = writeln!(s, "  plugin {}", path.value.display());
+            if let Some(sha) = sha256 {
+                let _ = writeln!(s, "  sha256 {}", sha.value);
+            }
+        }
+        ComponentSource::Remote { key, timeout_ms } => {
+            let _ = writeln!(s, "  remote `{}`, timeout {timeout_ms} ms", key.value);
+        }
+    }
 }
 
 /// The diagnostic as text. On a terminal: colours, and long messages
@@ -201,22 +258,18 @@ fn describe(pipeline: &Pipeline) -> String {
 
     describe_camera(&mut s, &pipeline.camera);
 
+    let _ = writeln!(s, "\nworld");
+    describe_source(&mut s, &pipeline.world.source);
+    let _ = writeln!(s, "  config {}", pipeline.world.config);
+
     let _ = writeln!(s, "\nexecutor");
-    match &pipeline.executor.source {
-        ComponentSource::Builtin { name } => {
-            let _ = writeln!(s, "  built-in `{}` (linked)", name.value);
-        }
-        ComponentSource::Plugin { path, sha256 } => {
-            let _ = writeln!(s, "  plugin {}", path.value.display());
-            if let Some(sha) = sha256 {
-                let _ = writeln!(s, "  sha256 {}", sha.value);
-            }
-        }
-        ComponentSource::Remote { key, timeout_ms } => {
-            let _ = writeln!(s, "  remote `{}`, timeout {timeout_ms} ms", key.value);
-        }
-    }
+    describe_source(&mut s, &pipeline.executor.source);
     let _ = writeln!(s, "  config {}", pipeline.executor.config);
+    let _ = writeln!(
+        s,
+        "  collision world from {}, at most {} calls per episode",
+        pipeline.executor.collision, pipeline.executor.max_calls
+    );
 
     let _ = writeln!(s, "\ntransport");
     match &pipeline.transport {

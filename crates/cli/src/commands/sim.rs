@@ -3,7 +3,13 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+use pvla_executors::{DriveLimits, World, drive};
+use pvla_geometry::{PinholeCamera, RigidTransform};
+use pvla_interface::{CollisionSource, CollisionWorld, EpisodeSpec, FailureStage, GeometryKind, SlotTarget};
+use pvla_motion_planner::{MotionPlanner, PlannerConfig};
+use pvla_runner::episode::{depth_collision_world, grasp_from_depth};
 use pvla_widowx_sim::camera::Camera;
+use pvla_widowx_sim::world::{SimConfig, WidowXWorld};
 use pvla_widowx_sim::episode::Episode;
 use pvla_widowx_sim::oracle;
 use pvla_widowx_sim::render::Lighting;
@@ -18,7 +24,9 @@ pub struct Args {
 
 #[derive(Debug, clap::Subcommand)]
 pub enum SimCommand {
-    /// Run every canonical episode with ground-truth targets and print the
+    /// Run every canonical episode with ground-truth targets (the PICK and
+    /// PLACE points a perfect head would give), grasps from perception, the
+    /// built-in planner executor against the widowx-sim world, and print the
     /// success table.
     Oracle {
         /// A task key (spoon_on_towel, carrot_on_plate, stack_cube,
@@ -32,6 +40,13 @@ pub enum SimCommand {
         /// How many random layouts per task (with `--seed`).
         #[arg(long, requires = "seed", default_value_t = EPISODES_PER_TASK)]
         episodes: u32,
+        /// Take the grasp from the simulator's object boxes instead of
+        /// perception: a debugging aid, never a reported figure.
+        #[arg(long)]
+        grasp_hint: bool,
+        /// Where the planner's obstacles come from: depth, simulator or none.
+        #[arg(long, default_value = "depth")]
+        collision: String,
     },
     /// Render one canonical episode's first frame: RGB and a depth picture
     /// (`<out stem>_depth.png`).
@@ -55,7 +70,9 @@ pub fn run(args: Args) -> ExitCode {
             task,
             seed,
             episodes,
-        } => run_oracle(&task, seed, episodes),
+            grasp_hint,
+            collision,
+        } => run_oracle(&task, seed, episodes, grasp_hint, &collision),
         SimCommand::Render {
             task,
             episode,
@@ -81,64 +98,195 @@ fn tasks(key: &str) -> Result<Vec<Task>, SimError> {
     }
 }
 
-fn run_oracle(key: &str, seed: Option<u64>, episodes: u32) -> Result<ExitCode, SimError> {
+/// One oracle episode's result.
+struct OracleResult {
+    episode: u32,
+    success: bool,
+    failure: Option<pvla_interface::Failure>,
+    planning_s: f64,
+}
+
+fn run_oracle(
+    key: &str,
+    seed: Option<u64>,
+    episodes: u32,
+    grasp_hint: bool,
+    collision: &str,
+) -> Result<ExitCode, SimError> {
     if seed.is_some() && episodes == 0 {
         return Err(SimError::InvalidArgument(
             "--episodes must be at least 1".into(),
         ));
     }
+    let collision = match collision {
+        "depth" => CollisionSource::Depth,
+        "simulator" => CollisionSource::Simulator,
+        "none" => CollisionSource::None,
+        other => {
+            return Err(SimError::InvalidArgument(format!(
+                "--collision must be depth, simulator or none, got `{other}`"
+            )));
+        }
+    };
     match seed {
         Some(seed) => println!("random layouts: seed {seed}, {episodes} per task"),
         None => println!("canonical layouts: {EPISODES_PER_TASK} per task"),
     }
     println!(
-        "{:<20} {:>8} {:>9} {:>6} {:>9} {:>6} {:>9} {:>12}",
-        "task", "success", "rate", "grasp", "transfer", "place", "planning", "plan s/ep"
+        "world widowx-sim, executor motion-planner, grasps from {}, collision world from {collision}",
+        if grasp_hint {
+            "simulator [DEBUG AID: not a reported figure]"
+        } else {
+            "perception"
+        }
     );
+    println!(
+        "{:<20} {:>8} {:>9} {:>6} {:>9} {:>6} {:>9} {:>6} {:>12}",
+        "task", "success", "rate", "grasp", "transfer", "place", "planning", "other", "plan s/ep"
+    );
+    let mut world = WidowXWorld::new(SimConfig {
+        grasp_hint,
+        ..SimConfig::default()
+    })?;
+    let mut planner = MotionPlanner::new(PlannerConfig::default())
+        .map_err(|e| SimError::InvalidArgument(e.to_string()))?;
     for task in tasks(key)? {
-        let results = match seed {
-            Some(seed) => oracle::run_random(task, seed, episodes)?,
-            None => oracle::run_task(task, 0..EPISODES_PER_TASK)?,
+        let specs: Vec<EpisodeSpec> = match seed {
+            Some(seed) => (0..episodes)
+                .map(|i| EpisodeSpec {
+                    task: task.key().into(),
+                    episode: i,
+                    seed: Some(seed.wrapping_add(u64::from(i))),
+                })
+                .collect(),
+            None => (0..EPISODES_PER_TASK)
+                .map(|episode| EpisodeSpec {
+                    task: task.key().into(),
+                    episode,
+                    seed: None,
+                })
+                .collect(),
         };
+        let mut results = Vec::new();
+        for spec in &specs {
+            results.push(oracle_episode(&mut world, &mut planner, spec, collision)?);
+        }
         let n = results.len();
-        let ok = results.iter().filter(|r| r.report.outcome.success).count();
-        let stage = |s: pvla_contracts::FailureStage| {
+        let ok = results.iter().filter(|r| r.success).count();
+        let stage = |s: FailureStage| {
             results
                 .iter()
-                .filter(|r| {
-                    r.report
-                        .outcome
-                        .failure
-                        .as_ref()
-                        .is_some_and(|f| f.stage == s)
-                })
+                .filter(|r| r.failure.as_ref().is_some_and(|f| f.stage == s))
                 .count()
         };
-        let planning: f64 = results
-            .iter()
-            .map(|r| r.report.outcome.timings.planning_s)
-            .sum::<f64>()
-            / n as f64;
-        use pvla_contracts::FailureStage as F;
+        let planning: f64 = results.iter().map(|r| r.planning_s).sum::<f64>() / n as f64;
         println!(
-            "{:<20} {:>5}/{:<2} {:>8.1}% {:>6} {:>9} {:>6} {:>9} {:>12.4}",
+            "{:<20} {:>5}/{:<2} {:>8.1}% {:>6} {:>9} {:>6} {:>9} {:>6} {:>12.4}",
             task.key(),
             ok,
             n,
             100.0 * ok as f64 / n as f64,
-            stage(F::Grasp),
-            stage(F::Transfer),
-            stage(F::Place),
-            stage(F::Planning),
+            stage(FailureStage::Grasp),
+            stage(FailureStage::Transfer),
+            stage(FailureStage::Place),
+            stage(FailureStage::Planning),
+            stage(FailureStage::Other),
             planning
         );
-        for r in results.iter().filter(|r| !r.report.outcome.success) {
-            if let Some(f) = &r.report.outcome.failure {
+        for r in results.iter().filter(|r| !r.success) {
+            if let Some(f) = &r.failure {
                 println!("  episode {:>2}: {} ({})", r.episode, f.stage, f.reason);
             }
         }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// Ground-truth targets, the grasp from perception (or the hint), the
+/// collision world, then the same drive loop `pvla run` uses.
+fn oracle_episode(
+    world: &mut WidowXWorld,
+    planner: &mut MotionPlanner,
+    spec: &EpisodeSpec,
+    collision: CollisionSource,
+) -> Result<OracleResult, SimError> {
+    let sim = |e: pvla_executors::ExecutorError| SimError::InvalidArgument(e.to_string());
+    let observation = world.reset(spec).map_err(sim)?;
+    let targets = oracle::ground_truth(world.episode().expect("reset set the episode"));
+    let camera = *world.camera();
+    let failed = |stage, reason: String| OracleResult {
+        episode: spec.episode,
+        success: false,
+        failure: Some(pvla_interface::Failure { stage, reason }),
+        planning_s: 0.0,
+    };
+    let (Some(pick_point), Some(place_point)) = (
+        camera.project_normalized(targets.pick),
+        camera.project_normalized(targets.place),
+    ) else {
+        return Ok(failed(FailureStage::Other, "a target is behind the camera".into()));
+    };
+    let model = &observation.camera;
+    let intrinsics = PinholeCamera::new(model.width, model.height, model.fx, model.fy, model.cx, model.cy)
+        .map_err(|e| SimError::InvalidArgument(e.to_string()))?;
+    let robot_from_camera = RigidTransform::from_quat_xyzw(
+        glam::DVec3::from_array(model.robot_from_camera_translation),
+        model.robot_from_camera_rotation_xyzw,
+    )
+    .map_err(|e| SimError::InvalidArgument(e.to_string()))?;
+    let grasp = if world.describe().capabilities.iter().any(|c| c == "grasp_hint") {
+        world.grasp_hint(targets.pick.to_array()).map_err(|e| e.to_string())
+    } else {
+        grasp_from_depth(&observation, &intrinsics, &robot_from_camera, pick_point, None)
+    };
+    let grasp = match grasp {
+        Ok(g) => g,
+        Err(why) => return Ok(failed(FailureStage::Grasp, why)),
+    };
+    let collision = match collision {
+        CollisionSource::Depth => CollisionWorld {
+            source: CollisionSource::Depth,
+            obstacles: match depth_collision_world(&observation, &intrinsics, &robot_from_camera) {
+                Ok(o) => o,
+                Err(why) => return Ok(failed(FailureStage::Other, why)),
+            },
+        },
+        CollisionSource::Simulator => CollisionWorld {
+            source: CollisionSource::Simulator,
+            obstacles: world.collision_boxes().map_err(sim)?,
+        },
+        CollisionSource::None => CollisionWorld::empty(),
+    };
+    let target = |slot: &str, position: glam::DVec3, image_point, grasp| SlotTarget {
+        slot: slot.into(),
+        head: "oracle".into(),
+        kind: GeometryKind::Point,
+        position: position.to_array(),
+        orientation_xyzw: None,
+        image_point,
+        heatmap: None,
+        trajectory: None,
+        grasp,
+    };
+    let report = drive(
+        world,
+        planner,
+        spec,
+        vec![
+            target("pick", targets.pick, pick_point, Some(grasp)),
+            target("place", targets.place, place_point, None),
+        ],
+        &observation,
+        collision,
+        DriveLimits::default(),
+    )
+    .map_err(sim)?;
+    Ok(OracleResult {
+        episode: spec.episode,
+        success: report.outcome.success,
+        failure: report.outcome.failure,
+        planning_s: report.outcome.timings.planning_s,
+    })
 }
 
 fn render(
