@@ -171,6 +171,68 @@ pub enum GeometryError {
 
     #[error("singular value decomposition did not converge")]
     SvdNoConvergence,
+
+    #[error("heatmap logit at row {row}, col {col} is {value}: grasp weights need finite logits")]
+    HeatmapNotFinite { row: u32, col: u32, value: f32 },
+
+    #[error("grasp option {name} = {value} is invalid: it {reason}")]
+    InvalidGraspOption {
+        name: &'static str,
+        value: f64,
+        reason: &'static str,
+    },
+
+    #[error(
+        "no valid depth at the grasp point's pixel (col {col}, row {row}) nor within {search_px} pixels of it"
+    )]
+    NoDepthAtGraspPoint { col: u32, row: u32, search_px: u32 },
+
+    #[error(
+        "no support surface around the grasp point's pixel (col {col}, row {row}): only {points} valid points within {radius_m} m"
+    )]
+    NoSupportSurface {
+        col: u32,
+        row: u32,
+        points: usize,
+        radius_m: f64,
+    },
+
+    #[error(
+        "no object at the grasp point's pixel (col {col}, row {row}): the support is at z = {support_z_m} m, the pixel stands {height_at_pixel_m} m above it and the highest reading within {search_px} pixels {highest_nearby_m} m, none more than {min_object_height_m} m"
+    )]
+    NoObjectAtGraspPoint {
+        col: u32,
+        row: u32,
+        support_z_m: f64,
+        height_at_pixel_m: f64,
+        highest_nearby_m: f64,
+        search_px: u32,
+        min_object_height_m: f64,
+    },
+
+    #[error(
+        "only {count} object points within {local_radius_m} m of the grasp point; at least {min} are needed"
+    )]
+    TooFewGraspPoints {
+        count: usize,
+        min: usize,
+        local_radius_m: f64,
+    },
+
+    #[error(
+        "the heatmap keeps only {kept} of the {local} object points near the grasp point (relative weight >= {threshold}); at least {min} are needed"
+    )]
+    HeatmapMissesObject {
+        kept: usize,
+        local: usize,
+        threshold: f64,
+        min: usize,
+    },
+
+    #[error(
+        "the object is {width_m} m wide across the jaws, wider than the maximum opening {max_opening_m} m"
+    )]
+    ObjectTooWide { width_m: f64, max_opening_m: f64 },
 }
 
 /// Result alias of this crate.

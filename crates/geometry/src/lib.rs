@@ -12,12 +12,16 @@
 //! - [`transform`] holds [`RigidTransform`].
 //! - [`lift`](mod@lift) holds [`lift()`], [`lift_pixel`] and [`lift_depth_image`].
 //! - [`calibration`] estimates T_r<-c from point correspondences.
+//! - [`grasp`] computes a top-down parallel-jaw [`GraspPose`] from a depth
+//!   image and a PICK point ([`compute_grasp`]): support plane, object
+//!   segment, local axis, width and height.
 //! - `strategies` (feature `proptest`) has proptest strategies for all of these.
 
 pub mod calibration;
 pub mod camera;
 pub mod depth;
 pub mod error;
+pub mod grasp;
 pub mod lift;
 pub mod pixel;
 pub mod transform;
@@ -32,6 +36,9 @@ pub use calibration::{Calibration, PointCorrespondence, calibrate_robot_from_cam
 pub use camera::{CAMERA_PRESET_NAMES, CameraPreset, FieldOfView, PinholeCamera};
 pub use depth::{DepthLookup, DepthPolicy, DepthRange, DepthSample, DepthSource, DepthView};
 pub use error::{GeometryError, InvalidDepthReason, Result};
+pub use grasp::{
+    GraspHeatmap, GraspOptions, GraspPose, GraspTarget, MAX_SUPPORT_TILT_RAD, compute_grasp,
+};
 pub use lift::{
     LiftedPoint, PointCloud, lift, lift_depth_image, lift_depth_image_into, lift_pixel,
 };

@@ -1,5 +1,7 @@
 //! proptest strategies for the geometry types, so that users can write their
-//! own properties on the projection math (feature `proptest`).
+//! own properties on the projection math (feature `proptest`), and a small
+//! synthetic tabletop depth renderer ([`render_tabletop_depth`]) for
+//! properties of what is computed from depth (grasps).
 //!
 //! ```
 //! use proptest::prelude::*;
@@ -17,7 +19,7 @@ use proptest::prelude::*;
 
 use crate::calibration::PointCorrespondence;
 use crate::camera::PinholeCamera;
-use crate::pixel::NormalizedPoint;
+use crate::pixel::{NormalizedPoint, PixelPoint};
 use crate::transform::RigidTransform;
 
 /// Cameras from 2x2 to 1280x960, focal lengths 0.3 to 3 times the width
@@ -120,4 +122,106 @@ fn spread_ratio(points: &[DVec3]) -> f64 {
         .map(|p| (*p - origin).cross(axis).length() / length)
         .fold(0.0, f64::max);
     off / length
+}
+
+/// A box in a synthetic tabletop scene: centre, full side lengths along its
+/// own axes, and yaw about the robot's +z (its x axis is
+/// (cos yaw, sin yaw, 0)).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SceneBox {
+    pub centre: DVec3,
+    pub size: DVec3,
+    pub yaw_rad: f64,
+}
+
+impl SceneBox {
+    /// A box of `size` resting on a table at height `table_z`, its footprint
+    /// centred at (`x`, `y`).
+    pub fn on_table(table_z: f64, x: f64, y: f64, yaw_rad: f64, size: DVec3) -> Self {
+        Self {
+            centre: DVec3::new(x, y, table_z + size.z / 2.0),
+            size,
+            yaw_rad,
+        }
+    }
+
+    /// The centre of the top face.
+    pub fn top_centre(&self) -> DVec3 {
+        self.centre + DVec3::Z * (self.size.z / 2.0)
+    }
+
+    /// The unit direction of the box's own x axis in the robot frame.
+    pub fn x_axis(&self) -> DVec3 {
+        DVec3::new(self.yaw_rad.cos(), self.yaw_rad.sin(), 0.0)
+    }
+
+    /// The unit direction of the box's own y axis in the robot frame.
+    pub fn y_axis(&self) -> DVec3 {
+        DVec3::new(-self.yaw_rad.sin(), self.yaw_rad.cos(), 0.0)
+    }
+
+    /// The smallest s >= 0 with `origin + s direction` on the box, by the slab
+    /// method in the box's frame; `None` when the ray misses.
+    pub fn ray_hit(&self, origin: DVec3, direction: DVec3) -> Option<f64> {
+        let (c, s) = (self.yaw_rad.cos(), self.yaw_rad.sin());
+        let to_local = |v: DVec3| DVec3::new(c * v.x + s * v.y, -s * v.x + c * v.y, v.z);
+        let o = to_local(origin - self.centre);
+        let d = to_local(direction);
+        let half = self.size / 2.0;
+        let (mut near, mut far) = (0.0f64, f64::INFINITY);
+        for k in 0..3 {
+            if d[k].abs() < 1e-15 {
+                if o[k].abs() > half[k] {
+                    return None;
+                }
+                continue;
+            }
+            let (a, b) = ((-half[k] - o[k]) / d[k], (half[k] - o[k]) / d[k]);
+            near = near.max(a.min(b));
+            far = far.min(a.max(b));
+        }
+        (near <= far).then_some(near)
+    }
+}
+
+/// A row-major z-depth image (metres, f32) of a horizontal table plane at
+/// robot height `table_z` with `boxes` on it, as seen by `camera` at
+/// `robot_from_camera`: one ray per pixel centre, the nearest hit wins,
+/// pixels that hit nothing read 0 (no reading). No noise, no holes: tests
+/// add their own.
+///
+/// ```
+/// use glam::DVec3;
+/// use pvla_geometry::CameraPreset;
+/// use pvla_geometry::strategies::{render_tabletop_depth, SceneBox};
+/// let preset = CameraPreset::simpler_env_3rd_view();
+/// let cube = SceneBox::on_table(0.0, 0.3, 0.05, 0.3, DVec3::splat(0.03));
+/// let depth = render_tabletop_depth(&preset.camera, &preset.robot_from_camera, 0.0, &[cube]);
+/// assert_eq!(depth.len(), 640 * 480);
+/// assert!(depth.iter().all(|d| d.is_finite() && *d >= 0.0));
+/// ```
+pub fn render_tabletop_depth(
+    camera: &PinholeCamera,
+    robot_from_camera: &RigidTransform,
+    table_z: f64,
+    boxes: &[SceneBox],
+) -> Vec<f32> {
+    let origin = robot_from_camera.translation();
+    let mut depth = Vec::with_capacity(camera.width() as usize * camera.height() as usize);
+    for v in 0..camera.height() {
+        for u in 0..camera.width() {
+            let pixel = PixelPoint::new(f64::from(u), f64::from(v)).expect("finite");
+            // The camera-frame ray has z = 1, so the ray parameter is the z-depth.
+            let direction = robot_from_camera.transform_vector(camera.ray(pixel));
+            let table = (direction.z < 0.0 && origin.z > table_z)
+                .then(|| (table_z - origin.z) / direction.z);
+            let hit = boxes
+                .iter()
+                .filter_map(|b| b.ray_hit(origin, direction))
+                .chain(table)
+                .fold(f64::INFINITY, f64::min);
+            depth.push(if hit.is_finite() { hit as f32 } else { 0.0 });
+        }
+    }
+    depth
 }
