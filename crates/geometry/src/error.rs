@@ -134,6 +134,41 @@ pub enum GeometryError {
         camera_height: u32,
     },
 
+    #[error("workspace crop {axis} range [{min}, {max}] is invalid: {reason}")]
+    InvalidWorkspaceCrop {
+        axis: char,
+        min: f64,
+        max: f64,
+        reason: &'static str,
+    },
+
+    #[error("obstacle option {name} = {value} is invalid: {reason}")]
+    InvalidObstacleOption {
+        name: &'static str,
+        value: f64,
+        reason: &'static str,
+    },
+
+    #[error(
+        "no valid depth inside the workspace crop: read {read} pixels (stride {stride}), {valid} had a valid depth, none of them inside the crop"
+    )]
+    NoDepthInCrop {
+        read: usize,
+        valid: usize,
+        stride: u32,
+    },
+
+    #[error(
+        "no support plane among {points} cropped points: the densest horizontal slab (z = {z} m +- {band_m} m) holds {best} points, fewer than the {needed} needed"
+    )]
+    NoSupportPlane {
+        points: usize,
+        z: f64,
+        band_m: f64,
+        best: usize,
+        needed: usize,
+    },
+
     #[error("quaternion {order} {values:?} is invalid: {reason}")]
     InvalidQuaternion {
         order: &'static str,

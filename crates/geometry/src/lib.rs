@@ -19,6 +19,7 @@ pub mod camera;
 pub mod depth;
 pub mod error;
 pub mod lift;
+pub mod obstacles;
 pub mod pixel;
 pub mod transform;
 
@@ -34,6 +35,9 @@ pub use depth::{DepthLookup, DepthPolicy, DepthRange, DepthSample, DepthSource, 
 pub use error::{GeometryError, InvalidDepthReason, Result};
 pub use lift::{
     LiftedPoint, PointCloud, lift, lift_depth_image, lift_depth_image_into, lift_pixel,
+};
+pub use obstacles::{
+    DepthObstacles, ObstacleBox, ObstacleOptions, WorkspaceCrop, obstacles_from_depth,
 };
 pub use pixel::{HeatmapPeak, NormalizedPoint, PixelPoint};
 pub use transform::RigidTransform;

@@ -263,7 +263,7 @@ impl RowFrame<'_> {
     }
 }
 
-fn check_sizes(depth: &DepthView<'_>, camera: &PinholeCamera) -> Result<()> {
+pub(crate) fn check_sizes(depth: &DepthView<'_>, camera: &PinholeCamera) -> Result<()> {
     if depth.width() != camera.width() || depth.height() != camera.height() {
         return Err(GeometryError::DepthCameraSizeMismatch {
             depth_width: depth.width(),
