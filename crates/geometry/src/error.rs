@@ -37,6 +37,8 @@ impl std::fmt::Display for InvalidDepthReason {
 /// Everything that can go wrong in `pvla-geometry`.
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum GeometryError {
+    #[error("the observation has no depth image")]
+    NoDepthImage,
     #[error("normalized coordinate {axis} = {value} is outside [0, 1]")]
     NormalizedOutOfRange { axis: char, value: f64 },
 

@@ -15,8 +15,11 @@
 //! - [`grasp`] computes a top-down parallel-jaw [`GraspPose`] from a depth
 //!   image and a PICK point ([`compute_grasp`]): support plane, object
 //!   segment, local axis, width and height.
+//! - [`boundary`] applies the grasp and the obstacles to the boundary types
+//!   of `pvla-interface` (an `Observation` in, a `GraspPose` or `SceneBox`es out).
 //! - `strategies` (feature `proptest`) has proptest strategies for all of these.
 
+pub mod boundary;
 pub mod calibration;
 pub mod camera;
 pub mod depth;

@@ -11,9 +11,9 @@ use pvla_executors::{
     DriveLimits, Executor, ExecutorError, PluginExecutor, PluginWorld, World, create_builtin,
     create_builtin_world, drive,
 };
+use pvla_geometry::boundary::{collision_from_observation, grasp_from_observation};
 use pvla_geometry::{
-    DepthView, GraspOptions, GraspTarget, GraspHeatmap, NormalizedPoint, ObstacleOptions,
-    PinholeCamera, RigidTransform, compute_grasp, lift_pixel, obstacles_from_depth,
+    DepthView, GraspOptions, NormalizedPoint, ObstacleOptions, PinholeCamera, lift_pixel,
 };
 use pvla_interface::WorldDescription;
 
@@ -70,8 +70,8 @@ pub fn open_world(pipeline: &Pipeline) -> Result<Box<dyn World>> {
         )?)),
         ComponentSource::Remote { key, timeout_ms } => Ok(Box::new(RemoteWorld::from_pipeline(
             &key.value,
-            std::time::Duration::from_millis(*timeout_ms),
             &pipeline.transport,
+            std::time::Duration::from_millis(*timeout_ms),
         )?)),
     }
 }
@@ -297,7 +297,15 @@ impl<'a> EpisodeRunner<'a> {
                 .map_err(|e| format!("grasp hint: {e}"));
         }
         let setup = &self.pipeline.camera;
-        grasp_from_depth(observation, &setup.camera, &setup.robot_from_camera, point, heatmap)
+        grasp_from_observation(
+            observation,
+            &setup.camera,
+            &setup.robot_from_camera,
+            point,
+            heatmap,
+            &GraspOptions::default(),
+        )
+        .map_err(|e| format!("grasp from perception: {e}"))
     }
 
     /// Obstacles built from the depth image: the support and one box per
@@ -307,7 +315,13 @@ impl<'a> EpisodeRunner<'a> {
         observation: &Observation,
     ) -> std::result::Result<Vec<SceneBox>, String> {
         let setup = &self.pipeline.camera;
-        depth_collision_world(observation, &setup.camera, &setup.robot_from_camera)
+        collision_from_observation(
+            observation,
+            &setup.camera,
+            &setup.robot_from_camera,
+            &ObstacleOptions::default(),
+        )
+        .map_err(|e| format!("collision world from depth: {e}"))
     }
 
     /// Lift a normalized point with the pipeline's camera and the
@@ -423,90 +437,6 @@ fn slot_names(pipeline: &Pipeline) -> String {
         .map(|s| s.name.as_str())
         .collect::<Vec<_>>()
         .join(", ")
-}
-
-/// The grasp at normalized image `point` (weighted by the OFG heatmap when
-/// there is one) from the observation's depth, with `camera` (rescaled to
-/// the depth image) at `robot_from_camera`: what a robot can compute.
-pub fn grasp_from_depth(
-    observation: &Observation,
-    camera: &PinholeCamera,
-    robot_from_camera: &RigidTransform,
-    point: [f64; 2],
-    heatmap: Option<&pvla_contracts::Heatmap>,
-) -> std::result::Result<GraspPose, String> {
-    let depth = observation
-        .depth
-        .as_ref()
-        .ok_or("the observation has no depth image")?;
-    let camera = camera_for(camera, depth.width, depth.height)?;
-    let view = DepthView::metres(depth.width, depth.height, &depth.data)
-        .map_err(|e| format!("depth image: {e}"))?;
-    let mut target = GraspTarget::new(
-        NormalizedPoint::new(point[0], point[1]).map_err(|e| format!("image point: {e}"))?,
-    );
-    if let Some(h) = heatmap {
-        let (w, hh) = (
-            u32::try_from(h.width).map_err(|_| format!("heatmap width {}", h.width))?,
-            u32::try_from(h.height).map_err(|_| format!("heatmap height {}", h.height))?,
-        );
-        target = target
-            .with_heatmap(GraspHeatmap::new(&h.data, w, hh).map_err(|e| format!("heatmap: {e}"))?);
-    }
-    let g = compute_grasp(
-        &view,
-        &camera,
-        robot_from_camera,
-        &target,
-        &GraspOptions::default(),
-    )
-    .map_err(|e| format!("grasp from perception: {e}"))?;
-    Ok(GraspPose {
-        position: g.position.to_array(),
-        closing_axis: g.closing_axis.to_array(),
-        yaw: g.yaw_rad,
-        object_width_m: g.object_width_m,
-        opening_m: g.opening_m,
-        support_z: g.support_z_m,
-        surface_z: g.top_z_m,
-        source: GraspSource::Perception,
-    })
-}
-
-/// The collision boxes built from an observation's depth image (the
-/// support and one box per object cluster) with `camera` at
-/// `robot_from_camera`.
-pub fn depth_collision_world(
-    observation: &Observation,
-    camera: &PinholeCamera,
-    robot_from_camera: &RigidTransform,
-) -> std::result::Result<Vec<SceneBox>, String> {
-    let depth: &DepthImage = observation
-        .depth
-        .as_ref()
-        .ok_or("collision = \"depth\" needs a depth image, and the observation has none")?;
-    let camera = camera_for(camera, depth.width, depth.height)?;
-    let view = DepthView::metres(depth.width, depth.height, &depth.data)
-        .map_err(|e| format!("depth image: {e}"))?;
-    let world = obstacles_from_depth(
-        &view,
-        &camera,
-        robot_from_camera,
-        &ObstacleOptions::default(),
-    )
-    .map_err(|e| format!("collision world from depth: {e}"))?;
-    Ok(std::iter::once(&world.support)
-        .chain(&world.objects)
-        .map(|b| {
-            let q = b.rotation;
-            SceneBox {
-                name: b.name.clone(),
-                center: b.center.to_array(),
-                half_extents: b.half_extents.to_array(),
-                orientation_xyzw: [q.x, q.y, q.z, q.w],
-            }
-        })
-        .collect())
 }
 
 /// The world must accept every command the executor sends, and offer its

@@ -11,8 +11,17 @@
 //! would: the grasp (yaw, centring, height) comes from perception.
 
 use glam::DVec3;
+use pvla_executors::{DriveLimits, World, drive};
+use pvla_geometry::boundary::{camera_of, collision_from_observation, grasp_from_observation};
+use pvla_geometry::{GraspOptions, ObstacleOptions};
+use pvla_interface::{
+    CollisionSource, CollisionWorld, EpisodeSpec, Failure, FailureStage, GeometryKind, SlotTarget,
+};
+use pvla_motion_planner::MotionPlanner;
 
+use crate::SimError;
 use crate::episode::{Episode, GOAL, SOURCE};
+use crate::world::WidowXWorld;
 
 /// Top centre of object `index`'s functional part, robot frame.
 pub fn functional_top(episode: &Episode, index: usize) -> DVec3 {
@@ -62,3 +71,116 @@ pub fn ground_truth(episode: &Episode) -> OracleTargets {
         place: functional_top(episode, GOAL),
     }
 }
+
+/// One oracle episode's result.
+#[derive(Debug, Clone, PartialEq)]
+pub struct OracleResult {
+    pub episode: u32,
+    pub success: bool,
+    pub failure: Option<Failure>,
+    pub planning_s: f64,
+    /// The robot's joints at the start and after every command.
+    pub robot_states: Vec<Vec<f64>>,
+}
+
+/// Ground-truth targets, the grasp from perception (or the hint), the
+/// collision world, then the same drive loop `pvla run` uses.
+pub fn run_episode(
+    world: &mut WidowXWorld,
+    planner: &mut MotionPlanner,
+    spec: &EpisodeSpec,
+    collision: CollisionSource,
+) -> Result<OracleResult, SimError> {
+    let sim = |e: pvla_executors::ExecutorError| SimError::InvalidArgument(e.to_string());
+    let observation = world.reset(spec).map_err(sim)?;
+    let targets = ground_truth(world.episode().expect("reset set the episode"));
+    let camera = *world.camera();
+    let failed = |stage, reason: String| OracleResult {
+        episode: spec.episode,
+        success: false,
+        failure: Some(Failure { stage, reason }),
+        planning_s: 0.0,
+        robot_states: Vec::new(),
+    };
+    let (Some(pick_point), Some(place_point)) = (
+        camera.project_normalized(targets.pick),
+        camera.project_normalized(targets.place),
+    ) else {
+        return Ok(failed(FailureStage::Other, "a target is behind the camera".into()));
+    };
+    let (intrinsics, robot_from_camera) =
+        camera_of(&observation.camera).map_err(|e| SimError::InvalidArgument(e.to_string()))?;
+    let grasp = if world.describe().capabilities.iter().any(|c| c == "grasp_hint") {
+        world.grasp_hint(targets.pick.to_array()).map_err(|e| e.to_string())
+    } else {
+        grasp_from_observation(
+            &observation,
+            &intrinsics,
+            &robot_from_camera,
+            pick_point,
+            None,
+            &GraspOptions::default(),
+        )
+        .map_err(|e| format!("grasp from perception: {e}"))
+    };
+    let grasp = match grasp {
+        Ok(g) => g,
+        Err(why) => return Ok(failed(FailureStage::Grasp, why)),
+    };
+    let collision = match collision {
+        CollisionSource::Depth => CollisionWorld {
+            source: CollisionSource::Depth,
+            obstacles: match collision_from_observation(
+                &observation,
+                &intrinsics,
+                &robot_from_camera,
+                &ObstacleOptions::default(),
+            ) {
+                Ok(o) => o,
+                Err(why) => {
+                    return Ok(failed(
+                        FailureStage::Other,
+                        format!("collision world from depth: {why}"),
+                    ));
+                }
+            },
+        },
+        CollisionSource::Simulator => CollisionWorld {
+            source: CollisionSource::Simulator,
+            obstacles: world.collision_boxes().map_err(sim)?,
+        },
+        CollisionSource::None => CollisionWorld::empty(),
+    };
+    let target = |slot: &str, position: glam::DVec3, image_point, grasp| SlotTarget {
+        slot: slot.into(),
+        head: "oracle".into(),
+        kind: GeometryKind::Point,
+        position: position.to_array(),
+        orientation_xyzw: None,
+        image_point,
+        heatmap: None,
+        trajectory: None,
+        grasp,
+    };
+    let report = drive(
+        world,
+        planner,
+        spec,
+        vec![
+            target("pick", targets.pick, pick_point, Some(grasp)),
+            target("place", targets.place, place_point, None),
+        ],
+        &observation,
+        collision,
+        DriveLimits::default(),
+    )
+    .map_err(sim)?;
+    Ok(OracleResult {
+        episode: spec.episode,
+        success: report.outcome.success,
+        failure: report.outcome.failure,
+        planning_s: report.outcome.timings.planning_s,
+        robot_states: report.robot_states,
+    })
+}
+

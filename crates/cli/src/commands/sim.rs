@@ -3,11 +3,8 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use pvla_executors::{DriveLimits, World, drive};
-use pvla_geometry::{PinholeCamera, RigidTransform};
-use pvla_interface::{CollisionSource, CollisionWorld, EpisodeSpec, FailureStage, GeometryKind, SlotTarget};
+use pvla_interface::{CollisionSource, EpisodeSpec, FailureStage};
 use pvla_motion_planner::{MotionPlanner, PlannerConfig};
-use pvla_runner::episode::{depth_collision_world, grasp_from_depth};
 use pvla_widowx_sim::camera::Camera;
 use pvla_widowx_sim::world::{SimConfig, WidowXWorld};
 use pvla_widowx_sim::episode::Episode;
@@ -98,14 +95,6 @@ fn tasks(key: &str) -> Result<Vec<Task>, SimError> {
     }
 }
 
-/// One oracle episode's result.
-struct OracleResult {
-    episode: u32,
-    success: bool,
-    failure: Option<pvla_interface::Failure>,
-    planning_s: f64,
-}
-
 fn run_oracle(
     key: &str,
     seed: Option<u64>,
@@ -169,7 +158,7 @@ fn run_oracle(
         };
         let mut results = Vec::new();
         for spec in &specs {
-            results.push(oracle_episode(&mut world, &mut planner, spec, collision)?);
+            results.push(oracle::run_episode(&mut world, &mut planner, spec, collision)?);
         }
         let n = results.len();
         let ok = results.iter().filter(|r| r.success).count();
@@ -200,93 +189,6 @@ fn run_oracle(
         }
     }
     Ok(ExitCode::SUCCESS)
-}
-
-/// Ground-truth targets, the grasp from perception (or the hint), the
-/// collision world, then the same drive loop `pvla run` uses.
-fn oracle_episode(
-    world: &mut WidowXWorld,
-    planner: &mut MotionPlanner,
-    spec: &EpisodeSpec,
-    collision: CollisionSource,
-) -> Result<OracleResult, SimError> {
-    let sim = |e: pvla_executors::ExecutorError| SimError::InvalidArgument(e.to_string());
-    let observation = world.reset(spec).map_err(sim)?;
-    let targets = oracle::ground_truth(world.episode().expect("reset set the episode"));
-    let camera = *world.camera();
-    let failed = |stage, reason: String| OracleResult {
-        episode: spec.episode,
-        success: false,
-        failure: Some(pvla_interface::Failure { stage, reason }),
-        planning_s: 0.0,
-    };
-    let (Some(pick_point), Some(place_point)) = (
-        camera.project_normalized(targets.pick),
-        camera.project_normalized(targets.place),
-    ) else {
-        return Ok(failed(FailureStage::Other, "a target is behind the camera".into()));
-    };
-    let model = &observation.camera;
-    let intrinsics = PinholeCamera::new(model.width, model.height, model.fx, model.fy, model.cx, model.cy)
-        .map_err(|e| SimError::InvalidArgument(e.to_string()))?;
-    let robot_from_camera = RigidTransform::from_quat_xyzw(
-        glam::DVec3::from_array(model.robot_from_camera_translation),
-        model.robot_from_camera_rotation_xyzw,
-    )
-    .map_err(|e| SimError::InvalidArgument(e.to_string()))?;
-    let grasp = if world.describe().capabilities.iter().any(|c| c == "grasp_hint") {
-        world.grasp_hint(targets.pick.to_array()).map_err(|e| e.to_string())
-    } else {
-        grasp_from_depth(&observation, &intrinsics, &robot_from_camera, pick_point, None)
-    };
-    let grasp = match grasp {
-        Ok(g) => g,
-        Err(why) => return Ok(failed(FailureStage::Grasp, why)),
-    };
-    let collision = match collision {
-        CollisionSource::Depth => CollisionWorld {
-            source: CollisionSource::Depth,
-            obstacles: match depth_collision_world(&observation, &intrinsics, &robot_from_camera) {
-                Ok(o) => o,
-                Err(why) => return Ok(failed(FailureStage::Other, why)),
-            },
-        },
-        CollisionSource::Simulator => CollisionWorld {
-            source: CollisionSource::Simulator,
-            obstacles: world.collision_boxes().map_err(sim)?,
-        },
-        CollisionSource::None => CollisionWorld::empty(),
-    };
-    let target = |slot: &str, position: glam::DVec3, image_point, grasp| SlotTarget {
-        slot: slot.into(),
-        head: "oracle".into(),
-        kind: GeometryKind::Point,
-        position: position.to_array(),
-        orientation_xyzw: None,
-        image_point,
-        heatmap: None,
-        trajectory: None,
-        grasp,
-    };
-    let report = drive(
-        world,
-        planner,
-        spec,
-        vec![
-            target("pick", targets.pick, pick_point, Some(grasp)),
-            target("place", targets.place, place_point, None),
-        ],
-        &observation,
-        collision,
-        DriveLimits::default(),
-    )
-    .map_err(sim)?;
-    Ok(OracleResult {
-        episode: spec.episode,
-        success: report.outcome.success,
-        failure: report.outcome.failure,
-        planning_s: report.outcome.timings.planning_s,
-    })
 }
 
 fn render(

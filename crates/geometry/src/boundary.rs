@@ -1,0 +1,108 @@
+//! The geometry wrapper on the boundary types of `pvla-interface`: what a
+//! runner (or an oracle) computes from an [`Observation`] before it calls an
+//! executor, so that every planner executor gets the same typed values.
+//!
+//! - [`camera_of`]: a [`CameraModel`] as intrinsics plus T_r<-c.
+//! - [`grasp_from_observation`]: the PICK grasp from the depth image
+//!   ([`compute_grasp`]), as the boundary's [`GraspPose`].
+//! - [`collision_from_observation`]: obstacle boxes built from the depth
+//!   image ([`obstacles_from_depth`]), as the boundary's [`SceneBox`]es.
+//!
+//! Each rescales the given camera to the depth image's size with the one
+//! rule of [`PinholeCamera::rescaled`].
+
+use glam::DVec3;
+use pvla_interface::{CameraModel, GraspPose, GraspSource, Heatmap, Observation, SceneBox};
+
+use crate::error::{GeometryError, Result};
+use crate::grasp::{GraspHeatmap, GraspOptions, GraspTarget, compute_grasp};
+use crate::obstacles::{ObstacleOptions, obstacles_from_depth};
+use crate::{DepthView, NormalizedPoint, PinholeCamera, RigidTransform};
+
+/// The intrinsics and the pose (T_r<-c) of a boundary camera model.
+pub fn camera_of(model: &CameraModel) -> Result<(PinholeCamera, RigidTransform)> {
+    let intrinsics = PinholeCamera::new(
+        model.width,
+        model.height,
+        model.fx,
+        model.fy,
+        model.cx,
+        model.cy,
+    )?;
+    let pose = RigidTransform::from_quat_xyzw(
+        DVec3::from_array(model.robot_from_camera_translation),
+        model.robot_from_camera_rotation_xyzw,
+    )?;
+    Ok((intrinsics, pose))
+}
+
+/// The observation's depth as a view, with `camera` at its size.
+fn depth_and_camera<'a>(
+    observation: &'a Observation,
+    camera: &PinholeCamera,
+) -> Result<(DepthView<'a>, PinholeCamera)> {
+    let depth = observation
+        .depth
+        .as_ref()
+        .ok_or(GeometryError::NoDepthImage)?;
+    let view = DepthView::metres(depth.width, depth.height, &depth.data)?;
+    let camera = if (camera.width(), camera.height()) == (depth.width, depth.height) {
+        *camera
+    } else {
+        camera.rescaled(depth.width, depth.height)?
+    };
+    Ok((view, camera))
+}
+
+/// The grasp at normalized image `point` (weighted by the OFG `heatmap`
+/// when there is one) from the observation's depth image.
+pub fn grasp_from_observation(
+    observation: &Observation,
+    camera: &PinholeCamera,
+    robot_from_camera: &RigidTransform,
+    point: [f64; 2],
+    heatmap: Option<&Heatmap>,
+    options: &GraspOptions,
+) -> Result<GraspPose> {
+    let (view, camera) = depth_and_camera(observation, camera)?;
+    let mut target = GraspTarget::new(NormalizedPoint::new(point[0], point[1])?);
+    if let Some(h) = heatmap {
+        let side = |v: usize| u32::try_from(v).unwrap_or(u32::MAX);
+        target = target.with_heatmap(GraspHeatmap::new(&h.data, side(h.width), side(h.height))?);
+    }
+    let g = compute_grasp(&view, &camera, robot_from_camera, &target, options)?;
+    Ok(GraspPose {
+        position: g.position.to_array(),
+        closing_axis: g.closing_axis.to_array(),
+        yaw: g.yaw_rad,
+        object_width_m: g.object_width_m,
+        opening_m: g.opening_m,
+        support_z: g.support_z_m,
+        surface_z: g.top_z_m,
+        source: GraspSource::Perception,
+    })
+}
+
+/// Obstacle boxes from the observation's depth image: the support first,
+/// then one box per object cluster.
+pub fn collision_from_observation(
+    observation: &Observation,
+    camera: &PinholeCamera,
+    robot_from_camera: &RigidTransform,
+    options: &ObstacleOptions,
+) -> Result<Vec<SceneBox>> {
+    let (view, camera) = depth_and_camera(observation, camera)?;
+    let world = obstacles_from_depth(&view, &camera, robot_from_camera, options)?;
+    Ok(std::iter::once(&world.support)
+        .chain(&world.objects)
+        .map(|b| {
+            let q = b.rotation;
+            SceneBox {
+                name: b.name.clone(),
+                center: b.center.to_array(),
+                half_extents: b.half_extents.to_array(),
+                orientation_xyzw: [q.x, q.y, q.z, q.w],
+            }
+        })
+        .collect())
+}
