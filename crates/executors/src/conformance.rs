@@ -1,39 +1,74 @@
-//! The plugin conformance suite behind `pvla plugin check`.
+//! The plugin conformance suite behind `pvla plugin check`, for executors
+//! and worlds.
 //!
 //! Each [`Case`] is self-contained: it loads the plugin, creates its own
-//! executor and destroys it, so cases can run in any order and each one can
-//! run in a process of its own. [`run_suite`] takes the runner as a
+//! executor or world and destroys it, so cases can run in any order and each
+//! one can run in a process of its own. [`run_suite`] takes the runner as a
 //! closure: [`run_case`] runs a case in this process, [`SubprocessRunner`]
 //! runs each case in a child process, so that a plugin that crashes or hangs
 //! on bad input is reported as a failed case instead of taking the checker
-//! down with it.
+//! down with it. Which cases run is decided by what the library exports
+//! ([`exported_kinds`]): `pvla_executor_vtable` gets the executor cases,
+//! `pvla_world_vtable` the world cases, both both.
 //!
-//! The NaN / infinity cases send their requests without the host's own
-//! checks, because what is under test is whether the plugin refuses them.
+//! The NaN / infinity cases send their requests and commands without the
+//! host's own checks, because what is under test is whether the plugin
+//! refuses them.
 
+use std::collections::BTreeMap;
 use std::ffi::OsString;
 use std::io::Read;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use pvla_contracts::{
-    ConsumedSlot, EpisodeSpec, ExecuteRequest, ExecutorDescription, GeometryKind, Heatmap,
-    RobotState, Scene, SceneBox, SlotTarget,
+use pvla_interface::{
+    CameraModel, CollisionSource, CollisionWorld, Command as WorldCommand, CommandKind,
+    ConsumedSlot, DepthImage, EndEffectorDeltas, EpisodeSpec, ExecuteRequest, ExecutorDescription,
+    GeometryKind, GraspPose, GraspSource, GripperAction, GripperCommand, Heatmap, JointTrajectory,
+    JointVelocities, Observation, Pose, RgbImage, RobotState, SceneBox, SlotTarget,
+    WorldDescription,
 };
 use serde::{Deserialize, Serialize};
 
-use crate::host::{PluginInstance, PluginLibrary};
+use crate::host::{Opened, PluginInstance, PluginLibrary, WorldInstance, WorldLibrary};
 use crate::{ExecutorError, abi};
 
-/// The key the unknown-key case adds to the config; no plugin should know it.
+/// The key the unknown-key cases add to the config; no plugin should know it.
 pub const UNKNOWN_CONFIG_KEY: &str = "pvla_conformance_unknown_key";
+
+/// How many `execute` calls `execute_valid` makes at most before it stops
+/// waiting for `done`.
+pub const MAX_STEPS: u32 = 200;
+
+/// What a library is checked as.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PluginKind {
+    Executor,
+    World,
+}
+
+/// The kinds a library exports (by its `pvla_executor_*` and `pvla_world_*`
+/// symbols), executor first. Opens the library in this process (its
+/// initialisers run here) but calls nothing in it.
+pub fn exported_kinds(plugin: &Path) -> Result<Vec<PluginKind>, ExecutorError> {
+    let opened = Opened::open(plugin, None)?;
+    let mut kinds = Vec::new();
+    if opened.exports(abi::VTABLE_SYMBOL) || opened.exports(abi::ABI_VERSION_SYMBOL) {
+        kinds.push(PluginKind::Executor);
+    }
+    if opened.exports(abi::WORLD_VTABLE_SYMBOL) || opened.exports(abi::WORLD_ABI_VERSION_SYMBOL) {
+        kinds.push(PluginKind::World);
+    }
+    Ok(kinds)
+}
 
 /// One conformance check.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Case {
-    /// The library loads, exports both symbols, and speaks this host's ABI version.
+    /// The library loads, exports both executor symbols, and speaks this host's ABI version.
     AbiVersion,
     /// `create` with the given config succeeds and `describe` returns a valid description.
     Describe,
@@ -43,9 +78,11 @@ pub enum Case {
     CreateNonObjectConfig,
     /// `create` with the given config plus an unknown key is refused.
     CreateUnknownKey,
-    /// `reset` returns a valid `EpisodeStart`.
+    /// `reset` returns a JSON object.
     Reset,
-    /// `execute` with finite targets for every described slot returns a valid outcome.
+    /// `execute` from step 0 (targets for every slot, grasps where asked,
+    /// an observation, a collision world) until `done` or [`MAX_STEPS`]:
+    /// every answer is valid and sends only described commands.
     ExecuteValid,
     /// `execute` with a NaN position is refused.
     ExecuteNanPosition,
@@ -55,14 +92,41 @@ pub enum Case {
     ExecuteNanImagePoint,
     /// `execute` with an infinite orientation component is refused.
     ExecuteInfiniteOrientation,
+    /// `execute` with a NaN heatmap value is refused.
+    ExecuteNanHeatmap,
+    /// `execute` with a NaN trajectory waypoint is refused.
+    ExecuteNanWaypoint,
+    /// `execute` with a NaN grasp field is refused.
+    ExecuteNanGrasp,
     /// After refusing a NaN request, the same executor still executes a valid one.
     ExecuteAfterRefusal,
     /// `destroy` after use returns.
     Destroy,
+    /// The library exports both world symbols and speaks this host's world ABI version.
+    WorldAbiVersion,
+    /// The world describes itself: name, version, at least one task and one command.
+    WorldDescribe,
+    /// World `create` with `[]` is refused.
+    WorldCreateNonObjectConfig,
+    /// World `create` with an unknown key is refused.
+    WorldCreateUnknownKey,
+    /// `reset` (first described task, episode 0) returns a valid observation.
+    WorldReset,
+    /// `observe` after `reset` returns a valid observation.
+    WorldObserve,
+    /// Each described command kind, built small and valid, is applied with a valid report.
+    WorldApplyEachCommand,
+    /// A command holding NaN is refused, and the world still applies a valid one.
+    WorldApplyRefused,
+    /// `evaluate` returns a valid evaluation.
+    WorldEvaluate,
+    /// `destroy` after use returns.
+    WorldDestroy,
 }
 
 impl Case {
-    pub const ALL: [Case; 13] = [
+    /// The executor cases, in the order they run.
+    pub const EXECUTOR: [Case; 16] = [
         Case::AbiVersion,
         Case::Describe,
         Case::CreateEmptyConfig,
@@ -74,9 +138,48 @@ impl Case {
         Case::ExecuteInfinitePosition,
         Case::ExecuteNanImagePoint,
         Case::ExecuteInfiniteOrientation,
+        Case::ExecuteNanHeatmap,
+        Case::ExecuteNanWaypoint,
+        Case::ExecuteNanGrasp,
         Case::ExecuteAfterRefusal,
         Case::Destroy,
     ];
+
+    /// The world cases, in the order they run.
+    pub const WORLD: [Case; 10] = [
+        Case::WorldAbiVersion,
+        Case::WorldDescribe,
+        Case::WorldCreateNonObjectConfig,
+        Case::WorldCreateUnknownKey,
+        Case::WorldReset,
+        Case::WorldObserve,
+        Case::WorldApplyEachCommand,
+        Case::WorldApplyRefused,
+        Case::WorldEvaluate,
+        Case::WorldDestroy,
+    ];
+
+    /// Every case, executor cases first.
+    pub fn all() -> impl Iterator<Item = Case> {
+        Case::EXECUTOR.into_iter().chain(Case::WORLD)
+    }
+
+    /// The cases of `kind`.
+    pub fn of(kind: PluginKind) -> &'static [Case] {
+        match kind {
+            PluginKind::Executor => &Case::EXECUTOR,
+            PluginKind::World => &Case::WORLD,
+        }
+    }
+
+    /// What the case checks.
+    pub fn kind(self) -> PluginKind {
+        if Case::WORLD.contains(&self) {
+            PluginKind::World
+        } else {
+            PluginKind::Executor
+        }
+    }
 
     /// The case's name, as shown in the table and passed to `--case`.
     pub fn name(self) -> &'static str {
@@ -92,22 +195,32 @@ impl Case {
             Case::ExecuteInfinitePosition => "execute_infinite_position",
             Case::ExecuteNanImagePoint => "execute_nan_image_point",
             Case::ExecuteInfiniteOrientation => "execute_infinite_orientation",
+            Case::ExecuteNanHeatmap => "execute_nan_heatmap",
+            Case::ExecuteNanWaypoint => "execute_nan_waypoint",
+            Case::ExecuteNanGrasp => "execute_nan_grasp",
             Case::ExecuteAfterRefusal => "execute_after_refusal",
             Case::Destroy => "destroy",
+            Case::WorldAbiVersion => "world_abi_version",
+            Case::WorldDescribe => "world_describe",
+            Case::WorldCreateNonObjectConfig => "world_create_non_object_config",
+            Case::WorldCreateUnknownKey => "world_create_unknown_key",
+            Case::WorldReset => "world_reset",
+            Case::WorldObserve => "world_observe",
+            Case::WorldApplyEachCommand => "world_apply_each_command",
+            Case::WorldApplyRefused => "world_apply_refused",
+            Case::WorldEvaluate => "world_evaluate",
+            Case::WorldDestroy => "world_destroy",
         }
     }
 
     /// The case called `name`; the error lists the known names.
     pub fn from_name(name: &str) -> Result<Case, ExecutorError> {
-        Case::ALL
-            .into_iter()
-            .find(|c| c.name() == name)
-            .ok_or_else(|| {
-                ExecutorError::InvalidRequest(format!(
-                    "unknown conformance case `{name}` (known: {})",
-                    Case::ALL.map(Case::name).join(", ")
-                ))
-            })
+        Case::all().find(|c| c.name() == name).ok_or_else(|| {
+            ExecutorError::InvalidRequest(format!(
+                "unknown conformance case `{name}` (known: {})",
+                Case::all().map(Case::name).collect::<Vec<_>>().join(", ")
+            ))
+        })
     }
 }
 
@@ -117,10 +230,23 @@ pub struct ConformanceOptions {
     pub plugin: PathBuf,
     /// Pin the file, as a pipeline's `sha256` would.
     pub sha256: Option<String>,
-    /// A config the plugin accepts (a JSON object).
+    /// A config the plugin accepts (a JSON object); for a library exporting
+    /// only a world, the world's.
     pub config: serde_json::Value,
-    /// The episode `reset` is called with.
+    /// The world's config when the library exports both kinds; `None`: `config`.
+    pub world_config: Option<serde_json::Value>,
+    /// The episode the executor's `reset` is called with (a world is reset
+    /// to its first described task, episode 0).
     pub episode: EpisodeSpec,
+}
+
+impl ConformanceOptions {
+    fn config_for(&self, kind: PluginKind) -> &serde_json::Value {
+        match (kind, &self.world_config) {
+            (PluginKind::World, Some(config)) => config,
+            _ => &self.config,
+        }
+    }
 }
 
 /// The result of one case.
@@ -131,7 +257,8 @@ pub struct CaseResult {
     pub detail: String,
 }
 
-/// The results of a suite, in [`Case::ALL`] order.
+/// The results of a suite: executor cases, then world cases, each in
+/// [`Case::EXECUTOR`] / [`Case::WORLD`] order.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ConformanceReport {
     pub plugin: PathBuf,
@@ -149,7 +276,7 @@ impl ConformanceReport {
 
     /// The results as an aligned text table, one case a line.
     pub fn table(&self) -> String {
-        let width = Case::ALL.iter().map(|c| c.name().len()).max().unwrap_or(0);
+        let width = Case::all().map(|c| c.name().len()).max().unwrap_or(0);
         let mut out = format!("{:width$}  result  detail\n", "case");
         for r in &self.results {
             let verdict = if r.passed { "pass" } else { "FAIL" };
@@ -164,24 +291,35 @@ impl ConformanceReport {
     }
 }
 
-/// Runs every case with `runner`. When the library does not load at all,
-/// the other cases are reported as failed without being run.
+/// Runs the cases of every kind the library exports with `runner` (a library
+/// that cannot be opened, or exports neither, gets the executor cases, whose
+/// first case reports why). Within a kind, when its ABI case fails the other
+/// cases are reported as failed without being run.
 pub fn run_suite(
     options: &ConformanceOptions,
     mut runner: impl FnMut(Case) -> CaseResult,
 ) -> ConformanceReport {
-    let mut results = vec![runner(Case::AbiVersion)];
-    let loaded = results[0].passed;
-    for case in Case::ALL.into_iter().skip(1) {
-        results.push(if loaded {
-            runner(case)
-        } else {
-            CaseResult {
-                case,
-                passed: false,
-                detail: "not run: the plugin did not load".into(),
-            }
-        });
+    let kinds = match exported_kinds(&options.plugin) {
+        Ok(kinds) if !kinds.is_empty() => kinds,
+        _ => vec![PluginKind::Executor],
+    };
+    let mut results = Vec::new();
+    for kind in kinds {
+        let cases = Case::of(kind);
+        let first = runner(cases[0]);
+        let loaded = first.passed;
+        results.push(first);
+        for &case in &cases[1..] {
+            results.push(if loaded {
+                runner(case)
+            } else {
+                CaseResult {
+                    case,
+                    passed: false,
+                    detail: "not run: the plugin did not load".into(),
+                }
+            });
+        }
     }
     ConformanceReport {
         plugin: options.plugin.clone(),
@@ -191,7 +329,11 @@ pub fn run_suite(
 
 /// Runs one case in this process.
 pub fn run_case(case: Case, options: &ConformanceOptions) -> CaseResult {
-    let (passed, detail) = match check(case, options) {
+    let checked = match case.kind() {
+        PluginKind::Executor => check_executor(case, options),
+        PluginKind::World => check_world(case, options),
+    };
+    let (passed, detail) = match checked {
         Ok(detail) => (true, detail),
         Err(detail) => (false, detail),
     };
@@ -204,13 +346,23 @@ pub fn run_case(case: Case, options: &ConformanceOptions) -> CaseResult {
 
 type Checked = Result<String, String>;
 
-fn check(case: Case, options: &ConformanceOptions) -> Checked {
+fn with_unknown_key(config: &serde_json::Value) -> Result<String, String> {
+    let mut object = config
+        .as_object()
+        .cloned()
+        .ok_or_else(|| format!("the config to check with is not an object: {config}"))?;
+    object.insert(UNKNOWN_CONFIG_KEY.into(), serde_json::Value::Bool(true));
+    Ok(serde_json::Value::Object(object).to_string())
+}
+
+fn check_executor(case: Case, options: &ConformanceOptions) -> Checked {
     let library = PluginLibrary::load(&options.plugin, options.sha256.as_deref())
         .map_err(|e| e.to_string())?;
-    let config = options.config.to_string();
+    let config = options.config_for(PluginKind::Executor);
+    let config_text = config.to_string();
     let create = || {
         library
-            .instantiate(&config)
+            .instantiate(&config_text)
             .map_err(|e| format!("create failed: {e}"))
     };
     let ready = || -> Result<(PluginInstance, ExecutorDescription), String> {
@@ -241,53 +393,30 @@ fn check(case: Case, options: &ConformanceOptions) -> Checked {
         },
         Case::CreateNonObjectConfig => expect_config_refusal(library.instantiate("[]"), "[]"),
         Case::CreateUnknownKey => {
-            let mut object = options.config.as_object().cloned().ok_or_else(|| {
-                format!(
-                    "the config to check with is not an object: {}",
-                    options.config
-                )
-            })?;
-            object.insert(UNKNOWN_CONFIG_KEY.into(), serde_json::Value::Bool(true));
-            let text = serde_json::Value::Object(object).to_string();
+            let text = with_unknown_key(config)?;
             expect_config_refusal(library.instantiate(&text), &text)
         }
         Case::Reset => {
             let mut instance = create()?;
-            let start = instance
+            instance
                 .reset(&options.episode)
                 .map_err(|e| e.to_string())?;
             Ok(format!(
-                "episode {}#{}: {} obstacles{}",
-                options.episode.task,
-                options.episode.episode,
-                start.scene.obstacles.len(),
-                if start.observation.is_some() {
-                    ", with an observation"
-                } else {
-                    ""
-                }
+                "episode {}#{} accepted",
+                options.episode.task, options.episode.episode
             ))
         }
         Case::ExecuteValid => {
             let (mut instance, description) = ready()?;
-            let request = valid_request(&description.slots)?;
-            let outcome = instance
-                .execute_unchecked(&request)
-                .map_err(|e| e.to_string())?;
-            Ok(match outcome.failure {
-                None => format!("{} targets: success", request.targets.len()),
-                Some(f) => format!(
-                    "{} targets: failed at stage {} ({})",
-                    request.targets.len(),
-                    f.stage,
-                    f.reason
-                ),
-            })
+            run_episode(&mut instance, &description)
         }
         Case::ExecuteNanPosition
         | Case::ExecuteInfinitePosition
         | Case::ExecuteNanImagePoint
-        | Case::ExecuteInfiniteOrientation => {
+        | Case::ExecuteInfiniteOrientation
+        | Case::ExecuteNanHeatmap
+        | Case::ExecuteNanWaypoint
+        | Case::ExecuteNanGrasp => {
             let (mut instance, description) = ready()?;
             let (request, what) = non_finite_request(case, &description.slots)?;
             expect_request_refusal(instance.execute_unchecked(&request), &what)
@@ -310,7 +439,58 @@ fn check(case: Case, options: &ConformanceOptions) -> Checked {
             drop(instance);
             Ok("destroyed after reset and execute".into())
         }
+        other => Err(format!("{} is not an executor case", other.name())),
     }
+}
+
+/// Calls `execute` with step 0, 1, ... (the robot state unchanged) until an
+/// answer is `done` or [`MAX_STEPS`] calls were made.
+fn run_episode(instance: &mut PluginInstance, description: &ExecutorDescription) -> Checked {
+    let mut request = valid_request(&description.slots)?;
+    let first_observation = request.observation.clone();
+    let mut commands = 0;
+    for step in 0..MAX_STEPS {
+        request.step = step;
+        if step > 0 && !description.observe_every_step {
+            request.observation = None;
+        } else {
+            request.observation.clone_from(&first_observation);
+        }
+        let answer = instance
+            .execute_unchecked(&request)
+            .map_err(|e| format!("step {step}: {e}"))?;
+        if let Some(c) = answer
+            .commands
+            .iter()
+            .find(|c| !description.commands.contains(&c.kind()))
+        {
+            return Err(format!(
+                "step {step}: sent a `{}` command, which the description does not list ({:?})",
+                c.kind(),
+                description.commands
+            ));
+        }
+        commands += answer.commands.len();
+        if answer.done {
+            return Ok(match answer.failure {
+                None => format!(
+                    "{} targets: done after {} steps, {commands} commands",
+                    request.targets.len(),
+                    step + 1
+                ),
+                Some(f) => format!(
+                    "{} targets: gave up at step {step}, stage {} ({})",
+                    request.targets.len(),
+                    f.stage,
+                    f.reason
+                ),
+            });
+        }
+    }
+    Ok(format!(
+        "{} targets: not done after {MAX_STEPS} steps ({commands} commands), every answer valid",
+        request.targets.len()
+    ))
 }
 
 fn check_description(d: &ExecutorDescription) -> Checked {
@@ -329,13 +509,23 @@ fn check_description(d: &ExecutorDescription) -> Checked {
     let slots: Vec<String> = d
         .slots
         .iter()
-        .map(|s| format!("{}:{}", s.slot, s.kind))
+        .map(|s| {
+            format!(
+                "{}:{}{}",
+                s.slot,
+                s.kind,
+                if s.grasp { "+grasp" } else { "" }
+            )
+        })
         .collect();
+    let commands: Vec<&str> = d.commands.iter().map(|c| c.as_str()).collect();
     Ok(format!(
-        "{} {}, slots {}",
+        "{} {} ({}), slots {}, commands [{}]",
         d.name,
         d.version,
-        slots.join(", ")
+        d.kind.as_str(),
+        slots.join(", "),
+        commands.join(", ")
     ))
 }
 
@@ -359,10 +549,88 @@ fn expect_request_refusal<T>(result: Result<T, ExecutorError>, what: &str) -> Ch
     }
 }
 
-/// A request with finite, plausible targets for every slot in `slots`: the
-/// first point slot arrives as an OFG heatmap (so the heatmap pointer is
-/// exercised), the others as oriented points, trajectory slots with 8
-/// waypoints; positions lie 5 cm above a table in front of the robot.
+/// The joints of the conformance robot (a WidowX 250 s arm).
+const JOINTS: [&str; 6] = [
+    "waist",
+    "shoulder",
+    "elbow",
+    "forearm_roll",
+    "wrist_angle",
+    "wrist_rotate",
+];
+
+/// The conformance robot: joints at zero, the tool 25 cm above the table
+/// pointing down (x axis forward, y axis left: yaw 0).
+pub fn conformance_robot() -> RobotState {
+    RobotState {
+        joint_names: JOINTS.map(String::from).to_vec(),
+        positions: vec![0.0; 6],
+        end_effector: Some(Pose {
+            position: [0.25, 0.0, 0.25],
+            // 180 degrees about x: z down, y to the right... x forward.
+            orientation_xyzw: [1.0, 0.0, 0.0, 0.0],
+        }),
+    }
+}
+
+/// A small observation: an 8x6 gradient image, a flat depth image 0.6 m
+/// away, a camera looking down at the table.
+pub fn conformance_observation(robot: &RobotState) -> Observation {
+    let (width, height) = (8u32, 6u32);
+    let rgb = (0..width * height * 3)
+        .map(|i| (i * 5 % 256) as u8)
+        .collect();
+    Observation {
+        rgb: RgbImage {
+            width,
+            height,
+            data: rgb,
+        },
+        depth: Some(DepthImage {
+            width,
+            height,
+            data: vec![0.6; (width * height) as usize],
+        }),
+        camera: CameraModel {
+            width,
+            height,
+            fx: 6.0,
+            fy: 6.0,
+            cx: 3.5,
+            cy: 2.5,
+            robot_from_camera_translation: [0.3, 0.0, 0.6],
+            robot_from_camera_rotation_xyzw: [1.0, 0.0, 0.0, 0.0],
+        },
+        robot: robot.clone(),
+        instruction: "put the spoon on the towel".into(),
+        fields: BTreeMap::from([
+            ("source".to_string(), "spoon".to_string()),
+            ("goal".to_string(), "towel".to_string()),
+        ]),
+    }
+}
+
+/// A top-down grasp at `position` (the pinch point), yaw 0, a 3 cm object on
+/// a table at z = 0.
+fn conformance_grasp(position: [f64; 3]) -> GraspPose {
+    GraspPose {
+        position,
+        closing_axis: [0.0, 1.0, 0.0],
+        yaw: 0.0,
+        object_width_m: 0.03,
+        opening_m: 0.05,
+        support_z: 0.0,
+        surface_z: position[2] + 0.015,
+        source: GraspSource::Perception,
+    }
+}
+
+/// A step-0 request with finite, plausible targets for every slot in
+/// `slots`: the first point slot arrives as an OFG heatmap (so the heatmap
+/// pointer is exercised), the others as oriented points, trajectory slots
+/// with 8 waypoints, slots with `grasp = true` with a grasp; positions lie
+/// 2-5 cm above a table in front of the robot. With an observation and a
+/// collision world holding the table.
 pub fn valid_request(slots: &[ConsumedSlot]) -> Result<ExecuteRequest, String> {
     if slots.is_empty() {
         return Err("the description lists no slots to build a request for".into());
@@ -375,15 +643,19 @@ pub fn valid_request(slots: &[ConsumedSlot]) -> Result<ExecuteRequest, String> {
         .map(|(i, slot)| {
             let t = (i as f64 + 0.5) / n;
             let image_point = [0.25 + 0.5 * t, 0.6];
+            let position = [0.30, -0.10 + 0.20 * t, 0.05];
             let mut target = SlotTarget {
                 slot: slot.slot.clone(),
                 head: format!("conformance_{}", slot.kind),
                 kind: GeometryKind::Point,
-                position: [0.30, -0.10 + 0.20 * t, 0.05],
+                position,
                 orientation_xyzw: Some([0.0, 0.0, 0.0, 1.0]),
                 image_point,
                 heatmap: None,
                 trajectory: None,
+                grasp: slot
+                    .grasp
+                    .then(|| conformance_grasp([position[0], position[1], 0.02])),
             };
             match slot.kind {
                 GeometryKind::Trajectory => {
@@ -405,22 +677,14 @@ pub fn valid_request(slots: &[ConsumedSlot]) -> Result<ExecuteRequest, String> {
             target
         })
         .collect();
+    let robot = conformance_robot();
     Ok(ExecuteRequest {
+        step: 0,
         targets,
-        robot: RobotState {
-            joint_names: [
-                "waist",
-                "shoulder",
-                "elbow",
-                "forearm_roll",
-                "wrist_angle",
-                "wrist_rotate",
-            ]
-            .map(String::from)
-            .to_vec(),
-            positions: vec![0.0; 6],
-        },
-        scene: Scene {
+        observation: Some(conformance_observation(&robot)),
+        robot,
+        collision: CollisionWorld {
+            source: CollisionSource::Simulator,
             obstacles: vec![SceneBox {
                 name: "table".into(),
                 center: [0.35, 0.0, -0.01],
@@ -448,17 +712,28 @@ fn peaked_heatmap(height: usize, width: usize, peak: [f64; 2]) -> Heatmap {
     }
 }
 
-/// A valid request with one non-finite number put in the last target, and a
+/// A valid request with one non-finite number put in (the heatmap, trajectory
+/// or grasp is added to the last target when no slot has one), and a
 /// description of what was put where.
 fn non_finite_request(
     case: Case,
     slots: &[ConsumedSlot],
 ) -> Result<(ExecuteRequest, String), String> {
     let mut request = valid_request(slots)?;
-    let target = request
-        .targets
-        .last_mut()
-        .expect("valid_request has a target per slot");
+    let pick = |request: &mut ExecuteRequest, has: fn(&SlotTarget) -> bool| -> usize {
+        request
+            .targets
+            .iter()
+            .position(has)
+            .unwrap_or(request.targets.len() - 1)
+    };
+    let index = match case {
+        Case::ExecuteNanHeatmap => pick(&mut request, |t| t.heatmap.is_some()),
+        Case::ExecuteNanWaypoint => pick(&mut request, |t| t.trajectory.is_some()),
+        Case::ExecuteNanGrasp => pick(&mut request, |t| t.grasp.is_some()),
+        _ => request.targets.len() - 1,
+    };
+    let target = &mut request.targets[index];
     let slot = target.slot.clone();
     let what = match case {
         Case::ExecuteNanPosition => {
@@ -477,9 +752,281 @@ fn non_finite_request(
             target.orientation_xyzw = Some([0.0, 0.0, f64::NEG_INFINITY, 1.0]);
             "orientation_xyzw[2] = -inf"
         }
+        Case::ExecuteNanHeatmap => {
+            let point = target.image_point;
+            let heatmap = target
+                .heatmap
+                .get_or_insert_with(|| peaked_heatmap(8, 8, point));
+            heatmap.data[9] = f32::NAN;
+            "heatmap value 9 (row 1, column 1) = NaN"
+        }
+        Case::ExecuteNanWaypoint => {
+            let waypoints = target
+                .trajectory
+                .get_or_insert_with(|| vec![[0.4, 0.5], [0.5, 0.5]]);
+            waypoints[1][0] = f64::NAN;
+            "trajectory[1][0] = NaN"
+        }
+        Case::ExecuteNanGrasp => {
+            let position = target.position;
+            let grasp = target
+                .grasp
+                .get_or_insert_with(|| conformance_grasp(position));
+            grasp.yaw = f64::NAN;
+            "grasp.yaw = NaN"
+        }
         other => unreachable!("{} is not a non-finite case", other.name()),
     };
     Ok((request, format!("slot `{slot}` {what}")))
+}
+
+fn check_world(case: Case, options: &ConformanceOptions) -> Checked {
+    let library = WorldLibrary::load(&options.plugin, options.sha256.as_deref())
+        .map_err(|e| e.to_string())?;
+    let config = options.config_for(PluginKind::World);
+    let config_text = config.to_string();
+    let create = || {
+        library
+            .instantiate(&config_text)
+            .map_err(|e| format!("create failed: {e}"))
+    };
+    let ready = || -> Result<(WorldInstance, WorldDescription, Observation), String> {
+        let mut world = create()?;
+        let description = world
+            .describe()
+            .map_err(|e| format!("describe failed: {e}"))?;
+        let episode = first_episode(&description)?;
+        let observation = world
+            .reset(&episode)
+            .map_err(|e| format!("reset to {}#0 failed: {e}", episode.task))?;
+        Ok((world, description, observation))
+    };
+    match case {
+        Case::WorldAbiVersion => Ok(format!(
+            "plugin world ABI {}, host world ABI {}; sha256 {}",
+            library.abi_version(),
+            abi::PVLA_WORLD_ABI_VERSION,
+            library.sha256()
+        )),
+        Case::WorldDescribe => {
+            let d = create()?.describe().map_err(|e| e.to_string())?;
+            check_world_description(&d)
+        }
+        Case::WorldCreateNonObjectConfig => expect_config_refusal(library.instantiate("[]"), "[]"),
+        Case::WorldCreateUnknownKey => {
+            let text = with_unknown_key(config)?;
+            expect_config_refusal(library.instantiate(&text), &text)
+        }
+        Case::WorldReset => {
+            let (_, description, observation) = ready()?;
+            Ok(format!(
+                "{}#0: {}",
+                description.tasks[0],
+                describe_observation(&observation)
+            ))
+        }
+        Case::WorldObserve => {
+            let (mut world, _, _) = ready()?;
+            let observation = world.observe().map_err(|e| e.to_string())?;
+            Ok(describe_observation(&observation))
+        }
+        Case::WorldApplyEachCommand => {
+            let (mut world, description, observation) = ready()?;
+            let mut done = Vec::new();
+            for &kind in &description.commands {
+                let command = small_command(kind, &description, &observation.robot)?;
+                let report = world
+                    .apply_unchecked(&command)
+                    .map_err(|e| format!("apply {kind}: {e}"))?;
+                done.push(format!("{kind} (t = {:.3} s)", report.time_s));
+                if report.episode_over {
+                    break;
+                }
+            }
+            Ok(format!("applied {}", done.join(", ")))
+        }
+        Case::WorldApplyRefused => {
+            let (mut world, description, observation) = ready()?;
+            let kind = description.commands[0];
+            let (bad, what) = nan_command(kind, &description, &observation.robot)?;
+            match world.apply_unchecked(&bad) {
+                Ok(_) => return Err(format!("applied a {kind} command with {what}")),
+                Err(ExecutorError::InvalidRequest(_)) => {}
+                Err(e) => {
+                    return Err(format!(
+                        "refused a {kind} command with {what}, but not with PVLA_STATUS_INVALID_REQUEST: {e}"
+                    ));
+                }
+            }
+            let good = small_command(kind, &description, &observation.robot)?;
+            world
+                .apply_unchecked(&good)
+                .map_err(|e| format!("refused {what}, then failed a valid {kind}: {e}"))?;
+            Ok(format!(
+                "refused a {kind} command with {what}, then applied a valid one"
+            ))
+        }
+        Case::WorldEvaluate => {
+            let (mut world, _, _) = ready()?;
+            let evaluation = world.evaluate().map_err(|e| e.to_string())?;
+            Ok(match evaluation.failure {
+                None => format!("success at t = {:.3} s", evaluation.time_s),
+                Some(f) => format!("failed at stage {} ({})", f.stage, f.reason),
+            })
+        }
+        Case::WorldDestroy => {
+            let (mut world, description, observation) = ready()?;
+            let command = small_command(description.commands[0], &description, &observation.robot)?;
+            world.apply_unchecked(&command).map_err(|e| e.to_string())?;
+            world.evaluate().map_err(|e| e.to_string())?;
+            drop(world);
+            Ok("destroyed after reset, apply and evaluate".into())
+        }
+        other => Err(format!("{} is not a world case", other.name())),
+    }
+}
+
+fn first_episode(description: &WorldDescription) -> Result<EpisodeSpec, String> {
+    let task = description
+        .tasks
+        .first()
+        .ok_or_else(|| format!("world `{}` describes no tasks", description.name))?;
+    if description.commands.is_empty() {
+        return Err(format!("world `{}` accepts no commands", description.name));
+    }
+    Ok(EpisodeSpec {
+        task: task.clone(),
+        episode: 0,
+        seed: None,
+    })
+}
+
+fn check_world_description(d: &WorldDescription) -> Checked {
+    if d.version.trim().is_empty() {
+        return Err(format!("world `{}` has an empty version", d.name));
+    }
+    first_episode(d)?;
+    if !(d.control_hz.is_finite() && d.control_hz > 0.0) {
+        return Err(format!(
+            "world `{}` control_hz is {}, must be finite and > 0",
+            d.name, d.control_hz
+        ));
+    }
+    let commands: Vec<&str> = d.commands.iter().map(|c| c.as_str()).collect();
+    Ok(format!(
+        "{} {}: {} tasks, commands [{}], robot {}, {} Hz",
+        d.name,
+        d.version,
+        d.tasks.len(),
+        commands.join(", "),
+        d.robot,
+        d.control_hz
+    ))
+}
+
+fn describe_observation(o: &Observation) -> String {
+    format!(
+        "{}x{} rgb{}, {} joints{}, instruction {:?}",
+        o.rgb.width,
+        o.rgb.height,
+        o.depth.as_ref().map_or(String::new(), |d| format!(
+            ", {}x{} depth",
+            d.width, d.height
+        )),
+        o.robot.joint_names.len(),
+        if o.robot.end_effector.is_some() {
+            ", end effector"
+        } else {
+            ""
+        },
+        o.instruction
+    )
+}
+
+/// The world's arm joints with their current positions from `robot`.
+fn arm_positions(
+    description: &WorldDescription,
+    robot: &RobotState,
+) -> Result<(Vec<String>, Vec<f64>), String> {
+    let positions = description
+        .joint_names
+        .iter()
+        .map(|name| {
+            robot
+                .joint_names
+                .iter()
+                .position(|n| n == name)
+                .map(|i| robot.positions[i])
+                .ok_or_else(|| format!("the robot state has no joint `{name}` the world describes"))
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok((description.joint_names.clone(), positions))
+}
+
+/// A small valid command of `kind`: hold the current joints for two rows, open
+/// the gripper, one zero end-effector delta, one zero joint velocity.
+fn small_command(
+    kind: CommandKind,
+    description: &WorldDescription,
+    robot: &RobotState,
+) -> Result<WorldCommand, String> {
+    let rate_hz = description.control_hz;
+    Ok(match kind {
+        CommandKind::JointTrajectory => {
+            let (joint_names, positions) = arm_positions(description, robot)?;
+            WorldCommand::JointTrajectory(JointTrajectory {
+                joint_names,
+                dt: 1.0 / rate_hz,
+                positions: vec![positions.clone(), positions],
+            })
+        }
+        CommandKind::Gripper => WorldCommand::Gripper(GripperCommand {
+            action: GripperAction::Open,
+            force_limit_n: None,
+        }),
+        CommandKind::EndEffectorDeltas => WorldCommand::EndEffectorDeltas(EndEffectorDeltas {
+            rate_hz,
+            actions: vec![[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]],
+        }),
+        CommandKind::JointVelocities => WorldCommand::JointVelocities(JointVelocities {
+            rate_hz,
+            joint_names: description.joint_names.clone(),
+            velocities: vec![vec![0.0; description.joint_names.len()]],
+            gripper: vec![1.0],
+        }),
+    })
+}
+
+/// A command of `kind` holding a NaN, and where.
+fn nan_command(
+    kind: CommandKind,
+    description: &WorldDescription,
+    robot: &RobotState,
+) -> Result<(WorldCommand, String), String> {
+    let mut command = small_command(kind, description, robot)?;
+    let what = match &mut command {
+        WorldCommand::JointTrajectory(t) => {
+            if let Some(v) = t.positions[1].first_mut() {
+                *v = f64::NAN;
+            } else {
+                t.dt = f64::NAN;
+            }
+            "a NaN position in row 1"
+        }
+        WorldCommand::Gripper(g) => {
+            g.force_limit_n = Some(f64::NAN);
+            "force_limit_n = NaN"
+        }
+        WorldCommand::EndEffectorDeltas(d) => {
+            d.actions[0][2] = f64::NAN;
+            "dz = NaN"
+        }
+        WorldCommand::JointVelocities(j) => {
+            j.gripper[0] = f64::NAN;
+            "gripper = NaN"
+        }
+    };
+    Ok((command, what.into()))
 }
 
 /// Runs each case in a child process: `program args... --case <name>`,

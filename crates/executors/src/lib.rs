@@ -36,9 +36,12 @@ use pvla_interface::{
     ExecutorDescription, GraspPose, Observation, SceneBox, WorldDescription,
 };
 
-pub use host::{PluginExecutor, PluginLibrary};
+pub use host::{PluginExecutor, PluginLibrary, PluginWorld, WorldLibrary};
 pub use sdk::FromConfig;
-pub use validate::{validate_outcome, validate_request};
+pub use validate::{
+    validate_apply_report, validate_evaluation, validate_grasp, validate_observation,
+    validate_outcome, validate_request, validate_scene_boxes, validate_step,
+};
 
 /// Errors of this crate: an executor or a world refusing a call, or the host
 /// failing to reach or load one.
@@ -66,7 +69,7 @@ pub enum ExecutorError {
     #[error("invalid outcome: {0}")]
     InvalidOutcome(String),
     /// The plugin file could not be read or opened as a shared library.
-    #[error("cannot load executor plugin `{path}`: {message}")]
+    #[error("cannot load plugin `{path}`: {message}")]
     PluginLoad { path: PathBuf, message: String },
     /// The plugin was built against another version of `pvla_executor.h`.
     #[error(
@@ -77,8 +80,28 @@ pub enum ExecutorError {
         plugin: u32,
         host: u32,
     },
+    /// The world plugin was built against another version of `pvla_world.h`.
+    #[error(
+        "world plugin `{path}` speaks world ABI version {plugin}, this host speaks version {host}; rebuild it against pvla_world.h version {host}"
+    )]
+    WorldAbiMismatch {
+        path: PathBuf,
+        plugin: u32,
+        host: u32,
+    },
+    /// A plugin's description names another JSON schema version (or none).
+    #[error(
+        "plugin `{path}` describes itself with JSON schema version {plugin}, this host reads version {host} (the `schema_version` key of `{function}`)"
+    )]
+    SchemaMismatch {
+        path: PathBuf,
+        function: &'static str,
+        /// What the plugin sent, as text (`none` when the key is absent).
+        plugin: String,
+        host: u32,
+    },
     /// A required export is absent.
-    #[error("executor plugin `{path}` does not export `{symbol}` ({message})")]
+    #[error("plugin `{path}` does not export `{symbol}` ({message})")]
     MissingSymbol {
         path: PathBuf,
         symbol: String,
@@ -86,7 +109,7 @@ pub enum ExecutorError {
     },
     /// The file is not the one the pipeline pinned.
     #[error(
-        "executor plugin `{path}` does not match its pinned sha256: expected {expected}, the file has {actual}"
+        "plugin `{path}` does not match its pinned sha256: expected {expected}, the file has {actual}"
     )]
     HashMismatch {
         path: PathBuf,
@@ -95,7 +118,7 @@ pub enum ExecutorError {
     },
     /// The plugin broke the ABI's rules (a NULL where a string was due,
     /// malformed JSON, invalid UTF-8, an unknown status code).
-    #[error("executor plugin `{path}` broke the ABI in `{function}`: {message}")]
+    #[error("plugin `{path}` broke the ABI in `{function}`: {message}")]
     PluginProtocol {
         path: PathBuf,
         function: &'static str,

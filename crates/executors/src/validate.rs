@@ -1,25 +1,32 @@
-//! Checks on the values that cross an executor boundary.
+//! Checks on the values that cross an executor or world boundary.
 //!
 //! The host runs [`validate_request`] before a request leaves for a plugin,
 //! and the SDK runs it again inside the plugin, so that an executor never
-//! plans towards a NaN. [`validate_outcome`] runs on every outcome the host
-//! receives and every outcome the SDK returns, so that a malformed outcome is
-//! caught at the boundary that produced it rather than in an episode record.
+//! plans towards a NaN. [`validate_step`] runs on every answer the host
+//! receives and every answer the SDK returns; [`validate_observation`],
+//! [`validate_apply_report`] and [`validate_evaluation`] do the same for
+//! what a world returns, so that malformed data is caught at the boundary
+//! that produced it rather than in an episode record.
 
 use std::collections::BTreeSet;
 
-use pvla_contracts::{ExecuteOutcome, ExecuteRequest, SlotTarget};
+use pvla_interface::{
+    ApplyReport, Evaluation, ExecuteOutcome, ExecuteRequest, ExecuteStep, ExecutionTimings,
+    Failure, GraspPose, Observation, Pose, RobotState, SceneBox, SlotTarget,
+};
 
 use crate::ExecutorError;
 
 /// How far a quaternion's norm may be from 1 before it is not a rotation.
 const UNIT_QUATERNION_TOLERANCE: f64 = 1e-3;
 
-/// Refuses a request an executor cannot act on: a non-finite number anywhere,
-/// a normalized image coordinate outside [0,1], a non-unit orientation, a
-/// heatmap whose data does not match its size, a duplicate or empty slot
-/// name, or a robot state whose names and positions differ in length.
-/// The error names the slot and the field, with the offending value.
+/// Refuses a request an executor cannot act on: a non-finite number anywhere
+/// (targets, grasps, robot state, obstacles, camera), a normalized image
+/// coordinate outside [0,1], a non-unit orientation, a heatmap or image whose
+/// data does not match its size, a duplicate or empty slot name, a robot
+/// state whose names and positions differ in length, or a step 0 without
+/// an observation. The error names the slot and the field, with the
+/// offending value.
 pub fn validate_request(request: &ExecuteRequest) -> Result<(), ExecutorError> {
     let mut seen = BTreeSet::new();
     for (index, target) in request.targets.iter().enumerate() {
@@ -31,38 +38,18 @@ pub fn validate_request(request: &ExecuteRequest) -> Result<(), ExecutorError> {
             )));
         }
     }
-    let robot = &request.robot;
-    if robot.joint_names.len() != robot.positions.len() {
-        return Err(invalid(format!(
-            "robot state has {} joint names but {} positions",
-            robot.joint_names.len(),
-            robot.positions.len()
-        )));
+    robot_state(&request.robot, "robot").map_err(invalid)?;
+    for obstacle in &request.collision.obstacles {
+        scene_box(obstacle).map_err(invalid)?;
     }
-    for (name, &value) in robot.joint_names.iter().zip(&robot.positions) {
-        if !value.is_finite() {
-            return Err(invalid(format!("robot joint `{name}` position is {value}")));
+    match &request.observation {
+        Some(observation) => observation_fields(observation).map_err(invalid)?,
+        None if request.step == 0 => {
+            return Err(invalid(
+                "step 0 carries no observation; the first request of an episode must".into(),
+            ));
         }
-    }
-    for obstacle in &request.scene.obstacles {
-        let name = &obstacle.name;
-        finite_all(&obstacle.center, || format!("obstacle `{name}` center"))?;
-        finite_all(&obstacle.half_extents, || {
-            format!("obstacle `{name}` half_extents")
-        })?;
-        if let Some((i, v)) = obstacle
-            .half_extents
-            .iter()
-            .enumerate()
-            .find(|(_, v)| **v < 0.0)
-        {
-            return Err(invalid(format!(
-                "obstacle `{name}` half_extents[{i}] is negative ({v})"
-            )));
-        }
-        unit_quaternion(&obstacle.orientation_xyzw, || {
-            format!("obstacle `{name}` orientation_xyzw")
-        })?;
+        None => {}
     }
     Ok(())
 }
@@ -79,9 +66,9 @@ fn validate_target(index: usize, target: &SlotTarget) -> Result<(), ExecutorErro
         )));
     }
     let field = |name: &str| format!("slot `{slot}` {name}");
-    finite_all(&target.position, || field("position"))?;
+    finite_all(&target.position, || field("position")).map_err(invalid)?;
     if let Some(q) = &target.orientation_xyzw {
-        unit_quaternion(q, || field("orientation_xyzw"))?;
+        unit_quaternion(q, || field("orientation_xyzw")).map_err(invalid)?;
     }
     normalized_point(&target.image_point, || field("image_point"))?;
     if let Some(heatmap) = &target.heatmap {
@@ -118,7 +105,32 @@ fn validate_target(index: usize, target: &SlotTarget) -> Result<(), ExecutorErro
             normalized_point(waypoint, || field(&format!("trajectory[{i}]")))?;
         }
     }
+    if let Some(grasp) = &target.grasp {
+        grasp_pose(grasp, &field("grasp")).map_err(invalid)?;
+    }
     Ok(())
+}
+
+/// Refuses an executor's answer that breaks the rules: a command that does
+/// not `validate()`, a failure without `done` or with an empty reason, or
+/// timings that are not finite and >= 0.
+pub fn validate_step(step: &ExecuteStep) -> Result<(), ExecutorError> {
+    let bad = |m: String| Err(ExecutorError::InvalidOutcome(m));
+    for (i, command) in step.commands.iter().enumerate() {
+        if let Err(e) = command.validate() {
+            return bad(format!("command {i} ({}): {e}", command.kind()));
+        }
+    }
+    if let Some(failure) = &step.failure {
+        if !step.done {
+            return bad(format!(
+                "failure (stage {}, reason {:?}) is set but done is false",
+                failure.stage, failure.reason
+            ));
+        }
+        failure_reason(failure).map_err(ExecutorError::InvalidOutcome)?;
+    }
+    timings(&step.timings).map_err(ExecutorError::InvalidOutcome)
 }
 
 /// Refuses an outcome that contradicts itself: `failure` present exactly when
@@ -126,33 +138,9 @@ fn validate_target(index: usize, target: &SlotTarget) -> Result<(), ExecutorErro
 /// rows match its joint names and hold finite numbers.
 pub fn validate_outcome(outcome: &ExecuteOutcome) -> Result<(), ExecutorError> {
     let bad = |m: String| Err(ExecutorError::InvalidOutcome(m));
-    match (&outcome.failure, outcome.success) {
-        (Some(failure), true) => {
-            return bad(format!(
-                "success is true but failure is set (stage {}, reason {:?})",
-                failure.stage, failure.reason
-            ));
-        }
-        (None, false) => return bad("success is false but no failure is given".into()),
-        (Some(failure), false) if failure.reason.trim().is_empty() => {
-            return bad(format!(
-                "failure at stage {} has an empty reason",
-                failure.stage
-            ));
-        }
-        _ => {}
-    }
-    let timings = outcome.timings;
-    for (name, value) in [
-        ("planning_s", timings.planning_s),
-        ("execution_s", timings.execution_s),
-    ] {
-        if !value.is_finite() || value < 0.0 {
-            return bad(format!(
-                "timings.{name} is {value}, must be finite and >= 0"
-            ));
-        }
-    }
+    success_and_failure(outcome.success, outcome.failure.as_ref())
+        .map_err(ExecutorError::InvalidOutcome)?;
+    timings(&outcome.timings).map_err(ExecutorError::InvalidOutcome)?;
     if let Some(trajectory) = &outcome.trajectory {
         if !trajectory.dt.is_finite() || trajectory.dt <= 0.0 {
             return bad(format!(
@@ -179,19 +167,204 @@ pub fn validate_outcome(outcome: &ExecuteOutcome) -> Result<(), ExecutorError> {
     Ok(())
 }
 
+/// Refuses an observation whose buffers do not match their sizes (rgb
+/// `width * height * 3` bytes, depth `width * height` floats, neither
+/// empty), whose camera is not finite with positive focal lengths, or whose
+/// robot state is inconsistent.
+pub fn validate_observation(observation: &Observation) -> Result<(), ExecutorError> {
+    observation_fields(observation).map_err(ExecutorError::InvalidOutcome)
+}
+
+/// Refuses an apply report with an inconsistent robot state or a world time
+/// that is not finite and >= 0.
+pub fn validate_apply_report(report: &ApplyReport) -> Result<(), ExecutorError> {
+    robot_state(&report.robot, "robot").map_err(ExecutorError::InvalidOutcome)?;
+    non_negative(report.time_s, "time_s").map_err(ExecutorError::InvalidOutcome)
+}
+
+/// Refuses an evaluation whose `failure` is not present exactly when
+/// `success` is false, or whose time is not finite and >= 0.
+pub fn validate_evaluation(evaluation: &Evaluation) -> Result<(), ExecutorError> {
+    success_and_failure(evaluation.success, evaluation.failure.as_ref())
+        .map_err(ExecutorError::InvalidOutcome)?;
+    non_negative(evaluation.time_s, "time_s").map_err(ExecutorError::InvalidOutcome)
+}
+
+/// Refuses a grasp with a non-finite field or a negative width.
+pub fn validate_grasp(grasp: &GraspPose) -> Result<(), ExecutorError> {
+    grasp_pose(grasp, "grasp").map_err(ExecutorError::InvalidOutcome)
+}
+
+/// Refuses obstacle boxes with non-finite numbers, negative half extents or
+/// a non-unit orientation.
+pub fn validate_scene_boxes(boxes: &[SceneBox]) -> Result<(), ExecutorError> {
+    boxes
+        .iter()
+        .try_for_each(scene_box)
+        .map_err(ExecutorError::InvalidOutcome)
+}
+
+fn success_and_failure(success: bool, failure: Option<&Failure>) -> Result<(), String> {
+    match (failure, success) {
+        (Some(failure), true) => Err(format!(
+            "success is true but failure is set (stage {}, reason {:?})",
+            failure.stage, failure.reason
+        )),
+        (None, false) => Err("success is false but no failure is given".into()),
+        (Some(failure), false) => failure_reason(failure),
+        (None, true) => Ok(()),
+    }
+}
+
+fn failure_reason(failure: &Failure) -> Result<(), String> {
+    if failure.reason.trim().is_empty() {
+        return Err(format!(
+            "failure at stage {} has an empty reason",
+            failure.stage
+        ));
+    }
+    Ok(())
+}
+
+fn timings(timings: &ExecutionTimings) -> Result<(), String> {
+    non_negative(timings.planning_s, "timings.planning_s")?;
+    non_negative(timings.execution_s, "timings.execution_s")
+}
+
+fn non_negative(value: f64, what: &str) -> Result<(), String> {
+    if !value.is_finite() || value < 0.0 {
+        return Err(format!("{what} is {value}, must be finite and >= 0"));
+    }
+    Ok(())
+}
+
+fn robot_state(robot: &RobotState, what: &str) -> Result<(), String> {
+    if robot.joint_names.len() != robot.positions.len() {
+        return Err(format!(
+            "{what} state has {} joint names but {} positions",
+            robot.joint_names.len(),
+            robot.positions.len()
+        ));
+    }
+    for (name, &value) in robot.joint_names.iter().zip(&robot.positions) {
+        if !value.is_finite() {
+            return Err(format!("{what} joint `{name}` position is {value}"));
+        }
+    }
+    if let Some(Pose {
+        position,
+        orientation_xyzw,
+    }) = &robot.end_effector
+    {
+        finite_all(position, || format!("{what} end_effector.position"))?;
+        unit_quaternion(orientation_xyzw, || {
+            format!("{what} end_effector.orientation_xyzw")
+        })?;
+    }
+    Ok(())
+}
+
+fn scene_box(obstacle: &SceneBox) -> Result<(), String> {
+    let name = &obstacle.name;
+    finite_all(&obstacle.center, || format!("obstacle `{name}` center"))?;
+    finite_all(&obstacle.half_extents, || {
+        format!("obstacle `{name}` half_extents")
+    })?;
+    if let Some((i, v)) = obstacle
+        .half_extents
+        .iter()
+        .enumerate()
+        .find(|(_, v)| **v < 0.0)
+    {
+        return Err(format!(
+            "obstacle `{name}` half_extents[{i}] is negative ({v})"
+        ));
+    }
+    unit_quaternion(&obstacle.orientation_xyzw, || {
+        format!("obstacle `{name}` orientation_xyzw")
+    })
+}
+
+fn grasp_pose(grasp: &GraspPose, what: &str) -> Result<(), String> {
+    finite_all(&grasp.position, || format!("{what}.position"))?;
+    finite_all(&grasp.closing_axis, || format!("{what}.closing_axis"))?;
+    for (name, value) in [
+        ("yaw", grasp.yaw),
+        ("object_width_m", grasp.object_width_m),
+        ("opening_m", grasp.opening_m),
+        ("support_z", grasp.support_z),
+        ("surface_z", grasp.surface_z),
+    ] {
+        if !value.is_finite() {
+            return Err(format!("{what}.{name} is {value}"));
+        }
+    }
+    for (name, value) in [
+        ("object_width_m", grasp.object_width_m),
+        ("opening_m", grasp.opening_m),
+    ] {
+        if value < 0.0 {
+            return Err(format!("{what}.{name} is {value}, must be >= 0"));
+        }
+    }
+    Ok(())
+}
+
+fn observation_fields(observation: &Observation) -> Result<(), String> {
+    observation
+        .rgb
+        .validate()
+        .map_err(|e| format!("observation rgb: {e}"))?;
+    if let Some(depth) = &observation.depth {
+        let want = depth.width as usize * depth.height as usize;
+        if depth.width == 0 || depth.height == 0 || depth.data.len() != want {
+            return Err(format!(
+                "observation depth is {}x{} but has {} values",
+                depth.width,
+                depth.height,
+                depth.data.len()
+            ));
+        }
+    }
+    let camera = &observation.camera;
+    for (name, value) in [
+        ("fx", camera.fx),
+        ("fy", camera.fy),
+        ("cx", camera.cx),
+        ("cy", camera.cy),
+    ] {
+        if !value.is_finite() {
+            return Err(format!("observation camera.{name} is {value}"));
+        }
+    }
+    if camera.fx <= 0.0 || camera.fy <= 0.0 {
+        return Err(format!(
+            "observation camera focal lengths fx {} fy {} must be > 0",
+            camera.fx, camera.fy
+        ));
+    }
+    finite_all(&camera.robot_from_camera_translation, || {
+        "observation camera.robot_from_camera_translation".into()
+    })?;
+    unit_quaternion(&camera.robot_from_camera_rotation_xyzw, || {
+        "observation camera.robot_from_camera_rotation_xyzw".into()
+    })?;
+    robot_state(&observation.robot, "observation robot")
+}
+
 fn invalid(message: String) -> ExecutorError {
     ExecutorError::InvalidRequest(message)
 }
 
-fn finite_all(values: &[f64], what: impl Fn() -> String) -> Result<(), ExecutorError> {
+fn finite_all(values: &[f64], what: impl Fn() -> String) -> Result<(), String> {
     match values.iter().enumerate().find(|(_, v)| !v.is_finite()) {
-        Some((i, v)) => Err(invalid(format!("{}[{i}] is {v}", what()))),
+        Some((i, v)) => Err(format!("{}[{i}] is {v}", what())),
         None => Ok(()),
     }
 }
 
 fn normalized_point(point: &[f64; 2], what: impl Fn() -> String) -> Result<(), ExecutorError> {
-    finite_all(point, &what)?;
+    finite_all(point, &what).map_err(invalid)?;
     match point
         .iter()
         .enumerate()
@@ -205,22 +378,23 @@ fn normalized_point(point: &[f64; 2], what: impl Fn() -> String) -> Result<(), E
     }
 }
 
-fn unit_quaternion(q: &[f64; 4], what: impl Fn() -> String) -> Result<(), ExecutorError> {
+fn unit_quaternion(q: &[f64; 4], what: impl Fn() -> String) -> Result<(), String> {
     finite_all(q, &what)?;
     let norm = q.iter().map(|v| v * v).sum::<f64>().sqrt();
     if (norm - 1.0).abs() > UNIT_QUATERNION_TOLERANCE {
-        return Err(invalid(format!(
+        return Err(format!(
             "{} {q:?} has norm {norm}, not a unit quaternion",
             what()
-        )));
+        ));
     }
     Ok(())
 }
 
 #[cfg(test)]
 mod tests {
-    use pvla_contracts::{
-        ExecutionTimings, Failure, FailureStage, GeometryKind, Heatmap, RobotState, Scene,
+    use pvla_interface::{
+        CollisionWorld, Command, EndEffectorDeltas, FailureStage, GeometryKind, GraspSource,
+        Heatmap,
     };
 
     use super::*;
@@ -235,14 +409,17 @@ mod tests {
             image_point: [0.5, 0.25],
             heatmap: None,
             trajectory: None,
+            grasp: None,
         }
     }
 
     fn request(targets: Vec<SlotTarget>) -> ExecuteRequest {
         ExecuteRequest {
+            step: 1,
             targets,
             robot: RobotState::default(),
-            scene: Scene::default(),
+            observation: None,
+            collision: CollisionWorld::empty(),
         }
     }
 
@@ -256,6 +433,13 @@ mod tests {
     #[test]
     fn a_finite_request_passes() {
         validate_request(&request(vec![target("pick"), target("place")])).unwrap();
+    }
+
+    #[test]
+    fn step_zero_needs_an_observation() {
+        let mut r = request(vec![target("pick")]);
+        r.step = 0;
+        assert!(refusal(&r).contains("step 0 carries no observation"));
     }
 
     #[test]
@@ -277,6 +461,22 @@ mod tests {
         let mut pick = target("pick");
         pick.orientation_xyzw = Some([0.0, f64::NEG_INFINITY, 0.0, 1.0]);
         assert!(refusal(&request(vec![pick])).contains("orientation_xyzw[1] is -inf"));
+    }
+
+    #[test]
+    fn grasp_fields_are_checked() {
+        let mut pick = target("pick");
+        pick.grasp = Some(GraspPose {
+            position: [0.3, 0.0, 0.02],
+            closing_axis: [0.0, 1.0, 0.0],
+            yaw: 0.0,
+            object_width_m: 0.03,
+            opening_m: f64::NAN,
+            support_z: 0.0,
+            surface_z: 0.04,
+            source: GraspSource::Perception,
+        });
+        assert!(refusal(&request(vec![pick])).contains("slot `pick` grasp.opening_m is NaN"));
     }
 
     #[test]
@@ -310,31 +510,75 @@ mod tests {
         r.robot = RobotState {
             joint_names: vec!["waist".into()],
             positions: vec![f64::NAN],
+            end_effector: None,
         };
         assert!(refusal(&r).contains("joint `waist` position is NaN"));
+        r.robot = RobotState {
+            joint_names: vec![],
+            positions: vec![],
+            end_effector: Some(Pose {
+                position: [0.0; 3],
+                orientation_xyzw: [0.0, 0.0, 0.0, 2.0],
+            }),
+        };
+        assert!(refusal(&r).contains("end_effector.orientation_xyzw"));
     }
 
     #[test]
-    fn contradictory_outcomes_are_refused() {
-        let ok = ExecuteOutcome {
-            success: true,
+    fn steps_are_checked() {
+        let ok = ExecuteStep {
+            commands: vec![Command::EndEffectorDeltas(EndEffectorDeltas {
+                rate_hz: 5.0,
+                actions: vec![[0.0; 7]],
+            })],
+            done: false,
             failure: None,
-            trajectory: None,
             timings: ExecutionTimings::default(),
         };
-        validate_outcome(&ok).unwrap();
-        let mut failed_without_reason = ok.clone();
-        failed_without_reason.success = false;
-        assert!(validate_outcome(&failed_without_reason).is_err());
-        let mut succeeded_with_failure = ok.clone();
-        succeeded_with_failure.failure = Some(Failure {
+        validate_step(&ok).unwrap();
+        let mut failing = ok.clone();
+        failing.failure = Some(Failure {
             stage: FailureStage::Planning,
             reason: "unreachable".into(),
         });
-        assert!(validate_outcome(&succeeded_with_failure).is_err());
-        let mut negative_time = ok;
-        negative_time.timings.planning_s = -1.0;
-        let err = validate_outcome(&negative_time).unwrap_err().to_string();
+        let err = validate_step(&failing).unwrap_err().to_string();
+        assert!(err.contains("done is false"), "{err}");
+        failing.done = true;
+        validate_step(&failing).unwrap();
+        let mut nan = ok.clone();
+        nan.commands = vec![Command::EndEffectorDeltas(EndEffectorDeltas {
+            rate_hz: 5.0,
+            actions: vec![[f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]],
+        })];
+        let err = validate_step(&nan).unwrap_err().to_string();
+        assert!(err.contains("command 0 (end_effector_deltas)"), "{err}");
+        let mut negative = ok;
+        negative.timings.planning_s = -1.0;
+        let err = validate_step(&negative).unwrap_err().to_string();
         assert!(err.contains("timings.planning_s is -1"), "{err}");
+    }
+
+    #[test]
+    fn evaluations_and_outcomes_are_consistent() {
+        let ok = Evaluation {
+            success: true,
+            failure: None,
+            facts: Default::default(),
+            time_s: 1.0,
+        };
+        validate_evaluation(&ok).unwrap();
+        let mut failed_without_reason = ok.clone();
+        failed_without_reason.success = false;
+        assert!(validate_evaluation(&failed_without_reason).is_err());
+        let outcome = ExecuteOutcome {
+            success: true,
+            failure: Some(Failure {
+                stage: FailureStage::Planning,
+                reason: "unreachable".into(),
+            }),
+            trajectory: None,
+            timings: ExecutionTimings::default(),
+        };
+        assert!(validate_outcome(&outcome).is_err());
     }
 }
