@@ -1,8 +1,10 @@
 /*
  * reachability.c: a Pointing-VLA executor plugin in plain C.
  *
- * It succeeds when the `pick` and `place` targets both lie inside a
- * workspace sphere, and fails with stage `planning` otherwise. Its config
+ * A planner without motion (executor ABI version 2): on step 0 it answers
+ * `done` with no commands when the `pick` and `place` targets both lie
+ * inside a workspace sphere, and `done` with a `planning` failure
+ * otherwise. Its config
  * is {"center": [x, y, z], "radius": r} (robot frame, metres), parsed here
  * with a small strict JSON reader so that the plugin needs nothing but libc.
  *
@@ -248,9 +250,9 @@ static int32_t reachability_create(const char *config_json, void **executor_out,
 static int32_t reachability_describe(void *executor, char **out) {
     (void)executor;
     *out = format_string(
-        "{\"name\":\"reachability-c\",\"version\":\"0.1.0\","
+        "{\"name\":\"reachability-c\",\"version\":\"0.1.0\",\"schema_version\":2,\"kind\":\"planner\","
         "\"slots\":[{\"slot\":\"pick\",\"kind\":\"point\"},{\"slot\":\"place\",\"kind\":\"point\"}],"
-        "\"capabilities\":[]}");
+        "\"commands\":[],\"capabilities\":[]}");
     return PVLA_STATUS_OK;
 }
 
@@ -260,8 +262,8 @@ static int32_t reachability_reset(void *executor, const char *episode_json, char
         *out = format_string("episode_json is not a JSON object");
         return PVLA_STATUS_INVALID_REQUEST;
     }
-    /* Nothing carries over between episodes, and the plugin knows no obstacles. */
-    *out = format_string("{\"scene\":{\"obstacles\":[]}}");
+    /* Nothing carries over between episodes. */
+    *out = format_string("{}");
     return PVLA_STATUS_OK;
 }
 
@@ -310,6 +312,20 @@ static char *refuse_target(const PvlaSlotTarget *t) {
             return format_string("slot `%s` trajectory[%zu][%zu] is %g", t->slot, i / 2, i % 2, t->trajectory[i]);
         }
     }
+    if (t->has_grasp > 1) {
+        return format_string("slot `%s` has_grasp is %u, must be 0 or 1", t->slot, t->has_grasp);
+    }
+    if (t->has_grasp) {
+        const PvlaGraspPose *g = &t->grasp;
+        const double fields[] = {g->position[0],  g->position[1],     g->position[2], g->closing_axis[0],
+                                 g->closing_axis[1], g->closing_axis[2], g->yaw,      g->object_width_m,
+                                 g->opening_m,    g->support_z,       g->surface_z};
+        for (size_t i = 0; i < sizeof fields / sizeof fields[0]; i++) {
+            if (!isfinite(fields[i])) {
+                return format_string("slot `%s` grasp field %zu is %g", t->slot, i, fields[i]);
+            }
+        }
+    }
     return NULL;
 }
 
@@ -354,14 +370,15 @@ static int32_t reachability_execute(void *executor, const PvlaExecuteRequest *re
         double distance = sqrt(dx * dx + dy * dy + dz * dz);
         if (distance > config->radius) {
             *out = format_string(
-                "{\"success\":false,\"failure\":{\"stage\":\"planning\",\"reason\":"
+                "{\"commands\":[],\"done\":true,\"failure\":{\"stage\":\"planning\",\"reason\":"
                 "\"%s target (%.4f, %.4f, %.4f) is %.4f m from the workspace centre, beyond its radius %.4f m\"},"
                 "\"timings\":{\"planning_s\":%.9f,\"execution_s\":0}}",
                 names[k], p[0], p[1], p[2], distance, config->radius, seconds_now() - started);
             return PVLA_STATUS_OK;
         }
     }
-    *out = format_string("{\"success\":true,\"timings\":{\"planning_s\":%.9f,\"execution_s\":0}}",
+    /* Reachable: nothing to move, so done without commands. */
+    *out = format_string("{\"commands\":[],\"done\":true,\"timings\":{\"planning_s\":%.9f,\"execution_s\":0}}",
                          seconds_now() - started);
     return PVLA_STATUS_OK;
 }

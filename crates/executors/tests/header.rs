@@ -1,4 +1,4 @@
-//! `include/pvla_executor.h` and `src/abi.rs` describe the same ABI: a C
+//! `include/pvla_executor.h`, `include/pvla_world.h` and `src/abi.rs` describe the same ABIs: a C
 //! program compiled against the header prints every size, alignment, field
 //! offset and constant, and each must equal its Rust counterpart. A field
 //! added, removed, reordered or retyped on one side only fails here.
@@ -35,13 +35,57 @@ fn rust_layout() -> BTreeMap<String, i64> {
         heatmap_height,
         heatmap_width,
         trajectory,
-        trajectory_len
+        trajectory_len,
+        has_grasp,
+        grasp
+    });
+    layout!(PvlaGraspPose {
+        position,
+        closing_axis,
+        yaw,
+        object_width_m,
+        opening_m,
+        support_z,
+        surface_z,
+        source
+    });
+    layout!(PvlaObservationView {
+        rgb,
+        width,
+        height,
+        depth,
+        depth_width,
+        depth_height,
+        meta_json
+    });
+    layout!(PvlaObservationOut {
+        rgb,
+        width,
+        height,
+        depth,
+        depth_width,
+        depth_height,
+        meta_json
     });
     layout!(PvlaExecuteRequest {
+        step,
         targets,
         target_count,
         robot_json,
-        scene_json
+        collision_json,
+        observation
+    });
+    layout!(PvlaWorldVtable {
+        create,
+        describe,
+        reset,
+        observe,
+        apply,
+        evaluate,
+        collision_boxes,
+        grasp_hint,
+        destroy,
+        free_string
     });
     layout!(PvlaExecutorVtable {
         create,
@@ -56,6 +100,9 @@ fn rust_layout() -> BTreeMap<String, i64> {
             "PVLA_EXECUTOR_ABI_VERSION",
             i64::from(PVLA_EXECUTOR_ABI_VERSION),
         ),
+        ("PVLA_WORLD_ABI_VERSION", i64::from(PVLA_WORLD_ABI_VERSION)),
+        ("PVLA_GRASP_PERCEPTION", i64::from(PVLA_GRASP_PERCEPTION)),
+        ("PVLA_GRASP_SIMULATOR", i64::from(PVLA_GRASP_SIMULATOR)),
         ("PVLA_STATUS_OK", i64::from(PVLA_STATUS_OK)),
         (
             "PVLA_STATUS_INVALID_CONFIG",

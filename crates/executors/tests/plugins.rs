@@ -9,11 +9,11 @@ use std::ffi::{CStr, CString, c_char, c_void};
 use std::path::Path;
 use std::ptr;
 
-use pvla_contracts::{EpisodeSpec, ExecuteRequest, FailureStage};
 use pvla_executors::abi::{self, PvlaExecutorVtable, VtableFn};
 use pvla_executors::conformance::{self, Case, ConformanceOptions};
 use pvla_executors::host::file_sha256;
 use pvla_executors::{Executor, ExecutorError, PluginExecutor, PluginLibrary};
+use pvla_interface::{EpisodeSpec, ExecuteRequest, FailureStage};
 use serde_json::json;
 
 fn workspace_config() -> serde_json::Value {
@@ -25,6 +25,7 @@ fn options(plugin: &Path) -> ConformanceOptions {
         plugin: plugin.to_path_buf(),
         sha256: None,
         config: workspace_config(),
+        world_config: Some(json!({})),
         episode: EpisodeSpec {
             task: "conformance".into(),
             episode: 0,
@@ -71,13 +72,13 @@ fn check_reachability(plugin: &Path, name: &str) {
 
     let inside = pick_place(executor.as_ref(), [0.5, 0.2, 0.1]);
     let outcome = executor.execute(&inside).unwrap();
-    assert!(outcome.success, "{outcome:?}");
+    assert!(outcome.done && outcome.commands.is_empty(), "{outcome:?}");
     assert!(outcome.failure.is_none());
 
     // 0.3 + 0.51 along x: just outside the 0.5 m sphere.
     let outside = pick_place(executor.as_ref(), [0.81, 0.0, 0.1]);
     let outcome = executor.execute(&outside).unwrap();
-    assert!(!outcome.success);
+    assert!(outcome.done);
     let failure = outcome.failure.unwrap();
     assert_eq!(failure.stage, FailureStage::Planning);
     assert!(
@@ -132,15 +133,21 @@ fn c_plugin_passes_conformance() {
     let opts = options(&plugin);
     let report = conformance::run_suite(&opts, |case| conformance::run_case(case, &opts));
     assert!(report.passed(), "\n{}", report.table());
-    assert_eq!(report.results.len(), Case::ALL.len());
+    assert_eq!(report.results.len(), Case::EXECUTOR.len());
 }
 
 #[test]
-fn rust_plugin_passes_conformance() {
+fn rust_plugin_passes_conformance_as_executor_and_world() {
     let plugin = rust_reachability();
     let opts = options(&plugin);
     let report = conformance::run_suite(&opts, |case| conformance::run_case(case, &opts));
     assert!(report.passed(), "\n{}", report.table());
+    assert_eq!(
+        report.results.len(),
+        Case::EXECUTOR.len() + Case::WORLD.len(),
+        "\n{}",
+        report.table()
+    );
 }
 
 /// Calls the C plugin's `create` with raw text, returning the status and
@@ -264,15 +271,15 @@ fn wrong_abi_version_is_refused_with_both_versions() {
         matches!(
             err,
             ExecutorError::AbiMismatch {
-                plugin: 42,
-                host: 1,
+                plugin: 1,
+                host: 2,
                 ..
             }
         ),
         "{message}"
     );
     assert!(
-        message.contains("version 42") && message.contains("version 1"),
+        message.contains("version 1,") && message.contains("version 2"),
         "{message}"
     );
 }
@@ -340,7 +347,7 @@ fn nan_targets_are_refused_by_the_host_and_flagged_by_conformance() {
     let plugin = support::compile_c_plugin("crates/executors/tests/plugins/accepts_nan.c");
     let mut executor = PluginExecutor::open(&plugin, None, &json!({})).unwrap();
     let mut request = conformance::valid_request(&executor.describe().slots).unwrap();
-    assert!(executor.execute(&request).unwrap().success);
+    assert!(executor.execute(&request).unwrap().done);
     request.targets[0].position[1] = f64::NAN;
     let err = executor.execute(&request).unwrap_err();
     // Refused by the host (no "plugin `...`" prefix): the plugin would have
@@ -368,6 +375,9 @@ fn nan_targets_are_refused_by_the_host_and_flagged_by_conformance() {
             Case::ExecuteInfinitePosition,
             Case::ExecuteNanImagePoint,
             Case::ExecuteInfiniteOrientation,
+            Case::ExecuteNanHeatmap,
+            Case::ExecuteNanWaypoint,
+            Case::ExecuteNanGrasp,
             Case::ExecuteAfterRefusal,
         ],
         "\n{}",
@@ -381,17 +391,14 @@ fn nan_targets_are_refused_by_the_host_and_flagged_by_conformance() {
 }
 
 #[test]
-fn contradictory_outcomes_are_refused_by_the_host() {
+fn contradictory_steps_are_refused_by_the_host() {
     let plugin =
         support::compile_c_plugin("crates/executors/tests/plugins/contradictory_outcome.c");
     let mut executor = PluginExecutor::open(&plugin, None, &json!({})).unwrap();
     let mut request = conformance::valid_request(&executor.describe().slots).unwrap();
     let err = executor.execute(&request).unwrap_err().to_string();
     assert!(err.contains("broke the ABI in `execute`"), "{err}");
-    assert!(
-        err.contains("success is false but no failure is given"),
-        "{err}"
-    );
+    assert!(err.contains("but done is false"), "{err}");
     request.targets[0].position[0] = -0.1;
     let err = executor.execute(&request).unwrap_err().to_string();
     assert!(err.contains("timings.planning_s is -0.5"), "{err}");
@@ -405,7 +412,7 @@ fn a_plugin_executor_moves_to_another_thread() {
         .join()
         .unwrap()
         .unwrap();
-    assert!(outcome.success);
+    assert!(outcome.done && outcome.failure.is_none());
 }
 
 #[test]

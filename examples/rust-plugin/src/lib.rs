@@ -1,8 +1,9 @@
-//! A reachability executor as a plugin, written with the Rust SDK: the
-//! template to copy for a new executor.
+//! A reachability executor and a point-mass world as one plugin, written
+//! with the Rust SDK: the template to copy for a new executor or world.
 //!
-//! It succeeds when the `pick` and `place` targets both lie inside a
-//! workspace sphere, and fails with stage `planning` otherwise. Config
+//! The executor is a planner without motion: on step 0 it answers `done`
+//! with no commands when the `pick` and `place` targets both lie inside a
+//! workspace sphere, and `done` with a `planning` failure otherwise. Config
 //! (the pipeline's `[executor] config` table):
 //!
 //! ```toml
@@ -11,16 +12,18 @@
 //! config = { center = [0.3, 0.0, 0.1], radius = 0.5 }
 //! ```
 //!
-//! Everything plugin-specific is the two trait impls below; the last line
-//! exports them through the C ABI.
+//! Everything plugin-specific is the two trait impls below; the last lines
+//! export them, and the world of [`world`], through the C ABIs.
+
+pub mod world;
 
 use std::time::Instant;
 
-use pvla_contracts::{
-    ConsumedSlot, EpisodeSpec, EpisodeStart, ExecuteOutcome, ExecuteRequest, ExecutionTimings,
-    ExecutorDescription, Failure, FailureStage, GeometryKind, SlotTarget,
-};
 use pvla_executors::{Executor, ExecutorError, FromConfig, validate_request};
+use pvla_interface::{
+    ConsumedSlot, EpisodeSpec, ExecuteRequest, ExecuteStep, ExecutionTimings, ExecutorDescription,
+    ExecutorKind, Failure, FailureStage, GeometryKind, SlotTarget,
+};
 use serde::Deserialize;
 
 /// The slots this executor consumes, in execution order.
@@ -99,22 +102,26 @@ impl Executor for ReachabilityExecutor {
         ExecutorDescription {
             name: "reachability-rust".into(),
             version: env!("CARGO_PKG_VERSION").into(),
+            kind: ExecutorKind::Planner,
             slots: SLOTS
                 .map(|slot| ConsumedSlot {
                     slot: slot.into(),
                     kind: GeometryKind::Point,
+                    grasp: false,
                 })
                 .to_vec(),
+            commands: vec![],
+            observe_every_step: false,
             capabilities: vec![],
         }
     }
 
-    fn reset(&mut self, _episode: &EpisodeSpec) -> Result<EpisodeStart, ExecutorError> {
-        // Nothing carries over between episodes, and no obstacles are known.
-        Ok(EpisodeStart::default())
+    fn reset(&mut self, _episode: &EpisodeSpec) -> Result<(), ExecutorError> {
+        // Nothing carries over between episodes.
+        Ok(())
     }
 
-    fn execute(&mut self, request: &ExecuteRequest) -> Result<ExecuteOutcome, ExecutorError> {
+    fn execute(&mut self, request: &ExecuteRequest) -> Result<ExecuteStep, ExecutorError> {
         let started = Instant::now();
         // The SDK checks requests that come through the C ABI; checking here
         // too keeps direct (in-process) callers from planning towards a NaN.
@@ -146,10 +153,11 @@ impl Executor for ReachabilityExecutor {
                 });
             }
         }
-        Ok(ExecuteOutcome {
-            success: failure.is_none(),
+        // Nothing to move: done at once, with the failure if there is one.
+        Ok(ExecuteStep {
+            commands: vec![],
+            done: true,
             failure,
-            trajectory: None,
             timings: ExecutionTimings {
                 planning_s: started.elapsed().as_secs_f64(),
                 execution_s: 0.0,
@@ -159,3 +167,4 @@ impl Executor for ReachabilityExecutor {
 }
 
 pvla_executors::export_executor!(ReachabilityExecutor);
+pvla_executors::export_world!(world::PointMassWorld);

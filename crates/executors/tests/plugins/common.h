@@ -1,10 +1,14 @@
 /* The parts every broken test plugin shares: a handle holding nothing,
  * malloc'd strings, and the two exports. A plugin defines its own
- * describe and execute and includes this after them. */
+ * describe and execute and includes this after them. DESCRIPTION_TAIL is
+ * the rest of a v2 executor description after its name. */
 #include <stdlib.h>
 #include <string.h>
 
 #include "pvla_executor.h"
+
+#define DESCRIPTION_TAIL ",\"version\":\"0.1.0\",\"schema_version\":2,\"kind\":\"planner\"," \
+    "\"slots\":[{\"slot\":\"pick\",\"kind\":\"point\"}],\"commands\":[\"gripper\"]}"
 
 static char *copy_string(const char *s) {
     char *copy = malloc(strlen(s) + 1);
@@ -22,7 +26,7 @@ static int32_t plugin_create(const char *config_json, void **executor_out, char 
 static int32_t plugin_reset(void *executor, const char *episode_json, char **out) {
     (void)executor;
     (void)episode_json;
-    *out = copy_string("{\"scene\":{\"obstacles\":[]}}");
+    *out = copy_string("{}");
     return PVLA_STATUS_OK;
 }
 

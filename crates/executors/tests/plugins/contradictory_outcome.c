@@ -1,12 +1,10 @@
-/* A plugin whose outcomes are well-formed JSON but contradict themselves:
- * a failure without a failure record, and a success with negative
- * timings. The host must refuse both. */
+/* A plugin whose steps are well-formed JSON but break the rules: a
+ * failure without done, and negative timings. The host must refuse both. */
 #include "common.h"
 
 static int32_t plugin_describe(void *executor, char **out) {
     (void)executor;
-    *out = copy_string("{\"name\":\"contradictory\",\"version\":\"0.1.0\","
-                       "\"slots\":[{\"slot\":\"pick\",\"kind\":\"point\"}]}");
+    *out = copy_string("{\"name\":\"contradictory\"" DESCRIPTION_TAIL);
     return PVLA_STATUS_OK;
 }
 
@@ -14,9 +12,9 @@ static int32_t plugin_describe(void *executor, char **out) {
 static int32_t plugin_execute(void *executor, const PvlaExecuteRequest *request, char **out) {
     (void)executor;
     if (request->targets[0].position[0] > 0.0) {
-        *out = copy_string("{\"success\":false}");
+        *out = copy_string("{\"done\":false,\"failure\":{\"stage\":\"planning\",\"reason\":\"no plan\"}}");
     } else {
-        *out = copy_string("{\"success\":true,\"timings\":{\"planning_s\":-0.5,\"execution_s\":0}}");
+        *out = copy_string("{\"done\":true,\"timings\":{\"planning_s\":-0.5,\"execution_s\":0}}");
     }
     return PVLA_STATUS_OK;
 }

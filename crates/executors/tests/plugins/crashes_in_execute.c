@@ -4,8 +4,7 @@
 
 static int32_t plugin_describe(void *executor, char **out) {
     (void)executor;
-    *out = copy_string("{\"name\":\"crashes\",\"version\":\"0.1.0\","
-                       "\"slots\":[{\"slot\":\"pick\",\"kind\":\"point\"}]}");
+    *out = copy_string("{\"name\":\"crashes\"" DESCRIPTION_TAIL);
     return PVLA_STATUS_OK;
 }
 

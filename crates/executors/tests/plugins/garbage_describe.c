@@ -10,6 +10,6 @@ static int32_t plugin_describe(void *executor, char **out) {
 static int32_t plugin_execute(void *executor, const PvlaExecuteRequest *request, char **out) {
     (void)executor;
     (void)request;
-    *out = copy_string("{\"success\":true}");
+    *out = copy_string("{\"done\":true}");
     return PVLA_STATUS_OK;
 }

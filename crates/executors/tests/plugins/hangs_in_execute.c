@@ -7,8 +7,7 @@
 
 static int32_t plugin_describe(void *executor, char **out) {
     (void)executor;
-    *out = copy_string("{\"name\":\"hangs\",\"version\":\"0.1.0\","
-                       "\"slots\":[{\"slot\":\"pick\",\"kind\":\"point\"}]}");
+    *out = copy_string("{\"name\":\"hangs\"" DESCRIPTION_TAIL);
     return PVLA_STATUS_OK;
 }
 

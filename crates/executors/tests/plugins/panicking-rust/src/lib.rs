@@ -1,11 +1,11 @@
 //! An SDK plugin whose `execute` panics, to show that the panic comes back
 //! to the host as an error instead of unwinding across the C ABI.
 
-use pvla_contracts::{
-    ConsumedSlot, EpisodeSpec, EpisodeStart, ExecuteOutcome, ExecuteRequest, ExecutorDescription,
+use pvla_executors::{Executor, ExecutorError, FromConfig};
+use pvla_interface::{
+    ConsumedSlot, EpisodeSpec, ExecuteRequest, ExecuteStep, ExecutorDescription, ExecutorKind,
     GeometryKind,
 };
-use pvla_executors::{Executor, ExecutorError, FromConfig};
 
 pub struct Panicking;
 
@@ -25,19 +25,23 @@ impl Executor for Panicking {
         ExecutorDescription {
             name: "panicking".into(),
             version: "0.1.0".into(),
+            kind: ExecutorKind::Planner,
             slots: vec![ConsumedSlot {
                 slot: "pick".into(),
                 kind: GeometryKind::Point,
+                grasp: false,
             }],
+            commands: vec![],
+            observe_every_step: false,
             capabilities: vec![],
         }
     }
 
-    fn reset(&mut self, _episode: &EpisodeSpec) -> Result<EpisodeStart, ExecutorError> {
-        Ok(EpisodeStart::default())
+    fn reset(&mut self, _episode: &EpisodeSpec) -> Result<(), ExecutorError> {
+        Ok(())
     }
 
-    fn execute(&mut self, request: &ExecuteRequest) -> Result<ExecuteOutcome, ExecutorError> {
+    fn execute(&mut self, request: &ExecuteRequest) -> Result<ExecuteStep, ExecutorError> {
         panic!(
             "deliberate panic while executing {} targets",
             request.targets.len()
