@@ -14,8 +14,9 @@
 //! ```
 //!
 //! The pipeline file is read and checked by `pvla-contracts`
-//! ([`pvla_contracts::Transport`]); [`TransportConfig::from_pipeline`] turns
-//! that into these settings. `multicast_scouting` exists only here, for
+//! (`pvla_contracts::Transport`); `pvla_executors::remote::transport_config`
+//! turns that into these settings, so this crate needs nothing of the TOML
+//! front-end. `multicast_scouting` exists only here, for
 //! programs that opt in explicitly; pipelines always run with it off.
 
 use std::path::PathBuf;
@@ -87,37 +88,6 @@ impl Default for LcmConfig {
     }
 }
 
-impl TransportConfig {
-    /// The settings of a pipeline's checked `[transport]` table; `None` for
-    /// `kind = "local"`, where nothing crosses a process boundary.
-    pub fn from_pipeline(transport: &pvla_contracts::Transport) -> Option<Self> {
-        match transport {
-            pvla_contracts::Transport::Local => None,
-            pvla_contracts::Transport::Zenoh {
-                listen,
-                connect,
-                config_file,
-            } => Some(TransportConfig {
-                kind: Backend::Zenoh,
-                zenoh: ZenohConfig {
-                    listen: listen.clone(),
-                    connect: connect.clone(),
-                    config_file: config_file.as_ref().map(|p| p.value.clone()),
-                    multicast_scouting: false,
-                },
-                lcm: LcmConfig::default(),
-            }),
-            pvla_contracts::Transport::Lcm { url } => Some(TransportConfig {
-                kind: Backend::Lcm,
-                zenoh: ZenohConfig::default(),
-                lcm: LcmConfig {
-                    url: url.value.clone(),
-                },
-            }),
-        }
-    }
-}
-
 fn default_lcm_url() -> String {
     DEFAULT_LCM_URL.to_string()
 }
@@ -125,24 +95,6 @@ fn default_lcm_url() -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn a_pipeline_transport_maps_to_settings() {
-        assert_eq!(
-            TransportConfig::from_pipeline(&pvla_contracts::Transport::Local),
-            None
-        );
-        let zenoh = pvla_contracts::Transport::Zenoh {
-            listen: vec!["tcp/127.0.0.1:7447".into()],
-            connect: vec!["tcp/10.0.0.2:7447".into()],
-            config_file: None,
-        };
-        let settings = TransportConfig::from_pipeline(&zenoh).unwrap();
-        assert_eq!(settings.kind, Backend::Zenoh);
-        assert_eq!(settings.zenoh.listen, ["tcp/127.0.0.1:7447"]);
-        assert_eq!(settings.zenoh.connect, ["tcp/10.0.0.2:7447"]);
-        assert!(!settings.zenoh.multicast_scouting);
-    }
 
     #[test]
     fn unknown_keys_are_rejected() {

@@ -2,9 +2,12 @@
 //! (the backbone's GPU box, the robot's computer, a remote policy server).
 //!
 //! - [`message`]: the versioned messages ([`SpatialTarget`],
-//!   [`ObservationMsg`], [`ExecuteRequestMsg`], [`ExecuteResult`],
-//!   [`Heartbeat`]), whose bodies are the plain data of
-//!   [`pvla_contracts::execution`].
+//!   [`ObservationMsg`], [`Heartbeat`], and the calls and answers of remote
+//!   executors and worlds: [`ExecuteRequestMsg`], [`ExecuteResult`],
+//!   [`EpisodeSpecMsg`], [`CommandMsg`], [`ApplyReportMsg`],
+//!   [`EvaluationMsg`], [`ControlMsg`], [`DescriptionMsg`],
+//!   [`SceneBoxesMsg`], [`GraspHintRequest`], [`GraspPoseMsg`],
+//!   [`ErrorMsg`]), whose bodies are the plain data of [`pvla_interface`].
 //! - [`msgpack`]: their MessagePack encoding (used on Zenoh).
 //! - [`Transport`]: publish/subscribe on keys and request/reply with a
 //!   timeout, async on tokio; [`BlockingTransport`] for non-async callers.
@@ -40,8 +43,10 @@ pub use blocking::{BlockingSubscription, BlockingTransport};
 pub use config::{Backend, LcmConfig, TransportConfig, ZenohConfig};
 pub use error::TransportError;
 pub use message::{
-    ExecuteRequestMsg, ExecuteResult, Header, Heartbeat, Message, MessageKind, ObservationMsg,
-    SCHEMA_VERSION, SpatialTarget, now_ns,
+    ApplyReportMsg, CommandMsg, ControlMsg, DescriptionKind, DescriptionMsg, EpisodeSpecMsg,
+    ErrorKind, ErrorMsg, EvaluationMsg, ExecuteRequestMsg, ExecuteResult, GraspHintRequest,
+    GraspPoseMsg, Header, Heartbeat, Message, MessageKind, ObservationMsg, SCHEMA_VERSION,
+    SceneBoxesMsg, SpatialTarget, now_ns,
 };
 pub use transport::{Received, RequestHandler, Service, Subscription, Transport};
 

@@ -1,22 +1,24 @@
 //! The messages that travel between Pointing-VLA processes.
 //!
 //! Each message is a [`Header`] (time of validity, frame, correlation id) plus
-//! a body. Bodies reuse the plain boundary data of
-//! [`pvla_contracts::execution`] wherever it fits, so an executor behind a
-//! transport receives exactly the [`ExecuteRequest`] an in-process executor
-//! does; only what the wire needs (header, schema version, message type) is
-//! added here. Both codecs ([`crate::msgpack`] and, with feature `lcm`,
+//! a body. Bodies are the plain boundary data of [`pvla_interface`], so an
+//! executor or a world behind a transport receives exactly the
+//! [`ExecuteRequest`], [`Command`] or [`EpisodeSpec`] an in-process one does;
+//! only what the wire needs (header, schema version, message type, the
+//! remote protocol's version and errors) is added here. Both codecs ([`crate::msgpack`] and, with feature `lcm`,
 //! `crate::lcm`) encode exactly these values.
 
 use std::time::{SystemTime, UNIX_EPOCH};
 
-use pvla_contracts::{
-    ExecuteOutcome, ExecuteRequest, GeometryKind, Heatmap, Observation, SlotTarget,
+use pvla_interface::{
+    ApplyReport, Command, EpisodeSpec, Evaluation, ExecuteRequest, ExecuteStep,
+    ExecutorDescription, GeometryKind, GraspPose, Heatmap, Observation, SceneBox, SlotTarget,
+    WorldDescription,
 };
 
 /// Version of the wire schema of these messages, carried by every encoded
 /// message. Bumped on any change an older reader could misread.
-pub const SCHEMA_VERSION: u32 = 1;
+pub const SCHEMA_VERSION: u32 = 2;
 
 /// What every message says about itself.
 #[derive(Debug, Clone, PartialEq, Eq, Default)]
@@ -88,6 +90,7 @@ impl SpatialTarget {
             image_point: self.image_point,
             heatmap: self.heatmap.clone(),
             trajectory: self.trajectory.clone(),
+            grasp: None,
         })
     }
 }
@@ -106,11 +109,214 @@ pub struct ExecuteRequestMsg {
     pub request: ExecuteRequest,
 }
 
-/// A remote executor's answer to an [`ExecuteRequestMsg`].
+/// A remote executor's answer to an [`ExecuteRequestMsg`]: one step.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ExecuteResult {
     pub header: Header,
-    pub outcome: ExecuteOutcome,
+    pub step: ExecuteStep,
+}
+
+/// Which episode to set up: a `reset` request to a world or an executor.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EpisodeSpecMsg {
+    pub header: Header,
+    pub episode: EpisodeSpec,
+}
+
+/// One command for a world: an `apply` request.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CommandMsg {
+    pub header: Header,
+    pub command: Command,
+}
+
+/// A world's answer to a [`CommandMsg`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct ApplyReportMsg {
+    pub header: Header,
+    pub report: ApplyReport,
+}
+
+/// A world's judgement of an episode: the answer to `evaluate`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EvaluationMsg {
+    pub header: Header,
+    pub evaluation: Evaluation,
+}
+
+/// A call without arguments (`describe`, `observe`, `evaluate`,
+/// `collision_boxes`), or the acknowledgement of a call without a result
+/// (an executor's `reset`). Carries the version of the remote protocol
+/// the sender speaks, so either side can refuse another version by name.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ControlMsg {
+    pub header: Header,
+    pub protocol: u32,
+}
+
+/// What a description describes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum DescriptionKind {
+    Executor,
+    World,
+}
+
+impl DescriptionKind {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            DescriptionKind::Executor => "executor",
+            DescriptionKind::World => "world",
+        }
+    }
+
+    pub fn from_wire(name: &str) -> Option<Self> {
+        [DescriptionKind::Executor, DescriptionKind::World]
+            .into_iter()
+            .find(|k| k.as_str() == name)
+    }
+}
+
+/// The answer to `describe`: an [`ExecutorDescription`] or a
+/// [`WorldDescription`] as JSON text (the `pvla-interface` serde form), with
+/// the remote protocol version of the server. Descriptions are read once per
+/// connection, so their bodies are not typed on the wire; `kind` says which
+/// of the two `json` holds, and the decoders check that it parses as that.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct DescriptionMsg {
+    pub header: Header,
+    pub protocol: u32,
+    pub kind: DescriptionKind,
+    pub json: String,
+}
+
+impl DescriptionMsg {
+    /// The description of an executor.
+    pub fn executor(header: Header, protocol: u32, description: &ExecutorDescription) -> Self {
+        DescriptionMsg {
+            header,
+            protocol,
+            kind: DescriptionKind::Executor,
+            json: serde_json::to_string(description)
+                .expect("an executor description always serializes"),
+        }
+    }
+
+    /// The description of a world.
+    pub fn world(header: Header, protocol: u32, description: &WorldDescription) -> Self {
+        DescriptionMsg {
+            header,
+            protocol,
+            kind: DescriptionKind::World,
+            json: serde_json::to_string(description)
+                .expect("a world description always serializes"),
+        }
+    }
+
+    /// The executor description `json` holds.
+    pub fn executor_description(&self) -> Result<ExecutorDescription, String> {
+        self.parse(DescriptionKind::Executor)
+    }
+
+    /// The world description `json` holds.
+    pub fn world_description(&self) -> Result<WorldDescription, String> {
+        self.parse(DescriptionKind::World)
+    }
+
+    fn parse<T: serde::de::DeserializeOwned>(&self, want: DescriptionKind) -> Result<T, String> {
+        if self.kind != want {
+            return Err(format!(
+                "the description is of {} {}, not of {} {}",
+                article(self.kind),
+                self.kind.as_str(),
+                article(want),
+                want.as_str()
+            ));
+        }
+        serde_json::from_str(&self.json)
+            .map_err(|e| format!("the {} description does not parse: {e}", want.as_str()))
+    }
+}
+
+fn article(kind: DescriptionKind) -> &'static str {
+    match kind {
+        DescriptionKind::Executor => "an",
+        DescriptionKind::World => "a",
+    }
+}
+
+/// A world's obstacle boxes: the answer to `collision_boxes`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SceneBoxesMsg {
+    pub header: Header,
+    pub boxes: Vec<SceneBox>,
+}
+
+/// A `grasp_hint` request: the pick position (robot frame, metres).
+#[derive(Debug, Clone, PartialEq)]
+pub struct GraspHintRequest {
+    pub header: Header,
+    pub pick: [f64; 3],
+}
+
+/// A grasp: the answer to `grasp_hint`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GraspPoseMsg {
+    pub header: Header,
+    pub grasp: GraspPose,
+}
+
+/// Why a server refused a call.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum ErrorKind {
+    /// The request cannot be acted on (a NaN target, a refused command, a
+    /// message of the wrong type or protocol version).
+    InvalidRequest,
+    /// The served executor or world rejected its configuration.
+    InvalidConfig,
+    /// The executor or world failed (or panicked) in a way that is not the
+    /// task's outcome.
+    Internal,
+    /// A world was asked for an aid (`collision_boxes`, `grasp_hint`) it
+    /// does not offer.
+    NotOffered,
+}
+
+impl ErrorKind {
+    pub const ALL: [ErrorKind; 4] = [
+        ErrorKind::InvalidRequest,
+        ErrorKind::InvalidConfig,
+        ErrorKind::Internal,
+        ErrorKind::NotOffered,
+    ];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ErrorKind::InvalidRequest => "invalid_request",
+            ErrorKind::InvalidConfig => "invalid_config",
+            ErrorKind::Internal => "internal",
+            ErrorKind::NotOffered => "not_offered",
+        }
+    }
+
+    pub fn from_wire(name: &str) -> Option<Self> {
+        ErrorKind::ALL.into_iter().find(|k| k.as_str() == name)
+    }
+}
+
+impl std::fmt::Display for ErrorKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// A server's typed refusal of a call, sent as the reply instead of the
+/// call's result. (A request that does not even decode is answered by the
+/// transport's own error reply, [`crate::TransportError::Remote`].)
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ErrorMsg {
+    pub header: Header,
+    pub kind: ErrorKind,
+    pub message: String,
 }
 
 /// "I am alive": sent periodically by every long-running node.
@@ -131,6 +337,16 @@ pub enum Message {
     ExecuteRequest(ExecuteRequestMsg),
     ExecuteResult(ExecuteResult),
     Heartbeat(Heartbeat),
+    EpisodeSpec(EpisodeSpecMsg),
+    Command(CommandMsg),
+    ApplyReport(ApplyReportMsg),
+    Evaluation(EvaluationMsg),
+    Control(ControlMsg),
+    Description(DescriptionMsg),
+    SceneBoxes(SceneBoxesMsg),
+    GraspHintRequest(GraspHintRequest),
+    GraspPose(GraspPoseMsg),
+    Error(ErrorMsg),
 }
 
 /// The type tag of a [`Message`], as written on the wire.
@@ -141,15 +357,35 @@ pub enum MessageKind {
     ExecuteRequest,
     ExecuteResult,
     Heartbeat,
+    EpisodeSpec,
+    Command,
+    ApplyReport,
+    Evaluation,
+    Control,
+    Description,
+    SceneBoxes,
+    GraspHintRequest,
+    GraspPose,
+    Error,
 }
 
 impl MessageKind {
-    pub const ALL: [MessageKind; 5] = [
+    pub const ALL: [MessageKind; 15] = [
         MessageKind::SpatialTarget,
         MessageKind::Observation,
         MessageKind::ExecuteRequest,
         MessageKind::ExecuteResult,
         MessageKind::Heartbeat,
+        MessageKind::EpisodeSpec,
+        MessageKind::Command,
+        MessageKind::ApplyReport,
+        MessageKind::Evaluation,
+        MessageKind::Control,
+        MessageKind::Description,
+        MessageKind::SceneBoxes,
+        MessageKind::GraspHintRequest,
+        MessageKind::GraspPose,
+        MessageKind::Error,
     ];
 
     /// The wire name (`type` field of the msgpack envelope).
@@ -160,6 +396,16 @@ impl MessageKind {
             MessageKind::ExecuteRequest => "execute_request",
             MessageKind::ExecuteResult => "execute_result",
             MessageKind::Heartbeat => "heartbeat",
+            MessageKind::EpisodeSpec => "episode_spec",
+            MessageKind::Command => "command",
+            MessageKind::ApplyReport => "apply_report",
+            MessageKind::Evaluation => "evaluation",
+            MessageKind::Control => "control",
+            MessageKind::Description => "description",
+            MessageKind::SceneBoxes => "scene_boxes",
+            MessageKind::GraspHintRequest => "grasp_hint_request",
+            MessageKind::GraspPose => "grasp_pose",
+            MessageKind::Error => "error",
         }
     }
 
@@ -188,6 +434,16 @@ impl Message {
             Message::ExecuteRequest(_) => MessageKind::ExecuteRequest,
             Message::ExecuteResult(_) => MessageKind::ExecuteResult,
             Message::Heartbeat(_) => MessageKind::Heartbeat,
+            Message::EpisodeSpec(_) => MessageKind::EpisodeSpec,
+            Message::Command(_) => MessageKind::Command,
+            Message::ApplyReport(_) => MessageKind::ApplyReport,
+            Message::Evaluation(_) => MessageKind::Evaluation,
+            Message::Control(_) => MessageKind::Control,
+            Message::Description(_) => MessageKind::Description,
+            Message::SceneBoxes(_) => MessageKind::SceneBoxes,
+            Message::GraspHintRequest(_) => MessageKind::GraspHintRequest,
+            Message::GraspPose(_) => MessageKind::GraspPose,
+            Message::Error(_) => MessageKind::Error,
         }
     }
 
@@ -198,6 +454,16 @@ impl Message {
             Message::ExecuteRequest(m) => &m.header,
             Message::ExecuteResult(m) => &m.header,
             Message::Heartbeat(m) => &m.header,
+            Message::EpisodeSpec(m) => &m.header,
+            Message::Command(m) => &m.header,
+            Message::ApplyReport(m) => &m.header,
+            Message::Evaluation(m) => &m.header,
+            Message::Control(m) => &m.header,
+            Message::Description(m) => &m.header,
+            Message::SceneBoxes(m) => &m.header,
+            Message::GraspHintRequest(m) => &m.header,
+            Message::GraspPose(m) => &m.header,
+            Message::Error(m) => &m.header,
         }
     }
 
@@ -208,6 +474,16 @@ impl Message {
             Message::ExecuteRequest(m) => &mut m.header,
             Message::ExecuteResult(m) => &mut m.header,
             Message::Heartbeat(m) => &mut m.header,
+            Message::EpisodeSpec(m) => &mut m.header,
+            Message::Command(m) => &mut m.header,
+            Message::ApplyReport(m) => &mut m.header,
+            Message::Evaluation(m) => &mut m.header,
+            Message::Control(m) => &mut m.header,
+            Message::Description(m) => &mut m.header,
+            Message::SceneBoxes(m) => &mut m.header,
+            Message::GraspHintRequest(m) => &mut m.header,
+            Message::GraspPose(m) => &mut m.header,
+            Message::Error(m) => &mut m.header,
         }
     }
 
@@ -223,30 +499,7 @@ impl Message {
                 t.heatmap.as_ref(),
                 t.trajectory.as_ref(),
             ),
-            Message::Observation(m) => {
-                let o = &m.observation;
-                let rgb_expected = u64::from(o.rgb.width) * u64::from(o.rgb.height) * 3;
-                if o.rgb.data.len() as u64 != rgb_expected {
-                    return Err(format!(
-                        "observation.rgb has {} bytes, expected {}x{}x3 = {rgb_expected}",
-                        o.rgb.data.len(),
-                        o.rgb.width,
-                        o.rgb.height
-                    ));
-                }
-                if let Some(d) = &o.depth {
-                    let expected = u64::from(d.width) * u64::from(d.height);
-                    if d.data.len() as u64 != expected {
-                        return Err(format!(
-                            "observation.depth has {} values, expected {}x{} = {expected}",
-                            d.data.len(),
-                            d.width,
-                            d.height
-                        ));
-                    }
-                }
-                Ok(())
-            }
+            Message::Observation(m) => check_observation("observation", &m.observation),
             Message::ExecuteRequest(m) => {
                 for (i, t) in m.request.targets.iter().enumerate() {
                     check_target_geometry(
@@ -256,11 +509,52 @@ impl Message {
                         t.trajectory.as_ref(),
                     )?;
                 }
+                if let Some(o) = &m.request.observation {
+                    check_observation("execute_request.observation", o)?;
+                }
                 Ok(())
             }
-            Message::ExecuteResult(_) | Message::Heartbeat(_) => Ok(()),
+            Message::Description(m) => match m.kind {
+                DescriptionKind::Executor => m.executor_description().map(drop),
+                DescriptionKind::World => m.world_description().map(drop),
+            },
+            Message::ExecuteResult(_)
+            | Message::Heartbeat(_)
+            | Message::EpisodeSpec(_)
+            | Message::Command(_)
+            | Message::ApplyReport(_)
+            | Message::Evaluation(_)
+            | Message::Control(_)
+            | Message::SceneBoxes(_)
+            | Message::GraspHintRequest(_)
+            | Message::GraspPose(_)
+            | Message::Error(_) => Ok(()),
         }
     }
+}
+
+fn check_observation(what: &str, o: &Observation) -> Result<(), String> {
+    let rgb_expected = u64::from(o.rgb.width) * u64::from(o.rgb.height) * 3;
+    if o.rgb.data.len() as u64 != rgb_expected {
+        return Err(format!(
+            "{what}.rgb has {} bytes, expected {}x{}x3 = {rgb_expected}",
+            o.rgb.data.len(),
+            o.rgb.width,
+            o.rgb.height
+        ));
+    }
+    if let Some(d) = &o.depth {
+        let expected = u64::from(d.width) * u64::from(d.height);
+        if d.data.len() as u64 != expected {
+            return Err(format!(
+                "{what}.depth has {} values, expected {}x{} = {expected}",
+                d.data.len(),
+                d.width,
+                d.height
+            ));
+        }
+    }
+    Ok(())
 }
 
 fn check_target_geometry(
@@ -307,4 +601,14 @@ impl_from_body!(
     ExecuteRequestMsg => ExecuteRequest,
     ExecuteResult => ExecuteResult,
     Heartbeat => Heartbeat,
+    EpisodeSpecMsg => EpisodeSpec,
+    CommandMsg => Command,
+    ApplyReportMsg => ApplyReport,
+    EvaluationMsg => Evaluation,
+    ControlMsg => Control,
+    DescriptionMsg => Description,
+    SceneBoxesMsg => SceneBoxes,
+    GraspHintRequest => GraspHintRequest,
+    GraspPoseMsg => GraspPose,
+    ErrorMsg => Error,
 );

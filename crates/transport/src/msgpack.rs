@@ -1,8 +1,11 @@
 //! The MessagePack codec used on Zenoh.
 //!
 //! A message is one msgpack map, the *envelope*:
-//! `{"schema": 1, "type": "<kind>", "header": {...}, "body": {...}}`, with
-//! string keys (`rmp_serde::to_vec_named`), absent optionals written as nil,
+//! `{"schema": 2, "type": "<kind>", "header": {...}, "body": {...}}`, with
+//! string keys (`rmp_serde::to_vec_named`). Bodies written from a wire
+//! struct here write absent optionals as nil; bodies that are a
+//! `pvla-interface` type as it is (episode specs, commands, reports,
+//! evaluations, steps, grasps) follow its serde form, which omits them;
 //! and large arrays as msgpack `bin`: RGB bytes as they are, `f32` arrays
 //! (depth, heatmaps) as little-endian IEEE-754 bytes (`numpy.frombuffer(b,
 //! "<f4")`). The crate README spells out every body. Decoding reads the
@@ -13,17 +16,20 @@ use std::borrow::Cow;
 use std::collections::BTreeMap;
 use std::io::Cursor;
 
-use pvla_contracts::{
-    CameraModel, DepthImage, ExecuteOutcome, ExecuteRequest, ExecutionTimings, Failure,
-    GeometryKind, Heatmap, JointTrajectory, Observation, RgbImage, RobotState, Scene, SlotTarget,
+use pvla_interface::{
+    ApplyReport, CameraModel, CollisionWorld, Command, DepthImage, EpisodeSpec, Evaluation,
+    ExecuteRequest, ExecuteStep, GeometryKind, GraspPose, Heatmap, Observation, RgbImage,
+    RobotState, SceneBox, SlotTarget,
 };
 use serde::de::{self, DeserializeOwned, Deserializer, Visitor};
 use serde::{Deserialize, Serialize, Serializer};
 
 use crate::error::TransportError;
 use crate::message::{
-    ExecuteRequestMsg, ExecuteResult, Header, Heartbeat, Message, MessageKind, ObservationMsg,
-    SCHEMA_VERSION, SpatialTarget,
+    ApplyReportMsg, CommandMsg, ControlMsg, DescriptionKind, DescriptionMsg, EpisodeSpecMsg,
+    ErrorKind, ErrorMsg, EvaluationMsg, ExecuteRequestMsg, ExecuteResult, GraspHintRequest,
+    GraspPoseMsg, Header, Heartbeat, Message, MessageKind, ObservationMsg, SCHEMA_VERSION,
+    SceneBoxesMsg, SpatialTarget,
 };
 
 const FORMAT: &str = "msgpack";
@@ -36,13 +42,50 @@ pub fn encode(message: &Message) -> Result<Vec<u8>, TransportError> {
         Message::SpatialTarget(m) => envelope(kind, header, WireSpatialTarget::from(m)),
         Message::Observation(m) => envelope(kind, header, WireObservation::from(&m.observation)),
         Message::ExecuteRequest(m) => envelope(kind, header, WireExecuteRequest::from(&m.request)),
-        Message::ExecuteResult(m) => envelope(kind, header, WireOutcome::from(&m.outcome)),
+        Message::ExecuteResult(m) => envelope(kind, header, &m.step),
         Message::Heartbeat(m) => envelope(
             kind,
             header,
             WireHeartbeat {
                 node: Cow::Borrowed(&m.node),
                 sequence: m.sequence,
+            },
+        ),
+        Message::EpisodeSpec(m) => envelope(kind, header, &m.episode),
+        Message::Command(m) => envelope(kind, header, &m.command),
+        Message::ApplyReport(m) => envelope(kind, header, &m.report),
+        Message::Evaluation(m) => envelope(kind, header, &m.evaluation),
+        Message::Control(m) => envelope(
+            kind,
+            header,
+            WireControl {
+                protocol: m.protocol,
+            },
+        ),
+        Message::Description(m) => envelope(
+            kind,
+            header,
+            WireDescription {
+                protocol: m.protocol,
+                kind: Cow::Borrowed(m.kind.as_str()),
+                json: Cow::Borrowed(&m.json),
+            },
+        ),
+        Message::SceneBoxes(m) => envelope(
+            kind,
+            header,
+            WireSceneBoxes {
+                boxes: Cow::Borrowed(&m.boxes),
+            },
+        ),
+        Message::GraspHintRequest(m) => envelope(kind, header, WireGraspHint { pick: m.pick }),
+        Message::GraspPose(m) => envelope(kind, header, &m.grasp),
+        Message::Error(m) => envelope(
+            kind,
+            header,
+            WireError {
+                kind: Cow::Borrowed(m.kind.as_str()),
+                message: Cow::Borrowed(&m.message),
             },
         ),
     };
@@ -104,10 +147,101 @@ pub fn decode(bytes: &[u8]) -> Result<Message, TransportError> {
             })
         }
         MessageKind::ExecuteResult => {
-            let e: EnvelopeIn<WireOutcome> = from_bytes(bytes, what)?;
+            let e: EnvelopeIn<ExecuteStep> = from_bytes(bytes, what)?;
             Message::ExecuteResult(ExecuteResult {
                 header: e.header.into(),
-                outcome: e.body.into(),
+                step: e.body,
+            })
+        }
+        MessageKind::EpisodeSpec => {
+            let e: EnvelopeIn<EpisodeSpec> = from_bytes(bytes, what)?;
+            Message::EpisodeSpec(EpisodeSpecMsg {
+                header: e.header.into(),
+                episode: e.body,
+            })
+        }
+        MessageKind::Command => {
+            let e: EnvelopeIn<Command> = from_bytes(bytes, what)?;
+            Message::Command(CommandMsg {
+                header: e.header.into(),
+                command: e.body,
+            })
+        }
+        MessageKind::ApplyReport => {
+            let e: EnvelopeIn<ApplyReport> = from_bytes(bytes, what)?;
+            Message::ApplyReport(ApplyReportMsg {
+                header: e.header.into(),
+                report: e.body,
+            })
+        }
+        MessageKind::Evaluation => {
+            let e: EnvelopeIn<Evaluation> = from_bytes(bytes, what)?;
+            Message::Evaluation(EvaluationMsg {
+                header: e.header.into(),
+                evaluation: e.body,
+            })
+        }
+        MessageKind::Control => {
+            let e: EnvelopeIn<WireControl> = from_bytes(bytes, what)?;
+            Message::Control(ControlMsg {
+                header: e.header.into(),
+                protocol: e.body.protocol,
+            })
+        }
+        MessageKind::Description => {
+            let e: EnvelopeIn<WireDescription> = from_bytes(bytes, what)?;
+            let kind = DescriptionKind::from_wire(&e.body.kind).ok_or_else(|| {
+                TransportError::decode(
+                    FORMAT,
+                    format!(
+                        "description kind `{}` is neither executor nor world",
+                        e.body.kind
+                    ),
+                )
+            })?;
+            Message::Description(DescriptionMsg {
+                header: e.header.into(),
+                protocol: e.body.protocol,
+                kind,
+                json: e.body.json.into_owned(),
+            })
+        }
+        MessageKind::SceneBoxes => {
+            let e: EnvelopeIn<WireSceneBoxes> = from_bytes(bytes, what)?;
+            Message::SceneBoxes(SceneBoxesMsg {
+                header: e.header.into(),
+                boxes: e.body.boxes.into_owned(),
+            })
+        }
+        MessageKind::GraspHintRequest => {
+            let e: EnvelopeIn<WireGraspHint> = from_bytes(bytes, what)?;
+            Message::GraspHintRequest(GraspHintRequest {
+                header: e.header.into(),
+                pick: e.body.pick,
+            })
+        }
+        MessageKind::GraspPose => {
+            let e: EnvelopeIn<GraspPose> = from_bytes(bytes, what)?;
+            Message::GraspPose(GraspPoseMsg {
+                header: e.header.into(),
+                grasp: e.body,
+            })
+        }
+        MessageKind::Error => {
+            let e: EnvelopeIn<WireError> = from_bytes(bytes, what)?;
+            let kind = ErrorKind::from_wire(&e.body.kind).ok_or_else(|| {
+                TransportError::decode(
+                    FORMAT,
+                    format!(
+                        "error kind `{}` is none of invalid_request, invalid_config, internal, not_offered",
+                        e.body.kind
+                    ),
+                )
+            })?;
+            Message::Error(ErrorMsg {
+                header: e.header.into(),
+                kind,
+                message: e.body.message.into_owned(),
             })
         }
         MessageKind::Heartbeat => {
@@ -415,13 +549,16 @@ struct WireSlotTarget<'a> {
     image_point: [f64; 2],
     heatmap: Option<WireHeatmap<'a>>,
     trajectory: Option<Cow<'a, [[f64; 2]]>>,
+    grasp: Option<Cow<'a, GraspPose>>,
 }
 
 #[derive(Serialize, Deserialize)]
 struct WireExecuteRequest<'a> {
+    step: u32,
     targets: Vec<WireSlotTarget<'a>>,
     robot: Cow<'a, RobotState>,
-    scene: Cow<'a, Scene>,
+    observation: Option<WireObservation<'a>>,
+    collision: Cow<'a, CollisionWorld>,
 }
 
 impl<'a> From<&'a ExecuteRequest> for WireExecuteRequest<'a> {
@@ -439,10 +576,13 @@ impl<'a> From<&'a ExecuteRequest> for WireExecuteRequest<'a> {
                     image_point: t.image_point,
                     heatmap: t.heatmap.as_ref().map(WireHeatmap::from),
                     trajectory: t.trajectory.as_deref().map(Cow::Borrowed),
+                    grasp: t.grasp.as_ref().map(Cow::Borrowed),
                 })
                 .collect(),
+            step: r.step,
             robot: Cow::Borrowed(&r.robot),
-            scene: Cow::Borrowed(&r.scene),
+            observation: r.observation.as_ref().map(WireObservation::from),
+            collision: Cow::Borrowed(&r.collision),
         }
     }
 }
@@ -462,42 +602,43 @@ impl From<WireExecuteRequest<'_>> for ExecuteRequest {
                     image_point: t.image_point,
                     heatmap: t.heatmap.map(Heatmap::from),
                     trajectory: t.trajectory.map(Cow::into_owned),
+                    grasp: t.grasp.map(Cow::into_owned),
                 })
                 .collect(),
+            step: r.step,
             robot: r.robot.into_owned(),
-            scene: r.scene.into_owned(),
+            observation: r.observation.map(Observation::from),
+            collision: r.collision.into_owned(),
         }
     }
 }
 
 #[derive(Serialize, Deserialize)]
-struct WireOutcome<'a> {
-    success: bool,
-    failure: Option<Cow<'a, Failure>>,
-    trajectory: Option<Cow<'a, JointTrajectory>>,
-    timings: ExecutionTimings,
+struct WireControl {
+    protocol: u32,
 }
 
-impl<'a> From<&'a ExecuteOutcome> for WireOutcome<'a> {
-    fn from(o: &'a ExecuteOutcome) -> Self {
-        WireOutcome {
-            success: o.success,
-            failure: o.failure.as_ref().map(Cow::Borrowed),
-            trajectory: o.trajectory.as_ref().map(Cow::Borrowed),
-            timings: o.timings,
-        }
-    }
+#[derive(Serialize, Deserialize)]
+struct WireDescription<'a> {
+    protocol: u32,
+    kind: Cow<'a, str>,
+    json: Cow<'a, str>,
 }
 
-impl From<WireOutcome<'_>> for ExecuteOutcome {
-    fn from(o: WireOutcome<'_>) -> Self {
-        ExecuteOutcome {
-            success: o.success,
-            failure: o.failure.map(Cow::into_owned),
-            trajectory: o.trajectory.map(Cow::into_owned),
-            timings: o.timings,
-        }
-    }
+#[derive(Serialize, Deserialize)]
+struct WireSceneBoxes<'a> {
+    boxes: Cow<'a, [SceneBox]>,
+}
+
+#[derive(Serialize, Deserialize)]
+struct WireGraspHint {
+    pick: [f64; 3],
+}
+
+#[derive(Serialize, Deserialize)]
+struct WireError<'a> {
+    kind: Cow<'a, str>,
+    message: Cow<'a, str>,
 }
 
 #[derive(Serialize, Deserialize)]
