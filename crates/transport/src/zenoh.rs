@@ -168,6 +168,7 @@ impl ZenohTransport {
         let mut request = message.clone();
         request.header_mut().correlation_id = id;
         let bytes = msgpack::encode(&request)?;
+        let started = Instant::now();
         let replies = self
             .session
             .get(key.to_string())
@@ -197,10 +198,23 @@ impl ZenohTransport {
                 }
                 Ok(reply)
             }
-            Err(err) => Err(TransportError::Remote {
-                key: key.to_string(),
-                message: String::from_utf8_lossy(&err.payload().to_bytes()).into_owned(),
-            }),
+            Err(err) => {
+                let message = String::from_utf8_lossy(&err.payload().to_bytes()).into_owned();
+                // Zenoh itself answers a query that ran out of time with an
+                // error reply reading "Timeout": that is silence, not the
+                // server's word.
+                if message == "Timeout" && started.elapsed() + Duration::from_millis(10) >= timeout
+                {
+                    return Err(TransportError::Timeout {
+                        key: key.to_string(),
+                        timeout,
+                    });
+                }
+                Err(TransportError::Remote {
+                    key: key.to_string(),
+                    message,
+                })
+            }
         }
     }
 
