@@ -36,7 +36,7 @@ fn executor_handler() -> pvla_transport::RequestHandler {
     Box::new(|message| match message {
         Message::ExecuteRequest(r) => {
             let mut result = common::execute_result();
-            result.outcome.success = r.request.targets.len() == 2;
+            result.step.done = r.request.targets.len() == 2;
             Ok(result.into())
         }
         other => Err(format!(
@@ -110,7 +110,7 @@ async fn memq_request_reply_remote_error_and_timeout() {
         .unwrap();
     match reply {
         Message::ExecuteResult(r) => {
-            assert!(r.outcome.success);
+            assert!(r.step.done);
             assert_ne!(r.header.correlation_id, 0);
         }
         other => panic!("{other:?}"),
@@ -180,7 +180,7 @@ fn the_blocking_facade_opens_lcm_from_config() {
         )
         .unwrap()
     {
-        Message::ExecuteResult(r) => assert!(r.outcome.success),
+        Message::ExecuteResult(r) => assert!(r.step.done),
         other => panic!("{other:?}"),
     }
     let err = BlockingTransport::open(&TransportConfig {
@@ -280,7 +280,7 @@ fn udpm_between_two_instances_in_a_private_namespace() {
             .await
             .unwrap()
         {
-            Message::ExecuteResult(r) => assert!(r.outcome.success),
+            Message::ExecuteResult(r) => assert!(r.step.done),
             other => panic!("{other:?}"),
         }
     });
@@ -443,7 +443,7 @@ fn a_python_lcm_peer_exchanges_every_kind_over_udpm() {
     {
         Message::ExecuteResult(r) => {
             assert_eq!(r.header.frame_id, "python");
-            assert!(r.outcome.success);
+            assert!(r.step.done);
             let t = r.outcome.trajectory.unwrap();
             assert_eq!(t.joint_names, request.request.robot.joint_names);
             assert_eq!(t.positions, vec![request.request.robot.positions.clone()]);

@@ -171,8 +171,8 @@ fn executor_handler() -> pvla_transport::RequestHandler {
     Box::new(|message| match message {
         Message::ExecuteRequest(r) => {
             let mut result = common::execute_result();
-            result.outcome.success = r.request.targets.len() == 2;
-            result.outcome.failure = None;
+            result.step.done = r.request.targets.len() == 2;
+            result.step.failure = None;
             Ok(result.into())
         }
         Message::Observation(o) => Ok(o.into()),
@@ -202,8 +202,8 @@ async fn request_reply_round_trips_and_remote_errors() {
         .await
         .unwrap();
     match reply {
-        Message::ExecuteResult(ExecuteResult { header, outcome }) => {
-            assert!(outcome.success);
+        Message::ExecuteResult(ExecuteResult { header, step }) => {
+            assert!(step.done);
             assert_ne!(header.correlation_id, 0);
         }
         other => panic!("{other:?}"),
@@ -381,7 +381,7 @@ fn the_blocking_facade_publishes_subscribes_and_requests() {
         )
         .unwrap()
     {
-        Message::ExecuteResult(r) => assert!(r.outcome.success),
+        Message::ExecuteResult(r) => assert!(r.step.done),
         other => panic!("{other:?}"),
     }
     let err = subscription

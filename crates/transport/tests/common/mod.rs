@@ -4,13 +4,17 @@
 
 use std::collections::BTreeMap;
 
-use pvla_contracts::{
-    CameraModel, DepthImage, ExecuteOutcome, ExecuteRequest, ExecutionTimings, Failure,
-    FailureStage, GeometryKind, Heatmap, JointTrajectory, Observation, RgbImage, RobotState, Scene,
-    SceneBox, SlotTarget,
+use pvla_interface::{
+    ApplyReport, CameraModel, CollisionSource, CollisionWorld, Command, DepthImage,
+    EndEffectorDeltas, EpisodeSpec, Evaluation, ExecuteRequest, ExecuteStep, ExecutionTimings,
+    ExecutorDescription, ExecutorKind, Failure, FailureStage, GeometryKind, GraspPose, GraspSource,
+    GripperAction, GripperCommand, Heatmap, JointTrajectory, JointVelocities, Observation, Pose,
+    RgbImage, RobotState, SceneBox, SlotTarget,
 };
 use pvla_transport::{
-    ExecuteRequestMsg, ExecuteResult, Header, Heartbeat, Message, ObservationMsg, SpatialTarget,
+    ApplyReportMsg, CommandMsg, ControlMsg, DescriptionMsg, EpisodeSpecMsg, ErrorKind, ErrorMsg,
+    EvaluationMsg, ExecuteRequestMsg, ExecuteResult, GraspHintRequest, GraspPoseMsg, Header,
+    Heartbeat, Message, ObservationMsg, SceneBoxesMsg, SpatialTarget,
 };
 
 pub fn header(frame: &str, stamp_ns: i64) -> Header {
@@ -94,6 +98,23 @@ pub fn robot() -> RobotState {
         .map(String::from)
         .to_vec(),
         positions: vec![-0.0184, 0.0399, 0.2224, -0.0046, 1.3652, 0.0015],
+        end_effector: Some(Pose {
+            position: [0.25, 0.0, 0.18],
+            orientation_xyzw: [0.0, 0.7071067811865476, 0.0, 0.7071067811865476],
+        }),
+    }
+}
+
+pub fn grasp() -> GraspPose {
+    GraspPose {
+        position: [0.3, 0.02, 0.015],
+        closing_axis: [0.0, 1.0, 0.0],
+        yaw: 0.0,
+        object_width_m: 0.02,
+        opening_m: 0.04,
+        support_z: 0.0,
+        surface_z: 0.03,
+        source: GraspSource::Perception,
     }
 }
 
@@ -143,6 +164,7 @@ pub fn execute_request() -> ExecuteRequestMsg {
                     image_point: [0.4, 0.6],
                     heatmap: Some(heatmap(3, 3)),
                     trajectory: None,
+                    grasp: Some(grasp()),
                 },
                 SlotTarget {
                     slot: "place".into(),
@@ -153,34 +175,67 @@ pub fn execute_request() -> ExecuteRequestMsg {
                     image_point: [0.7, 0.55],
                     heatmap: None,
                     trajectory: Some(vec![[0.4, 0.6], [0.7, 0.55]]),
+                    grasp: None,
                 },
             ],
+            step: 0,
             robot: robot(),
-            scene: Scene {
-                obstacles: vec![SceneBox {
-                    name: "table".into(),
-                    center: [0.3, 0.0, -0.01],
-                    half_extents: [0.4, 0.6, 0.01],
-                    orientation_xyzw: [0.0, 0.0, 0.0, 1.0],
-                }],
+            observation: Some(observation(4, 3).observation),
+            collision: CollisionWorld {
+                source: CollisionSource::Depth,
+                obstacles: vec![table()],
             },
         },
     }
 }
 
+pub fn table() -> SceneBox {
+    SceneBox {
+        name: "table".into(),
+        center: [0.3, 0.0, -0.01],
+        half_extents: [0.4, 0.6, 0.01],
+        orientation_xyzw: [0.0, 0.0, 0.0, 1.0],
+    }
+}
+
+/// One command of each kind.
+pub fn commands() -> Vec<Command> {
+    vec![
+        Command::JointTrajectory(JointTrajectory {
+            joint_names: vec!["waist".into(), "shoulder".into()],
+            dt: 0.2,
+            positions: vec![vec![0.0, 0.1], vec![0.05, 0.15], vec![0.1, 0.2]],
+        }),
+        Command::Gripper(GripperCommand {
+            action: GripperAction::Close,
+            force_limit_n: Some(5.0),
+        }),
+        Command::Gripper(GripperCommand {
+            action: GripperAction::Open,
+            force_limit_n: None,
+        }),
+        Command::EndEffectorDeltas(EndEffectorDeltas {
+            rate_hz: 5.0,
+            actions: vec![[0.01, 0.0, -0.02, 0.0, 0.0, 0.1, 1.0]; 4],
+        }),
+        Command::JointVelocities(JointVelocities {
+            rate_hz: 15.0,
+            joint_names: vec!["j1".into(), "j2".into()],
+            velocities: vec![vec![0.1, -0.2], vec![0.0, 0.3]],
+            gripper: vec![1.0, 0.25],
+        }),
+    ]
+}
+
 pub fn execute_result() -> ExecuteResult {
     ExecuteResult {
         header: header("base_link", 8),
-        outcome: ExecuteOutcome {
-            success: false,
+        step: ExecuteStep {
+            commands: commands(),
+            done: true,
             failure: Some(Failure {
                 stage: FailureStage::Grasp,
                 reason: "fingers closed on nothing".into(),
-            }),
-            trajectory: Some(JointTrajectory {
-                joint_names: vec!["waist".into(), "shoulder".into()],
-                dt: 0.2,
-                positions: vec![vec![0.0, 0.1], vec![0.05, 0.15], vec![0.1, 0.2]],
             }),
             timings: ExecutionTimings {
                 planning_s: 0.031,
@@ -209,15 +264,96 @@ pub fn samples() -> Vec<Message> {
         execute_result().into(),
         ExecuteResult {
             header: header("base_link", 10),
-            outcome: ExecuteOutcome {
-                success: true,
+            step: ExecuteStep {
+                commands: vec![],
+                done: false,
                 failure: None,
-                trajectory: None,
                 timings: ExecutionTimings::default(),
             },
         }
         .into(),
         heartbeat().into(),
+        EpisodeSpecMsg {
+            header: header("", 11),
+            episode: EpisodeSpec {
+                task: "spoon_on_towel".into(),
+                episode: 7,
+                seed: Some(u64::MAX - 1),
+            },
+        }
+        .into(),
+        CommandMsg {
+            header: header("base_link", 12),
+            command: commands()[3].clone(),
+        }
+        .into(),
+        ApplyReportMsg {
+            header: header("base_link", 13),
+            report: ApplyReport {
+                robot: robot(),
+                time_s: 1.25,
+                episode_over: false,
+            },
+        }
+        .into(),
+        EvaluationMsg {
+            header: header("", 14),
+            evaluation: Evaluation {
+                success: false,
+                failure: Some(Failure {
+                    stage: FailureStage::Place,
+                    reason: "spoon 4 cm off the towel".into(),
+                }),
+                facts: [
+                    ("grasped".to_string(), true),
+                    ("on_target".to_string(), false),
+                ]
+                .into_iter()
+                .collect(),
+                time_s: 12.0,
+            },
+        }
+        .into(),
+        ControlMsg {
+            header: header("", 15),
+            protocol: 2,
+        }
+        .into(),
+        DescriptionMsg::executor(
+            header("", 16),
+            2,
+            &ExecutorDescription {
+                name: "stepper".into(),
+                version: "1".into(),
+                kind: ExecutorKind::Policy,
+                slots: vec![],
+                commands: vec![pvla_interface::CommandKind::EndEffectorDeltas],
+                observe_every_step: true,
+                capabilities: vec![],
+            },
+        )
+        .into(),
+        SceneBoxesMsg {
+            header: header("base_link", 17),
+            boxes: vec![table(), table()],
+        }
+        .into(),
+        GraspHintRequest {
+            header: header("base_link", 18),
+            pick: [0.3, 0.02, 0.0],
+        }
+        .into(),
+        GraspPoseMsg {
+            header: header("base_link", 19),
+            grasp: grasp(),
+        }
+        .into(),
+        ErrorMsg {
+            header: header("", 20),
+            kind: ErrorKind::NotOffered,
+            message: "world `sim` does not offer `grasp_hint`".into(),
+        }
+        .into(),
     ]
 }
 

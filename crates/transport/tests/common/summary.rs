@@ -1,7 +1,7 @@
 //! What the Python peers print for a message they decoded: the same summary,
 //! computed here from the message that was sent.
 
-use pvla_contracts::Heatmap;
+use pvla_interface::Heatmap;
 use pvla_transport::{Message, SCHEMA_VERSION};
 use serde_json::{Value, json};
 
@@ -53,15 +53,17 @@ pub fn summary(message: &Message) -> Value {
                 "trajectory": t.trajectory,
             })).collect::<Vec<_>>(),
             "robot": m.request.robot,
-            "obstacles": m.request.scene.obstacles.iter().map(|o| o.name.clone()).collect::<Vec<_>>(),
+            "obstacles": m.request.collision.obstacles.iter().map(|o| o.name.clone()).collect::<Vec<_>>(),
         }),
         Message::ExecuteResult(r) => json!({
-            "success": r.outcome.success,
-            "failure": r.outcome.failure.as_ref().map(|f| json!({"stage": f.stage.as_str(), "reason": f.reason})),
-            "trajectory": r.outcome.trajectory,
-            "timings": r.outcome.timings,
+            "done": r.step.done,
+            "failure": r.step.failure.as_ref().map(|f| json!({"stage": f.stage.as_str(), "reason": f.reason})),
+            "commands": r.step.commands,
+            "timings": r.step.timings,
         }),
         Message::Heartbeat(b) => json!({"node": b.node, "sequence": b.sequence}),
+        // The Python peers know schema 1 only (see the crate README).
+        other => json!({"unsupported_by_python_peers": other.kind().as_str()}),
     };
     if let (Value::Object(out), Value::Object(body)) = (&mut out, body) {
         out.extend(body);
