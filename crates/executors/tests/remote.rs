@@ -135,8 +135,8 @@ impl World for PointMass {
                     if self.steps >= MAX_STEPS {
                         break;
                     }
-                    for k in 0..3 {
-                        self.position[k] += a[k];
+                    for (p, d) in self.position.iter_mut().zip(a) {
+                        *p += d;
                     }
                     self.time_s += 1.0 / d.rate_hz;
                     self.steps += 1;

@@ -3,6 +3,7 @@
 #![allow(dead_code)]
 
 use std::collections::BTreeMap;
+use std::f64::consts::FRAC_1_SQRT_2;
 
 use pvla_interface::{
     ApplyReport, CameraModel, CollisionSource, CollisionWorld, Command, DepthImage,
@@ -100,7 +101,7 @@ pub fn robot() -> RobotState {
         positions: vec![-0.0184, 0.0399, 0.2224, -0.0046, 1.3652, 0.0015],
         end_effector: Some(Pose {
             position: [0.25, 0.0, 0.18],
-            orientation_xyzw: [0.0, 0.7071067811865476, 0.0, 0.7071067811865476],
+            orientation_xyzw: [0.0, FRAC_1_SQRT_2, 0.0, FRAC_1_SQRT_2],
         }),
     }
 }
