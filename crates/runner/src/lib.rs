@@ -35,6 +35,9 @@ pub enum RunnerError {
     /// The pipeline asks for something the loaded model or executor cannot give.
     #[error("{0}")]
     Pipeline(#[from] pvla_contracts::ContractsError),
+    /// An image or command at the boundary that does not hold together.
+    #[error("{0}")]
+    Interface(#[from] pvla_interface::InterfaceError),
     /// The model could not be loaded or run.
     #[error("grounding: {0}")]
     Grounding(#[from] pvla_grounding::GroundingError),

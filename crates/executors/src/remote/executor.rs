@@ -3,7 +3,7 @@
 use std::sync::Arc;
 use std::time::Duration;
 
-use pvla_contracts::ExecutorSource;
+use pvla_contracts::ComponentSource;
 use pvla_interface::{EpisodeSpec, ExecuteRequest, ExecuteStep, ExecutorDescription};
 use pvla_transport::{EpisodeSpecMsg, ExecuteRequestMsg, Header, Message};
 
@@ -58,7 +58,7 @@ impl RemoteExecutor {
         executor: &pvla_contracts::ExecutorConfig,
         transport: &pvla_contracts::Transport,
     ) -> Result<Self, ExecutorError> {
-        let ExecutorSource::Remote { key, timeout_ms } = &executor.source else {
+        let ComponentSource::Remote { key, timeout_ms } = &executor.source else {
             return Err(ExecutorError::InvalidConfig(
                 "[executor] does not name a `remote` executor".to_string(),
             ));
@@ -130,7 +130,7 @@ impl Executor for RemoteExecutor {
         });
         match self.link.call("execute", &message)? {
             Message::ExecuteResult(result) => {
-                super::server::check_step(&result.step)?;
+                crate::validate_step(&result.step)?;
                 Ok(result.step)
             }
             other => Err(self.link.unexpected("execute", "an execute_result", &other)),

@@ -5,7 +5,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use pvla_interface::{ExecuteStep, ExecutorDescription, WorldDescription};
+use pvla_interface::{ExecutorDescription, WorldDescription};
 use pvla_transport::{
     ApplyReportMsg, ControlMsg, DescriptionMsg, ErrorMsg, EvaluationMsg, ExecuteResult,
     GraspPoseMsg, Header, Message, ObservationMsg, SceneBoxesMsg, Service, TransportError,
@@ -135,30 +135,6 @@ fn control_reply() -> Message {
     })
 }
 
-/// The checks every executor step must pass on both sides: a failure only
-/// with `done`, finite non-negative timings, commands a world can carry out.
-// TODO(merge): switch to `crate::validate_step` once validate.rs has it.
-pub(super) fn check_step(step: &ExecuteStep) -> Result<(), ExecutorError> {
-    let bad = |m: String| Err(ExecutorError::InvalidOutcome(m));
-    if step.failure.is_some() && !step.done {
-        return bad("a step with a failure must be `done`".to_string());
-    }
-    for (name, v) in [
-        ("planning_s", step.timings.planning_s),
-        ("execution_s", step.timings.execution_s),
-    ] {
-        if !(v.is_finite() && v >= 0.0) {
-            return bad(format!("timings.{name} must be finite and >= 0, got {v}"));
-        }
-    }
-    for (i, c) in step.commands.iter().enumerate() {
-        if let Err(e) = c.validate() {
-            return bad(format!("commands[{i}]: {e}"));
-        }
-    }
-    Ok(())
-}
-
 /// Serves one executor on a key until dropped or stopped.
 pub struct ExecutorServer {
     server: Server,
@@ -196,7 +172,7 @@ pub fn serve_executor(
             Message::ExecuteRequest(request) => {
                 validate_request(&request.request)?;
                 let step = e.execute(&request.request)?;
-                check_step(&step)?;
+                crate::validate_step(&step)?;
                 Ok(Message::ExecuteResult(ExecuteResult {
                     header: Header::now("base_link"),
                     step,
