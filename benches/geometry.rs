@@ -1,14 +1,15 @@
 //! Back-projection speed: a full 640x480 depth image to a robot-frame point
 //! cloud and a single point, next to a plain copy of the same depth image
-//! (the floor any per-pixel pass pays) measured in the same run.
+//! (the floor any per-pixel pass pays) measured in the same run; and the
+//! grasp computed from a 640x480 depth image and a PICK point.
 
 use std::hint::black_box;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use pointing_vla::geometry::glam::DVec3;
 use pointing_vla::geometry::{
-    CameraPreset, DepthLookup, DepthPolicy, DepthRange, DepthView, NormalizedPoint, PointCloud,
-    lift, lift_depth_image_into,
+    CameraPreset, DepthLookup, DepthPolicy, DepthRange, DepthView, GraspOptions, GraspTarget,
+    NormalizedPoint, PointCloud, compute_grasp, lift, lift_depth_image_into,
 };
 
 /// The table plane (robot z = 0) as the SimplerEnv camera sees it, with a
@@ -125,5 +126,51 @@ fn bench_depth_image(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, bench_depth_image);
+/// A 4.5 x 2 x 3 cm block at (0.3, 0.05) on the table (robot z = 0), seen
+/// by the SimplerEnv camera, the PICK point at its top-face centre.
+fn bench_grasp(c: &mut Criterion) {
+    let preset = CameraPreset::simpler_env_3rd_view();
+    let (cam, t) = (preset.camera, preset.robot_from_camera);
+    let (w, h) = (cam.width(), cam.height());
+    let mut depth = table_depth(&preset);
+    let (lo, hi) = (
+        DVec3::new(0.2775, 0.04, 0.0),
+        DVec3::new(0.3225, 0.06, 0.03),
+    );
+    for v in 0..h {
+        for u in 0..w {
+            let o = t.translation();
+            let ray = t.transform_vector(DVec3::new(
+                (f64::from(u) - cam.cx()) / cam.fx(),
+                (f64::from(v) - cam.cy()) / cam.fy(),
+                1.0,
+            ));
+            // Slab test against the axis-aligned block.
+            let (mut near, mut far) = (0.0f64, f64::INFINITY);
+            for k in 0..3 {
+                let (a, b) = ((lo[k] - o[k]) / ray[k], (hi[k] - o[k]) / ray[k]);
+                near = near.max(a.min(b));
+                far = far.min(a.max(b));
+            }
+            let index = (v * w + u) as usize;
+            if near <= far && depth[index] > 0.0 {
+                depth[index] = near as f32;
+            }
+        }
+    }
+    let view = DepthView::metres(w, h, &depth).unwrap();
+    let top = cam
+        .project(t.inverse().transform_point(DVec3::new(0.3, 0.05, 0.03)))
+        .unwrap();
+    let target = GraspTarget::new(top.to_normalized(w, h).unwrap());
+    let options = GraspOptions::default();
+    let mut group = c.benchmark_group("grasp");
+    group.throughput(Throughput::Elements(1));
+    group.bench_function("compute_grasp on a 640x480 depth image", |b| {
+        b.iter(|| compute_grasp(black_box(&view), &cam, &t, &target, &options).unwrap())
+    });
+    group.finish();
+}
+
+criterion_group!(benches, bench_depth_image, bench_grasp);
 criterion_main!(benches);

@@ -188,7 +188,7 @@ pub enum GeometryError {
     NoDepthAtGraspPoint { col: u32, row: u32, search_px: u32 },
 
     #[error(
-        "no support surface around the grasp point's pixel (col {col}, row {row}): only {points} valid points within {radius_m} m"
+        "no support surface around the grasp point's pixel (col {col}, row {row}): only {points} valid points within {radius_m} m and below the point"
     )]
     NoSupportSurface {
         col: u32,

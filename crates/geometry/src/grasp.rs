@@ -12,7 +12,10 @@
 //!    is projected to a pixel window with the depth at the point, so a
 //!    640x480 image costs a few tens of thousands of lifts, not 300 000.
 //! 2. **Support plane.** The table height is not given. The z values of the
-//!    lifted points within the radius (in xy) go into a 2 mm histogram; the
+//!    lifted points (every other pixel each way) within the radius (in
+//!    xy), from
+//!    [`GraspOptions::max_object_height_m`] below the point under the target
+//!    up to that point, go into a 2 mm histogram; the
 //!    support is the *lowest* level holding at least half as many points as
 //!    the fullest level (so a large object top does not win over the table,
 //!    and a few stray readings below the table do not either). A plane
@@ -209,6 +212,11 @@ pub struct GraspOptions {
     /// support plane. Default 0.004 m: above depth noise, below the flattest
     /// objects (a spoon handle is ~1 cm).
     pub min_object_height_m: f64,
+    /// The tallest object: the support is looked for at most this far below
+    /// the point under the target (never above it), so the floor seen past
+    /// a table's edge, or a taller neighbour, cannot pass for the support.
+    /// Default 0.25 m.
+    pub max_object_height_m: f64,
     /// Radius (xy, metres) around the contact of the part whose axis and
     /// width are measured. Default 0.035 m: a jaw-sized neighbourhood, so a
     /// spoon gives its handle's axis, not the whole spoon's.
@@ -259,6 +267,7 @@ impl Default for GraspOptions {
         Self {
             support_radius_m: 0.12,
             min_object_height_m: 0.004,
+            max_object_height_m: 0.25,
             local_radius_m: 0.035,
             max_opening_m: 0.052,
             opening_margin_m: 0.012,
@@ -290,6 +299,7 @@ impl GraspOptions {
         let positive = [
             ("support_radius_m", self.support_radius_m),
             ("min_object_height_m", self.min_object_height_m),
+            ("max_object_height_m", self.max_object_height_m),
             ("local_radius_m", self.local_radius_m),
             ("max_opening_m", self.max_opening_m),
             ("max_grasp_depth_m", self.max_grasp_depth_m),
@@ -350,6 +360,13 @@ impl GraspOptions {
                 "local_radius_m",
                 self.local_radius_m,
                 "must not exceed support_radius_m",
+            ));
+        }
+        if self.max_object_height_m <= self.min_object_height_m {
+            return Err(bad_option(
+                "max_object_height_m",
+                self.max_object_height_m,
+                "must exceed min_object_height_m",
             ));
         }
         if self.min_points < 3 {
@@ -492,13 +509,14 @@ pub fn compute_grasp(
     let r0 = (i64::from(row) - half_v).max(0) as u32;
     let r1 = (i64::from(row) + half_v).min(i64::from(height) - 1) as u32;
     let window = Window::lift(depth, camera, robot_from_camera, &range, (c0, c1), (r0, r1));
-    let centre_xy = {
+    let centre = {
         let ray = robot_from_camera.transform_vector(camera.ray(pixel));
-        (robot_from_camera.translation() + ray * d0).truncate()
+        robot_from_camera.translation() + ray * d0
     };
+    let centre_xy = centre.truncate();
 
     // 2. The support plane.
-    let plane = support_plane(&window, centre_xy, options, (col, row))?;
+    let plane = support_plane(&window, centre, options, (col, row))?;
 
     // Heights above the plane (NaN where there is no reading).
     let heights: Vec<f32> = window
@@ -814,17 +832,32 @@ impl Plane {
 /// The support plane (module docs, step 2).
 fn support_plane(
     window: &Window,
-    centre: DVec2,
+    target: DVec3,
     options: &GraspOptions,
     pixel: (u32, u32),
 ) -> Result<Plane> {
     let r2 = options.support_radius_m * options.support_radius_m;
+    let centre = target.truncate();
+    // The support is below the target point (or at it, when the point is on
+    // the table), and not further below than the tallest object.
+    let (z_lo, z_hi) = (
+        target.z - options.max_object_height_m,
+        target.z + options.min_object_height_m,
+    );
+    // Every other pixel in each direction: a quarter of the work, still
+    // thousands of table points.
     let near: Vec<DVec3> = window
         .points
         .iter()
+        .enumerate()
+        .filter(|(k, _)| {
+            let (c, r) = (k % window.cols as usize, k / window.cols as usize);
+            c % 2 == 0 && r % 2 == 0
+        })
+        .map(|(_, p)| p)
         .filter(|p| !p.x.is_nan())
         .map(|p| p.as_dvec3())
-        .filter(|p| (p.truncate() - centre).length_squared() <= r2)
+        .filter(|p| (p.truncate() - centre).length_squared() <= r2 && p.z >= z_lo && p.z <= z_hi)
         .collect();
     if near.len() < options.min_points {
         return Err(GeometryError::NoSupportSurface {

@@ -466,6 +466,13 @@ fn input_errors() {
             },
         ),
         (
+            "max_object_height_m",
+            GraspOptions {
+                max_object_height_m: 0.003,
+                ..Default::default()
+            },
+        ),
+        (
             "max_opening_m",
             GraspOptions {
                 max_opening_m: -0.05,
@@ -624,4 +631,30 @@ fn millimetre_depth() {
         support: SUPPORT_TOL_M,
     };
     check_grasp(&grasp, &b, 0.0, b.top_centre(), &rounded).unwrap();
+}
+
+/// Wall time of one grasp on a 640x480 image (run with `--release --
+/// --ignored --nocapture`; the criterion bench `geometry/grasp` is the
+/// reference measurement).
+#[test]
+#[ignore = "timing, not a property"]
+fn timing_640x480() {
+    let camera = camera_640();
+    let t = robot_from_camera();
+    let b = SceneBox::on_table(0.0, 0.3, 0.05, 0.5, DVec3::new(0.045, 0.02, 0.03));
+    let depth = render_tabletop_depth(&camera, &t, 0.0, &[b]);
+    let point = image_point(&camera, &t, b.top_centre()).unwrap();
+    let options = GraspOptions::default();
+    grasp_at(&camera, &depth, point, &options).unwrap();
+    let runs = 200;
+    let start = std::time::Instant::now();
+    for _ in 0..runs {
+        std::hint::black_box(
+            grasp_at(&camera, std::hint::black_box(&depth), point, &options).unwrap(),
+        );
+    }
+    println!(
+        "compute_grasp 640x480: {:?} per call",
+        start.elapsed() / runs
+    );
 }
