@@ -10,7 +10,8 @@
 //! 1. **Window.** Only the pixels that can lie within
 //!    [`GraspOptions::support_radius_m`] of the point are lifted: the radius
 //!    is projected to a pixel window with the depth at the point, so a
-//!    640x480 image costs a few tens of thousands of lifts, not 300 000.
+//!    640x480 image of a table at ~0.45 m costs about 100 000 lifts, not
+//!    300 000 (about 1.5 ms in all, release build).
 //! 2. **Support plane.** The table height is not given. The z values of the
 //!    lifted points (every other pixel each way) within the radius (in
 //!    xy), from
