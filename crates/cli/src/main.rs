@@ -37,7 +37,9 @@ enum Command {
     /// Generate labelled training data from the simulator.
     Dataset(commands::dataset::Args),
     /// Host an executor in this process and serve it over a transport key.
-    ServeExecutor(commands::serve_executor::Args),
+    ServeExecutor(commands::serve::ExecutorArgs),
+    /// Host a world in this process and serve it over a transport key.
+    ServeWorld(commands::serve::WorldArgs),
 }
 
 fn main() -> ExitCode {
@@ -51,6 +53,7 @@ fn main() -> ExitCode {
         Command::Eval(args) => commands::eval::run(args),
         Command::Sim(args) => commands::sim::run(args),
         Command::Dataset(args) => commands::dataset::run(args),
-        Command::ServeExecutor(args) => commands::serve_executor::run(args),
+        Command::ServeExecutor(args) => commands::serve::run_executor(args),
+        Command::ServeWorld(args) => commands::serve::run_world(args),
     }
 }

@@ -6,6 +6,6 @@ pub mod eval;
 pub mod plugin;
 pub mod plugins;
 pub mod run;
-pub mod serve_executor;
+pub mod serve;
 pub mod sim;
 pub mod train;

@@ -58,6 +58,7 @@ impl Target {
             plugin: self.path.clone(),
             sha256: self.sha256.clone(),
             config,
+            world_config: None,
             episode: EpisodeSpec {
                 task: self.task.clone(),
                 episode: self.episode,
