@@ -52,7 +52,12 @@ pub const MAX_GRID_CELLS: usize = 1 << 24;
 
 /// The yaw search evaluates at most this many points per cluster; the final
 /// extents use all of them.
-const YAW_SEARCH_POINTS: usize = 512;
+const YAW_SEARCH_POINTS: usize = 1024;
+/// Points within this of a cluster's top height are its top face, which
+/// gives the yaw when it holds enough points (at least this many and a tenth
+/// of the cluster): fewer pin a rectangle less well than the whole cluster.
+const TOP_BAND_M: f64 = 0.004;
+const TOP_FACE_MIN_POINTS: usize = 100;
 /// Coarse yaw steps over [0, pi/2) before the golden-section refinement.
 const YAW_COARSE_STEPS: usize = 30;
 const YAW_REFINE_ITERATIONS: usize = 16;
@@ -672,8 +677,21 @@ fn fit_box(
         .iter()
         .map(|p| DVec2::new(f64::from(p.x), f64::from(p.y)))
         .collect();
-    let mut scratch = Vec::with_capacity(xy.len());
-    let yaw = footprint_yaw(&xy, &mut scratch);
+    let mut scratch: Vec<f64> = cluster.iter().map(|p| f64::from(p.z)).collect();
+    let top = quantile(&mut scratch, HIGH_QUANTILE);
+
+    // The yaw from the top face when there is one: side faces seen from
+    // one side pile their points on the near edges, and depth noise spreads
+    // them along the view direction, which tilts the smallest rectangle.
+    let top_xy: Vec<DVec2> = cluster
+        .iter()
+        .zip(&xy)
+        .filter(|(p, _)| f64::from(p.z) >= top - TOP_BAND_M)
+        .map(|(_, q)| *q)
+        .collect();
+    let enough = TOP_FACE_MIN_POINTS.max(cluster.len() / 10);
+    let yaw_points = if top_xy.len() >= enough { &top_xy } else { &xy };
+    let yaw = footprint_yaw(yaw_points, &mut scratch);
 
     // Canonical: x along the longer side, yaw in (-pi/2, pi/2].
     let mut footprint = Footprint::at(&xy, yaw, &mut scratch);
@@ -707,9 +725,7 @@ fn fit_box(
         }
     }
 
-    scratch.clear();
-    scratch.extend(cluster.iter().map(|p| f64::from(p.z)));
-    let top = quantile(&mut scratch, HIGH_QUANTILE) + pad;
+    let top = top + pad;
     ObstacleBox {
         name: String::new(),
         center: DVec3::new(center_xy.x, center_xy.y, (support_z + top) / 2.0),
