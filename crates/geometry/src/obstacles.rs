@@ -45,14 +45,17 @@ const HIGH_QUANTILE: f64 = 0.99;
 /// crop is taller than 65 m).
 const SUPPORT_BIN_M: f64 = 1e-3;
 const MAX_SUPPORT_BINS: f64 = 65_536.0;
+/// The support median is taken over at most about this many slab heights.
+const SUPPORT_MEDIAN_POINTS: usize = 4096;
 
 /// The most occupancy-grid cells a crop may need (`cell_m` too small for the
 /// crop otherwise): 2^24 cells, 64 MiB of labels.
 pub const MAX_GRID_CELLS: usize = 1 << 24;
 
-/// The yaw search evaluates at most this many points per cluster; the final
-/// extents use all of them.
-const YAW_SEARCH_POINTS: usize = 1024;
+/// The yaw sweep evaluates at most this many points per cluster, its
+/// refinement at most the second number; the final extents use all of them.
+const YAW_SWEEP_POINTS: usize = 256;
+const YAW_REFINE_POINTS: usize = 2048;
 /// Points within this of a cluster's top height are its top face, which
 /// gives the yaw when it holds enough points (at least this many and a tenth
 /// of the cluster): fewer pin a rectangle less well than the whole cluster.
@@ -60,7 +63,7 @@ const TOP_BAND_M: f64 = 0.004;
 const TOP_FACE_MIN_POINTS: usize = 100;
 /// Coarse yaw steps over [0, pi/2) before the golden-section refinement.
 const YAW_COARSE_STEPS: usize = 30;
-const YAW_REFINE_ITERATIONS: usize = 16;
+const YAW_REFINE_ITERATIONS: usize = 14;
 
 /// The part of the robot frame obstacles are looked for in: an axis-aligned
 /// box, metres, inclusive. It keeps the floor, the walls and the robot's
@@ -509,7 +512,7 @@ struct SampleFrame<'a> {
 
 impl SampleFrame<'_> {
     fn sample<T: Copy>(&self, values: &[T], to_metres: impl Fn(T) -> f32) -> Sampled {
-        let mut points = Vec::new();
+        let mut points = Vec::with_capacity(values.len().div_ceil(self.stride * self.stride));
         let (mut read, mut valid) = (0usize, 0usize);
         for (row, depths) in values
             .chunks_exact(self.width)
@@ -575,17 +578,23 @@ fn estimate_support(points: &[Vec3], options: &ObstacleOptions) -> Result<(f64, 
     }
     let mut z = z_lo + (best_bin as f64 + 0.5) * bin;
     let band = options.support_band_m;
-    let mut heights = Vec::with_capacity(best);
+    // The median of a deterministic subsample of the slab: a few thousand
+    // heights pin it to well under the sensor noise at a fraction of the
+    // cost of selecting among all of them.
+    let step = best.div_ceil(SUPPORT_MEDIAN_POINTS).max(1);
+    let mut heights = Vec::with_capacity(best.min(SUPPORT_MEDIAN_POINTS) + 1);
     let mut count = 0;
     for _ in 0..2 {
         heights.clear();
-        heights.extend(
-            points
-                .iter()
-                .map(|p| f64::from(p.z))
-                .filter(|h| (h - z).abs() <= band),
-        );
-        count = heights.len();
+        count = 0;
+        for h in points.iter().map(|p| f64::from(p.z)) {
+            if (h - z).abs() <= band {
+                if count % step == 0 {
+                    heights.push(h);
+                }
+                count += 1;
+            }
+        }
         if count == 0 {
             break;
         }
@@ -763,43 +772,52 @@ impl Footprint {
 /// The yaw in [0, pi/2) (plus the principal-axes angle as a candidate)
 /// whose robust footprint rectangle has the least area.
 fn footprint_yaw(xy: &[DVec2], scratch: &mut Vec<f64>) -> f64 {
-    // A deterministic subsample keeps the search cheap on big clusters.
-    let step = xy.len().div_ceil(YAW_SEARCH_POINTS).max(1);
-    let sample: Vec<DVec2> = xy.iter().step_by(step).copied().collect();
-    let mut area = |yaw: f64| Footprint::at(&sample, yaw, scratch).area();
+    // Deterministic subsamples keep the search cheap on big clusters: a
+    // small one for the sweep, a larger one for the refinement.
+    let subsample = |most: usize| -> Vec<DVec2> {
+        let step = xy.len().div_ceil(most).max(1);
+        xy.iter().step_by(step).copied().collect()
+    };
+    let (sweep, fine) = (subsample(YAW_SWEEP_POINTS), subsample(YAW_REFINE_POINTS));
+    let area =
+        |set: &[DVec2], yaw: f64, scratch: &mut Vec<f64>| Footprint::at(set, yaw, scratch).area();
 
     let quarter = std::f64::consts::FRAC_PI_2;
     let coarse = quarter / YAW_COARSE_STEPS as f64;
-    let mut best = (principal_yaw(&sample).rem_euclid(quarter), f64::INFINITY);
-    best.1 = area(best.0);
+    let start = principal_yaw(&sweep).rem_euclid(quarter);
+    let mut best = (start, area(&sweep, start, scratch));
     for k in 0..YAW_COARSE_STEPS {
         let yaw = k as f64 * coarse;
-        let a = area(yaw);
+        let a = area(&sweep, yaw, scratch);
         if a < best.1 {
             best = (yaw, a);
         }
     }
-    // Golden-section search on the bracket around the best coarse angle.
+    // Golden-section search on the bracket around the best sweep angle.
     let ratio = (5f64.sqrt() - 1.0) / 2.0;
     let (mut lo, mut hi) = (best.0 - coarse, best.0 + coarse);
     let mut a = hi - ratio * (hi - lo);
     let mut b = lo + ratio * (hi - lo);
-    let (mut fa, mut fb) = (area(a), area(b));
+    let (mut fa, mut fb) = (area(&fine, a, scratch), area(&fine, b, scratch));
     for _ in 0..YAW_REFINE_ITERATIONS {
         if fa <= fb {
             hi = b;
             (b, fb) = (a, fa);
             a = hi - ratio * (hi - lo);
-            fa = area(a);
+            fa = area(&fine, a, scratch);
         } else {
             lo = a;
             (a, fa) = (b, fb);
             b = lo + ratio * (hi - lo);
-            fb = area(b);
+            fb = area(&fine, b, scratch);
         }
     }
     let (yaw, refined) = if fa <= fb { (a, fa) } else { (b, fb) };
-    if refined < best.1 { yaw } else { best.0 }
+    if refined <= area(&fine, best.0, scratch) {
+        yaw
+    } else {
+        best.0
+    }
 }
 
 /// The angle of the major principal axis of the points' 2x2 covariance.
@@ -833,9 +851,20 @@ fn quantile(values: &mut [f64], q: f64) -> f64 {
     *values.select_nth_unstable_by(rank, f64::total_cmp).1
 }
 
+/// The low and high robust quantiles in one pass: the high one is selected
+/// among the elements the first selection left above the low rank.
 fn quantile_range(values: &mut [f64]) -> (f64, f64) {
-    let low = quantile(values, LOW_QUANTILE);
-    let high = quantile(values, HIGH_QUANTILE);
+    let last = (values.len() - 1) as f64;
+    let low_rank = (LOW_QUANTILE * last).floor() as usize;
+    let high_rank = (HIGH_QUANTILE * last).ceil() as usize;
+    let (_, &mut low, above) = values.select_nth_unstable_by(low_rank, f64::total_cmp);
+    let high = if high_rank > low_rank {
+        *above
+            .select_nth_unstable_by(high_rank - low_rank - 1, f64::total_cmp)
+            .1
+    } else {
+        low
+    };
     (low, high)
 }
 
@@ -865,6 +894,16 @@ mod tests {
         assert_eq!(median(&mut even), 2.5);
         let mut one = vec![7.0];
         assert_eq!(quantile_range(&mut one), (7.0, 7.0));
+        // The one-pass range agrees with two separate selections.
+        for n in [2usize, 3, 50, 101, 257] {
+            let values: Vec<f64> = (0..n).map(|i| ((i * 7919) % 1009) as f64).collect();
+            let (mut a, mut b, mut c) = (values.clone(), values.clone(), values);
+            let expected = (
+                quantile(&mut a, LOW_QUANTILE),
+                quantile(&mut b, HIGH_QUANTILE),
+            );
+            assert_eq!(quantile_range(&mut c), expected, "n = {n}");
+        }
     }
 
     #[test]
