@@ -1,14 +1,15 @@
 //! Back-projection speed: a full 640x480 depth image to a robot-frame point
 //! cloud and a single point, next to a plain copy of the same depth image
-//! (the floor any per-pixel pass pays) measured in the same run.
+//! (the floor any per-pixel pass pays) measured in the same run; and the
+//! collision world (support + object boxes) built from a 640x480 depth image.
 
 use std::hint::black_box;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use pointing_vla::geometry::glam::DVec3;
 use pointing_vla::geometry::{
-    CameraPreset, DepthLookup, DepthPolicy, DepthRange, DepthView, NormalizedPoint, PointCloud,
-    lift, lift_depth_image_into,
+    CameraPreset, DepthLookup, DepthPolicy, DepthRange, DepthView, NormalizedPoint,
+    ObstacleOptions, PointCloud, lift, lift_depth_image_into, obstacles_from_depth,
 };
 
 /// The table plane (robot z = 0) as the SimplerEnv camera sees it, with a
@@ -125,5 +126,75 @@ fn bench_depth_image(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, bench_depth_image);
+/// The table (robot z = 0) with three yawed boxes on it, ray cast per pixel:
+/// (centre x, centre y, half x, half y, height, yaw).
+fn tabletop_depth(preset: &CameraPreset) -> Vec<f32> {
+    let boxes = [
+        (0.25, -0.05, 0.03, 0.015, 0.04, 0.5),
+        (0.35, 0.10, 0.02, 0.02, 0.06, -0.3),
+        (0.42, -0.12, 0.04, 0.025, 0.02, 1.2),
+    ];
+    let cam = preset.camera;
+    let t = preset.robot_from_camera;
+    let origin = t.translation();
+    let mut depth = Vec::with_capacity((cam.width() * cam.height()) as usize);
+    for v in 0..cam.height() {
+        for u in 0..cam.width() {
+            let ray = DVec3::new(
+                (f64::from(u) - cam.cx()) / cam.fx(),
+                (f64::from(v) - cam.cy()) / cam.fy(),
+                1.0,
+            );
+            let dir = t.transform_vector(ray);
+            let mut best = if dir.z < 0.0 {
+                -origin.z / dir.z
+            } else {
+                f64::INFINITY
+            };
+            for (x, y, hx, hy, h, yaw) in boxes {
+                let (s, c) = f64::sin_cos(-yaw);
+                let rotate = |p: DVec3| DVec3::new(c * p.x - s * p.y, s * p.x + c * p.y, p.z);
+                let o = rotate(origin - DVec3::new(x, y, h / 2.0));
+                let d = rotate(dir);
+                let half = DVec3::new(hx, hy, h / 2.0);
+                let (a, b) = ((-half - o) / d, (half - o) / d);
+                let enter = a.min(b).max_element();
+                let exit = a.max(b).min_element();
+                if enter <= exit && enter > 0.0 {
+                    best = best.min(enter);
+                }
+            }
+            depth.push(if best.is_finite() { best as f32 } else { 0.0 });
+        }
+    }
+    depth
+}
+
+fn bench_obstacles(c: &mut Criterion) {
+    let preset = CameraPreset::simpler_env_3rd_view();
+    let (w, h) = (preset.camera.width(), preset.camera.height());
+    let depth = tabletop_depth(&preset);
+    let view = DepthView::metres(w, h, &depth).unwrap();
+    let options = ObstacleOptions::default();
+    let world =
+        obstacles_from_depth(&view, &preset.camera, &preset.robot_from_camera, &options).unwrap();
+    assert_eq!(world.objects.len(), 3, "{world:#?}");
+
+    let mut group = c.benchmark_group("obstacles");
+    group.throughput(Throughput::Elements(u64::from(w * h)));
+    group.bench_function("obstacles_from_depth on a 640x480 depth image", |b| {
+        b.iter(|| {
+            obstacles_from_depth(
+                black_box(&view),
+                &preset.camera,
+                &preset.robot_from_camera,
+                &options,
+            )
+            .unwrap()
+        })
+    });
+    group.finish();
+}
+
+criterion_group!(benches, bench_depth_image, bench_obstacles);
 criterion_main!(benches);
