@@ -83,6 +83,23 @@ pub fn grasp_from_observation(
     })
 }
 
+/// Highest point (robot frame, metres) [`tabletop_obstacle_options`] keeps.
+pub const TABLETOP_MAX_Z: f64 = 0.12;
+
+/// Obstacle options for a tabletop under an arm: the default crop, cut at
+/// [`TABLETOP_MAX_Z`] so that the arm hovering over the table is not taken
+/// for an obstacle under it, nor merged with the objects below it (the
+/// planner still self-filters what remains of the robot).
+pub fn tabletop_obstacle_options() -> Result<ObstacleOptions> {
+    let max_z = TABLETOP_MAX_Z;
+    let default = ObstacleOptions::default();
+    let (min, max) = (default.crop.min(), default.crop.max());
+    Ok(ObstacleOptions {
+        crop: crate::obstacles::WorkspaceCrop::new(min, DVec3::new(max.x, max.y, max_z))?,
+        ..default
+    })
+}
+
 /// Obstacle boxes from the observation's depth image: the support first,
 /// then one box per object cluster.
 pub fn collision_from_observation(

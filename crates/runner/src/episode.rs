@@ -11,9 +11,11 @@ use pvla_executors::{
     DriveLimits, Executor, ExecutorError, PluginExecutor, PluginWorld, World, create_builtin,
     create_builtin_world, drive,
 };
-use pvla_geometry::boundary::{collision_from_observation, grasp_from_observation};
+use pvla_geometry::boundary::{
+    collision_from_observation, grasp_from_observation, tabletop_obstacle_options,
+};
 use pvla_geometry::{
-    DepthView, GraspOptions, NormalizedPoint, ObstacleOptions, PinholeCamera, lift_pixel,
+    DepthView, GraspOptions, NormalizedPoint, PinholeCamera, lift_pixel,
 };
 use pvla_interface::WorldDescription;
 
@@ -319,7 +321,7 @@ impl<'a> EpisodeRunner<'a> {
             observation,
             &setup.camera,
             &setup.robot_from_camera,
-            &ObstacleOptions::default(),
+            &tabletop_obstacle_options().map_err(|e| e.to_string())?,
         )
         .map_err(|e| format!("collision world from depth: {e}"))
     }

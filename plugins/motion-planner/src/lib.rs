@@ -13,7 +13,11 @@
 //! and the goal out of those that lower onto it: an obstacle is "the
 //! source" when the pinch point lies within [`SOURCE_MARGIN`] of its
 //! footprint, "the goal" when the place point lies within [`GOAL_MARGIN`]
-//! of it; no obstacle is recognised by name.
+//! of it; no obstacle is recognised by name. A collision world built from
+//! depth also holds the robot itself (the camera sees the arm): obstacles
+//! the robot's collision model already penetrates at its starting joints
+//! are the robot and are dropped (a self filter, as depth-based planning
+//! stacks do with the robot model).
 
 use glam::{DQuat, DVec3};
 use pvla_executors::{BuiltinExecutor, Executor, ExecutorError, FromConfig};
@@ -238,7 +242,8 @@ impl MotionPlanner {
         let held_offset = (grasp_z - grasp.support_z).max(0.0);
         let place_p = DVec3::from_array(place.position);
         let release_z = (place_p.z + held_offset + RELEASE_GAP).max(MIN_EE_HEIGHT);
-        let obstacles = request.collision.obstacles.clone();
+        let start = arm_joints(&self.model, &request.robot)?;
+        let obstacles = self.without_robot(&start, &request.collision.obstacles)?;
         let near = |p: DVec3, margin: f64| -> Vec<usize> {
             obstacles
                 .iter()
@@ -261,6 +266,24 @@ impl MotionPlanner {
             next: 0,
             planning_s: Vec::new(),
         })
+    }
+
+    /// `obstacles` less those the robot penetrates at `q` (it is seeing itself).
+    fn without_robot(&self, q: &[f64], obstacles: &[SceneBox]) -> Result<Vec<SceneBox>, ExecutorError> {
+        let mut kept = Vec::with_capacity(obstacles.len());
+        for b in obstacles {
+            let oriented = pvla_motion::OrientedBox::try_from(b).map_err(|e| {
+                ExecutorError::InvalidRequest(format!("{NAME}: collision world: {e}"))
+            })?;
+            let distance = self
+                .model
+                .min_obstacle_distance(q, std::slice::from_ref(&oriented))
+                .map_err(internal)?;
+            if distance >= 0.0 {
+                kept.push(b.clone());
+            }
+        }
+        Ok(kept)
     }
 
     /// The command of the next segment, planned from `robot`.

@@ -12,8 +12,10 @@
 
 use glam::DVec3;
 use pvla_executors::{DriveLimits, World, drive};
-use pvla_geometry::boundary::{camera_of, collision_from_observation, grasp_from_observation};
-use pvla_geometry::{GraspOptions, ObstacleOptions};
+use pvla_geometry::boundary::{
+    camera_of, collision_from_observation, grasp_from_observation, tabletop_obstacle_options,
+};
+use pvla_geometry::{GraspOptions};
 use pvla_interface::{
     CollisionSource, CollisionWorld, EpisodeSpec, Failure, FailureStage, GeometryKind, SlotTarget,
 };
@@ -134,7 +136,7 @@ pub fn run_episode(
                 &observation,
                 &intrinsics,
                 &robot_from_camera,
-                &ObstacleOptions::default(),
+                &tabletop_obstacle_options().map_err(|e| SimError::InvalidArgument(e.to_string()))?,
             ) {
                 Ok(o) => o,
                 Err(why) => {
