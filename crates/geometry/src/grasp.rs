@@ -47,8 +47,13 @@
 //!    and a minor axis; the jaws close along the minor axis.
 //! 7. **Width and centre.** The extent of the local points along the closing
 //!    axis, between the [`GraspOptions::width_percentile`] and
-//!    1 - `width_percentile` quantiles, is the object's width; the pinch is
-//!    centred across the closing axis at the middle of that extent and stays
+//!    1 - `width_percentile` quantiles, is the visible width; the pinch is
+//!    centred across the closing axis at the middle of the *ridge* (the
+//!    points near the top, [`GraspOptions::ridge_fraction`], on a 2 cm strip
+//!    across the jaws: the top is seen whole, the sides only from the
+//!    camera's; the whole extent's middle without a ridge), the width is the visible
+//!    extent mirrored about it (the hidden far side is taken to mirror the
+//!    seen near side), and the pinch stays
 //!    where the seed is along the major axis. Steps 5-7 run three times, the
 //!    disc recentred each time at the pinch found by the previous pass: a
 //!    disc around a point near a corner clips the part asymmetrically and
@@ -87,6 +92,10 @@ const MAX_SUPPORT_BINS: usize = 4096;
 /// Passes of steps 5-7: the first disc is centred on the seed, the next
 /// ones on the middle of the extent across the jaws found by the previous.
 const LOCAL_ITERATIONS: usize = 3;
+/// Half-width (m) along the part of the strip across the jaws whose ridge
+/// centres the pinch: about a pad's half-width, so a neighbouring part (a
+/// spoon's bowl) stays out of it.
+const RIDGE_STRIP_HALF_M: f64 = 0.01;
 
 /// An OFG heatmap of logits over the whole image, validated: every logit
 /// finite, `width * height` of them, row-major.
@@ -253,6 +262,16 @@ pub struct GraspOptions {
     pub top_percentile: f64,
     /// Fewest local points to estimate an axis from. Default 10.
     pub min_points: usize,
+    /// The *ridge*: the local points within this fraction of the object's
+    /// height below its top (at least 3 mm). The camera sees an object from
+    /// one side, so its far side is hidden and the visible extent is lopsided
+    /// toward the camera; the top (a box's face, a rounded object's crest) is
+    /// seen whole and is centred on the part. On the strip across the jaws
+    /// at the pinch, the centre comes from the ridge when it has
+    /// `min_points` points, and the width is the visible extent mirrored
+    /// about that centre. Default 0.2 (on a round
+    /// crest, surface tilted up to 37 degrees: seen from a camera 45 degrees up).
+    pub ridge_fraction: f64,
     /// With a heatmap, a local point weighs exp(logit - max logit) of its
     /// cell in the axis covariance, and points below this relative weight
     /// are left out of it (the width and height use all local points).
@@ -280,6 +299,7 @@ impl Default for GraspOptions {
             width_percentile: 0.01,
             top_percentile: 0.98,
             min_points: 10,
+            ridge_fraction: 0.2,
             heatmap_threshold: 0.1,
             depth_range: DepthRange::new(0.05, 10.0).expect("a constant valid range"),
         }
@@ -334,6 +354,13 @@ impl GraspOptions {
                 0.5,
                 1.0,
                 "must be in (0.5, 1]",
+            ),
+            (
+                "ridge_fraction",
+                self.ridge_fraction,
+                0.0,
+                1.0,
+                "must be in (0, 1]",
             ),
             (
                 "heatmap_threshold",
@@ -558,17 +585,32 @@ pub fn compute_grasp(
             cell_m,
         );
         let closing = major.perp();
-        let mut across: Vec<f64> = local
-            .iter()
-            .map(|&k| {
-                let p = window.points[k];
-                (DVec2::new(p.x.into(), p.y.into()) - seed_xy).dot(closing)
-            })
-            .collect();
+        let xy = |k: usize| {
+            let p = window.points[k];
+            DVec2::new(p.x.into(), p.y.into()) - seed_xy
+        };
+        let mut across: Vec<f64> = local.iter().map(|&k| xy(k).dot(closing)).collect();
         let lo = quantile(&mut across, options.width_percentile);
         let hi = quantile(&mut across, 1.0 - options.width_percentile);
-        disc_centre = seed_xy + closing * ((lo + hi) / 2.0);
-        part = Some((local, closing, eigenvalue_ratio, hi - lo));
+        // The ridge on the strip across the jaws at the pinch.
+        let along_pinch = (disc_centre - seed_xy).dot(major);
+        let strip: Vec<usize> = local
+            .iter()
+            .copied()
+            .filter(|&k| (xy(k).dot(major) - along_pinch).abs() <= RIDGE_STRIP_HALF_M)
+            .collect();
+        let ridge = ridge_of(&strip, &heights, options);
+        let (middle, width) = if ridge.len() >= options.min_points {
+            let mut crest: Vec<f64> = ridge.iter().map(|&k| xy(k).dot(closing)).collect();
+            let middle = (quantile(&mut crest, options.width_percentile)
+                + quantile(&mut crest, 1.0 - options.width_percentile))
+                / 2.0;
+            (middle, 2.0 * (middle - lo).max(hi - middle))
+        } else {
+            ((lo + hi) / 2.0, hi - lo)
+        };
+        disc_centre = seed_xy + major * along_pinch + closing * middle;
+        part = Some((local, closing, eigenvalue_ratio, width));
     }
     let (local, mut closing, eigenvalue_ratio, object_width_m) =
         part.expect("at least one iteration");
@@ -612,6 +654,22 @@ pub fn compute_grasp(
         eigenvalue_ratio,
         seed_pixel: seed,
     })
+}
+
+/// The ridge of `strip`: its points within [`GraspOptions::ridge_fraction`]
+/// of the strip's height (at least 3 mm) below its top.
+fn ridge_of(strip: &[usize], heights: &[f32], options: &GraspOptions) -> Vec<usize> {
+    if strip.is_empty() {
+        return Vec::new();
+    }
+    let mut h: Vec<f64> = strip.iter().map(|&k| f64::from(heights[k])).collect();
+    let top = quantile(&mut h, options.top_percentile);
+    let floor = top - (options.ridge_fraction * top).max(0.003);
+    strip
+        .iter()
+        .copied()
+        .filter(|&k| f64::from(heights[k]) >= floor)
+        .collect()
 }
 
 /// The segment's points within the local radius (xy) of `centre`.
