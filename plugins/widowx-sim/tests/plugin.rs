@@ -1,95 +1,185 @@
-//! The simulator built as a C ABI plugin (`libpvla_widowx_sim.so`): it
-//! passes the conformance suite, and through the ABI it runs the same
-//! simulation as the built-in executor.
+//! The simulator as a world three ways: built in, as a C ABI plugin
+//! (`libpvla_widowx_sim.so`) and served over Zenoh. The plugin passes the
+//! world conformance suite, and the same episode driven by the built-in
+//! planner executor gives bit-identical robot states and the same judgement
+//! through every path (the physics is deterministic).
 
 #[path = "../../../crates/executors/tests/support/mod.rs"]
 mod support;
 
-use pvla_contracts::{EpisodeSpec, ExecuteRequest, GeometryKind, SlotTarget};
-use pvla_executors::conformance::{self, Case, ConformanceOptions};
-use pvla_executors::{Executor, PluginExecutor};
-use pvla_widowx_sim::executor::{SimConfig, WidowXSim};
+use std::time::{Duration, Instant};
+
+use pvla_executors::conformance::{self, Case, ConformanceOptions, PluginKind};
+use pvla_executors::remote::{BlockingTransport, RemoteWorld, TransportConfig, serve_world};
+use pvla_executors::{DriveLimits, DriveReport, ExecutorError, PluginWorld, World, drive};
+use pvla_geometry::GraspOptions;
+use pvla_geometry::boundary::{
+    camera_of, collision_from_observation, grasp_from_observation, tabletop_obstacle_options,
+};
+use pvla_interface::{CollisionSource, CollisionWorld, EpisodeSpec, GeometryKind, SlotTarget};
+use pvla_motion_planner::{MotionPlanner, PlannerConfig};
+use pvla_transport::{Backend, ZenohConfig};
 use pvla_widowx_sim::oracle;
+use pvla_widowx_sim::world::{SimConfig, WidowXWorld};
 use serde_json::json;
 
 /// Small observations: rendering is not what is under test.
 fn config() -> serde_json::Value {
-    json!({"width": 160, "height": 120})
+    json!({"width": 320, "height": 240})
+}
+
+fn builtin() -> WidowXWorld {
+    WidowXWorld::new(SimConfig::from_json(&config()).unwrap()).unwrap()
 }
 
 fn episode() -> EpisodeSpec {
     EpisodeSpec {
         task: "carrot_on_plate".into(),
-        episode: 0,
+        episode: 5,
         seed: None,
     }
 }
 
 #[test]
-fn the_sim_plugin_passes_conformance() {
+fn the_sim_plugin_passes_world_conformance() {
     let plugin = support::build_rust_plugin("pvla-widowx-sim");
+    assert_eq!(
+        conformance::exported_kinds(&plugin).unwrap(),
+        [PluginKind::World]
+    );
     let options = ConformanceOptions {
         plugin,
         sha256: None,
         config: config(),
+        world_config: None,
         episode: episode(),
     };
     let report = conformance::run_suite(&options, |case| conformance::run_case(case, &options));
     assert!(report.passed(), "\n{}", report.table());
-    assert_eq!(report.results.len(), Case::ALL.len());
+    assert_eq!(report.results.len(), Case::of(PluginKind::World).len());
 }
 
-fn point(slot: &str, position: glam::DVec3) -> SlotTarget {
-    SlotTarget {
+/// One oracle episode through `world`: ground-truth targets (from a
+/// reference built-in world, so every path gets the same ones), the grasp
+/// and the collision world from the observation `world` returns, the
+/// built-in planner executor.
+fn oracle_episode(world: &mut dyn World) -> DriveReport {
+    let mut reference = builtin();
+    reference.start(&episode()).unwrap();
+    let targets = oracle::ground_truth(reference.episode().unwrap());
+    let pick_point = reference.camera().project_normalized(targets.pick).unwrap();
+    let place_point = reference.camera().project_normalized(targets.place).unwrap();
+    let observation = world.reset(&episode()).unwrap();
+    let (camera, robot_from_camera) = camera_of(&observation.camera).unwrap();
+    let grasp = grasp_from_observation(
+        &observation,
+        &camera,
+        &robot_from_camera,
+        pick_point,
+        None,
+        &GraspOptions::default(),
+    )
+    .unwrap();
+    let collision = CollisionWorld {
+        source: CollisionSource::Depth,
+        obstacles: collision_from_observation(
+            &observation,
+            &camera,
+            &robot_from_camera,
+            &tabletop_obstacle_options().unwrap(),
+        )
+        .unwrap(),
+    };
+    let target = |slot: &str, position: glam::DVec3, image_point, grasp| SlotTarget {
         slot: slot.into(),
         head: "oracle".into(),
         kind: GeometryKind::Point,
         position: position.to_array(),
         orientation_xyzw: None,
-        image_point: [0.5, 0.5],
+        image_point,
         heatmap: None,
         trajectory: None,
-    }
+        grasp,
+    };
+    let mut planner = MotionPlanner::new(PlannerConfig::default()).unwrap();
+    drive(
+        world,
+        &mut planner,
+        &episode(),
+        vec![
+            target("pick", targets.pick, pick_point, Some(grasp)),
+            target("place", targets.place, place_point, None),
+        ],
+        &observation,
+        collision,
+        DriveLimits::default(),
+    )
+    .unwrap()
+}
+
+/// What must agree between two paths: everything but wall-clock timings.
+fn assert_same(a: &DriveReport, b: &DriveReport, what: &str) {
+    assert_eq!(a.robot_states, b.robot_states, "{what}: robot states differ");
+    assert_eq!(a.evaluation, b.evaluation, "{what}: evaluations differ");
+    assert_eq!(a.outcome.success, b.outcome.success, "{what}");
+    assert_eq!(a.outcome.failure, b.outcome.failure, "{what}");
+    assert_eq!(
+        (a.executor_calls, a.commands),
+        (b.executor_calls, b.commands),
+        "{what}"
+    );
 }
 
 #[test]
 fn the_sim_plugin_runs_the_same_episode_as_the_builtin() {
     let plugin = support::build_rust_plugin("pvla-widowx-sim");
-    let mut loaded = PluginExecutor::open(&plugin, None, &config()).unwrap();
-    let mut builtin = WidowXSim::new(SimConfig::from_json(&config()).unwrap()).unwrap();
-    assert_eq!(loaded.describe(), builtin.describe());
-    assert!(
-        loaded
-            .describe()
-            .slots
-            .iter()
-            .all(|s| s.kind == GeometryKind::Point),
-        "{:?}",
-        loaded.describe()
-    );
+    let mut loaded = PluginWorld::open(&plugin, None, &config()).unwrap();
+    let mut inside = builtin();
+    assert_eq!(loaded.describe(), inside.describe());
+    let direct = oracle_episode(&mut inside);
+    assert!(direct.outcome.success, "{:?}", direct.outcome);
+    assert!(direct.commands >= 8, "{} commands", direct.commands);
+    assert_same(&direct, &oracle_episode(&mut loaded), "plugin");
+}
 
-    let start = loaded.reset(&episode()).unwrap();
-    assert_eq!(start.scene, builtin.reset(&episode()).unwrap().scene);
-    let truth = oracle::ground_truth(builtin.episode().unwrap());
-    let request = ExecuteRequest {
-        targets: vec![point("pick", truth.pick), point("place", truth.place)],
-        robot: start.observation.as_ref().unwrap().robot.clone(),
-        scene: start.scene.clone(),
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn zenoh(listen: Vec<String>, connect: Vec<String>) -> TransportConfig {
+    TransportConfig {
+        kind: Backend::Zenoh,
+        zenoh: ZenohConfig {
+            listen,
+            connect,
+            ..ZenohConfig::default()
+        },
+        ..TransportConfig::default()
+    }
+}
+
+#[test]
+fn the_sim_over_zenoh_runs_the_same_episode_as_in_process() {
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let server = BlockingTransport::open(&zenoh(vec![endpoint.clone()], vec![])).unwrap();
+    let _served = serve_world(Box::new(builtin()), &server, "pvla/world/sim").unwrap();
+    let client = zenoh(vec![], vec![endpoint]);
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let mut remote = loop {
+        match RemoteWorld::connect("pvla/world/sim", &client, Duration::from_secs(30)) {
+            Ok(w) => break w,
+            Err(e @ ExecutorError::Unreachable { .. }) if Instant::now() < deadline => {
+                eprintln!("not yet: {e}");
+                std::thread::sleep(Duration::from_millis(100));
+            }
+            Err(e) => panic!("never connected: {e}"),
+        }
     };
-    let through_abi = loaded.execute(&request).unwrap();
-    let direct = builtin.execute(&request).unwrap();
-    assert!(through_abi.success, "{through_abi:?}");
-    assert_eq!(through_abi.success, direct.success);
-    assert_eq!(
-        through_abi.trajectory.as_ref().map(|t| t.positions.len()),
-        direct.trajectory.as_ref().map(|t| t.positions.len())
-    );
-
-    // A target that the arm cannot reach fails as a task outcome, not an error.
-    let mut far = request.clone();
-    far.targets[1].position = [3.0, 0.0, 0.1];
-    loaded.reset(&episode()).unwrap();
-    let outcome = loaded.execute(&far).unwrap();
-    assert!(!outcome.success);
-    assert!(outcome.failure.is_some(), "{outcome:?}");
+    let direct = oracle_episode(&mut builtin());
+    assert!(direct.outcome.success, "{:?}", direct.outcome);
+    assert_same(&direct, &oracle_episode(&mut remote), "zenoh");
 }
