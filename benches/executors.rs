@@ -78,7 +78,8 @@ fn execute_overhead(c: &mut Criterion) {
         &mut c_through_abi,
         &mut remote,
     ] {
-        assert!(executor.execute(&request).unwrap().success);
+        let step = executor.execute(&request).unwrap();
+        assert!(step.done && step.failure.is_none(), "{step:?}");
     }
 
     let mut group = c.benchmark_group("executor_execute");

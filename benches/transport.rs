@@ -69,6 +69,7 @@ fn observation() -> Message {
             robot: RobotState {
                 joint_names: (0..6).map(|i| format!("joint{i}")).collect(),
                 positions: vec![0.1; 6],
+                end_effector: None,
             },
             instruction: "put the spoon on the towel".into(),
             fields: BTreeMap::from([("source".to_string(), "the spoon".to_string())]),

@@ -145,8 +145,8 @@ fn a_killed_server_is_unreachable_and_a_restarted_one_serves_the_next_request() 
     };
     assert_eq!(remote.describe().name, "reachability-c");
     let request = valid_request(&remote.describe().slots).unwrap();
-    let outcome = remote.execute(&request).unwrap();
-    assert!(outcome.success, "{outcome:?}");
+    let step = remote.execute(&request).unwrap();
+    assert!(step.done && step.failure.is_none(), "{step:?}");
     let mut missing_place = request.clone();
     missing_place.targets.retain(|t| t.slot != "place");
     let err = remote.execute(&missing_place).unwrap_err();
@@ -155,7 +155,7 @@ fn a_killed_server_is_unreachable_and_a_restarted_one_serves_the_next_request() 
         "{err}"
     );
     // The server survived its executor's error.
-    assert!(remote.execute(&request).unwrap().success);
+    assert!(remote.execute(&request).unwrap().failure.is_none());
     server.kill();
 
     // 2. A server whose executor never returns, SIGKILLed mid-request.
@@ -180,14 +180,18 @@ fn a_killed_server_is_unreachable_and_a_restarted_one_serves_the_next_request() 
     assert!(!recorded.success);
     let failure = recorded.failure.unwrap();
     assert_eq!(failure.stage, FailureStage::Other);
-    assert_eq!(failure.reason, "executor unreachable");
+    assert!(
+        failure.reason.starts_with("executor unreachable"),
+        "{}",
+        failure.reason
+    );
 
     // 3. Restarted: the same client's next execute succeeds.
     let listen = free_endpoint();
     let _server = Server::start(&reachability, &key, &client_endpoint, Some(&listen));
     assert_eq!(wait_reachable(&remote), "reachability-c");
-    let outcome = remote.execute(&request).unwrap();
-    assert!(outcome.success, "{outcome:?}");
+    let step = remote.execute(&request).unwrap();
+    assert!(step.done && step.failure.is_none(), "{step:?}");
 
     // `pvla plugins --pipeline` describes the remote executor of a pipeline.
     let dir = tempfile::tempdir().unwrap();

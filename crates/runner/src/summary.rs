@@ -285,7 +285,13 @@ mod tests {
             record("carrot_on_plate", 3, Some(FailureStage::Place)),
         ];
         let tasks = vec!["spoon_on_towel".to_string(), "carrot_on_plate".to_string()];
-        let s = Summary::new("p.toml".into(), None, &tasks, &records);
+        let setup = |grasp: &str| ExecutionSetup {
+            world: "widowx-sim".into(),
+            executor: "motion-planner".into(),
+            grasp: grasp.into(),
+            collision: "depth".into(),
+        };
+        let s = Summary::new("p.toml".into(), setup("perception"), None, &tasks, &records);
         assert_eq!(s.tasks[0].success_rate, 50.0);
         assert_eq!(s.tasks[1].success_rate, 75.0);
         assert_eq!(s.average_success_rate, 62.5);
@@ -295,5 +301,10 @@ mod tests {
         let table = s.to_string();
         assert!(table.contains("Spoon") && table.contains("Carrot") && table.contains("Avg"));
         assert!(table.contains("62.5%"), "{table}");
+        assert!(table.contains("grasps from perception"), "{table}");
+        assert!(!table.contains("DEBUG AID"), "{table}");
+        // A run on the simulator's grasp says so in its header.
+        let hinted = Summary::new("p.toml".into(), setup("simulator"), None, &tasks, &records);
+        assert!(hinted.to_string().contains("DEBUG AID"));
     }
 }
