@@ -28,13 +28,15 @@ fn row<'a>(table: &'a str, case: &str) -> &'a str {
         .unwrap_or_else(|| panic!("no row {case} in\n{table}"))
 }
 
-fn check_passes(plugin: &Path) {
+fn check_passes(plugin: &Path, cases: usize) {
     let output = pvla(&[
         "plugin",
         "check",
         plugin.to_str().unwrap(),
         "--config",
         WORKSPACE_CONFIG,
+        "--world-config",
+        "{}",
     ]);
     let table = stdout(&output);
     assert!(
@@ -42,7 +44,10 @@ fn check_passes(plugin: &Path) {
         "{table}\n{}",
         String::from_utf8_lossy(&output.stderr)
     );
-    assert!(table.contains("13 cases, 13 passed, 0 failed"), "{table}");
+    assert!(
+        table.contains(&format!("{cases} cases, {cases} passed, 0 failed")),
+        "{table}"
+    );
     assert!(
         row(&table, "execute_nan_position").contains("pass"),
         "{table}"
@@ -51,14 +56,16 @@ fn check_passes(plugin: &Path) {
 
 #[test]
 fn the_c_plugin_passes_plugin_check() {
-    check_passes(&support::compile_c_plugin(
-        "examples/c-plugin/reachability.c",
-    ));
+    check_passes(
+        &support::compile_c_plugin("examples/c-plugin/reachability.c"),
+        16,
+    );
 }
 
 #[test]
 fn the_rust_plugin_passes_plugin_check() {
-    check_passes(&support::build_rust_plugin("pvla-example-reachability"));
+    // The example exports an executor and a point-mass world: both suites.
+    check_passes(&support::build_rust_plugin("pvla-example-reachability"), 26);
 }
 
 #[test]
@@ -75,7 +82,7 @@ fn a_crashing_plugin_is_reported_and_the_checker_survives() {
         "{table}"
     );
     assert!(row(&table, "destroy").contains("crashed"), "{table}");
-    assert!(table.contains("13 cases"), "{table}");
+    assert!(table.contains("16 cases"), "{table}");
 }
 
 #[test]
@@ -105,7 +112,7 @@ fn a_wrong_abi_version_fails_the_check_with_both_versions() {
     assert_eq!(output.status.code(), Some(1), "{table}");
     let abi = row(&table, "abi_version");
     assert!(
-        abi.contains("version 42") && abi.contains("version 1"),
+        abi.contains("version 1") && abi.contains("version 2"),
         "{table}"
     );
     assert!(row(&table, "execute_valid").contains("not run"), "{table}");

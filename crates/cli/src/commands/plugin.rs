@@ -36,6 +36,10 @@ struct Target {
     /// `[executor] config` table).
     #[arg(long, default_value = "{}")]
     config: String,
+    /// For a library that exports both an executor and a world: the
+    /// world's config (default: `--config`).
+    #[arg(long)]
+    world_config: Option<String>,
     /// Refuse the file unless its sha256 is this (64 hex digits).
     #[arg(long)]
     sha256: Option<String>,
@@ -58,7 +62,17 @@ impl Target {
             plugin: self.path.clone(),
             sha256: self.sha256.clone(),
             config,
-            world_config: None,
+            world_config: match &self.world_config {
+                None => None,
+                Some(text) => {
+                    let value: serde_json::Value = serde_json::from_str(text)
+                        .map_err(|e| format!("--world-config {text:?} is not JSON: {e}"))?;
+                    if !value.is_object() {
+                        return Err(format!("--world-config must be a JSON object, got {value}"));
+                    }
+                    Some(value)
+                }
+            },
             episode: EpisodeSpec {
                 task: self.task.clone(),
                 episode: self.episode,
@@ -80,6 +94,9 @@ impl Target {
         ];
         if let Some(sha) = &self.sha256 {
             args.extend(["--sha256".into(), sha.into()]);
+        }
+        if let Some(config) = &self.world_config {
+            args.extend(["--world-config".into(), config.into()]);
         }
         args
     }

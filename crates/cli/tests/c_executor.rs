@@ -1,0 +1,155 @@
+//! A pure executor plugin in C (`examples/c-plugin/cartesian_pick_place.c`:
+//! no observation of its own, a closed-loop Cartesian controller written
+//! against `pvla_executor.h` alone) runs `pvla run` episodes against the
+//! widowx-sim world three ways: the world built in, the world as its C ABI
+//! plugin, and world and executor each served by `pvla serve-*` in its own
+//! process over Zenoh. The records agree episode for episode.
+
+#[path = "../../executors/tests/support/mod.rs"]
+mod support;
+
+use std::io::{BufRead, BufReader};
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+
+fn pvla() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_pvla"));
+    c.current_dir(support::workspace_root());
+    c
+}
+
+/// A `pvla serve-*` child, killed on drop.
+struct Served(Child);
+
+impl Served {
+    fn start(args: &[&str]) -> Served {
+        let mut child = pvla()
+            .args(args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        let mut line = String::new();
+        BufReader::new(child.stdout.take().unwrap())
+            .read_line(&mut line)
+            .unwrap();
+        assert!(line.starts_with("serving "), "{args:?}: {line}");
+        Served(child)
+    }
+}
+
+impl Drop for Served {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn free_endpoint() -> String {
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    format!("tcp/127.0.0.1:{port}")
+}
+
+/// Run `pipeline` (a TOML text extending the main example) and return the
+/// records without their timings.
+fn run(dir: &Path, name: &str, sections: &str) -> Vec<serde_json::Value> {
+    let example = support::workspace_root().join("examples/bridge_widowx.toml");
+    let out = dir.join(name);
+    let pipeline = dir.join(format!("{name}.toml"));
+    std::fs::write(
+        &pipeline,
+        format!(
+            "extends = {:?}\n{sections}\n[run]\ntasks = [\"carrot_on_plate\"]\nepisodes = 2\noutput = {:?}\n",
+            example.to_str().unwrap(),
+            out.to_str().unwrap()
+        ),
+    )
+    .unwrap();
+    let output = pvla()
+        .args(["run", pipeline.to_str().unwrap(), "--quiet", "--no-overlays"])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(
+        output.status.success(),
+        "{name}: {stdout}\n{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    assert!(
+        stdout.contains("executor cartesian-pick-place-c, grasps from perception"),
+        "{stdout}"
+    );
+    std::fs::read_to_string(out.join("episodes.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let mut r: serde_json::Value = serde_json::from_str(l).unwrap();
+            let r = r.as_object_mut().unwrap();
+            for timing in ["readout_s", "planning_s", "execution_s"] {
+                r.remove(timing);
+            }
+            for slot in r["slots"].as_array_mut().unwrap() {
+                slot.as_object_mut().unwrap().remove("readout_s");
+            }
+            serde_json::Value::Object(r.clone())
+        })
+        .collect()
+}
+
+#[test]
+fn a_pure_c_executor_runs_against_the_world_in_process_as_a_plugin_and_served() {
+    let executor = support::compile_c_plugin("examples/c-plugin/cartesian_pick_place.c");
+    let world = support::build_rust_plugin("pvla-widowx-sim");
+    let dir = tempfile::tempdir().unwrap();
+    let executor_section = format!(
+        "[executor]\nplugin = {:?}\ncollision = \"none\"\n",
+        executor.to_str().unwrap()
+    );
+    let builtin = run(dir.path(), "builtin", &executor_section);
+    assert_eq!(builtin.len(), 2);
+    assert!(
+        builtin.iter().all(|r| r["success"] == true),
+        "{builtin:#?}"
+    );
+    let plugin = run(
+        dir.path(),
+        "plugin",
+        &format!(
+            "{executor_section}[world]\nplugin = {:?}\n",
+            world.to_str().unwrap()
+        ),
+    );
+    assert_eq!(plugin, builtin);
+
+    let (w, e) = (free_endpoint(), free_endpoint());
+    let _world = Served::start(&[
+        "serve-world",
+        "--world",
+        "widowx-sim",
+        "--key",
+        "pvla/world/sim",
+        "--listen",
+        &w,
+    ]);
+    let _executor = Served::start(&[
+        "serve-executor",
+        "--executor",
+        executor.to_str().unwrap(),
+        "--key",
+        "pvla/executor/cartesian",
+        "--listen",
+        &e,
+    ]);
+    let served = run(
+        dir.path(),
+        "served",
+        &format!(
+            "[world]\nremote = \"pvla/world/sim\"\n[executor]\nremote = \"pvla/executor/cartesian\"\ncollision = \"none\"\n[transport]\nkind = \"zenoh\"\n[transport.zenoh]\nconnect = [\"{w}\", \"{e}\"]\n"
+        ),
+    );
+    assert_eq!(served, builtin);
+}
