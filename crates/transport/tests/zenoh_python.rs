@@ -1,19 +1,33 @@
-//! Interop with a real Python Zenoh peer (PyPI `eclipse-zenoh` + `msgpack`):
-//! it decodes every message kind the Rust side publishes, and its queryable
-//! answers a Rust request. Mandatory under CI=true; skipped loudly otherwise
-//! when python3 or the packages are missing.
+//! Interop with a real Python Zenoh peer (PyPI `eclipse-zenoh` + `msgpack`,
+//! `tests/python/zenoh_peer.py`, a decoder written from the README's wire
+//! description of schema 2): it decodes every message kind the Rust side
+//! publishes, with every optional present and absent, and prints what it
+//! read, which is compared with what was sent; and its queryable answers a
+//! Rust `execute_request` with an `execute_result` built from what it read.
+//! Mandatory under CI=true; elsewhere skipped, loudly, when python3 or the
+//! packages are missing.
 #![cfg(feature = "zenoh")]
 
 mod common;
 #[path = "common/summary.rs"]
+#[allow(dead_code)]
 mod summary;
+#[path = "common/zenoh_summary.rs"]
+mod zenoh_summary;
 
-use std::io::{BufRead, BufReader, Lines};
+use std::io::{BufRead, BufReader, Lines, Write};
 use std::process::{Child, ChildStdout, Command, Stdio};
 use std::time::Duration;
 
+use pvla_interface::{
+    CollisionSource, CollisionWorld, Command as RobotCommand, EpisodeSpec, Evaluation,
+    GripperAction, GripperCommand, JointTrajectory, WorldDescription,
+};
 use pvla_transport::zenoh::ZenohTransport;
-use pvla_transport::{Message, Transport, ZenohConfig};
+use pvla_transport::{
+    CommandMsg, DescriptionMsg, EpisodeSpecMsg, EvaluationMsg, Message, MessageKind, Transport,
+    ZenohConfig,
+};
 
 const WAIT: Duration = Duration::from_secs(20);
 
@@ -21,11 +35,29 @@ fn script() -> std::path::PathBuf {
     std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/python/zenoh_peer.py")
 }
 
-fn python_ready() -> bool {
-    common::require(
-        "python3 with eclipse-zenoh and msgpack",
-        common::python_has("zenoh, msgpack"),
-    )
+const INSTALL: &str = "python3 -m pip install eclipse-zenoh==1.10.2 msgpack==1.2.4";
+
+/// Whether python3 can import `zenoh` and `msgpack`. When it cannot, the
+/// test fails under `CI=true` and is otherwise skipped with a line on
+/// stderr that says so (`cargo test` shows it; `--nocapture` is not needed).
+fn python_ready(test: &str) -> bool {
+    if common::python_has("zenoh, msgpack") {
+        return true;
+    }
+    if std::env::var("CI").is_ok_and(|v| v == "true") {
+        panic!(
+            "python zenoh peer not installed (python3 cannot import zenoh, msgpack), \
+             and {test} is mandatory under CI=true: {INSTALL} (see .ci/run)"
+        );
+    }
+    // Straight to the process's stderr: `eprintln!` in a test is captured
+    // and shown only when the test fails, and a skip passes.
+    let _ = writeln!(
+        std::io::stderr(),
+        "\nSKIPPED: python zenoh peer not installed ({test}: python3 cannot import zenoh, \
+         msgpack; {INSTALL}; mandatory under CI=true)\n"
+    );
+    false
 }
 
 struct Peer {
@@ -74,15 +106,93 @@ fn free_port() -> u16 {
         .port()
 }
 
+/// Every sample, plus what makes each optional appear both present and
+/// absent and each command kind travel alone: the messages the subscriber
+/// test publishes.
+fn interop_messages() -> Vec<Message> {
+    let mut messages = common::samples();
+    for (i, command) in common::commands().into_iter().enumerate() {
+        messages.push(
+            CommandMsg {
+                header: common::header("base_link", 100 + i as i64),
+                command,
+            }
+            .into(),
+        );
+    }
+    let mut bare = common::execute_request();
+    bare.header = common::header("base_link", -5);
+    bare.request.step = 3;
+    bare.request.observation = None;
+    bare.request.robot.end_effector = None;
+    bare.request.collision = CollisionWorld::empty();
+    for t in &mut bare.request.targets {
+        t.grasp = None;
+        t.orientation_xyzw = None;
+    }
+    messages.push(bare.into());
+    let mut sim = common::execute_request();
+    sim.request.collision.source = CollisionSource::Simulator;
+    messages.push(sim.into());
+    messages.push(
+        EpisodeSpecMsg {
+            header: common::header("", 110),
+            episode: EpisodeSpec {
+                task: "cube_in_bowl".into(),
+                episode: 0,
+                seed: None,
+            },
+        }
+        .into(),
+    );
+    messages.push(
+        EvaluationMsg {
+            header: common::header("", 111),
+            evaluation: Evaluation {
+                success: true,
+                failure: None,
+                facts: Default::default(),
+                time_s: 3.5,
+            },
+        }
+        .into(),
+    );
+    messages.push(
+        DescriptionMsg::world(
+            common::header("", 112),
+            2,
+            &WorldDescription {
+                name: "widowx-sim".into(),
+                version: "0.3".into(),
+                tasks: vec!["spoon_on_towel".into(), "cube_in_bowl".into()],
+                commands: pvla_interface::CommandKind::ALL.to_vec(),
+                robot: "widowx_250s".into(),
+                joint_names: common::robot().joint_names,
+                control_hz: 5.0,
+                camera: common::camera(640, 480),
+                capabilities: vec!["collision_boxes".into(), "grasp_hint".into()],
+            },
+        )
+        .into(),
+    );
+    messages.push(common::observation(640, 480).into());
+    for kind in MessageKind::ALL {
+        assert!(
+            messages.iter().any(|m| m.kind() == kind),
+            "no {kind} message for the python peer"
+        );
+    }
+    messages
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_python_subscriber_decodes_every_message_kind() {
-    if !python_ready() {
+    if !python_ready("a_python_subscriber_decodes_every_message_kind") {
         return;
     }
     let port = free_port();
     let rust = ZenohTransport::open(&listener(port)).await.unwrap();
-    let mut messages = common::samples();
-    messages.push(common::observation(640, 480).into());
+    let messages = interop_messages();
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let count = messages.len().to_string();
     let mut peer = tokio::task::spawn_blocking(move || {
@@ -107,14 +217,18 @@ async fn a_python_subscriber_decodes_every_message_kind() {
     let (lines, messages) = lines;
     for (line, message) in lines.iter().zip(&messages) {
         let got: serde_json::Value = serde_json::from_str(line).unwrap();
-        summary::assert_same(&got, &summary::summary(message), message.kind().as_str());
+        summary::assert_same(
+            &got,
+            &zenoh_summary::summary(message),
+            message.kind().as_str(),
+        );
     }
     peer.finish();
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_python_queryable_answers_a_rust_request() {
-    if !python_ready() {
+    if !python_ready("a_python_queryable_answers_a_rust_request") {
         return;
     }
     let port = free_port();
@@ -137,15 +251,37 @@ async fn a_python_queryable_answers_a_rust_request() {
         panic!("expected an execute_result, got {reply:?}");
     };
     assert_eq!(result.header.frame_id, "python");
+    assert_eq!(result.header.stamp_ns, request.header.stamp_ns + 1);
     assert_ne!(result.header.correlation_id, 0);
-    // TODO(schema 2): tests/python/zenoh_peer.py still answers with a
-    // schema 1 outcome; it must send an ExecuteStep (commands, done, failure,
-    // timings) whose one command is the robot's joint_trajectory.
-    assert!(result.step.done);
-    let failure = result.step.failure.unwrap();
+    // The peer answers with what it read of the request.
+    let robot = &request.request.robot;
+    let step = result.step;
+    assert_eq!(
+        step.commands,
+        vec![
+            RobotCommand::JointTrajectory(JointTrajectory {
+                joint_names: robot.joint_names.clone(),
+                dt: 0.1,
+                positions: vec![
+                    robot.positions.clone(),
+                    robot.positions.iter().map(|p| p + 0.5).collect(),
+                ],
+            }),
+            RobotCommand::Gripper(GripperCommand {
+                action: GripperAction::Close,
+                force_limit_n: None,
+            }),
+        ]
+    );
+    assert!(step.done);
+    let failure = step.failure.unwrap();
     assert_eq!(failure.stage, pvla_interface::FailureStage::Place);
-    assert_eq!(failure.reason, "slots: pick,place");
-    assert_eq!(result.step.timings.execution_s, 1.5);
+    assert_eq!(
+        failure.reason,
+        "step 0, slots pick+place, pick opening 0.04, depth obstacles table, observation 4x3"
+    );
+    assert_eq!(step.timings.planning_s, 0.5);
+    assert_eq!(step.timings.execution_s, 1.5);
     tokio::task::spawn_blocking(move || {
         let mut peer = peer;
         assert_eq!(peer.line(), "REPLIED");
