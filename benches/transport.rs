@@ -19,7 +19,7 @@ use std::time::{Duration, Instant};
 
 use criterion::{BenchmarkId, Criterion, Throughput};
 use pointing_vla::contracts::{
-    CameraModel, DepthImage, GeometryKind, Observation, RgbImage, RobotState,
+    CameraModel, DepthImage, GeometryKind, Observation, Pose, RgbImage, RobotState,
 };
 use pointing_vla::transport::zenoh::ZenohTransport;
 use pointing_vla::transport::{
@@ -69,6 +69,15 @@ fn observation() -> Message {
             robot: RobotState {
                 joint_names: (0..6).map(|i| format!("joint{i}")).collect(),
                 positions: vec![0.1; 6],
+                end_effector: Some(Pose {
+                    position: [0.25, 0.0, 0.18],
+                    orientation_xyzw: [
+                        0.0,
+                        std::f64::consts::FRAC_1_SQRT_2,
+                        0.0,
+                        std::f64::consts::FRAC_1_SQRT_2,
+                    ],
+                }),
             },
             instruction: "put the spoon on the towel".into(),
             fields: BTreeMap::from([("source".to_string(), "the spoon".to_string())]),
