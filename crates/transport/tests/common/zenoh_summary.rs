@@ -67,9 +67,10 @@ fn scene_box(b: &SceneBox) -> Value {
 }
 
 fn failure(f: Option<&Failure>) -> Value {
-    f.map_or(Value::Null, |f| {
-        json!({"stage": f.stage.as_str(), "reason": f.reason})
-    })
+    f.map_or(
+        Value::Null,
+        |f| json!({"stage": f.stage.as_str(), "reason": f.reason}),
+    )
 }
 
 fn grasp(g: &GraspPose) -> Value {
