@@ -264,12 +264,18 @@ def slot_target(m, path):
         "head": text(req(m, "head", path), f"{path}.head"),
         "kind": kind,
         "position": reals(3)(req(m, "position", path), f"{path}.position"),
-        "orientation_xyzw": None if orientation is None else reals(4)(orientation, f"{path}.orientation_xyzw"),
+        "orientation_xyzw": None
+        if orientation is None
+        else reals(4)(orientation, f"{path}.orientation_xyzw"),
         "image_point": reals(2)(req(m, "image_point", path), f"{path}.image_point"),
         "heatmap": hm,
         "trajectory": traj,
         "grasp": grasp(opt(m, "grasp", path), f"{path}.grasp"),
     }
+
+
+def command_type(v, path):
+    return enum(v, path, COMMAND_TYPES)
 
 
 def description_json(kind, data, path):
@@ -279,7 +285,7 @@ def description_json(kind, data, path):
     except json.JSONDecodeError as e:
         raise WireError(f"{path}: the {kind} description does not parse: {e}") from e
     _map(d, path)
-    out = {"name": text(req(d, "name", path), f"{path}.name"), "version": text(req(d, "version", path), f"{path}.version")}
+    out = {k: text(req(d, k, path), f"{path}.{k}") for k in ("name", "version")}
     if kind == "executor":
         out["kind"] = enum(req(d, "kind", path), f"{path}.kind", EXECUTOR_KINDS)
         out["slots"] = [
@@ -290,11 +296,11 @@ def description_json(kind, data, path):
             }
             for i, s in enumerate(array(req(d, "slots", path), f"{path}.slots", _map))
         ]
-        out["commands"] = array(req(d, "commands", path), f"{path}.commands", lambda v, p: enum(v, p, COMMAND_TYPES))
+        out["commands"] = array(req(d, "commands", path), f"{path}.commands", command_type)
         out["observe_every_step"] = boolean(d.get("observe_every_step", False), f"{path}.observe_every_step")
     else:
         out["tasks"] = array(req(d, "tasks", path), f"{path}.tasks", text)
-        out["commands"] = array(req(d, "commands", path), f"{path}.commands", lambda v, p: enum(v, p, COMMAND_TYPES))
+        out["commands"] = array(req(d, "commands", path), f"{path}.commands", command_type)
         out["robot"] = text(req(d, "robot", path), f"{path}.robot")
         out["joint_names"] = array(req(d, "joint_names", path), f"{path}.joint_names", text)
         out["control_hz"] = real(req(d, "control_hz", path), f"{path}.control_hz")
@@ -333,7 +339,9 @@ def body_execute_request(b):
         "observation": None if obs is None else observation(obs, "body.observation"),
         "collision": {
             "source": enum(req(collision, "source", "body.collision"), "body.collision.source", COLLISION_SOURCES),
-            "obstacles": array(req(collision, "obstacles", "body.collision"), "body.collision.obstacles", scene_box),
+            "obstacles": array(
+                req(collision, "obstacles", "body.collision"), "body.collision.obstacles", scene_box
+            ),
         },
     }
 
