@@ -47,6 +47,11 @@ impl Server {
                     &full_key,
                     Box::new(move |request| {
                         let started = Instant::now();
+                        // A line on arrival too: an operator (or a test)
+                        // sees a call that never returns.
+                        if log.load(Ordering::Relaxed) {
+                            eprintln!("pvla serve {logged_key}: request");
+                        }
                         let reply = guarded(&shared, call, handler, request);
                         if log.load(Ordering::Relaxed) {
                             let what = match &reply {
@@ -54,7 +59,7 @@ impl Server {
                                 m => m.kind().to_string(),
                             };
                             eprintln!(
-                                "pvla serve {logged_key}: {what} in {:.1} ms",
+                                "pvla serve {logged_key}: answered {what} in {:.1} ms",
                                 started.elapsed().as_secs_f64() * 1e3
                             );
                         }

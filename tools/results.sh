@@ -1,0 +1,50 @@
+#!/usr/bin/env bash
+# Regenerates every figure of the README's Results section into
+# docs/results/: each run's summary.json and episodes.jsonl, and the oracle
+# and C-executor tables as text. Run from the repository root after
+# `cargo build --release -p pvla`; about 10 minutes on 2 cores.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+P="${CARGO_TARGET_DIR:-target}/release/pvla"
+OUT=docs/results
+TMP="$(mktemp -d)"
+trap 'rm -rf "$TMP"' EXIT
+
+keep() { # keep <run dir> <name>: the summary and the log, no overlays
+    mkdir -p "$OUT/$2"
+    cp "$1/summary.json" "$1/episodes.jsonl" "$OUT/$2/"
+}
+run() { # run <name> <pipeline> [args...]: the run and its printed table
+    local name=$1 pipeline=$2
+    shift 2
+    "$P" run "$pipeline" --out "$TMP/$name" --no-overlays --quiet "$@" | tee "$TMP/$name.txt"
+    keep "$TMP/$name" "$name"
+    cp "$TMP/$name.txt" "$OUT/$name/table.txt"
+}
+
+# The main job with perceived grasps, and the same with the simulator's
+# grasp (a debugging aid, reported beside it only).
+run main examples/bridge_widowx.toml
+run main_grasp_hint examples/debug/bridge_widowx_grasp_hint.toml
+run random_2027 examples/bridge_widowx.toml --seed 2027
+for a in ofg_pointing ofg_attention attention_pointing attention_attention text_text; do
+    run "ablation_$a" "examples/ablation/$a.toml"
+done
+
+# The world, the grasp from perception and the planner executor alone.
+mkdir -p "$OUT/oracle"
+"$P" sim oracle --task all | tee "$OUT/oracle/canonical.txt"
+"$P" sim oracle --task all --seed 7 --episodes 96 | tee "$OUT/oracle/seed_7.txt"
+"$P" sim oracle --task all --grasp-hint | tee "$OUT/oracle/canonical_grasp_hint.txt"
+
+# The pure C executor (examples/c-plugin/cartesian_pick_place.c) against the
+# widowx-sim world, on the main contract.
+cc -std=c11 -O2 -shared -fPIC -I crates/executors/include \
+    examples/c-plugin/cartesian_pick_place.c -o "$TMP/libcartesian.so" -lm
+cat > "$TMP/c_executor.toml" <<TOML
+extends = "$PWD/examples/bridge_widowx.toml"
+[executor]
+plugin = "$TMP/libcartesian.so"
+collision = "none"
+TOML
+run c_executor "$TMP/c_executor.toml"
