@@ -18,52 +18,128 @@ pub const LCM_SOURCES: &[(&str, &str)] = &[
         include_str!("../../lcmtypes/pvla_header_t.lcm"),
     ),
     (
-        "pvla_heatmap_t.lcm",
-        include_str!("../../lcmtypes/pvla_heatmap_t.lcm"),
-    ),
-    (
-        "pvla_spatial_target_t.lcm",
-        include_str!("../../lcmtypes/pvla_spatial_target_t.lcm"),
-    ),
-    (
-        "pvla_robot_state_t.lcm",
-        include_str!("../../lcmtypes/pvla_robot_state_t.lcm"),
+        "pvla_apply_report_t.lcm",
+        include_str!("../../lcmtypes/pvla_apply_report_t.lcm"),
     ),
     (
         "pvla_camera_model_t.lcm",
         include_str!("../../lcmtypes/pvla_camera_model_t.lcm"),
     ),
     (
-        "pvla_observation_t.lcm",
-        include_str!("../../lcmtypes/pvla_observation_t.lcm"),
+        "pvla_collision_world_t.lcm",
+        include_str!("../../lcmtypes/pvla_collision_world_t.lcm"),
     ),
     (
-        "pvla_slot_target_t.lcm",
-        include_str!("../../lcmtypes/pvla_slot_target_t.lcm"),
+        "pvla_command_data_t.lcm",
+        include_str!("../../lcmtypes/pvla_command_data_t.lcm"),
     ),
     (
-        "pvla_scene_box_t.lcm",
-        include_str!("../../lcmtypes/pvla_scene_box_t.lcm"),
+        "pvla_command_t.lcm",
+        include_str!("../../lcmtypes/pvla_command_t.lcm"),
+    ),
+    (
+        "pvla_control_t.lcm",
+        include_str!("../../lcmtypes/pvla_control_t.lcm"),
+    ),
+    (
+        "pvla_description_t.lcm",
+        include_str!("../../lcmtypes/pvla_description_t.lcm"),
+    ),
+    (
+        "pvla_end_effector_deltas_t.lcm",
+        include_str!("../../lcmtypes/pvla_end_effector_deltas_t.lcm"),
+    ),
+    (
+        "pvla_episode_spec_t.lcm",
+        include_str!("../../lcmtypes/pvla_episode_spec_t.lcm"),
+    ),
+    (
+        "pvla_error_t.lcm",
+        include_str!("../../lcmtypes/pvla_error_t.lcm"),
+    ),
+    (
+        "pvla_evaluation_t.lcm",
+        include_str!("../../lcmtypes/pvla_evaluation_t.lcm"),
     ),
     (
         "pvla_execute_request_t.lcm",
         include_str!("../../lcmtypes/pvla_execute_request_t.lcm"),
     ),
     (
-        "pvla_joint_trajectory_t.lcm",
-        include_str!("../../lcmtypes/pvla_joint_trajectory_t.lcm"),
-    ),
-    (
         "pvla_execute_result_t.lcm",
         include_str!("../../lcmtypes/pvla_execute_result_t.lcm"),
+    ),
+    (
+        "pvla_failure_t.lcm",
+        include_str!("../../lcmtypes/pvla_failure_t.lcm"),
+    ),
+    (
+        "pvla_grasp_hint_request_t.lcm",
+        include_str!("../../lcmtypes/pvla_grasp_hint_request_t.lcm"),
+    ),
+    (
+        "pvla_grasp_pose_t.lcm",
+        include_str!("../../lcmtypes/pvla_grasp_pose_t.lcm"),
+    ),
+    (
+        "pvla_grasp_t.lcm",
+        include_str!("../../lcmtypes/pvla_grasp_t.lcm"),
+    ),
+    (
+        "pvla_gripper_command_t.lcm",
+        include_str!("../../lcmtypes/pvla_gripper_command_t.lcm"),
     ),
     (
         "pvla_heartbeat_t.lcm",
         include_str!("../../lcmtypes/pvla_heartbeat_t.lcm"),
     ),
     (
-        "pvla_error_t.lcm",
-        include_str!("../../lcmtypes/pvla_error_t.lcm"),
+        "pvla_heatmap_t.lcm",
+        include_str!("../../lcmtypes/pvla_heatmap_t.lcm"),
+    ),
+    (
+        "pvla_joint_trajectory_t.lcm",
+        include_str!("../../lcmtypes/pvla_joint_trajectory_t.lcm"),
+    ),
+    (
+        "pvla_joint_velocities_t.lcm",
+        include_str!("../../lcmtypes/pvla_joint_velocities_t.lcm"),
+    ),
+    (
+        "pvla_observation_data_t.lcm",
+        include_str!("../../lcmtypes/pvla_observation_data_t.lcm"),
+    ),
+    (
+        "pvla_observation_t.lcm",
+        include_str!("../../lcmtypes/pvla_observation_t.lcm"),
+    ),
+    (
+        "pvla_pose_t.lcm",
+        include_str!("../../lcmtypes/pvla_pose_t.lcm"),
+    ),
+    (
+        "pvla_robot_state_t.lcm",
+        include_str!("../../lcmtypes/pvla_robot_state_t.lcm"),
+    ),
+    (
+        "pvla_scene_box_t.lcm",
+        include_str!("../../lcmtypes/pvla_scene_box_t.lcm"),
+    ),
+    (
+        "pvla_scene_boxes_t.lcm",
+        include_str!("../../lcmtypes/pvla_scene_boxes_t.lcm"),
+    ),
+    (
+        "pvla_slot_target_t.lcm",
+        include_str!("../../lcmtypes/pvla_slot_target_t.lcm"),
+    ),
+    (
+        "pvla_spatial_target_t.lcm",
+        include_str!("../../lcmtypes/pvla_spatial_target_t.lcm"),
+    ),
+    (
+        "pvla_transport_error_t.lcm",
+        include_str!("../../lcmtypes/pvla_transport_error_t.lcm"),
     ),
 ];
 
