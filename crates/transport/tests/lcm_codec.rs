@@ -10,9 +10,12 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use proptest::prelude::*;
-use pvla_transport::TransportError;
+use pvla_interface::{Command as WorldCommand, EpisodeSpec};
 use pvla_transport::lcm::codec::{self, Payload};
 use pvla_transport::lcm::schema;
+use pvla_transport::{
+    CommandMsg, EpisodeSpecMsg, ErrorKind, ErrorMsg, Message, MessageKind, TransportError,
+};
 
 fn lcmtypes() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("lcmtypes")
@@ -165,6 +168,16 @@ fn fingerprints_and_encodings_are_those_of_lcm_gen_c_code() {
 
     let mut messages = common::samples();
     messages.push(common::observation(64, 48).into());
+    // The absent variants of the optionals that the samples carry.
+    let mut request = common::execute_request();
+    request.request.step = 3;
+    request.request.observation = None;
+    request.request.collision = pvla_interface::CollisionWorld::empty();
+    request.request.robot.end_effector = None;
+    for t in &mut request.request.targets {
+        t.grasp = None;
+    }
+    messages.push(request.into());
     for message in messages {
         let bytes = codec::encode(&message).unwrap();
         let input = dir.path().join("in.bin");
@@ -217,13 +230,28 @@ fn an_unknown_fingerprint_and_a_newer_schema_are_named() {
 }
 
 #[test]
-fn ragged_trajectories_and_nul_strings_are_refused_by_the_encoder() {
+fn ragged_rows_and_nul_strings_are_refused_by_the_encoder() {
     let mut result = common::execute_result();
-    result.outcome.trajectory.as_mut().unwrap().positions[1].push(9.0);
+    let WorldCommand::JointTrajectory(t) = &mut result.step.commands[0] else {
+        panic!("the first sample command is a joint trajectory")
+    };
+    t.positions[1].push(9.0);
+    let err = codec::encode(&result.into()).unwrap_err();
+    assert!(
+        err.to_string().contains(
+            "commands[0].joint_trajectory.positions[1] has 3 values but there are 2 joint names"
+        ),
+        "{err}"
+    );
+    let mut result = common::execute_result();
+    let WorldCommand::JointVelocities(v) = &mut result.step.commands[4] else {
+        panic!("the fifth sample command is joint velocities")
+    };
+    v.gripper.pop();
     let err = codec::encode(&result.into()).unwrap_err();
     assert!(
         err.to_string()
-            .contains("positions[1] has 3 values but there are 2 joint names"),
+            .contains("2 velocity rows but 1 gripper values"),
         "{err}"
     );
     let mut beat = common::heartbeat();
@@ -234,6 +262,97 @@ fn ragged_trajectories_and_nul_strings_are_refused_by_the_encoder() {
             .to_string()
             .contains("NUL")
     );
+    let mut spec = EpisodeSpecMsg {
+        header: common::header("", 1),
+        episode: EpisodeSpec {
+            task: "t".into(),
+            episode: u32::MAX,
+            seed: None,
+        },
+    };
+    let err = codec::encode(&spec.clone().into()).unwrap_err();
+    assert!(
+        err.to_string().contains("does not fit LCM's int32"),
+        "{err}"
+    );
+    spec.episode.episode = 3;
+    spec.episode.seed = Some(u64::MAX);
+    let message: Message = spec.into();
+    assert_eq!(
+        codec::decode(&codec::encode(&message).unwrap()).unwrap(),
+        Payload::Message(message),
+        "a full u64 seed travels as int64 bits"
+    );
+}
+
+#[test]
+fn every_message_type_has_its_own_fingerprint() {
+    let mut types: Vec<&str> = MessageKind::ALL.map(codec::lcm_type).to_vec();
+    types.push(codec::TRANSPORT_ERROR_TYPE);
+    let mut seen = std::collections::BTreeMap::new();
+    for t in types {
+        let f = schema::fingerprint(t).unwrap();
+        if let Some(other) = seen.insert(f, t) {
+            panic!("{t} and {other} share fingerprint {f:#x}");
+        }
+    }
+    // Every kind has a sample, so the tests below cover every type.
+    let kinds: std::collections::BTreeSet<&str> = common::samples()
+        .iter()
+        .map(|m| m.kind().as_str())
+        .collect();
+    assert_eq!(kinds.len(), MessageKind::ALL.len());
+}
+
+#[test]
+fn the_transport_error_reply_round_trips() {
+    let head = common::header("", 5);
+    let bytes = codec::encode_error(&head, "handler failed").unwrap();
+    assert_eq!(
+        codec::decode(&bytes).unwrap(),
+        Payload::Error {
+            header: head,
+            message: "handler failed".into()
+        }
+    );
+}
+
+#[test]
+fn malformed_unions_and_codes_are_named() {
+    // A gripper command: flip its kind code to joint_trajectory.
+    let message: Message = CommandMsg {
+        header: common::header("", 1),
+        command: common::commands()[1].clone(),
+    }
+    .into();
+    let mut bytes = codec::encode(&message).unwrap();
+    let header_len = 8 + 4 + 8 + 5 + 8;
+    assert_eq!(bytes[header_len], 1, "gripper kind code");
+    bytes[header_len] = 0;
+    let err = codec::decode(&bytes).unwrap_err().to_string();
+    assert!(
+        err.contains("command.num_joint_trajectory is 0 in a command of kind joint_trajectory"),
+        "{err}"
+    );
+    bytes[header_len] = 9;
+    let err = codec::decode(&bytes).unwrap_err().to_string();
+    assert!(
+        err.contains("command.kind is 9, none of 0 (joint_trajectory)"),
+        "{err}"
+    );
+    let message: Message = ErrorMsg {
+        header: common::header("", 1),
+        kind: ErrorKind::Internal,
+        message: "x".into(),
+    }
+    .into();
+    let mut bytes = codec::encode(&message).unwrap();
+    bytes[header_len] = 0xff;
+    let err = codec::decode(&bytes).unwrap_err().to_string();
+    assert!(
+        err.contains("kind is -1, none of 0 (invalid_request)"),
+        "{err}"
+    );
 }
 
 proptest! {
@@ -241,7 +360,7 @@ proptest! {
 
     #[test]
     fn random_bytes_after_a_real_fingerprint_never_panic(
-        which in 0usize..8,
+        which in 0usize..64,
         tail in proptest::collection::vec(any::<u8>(), 0..256),
     ) {
         let samples = common::samples();
@@ -253,7 +372,7 @@ proptest! {
 
     #[test]
     fn corrupted_messages_never_panic(
-        which in 0usize..8,
+        which in 0usize..64,
         flips in proptest::collection::vec((any::<prop::sample::Index>(), any::<u8>()), 1..8),
         cut in any::<prop::sample::Index>(),
     ) {
