@@ -1,8 +1,8 @@
 //! The LCM backend through liblcm: in process on `memq://`, and across
 //! processes on `udpm://` inside a private network namespace the test makes
 //! for itself (`unshare -rn`, multicast routed on its own loopback), where a
-//! real Python LCM peer with `lcm-gen -p` classes exchanges every message
-//! kind with the Rust side and answers a request, and a killed server gives
+//! real Python LCM peer with `lcm-gen -p` classes decodes and re-encodes
+//! every message kind, sends its own, and answers a request, and a killed server gives
 //! a timeout. Nothing here touches the host's network.
 #![cfg(feature = "lcm")]
 
@@ -406,6 +406,7 @@ fn a_python_lcm_peer_exchanges_every_kind_over_udpm() {
     })
     .unwrap();
     let mut from_python = transport.subscribe("pvla/interop/python").unwrap();
+    let mut echoes = transport.subscribe("pvla/interop/echo").unwrap();
     let mut messages = common::samples();
     messages.push(common::observation(64, 48).into());
     let mut child = Command::new("python3")
@@ -429,6 +430,11 @@ fn a_python_lcm_peer_exchanges_every_kind_over_udpm() {
             serde_json::from_str(got.strip_prefix("GOT ").unwrap()).unwrap();
         summary::assert_same(&json, &summary::summary(m), m.kind().as_str());
     }
+    // What the generated Python classes decoded and re-encoded, every kind.
+    for m in &messages {
+        let echo = echoes.recv_timeout(WAIT).unwrap().message;
+        assert_eq!(&echo, m, "{}: the Python echo differs", m.kind());
+    }
     for _ in 0..5 {
         let sent = line();
         let want: serde_json::Value =
@@ -444,10 +450,13 @@ fn a_python_lcm_peer_exchanges_every_kind_over_udpm() {
         Message::ExecuteResult(r) => {
             assert_eq!(r.header.frame_id, "python");
             assert!(r.step.done);
-            let t = r.outcome.trajectory.unwrap();
+            assert_eq!(r.step.failure, None);
+            let [pvla_interface::Command::JointTrajectory(t)] = &r.step.commands[..] else {
+                panic!("expected one joint trajectory, got {:?}", r.step.commands);
+            };
             assert_eq!(t.joint_names, request.request.robot.joint_names);
             assert_eq!(t.positions, vec![request.request.robot.positions.clone()]);
-            assert_eq!(r.outcome.timings.execution_s, 0.75);
+            assert_eq!(r.step.timings.execution_s, 0.75);
         }
         other => panic!("{other:?}"),
     }
