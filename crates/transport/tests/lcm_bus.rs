@@ -17,8 +17,8 @@ use std::time::Duration;
 
 use pvla_transport::lcm::LcmTransport;
 use pvla_transport::{
-    Backend, BlockingTransport, Header, Heartbeat, LcmConfig, Message, Transport, TransportConfig,
-    TransportError, lcm::codec,
+    Backend, BlockingTransport, ErrorKind, ErrorMsg, GraspHintRequest, Header, Heartbeat,
+    LcmConfig, Message, Transport, TransportConfig, TransportError, lcm::codec,
 };
 
 const WAIT: Duration = Duration::from_secs(10);
@@ -39,6 +39,13 @@ fn executor_handler() -> pvla_transport::RequestHandler {
             result.step.done = r.request.targets.len() == 2;
             Ok(result.into())
         }
+        // A typed refusal is a reply message like any other.
+        Message::GraspHintRequest(r) => Ok(ErrorMsg {
+            header: r.header,
+            kind: ErrorKind::NotOffered,
+            message: "no grasp hints here".into(),
+        }
+        .into()),
         other => Err(format!(
             "this service takes execute requests, not {}",
             other.kind()
@@ -112,6 +119,21 @@ async fn memq_request_reply_remote_error_and_timeout() {
         Message::ExecuteResult(r) => {
             assert!(r.step.done);
             assert_ne!(r.header.correlation_id, 0);
+        }
+        other => panic!("{other:?}"),
+    }
+    let hint = GraspHintRequest {
+        header: Header::now("base_link"),
+        pick: [0.3, 0.0, 0.0],
+    };
+    match lcm
+        .request("pvla/test/execute", &hint.into(), WAIT)
+        .await
+        .unwrap()
+    {
+        Message::Error(e) => {
+            assert_eq!(e.kind, ErrorKind::NotOffered);
+            assert_ne!(e.header.correlation_id, 0);
         }
         other => panic!("{other:?}"),
     }

@@ -138,10 +138,15 @@ async fn a_python_queryable_answers_a_rust_request() {
     };
     assert_eq!(result.header.frame_id, "python");
     assert_ne!(result.header.correlation_id, 0);
-    // TODO(schema 2): tests/python/zenoh_peer.py still answers with a
-    // schema 1 outcome; it must send an ExecuteStep (commands, done, failure,
-    // timings) whose one command is the robot's joint_trajectory.
     assert!(result.step.done);
+    let [pvla_interface::Command::JointTrajectory(t)] = &result.step.commands[..] else {
+        panic!(
+            "expected one joint trajectory, got {:?}",
+            result.step.commands
+        );
+    };
+    assert_eq!(t.joint_names, request.request.robot.joint_names);
+    assert_eq!(t.positions, vec![request.request.robot.positions.clone()]);
     let failure = result.step.failure.unwrap();
     assert_eq!(failure.stage, pvla_interface::FailureStage::Place);
     assert_eq!(failure.reason, "slots: pick,place");

@@ -17,6 +17,21 @@ import msgpack
 import zenoh
 
 
+KINDS = {
+    "episode_spec",
+    "command",
+    "apply_report",
+    "evaluation",
+    "control",
+    "description",
+    "scene_boxes",
+    "grasp_hint_request",
+    "grasp_pose",
+    "error",
+}
+SCHEMA_VERSION = 2
+
+
 def session(endpoint):
     conf = zenoh.Config()
     conf.insert_json5("mode", '"peer"')
@@ -83,17 +98,21 @@ def summarize(envelope):
                 for t in body["targets"]
             ],
             robot=body["robot"],
-            obstacles=[o["name"] for o in body["scene"]["obstacles"]],
+            obstacles=[o["name"] for o in body["collision"]["obstacles"]],
         )
     elif kind == "execute_result":
+        # An ExecuteStep in pvla-interface's serde form (absent failure omitted).
         out.update(
-            success=body["success"],
-            failure=body["failure"],
-            trajectory=body["trajectory"],
+            done=body["done"],
+            failure=body.get("failure"),
+            commands=body.get("commands", []),
             timings=body["timings"],
         )
     elif kind == "heartbeat":
         out.update(node=body["node"], sequence=body["sequence"])
+    elif kind in KINDS:
+        # Decoded; the Rust summary stops here too (tests/common/summary.rs).
+        out["unsupported_by_python_peers"] = kind
     else:
         raise ValueError(f"unknown type {kind}")
     return out
@@ -120,7 +139,7 @@ def queryable(endpoint, key):
     body = request["body"]
     robot = body["robot"]
     reply = {
-        "schema": 1,
+        "schema": SCHEMA_VERSION,
         "type": "execute_result",
         "header": {
             "stamp_ns": request["header"]["stamp_ns"] + 1,
@@ -128,9 +147,16 @@ def queryable(endpoint, key):
             "correlation_id": request["header"]["correlation_id"],
         },
         "body": {
-            "success": False,
+            "commands": [
+                {
+                    "type": "joint_trajectory",
+                    "joint_names": robot["joint_names"],
+                    "dt": 0.1,
+                    "positions": [robot["positions"]],
+                }
+            ],
+            "done": True,
             "failure": {"stage": "place", "reason": "slots: " + ",".join(t["slot"] for t in body["targets"])},
-            "trajectory": {"joint_names": robot["joint_names"], "dt": 0.1, "positions": [robot["positions"]]},
             "timings": {"planning_s": 0.5, "execution_s": 1.5},
         },
     }
