@@ -1,8 +1,8 @@
 //! The LCM backend through liblcm: in process on `memq://`, and across
 //! processes on `udpm://` inside a private network namespace the test makes
 //! for itself (`unshare -rn`, multicast routed on its own loopback), where a
-//! real Python LCM peer with `lcm-gen -p` classes exchanges every message
-//! kind with the Rust side and answers a request, and a killed server gives
+//! real Python LCM peer with `lcm-gen -p` classes decodes and re-encodes
+//! every message kind, sends its own, and answers a request, and a killed server gives
 //! a timeout. Nothing here touches the host's network.
 #![cfg(feature = "lcm")]
 
@@ -17,8 +17,8 @@ use std::time::Duration;
 
 use pvla_transport::lcm::LcmTransport;
 use pvla_transport::{
-    Backend, BlockingTransport, Header, Heartbeat, LcmConfig, Message, Transport, TransportConfig,
-    TransportError, lcm::codec,
+    Backend, BlockingTransport, ErrorKind, ErrorMsg, GraspHintRequest, Header, Heartbeat,
+    LcmConfig, Message, Transport, TransportConfig, TransportError, lcm::codec,
 };
 
 const WAIT: Duration = Duration::from_secs(10);
@@ -39,6 +39,13 @@ fn executor_handler() -> pvla_transport::RequestHandler {
             result.step.done = r.request.targets.len() == 2;
             Ok(result.into())
         }
+        // A typed refusal is a reply message like any other.
+        Message::GraspHintRequest(r) => Ok(ErrorMsg {
+            header: r.header,
+            kind: ErrorKind::NotOffered,
+            message: "no grasp hints here".into(),
+        }
+        .into()),
         other => Err(format!(
             "this service takes execute requests, not {}",
             other.kind()
@@ -112,6 +119,21 @@ async fn memq_request_reply_remote_error_and_timeout() {
         Message::ExecuteResult(r) => {
             assert!(r.step.done);
             assert_ne!(r.header.correlation_id, 0);
+        }
+        other => panic!("{other:?}"),
+    }
+    let hint = GraspHintRequest {
+        header: Header::now("base_link"),
+        pick: [0.3, 0.0, 0.0],
+    };
+    match lcm
+        .request("pvla/test/execute", &hint.into(), WAIT)
+        .await
+        .unwrap()
+    {
+        Message::Error(e) => {
+            assert_eq!(e.kind, ErrorKind::NotOffered);
+            assert_ne!(e.header.correlation_id, 0);
         }
         other => panic!("{other:?}"),
     }
@@ -406,6 +428,7 @@ fn a_python_lcm_peer_exchanges_every_kind_over_udpm() {
     })
     .unwrap();
     let mut from_python = transport.subscribe("pvla/interop/python").unwrap();
+    let mut echoes = transport.subscribe("pvla/interop/echo").unwrap();
     let mut messages = common::samples();
     messages.push(common::observation(64, 48).into());
     let mut child = Command::new("python3")
@@ -429,6 +452,11 @@ fn a_python_lcm_peer_exchanges_every_kind_over_udpm() {
             serde_json::from_str(got.strip_prefix("GOT ").unwrap()).unwrap();
         summary::assert_same(&json, &summary::summary(m), m.kind().as_str());
     }
+    // What the generated Python classes decoded and re-encoded, every kind.
+    for m in &messages {
+        let echo = echoes.recv_timeout(WAIT).unwrap().message;
+        assert_eq!(&echo, m, "{}: the Python echo differs", m.kind());
+    }
     for _ in 0..5 {
         let sent = line();
         let want: serde_json::Value =
@@ -444,10 +472,13 @@ fn a_python_lcm_peer_exchanges_every_kind_over_udpm() {
         Message::ExecuteResult(r) => {
             assert_eq!(r.header.frame_id, "python");
             assert!(r.step.done);
-            let t = r.outcome.trajectory.unwrap();
+            assert_eq!(r.step.failure, None);
+            let [pvla_interface::Command::JointTrajectory(t)] = &r.step.commands[..] else {
+                panic!("expected one joint trajectory, got {:?}", r.step.commands);
+            };
             assert_eq!(t.joint_names, request.request.robot.joint_names);
             assert_eq!(t.positions, vec![request.request.robot.positions.clone()]);
-            assert_eq!(r.outcome.timings.execution_s, 0.75);
+            assert_eq!(r.step.timings.execution_s, 0.75);
         }
         other => panic!("{other:?}"),
     }
