@@ -70,7 +70,12 @@ fn run(dir: &Path, name: &str, sections: &str) -> Vec<serde_json::Value> {
     )
     .unwrap();
     let output = pvla()
-        .args(["run", pipeline.to_str().unwrap(), "--quiet", "--no-overlays"])
+        .args([
+            "run",
+            pipeline.to_str().unwrap(),
+            "--quiet",
+            "--no-overlays",
+        ])
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&output.stdout);
@@ -111,10 +116,7 @@ fn a_pure_c_executor_runs_against_the_world_in_process_as_a_plugin_and_served() 
     );
     let builtin = run(dir.path(), "builtin", &executor_section);
     assert_eq!(builtin.len(), 2);
-    assert!(
-        builtin.iter().all(|r| r["success"] == true),
-        "{builtin:#?}"
-    );
+    assert!(builtin.iter().all(|r| r["success"] == true), "{builtin:#?}");
     let plugin = run(
         dir.path(),
         "plugin",

@@ -25,18 +25,18 @@ pub mod source;
 pub mod template;
 
 pub use error::{ContractsError, PipelineDiagnostic};
+pub use heads::{Head, HeadKind, HeadSpec, TextOutput};
+pub use kinds::{GeometryKind, Readout, TargetGeometry};
+pub use pipeline::{
+    Backbone, ComponentSource, Contract, ExecutorConfig, Pipeline, RunConfig, Slot, Transport,
+    WorldConfig,
+};
 pub use pvla_interface::{
     CameraModel, CollisionSource, CollisionWorld, ConsumedSlot, DepthImage,
     EXECUTION_SCHEMA_VERSION, EpisodeSpec, ExecuteOutcome, ExecuteRequest, ExecuteStep,
     ExecutionTimings, ExecutorDescription, ExecutorKind, Failure, FailureStage, GraspPose,
     GraspSource, Heatmap, JointTrajectory, Observation, Pose, RgbImage, RobotState, SceneBox,
     SlotTarget, execution,
-};
-pub use heads::{Head, HeadKind, HeadSpec, TextOutput};
-pub use kinds::{GeometryKind, Readout, TargetGeometry};
-pub use pipeline::{
-    Backbone, ComponentSource, Contract, ExecutorConfig, Pipeline, RunConfig, Slot, Transport,
-    WorldConfig,
 };
 pub use source::{Located, Location, SourceFile};
 pub use template::{QueryTemplate, QueryValues};

@@ -667,7 +667,14 @@ fn parse_template_at(text: &Located<String>, known: &[&str]) -> Result<QueryTemp
 }
 
 /// Keys of `[world]`; `[{what}]` adds `collision` and `max_calls`.
-const COMPONENT_KEYS: [&str; 6] = ["builtin", "plugin", "sha256", "remote", "timeout_ms", "config"];
+const COMPONENT_KEYS: [&str; 6] = [
+    "builtin",
+    "plugin",
+    "sha256",
+    "remote",
+    "timeout_ms",
+    "config",
+];
 
 fn read_executor(node: &Node) -> Result<ExecutorConfig> {
     let mut keys = COMPONENT_KEYS.to_vec();
@@ -699,7 +706,10 @@ fn read_executor(node: &Node) -> Result<ExecutorConfig> {
                 .ok_or_else(|| {
                     ContractsError::at(
                         &v.at,
-                        format!("`max_calls` in [executor] must be a positive integer, got {}", v.value),
+                        format!(
+                            "`max_calls` in [executor] must be a positive integer, got {}",
+                            v.value
+                        ),
                     )
                 })?
         }

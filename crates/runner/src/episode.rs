@@ -14,9 +14,7 @@ use pvla_executors::{
 use pvla_geometry::boundary::{
     collision_from_observation, grasp_from_observation, tabletop_obstacle_options,
 };
-use pvla_geometry::{
-    DepthView, GraspOptions, NormalizedPoint, PinholeCamera, lift_pixel,
-};
+use pvla_geometry::{DepthView, GraspOptions, NormalizedPoint, PinholeCamera, lift_pixel};
 use pvla_interface::WorldDescription;
 
 use crate::perception::{Perception, Reading};
@@ -121,7 +119,11 @@ impl<'a> EpisodeRunner<'a> {
     ) -> Result<Self> {
         let executor_description = executor.describe();
         let world_description = world.describe();
-        check_slots(pipeline, &executor_description.name, &executor_description.slots)?;
+        check_slots(
+            pipeline,
+            &executor_description.name,
+            &executor_description.slots,
+        )?;
         check_agreement(pipeline, &executor_description, &world_description)?;
         Ok(EpisodeRunner {
             pipeline,
@@ -448,7 +450,11 @@ pub fn check_agreement(
     executor: &ExecutorDescription,
     world: &WorldDescription,
 ) -> Result<()> {
-    if let Some(c) = executor.commands.iter().find(|c| !world.commands.contains(c)) {
+    if let Some(c) = executor
+        .commands
+        .iter()
+        .find(|c| !world.commands.contains(c))
+    {
         return Err(RunnerError::WorldMismatch(format!(
             "executor `{}` sends `{c}` commands, which world `{}` does not accept (it accepts {})",
             executor.name,
@@ -492,7 +498,8 @@ pub fn check_agreement(
 fn check_camera(pipeline: &Pipeline, observation: &Observation) -> Result<()> {
     let seen = &observation.camera;
     let setup = &pipeline.camera;
-    let k = camera_for(&setup.camera, seen.width, seen.height).map_err(RunnerError::CameraMismatch)?;
+    let k =
+        camera_for(&setup.camera, seen.width, seen.height).map_err(RunnerError::CameraMismatch)?;
     let t = setup.robot_from_camera.translation().to_array();
     let q = setup.robot_from_camera.to_quat_xyzw();
     let close = |a: f64, b: f64, tol: f64| (a - b).abs() <= tol;

@@ -22,9 +22,9 @@
 use glam::{DQuat, DVec3};
 use pvla_executors::{BuiltinExecutor, Executor, ExecutorError, FromConfig};
 use pvla_interface::{
-    Command, CommandKind, ConsumedSlot, EpisodeSpec, ExecuteRequest, ExecuteStep,
-    ExecutionTimings, ExecutorDescription, ExecutorKind, Failure, FailureStage, GeometryKind,
-    GraspPose, GripperAction, GripperCommand, RobotState, SceneBox, SlotTarget,
+    Command, CommandKind, ConsumedSlot, EpisodeSpec, ExecuteRequest, ExecuteStep, ExecutionTimings,
+    ExecutorDescription, ExecutorKind, Failure, FailureStage, GeometryKind, GraspPose,
+    GripperAction, GripperCommand, RobotState, SceneBox, SlotTarget,
 };
 use pvla_motion::{IkTarget, PlanOptions, Planner, RobotModel};
 
@@ -226,7 +226,10 @@ impl MotionPlanner {
             }
         };
         finite(&grasp.position, "slot `pick` grasp position")?;
-        finite(&[grasp.yaw, grasp.support_z], "slot `pick` grasp yaw/support")?;
+        finite(
+            &[grasp.yaw, grasp.support_z],
+            "slot `pick` grasp yaw/support",
+        )?;
         finite(&place.position, "slot `place` position")?;
         let yaw = match pick.orientation_xyzw {
             Some(q) => {
@@ -269,7 +272,11 @@ impl MotionPlanner {
     }
 
     /// `obstacles` less those the robot penetrates at `q` (it is seeing itself).
-    fn without_robot(&self, q: &[f64], obstacles: &[SceneBox]) -> Result<Vec<SceneBox>, ExecutorError> {
+    fn without_robot(
+        &self,
+        q: &[f64],
+        obstacles: &[SceneBox],
+    ) -> Result<Vec<SceneBox>, ExecutorError> {
         let mut kept = Vec::with_capacity(obstacles.len());
         for b in obstacles {
             let oriented = pvla_motion::OrientedBox::try_from(b).map_err(|e| {
@@ -292,17 +299,17 @@ impl MotionPlanner {
         robot: &RobotState,
     ) -> Result<(Segment, Result<Command, Failure>), ExecutorError> {
         let joints = arm_joints(&self.model, robot)?;
-        let episode = self
-            .episode
-            .as_mut()
-            .ok_or_else(|| ExecutorError::InvalidRequest(format!("{NAME}: no episode started (send step 0 first)")))?;
+        let episode = self.episode.as_mut().ok_or_else(|| {
+            ExecutorError::InvalidRequest(format!("{NAME}: no episode started (send step 0 first)"))
+        })?;
         let segment = *Segment::ORDER.get(episode.next).ok_or_else(|| {
             ExecutorError::InvalidRequest(format!(
                 "{NAME}: the episode's pick-and-place is done; reset for the next one"
             ))
         })?;
         episode.next += 1;
-        let target = |xy: DVec3, z: f64| IkTarget::top_down_yaw(DVec3::new(xy.x, xy.y, z), episode.yaw);
+        let target =
+            |xy: DVec3, z: f64| IkTarget::top_down_yaw(DVec3::new(xy.x, xy.y, z), episode.yaw);
         let (goal, straight, excluded): (IkTarget, bool, Vec<usize>) = match segment {
             Segment::Close | Segment::Release => {
                 let action = if segment == Segment::Close {
@@ -319,7 +326,10 @@ impl MotionPlanner {
                 ));
             }
             Segment::Approach => (
-                target(episode.pinch, episode.grasp_z + self.config.approach_height_m),
+                target(
+                    episode.pinch,
+                    episode.grasp_z + self.config.approach_height_m,
+                ),
                 false,
                 Vec::new(),
             ),
@@ -334,7 +344,10 @@ impl MotionPlanner {
                 episode.source.clone(),
             ),
             Segment::Transfer => (
-                target(episode.place, episode.release_z + self.config.approach_height_m),
+                target(
+                    episode.place,
+                    episode.release_z + self.config.approach_height_m,
+                ),
                 false,
                 episode.source.clone(),
             ),
@@ -362,7 +375,10 @@ impl MotionPlanner {
             &mut self.planner
         };
         planner.set_scene(&boxes).map_err(|e| {
-            ExecutorError::InvalidRequest(format!("{NAME}: collision world for `{}`: {e}", segment.name()))
+            ExecutorError::InvalidRequest(format!(
+                "{NAME}: collision world for `{}`: {e}",
+                segment.name()
+            ))
         })?;
         let plan = if straight {
             planner.plan_cartesian(&joints, &goal)
@@ -382,7 +398,10 @@ impl MotionPlanner {
                 }),
             ));
         }
-        Ok((segment, Ok(Command::JointTrajectory(plan.to_joint_trajectory()))))
+        Ok((
+            segment,
+            Ok(Command::JointTrajectory(plan.to_joint_trajectory())),
+        ))
     }
 }
 

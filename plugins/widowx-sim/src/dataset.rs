@@ -34,14 +34,14 @@ use pvla_interface::RgbImage;
 use crate::SimError;
 use crate::camera::Camera;
 use crate::episode::{Episode, GOAL, SOURCE};
-use crate::world::{SimConfig, WidowXWorld};
-use pvla_executors::{DriveLimits, World, drive};
-use pvla_interface::{CollisionSource, CollisionWorld, EpisodeSpec, GeometryKind, SlotTarget};
-use pvla_motion_planner::{MotionPlanner, PlannerConfig};
 use crate::imaging;
 use crate::oracle;
 use crate::render::{Frame, Lighting};
 use crate::tasks::Task;
+use crate::world::{SimConfig, WidowXWorld};
+use pvla_executors::{DriveLimits, World, drive};
+use pvla_interface::{CollisionSource, CollisionWorld, EpisodeSpec, GeometryKind, SlotTarget};
+use pvla_motion_planner::{MotionPlanner, PlannerConfig};
 
 /// Version of the dataset layout.
 pub const SCHEMA_VERSION: u32 = 1;

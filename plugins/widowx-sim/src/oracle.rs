@@ -12,10 +12,10 @@
 
 use glam::DVec3;
 use pvla_executors::{DriveLimits, World, drive};
+use pvla_geometry::GraspOptions;
 use pvla_geometry::boundary::{
     camera_of, collision_from_observation, grasp_from_observation, tabletop_obstacle_options,
 };
-use pvla_geometry::{GraspOptions};
 use pvla_interface::{
     CollisionSource, CollisionWorld, EpisodeSpec, Failure, FailureStage, GeometryKind, SlotTarget,
 };
@@ -108,12 +108,22 @@ pub fn run_episode(
         camera.project_normalized(targets.pick),
         camera.project_normalized(targets.place),
     ) else {
-        return Ok(failed(FailureStage::Other, "a target is behind the camera".into()));
+        return Ok(failed(
+            FailureStage::Other,
+            "a target is behind the camera".into(),
+        ));
     };
     let (intrinsics, robot_from_camera) =
         camera_of(&observation.camera).map_err(|e| SimError::InvalidArgument(e.to_string()))?;
-    let grasp = if world.describe().capabilities.iter().any(|c| c == "grasp_hint") {
-        world.grasp_hint(targets.pick.to_array()).map_err(|e| e.to_string())
+    let grasp = if world
+        .describe()
+        .capabilities
+        .iter()
+        .any(|c| c == "grasp_hint")
+    {
+        world
+            .grasp_hint(targets.pick.to_array())
+            .map_err(|e| e.to_string())
     } else {
         grasp_from_observation(
             &observation,
@@ -136,7 +146,8 @@ pub fn run_episode(
                 &observation,
                 &intrinsics,
                 &robot_from_camera,
-                &tabletop_obstacle_options().map_err(|e| SimError::InvalidArgument(e.to_string()))?,
+                &tabletop_obstacle_options()
+                    .map_err(|e| SimError::InvalidArgument(e.to_string()))?,
             ) {
                 Ok(o) => o,
                 Err(why) => {
@@ -185,4 +196,3 @@ pub fn run_episode(
         robot_states: report.robot_states,
     })
 }
-

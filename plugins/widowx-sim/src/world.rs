@@ -25,9 +25,9 @@ use std::collections::BTreeMap;
 use glam::{DQuat, DVec3};
 use pvla_executors::{BuiltinWorld, ExecutorError, FromConfig, World};
 use pvla_interface::{
-    ApplyReport, Command, CommandKind, DepthImage, EpisodeSpec, Evaluation, Failure,
-    FailureStage, GraspPose, GraspSource, GripperAction, JointTrajectory, Observation, Pose,
-    RgbImage, RobotState, SceneBox, WorldDescription,
+    ApplyReport, Command, CommandKind, DepthImage, EpisodeSpec, Evaluation, Failure, FailureStage,
+    GraspPose, GraspSource, GripperAction, JointTrajectory, Observation, Pose, RgbImage,
+    RobotState, SceneBox, WorldDescription,
 };
 use pvla_motion::{IkOptions, IkOutcome, IkTarget, RobotModel};
 use rand::SeedableRng;
@@ -396,7 +396,8 @@ impl WidowXWorld {
         let grasp_z = (support.center[2] - 0.005).max(0.002);
         let q = DQuat::from_array(support.orientation_xyzw).normalize();
         let h = DVec3::from_array(support.half_extents);
-        let width = 2.0 * ((q * DVec3::X).dot(closing).abs() * h.x + (q * DVec3::Y).dot(closing).abs() * h.y);
+        let width = 2.0
+            * ((q * DVec3::X).dot(closing).abs() * h.x + (q * DVec3::Y).dot(closing).abs() * h.y);
         Ok(GraspPose {
             position: [pinch.x, pinch.y, grasp_z],
             closing_axis: closing.to_array(),

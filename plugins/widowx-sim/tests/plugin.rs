@@ -68,7 +68,10 @@ fn oracle_episode(world: &mut dyn World) -> DriveReport {
     reference.start(&episode()).unwrap();
     let targets = oracle::ground_truth(reference.episode().unwrap());
     let pick_point = reference.camera().project_normalized(targets.pick).unwrap();
-    let place_point = reference.camera().project_normalized(targets.place).unwrap();
+    let place_point = reference
+        .camera()
+        .project_normalized(targets.place)
+        .unwrap();
     let observation = world.reset(&episode()).unwrap();
     let (camera, robot_from_camera) = camera_of(&observation.camera).unwrap();
     let grasp = grasp_from_observation(
@@ -119,7 +122,10 @@ fn oracle_episode(world: &mut dyn World) -> DriveReport {
 
 /// What must agree between two paths: everything but wall-clock timings.
 fn assert_same(a: &DriveReport, b: &DriveReport, what: &str) {
-    assert_eq!(a.robot_states, b.robot_states, "{what}: robot states differ");
+    assert_eq!(
+        a.robot_states, b.robot_states,
+        "{what}: robot states differ"
+    );
     assert_eq!(a.evaluation, b.evaluation, "{what}: evaluations differ");
     assert_eq!(a.outcome.success, b.outcome.success, "{what}");
     assert_eq!(a.outcome.failure, b.outcome.failure, "{what}");

@@ -16,7 +16,7 @@ use std::process::ExitCode;
 use miette::{Diagnostic, GraphicalReportHandler, GraphicalTheme};
 use pvla_contracts::camera::CameraSetup;
 use pvla_contracts::{
-    Backbone, ContractsError, ComponentSource, Pipeline, PipelineDiagnostic, Readout, Transport,
+    Backbone, ComponentSource, ContractsError, Pipeline, PipelineDiagnostic, Readout, Transport,
 };
 use pvla_geometry::DepthLookup;
 use sha2::{Digest, Sha256};
@@ -67,18 +67,19 @@ fn check_builtin_agreement(pipeline: &Pipeline) -> Result<(), ContractsError> {
     else {
         return Ok(());
     };
-    let at_executor = |e: String| ContractsError::from(PipelineDiagnostic::new(executor.at.clone(), e));
+    let at_executor =
+        |e: String| ContractsError::from(PipelineDiagnostic::new(executor.at.clone(), e));
     let at_world = |e: String| ContractsError::from(PipelineDiagnostic::new(world.at.clone(), e));
     let e = pvla_executors::create_builtin(&executor.value, &pipeline.executor.config)
         .map_err(|e| at_executor(e.to_string()))?;
     let w = pvla_executors::create_builtin_world(&world.value, &pipeline.world.config)
         .map_err(|e| at_world(e.to_string()))?;
-    pvla_runner::episode::check_agreement(pipeline, &e.describe(), &w.describe()).map_err(
-        |e| match e {
+    pvla_runner::episode::check_agreement(pipeline, &e.describe(), &w.describe()).map_err(|e| {
+        match e {
             pvla_runner::RunnerError::Pipeline(c) => c,
             other => at_executor(other.to_string()),
-        },
-    )
+        }
+    })
 }
 
 /// A `plugin` library must exist, with the pinned hash if any.
@@ -133,7 +134,10 @@ fn check_linked(
     let mut help = if linked.is_empty() {
         format!("this pvla binary links no built-in {what}s")
     } else {
-        format!("built-in {what}s linked into this pvla: {}", linked.join(", "))
+        format!(
+            "built-in {what}s linked into this pvla: {}",
+            linked.join(", ")
+        )
     };
     if what == "executor" && pvla_executors::builtin_world_names().contains(&name.value.as_str()) {
         help = format!(

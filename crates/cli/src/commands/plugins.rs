@@ -11,7 +11,7 @@
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
-use pvla_contracts::{ExecutorDescription, ComponentSource, Pipeline};
+use pvla_contracts::{ComponentSource, ExecutorDescription, Pipeline};
 use pvla_executors::remote::RemoteExecutor;
 use pvla_executors::{Executor, PluginLibrary};
 

@@ -226,7 +226,11 @@ fn create_world(
     config: &serde_json::Value,
 ) -> Result<Box<dyn World>, ExecutorError> {
     if is_path(world) {
-        Ok(Box::new(PluginWorld::open(Path::new(world), sha256, config)?))
+        Ok(Box::new(PluginWorld::open(
+            Path::new(world),
+            sha256,
+            config,
+        )?))
     } else {
         builtin_only(sha256)?;
         pvla_executors::create_builtin_world(world, config)

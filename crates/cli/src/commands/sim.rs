@@ -6,11 +6,11 @@ use std::process::ExitCode;
 use pvla_interface::{CollisionSource, EpisodeSpec, FailureStage};
 use pvla_motion_planner::{MotionPlanner, PlannerConfig};
 use pvla_widowx_sim::camera::Camera;
-use pvla_widowx_sim::world::{SimConfig, WidowXWorld};
 use pvla_widowx_sim::episode::Episode;
 use pvla_widowx_sim::oracle;
 use pvla_widowx_sim::render::Lighting;
 use pvla_widowx_sim::tasks::{EPISODES_PER_TASK, Task};
+use pvla_widowx_sim::world::{SimConfig, WidowXWorld};
 use pvla_widowx_sim::{SimError, imaging};
 
 #[derive(Debug, clap::Args)]
@@ -158,7 +158,12 @@ fn run_oracle(
         };
         let mut results = Vec::new();
         for spec in &specs {
-            results.push(oracle::run_episode(&mut world, &mut planner, spec, collision)?);
+            results.push(oracle::run_episode(
+                &mut world,
+                &mut planner,
+                spec,
+                collision,
+            )?);
         }
         let n = results.len();
         let ok = results.iter().filter(|r| r.success).count();
