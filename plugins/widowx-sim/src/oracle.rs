@@ -11,7 +11,7 @@
 //! would: the grasp (yaw, centring, height) comes from perception.
 
 use glam::DVec3;
-use pvla_executors::{DriveLimits, World, drive};
+use pvla_executors::{DriveLimits, DriveReport, World, drive};
 use pvla_geometry::GraspOptions;
 use pvla_geometry::boundary::{
     camera_of, collision_from_observation, grasp_from_observation, tabletop_obstacle_options,
@@ -81,37 +81,88 @@ pub struct OracleResult {
     pub success: bool,
     pub failure: Option<Failure>,
     pub planning_s: f64,
-    /// The robot's joints at the start and after every command.
-    pub robot_states: Vec<Vec<f64>>,
+    /// The drive loop's report, when the episode got that far.
+    pub report: Option<DriveReport>,
 }
 
-/// Ground-truth targets, the grasp from perception (or the hint), the
-/// collision world, then the same drive loop `pvla run` uses.
+/// The ground-truth targets of an episode with their normalized image points.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ProjectedTargets {
+    pub targets: OracleTargets,
+    pub pick_point: [f64; 2],
+    pub place_point: [f64; 2],
+}
+
+/// Set `reference` to `spec` and read its ground-truth targets; `None` when
+/// a target is behind the camera.
+pub fn projected_targets(
+    reference: &mut WidowXWorld,
+    spec: &EpisodeSpec,
+) -> Result<Option<ProjectedTargets>, SimError> {
+    reference.start(spec)?;
+    let targets = ground_truth(reference.episode().expect("start set the episode"));
+    let camera = reference.camera();
+    Ok(
+        match (
+            camera.project_normalized(targets.pick),
+            camera.project_normalized(targets.place),
+        ) {
+            (Some(pick_point), Some(place_point)) => Some(ProjectedTargets {
+                targets,
+                pick_point,
+                place_point,
+            }),
+            _ => None,
+        },
+    )
+}
+
+/// One oracle episode on the built-in world: its ground-truth targets, then
+/// [`run_with_targets`].
 pub fn run_episode(
     world: &mut WidowXWorld,
     planner: &mut MotionPlanner,
     spec: &EpisodeSpec,
     collision: CollisionSource,
 ) -> Result<OracleResult, SimError> {
+    match projected_targets(world, spec)? {
+        Some(targets) => run_with_targets(world, planner, spec, &targets, collision),
+        None => Ok(OracleResult {
+            episode: spec.episode,
+            success: false,
+            failure: Some(Failure {
+                stage: FailureStage::Other,
+                reason: "a target is behind the camera".into(),
+            }),
+            planning_s: 0.0,
+            report: None,
+        }),
+    }
+}
+
+/// `targets` on `world` (any world: built in, a plugin, remote): reset,
+/// the grasp from perception (or the world's hint when it offers one), the
+/// collision world, then the same drive loop `pvla run` uses.
+pub fn run_with_targets(
+    world: &mut dyn World,
+    planner: &mut MotionPlanner,
+    spec: &EpisodeSpec,
+    targets: &ProjectedTargets,
+    collision: CollisionSource,
+) -> Result<OracleResult, SimError> {
     let sim = |e: pvla_executors::ExecutorError| SimError::InvalidArgument(e.to_string());
     let observation = world.reset(spec).map_err(sim)?;
-    let targets = ground_truth(world.episode().expect("reset set the episode"));
-    let camera = *world.camera();
+    let ProjectedTargets {
+        targets,
+        pick_point,
+        place_point,
+    } = *targets;
     let failed = |stage, reason: String| OracleResult {
         episode: spec.episode,
         success: false,
         failure: Some(Failure { stage, reason }),
         planning_s: 0.0,
-        robot_states: Vec::new(),
-    };
-    let (Some(pick_point), Some(place_point)) = (
-        camera.project_normalized(targets.pick),
-        camera.project_normalized(targets.place),
-    ) else {
-        return Ok(failed(
-            FailureStage::Other,
-            "a target is behind the camera".into(),
-        ));
+        report: None,
     };
     let (intrinsics, robot_from_camera) =
         camera_of(&observation.camera).map_err(|e| SimError::InvalidArgument(e.to_string()))?;
@@ -191,8 +242,8 @@ pub fn run_episode(
     Ok(OracleResult {
         episode: spec.episode,
         success: report.outcome.success,
-        failure: report.outcome.failure,
+        failure: report.outcome.failure.clone(),
         planning_s: report.outcome.timings.planning_s,
-        robot_states: report.robot_states,
+        report: Some(report),
     })
 }

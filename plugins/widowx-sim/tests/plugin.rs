@@ -11,12 +11,8 @@ use std::time::{Duration, Instant};
 
 use pvla_executors::conformance::{self, Case, ConformanceOptions, PluginKind};
 use pvla_executors::remote::{BlockingTransport, RemoteWorld, TransportConfig, serve_world};
-use pvla_executors::{DriveLimits, DriveReport, ExecutorError, PluginWorld, World, drive};
-use pvla_geometry::GraspOptions;
-use pvla_geometry::boundary::{
-    camera_of, collision_from_observation, grasp_from_observation, tabletop_obstacle_options,
-};
-use pvla_interface::{CollisionSource, CollisionWorld, EpisodeSpec, GeometryKind, SlotTarget};
+use pvla_executors::{DriveReport, ExecutorError, PluginWorld, World};
+use pvla_interface::{CollisionSource, EpisodeSpec};
 use pvla_motion_planner::{MotionPlanner, PlannerConfig};
 use pvla_transport::{Backend, ZenohConfig};
 use pvla_widowx_sim::oracle;
@@ -59,65 +55,23 @@ fn the_sim_plugin_passes_world_conformance() {
     assert_eq!(report.results.len(), Case::of(PluginKind::World).len());
 }
 
-/// One oracle episode through `world`: ground-truth targets (from a
-/// reference built-in world, so every path gets the same ones), the grasp
-/// and the collision world from the observation `world` returns, the
-/// built-in planner executor.
+/// One oracle episode through `world` with the ground-truth targets of a
+/// reference built-in world, so every path gets the same ones.
 fn oracle_episode(world: &mut dyn World) -> DriveReport {
-    let mut reference = builtin();
-    reference.start(&episode()).unwrap();
-    let targets = oracle::ground_truth(reference.episode().unwrap());
-    let pick_point = reference.camera().project_normalized(targets.pick).unwrap();
-    let place_point = reference
-        .camera()
-        .project_normalized(targets.place)
+    let targets = oracle::projected_targets(&mut builtin(), &episode())
+        .unwrap()
         .unwrap();
-    let observation = world.reset(&episode()).unwrap();
-    let (camera, robot_from_camera) = camera_of(&observation.camera).unwrap();
-    let grasp = grasp_from_observation(
-        &observation,
-        &camera,
-        &robot_from_camera,
-        pick_point,
-        None,
-        &GraspOptions::default(),
-    )
-    .unwrap();
-    let collision = CollisionWorld {
-        source: CollisionSource::Depth,
-        obstacles: collision_from_observation(
-            &observation,
-            &camera,
-            &robot_from_camera,
-            &tabletop_obstacle_options().unwrap(),
-        )
-        .unwrap(),
-    };
-    let target = |slot: &str, position: glam::DVec3, image_point, grasp| SlotTarget {
-        slot: slot.into(),
-        head: "oracle".into(),
-        kind: GeometryKind::Point,
-        position: position.to_array(),
-        orientation_xyzw: None,
-        image_point,
-        heatmap: None,
-        trajectory: None,
-        grasp,
-    };
     let mut planner = MotionPlanner::new(PlannerConfig::default()).unwrap();
-    drive(
+    oracle::run_with_targets(
         world,
         &mut planner,
         &episode(),
-        vec![
-            target("pick", targets.pick, pick_point, Some(grasp)),
-            target("place", targets.place, place_point, None),
-        ],
-        &observation,
-        collision,
-        DriveLimits::default(),
+        &targets,
+        CollisionSource::Depth,
     )
     .unwrap()
+    .report
+    .expect("the episode reaches the drive loop")
 }
 
 /// What must agree between two paths: everything but wall-clock timings.
