@@ -12,7 +12,8 @@
 //! | `[contract.slots.<name>]` | `head` (a declared head), `consumes = "point" \| "heatmap" \| "trajectory"`, `order` (execution order, unique), `template` (optional for `pick` and `place`, which default to the paper's T_pick / T_place) |
 //! | `[camera]` | `preset = "simpler_env_3rd_view"`, or `width`, `height`, `fx`, `fy`, `cx`, `cy` and `[camera.robot_from_camera]` with `translation` and `rotation_xyzw` or `rotation_wxyz` |
 //! | `[camera.depth]` | `policy = "exact" \| "window" \| "exact_or_window"`, `k` (odd window size, window policies), `min_m` and `max_m` (both or neither) |
-//! | `[executor]` | exactly one of `builtin = "<name>"`, `plugin = "<path>"` (with optional `sha256`), `remote = "pvla/executor/<name>"` (with optional `timeout_ms`, default 10 000); `config`: a free table passed to the executor as JSON |
+//! | `[world]` (optional, default `builtin = "widowx-sim"`) | exactly one of `builtin`, `plugin` (with optional `sha256`), `remote = "pvla/world/<name>"` (with optional `timeout_ms`); `config`: a free table passed to the world as JSON |
+//! | `[executor]` | exactly one of `builtin = "<name>"`, `plugin = "<path>"` (with optional `sha256`), `remote = "pvla/executor/<name>"` (with optional `timeout_ms`, default 10 000); `config`: a free table passed to the executor as JSON; `collision = "depth" \| "simulator" \| "none"` (default `depth`: obstacles built from the depth image); `max_calls` (executor calls per episode, default 2000) |
 //! | `[transport]` (optional, default local) | `kind = "local" \| "zenoh" \| "lcm"`; `[transport.zenoh]`: `listen`, `connect` (endpoints such as `tcp/127.0.0.1:7447`), `config_file`; `[transport.lcm]`: `url` (`udpm://...`, `memq://`) |
 //! | `[run]` | `tasks` (task keys), `episodes` (per task), `seed` (optional: randomized layouts from this seed instead of the canonical ones), `output` (directory) |
 //!
@@ -1042,7 +1043,7 @@ policy = "window"
 k = 5
 
 [executor]
-builtin = "widowx-sim"
+builtin = "motion-planner"
 
 [run]
 tasks = ["spoon_on_towel"]
@@ -1082,6 +1083,48 @@ output = "runs/test"
         let path = dir.path().join("p.toml");
         std::fs::write(&path, BASE.replace(from, to)).unwrap();
         Pipeline::load(&path).unwrap_err().to_string()
+    }
+
+    #[test]
+    fn the_world_defaults_to_the_embedded_sim_and_collision_to_depth() {
+        let p = load_with("").unwrap();
+        assert!(
+            matches!(&p.world.source, ComponentSource::Builtin { name } if name.value == DEFAULT_WORLD)
+        );
+        assert_eq!(p.executor.collision, CollisionSource::Depth);
+        assert_eq!(p.executor.max_calls, DEFAULT_MAX_CALLS);
+        let p = load_with(
+            "[world]\nplugin = \"libworld.so\"\nconfig = { grasp_hint = \"simulator\" }\n[executor]\nbuiltin = \"motion-planner\"\ncollision = \"simulator\"\nmax_calls = 50\n",
+        )
+        .unwrap();
+        assert!(matches!(&p.world.source, ComponentSource::Plugin { .. }));
+        assert_eq!(
+            p.world.config,
+            serde_json::json!({"grasp_hint": "simulator"})
+        );
+        assert_eq!(p.executor.collision, CollisionSource::Simulator);
+        assert_eq!(p.executor.max_calls, 50);
+    }
+
+    #[test]
+    fn bad_world_and_collision_settings_are_located() {
+        let (message, at) =
+            error_of("[executor]\nbuiltin = \"motion-planner\"\ncollision = \"lidar\"\n");
+        assert!(
+            message.contains("`collision` in [executor]") && message.contains("lidar"),
+            "{message}"
+        );
+        assert_eq!(at.0, 3);
+        let (message, _) =
+            error_of("[world]\nremote = \"pvla/executor/sim\"\n[transport]\nkind = \"zenoh\"\n");
+        assert!(message.contains("`pvla/world/<name>`"), "{message}");
+        let (message, _) = error_of("[world]\nremote = \"pvla/world/sim\"\n");
+        assert!(
+            message.contains("remote world") && message.contains("local"),
+            "{message}"
+        );
+        let (message, _) = error_of("[world]\nconfig = { a = 1 }\n");
+        assert!(message.contains("[world] names no world"), "{message}");
     }
 
     #[test]
@@ -1290,7 +1333,10 @@ output = "runs/test"
     fn plugins_resolve_relative_to_their_file_and_check_the_hash_format() {
         let dir = tempfile::tempdir().unwrap();
         std::fs::create_dir(dir.path().join("conf")).unwrap();
-        let base = BASE.replace("builtin = \"widowx-sim\"", "plugin = \"../lib/libsim.so\"");
+        let base = BASE.replace(
+            "builtin = \"motion-planner\"",
+            "plugin = \"../lib/libsim.so\"",
+        );
         let path = dir.path().join("conf/p.toml");
         std::fs::write(&path, &base).unwrap();
         let p = Pipeline::load(&path).unwrap();

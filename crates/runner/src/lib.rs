@@ -1,11 +1,13 @@
 //! Runs a pipeline over episodes: the loop of ARCHITECTURE.md's data flow.
 //!
-//! For each episode of the plan ([`plan`]): reset the executor (which, for a
-//! simulator, returns the first observation), build every slot's query from
-//! the contract's template, read the slot's typed head ([`perception`]), lift
-//! the image point to the robot frame with the pipeline's camera and the
-//! observation's depth ([`episode`]), execute, and append the episode's
-//! record to `episodes.jsonl` ([`record`]) as soon as it ends. [`summary`]
+//! For each episode of the plan ([`plan`]): reset the world (its first
+//! observation), build every slot's query from the contract's template, read
+//! the slot's typed head ([`perception`]), lift the image point to the robot
+//! frame with the pipeline's camera and the observation's depth, compute the
+//! grasp and the collision world from the depth image, drive the executor
+//! against the world until it is done and let the world judge
+//! ([`episode`]), and append the episode's record to `episodes.jsonl`
+//! ([`record`]) as soon as it ends. [`summary`]
 //! turns the records into the paper's table; [`overlay`] draws what each
 //! slot pointed at.
 //!
