@@ -109,8 +109,8 @@ impl Opened {
 
     /// Whether the library exports `symbol`, without calling it.
     pub(crate) fn exports(&self, symbol: &str) -> bool {
-        // SAFETY: the symbol is only looked up, never called; `u8` is a
-        // placeholder type for an address.
+        // SAFETY: the symbol is only looked up, never called or read, so the
+        // pointee type `u8` is never used: only whether the address exists.
         unsafe { self.library.get::<*const u8>(symbol.as_bytes()) }.is_ok()
     }
 
