@@ -2,7 +2,7 @@
 //! 640x480 frame (criterion).
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use pvla_widowx_sim::camera::Camera;
+use pvla_widowx_sim::camera::simpler_camera;
 use pvla_widowx_sim::episode::Episode;
 use pvla_widowx_sim::render::Lighting;
 use pvla_widowx_sim::tasks::Task;
@@ -24,7 +24,7 @@ fn physics(c: &mut Criterion) {
 
 fn render(c: &mut Criterion) {
     let mut group = c.benchmark_group("sim_render");
-    let camera = Camera::simpler_env();
+    let camera = simpler_camera(640, 480).unwrap();
     for task in Task::ALL {
         let episode = Episode::new(task, task.canonical_layout(0).unwrap()).unwrap();
         group.bench_function(format!("{}_640x480", task.key()), |b| {

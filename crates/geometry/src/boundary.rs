@@ -2,7 +2,8 @@
 //! runner (or an oracle) computes from an [`Observation`] before it calls an
 //! executor, so that every planner executor gets the same typed values.
 //!
-//! - [`camera_of`]: a [`CameraModel`] as intrinsics plus T_r<-c.
+//! - [`camera_of`] and [`PosedCamera::from_model`] / [`PosedCamera::to_model`]:
+//!   a [`CameraModel`] as intrinsics plus T_r<-c and back.
 //! - [`grasp_from_observation`]: the PICK grasp from the depth image
 //!   ([`compute_grasp`]), as the boundary's [`GraspPose`].
 //! - [`collision_from_observation`]: obstacle boxes built from the depth
@@ -17,23 +18,50 @@ use pvla_interface::{CameraModel, GraspPose, GraspSource, Heatmap, Observation, 
 use crate::error::{GeometryError, Result};
 use crate::grasp::{GraspHeatmap, GraspOptions, GraspTarget, compute_grasp};
 use crate::obstacles::{ObstacleOptions, obstacles_from_depth};
-use crate::{DepthView, NormalizedPoint, PinholeCamera, RigidTransform};
+use crate::{DepthView, NormalizedPoint, PinholeCamera, PosedCamera, RigidTransform};
 
 /// The intrinsics and the pose (T_r<-c) of a boundary camera model.
 pub fn camera_of(model: &CameraModel) -> Result<(PinholeCamera, RigidTransform)> {
-    let intrinsics = PinholeCamera::new(
-        model.width,
-        model.height,
-        model.fx,
-        model.fy,
-        model.cx,
-        model.cy,
-    )?;
-    let pose = RigidTransform::from_quat_xyzw(
-        DVec3::from_array(model.robot_from_camera_translation),
-        model.robot_from_camera_rotation_xyzw,
-    )?;
-    Ok((intrinsics, pose))
+    let posed = PosedCamera::from_model(model)?;
+    Ok((posed.intrinsics, posed.robot_from_camera))
+}
+
+impl PosedCamera {
+    /// A boundary camera model as a placed camera; a bad intrinsic or a
+    /// degenerate rotation is an error naming the field.
+    pub fn from_model(model: &CameraModel) -> Result<Self> {
+        let intrinsics = PinholeCamera::new(
+            model.width,
+            model.height,
+            model.fx,
+            model.fy,
+            model.cx,
+            model.cy,
+        )?;
+        let robot_from_camera = RigidTransform::from_quat_xyzw(
+            DVec3::from_array(model.robot_from_camera_translation),
+            model.robot_from_camera_rotation_xyzw,
+        )?;
+        Ok(Self {
+            intrinsics,
+            robot_from_camera,
+        })
+    }
+
+    /// The boundary camera model an observation carries.
+    pub fn to_model(&self) -> CameraModel {
+        let k = &self.intrinsics;
+        CameraModel {
+            width: k.width(),
+            height: k.height(),
+            fx: k.fx(),
+            fy: k.fy(),
+            cx: k.cx(),
+            cy: k.cy(),
+            robot_from_camera_translation: self.robot_from_camera.translation().to_array(),
+            robot_from_camera_rotation_xyzw: self.robot_from_camera.to_quat_xyzw(),
+        }
+    }
 }
 
 /// The observation's depth as a view, with `camera` at its size.

@@ -1,6 +1,7 @@
 //! The pinhole camera model: intrinsics K, projection and back-projection,
-//! rescaling to another resolution, construction from a field of view, and
-//! the camera presets of the simulators we imitate.
+//! rescaling to another resolution, construction from a field of view, a
+//! camera placed in the robot frame, and the camera presets of the
+//! simulators we imitate.
 //!
 //! Camera frame: OpenCV (x right, y down, z forward), metres. Pixel
 //! convention: integer (u, v) are pixel centres (see [`crate::pixel`]), so
@@ -250,6 +251,65 @@ impl PinholeCamera {
     }
 }
 
+/// A camera placed in the robot frame: its intrinsics and T_r<-c. The one
+/// camera model of the project: the simulator renders with it, the dataset
+/// labels project with it and the geometry wrapper lifts with it, so that a
+/// normalized point means the same ray everywhere.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PosedCamera {
+    pub intrinsics: PinholeCamera,
+    /// T_r<-c: OpenCV camera frame to the robot frame.
+    pub robot_from_camera: RigidTransform,
+}
+
+impl PosedCamera {
+    /// The same camera at another resolution, by [`PinholeCamera::rescaled`].
+    pub fn rescaled(&self, width: u32, height: u32) -> Result<Self> {
+        Ok(Self {
+            intrinsics: self.intrinsics.rescaled(width, height)?,
+            ..*self
+        })
+    }
+
+    pub fn width(&self) -> u32 {
+        self.intrinsics.width()
+    }
+
+    pub fn height(&self) -> u32 {
+        self.intrinsics.height()
+    }
+
+    /// A robot-frame point in the camera (optical) frame.
+    pub fn to_camera(&self, p_robot: DVec3) -> DVec3 {
+        self.robot_from_camera.inverse().transform_point(p_robot)
+    }
+
+    /// Pixel (u, v) and depth (camera z) of a robot-frame point; `None` when
+    /// it is not in front of the camera. The pixel may be outside the image.
+    pub fn project(&self, p_robot: DVec3) -> Option<(PixelPoint, f64)> {
+        let p = self.to_camera(p_robot);
+        let pixel = self.intrinsics.project(p).ok()?;
+        Some((pixel, p.z))
+    }
+
+    /// Normalized image coordinates (u / (W - 1), v / (H - 1)) of a
+    /// robot-frame point, not clamped to [0, 1]; `None` when it is not in
+    /// front of the camera.
+    pub fn project_normalized(&self, p_robot: DVec3) -> Option<[f64; 2]> {
+        let (pixel, _) = self.project(p_robot)?;
+        Some([
+            pixel.u() / f64::from(self.width().max(2) - 1),
+            pixel.v() / f64::from(self.height().max(2) - 1),
+        ])
+    }
+
+    /// The robot-frame point at `pixel` and camera z-depth `depth_m`.
+    pub fn back_project(&self, pixel: PixelPoint, depth_m: f64) -> Result<DVec3> {
+        let p = self.intrinsics.unproject(pixel, depth_m)?;
+        Ok(self.robot_from_camera.transform_point(p))
+    }
+}
+
 /// A named camera: intrinsics and its mounting pose in the robot frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CameraPreset {
@@ -313,6 +373,14 @@ impl CameraPreset {
             name: "simpler_env_3rd_view",
             camera,
             robot_from_camera: robot_from_link * link_from_optical(),
+        }
+    }
+
+    /// The preset as a placed camera.
+    pub fn posed(&self) -> PosedCamera {
+        PosedCamera {
+            intrinsics: self.camera,
+            robot_from_camera: self.robot_from_camera,
         }
     }
 }

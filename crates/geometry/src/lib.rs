@@ -7,7 +7,8 @@
 //! origin at `base_link`. Depth is z-depth along the optical axis.
 //!
 //! - [`pixel`] maps [`NormalizedPoint`] <-> [`PixelPoint`] and finds a [`HeatmapPeak`].
-//! - [`camera`] holds [`PinholeCamera`], [`FieldOfView`] and [`CameraPreset`].
+//! - [`camera`] holds [`PinholeCamera`], [`PosedCamera`], [`FieldOfView`] and
+//!   [`CameraPreset`].
 //! - [`depth`] reads a [`DepthView`] under a [`DepthPolicy`] ([`DepthLookup`] + [`DepthRange`]).
 //! - [`transform`] holds [`RigidTransform`].
 //! - [`lift`](mod@lift) holds [`lift()`], [`lift_pixel`] and [`lift_depth_image`].
@@ -37,7 +38,7 @@ pub mod strategies;
 pub use glam;
 
 pub use calibration::{Calibration, PointCorrespondence, calibrate_robot_from_camera};
-pub use camera::{CAMERA_PRESET_NAMES, CameraPreset, FieldOfView, PinholeCamera};
+pub use camera::{CAMERA_PRESET_NAMES, CameraPreset, FieldOfView, PinholeCamera, PosedCamera};
 pub use depth::{DepthLookup, DepthPolicy, DepthRange, DepthSample, DepthSource, DepthView};
 pub use error::{GeometryError, InvalidDepthReason, Result};
 pub use grasp::{

@@ -32,7 +32,7 @@ use serde::Serialize;
 use pvla_interface::RgbImage;
 
 use crate::SimError;
-use crate::camera::Camera;
+use crate::camera::simpler_camera;
 use crate::episode::{Episode, GOAL, SOURCE};
 use crate::imaging;
 use crate::oracle;
@@ -40,6 +40,7 @@ use crate::render::{Frame, Lighting};
 use crate::tasks::Task;
 use crate::world::{SimConfig, WidowXWorld};
 use pvla_executors::{DriveLimits, World, drive};
+use pvla_geometry::PosedCamera;
 use pvla_interface::{CollisionSource, CollisionWorld, EpisodeSpec, GeometryKind, SlotTarget};
 use pvla_motion_planner::{MotionPlanner, PlannerConfig};
 
@@ -191,14 +192,14 @@ fn jittered_lighting(rng: &mut ChaCha8Rng) -> Lighting {
 /// Make the labelled scene `id` at `camera`'s size, drawing from `rng`.
 pub fn labelled_scene(
     id: u32,
-    camera: &Camera,
+    camera: &PosedCamera,
     rng: &mut ChaCha8Rng,
 ) -> Result<LabelledScene, SimError> {
-    let native = Camera::simpler_env();
+    let native = simpler_camera(640, 480)?;
     let task = Task::ALL[id as usize % Task::ALL.len()];
     let mut sim = WidowXWorld::new(SimConfig {
-        width: camera.width,
-        height: camera.height,
+        width: camera.width(),
+        height: camera.height(),
         grasp_hint: true,
     })?;
     let mut planner = MotionPlanner::new(PlannerConfig::default())
@@ -258,7 +259,7 @@ pub fn labelled_scene(
         let source = &episode.world.objects[SOURCE].model.description;
         let goal = &episode.world.objects[GOAL].model.description;
         let stem = format!("{id:06}");
-        let rgb = if (native.width, native.height) == (w, h) {
+        let rgb = if (native.width(), native.height()) == (w, h) {
             frame.rgb_image()
         } else {
             episode
@@ -369,7 +370,7 @@ pub fn generate(
     threads: usize,
     mut progress: impl FnMut(u32),
 ) -> Result<Manifest, SimError> {
-    let camera = Camera::simpler_env().scaled(width, height)?;
+    let camera = simpler_camera(width, height)?;
     for dir in ["rgb", "depth", "masks"] {
         let d = out.join(dir);
         fs::create_dir_all(&d).map_err(|e| io_error(&d, e))?;
@@ -381,7 +382,7 @@ pub fn generate(
         n,
         width,
         height,
-        camera: camera.model(),
+        camera: camera.to_model(),
     };
     let manifest_path = out.join("manifest.json");
     fs::write(
@@ -438,12 +439,12 @@ pub fn generate(
 }
 
 /// Make sample `id` and write its images; returns its JSONL record.
-fn write_sample(out: &Path, id: u32, seed: u64, camera: &Camera) -> Result<Sample, SimError> {
+fn write_sample(out: &Path, id: u32, seed: u64, camera: &PosedCamera) -> Result<Sample, SimError> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     rng.set_stream(u64::from(id));
     let scene = labelled_scene(id, camera, &mut rng)?;
     let s = scene.sample;
-    let (w, h) = (camera.width, camera.height);
+    let (w, h) = (camera.width(), camera.height());
     imaging::save_rgb_image(&scene.rgb, &out.join(&s.rgb))?;
     imaging::save_depth_mm(&scene.frame, &out.join(&s.depth))?;
     imaging::save_mask(&scene.source_mask, w, h, &out.join(&s.source_mask))?;

@@ -11,13 +11,13 @@ use pvla_motion::RobotModel;
 
 use crate::SimError;
 use crate::arm::{self, FINGER_MAX, Finger, LinkRef};
-use crate::camera::Camera;
 use crate::mesh::{Primitive, TriMesh};
 use crate::objects::ObjectModel;
 use crate::physics::{ArmFrames, GripperCommand, TABLE_CENTER, TABLE_HALF, World};
 use crate::render::{self, Frame, Lighting, RenderItem};
 use crate::success::{self, Criteria, Measurement, SuccessFlags};
 use crate::tasks::{CONTROL_HZ, Layout, PHYSICS_HZ, Task};
+use pvla_geometry::PosedCamera;
 
 /// SimplerEnv's initial arm configuration (6 arm joints; fingers open).
 pub const INITIAL_QPOS: [f64; 6] = [-0.0184, 0.0399, 0.2224, -0.0046, 1.3652, 0.0015];
@@ -256,7 +256,7 @@ impl Episode {
     }
 
     /// Render the scene as it is now.
-    pub fn render(&self, camera: &Camera, lighting: &Lighting) -> Frame {
+    pub fn render(&self, camera: &PosedCamera, lighting: &Lighting) -> Frame {
         let mut items = Vec::with_capacity(64);
         items.push(RenderItem {
             mesh: &self.meshes.table,
@@ -361,12 +361,13 @@ mod tests {
     fn instance_ids_match_projected_centres() {
         for task in Task::ALL {
             let episode = Episode::new(task, task.canonical_layout(3).unwrap()).unwrap();
-            let camera = Camera::simpler_env().scaled(320, 240).unwrap();
+            let camera = crate::camera::simpler_camera(320, 240).unwrap();
             let frame = episode.render(&camera, &Lighting::default());
             for index in [SOURCE, GOAL] {
                 let (_, centre) = episode.world.object_pose(index);
                 let top = centre + DVec3::Z * episode.world.objects[index].model.half_extents().z;
-                let (u, v, _) = camera.project(top).unwrap();
+                let (pixel, _) = camera.project(top).unwrap();
+                let (u, v) = (pixel.u(), pixel.v());
                 let i = v.round() as usize * 320 + u.round() as usize;
                 assert_eq!(
                     frame.instance[i],

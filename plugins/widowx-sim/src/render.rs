@@ -10,8 +10,8 @@
 
 use glam::{DQuat, DVec3, Vec3};
 
-use crate::camera::Camera;
 use crate::mesh::TriMesh;
+use pvla_geometry::PosedCamera;
 
 /// Instance id of pixels that saw nothing.
 pub const BACKGROUND: u16 = 0;
@@ -111,21 +111,22 @@ impl Frame {
 struct ViewVertex(Vec3);
 
 /// Render `items` seen by `camera`.
-pub fn render(camera: &Camera, items: &[RenderItem<'_>], lighting: &Lighting) -> Frame {
-    let mut frame = Frame::new(camera.width, camera.height, lighting.background);
-    let view_rotation = camera.rotation.inverse();
+pub fn render(camera: &PosedCamera, items: &[RenderItem<'_>], lighting: &Lighting) -> Frame {
+    let mut frame = Frame::new(camera.width(), camera.height(), lighting.background);
+    let view_rotation = camera.robot_from_camera.rotation().inverse();
+    let camera_position = camera.robot_from_camera.translation();
     let light = (view_rotation * lighting.direction).as_vec3();
     let intr = Intrinsics {
-        fx: camera.fx as f32,
-        fy: camera.fy as f32,
-        cx: camera.cx as f32,
-        cy: camera.cy as f32,
+        fx: camera.intrinsics.fx() as f32,
+        fy: camera.intrinsics.fy() as f32,
+        cx: camera.intrinsics.cx() as f32,
+        cy: camera.intrinsics.cy() as f32,
     };
     let mut view = Vec::new();
     for item in items {
         // Object -> optical in one rotation and translation.
         let rotation = view_rotation * item.rotation;
-        let translation = view_rotation * (item.translation - camera.position);
+        let translation = view_rotation * (item.translation - camera_position);
         view.clear();
         view.extend(
             item.mesh
@@ -307,7 +308,7 @@ mod tests {
     /// centre, at the depth of its near face.
     #[test]
     fn cube_lands_where_it_projects() {
-        let cam = Camera::simpler_env().scaled(320, 240).unwrap();
+        let cam = crate::camera::simpler_camera(320, 240).unwrap();
         let mesh = Primitive::Box {
             half: DVec3::splat(0.02),
         }
@@ -322,7 +323,8 @@ mod tests {
             part: 2,
         }];
         let frame = render(&cam, &items, &Lighting::default());
-        let (u, v, z) = cam.project(centre).unwrap();
+        let (pixel, z) = cam.project(centre).unwrap();
+        let (u, v) = (pixel.u(), pixel.v());
         let i = v.round() as usize * 320 + u.round() as usize;
         assert_eq!(frame.instance[i], 7);
         assert_eq!(frame.part[i], 2);
@@ -337,13 +339,14 @@ mod tests {
     /// drawing order.
     #[test]
     fn depth_test_keeps_the_nearest() {
-        let cam = Camera::simpler_env().scaled(160, 120).unwrap();
+        let cam = crate::camera::simpler_camera(160, 120).unwrap();
         let mesh = Primitive::Box {
             half: DVec3::splat(0.03),
         }
         .mesh();
-        let far = cam.back_project(80.0, 60.0, 0.6);
-        let near = cam.back_project(80.0, 60.0, 0.4);
+        let centre = pvla_geometry::PixelPoint::new(80.0, 60.0).unwrap();
+        let far = cam.back_project(centre, 0.6).unwrap();
+        let near = cam.back_project(centre, 0.4).unwrap();
         let item = |t: DVec3, id: u16| RenderItem {
             mesh: &mesh,
             rotation: DQuat::IDENTITY,

@@ -33,11 +33,12 @@ use pvla_motion::{IkOptions, IkOutcome, IkTarget, RobotModel};
 use rand::SeedableRng;
 
 use crate::SimError;
-use crate::camera::Camera;
+use crate::camera::simpler_camera;
 use crate::episode::{Episode, GOAL, SOURCE};
 use crate::physics::GripperCommand;
 use crate::render::Lighting;
 use crate::tasks::{CONTROL_HZ, PHYSICS_HZ, Task};
+use pvla_geometry::PosedCamera;
 
 /// World name in the built-in registry.
 pub const NAME: &str = "widowx-sim";
@@ -119,8 +120,7 @@ impl SimConfig {
                 }
             }
         }
-        Camera::simpler_env()
-            .scaled(out.width, out.height)
+        simpler_camera(out.width, out.height)
             .map_err(|e| ExecutorError::InvalidConfig(e.to_string()))?;
         Ok(out)
     }
@@ -129,7 +129,7 @@ impl SimConfig {
 /// The simulator as a world.
 pub struct WidowXWorld {
     config: SimConfig,
-    camera: Camera,
+    camera: PosedCamera,
     robot: RobotModel,
     episode: Option<Running>,
 }
@@ -146,7 +146,7 @@ struct Running {
 impl WidowXWorld {
     pub fn new(config: SimConfig) -> Result<WidowXWorld, SimError> {
         Ok(WidowXWorld {
-            camera: Camera::simpler_env().scaled(config.width, config.height)?,
+            camera: simpler_camera(config.width, config.height)?,
             config,
             robot: RobotModel::wx250s(),
             episode: None,
@@ -160,7 +160,7 @@ impl WidowXWorld {
         self.episode.as_ref().map(|r| &r.episode)
     }
 
-    pub fn camera(&self) -> &Camera {
+    pub fn camera(&self) -> &PosedCamera {
         &self.camera
     }
 
@@ -427,7 +427,7 @@ fn internal(e: SimError) -> ExecutorError {
 }
 
 /// The observation of an episode as it is now.
-pub fn observe(episode: &Episode, camera: &Camera, robot: RobotState) -> Observation {
+pub fn observe(episode: &Episode, camera: &PosedCamera, robot: RobotState) -> Observation {
     let frame = episode.render(camera, &Lighting::default());
     let mut fields = BTreeMap::new();
     fields.insert(
@@ -449,7 +449,7 @@ pub fn observe(episode: &Episode, camera: &Camera, robot: RobotState) -> Observa
             height: frame.height,
             data: frame.depth,
         }),
-        camera: camera.model(),
+        camera: camera.to_model(),
         robot,
         instruction: episode.task.instruction().to_string(),
         fields,
@@ -470,7 +470,7 @@ impl World for WidowXWorld {
             robot: "wx250s".into(),
             joint_names: self.robot.joint_names(),
             control_hz: CONTROL_HZ,
-            camera: self.camera.model(),
+            camera: self.camera.to_model(),
             capabilities,
         }
     }

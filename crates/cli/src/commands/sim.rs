@@ -5,7 +5,7 @@ use std::process::ExitCode;
 
 use pvla_interface::{CollisionSource, EpisodeSpec, FailureStage};
 use pvla_motion_planner::{MotionPlanner, PlannerConfig};
-use pvla_widowx_sim::camera::Camera;
+use pvla_widowx_sim::camera::simpler_camera;
 use pvla_widowx_sim::episode::Episode;
 use pvla_widowx_sim::oracle;
 use pvla_widowx_sim::render::Lighting;
@@ -204,7 +204,7 @@ fn render(
     height: u32,
 ) -> Result<ExitCode, SimError> {
     let task = Task::from_key(key)?;
-    let camera = Camera::simpler_env().scaled(width, height)?;
+    let camera = simpler_camera(width, height)?;
     let scene = Episode::new(task, task.canonical_layout(episode)?)?;
     let frame = scene.render(&camera, &Lighting::default());
     imaging::save_rgb(&frame, out)?;
