@@ -44,6 +44,15 @@ enum Command {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    crash_on_fault_signals();
+    // Servers keep ignoring SIGPIPE: a client that goes away must not take
+    // them down (their sockets report EPIPE as an error instead).
+    if !matches!(
+        cli.command,
+        Command::ServeExecutor(_) | Command::ServeWorld(_)
+    ) {
+        restore_sigpipe();
+    }
     match cli.command {
         Command::Check(args) => commands::check::run(args),
         Command::Plugins(args) => commands::plugins::run(args),
@@ -55,5 +64,32 @@ fn main() -> ExitCode {
         Command::Dataset(args) => commands::dataset::run(args),
         Command::ServeExecutor(args) => commands::serve::run_executor(args),
         Command::ServeWorld(args) => commands::serve::run_world(args),
+    }
+}
+
+/// Die quietly of SIGPIPE, as a Unix command does, when the reader of our
+/// output goes away (`pvla check x.toml | head -1`): Rust ignores the signal
+/// by default, and every later `print!` would panic on the broken pipe.
+fn restore_sigpipe() {
+    // SAFETY: called at the start of `main`, before any other thread exists;
+    // SIG_DFL is a valid disposition for SIGPIPE and no handler is replaced
+    // that anything in this process relies on.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+}
+
+/// Let SIGSEGV and SIGBUS kill the process. Rust's runtime installs a
+/// handler for them (to report stack overflows) that, for a signal a plugin
+/// raises itself, resets the disposition and returns, so the plugin's first
+/// `raise(SIGSEGV)` would be swallowed and its call would seem to succeed.
+/// A plugin that crashes must crash: its episode or conformance case fails.
+fn crash_on_fault_signals() {
+    for signal in [libc::SIGSEGV, libc::SIGBUS] {
+        // SAFETY: called at the start of `main`, before any other thread
+        // exists or any plugin is loaded; SIG_DFL is a valid disposition.
+        unsafe {
+            libc::signal(signal, libc::SIG_DFL);
+        }
     }
 }

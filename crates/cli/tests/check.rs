@@ -8,8 +8,13 @@
 //! extends). The binary runs in that directory, so the paths it prints are
 //! those of the expectation.
 
+#[path = "../../executors/tests/support/mod.rs"]
+mod support;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
+
+use sha2::{Digest, Sha256};
 
 fn workspace_root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
@@ -93,12 +98,131 @@ fn the_base_of_the_bad_fixtures_is_valid() {
     assert!(out.status.success(), "{}", text(&out.stderr));
 }
 
+/// A pipeline next to the bad fixtures' base, with an executor plugin.
+fn plugin_pipeline(dir: &Path, plugin: &Path, sha256: Option<&str>) -> PathBuf {
+    let base = workspace_root().join("tests/fixtures/bad_pipelines/bases/base.toml");
+    let pin = sha256
+        .map(|h| format!("sha256 = {h:?}\n"))
+        .unwrap_or_default();
+    let path = dir.join(format!(
+        "{}.toml",
+        plugin.file_stem().unwrap().to_string_lossy()
+    ));
+    std::fs::write(
+        &path,
+        format!(
+            "extends = {:?}\n\n[executor]\nplugin = {:?}\n{pin}\n[transport]\nkind = \"local\"\n",
+            base.to_str().unwrap(),
+            plugin.to_str().unwrap()
+        ),
+    )
+    .unwrap();
+    path
+}
+
+fn sha256_hex(path: &Path) -> String {
+    Sha256::digest(std::fs::read(path).unwrap())
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
+}
+
+/// A real executor plugin, pinned by its hash, is loaded, described and
+/// agreed with the world and the contract.
 #[test]
 fn a_plugin_with_its_pinned_hash_passes() {
-    let dir = workspace_root().join("tests/fixtures/good_pipelines");
-    let out = pvla(&dir, &["check", "pinned_plugin.toml"]);
+    let plugin = support::compile_c_plugin("examples/c-plugin/cartesian_pick_place.c");
+    let dir = tempfile::tempdir().unwrap();
+    let pipeline = plugin_pipeline(dir.path(), &plugin, Some(&sha256_hex(&plugin)));
+    let out = pvla(dir.path(), &["check", pipeline.to_str().unwrap()]);
+    let stdout = text(&out.stdout);
     assert!(out.status.success(), "{}", text(&out.stderr));
-    assert!(text(&out.stdout).contains("plugin ../bad_pipelines/bases/stand_in_plugin.bin"));
+    assert!(stdout.contains("described: `cartesian-pick-place-c`"), "{stdout}");
+    assert!(stdout.contains("described: `widowx-sim`"), "{stdout}");
+}
+
+/// Plugins that `pvla run` refuses when it loads them are refused by
+/// `pvla check` too, at the plugin's line, with the host's reason.
+#[test]
+fn plugins_that_cannot_be_loaded_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    for (source, reason) in [
+        (
+            "crates/executors/tests/plugins/missing_vtable.c",
+            "does not export `pvla_executor_vtable`",
+        ),
+        ("crates/executors/tests/plugins/wrong_abi.c", "executor ABI version"),
+        ("crates/executors/tests/plugins/null_entry.c", "vtable entry `reset` is NULL"),
+        ("crates/executors/tests/plugins/crashes_in_create.c", "signal"),
+    ] {
+        let plugin = support::compile_c_plugin(source);
+        let pipeline = plugin_pipeline(dir.path(), &plugin, None);
+        let out = pvla(dir.path(), &["check", pipeline.to_str().unwrap()]);
+        let stderr = text(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{source}: {stderr}");
+        let at = format!("{}:4:10]", pipeline.file_name().unwrap().to_string_lossy());
+        assert!(stderr.contains(&at), "{source}: no `{at}` in\n{stderr}");
+        assert!(stderr.contains(reason), "{source}: no `{reason}` in\n{stderr}");
+    }
+}
+
+/// `pvla check` and `pvla run` agree on every fixture: a pipeline `check`
+/// refuses, `run` refuses at the same place before it records an episode; a valid one with a component `check` could not reach is one
+/// that `run` stops at for the same reason.
+#[test]
+fn check_and_run_agree_on_every_fixture() {
+    let root = workspace_root();
+    let out_dir = tempfile::tempdir().unwrap();
+    let mut checked = 0;
+    for folder in ["bad_pipelines", "good_pipelines"] {
+        let dir = root.join("tests/fixtures").join(folder);
+        let mut fixtures: Vec<PathBuf> = std::fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.extension().is_some_and(|e| e == "toml"))
+            .collect();
+        fixtures.sort();
+        for path in fixtures {
+            let name = path.file_name().unwrap().to_str().unwrap();
+            let run_out = out_dir.path().join(name);
+            let check = pvla(&dir, &["check", name]);
+            let run = pvla(
+                &dir,
+                &[
+                    "run",
+                    name,
+                    "--out",
+                    run_out.to_str().unwrap(),
+                    "--quiet",
+                    "--no-overlays",
+                ],
+            );
+            let run_err = text(&run.stderr);
+            if check.status.success() {
+                let stdout = text(&check.stdout);
+                assert!(
+                    stdout.contains("not reachable, not checked"),
+                    "{name}: valid with every component reached; this test runs no episodes"
+                );
+                assert!(!run.status.success(), "{name}: run succeeded");
+                assert!(run_err.contains("unreachable"), "{name}: {run_err}");
+            } else {
+                let expected = expectation(&path);
+                assert!(!run.status.success(), "{name}: check refused it, run did not");
+                let at = format!("[{}]", expected.location);
+                assert!(
+                    run_err.contains(&at),
+                    "{name}: run does not refuse it at `{at}`:\n{run_err}"
+                );
+            }
+            assert!(
+                !run_out.join("episodes.jsonl").exists(),
+                "{name}: a refused run left a log"
+            );
+            checked += 1;
+        }
+    }
+    assert!(checked >= 30, "only {checked} fixtures");
 }
 
 #[test]
@@ -110,7 +234,8 @@ fn a_valid_pipeline_prints_its_resolved_contract() {
     for expected in [
         "remote_text_trace.toml: valid pipeline",
         "0. pick -> pick_text (text) -> point; consumes a point",
-        "1. place -> place (pointing, lora pt) -> point; consumes a point",
+        "1. place -> place (pointing, lora pointing) -> point; consumes a point",
+        "not reachable, not checked",
         "2. approach -> trace (vtg, lora vtg) -> trajectory (8 waypoints); consumes a trajectory",
         "template: \"{instruction}: point at the {color} {source}, written as {{x, y}}\"",
         "template (default): \"{instruction}. Place it on {goal}.\"",
@@ -120,7 +245,6 @@ fn a_valid_pipeline_prints_its_resolved_contract() {
         "translation [0.0, -0.16, 0.36] m, rotation xyzw [0.0, 0.0, 1.0, 0.0]",
         "the median of a 3x3 window",
         "remote `pvla/executor/widowx`, timeout 2500 ms",
-        r#"config {"gripper":{"close":-1.0,"open":1.0},"joints":["waist","shoulder"]}"#,
         "zenoh, listen [tcp/127.0.0.1:0], connect [tcp/127.0.0.1:7447]",
         "tasks stack_cube",
         "3 episodes per task, randomized layouts from seed 11, output runs/remote",
@@ -160,6 +284,16 @@ fn every_example_passes_check() {
     }
     for example in &examples {
         let out = pvla(&root, &["check", example.to_str().unwrap()]);
+        // The Embodied-R1 pipelines need a checkpoint this machine cannot
+        // download; `pvla run` would stop at it, so `pvla check` says so.
+        if text(&out.stderr).contains("checkpoint directory checkpoints/Embodied-R1-3B") {
+            assert!(
+                example.to_string_lossy().contains("embodied_r1"),
+                "{}",
+                example.display()
+            );
+            continue;
+        }
         assert!(
             out.status.success() && text(&out.stdout).contains("valid pipeline"),
             "{} fails `pvla check`:\n{}",
@@ -206,4 +340,50 @@ fn a_missing_file_is_an_error_naming_it() {
     let out = pvla(&root, &["check", "no/such/pipeline.toml"]);
     assert_eq!(out.status.code(), Some(1));
     assert!(text(&out.stderr).contains("cannot read pipeline file `no/such/pipeline.toml`"));
+}
+
+/// A reader that stops early (`pvla check x.toml | head -1`) ends the
+/// command quietly: no panic, no backtrace.
+#[test]
+fn a_closed_pipe_ends_quietly() {
+    use std::io::Read;
+    let root = workspace_root();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_pvla"))
+        .args(["check", "examples/bridge_widowx.toml"])
+        .current_dir(&root)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Close our end of stdout before the child writes its description.
+    drop(child.stdout.take());
+    let mut stderr = String::new();
+    child
+        .stderr
+        .take()
+        .unwrap()
+        .read_to_string(&mut stderr)
+        .unwrap();
+    child.wait().unwrap();
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    assert!(!stderr.contains("Broken pipe"), "{stderr}");
+}
+
+/// An error on a line of megabytes shows the place and a capped excerpt.
+#[test]
+fn an_error_on_a_huge_line_is_capped() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("huge.toml");
+    let base = workspace_root().join("tests/fixtures/bad_pipelines/bases/base.toml");
+    let key = "x".repeat(10 << 20);
+    std::fs::write(
+        &path,
+        format!("extends = {:?}\n[{key}]\n", base.to_str().unwrap()),
+    )
+    .unwrap();
+    let out = pvla(dir.path(), &["check", "huge.toml"]);
+    let stderr = text(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{}", &stderr[..stderr.len().min(2000)]);
+    assert!(stderr.len() < 4096, "{} bytes of error", stderr.len());
+    assert!(stderr.contains("huge.toml:2:"), "{stderr}");
 }

@@ -85,6 +85,21 @@ fn a_crashing_plugin_is_reported_and_the_checker_survives() {
     assert!(table.contains("16 cases"), "{table}");
 }
 
+/// A plugin's own `raise(SIGSEGV)` kills its case: the signal is not
+/// swallowed by a handler of the runtime and the call does not pass.
+#[test]
+fn a_raised_sigsegv_fails_its_case() {
+    let plugin = support::compile_c_plugin("crates/executors/tests/plugins/raises_sigsegv.c");
+    let output = pvla(&["plugin", "check", plugin.to_str().unwrap()]);
+    let table = stdout(&output);
+    assert_eq!(output.status.code(), Some(1), "{table}");
+    let crashed = row(&table, "execute_valid");
+    assert!(
+        crashed.contains("FAIL") && crashed.contains("killed by signal 11"),
+        "{table}"
+    );
+}
+
 #[test]
 fn a_hanging_plugin_is_killed_and_reported() {
     let plugin = support::compile_c_plugin("crates/executors/tests/plugins/hangs_in_execute.c");
@@ -192,4 +207,66 @@ fn sha256sum(path: &Path) -> String {
         .next()
         .unwrap()
         .to_string()
+}
+
+/// In process, `--timeout-s` still holds: the hung case is reported by
+/// name and the check stops with a failure.
+#[test]
+fn in_process_honours_the_timeout() {
+    let plugin = support::compile_c_plugin("crates/executors/tests/plugins/hangs_in_execute.c");
+    let output = pvla(&[
+        "plugin",
+        "check",
+        plugin.to_str().unwrap(),
+        "--in-process",
+        "--timeout-s",
+        "1",
+    ]);
+    let text = stdout(&output);
+    assert_eq!(output.status.code(), Some(1), "{text}");
+    assert!(
+        row(&text, "execute_valid").contains("timed out after 1 s in process"),
+        "{text}"
+    );
+}
+
+/// An in-process crash leaves the name of the case that crashed.
+#[test]
+fn an_in_process_crash_names_its_case() {
+    let plugin = support::compile_c_plugin("crates/executors/tests/plugins/crashes_in_execute.c");
+    let output = pvla(&["plugin", "check", plugin.to_str().unwrap(), "--in-process"]);
+    assert!(!output.status.success());
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        stderr.trim_end().ends_with("case execute_valid ..."),
+        "{stderr}"
+    );
+}
+
+/// A malformed `--sha256` is a usage error, not a table of failures.
+#[test]
+fn a_malformed_sha256_is_a_usage_error() {
+    let plugin = support::compile_c_plugin("crates/executors/tests/plugins/crashes_in_execute.c");
+    let output = pvla(&[
+        "plugin",
+        "check",
+        plugin.to_str().unwrap(),
+        "--sha256",
+        "abc",
+    ]);
+    assert_eq!(output.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&output.stderr).contains("--sha256 must be 64 hex digits"));
+    assert!(stdout(&output).is_empty());
+}
+
+/// A file that is no shared library is reported with the system's reason.
+#[test]
+fn dlopen_failures_carry_the_system_reason() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("libnot_a_plugin.so");
+    std::fs::write(&path, "this is a text file, not an ELF shared object\n".repeat(4)).unwrap();
+    let output = pvla(&["plugin", "check", path.to_str().unwrap()]);
+    let table = stdout(&output);
+    assert_eq!(output.status.code(), Some(1), "{table}");
+    assert!(row(&table, "abi_version").contains("invalid ELF header"), "{table}");
 }

@@ -154,6 +154,32 @@ fn read_intrinsics(t: &TableReader<'_>) -> Result<PinholeCamera> {
         };
         rejected(at, error)
     })
+    .and_then(|camera| {
+        // A principal point may leave the image (a crop), but not by more
+        // than the image's own size: beyond that it is a typo or a camera
+        // of another resolution.
+        for (name, value, side, at) in [
+            ("cx", cx.value, width.value, &cx.at),
+            ("cy", cy.value, height.value, &cy.at),
+        ] {
+            let side = f64::from(side);
+            if value < -side || value > 2.0 * side {
+                return Err(PipelineDiagnostic::new(
+                    at.clone(),
+                    format!(
+                        "principal point {name} = {value} lies far outside the {}x{} image (allowed: -{side} to {})",
+                        width.value,
+                        height.value,
+                        2.0 * side
+                    ),
+                )
+                .with_label("rejected")
+                .with_help("cx and cy are pixels of this camera's image; near its centre for most cameras")
+                .into());
+            }
+        }
+        Ok(camera)
+    })
 }
 
 fn read_pose(t: &TableReader<'_>) -> Result<RigidTransform> {

@@ -86,6 +86,14 @@ impl QueryTemplate {
     /// Like [`QueryTemplate::parse`], with the error's span in the text, for
     /// callers that map it into a file.
     pub fn parse_spanned(text: &str, known: &[&str]) -> Result<Self, TemplateSyntaxError> {
+        // A query of nothing but spaces conditions the head on nothing: the
+        // slot would read whatever the image alone suggests.
+        if text.trim().is_empty() {
+            return Err(TemplateSyntaxError {
+                message: "empty query template: a slot's query must say what to ground (omit `template` for the default)".into(),
+                span: 0..text.len(),
+            });
+        }
         let mut parts = Vec::new();
         let mut literal = String::new();
         let mut chars = text.char_indices().peekable();

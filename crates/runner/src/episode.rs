@@ -15,7 +15,7 @@ use pvla_geometry::boundary::{
     collision_from_observation, grasp_from_observation, tabletop_obstacle_options,
 };
 use pvla_geometry::{DepthView, GraspOptions, NormalizedPoint, PinholeCamera, lift_pixel};
-use pvla_interface::WorldDescription;
+use pvla_interface::{CameraModel, WorldDescription};
 
 use crate::perception::{Perception, Reading};
 use crate::plan::PlannedEpisode;
@@ -79,7 +79,9 @@ pub fn open_world(pipeline: &Pipeline) -> Result<Box<dyn World>> {
 /// Everything an episode produced, for the record and the overlay.
 pub struct EpisodeRun {
     pub record: EpisodeRecord,
-    pub observation: Observation,
+    /// The first observation; `None` when the world could not be reached
+    /// to set the episode up.
+    pub observation: Option<Observation>,
     /// Per contract slot, in order.
     pub readings: Vec<(String, Reading)>,
     /// The robot's joints at the start and after every command.
@@ -108,9 +110,7 @@ pub struct EpisodeRunner<'a> {
 }
 
 impl<'a> EpisodeRunner<'a> {
-    /// Check that the contract's slots are the executor's, that the world
-    /// accepts the executor's commands and offers what the pipeline asks of
-    /// it, and set up.
+    /// Set up, after [`EpisodeRunner::check`].
     pub fn new(
         pipeline: &'a Pipeline,
         perception: &'a Perception,
@@ -119,12 +119,7 @@ impl<'a> EpisodeRunner<'a> {
     ) -> Result<Self> {
         let executor_description = executor.describe();
         let world_description = world.describe();
-        check_slots(
-            pipeline,
-            &executor_description.name,
-            &executor_description.slots,
-        )?;
-        check_agreement(pipeline, &executor_description, &world_description)?;
+        Self::check(pipeline, &executor_description, &world_description)?;
         Ok(EpisodeRunner {
             pipeline,
             perception,
@@ -134,6 +129,19 @@ impl<'a> EpisodeRunner<'a> {
             executor_description,
             world_description,
         })
+    }
+
+    /// Check that the contract's slots are the executor's, that the world
+    /// accepts the executor's commands and offers what the pipeline asks of
+    /// it, and that the world's camera is the pipeline's.
+    pub fn check(
+        pipeline: &Pipeline,
+        executor: &ExecutorDescription,
+        world: &WorldDescription,
+    ) -> Result<()> {
+        check_slots(pipeline, &executor.name, &executor.slots)?;
+        check_commands(executor, world)?;
+        check_world(pipeline, world)
     }
 
     pub fn world_description(&self) -> &WorldDescription {
@@ -150,13 +158,25 @@ impl<'a> EpisodeRunner<'a> {
     }
 
     /// Run one episode to its end. Task failures, a slot that cannot be
-    /// read, lifted or grasped, and a failed executor or world call during
-    /// execution are recorded outcomes; a world that cannot set the episode
-    /// up stops the run.
+    /// read, lifted or grasped, a failed executor or world call during
+    /// execution and a remote world that cannot be reached at `reset` are
+    /// recorded outcomes; any other refusal to set the episode up stops the
+    /// run.
     pub fn run(&mut self, planned: &PlannedEpisode) -> Result<EpisodeRun> {
         let spec = planned.spec();
-        let observation = self.world.reset(&spec)?;
-        check_camera(self.pipeline, &observation)?;
+        let observation = match self.world.reset(&spec) {
+            Ok(o) => o,
+            Err(e) => {
+                let outcome = unreachable_outcome(&e).ok_or(e)?;
+                return Ok(EpisodeRun {
+                    record: EpisodeRecord::new(planned, Vec::new(), &outcome),
+                    observation: None,
+                    readings: Vec::new(),
+                    robot_states: Vec::new(),
+                });
+            }
+        };
+        check_camera(self.pipeline, &observation.camera)?;
         let values = QueryValues::from_observation(&observation);
         let mut readings = Vec::new();
         let mut slots = Vec::new();
@@ -246,7 +266,7 @@ impl<'a> EpisodeRunner<'a> {
         let record = EpisodeRecord::new(planned, slots, &outcome);
         Ok(EpisodeRun {
             record,
-            observation,
+            observation: Some(observation),
             readings,
             robot_states,
         })
@@ -395,7 +415,7 @@ fn failed_call(error: &ExecutorError) -> ExecuteOutcome {
 
 /// Every slot the executor consumes must be a contract slot of a kind it
 /// accepts, and every contract slot must be consumed.
-fn check_slots(pipeline: &Pipeline, executor: &str, consumed: &[ConsumedSlot]) -> Result<()> {
+pub fn check_slots(pipeline: &Pipeline, executor: &str, consumed: &[ConsumedSlot]) -> Result<()> {
     for c in consumed {
         match pipeline.contract.slots.iter().find(|s| s.name == c.slot) {
             None => {
@@ -443,19 +463,15 @@ fn slot_names(pipeline: &Pipeline) -> String {
         .join(", ")
 }
 
-/// The world must accept every command the executor sends, and offer its
-/// obstacle boxes when the pipeline asks for `collision = "simulator"`.
-pub fn check_agreement(
-    pipeline: &Pipeline,
-    executor: &ExecutorDescription,
-    world: &WorldDescription,
-) -> Result<()> {
-    if let Some(c) = executor
+/// The world must accept every command the executor sends.
+pub fn check_commands(executor: &ExecutorDescription, world: &WorldDescription) -> Result<()> {
+    match executor
         .commands
         .iter()
         .find(|c| !world.commands.contains(c))
     {
-        return Err(RunnerError::WorldMismatch(format!(
+        None => Ok(()),
+        Some(c) => Err(RunnerError::WorldMismatch(format!(
             "executor `{}` sends `{c}` commands, which world `{}` does not accept (it accepts {})",
             executor.name,
             world.name,
@@ -465,8 +481,14 @@ pub fn check_agreement(
                 .map(|c| c.as_str())
                 .collect::<Vec<_>>()
                 .join(", ")
-        )));
+        ))),
     }
+}
+
+/// What the pipeline asks of the world alone: its obstacle boxes when
+/// `collision = "simulator"`, the `[run]` tasks among its tasks, and its
+/// camera the pipeline's.
+pub fn check_world(pipeline: &Pipeline, world: &WorldDescription) -> Result<()> {
     if pipeline.executor.collision == CollisionSource::Simulator
         && !world.capabilities.iter().any(|c| c == "collision_boxes")
     {
@@ -489,14 +511,13 @@ pub fn check_agreement(
             .into());
         }
     }
-    Ok(())
+    check_camera(pipeline, &world.camera)
 }
 
 /// The world's camera must be the pipeline's (at the observation's size):
 /// the pipeline's camera lifts the targets, so a disagreement would put
 /// them in the wrong place.
-fn check_camera(pipeline: &Pipeline, observation: &Observation) -> Result<()> {
-    let seen = &observation.camera;
+pub fn check_camera(pipeline: &Pipeline, seen: &CameraModel) -> Result<()> {
     let setup = &pipeline.camera;
     let k =
         camera_for(&setup.camera, seen.width, seen.height).map_err(RunnerError::CameraMismatch)?;

@@ -3,10 +3,11 @@
 use std::path::{Path, PathBuf};
 
 use pvla_contracts::Pipeline;
+use pvla_interface::WorldDescription;
 
-use crate::episode::{EpisodeRunner, open_executor, open_world};
+use crate::episode::EpisodeRunner;
 use crate::overlay;
-use crate::perception::Perception;
+use crate::preflight::{Opened, open_pipeline};
 use crate::plan::{EpisodePlan, EpisodeSelection};
 use crate::record::{EpisodeLog, EpisodeRecord, RunIdentity};
 use crate::summary::{ExecutionSetup, Summary};
@@ -75,9 +76,12 @@ pub fn run_pipeline(
     };
     // Load the model and executor before touching the directory, so a
     // pipeline that cannot run leaves no half-made run behind.
-    let perception = Perception::open(pipeline)?;
-    let world = open_world(pipeline)?;
-    let executor = open_executor(pipeline)?;
+    let Opened {
+        perception,
+        world,
+        executor,
+    } = open_pipeline(pipeline)?;
+    check_tasks(&plan, &world.describe())?;
     let mut runner = EpisodeRunner::new(pipeline, &perception, world, executor)?;
     let setup = ExecutionSetup {
         world: runner.world_description().name.clone(),
@@ -105,9 +109,9 @@ pub fn run_pipeline(
         }
         let run = runner.run(planned)?;
         let mut record = run.record;
-        if options.overlays {
+        if let (true, Some(observation)) = (options.overlays, &run.observation) {
             let name = format!("overlays/{}.png", planned.stem());
-            let picture = overlay::draw(&run.observation.rgb, &run.readings)?;
+            let picture = overlay::draw(&observation.rgb, &run.readings)?;
             overlay::save(&picture, &dir.join(&name))?;
             record.overlay = Some(name);
         }
@@ -130,6 +134,22 @@ pub fn run_pipeline(
     );
     write_summary(&dir, &summary)?;
     Ok(summary)
+}
+
+/// Every planned task (`--tasks` may name others than `[run]`) must be one
+/// of the world's.
+fn check_tasks(plan: &EpisodePlan, world: &WorldDescription) -> Result<()> {
+    match plan.tasks().into_iter().find(|t| !world.tasks.contains(t)) {
+        None => Ok(()),
+        Some(task) => Err(RunnerError::Argument {
+            argument: "--tasks".into(),
+            message: format!(
+                "world `{}` has no task `{task}` (it has {})",
+                world.name,
+                world.tasks.join(", ")
+            ),
+        }),
+    }
 }
 
 fn write_summary(dir: &Path, summary: &Summary) -> Result<()> {

@@ -5,6 +5,7 @@ use std::collections::BTreeMap;
 use std::fmt;
 
 use pvla_contracts::FailureStage;
+use pvla_executors::remote::{UNREACHABLE_REASON, WORLD_UNREACHABLE_REASON};
 use serde::{Deserialize, Serialize};
 
 use crate::record::EpisodeRecord;
@@ -19,6 +20,10 @@ pub struct TaskSummary {
     pub success_rate: f64,
     /// Failed episodes by stage (`grasp`, `transfer`, `place`, `planning`, `other`).
     pub failures: BTreeMap<String, usize>,
+    /// Failed episodes whose remote executor or world could not be reached
+    /// (counted under `other` as well).
+    #[serde(default)]
+    pub unreachable: usize,
     /// Mean seconds per episode.
     pub readout_s: f64,
     pub planning_s: f64,
@@ -91,6 +96,7 @@ impl Summary {
                         100.0 * successes as f64 / mine.len() as f64
                     },
                     failures,
+                    unreachable: mine.iter().filter(|r| is_unreachable(r)).count(),
                     readout_s: mean(mine.iter().map(|r| r.readout_s)),
                     planning_s: mean(mine.iter().map(|r| r.planning_s)),
                     execution_s: mean(mine.iter().map(|r| r.execution_s)),
@@ -111,6 +117,13 @@ impl Summary {
             tasks: columns,
         }
     }
+}
+
+/// A failure recorded because a remote component did not answer.
+fn is_unreachable(record: &EpisodeRecord) -> bool {
+    record.failure.as_ref().is_some_and(|f| {
+        f.reason.starts_with(UNREACHABLE_REASON) || f.reason.starts_with(WORLD_UNREACHABLE_REASON)
+    })
 }
 
 /// The paper's column name of a Bridge task key.
@@ -202,6 +215,14 @@ impl fmt::Display for Summary {
                 total.to_string(),
             )?;
         }
+        let unreachable: Vec<usize> = self.tasks.iter().map(|t| t.unreachable).collect();
+        let total: usize = unreachable.iter().sum();
+        row(
+            f,
+            "  of which unreachable",
+            unreachable.iter().map(usize::to_string).collect(),
+            total.to_string(),
+        )?;
         let all = |g: fn(&TaskSummary) -> f64| {
             let n: usize = self.tasks.iter().map(|t| t.episodes).sum();
             if n == 0 {

@@ -3,8 +3,13 @@
 //! Everything the contracts crate can check from the file alone happens in
 //! [`Pipeline::load`]. This command adds what only the machine and the
 //! binary know: whether a `builtin` executor is linked into this binary (the
-//! registry of `pvla-executors`), and whether a `plugin` library exists and
-//! has the `sha256` the pipeline pins. Errors are printed with miette as
+//! registry of `pvla-executors`), whether a `plugin` library exists, has the
+//! `sha256` the pipeline pins and loads and describes itself with its config
+//! (in a child process), and then every check `pvla run` makes before its
+//! first episode ([`pvla_runner::check_pipeline`]): the model and heads, the
+//! world and executor created with their configs, slots, commands, tasks and
+//! camera. A remote component that does not answer is reported as "not
+//! reachable, not checked", not as an error. Errors are printed with miette as
 //! `file:line:column` plus the offending line under a caret; the exit status
 //! is 0 for a valid pipeline and 1 otherwise.
 
@@ -12,13 +17,16 @@ use std::fmt::Write as _;
 use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::time::Duration;
 
 use miette::{Diagnostic, GraphicalReportHandler, GraphicalTheme};
 use pvla_contracts::camera::CameraSetup;
 use pvla_contracts::{
     Backbone, ComponentSource, ContractsError, Pipeline, PipelineDiagnostic, Readout, Transport,
 };
+use pvla_executors::conformance::{Case, SubprocessRunner};
 use pvla_geometry::DepthLookup;
+use pvla_runner::{CheckReport, Reached};
 use sha2::{Digest, Sha256};
 
 #[derive(Debug, clap::Args)]
@@ -29,8 +37,8 @@ pub struct Args {
 
 pub fn run(args: Args) -> ExitCode {
     match check(&args) {
-        Ok(pipeline) => {
-            print!("{}", describe(&pipeline));
+        Ok((pipeline, report)) => {
+            print!("{}", describe(&pipeline, &report));
             ExitCode::SUCCESS
         }
         Err(error) => {
@@ -40,7 +48,7 @@ pub fn run(args: Args) -> ExitCode {
     }
 }
 
-fn check(args: &Args) -> Result<Pipeline, ContractsError> {
+fn check(args: &Args) -> Result<(Pipeline, CheckReport), ContractsError> {
     let pipeline = Pipeline::load(&args.pipeline)?;
     check_linked(
         &pipeline.executor.source,
@@ -54,33 +62,70 @@ fn check(args: &Args) -> Result<Pipeline, ContractsError> {
     )?;
     check_plugin_file(&pipeline.executor.source)?;
     check_plugin_file(&pipeline.world.source)?;
-    check_builtin_agreement(&pipeline)?;
-    Ok(pipeline)
+    probe_plugin(&pipeline.executor.source, &pipeline.executor.config, Case::Describe)?;
+    probe_plugin(&pipeline.world.source, &pipeline.world.config, Case::WorldDescribe)?;
+    let report = pvla_runner::check_pipeline(&pipeline).map_err(|e| match e {
+        pvla_runner::RunnerError::Pipeline(c) => c,
+        other => ContractsError::from(PipelineDiagnostic::new(
+            pipeline.run.output.at.clone(),
+            other.to_string(),
+        )),
+    })?;
+    Ok((pipeline, report))
 }
 
-/// When executor and world are both built in, create them with their
-/// configs and check that they agree with each other and the contract, as
-/// `pvla run` does before its first episode.
-fn check_builtin_agreement(pipeline: &Pipeline) -> Result<(), ContractsError> {
-    let (ComponentSource::Builtin { name: executor }, ComponentSource::Builtin { name: world }) =
-        (&pipeline.executor.source, &pipeline.world.source)
-    else {
+/// Load a plugin and describe it with its config in a child process first
+/// (`pvla plugin run-case`), so that a plugin that crashes while loading is
+/// reported instead of taking `pvla check` down with it.
+fn probe_plugin(
+    source: &ComponentSource,
+    config: &serde_json::Value,
+    case: Case,
+) -> Result<(), ContractsError> {
+    let ComponentSource::Plugin { path, sha256 } = source else {
         return Ok(());
     };
-    let at_executor =
-        |e: String| ContractsError::from(PipelineDiagnostic::new(executor.at.clone(), e));
-    let at_world = |e: String| ContractsError::from(PipelineDiagnostic::new(world.at.clone(), e));
-    let e = pvla_executors::create_builtin(&executor.value, &pipeline.executor.config)
-        .map_err(|e| at_executor(e.to_string()))?;
-    let w = pvla_executors::create_builtin_world(&world.value, &pipeline.world.config)
-        .map_err(|e| at_world(e.to_string()))?;
-    pvla_runner::episode::check_agreement(pipeline, &e.describe(), &w.describe()).map_err(|e| {
-        match e {
-            pvla_runner::RunnerError::Pipeline(c) => c,
-            other => at_executor(other.to_string()),
-        }
-    })
+    let program = std::env::current_exe().map_err(|e| {
+        ContractsError::at(&path.at, format!("cannot find this pvla binary to probe the plugin: {e}"))
+    })?;
+    let config_flag = match case {
+        Case::WorldDescribe => "--world-config",
+        _ => "--config",
+    };
+    let mut args: Vec<std::ffi::OsString> = vec![
+        "plugin".into(),
+        "run-case".into(),
+        path.value.clone().into(),
+        config_flag.into(),
+        config.to_string().into(),
+    ];
+    if let Some(sha) = sha256 {
+        args.extend(["--sha256".into(), sha.value.clone().into()]);
+    }
+    let result = SubprocessRunner {
+        program,
+        args,
+        timeout: PROBE_TIMEOUT,
+    }
+    .run(case);
+    if result.passed {
+        return Ok(());
+    }
+    Err(PipelineDiagnostic::new(
+        path.at.clone(),
+        format!(
+            "plugin `{}` failed to load and describe itself with its config: {}",
+            path.value.display(),
+            result.detail
+        ),
+    )
+    .with_label("plugin library")
+    .with_help("`pvla plugin check` runs the whole conformance suite on it")
+    .into())
 }
+
+/// How long a plugin may take to load and describe itself.
+const PROBE_TIMEOUT: Duration = Duration::from_secs(30);
 
 /// A `plugin` library must exist, with the pinned hash if any.
 fn check_plugin_file(source: &ComponentSource) -> Result<(), ContractsError> {
@@ -175,6 +220,24 @@ fn describe_source(s: &mut String, source: &ComponentSource) {
 /// wrapped to its width; otherwise plain and unwrapped, so that a tool
 /// reading the output finds each message and `[file:line:column]` whole.
 pub(crate) fn render(error: &ContractsError) -> String {
+    let message = error.to_string();
+    let line_too_long = error.location().is_some_and(|at| {
+        let text = at.file().text();
+        let start = text[..at.span().start.min(text.len())]
+            .rfind('\n')
+            .map_or(0, |i| i + 1);
+        let end = text[start..].find('\n').map_or(text.len(), |i| start + i);
+        end - start > MAX_LINE
+    });
+    if line_too_long || message.len() > MAX_EXCERPT {
+        // A line of megabytes (a mangled file) must not be echoed whole:
+        // one plain line, the message cut short, the place in full.
+        let message = excerpt(&message);
+        return match error.location() {
+            Some(at) => format!("error: [{at}] {message}\n"),
+            None => format!("error: {message}\n"),
+        };
+    }
     let terminal = std::io::stderr().is_terminal();
     let theme = if terminal {
         GraphicalTheme::unicode()
@@ -189,15 +252,34 @@ pub(crate) fn render(error: &ContractsError) -> String {
     {
         // miette failed to lay out the source: fall back to one plain line.
         out = match error.location() {
-            Some(at) => format!("error: {at}: {error}\n"),
-            None => format!("error: {error}\n"),
+            Some(at) => format!("error: [{at}] {message}\n"),
+            None => format!("error: {message}\n"),
         };
     }
     out
 }
 
+/// Longest message a diagnostic shows whole.
+const MAX_EXCERPT: usize = 2000;
+
+/// Longest source line a diagnostic shows under its caret.
+const MAX_LINE: usize = 400;
+
+/// `text` cut to [`MAX_EXCERPT`] bytes (at a character boundary), saying
+/// how much was left out.
+fn excerpt(text: &str) -> String {
+    if text.len() <= MAX_EXCERPT {
+        return text.to_string();
+    }
+    let mut end = MAX_EXCERPT;
+    while !text.is_char_boundary(end) {
+        end -= 1;
+    }
+    format!("{}... ({} more bytes)", &text[..end], text.len() - end)
+}
+
 /// The resolved pipeline, one section per block.
-fn describe(pipeline: &Pipeline) -> String {
+fn describe(pipeline: &Pipeline, report: &CheckReport) -> String {
     let mut s = String::new();
     let _ = writeln!(s, "{}: valid pipeline", pipeline.path.display());
     let _ = writeln!(s, "\nbackbone");
@@ -265,10 +347,40 @@ fn describe(pipeline: &Pipeline) -> String {
     let _ = writeln!(s, "\nworld");
     describe_source(&mut s, &pipeline.world.source);
     let _ = writeln!(s, "  config {}", pipeline.world.config);
+    match &report.world {
+        Reached::Described(w) => {
+            let _ = writeln!(
+                s,
+                "  described: `{}` {}, robot {}, accepts {}",
+                w.name,
+                w.version,
+                w.robot,
+                w.commands.iter().map(|c| c.as_str()).collect::<Vec<_>>().join(", ")
+            );
+        }
+        Reached::NotReachable(why) => {
+            let _ = writeln!(s, "  not reachable, not checked: {why}");
+        }
+    }
 
     let _ = writeln!(s, "\nexecutor");
     describe_source(&mut s, &pipeline.executor.source);
     let _ = writeln!(s, "  config {}", pipeline.executor.config);
+    match &report.executor {
+        Reached::Described(e) => {
+            let _ = writeln!(
+                s,
+                "  described: `{}` {} ({}), sends {}",
+                e.name,
+                e.version,
+                e.kind.as_str(),
+                e.commands.iter().map(|c| c.as_str()).collect::<Vec<_>>().join(", ")
+            );
+        }
+        Reached::NotReachable(why) => {
+            let _ = writeln!(s, "  not reachable, not checked: {why}");
+        }
+    }
     let _ = writeln!(
         s,
         "  collision world from {}, at most {} calls per episode",

@@ -53,6 +53,11 @@ struct Target {
 
 impl Target {
     fn options(&self) -> Result<ConformanceOptions, String> {
+        if let Some(sha) = &self.sha256
+            && (sha.len() != 64 || !sha.bytes().all(|b| b.is_ascii_hexdigit()))
+        {
+            return Err(format!("--sha256 must be 64 hex digits, got {sha:?}"));
+        }
         let config: serde_json::Value = serde_json::from_str(&self.config)
             .map_err(|e| format!("--config {:?} is not JSON: {e}", self.config))?;
         if !config.is_object() {
@@ -109,7 +114,8 @@ struct CheckArgs {
     /// Run every case in this process instead of one child process per case.
     #[arg(long)]
     in_process: bool,
-    /// Seconds a case may run before its process is killed.
+    /// Seconds a case may run before its process is killed (in process: the
+    /// check reports the case and exits).
     #[arg(long, default_value_t = 30)]
     timeout_s: u64,
 }
@@ -143,7 +149,8 @@ fn check(args: CheckArgs) -> ExitCode {
             "pvla plugin check {} (in process)",
             options.plugin.display()
         );
-        conformance::run_suite(&options, |case| conformance::run_case(case, &options))
+        let timeout = Duration::from_secs(args.timeout_s);
+        conformance::run_suite(&options, |case| run_case_in_process(case, &options, timeout))
     } else {
         let program = match std::env::current_exe() {
             Ok(program) => program,
@@ -179,6 +186,30 @@ fn check(args: CheckArgs) -> ExitCode {
     } else {
         ExitCode::FAILURE
     }
+}
+
+/// One case in this process, under a watchdog: the case's name goes to
+/// stderr first, so that a case that crashes the process is named, and a
+/// case that outlives `timeout` is reported and the process exits (a hung
+/// call cannot be cancelled from outside it).
+fn run_case_in_process(case: Case, options: &ConformanceOptions, timeout: Duration) -> CaseResult {
+    eprintln!("case {} ...", case.name());
+    let (done, finished) = std::sync::mpsc::channel::<()>();
+    let watchdog = std::thread::spawn(move || {
+        if let Err(std::sync::mpsc::RecvTimeoutError::Timeout) = finished.recv_timeout(timeout) {
+            println!(
+                "{:<32} FAIL  timed out after {} s in process (--timeout-s); stopping the check",
+                case.name(),
+                timeout.as_secs()
+            );
+            std::process::exit(1);
+        }
+    });
+    let result = conformance::run_case(case, options);
+    // The watchdog ends either way; a send error means it already fired.
+    let _ = done.send(());
+    let _ = watchdog.join();
+    result
 }
 
 fn run_case(args: RunCaseArgs) -> ExitCode {

@@ -98,7 +98,7 @@ impl Opened {
         }
         // SAFETY: opening a library runs its initialisers; loading a plugin
         // means trusting its code, which is what the pin is for.
-        let library = unsafe { Library::new(&path) }.map_err(|e| load_error(e.to_string()))?;
+        let library = unsafe { Library::new(&path) }.map_err(|e| load_error(with_sources(&e)))?;
         let library: &'static Library = Box::leak(Box::new(library));
         Ok(Opened {
             path,
@@ -339,6 +339,23 @@ pub(crate) fn object_config(config: &serde_json::Value, path: &Path) -> Result<(
     Ok(())
 }
 
+/// An error and its chain of sources in one line: libloading says "dlopen
+/// failed" and keeps the system's reason (missing file, wrong ELF class,
+/// undefined symbol) as the source.
+fn with_sources(error: &dyn std::error::Error) -> String {
+    let mut text = error.to_string();
+    let mut source = error.source();
+    while let Some(s) = source {
+        let part = s.to_string();
+        if !text.contains(&part) {
+            text.push_str(": ");
+            text.push_str(&part);
+        }
+        source = s.source();
+    }
+    text
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -355,3 +372,4 @@ mod tests {
         assert_eq!(truncate("{oops"), "\"{oops\"");
     }
 }
+

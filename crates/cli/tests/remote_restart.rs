@@ -1,0 +1,178 @@
+//! Remote faults never stop a run: with the world and the executor each
+//! served by `pvla serve-*` in its own process, the world's server is killed
+//! and restarted while `pvla run` is in its episodes, then the executor's.
+//! Every planned episode is recorded exactly once, in plan order; the
+//! episodes that met a dead server are failures that say "unreachable"; the
+//! run reconnects and later episodes succeed again; the table counts the
+//! unreachable episodes.
+
+#[path = "../../executors/tests/support/mod.rs"]
+mod support;
+
+use std::io::{BufRead, BufReader};
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn pvla() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_pvla"));
+    c.current_dir(support::workspace_root());
+    c
+}
+
+/// A `pvla serve-*` child, killed on drop.
+struct Served(Child);
+
+impl Served {
+    fn start(args: &[&str]) -> Served {
+        let mut child = pvla()
+            .args(args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        let mut line = String::new();
+        BufReader::new(child.stdout.take().unwrap())
+            .read_line(&mut line)
+            .unwrap();
+        assert!(line.starts_with("serving "), "{args:?}: {line}");
+        Served(child)
+    }
+
+    fn kill(mut self) {
+        self.0.kill().unwrap();
+        self.0.wait().unwrap();
+    }
+}
+
+impl Drop for Served {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn free_endpoint() -> String {
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    format!("tcp/127.0.0.1:{port}")
+}
+
+fn recorded(log: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(log)
+        .unwrap_or_default()
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect()
+}
+
+/// Waits until the log holds at least `n` records (or the run ended).
+fn wait_for_records(log: &Path, n: usize, run: &mut Child) {
+    let started = Instant::now();
+    while recorded(log).len() < n {
+        assert!(
+            run.try_wait().unwrap().is_none(),
+            "the run ended after {} records",
+            recorded(log).len()
+        );
+        assert!(
+            started.elapsed() < Duration::from_secs(600),
+            "no record {n} after 10 min"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+#[test]
+fn killed_and_restarted_servers_cost_episodes_not_the_run() {
+    let (w, e) = (free_endpoint(), free_endpoint());
+    let world_args = [
+        "serve-world",
+        "--world",
+        "widowx-sim",
+        "--key",
+        "pvla/world/sim",
+        "--listen",
+        &w,
+    ];
+    let executor_args = [
+        "serve-executor",
+        "--executor",
+        "motion-planner",
+        "--key",
+        "pvla/executor/planner",
+        "--listen",
+        &e,
+    ];
+    let world = Served::start(&world_args);
+    let executor = Served::start(&executor_args);
+
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let log = out.join("episodes.jsonl");
+    let example = support::workspace_root().join("examples/bridge_widowx.toml");
+    let pipeline = dir.path().join("served.toml");
+    let episodes = 14;
+    std::fs::write(
+        &pipeline,
+        format!(
+            "extends = {:?}\n[world]\nremote = \"pvla/world/sim\"\ntimeout_ms = 3000\n[executor]\nremote = \"pvla/executor/planner\"\ntimeout_ms = 3000\ncollision = \"depth\"\n[transport]\nkind = \"zenoh\"\n[transport.zenoh]\nconnect = [\"{w}\", \"{e}\"]\n[run]\ntasks = [\"carrot_on_plate\"]\nepisodes = {episodes}\noutput = {:?}\n",
+            example.to_str().unwrap(),
+            out.to_str().unwrap()
+        ),
+    )
+    .unwrap();
+    let mut run = pvla()
+        .args(["run", pipeline.to_str().unwrap(), "--no-overlays"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+
+    wait_for_records(&log, 2, &mut run);
+    world.kill();
+    let world = Served::start(&world_args);
+    wait_for_records(&log, 7, &mut run);
+    executor.kill();
+    let _executor = Served::start(&executor_args);
+
+    let output = run.wait_with_output().unwrap();
+    drop(world);
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(
+        output.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let records = recorded(&log);
+    let indices: Vec<u64> = records
+        .iter()
+        .map(|r| r["episode"]["episode"].as_u64().unwrap())
+        .collect();
+    assert_eq!(indices, (0..episodes).collect::<Vec<u64>>(), "lost or duplicated");
+    let reason = |r: &serde_json::Value| r["failure"]["reason"].as_str().unwrap_or("").to_string();
+    let unreachable: Vec<usize> = (0..records.len())
+        .filter(|&i| reason(&records[i]).contains("unreachable"))
+        .collect();
+    assert!(!unreachable.is_empty(), "no episode met a dead server: {records:#?}");
+    let last_unreachable = *unreachable.last().unwrap();
+    assert!(
+        records[last_unreachable + 1..]
+            .iter()
+            .any(|r| r["success"] == true),
+        "no success after the last restart: {:#?}",
+        records.iter().map(reason).collect::<Vec<_>>()
+    );
+    let row = stdout
+        .lines()
+        .find(|l| l.starts_with("  of which unreachable"))
+        .unwrap_or_else(|| panic!("no unreachable row in\n{stdout}"));
+    assert!(
+        row.trim_end().ends_with(&unreachable.len().to_string()),
+        "{row} vs {}",
+        unreachable.len()
+    );
+}
