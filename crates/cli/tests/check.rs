@@ -137,7 +137,10 @@ fn a_plugin_with_its_pinned_hash_passes() {
     let out = pvla(dir.path(), &["check", pipeline.to_str().unwrap()]);
     let stdout = text(&out.stdout);
     assert!(out.status.success(), "{}", text(&out.stderr));
-    assert!(stdout.contains("described: `cartesian-pick-place-c`"), "{stdout}");
+    assert!(
+        stdout.contains("described: `cartesian-pick-place-c`"),
+        "{stdout}"
+    );
     assert!(stdout.contains("described: `widowx-sim`"), "{stdout}");
 }
 
@@ -151,9 +154,18 @@ fn plugins_that_cannot_be_loaded_are_refused() {
             "crates/executors/tests/plugins/missing_vtable.c",
             "does not export `pvla_executor_vtable`",
         ),
-        ("crates/executors/tests/plugins/wrong_abi.c", "executor ABI version"),
-        ("crates/executors/tests/plugins/null_entry.c", "vtable entry `reset` is NULL"),
-        ("crates/executors/tests/plugins/crashes_in_create.c", "signal"),
+        (
+            "crates/executors/tests/plugins/wrong_abi.c",
+            "executor ABI version",
+        ),
+        (
+            "crates/executors/tests/plugins/null_entry.c",
+            "vtable entry `reset` is NULL",
+        ),
+        (
+            "crates/executors/tests/plugins/crashes_in_create.c",
+            "signal",
+        ),
     ] {
         let plugin = support::compile_c_plugin(source);
         let pipeline = plugin_pipeline(dir.path(), &plugin, None);
@@ -162,7 +174,10 @@ fn plugins_that_cannot_be_loaded_are_refused() {
         assert_eq!(out.status.code(), Some(1), "{source}: {stderr}");
         let at = format!("{}:4:10]", pipeline.file_name().unwrap().to_string_lossy());
         assert!(stderr.contains(&at), "{source}: no `{at}` in\n{stderr}");
-        assert!(stderr.contains(reason), "{source}: no `{reason}` in\n{stderr}");
+        assert!(
+            stderr.contains(reason),
+            "{source}: no `{reason}` in\n{stderr}"
+        );
     }
 }
 
@@ -208,7 +223,10 @@ fn check_and_run_agree_on_every_fixture() {
                 assert!(run_err.contains("unreachable"), "{name}: {run_err}");
             } else {
                 let expected = expectation(&path);
-                assert!(!run.status.success(), "{name}: check refused it, run did not");
+                assert!(
+                    !run.status.success(),
+                    "{name}: check refused it, run did not"
+                );
                 let at = format!("[{}]", expected.location);
                 assert!(
                     run_err.contains(&at),
@@ -383,7 +401,12 @@ fn an_error_on_a_huge_line_is_capped() {
     .unwrap();
     let out = pvla(dir.path(), &["check", "huge.toml"]);
     let stderr = text(&out.stderr);
-    assert_eq!(out.status.code(), Some(1), "{}", &stderr[..stderr.len().min(2000)]);
+    assert_eq!(
+        out.status.code(),
+        Some(1),
+        "{}",
+        &stderr[..stderr.len().min(2000)]
+    );
     assert!(stderr.len() < 4096, "{} bytes of error", stderr.len());
     assert!(stderr.contains("huge.toml:2:"), "{stderr}");
 }

@@ -264,9 +264,16 @@ fn a_malformed_sha256_is_a_usage_error() {
 fn dlopen_failures_carry_the_system_reason() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("libnot_a_plugin.so");
-    std::fs::write(&path, "this is a text file, not an ELF shared object\n".repeat(4)).unwrap();
+    std::fs::write(
+        &path,
+        "this is a text file, not an ELF shared object\n".repeat(4),
+    )
+    .unwrap();
     let output = pvla(&["plugin", "check", path.to_str().unwrap()]);
     let table = stdout(&output);
     assert_eq!(output.status.code(), Some(1), "{table}");
-    assert!(row(&table, "abi_version").contains("invalid ELF header"), "{table}");
+    assert!(
+        row(&table, "abi_version").contains("invalid ELF header"),
+        "{table}"
+    );
 }

@@ -115,7 +115,7 @@ fn killed_and_restarted_servers_cost_episodes_not_the_run() {
     let log = out.join("episodes.jsonl");
     let example = support::workspace_root().join("examples/bridge_widowx.toml");
     let pipeline = dir.path().join("served.toml");
-    let episodes = 14;
+    let episodes = 18;
     std::fs::write(
         &pipeline,
         format!(
@@ -150,14 +150,21 @@ fn killed_and_restarted_servers_cost_episodes_not_the_run() {
     let records = recorded(&log);
     let indices: Vec<u64> = records
         .iter()
-        .map(|r| r["episode"]["episode"].as_u64().unwrap())
+        .map(|r| r["episode"].as_u64().unwrap())
         .collect();
-    assert_eq!(indices, (0..episodes).collect::<Vec<u64>>(), "lost or duplicated");
+    assert_eq!(
+        indices,
+        (0..episodes).collect::<Vec<u64>>(),
+        "lost or duplicated"
+    );
     let reason = |r: &serde_json::Value| r["failure"]["reason"].as_str().unwrap_or("").to_string();
     let unreachable: Vec<usize> = (0..records.len())
         .filter(|&i| reason(&records[i]).contains("unreachable"))
         .collect();
-    assert!(!unreachable.is_empty(), "no episode met a dead server: {records:#?}");
+    assert!(
+        !unreachable.is_empty(),
+        "no episode met a dead server: {records:#?}"
+    );
     let last_unreachable = *unreachable.last().unwrap();
     assert!(
         records[last_unreachable + 1..]

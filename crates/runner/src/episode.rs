@@ -1,12 +1,16 @@
 //! One episode: reset the world, query every slot, lift, grasp from
 //! perception, drive the executor against the world, record.
 
+use std::time::Duration;
+
 use pvla_contracts::{
     CollisionSource, CollisionWorld, ComponentSource, ConsumedSlot, ContractsError, DepthImage,
     ExecuteOutcome, ExecutorDescription, Failure, FailureStage, GraspPose, GraspSource,
     Observation, Pipeline, QueryValues, SceneBox, SlotTarget,
 };
-use pvla_executors::remote::{RemoteExecutor, RemoteWorld, unreachable_outcome};
+use pvla_executors::remote::{
+    RemoteExecutor, RemoteWorld, UNREACHABLE_REASON, WORLD_UNREACHABLE_REASON, unreachable_outcome,
+};
 use pvla_executors::{
     DriveLimits, Executor, ExecutorError, PluginExecutor, PluginWorld, World, create_builtin,
     create_builtin_world, drive,
@@ -107,7 +111,16 @@ pub struct EpisodeRunner<'a> {
     executor_description: ExecutorDescription,
     world_description: WorldDescription,
     grasps: GraspSource,
+    /// Wait before the next episode: set when an episode met an unreachable
+    /// remote, doubled while they keep failing, cleared by one that did not.
+    backoff: Duration,
 }
+
+/// First and longest wait after an episode that met an unreachable remote:
+/// long enough for a restarted server to be found again (Zenoh retries its
+/// `connect` endpoints every 1 to 4 s), short enough not to stall a run.
+const FIRST_BACKOFF: Duration = Duration::from_millis(500);
+const MAX_BACKOFF: Duration = Duration::from_secs(8);
 
 impl<'a> EpisodeRunner<'a> {
     /// Set up, after [`EpisodeRunner::check`].
@@ -128,6 +141,7 @@ impl<'a> EpisodeRunner<'a> {
             executor,
             executor_description,
             world_description,
+            backoff: Duration::ZERO,
         })
     }
 
@@ -163,6 +177,21 @@ impl<'a> EpisodeRunner<'a> {
     /// recorded outcomes; any other refusal to set the episode up stops the
     /// run.
     pub fn run(&mut self, planned: &PlannedEpisode) -> Result<EpisodeRun> {
+        std::thread::sleep(self.backoff);
+        let run = self.run_once(planned)?;
+        let unreachable = run.record.failure.as_ref().is_some_and(|f| {
+            f.reason.starts_with(UNREACHABLE_REASON)
+                || f.reason.starts_with(WORLD_UNREACHABLE_REASON)
+        });
+        self.backoff = if unreachable {
+            (self.backoff * 2).clamp(FIRST_BACKOFF, MAX_BACKOFF)
+        } else {
+            Duration::ZERO
+        };
+        Ok(run)
+    }
+
+    fn run_once(&mut self, planned: &PlannedEpisode) -> Result<EpisodeRun> {
         let spec = planned.spec();
         let observation = match self.world.reset(&spec) {
             Ok(o) => o,

@@ -36,8 +36,7 @@ pub fn open_pipeline(pipeline: &Pipeline) -> Result<Opened> {
     let world = open_world(pipeline).map_err(|e| at_source(&pipeline.world.source, e))?;
     let world_description = world.describe();
     check_world(pipeline, &world_description).map_err(|e| placed(pipeline, e))?;
-    let executor =
-        open_executor(pipeline).map_err(|e| at_source(&pipeline.executor.source, e))?;
+    let executor = open_executor(pipeline).map_err(|e| at_source(&pipeline.executor.source, e))?;
     agree(pipeline, &executor.describe(), &world_description)?;
     Ok(Opened {
         perception,

@@ -7,8 +7,8 @@ use pvla_interface::WorldDescription;
 
 use crate::episode::EpisodeRunner;
 use crate::overlay;
-use crate::preflight::{Opened, open_pipeline};
 use crate::plan::{EpisodePlan, EpisodeSelection};
+use crate::preflight::{Opened, open_pipeline};
 use crate::record::{EpisodeLog, EpisodeRecord, RunIdentity};
 use crate::summary::{ExecutionSetup, Summary};
 use crate::{Result, RunnerError};

@@ -62,8 +62,16 @@ fn check(args: &Args) -> Result<(Pipeline, CheckReport), ContractsError> {
     )?;
     check_plugin_file(&pipeline.executor.source)?;
     check_plugin_file(&pipeline.world.source)?;
-    probe_plugin(&pipeline.executor.source, &pipeline.executor.config, Case::Describe)?;
-    probe_plugin(&pipeline.world.source, &pipeline.world.config, Case::WorldDescribe)?;
+    probe_plugin(
+        &pipeline.executor.source,
+        &pipeline.executor.config,
+        Case::Describe,
+    )?;
+    probe_plugin(
+        &pipeline.world.source,
+        &pipeline.world.config,
+        Case::WorldDescribe,
+    )?;
     let report = pvla_runner::check_pipeline(&pipeline).map_err(|e| match e {
         pvla_runner::RunnerError::Pipeline(c) => c,
         other => ContractsError::from(PipelineDiagnostic::new(
@@ -86,7 +94,10 @@ fn probe_plugin(
         return Ok(());
     };
     let program = std::env::current_exe().map_err(|e| {
-        ContractsError::at(&path.at, format!("cannot find this pvla binary to probe the plugin: {e}"))
+        ContractsError::at(
+            &path.at,
+            format!("cannot find this pvla binary to probe the plugin: {e}"),
+        )
     })?;
     let config_flag = match case {
         Case::WorldDescribe => "--world-config",
@@ -355,7 +366,11 @@ fn describe(pipeline: &Pipeline, report: &CheckReport) -> String {
                 w.name,
                 w.version,
                 w.robot,
-                w.commands.iter().map(|c| c.as_str()).collect::<Vec<_>>().join(", ")
+                w.commands
+                    .iter()
+                    .map(|c| c.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
             );
         }
         Reached::NotReachable(why) => {
@@ -374,7 +389,11 @@ fn describe(pipeline: &Pipeline, report: &CheckReport) -> String {
                 e.name,
                 e.version,
                 e.kind.as_str(),
-                e.commands.iter().map(|c| c.as_str()).collect::<Vec<_>>().join(", ")
+                e.commands
+                    .iter()
+                    .map(|c| c.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
             );
         }
         Reached::NotReachable(why) => {

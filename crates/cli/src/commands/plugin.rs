@@ -150,7 +150,9 @@ fn check(args: CheckArgs) -> ExitCode {
             options.plugin.display()
         );
         let timeout = Duration::from_secs(args.timeout_s);
-        conformance::run_suite(&options, |case| run_case_in_process(case, &options, timeout))
+        conformance::run_suite(&options, |case| {
+            run_case_in_process(case, &options, timeout)
+        })
     } else {
         let program = match std::env::current_exe() {
             Ok(program) => program,

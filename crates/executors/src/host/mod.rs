@@ -372,4 +372,3 @@ mod tests {
         assert_eq!(truncate("{oops"), "\"{oops\"");
     }
 }
-
