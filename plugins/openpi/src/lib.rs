@@ -5,16 +5,25 @@
 //!   `GET /healthz`.
 //! - [`server`]: the same protocol's server side, for policies written in
 //!   Rust (the scripted test policies of the tests and benches).
+//! - [`mapping`]: the pipeline's `[executor.config]`: presets, observation
+//!   keys, state layout, prompt, action space -> world command.
+//! - [`images`]: openpi's resize with padding, the overlay guidance marks.
+//! - [`executor`]: the built-in `openpi` policy executor.
 //!
 //! Facts about the protocol are in `shared/EXECUTORS.md` section 1; this
 //! crate's README says how to point a pipeline at a real openpi server.
 
 pub mod client;
 pub mod codec;
+pub mod executor;
+pub mod images;
+pub mod mapping;
 pub mod server;
 
 pub use client::{ClientOptions, PolicyClient, healthz};
 pub use codec::{Dtype, NdArray, NpScalar, Value};
+pub use executor::OpenpiExecutor;
+pub use mapping::{NAME, OpenpiConfig};
 pub use server::{Policy, PolicyServer};
 
 /// Errors of the openpi client, codec, server and executor.
