@@ -6,6 +6,10 @@
 
 mod commands;
 
+// Built-in executors register themselves with `inventory`; naming the crate
+// keeps it linked into the binary (the planner is named by `pvla sim`).
+use pvla_openpi as _;
+
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};

@@ -94,7 +94,7 @@ fn run(dir: &Path, name: &str, sections: &str) -> Vec<serde_json::Value> {
         .map(|l| {
             let mut r: serde_json::Value = serde_json::from_str(l).unwrap();
             let r = r.as_object_mut().unwrap();
-            for timing in ["readout_s", "planning_s", "execution_s"] {
+            for timing in ["readout_s", "planning_s", "execution_s", "controller_s"] {
                 r.remove(timing);
             }
             for slot in r["slots"].as_array_mut().unwrap() {

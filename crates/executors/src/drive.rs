@@ -22,8 +22,20 @@ pub struct DriveReport {
     /// failure, when it gave up, takes the place of the world's reason).
     pub outcome: ExecuteOutcome,
     pub evaluation: Evaluation,
-    /// Executor calls made.
+    /// Executor calls made (a policy's inference calls, a planner's
+    /// segments).
     pub executor_calls: u32,
+    /// Controller time, wall clock: seconds from the start of the first
+    /// command to the end of the step loop (acting and the decisions
+    /// between, the world's judgement excluded); 0 when no command ran.
+    /// The same measure for a policy and a planner, so a policy acting
+    /// alone and a planner on typed targets compare in one column.
+    pub controller_s: f64,
+    /// Controller time on the world's clock: world seconds since `reset`
+    /// when the last command ended (`ApplyReport::time_s`). A world tells
+    /// no time before the first command's report, so this includes what it
+    /// ran before it (widowx-sim settles its scene for 0.2 s).
+    pub controller_world_s: f64,
     /// Commands applied to the world.
     pub commands: u32,
     /// Wall-clock seconds inside the executor (deciding) per call.
@@ -75,6 +87,8 @@ pub fn drive(
     let mut commands = 0;
     let mut gave_up: Option<Failure> = None;
     let mut calls = 0;
+    let mut first_command: Option<Instant> = None;
+    let mut controller_world_s = 0.0;
     loop {
         if calls >= limits.max_calls {
             gave_up = Some(Failure {
@@ -95,7 +109,9 @@ pub fn drive(
         let mut over = false;
         let started = Instant::now();
         for command in &step.commands {
+            first_command.get_or_insert_with(Instant::now);
             let report = world.apply(command)?;
+            controller_world_s = report.time_s;
             commands += 1;
             rows.push(report.robot.positions.clone());
             request.robot = report.robot;
@@ -119,6 +135,7 @@ pub fn drive(
             None
         };
     }
+    let controller_s = first_command.map_or(0.0, |t| t.elapsed().as_secs_f64());
     let evaluation = world.evaluate()?;
     let failure = if evaluation.success {
         None
@@ -135,6 +152,8 @@ pub fn drive(
         outcome,
         evaluation,
         executor_calls: calls,
+        controller_s,
+        controller_world_s,
         commands,
         call_seconds,
         robot_states: rows,

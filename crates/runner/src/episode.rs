@@ -228,7 +228,7 @@ impl<'a> EpisodeRunner<'a> {
             slots.push(record);
             readings.push((slot.name.clone(), reading));
         }
-        let (outcome, robot_states) = match slot_failure {
+        let (outcome, robot_states, controller) = match slot_failure {
             Some(failure) => (
                 ExecuteOutcome {
                     success: false,
@@ -237,13 +237,24 @@ impl<'a> EpisodeRunner<'a> {
                     timings: Default::default(),
                 },
                 vec![observation.robot.positions.clone()],
+                (0, 0.0, 0.0),
             ),
             None => match self.execute(&spec, targets, &observation) {
-                Ok(report) => (report.outcome, report.robot_states),
-                Err(e) => (failed_call(&e), Vec::new()),
+                Ok(report) => (
+                    report.outcome,
+                    report.robot_states,
+                    (
+                        report.executor_calls,
+                        report.controller_s,
+                        report.controller_world_s,
+                    ),
+                ),
+                Err(e) => (failed_call(&e), Vec::new(), (0, 0.0, 0.0)),
             },
         };
-        let record = EpisodeRecord::new(planned, slots, &outcome);
+        let (calls, wall_s, world_s) = controller;
+        let record =
+            EpisodeRecord::new(planned, slots, &outcome).with_controller(calls, wall_s, world_s);
         Ok(EpisodeRun {
             record,
             observation,

@@ -88,6 +88,17 @@ pub struct EpisodeRecord {
     pub readout_s: f64,
     pub planning_s: f64,
     pub execution_s: f64,
+    /// Executor calls of the episode (a policy's inference calls, a
+    /// planner's segments); 0 when no executor ran.
+    #[serde(default)]
+    pub executor_calls: u32,
+    /// Controller time, wall clock: from the first command to the end of
+    /// the episode's step loop (`DriveReport::controller_s`).
+    #[serde(default)]
+    pub controller_s: f64,
+    /// Controller time on the world's clock (`DriveReport::controller_world_s`).
+    #[serde(default)]
+    pub controller_world_s: f64,
     /// The overlay picture, relative to the run directory.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub overlay: Option<String>,
@@ -104,8 +115,19 @@ impl EpisodeRecord {
             slots,
             planning_s: outcome.timings.planning_s,
             execution_s: outcome.timings.execution_s,
+            executor_calls: 0,
+            controller_s: 0.0,
+            controller_world_s: 0.0,
             overlay: None,
         }
+    }
+
+    /// The controller accounting of a driven episode.
+    pub fn with_controller(mut self, calls: u32, wall_s: f64, world_s: f64) -> Self {
+        self.executor_calls = calls;
+        self.controller_s = wall_s;
+        self.controller_world_s = world_s;
+        self
     }
 }
 

@@ -23,6 +23,14 @@ pub struct TaskSummary {
     pub readout_s: f64,
     pub planning_s: f64,
     pub execution_s: f64,
+    /// Mean executor calls per episode (policy inference calls, planner segments).
+    #[serde(default)]
+    pub executor_calls: f64,
+    /// Mean controller time per episode: wall clock, and the world's clock.
+    #[serde(default)]
+    pub controller_s: f64,
+    #[serde(default)]
+    pub controller_world_s: f64,
 }
 
 /// The whole run.
@@ -94,6 +102,9 @@ impl Summary {
                     readout_s: mean(mine.iter().map(|r| r.readout_s)),
                     planning_s: mean(mine.iter().map(|r| r.planning_s)),
                     execution_s: mean(mine.iter().map(|r| r.execution_s)),
+                    executor_calls: mean(mine.iter().map(|r| f64::from(r.executor_calls))),
+                    controller_s: mean(mine.iter().map(|r| r.controller_s)),
+                    controller_world_s: mean(mine.iter().map(|r| r.controller_world_s)),
                 }
             })
             .collect();
@@ -228,13 +239,29 @@ impl fmt::Display for Summary {
                 1.0,
                 "s",
             ),
+            (
+                "controller (mean)",
+                |t: &TaskSummary| t.controller_s,
+                1.0,
+                "s",
+            ),
+            (
+                "controller, world (mean)",
+                |t: &TaskSummary| t.controller_world_s,
+                1.0,
+                "s",
+            ),
+            (
+                "executor calls (mean)",
+                |t: &TaskSummary| t.executor_calls,
+                1.0,
+                "calls",
+            ),
         ] {
-            let fmt_v = |v: f64| {
-                if unit == "ms" {
-                    format!("{:.1} ms", v * scale)
-                } else {
-                    format!("{:.2} s", v * scale)
-                }
+            let fmt_v = |v: f64| match unit {
+                "ms" => format!("{:.1} ms", v * scale),
+                "calls" => format!("{v:.1}"),
+                _ => format!("{:.2} s", v * scale),
             };
             row(
                 f,
@@ -271,7 +298,11 @@ mod tests {
             episode: i,
             seed: None,
         };
-        EpisodeRecord::new(&planned, Vec::new(), &outcome)
+        EpisodeRecord::new(&planned, Vec::new(), &outcome).with_controller(
+            i + 2,
+            1.5 * f64::from(i + 1),
+            3.0,
+        )
     }
 
     #[test]
@@ -298,9 +329,14 @@ mod tests {
         assert_eq!(s.tasks[0].failures["grasp"], 1);
         assert_eq!(s.tasks[1].failures["place"], 1);
         assert!((s.tasks[1].planning_s - 0.25).abs() < 1e-12);
+        // Controller accounting: calls i + 2 and 1.5 (i + 1) s over episodes 0..4.
+        assert!((s.tasks[1].executor_calls - 3.5).abs() < 1e-12);
+        assert!((s.tasks[1].controller_s - 3.75).abs() < 1e-12);
         let table = s.to_string();
         assert!(table.contains("Spoon") && table.contains("Carrot") && table.contains("Avg"));
         assert!(table.contains("62.5%"), "{table}");
+        assert!(table.contains("controller (mean)"), "{table}");
+        assert!(table.contains("executor calls (mean)"), "{table}");
         assert!(table.contains("grasps from perception"), "{table}");
         assert!(!table.contains("DEBUG AID"), "{table}");
         // A run on the simulator's grasp says so in its header.

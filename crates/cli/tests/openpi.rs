@@ -1,0 +1,106 @@
+//! `pvla run` of `examples/pi05_widowx.toml` end to end: the shipped model
+//! reads PICK and PLACE, the built-in `openpi` executor drives the WidowX
+//! world through the real openpi protocol, against a **scripted test
+//! policy** served on loopback by this test (a stand-in for pi0.5, which
+//! this machine cannot run: `plugins/openpi/tests/support/scripted.rs`).
+//! With each guidance mode; a server error on the first call is the first
+//! episode's recorded failure and the next episode runs; the records and
+//! the table carry the controller accounting.
+
+// Shared with pvla-openpi's own tests, which use every scripted failure.
+#[allow(dead_code)]
+#[path = "../../../plugins/openpi/tests/support/scripted.rs"]
+mod scripted;
+#[path = "../../executors/tests/support/mod.rs"]
+mod support;
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::process::Command;
+
+use pvla_executors::World;
+use pvla_interface::EpisodeSpec;
+use pvla_openpi::server::PolicyServer;
+use pvla_widowx_sim::world::{SimConfig, WidowXWorld};
+
+fn run(dir: &Path, name: &str, uri: &str, guidance: &str) -> (String, Vec<serde_json::Value>) {
+    let example = support::workspace_root().join("examples/pi05_widowx.toml");
+    let out = dir.join(name);
+    let pipeline = dir.join(format!("{name}.toml"));
+    std::fs::write(
+        &pipeline,
+        format!(
+            "extends = {:?}\n[executor.config]\nuri = {uri:?}\nguidance = {guidance:?}\ntimeout_ms = 5000\n[run]\ntasks = [\"carrot_on_plate\"]\nepisodes = 2\noutput = {:?}\n",
+            example.to_str().unwrap(),
+            out.to_str().unwrap()
+        ),
+    )
+    .unwrap();
+    let output = Command::new(env!("CARGO_BIN_EXE_pvla"))
+        .current_dir(support::workspace_root())
+        .args([
+            "run",
+            pipeline.to_str().unwrap(),
+            "--quiet",
+            "--no-overlays",
+        ])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&output.stdout).to_string();
+    assert!(
+        output.status.success(),
+        "{name}: {stdout}\n{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let records = std::fs::read_to_string(out.join("episodes.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    (stdout, records)
+}
+
+#[test]
+fn pvla_run_drives_the_widowx_world_through_the_openpi_protocol() {
+    let mut world = WidowXWorld::new(SimConfig::default()).unwrap();
+    let start = world
+        .reset(&EpisodeSpec {
+            task: "carrot_on_plate".into(),
+            episode: 0,
+            seed: None,
+        })
+        .unwrap()
+        .robot
+        .end_effector
+        .unwrap()
+        .position;
+    let goal = [start[0], start[1], start[2] + 0.05];
+    let dir = tempfile::tempdir().unwrap();
+    for guidance in ["none", "overlay"] {
+        let script = BTreeMap::from([(0, scripted::Scripted::Fail)]);
+        let (make, calls) = scripted::factory(goal, script, None);
+        let server = PolicyServer::serve("127.0.0.1:0", make).unwrap();
+        let (table, records) = run(dir.path(), guidance, &server.uri(), guidance);
+        assert!(table.contains("executor openpi"), "{table}");
+        assert!(table.contains("controller (mean)"), "{table}");
+        assert!(table.contains("executor calls (mean)"), "{table}");
+        assert_eq!(records.len(), 2);
+        let failed = &records[0];
+        assert_eq!(failed["success"], false);
+        let reason = failed["failure"]["reason"].as_str().unwrap();
+        assert!(
+            reason.contains("RuntimeError: scripted failure on call 0") && reason.contains("1011"),
+            "{guidance}: {reason}"
+        );
+        // The next episode ran whole: 60 steps of 5 Hz, 4 actions a call,
+        // after the world's 0.2 s settle.
+        let next = &records[1];
+        assert_eq!(next["executor_calls"], 15, "{guidance}: {next}");
+        let world_s = next["controller_world_s"].as_f64().unwrap();
+        assert!((world_s - 12.2).abs() < 0.05, "{guidance}: {world_s}");
+        assert!(next["controller_s"].as_f64().unwrap() > 0.0);
+        assert_eq!(calls.load(std::sync::atomic::Ordering::SeqCst), 16);
+        // The contract's targets were read for both slots.
+        assert_eq!(next["slots"].as_array().unwrap().len(), 2);
+    }
+}
