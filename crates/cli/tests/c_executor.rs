@@ -5,54 +5,13 @@
 //! plugin, and world and executor each served by `pvla serve-*` in its own
 //! process over Zenoh. The records agree episode for episode.
 
+mod served;
 #[path = "../../executors/tests/support/mod.rs"]
 mod support;
 
-use std::io::{BufRead, BufReader};
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
 
-fn pvla() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_pvla"));
-    c.current_dir(support::workspace_root());
-    c
-}
-
-/// A `pvla serve-*` child, killed on drop.
-struct Served(Child);
-
-impl Served {
-    fn start(args: &[&str]) -> Served {
-        let mut child = pvla()
-            .args(args)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap();
-        let mut line = String::new();
-        BufReader::new(child.stdout.take().unwrap())
-            .read_line(&mut line)
-            .unwrap();
-        assert!(line.starts_with("serving "), "{args:?}: {line}");
-        Served(child)
-    }
-}
-
-impl Drop for Served {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn free_endpoint() -> String {
-    let port = std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
-    format!("tcp/127.0.0.1:{port}")
-}
+use served::{Served, free_endpoint, pvla};
 
 /// Run `pipeline` (a TOML text extending the main example) and return the
 /// records without their timings.

@@ -6,60 +6,15 @@
 //! run reconnects and later episodes succeed again; the table counts the
 //! unreachable episodes.
 
+mod served;
 #[path = "../../executors/tests/support/mod.rs"]
 mod support;
 
-use std::io::{BufRead, BufReader};
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};
 
-fn pvla() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_pvla"));
-    c.current_dir(support::workspace_root());
-    c
-}
-
-/// A `pvla serve-*` child, killed on drop.
-struct Served(Child);
-
-impl Served {
-    fn start(args: &[&str]) -> Served {
-        let mut child = pvla()
-            .args(args)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap();
-        let mut line = String::new();
-        BufReader::new(child.stdout.take().unwrap())
-            .read_line(&mut line)
-            .unwrap();
-        assert!(line.starts_with("serving "), "{args:?}: {line}");
-        Served(child)
-    }
-
-    fn kill(mut self) {
-        self.0.kill().unwrap();
-        self.0.wait().unwrap();
-    }
-}
-
-impl Drop for Served {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn free_endpoint() -> String {
-    let port = std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
-    format!("tcp/127.0.0.1:{port}")
-}
+use served::{Served, free_endpoint, pvla};
 
 fn recorded(log: &Path) -> Vec<serde_json::Value> {
     std::fs::read_to_string(log)

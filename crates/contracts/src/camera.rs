@@ -49,17 +49,11 @@ pub struct CameraSetup {
 impl CameraSetup {
     /// The camera as it crosses an executor boundary.
     pub fn camera_model(&self) -> crate::execution::CameraModel {
-        let k = &self.camera;
-        crate::execution::CameraModel {
-            width: k.width(),
-            height: k.height(),
-            fx: k.fx(),
-            fy: k.fy(),
-            cx: k.cx(),
-            cy: k.cy(),
-            robot_from_camera_translation: self.robot_from_camera.translation().to_array(),
-            robot_from_camera_rotation_xyzw: self.robot_from_camera.to_quat_xyzw(),
+        pvla_geometry::PosedCamera {
+            intrinsics: self.camera,
+            robot_from_camera: self.robot_from_camera,
         }
+        .to_model()
     }
 }
 

@@ -447,7 +447,7 @@ impl OpenpiConfig {
     }
 
     /// The prompt for `observation`: `{instruction}` and the task fields
-    /// substituted; a placeholder the observation cannot fill is an error.
+    /// substituted; a `{name}` the observation cannot fill is an error.
     pub fn prompt_for(&self, observation: &Observation) -> Result<String, ExecutorError> {
         let mut values: BTreeMap<&str, &str> = observation
             .fields

@@ -358,48 +358,28 @@ fn describe(pipeline: &Pipeline, report: &CheckReport) -> String {
     let _ = writeln!(s, "\nworld");
     describe_source(&mut s, &pipeline.world.source);
     let _ = writeln!(s, "  config {}", pipeline.world.config);
-    match &report.world {
-        Reached::Described(w) => {
-            let _ = writeln!(
-                s,
-                "  described: `{}` {}, robot {}, accepts {}",
-                w.name,
-                w.version,
-                w.robot,
-                w.commands
-                    .iter()
-                    .map(|c| c.as_str())
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            );
-        }
-        Reached::NotReachable(why) => {
-            let _ = writeln!(s, "  not reachable, not checked: {why}");
-        }
-    }
+    describe_reached(&mut s, &report.world, |w| {
+        format!(
+            "`{}` {}, robot {}, accepts {}",
+            w.name,
+            w.version,
+            w.robot,
+            command_list(&w.commands)
+        )
+    });
 
     let _ = writeln!(s, "\nexecutor");
     describe_source(&mut s, &pipeline.executor.source);
     let _ = writeln!(s, "  config {}", pipeline.executor.config);
-    match &report.executor {
-        Reached::Described(e) => {
-            let _ = writeln!(
-                s,
-                "  described: `{}` {} ({}), sends {}",
-                e.name,
-                e.version,
-                e.kind.as_str(),
-                e.commands
-                    .iter()
-                    .map(|c| c.as_str())
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            );
-        }
-        Reached::NotReachable(why) => {
-            let _ = writeln!(s, "  not reachable, not checked: {why}");
-        }
-    }
+    describe_reached(&mut s, &report.executor, |e| {
+        format!(
+            "`{}` {} ({}), sends {}",
+            e.name,
+            e.version,
+            e.kind.as_str(),
+            command_list(&e.commands)
+        )
+    });
     let _ = writeln!(
         s,
         "  collision world from {}, at most {} calls per episode",
@@ -446,6 +426,22 @@ fn describe(pipeline: &Pipeline, report: &CheckReport) -> String {
         run.output.value.display()
     );
     s
+}
+
+/// What a world or executor said of itself, or why it could not be asked.
+fn describe_reached<T>(s: &mut String, reached: &Reached<T>, line: impl Fn(&T) -> String) {
+    let _ = match reached {
+        Reached::Described(d) => writeln!(s, "  described: {}", line(d)),
+        Reached::NotReachable(why) => writeln!(s, "  not reachable, not checked: {why}"),
+    };
+}
+
+fn command_list(commands: &[pvla_interface::CommandKind]) -> String {
+    commands
+        .iter()
+        .map(|c| c.as_str())
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 fn describe_camera(s: &mut String, setup: &CameraSetup) {

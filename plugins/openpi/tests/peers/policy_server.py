@@ -1,6 +1,6 @@
 """An openpi policy server built as openpi's is (websockets + openpi_client.msgpack_numpy):
 the Rust client's interop peer. Not openpi's own server (PyPI `openpi` is an empty
-placeholder); the protocol steps are the same: metadata frame first, one reply per
+package without it); the protocol steps are the same: metadata frame first, one reply per
 observation, a traceback text frame then close 1011 on error, GET /healthz -> 200 OK.
 
 The policy is scripted by the observation's `prompt`:

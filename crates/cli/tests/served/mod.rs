@@ -1,0 +1,59 @@
+//! `pvla serve-*` children for the CLI's tests: started in the workspace
+//! root on a free loopback endpoint, ready once they print `serving`, killed
+//! on drop.
+
+#![allow(dead_code)] // each test binary uses part of this module
+
+use std::io::{BufRead, BufReader};
+use std::process::{Child, Command, Stdio};
+
+/// The `pvla` binary under test, run in the workspace root.
+pub fn pvla() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_pvla"));
+    c.current_dir(super::support::workspace_root());
+    c
+}
+
+/// A `pvla serve-*` child, killed on drop.
+pub struct Served(Child);
+
+impl Served {
+    /// Starts `pvla <args>` and waits for its `serving ...` line.
+    pub fn start(args: &[&str]) -> Served {
+        let mut child = pvla()
+            .args(args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        let mut line = String::new();
+        BufReader::new(child.stdout.take().unwrap())
+            .read_line(&mut line)
+            .unwrap();
+        assert!(line.starts_with("serving "), "{args:?}: {line}");
+        Served(child)
+    }
+
+    /// Kills the server now, as a crash would.
+    pub fn kill(mut self) {
+        self.0.kill().unwrap();
+        self.0.wait().unwrap();
+    }
+}
+
+impl Drop for Served {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// A loopback TCP endpoint nobody listens on, in Zenoh's notation.
+pub fn free_endpoint() -> String {
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    format!("tcp/127.0.0.1:{port}")
+}
