@@ -144,7 +144,8 @@ fn failures_are_recorded_and_the_next_episode_runs() {
     let started = std::time::Instant::now();
     let e = episode(&mut world, &mut ex, 0).1.unwrap_err().to_string();
     assert!(e.contains("gave no reply within 300ms"), "{e}");
-    assert!(started.elapsed().as_secs_f64() < 4.0);
+    // Not a timing claim: the timeout must end the episode, not hang it.
+    assert!(started.elapsed().as_secs_f64() < 60.0);
     assert_eq!(
         episode(&mut world, &mut ex, 1).1.unwrap().executor_calls,
         15

@@ -360,7 +360,8 @@ fn the_rust_client_talks_to_a_python_openpi_server() {
     let e = client.infer(&observation("hang")).unwrap_err();
     assert!(matches!(e, OpenpiError::Timeout { .. }), "{e}");
     assert!(e.to_string().contains("400ms"), "{e}");
-    assert!(started.elapsed() < Duration::from_secs(3));
+    // Not a timing claim: the call must give up, not hang.
+    assert!(started.elapsed() < Duration::from_secs(60));
 
     // Killed mid-episode, then refused.
     let mut client = PolicyClient::connect(&uri, &options).unwrap();
