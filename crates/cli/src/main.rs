@@ -36,6 +36,8 @@ enum Command {
     Sim(commands::sim::Args),
     /// Generate labelled training data from the simulator.
     Dataset(commands::dataset::Args),
+    /// The robot model the planners share (`pvla robot export`).
+    Robot(commands::robot::Args),
     /// Host an executor in this process and serve it over a transport key.
     ServeExecutor(commands::serve::ExecutorArgs),
     /// Host a world in this process and serve it over a transport key.
@@ -53,6 +55,7 @@ fn main() -> ExitCode {
         Command::Eval(args) => commands::eval::run(args),
         Command::Sim(args) => commands::sim::run(args),
         Command::Dataset(args) => commands::dataset::run(args),
+        Command::Robot(args) => commands::robot::run(args),
         Command::ServeExecutor(args) => commands::serve::run_executor(args),
         Command::ServeWorld(args) => commands::serve::run_world(args),
     }

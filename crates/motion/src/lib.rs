@@ -33,6 +33,7 @@
 
 pub mod collision;
 mod error;
+pub mod export;
 pub mod ik;
 pub mod kinematics;
 pub mod model;

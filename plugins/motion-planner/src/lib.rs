@@ -18,6 +18,19 @@
 //! the robot's collision model already penetrates at its starting joints
 //! are the robot and are dropped (a self filter, as depth-based planning
 //! stacks do with the robot model).
+//!
+//! The executor is written once against the [`planner::Planner`] protocol:
+//! `motion-planner` plans with `pvla-motion` in process
+//! ([`planner::InProcessPlanner`]); `curobo-planner` (feature `remote`)
+//! sends the same calls to the cuRobo sidecar of `plugins/curobo-bridge`
+//! over Zenoh ([`remote::RemotePlanner`]). A planner that does not answer
+//! ends the episode as a planning failure naming it; the next episode asks
+//! again, so a restarted sidecar is used as soon as it is back.
+
+mod error;
+pub mod planner;
+#[cfg(feature = "remote")]
+pub mod remote;
 
 use glam::{DQuat, DVec3};
 use pvla_executors::{BuiltinExecutor, Executor, ExecutorError, FromConfig};
@@ -26,7 +39,13 @@ use pvla_interface::{
     ExecutorDescription, ExecutorKind, Failure, FailureStage, GeometryKind, GraspPose,
     GripperAction, GripperCommand, RobotState, SceneBox, SlotTarget,
 };
-use pvla_motion::{IkTarget, PlanOptions, Planner, RobotModel};
+use pvla_motion::RobotModel;
+
+pub use error::PlannerError;
+use planner::{
+    GoalOrientation, InProcessPlanner, JointState, PathKind, PlanPoseRequest, Planner,
+    SetWorldRequest, ToolGoal, default_speeds,
+};
 
 /// Executor name in the built-in registry.
 pub const NAME: &str = "motion-planner";
@@ -41,7 +60,8 @@ const RELEASE_GAP: f64 = 0.01;
 /// Lowest end-effector point above the support.
 const MIN_EE_HEIGHT: f64 = 0.002;
 
-/// Settings from the pipeline's `[executor] config` table.
+/// Settings from the pipeline's `[executor] config` table (the keys every
+/// planner executor shares).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PlannerConfig {
     /// Height of the approach and transfer poses above the grasp / release.
@@ -67,15 +87,33 @@ impl Default for PlannerConfig {
 }
 
 impl PlannerConfig {
+    /// The keys [`PlannerConfig::from_json`] reads.
+    pub const KEYS: [&str; 4] = [
+        "approach_height_m",
+        "lift_height_m",
+        "carry_velocity_scale",
+        "carry_cartesian_speed",
+    ];
+
     /// Parse the config table; every key optional, unknown keys refused.
     pub fn from_json(config: &serde_json::Value) -> Result<PlannerConfig, ExecutorError> {
+        PlannerConfig::from_json_for(NAME, config, &[])
+    }
+
+    /// Parse the config table of executor `name`, which reads `extra` keys
+    /// of its own (skipped here); others are refused.
+    pub fn from_json_for(
+        name: &str,
+        config: &serde_json::Value,
+        extra: &[&str],
+    ) -> Result<PlannerConfig, ExecutorError> {
         let mut out = PlannerConfig::default();
         let table = match config {
             serde_json::Value::Null => return Ok(out),
             serde_json::Value::Object(t) => t,
             other => {
                 return Err(ExecutorError::InvalidConfig(format!(
-                    "{NAME} config must be a table, got {other}"
+                    "{name} config must be a table, got {other}"
                 )));
             }
         };
@@ -85,9 +123,16 @@ impl PlannerConfig {
                 "lift_height_m" => &mut out.lift_height_m,
                 "carry_velocity_scale" => &mut out.carry_velocity_scale,
                 "carry_cartesian_speed" => &mut out.carry_cartesian_speed,
+                k if extra.contains(&k) => continue,
                 _ => {
                     return Err(ExecutorError::InvalidConfig(format!(
-                        "unknown key `{key}` in {NAME} config (known: approach_height_m, lift_height_m, carry_velocity_scale, carry_cartesian_speed)"
+                        "unknown key `{key}` in {name} config (known: {})",
+                        PlannerConfig::KEYS
+                            .iter()
+                            .chain(extra)
+                            .copied()
+                            .collect::<Vec<_>>()
+                            .join(", ")
                     )));
                 }
             };
@@ -96,13 +141,13 @@ impl PlannerConfig {
                 .filter(|v| v.is_finite() && *v > 0.0)
                 .ok_or_else(|| {
                     ExecutorError::InvalidConfig(format!(
-                        "{NAME} config `{key}` must be a positive number, got {value}"
+                        "{name} config `{key}` must be a positive number, got {value}"
                     ))
                 })?;
         }
         if out.carry_velocity_scale > 1.0 {
             return Err(ExecutorError::InvalidConfig(format!(
-                "{NAME} config `carry_velocity_scale` must be at most 1, got {}",
+                "{name} config `carry_velocity_scale` must be at most 1, got {}",
                 out.carry_velocity_scale
             )));
         }
@@ -167,53 +212,119 @@ struct Episode {
     source: Vec<usize>,
     goal: Vec<usize>,
     next: usize,
-    /// Planning seconds per planned segment.
-    planning_s: Vec<f64>,
+    /// What the planner said for each planned segment.
+    planned: Vec<SegmentPlan>,
 }
 
-/// The planner executor.
+/// What the planner said for one segment of the pick-and-place.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SegmentPlan {
+    /// `approach`, `descend`, `lift`, `transfer`, `lower`, `retreat`.
+    pub segment: &'static str,
+    /// The planner's status (cuRobo's vocabulary), or `planner unreachable`.
+    pub status: String,
+    /// The planner's solve time (0 when it did not answer).
+    pub solve_time_s: f64,
+}
+
+/// The status a segment records when the planner did not answer.
+pub const UNREACHABLE_STATUS: &str = "planner unreachable";
+
+/// The planner executor, on any [`Planner`].
 pub struct MotionPlanner {
+    name: String,
     config: PlannerConfig,
+    /// The robot the executor reads joints of and filters out of the
+    /// collision world; the planner must plan the same joints.
     model: RobotModel,
-    planner: Planner,
-    /// The same planner, slower, for moves with the object in the gripper.
-    carry_planner: Planner,
+    planner: Box<dyn Planner>,
+    /// Whether the planner has said it plans `model`'s joints.
+    planner_checked: bool,
     episode: Option<Episode>,
 }
 
 impl MotionPlanner {
+    /// The built-in `motion-planner`: pvla-motion in this process.
     pub fn new(config: PlannerConfig) -> Result<MotionPlanner, ExecutorError> {
         let model = RobotModel::wx250s();
-        let planner = Planner::new(model.clone(), PlanOptions::default()).map_err(internal)?;
-        let carry_planner = Planner::new(
-            model.clone(),
-            PlanOptions {
-                velocity_scale: config.carry_velocity_scale,
-                cartesian_speed: config.carry_cartesian_speed,
-                ..PlanOptions::default()
-            },
-        )
-        .map_err(internal)?;
+        let planner = Box::new(InProcessPlanner::new(model.clone()));
+        MotionPlanner::with_planner(NAME, config, model, planner)
+    }
+
+    /// Executor `name` planning with `planner`, which must plan `model`'s
+    /// joints under its names (asked at the first episode).
+    pub fn with_planner(
+        name: &str,
+        config: PlannerConfig,
+        model: RobotModel,
+        planner: Box<dyn Planner>,
+    ) -> Result<MotionPlanner, ExecutorError> {
         Ok(MotionPlanner {
+            name: name.to_string(),
             config,
             model,
             planner,
-            carry_planner,
+            planner_checked: false,
             episode: None,
         })
     }
 
+    /// Asks the planner what it plans, once: a planner of other joints is a
+    /// config error; one that does not answer fails this episode.
+    fn check_planner(&mut self) -> Result<Option<Failure>, ExecutorError> {
+        if self.planner_checked {
+            return Ok(None);
+        }
+        let d = match self.planner.describe() {
+            Ok(d) => d,
+            Err(e @ PlannerError::Unreachable { .. }) => {
+                return Ok(Some(Failure {
+                    stage: FailureStage::Planning,
+                    reason: format!("describe: {e}"),
+                }));
+            }
+            Err(e) => {
+                return Err(ExecutorError::Internal {
+                    executor: self.name.clone(),
+                    message: e.to_string(),
+                });
+            }
+        };
+        if d.joint_names != self.model.joint_names() {
+            return Err(ExecutorError::InvalidConfig(format!(
+                "{}: planner `{}` plans joints {:?} of robot `{}`, this executor drives {:?} of `{}`",
+                self.name,
+                d.planner,
+                d.joint_names,
+                d.robot,
+                self.model.joint_names(),
+                self.model.name
+            )));
+        }
+        self.planner_checked = true;
+        Ok(None)
+    }
+
+    /// What the planner said for every segment planned so far this episode.
+    pub fn segment_plans(&self) -> &[SegmentPlan] {
+        self.episode.as_ref().map_or(&[], |e| &e.planned)
+    }
+
     /// Planning seconds of every segment planned so far this episode.
-    pub fn segment_planning_s(&self) -> &[f64] {
-        self.episode.as_ref().map_or(&[], |e| &e.planning_s)
+    pub fn segment_planning_s(&self) -> Vec<f64> {
+        self.segment_plans()
+            .iter()
+            .map(|p| p.solve_time_s)
+            .collect()
     }
 
     fn start(&self, request: &ExecuteRequest) -> Result<Episode, ExecutorError> {
-        let pick = slot(request, "pick")?;
-        let place = slot(request, "place")?;
+        let pick = slot(&self.name, request, "pick")?;
+        let place = slot(&self.name, request, "place")?;
         let grasp: &GraspPose = pick.grasp.as_ref().ok_or_else(|| {
             ExecutorError::InvalidRequest(format!(
-                "{NAME}: slot `pick` carries no grasp (the runner computes one for slots described with grasp = true)"
+                "{}: slot `pick` carries no grasp (the runner computes one for slots described with grasp = true)",
+                self.name
             ))
         })?;
         let finite = |v: &[f64], what: &str| {
@@ -221,7 +332,8 @@ impl MotionPlanner {
                 Ok(())
             } else {
                 Err(ExecutorError::InvalidRequest(format!(
-                    "{NAME}: {what} {v:?} is not finite"
+                    "{}: {what} {v:?} is not finite",
+                    self.name
                 )))
             }
         };
@@ -245,7 +357,7 @@ impl MotionPlanner {
         let held_offset = (grasp_z - grasp.support_z).max(0.0);
         let place_p = DVec3::from_array(place.position);
         let release_z = (place_p.z + held_offset + RELEASE_GAP).max(MIN_EE_HEIGHT);
-        let start = arm_joints(&self.model, &request.robot)?;
+        let start = arm_joints(&self.name, &self.model, &request.robot)?;
         let obstacles = self.without_robot(&start, &request.collision.obstacles)?;
         let near = |p: DVec3, margin: f64| -> Vec<usize> {
             obstacles
@@ -267,7 +379,7 @@ impl MotionPlanner {
             goal,
             obstacles,
             next: 0,
-            planning_s: Vec::new(),
+            planned: Vec::new(),
         })
     }
 
@@ -280,12 +392,15 @@ impl MotionPlanner {
         let mut kept = Vec::with_capacity(obstacles.len());
         for b in obstacles {
             let oriented = pvla_motion::OrientedBox::try_from(b).map_err(|e| {
-                ExecutorError::InvalidRequest(format!("{NAME}: collision world: {e}"))
+                ExecutorError::InvalidRequest(format!("{}: collision world: {e}", self.name))
             })?;
             let distance = self
                 .model
                 .min_obstacle_distance(q, std::slice::from_ref(&oriented))
-                .map_err(internal)?;
+                .map_err(|e| ExecutorError::Internal {
+                    executor: self.name.clone(),
+                    message: e.to_string(),
+                })?;
             if distance >= 0.0 {
                 kept.push(b.clone());
             }
@@ -298,19 +413,27 @@ impl MotionPlanner {
         &mut self,
         robot: &RobotState,
     ) -> Result<(Segment, Result<Command, Failure>), ExecutorError> {
-        let joints = arm_joints(&self.model, robot)?;
+        let joints = arm_joints(&self.name, &self.model, robot)?;
         let episode = self.episode.as_mut().ok_or_else(|| {
-            ExecutorError::InvalidRequest(format!("{NAME}: no episode started (send step 0 first)"))
+            ExecutorError::InvalidRequest(format!(
+                "{}: no episode started (send step 0 first)",
+                self.name
+            ))
         })?;
         let segment = *Segment::ORDER.get(episode.next).ok_or_else(|| {
             ExecutorError::InvalidRequest(format!(
-                "{NAME}: the episode's pick-and-place is done; reset for the next one"
+                "{}: the episode's pick-and-place is done; reset for the next one",
+                self.name
             ))
         })?;
         episode.next += 1;
-        let target =
-            |xy: DVec3, z: f64| IkTarget::top_down_yaw(DVec3::new(xy.x, xy.y, z), episode.yaw);
-        let (goal, straight, excluded): (IkTarget, bool, Vec<usize>) = match segment {
+        let target = |xy: DVec3, z: f64| ToolGoal {
+            position: [xy.x, xy.y, z],
+            orientation: GoalOrientation::TopDown {
+                yaw: Some(episode.yaw),
+            },
+        };
+        let (goal, straight, excluded): (ToolGoal, bool, Vec<usize>) = match segment {
             Segment::Close | Segment::Release => {
                 let action = if segment == Segment::Close {
                     GripperAction::Close
@@ -369,47 +492,91 @@ impl MotionPlanner {
             .filter(|(i, _)| !excluded.contains(i))
             .map(|(_, b)| b.clone())
             .collect();
-        let planner = if segment.carrying() {
-            &mut self.carry_planner
+        let (velocity_scale, cartesian_speed) = if segment.carrying() {
+            (
+                self.config.carry_velocity_scale,
+                self.config.carry_cartesian_speed,
+            )
         } else {
-            &mut self.planner
+            default_speeds()
         };
-        planner.set_scene(&boxes).map_err(|e| {
-            ExecutorError::InvalidRequest(format!(
-                "{NAME}: collision world for `{}`: {e}",
-                segment.name()
-            ))
-        })?;
-        let plan = if straight {
-            planner.plan_cartesian(&joints, &goal)
-        } else {
-            planner.plan_to_pose(&joints, &goal)
-        }
-        .map_err(|e| {
-            ExecutorError::InvalidRequest(format!("{NAME}: planning `{}`: {e}", segment.name()))
-        })?;
-        episode.planning_s.push(plan.solve_time);
-        if !plan.success() {
-            return Ok((
+        let request = PlanPoseRequest {
+            start: JointState {
+                joint_names: self.model.joint_names(),
+                positions: joints,
+            },
+            goal,
+            path: if straight {
+                PathKind::StraightLine
+            } else {
+                PathKind::FreeSpace
+            },
+            velocity_scale,
+            cartesian_speed,
+        };
+        let name = &self.name;
+        let planned = self
+            .planner
+            .set_world(&SetWorldRequest { cuboids: boxes })
+            .and_then(|()| self.planner.plan_pose(&request));
+        let plan = match planned {
+            Ok(plan) => plan,
+            Err(e @ PlannerError::Unreachable { .. }) => {
+                episode.planned.push(SegmentPlan {
+                    segment: segment.name(),
+                    status: UNREACHABLE_STATUS.to_string(),
+                    solve_time_s: 0.0,
+                });
+                return Ok((
+                    segment,
+                    Err(Failure {
+                        stage: FailureStage::Planning,
+                        reason: format!("{}: {e}", segment.name()),
+                    }),
+                ));
+            }
+            Err(e @ PlannerError::InvalidRequest { .. }) => {
+                return Err(ExecutorError::InvalidRequest(format!(
+                    "{name}: planning `{}`: {e}",
+                    segment.name()
+                )));
+            }
+            Err(e) => {
+                return Err(ExecutorError::Internal {
+                    executor: name.clone(),
+                    message: format!("planning `{}`: {e}", segment.name()),
+                });
+            }
+        };
+        episode.planned.push(SegmentPlan {
+            segment: segment.name(),
+            status: plan.status.clone(),
+            solve_time_s: plan.solve_time_s,
+        });
+        match plan.trajectory {
+            Some(trajectory) if plan.status == planner::status::SUCCESS => {
+                Ok((segment, Ok(Command::JointTrajectory(trajectory))))
+            }
+            _ => Ok((
                 segment,
                 Err(Failure {
                     stage: FailureStage::Planning,
                     reason: format!("{}: {}", segment.name(), plan.status),
                 }),
-            ));
+            )),
         }
-        Ok((
-            segment,
-            Ok(Command::JointTrajectory(plan.to_joint_trajectory())),
-        ))
     }
 }
 
 /// The arm's joints of `robot`, in the model's order, found by name.
-fn arm_joints(model: &RobotModel, robot: &RobotState) -> Result<Vec<f64>, ExecutorError> {
+fn arm_joints(
+    executor: &str,
+    model: &RobotModel,
+    robot: &RobotState,
+) -> Result<Vec<f64>, ExecutorError> {
     if robot.joint_names.len() != robot.positions.len() {
         return Err(ExecutorError::InvalidRequest(format!(
-            "{NAME}: robot state has {} joint names and {} positions",
+            "{executor}: robot state has {} joint names and {} positions",
             robot.joint_names.len(),
             robot.positions.len()
         )));
@@ -424,7 +591,7 @@ fn arm_joints(model: &RobotModel, robot: &RobotState) -> Result<Vec<f64>, Execut
                 .position(|n| n == name)
                 .ok_or_else(|| {
                     ExecutorError::InvalidRequest(format!(
-                        "{NAME}: robot state has no joint `{name}` (it has {:?}); this planner drives a wx250s",
+                        "{executor}: robot state has no joint `{name}` (it has {:?}); this planner drives a wx250s",
                         robot.joint_names
                     ))
                 })?;
@@ -433,7 +600,7 @@ fn arm_joints(model: &RobotModel, robot: &RobotState) -> Result<Vec<f64>, Execut
                 Ok(v)
             } else {
                 Err(ExecutorError::InvalidRequest(format!(
-                    "{NAME}: joint `{name}` position {v} is not finite"
+                    "{executor}: joint `{name}` position {v} is not finite"
                 )))
             }
         })
@@ -449,14 +616,18 @@ fn footprint_distance(b: &SceneBox, p: DVec3) -> f64 {
     (dx * dx + dy * dy).sqrt()
 }
 
-fn slot<'a>(request: &'a ExecuteRequest, name: &str) -> Result<&'a SlotTarget, ExecutorError> {
+fn slot<'a>(
+    executor: &str,
+    request: &'a ExecuteRequest,
+    name: &str,
+) -> Result<&'a SlotTarget, ExecutorError> {
     request
         .targets
         .iter()
         .find(|t| t.slot == name)
         .ok_or_else(|| {
             ExecutorError::InvalidRequest(format!(
-                "{NAME} needs a `{name}` target; the request has [{}]",
+                "{executor} needs a `{name}` target; the request has [{}]",
                 request
                     .targets
                     .iter()
@@ -467,17 +638,10 @@ fn slot<'a>(request: &'a ExecuteRequest, name: &str) -> Result<&'a SlotTarget, E
         })
 }
 
-fn internal(e: pvla_motion::MotionError) -> ExecutorError {
-    ExecutorError::Internal {
-        executor: NAME.into(),
-        message: e.to_string(),
-    }
-}
-
 impl Executor for MotionPlanner {
     fn describe(&self) -> ExecutorDescription {
         ExecutorDescription {
-            name: NAME.into(),
+            name: self.name.clone(),
             version: env!("CARGO_PKG_VERSION").into(),
             kind: ExecutorKind::Planner,
             slots: vec![
@@ -506,6 +670,14 @@ impl Executor for MotionPlanner {
     fn execute(&mut self, request: &ExecuteRequest) -> Result<ExecuteStep, ExecutorError> {
         if request.step == 0 {
             self.episode = Some(self.start(request)?);
+            if let Some(failure) = self.check_planner()? {
+                return Ok(ExecuteStep {
+                    commands: Vec::new(),
+                    done: true,
+                    failure: Some(failure),
+                    timings: ExecutionTimings::default(),
+                });
+            }
         }
         let before: f64 = self.segment_planning_s().iter().sum();
         let (segment, command) = self.next_command(&request.robot)?;

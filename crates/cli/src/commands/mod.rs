@@ -5,6 +5,7 @@ pub mod dataset;
 pub mod eval;
 pub mod plugin;
 pub mod plugins;
+pub mod robot;
 pub mod run;
 pub mod serve;
 pub mod sim;
