@@ -122,9 +122,11 @@ class CuroboBackend:
         self.planner.warmup(enable_graph=True)
 
     def update_world(self, cuboids: list[dict]) -> None:
-        from curobo.scene import SceneCfg
+        # v0.8's scene record (`SceneCfg`, exported as `curobo.scene.Scene`).
+        from curobo.scene import Scene
 
-        self.planner.update_world(SceneCfg.create({"cuboid": {c["name"] or f"box{i}": {"pose": c["pose"], "dims": c["dims"]} for i, c in enumerate(cuboids)}}))
+        named = {f"{i}:{c['name']}": {"pose": c["pose"], "dims": c["dims"]} for i, c in enumerate(cuboids)}
+        self.planner.update_world(Scene.create({"cuboid": named}))
 
     def _joint_state(self, q) -> object:
         t = self._torch.tensor([list(q)], dtype=self.device_cfg.dtype, device=self.device_cfg.device)
@@ -134,12 +136,20 @@ class CuroboBackend:
         if result is None:
             # curobo-metal's plan_pose returns None when IK rejects every attempt.
             return "IK Fail", None, 0.0, 0.0
-        success = bool(result.success.view(-1)[0].item())
-        status = str(result.status) if result.status is not None else ("Success" if success else "TrajOpt Fail")
+        success = bool(result.success.reshape(-1)[0].item())
+        # v0.7 results carry a status string; v0.8's trajectory results say
+        # success only, after IK succeeded (an IK failure is `None` above).
+        status = getattr(result, "status", None)
+        status = str(status) if status is not None else ("Success" if success else "TrajOpt Fail")
         if success:
             plan = result.get_interpolated_plan()
-            rows = plan.position.reshape(-1, len(self.joint_names)).cpu().numpy()
-            return "Success", rows, float(result.interpolation_dt), float(result.solve_time)
+            dof = len(self.joint_names)
+            rows = plan.position.reshape(-1, plan.position.shape[-2] if plan.position.ndim > 1 else 1, dof)[0]
+            last = getattr(result, "interpolated_last_tstep", None)
+            if last is not None:
+                rows = rows[: int(last.reshape(-1)[0].item()) + 1]
+            dt = getattr(result, "interpolation_dt", None) or self.planner.trajopt_solver.config.interpolation_dt
+            return "Success", rows.cpu().numpy(), float(dt), float(result.solve_time)
         return status, None, 0.0, float(result.solve_time)
 
     def plan_pose(self, start, position, quat_wxyz, straight, velocity_scale, cartesian_speed):

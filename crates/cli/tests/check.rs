@@ -147,6 +147,7 @@ fn every_example_passes_check() {
     examples.sort();
     for required in [
         "examples/bridge_widowx.toml",
+        "examples/bridge_widowx_curobo.toml",
         "examples/ablation/attention_attention.toml",
         "examples/ablation/attention_pointing.toml",
         "examples/ablation/ofg_attention.toml",

@@ -541,3 +541,27 @@ fn an_external_sidecar_plans_the_bridge_tasks_beside_pvla_motion() {
         );
     }
 }
+
+#[test]
+fn bad_curobo_planner_configs_are_refused_naming_the_key() {
+    let refused = |config: serde_json::Value| match curobo_planner(&config) {
+        Ok(_) => panic!("{config} was accepted"),
+        Err(e) => e.to_string(),
+    };
+    let e = refused(json!({"key": "pvla/executor/curobo"}));
+    assert!(
+        e.contains("pvla/planner/<name>") && e.contains("pvla/executor/curobo"),
+        "{e}"
+    );
+    let e = refused(json!({"conect": ["tcp/127.0.0.1:7460"]}));
+    assert!(
+        e.contains("unknown key `conect`") && e.contains("connect"),
+        "{e}"
+    );
+    let e = refused(json!({"timeout_ms": -5}));
+    assert!(e.contains("`timeout_ms`") && e.contains("-5"), "{e}");
+    let e = refused(json!({"connect": "tcp/127.0.0.1:7460"}));
+    assert!(e.contains("`connect` must be a list"), "{e}");
+    let e = refused(json!({"lift_height_m": 0}));
+    assert!(e.contains("lift_height_m") && e.contains("positive"), "{e}");
+}

@@ -69,3 +69,35 @@ pub fn write(args: &ExportArgs) -> Result<Vec<PathBuf>, String> {
     }
     Ok(written)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn export_writes_the_urdf_and_the_curobo_config_that_names_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("robot");
+        let paths = write(&ExportArgs {
+            out: out.clone(),
+            robot: "wx250s".into(),
+        })
+        .unwrap();
+        assert_eq!(paths, [out.join("wx250s.urdf"), out.join("wx250s.yml")]);
+        let config = std::fs::read_to_string(&paths[1]).unwrap();
+        assert!(config.contains("urdf_path: wx250s.urdf"), "{config}");
+        let urdf = std::fs::read_to_string(&paths[0]).unwrap();
+        assert!(urdf.starts_with("<?xml"), "{urdf}");
+    }
+
+    #[test]
+    fn an_unknown_robot_is_refused_by_name() {
+        let dir = tempfile::tempdir().unwrap();
+        let e = write(&ExportArgs {
+            out: dir.path().into(),
+            robot: "ur5".into(),
+        })
+        .unwrap_err();
+        assert!(e.contains("`ur5`") && e.contains("wx250s"), "{e}");
+    }
+}
