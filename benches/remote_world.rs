@@ -122,8 +122,7 @@ fn main() {
         .port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let server = BlockingTransport::open(&zenoh(vec![endpoint.clone()], vec![])).unwrap();
-    let served = serve_world(Box::new(Still::new()), &server, "pvla/world/bench").unwrap();
-    served.set_logging(false);
+    let _served = serve_world(Box::new(Still::new()), &server, "pvla/world/bench").unwrap();
     let client = zenoh(vec![], vec![endpoint]);
     let mut world = None;
     for _ in 0..100 {

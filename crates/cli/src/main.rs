@@ -18,6 +18,10 @@ use clap::{Parser, Subcommand};
 #[derive(Debug, Parser)]
 #[command(name = "pvla", version, about, propagate_version = true)]
 struct Cli {
+    /// More log events on stderr: `-v` info, `-vv` debug, `-vvv` trace
+    /// (`RUST_LOG`, when set, decides instead).
+    #[arg(short, long, global = true, action = clap::ArgAction::Count)]
+    verbose: u8,
     #[command(subcommand)]
     command: Command,
 }
@@ -51,12 +55,14 @@ enum Command {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     crash_on_fault_signals();
-    // Servers keep ignoring SIGPIPE: a client that goes away must not take
-    // them down (their sockets report EPIPE as an error instead).
-    if !matches!(
+    let serving = matches!(
         cli.command,
         Command::ServeExecutor(_) | Command::ServeWorld(_)
-    ) {
+    );
+    init_logging(cli.verbose, serving);
+    // Servers keep ignoring SIGPIPE: a client that goes away must not take
+    // them down (their sockets report EPIPE as an error instead).
+    if !serving {
         restore_sigpipe();
     }
     match cli.command {
@@ -72,6 +78,37 @@ fn main() -> ExitCode {
         Command::ServeExecutor(args) => commands::serve::run_executor(args),
         Command::ServeWorld(args) => commands::serve::run_world(args),
     }
+}
+
+/// The libraries log through `tracing`; this is their one subscriber, on
+/// stderr. `RUST_LOG` (an `EnvFilter` directive list) wins when set; else
+/// warnings only, a server's per-call events too, and more with each `-v`.
+/// Zenoh is one level quieter than ours: it warns on every reconnect try.
+fn init_logging(verbose: u8, serving: bool) {
+    use tracing_subscriber::EnvFilter;
+    let default = match (verbose, serving) {
+        (0, false) => "warn,zenoh=error",
+        (0, true) => "warn,zenoh=error,pvla_executors::remote=info",
+        (1, _) => "info,zenoh=warn",
+        (2, _) => "debug,zenoh=info",
+        _ => "trace",
+    };
+    let filter = match std::env::var("RUST_LOG") {
+        Ok(directives) if !directives.trim().is_empty() => EnvFilter::try_new(&directives)
+            .unwrap_or_else(|e| {
+                eprintln!(
+                    "warning: RUST_LOG={directives:?} is not a filter ({e}); using {default:?}"
+                );
+                EnvFilter::new(default)
+            }),
+        _ => EnvFilter::new(default),
+    };
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .init();
 }
 
 /// Die quietly of SIGPIPE, as a Unix command does, when the reader of our

@@ -54,7 +54,7 @@ use crate::heads::{
 use crate::kinds::{GeometryKind, Readout, TargetGeometry, readout};
 use crate::reader::{self, Result, TableReader, string_array};
 use crate::source::{Located, Location, most_derived};
-use pvla_interface::CollisionSource;
+use pvla_interface::{CollisionSource, MAX_JSON_SAFE_SEED};
 
 use crate::template::{self, BUILTIN_VARIABLES, QueryTemplate, is_identifier, offset_in_literal};
 
@@ -991,12 +991,19 @@ fn read_run(node: &Node) -> Result<RunConfig> {
     }
     let seed = if t.has("seed") {
         let seed = t.integer("seed")?;
-        Some(u64::try_from(seed.value).map_err(|_| {
-            ContractsError::at(
-                &seed.at,
-                format!("`seed` in [run] must be non-negative, got {}", seed.value),
-            )
-        })?)
+        match u64::try_from(seed.value) {
+            Ok(s) if s <= MAX_JSON_SAFE_SEED => Some(s),
+            _ => {
+                return Err(ContractsError::at(
+                    &seed.at,
+                    format!(
+                        "`seed` in [run] must be in 0..={MAX_JSON_SAFE_SEED} (2^53 - 1, exact \
+                         in JSON readers that parse numbers as doubles), got {}",
+                        seed.value
+                    ),
+                ));
+            }
+        }
     } else {
         None
     };
@@ -1420,10 +1427,21 @@ output = "runs/test"
 
     #[test]
     fn run_rules() {
-        let (message, _) = error_of("[run]\nseed = -1\n");
-        assert!(
-            message.contains("`seed` in [run] must be non-negative, got -1"),
-            "{message}"
+        for bad in ["-1", "9007199254740992"] {
+            let (message, at) = error_of(&format!("[run]\nseed = {bad}\n"));
+            assert!(
+                message.contains("`seed` in [run] must be in 0..=9007199254740991")
+                    && message.contains(&format!("got {bad}")),
+                "{message}"
+            );
+            assert_eq!(at, (2, 8));
+        }
+        assert_eq!(
+            load_with("[run]\nseed = 9007199254740991\n")
+                .unwrap()
+                .run
+                .seed,
+            Some(MAX_JSON_SAFE_SEED)
         );
         let (message, _) = error_of("[run]\nepisodes = 0\n");
         assert!(message.contains("must be at least 1"), "{message}");

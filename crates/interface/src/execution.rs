@@ -304,10 +304,17 @@ pub struct EpisodeSpec {
     /// Index of a canonical layout of the task (0..24 for the Bridge tasks).
     pub episode: u32,
     /// When set, the layout is drawn at random from this seed instead of the
-    /// canonical one. A full 64-bit unsigned integer.
+    /// canonical one. A world accepts any `u64`; the seeds this project draws
+    /// and records are at most [`MAX_JSON_SAFE_SEED`].
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub seed: Option<u64>,
 }
+
+/// The largest seed the runner draws, records or accepts as a run seed:
+/// 2^53 - 1, the largest integer an IEEE double holds exactly, so JSON readers
+/// that parse every number as a double (JavaScript, `jq`) read episode records
+/// and summaries without rounding a seed into another layout's.
+pub const MAX_JSON_SAFE_SEED: u64 = (1 << 53) - 1;
 
 /// An 8-bit RGB image, row-major HWC.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

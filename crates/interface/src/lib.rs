@@ -34,8 +34,8 @@ pub use execution::{
     CameraModel, CollisionSource, CollisionWorld, ConsumedSlot, DepthImage,
     EXECUTION_SCHEMA_VERSION, EpisodeSpec, ExecuteOutcome, ExecuteRequest, ExecuteStep,
     ExecutionTimings, ExecutorDescription, ExecutorKind, Failure, FailureStage, GraspPose,
-    GraspSource, Heatmap, JointTrajectory, Observation, Pose, RgbImage, RobotState, SceneBox,
-    SlotTarget,
+    GraspSource, Heatmap, JointTrajectory, MAX_JSON_SAFE_SEED, Observation, Pose, RgbImage,
+    RobotState, SceneBox, SlotTarget,
 };
 pub use kinds::GeometryKind;
 pub use world::{ApplyReport, Evaluation, WorldDescription};

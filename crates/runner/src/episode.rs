@@ -177,8 +177,22 @@ impl<'a> EpisodeRunner<'a> {
     /// recorded outcomes; any other refusal to set the episode up stops the
     /// run.
     pub fn run(&mut self, planned: &PlannedEpisode) -> Result<EpisodeRun> {
+        let _episode = tracing::info_span!(
+            "episode",
+            task = %planned.task,
+            index = planned.episode,
+            seed = ?planned.seed
+        )
+        .entered();
+        if !self.backoff.is_zero() {
+            tracing::info!("waiting {:?} after an unreachable remote", self.backoff);
+        }
         std::thread::sleep(self.backoff);
         let run = self.run_once(planned)?;
+        match &run.record.failure {
+            None => tracing::info!("success"),
+            Some(f) => tracing::info!(stage = ?f.stage, "failed: {}", f.reason),
+        }
         let unreachable = run.record.failure.as_ref().is_some_and(|f| {
             f.reason.starts_with(UNREACHABLE_REASON)
                 || f.reason.starts_with(WORLD_UNREACHABLE_REASON)
@@ -197,6 +211,7 @@ impl<'a> EpisodeRunner<'a> {
             Ok(o) => o,
             Err(e) => {
                 let outcome = unreachable_outcome(&e).ok_or(e)?;
+                tracing::warn!("world unreachable at reset");
                 return Ok(EpisodeRun {
                     record: EpisodeRecord::new(planned, Vec::new(), &outcome),
                     observation: None,
@@ -212,8 +227,11 @@ impl<'a> EpisodeRunner<'a> {
         let mut targets = Vec::new();
         let mut slot_failure: Option<Failure> = None;
         for slot in &self.pipeline.contract.slots {
+            let _slot =
+                tracing::debug_span!("slot", name = %slot.name, head = %slot.head).entered();
             let query = slot.template.render(&values)?;
             let reading = self.perception.read(slot, &observation.rgb, &query)?;
+            tracing::debug!(query = %query, point = ?reading.point, "read");
             let mut record = SlotRecord::from_reading(&slot.name, &query, &reading);
             let wants_grasp = self
                 .executor_description

@@ -7,6 +7,7 @@
 //! reproducible from its seed and two tasks never share a draw.
 
 use pvla_contracts::EpisodeSpec;
+use pvla_interface::MAX_JSON_SAFE_SEED;
 use serde::{Deserialize, Serialize};
 
 use crate::{Result, RunnerError};
@@ -147,14 +148,15 @@ impl EpisodePlan {
 
 /// The executor's layout seed for episode `episode` of `task` in a run seeded
 /// with `seed`: SplitMix64 over the run seed, the task key's FNV-1a hash and
-/// the index.
+/// the index, cut to 53 bits ([`MAX_JSON_SAFE_SEED`]) so that the seed in a
+/// record is exact for JSON readers that parse numbers as doubles.
 pub fn layout_seed(seed: u64, task: &str, episode: u32) -> u64 {
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
     for b in task.bytes() {
         h ^= u64::from(b);
         h = h.wrapping_mul(0x0000_0100_0000_01b3);
     }
-    splitmix(splitmix(seed ^ h) ^ u64::from(episode))
+    splitmix(splitmix(seed ^ h) ^ u64::from(episode)) & MAX_JSON_SAFE_SEED
 }
 
 fn splitmix(mut z: u64) -> u64 {
@@ -198,6 +200,12 @@ mod tests {
         let seeds: std::collections::BTreeSet<_> =
             p1.episodes.iter().map(|e| e.seed.unwrap()).collect();
         assert_eq!(seeds.len(), 6, "every episode has its own layout seed");
+        assert!(
+            seeds
+                .iter()
+                .all(|&s| s <= MAX_JSON_SAFE_SEED && s as f64 as u64 == s),
+            "layout seeds survive a round trip through a double: {seeds:?}"
+        );
         let other = EpisodePlan::new(&tasks, &sel, Some(10)).unwrap();
         assert_ne!(p1.episodes[0].seed, other.episodes[0].seed);
         let canonical = EpisodePlan::new(&tasks, &sel, None).unwrap();

@@ -15,8 +15,9 @@ pub struct Args {
     /// Run directory (default: the pipeline's `[run] output`).
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// Randomized layouts drawn from this seed instead of the canonical ones.
-    #[arg(long)]
+    /// Randomized layouts drawn from this seed instead of the canonical ones
+    /// (at most 2^53 - 1, so records stay exact in double-based JSON readers).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(..=pvla_interface::MAX_JSON_SAFE_SEED))]
     pub seed: Option<u64>,
     /// Only these tasks, comma-separated (default: `[run] tasks`).
     #[arg(long, value_delimiter = ',')]

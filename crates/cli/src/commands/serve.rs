@@ -112,7 +112,6 @@ fn serve_executor(args: ExecutorArgs) -> Result<std::convert::Infallible, String
         .map_err(|e| format!("--executor {}: {e}", args.executor))?;
     let server =
         ExecutorServer::serve(&transport, &common.key, executor).map_err(|e| e.to_string())?;
-    server.set_logging(true);
     let d = server.description();
     println!(
         "serving {} {} on {} over {} (describe, reset, execute)",
@@ -131,7 +130,6 @@ fn serve_world_command(args: WorldArgs) -> Result<std::convert::Infallible, Stri
     let world = create_world(&args.world, common.sha256.as_deref(), &config)
         .map_err(|e| format!("--world {}: {e}", args.world))?;
     let server = serve_world(world, &transport, &common.key).map_err(|e| e.to_string())?;
-    server.set_logging(true);
     let d = server.description();
     println!(
         "serving {} {} on {} over {} (describe, reset, observe, apply, evaluate, collision_boxes, grasp_hint)",

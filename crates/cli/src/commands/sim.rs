@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use pvla_interface::{CollisionSource, EpisodeSpec, FailureStage};
+use pvla_interface::{CollisionSource, EpisodeSpec, FailureStage, MAX_JSON_SAFE_SEED};
 use pvla_motion_planner::{MotionPlanner, PlannerConfig};
 use pvla_widowx_sim::camera::simpler_camera;
 use pvla_widowx_sim::episode::Episode;
@@ -31,8 +31,8 @@ pub enum SimCommand {
         #[arg(long, default_value = "all")]
         task: String,
         /// Run random layouts instead of the canonical episodes: episode `i`
-        /// is the layout of seed `S + i`.
-        #[arg(long)]
+        /// is the layout of seed `S + i` (`S + i` at most 2^53 - 1).
+        #[arg(long, value_parser = clap::value_parser!(u64).range(..=MAX_JSON_SAFE_SEED))]
         seed: Option<u64>,
         /// How many random layouts per task (with `--seed`).
         #[arg(long, requires = "seed", default_value_t = EPISODES_PER_TASK)]
@@ -107,6 +107,14 @@ fn run_oracle(
             "--episodes must be at least 1".into(),
         ));
     }
+    if let Some(seed) = seed
+        && seed + u64::from(episodes - 1) > MAX_JSON_SAFE_SEED
+    {
+        return Err(SimError::InvalidArgument(format!(
+            "--seed {seed} with --episodes {episodes} draws seeds past 2^53 - 1 \
+             ({MAX_JSON_SAFE_SEED}), which JSON readers that parse numbers as doubles round"
+        )));
+    }
     let collision = match collision {
         "depth" => CollisionSource::Depth,
         "simulator" => CollisionSource::Simulator,
@@ -145,7 +153,7 @@ fn run_oracle(
                 .map(|i| EpisodeSpec {
                     task: task.key().into(),
                     episode: i,
-                    seed: Some(seed.wrapping_add(u64::from(i))),
+                    seed: Some(seed + u64::from(i)),
                 })
                 .collect(),
             None => (0..EPISODES_PER_TASK)

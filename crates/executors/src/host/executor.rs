@@ -8,12 +8,12 @@ use pvla_interface::{
     EpisodeSpec, ExecuteRequest, ExecuteStep, ExecutorDescription, GraspPose, Observation,
 };
 
-use super::{Calls, Opened, json_cstring, object_config};
+use super::{Calls, Opened, answers, json_cstring, object_config};
 use crate::abi::{
     self, CreateFn, DescribeFn, DestroyFn, ExecuteFn, PvlaExecuteRequest, PvlaExecutorVtable,
     PvlaGraspPose, PvlaObservationView, PvlaSlotTarget, ResetFn,
 };
-use crate::{Executor, ExecutorError, validate_request, validate_step};
+use crate::{Executor, ExecutorError, validate_request};
 
 /// The vtable of a loaded plugin, every entry checked non-NULL.
 #[derive(Clone, Copy)]
@@ -160,12 +160,7 @@ impl PluginInstance {
         let text = calls.call("describe", |out| unsafe {
             (self.library.vtable.describe)(self.handle, out)
         })?;
-        let description: ExecutorDescription =
-            calls.parse_description("an ExecutorDescription", &text)?;
-        if description.name.trim().is_empty() {
-            return Err(calls.protocol("describe", "returned an empty executor name"));
-        }
-        Ok(description)
+        answers::executor_description(calls, &text)
     }
 
     pub(crate) fn reset(&mut self, episode: &EpisodeSpec) -> Result<(), ExecutorError> {
@@ -194,9 +189,7 @@ impl PluginInstance {
         let text = calls.call("execute", |out| unsafe {
             (self.library.vtable.execute)(self.handle, &c_request.raw, out)
         })?;
-        let step: ExecuteStep = calls.parse("execute", "an ExecuteStep", &text)?;
-        validate_step(&step).map_err(|e| calls.protocol("execute", e.to_string()))?;
-        Ok(step)
+        answers::execute_step(calls, &text)
     }
 }
 

@@ -16,6 +16,7 @@
 //! stale pointer into unmapped code is a crash at an arbitrary later time.
 //! Leaking makes every `&'static` that points into it (the vtable) true.
 
+mod answers;
 mod executor;
 mod world;
 

@@ -10,15 +10,12 @@ use pvla_interface::{
     SceneBox, WorldDescription,
 };
 
-use super::{Calls, Opened, json_cstring, object_config, truncate};
+use super::{Calls, Opened, answers, json_cstring, object_config};
 use crate::abi::{
     self, CreateFn, DescribeFn, DestroyFn, ObservationMeta, PvlaObservationOut, PvlaWorldVtable,
     WorldApplyFn, WorldGraspHintFn, WorldObserveFn, WorldQueryFn, WorldResetFn,
 };
-use crate::{
-    ExecutorError, World, validate_apply_report, validate_evaluation, validate_grasp,
-    validate_observation, validate_scene_boxes,
-};
+use crate::{ExecutorError, World, validate_observation};
 
 /// The capability tag of [`World::collision_boxes`].
 pub const COLLISION_BOXES: &str = "collision_boxes";
@@ -173,15 +170,7 @@ impl WorldInstance {
         let text = self.calls().call("describe", |out| unsafe {
             (self.library.vtable.describe)(self.handle, out)
         })?;
-        let description: WorldDescription = self
-            .calls()
-            .parse_description("a WorldDescription", &text)?;
-        if description.name.trim().is_empty() {
-            return Err(self
-                .calls()
-                .protocol("describe", "returned an empty world name"));
-        }
-        Ok(description)
+        answers::world_description(self.calls(), &text)
     }
 
     /// Copies an observation out of the world's buffers, freeing its metadata.
@@ -274,10 +263,7 @@ impl WorldInstance {
         let text = self.calls().call("apply", |out| unsafe {
             (self.library.vtable.apply)(self.handle, command.as_ptr(), out)
         })?;
-        let report: ApplyReport = self.calls().parse("apply", "an ApplyReport", &text)?;
-        validate_apply_report(&report)
-            .map_err(|e| self.calls().protocol("apply", e.to_string()))?;
-        Ok(report)
+        answers::apply_report(self.calls(), &text)
     }
 
     pub(crate) fn evaluate(&mut self) -> Result<Evaluation, ExecutorError> {
@@ -285,10 +271,7 @@ impl WorldInstance {
         let text = self.calls().call("evaluate", |out| unsafe {
             (self.library.vtable.evaluate)(self.handle, out)
         })?;
-        let evaluation: Evaluation = self.calls().parse("evaluate", "an Evaluation", &text)?;
-        validate_evaluation(&evaluation)
-            .map_err(|e| self.calls().protocol("evaluate", e.to_string()))?;
-        Ok(evaluation)
+        answers::evaluation(self.calls(), &text)
     }
 
     pub(crate) fn collision_boxes(&mut self) -> Result<Vec<SceneBox>, ExecutorError> {
@@ -296,12 +279,7 @@ impl WorldInstance {
         let text = self.calls().call("collision_boxes", |out| unsafe {
             (self.library.vtable.collision_boxes)(self.handle, out)
         })?;
-        let boxes: Vec<SceneBox> =
-            self.calls()
-                .parse("collision_boxes", "a JSON array of SceneBox", &text)?;
-        validate_scene_boxes(&boxes)
-            .map_err(|e| self.calls().protocol("collision_boxes", e.to_string()))?;
-        Ok(boxes)
+        answers::scene_boxes(self.calls(), &text)
     }
 
     pub(crate) fn grasp_hint(&mut self, pick: [f64; 3]) -> Result<GraspPose, ExecutorError> {
@@ -309,12 +287,7 @@ impl WorldInstance {
         let text = self.calls().call("grasp_hint", |out| unsafe {
             (self.library.vtable.grasp_hint)(self.handle, pick.as_ptr(), out)
         })?;
-        let grasp: GraspPose = self.calls().parse("grasp_hint", "a GraspPose", &text)?;
-        validate_grasp(&grasp).map_err(|e| {
-            self.calls()
-                .protocol("grasp_hint", format!("{e}: {}", truncate(&text)))
-        })?;
-        Ok(grasp)
+        answers::grasp(self.calls(), &text)
     }
 }
 

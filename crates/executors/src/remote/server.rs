@@ -23,7 +23,6 @@ type Call<T> = fn(&mut T, Message) -> Result<Message, ExecutorError>;
 /// [`Server::stop`]) stops serving.
 struct Server {
     key: String,
-    log: Arc<AtomicBool>,
     services: Vec<Service>,
 }
 
@@ -35,11 +34,9 @@ impl Server {
         calls: &[(&'static str, Call<T>)],
     ) -> Result<Server, ExecutorError> {
         let shared = Arc::new(Mutex::new(served));
-        let log = Arc::new(AtomicBool::new(true));
         let mut services = Vec::new();
         for &(call, handler) in calls {
             let shared = shared.clone();
-            let log = log.clone();
             let full_key = call_key(key, call);
             let logged_key = full_key.clone();
             let service = transport
@@ -47,21 +44,19 @@ impl Server {
                     &full_key,
                     Box::new(move |request| {
                         let started = Instant::now();
-                        // A line on arrival too: an operator (or a test)
-                        // sees a call that never returns.
-                        if log.load(Ordering::Relaxed) {
-                            eprintln!("pvla serve {logged_key}: request");
-                        }
+                        let _call = tracing::info_span!("serve", key = %logged_key).entered();
+                        // An event on arrival too: an operator sees a call
+                        // that never returns.
+                        tracing::info!("request");
                         let reply = guarded(&shared, call, handler, request);
-                        if log.load(Ordering::Relaxed) {
-                            let what = match &reply {
-                                Message::Error(e) => format!("refused ({}: {})", e.kind, e.message),
-                                m => m.kind().to_string(),
-                            };
-                            eprintln!(
-                                "pvla serve {logged_key}: answered {what} in {:.1} ms",
-                                started.elapsed().as_secs_f64() * 1e3
-                            );
+                        let ms = started.elapsed().as_secs_f64() * 1e3;
+                        match &reply {
+                            Message::Error(e) => tracing::warn!(
+                                kind = %e.kind,
+                                "refused in {ms:.1} ms: {}",
+                                e.message
+                            ),
+                            m => tracing::info!("answered {} in {ms:.1} ms", m.kind()),
                         }
                         Ok(reply)
                     }),
@@ -74,7 +69,6 @@ impl Server {
         }
         Ok(Server {
             key: key.to_string(),
-            log,
             services,
         })
     }
@@ -148,8 +142,8 @@ pub struct ExecutorServer {
 
 /// Serves `executor` on `key` (`pvla/executor/<name>`) over `transport`:
 /// the services `K/describe`, `K/reset` and `K/execute`. Calls are answered
-/// one at a time; a line per call goes to stderr (see
-/// [`ExecutorServer::set_logging`]).
+/// one at a time; each call is a `tracing` span `serve` with an event on
+/// arrival and one on reply.
 pub fn serve_executor(
     executor: Box<dyn Executor>,
     transport: &BlockingTransport,
@@ -210,11 +204,6 @@ impl ExecutorServer {
     /// What the hosted executor said about itself when it was served.
     pub fn description(&self) -> &ExecutorDescription {
         &self.description
-    }
-
-    /// Turns the per-call line on stderr on or off (on by default).
-    pub fn set_logging(&self, on: bool) {
-        self.server.log.store(on, Ordering::Relaxed);
     }
 
     /// Blocks until `stop` is set (polled every 50 ms), then stops serving.
@@ -317,11 +306,6 @@ impl WorldServer {
     /// What the hosted world said about itself when it was served.
     pub fn description(&self) -> &WorldDescription {
         &self.description
-    }
-
-    /// Turns the per-call line on stderr on or off (on by default).
-    pub fn set_logging(&self, on: bool) {
-        self.server.log.store(on, Ordering::Relaxed);
     }
 
     /// Blocks until `stop` is set (polled every 50 ms), then stops serving.

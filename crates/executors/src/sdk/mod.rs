@@ -315,12 +315,21 @@ unsafe fn destroy<T, K>(handle: *mut c_void) {
     // SAFETY: the caller's contract.
     let instance = unsafe { Box::from_raw(handle.cast::<Instance<T, K>>()) };
     if let Err(payload) = catch_unwind(AssertUnwindSafe(move || drop(instance))) {
-        // Nothing to return an error through; say it where the operator looks.
-        eprintln!(
+        // Nothing to return an error through, so it is a `tracing` event. A
+        // plugin is its own copy of `tracing`: the host's subscriber does not
+        // reach it, and without one of the plugin's own the event would be
+        // lost, so then it goes to stderr, where the operator looks.
+        let message = format!(
             "{}: panicked while being destroyed: {}",
             std::any::type_name::<T>(),
             panic_message(payload.as_ref())
         );
+        if tracing::dispatcher::has_been_set() {
+            tracing::error!("{message}");
+        } else {
+            use std::io::Write;
+            let _ = writeln!(std::io::stderr(), "{message}");
+        }
     }
 }
 

@@ -242,8 +242,9 @@ impl LcmTransport {
                         Err(e) => {
                             // No correlation id to answer to: say it where an
                             // operator sees it.
-                            eprintln!(
-                                "pvla-transport: lcm service `{service_key}` skipped a request: {e}"
+                            tracing::warn!(
+                                service = %service_key,
+                                "lcm service skipped a request: {e}"
                             );
                             continue;
                         }
@@ -259,9 +260,7 @@ impl LcmTransport {
                     };
                     let sent = bytes.and_then(|b| inner.publish_raw(&reply_to, &b));
                     if let Err(e) = sent {
-                        eprintln!(
-                            "pvla-transport: lcm service `{service_key}` could not reply: {e}"
-                        );
+                        tracing::warn!(service = %service_key, "lcm service could not reply: {e}");
                     }
                 }
             })
@@ -342,8 +341,9 @@ impl Inner {
             let payload = match codec::decode(bytes) {
                 Ok(p) => p,
                 Err(e) => {
-                    eprintln!(
-                        "pvla-transport: skipped a reply on `{route_channel}` that does not decode: {e}"
+                    tracing::warn!(
+                        channel = %route_channel,
+                        "skipped a reply that does not decode: {e}"
                     );
                     return;
                 }
