@@ -199,18 +199,34 @@ impl Segment {
     }
 }
 
-/// One episode's plan parameters, fixed at step 0.
+/// Where one pick-and-place goes, fixed at its first step from the slot
+/// targets, the PICK grasp and the collision world. Public so that other
+/// executors planning some of these segments (the `openpi` executor's
+/// `handoff` guidance) place them exactly as this executor does.
+#[derive(Debug, Clone)]
+pub struct PickPlace {
+    /// The grasp's pinch point (the tool goes to `grasp_z` above it).
+    pub pinch: DVec3,
+    /// Yaw of the top-down grasp: the PICK slot's orientation, else the
+    /// grasp's.
+    pub yaw: f64,
+    /// Height of the tool at the grasp, at least 2 mm above the support.
+    pub grasp_z: f64,
+    /// The PLACE point.
+    pub place: DVec3,
+    /// Height of the tool when the held object is released above `place`.
+    pub release_z: f64,
+    /// The collision world less the robot itself.
+    pub obstacles: Vec<SceneBox>,
+    /// Indices into `obstacles` of the grasped object and of the goal.
+    pub source: Vec<usize>,
+    pub goal: Vec<usize>,
+}
+
+/// One episode: where it goes and how far it got.
 #[derive(Debug, Clone)]
 struct Episode {
-    pinch: DVec3,
-    yaw: f64,
-    grasp_z: f64,
-    place: DVec3,
-    release_z: f64,
-    obstacles: Vec<SceneBox>,
-    /// Indices into `obstacles` of the grasped object and of the goal.
-    source: Vec<usize>,
-    goal: Vec<usize>,
+    at: PickPlace,
     next: usize,
     /// What the planner said for each planned segment.
     planned: Vec<SegmentPlan>,
@@ -318,96 +334,6 @@ impl MotionPlanner {
             .collect()
     }
 
-    fn start(&self, request: &ExecuteRequest) -> Result<Episode, ExecutorError> {
-        let pick = slot(&self.name, request, "pick")?;
-        let place = slot(&self.name, request, "place")?;
-        let grasp: &GraspPose = pick.grasp.as_ref().ok_or_else(|| {
-            ExecutorError::InvalidRequest(format!(
-                "{}: slot `pick` carries no grasp (the runner computes one for slots described with grasp = true)",
-                self.name
-            ))
-        })?;
-        let finite = |v: &[f64], what: &str| {
-            if v.iter().all(|x| x.is_finite()) {
-                Ok(())
-            } else {
-                Err(ExecutorError::InvalidRequest(format!(
-                    "{}: {what} {v:?} is not finite",
-                    self.name
-                )))
-            }
-        };
-        finite(&grasp.position, "slot `pick` grasp position")?;
-        finite(
-            &[grasp.yaw, grasp.support_z],
-            "slot `pick` grasp yaw/support",
-        )?;
-        finite(&place.position, "slot `place` position")?;
-        let yaw = match pick.orientation_xyzw {
-            Some(q) => {
-                finite(&q, "slot `pick` orientation")?;
-                let y = DQuat::from_array(q).normalize() * DVec3::Y;
-                (-y.x).atan2(y.y)
-            }
-            None => grasp.yaw,
-        };
-        let pinch = DVec3::from_array(grasp.position);
-        let grasp_z = pinch.z.max(grasp.support_z + MIN_EE_HEIGHT);
-        // How far the pinch sits above the held object's bottom (the support).
-        let held_offset = (grasp_z - grasp.support_z).max(0.0);
-        let place_p = DVec3::from_array(place.position);
-        let release_z = (place_p.z + held_offset + RELEASE_GAP).max(MIN_EE_HEIGHT);
-        let start = arm_joints(&self.name, &self.model, &request.robot)?;
-        let obstacles = self.without_robot(&start, &request.collision.obstacles)?;
-        let near = |p: DVec3, margin: f64| -> Vec<usize> {
-            obstacles
-                .iter()
-                .enumerate()
-                .filter(|(_, b)| footprint_distance(b, p) <= margin)
-                .map(|(i, _)| i)
-                .collect()
-        };
-        let source = near(pinch, SOURCE_MARGIN);
-        let goal = near(place_p, GOAL_MARGIN);
-        Ok(Episode {
-            pinch,
-            yaw,
-            grasp_z,
-            place: place_p,
-            release_z,
-            source,
-            goal,
-            obstacles,
-            next: 0,
-            planned: Vec::new(),
-        })
-    }
-
-    /// `obstacles` less those the robot penetrates at `q` (it is seeing itself).
-    fn without_robot(
-        &self,
-        q: &[f64],
-        obstacles: &[SceneBox],
-    ) -> Result<Vec<SceneBox>, ExecutorError> {
-        let mut kept = Vec::with_capacity(obstacles.len());
-        for b in obstacles {
-            let oriented = pvla_motion::OrientedBox::try_from(b).map_err(|e| {
-                ExecutorError::InvalidRequest(format!("{}: collision world: {e}", self.name))
-            })?;
-            let distance = self
-                .model
-                .min_obstacle_distance(q, std::slice::from_ref(&oriented))
-                .map_err(|e| ExecutorError::Internal {
-                    executor: self.name.clone(),
-                    message: e.to_string(),
-                })?;
-            if distance >= 0.0 {
-                kept.push(b.clone());
-            }
-        }
-        Ok(kept)
-    }
-
     /// The command of the next segment, planned from `robot`.
     fn next_command(
         &mut self,
@@ -430,7 +356,7 @@ impl MotionPlanner {
         let target = |xy: DVec3, z: f64| ToolGoal {
             position: [xy.x, xy.y, z],
             orientation: GoalOrientation::TopDown {
-                yaw: Some(episode.yaw),
+                yaw: Some(episode.at.yaw),
             },
         };
         let (goal, straight, excluded): (ToolGoal, bool, Vec<usize>) = match segment {
@@ -450,48 +376,45 @@ impl MotionPlanner {
             }
             Segment::Approach => (
                 target(
-                    episode.pinch,
-                    episode.grasp_z + self.config.approach_height_m,
+                    episode.at.pinch,
+                    episode.at.grasp_z + self.config.approach_height_m,
                 ),
                 false,
                 Vec::new(),
             ),
             Segment::Descend => (
-                target(episode.pinch, episode.grasp_z),
+                target(episode.at.pinch, episode.at.grasp_z),
                 true,
-                episode.source.clone(),
+                episode.at.source.clone(),
             ),
             Segment::Lift => (
-                target(episode.pinch, episode.grasp_z + self.config.lift_height_m),
+                target(
+                    episode.at.pinch,
+                    episode.at.grasp_z + self.config.lift_height_m,
+                ),
                 true,
-                episode.source.clone(),
+                episode.at.source.clone(),
             ),
             Segment::Transfer => (
                 target(
-                    episode.place,
-                    episode.release_z + self.config.approach_height_m,
+                    episode.at.place,
+                    episode.at.release_z + self.config.approach_height_m,
                 ),
                 false,
-                episode.source.clone(),
+                episode.at.source.clone(),
             ),
             Segment::Lower | Segment::Retreat => {
                 let z = if segment == Segment::Lower {
-                    episode.release_z
+                    episode.at.release_z
                 } else {
-                    episode.release_z + self.config.approach_height_m
+                    episode.at.release_z + self.config.approach_height_m
                 };
-                let mut ex = episode.source.clone();
-                ex.extend(&episode.goal);
-                (target(episode.place, z), true, ex)
+                let mut ex = episode.at.source.clone();
+                ex.extend(&episode.at.goal);
+                (target(episode.at.place, z), true, ex)
             }
         };
-        let boxes: Vec<SceneBox> = episode
-            .obstacles
-            .iter()
-            .enumerate()
-            .filter(|(i, _)| !excluded.contains(i))
-            .map(|(_, b)| b.clone())
-            .collect();
+        let boxes = episode.at.obstacles_without(&excluded);
         let (velocity_scale, cartesian_speed) = if segment.carrying() {
             (
                 self.config.carry_velocity_scale,
@@ -568,8 +491,115 @@ impl MotionPlanner {
     }
 }
 
+impl PickPlace {
+    /// Reads the PICK target with its grasp, the PLACE target and the
+    /// collision world of step 0 of `request`; `executor` names the caller
+    /// in errors, `model` is the robot whose joints the request reports.
+    pub fn from_request(
+        executor: &str,
+        model: &RobotModel,
+        request: &ExecuteRequest,
+    ) -> Result<PickPlace, ExecutorError> {
+        let pick = slot(executor, request, "pick")?;
+        let place = slot(executor, request, "place")?;
+        let grasp: &GraspPose = pick.grasp.as_ref().ok_or_else(|| {
+            ExecutorError::InvalidRequest(format!(
+                "{}: slot `pick` carries no grasp (the runner computes one for slots described with grasp = true)",
+                executor
+            ))
+        })?;
+        let finite = |v: &[f64], what: &str| {
+            if v.iter().all(|x| x.is_finite()) {
+                Ok(())
+            } else {
+                Err(ExecutorError::InvalidRequest(format!(
+                    "{}: {what} {v:?} is not finite",
+                    executor
+                )))
+            }
+        };
+        finite(&grasp.position, "slot `pick` grasp position")?;
+        finite(
+            &[grasp.yaw, grasp.support_z],
+            "slot `pick` grasp yaw/support",
+        )?;
+        finite(&place.position, "slot `place` position")?;
+        let yaw = match pick.orientation_xyzw {
+            Some(q) => {
+                finite(&q, "slot `pick` orientation")?;
+                let y = DQuat::from_array(q).normalize() * DVec3::Y;
+                (-y.x).atan2(y.y)
+            }
+            None => grasp.yaw,
+        };
+        let pinch = DVec3::from_array(grasp.position);
+        let grasp_z = pinch.z.max(grasp.support_z + MIN_EE_HEIGHT);
+        // How far the pinch sits above the held object's bottom (the support).
+        let held_offset = (grasp_z - grasp.support_z).max(0.0);
+        let place_p = DVec3::from_array(place.position);
+        let release_z = (place_p.z + held_offset + RELEASE_GAP).max(MIN_EE_HEIGHT);
+        let start = arm_joints(executor, model, &request.robot)?;
+        let obstacles = without_robot(executor, model, &start, &request.collision.obstacles)?;
+        let near = |p: DVec3, margin: f64| -> Vec<usize> {
+            obstacles
+                .iter()
+                .enumerate()
+                .filter(|(_, b)| footprint_distance(b, p) <= margin)
+                .map(|(i, _)| i)
+                .collect()
+        };
+        let source = near(pinch, SOURCE_MARGIN);
+        let goal = near(place_p, GOAL_MARGIN);
+        Ok(PickPlace {
+            pinch,
+            yaw,
+            grasp_z,
+            place: place_p,
+            release_z,
+            source,
+            goal,
+            obstacles,
+        })
+    }
+
+    /// The obstacles less those at `excluded` (indices into `obstacles`).
+    pub fn obstacles_without(&self, excluded: &[usize]) -> Vec<SceneBox> {
+        self.obstacles
+            .iter()
+            .enumerate()
+            .filter(|(i, _)| !excluded.contains(i))
+            .map(|(_, b)| b.clone())
+            .collect()
+    }
+}
+
+/// `obstacles` less those the robot penetrates at `q` (it is seeing itself).
+fn without_robot(
+    executor: &str,
+    model: &RobotModel,
+    q: &[f64],
+    obstacles: &[SceneBox],
+) -> Result<Vec<SceneBox>, ExecutorError> {
+    let mut kept = Vec::with_capacity(obstacles.len());
+    for b in obstacles {
+        let oriented = pvla_motion::OrientedBox::try_from(b).map_err(|e| {
+            ExecutorError::InvalidRequest(format!("{}: collision world: {e}", executor))
+        })?;
+        let distance = model
+            .min_obstacle_distance(q, std::slice::from_ref(&oriented))
+            .map_err(|e| ExecutorError::Internal {
+                executor: executor.to_string(),
+                message: e.to_string(),
+            })?;
+        if distance >= 0.0 {
+            kept.push(b.clone());
+        }
+    }
+    Ok(kept)
+}
+
 /// The arm's joints of `robot`, in the model's order, found by name.
-fn arm_joints(
+pub fn arm_joints(
     executor: &str,
     model: &RobotModel,
     robot: &RobotState,
@@ -669,7 +699,11 @@ impl Executor for MotionPlanner {
 
     fn execute(&mut self, request: &ExecuteRequest) -> Result<ExecuteStep, ExecutorError> {
         if request.step == 0 {
-            self.episode = Some(self.start(request)?);
+            self.episode = Some(Episode {
+                at: PickPlace::from_request(&self.name, &self.model, request)?,
+                next: 0,
+                planned: Vec::new(),
+            });
             if let Some(failure) = self.check_planner()? {
                 return Ok(ExecuteStep {
                     commands: Vec::new(),

@@ -12,6 +12,10 @@
 //! no `actions`) ends the episode with a recorded failure naming the shape;
 //! a server error, a lost connection or a timeout is an `Err` the runner
 //! records.
+//!
+//! With `guidance = "handoff"` the calls alternate between planned segments
+//! and policy segments (`crate::handoff`); the PICK slot then asks for the
+//! runner's grasp from perception.
 
 use std::time::{Duration, Instant};
 
@@ -22,34 +26,76 @@ use pvla_interface::{
 };
 
 use crate::client::{ClientOptions, PolicyClient};
+use crate::handoff::{Handoff, PolicyStep};
 use crate::mapping::{ActionSpace, NAME, OpenpiConfig};
 
 /// The executor.
 pub struct OpenpiExecutor {
     config: OpenpiConfig,
     client: Option<PolicyClient>,
+    /// With `guidance = "handoff"`: the planned segments' state.
+    handoff: Option<Handoff>,
 }
 
 impl OpenpiExecutor {
     /// From a parsed config; nothing is connected until the first `reset`.
     pub fn new(config: OpenpiConfig) -> OpenpiExecutor {
+        let handoff = config.handoff.clone().map(Handoff::new);
         OpenpiExecutor {
             config,
             client: None,
+            handoff,
         }
     }
 
     pub fn config(&self) -> &OpenpiConfig {
         &self.config
     }
+}
 
-    fn options(&self) -> ClientOptions {
-        ClientOptions {
-            connect_timeout: Duration::from_millis(self.config.connect_timeout_ms),
-            call_timeout: Duration::from_millis(self.config.timeout_ms),
-            api_key: self.config.api_key.clone(),
-        }
+fn options(config: &OpenpiConfig) -> ClientOptions {
+    ClientOptions {
+        connect_timeout: Duration::from_millis(config.connect_timeout_ms),
+        call_timeout: Duration::from_millis(config.timeout_ms),
+        api_key: config.api_key.clone(),
     }
+}
+
+/// One policy call: the observation of `request` with the prompt of
+/// `prompt`, the reply's command (or the recorded failure of a reply the
+/// action space cannot use).
+fn call_policy(
+    config: &OpenpiConfig,
+    client: &mut Option<PolicyClient>,
+    request: &ExecuteRequest,
+    prompt: &str,
+) -> Result<PolicyStep, ExecutorError> {
+    let observation = request.observation.as_ref().ok_or_else(|| {
+        ExecutorError::InvalidRequest(format!(
+            "{NAME}: step {} carries no observation (a policy observes every step)",
+            request.step
+        ))
+    })?;
+    let frame = config.observation_frame(observation, &request.robot, &request.targets, prompt)?;
+    let started = Instant::now();
+    let connected = match client.as_mut() {
+        Some(c) => c,
+        None => {
+            client.insert(PolicyClient::connect(&config.uri, &options(config)).map_err(failed)?)
+        }
+    };
+    let reply = match connected.infer(&frame) {
+        Ok(reply) => reply,
+        Err(e) => {
+            // The connection is spent: the next episode reconnects.
+            *client = None;
+            return Err(failed(e));
+        }
+    };
+    Ok(PolicyStep {
+        command: config.command_from_reply(&reply, &request.robot),
+        seconds: started.elapsed().as_secs_f64(),
+    })
 }
 
 fn failed(e: crate::OpenpiError) -> ExecutorError {
@@ -61,20 +107,26 @@ fn failed(e: crate::OpenpiError) -> ExecutorError {
 
 impl Executor for OpenpiExecutor {
     fn describe(&self) -> ExecutorDescription {
-        let point = |slot: &str| ConsumedSlot {
+        let handoff = self.handoff.is_some();
+        let point = |slot: &str, grasp: bool| ConsumedSlot {
             slot: slot.into(),
             kind: GeometryKind::Point,
-            grasp: false,
+            grasp,
         };
+        let mut commands = vec![match self.config.action_space {
+            ActionSpace::EeDeltas => CommandKind::EndEffectorDeltas,
+            ActionSpace::JointVelocities => CommandKind::JointVelocities,
+        }];
+        if handoff {
+            commands.extend([CommandKind::JointTrajectory, CommandKind::Gripper]);
+        }
         ExecutorDescription {
             name: NAME.into(),
             version: env!("CARGO_PKG_VERSION").into(),
             kind: ExecutorKind::Policy,
-            slots: vec![point("pick"), point("place")],
-            commands: vec![match self.config.action_space {
-                ActionSpace::EeDeltas => CommandKind::EndEffectorDeltas,
-                ActionSpace::JointVelocities => CommandKind::JointVelocities,
-            }],
+            // The handoff's planned approach goes to the grasp from perception.
+            slots: vec![point("pick", handoff), point("place", false)],
+            commands,
             observe_every_step: true,
             capabilities: vec![
                 format!("preset:{}", self.config.preset),
@@ -85,57 +137,46 @@ impl Executor for OpenpiExecutor {
 
     fn reset(&mut self, _episode: &EpisodeSpec) -> Result<(), ExecutorError> {
         if self.client.is_none() {
-            self.client =
-                Some(PolicyClient::connect(&self.config.uri, &self.options()).map_err(failed)?);
+            self.client = Some(
+                PolicyClient::connect(&self.config.uri, &options(&self.config)).map_err(failed)?,
+            );
+        }
+        if let Some(h) = self.handoff.as_mut() {
+            h.reset();
         }
         Ok(())
     }
 
     fn execute(&mut self, request: &ExecuteRequest) -> Result<ExecuteStep, ExecutorError> {
-        let observation = request.observation.as_ref().ok_or_else(|| {
-            ExecutorError::InvalidRequest(format!(
-                "{NAME}: step {} carries no observation (a policy observes every step)",
-                request.step
-            ))
-        })?;
-        let frame = self
-            .config
-            .observation_frame(observation, &request.robot, &request.targets)?;
-        let started = Instant::now();
-        let client = match self.client.as_mut() {
-            Some(c) => c,
-            None => self
-                .client
-                .insert(PolicyClient::connect(&self.config.uri, &self.options()).map_err(failed)?),
-        };
-        let reply = match client.infer(&frame) {
-            Ok(reply) => reply,
-            Err(e) => {
-                // The connection is spent: the next episode reconnects.
-                self.client = None;
-                return Err(failed(e));
-            }
-        };
+        let OpenpiExecutor {
+            config,
+            client,
+            handoff,
+        } = self;
+        if let Some(handoff) = handoff {
+            return handoff.execute(request, &mut |prompt| {
+                call_policy(config, client, request, prompt)
+            });
+        }
+        let step = call_policy(config, client, request, &config.prompt)?;
         let timings = ExecutionTimings {
-            planning_s: started.elapsed().as_secs_f64(),
+            planning_s: step.seconds,
             execution_s: 0.0,
         };
-        Ok(
-            match self.config.command_from_reply(&reply, &request.robot) {
-                Ok(command) => ExecuteStep {
-                    commands: vec![command],
-                    done: false,
-                    failure: None,
-                    timings,
-                },
-                Err(failure) => ExecuteStep {
-                    commands: Vec::new(),
-                    done: true,
-                    failure: Some(failure),
-                    timings,
-                },
+        Ok(match step.command {
+            Ok(command) => ExecuteStep {
+                commands: vec![command],
+                done: false,
+                failure: None,
+                timings,
             },
-        )
+            Err(failure) => ExecuteStep {
+                commands: Vec::new(),
+                done: true,
+                failure: Some(failure),
+                timings,
+            },
+        })
     }
 }
 

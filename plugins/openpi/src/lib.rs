@@ -8,6 +8,8 @@
 //! - [`mapping`]: the pipeline's `[executor.config]`: presets, observation
 //!   keys, state layout, prompt, action space -> world command.
 //! - [`images`]: openpi's resize with padding, the overlay guidance marks.
+//! - [`handoff`]: `guidance = "handoff"`, the planner's segments around
+//!   the policy's contact.
 //! - [`executor`]: the built-in `openpi` policy executor.
 //!
 //! Facts about the protocol are in `shared/EXECUTORS.md` section 1; this
@@ -16,6 +18,7 @@
 pub mod client;
 pub mod codec;
 pub mod executor;
+pub mod handoff;
 pub mod images;
 pub mod mapping;
 pub mod server;

@@ -20,7 +20,8 @@
 //! | `binarize_gripper` | snap the gripper to open/closed at the midpoint |
 //! | `open_loop_horizon` | actions of each chunk executed before the next query |
 //! | `control_hz` | rate of the executed actions |
-//! | `guidance` | `none` or `overlay` (see the crate README) |
+//! | `guidance` | `none`, `overlay` or `handoff` (see the crate README) |
+//! | `handoff` | with `guidance = "handoff"`: table of `approach_height_m`, `carry_velocity_scale`, `carry_cartesian_speed`, `lift_m`, `policy_calls`, `grasp_prompt`, `place_prompt` (see `src/handoff.rs`) |
 
 use std::collections::BTreeMap;
 
@@ -33,6 +34,7 @@ use pvla_interface::{
 use serde_json::{Value as Json, json};
 
 use crate::codec::{NdArray, Value};
+use crate::handoff::HandoffConfig;
 use crate::images;
 
 /// Executor name in the built-in registry.
@@ -103,6 +105,9 @@ pub enum Guidance {
     None,
     /// The lifted PICK and PLACE targets are drawn into its images.
     Overlay,
+    /// The planner brings the gripper to the grasp cue and the placement
+    /// target; the policy does the contact between (`crate::handoff`).
+    Handoff,
 }
 
 impl Guidance {
@@ -110,6 +115,7 @@ impl Guidance {
         match self {
             Guidance::None => "none",
             Guidance::Overlay => "overlay",
+            Guidance::Handoff => "handoff",
         }
     }
 }
@@ -137,6 +143,8 @@ pub struct OpenpiConfig {
     pub open_loop_horizon: usize,
     pub control_hz: f64,
     pub guidance: Guidance,
+    /// With `guidance = "handoff"`: its settings.
+    pub handoff: Option<HandoffConfig>,
 }
 
 /// The presets' tables, in the config's own keys.
@@ -232,6 +240,7 @@ const KEYS: &[&str] = &[
     "open_loop_horizon",
     "control_hz",
     "guidance",
+    "handoff",
 ];
 
 fn invalid(m: String) -> ExecutorError {
@@ -375,9 +384,20 @@ impl OpenpiConfig {
         let guidance = match string("guidance", "none")?.as_str() {
             "none" => Guidance::None,
             "overlay" => Guidance::Overlay,
+            "handoff" => Guidance::Handoff,
             other => {
                 return Err(invalid(format!(
-                    "`guidance` must be \"none\" or \"overlay\", got {other:?}"
+                    "`guidance` must be \"none\", \"overlay\" or \"handoff\", got {other:?}"
+                )));
+            }
+        };
+        let handoff = match (guidance, get("handoff")) {
+            (Guidance::Handoff, table) => Some(HandoffConfig::from_json(table)?),
+            (_, None) => None,
+            (other, Some(_)) => {
+                return Err(invalid(format!(
+                    "`handoff` is read only with guidance = \"handoff\", not {:?}",
+                    other.as_str()
                 )));
             }
         };
@@ -425,6 +445,7 @@ impl OpenpiConfig {
             open_loop_horizon: count("open_loop_horizon", 0)? as usize,
             control_hz,
             guidance,
+            handoff,
         })
     }
 
@@ -446,9 +467,14 @@ impl OpenpiConfig {
         }
     }
 
-    /// The prompt for `observation`: `{instruction}` and the task fields
-    /// substituted; a `{name}` the observation cannot fill is an error.
-    pub fn prompt_for(&self, observation: &Observation) -> Result<String, ExecutorError> {
+    /// The prompt template `template` (`prompt`, or a handoff segment's)
+    /// for `observation`: `{instruction}` and the task fields substituted;
+    /// a `{name}` the observation cannot fill is an error.
+    pub fn fill_prompt(
+        &self,
+        template: &str,
+        observation: &Observation,
+    ) -> Result<String, ExecutorError> {
         let mut values: BTreeMap<&str, &str> = observation
             .fields
             .iter()
@@ -456,12 +482,13 @@ impl OpenpiConfig {
             .collect();
         values.insert("instruction", &observation.instruction);
         let mut out = String::new();
-        let mut rest = self.prompt.as_str();
+        let mut rest = template;
         while let Some(open) = rest.find('{') {
             out.push_str(&rest[..open]);
-            let close = rest[open..].find('}').ok_or_else(|| {
-                invalid(format!("`prompt` {:?} has an unclosed `{{`", self.prompt))
-            })? + open;
+            let close = rest[open..]
+                .find('}')
+                .ok_or_else(|| invalid(format!("`prompt` {:?} has an unclosed `{{`", template)))?
+                + open;
             let name = &rest[open + 1..close];
             let value = values.get(name).ok_or_else(|| {
                 ExecutorError::InvalidRequest(format!(
@@ -477,12 +504,14 @@ impl OpenpiConfig {
     }
 
     /// The observation frame: images (resized with padding, with the
-    /// guidance marks when asked for), state vectors, prompt.
+    /// guidance marks when asked for), state vectors, the prompt of
+    /// template `prompt`.
     pub fn observation_frame(
         &self,
         observation: &Observation,
         robot: &RobotState,
         targets: &[SlotTarget],
+        prompt: &str,
     ) -> Result<Value, ExecutorError> {
         observation
             .rgb
@@ -518,7 +547,10 @@ impl OpenpiConfig {
             })?;
             entries.push((key.clone(), Value::NdArray(array)));
         }
-        entries.push(("prompt".into(), Value::Str(self.prompt_for(observation)?)));
+        entries.push((
+            "prompt".into(),
+            Value::Str(self.fill_prompt(prompt, observation)?),
+        ));
         Ok(Value::map(entries))
     }
 
@@ -714,8 +746,20 @@ mod tests {
             ),
             (json!({"preset": "widowx", "uri": "http://x:1"}), "`uri`"),
             (
-                json!({"preset": "widowx", "guidance": "handoff"}),
+                json!({"preset": "widowx", "guidance": "hints"}),
                 "`guidance`",
+            ),
+            (
+                json!({"preset": "widowx", "handoff": {}}),
+                "`handoff` is read only with guidance = \"handoff\"",
+            ),
+            (
+                json!({"preset": "widowx", "guidance": "handoff", "handoff": {"lift": 1}}),
+                "`handoff`: unknown key `lift`",
+            ),
+            (
+                json!({"preset": "widowx", "guidance": "handoff", "handoff": {"policy_calls": 0}}),
+                "`policy_calls` must be a positive integer",
             ),
             (
                 json!({"preset": "widowx", "open_loop_horizon": 0}),

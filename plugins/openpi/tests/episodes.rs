@@ -198,3 +198,107 @@ fn failures_are_recorded_and_the_next_episode_runs() {
         15
     );
 }
+
+/// `guidance = "handoff"` on the ground-truth targets (the oracle's PICK
+/// and PLACE, the world's grasp hint, the simulator's boxes): the planner's
+/// approach, the scripted contact policy's grasp, the planned transfer, its
+/// place, the planned retreat; the carrot ends on the plate. Then a policy
+/// that never closes: the grasp segment's recorded failure, and the next
+/// episode runs.
+#[test]
+fn handoff_plans_around_the_policy_s_contact() {
+    let config = SimConfig {
+        grasp_hint: true,
+        ..SimConfig::default()
+    };
+    let mut world = WidowXWorld::new(config).unwrap();
+    let mut reference = WidowXWorld::new(config).unwrap();
+    let approach = 0.08;
+    let handoff_episode = |world: &mut WidowXWorld,
+                           reference: &mut WidowXWorld,
+                           executor: &mut OpenpiExecutor,
+                           n: u32| {
+        let truth = pvla_widowx_sim::oracle::projected_targets(reference, &spec(n))
+            .unwrap()
+            .unwrap();
+        let first = world.reset(&spec(n)).unwrap();
+        let grasp = world.grasp_hint(truth.targets.pick.to_array()).unwrap();
+        let target = |slot: &str, p: glam::DVec3, image_point, grasp| SlotTarget {
+            slot: slot.into(),
+            head: slot.into(),
+            kind: pvla_interface::GeometryKind::Point,
+            position: p.to_array(),
+            orientation_xyzw: None,
+            image_point,
+            heatmap: None,
+            trajectory: None,
+            grasp,
+        };
+        let targets = vec![
+            target("pick", truth.targets.pick, truth.pick_point, Some(grasp)),
+            target("place", truth.targets.place, truth.place_point, None),
+        ];
+        let collision = CollisionWorld {
+            source: pvla_interface::CollisionSource::Simulator,
+            obstacles: world.collision_boxes().unwrap(),
+        };
+        drive(
+            world,
+            executor,
+            &spec(n),
+            targets,
+            &first,
+            collision,
+            DriveLimits::default(),
+        )
+    };
+
+    let (make, prompts) = scripted::contact_factory(approach);
+    let server = PolicyServer::serve("127.0.0.1:0", make).unwrap();
+    let mut ex = executor(
+        &server.uri(),
+        json!({"guidance": "handoff", "handoff": {"approach_height_m": approach}}),
+    );
+    let d = pvla_executors::Executor::describe(&ex);
+    assert!(d.slots[0].grasp && !d.slots[1].grasp, "{d:?}");
+    let report = handoff_episode(&mut world, &mut reference, &mut ex, 0).unwrap();
+    let prompts = std::mem::take(&mut *prompts.lock().unwrap());
+    assert!(
+        report.outcome.success,
+        "{:?} after prompts {prompts:?}",
+        report.outcome
+    );
+    let grasp_calls = prompts.iter().filter(|p| p.contains("Pick up")).count();
+    let place_calls = prompts.iter().filter(|p| p.contains("Place it on")).count();
+    assert_eq!(grasp_calls + place_calls, prompts.len(), "{prompts:?}");
+    assert!(grasp_calls >= 2 && place_calls >= 1, "{prompts:?}");
+    // The grasp prompts all came before the place prompts.
+    assert!(prompts[..grasp_calls].iter().all(|p| p.contains("Pick up")));
+    // approach, transfer, retreat planned: one call each, beside the policy's.
+    assert_eq!(report.executor_calls as usize, prompts.len() + 3);
+    drop(server);
+
+    // The goal policy never closes the gripper: after `policy_calls` calls
+    // the grasp segment gives up, recorded; the next episode runs.
+    let start = start_ee();
+    let (make, calls) = scripted::factory(start, BTreeMap::new(), None);
+    let server = PolicyServer::serve("127.0.0.1:0", make).unwrap();
+    let mut ex = executor(
+        &server.uri(),
+        json!({"guidance": "handoff", "handoff": {"policy_calls": 3}}),
+    );
+    for n in 0..2 {
+        let report = handoff_episode(&mut world, &mut reference, &mut ex, n).unwrap();
+        let failure = report.outcome.failure.unwrap();
+        assert_eq!(failure.stage, pvla_interface::FailureStage::Grasp);
+        assert!(
+            failure
+                .reason
+                .contains("did not close the gripper and lift 0.03 m within 3 calls"),
+            "{failure:?}"
+        );
+        // The approach, 3 policy calls, the call that gives up.
+        assert_eq!(report.executor_calls, 5);
+    }
+    assert_eq!(calls.load(Ordering::SeqCst), 6);
+}
