@@ -5,7 +5,8 @@
 //! this machine cannot run: `plugins/openpi/tests/support/scripted.rs`).
 //! With each guidance mode; a server error on the first call is the first
 //! episode's recorded failure and the next episode runs; the records and
-//! the table carry the controller accounting.
+//! the table carry the controller accounting. `handoff` runs against the
+//! scripted contact stand-in (same file), the planner's segments around it.
 
 // Shared with pvla-openpi's own tests, which use every scripted failure.
 #[allow(dead_code)]
@@ -23,14 +24,20 @@ use pvla_interface::EpisodeSpec;
 use pvla_openpi::server::PolicyServer;
 use pvla_widowx_sim::world::{SimConfig, WidowXWorld};
 
-fn run(dir: &Path, name: &str, uri: &str, guidance: &str) -> (String, Vec<serde_json::Value>) {
+fn run(
+    dir: &Path,
+    name: &str,
+    uri: &str,
+    guidance: &str,
+    extra: &str,
+) -> (String, Vec<serde_json::Value>) {
     let example = support::workspace_root().join("examples/pi05_widowx.toml");
     let out = dir.join(name);
     let pipeline = dir.join(format!("{name}.toml"));
     std::fs::write(
         &pipeline,
         format!(
-            "extends = {:?}\n[executor.config]\nuri = {uri:?}\nguidance = {guidance:?}\ntimeout_ms = 5000\n[run]\ntasks = [\"carrot_on_plate\"]\nepisodes = 2\noutput = {:?}\n",
+            "extends = {:?}\n[executor.config]\nuri = {uri:?}\nguidance = {guidance:?}\ntimeout_ms = 5000\n{extra}\n[run]\ntasks = [\"carrot_on_plate\"]\nepisodes = 2\noutput = {:?}\n",
             example.to_str().unwrap(),
             out.to_str().unwrap()
         ),
@@ -80,7 +87,7 @@ fn pvla_run_drives_the_widowx_world_through_the_openpi_protocol() {
         let script = BTreeMap::from([(0, scripted::Scripted::Fail)]);
         let (make, calls) = scripted::factory(goal, script, None);
         let server = PolicyServer::serve("127.0.0.1:0", make).unwrap();
-        let (table, records) = run(dir.path(), guidance, &server.uri(), guidance);
+        let (table, records) = run(dir.path(), guidance, &server.uri(), guidance, "");
         assert!(table.contains("executor openpi"), "{table}");
         assert!(table.contains("controller (mean)"), "{table}");
         assert!(table.contains("executor calls (mean)"), "{table}");
@@ -103,4 +110,50 @@ fn pvla_run_drives_the_widowx_world_through_the_openpi_protocol() {
         // The contract's targets were read for both slots.
         assert_eq!(next["slots"].as_array().unwrap().len(), 2);
     }
+}
+
+#[test]
+fn pvla_run_hands_the_contact_to_the_policy_between_planned_segments() {
+    let approach = 0.08;
+    let (make, prompts) = scripted::contact_factory(approach);
+    let server = PolicyServer::serve("127.0.0.1:0", make).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let (table, records) = run(
+        dir.path(),
+        "handoff",
+        &server.uri(),
+        "handoff",
+        &format!(
+            "handoff = {{ approach_height_m = {approach} }}\n[executor]\ncollision = \"depth\""
+        ),
+    );
+    assert!(table.contains("executor openpi"), "{table}");
+    assert!(table.contains("collision world from depth"), "{table}");
+    assert_eq!(records.len(), 2);
+    let prompts = prompts.lock().unwrap().clone();
+    // Every policy call was a contact segment's, with the contract's PICK
+    // or PLACE prompt; the planner had the approach, transfer and retreat.
+    let policy_calls = prompts.len() as u64;
+    let calls: u64 = records
+        .iter()
+        .map(|r| r["executor_calls"].as_u64().unwrap())
+        .sum();
+    assert_eq!(calls, policy_calls + 2 * 3, "{prompts:?}");
+    for (i, r) in records.iter().enumerate() {
+        // The grasp cue is the runner's grasp from perception.
+        assert_eq!(r["slots"][0]["grasp"]["source"], "perception", "{r}");
+        assert_eq!(r["success"], true, "episode {i}: {r}");
+    }
+    let kinds: Vec<&str> = prompts
+        .iter()
+        .map(|p| match p.as_str() {
+            "put carrot on plate. Pick up the carrot." => "pick",
+            "put carrot on plate. Place it on the plate." => "place",
+            other => panic!("prompt {other:?}"),
+        })
+        .collect();
+    // pick..., place..., pick..., place...: two episodes of two segments.
+    let mut runs = kinds.clone();
+    runs.dedup();
+    assert_eq!(runs, ["pick", "place", "pick", "place"], "{kinds:?}");
 }
