@@ -1,0 +1,157 @@
+//! `pvla run` of `examples/nora15_widowx.toml` with the NORA sidecar
+//! (`plugins/nora/sidecar.py`, its **stub** model: no NORA-1.5 here)
+//! killed and restarted mid-run: every planned episode is recorded once, in
+//! order; those that met no sidecar are failures saying "unreachable"; the
+//! episodes before and after are ordinary stub episodes (12 policy calls of
+//! 5 rows, unnormalized here with the statistics fixture of
+//! `plugins/nora/tests/fixtures`). Needs python3 with eclipse-zenoh,
+//! msgpack, numpy: SKIPPED loudly without, mandatory under CI=true.
+
+mod served;
+#[path = "../../executors/tests/support/mod.rs"]
+mod support;
+
+use std::io::{BufRead, BufReader};
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use served::{free_endpoint, pvla};
+
+fn python_ready() -> bool {
+    let ok = Command::new("python3")
+        .args(["-c", "import zenoh, msgpack, numpy"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success());
+    if !ok {
+        let why = "python3 cannot import zenoh, msgpack, numpy (python3 -m pip install eclipse-zenoh==1.10.2 msgpack==1.2.4 numpy, as .ci/run does)";
+        if std::env::var("CI").is_ok_and(|v| v == "true") {
+            panic!("the NORA sidecar restart test is mandatory under CI=true: {why}");
+        }
+        eprintln!("\n!!!!!!!! SKIPPED the NORA sidecar restart test: {why} !!!!!!!!\n");
+    }
+    ok
+}
+
+fn sidecar(endpoint: &str) -> Child {
+    let mut child = Command::new("python3")
+        .arg(support::workspace_root().join("plugins/nora/sidecar.py"))
+        .args(["--stub", "--listen", endpoint])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    assert!(line.starts_with("ready "), "{line:?}");
+    child
+}
+
+fn recorded(log: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(log)
+        .unwrap_or_default()
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect()
+}
+
+fn wait_for_records(log: &Path, n: usize, run: &mut Child) {
+    let started = Instant::now();
+    while recorded(log).len() < n {
+        assert!(run.try_wait().unwrap().is_none(), "the run ended early");
+        assert!(
+            started.elapsed() < Duration::from_secs(600),
+            "no record {n}"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+#[test]
+fn a_killed_and_restarted_nora_sidecar_costs_episodes_not_the_run() {
+    if !python_ready() {
+        return;
+    }
+    let endpoint = free_endpoint();
+    let mut first = sidecar(&endpoint);
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let log = out.join("episodes.jsonl");
+    let example = support::workspace_root().join("examples/nora15_widowx.toml");
+    let stats = support::workspace_root().join("plugins/nora/tests/fixtures/norm_stats.json");
+    let pipeline = dir.path().join("nora.toml");
+    let episodes = 10;
+    std::fs::write(
+        &pipeline,
+        format!(
+            "extends = {:?}\n[executor.config]\nconnect = [\"{endpoint}\"]\ntimeout_ms = 3000\nstatistics = {:?}\n[run]\ntasks = [\"carrot_on_plate\"]\nepisodes = {episodes}\noutput = {:?}\n",
+            example.to_str().unwrap(),
+            stats.to_str().unwrap(),
+            out.to_str().unwrap()
+        ),
+    )
+    .unwrap();
+    let mut run = pvla()
+        .args(["run", pipeline.to_str().unwrap(), "--no-overlays"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    wait_for_records(&log, 2, &mut run);
+    let _ = first.kill();
+    let _ = first.wait();
+    let killed_at = recorded(&log).len();
+    wait_for_records(&log, killed_at + 2, &mut run);
+    let mut second = sidecar(&endpoint);
+    let output = run.wait_with_output().unwrap();
+    let _ = second.kill();
+    let _ = second.wait();
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(
+        output.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+
+    let records = recorded(&log);
+    let indices: Vec<u64> = records
+        .iter()
+        .map(|r| r["episode"].as_u64().unwrap())
+        .collect();
+    assert_eq!(
+        indices,
+        (0..episodes).collect::<Vec<u64>>(),
+        "lost or duplicated"
+    );
+    let reason = |r: &serde_json::Value| r["failure"]["reason"].as_str().unwrap_or("").to_string();
+    let ordinary =
+        |r: &serde_json::Value| r["executor_calls"] == 12 && !reason(r).contains("unreachable");
+    assert!(records[..2].iter().all(ordinary), "{records:#?}");
+    let unreachable: Vec<usize> = (0..records.len())
+        .filter(|&i| reason(&records[i]).contains("executor unreachable"))
+        .collect();
+    // At least the two episodes recorded while it was down.
+    assert!(
+        unreachable.len() >= 2,
+        "{:#?}",
+        records.iter().map(reason).collect::<Vec<_>>()
+    );
+    let last = *unreachable.last().unwrap();
+    assert!(
+        last + 1 < records.len() && records[last + 1..].iter().all(ordinary),
+        "no ordinary episode after the restart: {:#?}",
+        records.iter().map(reason).collect::<Vec<_>>()
+    );
+    let row = stdout
+        .lines()
+        .find(|l| l.starts_with("  of which unreachable"))
+        .unwrap_or_else(|| panic!("no unreachable row in\n{stdout}"));
+    assert!(
+        row.trim_end().ends_with(&unreachable.len().to_string()),
+        "{row}"
+    );
+}
