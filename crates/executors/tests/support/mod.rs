@@ -100,12 +100,17 @@ pub fn build_rust_plugin(package: &str) -> PathBuf {
     let _guard = BUILD.lock().unwrap_or_else(|e| e.into_inner());
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
     let mut command = Command::new(&cargo);
+    // A target directory of its own: `-p` builds the package with its own
+    // features, and the unhashed rlib of a cdylib package would overwrite the
+    // workspace build's, which the workspace's doc tests then fail to link.
+    let target_dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("plugin-builds");
     command.current_dir(workspace_root()).args([
         "build",
         "-p",
         package,
         "--message-format=json-render-diagnostics",
     ]);
+    command.arg("--target-dir").arg(&target_dir);
     if !cfg!(debug_assertions) {
         command.arg("--release");
     }
