@@ -12,11 +12,9 @@ mod served;
 mod support;
 
 use std::io::{BufRead, BufReader};
-use std::path::Path;
 use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
 
-use served::{free_endpoint, pvla};
+use served::{free_endpoint, pvla, recorded, wait_for_records};
 
 fn python_ready() -> bool {
     let ok = Command::new("python3")
@@ -49,26 +47,6 @@ fn sidecar(endpoint: &str) -> Child {
         .unwrap();
     assert!(line.starts_with("ready "), "{line:?}");
     child
-}
-
-fn recorded(log: &Path) -> Vec<serde_json::Value> {
-    std::fs::read_to_string(log)
-        .unwrap_or_default()
-        .lines()
-        .filter_map(|l| serde_json::from_str(l).ok())
-        .collect()
-}
-
-fn wait_for_records(log: &Path, n: usize, run: &mut Child) {
-    let started = Instant::now();
-    while recorded(log).len() < n {
-        assert!(run.try_wait().unwrap().is_none(), "the run ended early");
-        assert!(
-            started.elapsed() < Duration::from_secs(600),
-            "no record {n}"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
 }
 
 #[test]

@@ -10,36 +10,9 @@ mod served;
 #[path = "../../executors/tests/support/mod.rs"]
 mod support;
 
-use std::path::Path;
-use std::process::{Child, Stdio};
-use std::time::{Duration, Instant};
+use std::process::Stdio;
 
-use served::{Served, free_endpoint, pvla};
-
-fn recorded(log: &Path) -> Vec<serde_json::Value> {
-    std::fs::read_to_string(log)
-        .unwrap_or_default()
-        .lines()
-        .filter_map(|l| serde_json::from_str(l).ok())
-        .collect()
-}
-
-/// Waits until the log holds at least `n` records (or the run ended).
-fn wait_for_records(log: &Path, n: usize, run: &mut Child) {
-    let started = Instant::now();
-    while recorded(log).len() < n {
-        assert!(
-            run.try_wait().unwrap().is_none(),
-            "the run ended after {} records",
-            recorded(log).len()
-        );
-        assert!(
-            started.elapsed() < Duration::from_secs(600),
-            "no record {n} after 10 min"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
-}
+use served::{Served, free_endpoint, pvla, recorded, wait_for_records};
 
 #[test]
 fn killed_and_restarted_servers_cost_episodes_not_the_run() {

@@ -5,7 +5,9 @@
 #![allow(dead_code)] // each test binary uses part of this module
 
 use std::io::{BufRead, BufReader};
+use std::path::Path;
 use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
 
 /// The `pvla` binary under test, run in the workspace root.
 pub fn pvla() -> Command {
@@ -56,4 +58,30 @@ pub fn free_endpoint() -> String {
         .unwrap()
         .port();
     format!("tcp/127.0.0.1:{port}")
+}
+
+/// The episode records a run has appended so far.
+pub fn recorded(log: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(log)
+        .unwrap_or_default()
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect()
+}
+
+/// Waits until the log holds at least `n` records (or the run ended).
+pub fn wait_for_records(log: &Path, n: usize, run: &mut Child) {
+    let started = Instant::now();
+    while recorded(log).len() < n {
+        assert!(
+            run.try_wait().unwrap().is_none(),
+            "the run ended after {} records",
+            recorded(log).len()
+        );
+        assert!(
+            started.elapsed() < Duration::from_secs(600),
+            "no record {n} after 10 min"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
 }
