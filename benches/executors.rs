@@ -9,6 +9,7 @@
 //! Run: `cargo bench --bench executors`. The request is the conformance
 //! suite's pick/place request (an 8x8 OFG heatmap on `pick`, an oriented
 //! point on `place`), inside the workspace sphere, so every call succeeds.
+#![allow(clippy::unwrap_used)]
 
 #[path = "../crates/executors/tests/support/mod.rs"]
 mod support;

@@ -3,6 +3,7 @@
 //! (the floor any per-pixel pass pays) measured in the same run; and the
 //! grasp computed from a 640x480 depth image and a PICK point, and the
 //! collision world (support + object boxes) built from the same image.
+#![allow(clippy::unwrap_used)]
 
 use std::hint::black_box;
 

@@ -9,6 +9,7 @@
 //! * `heads_only`: each head given precomputed H_mm (batch 1).
 //! * `train_step`: one supervised optimizer step of the Pointing expert over a
 //!   batch (throughput in samples per second).
+#![allow(clippy::unwrap_used)]
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use pointing_vla::grounding::backbone::Expert;

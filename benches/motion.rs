@@ -1,5 +1,6 @@
 //! pvla-motion timings: IK solve time and planning time per pick-and-place
 //! segment (WidowX 250s), with and without an obstacle in the way.
+#![allow(clippy::unwrap_used)]
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use glam::DVec3;

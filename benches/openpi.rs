@@ -12,6 +12,7 @@
 //!
 //! Besides criterion's estimate, each prints p50 and p99 over 500 timed
 //! calls. Run: `cargo bench --bench openpi`.
+#![allow(clippy::unwrap_used)]
 
 #[path = "../crates/executors/tests/support/mod.rs"]
 mod support;

@@ -9,6 +9,7 @@
 //!   prompt's encode alone, so the ratio isolates the 16 decoding steps.
 //!
 //! The real 3B model is not available here; see crates/grounding/README.md.
+#![allow(clippy::unwrap_used)]
 
 use std::path::{Path, PathBuf};
 

@@ -4,6 +4,7 @@
 //! scouting off, `tcp/127.0.0.1:<free port>`).
 //!
 //! `cargo bench --bench remote_world`
+#![allow(clippy::unwrap_used)]
 
 use std::time::Duration;
 

@@ -1,5 +1,6 @@
 //! WidowX simulator throughput: physics steps per second and render time per
 //! 640x480 frame (criterion).
+#![allow(clippy::unwrap_used)]
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use pvla_widowx_sim::camera::simpler_camera;

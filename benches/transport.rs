@@ -12,6 +12,7 @@
 //! then runs on that namespace's 127.0.0.1, side by side.
 //!
 //! `cargo bench --bench transport [--features lcm]`
+#![allow(clippy::unwrap_used)]
 
 use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};

@@ -4,6 +4,7 @@
 //! widowx-sim world three ways: the world built in, the world as its C ABI
 //! plugin, and world and executor each served by `pvla serve-*` in its own
 //! process over Zenoh. The records agree episode for episode.
+#![allow(clippy::unwrap_used)]
 
 mod served;
 #[path = "../../executors/tests/support/mod.rs"]

@@ -7,6 +7,7 @@
 //! relative to the fixture directory (an error may lie in a base the fixture
 //! extends). The binary runs in that directory, so the paths it prints are
 //! those of the expectation.
+#![allow(clippy::unwrap_used)]
 
 #[path = "../../executors/tests/support/mod.rs"]
 mod support;

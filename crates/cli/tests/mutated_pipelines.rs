@@ -7,6 +7,7 @@
 //! all of them). None may panic; each is either valid or refused with a
 //! message. A sample also goes through the `pvla check` binary itself, which
 //! must end with 0 (valid) or 1 (refused), never a panic or a signal.
+#![allow(clippy::unwrap_used)]
 
 use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::path::{Path, PathBuf};

@@ -6,6 +6,7 @@
 //! 5 rows, unnormalized here with the statistics fixture of
 //! `plugins/nora/tests/fixtures`). Needs python3 with eclipse-zenoh,
 //! msgpack, numpy: SKIPPED loudly without, mandatory under CI=true.
+#![allow(clippy::unwrap_used)]
 
 mod served;
 #[path = "../../executors/tests/support/mod.rs"]

@@ -7,6 +7,7 @@
 //! episode's recorded failure and the next episode runs; the records and
 //! the table carry the controller accounting. `handoff` runs against the
 //! scripted contact stand-in (same file), the planner's segments around it.
+#![allow(clippy::unwrap_used)]
 
 // Shared with pvla-openpi's own tests, which use every scripted failure.
 #[allow(dead_code)]

@@ -1,5 +1,6 @@
 //! `pvla plugin check` and `pvla plugins` run as a user runs them, on plugins
 //! built for real.
+#![allow(clippy::unwrap_used)]
 
 #[path = "../../executors/tests/support/mod.rs"]
 mod support;
@@ -37,6 +38,9 @@ fn check_passes(plugin: &Path, cases: usize) {
         WORKSPACE_CONFIG,
         "--world-config",
         "{}",
+        // A sphere too small to hold the conformance targets: every episode fails.
+        "--failure-config",
+        r#"{"center": [0.3, 0.0, 0.1], "radius": 0.01}"#,
     ]);
     let table = stdout(&output);
     assert!(
@@ -45,7 +49,9 @@ fn check_passes(plugin: &Path, cases: usize) {
         String::from_utf8_lossy(&output.stderr)
     );
     assert!(
-        table.contains(&format!("{cases} cases, {cases} passed, 0 failed")),
+        table.contains(&format!(
+            "{cases} cases, {cases} passed, 0 skipped, 0 failed"
+        )),
         "{table}"
     );
     assert!(
@@ -58,14 +64,14 @@ fn check_passes(plugin: &Path, cases: usize) {
 fn the_c_plugin_passes_plugin_check() {
     check_passes(
         &support::compile_c_plugin("examples/c-plugin/reachability.c"),
-        16,
+        18,
     );
 }
 
 #[test]
 fn the_rust_plugin_passes_plugin_check() {
     // The example exports an executor and a point-mass world: both suites.
-    check_passes(&support::build_rust_plugin("pvla-example-reachability"), 26);
+    check_passes(&support::build_rust_plugin("pvla-example-reachability"), 28);
 }
 
 #[test]
@@ -82,7 +88,11 @@ fn a_crashing_plugin_is_reported_and_the_checker_survives() {
         "{table}"
     );
     assert!(row(&table, "destroy").contains("crashed"), "{table}");
-    assert!(table.contains("16 cases"), "{table}");
+    assert!(table.contains("18 cases"), "{table}");
+    assert!(
+        row(&table, "execute_failure_config").contains("skip"),
+        "{table}"
+    );
 }
 
 /// A plugin's own `raise(SIGSEGV)` kills its case: the signal is not

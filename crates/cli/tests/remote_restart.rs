@@ -5,6 +5,7 @@
 //! episodes that met a dead server are failures that say "unreachable"; the
 //! run reconnects and later episodes succeed again; the table counts the
 //! unreachable episodes.
+#![allow(clippy::unwrap_used)]
 
 mod served;
 #[path = "../../executors/tests/support/mod.rs"]

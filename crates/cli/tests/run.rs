@@ -1,5 +1,6 @@
 //! `pvla run` end to end on the embedded WidowX sim with the shipped model:
 //! a run killed mid-way and resumed has every episode exactly once.
+#![allow(clippy::unwrap_used)]
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};

@@ -4,6 +4,7 @@
 //! SIGKILLed mid-request gives the caller `Unreachable` (recorded as a
 //! failed episode, stage `other`), and after a restart the next request
 //! succeeds with the same client.
+#![allow(clippy::unwrap_used)]
 
 #[path = "../../executors/tests/support/mod.rs"]
 mod support;

@@ -25,9 +25,9 @@ use std::time::{Duration, Instant};
 use pvla_interface::{
     CameraModel, CollisionSource, CollisionWorld, Command as WorldCommand, CommandKind,
     ConsumedSlot, DepthImage, EndEffectorDeltas, EpisodeSpec, ExecuteRequest, ExecutorDescription,
-    GeometryKind, GraspPose, GraspSource, GripperAction, GripperCommand, Heatmap, JointTrajectory,
-    JointVelocities, Observation, Pose, RgbImage, RobotState, SceneBox, SlotTarget,
-    WorldDescription,
+    ExecutorKind, GeometryKind, GraspPose, GraspSource, GripperAction, GripperCommand, Heatmap,
+    JointTrajectory, JointVelocities, Observation, Pose, RgbImage, RobotState, SceneBox,
+    SlotTarget, WorldDescription,
 };
 use serde::{Deserialize, Serialize};
 
@@ -40,6 +40,10 @@ pub const UNKNOWN_CONFIG_KEY: &str = "pvla_conformance_unknown_key";
 /// How many `execute` calls `execute_valid` makes at most before it stops
 /// waiting for `done`.
 pub const MAX_STEPS: u32 = 200;
+
+/// How far `execute_unreachable` puts its targets from the robot's base:
+/// beyond the reach of any tabletop arm.
+pub const UNREACHABLE_DISTANCE_M: f64 = 20.0;
 
 /// What a library is checked as.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -76,7 +80,8 @@ pub enum Case {
     CreateEmptyConfig,
     /// `create` with a config that is not an object (`[]`) is refused.
     CreateNonObjectConfig,
-    /// `create` with the given config plus an unknown key is refused.
+    /// `create` with the given config is accepted, and with an unknown key
+    /// added is refused naming the key.
     CreateUnknownKey,
     /// `reset` returns a JSON object.
     Reset,
@@ -84,6 +89,15 @@ pub enum Case {
     /// an observation, a collision world) until `done` or [`MAX_STEPS`]:
     /// every answer is valid and sends only described commands.
     ExecuteValid,
+    /// `execute` with every target [`UNREACHABLE_DISTANCE_M`] away: the
+    /// executor refuses the request or answers a failure (a valid stage and
+    /// reason), every answer valid on the way; a planner that reports done
+    /// without a failure fails the case.
+    ExecuteUnreachable,
+    /// With the `failure_config` the user gives (one under which the
+    /// plugin's episode must fail), the valid episode ends in a failure with
+    /// a valid stage and reason. Skipped when no such config is given.
+    ExecuteFailureConfig,
     /// `execute` with a NaN position is refused.
     ExecuteNanPosition,
     /// `execute` with an infinite position is refused.
@@ -108,7 +122,8 @@ pub enum Case {
     WorldDescribe,
     /// World `create` with `[]` is refused.
     WorldCreateNonObjectConfig,
-    /// World `create` with an unknown key is refused.
+    /// World `create` with the given config is accepted, and with an
+    /// unknown key added is refused naming the key.
     WorldCreateUnknownKey,
     /// `reset` (first described task, episode 0) returns a valid observation.
     WorldReset,
@@ -118,7 +133,8 @@ pub enum Case {
     WorldApplyEachCommand,
     /// A command holding NaN is refused, and the world still applies a valid one.
     WorldApplyRefused,
-    /// `evaluate` returns a valid evaluation.
+    /// `evaluate` right after `reset` (nothing done) returns a valid
+    /// evaluation that is not a success.
     WorldEvaluate,
     /// `destroy` after use returns.
     WorldDestroy,
@@ -126,7 +142,7 @@ pub enum Case {
 
 impl Case {
     /// The executor cases, in the order they run.
-    pub const EXECUTOR: [Case; 16] = [
+    pub const EXECUTOR: [Case; 18] = [
         Case::AbiVersion,
         Case::Describe,
         Case::CreateEmptyConfig,
@@ -134,6 +150,8 @@ impl Case {
         Case::CreateUnknownKey,
         Case::Reset,
         Case::ExecuteValid,
+        Case::ExecuteUnreachable,
+        Case::ExecuteFailureConfig,
         Case::ExecuteNanPosition,
         Case::ExecuteInfinitePosition,
         Case::ExecuteNanImagePoint,
@@ -191,6 +209,8 @@ impl Case {
             Case::CreateUnknownKey => "create_unknown_key",
             Case::Reset => "reset",
             Case::ExecuteValid => "execute_valid",
+            Case::ExecuteUnreachable => "execute_unreachable",
+            Case::ExecuteFailureConfig => "execute_failure_config",
             Case::ExecuteNanPosition => "execute_nan_position",
             Case::ExecuteInfinitePosition => "execute_infinite_position",
             Case::ExecuteNanImagePoint => "execute_nan_image_point",
@@ -235,6 +255,9 @@ pub struct ConformanceOptions {
     pub config: serde_json::Value,
     /// The world's config when the library exports both kinds; `None`: `config`.
     pub world_config: Option<serde_json::Value>,
+    /// An executor config under which the plugin's episode must end in a
+    /// failure (`execute_failure_config`); `None` skips that case.
+    pub failure_config: Option<serde_json::Value>,
     /// The episode the executor's `reset` is called with (a world is reset
     /// to its first described task, episode 0).
     pub episode: EpisodeSpec,
@@ -249,12 +272,38 @@ impl ConformanceOptions {
     }
 }
 
+/// How a case ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Verdict {
+    Pass,
+    Fail,
+    /// Not run, for want of an input only the user can give (the detail
+    /// says which); not a failure, and shown as `skip`.
+    Skip,
+}
+
 /// The result of one case.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CaseResult {
     pub case: Case,
-    pub passed: bool,
+    pub verdict: Verdict,
     pub detail: String,
+}
+
+impl CaseResult {
+    pub fn failed(case: Case, detail: impl Into<String>) -> CaseResult {
+        CaseResult {
+            case,
+            verdict: Verdict::Fail,
+            detail: detail.into(),
+        }
+    }
+
+    /// Passed or skipped: nothing wrong was found.
+    pub fn ok(&self) -> bool {
+        self.verdict != Verdict::Fail
+    }
 }
 
 /// The results of a suite: executor cases, then world cases, each in
@@ -266,12 +315,18 @@ pub struct ConformanceReport {
 }
 
 impl ConformanceReport {
+    /// No case failed (skipped ones are not failures).
     pub fn passed(&self) -> bool {
-        self.results.iter().all(|r| r.passed)
+        self.results.iter().all(CaseResult::ok)
+    }
+
+    /// How many cases ended with `verdict`.
+    pub fn count(&self, verdict: Verdict) -> usize {
+        self.results.iter().filter(|r| r.verdict == verdict).count()
     }
 
     pub fn failures(&self) -> usize {
-        self.results.iter().filter(|r| !r.passed).count()
+        self.count(Verdict::Fail)
     }
 
     /// The results as an aligned text table, one case a line.
@@ -279,7 +334,11 @@ impl ConformanceReport {
         let width = Case::all().map(|c| c.name().len()).max().unwrap_or(0);
         let mut out = format!("{:width$}  result  detail\n", "case");
         for r in &self.results {
-            let verdict = if r.passed { "pass" } else { "FAIL" };
+            let verdict = match r.verdict {
+                Verdict::Pass => "pass",
+                Verdict::Fail => "FAIL",
+                Verdict::Skip => "skip",
+            };
             // Keep each row on one line: a plugin's message may span several.
             let detail = r.detail.replace('\n', " | ");
             out.push_str(&format!(
@@ -307,17 +366,13 @@ pub fn run_suite(
     for kind in kinds {
         let cases = Case::of(kind);
         let first = runner(cases[0]);
-        let loaded = first.passed;
+        let loaded = first.ok();
         results.push(first);
         for &case in &cases[1..] {
             results.push(if loaded {
                 runner(case)
             } else {
-                CaseResult {
-                    case,
-                    passed: false,
-                    detail: "not run: the plugin did not load".into(),
-                }
+                CaseResult::failed(case, "not run: the plugin did not load")
             });
         }
     }
@@ -329,22 +384,55 @@ pub fn run_suite(
 
 /// Runs one case in this process.
 pub fn run_case(case: Case, options: &ConformanceOptions) -> CaseResult {
+    if case == Case::ExecuteFailureConfig && options.failure_config.is_none() {
+        return CaseResult {
+            case,
+            verdict: Verdict::Skip,
+            detail: "no failure config given (`pvla plugin check --failure-config JSON`: a config \
+                     under which the episode must fail)"
+                .into(),
+        };
+    }
     let checked = match case.kind() {
         PluginKind::Executor => check_executor(case, options),
         PluginKind::World => check_world(case, options),
     };
-    let (passed, detail) = match checked {
-        Ok(detail) => (true, detail),
-        Err(detail) => (false, detail),
+    let (verdict, detail) = match checked {
+        Ok(detail) => (Verdict::Pass, detail),
+        Err(detail) => (Verdict::Fail, detail),
     };
     CaseResult {
         case,
-        passed,
+        verdict,
         detail,
     }
 }
 
 type Checked = Result<String, String>;
+
+/// The unknown-key check: the base config must be accepted first (else a
+/// refusal of config + key shows nothing), then config + key refused with
+/// an invalid-config status and a message naming the key.
+fn check_unknown_key<T>(
+    config: &serde_json::Value,
+    mut create: impl FnMut(&str) -> Result<T, ExecutorError>,
+) -> Checked {
+    let base = config.to_string();
+    if let Err(e) = create(&base) {
+        return Err(format!(
+            "the base config {base} is refused ({e}), so a refusal with an unknown key \
+             added shows nothing; pass a config the plugin accepts"
+        ));
+    }
+    let text = with_unknown_key(config)?;
+    let refusal = expect_config_refusal(create(&text), &text)?;
+    if !refusal.contains(UNKNOWN_CONFIG_KEY) {
+        return Err(format!(
+            "{refusal}; the message does not name the unknown key `{UNKNOWN_CONFIG_KEY}`"
+        ));
+    }
+    Ok(refusal)
+}
 
 fn with_unknown_key(config: &serde_json::Value) -> Result<String, String> {
     let mut object = config
@@ -392,10 +480,7 @@ fn check_executor(case: Case, options: &ConformanceOptions) -> Checked {
             Err(e) => Ok(format!("refused `{{}}`: {e}")),
         },
         Case::CreateNonObjectConfig => expect_config_refusal(library.instantiate("[]"), "[]"),
-        Case::CreateUnknownKey => {
-            let text = with_unknown_key(config)?;
-            expect_config_refusal(library.instantiate(&text), &text)
-        }
+        Case::CreateUnknownKey => check_unknown_key(config, |text| library.instantiate(text)),
         Case::Reset => {
             let mut instance = create()?;
             instance
@@ -408,7 +493,54 @@ fn check_executor(case: Case, options: &ConformanceOptions) -> Checked {
         }
         Case::ExecuteValid => {
             let (mut instance, description) = ready()?;
-            run_episode(&mut instance, &description)
+            let request = valid_request(&description.slots)?;
+            Ok(run_episode(&mut instance, &description, request)?.to_string())
+        }
+        Case::ExecuteUnreachable => {
+            let (mut instance, description) = ready()?;
+            let request = unreachable_request(&description.slots)?;
+            match run_episode(&mut instance, &description, request) {
+                Err(EpisodeError::Refused(m)) => Ok(format!(
+                    "refused targets {UNREACHABLE_DISTANCE_M} m away: {m}"
+                )),
+                Err(EpisodeError::Broken(m)) => Err(m),
+                Ok(outcome @ EpisodeOutcome::Failed { .. }) => Ok(outcome.to_string()),
+                Ok(outcome @ EpisodeOutcome::Succeeded { .. })
+                    if description.kind == ExecutorKind::Planner =>
+                {
+                    Err(format!(
+                        "a planner reported done without a failure for targets \
+                         {UNREACHABLE_DISTANCE_M} m away ({outcome})"
+                    ))
+                }
+                Ok(outcome) => Ok(format!(
+                    "{outcome}; no failure reported for targets {UNREACHABLE_DISTANCE_M} m away"
+                )),
+            }
+        }
+        Case::ExecuteFailureConfig => {
+            let failure_config = options
+                .failure_config
+                .as_ref()
+                .map(serde_json::Value::to_string)
+                .unwrap_or_default();
+            let mut instance = library
+                .instantiate(&failure_config)
+                .map_err(|e| format!("create with the failure config {failure_config}: {e}"))?;
+            let description = instance
+                .describe()
+                .map_err(|e| format!("describe failed: {e}"))?;
+            instance
+                .reset(&options.episode)
+                .map_err(|e| format!("reset failed: {e}"))?;
+            let request = valid_request(&description.slots)?;
+            match run_episode(&mut instance, &description, request) {
+                Ok(outcome @ EpisodeOutcome::Failed { .. }) => Ok(outcome.to_string()),
+                Ok(outcome) => Err(format!(
+                    "with the failure config {failure_config} the episode did not fail: {outcome}"
+                )),
+                Err(e) => Err(e.to_string()),
+            }
         }
         Case::ExecuteNanPosition
         | Case::ExecuteInfinitePosition
@@ -443,11 +575,87 @@ fn check_executor(case: Case, options: &ConformanceOptions) -> Checked {
     }
 }
 
-/// Calls `execute` with step 0, 1, ... (the robot state unchanged) until an
-/// answer is `done` or [`MAX_STEPS`] calls were made.
-fn run_episode(instance: &mut PluginInstance, description: &ExecutorDescription) -> Checked {
-    let mut request = valid_request(&description.slots)?;
+/// How an episode of [`run_episode`] ended, every answer valid.
+enum EpisodeOutcome {
+    Succeeded {
+        targets: usize,
+        steps: u32,
+        commands: usize,
+    },
+    Failed {
+        targets: usize,
+        step: u32,
+        stage: String,
+        reason: String,
+    },
+    NotDone {
+        targets: usize,
+        commands: usize,
+    },
+}
+
+impl std::fmt::Display for EpisodeOutcome {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            EpisodeOutcome::Succeeded {
+                targets,
+                steps,
+                commands,
+            } => write!(
+                f,
+                "{targets} targets: done after {steps} steps, {commands} commands"
+            ),
+            EpisodeOutcome::Failed {
+                targets,
+                step,
+                stage,
+                reason,
+            } => write!(
+                f,
+                "{targets} targets: gave up at step {step}, stage {stage} ({reason})"
+            ),
+            EpisodeOutcome::NotDone { targets, commands } => write!(
+                f,
+                "{targets} targets: not done after {MAX_STEPS} steps ({commands} commands), \
+                 every answer valid"
+            ),
+        }
+    }
+}
+
+/// Why [`run_episode`] stopped without an outcome.
+enum EpisodeError {
+    /// The plugin refused the request at step 0 with an invalid-request status.
+    Refused(String),
+    /// Anything else: an invalid answer, a command not described, another error.
+    Broken(String),
+}
+
+impl std::fmt::Display for EpisodeError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            EpisodeError::Refused(m) => write!(f, "step 0: refused the request: {m}"),
+            EpisodeError::Broken(m) => f.write_str(m),
+        }
+    }
+}
+
+impl From<EpisodeError> for String {
+    fn from(e: EpisodeError) -> String {
+        e.to_string()
+    }
+}
+
+/// Calls `execute` with `request` at step 0, 1, ... (the robot state
+/// unchanged) until an answer is `done` or [`MAX_STEPS`] calls were made.
+/// Every answer goes through the host's validation.
+fn run_episode(
+    instance: &mut PluginInstance,
+    description: &ExecutorDescription,
+    mut request: ExecuteRequest,
+) -> Result<EpisodeOutcome, EpisodeError> {
     let first_observation = request.observation.clone();
+    let targets = request.targets.len();
     let mut commands = 0;
     for step in 0..MAX_STEPS {
         request.step = step;
@@ -456,41 +664,42 @@ fn run_episode(instance: &mut PluginInstance, description: &ExecutorDescription)
         } else {
             request.observation.clone_from(&first_observation);
         }
-        let answer = instance
-            .execute_unchecked(&request)
-            .map_err(|e| format!("step {step}: {e}"))?;
+        let answer = match instance.execute_unchecked(&request) {
+            Ok(answer) => answer,
+            Err(ExecutorError::InvalidRequest(m)) if step == 0 => {
+                return Err(EpisodeError::Refused(m));
+            }
+            Err(e) => return Err(EpisodeError::Broken(format!("step {step}: {e}"))),
+        };
         if let Some(c) = answer
             .commands
             .iter()
             .find(|c| !description.commands.contains(&c.kind()))
         {
-            return Err(format!(
+            return Err(EpisodeError::Broken(format!(
                 "step {step}: sent a `{}` command, which the description does not list ({:?})",
                 c.kind(),
                 description.commands
-            ));
+            )));
         }
         commands += answer.commands.len();
         if answer.done {
             return Ok(match answer.failure {
-                None => format!(
-                    "{} targets: done after {} steps, {commands} commands",
-                    request.targets.len(),
-                    step + 1
-                ),
-                Some(f) => format!(
-                    "{} targets: gave up at step {step}, stage {} ({})",
-                    request.targets.len(),
-                    f.stage,
-                    f.reason
-                ),
+                None => EpisodeOutcome::Succeeded {
+                    targets,
+                    steps: step + 1,
+                    commands,
+                },
+                Some(f) => EpisodeOutcome::Failed {
+                    targets,
+                    step,
+                    stage: f.stage.to_string(),
+                    reason: f.reason,
+                },
             });
         }
     }
-    Ok(format!(
-        "{} targets: not done after {MAX_STEPS} steps ({commands} commands), every answer valid",
-        request.targets.len()
-    ))
+    Ok(EpisodeOutcome::NotDone { targets, commands })
 }
 
 fn check_description(d: &ExecutorDescription) -> Checked {
@@ -695,6 +904,20 @@ pub fn valid_request(slots: &[ConsumedSlot]) -> Result<ExecuteRequest, String> {
     })
 }
 
+/// [`valid_request`] with every target (position, grasp, and the collision
+/// world's table) moved [`UNREACHABLE_DISTANCE_M`] along x: finite and well
+/// formed, but out of any tabletop arm's reach.
+fn unreachable_request(slots: &[ConsumedSlot]) -> Result<ExecuteRequest, String> {
+    let mut request = valid_request(slots)?;
+    for target in &mut request.targets {
+        target.position[0] += UNREACHABLE_DISTANCE_M;
+        if let Some(grasp) = &mut target.grasp {
+            grasp.position[0] += UNREACHABLE_DISTANCE_M;
+        }
+    }
+    Ok(request)
+}
+
 /// Logits falling off with the distance to `peak` (normalized), so the
 /// heatmap's peak is the target's image point.
 fn peaked_heatmap(height: usize, width: usize, peak: [f64; 2]) -> Heatmap {
@@ -813,10 +1036,7 @@ fn check_world(case: Case, options: &ConformanceOptions) -> Checked {
             check_world_description(&d)
         }
         Case::WorldCreateNonObjectConfig => expect_config_refusal(library.instantiate("[]"), "[]"),
-        Case::WorldCreateUnknownKey => {
-            let text = with_unknown_key(config)?;
-            expect_config_refusal(library.instantiate(&text), &text)
-        }
+        Case::WorldCreateUnknownKey => check_unknown_key(config, |text| library.instantiate(text)),
         Case::WorldReset => {
             let (_, description, observation) = ready()?;
             Ok(format!(
@@ -867,12 +1087,19 @@ fn check_world(case: Case, options: &ConformanceOptions) -> Checked {
             ))
         }
         Case::WorldEvaluate => {
-            let (mut world, _, _) = ready()?;
+            let (mut world, description, _) = ready()?;
             let evaluation = world.evaluate().map_err(|e| e.to_string())?;
-            Ok(match evaluation.failure {
-                None => format!("success at t = {:.3} s", evaluation.time_s),
-                Some(f) => format!("failed at stage {} ({})", f.stage, f.reason),
-            })
+            match evaluation.failure {
+                None => Err(format!(
+                    "evaluate right after reset to {}#0, with nothing done, reports a success \
+                     (t = {:.3} s)",
+                    description.tasks[0], evaluation.time_s
+                )),
+                Some(f) => Ok(format!(
+                    "nothing done: not a success, stage {} ({})",
+                    f.stage, f.reason
+                )),
+            }
         }
         Case::WorldDestroy => {
             let (mut world, description, observation) = ready()?;
@@ -1043,11 +1270,7 @@ pub struct SubprocessRunner {
 
 impl SubprocessRunner {
     pub fn run(&self, case: Case) -> CaseResult {
-        let fail = |detail: String| CaseResult {
-            case,
-            passed: false,
-            detail,
-        };
+        let fail = |detail: String| CaseResult::failed(case, detail);
         let child = Command::new(&self.program)
             .args(&self.args)
             .arg("--case")

@@ -2,6 +2,7 @@
 //! program compiled against the header prints every size, alignment, field
 //! offset and constant, and each must equal its Rust counterpart. A field
 //! added, removed, reordered or retyped on one side only fails here.
+#![allow(clippy::unwrap_used)]
 
 mod support;
 

@@ -2,6 +2,7 @@
 //! reachability examples (behaviour and conformance), and deliberately
 //! broken plugins (wrong ABI version, missing symbol, panicking execute,
 //! garbage describe, NaN accepted, wrong sha256 pin).
+#![allow(clippy::unwrap_used)]
 
 mod support;
 
@@ -10,7 +11,7 @@ use std::path::Path;
 use std::ptr;
 
 use pvla_executors::abi::{self, PvlaExecutorVtable, VtableFn};
-use pvla_executors::conformance::{self, Case, ConformanceOptions};
+use pvla_executors::conformance::{self, Case, ConformanceOptions, Verdict};
 use pvla_executors::host::file_sha256;
 use pvla_executors::{Executor, ExecutorError, PluginExecutor, PluginLibrary};
 use pvla_interface::{EpisodeSpec, ExecuteRequest, FailureStage};
@@ -26,6 +27,7 @@ fn options(plugin: &Path) -> ConformanceOptions {
         sha256: None,
         config: workspace_config(),
         world_config: Some(json!({})),
+        failure_config: None,
         episode: EpisodeSpec {
             task: "conformance".into(),
             episode: 0,
@@ -171,6 +173,7 @@ fn raw_create(vtable: &PvlaExecutorVtable, text: &[u8]) -> (i32, String) {
     let message = unsafe { CStr::from_ptr(error) }
         .to_string_lossy()
         .into_owned();
+    // SAFETY: `error` came from this plugin's `create` and is freed once.
     unsafe { (vtable.free_string.unwrap())(error) };
     (status, message)
 }
@@ -363,7 +366,7 @@ fn nan_targets_are_refused_by_the_host_and_flagged_by_conformance() {
     let failed: Vec<Case> = report
         .results
         .iter()
-        .filter(|r| !r.passed)
+        .filter(|r| !r.ok())
         .map(|r| r.case)
         .collect();
     assert_eq!(
@@ -371,6 +374,7 @@ fn nan_targets_are_refused_by_the_host_and_flagged_by_conformance() {
         [
             Case::CreateNonObjectConfig,
             Case::CreateUnknownKey,
+            Case::ExecuteUnreachable,
             Case::ExecuteNanPosition,
             Case::ExecuteInfinitePosition,
             Case::ExecuteNanImagePoint,
@@ -387,6 +391,71 @@ fn nan_targets_are_refused_by_the_host_and_flagged_by_conformance() {
         report
             .table()
             .contains("executed a request with slot `pick` position[0] = NaN")
+    );
+}
+
+#[test]
+fn an_invalid_stage_on_the_failure_path_fails_conformance() {
+    let plugin = support::compile_c_plugin("crates/executors/tests/plugins/bad_failure_stage.c");
+    let mut opts = options(&plugin);
+    opts.config = json!({});
+    let report = conformance::run_suite(&opts, |case| conformance::run_case(case, &opts));
+    let verdict = |case: Case| {
+        let r = report.results.iter().find(|r| r.case == case).unwrap();
+        (r.verdict, r.detail.clone())
+    };
+    // The success path is clean: only the failure path shows the defect.
+    assert_eq!(
+        verdict(Case::ExecuteValid).0,
+        Verdict::Pass,
+        "\n{}",
+        report.table()
+    );
+    assert_eq!(
+        verdict(Case::CreateUnknownKey).0,
+        Verdict::Pass,
+        "\n{}",
+        report.table()
+    );
+    let (unreachable, detail) = verdict(Case::ExecuteUnreachable);
+    assert_eq!(unreachable, Verdict::Fail, "\n{}", report.table());
+    assert!(detail.contains("reach"), "{detail}");
+    let (skipped, detail) = verdict(Case::ExecuteFailureConfig);
+    assert_eq!(skipped, Verdict::Skip, "{detail}");
+    assert!(detail.contains("--failure-config"), "{detail}");
+
+    opts.failure_config = Some(json!({"always_fail": true}));
+    let result = conformance::run_case(Case::ExecuteFailureConfig, &opts);
+    assert_eq!(result.verdict, Verdict::Fail, "{}", result.detail);
+    assert!(result.detail.contains("reach"), "{}", result.detail);
+}
+
+#[test]
+fn a_planner_that_fails_far_targets_passes_the_failure_path_cases() {
+    let plugin = c_reachability();
+    let mut opts = options(&plugin);
+    let result = conformance::run_case(Case::ExecuteUnreachable, &opts);
+    assert_eq!(result.verdict, Verdict::Pass, "{}", result.detail);
+    // A radius that excludes the valid request's targets makes every episode fail.
+    opts.failure_config = Some(json!({"center": [0.3, 0.0, 0.1], "radius": 0.01}));
+    let result = conformance::run_case(Case::ExecuteFailureConfig, &opts);
+    assert_eq!(result.verdict, Verdict::Pass, "{}", result.detail);
+    assert!(result.detail.contains("gave up"), "{}", result.detail);
+}
+
+#[test]
+fn the_unknown_key_case_needs_an_accepted_base_config() {
+    let plugin = c_reachability();
+    let mut opts = options(&plugin);
+    // Refused for its own sake (no radius): a refusal of it plus the unknown
+    // key would show nothing about unknown keys.
+    opts.config = json!({"center": [0.3, 0.0, 0.1]});
+    let result = conformance::run_case(Case::CreateUnknownKey, &opts);
+    assert_eq!(result.verdict, Verdict::Fail, "{}", result.detail);
+    assert!(
+        result.detail.contains("the base config") && result.detail.contains("is refused"),
+        "{}",
+        result.detail
     );
 }
 

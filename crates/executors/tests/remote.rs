@@ -3,6 +3,7 @@
 //! with feature `lcm` of pvla-transport: what a remote call gives is exactly
 //! what the in-process call gives; a stopped server is `Unreachable` within
 //! the timeout and a restarted one answers the next call.
+#![allow(clippy::unwrap_used)]
 #![cfg(feature = "remote")]
 
 use std::collections::BTreeMap;

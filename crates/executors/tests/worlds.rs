@@ -2,6 +2,7 @@
 //! example through `PluginWorld`, the C Cartesian pick-and-place executor
 //! (conformance, and driving the point-mass world to the end of an
 //! episode), and a description with the wrong schema version.
+#![allow(clippy::unwrap_used)]
 
 mod support;
 
@@ -36,6 +37,7 @@ fn options(plugin: &Path, config: serde_json::Value) -> ConformanceOptions {
         sha256: None,
         config,
         world_config: None,
+        failure_config: None,
         episode: episode(),
     }
 }

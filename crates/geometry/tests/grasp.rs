@@ -1,6 +1,7 @@
 //! Properties of `compute_grasp` on synthetic tabletop depth images rendered
 //! with `strategies::render_tabletop_depth`: a SimplerEnv-like camera at
 //! robot (0, -0.16, 0.36) looking down ~45 degrees at a table, one box on it.
+#![allow(clippy::unwrap_used)]
 
 use std::f64::consts::PI;
 

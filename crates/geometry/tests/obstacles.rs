@@ -1,6 +1,7 @@
 //! Obstacles from depth against a ray-cast synthetic scene: a table plane and
 //! yawed boxes resting on it, seen by SimplerEnv's third-view camera (640x480
 //! and a 160x120 rescale of it).
+#![allow(clippy::unwrap_used)]
 
 use glam::{DVec2, DVec3};
 use proptest::prelude::*;

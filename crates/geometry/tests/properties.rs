@@ -1,5 +1,6 @@
 //! Properties of the projection math, written with the strategies the crate
 //! exports (feature `proptest`), the way a user of the crate would.
+#![allow(clippy::unwrap_used)]
 
 use glam::DVec3;
 use proptest::prelude::*;

@@ -2,6 +2,7 @@
 //! `pvla train` / `pvla eval` before the WidowX sim's generator is at hand:
 //!
 //! `cargo run -p pvla-grounding --example synthetic_dataset -- DIR N SEED [WIDTH HEIGHT]`
+#![allow(clippy::unwrap_used)]
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();

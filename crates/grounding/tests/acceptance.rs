@@ -1,5 +1,6 @@
 //! Acceptance tests of issue 6: heads overfit, GRPO fixes an offset head,
 //! checkpoints round-trip and reject bad files, bad inputs are errors.
+#![allow(clippy::unwrap_used)]
 
 use candle_core::{Device, Tensor};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW};

@@ -5,6 +5,7 @@
 //! two tiny random models (sharded f32 with transformers 5.x names; single
 //! bf16 file with the original names and flat config) and, per case, a
 //! generated image, the prompt and what the reference computed.
+#![allow(clippy::unwrap_used)]
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};

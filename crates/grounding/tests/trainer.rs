@@ -1,4 +1,5 @@
 //! The staged trainer end to end: config parsing, determinism, resume, eval.
+#![allow(clippy::unwrap_used)]
 
 use pvla_grounding::dataset::write_synthetic;
 use pvla_grounding::eval::EvalConfig;

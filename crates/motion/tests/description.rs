@@ -1,4 +1,5 @@
 //! Robot descriptions: the shipped file, JSON round trip, and bad files.
+#![allow(clippy::unwrap_used)]
 
 use pvla_motion::{MotionError, RobotDescription, RobotModel, WX250S_TOML};
 

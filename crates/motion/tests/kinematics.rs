@@ -1,5 +1,6 @@
 //! Forward kinematics against REFERENCE.md section 3, the Jacobian against
 //! finite differences, and IK on random reachable poses.
+#![allow(clippy::unwrap_used)]
 
 use glam::DVec3;
 use pvla_motion::{IkOptions, IkOutcome, IkTarget, OrientationTarget, Pose, RobotModel, ik};

@@ -2,6 +2,7 @@
 //! place: every segment the simulator plans (approach, descend, lift,
 //! transfer, lower, retreat) must succeed, chain onto the previous one and
 //! stay clear of every obstacle at every interpolated step.
+#![allow(clippy::unwrap_used)]
 
 use glam::{DQuat, DVec3};
 use pvla_motion::{IkTarget, MotionPlan, OrientedBox, PlanOptions, Planner, RobotModel};

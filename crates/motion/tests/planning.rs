@@ -1,4 +1,5 @@
 //! Planner statuses, the wall detour, Cartesian lines and the fast path.
+#![allow(clippy::unwrap_used)]
 
 use glam::{DVec3, Vec3Swizzles};
 use pvla_motion::{

@@ -4,6 +4,7 @@
 //! real Python LCM peer with `lcm-gen -p` classes decodes and re-encodes
 //! every message kind, sends its own, and answers a request, and a killed server gives
 //! a timeout. Nothing here touches the host's network.
+#![allow(clippy::unwrap_used)]
 #![cfg(feature = "lcm")]
 
 mod common;

@@ -2,6 +2,7 @@
 //! `lcm-gen -c` output, and encodings byte-identical to what the generated C
 //! code writes (it decodes our bytes, checking the fingerprint, and
 //! re-encodes them). Plus no panic on random or truncated bytes.
+#![allow(clippy::unwrap_used)]
 #![cfg(feature = "lcm")]
 
 mod common;

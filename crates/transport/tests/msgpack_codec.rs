@@ -1,5 +1,6 @@
 //! The msgpack codec: round trips, the envelope's version and type checks,
 //! and no panic on truncated or random bytes.
+#![allow(clippy::unwrap_used)]
 
 mod common;
 

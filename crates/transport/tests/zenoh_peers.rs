@@ -1,6 +1,7 @@
 //! Two Zenoh peers on loopback (explicit endpoints, multicast scouting off):
 //! publish/subscribe in both start orders, request/reply, and the faults:
 //! garbage payloads, no server, a server killed mid-request.
+#![allow(clippy::unwrap_used)]
 #![cfg(feature = "zenoh")]
 
 mod common;

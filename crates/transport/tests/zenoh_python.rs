@@ -6,6 +6,7 @@
 //! Rust `execute_request` with an `execute_result` built from what it read.
 //! Mandatory under CI=true; elsewhere skipped, loudly, when python3 or the
 //! packages are missing.
+#![allow(clippy::unwrap_used)]
 #![cfg(feature = "zenoh")]
 
 mod common;

@@ -6,6 +6,7 @@
 //!
 //! Mandatory under CI=true; elsewhere skipped, loudly, when python3 or the
 //! sidecar's packages are missing.
+#![allow(clippy::unwrap_used)]
 
 use std::io::Write;
 use std::path::{Path, PathBuf};

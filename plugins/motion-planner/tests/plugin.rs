@@ -1,6 +1,7 @@
 //! The planner executor built as a C ABI plugin
 //! (`libpvla_motion_planner.so`) passes the executor conformance suite, and
 //! describes itself through the ABI as the built-in does.
+#![allow(clippy::unwrap_used)]
 
 #[path = "../../../crates/executors/tests/support/mod.rs"]
 mod support;
@@ -23,6 +24,7 @@ fn the_planner_plugin_passes_executor_conformance() {
         sha256: None,
         config: json!({}),
         world_config: None,
+        failure_config: None,
         episode: EpisodeSpec {
             task: "conformance".into(),
             episode: 0,

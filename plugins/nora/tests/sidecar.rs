@@ -4,6 +4,7 @@
 //! the `nora` executor unnormalizing with the statistics fixture
 //! `tests/fixtures/norm_stats.json`. Without those packages each test says
 //! SKIPPED loudly; under CI=true it fails instead.
+#![allow(clippy::unwrap_used)]
 
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};

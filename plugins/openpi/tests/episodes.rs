@@ -4,6 +4,7 @@
 //! see `support/scripted.rs`). Then the failures: a server error, a server
 //! killed mid-episode, a server that never answers, a wrong action
 //! dimension; after each, the next episode runs.
+#![allow(clippy::unwrap_used)]
 
 mod support;
 

@@ -4,6 +4,7 @@
 //! against a Python server built on `websockets` + `msgpack_numpy`
 //! (healthz, metadata, pings during a slow reply, a traceback with close
 //! 1011, silence past the timeout, the server killed mid-episode).
+#![allow(clippy::unwrap_used)]
 
 mod support;
 

@@ -1,5 +1,6 @@
 //! Generated labels are consistent with the images they describe, and a seed
 //! gives the same files.
+#![allow(clippy::unwrap_used)]
 
 use std::path::Path;
 

@@ -3,6 +3,7 @@
 //! world conformance suite, and the same episode driven by the built-in
 //! planner executor gives bit-identical robot states and the same judgement
 //! through every path (the physics is deterministic).
+#![allow(clippy::unwrap_used)]
 
 #[path = "../../../crates/executors/tests/support/mod.rs"]
 mod support;
@@ -48,6 +49,7 @@ fn the_sim_plugin_passes_world_conformance() {
         sha256: None,
         config: config(),
         world_config: None,
+        failure_config: None,
         episode: episode(),
     };
     let report = conformance::run_suite(&options, |case| conformance::run_case(case, &options));

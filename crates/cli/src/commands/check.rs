@@ -24,7 +24,7 @@ use pvla_contracts::camera::CameraSetup;
 use pvla_contracts::{
     Backbone, ComponentSource, ContractsError, Pipeline, PipelineDiagnostic, Readout, Transport,
 };
-use pvla_executors::conformance::{Case, SubprocessRunner};
+use pvla_executors::conformance::{Case, SubprocessRunner, Verdict};
 use pvla_geometry::DepthLookup;
 use pvla_runner::{CheckReport, Reached};
 use sha2::{Digest, Sha256};
@@ -119,7 +119,7 @@ fn probe_plugin(
         timeout: PROBE_TIMEOUT,
     }
     .run(case);
-    if result.passed {
+    if result.verdict == Verdict::Pass {
         return Ok(());
     }
     Err(PipelineDiagnostic::new(

@@ -10,7 +10,9 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use pvla_contracts::EpisodeSpec;
-use pvla_executors::conformance::{self, Case, CaseResult, ConformanceOptions, SubprocessRunner};
+use pvla_executors::conformance::{
+    self, Case, CaseResult, ConformanceOptions, SubprocessRunner, Verdict,
+};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -40,6 +42,10 @@ struct Target {
     /// world's config (default: `--config`).
     #[arg(long)]
     world_config: Option<String>,
+    /// An executor config under which the plugin's episode must end in a
+    /// failure (case `execute_failure_config`; skipped without it).
+    #[arg(long)]
+    failure_config: Option<String>,
     /// Refuse the file unless its sha256 is this (64 hex digits).
     #[arg(long)]
     sha256: Option<String>,
@@ -67,17 +73,8 @@ impl Target {
             plugin: self.path.clone(),
             sha256: self.sha256.clone(),
             config,
-            world_config: match &self.world_config {
-                None => None,
-                Some(text) => {
-                    let value: serde_json::Value = serde_json::from_str(text)
-                        .map_err(|e| format!("--world-config {text:?} is not JSON: {e}"))?;
-                    if !value.is_object() {
-                        return Err(format!("--world-config must be a JSON object, got {value}"));
-                    }
-                    Some(value)
-                }
-            },
+            world_config: optional_object("--world-config", self.world_config.as_deref())?,
+            failure_config: optional_object("--failure-config", self.failure_config.as_deref())?,
             episode: EpisodeSpec {
                 task: self.task.clone(),
                 episode: self.episode,
@@ -103,8 +100,24 @@ impl Target {
         if let Some(config) = &self.world_config {
             args.extend(["--world-config".into(), config.into()]);
         }
+        if let Some(config) = &self.failure_config {
+            args.extend(["--failure-config".into(), config.into()]);
+        }
         args
     }
+}
+
+/// The JSON object given with `flag`, if any.
+fn optional_object(flag: &str, text: Option<&str>) -> Result<Option<serde_json::Value>, String> {
+    let Some(text) = text else {
+        return Ok(None);
+    };
+    let value: serde_json::Value =
+        serde_json::from_str(text).map_err(|e| format!("{flag} {text:?} is not JSON: {e}"))?;
+    if !value.is_object() {
+        return Err(format!("{flag} must be a JSON object, got {value}"));
+    }
+    Ok(Some(value))
 }
 
 #[derive(Debug, clap::Args)]
@@ -178,9 +191,10 @@ fn check(args: CheckArgs) -> ExitCode {
     };
     print!("{}", report.table());
     println!(
-        "{} cases, {} passed, {} failed",
+        "{} cases, {} passed, {} skipped, {} failed",
         report.results.len(),
-        report.results.len() - report.failures(),
+        report.count(Verdict::Pass),
+        report.count(Verdict::Skip),
         report.failures()
     );
     if report.passed() {

@@ -78,7 +78,7 @@ pub use world::world_vtable;
 /// Construction of a plugin executor or world from the pipeline's `config`
 /// table, as JSON. Reject unknown keys and wrong types with
 /// [`ExecutorError::InvalidConfig`] naming the key and the value: the
-/// conformance suite sends an unknown key and expects an error.
+/// conformance suite sends an unknown key and expects an error naming it.
 pub trait FromConfig: Sized {
     fn from_config(config: &serde_json::Value) -> Result<Self, ExecutorError>;
 }

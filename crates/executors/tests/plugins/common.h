@@ -1,6 +1,7 @@
 /* The parts every broken test plugin shares: a handle holding nothing,
  * malloc'd strings, and the two exports. A plugin defines its own
- * describe and execute and includes this after them. DESCRIPTION_TAIL is
+ * describe and execute and includes this after them (and its own create,
+ * after defining PLUGIN_OWN_CREATE). DESCRIPTION_TAIL is
  * the rest of a v2 executor description after its name. */
 #include <stdlib.h>
 #include <string.h>
@@ -16,12 +17,16 @@ static char *copy_string(const char *s) {
     return copy;
 }
 
+#ifndef PLUGIN_OWN_CREATE
 static int32_t plugin_create(const char *config_json, void **executor_out, char **error_out) {
     (void)config_json;
     (void)error_out;
     *executor_out = malloc(1);
     return PVLA_STATUS_OK;
 }
+#else
+static int32_t plugin_create(const char *config_json, void **executor_out, char **error_out);
+#endif
 
 static int32_t plugin_reset(void *executor, const char *episode_json, char **out) {
     (void)executor;

@@ -66,6 +66,8 @@ struct Lcm(*mut lcm_sys::lcm_t);
 // the instance internally; this crate additionally confines subscribe,
 // unsubscribe and handle to one thread and serializes publishes.
 unsafe impl Send for Lcm {}
+// SAFETY: as for Send: the pointer is only handed to liblcm functions that
+// lock the instance, never dereferenced here.
 unsafe impl Sync for Lcm {}
 
 struct Inner {
