@@ -115,18 +115,58 @@ fn a_killed_run_resumes_without_duplicates_or_gaps() {
             ("stack_cube".to_string(), 1),
         ]
     );
+    let mut statuses = std::collections::BTreeMap::<String, u64>::new();
     for r in &after {
         assert_eq!(r["slots"].as_array().unwrap().len(), 2);
         assert!(dir.join(r["overlay"].as_str().unwrap()).is_file());
+        // The planner's answer for every segment the planner executor planned.
+        let plans = r["plans"]
+            .as_array()
+            .expect("a planner executor's record has plans");
+        assert_eq!(plans[0]["segment"], "approach", "{r}");
+        for p in plans {
+            assert!(p["solve_time_s"].as_f64().unwrap() >= 0.0, "{p}");
+            *statuses
+                .entry(p["status"].as_str().unwrap().to_string())
+                .or_default() += 1;
+        }
     }
     let stdout = text(&resumed.stdout);
     assert!(
         stdout.contains("Stack") && stdout.contains("Carrot") && stdout.contains("Avg"),
         "{stdout}"
     );
+    // The table counts them by status and times them by segment.
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
     assert_eq!(summary["episodes"], 4);
+    let total: u64 = statuses.values().sum();
+    let row = |label: &str| {
+        stdout
+            .lines()
+            .find(|l| l.starts_with(label))
+            .unwrap_or_else(|| panic!("no `{label}` row: {stdout}"))
+            .split_whitespace()
+            .last()
+            .unwrap()
+            .to_string()
+    };
+    assert_eq!(row("planned segments"), total.to_string(), "{stdout}");
+    for (status, n) in &statuses {
+        assert_eq!(
+            row(&format!("  plans: {status}")),
+            n.to_string(),
+            "{stdout}"
+        );
+        let in_json: u64 = summary["tasks"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|t| t["plan_statuses"][status].as_u64().unwrap_or(0))
+            .sum();
+        assert_eq!(in_json, *n, "{status}");
+    }
+    assert!(stdout.contains("solve approach (mean)"), "{stdout}");
 }
 
 #[test]

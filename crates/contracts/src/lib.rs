@@ -36,7 +36,7 @@ pub use pvla_interface::{
     EXECUTION_SCHEMA_VERSION, EpisodeSpec, ExecuteOutcome, ExecuteRequest, ExecuteStep,
     ExecutionTimings, ExecutorDescription, ExecutorKind, Failure, FailureStage, GraspPose,
     GraspSource, Heatmap, JointTrajectory, Observation, Pose, RgbImage, RobotState, SceneBox,
-    SlotTarget, execution,
+    SegmentPlan, SlotTarget, execution,
 };
 pub use source::{Located, Location, SourceFile};
 pub use template::{QueryTemplate, QueryValues};

@@ -10,7 +10,7 @@ use std::time::Instant;
 
 use pvla_interface::{
     CollisionWorld, EpisodeSpec, Evaluation, ExecuteOutcome, ExecuteRequest, ExecutionTimings,
-    Failure, FailureStage, Observation, SlotTarget,
+    Failure, FailureStage, Observation, SegmentPlan, SlotTarget,
 };
 
 use crate::{Executor, ExecutorError, World};
@@ -40,6 +40,9 @@ pub struct DriveReport {
     pub commands: u32,
     /// Wall-clock seconds inside the executor (deciding) per call.
     pub call_seconds: Vec<f64>,
+    /// What a planner executor's planner said for each planned segment, in
+    /// order (the steps' `plans`; empty for a policy).
+    pub plans: Vec<SegmentPlan>,
     /// The robot's joint positions at the start and after every command:
     /// what a replay over another transport must reproduce exactly.
     pub robot_states: Vec<Vec<f64>>,
@@ -84,6 +87,7 @@ pub fn drive(
     let mut rows: Vec<Vec<f64>> = vec![observation.robot.positions.clone()];
     let mut timings = ExecutionTimings::default();
     let mut call_seconds = Vec::new();
+    let mut plans = Vec::new();
     let mut commands = 0;
     let mut gave_up: Option<Failure> = None;
     let mut calls = 0;
@@ -101,8 +105,9 @@ pub fn drive(
             break;
         }
         let started = Instant::now();
-        let step = executor.execute(&request)?;
+        let mut step = executor.execute(&request)?;
         let seconds = started.elapsed().as_secs_f64();
+        plans.append(&mut step.plans);
         call_seconds.push(seconds);
         timings.planning_s += seconds;
         calls += 1;
@@ -156,6 +161,7 @@ pub fn drive(
         controller_world_s,
         commands,
         call_seconds,
+        plans,
         robot_states: rows,
     })
 }

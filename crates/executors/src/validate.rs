@@ -112,8 +112,9 @@ fn validate_target(index: usize, target: &SlotTarget) -> Result<(), ExecutorErro
 }
 
 /// Refuses an executor's answer that breaks the rules: a command that does
-/// not `validate()`, a failure without `done` or with an empty reason, or
-/// timings that are not finite and >= 0.
+/// not `validate()`, a failure without `done` or with an empty reason, a
+/// segment plan without a segment or status, or timings (the plans' solve
+/// times too) that are not finite and >= 0.
 pub fn validate_step(step: &ExecuteStep) -> Result<(), ExecutorError> {
     let bad = |m: String| Err(ExecutorError::InvalidOutcome(m));
     for (i, command) in step.commands.iter().enumerate() {
@@ -129,6 +130,16 @@ pub fn validate_step(step: &ExecuteStep) -> Result<(), ExecutorError> {
             ));
         }
         failure_reason(failure).map_err(ExecutorError::InvalidOutcome)?;
+    }
+    for (i, plan) in step.plans.iter().enumerate() {
+        if plan.segment.trim().is_empty() || plan.status.trim().is_empty() {
+            return bad(format!(
+                "plans[{i}] ({:?}, status {:?}) names no segment or no status",
+                plan.segment, plan.status
+            ));
+        }
+        non_negative(plan.solve_time_s, &format!("plans[{i}].solve_time_s"))
+            .map_err(ExecutorError::InvalidOutcome)?;
     }
     timings(&step.timings).map_err(ExecutorError::InvalidOutcome)
 }
@@ -394,7 +405,7 @@ fn unit_quaternion(q: &[f64; 4], what: impl Fn() -> String) -> Result<(), String
 mod tests {
     use pvla_interface::{
         CollisionWorld, Command, EndEffectorDeltas, FailureStage, GeometryKind, GraspSource,
-        Heatmap,
+        Heatmap, SegmentPlan,
     };
 
     use super::*;
@@ -534,6 +545,7 @@ mod tests {
             done: false,
             failure: None,
             timings: ExecutionTimings::default(),
+            plans: Vec::new(),
         };
         validate_step(&ok).unwrap();
         let mut failing = ok.clone();
@@ -552,10 +564,27 @@ mod tests {
         })];
         let err = validate_step(&nan).unwrap_err().to_string();
         assert!(err.contains("command 0 (end_effector_deltas)"), "{err}");
-        let mut negative = ok;
+        let mut negative = ok.clone();
         negative.timings.planning_s = -1.0;
         let err = validate_step(&negative).unwrap_err().to_string();
         assert!(err.contains("timings.planning_s is -1"), "{err}");
+        let mut planned = ok;
+        planned.plans = vec![SegmentPlan {
+            segment: "approach".into(),
+            status: "IK Fail".into(),
+            solve_time_s: 0.2,
+        }];
+        validate_step(&planned).unwrap();
+        planned.plans[0].solve_time_s = f64::NAN;
+        let err = validate_step(&planned).unwrap_err().to_string();
+        assert!(err.contains("plans[0].solve_time_s is NaN"), "{err}");
+        planned.plans[0].solve_time_s = 0.2;
+        planned.plans[0].status = " ".into();
+        let err = validate_step(&planned).unwrap_err().to_string();
+        assert!(
+            err.contains("plans[0]") && err.contains("no status"),
+            "{err}"
+        );
     }
 
     #[test]

@@ -217,6 +217,7 @@ impl Executor for Stepper {
                     reason: "no target".into(),
                 }),
                 timings: ExecutionTimings::default(),
+                plans: Vec::new(),
             });
         };
         let at = &request.robot.positions;
@@ -243,6 +244,7 @@ impl Executor for Stepper {
                 planning_s: 0.001,
                 execution_s: 0.0,
             },
+            plans: Vec::new(),
         })
     }
 }

@@ -216,6 +216,31 @@ pub struct ExecuteStep {
     /// Time the executor spent on this call (planning, policy inference).
     #[serde(default)]
     pub timings: ExecutionTimings,
+    /// What the motion planner said for each segment planned in this call,
+    /// in order (a planner executor's; empty for a policy).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub plans: Vec<SegmentPlan>,
+}
+
+/// What a planner executor's motion planner said for one segment of the
+/// pick-and-place (`approach`, `descend`, `lift`, ...): the planner's status
+/// (cuRobo's vocabulary, e.g. `"Success"`, `"IK Fail"`, or `"planner
+/// unreachable"` when it did not answer) and its solve time.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SegmentPlan {
+    pub segment: String,
+    pub status: String,
+    /// Seconds the planner reported for the call (0 when it did not answer).
+    pub solve_time_s: f64,
+}
+
+impl SegmentPlan {
+    /// The status of a segment the planner solved.
+    pub const SUCCESS: &str = "Success";
+
+    pub fn success(&self) -> bool {
+        self.status == SegmentPlan::SUCCESS
+    }
 }
 
 /// Which stage of a pick-and-place failed.

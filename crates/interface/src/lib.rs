@@ -35,7 +35,7 @@ pub use execution::{
     EXECUTION_SCHEMA_VERSION, EpisodeSpec, ExecuteOutcome, ExecuteRequest, ExecuteStep,
     ExecutionTimings, ExecutorDescription, ExecutorKind, Failure, FailureStage, GraspPose,
     GraspSource, Heatmap, JointTrajectory, MAX_JSON_SAFE_SEED, Observation, Pose, RgbImage,
-    RobotState, SceneBox, SlotTarget,
+    RobotState, SceneBox, SegmentPlan, SlotTarget,
 };
 pub use kinds::GeometryKind;
 pub use world::{ApplyReport, Evaluation, WorldDescription};

@@ -295,7 +295,7 @@ impl<'a> EpisodeRunner<'a> {
             slots.push(record);
             readings.push((slot.name.clone(), reading));
         }
-        let (outcome, robot_states, controller) = match slot_failure {
+        let (outcome, robot_states, controller, plans) = match slot_failure {
             Some(failure) => (
                 ExecuteOutcome {
                     success: false,
@@ -305,6 +305,7 @@ impl<'a> EpisodeRunner<'a> {
                 },
                 vec![observation.robot.positions.clone()],
                 (0, 0.0, 0.0),
+                Vec::new(),
             ),
             None => match self.execute(&spec, targets, &observation) {
                 Ok(report) => (
@@ -315,13 +316,15 @@ impl<'a> EpisodeRunner<'a> {
                         report.controller_s,
                         report.controller_world_s,
                     ),
+                    report.plans,
                 ),
-                Err(e) => (failed_call(&e), Vec::new(), (0, 0.0, 0.0)),
+                Err(e) => (failed_call(&e), Vec::new(), (0, 0.0, 0.0), Vec::new()),
             },
         };
         let (calls, wall_s, world_s) = controller;
-        let record =
-            EpisodeRecord::new(planned, slots, &outcome).with_controller(calls, wall_s, world_s);
+        let record = EpisodeRecord::new(planned, slots, &outcome)
+            .with_controller(calls, wall_s, world_s)
+            .with_plans(plans);
         Ok(EpisodeRun {
             record,
             observation: Some(observation),

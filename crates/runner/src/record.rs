@@ -12,7 +12,7 @@ use std::fs::{File, OpenOptions};
 use std::io::{Read, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 
-use pvla_contracts::{ExecuteOutcome, Failure, GeometryKind, GraspPose};
+use pvla_contracts::{ExecuteOutcome, Failure, GeometryKind, GraspPose, SegmentPlan};
 use serde::{Deserialize, Serialize};
 
 use crate::perception::Reading;
@@ -99,6 +99,10 @@ pub struct EpisodeRecord {
     /// Controller time on the world's clock (`DriveReport::controller_world_s`).
     #[serde(default)]
     pub controller_world_s: f64,
+    /// What a planner executor's planner said for each segment it planned
+    /// (status and solve time), in order; empty for a policy.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub plans: Vec<SegmentPlan>,
     /// The overlay picture, relative to the run directory.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub overlay: Option<String>,
@@ -118,6 +122,7 @@ impl EpisodeRecord {
             executor_calls: 0,
             controller_s: 0.0,
             controller_world_s: 0.0,
+            plans: Vec::new(),
             overlay: None,
         }
     }
@@ -127,6 +132,12 @@ impl EpisodeRecord {
         self.executor_calls = calls;
         self.controller_s = wall_s;
         self.controller_world_s = world_s;
+        self
+    }
+
+    /// The planner's answers of a driven episode (`DriveReport::plans`).
+    pub fn with_plans(mut self, plans: Vec<SegmentPlan>) -> Self {
+        self.plans = plans;
         self
     }
 }

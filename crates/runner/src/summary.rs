@@ -4,7 +4,7 @@
 use std::collections::BTreeMap;
 use std::fmt;
 
-use pvla_contracts::FailureStage;
+use pvla_contracts::{FailureStage, SegmentPlan};
 use pvla_executors::remote::{UNREACHABLE_REASON, WORLD_UNREACHABLE_REASON};
 use serde::{Deserialize, Serialize};
 
@@ -36,6 +36,32 @@ pub struct TaskSummary {
     pub controller_s: f64,
     #[serde(default)]
     pub controller_world_s: f64,
+    /// Planned segments by the planner's status (`Success`, `IK Fail`,
+    /// `planner unreachable`, ...); empty for a policy.
+    #[serde(default)]
+    pub plan_statuses: BTreeMap<String, usize>,
+    /// Per planned segment kind, in the run's order (approach, descend, ...).
+    #[serde(default)]
+    pub segments: Vec<SegmentSummary>,
+}
+
+impl TaskSummary {
+    /// The segment kind called `name`, if the run planned one.
+    pub fn segment(&self, name: &str) -> Option<&SegmentSummary> {
+        self.segments.iter().find(|s| s.segment == name)
+    }
+}
+
+/// One kind of segment (`approach`, `descend`, ...) over a task's episodes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SegmentSummary {
+    pub segment: String,
+    /// How often it was planned, and how often the planner said `Success`.
+    pub planned: usize,
+    pub succeeded: usize,
+    /// The planner's solve time, seconds: mean and largest (0 when never planned).
+    pub mean_solve_s: f64,
+    pub max_solve_s: f64,
 }
 
 /// The whole run.
@@ -80,6 +106,13 @@ impl Summary {
         tasks: &[String],
         records: &[EpisodeRecord],
     ) -> Self {
+        // Segment kinds in the order they were first planned.
+        let mut order: Vec<&str> = Vec::new();
+        for p in records.iter().flat_map(|r| &r.plans) {
+            if !order.contains(&p.segment.as_str()) {
+                order.push(p.segment.as_str());
+            }
+        }
         let columns: Vec<TaskSummary> = tasks
             .iter()
             .map(|task| {
@@ -111,6 +144,8 @@ impl Summary {
                     executor_calls: mean(mine.iter().map(|r| f64::from(r.executor_calls))),
                     controller_s: mean(mine.iter().map(|r| r.controller_s)),
                     controller_world_s: mean(mine.iter().map(|r| r.controller_world_s)),
+                    plan_statuses: plan_statuses(&mine),
+                    segments: order.iter().map(|s| segment_summary(s, &mine)).collect(),
                 }
             })
             .collect();
@@ -127,6 +162,29 @@ impl Summary {
             episodes: records.len(),
             tasks: columns,
         }
+    }
+}
+
+fn plan_statuses(records: &[&EpisodeRecord]) -> BTreeMap<String, usize> {
+    let mut counts = BTreeMap::new();
+    for p in records.iter().flat_map(|r| &r.plans) {
+        *counts.entry(p.status.clone()).or_default() += 1;
+    }
+    counts
+}
+
+fn segment_summary(segment: &str, records: &[&EpisodeRecord]) -> SegmentSummary {
+    let plans: Vec<&SegmentPlan> = records
+        .iter()
+        .flat_map(|r| &r.plans)
+        .filter(|p| p.segment == segment)
+        .collect();
+    SegmentSummary {
+        segment: segment.to_string(),
+        planned: plans.len(),
+        succeeded: plans.iter().filter(|p| p.success()).count(),
+        mean_solve_s: mean(plans.iter().map(|p| p.solve_time_s)),
+        max_solve_s: plans.iter().map(|p| p.solve_time_s).fold(0.0, f64::max),
     }
 }
 
@@ -174,8 +232,13 @@ impl fmt::Display for Summary {
             .iter()
             .map(|t| column_name(&t.task).len().max(9))
             .collect::<Vec<_>>();
+        let statuses = self.plan_statuses();
+        let label_width = statuses
+            .iter()
+            .map(|s| s.len() + "  plans: ".len())
+            .fold(22, usize::max);
         let row = |f: &mut fmt::Formatter<'_>, label: &str, cells: Vec<String>, avg: String| {
-            write!(f, "{label:<22}")?;
+            write!(f, "{label:<label_width$}")?;
             for (c, w) in cells.iter().zip(&width) {
                 write!(f, " {c:>w$}")?;
             }
@@ -291,7 +354,91 @@ impl fmt::Display for Summary {
                 fmt_v(all(g)),
             )?;
         }
+        if statuses.is_empty() {
+            return Ok(());
+        }
+        // A planner executor's segments: how its planner answered, and how
+        // long it took per kind of segment.
+        row(
+            f,
+            "planned segments",
+            self.tasks
+                .iter()
+                .map(|t| t.plan_statuses.values().sum::<usize>().to_string())
+                .collect(),
+            self.tasks
+                .iter()
+                .flat_map(|t| t.plan_statuses.values())
+                .sum::<usize>()
+                .to_string(),
+        )?;
+        for status in &statuses {
+            let counts: Vec<usize> = self
+                .tasks
+                .iter()
+                .map(|t| t.plan_statuses.get(status).copied().unwrap_or(0))
+                .collect();
+            let total: usize = counts.iter().sum();
+            row(
+                f,
+                &format!("  plans: {status}"),
+                counts.iter().map(usize::to_string).collect(),
+                total.to_string(),
+            )?;
+        }
+        let segments: Vec<&str> =
+            self.tasks
+                .iter()
+                .flat_map(|t| &t.segments)
+                .fold(Vec::new(), |mut order, s| {
+                    if !order.contains(&s.segment.as_str()) {
+                        order.push(s.segment.as_str());
+                    }
+                    order
+                });
+        let ms = |v: f64| format!("{:.1} ms", v * 1e3);
+        for segment in segments {
+            let (n, sum) = self
+                .tasks
+                .iter()
+                .filter_map(|t| t.segment(segment))
+                .fold((0, 0.0), |(n, sum), s| {
+                    (n + s.planned, sum + s.mean_solve_s * s.planned as f64)
+                });
+            row(
+                f,
+                &format!("solve {segment} (mean)"),
+                self.tasks
+                    .iter()
+                    .map(|t| match t.segment(segment) {
+                        Some(s) if s.planned > 0 => ms(s.mean_solve_s),
+                        _ => "-".into(),
+                    })
+                    .collect(),
+                if n == 0 {
+                    "-".into()
+                } else {
+                    ms(sum / n as f64)
+                },
+            )?;
+        }
         Ok(())
+    }
+}
+
+impl Summary {
+    /// Every planner status of the run: `Success` first, then the others
+    /// alphabetically.
+    fn plan_statuses(&self) -> Vec<String> {
+        let mut all: Vec<String> = self
+            .tasks
+            .iter()
+            .flat_map(|t| t.plan_statuses.keys().cloned())
+            .collect::<std::collections::BTreeSet<_>>()
+            .into_iter()
+            .collect();
+        all.sort_by_key(|s| (s != SegmentPlan::SUCCESS, s.clone()));
+        all
     }
 }
 
@@ -363,5 +510,97 @@ mod tests {
         // A run on the simulator's grasp says so in its header.
         let hinted = Summary::new("p.toml".into(), setup("simulator"), None, &tasks, &records);
         assert!(hinted.to_string().contains("DEBUG AID"));
+        // No planner answers, no planning rows.
+        assert!(!table.contains("planned segments"), "{table}");
+    }
+
+    fn plan(segment: &str, status: &str, solve_time_s: f64) -> SegmentPlan {
+        SegmentPlan {
+            segment: segment.into(),
+            status: status.into(),
+            solve_time_s,
+        }
+    }
+
+    #[test]
+    fn planner_statuses_and_solve_times_per_segment() {
+        let records = vec![
+            record("spoon_on_towel", 0, None).with_plans(vec![
+                plan("approach", "Success", 0.010),
+                plan("descend", "Success", 0.030),
+            ]),
+            record("spoon_on_towel", 1, Some(FailureStage::Planning)).with_plans(vec![
+                plan("approach", "Success", 0.020),
+                plan("descend", "Start state is colliding with world", 0.002),
+            ]),
+            record("carrot_on_plate", 0, Some(FailureStage::Planning))
+                .with_plans(vec![plan("approach", "IK Fail", 0.5)]),
+        ];
+        let tasks = vec!["spoon_on_towel".to_string(), "carrot_on_plate".to_string()];
+        let setup = ExecutionSetup {
+            world: "widowx-sim".into(),
+            executor: "curobo-planner".into(),
+            grasp: "perception".into(),
+            collision: "depth".into(),
+        };
+        let s = Summary::new("p.toml".into(), setup, None, &tasks, &records);
+        let spoon = &s.tasks[0];
+        assert_eq!(spoon.plan_statuses["Success"], 3);
+        assert_eq!(
+            spoon.plan_statuses["Start state is colliding with world"],
+            1
+        );
+        assert_eq!(s.tasks[1].plan_statuses["IK Fail"], 1);
+        let names: Vec<&str> = spoon.segments.iter().map(|x| x.segment.as_str()).collect();
+        assert_eq!(names, ["approach", "descend"]);
+        assert_eq!(
+            (spoon.segments[0].planned, spoon.segments[0].succeeded),
+            (2, 2)
+        );
+        assert!((spoon.segments[0].mean_solve_s - 0.015).abs() < 1e-12);
+        assert_eq!(
+            (spoon.segments[1].planned, spoon.segments[1].succeeded),
+            (2, 1)
+        );
+        assert!((spoon.segments[1].max_solve_s - 0.030).abs() < 1e-12);
+        // The carrot never got to descend: planned 0, shown as "-".
+        assert_eq!(s.tasks[1].segments[1].planned, 0);
+
+        let table = s.to_string();
+        let line = |label: &str| {
+            table
+                .lines()
+                .find(|l| l.starts_with(label))
+                .unwrap_or_else(|| panic!("no `{label}` row in\n{table}"))
+                .split_whitespace()
+                .map(str::to_string)
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(line("planned segments")[2..], ["4", "1", "5"]);
+        assert_eq!(line("  plans: Success")[2..], ["3", "0", "3"]);
+        assert_eq!(line("  plans: IK Fail")[3..], ["0", "1", "1"]);
+        assert_eq!(
+            line("  plans: Start state is colliding with world")[7..],
+            ["1", "0", "1"]
+        );
+        // Success first, then the other statuses alphabetically.
+        let order: Vec<&str> = table
+            .lines()
+            .filter(|l| l.starts_with("  plans: "))
+            .collect();
+        assert!(order[0].starts_with("  plans: Success") && order[1].contains("IK Fail"));
+        // Means per segment over the planned ones; the average weights by count.
+        assert_eq!(
+            line("solve approach (mean)")[3..],
+            ["15.0", "ms", "500.0", "ms", "176.7", "ms"]
+        );
+        assert_eq!(
+            line("solve descend (mean)")[3..],
+            ["16.0", "ms", "-", "16.0", "ms"]
+        );
+        // summary.json carries the same.
+        let json: serde_json::Value = serde_json::to_value(&s).unwrap();
+        assert_eq!(json["tasks"][0]["plan_statuses"]["Success"], 3);
+        assert_eq!(json["tasks"][0]["segments"][1]["segment"], "descend");
     }
 }

@@ -162,6 +162,7 @@ impl Executor for ReachabilityExecutor {
                 planning_s: started.elapsed().as_secs_f64(),
                 execution_s: 0.0,
             },
+            plans: Vec::new(),
         })
     }
 }

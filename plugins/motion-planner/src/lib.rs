@@ -37,7 +37,7 @@ use pvla_executors::{BuiltinExecutor, Executor, ExecutorError, FromConfig};
 use pvla_interface::{
     Command, CommandKind, ConsumedSlot, EpisodeSpec, ExecuteRequest, ExecuteStep, ExecutionTimings,
     ExecutorDescription, ExecutorKind, Failure, FailureStage, GeometryKind, GraspPose,
-    GripperAction, GripperCommand, RobotState, SceneBox, SlotTarget,
+    GripperAction, GripperCommand, RobotState, SceneBox, SegmentPlan, SlotTarget,
 };
 use pvla_motion::RobotModel;
 
@@ -232,17 +232,6 @@ struct Episode {
     planned: Vec<SegmentPlan>,
 }
 
-/// What the planner said for one segment of the pick-and-place.
-#[derive(Debug, Clone, PartialEq)]
-pub struct SegmentPlan {
-    /// `approach`, `descend`, `lift`, `transfer`, `lower`, `retreat`.
-    pub segment: &'static str,
-    /// The planner's status (cuRobo's vocabulary), or `planner unreachable`.
-    pub status: String,
-    /// The planner's solve time (0 when it did not answer).
-    pub solve_time_s: f64,
-}
-
 /// The status a segment records when the planner did not answer.
 pub const UNREACHABLE_STATUS: &str = "planner unreachable";
 
@@ -324,14 +313,6 @@ impl MotionPlanner {
     /// What the planner said for every segment planned so far this episode.
     pub fn segment_plans(&self) -> &[SegmentPlan] {
         self.episode.as_ref().map_or(&[], |e| &e.planned)
-    }
-
-    /// Planning seconds of every segment planned so far this episode.
-    pub fn segment_planning_s(&self) -> Vec<f64> {
-        self.segment_plans()
-            .iter()
-            .map(|p| p.solve_time_s)
-            .collect()
     }
 
     /// The command of the next segment, planned from `robot`.
@@ -446,7 +427,7 @@ impl MotionPlanner {
             Ok(plan) => plan,
             Err(e @ PlannerError::Unreachable { .. }) => {
                 episode.planned.push(SegmentPlan {
-                    segment: segment.name(),
+                    segment: segment.name().to_string(),
                     status: UNREACHABLE_STATUS.to_string(),
                     solve_time_s: 0.0,
                 });
@@ -472,7 +453,7 @@ impl MotionPlanner {
             }
         };
         episode.planned.push(SegmentPlan {
-            segment: segment.name(),
+            segment: segment.name().to_string(),
             status: plan.status.clone(),
             solve_time_s: plan.solve_time_s,
         });
@@ -710,14 +691,17 @@ impl Executor for MotionPlanner {
                     done: true,
                     failure: Some(failure),
                     timings: ExecutionTimings::default(),
+                    plans: Vec::new(),
                 });
             }
         }
-        let before: f64 = self.segment_planning_s().iter().sum();
+        let before = self.segment_plans().len();
         let (segment, command) = self.next_command(&request.robot)?;
-        let planning_s = self.segment_planning_s().iter().sum::<f64>() - before;
+        // What the planner said in this call: its status and solve time,
+        // for the run's table.
+        let plans = self.segment_plans()[before..].to_vec();
         let timings = ExecutionTimings {
-            planning_s,
+            planning_s: plans.iter().map(|p| p.solve_time_s).sum(),
             execution_s: 0.0,
         };
         Ok(match command {
@@ -726,12 +710,14 @@ impl Executor for MotionPlanner {
                 done: segment == Segment::Retreat,
                 failure: None,
                 timings,
+                plans,
             },
             Err(failure) => ExecuteStep {
                 commands: Vec::new(),
                 done: true,
                 failure: Some(failure),
                 timings,
+                plans,
             },
         })
     }

@@ -169,12 +169,14 @@ impl Executor for OpenpiExecutor {
                 done: false,
                 failure: None,
                 timings,
+                plans: Vec::new(),
             },
             Err(failure) => ExecuteStep {
                 commands: Vec::new(),
                 done: true,
                 failure: Some(failure),
                 timings,
+                plans: Vec::new(),
             },
         })
     }

@@ -36,7 +36,7 @@ use glam::DVec3;
 use pvla_executors::ExecutorError;
 use pvla_interface::{
     Command, ExecuteRequest, ExecuteStep, ExecutionTimings, Failure, FailureStage, GripperAction,
-    GripperCommand, RobotState,
+    GripperCommand, RobotState, SegmentPlan,
 };
 use pvla_motion::RobotModel;
 use pvla_motion_planner::planner::{
@@ -411,12 +411,18 @@ impl Handoff {
             planning_s: plan.solve_time_s,
             execution_s: 0.0,
         };
+        let plans = vec![SegmentPlan {
+            segment: segment.to_string(),
+            status: plan.status.clone(),
+            solve_time_s: plan.solve_time_s,
+        }];
         Ok(match plan.trajectory {
             Some(t) if plan.success() => ExecuteStep {
                 commands: vec![Command::JointTrajectory(t)],
                 done: false,
                 failure: None,
                 timings,
+                plans,
             },
             _ => ExecuteStep {
                 commands: Vec::new(),
@@ -426,6 +432,7 @@ impl Handoff {
                     reason: format!("{NAME} handoff `{segment}`: {}", plan.status),
                 }),
                 timings,
+                plans,
             },
         })
     }
@@ -449,6 +456,7 @@ fn give_up(stage: FailureStage, reason: String) -> ExecuteStep {
         done: true,
         failure: Some(Failure { stage, reason }),
         timings: ExecutionTimings::default(),
+        plans: Vec::new(),
     }
 }
 
@@ -477,6 +485,7 @@ fn policy_step(step: PolicyStep) -> (ExecuteStep, Vec<f64>) {
                     done: false,
                     failure: None,
                     timings,
+                    plans: Vec::new(),
                 },
                 openings,
             )
@@ -487,6 +496,7 @@ fn policy_step(step: PolicyStep) -> (ExecuteStep, Vec<f64>) {
                 done: true,
                 failure: Some(failure),
                 timings,
+                plans: Vec::new(),
             },
             Vec::new(),
         ),

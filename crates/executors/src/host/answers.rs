@@ -133,6 +133,7 @@ mod tests {
                 reason: "slipped".into(),
             }),
             timings: Default::default(),
+            plans: Vec::new(),
         };
         let report = ApplyReport {
             robot: RobotState {

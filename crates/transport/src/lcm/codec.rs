@@ -1276,6 +1276,8 @@ fn read_command(r: &mut Reader, field: &str) -> Result<Command, TransportError> 
         .ok_or_else(|| r.error(format!("{field} of kind {kind} carries no command")))
 }
 
+/// `execute_result_t` has no field for the step's `plans` (a planner
+/// executor's per-segment statuses): they are not sent over LCM.
 fn execute_step(w: &mut Writer, s: &ExecuteStep) -> Result<(), TransportError> {
     w.i32(w.count("commands", s.commands.len())?);
     for (i, c) in s.commands.iter().enumerate() {
@@ -1305,5 +1307,6 @@ fn read_execute_step(r: &mut Reader) -> Result<ExecuteStep, TransportError> {
             planning_s,
             execution_s,
         },
+        plans: Vec::new(),
     })
 }

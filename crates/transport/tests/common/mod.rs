@@ -242,6 +242,7 @@ pub fn execute_result() -> ExecuteResult {
                 planning_s: 0.031,
                 execution_s: 2.5,
             },
+            plans: Vec::new(),
         },
     }
 }
@@ -270,6 +271,7 @@ pub fn samples() -> Vec<Message> {
                 done: false,
                 failure: None,
                 timings: ExecutionTimings::default(),
+                plans: Vec::new(),
             },
         }
         .into(),
