@@ -48,3 +48,20 @@ plugin = "$TMP/libcartesian.so"
 collision = "none"
 TOML
 run c_executor "$TMP/c_executor.toml"
+
+# The main job through the cuRobo bridge (examples/bridge_widowx_curobo.toml):
+# the curobo-planner executor over Zenoh to the sidecar, here on its numpy
+# planner double (python3 with the sidecar's packages, as .ci/run installs
+# them). The same on curobo-metal is opt-in (a 5.6 GB environment):
+# plugins/curobo-bridge/check.sh --main, into docs/results/curobo_metal/.
+"$P" robot export --out "$TMP/robot"
+python3 plugins/curobo-bridge/sidecar.py --robot "$TMP/robot/wx250s.yml" \
+    --listen tcp/127.0.0.1:7460 --backend double > "$TMP/sidecar.out" &
+SIDECAR=$!
+trap 'kill "$SIDECAR" 2>/dev/null || true; rm -rf "$TMP"' EXIT
+for _ in $(seq 60); do
+    grep -q '^ready ' "$TMP/sidecar.out" 2>/dev/null && break
+    kill -0 "$SIDECAR" 2>/dev/null || { echo "the sidecar exited"; exit 1; }
+    sleep 1
+done
+run curobo_double examples/bridge_widowx_curobo.toml

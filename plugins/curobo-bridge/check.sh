@@ -1,11 +1,25 @@
 #!/usr/bin/env bash
 # Opt-in: the sidecar, unchanged, against PyPI `curobo-metal` (a third-party
 # reimplementation of cuRobo v0.8's planner API on PyTorch CPU/MPS), with the
-# exported WidowX configuration. Builds its own venv (PyTorch wheels: several
-# GB, minutes to download and install), exports the robot, starts the sidecar
-# with --backend curobo and runs the bridge protocol tests against it.
+# exported WidowX configuration. Builds its own venv (PyTorch wheels: about
+# 5.6 GB with PyPI's CUDA-enabled torch, about 4 minutes to download and
+# install here), then
 #
-#   plugins/curobo-bridge/check.sh            # venv in ${CUROBO_VENV:-$HOME/.cache/pvla-curobo-venv}
+#   1. fk:       the exported files loaded in curobo-metal, FK against
+#                pvla-motion on 200 random joint states      -> $RESULTS/fk.txt
+#   2. segments: the 4 Bridge tasks' segments planned by curobo-metal
+#                and by pvla-motion, the same requests       -> $RESULTS/segments.txt
+#   3. with --main [pvla run args...]: the main job through the bridge
+#                (examples/bridge_widowx_curobo.toml)        -> docs/results/curobo_metal/
+#
+#   plugins/curobo-bridge/check.sh                      # 1 and 2
+#   plugins/curobo-bridge/check.sh --main --episodes 6   # and a subset of the main job
+#
+# Environment: CUROBO_VENV (default $HOME/.cache/pvla-curobo-venv),
+# CUROBO_PORT (7460), CUROBO_RESULTS (docs/results/curobo), CUROBO_EPISODES
+# (segments: oracle episodes per task, default 6). On a machine with an
+# NVIDIA GPU, point CUROBO_VENV at a venv holding real cuRobo v0.8 (installed
+# from NVlabs/curobo's repository) instead: the sidecar plans on cuda:0.
 #
 # Not part of .ci/run: the environment alone is larger than CI's budget.
 set -euo pipefail
@@ -13,26 +27,41 @@ cd "$(dirname "$0")/../.."
 
 VENV="${CUROBO_VENV:-$HOME/.cache/pvla-curobo-venv}"
 PORT="${CUROBO_PORT:-7460}"
+RESULTS="${CUROBO_RESULTS:-docs/results/curobo}"
+EPISODES="${CUROBO_EPISODES:-6}"
 KEY="pvla/planner/curobo"
+PVLA="${CARGO_TARGET_DIR:-target}/release/pvla"
+MAIN=0
+if [ "${1:-}" = "--main" ]; then
+    MAIN=1
+    shift
+fi
 
 if [ ! -x "$VENV/bin/python" ]; then
-    echo "== venv $VENV (curobo-metal, PyTorch CPU wheels)"
+    echo "== venv $VENV (curobo-metal, PyTorch)"
+    started=$(date +%s)
     python3 -m venv "$VENV"
     "$VENV/bin/pip" install -q --upgrade pip
-    # The CPU wheel index keeps the CUDA libraries out (about 1 GB instead of 5.6 GB).
-    "$VENV/bin/pip" install -q torch --index-url https://download.pytorch.org/whl/cpu \
+    # The CPU wheel index keeps the CUDA libraries out (about 1 GB instead
+    # of 5.6 GB); where only PyPI is reachable, PyPI's torch it is.
+    timeout 120 "$VENV/bin/pip" install -q torch --index-url https://download.pytorch.org/whl/cpu \
         || "$VENV/bin/pip" install -q torch
     "$VENV/bin/pip" install -q curobo-metal==1.0.1 eclipse-zenoh==1.10.2 msgpack==1.2.4 PyYAML==6.0.3
+    echo "venv built in $(( $(date +%s) - started )) s, $(du -sh "$VENV" | cut -f1)"
 fi
 "$VENV/bin/python" -c "import curobo.motion_planner, importlib.metadata as m; print('curobo-metal', m.version('curobo-metal'))"
 
-echo "== export the robot"
+cargo build -q --release -p pvla -p pvla-curobo-bridge --examples
+mkdir -p "$RESULTS"
+
+echo "== 1. the exported robot in curobo-metal: FK against pvla-motion"
+cargo run -q --release -p pvla-curobo-bridge --example fk -- --python "$VENV/bin/python" --out "$RESULTS/fk.txt"
+
+echo "== the sidecar on curobo-metal"
 OUT="$(mktemp -d)"
 trap 'kill "${SIDECAR:-0}" 2>/dev/null || true; rm -rf "$OUT"' EXIT
-cargo run -q -p pvla -- robot export --out "$OUT"
-
-echo "== sidecar on curobo-metal"
-"$VENV/bin/python" plugins/curobo-bridge/sidecar.py --robot "$OUT/wx250s.yml" \
+"$PVLA" robot export --out "$OUT/robot"
+"$VENV/bin/python" plugins/curobo-bridge/sidecar.py --robot "$OUT/robot/wx250s.yml" \
     --listen "tcp/127.0.0.1:$PORT" --key "$KEY" --backend curobo > "$OUT/sidecar.out" &
 SIDECAR=$!
 for _ in $(seq 600); do
@@ -42,6 +71,16 @@ for _ in $(seq 600); do
 done
 cat "$OUT/sidecar.out"
 
-echo "== plans through the bridge"
-PVLA_CUROBO_ENDPOINT="tcp/127.0.0.1:$PORT" PVLA_CUROBO_KEY="$KEY" \
-    cargo test -q -p pvla-curobo-bridge --test bridge -- --ignored --nocapture
+echo "== 2. the Bridge tasks' segments: curobo-metal beside pvla-motion"
+cargo run -q --release -p pvla-curobo-bridge --example segments -- \
+    --endpoint "tcp/127.0.0.1:$PORT" --key "$KEY" --episodes "$EPISODES" --out "$RESULTS/segments.txt"
+
+if [ "$MAIN" = 1 ]; then
+    echo "== 3. the main job through the bridge on curobo-metal"
+    "$PVLA" run examples/bridge_widowx_curobo.toml --out "$OUT/main" --no-overlays --quiet "$@" \
+        | tee "$OUT/table.txt"
+    mkdir -p docs/results/curobo_metal
+    cp "$OUT/main/summary.json" "$OUT/main/episodes.jsonl" docs/results/curobo_metal/
+    { echo "Command: plugins/curobo-bridge/check.sh --main $*"; cat "$OUT/table.txt"; } \
+        > docs/results/curobo_metal/table.txt
+fi

@@ -205,6 +205,24 @@ class Robot:
         return centers, self.sphere_radii
 
 
+def curobo_robot_config(config_path: str) -> dict:
+    """The exported configuration as the dict cuRobo's `MotionPlannerCfg.create`
+    takes, with `urdf_path` and `asset_root_path` made absolute: cuRobo
+    resolves relative ones against its own packaged assets, not against the
+    file that names them."""
+    try:
+        with open(config_path) as f:
+            config = yaml.safe_load(f)
+        k = config["robot_cfg"]["kinematics"]
+    except (OSError, KeyError, TypeError, yaml.YAMLError) as e:
+        raise RobotFileError(f"{config_path}: {type(e).__name__}: {e}") from None
+    here = os.path.dirname(os.path.abspath(config_path))
+    root = os.path.normpath(os.path.join(here, k.get("asset_root_path") or "."))
+    k["asset_root_path"] = root
+    k["urdf_path"] = os.path.normpath(os.path.join(root, k["urdf_path"]))
+    return config
+
+
 def _main() -> None:
     """`python3 robot.py CONFIG`: a JSON list of joint vectors on stdin, the
     tool frame's positions (a JSON list of [x, y, z]) on stdout. What the

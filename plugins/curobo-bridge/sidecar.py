@@ -111,7 +111,11 @@ class CuroboBackend:
         self._torch, self._goal, self._state = torch, GoalToolPose, JointState
         device = torch.device("cuda:0" if torch.cuda.is_available() else "cpu")
         self.device_cfg = DeviceCfg(device)
-        self.config = MotionPlannerCfg.create(robot_config, device_cfg=self.device_cfg, use_cuda_graph=False)
+        from robot import curobo_robot_config
+
+        self.config = MotionPlannerCfg.create(
+            curobo_robot_config(robot_config), device_cfg=self.device_cfg, use_cuda_graph=False
+        )
         self.planner = MotionPlanner(self.config)
         self.tool_frame = self.planner.tool_frames[-1]
         self.joint_names = list(self.planner.joint_names)
@@ -132,10 +136,11 @@ class CuroboBackend:
         t = self._torch.tensor([list(q)], dtype=self.device_cfg.dtype, device=self.device_cfg.device)
         return self._state.from_position(t, self.joint_names)
 
-    def _result(self, result) -> tuple[str, np.ndarray | None, float, float]:
+    def _result(self, result, wall_s: float) -> tuple[str, np.ndarray | None, float, float]:
         if result is None:
-            # curobo-metal's plan_pose returns None when IK rejects every attempt.
-            return "IK Fail", None, 0.0, 0.0
+            # v0.8's plan_pose returns None when IK rejects every attempt; the
+            # time it spent is then only known from the outside.
+            return "IK Fail", None, 0.0, wall_s
         success = bool(result.success.reshape(-1)[0].item())
         # v0.7 results carry a status string; v0.8's trajectory results say
         # success only, after IK succeeded (an IK failure is `None` above).
@@ -159,10 +164,14 @@ class CuroboBackend:
         goal = self._goal.from_poses({self.tool_frame: pose}, ordered_tool_frames=[self.tool_frame])
         # One plan_pose per segment; straight-line segments are planned as
         # free-space ones here (cuRobo's linear approach costs are not mapped).
-        return self._result(self.planner.plan_pose(goal, self._joint_state(start)))
+        started = time.perf_counter()
+        result = self.planner.plan_pose(goal, self._joint_state(start))
+        return self._result(result, time.perf_counter() - started)
 
     def plan_cspace(self, start, goal, velocity_scale):
-        return self._result(self.planner.plan_cspace(self._joint_state(goal), self._joint_state(start)))
+        started = time.perf_counter()
+        result = self.planner.plan_cspace(self._joint_state(goal), self._joint_state(start))
+        return self._result(result, time.perf_counter() - started)
 
 
 def _distribution_version() -> str:

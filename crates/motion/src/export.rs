@@ -86,8 +86,8 @@ pub fn urdf(description: &RobotDescription) -> Result<String, MotionError> {
         let _ = writeln!(w, "    <axis xyz=\"{}\"/>", triple(j.axis));
         let _ = writeln!(
             w,
-            "    <limit lower=\"{}\" upper=\"{}\" velocity=\"{}\" effort=\"0\"/>",
-            j.lower, j.upper, j.velocity
+            "    <limit lower=\"{}\" upper=\"{}\" velocity=\"{}\" effort=\"{}\"/>",
+            j.lower, j.upper, j.velocity, j.effort
         );
         let _ = writeln!(w, "  </joint>");
     }

@@ -50,6 +50,11 @@ pub struct JointDescription {
     pub upper: f64,
     /// Velocity limit, rad/s or m/s.
     pub velocity: f64,
+    /// Effort limit, N m or N (the URDF's `effort`, which cuRobo's loaders
+    /// require to be positive; pvla-motion plans kinematically and does not
+    /// read it). 0 when the description gives none.
+    #[serde(default)]
+    pub effort: f64,
 }
 
 /// The end-effector frame: a fixed offset from one link's frame.

@@ -389,6 +389,9 @@ fn the_curobo_planner_executor_picks_and_places_on_the_widowx_world() {
         );
         let report = result.report.as_ref().expect("the episode was driven");
         assert!(report.robot_states.len() > 1, "{task}: the arm never moved");
+        // The planner's answers reach the drive report (and so the run's
+        // records and table) through the executor's steps.
+        assert_eq!(report.plans, plans, "{task}");
         successes += usize::from(result.success);
     }
     assert!(
@@ -469,76 +472,6 @@ fn a_killed_sidecar_fails_the_episode_as_planning_and_the_run_goes_on() {
         );
         episode = (episode + 1) % 24;
         std::thread::sleep(Duration::from_millis(500));
-    }
-}
-
-/// Percentiles 50 and 90 of `v` (sorted in place), seconds.
-fn percentiles(v: &mut [f64]) -> (f64, f64) {
-    v.sort_by(f64::total_cmp);
-    let at = |p: f64| {
-        v.get(((v.len() as f64 - 1.0) * p).round() as usize)
-            .copied()
-            .unwrap_or(f64::NAN)
-    };
-    (at(0.5), at(0.9))
-}
-
-/// `check.sh`: a sidecar already running elsewhere (curobo-metal, or real
-/// cuRobo), at `PVLA_CUROBO_ENDPOINT` / `PVLA_CUROBO_KEY`, plans the 4 Bridge
-/// tasks' episodes (`PVLA_CUROBO_EPISODES` each, default 2) beside the
-/// in-process pvla-motion planner; prints success, statuses and solve-time
-/// percentiles for both.
-#[test]
-#[ignore = "needs an external sidecar: plugins/curobo-bridge/check.sh"]
-fn an_external_sidecar_plans_the_bridge_tasks_beside_pvla_motion() {
-    let endpoint = std::env::var("PVLA_CUROBO_ENDPOINT").expect("PVLA_CUROBO_ENDPOINT");
-    let key = std::env::var("PVLA_CUROBO_KEY").unwrap_or("pvla/planner/curobo".into());
-    let episodes: u32 = std::env::var("PVLA_CUROBO_EPISODES")
-        .map(|v| v.parse().expect("PVLA_CUROBO_EPISODES is a number"))
-        .unwrap_or(2);
-    let mut bridge = curobo_planner(&json!({
-        "key": key,
-        "connect": [endpoint],
-        "timeout_ms": 300_000,
-        "connect_timeout_ms": 60_000,
-    }))
-    .unwrap();
-    let mut builtin = MotionPlanner::new(Default::default()).unwrap();
-    let mut world = WidowXWorld::new(SimConfig::default()).unwrap();
-    for (name, executor) in [("bridge", &mut bridge), ("pvla-motion", &mut builtin)] {
-        let mut ok = 0;
-        let mut total = 0;
-        let mut times = Vec::new();
-        let mut statuses = std::collections::BTreeMap::<String, usize>::new();
-        for task in [
-            "spoon_on_towel",
-            "carrot_on_plate",
-            "stack_cube",
-            "eggplant_in_basket",
-        ] {
-            for e in 0..episodes {
-                let r = oracle::run_episode(
-                    &mut world,
-                    executor,
-                    &spec(task, e),
-                    CollisionSource::Depth,
-                )
-                .unwrap();
-                total += 1;
-                ok += usize::from(r.success);
-                for p in executor.segment_plans() {
-                    times.push(p.solve_time_s);
-                    *statuses.entry(p.status.clone()).or_default() += 1;
-                }
-            }
-        }
-        let (p50, p90) = percentiles(&mut times);
-        println!(
-            "{name}: {ok}/{total} episodes succeeded; {} segments planned, solve time p50 {:.3} s, p90 {:.3} s; statuses {statuses:?}",
-            times.len(),
-            p50,
-            p90
-        );
     }
 }
 
