@@ -218,6 +218,7 @@ impl Executor for Stepper {
                     reason: "no target".into(),
                 }),
                 timings: ExecutionTimings::default(),
+                plans: Vec::new(),
             });
         };
         let at = &request.robot.positions;
@@ -244,6 +245,7 @@ impl Executor for Stepper {
                 planning_s: 0.001,
                 execution_s: 0.0,
             },
+            plans: Vec::new(),
         })
     }
 }
