@@ -453,8 +453,11 @@ fn check_executor(case: Case, options: &ConformanceOptions) -> Checked {
             .instantiate(&config_text)
             .map_err(|e| format!("create failed: {e}"))
     };
-    let ready = || -> Result<(PluginInstance, ExecutorDescription), String> {
-        let mut instance = create()?;
+    // Created with `text`, described and reset: ready to execute.
+    let ready_with = |text: &str| -> Result<(PluginInstance, ExecutorDescription), String> {
+        let mut instance = library
+            .instantiate(text)
+            .map_err(|e| format!("create failed: {e}"))?;
         let description = instance
             .describe()
             .map_err(|e| format!("describe failed: {e}"))?;
@@ -463,6 +466,7 @@ fn check_executor(case: Case, options: &ConformanceOptions) -> Checked {
             .map_err(|e| format!("reset failed: {e}"))?;
         Ok((instance, description))
     };
+    let ready = || ready_with(&config_text);
     match case {
         Case::AbiVersion => Ok(format!(
             "plugin ABI {}, host ABI {}; sha256 {}",
@@ -524,15 +528,8 @@ fn check_executor(case: Case, options: &ConformanceOptions) -> Checked {
                 .as_ref()
                 .map(serde_json::Value::to_string)
                 .unwrap_or_default();
-            let mut instance = library
-                .instantiate(&failure_config)
-                .map_err(|e| format!("create with the failure config {failure_config}: {e}"))?;
-            let description = instance
-                .describe()
-                .map_err(|e| format!("describe failed: {e}"))?;
-            instance
-                .reset(&options.episode)
-                .map_err(|e| format!("reset failed: {e}"))?;
+            let (mut instance, description) = ready_with(&failure_config)
+                .map_err(|e| format!("with the failure config {failure_config}: {e}"))?;
             let request = valid_request(&description.slots)?;
             match run_episode(&mut instance, &description, request) {
                 Ok(outcome @ EpisodeOutcome::Failed { .. }) => Ok(outcome.to_string()),
