@@ -18,7 +18,7 @@
 //! a bounded number of iterations, so an unreachable target fails quickly.
 
 use glam::{DQuat, DVec3};
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
@@ -266,11 +266,7 @@ pub(crate) fn solve_many(
         let mut q0 = match start {
             0 => seed.to_vec(),
             1 => model.retract.clone(),
-            _ => model
-                .joints
-                .iter()
-                .map(|j| rng.random_range(j.lower..=j.upper))
-                .collect(),
+            _ => model.random_configuration(&mut rng),
         };
         model.clamp(&mut q0);
         let run = descend(model, target, q0, obstacles, options);

@@ -143,6 +143,14 @@ pub struct RobotModel {
 }
 
 impl RobotModel {
+    /// A configuration drawn uniformly within every joint's limits.
+    pub fn random_configuration(&self, rng: &mut impl rand::Rng) -> Vec<f64> {
+        self.joints
+            .iter()
+            .map(|j| rng.random_range(j.lower..=j.upper))
+            .collect()
+    }
+
     /// The WidowX 250s (wx250s) arm, from the shipped `robots/wx250s.toml`.
     pub fn wx250s() -> RobotModel {
         // The shipped file is checked by this crate's tests; failing here would

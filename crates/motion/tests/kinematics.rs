@@ -4,7 +4,7 @@
 
 use glam::DVec3;
 use pvla_motion::{IkOptions, IkOutcome, IkTarget, OrientationTarget, Pose, RobotModel, ik};
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 const SIMPLER_ENV_INITIAL: [f64; 6] = [-0.0184, 0.0399, 0.2224, -0.0046, 1.3652, 0.0015];
@@ -56,7 +56,7 @@ fn jacobian_matches_finite_differences() {
     let model = RobotModel::wx250s();
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     for _ in 0..20 {
-        let q = random_q(&model, &mut rng);
+        let q = model.random_configuration(&mut rng);
         let jac = model.jacobian(&q).unwrap();
         let base = model.end_effector_pose(&q).unwrap();
         let h = 1e-6;
@@ -72,14 +72,6 @@ fn jacobian_matches_finite_differences() {
     }
 }
 
-fn random_q(model: &RobotModel, rng: &mut ChaCha8Rng) -> Vec<f64> {
-    model
-        .joints
-        .iter()
-        .map(|j| rng.random_range(j.lower..=j.upper))
-        .collect()
-}
-
 #[test]
 fn ik_reaches_200_random_reachable_poses() {
     let model = RobotModel::wx250s();
@@ -87,7 +79,7 @@ fn ik_reaches_200_random_reachable_poses() {
     let options = IkOptions::default();
     let mut failures = Vec::new();
     for i in 0..200 {
-        let q_true = random_q(&model, &mut rng);
+        let q_true = model.random_configuration(&mut rng);
         let goal = model.end_effector_pose(&q_true).unwrap();
         let outcome =
             ik::solve(&model, &IkTarget::pose(goal), &model.retract, &[], &options).unwrap();

@@ -244,6 +244,16 @@ impl fmt::Display for Summary {
             }
             writeln!(f, " {avg:>9}")
         };
+        // A row of per-task counts, their sum in the last column.
+        let count_row = |f: &mut fmt::Formatter<'_>, label: &str, counts: Vec<usize>| {
+            let total: usize = counts.iter().sum();
+            row(
+                f,
+                label,
+                counts.iter().map(usize::to_string).collect(),
+                total.to_string(),
+            )
+        };
         row(
             f,
             "",
@@ -276,26 +286,19 @@ impl fmt::Display for Summary {
             ),
         )?;
         for stage in FailureStage::ALL {
-            let counts: Vec<usize> = self
-                .tasks
-                .iter()
-                .map(|t| t.failures.get(stage.as_str()).copied().unwrap_or(0))
-                .collect();
-            let total: usize = counts.iter().sum();
-            row(
+            count_row(
                 f,
                 &format!("failed at {stage}"),
-                counts.iter().map(usize::to_string).collect(),
-                total.to_string(),
+                self.tasks
+                    .iter()
+                    .map(|t| t.failures.get(stage.as_str()).copied().unwrap_or(0))
+                    .collect(),
             )?;
         }
-        let unreachable: Vec<usize> = self.tasks.iter().map(|t| t.unreachable).collect();
-        let total: usize = unreachable.iter().sum();
-        row(
+        count_row(
             f,
             "  of which unreachable",
-            unreachable.iter().map(usize::to_string).collect(),
-            total.to_string(),
+            self.tasks.iter().map(|t| t.unreachable).collect(),
         )?;
         let all = |g: fn(&TaskSummary) -> f64| {
             let n: usize = self.tasks.iter().map(|t| t.episodes).sum();
@@ -359,31 +362,22 @@ impl fmt::Display for Summary {
         }
         // A planner executor's segments: how its planner answered, and how
         // long it took per kind of segment.
-        row(
+        count_row(
             f,
             "planned segments",
             self.tasks
                 .iter()
-                .map(|t| t.plan_statuses.values().sum::<usize>().to_string())
+                .map(|t| t.plan_statuses.values().sum())
                 .collect(),
-            self.tasks
-                .iter()
-                .flat_map(|t| t.plan_statuses.values())
-                .sum::<usize>()
-                .to_string(),
         )?;
         for status in &statuses {
-            let counts: Vec<usize> = self
-                .tasks
-                .iter()
-                .map(|t| t.plan_statuses.get(status).copied().unwrap_or(0))
-                .collect();
-            let total: usize = counts.iter().sum();
-            row(
+            count_row(
                 f,
                 &format!("  plans: {status}"),
-                counts.iter().map(usize::to_string).collect(),
-                total.to_string(),
+                self.tasks
+                    .iter()
+                    .map(|t| t.plan_statuses.get(status).copied().unwrap_or(0))
+                    .collect(),
             )?;
         }
         let segments: Vec<&str> =

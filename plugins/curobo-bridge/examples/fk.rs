@@ -19,7 +19,7 @@ use std::process::{Command, Stdio};
 
 use glam::{DQuat, DVec3};
 use pvla_motion::{RobotDescription, RobotModel};
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Deserialize;
 
@@ -67,13 +67,7 @@ fn run() -> Result<bool, String> {
     let model = RobotModel::wx250s();
     let mut rng = ChaCha8Rng::seed_from_u64(SEED);
     let qs: Vec<Vec<f64>> = (0..STATES)
-        .map(|_| {
-            model
-                .joints
-                .iter()
-                .map(|j| rng.random_range(j.lower..=j.upper))
-                .collect()
-        })
+        .map(|_| model.random_configuration(&mut rng))
         .collect();
     let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("curobo_fk.py");
     let mut child = Command::new(&python)

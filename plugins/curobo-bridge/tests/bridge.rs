@@ -26,7 +26,7 @@ use pvla_motion_planner::{MotionPlanner, PlannerError};
 use pvla_transport::ZenohConfig;
 use pvla_widowx_sim::oracle;
 use pvla_widowx_sim::world::{SimConfig, WidowXWorld};
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde_json::json;
 
@@ -104,13 +104,7 @@ fn the_exported_files_give_pvla_motions_forward_kinematics() {
     let model = RobotModel::wx250s();
     let mut rng = ChaCha8Rng::seed_from_u64(15);
     let qs: Vec<Vec<f64>> = (0..200)
-        .map(|_| {
-            model
-                .joints
-                .iter()
-                .map(|j| rng.random_range(j.lower..=j.upper))
-                .collect()
-        })
+        .map(|_| model.random_configuration(&mut rng))
         .collect();
     let script = pvla_curobo_bridge::sidecar_script().with_file_name("robot.py");
     let mut child = Command::new("python3")
