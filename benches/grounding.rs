@@ -12,14 +12,14 @@
 #![allow(clippy::unwrap_used)]
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
-use pointing_vla::grounding::backbone::Expert;
-use pointing_vla::grounding::dataset::{Dataset, Sample, write_synthetic};
-use pointing_vla::grounding::embedded::DecodeOptions;
+use pointing_vla::backbone::Expert;
+use pointing_vla::backbone::embedded::DecodeOptions;
+use pointing_vla::backbone::tokenizer::{EOS, Tokenizer};
 use pointing_vla::grounding::losses::LossWeights;
 use pointing_vla::grounding::model::{GroundingModel, ModelConfig};
-use pointing_vla::grounding::objective::{expert_loss, prompts, text_example};
-use pointing_vla::grounding::tokenizer::{EOS, Tokenizer};
-use pointing_vla::grounding::train::{optimizer_step, trainable_vars};
+use pointing_vla::training::dataset::{Dataset, Sample, write_synthetic};
+use pointing_vla::training::objective::{expert_loss, prompts, text_example};
+use pointing_vla::training::train::{optimizer_step, trainable_vars};
 
 struct Fixture {
     _dir: tempfile::TempDir,

@@ -1,5 +1,5 @@
 //! Qwen2.5-VL backbone on the CPU (criterion), on the tiny reference fixture
-//! model of `crates/grounding/tests/fixtures/qwen2_5_vl` (197k parameters).
+//! model of `crates/backbone/tests/fixtures/qwen2_5_vl` (197k parameters).
 //!
 //! * `encode`: one `Backbone::encode` (preprocessing, vision tower, language
 //!   model) of the 40x30 image (6 visual tokens, 240-token sequence) and of the
@@ -8,17 +8,17 @@
 //!   (throughput in tokens per second, prefill included), against the same
 //!   prompt's encode alone, so the ratio isolates the 16 decoding steps.
 //!
-//! The real 3B model is not available here; see crates/grounding/README.md.
+//! The real 3B model is not available here; see crates/backbone/README.md.
 #![allow(clippy::unwrap_used)]
 
 use std::path::{Path, PathBuf};
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
-use pointing_vla::grounding::backbone::Backbone;
-use pointing_vla::grounding::qwen2_5_vl::{Qwen25Vl, Qwen25VlOptions, open_qwen2_5_vl};
+use pointing_vla::backbone::Backbone;
+use pointing_vla::backbone::qwen2_5_vl::{Qwen25Vl, Qwen25VlOptions, open_qwen2_5_vl};
 
 fn fixtures() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("crates/grounding/tests/fixtures/qwen2_5_vl")
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("crates/backbone/tests/fixtures/qwen2_5_vl")
 }
 
 fn load(model: &str, case: &str) -> (Qwen25Vl, image::RgbImage, String) {

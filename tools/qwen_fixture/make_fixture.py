@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Reference fixtures for the Rust Qwen2.5-VL backbone (crates/grounding/src/qwen2_5_vl).
+"""Reference fixtures for the Rust Qwen2.5-VL backbone (crates/backbone/src/qwen2_5_vl).
 
 Builds a tiny Qwen2.5-VL (random weights, fixed seed), a small byte-level BPE
 tokenizer with Qwen's special tokens, and records what the Hugging Face
@@ -10,7 +10,7 @@ after layer 1 and the last, normed), the logits, and 16 greedily generated
 tokens with repetition penalty 1.0 and 1.05 (Embodied-R1's value).
 
 Two models and two cases are written under
-crates/grounding/tests/fixtures/qwen2_5_vl/:
+crates/backbone/tests/fixtures/qwen2_5_vl/:
 
 * model_sharded/: f32 weights as transformers 5.x saves them
   (`model.visual.*`, `model.language_model.*`), split into two shards with
@@ -65,7 +65,7 @@ from transformers.models.qwen2_vl.image_processing_pil_qwen2_vl import Qwen2VLIm
 from transformers.models.qwen2_vl.video_processing_qwen2_vl import Qwen2VLVideoProcessor
 
 ROOT = Path(__file__).resolve().parents[2]
-OUT = ROOT / "crates/grounding/tests/fixtures/qwen2_5_vl"
+OUT = ROOT / "crates/backbone/tests/fixtures/qwen2_5_vl"
 SEED = 20261213
 
 # Qwen2.5-VL's special tokens, in Qwen's order (appended after the BPE vocabulary).

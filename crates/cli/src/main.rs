@@ -38,8 +38,10 @@ enum Command {
     /// Run a pipeline over its episodes and print the success table.
     Run(commands::run::Args),
     /// Train the grounding experts through the configured stage schedule.
+    #[cfg(feature = "training")]
     Train(commands::train::Args),
     /// Score typed heads and the text-coordinate baseline on a data set.
+    #[cfg(feature = "training")]
     Eval(commands::eval::Args),
     /// The WidowX Bridge simulator: oracle success table, renders.
     Sim(commands::sim::Args),
@@ -71,7 +73,9 @@ fn main() -> ExitCode {
         Command::Plugins(args) => commands::plugins::run(args),
         Command::Plugin(args) => commands::plugin::run(args),
         Command::Run(args) => commands::run::run(args),
+        #[cfg(feature = "training")]
         Command::Train(args) => commands::train::run(args),
+        #[cfg(feature = "training")]
         Command::Eval(args) => commands::eval::run(args),
         Command::Sim(args) => commands::sim::run(args),
         Command::Dataset(args) => commands::dataset::run(args),

@@ -21,7 +21,7 @@ use candle_nn::{Embedding, Linear, VarBuilder};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{GroundingError, Result};
-use crate::layers::{Mlp, key_padding_mask, softmax};
+use pvla_backbone::layers::{Mlp, key_padding_mask, softmax};
 
 /// Sizes of the adapter.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

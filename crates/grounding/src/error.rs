@@ -1,24 +1,13 @@
-//! The one error type of the grounding crate.
+//! The one error type of the typed-heads crate.
 
 use std::path::PathBuf;
 
-/// Everything that can go wrong while encoding, reading out, training or evaluating.
+/// Everything that can go wrong while reading out typed heads or loading and saving them.
 #[derive(Debug, thiserror::Error)]
 pub enum GroundingError {
     /// A tensor operation failed inside candle.
     #[error("tensor operation failed: {0}")]
     Tensor(#[from] candle_core::Error),
-    /// The input image does not have the size the backbone was built for.
-    #[error(
-        "image is {got_width}x{got_height} but the backbone `{backbone}` expects {want_width}x{want_height}"
-    )]
-    ImageSize {
-        backbone: String,
-        got_width: u32,
-        got_height: u32,
-        want_width: u32,
-        want_height: u32,
-    },
     /// A tensor that feeds a head holds NaN or infinity.
     #[error("{what} contains a non-finite value ({value}) at flat index {index}")]
     NonFinite {
@@ -49,22 +38,12 @@ pub enum GroundingError {
     /// A checkpoint holds a tensor the model does not know (a renamed or foreign head).
     #[error("checkpoint {file}: tensor `{tensor}` is not part of the model")]
     UnexpectedTensor { file: PathBuf, tensor: String },
-    /// A checkpoint directory lacks a file the backbone needs.
-    #[error("checkpoint directory {dir}: {file} is missing; {hint}")]
-    MissingCheckpointFile {
-        dir: PathBuf,
-        file: String,
-        hint: String,
-    },
     /// Reading or writing a file failed.
     #[error("{path}: {source}")]
     Io {
         path: PathBuf,
         source: std::io::Error,
     },
-    /// An image file could not be decoded.
-    #[error("{path}: cannot decode image: {message}")]
-    Image { path: PathBuf, message: String },
     /// A JSON or TOML document is malformed or violates the schema.
     #[error("{path}: {message}")]
     Format { path: PathBuf, message: String },
@@ -85,6 +64,9 @@ pub enum GroundingError {
     /// The model has no component for the requested operation.
     #[error("{0}")]
     Unsupported(String),
+    /// The backbone failed (loading, encoding, generating).
+    #[error(transparent)]
+    Backbone(#[from] pvla_backbone::BackboneError),
     /// A query could not be built from its template.
     #[error(transparent)]
     Query(#[from] pvla_contracts::ContractsError),

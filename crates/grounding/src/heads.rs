@@ -32,7 +32,7 @@ use pvla_geometry::HeatmapPeak;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{GroundingError, Result};
-use crate::layers::{LayerNorm, key_padding_mask, softmax};
+use pvla_backbone::layers::{LayerNorm, key_padding_mask, softmax};
 
 /// Sizes of the heads.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

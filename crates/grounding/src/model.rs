@@ -25,15 +25,15 @@ use pvla_contracts::template::{
 use serde::{Deserialize, Serialize};
 
 use crate::adapter::{AdapterConfig, AdapterOutput, ExpertQueries, GroundingAdapter};
-use crate::backbone::{Backbone, BatchedOutput, Expert};
-use crate::embedded::{EmbeddedBackbone, EmbeddedConfig};
 use crate::error::{GroundingError, Result};
 use crate::heads::{
     HeadsConfig, OfgHead, PointingHead, VtgHead, attention_readout, attention_visual_scores,
     heatmap_peaks,
 };
-use crate::init::SeededVarMap;
-use crate::tokenizer::Tokenizer;
+use pvla_backbone::embedded::{EmbeddedBackbone, EmbeddedConfig};
+use pvla_backbone::init::SeededVarMap;
+use pvla_backbone::tokenizer::Tokenizer;
+use pvla_backbone::{Backbone, BatchedOutput, Expert};
 
 /// Everything needed to rebuild a model's structure (`model.json`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -297,7 +297,7 @@ impl GroundingModel {
         e: Expert,
     ) -> Result<BatchedOutput> {
         self.has(e)?;
-        self.backbone.encode_batch(images, prompts, Some(e))
+        Ok(self.backbone.encode_batch(images, prompts, Some(e))?)
     }
 
     /// The adapter readout of expert `e` (not VTG).
@@ -380,7 +380,7 @@ impl GroundingModel {
     pub fn decode(&self, out: &HeadOutput) -> Result<Vec<Prediction>> {
         Ok(match out {
             HeadOutput::Points(t) => {
-                crate::backbone::ensure_finite("pointing output", t)?;
+                pvla_backbone::ensure_finite("pointing output", t)?;
                 t.to_vec2::<f32>()?
                     .into_iter()
                     .map(|p| Prediction::Point([p[0], p[1]]))
@@ -395,14 +395,14 @@ impl GroundingModel {
                     .collect()
             }
             HeadOutput::Trajectories(t) => {
-                crate::backbone::ensure_finite("VTG output", t)?;
+                pvla_backbone::ensure_finite("VTG output", t)?;
                 t.to_vec3::<f32>()?
                     .into_iter()
                     .map(|w| Prediction::Trajectory(w.into_iter().map(|p| [p[0], p[1]]).collect()))
                     .collect()
             }
             HeadOutput::Attention(t) => {
-                crate::backbone::ensure_finite("attention scores", t)?;
+                pvla_backbone::ensure_finite("attention scores", t)?;
                 let c = &self.cfg.backbone;
                 attention_readout(t, c.grid(), (c.image_width, c.image_height))?
                     .into_iter()

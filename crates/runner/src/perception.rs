@@ -18,14 +18,14 @@ use std::collections::BTreeMap;
 use std::time::Instant;
 
 use candle_core::Device;
+use pvla_backbone::embedded::DecodeOptions;
+use pvla_backbone::qwen2_5_vl::preprocess::smart_resize;
+use pvla_backbone::qwen2_5_vl::{Qwen25Vl, Qwen25VlOptions, open_qwen2_5_vl};
+use pvla_backbone::{Expert, TextGenerator};
 use pvla_contracts::{
     Backbone, ContractsError, GeometryKind, HeadSpec, Heatmap, Pipeline, RgbImage, Slot, TextOutput,
 };
-use pvla_grounding::backbone::{Expert, TextGenerator};
-use pvla_grounding::embedded::DecodeOptions;
 use pvla_grounding::model::{GroundingModel, Prediction};
-use pvla_grounding::qwen2_5_vl::preprocess::smart_resize;
-use pvla_grounding::qwen2_5_vl::{Qwen25Vl, Qwen25VlOptions, open_qwen2_5_vl};
 use pvla_grounding::text_baseline::{self, Parsed};
 
 use crate::{Result, RunnerError};
@@ -108,7 +108,7 @@ impl Perception {
                 &checkpoint.value,
                 Qwen25VlOptions {
                     device: Device::cuda_if_available(0)
-                        .map_err(pvla_grounding::GroundingError::from)?,
+                        .map_err(pvla_backbone::BackboneError::from)?,
                     ..Qwen25VlOptions::default()
                 },
             )?)),

@@ -301,7 +301,7 @@ fn describe(pipeline: &Pipeline, report: &CheckReport) -> String {
         Backbone::Qwen25Vl { checkpoint } => {
             let _ = writeln!(s, "  qwen2_5_vl, checkpoint {}", checkpoint.value.display());
             // The weights are fetched separately: their absence is a warning, not an error.
-            if let Err(e) = pvla_grounding::qwen2_5_vl::CheckpointFiles::locate(&checkpoint.value) {
+            if let Err(e) = pvla_backbone::qwen2_5_vl::CheckpointFiles::locate(&checkpoint.value) {
                 let _ = writeln!(s, "  warning: {e}");
             }
         }

@@ -3,11 +3,11 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use pvla_grounding::eval::EvalConfig;
+use pvla_training::eval::EvalConfig;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// The evaluation configuration (see the `pvla_grounding::eval` docs).
+    /// The evaluation configuration (see the `pvla_training::eval` docs).
     pub config: PathBuf,
 }
 

@@ -2,6 +2,7 @@
 
 pub mod check;
 pub mod dataset;
+#[cfg(feature = "training")]
 pub mod eval;
 pub mod plugin;
 pub mod plugins;
@@ -9,4 +10,5 @@ pub mod robot;
 pub mod run;
 pub mod serve;
 pub mod sim;
+#[cfg(feature = "training")]
 pub mod train;

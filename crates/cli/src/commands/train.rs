@@ -3,11 +3,11 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use pvla_grounding::train::{TrainConfig, Trainer};
+use pvla_training::train::{TrainConfig, Trainer};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// The training configuration (see the `pvla_grounding::train` docs).
+    /// The training configuration (see the `pvla_training::train` docs).
     pub config: PathBuf,
     /// Hide the progress bar.
     #[arg(long)]

@@ -1,7 +1,7 @@
 //! Evaluation of typed heads and the text-coordinate baseline on a data set.
 //!
 //! Per head, on the target each sample asks of it
-//! ([`crate::model::QueryTarget::for_expert`]): a PLACE is scored on the goal
+//! ([`pvla_grounding::model::QueryTarget::for_expert`]): a PLACE is scored on the goal
 //! (PIB on `goal_bbox`, PIM on `goal_mask`), a PICK on the functional part
 //! (PIB on `part_bbox`, PIM on `part_mask`); Pointing answers places, OFG
 //! picks, the attention readout and the text baseline both, alternating. VTG
@@ -15,13 +15,13 @@ use std::fmt;
 
 use serde::Serialize;
 
-use crate::backbone::Expert;
 use crate::dataset::Sample;
-use crate::error::{GroundingError, Result};
-use crate::metrics::{Rate, point_in_box, point_in_mask, trajectory_errors, vabench_v};
-use crate::model::{GroundingModel, Prediction};
+use crate::error::{Result, TrainingError};
 use crate::objective::{prompts, target_region, text_example};
-use crate::text_baseline::{Parsed, parse};
+use pvla_backbone::Expert;
+use pvla_grounding::metrics::{Rate, point_in_box, point_in_mask, trajectory_errors, vabench_v};
+use pvla_grounding::model::{GroundingModel, Prediction};
+use pvla_grounding::text_baseline::{Parsed, parse};
 
 /// What `pvla eval` can score.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -40,7 +40,7 @@ impl HeadKind {
         }
         Expert::parse(name)
             .map(HeadKind::Typed)
-            .map_err(|_| GroundingError::Unknown {
+            .map_err(|_| TrainingError::Unknown {
                 what: "head kind",
                 name: name.to_string(),
                 known: "pointing, ofg, vtg, attention, text".into(),
@@ -219,7 +219,7 @@ fn evaluate_text(
         let out = model.backbone().generate_with(
             &s.image,
             &prompt,
-            crate::embedded::DecodeOptions {
+            pvla_backbone::embedded::DecodeOptions {
                 max_new_tokens,
                 ..Default::default()
             },
@@ -334,8 +334,8 @@ fn default_tokens() -> usize {
 impl EvalConfig {
     /// Reads a TOML file; relative paths are resolved against its directory.
     pub fn load(path: &std::path::Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).map_err(|e| GroundingError::io(path, e))?;
-        let mut cfg: EvalConfig = toml::from_str(&text).map_err(|e| GroundingError::Format {
+        let text = std::fs::read_to_string(path).map_err(|e| TrainingError::io(path, e))?;
+        let mut cfg: EvalConfig = toml::from_str(&text).map_err(|e| TrainingError::Format {
             path: path.to_path_buf(),
             message: e.to_string(),
         })?;

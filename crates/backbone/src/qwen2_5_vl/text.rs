@@ -12,7 +12,7 @@ use candle_nn::{Embedding, Linear, VarBuilder};
 
 use super::config::TextConfig;
 use super::layers::{RmsNorm, SwiGlu, apply_rotary, attention, cos_sin};
-use crate::error::{GroundingError, Result};
+use crate::error::{BackboneError, Result};
 use crate::layers::KvCache;
 use crate::lora::{ExpertLora, LayerLora, LoraConfig, LoraWeights};
 
@@ -233,7 +233,7 @@ impl TextModel {
     /// Token embeddings [1, L, D] of `ids`.
     pub fn embed(&self, ids: &[u32], device: &Device) -> Result<Tensor> {
         if let Some(&bad) = ids.iter().find(|&&t| t as usize >= self.cfg.vocab_size) {
-            return Err(GroundingError::Shape {
+            return Err(BackboneError::Shape {
                 what: format!("token id {bad}"),
                 got: vec![bad as usize],
                 expected: format!("an id below vocab_size = {}", self.cfg.vocab_size),

@@ -64,17 +64,17 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::backbone::Expert;
 use crate::dataset::{Dataset, Sample};
-use crate::error::{GroundingError, Result};
+use crate::error::{Result, TrainingError};
 use crate::eval::{EvalReport, HeadKind, evaluate};
 use crate::grpo::{GrpoConfig, GrpoStats, grpo_loss};
-use crate::heads::PointingHead;
-use crate::losses::LossWeights;
-use crate::model::{GroundingModel, ModelConfig};
 use crate::objective::{expert_loss_with, prompts, text_loss};
 use crate::optim::{AdamWParams, CheckpointedAdamW};
-use crate::tokenizer::Tokenizer;
+use pvla_backbone::Expert;
+use pvla_backbone::tokenizer::Tokenizer;
+use pvla_grounding::heads::PointingHead;
+use pvla_grounding::losses::LossWeights;
+use pvla_grounding::model::{GroundingModel, ModelConfig};
 
 /// AdamW and its schedule.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -233,8 +233,8 @@ fn default_batch() -> usize {
 impl TrainConfig {
     /// Reads and validates a TOML file; relative paths are resolved against its directory.
     pub fn load(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).map_err(|e| GroundingError::io(path, e))?;
-        let mut cfg: TrainConfig = toml::from_str(&text).map_err(|e| GroundingError::Format {
+        let text = std::fs::read_to_string(path).map_err(|e| TrainingError::io(path, e))?;
+        let mut cfg: TrainConfig = toml::from_str(&text).map_err(|e| TrainingError::Format {
             path: path.to_path_buf(),
             message: e.to_string(),
         })?;
@@ -256,14 +256,10 @@ impl TrainConfig {
     /// Rejects empty schedules, zero batch sizes and stages that train nothing.
     pub fn validate(&self) -> Result<()> {
         if self.batch_size == 0 {
-            return Err(GroundingError::config(
-                "batch_size",
-                0,
-                "must be at least 1",
-            ));
+            return Err(TrainingError::config("batch_size", 0, "must be at least 1"));
         }
         if self.stages.is_empty() {
-            return Err(GroundingError::config(
+            return Err(TrainingError::config(
                 "stage",
                 "[]",
                 "at least one [[stage]] is required",
@@ -272,21 +268,21 @@ impl TrainConfig {
         for (i, s) in self.stages.iter().enumerate() {
             let field = |f: &str| format!("stage[{i}] ({}).{f}", s.name);
             if s.train.is_empty() {
-                return Err(GroundingError::config(
+                return Err(TrainingError::config(
                     &field("train"),
                     "[]",
                     "names no parameter group",
                 ));
             }
             if s.kind != StageKind::Text && s.experts.is_empty() {
-                return Err(GroundingError::config(
+                return Err(TrainingError::config(
                     &field("experts"),
                     "[]",
                     "a non-text stage needs experts",
                 ));
             }
             if let Some(e) = s.experts.iter().find(|e| !self.model.experts.contains(e)) {
-                return Err(GroundingError::config(
+                return Err(TrainingError::config(
                     &field("experts"),
                     e,
                     "the model does not carry this expert",
@@ -294,21 +290,21 @@ impl TrainConfig {
             }
             if s.kind == StageKind::Grpo {
                 if s.experts != [Expert::Pointing] {
-                    return Err(GroundingError::config(
+                    return Err(TrainingError::config(
                         &field("experts"),
                         format!("{:?}", s.experts),
                         "GRPO refines the pointing expert only",
                     ));
                 }
                 if s.train.iter().any(|g| g != "head" && g != "head.pointing") {
-                    return Err(GroundingError::config(
+                    return Err(TrainingError::config(
                         &field("train"),
                         format!("{:?}", s.train),
                         "GRPO acts on the pointing head only (its frozen copy is the KL reference)",
                     ));
                 }
                 if s.grpo.samples < 2 || s.grpo.rho.is_nan() || s.grpo.rho <= 0.0 {
-                    return Err(GroundingError::config(
+                    return Err(TrainingError::config(
                         &field("grpo"),
                         format!("{:?}", s.grpo),
                         "needs samples >= 2 and rho > 0",
@@ -335,7 +331,7 @@ pub fn resolve_groups(model: &GroundingModel, stage: &StageConfig) -> Result<Vec
         } else if groups.contains_key(g) {
             out.insert(g.clone());
         } else {
-            return Err(GroundingError::Unknown {
+            return Err(TrainingError::Unknown {
                 what: "parameter group",
                 name: g.clone(),
                 known: groups.keys().cloned().collect::<Vec<_>>().join(", "),
@@ -375,7 +371,7 @@ pub fn optimizer_step(
     }
     let norm = sq.sqrt();
     if !norm.is_finite() {
-        return Err(GroundingError::NonFinite {
+        return Err(TrainingError::NonFinite {
             what: "gradient norm".into(),
             value: norm as f32,
             index: 0,
@@ -416,7 +412,7 @@ fn pointing_tensors(model: &GroundingModel) -> Result<HashMap<String, Tensor>> {
     let map = model
         .groups()
         .get("head.pointing")
-        .ok_or_else(|| GroundingError::Unsupported("the model has no pointing head".into()))?;
+        .ok_or_else(|| TrainingError::Unsupported("the model has no pointing head".into()))?;
     map.data()
         .lock()
         .expect("var map lock poisoned")
@@ -431,7 +427,11 @@ fn reference_head(
     tensors: HashMap<String, Tensor>,
 ) -> Result<PointingHead> {
     let vb = VarBuilder::from_tensors(tensors, candle_core::DType::F32, model.device());
-    PointingHead::new(&model.config().heads, model.config().adapter.dim, vb)
+    Ok(PointingHead::new(
+        &model.config().heads,
+        model.config().adapter.dim,
+        vb,
+    )?)
 }
 
 /// One GRPO step's loss on `batch` against the reference head.
@@ -533,8 +533,8 @@ impl Trainer {
         if !(self.cfg.resume && p.exists()) {
             return Ok(TrainState { stage: 0, step: 0 });
         }
-        let text = std::fs::read_to_string(&p).map_err(|e| GroundingError::io(&p, e))?;
-        serde_json::from_str(&text).map_err(|e| GroundingError::Format {
+        let text = std::fs::read_to_string(&p).map_err(|e| TrainingError::io(&p, e))?;
+        serde_json::from_str(&text).map_err(|e| TrainingError::Format {
             path: p.clone(),
             message: e.to_string(),
         })
@@ -572,11 +572,11 @@ impl Trainer {
             }
         }
         let p = dir.join("train_state.json");
-        let text = serde_json::to_string(&state).map_err(|e| GroundingError::Format {
+        let text = serde_json::to_string(&state).map_err(|e| TrainingError::Format {
             path: p.clone(),
             message: e.to_string(),
         })?;
-        std::fs::write(&p, text).map_err(|e| GroundingError::io(&p, e))
+        std::fs::write(&p, text).map_err(|e| TrainingError::io(&p, e))
     }
 
     fn log(&self, value: serde_json::Value) -> Result<()> {
@@ -586,8 +586,8 @@ impl Trainer {
             .create(true)
             .append(true)
             .open(&p)
-            .map_err(|e| GroundingError::io(&p, e))?;
-        writeln!(f, "{value}").map_err(|e| GroundingError::io(&p, e))
+            .map_err(|e| TrainingError::io(&p, e))?;
+        writeln!(f, "{value}").map_err(|e| TrainingError::io(&p, e))
     }
 
     /// Scores the heads a stage trains on the evaluation set.
@@ -614,7 +614,7 @@ impl Trainer {
         max_steps: Option<usize>,
     ) -> Result<TrainSummary> {
         let mut budget = max_steps;
-        std::fs::create_dir_all(&self.cfg.out).map_err(|e| GroundingError::io(&self.cfg.out, e))?;
+        std::fs::create_dir_all(&self.cfg.out).map_err(|e| TrainingError::io(&self.cfg.out, e))?;
         let start = self.resume_state()?;
         let mut summary = TrainSummary {
             final_loss: Vec::new(),
@@ -650,7 +650,7 @@ impl Trainer {
                 let p = self.reference_path();
                 Some(
                     candle_core::safetensors::load(&p, self.model.device()).map_err(|e| {
-                        GroundingError::Format {
+                        TrainingError::Format {
                             path: p.clone(),
                             message: format!("cannot read the GRPO reference head: {e}"),
                         }
@@ -746,7 +746,7 @@ impl Trainer {
                 };
                 last_loss = f64::from(loss.to_scalar::<f32>()?);
                 if !last_loss.is_finite() {
-                    return Err(GroundingError::NonFinite {
+                    return Err(TrainingError::NonFinite {
                         what: format!("loss of stage `{}` at step {step}", stage.name),
                         value: last_loss as f32,
                         index: 0,

@@ -8,9 +8,9 @@
 //!
 //! ```
 //! use candle_core::Device;
-//! use pvla_grounding::backbone::Backbone;
-//! use pvla_grounding::embedded::{EmbeddedBackbone, EmbeddedConfig};
-//! use pvla_grounding::tokenizer::Tokenizer;
+//! use pvla_backbone::Backbone;
+//! use pvla_backbone::embedded::{EmbeddedBackbone, EmbeddedConfig};
+//! use pvla_backbone::tokenizer::Tokenizer;
 //!
 //! let cfg = EmbeddedConfig::tiny();
 //! let tok = Tokenizer::build(["put carrot on plate"], 1, 64);
@@ -32,7 +32,7 @@ use crate::backbone::{
     Backbone, BackboneOutput, BatchedOutput, Expert, Generation, TextGenerator, check_image_size,
     image_tensor,
 };
-use crate::error::{GroundingError, Result};
+use crate::error::{BackboneError, Result};
 use crate::init::SeededVarMap;
 use crate::layers::{Block, KvCache, LayerNorm, causal_mask};
 use crate::lora::{ExpertLora, LoraConfig};
@@ -128,7 +128,7 @@ impl EmbeddedConfig {
             || !(self.image_width as usize).is_multiple_of(self.patch_size)
             || !(self.image_height as usize).is_multiple_of(self.patch_size)
         {
-            return Err(GroundingError::config(
+            return Err(BackboneError::config(
                 "backbone.patch_size",
                 self.patch_size,
                 &format!(
@@ -146,7 +146,7 @@ impl EmbeddedConfig {
             ("backbone.hidden", self.hidden, self.heads),
         ] {
             if heads == 0 || !dim.is_multiple_of(heads) {
-                return Err(GroundingError::config(
+                return Err(BackboneError::config(
                     field,
                     dim,
                     &format!("must be divisible by the {heads} heads"),
@@ -154,7 +154,7 @@ impl EmbeddedConfig {
             }
         }
         if self.hidden_layer == 0 || self.hidden_layer > self.layers {
-            return Err(GroundingError::config(
+            return Err(BackboneError::config(
                 "backbone.hidden_layer",
                 self.hidden_layer,
                 &format!("must be in 1..={}", self.layers),
@@ -162,7 +162,7 @@ impl EmbeddedConfig {
         }
         let (gh, gw) = self.grid();
         if self.max_positions <= gh * gw {
-            return Err(GroundingError::config(
+            return Err(BackboneError::config(
                 "backbone.max_positions",
                 self.max_positions,
                 &format!("must exceed the {} visual tokens", gh * gw),
@@ -361,7 +361,7 @@ impl EmbeddedBackbone {
         match expert {
             None => Ok(None),
             Some(e) => self.loras.get(&e).map(Some).ok_or_else(|| {
-                GroundingError::Unsupported(format!(
+                BackboneError::Unsupported(format!(
                     "the backbone has no LoRA state for expert `{e}`"
                 ))
             }),
@@ -386,7 +386,7 @@ impl EmbeddedBackbone {
 
     fn check_positions(&self, n: usize) -> Result<()> {
         if n > self.cfg.max_positions {
-            return Err(GroundingError::Shape {
+            return Err(BackboneError::Shape {
                 what: "multimodal sequence".into(),
                 got: vec![n],
                 expected: format!("at most max_positions = {} tokens", self.cfg.max_positions),

@@ -9,15 +9,15 @@
 use candle_core::{D, DType, Device, IndexOp, Tensor};
 use pvla_contracts::TextOutput;
 
-use crate::backbone::Expert;
 use crate::dataset::Sample;
-use crate::error::{GroundingError, Result};
-use crate::heads::patch_index;
-use crate::losses::{self, LossWeights};
-use crate::metrics::Mask;
-use crate::model::{GroundingModel, HeadOutput, QueryTarget};
-use crate::text_baseline::{self, format_answer};
-use crate::tokenizer::{BOS, EOS, PAD};
+use crate::error::{Result, TrainingError};
+use pvla_backbone::Expert;
+use pvla_backbone::tokenizer::{BOS, EOS, PAD};
+use pvla_grounding::heads::patch_index;
+use pvla_grounding::losses::{self, LossWeights};
+use pvla_grounding::metrics::Mask;
+use pvla_grounding::model::{GroundingModel, HeadOutput, QueryTarget};
+use pvla_grounding::text_baseline::{self, format_answer};
 
 /// The queries of `batch` for expert `e` (see [`QueryTarget::for_expert`]).
 pub fn prompts(batch: &[&Sample], e: Expert) -> Result<Vec<String>> {
@@ -27,7 +27,7 @@ pub fn prompts(batch: &[&Sample], e: Expert) -> Result<Vec<String>> {
 /// The query of sample `s` for expert `e` (`None`: the text baseline).
 pub fn query(s: &Sample, e: Option<Expert>) -> Result<String> {
     let r = &s.record;
-    QueryTarget::for_expert(e, r.id).query(&r.instruction, &r.source, &r.goal)
+    Ok(QueryTarget::for_expert(e, r.id).query(&r.instruction, &r.source, &r.goal)?)
 }
 
 /// The normalized point a sample asks of expert `e` (`None`: the text
@@ -81,7 +81,7 @@ fn distractor_cells(s: &Sample, source: &[f32], h: usize, w: usize) -> Vec<f32> 
                 .record
                 .distractors
                 .iter()
-                .any(|d| crate::metrics::point_in_box(p, d.bbox));
+                .any(|d| pvla_grounding::metrics::point_in_box(p, d.bbox));
             out.push(if inside && source[i * w + j] == 0.0 {
                 1.0
             } else {
@@ -173,7 +173,7 @@ pub fn expert_loss_with(
             let mut flat = Vec::new();
             for s in batch {
                 if s.record.trace.len() != n_t {
-                    return Err(GroundingError::Shape {
+                    return Err(TrainingError::Shape {
                         what: format!("trace of sample {}", s.record.id),
                         got: vec![s.record.trace.len()],
                         expected: format!("{n_t} waypoints"),

@@ -17,7 +17,7 @@ use candle_nn::VarBuilder;
 use candle_nn::var_builder::SimpleBackend;
 use serde::Deserialize;
 
-use crate::error::{GroundingError, Result};
+use crate::error::{BackboneError, Result};
 
 /// The Hugging Face id of the final Embodied-R1 model (REFERENCE.md).
 pub const EMBODIED_R1_HF_ID: &str = "IffYuan/Embodied-R1-3B-v1";
@@ -66,13 +66,13 @@ struct Index {
 impl CheckpointFiles {
     /// Locates every file and reads the tensor routing (headers only).
     pub fn locate(dir: &Path) -> Result<Self> {
-        let missing = |file: &str| GroundingError::MissingCheckpointFile {
+        let missing = |file: &str| BackboneError::MissingCheckpointFile {
             dir: dir.to_path_buf(),
             file: file.to_string(),
             hint: download_hint(dir),
         };
         if !dir.is_dir() {
-            return Err(GroundingError::MissingCheckpointFile {
+            return Err(BackboneError::MissingCheckpointFile {
                 dir: dir.to_path_buf(),
                 file: "the directory itself".into(),
                 hint: download_hint(dir),
@@ -92,8 +92,8 @@ impl CheckpointFiles {
         let mut routing = HashMap::new();
         let weights_manifest = if index_path.is_file() {
             let text = std::fs::read_to_string(&index_path)
-                .map_err(|e| GroundingError::io(&index_path, e))?;
-            let index: Index = serde_json::from_str(&text).map_err(|e| GroundingError::Format {
+                .map_err(|e| BackboneError::io(&index_path, e))?;
+            let index: Index = serde_json::from_str(&text).map_err(|e| BackboneError::Format {
                 path: index_path.clone(),
                 message: format!("not a safetensors index: {e}"),
             })?;
@@ -112,7 +112,7 @@ impl CheckpointFiles {
         } else if single.is_file() {
             // SAFETY: checkpoint files are not modified while mapped.
             let st =
-                unsafe { MmapedSafetensors::new(&single) }.map_err(|e| GroundingError::Format {
+                unsafe { MmapedSafetensors::new(&single) }.map_err(|e| BackboneError::Format {
                     path: single.clone(),
                     message: format!("not a safetensors file: {e}"),
                 })?;
@@ -147,7 +147,7 @@ impl CheckpointFiles {
         files.dedup();
         // SAFETY: checkpoint files are not modified while mapped.
         let tensors =
-            unsafe { MmapedSafetensors::multi(&files) }.map_err(|e| GroundingError::Format {
+            unsafe { MmapedSafetensors::multi(&files) }.map_err(|e| BackboneError::Format {
                 path: self.weights_manifest.clone(),
                 message: format!("cannot map the weights: {e}"),
             })?;
@@ -168,10 +168,10 @@ impl CheckpointFiles {
 
 /// The first typed error met while the model pulled its tensors.
 #[derive(Debug, Clone, Default)]
-pub struct LoadErrors(Arc<Mutex<Option<GroundingError>>>);
+pub struct LoadErrors(Arc<Mutex<Option<BackboneError>>>);
 
 impl LoadErrors {
-    fn record(&self, e: GroundingError) -> candle_core::Error {
+    fn record(&self, e: BackboneError) -> candle_core::Error {
         let msg = e.to_string();
         if let Ok(mut slot) = self.0.lock()
             && slot.is_none()
@@ -182,7 +182,7 @@ impl LoadErrors {
     }
 
     /// Replaces a candle error by the typed error recorded for it, if any.
-    pub fn explain(&self, e: GroundingError) -> GroundingError {
+    pub fn explain(&self, e: BackboneError) -> BackboneError {
         match self.0.lock().ok().and_then(|mut s| s.take()) {
             Some(typed) => typed,
             None => e,
@@ -207,13 +207,13 @@ impl CheckedSafetensors {
         dev: &Device,
     ) -> candle_core::Result<Tensor> {
         let file = self.routing.get(name).ok_or_else(|| {
-            self.errors.record(GroundingError::MissingTensor {
+            self.errors.record(BackboneError::MissingTensor {
                 file: self.manifest.clone(),
                 tensor: name.to_string(),
             })
         })?;
         let view = self.tensors.get(name).map_err(|_| {
-            self.errors.record(GroundingError::MissingTensor {
+            self.errors.record(BackboneError::MissingTensor {
                 file: file.clone(),
                 tensor: name.to_string(),
             })
@@ -221,7 +221,7 @@ impl CheckedSafetensors {
         if let Some(shape) = shape
             && view.shape() != shape.dims()
         {
-            return Err(self.errors.record(GroundingError::TensorShape {
+            return Err(self.errors.record(BackboneError::TensorShape {
                 file: file.clone(),
                 tensor: name.to_string(),
                 got: view.shape().to_vec(),
@@ -288,7 +288,7 @@ impl TensorLayout {
                 return Ok(layout);
             }
         }
-        Err(GroundingError::MissingTensor {
+        Err(BackboneError::MissingTensor {
             file: files.weights_manifest.clone(),
             tensor: "model.embed_tokens.weight (or model.language_model.embed_tokens.weight)"
                 .into(),

@@ -26,8 +26,8 @@ use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
 use crate::error::Result;
-use crate::losses;
-use crate::metrics::point_in_box;
+use pvla_grounding::losses;
+use pvla_grounding::metrics::point_in_box;
 
 /// GRPO hyper-parameters.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

@@ -13,7 +13,7 @@ use candle_nn::{Linear, VarBuilder};
 
 use super::config::VisionConfig;
 use super::layers::{RmsNorm, SwiGlu, apply_rotary, attention, cos_sin};
-use crate::error::{GroundingError, Result};
+use crate::error::{BackboneError, Result};
 
 /// RMSNorm epsilon of every vision norm (fixed in the reference, not configured).
 const VISION_EPS: f64 = 1e-6;
@@ -246,7 +246,7 @@ impl VisionTower {
         let m = self.cfg.spatial_merge_size;
         let n = t * h * w;
         if h % m != 0 || w % m != 0 || pixel_values.dims() != [n, self.cfg.patch_dim()] {
-            return Err(GroundingError::Shape {
+            return Err(BackboneError::Shape {
                 what: format!("pixel values of grid {grid_thw:?}"),
                 got: pixel_values.dims().to_vec(),
                 expected: format!(

@@ -10,7 +10,7 @@ use candle_core::{Module, Tensor};
 use candle_nn::{Linear, VarBuilder};
 use serde::{Deserialize, Serialize};
 
-use crate::error::{GroundingError, Result};
+use crate::error::{BackboneError, Result};
 
 /// Rank and scale of every expert's LoRA.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -35,14 +35,14 @@ impl LoraConfig {
     /// Rejects a zero rank or a non-finite alpha.
     pub fn validate(&self) -> Result<()> {
         if self.rank == 0 {
-            return Err(GroundingError::config(
+            return Err(BackboneError::config(
                 "lora.rank",
                 self.rank,
                 "must be at least 1",
             ));
         }
         if !self.alpha.is_finite() {
-            return Err(GroundingError::config(
+            return Err(BackboneError::config(
                 "lora.alpha",
                 self.alpha,
                 "must be finite",

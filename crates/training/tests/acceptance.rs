@@ -4,21 +4,20 @@
 
 use candle_core::{Device, Tensor};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW};
-use pvla_grounding::GroundingError;
+use pvla_backbone::embedded::{DecodeOptions, EmbeddedConfig};
+use pvla_backbone::lora::LoraConfig;
+use pvla_backbone::tokenizer::Tokenizer;
+use pvla_backbone::{Backbone, Expert, TextGenerator};
 use pvla_grounding::adapter::AdapterConfig;
-use pvla_grounding::backbone::{Backbone, Expert, TextGenerator};
-use pvla_grounding::dataset::{Dataset, Sample, write_synthetic};
-use pvla_grounding::embedded::{DecodeOptions, EmbeddedConfig};
-use pvla_grounding::eval::{HeadKind, evaluate};
-use pvla_grounding::grpo::GrpoConfig;
 use pvla_grounding::heads::HeadsConfig;
-use pvla_grounding::lora::LoraConfig;
 use pvla_grounding::losses::LossWeights;
 use pvla_grounding::metrics::point_in_box;
 use pvla_grounding::model::{GroundingModel, ModelConfig, Prediction};
-use pvla_grounding::objective::{expert_loss, prompts, target_region, text_loss};
-use pvla_grounding::tokenizer::Tokenizer;
-use pvla_grounding::train::{grpo_step_loss, optimizer_step, snapshot_pointing, trainable_vars};
+use pvla_training::dataset::{Dataset, Sample, write_synthetic};
+use pvla_training::eval::{HeadKind, evaluate};
+use pvla_training::grpo::GrpoConfig;
+use pvla_training::objective::{expert_loss, prompts, target_region, text_loss};
+use pvla_training::train::{grpo_step_loss, optimizer_step, snapshot_pointing, trainable_vars};
 
 const W: u32 = 64;
 const H: u32 = 48;
@@ -264,7 +263,7 @@ fn text_baseline_overfits_and_decodes_parseable_answers() {
     assert_eq!(rep.heads[0].parse_failure_rate, Some(0.0));
     assert_eq!(rep.heads[0].text_accuracy, Some(100.0));
     // KV-cached greedy decoding gives exactly the uncached result.
-    let (p, _) = pvla_grounding::objective::text_example(batch[0]).unwrap();
+    let (p, _) = pvla_training::objective::text_example(batch[0]).unwrap();
     let bb = model.backbone();
     let cached = bb
         .generate_with(
@@ -371,7 +370,7 @@ fn checkpoint_round_trip_gives_identical_outputs() {
             "{e}"
         );
     }
-    let (p, _) = pvla_grounding::objective::text_example(batch[0]).unwrap();
+    let (p, _) = pvla_training::objective::text_example(batch[0]).unwrap();
     assert_eq!(
         model.backbone().generate(&batch[0].image, &p, 8).unwrap(),
         loaded.backbone().generate(&batch[0].image, &p, 8).unwrap()
@@ -390,7 +389,7 @@ fn missing_or_misshaped_tensors_are_named() {
     candle_core::safetensors::save(&tensors, &file).unwrap();
     let err = model.load_part(&file).unwrap_err();
     assert!(
-        matches!(err, GroundingError::MissingTensor { ref tensor, .. } if tensor == "ln.weight"),
+        matches!(err, pvla_grounding::GroundingError::MissingTensor { ref tensor, .. } if tensor == "ln.weight"),
         "{err}"
     );
     assert!(err.to_string().contains("head_pointing.safetensors"));
@@ -448,7 +447,7 @@ fn wrong_image_size_and_non_finite_states_are_errors() {
             Some(Expert::Pointing),
         )
         .unwrap_err();
-    assert!(matches!(err, GroundingError::NonFinite { .. }), "{err}");
+    assert!(matches!(err, pvla_backbone::BackboneError::NonFinite { .. }), "{err}");
     let batch: Vec<&Sample> = ds.samples.iter().collect();
     let images: Vec<_> = batch.iter().map(|s| &s.image).collect();
     assert!(

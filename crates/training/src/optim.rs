@@ -16,7 +16,7 @@ use std::path::{Path, PathBuf};
 use candle_core::backprop::GradStore;
 use candle_core::{Tensor, Var};
 
-use crate::error::{GroundingError, Result};
+use crate::error::{Result, TrainingError};
 
 /// AdamW hyper-parameters.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -122,14 +122,14 @@ impl CheckpointedAdamW {
     /// tensor is checked before any is written, so a bad file changes nothing.
     pub fn load(&mut self, path: &Path, steps: usize) -> Result<()> {
         let loaded = candle_core::safetensors::load(path, &self.vars_device()).map_err(|e| {
-            GroundingError::Format {
+            TrainingError::Format {
                 path: path.to_path_buf(),
                 message: format!("cannot read optimizer state: {e}"),
             }
         })?;
         let expected = 2 * self.vars.len();
         if loaded.len() != expected {
-            return Err(GroundingError::Format {
+            return Err(TrainingError::Format {
                 path: path.to_path_buf(),
                 message: format!(
                     "optimizer state holds {} tensors, this stage trains {} variables ({expected} moments)",
@@ -147,12 +147,12 @@ impl CheckpointedAdamW {
                 let name = format!("{kind}.{i}");
                 let t = loaded
                     .get(&name)
-                    .ok_or_else(|| GroundingError::MissingTensor {
+                    .ok_or_else(|| TrainingError::MissingTensor {
                         file: PathBuf::from(path),
                         tensor: name.clone(),
                     })?;
                 if t.dims() != var.dims() {
-                    return Err(GroundingError::TensorShape {
+                    return Err(TrainingError::TensorShape {
                         file: PathBuf::from(path),
                         tensor: name,
                         got: t.dims().to_vec(),

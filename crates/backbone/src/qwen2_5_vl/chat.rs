@@ -19,7 +19,7 @@ use std::ops::Range;
 use std::path::Path;
 
 use super::config::Qwen25VlConfig;
-use crate::error::{GroundingError, Result};
+use crate::error::{BackboneError, Result};
 
 /// The system prompt of Qwen2.5-VL-Instruct's template (Embodied-R1 keeps it).
 pub const SYSTEM_PROMPT: &str = "You are a helpful assistant.";
@@ -74,14 +74,14 @@ impl ChatTokenizer {
     /// Loads `tokenizer.json` and checks its special tokens against the model config.
     pub fn from_file(path: &Path, cfg: &Qwen25VlConfig) -> Result<Self> {
         let tokenizer =
-            tokenizers::Tokenizer::from_file(path).map_err(|e| GroundingError::Format {
+            tokenizers::Tokenizer::from_file(path).map_err(|e| BackboneError::Format {
                 path: path.to_path_buf(),
                 message: format!("cannot load the tokenizer: {e}"),
             })?;
         let id = |token: &str| {
             tokenizer
                 .token_to_id(token)
-                .ok_or_else(|| GroundingError::Format {
+                .ok_or_else(|| BackboneError::Format {
                     path: path.to_path_buf(),
                     message: format!("the tokenizer has no special token {token}"),
                 })
@@ -93,7 +93,7 @@ impl ChatTokenizer {
         ] {
             let got = id(token)?;
             if got != want {
-                return Err(GroundingError::Format {
+                return Err(BackboneError::Format {
                     path: path.to_path_buf(),
                     message: format!(
                         "{token} has id {got} in the tokenizer but {want} in config.json"
@@ -121,7 +121,7 @@ impl ChatTokenizer {
     /// Tokenizes the templated conversation for one image and one prompt.
     pub fn encode_chat(&self, prompt: &str, image_tokens: usize) -> Result<ChatTokens> {
         if let Some(token) = STRUCTURAL.iter().find(|t| prompt.contains(**t)) {
-            return Err(GroundingError::Unsupported(format!(
+            return Err(BackboneError::Unsupported(format!(
                 "the prompt contains the special token {token}, which the chat template places itself: {prompt:?}"
             )));
         }
@@ -129,7 +129,7 @@ impl ChatTokenizer {
         let ids = self
             .tokenizer
             .encode(text.as_str(), true)
-            .map_err(|e| GroundingError::Unsupported(format!("cannot tokenize the prompt: {e}")))?
+            .map_err(|e| BackboneError::Unsupported(format!("cannot tokenize the prompt: {e}")))?
             .get_ids()
             .to_vec();
         let start = ids.iter().position(|&t| t == self.image_pad);
@@ -142,14 +142,14 @@ impl ChatTokenizer {
                 s..s + count
             }
             _ => {
-                return Err(GroundingError::Unsupported(format!(
+                return Err(BackboneError::Unsupported(format!(
                     "the tokenizer did not keep the {image_tokens} <|image_pad|> tokens together (found {count})"
                 )));
             }
         };
         let vision_end = image_range.end;
         if ids.get(vision_end) != Some(&self.vision_end) {
-            return Err(GroundingError::Unsupported(
+            return Err(BackboneError::Unsupported(
                 "the templated prompt lost its <|vision_end|> token".into(),
             ));
         }
@@ -158,7 +158,7 @@ impl ChatTokenizer {
             .position(|&t| t == self.im_end)
             .map(|p| vision_end + p)
             .ok_or_else(|| {
-                GroundingError::Unsupported("the templated prompt has no <|im_end|>".into())
+                BackboneError::Unsupported("the templated prompt has no <|im_end|>".into())
             })?;
         Ok(ChatTokens {
             prompt_range: vision_end + 1..prompt_end,
@@ -171,6 +171,6 @@ impl ChatTokenizer {
     pub fn decode(&self, ids: &[u32]) -> Result<String> {
         self.tokenizer
             .decode(ids, true)
-            .map_err(|e| GroundingError::Unsupported(format!("cannot decode tokens {ids:?}: {e}")))
+            .map_err(|e| BackboneError::Unsupported(format!("cannot decode tokens {ids:?}: {e}")))
     }
 }

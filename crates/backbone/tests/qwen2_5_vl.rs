@@ -12,10 +12,10 @@ use std::path::{Path, PathBuf};
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
-use pvla_grounding::GroundingError;
-use pvla_grounding::backbone::{Backbone, Expert, TextGenerator};
-use pvla_grounding::lora::LoraConfig;
-use pvla_grounding::qwen2_5_vl::{Qwen25Vl, Qwen25VlOptions, open_qwen2_5_vl, preprocess};
+use pvla_backbone::BackboneError;
+use pvla_backbone::lora::LoraConfig;
+use pvla_backbone::qwen2_5_vl::{Qwen25Vl, Qwen25VlOptions, open_qwen2_5_vl, preprocess};
+use pvla_backbone::{Backbone, Expert, TextGenerator};
 
 fn fixtures() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/qwen2_5_vl")
@@ -166,27 +166,6 @@ fn greedy_generation_with_kv_cache_matches_the_reference_large() {
 }
 
 #[test]
-fn the_fixture_prompts_are_embodied_r1_prompts_and_the_chat_is_the_reference_text() {
-    use pvla_grounding::qwen2_5_vl::chat::chat_text;
-    use pvla_grounding::text_baseline::{Ability, prompt};
-    for (name, ability, instruction) in [
-        ("case_small", Ability::Rrg, "put carrot on plate"),
-        ("case_large", Ability::Reg, "the spoon next to the towel"),
-    ] {
-        let meta: serde_json::Value = serde_json::from_str(
-            &std::fs::read_to_string(fixtures().join(name).join("reference.json")).unwrap(),
-        )
-        .unwrap();
-        assert_eq!(meta["prompt"], prompt(ability, instruction).as_str());
-        // The reference template renders one <|image_pad|> before the processor expands it.
-        assert_eq!(
-            meta["chat_text"],
-            chat_text(meta["prompt"].as_str().unwrap(), 1).as_str()
-        );
-    }
-}
-
-#[test]
 fn encode_returns_h_mm_and_the_merged_patch_grid() {
     let c = case("case_large");
     let out = c.model.encode(&c.image, &c.prompt, None).unwrap();
@@ -332,7 +311,7 @@ fn copy_model(name: &str) -> tempfile::TempDir {
     tmp
 }
 
-fn open_err(dir: &Path) -> GroundingError {
+fn open_err(dir: &Path) -> BackboneError {
     open_qwen2_5_vl(dir, Qwen25VlOptions::default()).unwrap_err()
 }
 
@@ -352,7 +331,7 @@ fn a_tensor_missing_from_the_index_is_named_with_the_file() {
     );
     std::fs::write(&index, v.to_string()).unwrap();
     match open_err(tmp.path()) {
-        GroundingError::MissingTensor { file, tensor } => {
+        BackboneError::MissingTensor { file, tensor } => {
             assert_eq!(tensor, name);
             assert_eq!(file, index);
         }
@@ -373,7 +352,7 @@ fn a_tensor_of_the_wrong_shape_is_named_with_its_file() {
     let err = open_err(tmp.path());
     let msg = err.to_string();
     match err {
-        GroundingError::TensorShape {
+        BackboneError::TensorShape {
             file: f,
             tensor,
             got,

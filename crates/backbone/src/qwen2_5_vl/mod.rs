@@ -35,7 +35,7 @@ use candle_nn::VarBuilder;
 use image::RgbImage;
 
 use crate::backbone::{Backbone, BackboneOutput, Expert, Generation, TextGenerator};
-use crate::error::{GroundingError, Result};
+use crate::error::{BackboneError, Result};
 use crate::lora::{ExpertLora, LoraConfig};
 
 pub use chat::{ChatTokenizer, ChatTokens};
@@ -120,7 +120,7 @@ pub fn open_qwen2_5_vl(dir: &Path, options: Qwen25VlOptions) -> Result<Qwen25Vl>
         preprocessor.max_pixels = m;
     }
     preprocessor.validate().map_err(|reason| {
-        GroundingError::config(
+        BackboneError::config(
             "min_pixels/max_pixels",
             format!("{}/{}", preprocessor.min_pixels, preprocessor.max_pixels),
             &reason,
@@ -147,7 +147,7 @@ impl Qwen25Vl {
             || preprocessor.merge_size as usize != v.spatial_merge_size
             || preprocessor.temporal_patch_size as usize != v.temporal_patch_size
         {
-            return Err(GroundingError::config(
+            return Err(BackboneError::config(
                 "preprocessor_config.json patch_size/merge_size/temporal_patch_size",
                 format!(
                     "{}/{}/{}",
@@ -162,7 +162,7 @@ impl Qwen25Vl {
             ));
         }
         if v.out_hidden_size != cfg.text.hidden_size {
-            return Err(GroundingError::config(
+            return Err(BackboneError::config(
                 "vision_config.out_hidden_size",
                 v.out_hidden_size,
                 &format!("must equal the language width {}", cfg.text.hidden_size),
@@ -171,7 +171,7 @@ impl Qwen25Vl {
         let layers = cfg.text.num_hidden_layers;
         let hidden_layer = options.hidden_layer.unwrap_or(layers);
         if hidden_layer > layers {
-            return Err(GroundingError::config(
+            return Err(BackboneError::config(
                 "hidden_layer",
                 hidden_layer,
                 &format!("must be in 0..={layers}"),
@@ -216,7 +216,7 @@ impl Qwen25Vl {
     pub fn set_hidden_layer(&mut self, layer: usize) -> Result<()> {
         let n = self.cfg.text.num_hidden_layers;
         if layer > n {
-            return Err(GroundingError::config(
+            return Err(BackboneError::config(
                 "hidden_layer",
                 layer,
                 &format!("must be in 0..={n}"),
@@ -238,7 +238,7 @@ impl Qwen25Vl {
         match expert {
             None => Ok(None),
             Some(e) => self.loras.get(&e).map(Some).ok_or_else(|| {
-                GroundingError::Unsupported(format!(
+                BackboneError::Unsupported(format!(
                     "the qwen2_5_vl backbone has no LoRA state for expert `{e}`"
                 ))
             }),
@@ -321,7 +321,7 @@ impl Qwen25Vl {
         expert: Option<Expert>,
     ) -> Result<(Tensor, Tensor, Tensor)> {
         if layer > self.cfg.text.num_hidden_layers {
-            return Err(GroundingError::config(
+            return Err(BackboneError::config(
                 "hidden_layer",
                 layer,
                 &format!("must be in 0..={}", self.cfg.text.num_hidden_layers),
@@ -351,7 +351,7 @@ impl Qwen25Vl {
         repetition_penalty: f32,
     ) -> Result<Vec<u32>> {
         if !(repetition_penalty.is_finite() && repetition_penalty > 0.0) {
-            return Err(GroundingError::config(
+            return Err(BackboneError::config(
                 "repetition_penalty",
                 repetition_penalty,
                 "must be a positive number",

@@ -1,7 +1,7 @@
 //! Writes a synthetic data set in the generator's format, for trying
 //! `pvla train` / `pvla eval` before the WidowX sim's generator is at hand:
 //!
-//! `cargo run -p pvla-grounding --example synthetic_dataset -- DIR N SEED [WIDTH HEIGHT]`
+//! `cargo run -p pvla-training --example synthetic_dataset -- DIR N SEED [WIDTH HEIGHT]`
 #![allow(clippy::unwrap_used)]
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -27,7 +27,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     } else {
         (128, 96)
     };
-    pvla_grounding::dataset::write_synthetic(std::path::Path::new(&args[0]), n, w, h, seed)?;
+    pvla_training::dataset::write_synthetic(std::path::Path::new(&args[0]), n, w, h, seed)?;
     println!("wrote {n} samples ({w}x{h}) to {}", args[0]);
     Ok(())
 }

@@ -14,9 +14,9 @@ use serde::{Deserialize, Serialize};
 
 use pvla_contracts::TextOutput;
 
-use crate::error::{GroundingError, Result};
-use crate::metrics::Mask;
-use crate::model::QueryTarget;
+use crate::error::{Result, TrainingError};
+use pvla_grounding::metrics::Mask;
+use pvla_grounding::model::QueryTarget;
 
 /// `manifest.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -112,8 +112,8 @@ pub struct Dataset {
     pub samples: Vec<Sample>,
 }
 
-fn format_err(path: &Path, message: String) -> GroundingError {
-    GroundingError::Format {
+fn format_err(path: &Path, message: String) -> TrainingError {
+    TrainingError::Format {
         path: path.to_path_buf(),
         message,
     }
@@ -167,21 +167,21 @@ impl SampleRecord {
 }
 
 fn load_rgb(path: &Path, want: (u32, u32)) -> Result<RgbImage> {
-    let img = image::open(path).map_err(|e| GroundingError::Image {
+    let img = image::open(path).map_err(|e| TrainingError::Image {
         path: path.to_path_buf(),
         message: e.to_string(),
     })?;
     let img = match img {
         image::DynamicImage::ImageRgb8(i) => i,
         other => {
-            return Err(GroundingError::Image {
+            return Err(TrainingError::Image {
                 path: path.to_path_buf(),
                 message: format!("expected 8-bit RGB, found {:?}", other.color()),
             });
         }
     };
     if img.dimensions() != want {
-        return Err(GroundingError::Image {
+        return Err(TrainingError::Image {
             path: path.to_path_buf(),
             message: format!(
                 "image is {}x{}, the manifest says {}x{}",
@@ -196,18 +196,18 @@ fn load_rgb(path: &Path, want: (u32, u32)) -> Result<RgbImage> {
 }
 
 fn load_mask(path: &Path, want: (u32, u32)) -> Result<Mask> {
-    let img = image::open(path).map_err(|e| GroundingError::Image {
+    let img = image::open(path).map_err(|e| TrainingError::Image {
         path: path.to_path_buf(),
         message: e.to_string(),
     })?;
     let image::DynamicImage::ImageLuma8(g) = img else {
-        return Err(GroundingError::Image {
+        return Err(TrainingError::Image {
             path: path.to_path_buf(),
             message: format!("expected an 8-bit grey mask, found {:?}", img.color()),
         });
     };
     if g.dimensions() != want {
-        return Err(GroundingError::Image {
+        return Err(TrainingError::Image {
             path: path.to_path_buf(),
             message: format!(
                 "mask is {}x{}, the manifest says {}x{}",
@@ -229,7 +229,7 @@ impl Dataset {
     /// Reads a data set; `limit` keeps only the first samples; traces must have `waypoints` points.
     pub fn load(dir: &Path, limit: Option<usize>, waypoints: usize) -> Result<Self> {
         let mpath = dir.join("manifest.json");
-        let text = std::fs::read_to_string(&mpath).map_err(|e| GroundingError::io(&mpath, e))?;
+        let text = std::fs::read_to_string(&mpath).map_err(|e| TrainingError::io(&mpath, e))?;
         let manifest: Manifest =
             serde_json::from_str(&text).map_err(|e| format_err(&mpath, e.to_string()))?;
         if manifest.schema_version != 1 {
@@ -242,7 +242,7 @@ impl Dataset {
             ));
         }
         let spath = dir.join("samples.jsonl");
-        let text = std::fs::read_to_string(&spath).map_err(|e| GroundingError::io(&spath, e))?;
+        let text = std::fs::read_to_string(&spath).map_err(|e| TrainingError::io(&spath, e))?;
         let size = (manifest.width, manifest.height);
         let mut samples = Vec::new();
         for (i, line) in text.lines().enumerate() {
@@ -280,7 +280,10 @@ impl Dataset {
             let r = &s.record;
             for target in [QueryTarget::Pick, QueryTarget::Place, QueryTarget::Trace] {
                 let q = target.query(&r.instruction, &r.source, &r.goal)?;
-                out.push(crate::text_baseline::slot_prompt(&q, TextOutput::Point));
+                out.push(pvla_grounding::text_baseline::slot_prompt(
+                    &q,
+                    TextOutput::Point,
+                ));
                 out.push(q);
             }
             for d in &r.distractors {
@@ -298,14 +301,14 @@ pub fn write_synthetic(dir: &Path, n: usize, width: u32, height: u32, seed: u64)
     use rand::{Rng, SeedableRng};
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     for sub in ["rgb", "depth", "masks"] {
-        std::fs::create_dir_all(dir.join(sub)).map_err(|e| GroundingError::io(dir.join(sub), e))?;
+        std::fs::create_dir_all(dir.join(sub)).map_err(|e| TrainingError::io(dir.join(sub), e))?;
     }
     let manifest = serde_json::json!({
         "schema_version": 1, "generator": "pvla-grounding synthetic", "seed": seed, "n": n,
         "width": width, "height": height, "camera": {}
     });
     let mpath = dir.join("manifest.json");
-    std::fs::write(&mpath, manifest.to_string()).map_err(|e| GroundingError::io(&mpath, e))?;
+    std::fs::write(&mpath, manifest.to_string()).map_err(|e| TrainingError::io(&mpath, e))?;
     let (w, h) = (width as f32, height as f32);
     let mut lines = String::new();
     let to_box = |x0: f32, y0: f32, bw: f32, bh: f32| [x0, y0, x0 + bw, y0 + bh];
@@ -378,7 +381,7 @@ pub fn write_synthetic(dir: &Path, n: usize, width: u32, height: u32, seed: u64)
         let name = format!("{id:06}");
         let save = |img: &image::DynamicImage, rel: &str| -> Result<()> {
             let p = dir.join(rel);
-            img.save(&p).map_err(|e| GroundingError::Image {
+            img.save(&p).map_err(|e| TrainingError::Image {
                 path: p.clone(),
                 message: e.to_string(),
             })
@@ -427,7 +430,7 @@ pub fn write_synthetic(dir: &Path, n: usize, width: u32, height: u32, seed: u64)
         lines.push('\n');
     }
     let spath = dir.join("samples.jsonl");
-    std::fs::write(&spath, lines).map_err(|e| GroundingError::io(&spath, e))
+    std::fs::write(&spath, lines).map_err(|e| TrainingError::io(&spath, e))
 }
 
 #[cfg(test)]
@@ -441,11 +444,11 @@ mod tests {
         let ds = Dataset::load(dir.path(), None, 8).unwrap();
         assert_eq!(ds.samples.len(), 3);
         let s = &ds.samples[0];
-        assert!(crate::metrics::point_in_mask(
+        assert!(pvla_grounding::metrics::point_in_mask(
             s.record.place_point,
             &s.goal_mask
         ));
-        assert!(crate::metrics::point_in_mask(
+        assert!(pvla_grounding::metrics::point_in_mask(
             s.record.pick_point,
             &s.part_mask
         ));

@@ -13,7 +13,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::error::{GroundingError, Result};
+use crate::error::{BackboneError, Result};
 
 /// Padding token id.
 pub const PAD: u32 = 0;
@@ -202,22 +202,22 @@ impl Tokenizer {
 
     /// Writes `tokenizer.json`.
     pub fn save(&self, path: &Path) -> Result<()> {
-        let text = serde_json::to_string_pretty(self).map_err(|e| GroundingError::Format {
+        let text = serde_json::to_string_pretty(self).map_err(|e| BackboneError::Format {
             path: path.to_path_buf(),
             message: e.to_string(),
         })?;
-        std::fs::write(path, text).map_err(|e| GroundingError::io(path, e))
+        std::fs::write(path, text).map_err(|e| BackboneError::io(path, e))
     }
 
     /// Reads `tokenizer.json`, checking the version and that the specials are in place.
     pub fn load(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).map_err(|e| GroundingError::io(path, e))?;
-        let raw: Tokenizer = serde_json::from_str(&text).map_err(|e| GroundingError::Format {
+        let text = std::fs::read_to_string(path).map_err(|e| BackboneError::io(path, e))?;
+        let raw: Tokenizer = serde_json::from_str(&text).map_err(|e| BackboneError::Format {
             path: path.to_path_buf(),
             message: e.to_string(),
         })?;
         if raw.version != 1 {
-            return Err(GroundingError::Format {
+            return Err(BackboneError::Format {
                 path: path.to_path_buf(),
                 message: format!(
                     "tokenizer version {} is not supported (expected 1)",
@@ -227,7 +227,7 @@ impl Tokenizer {
         }
         for (i, s) in SPECIALS.iter().enumerate() {
             if raw.tokens.get(i).map(String::as_str) != Some(*s) {
-                return Err(GroundingError::Format {
+                return Err(BackboneError::Format {
                     path: path.to_path_buf(),
                     message: format!("token {i} must be `{s}`, found {:?}", raw.tokens.get(i)),
                 });

@@ -21,7 +21,7 @@ use candle_core::{DType, Device, Tensor};
 use image::RgbImage;
 use serde::{Deserialize, Serialize};
 
-use crate::error::{GroundingError, Result};
+use crate::error::{BackboneError, Result};
 
 /// A typed spatial expert: each has its own LoRA state, queries and decoder.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
@@ -61,7 +61,7 @@ impl Expert {
         Expert::ALL
             .into_iter()
             .find(|e| e.as_str() == name)
-            .ok_or_else(|| GroundingError::Unknown {
+            .ok_or_else(|| BackboneError::Unknown {
                 what: "expert",
                 name: name.to_string(),
                 known: Expert::ALL.map(Expert::as_str).join(", "),
@@ -114,7 +114,7 @@ impl BackboneOutput {
     pub fn validate(&self) -> Result<()> {
         let dims = self.hidden.dims();
         if dims.len() != 2 {
-            return Err(GroundingError::Shape {
+            return Err(BackboneError::Shape {
                 what: "H_mm".into(),
                 got: dims.to_vec(),
                 expected: "[N, D]".into(),
@@ -122,7 +122,7 @@ impl BackboneOutput {
         }
         let n = dims[0];
         if self.visual_range.end > n || self.text_range.end > n || self.visual_range.is_empty() {
-            return Err(GroundingError::Shape {
+            return Err(BackboneError::Shape {
                 what: format!(
                     "token ranges visual {:?} text {:?}",
                     self.visual_range, self.text_range
@@ -132,7 +132,7 @@ impl BackboneOutput {
             });
         }
         if self.visual_features.rank() != 3 {
-            return Err(GroundingError::Shape {
+            return Err(BackboneError::Shape {
                 what: "F_vis".into(),
                 got: self.visual_features.dims().to_vec(),
                 expected: "[C, h, w]".into(),
@@ -146,7 +146,7 @@ impl BackboneOutput {
     pub fn batch(outputs: &[BackboneOutput]) -> Result<BatchedOutput> {
         let first = outputs
             .first()
-            .ok_or_else(|| GroundingError::Unsupported("cannot batch zero encodings".into()))?;
+            .ok_or_else(|| BackboneError::Unsupported("cannot batch zero encodings".into()))?;
         let n_max = outputs
             .iter()
             .map(|o| o.hidden.dim(0))
@@ -159,7 +159,7 @@ impl BackboneOutput {
             if o.visual_range != first.visual_range
                 || o.visual_features.dims() != first.visual_features.dims()
             {
-                return Err(GroundingError::Shape {
+                return Err(BackboneError::Shape {
                     what: format!("encoding {i} of the batch"),
                     got: o.visual_features.dims().to_vec(),
                     expected: format!(
@@ -201,7 +201,7 @@ impl BackboneOutput {
 pub fn ensure_finite(what: &str, t: &Tensor) -> Result<()> {
     let values = t.flatten_all()?.to_dtype(DType::F32)?.to_vec1::<f32>()?;
     if let Some((index, value)) = values.iter().enumerate().find(|(_, v)| !v.is_finite()) {
-        return Err(GroundingError::NonFinite {
+        return Err(BackboneError::NonFinite {
             what: what.to_string(),
             value: *value,
             index,
@@ -238,7 +238,7 @@ pub trait Backbone {
         expert: Option<Expert>,
     ) -> Result<BatchedOutput> {
         if images.len() != prompts.len() {
-            return Err(GroundingError::Shape {
+            return Err(BackboneError::Shape {
                 what: "prompts".into(),
                 got: vec![prompts.len()],
                 expected: format!("one per image ({})", images.len()),
@@ -272,7 +272,7 @@ pub trait TextGenerator: Backbone {
 /// Checks an image against a fixed backbone size.
 pub fn check_image_size(backbone: &str, image: &RgbImage, want: (u32, u32)) -> Result<()> {
     if image.dimensions() != want {
-        return Err(GroundingError::ImageSize {
+        return Err(BackboneError::ImageSize {
             backbone: backbone.to_string(),
             got_width: image.width(),
             got_height: image.height(),

@@ -15,7 +15,7 @@ use std::path::Path;
 use image::RgbImage;
 use serde::Deserialize;
 
-use crate::error::{GroundingError, Result};
+use crate::error::{BackboneError, Result};
 
 /// OpenAI CLIP's per-channel mean, the Qwen2-VL default.
 pub const CLIP_MEAN: [f64; 3] = [0.48145466, 0.4578275, 0.40821073];
@@ -88,13 +88,13 @@ impl PreprocessorConfig {
     /// Reads `preprocessor_config.json`; fields it lacks keep Qwen's defaults.
     pub fn from_file(path: &Path) -> Result<Self> {
         let text =
-            std::fs::read_to_string(path).map_err(|e| GroundingError::io(path.to_path_buf(), e))?;
+            std::fs::read_to_string(path).map_err(|e| BackboneError::io(path.to_path_buf(), e))?;
         let raw: RawPreprocessor =
-            serde_json::from_str(&text).map_err(|e| GroundingError::Format {
+            serde_json::from_str(&text).map_err(|e| BackboneError::Format {
                 path: path.to_path_buf(),
                 message: format!("not a valid image processor configuration: {e}"),
             })?;
-        let unsupported = |field: &str, value: String, why: &str| GroundingError::Format {
+        let unsupported = |field: &str, value: String, why: &str| BackboneError::Format {
             path: path.to_path_buf(),
             message: format!("field `{field}` = {value} is not supported: {why}"),
         };
@@ -146,7 +146,7 @@ impl PreprocessorConfig {
             image_mean: raw.image_mean.unwrap_or(d.image_mean),
             image_std: raw.image_std.unwrap_or(d.image_std),
         };
-        cfg.validate().map_err(|m| GroundingError::Format {
+        cfg.validate().map_err(|m| BackboneError::Format {
             path: path.to_path_buf(),
             message: m,
         })?;
@@ -189,7 +189,7 @@ pub fn smart_resize(
     max_pixels: u64,
 ) -> Result<(u32, u32)> {
     if height == 0 || width == 0 {
-        return Err(GroundingError::Shape {
+        return Err(BackboneError::Shape {
             what: "image".into(),
             got: vec![height as usize, width as usize],
             expected: "a non-empty image".into(),
@@ -197,7 +197,7 @@ pub fn smart_resize(
     }
     let (h, w, f) = (f64::from(height), f64::from(width), f64::from(factor));
     if h.max(w) / h.min(w) > 200.0 {
-        return Err(GroundingError::Shape {
+        return Err(BackboneError::Shape {
             what: "image aspect ratio".into(),
             got: vec![height as usize, width as usize],
             expected: "at most 200:1".into(),

@@ -1,9 +1,9 @@
 //! The staged trainer end to end: config parsing, determinism, resume, eval.
 #![allow(clippy::unwrap_used)]
 
-use pvla_grounding::dataset::write_synthetic;
-use pvla_grounding::eval::EvalConfig;
-use pvla_grounding::train::{TrainConfig, Trainer};
+use pvla_training::dataset::write_synthetic;
+use pvla_training::eval::EvalConfig;
+use pvla_training::train::{TrainConfig, Trainer};
 
 const MODEL: &str = r#"
 [model]

@@ -18,7 +18,7 @@ use std::path::{Path, PathBuf};
 
 use serde_json::{Map, Value};
 
-use crate::error::{GroundingError, Result};
+use crate::error::{BackboneError, Result};
 
 /// Top-level and `text_config` fields that do not change what inference computes:
 /// checkpoint metadata, training-only settings, and the generation defaults every
@@ -230,8 +230,8 @@ impl<'a> Fields<'a> {
         format!("{}{name}", self.prefix)
     }
 
-    fn error(&self, name: &str, message: String) -> GroundingError {
-        GroundingError::Format {
+    fn error(&self, name: &str, message: String) -> BackboneError {
+        BackboneError::Format {
             path: self.file.to_path_buf(),
             message: format!("field `{}` {message}", self.path(name)),
         }
@@ -339,17 +339,17 @@ impl Qwen25VlConfig {
     /// Reads and validates `config.json`.
     pub fn from_file(path: &Path) -> Result<Self> {
         let text =
-            std::fs::read_to_string(path).map_err(|e| GroundingError::io(path.to_path_buf(), e))?;
+            std::fs::read_to_string(path).map_err(|e| BackboneError::io(path.to_path_buf(), e))?;
         Self::from_json_str(&text, path)
     }
 
     /// Parses a `config.json` document; `path` names it in errors.
     pub fn from_json_str(text: &str, path: &Path) -> Result<Self> {
-        let root: Value = serde_json::from_str(text).map_err(|e| GroundingError::Format {
+        let root: Value = serde_json::from_str(text).map_err(|e| BackboneError::Format {
             path: path.to_path_buf(),
             message: format!("not valid JSON: {e}"),
         })?;
-        let root = root.as_object().ok_or_else(|| GroundingError::Format {
+        let root = root.as_object().ok_or_else(|| BackboneError::Format {
             path: path.to_path_buf(),
             message: "the configuration is not a JSON object".into(),
         })?;
@@ -400,7 +400,7 @@ impl Qwen25VlConfig {
 
     /// Checks that the sizes fit together.
     fn validate(&self, path: &Path) -> Result<()> {
-        let bad = |field: &str, message: String| GroundingError::Format {
+        let bad = |field: &str, message: String| BackboneError::Format {
             path: PathBuf::from(path),
             message: format!("field `{field}` {message}"),
         };

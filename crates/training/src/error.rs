@@ -1,0 +1,96 @@
+//! The one error type of the training crate.
+
+use std::path::PathBuf;
+
+/// Everything that can go wrong while generating data, training or evaluating.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainingError {
+    /// A tensor operation failed inside candle.
+    #[error("tensor operation failed: {0}")]
+    Tensor(#[from] candle_core::Error),
+    /// A tensor that feeds a head holds NaN or infinity.
+    #[error("{what} contains a non-finite value ({value}) at flat index {index}")]
+    NonFinite {
+        what: String,
+        value: f32,
+        index: usize,
+    },
+    /// A tensor has a shape the receiver cannot work with.
+    #[error("{what} has shape {got:?}, expected {expected}")]
+    Shape {
+        what: String,
+        got: Vec<usize>,
+        expected: String,
+    },
+    /// A checkpoint file lacks a tensor the model needs.
+    #[error("checkpoint {file}: tensor `{tensor}` is missing")]
+    MissingTensor { file: PathBuf, tensor: String },
+    /// A checkpoint tensor has the wrong shape.
+    #[error(
+        "checkpoint {file}: tensor `{tensor}` has shape {got:?}, the model expects {expected:?}"
+    )]
+    TensorShape {
+        file: PathBuf,
+        tensor: String,
+        got: Vec<usize>,
+        expected: Vec<usize>,
+    },
+    /// Reading or writing a file failed.
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    /// An image file could not be decoded.
+    #[error("{path}: cannot decode image: {message}")]
+    Image { path: PathBuf, message: String },
+    /// A JSON or TOML document is malformed or violates the schema.
+    #[error("{path}: {message}")]
+    Format { path: PathBuf, message: String },
+    /// A configuration value is out of its valid range.
+    #[error("invalid configuration: {field} = {value}: {reason}")]
+    Config {
+        field: String,
+        value: String,
+        reason: String,
+    },
+    /// A named thing (head kind, stage, parameter group) is unknown.
+    #[error("unknown {what} `{name}`; known: {known}")]
+    Unknown {
+        what: &'static str,
+        name: String,
+        known: String,
+    },
+    /// The model has no component for the requested operation.
+    #[error("{0}")]
+    Unsupported(String),
+    /// The backbone failed (loading, encoding, generating).
+    #[error(transparent)]
+    Backbone(#[from] pvla_backbone::BackboneError),
+    /// The typed heads failed (readout, loading, saving).
+    #[error(transparent)]
+    Grounding(#[from] pvla_grounding::GroundingError),
+    /// A query could not be built from its template.
+    #[error(transparent)]
+    Query(#[from] pvla_contracts::ContractsError),
+}
+
+/// The crate's result type.
+pub type Result<T> = std::result::Result<T, TrainingError>;
+
+impl TrainingError {
+    pub(crate) fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+        TrainingError::Io {
+            path: path.into(),
+            source,
+        }
+    }
+
+    pub(crate) fn config(field: &str, value: impl std::fmt::Display, reason: &str) -> Self {
+        TrainingError::Config {
+            field: field.to_string(),
+            value: value.to_string(),
+            reason: reason.to_string(),
+        }
+    }
+}

@@ -1,0 +1,20 @@
+//! Training and offline evaluation of the typed heads: data sets, the paper's
+//! stage schedule with GRPO refinement, optimizers, and `pvla eval`'s metrics
+//! over held-out samples.
+//!
+//! [`dataset`] reads (and for tests synthesizes) the generator's samples;
+//! [`objective`] turns a batch into each expert's loss; [`train`] runs the
+//! stage schedule, [`grpo`] the group-relative refinement and [`optim`] the
+//! optimizer; [`eval`] scores a trained model (typed heads, the attention
+//! ablation and the text baseline) on the same samples. Inference
+//! (`pvla-runner`) does not depend on this crate.
+
+pub mod dataset;
+pub mod error;
+pub mod eval;
+pub mod grpo;
+pub mod objective;
+pub mod optim;
+pub mod train;
+
+pub use error::{Result, TrainingError};
