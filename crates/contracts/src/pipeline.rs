@@ -6,7 +6,7 @@
 //!
 //! | section | keys |
 //! |---|---|
-//! | `[backbone]` | `kind = "embedded"` with `weights` (the model directory `pvla train` writes: model.json, tokenizer.json, one safetensors file per part), or `kind = "qwen2_5_vl"` with `checkpoint` (directory) |
+//! | `[backbone]` | `kind`, a registered backbone (`embedded`: the model directory `pvla train` writes, with model.json, tokenizer.json and one safetensors file per part; `qwen2_5_vl`: a Hugging Face checkpoint directory), and `checkpoint`, its directory |
 //! | `[heads.<name>]` | `kind` and its settings: `pointing`: `queries`, `lora`; `ofg`: `heatmap = [H_o, W_o]` (required), `queries`, `lora`; `vtg`: `waypoints`, `lora`; `attention`: `lora`; `text`: `output = "point" \| "trajectory"` (required), `waypoints` (trajectory only), `max_new_tokens`, `lora` |
 //! | `[contract]` | `task_fields`: names of extra template variables the episodes provide |
 //! | `[contract.slots.<name>]` | `head` (a declared head), `consumes = "point" \| "heatmap" \| "trajectory"`, `order` (execution order, unique), `template` (optional for `pick` and `place`, which default to the paper's T_pick / T_place) |
@@ -73,23 +73,24 @@ pub struct Pipeline {
     pub run: RunConfig,
 }
 
-/// The vision-language backbone.
+/// The vision-language backbone: a registered kind and the checkpoint
+/// directory it loads from.
+///
+/// The kinds are not known here: backbones register themselves with
+/// `pvla-grounding`'s registry (`pvla_grounding::readout`), and the runner
+/// and `pvla check` resolve `kind` there, reporting an unknown one at this
+/// key.
 #[derive(Debug, Clone, PartialEq)]
-pub enum Backbone {
-    /// The small backbone built into `pvla-grounding`, from a safetensors file.
-    Embedded { weights: Located<PathBuf> },
-    /// Qwen2.5-VL (Embodied-R1's architecture) from a checkpoint directory.
-    Qwen25Vl { checkpoint: Located<PathBuf> },
+pub struct Backbone {
+    /// The registered backbone kind (`embedded`, `qwen2_5_vl`, ...).
+    pub kind: Located<String>,
+    /// The checkpoint directory, relative to the file that names it.
+    pub checkpoint: Located<PathBuf>,
 }
 
 impl Backbone {
-    pub const KINDS: [&str; 2] = ["embedded", "qwen2_5_vl"];
-
-    pub fn kind(&self) -> &'static str {
-        match self {
-            Backbone::Embedded { .. } => "embedded",
-            Backbone::Qwen25Vl { .. } => "qwen2_5_vl",
-        }
+    pub fn kind(&self) -> &str {
+        &self.kind.value
     }
 }
 
@@ -332,21 +333,10 @@ fn kind_of(node: &Node) -> Option<&str> {
 }
 
 fn read_backbone(node: &Node) -> Result<Backbone> {
-    let allowed: &[&str] = match kind_of(node) {
-        Some("embedded") => &["kind", "weights"],
-        Some("qwen2_5_vl") => &["kind", "checkpoint"],
-        _ => &["kind", "weights", "checkpoint"],
-    };
-    let t = TableReader::new(node, "[backbone]", allowed)?;
-    let kind = t.string("kind")?;
-    Ok(match kind.value.as_str() {
-        "embedded" => Backbone::Embedded {
-            weights: t.path("weights")?,
-        },
-        "qwen2_5_vl" => Backbone::Qwen25Vl {
-            checkpoint: t.path("checkpoint")?,
-        },
-        _ => return Err(unknown_kind(&kind, &t.name, &Backbone::KINDS)),
+    let t = TableReader::new(node, "[backbone]", &["kind", "checkpoint"])?;
+    Ok(Backbone {
+        kind: t.string("kind")?,
+        checkpoint: t.path("checkpoint")?,
     })
 }
 
@@ -1023,7 +1013,7 @@ mod tests {
     const BASE: &str = r#"
 [backbone]
 kind = "embedded"
-weights = "w/backbone.safetensors"
+checkpoint = "w/model"
 
 [heads.pick]
 kind = "ofg"
@@ -1155,11 +1145,9 @@ output = "runs/test"
         assert_eq!(p.camera.depth.lookup, DepthLookup::WindowMedian { size: 5 });
         assert_eq!(p.transport, Transport::Local);
         assert_eq!(p.executor.config, serde_json::json!({}));
-        let Backbone::Embedded { weights } = &p.backbone else {
-            panic!("{:?}", p.backbone)
-        };
-        assert!(weights.value.ends_with("w/backbone.safetensors"));
-        assert!(weights.at.path().ends_with("base.toml"));
+        assert_eq!(p.backbone.kind(), "embedded");
+        assert!(p.backbone.checkpoint.value.ends_with("w/model"));
+        assert!(p.backbone.checkpoint.at.path().ends_with("base.toml"));
         assert_eq!(p.run.seed, Some(3));
         assert_eq!(p.run.tasks[0].value, "spoon_on_towel");
     }
@@ -1461,6 +1449,9 @@ output = "runs/test"
             message.contains("missing key `checkpoint` in [backbone]"),
             "{message}"
         );
+        // The pre-registry key of the embedded backbone is refused by name.
+        let (message, _) = error_of("[backbone]\nkind = \"embedded\"\nweights = \"w\"\n");
+        assert!(message.contains("`weights`"), "{message}");
         let (message, _) = error_of("[heads.place]\nkind = \"pointer\"\n");
         assert!(
             message.contains("unknown kind `pointer` in [heads.place]"),

@@ -64,6 +64,9 @@ pub enum GroundingError {
     /// The model has no component for the requested operation.
     #[error("{0}")]
     Unsupported(String),
+    /// An observation image that does not hold together (size against bytes).
+    #[error("observation: {0}")]
+    Observation(#[from] pvla_interface::InterfaceError),
     /// The backbone failed (loading, encoding, generating).
     #[error(transparent)]
     Backbone(#[from] pvla_backbone::BackboneError),

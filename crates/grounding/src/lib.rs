@@ -6,7 +6,8 @@
 //! grounded tokens; typed [`heads`] decode a point (Pointing), a heatmap whose
 //! peak is a contact point (OFG), or 8 waypoints (VTG). [`model`] binds a
 //! backbone, the adapter and the heads into one loadable model; [`losses`] and
-//! [`metrics`] define what the heads are trained and scored on, and
+//! [`metrics`] define what the heads are trained and scored on; [`readout`]
+//! is the registry of backbone kinds a pipeline can name; and
 //! [`text_baseline`] is the Embodied-R1-style text-coordinate readout they are
 //! compared against. Training lives in `pvla-training`, which inference never
 //! builds.
@@ -17,6 +18,7 @@ pub mod heads;
 pub mod losses;
 pub mod metrics;
 pub mod model;
+pub mod readout;
 pub mod text_baseline;
 
 pub use error::{GroundingError, Result};

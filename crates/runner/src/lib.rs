@@ -45,9 +45,6 @@ pub enum RunnerError {
     /// The model could not be loaded or run.
     #[error("grounding: {0}")]
     Grounding(#[from] pvla_grounding::GroundingError),
-    /// The backbone could not be loaded or run.
-    #[error("backbone: {0}")]
-    Backbone(#[from] pvla_backbone::BackboneError),
     /// The executor refused a call that is not an episode outcome.
     #[error("executor: {0}")]
     Executor(#[from] pvla_executors::ExecutorError),

@@ -6,26 +6,28 @@
 //! count, the LoRA state a head runs with) and reports a disagreement at the
 //! head, so a pipeline never silently reads a head it did not describe.
 //!
-//! For the embedded backbone the observation is area-resampled to its input
-//! size with [`RgbImage::resized_area`], the resize the data set generator
-//! applies to its training images; Qwen2.5-VL does its own preprocessing and
-//! runs text heads only (no typed heads trained on its hidden states ship). Text heads are the Embodied-R1 baseline: the slot's
-//! query wrapped by [`text_baseline::slot_prompt`], greedy decoding, and the
-//! reference parser; an answer that does not parse is a failed reading, not a
-//! point.
+//! The backbone is whatever kind the pipeline names, found in
+//! `pvla_grounding::readout`'s registry; nothing here is specific to one.
+//! Each backbone resizes the observation as it was trained to (the embedded
+//! one area-resamples to its input size, as the data set generator does;
+//! Qwen2.5-VL runs its own preprocessing), and a backbone whose checkpoint
+//! carries no typed heads runs text heads only. Text heads are the
+//! Embodied-R1 baseline: the slot's query wrapped by
+//! [`text_baseline::slot_prompt`], greedy decoding, and the reference parser,
+//! the answer's pixels read in the backbone's own input frame; an answer that
+//! does not parse is a failed reading, not a point.
 
 use std::collections::BTreeMap;
 use std::time::Instant;
 
 use candle_core::Device;
-use pvla_backbone::embedded::DecodeOptions;
-use pvla_backbone::qwen2_5_vl::preprocess::smart_resize;
-use pvla_backbone::qwen2_5_vl::{Qwen25Vl, Qwen25VlOptions, open_qwen2_5_vl};
-use pvla_backbone::{Expert, TextGenerator};
+use pvla_backbone::Expert;
 use pvla_contracts::{
-    Backbone, ContractsError, GeometryKind, HeadSpec, Heatmap, Pipeline, RgbImage, Slot, TextOutput,
+    ContractsError, GeometryKind, HeadSpec, Heatmap, Pipeline, PipelineDiagnostic, RgbImage, Slot,
+    TextOutput,
 };
 use pvla_grounding::model::{GroundingModel, Prediction};
+use pvla_grounding::readout::{self, ReadoutModel};
 use pvla_grounding::text_baseline::{self, Parsed};
 
 use crate::{Result, RunnerError};
@@ -67,68 +69,47 @@ pub struct Reading {
     pub readout_s: f64,
 }
 
-/// The loaded backbone.
-enum Model {
-    /// The embedded backbone with its trained adapter, heads and LoRA states.
-    Embedded(Box<GroundingModel>),
-    /// Qwen2.5-VL from a Hugging Face checkpoint: text heads only, since no
-    /// typed heads trained on its hidden states are shipped.
-    Qwen(Box<Qwen25Vl>),
-}
-
 /// A loaded backbone with the heads of a pipeline bound to it.
 pub struct Perception {
-    model: Model,
+    model: Box<dyn ReadoutModel>,
     heads: BTreeMap<String, BoundHead>,
 }
 
 impl Perception {
-    /// Load the pipeline's backbone and bind the heads its slots use.
+    /// Load the pipeline's backbone (any registered kind) and bind the heads
+    /// its slots use.
     pub fn open(pipeline: &Pipeline) -> Result<Self> {
-        let model = match &pipeline.backbone {
-            Backbone::Embedded { weights } => {
-                if !weights.value.join("model.json").is_file() {
-                    return Err(ContractsError::at(
-                        &weights.at,
-                        format!(
-                            "no embedded model at `{}` (a directory with model.json, tokenizer.json and the part files that `pvla train` writes to <out>/checkpoint)",
-                            weights.value.display()
-                        ),
-                    )
-                    .into());
-                }
-                Model::Embedded(Box::new(GroundingModel::load(
-                    &weights.value,
-                    &Device::Cpu,
-                )?))
-            }
-            // The GPU when pvla-grounding's `cuda` feature is built in and a
-            // device is present (the 3B model in f32 needs ~15 GB), else the CPU.
-            Backbone::Qwen25Vl { checkpoint } => Model::Qwen(Box::new(open_qwen2_5_vl(
-                &checkpoint.value,
-                Qwen25VlOptions {
-                    device: Device::cuda_if_available(0)
-                        .map_err(pvla_backbone::BackboneError::from)?,
-                    ..Qwen25VlOptions::default()
-                },
-            )?)),
-        };
+        let backbone = &pipeline.backbone;
+        let registered = readout::find(backbone.kind()).map_err(|e| {
+            ContractsError::from(
+                PipelineDiagnostic::new(
+                    backbone.kind.at.clone(),
+                    format!("unknown kind `{}` in [backbone]", backbone.kind()),
+                )
+                .with_label("unknown kind")
+                .with_help(e.to_string()),
+            )
+        })?;
+        let dir = &backbone.checkpoint;
+        (registered.locate)(&dir.value).map_err(|e| ContractsError::at(&dir.at, e.to_string()))?;
+        let model = (registered.open)(&dir.value, &Device::Cpu)?;
         let mut heads = BTreeMap::new();
         for slot in &pipeline.contract.slots {
             let head = pipeline
                 .heads
                 .get(&slot.head)
                 .expect("the contracts crate checks that a slot's head is declared");
-            let bound = match &model {
-                Model::Embedded(m) => bind(m, &head.name, &head.spec)?,
-                Model::Qwen(_) => bind_text_only(&head.name, &head.spec)?,
+            let bound = match model.typed() {
+                Some(m) => bind(m, &head.name, &head.spec)?,
+                None => bind_text_only(backbone.kind(), &head.name, &head.spec)?,
             };
             heads.insert(slot.head.clone(), bound);
         }
         Ok(Perception { model, heads })
     }
 
-    /// Read `slot`'s head for `query` on `image` (any size; it is resampled).
+    /// Read `slot`'s head for `query` on `image` (any size; the backbone
+    /// resizes it).
     pub fn read(&self, slot: &Slot, image: &RgbImage, query: &str) -> Result<Reading> {
         let bound = *self
             .heads
@@ -148,64 +129,23 @@ impl Perception {
             failure: None,
             readout_s: 0.0,
         };
-        match (&self.model, bound) {
-            (Model::Embedded(model), BoundHead::Typed { expert, lora }) => {
-                let input = embedded_input(model, image)?;
-                let prediction = model
-                    .predict_with_lora(&[&input], &[query], expert, lora)?
-                    .pop()
-                    .expect("one prediction per image");
+        match bound {
+            BoundHead::Typed { expert, lora } => {
+                let prediction = self.model.read_typed(image, query, expert, lora)?;
                 reading.readout_s = started.elapsed().as_secs_f64();
                 fill_typed(&mut reading, prediction);
             }
-            (
-                Model::Embedded(model),
-                BoundHead::Text {
-                    output,
-                    max_new_tokens,
-                },
-            ) => {
-                let input = embedded_input(model, image)?;
+            BoundHead::Text {
+                output,
+                max_new_tokens,
+            } => {
                 let prompt = text_baseline::slot_prompt(query, output);
-                let generation = model.backbone().generate_with(
-                    &input,
-                    &prompt,
-                    DecodeOptions {
-                        max_new_tokens,
-                        ..DecodeOptions::default()
-                    },
-                )?;
+                let text = self.model.generate(image, &prompt, max_new_tokens)?;
                 reading.readout_s = started.elapsed().as_secs_f64();
-                fill_text(&mut reading, &generation.text, input.dimensions(), slot);
-                reading.text = Some(generation.text);
-            }
-            (
-                Model::Qwen(model),
-                BoundHead::Text {
-                    output,
-                    max_new_tokens,
-                },
-            ) => {
-                let input =
-                    image::RgbImage::from_raw(image.width, image.height, image.data.clone())
-                        .expect("validated by the caller's observation check");
-                let prompt = text_baseline::slot_prompt(query, output);
-                let generation = model.generate(&input, &prompt, max_new_tokens)?;
-                reading.readout_s = started.elapsed().as_secs_f64();
-                // Qwen2.5-VL answers in pixels of its resized input.
-                let p = model.preprocessor();
-                let (rh, rw) = smart_resize(
-                    image.height,
-                    image.width,
-                    p.factor(),
-                    p.min_pixels,
-                    p.max_pixels,
-                )?;
-                fill_text(&mut reading, &generation.text, (rw, rh), slot);
-                reading.text = Some(generation.text);
-            }
-            (Model::Qwen(_), BoundHead::Typed { .. }) => {
-                unreachable!("bind_text_only binds only text heads on qwen2_5_vl")
+                // Text coordinates are pixels of the backbone's own input.
+                let frame = self.model.info(image.width, image.height)?.text_frame;
+                fill_text(&mut reading, &text, frame, slot);
+                reading.text = Some(text);
             }
         }
         Ok(reading)
@@ -275,19 +215,8 @@ fn head_error(head: &str, message: String) -> RunnerError {
     }
 }
 
-/// The observation at the embedded backbone's input size.
-fn embedded_input(model: &GroundingModel, image: &RgbImage) -> Result<image::RgbImage> {
-    let c = &model.config().backbone;
-    let small = image.resized_area(c.image_width, c.image_height)?;
-    Ok(
-        image::RgbImage::from_raw(c.image_width, c.image_height, small.data)
-            .expect("resized_area returns width * height * 3 bytes"),
-    )
-}
-
-/// On Qwen2.5-VL only text heads run: the typed heads of this project are
-/// trained on the embedded backbone's hidden states.
-fn bind_text_only(name: &str, spec: &HeadSpec) -> Result<BoundHead> {
+/// A backbone without typed heads runs text heads only.
+fn bind_text_only(kind: &str, name: &str, spec: &HeadSpec) -> Result<BoundHead> {
     match spec {
         HeadSpec::Text {
             output,
@@ -299,12 +228,12 @@ fn bind_text_only(name: &str, spec: &HeadSpec) -> Result<BoundHead> {
         }),
         HeadSpec::Text { lora: Some(l), .. } => Err(head_error(
             name,
-            format!("lora `{l}`: no LoRA states are shipped for qwen2_5_vl"),
+            format!("lora `{l}`: text heads decode with the base weights of `{kind}`"),
         )),
         other => Err(head_error(
             name,
             format!(
-                "a `{}` head needs head weights trained on qwen2_5_vl hidden states, which are not shipped; on this backbone `pvla run` reads `text` heads (the Embodied-R1 baseline)",
+                "a `{}` head needs head weights trained on {kind} hidden states, and this `{kind}` checkpoint carries none; on it `pvla run` reads `text` heads (the Embodied-R1 baseline)",
                 other.kind()
             ),
         )),

@@ -12,7 +12,7 @@
 //! that does not answer stops a run, while `pvla check` reports it as "not
 //! reachable, not checked" and checks everything else.
 
-use pvla_contracts::{Backbone, ComponentSource, ContractsError, Location, Pipeline};
+use pvla_contracts::{ComponentSource, ContractsError, Location, Pipeline};
 use pvla_executors::{Executor, ExecutorError, World};
 use pvla_interface::{ExecutorDescription, WorldDescription};
 
@@ -116,10 +116,7 @@ fn open_perception(pipeline: &Pipeline) -> Result<Perception> {
             Some(h) => located(&h.at, &e),
             None => e,
         },
-        RunnerError::Grounding(_) => match &pipeline.backbone {
-            Backbone::Embedded { weights } => located(&weights.at, &e),
-            Backbone::Qwen25Vl { checkpoint } => located(&checkpoint.at, &e),
-        },
+        RunnerError::Grounding(_) => located(&pipeline.backbone.checkpoint.at, &e),
         other => other,
     })
 }

@@ -447,7 +447,10 @@ fn wrong_image_size_and_non_finite_states_are_errors() {
             Some(Expert::Pointing),
         )
         .unwrap_err();
-    assert!(matches!(err, pvla_backbone::BackboneError::NonFinite { .. }), "{err}");
+    assert!(
+        matches!(err, pvla_backbone::BackboneError::NonFinite { .. }),
+        "{err}"
+    );
     let batch: Vec<&Sample> = ds.samples.iter().collect();
     let images: Vec<_> = batch.iter().map(|s| &s.image).collect();
     assert!(

@@ -22,7 +22,7 @@ use std::time::Duration;
 use miette::{Diagnostic, GraphicalReportHandler, GraphicalTheme};
 use pvla_contracts::camera::CameraSetup;
 use pvla_contracts::{
-    Backbone, ComponentSource, ContractsError, Pipeline, PipelineDiagnostic, Readout, Transport,
+    ComponentSource, ContractsError, Pipeline, PipelineDiagnostic, Readout, Transport,
 };
 use pvla_executors::conformance::{Case, SubprocessRunner, Verdict};
 use pvla_geometry::DepthLookup;
@@ -294,17 +294,16 @@ fn describe(pipeline: &Pipeline, report: &CheckReport) -> String {
     let mut s = String::new();
     let _ = writeln!(s, "{}: valid pipeline", pipeline.path.display());
     let _ = writeln!(s, "\nbackbone");
-    match &pipeline.backbone {
-        Backbone::Embedded { weights } => {
-            let _ = writeln!(s, "  embedded, weights {}", weights.value.display());
-        }
-        Backbone::Qwen25Vl { checkpoint } => {
-            let _ = writeln!(s, "  qwen2_5_vl, checkpoint {}", checkpoint.value.display());
-            // The weights are fetched separately: their absence is a warning, not an error.
-            if let Err(e) = pvla_backbone::qwen2_5_vl::CheckpointFiles::locate(&checkpoint.value) {
-                let _ = writeln!(s, "  warning: {e}");
-            }
-        }
+    let backbone = &pipeline.backbone;
+    let _ = writeln!(
+        s,
+        "  {}, checkpoint {}",
+        backbone.kind(),
+        backbone.checkpoint.value.display()
+    );
+    // `check` has opened it already; the summary says what the kind is.
+    if let Ok(registered) = pvla_grounding::readout::find(backbone.kind()) {
+        let _ = writeln!(s, "  {}", registered.summary);
     }
 
     let _ = writeln!(s, "\nslots (execution order): slot -> head -> geometry");

@@ -1,0 +1,94 @@
+//! `embedded`: the model directory `pvla train` writes (the embedded
+//! backbone with the adapter, the typed heads and their LoRA states).
+
+use std::path::Path;
+
+use candle_core::Device;
+use pvla_backbone::Expert;
+use pvla_backbone::embedded::DecodeOptions;
+use pvla_contracts::RgbImage;
+
+use super::{BackboneInfo, ReadoutModel, RegisteredBackbone, to_image};
+use crate::error::{GroundingError, Result};
+use crate::model::{GroundingModel, Prediction};
+
+/// The files `GroundingModel::load` reads first; the part files are named by
+/// `model.json` and checked as they load.
+const REQUIRED: [&str; 2] = ["model.json", "tokenizer.json"];
+
+fn locate(dir: &Path) -> Result<()> {
+    for file in REQUIRED {
+        if !dir.join(file).is_file() {
+            return Err(GroundingError::Unsupported(format!(
+                "no embedded model at `{}`: {file} is missing (a directory with model.json, tokenizer.json and the part files that `pvla train` writes to <out>/checkpoint)",
+                dir.display()
+            )));
+        }
+    }
+    Ok(())
+}
+
+fn open(dir: &Path, device: &Device) -> Result<Box<dyn ReadoutModel>> {
+    locate(dir)?;
+    Ok(Box::new(Embedded(GroundingModel::load(dir, device)?)))
+}
+
+inventory::submit!(RegisteredBackbone {
+    kind: "embedded",
+    summary: "the embedded backbone with its typed heads (the directory `pvla train` writes)",
+    locate,
+    open,
+});
+
+struct Embedded(GroundingModel);
+
+impl Embedded {
+    /// The observation at the backbone's input size, area-resampled as the
+    /// data set generator resamples its training images.
+    fn input(&self, image: &RgbImage) -> Result<image::RgbImage> {
+        let c = &self.0.config().backbone;
+        to_image(&image.resized_area(c.image_width, c.image_height)?)
+    }
+}
+
+impl ReadoutModel for Embedded {
+    fn info(&self, _width: u32, _height: u32) -> Result<BackboneInfo> {
+        let c = &self.0.config().backbone;
+        Ok(BackboneInfo {
+            hidden_size: c.hidden,
+            visual_grid: c.grid(),
+            text_frame: (c.image_width, c.image_height),
+        })
+    }
+
+    fn typed(&self) -> Option<&GroundingModel> {
+        Some(&self.0)
+    }
+
+    fn read_typed(
+        &self,
+        image: &RgbImage,
+        query: &str,
+        expert: Expert,
+        lora: Option<Expert>,
+    ) -> Result<Prediction> {
+        let input = self.input(image)?;
+        self.0
+            .predict_with_lora(&[&input], &[query], expert, lora)?
+            .pop()
+            .ok_or_else(|| GroundingError::Unsupported("no prediction for one image".into()))
+    }
+
+    fn generate(&self, image: &RgbImage, prompt: &str, max_new_tokens: usize) -> Result<String> {
+        let input = self.input(image)?;
+        let generation = self.0.backbone().generate_with(
+            &input,
+            prompt,
+            DecodeOptions {
+                max_new_tokens,
+                ..DecodeOptions::default()
+            },
+        )?;
+        Ok(generation.text)
+    }
+}

@@ -1,0 +1,115 @@
+//! The backbone registry: every kind a pipeline's `[backbone] kind` names,
+//! opened as a [`ReadoutModel`].
+//!
+//! A kind registers itself with `inventory::submit!` like a built-in
+//! executor: its name, a one-line summary, how to check a checkpoint
+//! directory without loading weights, and how to open it. The runner and
+//! `pvla check` go through [`find`] only and know nothing backbone-specific,
+//! so adding a backbone is a module with a [`ReadoutModel`] and one
+//! [`RegisteredBackbone`]. Two are built in: [`embedded`] (the model `pvla
+//! train` writes, typed heads and text) and [`qwen2_5_vl`] (a Hugging Face
+//! Qwen2.5-VL checkpoint: Embodied-R1, NORA-1.5; text only until typed heads
+//! are trained on its hidden states).
+
+pub mod embedded;
+pub mod qwen2_5_vl;
+
+use std::path::Path;
+
+use candle_core::Device;
+use pvla_backbone::Expert;
+use pvla_contracts::RgbImage;
+
+use crate::error::{GroundingError, Result};
+use crate::model::{GroundingModel, Prediction};
+
+/// What a loaded backbone reports about itself for one observation size.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct BackboneInfo {
+    /// The width of its hidden states `H_mm` (D).
+    pub hidden_size: usize,
+    /// The visual token grid (rows, columns) of `F_vis` for this observation.
+    pub visual_grid: (usize, usize),
+    /// The image size (width, height) in pixels its text coordinates refer
+    /// to: the backbone's own input, after its resize.
+    pub text_frame: (u32, u32),
+}
+
+/// A backbone opened from its checkpoint, with the typed heads it carries.
+///
+/// Images are observations at any size: each backbone resizes them the way
+/// it was trained to (the embedded one to its fixed input by area
+/// resampling, Qwen2.5-VL by its own smart resize).
+pub trait ReadoutModel: Send {
+    /// Hidden size, visual grid and text frame for a `width` x `height` observation.
+    fn info(&self, width: u32, height: u32) -> Result<BackboneInfo>;
+    /// The typed heads trained on this backbone, if the checkpoint has any
+    /// (the runner binds a pipeline's typed heads against their config).
+    fn typed(&self) -> Option<&GroundingModel>;
+    /// `expert`'s typed head for `query`, the backbone under `lora`'s state.
+    fn read_typed(
+        &self,
+        image: &RgbImage,
+        query: &str,
+        expert: Expert,
+        lora: Option<Expert>,
+    ) -> Result<Prediction>;
+    /// Greedy decoding of at most `max_new_tokens` after `prompt`, with base weights.
+    fn generate(&self, image: &RgbImage, prompt: &str, max_new_tokens: usize) -> Result<String>;
+}
+
+/// Checks a checkpoint directory without loading it.
+pub type LocateCheckpoint = fn(&Path) -> Result<()>;
+/// Opens a checkpoint directory on a device.
+pub type OpenCheckpoint = fn(&Path, &Device) -> Result<Box<dyn ReadoutModel>>;
+
+/// A backbone kind, registered with `inventory::submit!`.
+pub struct RegisteredBackbone {
+    /// The name a pipeline's `[backbone] kind = "..."` uses.
+    pub kind: &'static str,
+    /// One line for `pvla check`: what the checkpoint is.
+    pub summary: &'static str,
+    /// Names what the checkpoint directory lacks, if anything.
+    pub locate: LocateCheckpoint,
+    pub open: OpenCheckpoint,
+}
+
+inventory::collect!(RegisteredBackbone);
+
+/// Every registered kind linked into this binary, sorted.
+pub fn kinds() -> Vec<&'static str> {
+    let mut kinds: Vec<_> = inventory::iter::<RegisteredBackbone>
+        .into_iter()
+        .map(|b| b.kind)
+        .collect();
+    kinds.sort_unstable();
+    kinds
+}
+
+/// The registered backbone `kind`.
+pub fn find(kind: &str) -> Result<&'static RegisteredBackbone> {
+    inventory::iter::<RegisteredBackbone>
+        .into_iter()
+        .find(|b| b.kind == kind)
+        .ok_or_else(|| GroundingError::Unknown {
+            what: "backbone kind",
+            name: kind.to_string(),
+            known: kinds().join(", "),
+        })
+}
+
+/// The observation as an `image` crate buffer of the same size.
+fn to_image(image: &RgbImage) -> Result<image::RgbImage> {
+    image::RgbImage::from_raw(image.width, image.height, image.data.clone()).ok_or_else(|| {
+        GroundingError::Shape {
+            what: "observation image".into(),
+            got: vec![image.data.len()],
+            expected: format!(
+                "{} bytes ({}x{}x3)",
+                image.width * image.height * 3,
+                image.width,
+                image.height
+            ),
+        }
+    })
+}

@@ -1,0 +1,193 @@
+//! A backbone added from outside the workspace's crates: one module with a
+//! `ReadoutModel` and one `inventory::submit!`, and a pipeline can name it.
+//! Nothing in the runner, the contracts or `pvla check` changes for it.
+//!
+//! The new kind, `tiny_fixture`, reads the tiny Qwen2.5-VL reference model of
+//! `pvla-backbone`'s fixtures at the observation's own size (no resize), a
+//! different text frame than the built-in `qwen2_5_vl` kind's.
+#![allow(clippy::unwrap_used)]
+
+use std::path::{Path, PathBuf};
+
+use candle_core::Device;
+use pvla_backbone::Expert;
+use pvla_backbone::qwen2_5_vl::{Qwen25Vl, Qwen25VlOptions, open_qwen2_5_vl};
+use pvla_contracts::{Pipeline, RgbImage};
+use pvla_grounding::model::{GroundingModel, Prediction};
+use pvla_grounding::readout::{self, BackboneInfo, ReadoutModel, RegisteredBackbone};
+use pvla_grounding::{GroundingError, Result};
+use pvla_runner::{Perception, RunnerError};
+
+/// The new backbone's module: its model, what it reports, its registration.
+mod tiny_fixture {
+    use super::*;
+
+    pub struct TinyFixture(pub Qwen25Vl);
+
+    impl ReadoutModel for TinyFixture {
+        fn info(&self, width: u32, height: u32) -> Result<BackboneInfo> {
+            Ok(BackboneInfo {
+                hidden_size: self.0.config().text.hidden_size,
+                visual_grid: (height as usize / 28, width as usize / 28),
+                text_frame: (width, height),
+            })
+        }
+
+        fn typed(&self) -> Option<&GroundingModel> {
+            None
+        }
+
+        fn read_typed(
+            &self,
+            _: &RgbImage,
+            _: &str,
+            expert: Expert,
+            _: Option<Expert>,
+        ) -> Result<Prediction> {
+            Err(GroundingError::Unsupported(format!(
+                "tiny_fixture has no `{expert}` head"
+            )))
+        }
+
+        fn generate(
+            &self,
+            image: &RgbImage,
+            prompt: &str,
+            max_new_tokens: usize,
+        ) -> Result<String> {
+            use pvla_backbone::TextGenerator;
+            let image =
+                image::RgbImage::from_raw(image.width, image.height, image.data.clone()).unwrap();
+            Ok(self.0.generate(&image, prompt, max_new_tokens)?.text)
+        }
+    }
+
+    fn locate(dir: &Path) -> Result<()> {
+        pvla_backbone::qwen2_5_vl::CheckpointFiles::locate(dir)?;
+        Ok(())
+    }
+
+    fn open(dir: &Path, device: &Device) -> Result<Box<dyn ReadoutModel>> {
+        let options = Qwen25VlOptions {
+            device: device.clone(),
+            ..Qwen25VlOptions::default()
+        };
+        Ok(Box::new(TinyFixture(open_qwen2_5_vl(dir, options)?)))
+    }
+
+    inventory::submit!(RegisteredBackbone {
+        kind: "tiny_fixture",
+        summary: "the tiny Qwen2.5-VL reference model of the backbone tests",
+        locate,
+        open,
+    });
+}
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+/// `embodied_r1_text.toml` (text heads on Qwen2.5-VL) with its backbone
+/// replaced by `[backbone]`.
+fn pipeline(
+    dir: &Path,
+    backbone: &str,
+) -> std::result::Result<Pipeline, pvla_contracts::ContractsError> {
+    let file = dir.join("pipeline.toml");
+    let base = root()
+        .join("examples/embodied_r1_text.toml")
+        .canonicalize()
+        .unwrap();
+    std::fs::write(
+        &file,
+        format!(
+            "extends = {:?}\n\n[backbone]\n{backbone}\n\n[heads.pick]\nkind = \"text\"\noutput = \"point\"\nmax_new_tokens = 8\n",
+            base.display().to_string()
+        ),
+    )
+    .unwrap();
+    Pipeline::load(&file)
+}
+
+fn fixture_checkpoint() -> String {
+    let dir = root().join("crates/backbone/tests/fixtures/qwen2_5_vl/model_single");
+    format!(
+        "checkpoint = {:?}",
+        dir.canonicalize().unwrap().display().to_string()
+    )
+}
+
+#[test]
+fn a_backbone_registered_from_a_test_is_a_kind_a_pipeline_can_name() {
+    assert!(
+        readout::kinds().contains(&"tiny_fixture"),
+        "{:?}",
+        readout::kinds()
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let p = pipeline(
+        dir.path(),
+        &format!("kind = \"tiny_fixture\"\n{}", fixture_checkpoint()),
+    )
+    .unwrap();
+    let perception = Perception::open(&p).unwrap();
+    let slot = &p.contract.slots[0];
+    let image = RgbImage {
+        width: 112,
+        height: 84,
+        data: vec![90; 112 * 84 * 3],
+    };
+    let reading = perception
+        .read(slot, &image, "put the carrot on the plate")
+        .unwrap();
+    // A random tiny model writes tokens, not a point: the reading says so.
+    let text = reading.text.expect("a text head keeps its answer");
+    assert!(
+        reading.point.is_some() || reading.failure.is_some(),
+        "{text:?}"
+    );
+}
+
+#[test]
+fn an_unknown_backbone_kind_lists_the_registered_ones_at_its_key() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = pipeline(
+        dir.path(),
+        &format!("kind = \"llava\"\n{}", fixture_checkpoint()),
+    )
+    .unwrap();
+    let Err(err) = Perception::open(&p) else {
+        panic!("an unknown kind opened")
+    };
+    let RunnerError::Pipeline(e) = &err else {
+        panic!("not a located error: {err}")
+    };
+    let message = format!("{e:?}");
+    for needle in [
+        "unknown kind `llava` in [backbone]",
+        "embedded",
+        "qwen2_5_vl",
+        "tiny_fixture",
+    ] {
+        assert!(message.contains(needle), "{needle} not in {message}");
+    }
+}
+
+#[test]
+fn a_registered_kind_names_what_its_checkpoint_lacks() {
+    let dir = tempfile::tempdir().unwrap();
+    let empty = dir.path().join("empty");
+    std::fs::create_dir(&empty).unwrap();
+    let p = pipeline(
+        dir.path(),
+        &format!(
+            "kind = \"tiny_fixture\"\ncheckpoint = {:?}",
+            empty.display().to_string()
+        ),
+    )
+    .unwrap();
+    let Err(err) = Perception::open(&p) else {
+        panic!("an empty checkpoint opened")
+    };
+    assert!(err.to_string().contains("config.json"), "{err}");
+}
