@@ -11,6 +11,7 @@
 //! predicted points, a parse failure counting as one missed point) and parse
 //! failures are counted apart.
 
+use std::collections::BTreeMap;
 use std::fmt;
 
 use serde::Serialize;
@@ -79,6 +80,82 @@ pub struct HeadReport {
     pub text_accuracy: Option<f64>,
     /// Text baseline: parse failures, percent of samples.
     pub parse_failure_rate: Option<f64>,
+    /// Point heads: PIB and PIM per task (`Sample::record.task`).
+    pub by_task: BTreeMap<String, PointScores>,
+    /// Point heads: PIB and PIM per target size ([`TargetSize`]).
+    pub by_size: BTreeMap<TargetSize, PointScores>,
+}
+
+/// PIB and PIM of one group of samples.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct PointScores {
+    pub samples: usize,
+    /// Point in box, percent.
+    pub pib: f64,
+    /// Point in mask, percent.
+    pub pim: f64,
+}
+
+/// How large the scored target is against the backbone's visual token: the
+/// longer side of its box in input pixels over the patch side. A target
+/// inside one patch has no token of its own, so a head that reads patch
+/// tokens only cannot place a point on it more precisely than the patch.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TargetSize {
+    /// Longer side below one patch.
+    UnderOnePatch,
+    /// One to two patches.
+    OneToTwoPatches,
+    /// Two patches or more.
+    TwoPatchesOrMore,
+}
+
+impl TargetSize {
+    /// The size class of the normalized box `bbox` on a `width` x `height`
+    /// input with square patches of `patch` pixels.
+    pub fn of(bbox: [f32; 4], width: u32, height: u32, patch: usize) -> TargetSize {
+        let side = f64::from((bbox[2] - bbox[0]) * width as f32)
+            .max(f64::from((bbox[3] - bbox[1]) * height as f32));
+        let patches = side / patch.max(1) as f64;
+        if patches < 1.0 {
+            TargetSize::UnderOnePatch
+        } else if patches < 2.0 {
+            TargetSize::OneToTwoPatches
+        } else {
+            TargetSize::TwoPatchesOrMore
+        }
+    }
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            TargetSize::UnderOnePatch => "< 1 patch",
+            TargetSize::OneToTwoPatches => "1-2 patches",
+            TargetSize::TwoPatchesOrMore => ">= 2 patches",
+        }
+    }
+}
+
+/// Running PIB and PIM of one group.
+#[derive(Debug, Clone, Copy, Default)]
+struct PointTally {
+    pib: Rate,
+    pim: Rate,
+}
+
+impl PointTally {
+    fn record(&mut self, in_box: bool, in_mask: bool) {
+        self.pib.record(in_box);
+        self.pim.record(in_mask);
+    }
+
+    fn scores(&self) -> PointScores {
+        PointScores {
+            samples: self.pib.total,
+            pib: self.pib.percent(),
+            pim: self.pim.percent(),
+        }
+    }
 }
 
 /// Scores of several heads on the same samples.
@@ -112,7 +189,10 @@ fn evaluate_expert(
     e: Expert,
     batch: usize,
 ) -> Result<HeadReport> {
-    let (mut pib, mut pim) = (Rate::default(), Rate::default());
+    let mut all = PointTally::default();
+    let mut by_task: BTreeMap<String, PointTally> = BTreeMap::new();
+    let mut by_size: BTreeMap<TargetSize, PointTally> = BTreeMap::new();
+    let backbone = &model.config().backbone;
     let mut traj = [0f64; 5];
     let mut vab = [0f64; 2];
     for chunk in samples.chunks(batch) {
@@ -147,8 +227,19 @@ fn evaluate_expert(
                 }
                 _ => {
                     let (bbox, mask) = target_region(s, Some(e));
-                    pib.record(point_in_box(pred.point(), bbox));
-                    pim.record(point_in_mask(pred.point(), mask));
+                    let hit = (
+                        point_in_box(pred.point(), bbox),
+                        point_in_mask(pred.point(), mask),
+                    );
+                    let (w, h) = s.image.dimensions();
+                    let size = TargetSize::of(bbox, w, h, backbone.patch_size);
+                    for tally in [
+                        &mut all,
+                        by_task.entry(r.task.clone()).or_default(),
+                        by_size.entry(size).or_default(),
+                    ] {
+                        tally.record(hit.0, hit.1);
+                    }
                 }
             }
         }
@@ -166,8 +257,10 @@ fn evaluate_expert(
         rep.fde = Some(m(traj[4]));
         rep.vabench_v = Some([m(vab[0]), m(vab[1])]);
     } else {
-        rep.pib = Some(pib.percent());
-        rep.pim = Some(pim.percent());
+        rep.pib = Some(all.pib.percent());
+        rep.pim = Some(all.pim.percent());
+        rep.by_task = by_task.into_iter().map(|(k, t)| (k, t.scores())).collect();
+        rep.by_size = by_size.into_iter().map(|(k, t)| (k, t.scores())).collect();
     }
     Ok(rep)
 }
@@ -282,6 +375,22 @@ impl fmt::Display for EvalReport {
                 o(r.parse_failure_rate, 1),
             )?;
         }
+        // Per task and per target size, for the point heads that have them.
+        for r in self.heads.iter().filter(|r| !r.by_task.is_empty()) {
+            writeln!(f, "\n{} by task and target size:", r.head)?;
+            let groups = r
+                .by_task
+                .iter()
+                .map(|(k, v)| (k.as_str(), v))
+                .chain(r.by_size.iter().map(|(k, v)| (k.as_str(), v)));
+            for (group, v) in groups {
+                writeln!(
+                    f,
+                    "  {group:<22} {:>6} {:>7.1} {:>7.1}",
+                    v.samples, v.pib, v.pim
+                )?;
+            }
+        }
         Ok(())
     }
 }
@@ -375,6 +484,16 @@ impl EvalConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn target_size_is_the_longer_side_in_patches() {
+        // 128x96 input, 16-pixel patches.
+        let size = |b| TargetSize::of(b, 128, 96, 16);
+        assert_eq!(size([0.5, 0.5, 0.6, 0.6]), TargetSize::UnderOnePatch); // 12.8 x 9.6 px
+        assert_eq!(size([0.5, 0.5, 0.6, 0.7]), TargetSize::OneToTwoPatches); // 19.2 px tall
+        assert_eq!(size([0.0, 0.0, 0.25, 0.1]), TargetSize::TwoPatchesOrMore); // 32 px wide
+        assert_eq!(size([0.5, 0.5, 0.5, 0.5]), TargetSize::UnderOnePatch);
+    }
 
     #[test]
     fn text_tally_counts_failures_apart_from_wrong_points() {

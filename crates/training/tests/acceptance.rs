@@ -498,3 +498,43 @@ fn same_seed_same_model_and_lora_switches_outputs() {
     assert_ne!(before_pt, enc(Expert::Pointing));
     assert_eq!(before_ofg, enc(Expert::Ofg));
 }
+
+#[test]
+fn point_scores_are_reported_per_task_and_per_target_size() {
+    let (_d, ds) = dataset(24, 41);
+    let model = model_for(&ds, 5);
+    let batch: Vec<&Sample> = ds.samples.iter().collect();
+    let rep = evaluate(&model, &batch, &[HeadKind::Typed(Expert::Pointing)], 8, 8).unwrap();
+    let r = &rep.heads[0];
+    let tasks: std::collections::BTreeSet<&str> =
+        ds.samples.iter().map(|s| s.record.task.as_str()).collect();
+    assert_eq!(
+        r.by_task
+            .keys()
+            .map(String::as_str)
+            .collect::<std::collections::BTreeSet<_>>(),
+        tasks
+    );
+    for groups in [
+        r.by_task.values().copied().collect::<Vec<_>>(),
+        r.by_size.values().copied().collect(),
+    ] {
+        assert_eq!(groups.iter().map(|g| g.samples).sum::<usize>(), r.samples);
+        // The overall rate is the sample-weighted mean of the groups'.
+        let weighted: f64 =
+            groups.iter().map(|g| g.pib * g.samples as f64).sum::<f64>() / r.samples as f64;
+        assert!(
+            (weighted - r.pib.unwrap()).abs() < 1e-9,
+            "{weighted} vs {:?}",
+            r.pib
+        );
+    }
+    let printed = rep.to_string();
+    assert!(
+        printed.contains("pointing by task and target size"),
+        "{printed}"
+    );
+    for task in tasks {
+        assert!(printed.contains(task), "{task} missing from\n{printed}");
+    }
+}
