@@ -31,6 +31,12 @@ for a in ofg_pointing ofg_attention attention_pointing attention_attention text_
     run "ablation_$a" "examples/ablation/$a.toml"
 done
 
+# The shipped model's heads on held-out samples (seed 3), per task and per
+# target size (examples/train/heldout.toml).
+mkdir -p "$OUT/eval"
+"$P" dataset generate --out data/bridge-test --n 256 --seed 3 --width 128 --height 96
+"$P" eval examples/train/heldout.toml | tee "$OUT/eval/heldout_seed3.txt"
+
 # The world, the grasp from perception and the planner executor alone.
 mkdir -p "$OUT/oracle"
 "$P" sim oracle --task all | tee "$OUT/oracle/canonical.txt"

@@ -252,6 +252,8 @@ fn a_valid_pipeline_prints_its_resolved_contract() {
     assert!(out.status.success(), "{}", text(&out.stderr));
     for expected in [
         "remote_text_trace.toml: valid pipeline",
+        "embedded, checkpoint",
+        "for the camera's 320x240 images: hidden size 128, visual tokens 6x8, text coordinates in 128x96 pixels",
         "0. pick -> pick_text (text) -> point; consumes a point",
         "1. place -> place (pointing, lora pointing) -> point; consumes a point",
         "not reachable, not checked",

@@ -27,7 +27,7 @@ use pvla_contracts::{
     TextOutput,
 };
 use pvla_grounding::model::{GroundingModel, Prediction};
-use pvla_grounding::readout::{self, ReadoutModel};
+use pvla_grounding::readout::{self, BackboneInfo, ReadoutModel};
 use pvla_grounding::text_baseline::{self, Parsed};
 
 use crate::{Result, RunnerError};
@@ -106,6 +106,11 @@ impl Perception {
             heads.insert(slot.head.clone(), bound);
         }
         Ok(Perception { model, heads })
+    }
+
+    /// What the backbone reports for a `width` x `height` observation.
+    pub fn backbone_info(&self, width: u32, height: u32) -> Result<BackboneInfo> {
+        Ok(self.model.info(width, height)?)
     }
 
     /// Read `slot`'s head for `query` on `image` (any size; the backbone

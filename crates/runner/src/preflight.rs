@@ -14,6 +14,7 @@
 
 use pvla_contracts::{ComponentSource, ContractsError, Location, Pipeline};
 use pvla_executors::{Executor, ExecutorError, World};
+use pvla_grounding::readout::BackboneInfo;
 use pvla_interface::{ExecutorDescription, WorldDescription};
 
 use crate::episode::{EpisodeRunner, check_slots, check_world, open_executor, open_world};
@@ -48,6 +49,8 @@ pub fn open_pipeline(pipeline: &Pipeline) -> Result<Opened> {
 /// What `pvla check` found beyond the file.
 #[derive(Debug, Clone)]
 pub struct CheckReport {
+    /// What the backbone reports for the pipeline camera's image size.
+    pub backbone: BackboneInfo,
     pub world: Reached<WorldDescription>,
     pub executor: Reached<ExecutorDescription>,
     /// Episodes `[run]` plans.
@@ -75,7 +78,10 @@ impl<T> Reached<T> {
 /// remote component that does not answer is reported, not an error.
 pub fn check_pipeline(pipeline: &Pipeline) -> Result<CheckReport> {
     let plan = default_plan(pipeline)?;
-    open_perception(pipeline)?;
+    let camera = &pipeline.camera.camera;
+    let backbone = open_perception(pipeline)?
+        .backbone_info(camera.width(), camera.height())
+        .map_err(|e| located(&pipeline.backbone.checkpoint.at, &e))?;
     // The order of `open_pipeline`, so that both stop at the same error.
     let world = reach(open_world(pipeline).map(|w| w.describe()))
         .map_err(|e| at_source(&pipeline.world.source, e))?;
@@ -92,6 +98,7 @@ pub fn check_pipeline(pipeline: &Pipeline) -> Result<CheckReport> {
         _ => {}
     }
     Ok(CheckReport {
+        backbone,
         world,
         executor,
         episodes: plan.episodes.len(),

@@ -305,6 +305,18 @@ fn describe(pipeline: &Pipeline, report: &CheckReport) -> String {
     if let Ok(registered) = pvla_grounding::readout::find(backbone.kind()) {
         let _ = writeln!(s, "  {}", registered.summary);
     }
+    let info = &report.backbone;
+    let _ = writeln!(
+        s,
+        "  for the camera's {}x{} images: hidden size {}, visual tokens {}x{}, text coordinates in {}x{} pixels",
+        pipeline.camera.camera.width(),
+        pipeline.camera.camera.height(),
+        info.hidden_size,
+        info.visual_grid.0,
+        info.visual_grid.1,
+        info.text_frame.0,
+        info.text_frame.1
+    );
 
     let _ = writeln!(s, "\nslots (execution order): slot -> head -> geometry");
     for slot in &pipeline.contract.slots {
