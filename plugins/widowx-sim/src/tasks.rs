@@ -15,10 +15,11 @@
 
 use std::f64::consts::{FRAC_PI_2, PI};
 
-use rand::Rng;
+use rand::seq::SliceRandom;
+use rand::{Rng, SeedableRng};
 
 use crate::SimError;
-use crate::objects::{DISTRACTORS, ObjectKind};
+use crate::objects::{DISTRACTORS, ObjectKind, ObjectModel};
 
 /// SimplerEnv's WidowX base position in its world frame.
 pub const SIMPLER_BASE_IN_WORLD: [f64; 3] = [0.147, 0.028, 0.870];
@@ -262,6 +263,159 @@ impl Task {
     }
 }
 
+/// Which layouts a task key draws from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Suite {
+    /// SimplerEnv's scenes: one candidate per role, so the image alone says
+    /// what to pick and where to place it.
+    Canonical,
+    /// Scenes where the words decide: the task's source and goal stand among
+    /// other tasks' sources and receptacles, and only the instruction says
+    /// which pair is meant. Success needs the named pair.
+    Instructed,
+}
+
+/// A task in a suite, as the world names it: `carrot_on_plate` (canonical)
+/// or `instructed_carrot_on_plate`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct SuiteTask {
+    pub task: Task,
+    pub suite: Suite,
+}
+
+/// The key prefix of the instructed suite.
+const INSTRUCTED_PREFIX: &str = "instructed_";
+
+impl SuiteTask {
+    /// Every task of every suite, canonical first.
+    pub fn all() -> Vec<SuiteTask> {
+        [Suite::Canonical, Suite::Instructed]
+            .into_iter()
+            .flat_map(|suite| {
+                Task::ALL
+                    .into_iter()
+                    .map(move |task| SuiteTask { task, suite })
+            })
+            .collect()
+    }
+
+    pub fn key(self) -> String {
+        match self.suite {
+            Suite::Canonical => self.task.key().to_string(),
+            Suite::Instructed => format!("{INSTRUCTED_PREFIX}{}", self.task.key()),
+        }
+    }
+
+    pub fn from_key(key: &str) -> Result<SuiteTask, SimError> {
+        let (suite, base) = match key.strip_prefix(INSTRUCTED_PREFIX) {
+            Some(base) => (Suite::Instructed, base),
+            None => (Suite::Canonical, key),
+        };
+        match Task::from_key(base) {
+            Ok(task) => Ok(SuiteTask { task, suite }),
+            Err(_) => Err(SimError::UnknownTask {
+                task: key.to_string(),
+                known: SuiteTask::all()
+                    .into_iter()
+                    .map(SuiteTask::key)
+                    .collect::<Vec<_>>()
+                    .join(", "),
+            }),
+        }
+    }
+
+    /// The layout of episode `episode` (0..24), or the one drawn from `seed`.
+    /// The instructed suite's 24 episodes per task are draws from seeds of
+    /// their own, fixed per task and index.
+    pub fn layout(self, episode: u32, seed: Option<u64>) -> Result<Layout, SimError> {
+        let rng = |seed: u64| rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        match (self.suite, seed) {
+            (Suite::Canonical, Some(seed)) => Ok(self.task.random_layout(&mut rng(seed), 0)),
+            (Suite::Canonical, None) => self.task.canonical_layout(episode),
+            (Suite::Instructed, Some(seed)) => Ok(self.task.instructed_layout(&mut rng(seed))),
+            (Suite::Instructed, None) => {
+                if episode >= EPISODES_PER_TASK {
+                    return Err(SimError::EpisodeOutOfRange {
+                        task: self.key(),
+                        episode,
+                        count: EPISODES_PER_TASK,
+                    });
+                }
+                let index = Task::ALL.iter().position(|t| *t == self.task).unwrap_or(0) as u64;
+                let seed = INSTRUCTED_SEEDS + 1000 * index + u64::from(episode);
+                Ok(self.task.instructed_layout(&mut rng(seed)))
+            }
+        }
+    }
+}
+
+/// Base of the instructed suite's fixed episode seeds (not a run seed:
+/// `pvla run --seed` draws its own).
+const INSTRUCTED_SEEDS: u64 = 0x1257_0000;
+
+impl Task {
+    /// A scene where the words decide: the task's source and goal placed as
+    /// in [`Task::random_layout`], with one or two other tasks' sources and
+    /// one other task's receptacle beside them (4 or 5 candidates), each
+    /// clear of the others and of the source-goal corridor.
+    pub fn instructed_layout(self, rng: &mut impl Rng) -> Layout {
+        let mut others_source: Vec<ObjectKind> = Task::ALL
+            .into_iter()
+            .filter(|t| *t != self)
+            .map(Task::source)
+            .collect();
+        let mut others_goal: Vec<ObjectKind> = Task::ALL
+            .into_iter()
+            .filter(|t| *t != self)
+            .map(Task::goal)
+            .collect();
+        others_source.shuffle(rng);
+        others_goal.shuffle(rng);
+        let n_sources = rng.random_range(1..=2);
+        let extras: Vec<ObjectKind> = others_goal[..1]
+            .iter()
+            .chain(&others_source[..n_sources])
+            .copied()
+            .collect();
+        let radius = |kind: ObjectKind| {
+            let h = ObjectModel::of(kind).half_extents();
+            h.x.hypot(h.y)
+        };
+        loop {
+            let base = self.random_layout(rng, 0);
+            let mut placed: Vec<([f64; 2], f64)> = vec![
+                (base.source.xy, radius(self.source())),
+                (base.goal.xy, radius(self.goal())),
+            ];
+            let mut distractors = Vec::with_capacity(extras.len());
+            for &kind in &extras {
+                let r = radius(kind);
+                let spot = (0..200).find_map(|_| {
+                    let xy = [rng.random_range(0.16..0.46), rng.random_range(-0.16..0.22)];
+                    let clear = placed.iter().all(|(p, rp)| dist(*p, xy) > r + rp + 0.01);
+                    let off_path = segment_distance(xy, base.source.xy, base.goal.xy) > r + 0.05;
+                    (clear && off_path).then_some(xy)
+                });
+                let Some(xy) = spot else { break };
+                placed.push((xy, r));
+                distractors.push((
+                    kind,
+                    Placement {
+                        xy,
+                        yaw: rng.random_range(-PI..PI),
+                    },
+                ));
+            }
+            if distractors.len() == extras.len() {
+                return Layout {
+                    distractors,
+                    ..base
+                };
+            }
+        }
+    }
+}
+
 /// Where the basket stands in the eggplant task (robot frame).
 pub const EGGPLANT_BASKET_XY: [f64; 2] = [0.31, -0.07];
 
@@ -320,6 +474,71 @@ fn segment_distance(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
 mod tests {
     use super::*;
     use rand::SeedableRng;
+
+    /// Instructed scenes: the task's pair among other tasks' candidates, each
+    /// kind once, apart from one another; 24 distinct episodes per task,
+    /// the same on every call.
+    #[test]
+    fn instructed_scenes_hold_the_named_pair_among_other_candidates() {
+        for task in Task::ALL {
+            let t = SuiteTask {
+                task,
+                suite: Suite::Instructed,
+            };
+            let layouts: Vec<Layout> = (0..24).map(|e| t.layout(e, None).unwrap()).collect();
+            assert_eq!(layouts[5], t.layout(5, None).unwrap(), "reproducible");
+            for (e, layout) in layouts.iter().enumerate() {
+                assert!(
+                    !layouts[..e].contains(layout),
+                    "{} episode {e} repeats",
+                    t.key()
+                );
+                let mut kinds = vec![task.source(), task.goal()];
+                kinds.extend(layout.distractors.iter().map(|(k, _)| *k));
+                assert!((4..=5).contains(&kinds.len()), "{kinds:?}");
+                let mut unique = kinds.clone();
+                unique.sort_by_key(|k| format!("{k:?}"));
+                unique.dedup();
+                assert_eq!(unique.len(), kinds.len(), "a kind twice: {kinds:?}");
+                let others: Vec<ObjectKind> = Task::ALL
+                    .into_iter()
+                    .filter(|o| *o != task)
+                    .flat_map(|o| [o.source(), o.goal()])
+                    .collect();
+                assert!(layout.distractors.iter().all(|(k, _)| others.contains(k)));
+                // At least two candidates per role: another source and another receptacle.
+                let sources = Task::ALL.map(Task::source);
+                let goals = Task::ALL.map(Task::goal);
+                assert!(kinds.iter().filter(|k| sources.contains(k)).count() >= 2);
+                assert!(kinds.iter().filter(|k| goals.contains(k)).count() >= 2);
+                let xy: Vec<[f64; 2]> = [layout.source.xy, layout.goal.xy]
+                    .into_iter()
+                    .chain(layout.distractors.iter().map(|(_, p)| p.xy))
+                    .collect();
+                for i in 0..xy.len() {
+                    for j in 0..i {
+                        assert!(dist(xy[i], xy[j]) > 0.03, "{kinds:?} overlap at {xy:?}");
+                    }
+                }
+            }
+            assert!(t.layout(24, None).is_err());
+        }
+    }
+
+    #[test]
+    fn suite_task_keys_round_trip_and_unknown_ones_list_both_suites() {
+        for t in SuiteTask::all() {
+            assert_eq!(SuiteTask::from_key(&t.key()).unwrap(), t);
+        }
+        assert_eq!(SuiteTask::all().len(), 8);
+        let err = SuiteTask::from_key("instructed_spoon")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("instructed_spoon_on_towel") && err.contains("stack_cube"),
+            "{err}"
+        );
+    }
 
     #[test]
     fn simpler_layout_centre_is_in_front_of_the_robot() {

@@ -30,14 +30,13 @@ use pvla_interface::{
     RobotState, SceneBox, WorldDescription,
 };
 use pvla_motion::{IkOptions, IkOutcome, IkTarget, RobotModel};
-use rand::SeedableRng;
 
 use crate::SimError;
 use crate::camera::simpler_camera;
 use crate::episode::{Episode, GOAL, SOURCE};
 use crate::physics::GripperCommand;
 use crate::render::Lighting;
-use crate::tasks::{CONTROL_HZ, PHYSICS_HZ, Task};
+use crate::tasks::{CONTROL_HZ, PHYSICS_HZ, SuiteTask, Task};
 use pvla_geometry::PosedCamera;
 
 /// World name in the built-in registry.
@@ -166,12 +165,9 @@ impl WidowXWorld {
 
     /// Set up an episode directly from a task and layout choice.
     pub fn start(&mut self, spec: &EpisodeSpec) -> Result<Observation, SimError> {
-        let task = Task::from_key(&spec.task)?;
-        let layout = match spec.seed {
-            Some(seed) => task.random_layout(&mut rand_chacha::ChaCha8Rng::seed_from_u64(seed), 0),
-            None => task.canonical_layout(spec.episode)?,
-        };
-        self.start_with(task, layout)
+        let task = SuiteTask::from_key(&spec.task)?;
+        let layout = task.layout(spec.episode, spec.seed)?;
+        self.start_with(task.task, layout)
     }
 
     /// Set up an episode of `task` with an explicit layout.
@@ -465,7 +461,7 @@ impl World for WidowXWorld {
         WorldDescription {
             name: NAME.into(),
             version: env!("CARGO_PKG_VERSION").into(),
-            tasks: Task::ALL.iter().map(|t| t.key().to_string()).collect(),
+            tasks: SuiteTask::all().into_iter().map(SuiteTask::key).collect(),
             commands: CommandKind::ALL.to_vec(),
             robot: "wx250s".into(),
             joint_names: self.robot.joint_names(),

@@ -9,7 +9,7 @@ use pvla_widowx_sim::camera::simpler_camera;
 use pvla_widowx_sim::episode::Episode;
 use pvla_widowx_sim::oracle;
 use pvla_widowx_sim::render::Lighting;
-use pvla_widowx_sim::tasks::{EPISODES_PER_TASK, Task};
+use pvla_widowx_sim::tasks::{EPISODES_PER_TASK, Suite, SuiteTask};
 use pvla_widowx_sim::world::{SimConfig, WidowXWorld};
 use pvla_widowx_sim::{SimError, imaging};
 
@@ -27,7 +27,9 @@ pub enum SimCommand {
     /// success table.
     Oracle {
         /// A task key (spoon_on_towel, carrot_on_plate, stack_cube,
-        /// eggplant_in_basket) or `all`.
+        /// eggplant_in_basket, or the same with `instructed_` before it),
+        /// `all` (the four canonical tasks) or `instructed` (the four
+        /// instructed ones: other tasks' objects in the scene).
         #[arg(long, default_value = "all")]
         task: String,
         /// Run random layouts instead of the canonical episodes: episode `i`
@@ -87,11 +89,19 @@ pub fn run(args: Args) -> ExitCode {
     }
 }
 
-fn tasks(key: &str) -> Result<Vec<Task>, SimError> {
-    if key == "all" {
-        Ok(Task::ALL.to_vec())
-    } else {
-        Ok(vec![Task::from_key(key)?])
+/// `all`: the canonical suite's four tasks; `instructed`: the instructed
+/// suite's; otherwise one task key of either suite.
+fn tasks(key: &str) -> Result<Vec<SuiteTask>, SimError> {
+    let suite = |suite: Suite| {
+        SuiteTask::all()
+            .into_iter()
+            .filter(|t| t.suite == suite)
+            .collect()
+    };
+    match key {
+        "all" => Ok(suite(Suite::Canonical)),
+        "instructed" => Ok(suite(Suite::Instructed)),
+        _ => Ok(vec![SuiteTask::from_key(key)?]),
     }
 }
 
@@ -151,14 +161,14 @@ fn run_oracle(
         let specs: Vec<EpisodeSpec> = match seed {
             Some(seed) => (0..episodes)
                 .map(|i| EpisodeSpec {
-                    task: task.key().into(),
+                    task: task.key(),
                     episode: i,
                     seed: Some(seed + u64::from(i)),
                 })
                 .collect(),
             None => (0..EPISODES_PER_TASK)
                 .map(|episode| EpisodeSpec {
-                    task: task.key().into(),
+                    task: task.key(),
                     episode,
                     seed: None,
                 })
@@ -211,9 +221,9 @@ fn render(
     width: u32,
     height: u32,
 ) -> Result<ExitCode, SimError> {
-    let task = Task::from_key(key)?;
+    let task = SuiteTask::from_key(key)?;
     let camera = simpler_camera(width, height)?;
-    let scene = Episode::new(task, task.canonical_layout(episode)?)?;
+    let scene = Episode::new(task.task, task.layout(episode, None)?)?;
     let frame = scene.render(&camera, &Lighting::default());
     imaging::save_rgb(&frame, out)?;
     let stem = out
