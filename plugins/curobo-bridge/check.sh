@@ -51,7 +51,10 @@ if [ ! -x "$VENV/bin/python" ]; then
 fi
 "$VENV/bin/python" -c "import curobo.motion_planner, importlib.metadata as m; print('curobo-metal', m.version('curobo-metal'))"
 
+# `--examples` selects only examples, so the `pvla` binary ($PVLA) is built
+# by its own invocation.
 cargo build -q --release -p pvla -p pvla-curobo-bridge --examples
+cargo build -q --release -p pvla --bin pvla
 mkdir -p "$RESULTS"
 
 echo "== 1. the exported robot in curobo-metal: FK against pvla-motion"

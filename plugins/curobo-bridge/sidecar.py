@@ -120,6 +120,8 @@ class CuroboBackend:
         self.tool_frame = self.planner.tool_frames[-1]
         self.joint_names = list(self.planner.joint_names)
         version = _distribution_version()
+        if version.startswith("curobo-metal "):
+            _curobo_metal_cold_trajopt(self.planner, version)
         self.name = f"curobo {version} on {device}"
 
     def warmup(self) -> None:
@@ -172,6 +174,34 @@ class CuroboBackend:
         started = time.perf_counter()
         result = self.planner.plan_cspace(self._joint_state(goal), self._joint_state(start))
         return self._result(result, time.perf_counter() - started)
+
+
+def _curobo_metal_cold_trajopt(planner, version: str) -> None:
+    """curobo-metal workaround (not needed, and not applied, with cuRobo).
+
+    curobo-metal 1.0.1's `TrajOptSolver._optimize` runs L-BFGS with
+    `warm_start=True` over a shape-keyed `ExecutionCache`: every solve of the
+    same shape (same seed count, horizon, dof) starts from the previous
+    solve's final trajectory instead of the seeds it was given
+    (`curobo_metal/optim/core.py`, `lbfgs_optimize`: `x =
+    previous_solution`). That trajectory joins the previous request's start
+    and goal; the first line search fails on it (projecting the new
+    endpoints adds more jerk cost than any step removes), the optimizer
+    stops there and the answer is the previous request's path: `TrajOpt
+    Fail`, every plan after the first different one (warm-up included).
+    A cache of capacity 0 keeps nothing, so each solve starts from its own
+    IK or graph seeds, as cuRobo's trajectory optimization does; within one
+    solve the time-optimal pass is already seeded with the first pass's
+    result, so nothing is lost there.
+    """
+    cache = getattr(planner.trajopt_solver, "_execution_cache", None)
+    if cache is None or not callable(getattr(cache, "update", None)):
+        raise SystemExit(
+            f"{version}: its TrajOptSolver has no `_execution_cache.update`, which the "
+            "warm-start workaround needs (plugins/curobo-bridge/README.md); this sidecar "
+            "is checked against curobo-metal 1.0.1"
+        )
+    cache.update(capacity=0)
 
 
 def _distribution_version() -> str:
