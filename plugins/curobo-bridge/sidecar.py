@@ -103,12 +103,13 @@ class CuroboBackend:
     """cuRobo v0.8 (`curobo.motion_planner.MotionPlanner`), or PyPI's
     `curobo-metal`, which reimplements that API on PyTorch."""
 
-    def __init__(self, robot_config: str):
+    def __init__(self, robot_config: str, velocity_limits: np.ndarray):
         import torch
         from curobo.motion_planner import MotionPlanner, MotionPlannerCfg
         from curobo.types import DeviceCfg, GoalToolPose, JointState
 
         self._torch, self._goal, self._state = torch, GoalToolPose, JointState
+        self.velocity_limits = np.asarray(velocity_limits, dtype=float)
         device = torch.device("cuda:0" if torch.cuda.is_available() else "cpu")
         self.device_cfg = DeviceCfg(device)
         from robot import curobo_robot_config
@@ -138,7 +139,7 @@ class CuroboBackend:
         t = self._torch.tensor([list(q)], dtype=self.device_cfg.dtype, device=self.device_cfg.device)
         return self._state.from_position(t, self.joint_names)
 
-    def _result(self, result, wall_s: float) -> tuple[str, np.ndarray | None, float, float]:
+    def _result(self, result, wall_s: float, velocity_scale: float) -> tuple[str, np.ndarray | None, float, float]:
         if result is None:
             # v0.8's plan_pose returns None when IK rejects every attempt; the
             # time it spent is then only known from the outside.
@@ -156,7 +157,8 @@ class CuroboBackend:
             if last is not None:
                 rows = rows[: int(last.reshape(-1)[0].item()) + 1]
             dt = getattr(result, "interpolation_dt", None) or self.planner.trajopt_solver.config.interpolation_dt
-            return "Success", rows.cpu().numpy(), float(dt), float(result.solve_time)
+            rows = rows.cpu().numpy()
+            return "Success", rows, dilated_dt(rows, float(dt), self.velocity_limits, velocity_scale), float(result.solve_time)
         return status, None, 0.0, float(result.solve_time)
 
     def plan_pose(self, start, position, quat_wxyz, straight, velocity_scale, cartesian_speed):
@@ -168,12 +170,32 @@ class CuroboBackend:
         # free-space ones here (cuRobo's linear approach costs are not mapped).
         started = time.perf_counter()
         result = self.planner.plan_pose(goal, self._joint_state(start))
-        return self._result(result, time.perf_counter() - started)
+        return self._result(result, time.perf_counter() - started, velocity_scale)
 
     def plan_cspace(self, start, goal, velocity_scale):
         started = time.perf_counter()
         result = self.planner.plan_cspace(self._joint_state(goal), self._joint_state(start))
-        return self._result(result, time.perf_counter() - started)
+        return self._result(result, time.perf_counter() - started, velocity_scale)
+
+
+def dilated_dt(rows: np.ndarray, dt: float, velocity_limits: np.ndarray, velocity_scale: float) -> float:
+    """The row spacing that keeps every joint within `velocity_scale` times
+    its velocity limit: `dt` stretched uniformly (the rows unchanged) by the
+    fastest joint's excess, never shortened.
+
+    cuRobo's plan calls take no per-request speed: it plans at the robot's
+    limits, and v0.7 slowed a plan afterwards by a time-dilation factor.
+    This is that retiming done at the boundary, so `velocity_scale` (the
+    executor's slower carrying moves) holds with cuRobo as with the other
+    planners. curobo-metal's trajectory optimization has no velocity or
+    acceleration limit costs (its plans take the same time whatever their
+    length); the same retiming bounds its joint speeds too.
+    """
+    if len(rows) < 2:
+        return dt
+    speed = np.abs(np.diff(rows, axis=0)).max(axis=0) / dt
+    excess = float((speed / (velocity_limits * velocity_scale)).max())
+    return dt * max(1.0, excess)
 
 
 def _curobo_metal_cold_trajopt(planner, version: str) -> None:
@@ -358,7 +380,7 @@ CALLS = ("describe", "set_world", "plan_pose", "plan_joint")
 def make_backend(kind: str, robot: Robot, robot_config: str):
     if kind in ("auto", "curobo"):
         try:
-            return CuroboBackend(robot_config)
+            return CuroboBackend(robot_config, robot.velocity)
         except ImportError as e:
             if kind == "curobo":
                 raise SystemExit(f"--backend curobo: cuRobo is not importable ({e})")
