@@ -2,7 +2,7 @@
 # Opt-in: the sidecar, unchanged, against PyPI `curobo-metal` (a third-party
 # reimplementation of cuRobo v0.8's planner API on PyTorch CPU/MPS), with the
 # exported WidowX configuration. Builds its own venv (PyTorch wheels: about
-# 5.6 GB with PyPI's CUDA-enabled torch, about 4 minutes to download and
+# 5.6 GB with PyPI's CUDA-enabled torch, 4 to 6.5 minutes to download and
 # install here), then
 #
 #   1. fk:       the exported files loaded in curobo-metal, FK against
@@ -13,7 +13,12 @@
 #                (examples/bridge_widowx_curobo.toml)        -> docs/results/curobo_metal/
 #
 #   plugins/curobo-bridge/check.sh                      # 1 and 2
-#   plugins/curobo-bridge/check.sh --main --episodes 6   # and a subset of the main job
+#   plugins/curobo-bridge/check.sh --main                # and the main job (96 episodes)
+#   plugins/curobo-bridge/check.sh --main --episodes 6   # or a subset of it
+#
+# How long (2 shared CPU cores): the venv 4 to 6.5 min once; the release
+# build from scratch about 35 min once; then 1 and 2 about 4 min, and with
+# --main (all 96 episodes) about 9.5 min in all.
 #
 # Environment: CUROBO_VENV (default $HOME/.cache/pvla-curobo-venv),
 # CUROBO_PORT (7460), CUROBO_RESULTS (docs/results/curobo), CUROBO_EPISODES
@@ -31,6 +36,7 @@ RESULTS="${CUROBO_RESULTS:-docs/results/curobo}"
 EPISODES="${CUROBO_EPISODES:-6}"
 KEY="pvla/planner/curobo"
 PVLA="${CARGO_TARGET_DIR:-target}/release/pvla"
+EXAMPLES="${CARGO_TARGET_DIR:-target}/release/examples"
 MAIN=0
 if [ "${1:-}" = "--main" ]; then
     MAIN=1
@@ -52,13 +58,15 @@ fi
 "$VENV/bin/python" -c "import curobo.motion_planner, importlib.metadata as m; print('curobo-metal', m.version('curobo-metal'))"
 
 # `--examples` selects only examples, so the `pvla` binary ($PVLA) is built
-# by its own invocation.
+# by its own invocation. The binaries are then run as built: a `cargo run -p
+# pvla-curobo-bridge` would select other packages, unify other features and
+# rebuild much of the workspace a second time.
 cargo build -q --release -p pvla -p pvla-curobo-bridge --examples
 cargo build -q --release -p pvla --bin pvla
 mkdir -p "$RESULTS"
 
 echo "== 1. the exported robot in curobo-metal: FK against pvla-motion"
-cargo run -q --release -p pvla-curobo-bridge --example fk -- --python "$VENV/bin/python" --out "$RESULTS/fk.txt"
+"$EXAMPLES/fk" --python "$VENV/bin/python" --out "$RESULTS/fk.txt"
 
 echo "== the sidecar on curobo-metal"
 OUT="$(mktemp -d)"
@@ -75,7 +83,7 @@ done
 cat "$OUT/sidecar.out"
 
 echo "== 2. the Bridge tasks' segments: curobo-metal beside pvla-motion"
-cargo run -q --release -p pvla-curobo-bridge --example segments -- \
+"$EXAMPLES/segments" \
     --endpoint "tcp/127.0.0.1:$PORT" --key "$KEY" --episodes "$EPISODES" --out "$RESULTS/segments.txt"
 
 if [ "$MAIN" = 1 ]; then
