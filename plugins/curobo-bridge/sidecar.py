@@ -188,8 +188,8 @@ def dilated_dt(rows: np.ndarray, dt: float, velocity_limits: np.ndarray, velocit
     This is that retiming done at the boundary, so `velocity_scale` (the
     executor's slower carrying moves) holds with cuRobo as with the other
     planners. curobo-metal's trajectory optimization has no velocity or
-    acceleration limit costs (its plans take the same time whatever their
-    length); the same retiming bounds its joint speeds too.
+    acceleration limit costs (its plans here all took 0.5 s, whatever
+    their length); the same retiming bounds its joint speeds too.
     """
     if len(rows) < 2:
         return dt
