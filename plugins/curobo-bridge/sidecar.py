@@ -210,7 +210,8 @@ def _curobo_metal_cold_trajopt(planner, version: str) -> None:
     and goal; the first line search fails on it (projecting the new
     endpoints adds more jerk cost than any step removes), the optimizer
     stops there and the answer is the previous request's path: `TrajOpt
-    Fail`, every plan after the first different one (warm-up included).
+    Fail` for every request unlike the one before it (after the warm-up's
+    waist moves, every request).
     A cache of capacity 0 keeps nothing, so each solve starts from its own
     IK or graph seeds, as cuRobo's trajectory optimization does; within one
     solve the time-optimal pass is already seeded with the first pass's
