@@ -35,13 +35,17 @@ done
 # target size (examples/train/heldout.toml).
 mkdir -p "$OUT/eval"
 "$P" dataset generate --out data/bridge-test --n 256 --seed 3 --width 128 --height 96
-"$P" eval examples/train/heldout.toml | tee "$OUT/eval/heldout_seed3.txt"
+{
+    echo "# pvla eval examples/train/heldout.toml (data: pvla dataset generate --out data/bridge-test --n 256 --seed 3 --width 128 --height 96)"
+    "$P" eval examples/train/heldout.toml
+} | tee "$OUT/eval/heldout_seed3.txt"
 
 # The world, the grasp from perception and the planner executor alone.
 mkdir -p "$OUT/oracle"
 "$P" sim oracle --task all | tee "$OUT/oracle/canonical.txt"
 "$P" sim oracle --task all --seed 7 --episodes 96 | tee "$OUT/oracle/seed_7.txt"
 "$P" sim oracle --task all --grasp-hint | tee "$OUT/oracle/canonical_grasp_hint.txt"
+"$P" sim oracle --task instructed | tee "$OUT/oracle/instructed.txt"
 
 # The pure C executor (examples/c-plugin/cartesian_pick_place.c) against the
 # widowx-sim world, on the main contract.
