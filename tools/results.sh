@@ -27,6 +27,10 @@ run() { # run <name> <pipeline> [args...]: the run and its printed table
 run main examples/bridge_widowx.toml
 run main_grasp_hint examples/debug/bridge_widowx_grasp_hint.toml
 run random_2027 examples/bridge_widowx.toml --seed 2027
+# The instructed suite (other tasks' objects in every scene) and its
+# text-blind control (slot queries without object words).
+run instructed examples/bridge_widowx_instructed.toml
+run instructed_wordless examples/bridge_widowx_instructed_wordless.toml
 for a in ofg_pointing ofg_attention attention_pointing attention_attention text_text; do
     run "ablation_$a" "examples/ablation/$a.toml"
 done
