@@ -389,6 +389,32 @@ def record_case(model, processor, tok: Tokenizer, image: Image.Image, prompt: st
     (out / "reference.json").write_text(json.dumps(meta, indent=2) + "\n")
 
 
+def randomize(model: torch.nn.Module) -> None:
+    """Random weights, with non-trivial norms and biases (init leaves those at 1 and 0)."""
+    with torch.no_grad():
+        for name, p in sorted(model.named_parameters()):
+            if name.endswith("norm.weight") or "norm1" in name or "norm2" in name or "ln_q" in name:
+                p.copy_(1.0 + 0.1 * torch.randn_like(p))
+            elif name.endswith("bias"):
+                p.copy_(0.05 * torch.randn_like(p))
+            else:
+                p.copy_(torch.randn_like(p) * (1.0 / math.sqrt(p.shape[-1] if p.dim() > 1 else 1)))
+
+
+def make_processor(tok: Tokenizer) -> Qwen2_5_VLProcessor:
+    hf_tok = PreTrainedTokenizerFast(
+        tokenizer_object=tok, eos_token="<|im_end|>", pad_token="<|endoftext|>", extra_special_tokens={}
+    )
+    image_processor = Qwen2VLImageProcessorPil(min_pixels=MIN_PIXELS, max_pixels=MAX_PIXELS)
+    # The video processor is unused (one still image) but the processor requires one.
+    return Qwen2_5_VLProcessor(
+        image_processor=image_processor,
+        tokenizer=hf_tok,
+        video_processor=Qwen2VLVideoProcessor(),
+        chat_template=CHAT_TEMPLATE,
+    )
+
+
 def main() -> None:
     torch.manual_seed(SEED)
     tok = build_tokenizer()
@@ -398,28 +424,9 @@ def main() -> None:
     cfg = tiny_config(ids, vocab_size)
     model = Qwen2_5_VLForConditionalGeneration._from_config(cfg, attn_implementation="eager", dtype=torch.float32)
     model.eval()
-    # Random weights, with non-trivial norms and biases (init leaves those at 1 and 0).
-    with torch.no_grad():
-        for name, p in sorted(model.named_parameters()):
-            if name.endswith("norm.weight") or "norm1" in name or "norm2" in name or "ln_q" in name:
-                p.copy_(1.0 + 0.1 * torch.randn_like(p))
-            elif name.endswith("bias"):
-                p.copy_(0.05 * torch.randn_like(p))
-            else:
-                p.copy_(torch.randn_like(p) * (1.0 / math.sqrt(p.shape[-1] if p.dim() > 1 else 1)))
+    randomize(model)
     n_params = sum(p.numel() for p in model.parameters())
-
-    hf_tok = PreTrainedTokenizerFast(
-        tokenizer_object=tok, eos_token="<|im_end|>", pad_token="<|endoftext|>", extra_special_tokens={}
-    )
-    image_processor = Qwen2VLImageProcessorPil(min_pixels=MIN_PIXELS, max_pixels=MAX_PIXELS)
-    # The video processor is unused (one still image) but the processor requires one.
-    processor = Qwen2_5_VLProcessor(
-        image_processor=image_processor,
-        tokenizer=hf_tok,
-        video_processor=Qwen2VLVideoProcessor(),
-        chat_template=CHAT_TEMPLATE,
-    )
+    processor = make_processor(tok)
 
     OUT.mkdir(parents=True, exist_ok=True)
 

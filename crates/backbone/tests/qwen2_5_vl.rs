@@ -4,7 +4,11 @@
 //! `tools/qwen_fixture/make_fixture.py` (transformers 5.27.1, torch 2.15.0):
 //! two tiny random models (sharded f32 with transformers 5.x names; single
 //! bf16 file with the original names and flat config) and, per case, a
-//! generated image, the prompt and what the reference computed.
+//! generated image, the prompt and what the reference computed;
+//! `tools/qwen_fixture/make_nora15_fixture.py` wrote `model_nora15` (a
+//! NORA-1.5 `VLAWithExpert` layout: the VLM under `vlm.`, its vocabulary
+//! extended by 2048 FAST action tokens, an action expert beside it) and
+//! `case_nora15`.
 #![allow(clippy::unwrap_used)]
 
 use std::collections::HashMap;
@@ -36,6 +40,7 @@ fn case(name: &str) -> Case {
             .unwrap();
     let model_dir = match name {
         "case_small" => "model_sharded",
+        "case_nora15" => "model_nora15",
         _ => "model_single",
     };
     let model = open_qwen2_5_vl(&fixtures().join(model_dir), Qwen25VlOptions::default()).unwrap();
@@ -163,6 +168,100 @@ fn greedy_generation_with_kv_cache_matches_the_reference_small() {
 #[test]
 fn greedy_generation_with_kv_cache_matches_the_reference_large() {
     check_generation("case_large");
+}
+
+#[test]
+fn nora15_vlm_matches_the_reference_and_decodes_action_tokens() {
+    check_forward("case_nora15");
+    // The random model's greedy answer is made of FAST action tokens.
+    check_generation("case_nora15");
+    let c = case("case_nora15");
+    let g = c.model.generate(&c.image, &c.prompt, 4).unwrap();
+    assert!(g.text.contains("<robot_action_"), "{}", g.text);
+}
+
+#[test]
+fn nora15_notes_name_the_action_tokens_and_the_expert_left_unloaded() {
+    let model =
+        open_qwen2_5_vl(&fixtures().join("model_nora15"), Qwen25VlOptions::default()).unwrap();
+    let notes = model.checkpoint_notes().join("\n");
+    // 434 = the tiny tokenizer's 412 BPE tokens + Qwen's 22 special tokens.
+    assert!(
+        notes.contains("FAST action tokens <robot_action_0..2047> at ids 434..2481"),
+        "{notes}"
+    );
+    for module in [
+        "action_expert.* (",
+        "action_in_proj.* (2)",
+        "action_out_proj.* (2)",
+        "action_time_mlp_in.* (2)",
+        "action_time_mlp_out.* (2)",
+    ] {
+        assert!(notes.contains(module), "{module} in {notes}");
+    }
+    let unloaded = notes.lines().find(|l| l.starts_with("not loaded")).unwrap();
+    assert!(!unloaded.contains("vlm"), "the VLM is loaded: {unloaded}");
+    // A plain Qwen2.5-VL checkpoint has nothing to say.
+    let plain =
+        open_qwen2_5_vl(&fixtures().join("model_single"), Qwen25VlOptions::default()).unwrap();
+    assert!(
+        plain.checkpoint_notes().is_empty(),
+        "{:?}",
+        plain.checkpoint_notes()
+    );
+}
+
+#[test]
+fn nora15_missing_vlm_files_are_named_with_where_to_get_them() {
+    for (file, expect, source) in [
+        (
+            "vlm/config.json",
+            "vlm/config.json is missing",
+            "declare-lab/nora-long config.json",
+        ),
+        (
+            "vlm/tokenizer.json",
+            "vlm/tokenizer.json is missing",
+            "declare-lab/nora tokenizer.json",
+        ),
+        (
+            "model.safetensors",
+            "model.safetensors.index.json (sharded weights) or model.safetensors is missing",
+            "huggingface-cli download declare-lab/nora-1.5 --local-dir",
+        ),
+    ] {
+        let tmp = copy_model("model_nora15");
+        std::fs::remove_file(tmp.path().join(file)).unwrap();
+        let e = open_err(tmp.path()).to_string();
+        assert!(e.contains(expect), "{e}");
+        assert!(e.contains(source), "{e}");
+    }
+}
+
+#[test]
+fn nora15_without_action_tokens_or_extended_embeddings_is_refused() {
+    // The tokenizer of the plain fixture: same special tokens, no FAST tokens.
+    let tmp = copy_model("model_nora15");
+    std::fs::copy(
+        fixtures().join("model_single/tokenizer.json"),
+        tmp.path().join("vlm/tokenizer.json"),
+    )
+    .unwrap();
+    let e = open_err(tmp.path()).to_string();
+    assert!(e.contains("vlm/tokenizer.json"), "{e}");
+    assert!(e.contains("has no <robot_action_0>"), "{e}");
+    // A config whose vocabulary stops before the action tokens.
+    let tmp = copy_model("model_nora15");
+    let path = tmp.path().join("vlm/config.json");
+    let mut v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    v["vocab_size"] = serde_json::json!(448);
+    std::fs::write(&path, v.to_string()).unwrap();
+    let e = open_err(tmp.path()).to_string();
+    assert!(
+        e.contains("end at id 2481 but the model's vocab_size is 448"),
+        "{e}"
+    );
 }
 
 #[test]
@@ -301,13 +400,23 @@ fn lora_on_attention_changes_hidden_states_only_when_non_zero() {
     assert!(err.contains("no LoRA state for expert `vtg`"), "{err}");
 }
 
-/// A copy of a fixture model in a temporary directory, to break.
+/// A copy of a fixture model (with its subdirectories) in a temporary
+/// directory, to break.
 fn copy_model(name: &str) -> tempfile::TempDir {
-    let tmp = tempfile::tempdir().unwrap();
-    for entry in std::fs::read_dir(fixtures().join(name)).unwrap() {
-        let p = entry.unwrap().path();
-        std::fs::copy(&p, tmp.path().join(p.file_name().unwrap())).unwrap();
+    fn copy_dir(from: &Path, to: &Path) {
+        for entry in std::fs::read_dir(from).unwrap() {
+            let p = entry.unwrap().path();
+            let target = to.join(p.file_name().unwrap());
+            if p.is_dir() {
+                std::fs::create_dir(&target).unwrap();
+                copy_dir(&p, &target);
+            } else {
+                std::fs::copy(&p, target).unwrap();
+            }
+        }
     }
+    let tmp = tempfile::tempdir().unwrap();
+    copy_dir(&fixtures().join(name), tmp.path());
     tmp
 }
 

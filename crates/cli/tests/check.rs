@@ -306,11 +306,21 @@ fn every_example_passes_check() {
     }
     for example in &examples {
         let out = pvla(&root, &["check", example.to_str().unwrap()]);
-        // The Embodied-R1 pipelines need a checkpoint this machine cannot
-        // download; `pvla run` would stop at it, so `pvla check` says so.
-        if text(&out.stderr).contains("checkpoint directory checkpoints/Embodied-R1-3B") {
+        // The Embodied-R1 and NORA-1.5 pipelines need a checkpoint this
+        // machine cannot download; `pvla run` would stop at it, so `pvla
+        // check` says so, with where to get it.
+        let stderr = text(&out.stderr);
+        if stderr.contains("checkpoint directory checkpoints/Embodied-R1-3B") {
             assert!(
                 example.to_string_lossy().contains("embodied_r1"),
+                "{}",
+                example.display()
+            );
+            continue;
+        }
+        if stderr.contains("checkpoint directory checkpoints/nora-1.5") {
+            assert!(
+                example.ends_with("examples/nora15_ofg.toml"),
                 "{}",
                 example.display()
             );

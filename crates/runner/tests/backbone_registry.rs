@@ -30,6 +30,7 @@ mod tiny_fixture {
                 hidden_size: self.0.config().text.hidden_size,
                 visual_grid: (height as usize / 28, width as usize / 28),
                 text_frame: (width, height),
+                notes: Vec::new(),
             })
         }
 
@@ -190,4 +191,26 @@ fn a_registered_kind_names_what_its_checkpoint_lacks() {
         panic!("an empty checkpoint opened")
     };
     assert!(err.to_string().contains("config.json"), "{err}");
+}
+
+/// A NORA-1.5 checkpoint is a `qwen2_5_vl` backbone: the kind reads its
+/// VLM and says what it left out (what `pvla check` prints).
+#[test]
+fn a_nora15_checkpoint_opens_as_qwen2_5_vl_and_reports_its_action_expert() {
+    let dir = tempfile::tempdir().unwrap();
+    let nora = root().join("crates/backbone/tests/fixtures/qwen2_5_vl/model_nora15");
+    let p = pipeline(
+        dir.path(),
+        &format!(
+            "kind = \"qwen2_5_vl\"\ncheckpoint = {:?}",
+            nora.canonicalize().unwrap().display().to_string()
+        ),
+    )
+    .unwrap();
+    let perception = Perception::open(&p).unwrap();
+    let info = perception.backbone_info(112, 112).unwrap();
+    assert_eq!((info.hidden_size, info.visual_grid), (64, (4, 4)));
+    let notes = info.notes.join("\n");
+    assert!(notes.contains("NORA-1.5 checkpoint"), "{notes}");
+    assert!(notes.contains("action_expert.*"), "{notes}");
 }

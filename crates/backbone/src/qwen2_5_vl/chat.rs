@@ -29,6 +29,8 @@ const ENDOFTEXT: &str = "<|endoftext|>";
 const VISION_START: &str = "<|vision_start|>";
 const VISION_END: &str = "<|vision_end|>";
 const IMAGE_PAD: &str = "<|image_pad|>";
+/// How many FAST action tokens NORA appends to the vocabulary (REFERENCE.md).
+pub const FAST_ACTION_TOKENS: u32 = 2048;
 /// Tokens that structure the conversation; a prompt holding one would break it.
 const STRUCTURAL: [&str; 8] = [
     IM_START,
@@ -111,6 +113,51 @@ impl ChatTokenizer {
             stop,
             tokenizer,
         })
+    }
+
+    /// The ids of NORA's 2048 FAST action tokens `<robot_action_0>` ..
+    /// `<robot_action_2047>`, which must be consecutive and inside the
+    /// model's `vocab_size` embedding rows (151665..153712 in NORA's
+    /// tokenizer; the ids are read, not assumed).
+    pub fn action_tokens(&self, path: &Path, vocab_size: usize) -> Result<Range<u32>> {
+        let format = |message: String| BackboneError::Format {
+            path: path.to_path_buf(),
+            message,
+        };
+        let first = self
+            .tokenizer
+            .token_to_id("<robot_action_0>")
+            .ok_or_else(|| {
+                format(format!(
+                    "a NORA-1.5 tokenizer has the {FAST_ACTION_TOKENS} FAST action tokens <robot_action_N>; this one has no <robot_action_0>"
+                ))
+            })?;
+        for n in 1..FAST_ACTION_TOKENS {
+            let token = format!("<robot_action_{n}>");
+            match self.tokenizer.token_to_id(&token) {
+                Some(id) if id == first + n => {}
+                Some(id) => {
+                    return Err(format(format!(
+                        "{token} has id {id}; the action tokens must follow <robot_action_0> ({first}) in order, so {}",
+                        first + n
+                    )));
+                }
+                None => {
+                    return Err(format(format!(
+                        "{token} is missing (NORA's FAST tokens are <robot_action_0> .. <robot_action_{}>)",
+                        FAST_ACTION_TOKENS - 1
+                    )));
+                }
+            }
+        }
+        let end = first + FAST_ACTION_TOKENS;
+        if end as usize > vocab_size {
+            return Err(format(format!(
+                "the action tokens end at id {} but the model's vocab_size is {vocab_size}: the embeddings were not extended",
+                end - 1
+            )));
+        }
+        Ok(first..end)
     }
 
     /// The ids that end an answer (`<|im_end|>`, `<|endoftext|>`).

@@ -41,7 +41,9 @@ use crate::lora::{ExpertLora, LoraConfig};
 pub use chat::{ChatTokenizer, ChatTokens};
 pub use config::{Qwen25VlConfig, TextConfig, VisionConfig};
 pub use preprocess::{PixelValues, PreprocessorConfig};
-pub use weights::{CheckpointFiles, EMBODIED_R1_HF_ID, TensorLayout};
+pub use weights::{
+    CheckpointFiles, CheckpointKind, EMBODIED_R1_HF_ID, NORA15_HF_ID, NORA15_VLM_DIR, TensorLayout,
+};
 
 use crate::layers::KvCache;
 use text::{TextModel, apply_repetition_penalty, argmax};
@@ -103,6 +105,7 @@ pub struct Qwen25Vl {
     hidden_layer: usize,
     repetition_penalty: f32,
     device: Device,
+    notes: Vec<String>,
 }
 
 /// Opens the checkpoint in `dir`: every missing file is named, with where to get the weights.
@@ -128,8 +131,29 @@ pub fn open_qwen2_5_vl(dir: &Path, options: Qwen25VlOptions) -> Result<Qwen25Vl>
     })?;
     let tokenizer = ChatTokenizer::from_file(&files.tokenizer, &cfg)?;
     let layout = TensorLayout::detect(&files)?;
+    let mut notes = Vec::new();
+    if files.kind == CheckpointKind::Nora15 {
+        let actions = tokenizer.action_tokens(&files.tokenizer, cfg.text.vocab_size)?;
+        notes.push(format!(
+            "NORA-1.5 checkpoint: the VLM under `vlm.`; FAST action tokens <robot_action_0..{}> at ids {}..{}",
+            actions.len() - 1,
+            actions.start,
+            actions.end - 1
+        ));
+    }
+    let unused = layout.unused(&files);
+    if !unused.is_empty() {
+        let list: Vec<String> = unused.iter().map(|(m, n)| format!("{m}.* ({n})")).collect();
+        notes.push(format!(
+            "not loaded (outside the VLM; the typed heads read its hidden states only): {}",
+            list.join(", ")
+        ));
+    }
     let (vb, errors) = files.var_builder(DType::F32, &options.device)?;
-    Qwen25Vl::new(cfg, preprocessor, tokenizer, vb, layout, &options).map_err(|e| errors.explain(e))
+    let mut model = Qwen25Vl::new(cfg, preprocessor, tokenizer, vb, layout, &options)
+        .map_err(|e| errors.explain(e))?;
+    model.notes = notes;
+    Ok(model)
 }
 
 impl Qwen25Vl {
@@ -178,7 +202,7 @@ impl Qwen25Vl {
             ));
         }
         let vision = VisionTower::new(v, vb.pp(layout.vision))?;
-        let text = TextModel::new(&cfg.text, vb.pp(layout.text), vb.pp("lm_head"))?;
+        let text = TextModel::new(&cfg.text, vb.pp(layout.text), vb.pp(layout.lm_head))?;
         Ok(Self {
             device: vb.device().clone(),
             cfg,
@@ -189,7 +213,14 @@ impl Qwen25Vl {
             loras: BTreeMap::new(),
             hidden_layer,
             repetition_penalty: options.repetition_penalty,
+            notes: Vec::new(),
         })
+    }
+
+    /// What loading the checkpoint found worth saying: its kind, the
+    /// tensors it holds that were not loaded.
+    pub fn checkpoint_notes(&self) -> &[String] {
+        &self.notes
     }
 
     /// The model configuration.

@@ -6,8 +6,17 @@
 //! to f32 (bf16/f16 checkpoints included) when the model asks for it. A
 //! missing file, a missing tensor or a tensor of the wrong shape is an error
 //! naming it and the file it should be in.
+//!
+//! A NORA-1.5 checkpoint (`declare-lab/nora-1.5`, a `VLAWithExpert` saved
+//! by `PyTorchModelHubMixin`) is recognised by its `config.json`, which
+//! holds the wrapper's arguments (`vlm_model_id`, ...) instead of a model
+//! config. Its weights hold the VLM under `vlm.` beside the flow-matching
+//! action expert (`action_expert.*`, `action_in_proj.*`, ...), which the
+//! typed heads do not read and which is left unloaded. The VLM's own
+//! config, tokenizer and image processor are not in that repository; they
+//! go in the checkpoint's `vlm/` subdirectory (see [`nora15_hint`]).
 
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
@@ -21,6 +30,14 @@ use crate::error::{BackboneError, Result};
 
 /// The Hugging Face id of the final Embodied-R1 model (REFERENCE.md).
 pub const EMBODIED_R1_HF_ID: &str = "IffYuan/Embodied-R1-3B-v1";
+/// The Hugging Face id of NORA-1.5 (EXECUTORS.md).
+pub const NORA15_HF_ID: &str = "declare-lab/nora-1.5";
+/// Where NORA-1.5's VLM config comes from: its `vlm_model_id`.
+pub const NORA15_VLM_HF_ID: &str = "declare-lab/nora-long";
+/// Where NORA-1.5's processor (tokenizer, image processor) comes from.
+pub const NORA15_PROCESSOR_HF_ID: &str = "declare-lab/nora";
+/// The subdirectory of a NORA-1.5 checkpoint that holds the VLM's files.
+pub const NORA15_VLM_DIR: &str = "vlm";
 /// The configuration file.
 pub const CONFIG_FILE: &str = "config.json";
 /// The tokenizer file.
@@ -32,7 +49,7 @@ pub const SINGLE_FILE: &str = "model.safetensors";
 /// The image processor settings (optional; Qwen's defaults otherwise).
 pub const PREPROCESSOR_FILE: &str = "preprocessor_config.json";
 
-/// How to get the weights, for messages about a missing file.
+/// How to get the Embodied-R1 weights, for messages about a missing file.
 pub fn download_hint(dir: &Path) -> String {
     format!(
         "get the Embodied-R1 weights (Hugging Face `{EMBODIED_R1_HF_ID}`) with \
@@ -41,11 +58,35 @@ pub fn download_hint(dir: &Path) -> String {
     )
 }
 
+/// How to complete a NORA-1.5 checkpoint directory.
+pub fn nora15_hint(dir: &Path) -> String {
+    let vlm = dir.join(NORA15_VLM_DIR);
+    format!(
+        "a NORA-1.5 checkpoint is `huggingface-cli download {NORA15_HF_ID} --local-dir {}` \
+         plus its VLM's config in {vlm}: `huggingface-cli download {NORA15_VLM_HF_ID} {CONFIG_FILE} \
+         --local-dir {vlm}` and `huggingface-cli download {NORA15_PROCESSOR_HF_ID} {TOKENIZER_FILE} \
+         {PREPROCESSOR_FILE} --local-dir {vlm}`",
+        dir.display(),
+        vlm = vlm.display()
+    )
+}
+
+/// What a checkpoint directory holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CheckpointKind {
+    /// A Qwen2.5-VL model saved by transformers (Qwen's releases, Embodied-R1, NORA).
+    Qwen25Vl,
+    /// A NORA-1.5 `VLAWithExpert`: the VLM under `vlm.` plus an action expert.
+    Nora15,
+}
+
 /// The files of one checkpoint directory.
 #[derive(Debug, Clone)]
 pub struct CheckpointFiles {
     /// The directory.
     pub dir: PathBuf,
+    /// What it holds.
+    pub kind: CheckpointKind,
     /// `config.json`.
     pub config: PathBuf,
     /// `tokenizer.json`.
@@ -66,27 +107,47 @@ struct Index {
 impl CheckpointFiles {
     /// Locates every file and reads the tensor routing (headers only).
     pub fn locate(dir: &Path) -> Result<Self> {
-        let missing = |file: &str| BackboneError::MissingCheckpointFile {
-            dir: dir.to_path_buf(),
-            file: file.to_string(),
-            hint: download_hint(dir),
-        };
+        // Before config.json is read, the directory could be either kind.
+        let either = || format!("{}; or {}", download_hint(dir), nora15_hint(dir));
         if !dir.is_dir() {
             return Err(BackboneError::MissingCheckpointFile {
                 dir: dir.to_path_buf(),
                 file: "the directory itself".into(),
-                hint: download_hint(dir),
+                hint: either(),
             });
         }
-        let config = dir.join(CONFIG_FILE);
+        let root_config = dir.join(CONFIG_FILE);
+        if !root_config.is_file() {
+            return Err(BackboneError::MissingCheckpointFile {
+                dir: dir.to_path_buf(),
+                file: CONFIG_FILE.into(),
+                hint: either(),
+            });
+        }
+        let kind = checkpoint_kind(&root_config)?;
+        // The model's own files: beside the weights, or in `vlm/` for NORA-1.5.
+        let (model_dir, hint) = match kind {
+            CheckpointKind::Qwen25Vl => (dir.to_path_buf(), download_hint(dir)),
+            CheckpointKind::Nora15 => (dir.join(NORA15_VLM_DIR), nora15_hint(dir)),
+        };
+        let missing = |file: &str| BackboneError::MissingCheckpointFile {
+            dir: dir.to_path_buf(),
+            file: file.to_string(),
+            hint: hint.clone(),
+        };
+        let relative = |file: &str| match kind {
+            CheckpointKind::Qwen25Vl => file.to_string(),
+            CheckpointKind::Nora15 => format!("{NORA15_VLM_DIR}/{file}"),
+        };
+        let config = model_dir.join(CONFIG_FILE);
         if !config.is_file() {
-            return Err(missing(CONFIG_FILE));
+            return Err(missing(&relative(CONFIG_FILE)));
         }
-        let tokenizer = dir.join(TOKENIZER_FILE);
+        let tokenizer = model_dir.join(TOKENIZER_FILE);
         if !tokenizer.is_file() {
-            return Err(missing(TOKENIZER_FILE));
+            return Err(missing(&relative(TOKENIZER_FILE)));
         }
-        let preprocessor = Some(dir.join(PREPROCESSOR_FILE)).filter(|p| p.is_file());
+        let preprocessor = Some(model_dir.join(PREPROCESSOR_FILE)).filter(|p| p.is_file());
         let index_path = dir.join(INDEX_FILE);
         let single = dir.join(SINGLE_FILE);
         let mut routing = HashMap::new();
@@ -127,6 +188,7 @@ impl CheckpointFiles {
         };
         Ok(Self {
             dir: dir.to_path_buf(),
+            kind,
             config,
             tokenizer,
             preprocessor,
@@ -257,13 +319,35 @@ impl SimpleBackend for CheckedSafetensors {
     }
 }
 
-/// Where the two towers live in the checkpoint's tensor names.
+/// Reads the root `config.json` far enough to tell a model config from
+/// NORA-1.5's wrapper arguments.
+fn checkpoint_kind(path: &Path) -> Result<CheckpointKind> {
+    let text = std::fs::read_to_string(path).map_err(|e| BackboneError::io(path, e))?;
+    let value: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| BackboneError::Format {
+            path: path.to_path_buf(),
+            message: format!("not JSON: {e}"),
+        })?;
+    let object = value.as_object().ok_or_else(|| BackboneError::Format {
+        path: path.to_path_buf(),
+        message: "not a JSON object".into(),
+    })?;
+    Ok(if object.contains_key("vlm_model_id") {
+        CheckpointKind::Nora15
+    } else {
+        CheckpointKind::Qwen25Vl
+    })
+}
+
+/// Where the two towers and the LM head live in the checkpoint's tensor names.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct TensorLayout {
     /// Prefix of the vision tower (`visual` or `model.visual`).
     pub vision: &'static str,
     /// Prefix of the language model (`model` or `model.language_model`).
     pub text: &'static str,
+    /// Prefix of the LM head (read only when the embeddings are not tied).
+    pub lm_head: &'static str,
 }
 
 impl TensorLayout {
@@ -271,16 +355,34 @@ impl TensorLayout {
     pub const ORIGINAL: TensorLayout = TensorLayout {
         vision: "visual",
         text: "model",
+        lm_head: "lm_head",
     };
     /// The layout transformers 4.52+ and 5.x save.
     pub const NESTED: TensorLayout = TensorLayout {
         vision: "model.visual",
         text: "model.language_model",
+        lm_head: "lm_head",
+    };
+    /// NORA-1.5: the VLM under `vlm.`, saved by transformers 4.54 (nested).
+    pub const NORA15_NESTED: TensorLayout = TensorLayout {
+        vision: "vlm.model.visual",
+        text: "vlm.model.language_model",
+        lm_head: "vlm.lm_head",
+    };
+    /// NORA-1.5 with the VLM's names in the original layout.
+    pub const NORA15_ORIGINAL: TensorLayout = TensorLayout {
+        vision: "vlm.visual",
+        text: "vlm.model",
+        lm_head: "vlm.lm_head",
     };
 
     /// Picks the layout from the embedding's name.
     pub fn detect(files: &CheckpointFiles) -> Result<Self> {
-        for layout in [Self::ORIGINAL, Self::NESTED] {
+        let candidates: &[TensorLayout] = match files.kind {
+            CheckpointKind::Qwen25Vl => &[Self::ORIGINAL, Self::NESTED],
+            CheckpointKind::Nora15 => &[Self::NORA15_NESTED, Self::NORA15_ORIGINAL],
+        };
+        for &layout in candidates {
             if files
                 .routing
                 .contains_key(&format!("{}.embed_tokens.weight", layout.text))
@@ -288,10 +390,33 @@ impl TensorLayout {
                 return Ok(layout);
             }
         }
+        let names: Vec<String> = candidates
+            .iter()
+            .map(|l| format!("{}.embed_tokens.weight", l.text))
+            .collect();
         Err(BackboneError::MissingTensor {
             file: files.weights_manifest.clone(),
-            tensor: "model.embed_tokens.weight (or model.language_model.embed_tokens.weight)"
-                .into(),
+            tensor: names.join(" (or ") + ")",
         })
+    }
+
+    /// Whether `name` belongs to the VLM under this layout.
+    fn holds(&self, name: &str) -> bool {
+        [self.vision, self.text, self.lm_head].iter().any(|prefix| {
+            name.strip_prefix(prefix)
+                .is_some_and(|rest| rest.starts_with('.'))
+        })
+    }
+
+    /// The checkpoint's tensors outside the VLM, counted by their first
+    /// name component (NORA-1.5's `action_expert`, `action_in_proj`, ...):
+    /// present in the files, never loaded.
+    pub fn unused(&self, files: &CheckpointFiles) -> BTreeMap<String, usize> {
+        let mut unused = BTreeMap::new();
+        for name in files.routing.keys().filter(|n| !self.holds(n)) {
+            let module = name.split('.').next().unwrap_or(name).to_string();
+            *unused.entry(module).or_insert(0) += 1;
+        }
+        unused
     }
 }

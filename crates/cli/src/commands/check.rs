@@ -317,6 +317,9 @@ fn describe(pipeline: &Pipeline, report: &CheckReport) -> String {
         info.text_frame.0,
         info.text_frame.1
     );
+    for note in &info.notes {
+        let _ = writeln!(s, "  {note}");
+    }
 
     let _ = writeln!(s, "\nslots (execution order): slot -> head -> geometry");
     for slot in &pipeline.contract.slots {

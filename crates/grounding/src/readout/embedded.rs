@@ -58,6 +58,7 @@ impl ReadoutModel for Embedded {
             hidden_size: c.hidden,
             visual_grid: c.grid(),
             text_frame: (c.image_width, c.image_height),
+            notes: Vec::new(),
         })
     }
 

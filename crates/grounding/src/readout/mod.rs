@@ -24,7 +24,7 @@ use crate::error::{GroundingError, Result};
 use crate::model::{GroundingModel, Prediction};
 
 /// What a loaded backbone reports about itself for one observation size.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq, Eq)]
 pub struct BackboneInfo {
     /// The width of its hidden states `H_mm` (D).
     pub hidden_size: usize,
@@ -33,6 +33,9 @@ pub struct BackboneInfo {
     /// The image size (width, height) in pixels its text coordinates refer
     /// to: the backbone's own input, after its resize.
     pub text_frame: (u32, u32),
+    /// What loading found worth saying (the checkpoint's kind, tensors it
+    /// holds that were not loaded); `pvla check` prints them.
+    pub notes: Vec<String>,
 }
 
 /// A backbone opened from its checkpoint, with the typed heads it carries.

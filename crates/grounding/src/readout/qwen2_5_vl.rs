@@ -54,6 +54,7 @@ impl ReadoutModel for Qwen {
             hidden_size: self.0.config().text.hidden_size,
             visual_grid: (rh as usize / f, rw as usize / f),
             text_frame: (rw, rh),
+            notes: self.0.checkpoint_notes().to_vec(),
         })
     }
 
