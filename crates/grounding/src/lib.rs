@@ -4,8 +4,10 @@
 //! hidden states `H_mm` and a visual feature map `F_vis`. The
 //! [`adapter::GroundingAdapter`] reads `H_mm` with expert-specific queries into
 //! grounded tokens; typed [`heads`] decode a point (Pointing), a heatmap whose
-//! peak is a contact point (OFG), or 8 waypoints (VTG). [`model`] binds a
-//! backbone, the adapter and the heads into one loadable model; [`losses`] and
+//! peak is a contact point (OFG), or 8 waypoints (VTG). [`typed`] holds the
+//! adapter, queries and heads of one backbone as parameter groups, reading
+//! any backbone's output; [`model`] binds the embedded backbone and them into
+//! one loadable model; [`losses`] and
 //! [`metrics`] define what the heads are trained and scored on; [`readout`]
 //! is the registry of backbone kinds a pipeline can name; and
 //! [`text_baseline`] is the Embodied-R1-style text-coordinate readout they are
@@ -20,5 +22,6 @@ pub mod metrics;
 pub mod model;
 pub mod readout;
 pub mod text_baseline;
+pub mod typed;
 
 pub use error::{GroundingError, Result};

@@ -1,4 +1,6 @@
-//! The grounding model: a backbone, the shared adapter, per-expert queries, heads and LoRA.
+//! The grounding model: the embedded backbone with its per-expert LoRA, and
+//! the typed heads ([`crate::typed::TypedHeads`]: the shared adapter,
+//! per-expert queries and decoders) that read it.
 //!
 //! Parameters live in named groups, one `VarMap` each, so that training can
 //! freeze by group and checkpoints keep each part in its own file:
@@ -24,12 +26,10 @@ use pvla_contracts::template::{
 };
 use serde::{Deserialize, Serialize};
 
-use crate::adapter::{AdapterConfig, AdapterOutput, ExpertQueries, GroundingAdapter};
+use crate::adapter::{AdapterConfig, AdapterOutput};
 use crate::error::{GroundingError, Result};
-use crate::heads::{
-    HeadsConfig, OfgHead, PointingHead, VtgHead, attention_readout, attention_visual_scores,
-    heatmap_peaks,
-};
+use crate::heads::{HeadsConfig, PointingHead};
+use crate::typed::{BackboneWidths, TypedHeads};
 use pvla_backbone::embedded::{EmbeddedBackbone, EmbeddedConfig};
 use pvla_backbone::init::SeededVarMap;
 use pvla_backbone::tokenizer::Tokenizer;
@@ -151,15 +151,11 @@ pub enum HeadOutput {
     Attention(Tensor),
 }
 
-/// Backbone, adapter, queries, heads and LoRA, with their parameter groups.
+/// The embedded backbone, its LoRA and the typed heads, with their parameter groups.
 pub struct GroundingModel {
     cfg: ModelConfig,
     backbone: EmbeddedBackbone,
-    adapter: GroundingAdapter,
-    queries: BTreeMap<Expert, ExpertQueries>,
-    pointing: Option<PointingHead>,
-    ofg: Option<OfgHead>,
-    vtg: Option<VtgHead>,
+    heads: TypedHeads,
     groups: BTreeMap<String, VarMap>,
     device: Device,
 }
@@ -185,10 +181,6 @@ impl GroundingModel {
             vb("backbone".into()),
             &lora_vbs,
         )?;
-        let d_h = backbone.hidden_size();
-        let adapter = GroundingAdapter::new(cfg.adapter, d_h, vb("adapter".into()))?;
-        let mut queries = BTreeMap::new();
-        let (mut pointing, mut ofg, mut vtg) = (None, None, None);
         cfg.heads.validate()?;
         if cfg.heads.ofg_pixel_channels > 0 {
             let (gh, gw) = cfg.backbone.grid();
@@ -209,42 +201,25 @@ impl GroundingModel {
                 ));
             }
         }
-        for &e in &cfg.experts {
-            if e.uses_adapter() {
-                queries.insert(
-                    e,
-                    ExpertQueries::new(&cfg.adapter, e.as_str(), vb(format!("queries.{e}")))?,
-                );
-            }
-            match e {
-                Expert::Pointing => {
-                    pointing = Some(PointingHead::new(
-                        &cfg.heads,
-                        cfg.adapter.dim,
-                        vb(format!("head.{e}")),
-                    )?)
-                }
-                Expert::Ofg => {
-                    ofg = Some(OfgHead::new(
-                        &cfg.heads,
-                        cfg.adapter.dim,
-                        backbone.visual_channels(),
-                        vb(format!("head.{e}")),
-                    )?)
-                }
-                Expert::Vtg => vtg = Some(VtgHead::new(&cfg.heads, d_h, vb(format!("head.{e}")))?),
-                // The attention readout decodes the adapter's own attention: no parameters.
-                Expert::Attention => {}
-            }
+        let heads = TypedHeads::new(
+            cfg.adapter,
+            &cfg.heads,
+            &cfg.experts,
+            BackboneWidths {
+                hidden_size: backbone.hidden_size(),
+                visual_channels: backbone.visual_channels(),
+            },
+            seed,
+            device,
+        )?;
+        // One map of every group; the heads' maps are shared handles.
+        for (name, map) in heads.groups() {
+            groups.insert(name.clone(), map.clone());
         }
         Ok(Self {
             cfg,
             backbone,
-            adapter,
-            queries,
-            pointing,
-            ofg,
-            vtg,
+            heads,
             groups,
             device: device.clone(),
         })
@@ -258,6 +233,11 @@ impl GroundingModel {
     /// The backbone.
     pub fn backbone(&self) -> &EmbeddedBackbone {
         &self.backbone
+    }
+
+    /// The typed heads.
+    pub fn heads(&self) -> &TypedHeads {
+        &self.heads
     }
 
     /// The device.
@@ -278,17 +258,6 @@ impl GroundingModel {
             .collect()
     }
 
-    fn has(&self, e: Expert) -> Result<()> {
-        if self.cfg.experts.contains(&e) {
-            Ok(())
-        } else {
-            Err(GroundingError::Unsupported(format!(
-                "the model was built without the `{e}` expert (it has {:?})",
-                self.cfg.experts
-            )))
-        }
-    }
-
     /// Encodes a batch with expert `e`'s LoRA state.
     pub fn encode(
         &self,
@@ -296,54 +265,23 @@ impl GroundingModel {
         prompts: &[&str],
         e: Expert,
     ) -> Result<BatchedOutput> {
-        self.has(e)?;
+        self.heads.has(e)?;
         Ok(self.backbone.encode_batch(images, prompts, Some(e))?)
     }
 
     /// The adapter readout of expert `e` (not VTG).
     pub fn adapt(&self, enc: &BatchedOutput, e: Expert) -> Result<AdapterOutput> {
-        let q = self.queries.get(&e).ok_or_else(|| {
-            GroundingError::Unsupported(format!("expert `{e}` does not read through the adapter"))
-        })?;
-        self.adapter.forward(&enc.hidden, &enc.key_mask, q)
+        self.heads.adapt(enc, e)
     }
 
     /// Head output of expert `e` given the encoding (the "heads-only" path given H).
     pub fn heads_forward(&self, enc: &BatchedOutput, e: Expert) -> Result<HeadOutput> {
-        self.has(e)?;
-        Ok(match e {
-            Expert::Pointing => {
-                let a = self.adapt(enc, e)?;
-                HeadOutput::Points(self.pointing_head()?.forward(&a.grounded)?)
-            }
-            Expert::Ofg => {
-                let a = self.adapt(enc, e)?;
-                let head = self.ofg.as_ref().ok_or_else(|| missing_head(e))?;
-                HeadOutput::Heatmaps(head.forward(
-                    &enc.visual_features,
-                    &a.pooled,
-                    enc.pixels.as_ref(),
-                )?)
-            }
-            Expert::Vtg => {
-                let head = self.vtg.as_ref().ok_or_else(|| missing_head(e))?;
-                HeadOutput::Trajectories(head.forward(&enc.hidden, &enc.key_mask)?)
-            }
-            Expert::Attention => {
-                let a = self.adapt(enc, e)?;
-                HeadOutput::Attention(attention_visual_scores(
-                    &a.scores,
-                    enc.visual_range.clone(),
-                )?)
-            }
-        })
+        self.heads.forward(enc, e)
     }
 
     /// The Pointing head (for GRPO).
     pub fn pointing_head(&self) -> Result<&PointingHead> {
-        self.pointing
-            .as_ref()
-            .ok_or_else(|| missing_head(Expert::Pointing))
+        self.heads.pointing_head()
     }
 
     /// Typed predictions of a batch.
@@ -368,9 +306,9 @@ impl GroundingModel {
         e: Expert,
         lora: Option<Expert>,
     ) -> Result<Vec<Prediction>> {
-        self.has(e)?;
+        self.heads.has(e)?;
         if let Some(l) = lora {
-            self.has(l)?;
+            self.heads.has(l)?;
         }
         let enc = self.backbone.encode_batch(images, prompts, lora)?;
         self.decode(&self.heads_forward(&enc, e)?)
@@ -378,38 +316,8 @@ impl GroundingModel {
 
     /// Turns raw head outputs into typed predictions, rejecting non-finite values.
     pub fn decode(&self, out: &HeadOutput) -> Result<Vec<Prediction>> {
-        Ok(match out {
-            HeadOutput::Points(t) => {
-                pvla_backbone::ensure_finite("pointing output", t)?;
-                t.to_vec2::<f32>()?
-                    .into_iter()
-                    .map(|p| Prediction::Point([p[0], p[1]]))
-                    .collect()
-            }
-            HeadOutput::Heatmaps(t) => {
-                let peaks = heatmap_peaks(t)?;
-                t.to_vec3::<f32>()?
-                    .into_iter()
-                    .zip(peaks)
-                    .map(|(logits, peak)| Prediction::Heatmap { logits, peak })
-                    .collect()
-            }
-            HeadOutput::Trajectories(t) => {
-                pvla_backbone::ensure_finite("VTG output", t)?;
-                t.to_vec3::<f32>()?
-                    .into_iter()
-                    .map(|w| Prediction::Trajectory(w.into_iter().map(|p| [p[0], p[1]]).collect()))
-                    .collect()
-            }
-            HeadOutput::Attention(t) => {
-                pvla_backbone::ensure_finite("attention scores", t)?;
-                let c = &self.cfg.backbone;
-                attention_readout(t, c.grid(), (c.image_width, c.image_height))?
-                    .into_iter()
-                    .map(Prediction::Point)
-                    .collect()
-            }
-        })
+        let c = &self.cfg.backbone;
+        TypedHeads::decode(out, c.grid(), (c.image_width, c.image_height))
     }
 
     /// Which file a group is stored in.
@@ -541,8 +449,4 @@ impl GroundingModel {
         }
         Ok(())
     }
-}
-
-fn missing_head(e: Expert) -> GroundingError {
-    GroundingError::Unsupported(format!("the model has no `{e}` head"))
 }

@@ -1,0 +1,232 @@
+//! The typed heads of one backbone: the shared Grounding Adapter, each
+//! expert's learned queries and its decoder, as parameter groups.
+//!
+//! [`TypedHeads`] reads a [`BatchedOutput`] (`H_mm`, `F_vis`, the key mask)
+//! and knows nothing else of the backbone that produced it but two widths:
+//! its hidden size and its visual channels. The embedded model
+//! ([`crate::model::GroundingModel`]) pairs it with the embedded backbone;
+//! any other [`pvla_backbone::Backbone`] (Qwen2.5-VL) can feed it the same
+//! way, from a live encode or from hidden states computed once and cached.
+//!
+//! | group | contents |
+//! |---|---|
+//! | `adapter` | the shared Grounding Adapter body |
+//! | `queries.{e}` | expert e's learned queries, tensor `queries.{e}` |
+//! | `head.{e}` | expert e's decoder (names in [`crate::heads`]) |
+
+use std::collections::BTreeMap;
+
+use candle_core::Device;
+use candle_nn::VarMap;
+use pvla_backbone::init::SeededVarMap;
+use pvla_backbone::{BatchedOutput, Expert};
+
+use crate::adapter::{AdapterConfig, AdapterOutput, ExpertQueries, GroundingAdapter};
+use crate::error::{GroundingError, Result};
+use crate::heads::{
+    HeadsConfig, OfgHead, PointingHead, VtgHead, attention_readout, attention_visual_scores,
+    heatmap_peaks,
+};
+use crate::model::{HeadOutput, Prediction};
+
+/// The widths of the backbone the heads read.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct BackboneWidths {
+    /// `H_mm`'s width D.
+    pub hidden_size: usize,
+    /// `F_vis`'s channels C.
+    pub visual_channels: usize,
+}
+
+/// Adapter, queries and decoders of the configured experts.
+pub struct TypedHeads {
+    experts: Vec<Expert>,
+    adapter: GroundingAdapter,
+    queries: BTreeMap<Expert, ExpertQueries>,
+    pointing: Option<PointingHead>,
+    ofg: Option<OfgHead>,
+    vtg: Option<VtgHead>,
+    groups: BTreeMap<String, VarMap>,
+}
+
+impl TypedHeads {
+    /// Freshly initialised heads for `experts`, deterministic in `seed`
+    /// (each group seeded by its name, so adding an expert leaves the others'
+    /// initial weights as they were).
+    pub fn new(
+        adapter: AdapterConfig,
+        heads: &HeadsConfig,
+        experts: &[Expert],
+        widths: BackboneWidths,
+        seed: u64,
+        device: &Device,
+    ) -> Result<Self> {
+        heads.validate()?;
+        let mut groups = BTreeMap::new();
+        let mut vb = |name: String| {
+            let map = VarMap::new();
+            let vb = SeededVarMap::for_group(map.clone(), seed, &name).var_builder(device);
+            groups.insert(name, map);
+            vb
+        };
+        let body = GroundingAdapter::new(adapter, widths.hidden_size, vb("adapter".into()))?;
+        let mut queries = BTreeMap::new();
+        let (mut pointing, mut ofg, mut vtg) = (None, None, None);
+        for &e in experts {
+            if e.uses_adapter() {
+                queries.insert(
+                    e,
+                    ExpertQueries::new(&adapter, e.as_str(), vb(format!("queries.{e}")))?,
+                );
+            }
+            match e {
+                Expert::Pointing => {
+                    pointing = Some(PointingHead::new(
+                        heads,
+                        adapter.dim,
+                        vb(format!("head.{e}")),
+                    )?)
+                }
+                Expert::Ofg => {
+                    ofg = Some(OfgHead::new(
+                        heads,
+                        adapter.dim,
+                        widths.visual_channels,
+                        vb(format!("head.{e}")),
+                    )?)
+                }
+                Expert::Vtg => {
+                    vtg = Some(VtgHead::new(
+                        heads,
+                        widths.hidden_size,
+                        vb(format!("head.{e}")),
+                    )?)
+                }
+                // The attention readout decodes the adapter's own attention: no parameters.
+                Expert::Attention => {}
+            }
+        }
+        Ok(Self {
+            experts: experts.to_vec(),
+            adapter: body,
+            queries,
+            pointing,
+            ofg,
+            vtg,
+            groups,
+        })
+    }
+
+    /// The experts these heads serve.
+    pub fn experts(&self) -> &[Expert] {
+        &self.experts
+    }
+
+    /// Parameter groups by name (`adapter`, `queries.{e}`, `head.{e}`).
+    pub fn groups(&self) -> &BTreeMap<String, VarMap> {
+        &self.groups
+    }
+
+    /// An error unless `e` is one of the experts.
+    pub fn has(&self, e: Expert) -> Result<()> {
+        if self.experts.contains(&e) {
+            Ok(())
+        } else {
+            Err(GroundingError::Unsupported(format!(
+                "the model was built without the `{e}` expert (it has {:?})",
+                self.experts
+            )))
+        }
+    }
+
+    /// The adapter readout of expert `e` (not VTG).
+    pub fn adapt(&self, enc: &BatchedOutput, e: Expert) -> Result<AdapterOutput> {
+        let q = self.queries.get(&e).ok_or_else(|| {
+            GroundingError::Unsupported(format!("expert `{e}` does not read through the adapter"))
+        })?;
+        self.adapter.forward(&enc.hidden, &enc.key_mask, q)
+    }
+
+    /// Head output of expert `e` given the encoding (the "heads-only" path given H).
+    pub fn forward(&self, enc: &BatchedOutput, e: Expert) -> Result<HeadOutput> {
+        self.has(e)?;
+        Ok(match e {
+            Expert::Pointing => {
+                let a = self.adapt(enc, e)?;
+                HeadOutput::Points(self.pointing_head()?.forward(&a.grounded)?)
+            }
+            Expert::Ofg => {
+                let a = self.adapt(enc, e)?;
+                let head = self.ofg.as_ref().ok_or_else(|| missing_head(e))?;
+                HeadOutput::Heatmaps(head.forward(
+                    &enc.visual_features,
+                    &a.pooled,
+                    enc.pixels.as_ref(),
+                )?)
+            }
+            Expert::Vtg => {
+                let head = self.vtg.as_ref().ok_or_else(|| missing_head(e))?;
+                HeadOutput::Trajectories(head.forward(&enc.hidden, &enc.key_mask)?)
+            }
+            Expert::Attention => {
+                let a = self.adapt(enc, e)?;
+                HeadOutput::Attention(attention_visual_scores(
+                    &a.scores,
+                    enc.visual_range.clone(),
+                )?)
+            }
+        })
+    }
+
+    /// The Pointing head (for GRPO).
+    pub fn pointing_head(&self) -> Result<&PointingHead> {
+        self.pointing
+            .as_ref()
+            .ok_or_else(|| missing_head(Expert::Pointing))
+    }
+
+    /// Turns raw head outputs into typed predictions, rejecting non-finite
+    /// values; an attention readout maps its patch on the visual `grid`
+    /// (rows, columns) of an `image` (width, height) to a point.
+    pub fn decode(
+        out: &HeadOutput,
+        grid: (usize, usize),
+        image: (u32, u32),
+    ) -> Result<Vec<Prediction>> {
+        Ok(match out {
+            HeadOutput::Points(t) => {
+                pvla_backbone::ensure_finite("pointing output", t)?;
+                t.to_vec2::<f32>()?
+                    .into_iter()
+                    .map(|p| Prediction::Point([p[0], p[1]]))
+                    .collect()
+            }
+            HeadOutput::Heatmaps(t) => {
+                let peaks = heatmap_peaks(t)?;
+                t.to_vec3::<f32>()?
+                    .into_iter()
+                    .zip(peaks)
+                    .map(|(logits, peak)| Prediction::Heatmap { logits, peak })
+                    .collect()
+            }
+            HeadOutput::Trajectories(t) => {
+                pvla_backbone::ensure_finite("VTG output", t)?;
+                t.to_vec3::<f32>()?
+                    .into_iter()
+                    .map(|w| Prediction::Trajectory(w.into_iter().map(|p| [p[0], p[1]]).collect()))
+                    .collect()
+            }
+            HeadOutput::Attention(t) => {
+                pvla_backbone::ensure_finite("attention scores", t)?;
+                attention_readout(t, grid, image)?
+                    .into_iter()
+                    .map(Prediction::Point)
+                    .collect()
+            }
+        })
+    }
+}
+
+fn missing_head(e: Expert) -> GroundingError {
+    GroundingError::Unsupported(format!("the model has no `{e}` head"))
+}
