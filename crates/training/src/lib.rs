@@ -3,6 +3,7 @@
 //! over held-out samples.
 //!
 //! [`dataset`] reads (and for tests synthesizes) the generator's samples;
+//! [`features`] keeps a frozen backbone's hidden states on disk;
 //! [`objective`] turns a batch into each expert's loss; [`train`] runs the
 //! stage schedule, [`grpo`] the group-relative refinement and [`optim`] the
 //! optimizer; [`eval`] scores a trained model (typed heads, the attention
@@ -12,6 +13,7 @@
 pub mod dataset;
 pub mod error;
 pub mod eval;
+pub mod features;
 pub mod grpo;
 pub mod objective;
 pub mod optim;

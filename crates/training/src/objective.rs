@@ -11,13 +11,14 @@ use pvla_contracts::TextOutput;
 
 use crate::dataset::Sample;
 use crate::error::{Result, TrainingError};
-use pvla_backbone::Expert;
 use pvla_backbone::tokenizer::{BOS, EOS, PAD};
+use pvla_backbone::{BatchedOutput, Expert};
 use pvla_grounding::heads::patch_index;
 use pvla_grounding::losses::{self, LossWeights};
 use pvla_grounding::metrics::Mask;
 use pvla_grounding::model::{GroundingModel, HeadOutput, QueryTarget};
 use pvla_grounding::text_baseline::{self, format_answer};
+use pvla_grounding::typed::TypedHeads;
 
 /// The queries of `batch` for expert `e` (see [`QueryTarget::for_expert`]).
 pub fn prompts(batch: &[&Sample], e: Expert) -> Result<Vec<String>> {
@@ -112,7 +113,6 @@ pub fn expert_loss_with(
     w: &LossWeights,
     through_backbone: bool,
 ) -> Result<Tensor> {
-    let dev = model.device();
     let images: Vec<_> = batch.iter().map(|s| &s.image).collect();
     let ps = prompts(batch, e)?;
     let pr: Vec<&str> = ps.iter().map(String::as_str).collect();
@@ -121,7 +121,21 @@ pub fn expert_loss_with(
         enc.hidden = enc.hidden.detach();
         enc.visual_features = enc.visual_features.detach();
     }
-    match model.heads_forward(&enc, e)? {
+    heads_loss(model.heads(), &enc, batch, e, w)
+}
+
+/// The loss of expert `e` on `batch` given its encoding `enc` (a live
+/// encode or hidden states read from a [`crate::features::FeatureCache`]):
+/// the heads' forward pass and the paper's weighted objective.
+pub fn heads_loss(
+    heads: &TypedHeads,
+    enc: &BatchedOutput,
+    batch: &[&Sample],
+    e: Expert,
+    w: &LossWeights,
+) -> Result<Tensor> {
+    let dev = enc.hidden.device();
+    match heads.forward(enc, e)? {
         HeadOutput::Points(p) => {
             let target = points_tensor(
                 &batch
@@ -185,7 +199,9 @@ pub fn expert_loss_with(
             Ok((losses::smooth_l1(&t, &target, w.smooth_l1_beta)? * w.vtg)?)
         }
         HeadOutput::Attention(scores) => {
-            let grid = model.config().backbone.grid();
+            // The visual tokens are row-major over F_vis's grid.
+            let (_, _, gh, gw) = enc.visual_features.dims4()?;
+            let grid = (gh, gw);
             let idx: Vec<u32> = batch
                 .iter()
                 .map(|s| patch_index(target_point(s, Some(e)), grid) as u32)

@@ -55,11 +55,11 @@
 //! are checkpointed too ([`crate::optim`]), so a run stopped mid-stage and
 //! resumed takes exactly the steps of the uninterrupted run.
 
-use std::collections::{BTreeSet, HashMap};
+use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::path::{Path, PathBuf};
 
 use candle_core::{Device, Tensor, Var};
-use candle_nn::{Optimizer, VarBuilder};
+use candle_nn::{Optimizer, VarBuilder, VarMap};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -341,11 +341,13 @@ pub fn resolve_groups(model: &GroundingModel, stage: &StageConfig) -> Result<Vec
     Ok(out.into_iter().collect())
 }
 
-/// The variables of `groups`, in a stable order.
-pub fn trainable_vars(model: &GroundingModel, groups: &[String]) -> Vec<Var> {
+/// The variables of the groups named `groups` among `all` (a model's
+/// [`GroundingModel::groups`] or [`pvla_grounding::typed::TypedHeads::groups`]),
+/// in a stable order.
+pub fn trainable_vars(all: &BTreeMap<String, VarMap>, groups: &[String]) -> Vec<Var> {
     let mut vars = Vec::new();
     for g in groups {
-        if let Some(m) = model.groups().get(g) {
+        if let Some(m) = all.get(g) {
             let data = m.data().lock().expect("var map lock poisoned");
             let mut named: Vec<_> = data.iter().collect();
             named.sort_by(|a, b| a.0.cmp(b.0));
@@ -629,7 +631,7 @@ impl Trainer {
             }
             let first = if si == start.stage { start.step } else { 0 };
             let groups = resolve_groups(&self.model, stage)?;
-            let vars = trainable_vars(&self.model, &groups);
+            let vars = trainable_vars(self.model.groups(), &groups);
             let lr = stage.lr.unwrap_or(self.cfg.optimizer.lr);
             let mut opt = CheckpointedAdamW::new(
                 vars.clone(),

@@ -88,7 +88,7 @@ fn fit(
     lr: f64,
     w: &LossWeights,
 ) -> (f32, f32) {
-    let vars = trainable_vars(model, groups);
+    let vars = trainable_vars(model.groups(), groups);
     let mut opt = AdamW::new(
         vars.clone(),
         ParamsAdamW {
@@ -240,7 +240,7 @@ fn text_baseline_overfits_and_decodes_parseable_answers() {
     let (_d, ds) = dataset(2, 15);
     let model = model_for(&ds, 5);
     let batch: Vec<&Sample> = ds.samples.iter().collect();
-    let vars = trainable_vars(&model, &["backbone".to_string()]);
+    let vars = trainable_vars(model.groups(), &["backbone".to_string()]);
     let mut opt = AdamW::new(
         vars.clone(),
         ParamsAdamW {
@@ -305,7 +305,7 @@ fn grpo_raises_the_in_box_rate_of_an_offset_head() {
     assert_eq!(before, 0.0, "the offset head should miss every box");
     // Refine with GRPO only (no SFT term), on the true boxes, the pointing head alone.
     let reference = snapshot_pointing(&model).unwrap();
-    let vars = trainable_vars(&model, &["head.pointing".to_string()]);
+    let vars = trainable_vars(model.groups(), &["head.pointing".to_string()]);
     let mut opt = AdamW::new(
         vars.clone(),
         ParamsAdamW {

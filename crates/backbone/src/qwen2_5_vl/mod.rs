@@ -381,6 +381,27 @@ impl Qwen25Vl {
         max_new_tokens: usize,
         repetition_penalty: f32,
     ) -> Result<Vec<u32>> {
+        let mut decoder = self.start_decoding(image, prompt, repetition_penalty)?;
+        let mut generated = Vec::new();
+        for _ in 0..max_new_tokens {
+            let next = decoder.pick()?;
+            generated.push(next);
+            if self.tokenizer.stop_tokens().contains(&next) || generated.len() == max_new_tokens {
+                break;
+            }
+            decoder.advance(next)?;
+        }
+        Ok(generated)
+    }
+
+    /// Runs the templated prompt through the model once (the prefill) and
+    /// returns the greedy decoder positioned after it.
+    pub fn start_decoding(
+        &self,
+        image: &RgbImage,
+        prompt: &str,
+        repetition_penalty: f32,
+    ) -> Result<GreedyDecoder<'_>> {
         if !(repetition_penalty.is_finite() && repetition_penalty > 0.0) {
             return Err(BackboneError::config(
                 "repetition_penalty",
@@ -400,37 +421,67 @@ impl Qwen25Vl {
             Some(&mut caches),
         )?;
         let n = input.tokens.ids.len();
-        let mut logits = self.text.logits(&out.last.i((0, n - 1..n))?)?.squeeze(0)?;
-        let mut seen = input.tokens.ids.clone();
-        let mut generated = Vec::new();
-        for _ in 0..max_new_tokens {
-            let mut l = logits.to_vec1::<f32>()?;
-            apply_repetition_penalty(&mut l, &seen, repetition_penalty);
-            let next = argmax(&l) as u32;
-            generated.push(next);
-            seen.push(next);
-            if self.tokenizer.stop_tokens().contains(&next) || generated.len() == max_new_tokens {
-                break;
-            }
-            let index = (seen.len() - 1) as i64;
-            let pos = index + input.rope_delta;
-            let x = self.text.embed(&[next], &self.device)?;
-            let out = self.text.forward(
-                &x,
-                &[vec![pos], vec![pos], vec![pos]],
-                self.cfg.text.num_hidden_layers,
-                None,
-                Some(&mut caches),
-            )?;
-            logits = self.text.logits(&out.last.i((0, 0..1))?)?.squeeze(0)?;
-        }
-        Ok(generated)
+        let logits = self.text.logits(&out.last.i((0, n - 1..n))?)?.squeeze(0)?;
+        Ok(GreedyDecoder {
+            model: self,
+            caches,
+            seen: input.tokens.ids,
+            logits,
+            rope_delta: input.rope_delta,
+            repetition_penalty,
+        })
     }
 
     fn visual_grid(&self, input: &PreparedInput) -> (usize, usize) {
         let [_, h, w] = input.pixel_values.grid_thw;
         let m = self.cfg.vision.spatial_merge_size;
         (h / m, w / m)
+    }
+}
+
+/// Greedy decoding with a KV cache (base weights, Hugging Face's repetition
+/// penalty): [`GreedyDecoder::pick`] chooses the next token from the
+/// current logits, [`GreedyDecoder::advance`] runs it through the model.
+/// Cloning it forks the cache.
+#[derive(Clone)]
+pub struct GreedyDecoder<'a> {
+    model: &'a Qwen25Vl,
+    caches: Vec<KvCache>,
+    seen: Vec<u32>,
+    logits: Tensor,
+    rope_delta: i64,
+    repetition_penalty: f32,
+}
+
+impl GreedyDecoder<'_> {
+    /// The greedy choice after the sequence so far.
+    pub fn pick(&self) -> Result<u32> {
+        let mut l = self.logits.to_vec1::<f32>()?;
+        apply_repetition_penalty(&mut l, &self.seen, self.repetition_penalty);
+        Ok(argmax(&l) as u32)
+    }
+
+    /// Appends `token` to the sequence: one step of the language model over
+    /// the cache, which leaves the logits of the token after it.
+    pub fn advance(&mut self, token: u32) -> Result<()> {
+        let m = self.model;
+        self.seen.push(token);
+        let pos = (self.seen.len() - 1) as i64 + self.rope_delta;
+        let x = m.text.embed(&[token], &m.device)?;
+        let out = m.text.forward(
+            &x,
+            &[vec![pos], vec![pos], vec![pos]],
+            m.cfg.text.num_hidden_layers,
+            None,
+            Some(&mut self.caches),
+        )?;
+        self.logits = m.text.logits(&out.last.i((0, 0..1))?)?.squeeze(0)?;
+        Ok(())
+    }
+
+    /// How many positions the cache holds (prompt and tokens advanced).
+    pub fn cached(&self) -> usize {
+        self.caches.first().map_or(0, KvCache::len)
     }
 }
 

@@ -1,0 +1,268 @@
+//! Typed heads trained on a frozen Qwen2.5-VL (the tiny reference fixture of
+//! `crates/backbone`) from hidden states cached on disk: the heads overfit a
+//! batch, a cached run follows the uncached run's loss curve, and a changed
+//! checkpoint empties the cache.
+#![allow(clippy::unwrap_used)]
+
+use std::path::{Path, PathBuf};
+
+use candle_core::Device;
+use candle_nn::Optimizer;
+use pvla_backbone::qwen2_5_vl::{Qwen25Vl, Qwen25VlOptions, open_qwen2_5_vl};
+use pvla_backbone::{Backbone, BackboneOutput, Expert};
+use pvla_grounding::adapter::AdapterConfig;
+use pvla_grounding::heads::HeadsConfig;
+use pvla_grounding::losses::LossWeights;
+use pvla_grounding::metrics::point_in_box;
+use pvla_grounding::typed::{BackboneWidths, TypedHeads};
+use pvla_training::dataset::{Dataset, Sample, write_synthetic};
+use pvla_training::features::{FeatureCache, checkpoint_fingerprint};
+use pvla_training::objective::{heads_loss, query, target_region};
+use pvla_training::optim::{AdamWParams, CheckpointedAdamW};
+use pvla_training::train::{optimizer_step, trainable_vars};
+
+const EXPERTS: [Expert; 2] = [Expert::Pointing, Expert::Ofg];
+
+fn fixture() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../backbone/tests/fixtures/qwen2_5_vl/model_single")
+}
+
+fn qwen() -> Qwen25Vl {
+    open_qwen2_5_vl(&fixture(), Qwen25VlOptions::default()).unwrap()
+}
+
+/// Heads over the fixture's 64-wide hidden states and 64-channel F_vis
+/// (OFG at 4x the 6 x 8 merged grid: 24 x 32 cells).
+fn heads(seed: u64) -> TypedHeads {
+    TypedHeads::new(
+        AdapterConfig {
+            dim: 32,
+            queries: 4,
+            heads: 1,
+            ffn: 64,
+            max_positions: 512,
+        },
+        &HeadsConfig {
+            ofg_channels: 8,
+            ofg_upsample: 4,
+            ..HeadsConfig::default()
+        },
+        &EXPERTS,
+        BackboneWidths {
+            hidden_size: 64,
+            visual_channels: 64,
+        },
+        seed,
+        &Device::Cpu,
+    )
+    .unwrap()
+}
+
+fn samples(n: usize) -> (tempfile::TempDir, Dataset) {
+    let dir = tempfile::tempdir().unwrap();
+    // 224x168: smart resize keeps it (8 x 6 merged tokens of 28 px).
+    write_synthetic(dir.path(), n, 224, 168, 5).unwrap();
+    let ds = Dataset::load(dir.path(), None, 8).unwrap();
+    (dir, ds)
+}
+
+/// Where the encodings come from: the backbone every time, or the cache.
+enum Source<'a> {
+    Live(&'a Qwen25Vl),
+    Cached(&'a Qwen25Vl, &'a FeatureCache),
+}
+
+impl Source<'_> {
+    fn encode(&self, s: &Sample, e: Expert) -> BackboneOutput {
+        let q = query(s, Some(e)).unwrap();
+        match self {
+            Source::Live(m) => m.encode(&s.image, &q, None).unwrap(),
+            Source::Cached(m, c) => c.encode(*m, &s.image, &q).unwrap(),
+        }
+    }
+}
+
+/// `steps` AdamW steps of both experts' losses (weighted by `w`) on the
+/// whole batch; the loss per step.
+fn train(
+    heads: &TypedHeads,
+    batch: &[&Sample],
+    source: &Source,
+    steps: usize,
+    w: &LossWeights,
+) -> Vec<f32> {
+    let groups: Vec<String> = heads.groups().keys().cloned().collect();
+    let vars = trainable_vars(heads.groups(), &groups);
+    let mut opt = CheckpointedAdamW::new(
+        vars.clone(),
+        AdamWParams {
+            lr: 5e-3,
+            weight_decay: 0.0,
+            ..AdamWParams::default()
+        },
+    )
+    .unwrap();
+    let mut curve = Vec::new();
+    for _ in 0..steps {
+        let mut total: Option<candle_core::Tensor> = None;
+        for e in EXPERTS {
+            let outs: Vec<BackboneOutput> = batch.iter().map(|s| source.encode(s, e)).collect();
+            let enc = BackboneOutput::batch(&outs).unwrap();
+            let l = heads_loss(heads, &enc, batch, e, w).unwrap();
+            total = Some(match total {
+                Some(t) => (t + l).unwrap(),
+                None => l,
+            });
+        }
+        let loss = total.unwrap();
+        curve.push(loss.to_scalar::<f32>().unwrap());
+        optimizer_step(&mut opt, &vars, &loss, 1.0).unwrap();
+    }
+    curve
+}
+
+/// The share of the batch whose readout of `e` lands in its target region.
+fn pib(heads: &TypedHeads, batch: &[&Sample], source: &Source, e: Expert) -> f64 {
+    let outs: Vec<BackboneOutput> = batch.iter().map(|s| source.encode(s, e)).collect();
+    let enc = BackboneOutput::batch(&outs).unwrap();
+    let (_, _, gh, gw) = enc.visual_features.dims4().unwrap();
+    let out = heads.forward(&enc, e).unwrap();
+    let preds = TypedHeads::decode(&out, (gh, gw), (224, 168)).unwrap();
+    let inside = preds
+        .iter()
+        .zip(batch)
+        .filter(|(p, s)| point_in_box(p.point(), target_region(s, Some(e)).0))
+        .count();
+    inside as f64 / batch.len() as f64
+}
+
+#[test]
+fn heads_overfit_a_batch_from_cached_states_and_match_the_uncached_curve() {
+    let model = qwen();
+    let (_data, ds) = samples(4);
+    let batch: Vec<&Sample> = ds.samples.iter().collect();
+    let cache_dir = tempfile::tempdir().unwrap();
+    let fingerprint = checkpoint_fingerprint(&fixture(), "hidden_layer=last").unwrap();
+    let cache = FeatureCache::open(cache_dir.path(), &fingerprint, &Device::Cpu).unwrap();
+
+    // First cached run: every (sample, query) is computed once, then read.
+    let steps = 12;
+    let cached_heads = heads(11);
+    let full = LossWeights::default();
+    let cached = train(
+        &cached_heads,
+        &batch,
+        &Source::Cached(&model, &cache),
+        steps,
+        &full,
+    );
+    let (hits, misses) = cache.counts();
+    assert_eq!(
+        misses,
+        batch.len() * EXPERTS.len(),
+        "one encode per sample and query"
+    );
+    assert_eq!(hits, (steps - 1) * batch.len() * EXPERTS.len());
+    let live_heads = heads(11);
+    let live = train(&live_heads, &batch, &Source::Live(&model), steps, &full);
+    for (step, (a, b)) in cached.iter().zip(&live).enumerate() {
+        assert!((a - b).abs() <= 1e-5, "step {step}: cached {a} vs live {b}");
+    }
+    assert!(cached[steps - 1] < cached[0], "{cached:?}");
+
+    // Overfit from the cache alone (a reopened cache: no encode at all),
+    // OFG on its Gaussian keypoint term, which can reach zero (the mask BCE
+    // and the ranking hinge have positive floors on a coarse heatmap), as
+    // the embedded backbone's overfit test does.
+    let reopened = FeatureCache::open(cache_dir.path(), &fingerprint, &Device::Cpu).unwrap();
+    let h = heads(12);
+    let source = Source::Cached(&model, &reopened);
+    let keypoint = LossWeights {
+        ofg_mask: 0.0,
+        rank: 0.0,
+        suppress: 0.0,
+        ..LossWeights::default()
+    };
+    let curve = train(&h, &batch, &source, 300, &keypoint);
+    for e in EXPERTS {
+        let p = pib(&h, &batch, &source, e);
+        assert_eq!(
+            p,
+            1.0,
+            "{e} PIB {p} after 300 steps; losses {:?}",
+            &curve[290..]
+        );
+    }
+    assert_eq!(reopened.counts().1, 0, "everything came from disk");
+}
+
+#[test]
+fn a_changed_checkpoint_empties_the_cache() {
+    let model = qwen();
+    let (_data, ds) = samples(1);
+    let s = &ds.samples[0];
+    let q = query(s, Some(Expert::Pointing)).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let a = checkpoint_fingerprint(&fixture(), "hidden_layer=last").unwrap();
+    let b = checkpoint_fingerprint(&fixture(), "hidden_layer=1").unwrap();
+    assert_ne!(a, b, "the settings are part of the fingerprint");
+
+    let cache = FeatureCache::open(dir.path(), &a, &Device::Cpu).unwrap();
+    let first = cache.encode(&model, &s.image, &q).unwrap();
+    let again = FeatureCache::open(dir.path(), &a, &Device::Cpu).unwrap();
+    let read = again.encode(&model, &s.image, &q).unwrap();
+    assert_eq!(again.counts(), (1, 0));
+    assert_eq!(read.visual_range, first.visual_range);
+    assert_eq!(read.text_range, first.text_range);
+    let d = (read.hidden - first.hidden)
+        .unwrap()
+        .abs()
+        .unwrap()
+        .max_all()
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap();
+    assert_eq!(d, 0.0);
+
+    // Another fingerprint: the old entry is gone, the encode runs again.
+    let other = FeatureCache::open(dir.path(), &b, &Device::Cpu).unwrap();
+    other.encode(&model, &s.image, &q).unwrap();
+    assert_eq!(other.counts(), (0, 1));
+
+    // A file changed inside the checkpoint changes its fingerprint.
+    let copy = tempfile::tempdir().unwrap();
+    for entry in std::fs::read_dir(fixture()).unwrap() {
+        let p = entry.unwrap().path();
+        std::fs::copy(&p, copy.path().join(p.file_name().unwrap())).unwrap();
+    }
+    let same = checkpoint_fingerprint(copy.path(), "hidden_layer=last").unwrap();
+    assert_eq!(same, a, "the fingerprint is of the contents, not the path");
+    let cfg = copy.path().join("generation_config.json");
+    let mut text = std::fs::read_to_string(&cfg).unwrap();
+    text.push(' ');
+    std::fs::write(&cfg, text).unwrap();
+    assert_ne!(
+        checkpoint_fingerprint(copy.path(), "hidden_layer=last").unwrap(),
+        a
+    );
+}
+
+#[test]
+fn a_corrupt_cache_entry_is_an_error_naming_the_file() {
+    let model = qwen();
+    let (_data, ds) = samples(1);
+    let s = &ds.samples[0];
+    let q = query(s, Some(Expert::Ofg)).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let cache = FeatureCache::open(dir.path(), "f", &Device::Cpu).unwrap();
+    cache.encode(&model, &s.image, &q).unwrap();
+    let entry = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| p.extension().is_some_and(|x| x == "safetensors"))
+        .unwrap();
+    std::fs::write(&entry, b"not safetensors").unwrap();
+    let e = cache.encode(&model, &s.image, &q).unwrap_err().to_string();
+    assert!(e.contains(&entry.display().to_string()), "{e}");
+    assert!(e.contains("not a cached encoding"), "{e}");
+}
