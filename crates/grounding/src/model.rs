@@ -16,7 +16,7 @@
 //! `model.json` holds the [`ModelConfig`] and `tokenizer.json` the vocabulary.
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use candle_core::{Device, Tensor};
 use candle_nn::VarMap;
@@ -29,7 +29,7 @@ use serde::{Deserialize, Serialize};
 use crate::adapter::{AdapterConfig, AdapterOutput};
 use crate::error::{GroundingError, Result};
 use crate::heads::{HeadsConfig, PointingHead};
-use crate::typed::{BackboneWidths, TypedHeads};
+use crate::typed::{BackboneWidths, TypedHeads, load_group_file, load_groups, save_groups};
 use pvla_backbone::embedded::{EmbeddedBackbone, EmbeddedConfig};
 use pvla_backbone::init::SeededVarMap;
 use pvla_backbone::tokenizer::Tokenizer;
@@ -250,14 +250,6 @@ impl GroundingModel {
         &self.groups
     }
 
-    /// Total parameter count per group.
-    pub fn parameter_counts(&self) -> BTreeMap<String, usize> {
-        self.groups
-            .iter()
-            .map(|(k, m)| (k.clone(), m.all_vars().iter().map(|v| v.elem_count()).sum()))
-            .collect()
-    }
-
     /// Encodes a batch with expert `e`'s LoRA state.
     pub fn encode(
         &self,
@@ -320,29 +312,6 @@ impl GroundingModel {
         TypedHeads::decode(out, c.grid(), (c.image_width, c.image_height))
     }
 
-    /// Which file a group is stored in.
-    pub fn group_file(group: &str) -> String {
-        if group == "adapter" || group.starts_with("queries.") {
-            "adapter.safetensors".into()
-        } else if let Some(e) = group.strip_prefix("head.") {
-            format!("head_{e}.safetensors")
-        } else if let Some(e) = group.strip_prefix("lora.") {
-            format!("lora_{e}.safetensors")
-        } else {
-            format!("{group}.safetensors")
-        }
-    }
-
-    fn files(&self) -> BTreeMap<String, Vec<&VarMap>> {
-        let mut files: BTreeMap<String, Vec<&VarMap>> = BTreeMap::new();
-        for (g, m) in &self.groups {
-            if !m.all_vars().is_empty() {
-                files.entry(Self::group_file(g)).or_default().push(m);
-            }
-        }
-        files
-    }
-
     /// Writes `model.json`, `tokenizer.json` and one safetensors file per part into `dir`.
     pub fn save(&self, dir: &Path) -> Result<()> {
         std::fs::create_dir_all(dir).map_err(|e| GroundingError::io(dir, e))?;
@@ -355,17 +324,7 @@ impl GroundingModel {
         self.backbone
             .tokenizer()
             .save(&dir.join("tokenizer.json"))?;
-        for (file, maps) in self.files() {
-            let mut tensors: BTreeMap<String, Tensor> = BTreeMap::new();
-            for m in maps {
-                for (k, v) in m.data().lock().expect("var map lock poisoned").iter() {
-                    tensors.insert(k.clone(), v.as_tensor().clone());
-                }
-            }
-            let path = dir.join(&file);
-            candle_core::safetensors::save(&tensors.into_iter().collect(), &path)?;
-        }
-        Ok(())
+        save_groups(&self.groups, dir)
     }
 
     /// Reads a model saved by [`GroundingModel::save`].
@@ -385,68 +344,11 @@ impl GroundingModel {
     /// Overwrites every parameter from the files in `dir`; a missing, mis-shaped or
     /// unknown tensor is an error naming it and the file.
     pub fn load_weights(&self, dir: &Path) -> Result<()> {
-        for (file, maps) in self.files() {
-            self.load_file(&dir.join(file), &maps)?;
-        }
-        Ok(())
+        load_groups(&self.groups, dir, &self.device)
     }
 
     /// Loads only the parts stored in `file` (e.g. a head trained elsewhere).
     pub fn load_part(&self, file: &Path) -> Result<()> {
-        let name = file
-            .file_name()
-            .and_then(|n| n.to_str())
-            .unwrap_or_default()
-            .to_string();
-        let files = self.files();
-        let maps = files.get(&name).ok_or_else(|| GroundingError::Unknown {
-            what: "checkpoint part",
-            name: name.clone(),
-            known: files.keys().cloned().collect::<Vec<_>>().join(", "),
-        })?;
-        self.load_file(file, maps)
-    }
-
-    fn load_file(&self, path: &Path, maps: &[&VarMap]) -> Result<()> {
-        let loaded = candle_core::safetensors::load(path, &self.device).map_err(|e| {
-            GroundingError::Format {
-                path: path.to_path_buf(),
-                message: format!("cannot read safetensors: {e}"),
-            }
-        })?;
-        let mut known = std::collections::BTreeSet::new();
-        // Check everything before writing anything, so a bad file leaves the model untouched.
-        let mut updates = Vec::new();
-        for m in maps {
-            let data = m.data().lock().expect("var map lock poisoned");
-            for (name, var) in data.iter() {
-                known.insert(name.clone());
-                let t = loaded
-                    .get(name)
-                    .ok_or_else(|| GroundingError::MissingTensor {
-                        file: PathBuf::from(path),
-                        tensor: name.clone(),
-                    })?;
-                if t.dims() != var.dims() {
-                    return Err(GroundingError::TensorShape {
-                        file: PathBuf::from(path),
-                        tensor: name.clone(),
-                        got: t.dims().to_vec(),
-                        expected: var.dims().to_vec(),
-                    });
-                }
-                updates.push((var.clone(), t.to_dtype(var.dtype())?));
-            }
-        }
-        if let Some(extra) = loaded.keys().find(|k| !known.contains(*k)) {
-            return Err(GroundingError::UnexpectedTensor {
-                file: PathBuf::from(path),
-                tensor: extra.clone(),
-            });
-        }
-        for (var, t) in updates {
-            var.set(&t)?;
-        }
-        Ok(())
+        load_group_file(&self.groups, file, &self.device)
     }
 }

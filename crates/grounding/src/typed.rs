@@ -8,15 +8,20 @@
 //! any other [`pvla_backbone::Backbone`] (Qwen2.5-VL) can feed it the same
 //! way, from a live encode or from hidden states computed once and cached.
 //!
-//! | group | contents |
-//! |---|---|
-//! | `adapter` | the shared Grounding Adapter body |
-//! | `queries.{e}` | expert e's learned queries, tensor `queries.{e}` |
-//! | `head.{e}` | expert e's decoder (names in [`crate::heads`]) |
+//! | group | file | contents |
+//! |---|---|---|
+//! | `adapter` | `adapter.safetensors` | the shared Grounding Adapter body |
+//! | `queries.{e}` | `adapter.safetensors` | expert e's learned queries, tensor `queries.{e}` |
+//! | `head.{e}` | `head_{e}.safetensors` | expert e's decoder (names in [`crate::heads`]) |
+//!
+//! [`save_groups`] and [`load_groups`] write and read any set of groups in
+//! those files (the embedded model adds `backbone` and `lora.{e}`); loading
+//! checks every tensor before it writes one.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
 
-use candle_core::Device;
+use candle_core::{Device, Tensor};
 use candle_nn::VarMap;
 use pvla_backbone::init::SeededVarMap;
 use pvla_backbone::{BatchedOutput, Expert};
@@ -229,4 +234,113 @@ impl TypedHeads {
 
 fn missing_head(e: Expert) -> GroundingError {
     GroundingError::Unsupported(format!("the model has no `{e}` head"))
+}
+
+/// Which file a group is stored in.
+pub fn group_file(group: &str) -> String {
+    if group == "adapter" || group.starts_with("queries.") {
+        "adapter.safetensors".into()
+    } else if let Some(e) = group.strip_prefix("head.") {
+        format!("head_{e}.safetensors")
+    } else if let Some(e) = group.strip_prefix("lora.") {
+        format!("lora_{e}.safetensors")
+    } else {
+        format!("{group}.safetensors")
+    }
+}
+
+/// The non-empty groups by the file that holds them.
+fn files(groups: &BTreeMap<String, VarMap>) -> BTreeMap<String, Vec<&VarMap>> {
+    let mut files: BTreeMap<String, Vec<&VarMap>> = BTreeMap::new();
+    for (g, m) in groups {
+        if !m.all_vars().is_empty() {
+            files.entry(group_file(g)).or_default().push(m);
+        }
+    }
+    files
+}
+
+/// Writes one safetensors file per part of `groups` into `dir`.
+pub fn save_groups(groups: &BTreeMap<String, VarMap>, dir: &Path) -> Result<()> {
+    for (file, maps) in files(groups) {
+        let mut tensors: BTreeMap<String, Tensor> = BTreeMap::new();
+        for m in maps {
+            for (k, v) in m.data().lock().expect("var map lock poisoned").iter() {
+                tensors.insert(k.clone(), v.as_tensor().clone());
+            }
+        }
+        candle_core::safetensors::save(&tensors.into_iter().collect(), dir.join(&file))?;
+    }
+    Ok(())
+}
+
+/// Overwrites every parameter of `groups` from the files in `dir`; a
+/// missing, mis-shaped or unknown tensor is an error naming it and the file.
+pub fn load_groups(groups: &BTreeMap<String, VarMap>, dir: &Path, device: &Device) -> Result<()> {
+    for (file, maps) in files(groups) {
+        load_file(&dir.join(file), &maps, device)?;
+    }
+    Ok(())
+}
+
+/// Loads only the parts of `groups` stored in `file` (e.g. a head trained elsewhere).
+pub fn load_group_file(
+    groups: &BTreeMap<String, VarMap>,
+    file: &Path,
+    device: &Device,
+) -> Result<()> {
+    let name = file
+        .file_name()
+        .and_then(|n| n.to_str())
+        .unwrap_or_default()
+        .to_string();
+    let files = files(groups);
+    let maps = files.get(&name).ok_or_else(|| GroundingError::Unknown {
+        what: "checkpoint part",
+        name: name.clone(),
+        known: files.keys().cloned().collect::<Vec<_>>().join(", "),
+    })?;
+    load_file(file, maps, device)
+}
+
+fn load_file(path: &Path, maps: &[&VarMap], device: &Device) -> Result<()> {
+    let loaded =
+        candle_core::safetensors::load(path, device).map_err(|e| GroundingError::Format {
+            path: path.to_path_buf(),
+            message: format!("cannot read safetensors: {e}"),
+        })?;
+    let mut known = BTreeSet::new();
+    // Check everything before writing anything, so a bad file leaves the model untouched.
+    let mut updates = Vec::new();
+    for m in maps {
+        let data = m.data().lock().expect("var map lock poisoned");
+        for (name, var) in data.iter() {
+            known.insert(name.clone());
+            let t = loaded
+                .get(name)
+                .ok_or_else(|| GroundingError::MissingTensor {
+                    file: PathBuf::from(path),
+                    tensor: name.clone(),
+                })?;
+            if t.dims() != var.dims() {
+                return Err(GroundingError::TensorShape {
+                    file: PathBuf::from(path),
+                    tensor: name.clone(),
+                    got: t.dims().to_vec(),
+                    expected: var.dims().to_vec(),
+                });
+            }
+            updates.push((var.clone(), t.to_dtype(var.dtype())?));
+        }
+    }
+    if let Some(extra) = loaded.keys().find(|k| !known.contains(*k)) {
+        return Err(GroundingError::UnexpectedTensor {
+            file: PathBuf::from(path),
+            tensor: extra.clone(),
+        });
+    }
+    for (var, t) in updates {
+        var.set(&t)?;
+    }
+    Ok(())
 }

@@ -18,11 +18,13 @@ use serde::Serialize;
 
 use crate::dataset::Sample;
 use crate::error::{Result, TrainingError};
-use crate::objective::{prompts, target_region, text_example};
+use crate::learner::{FrozenHeads, HEADS_FILE, Learner};
+use crate::objective::{target_region, text_example};
 use pvla_backbone::Expert;
 use pvla_grounding::metrics::{Rate, point_in_box, point_in_mask, trajectory_errors, vabench_v};
 use pvla_grounding::model::{GroundingModel, Prediction};
 use pvla_grounding::text_baseline::{Parsed, parse};
+use pvla_grounding::typed::TypedHeads;
 
 /// What `pvla eval` can score.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -167,7 +169,7 @@ pub struct EvalReport {
 
 /// Scores `kinds` on `samples`, in batches of `batch` for the typed heads.
 pub fn evaluate(
-    model: &GroundingModel,
+    model: &dyn Learner,
     samples: &[&Sample],
     kinds: &[HeadKind],
     batch: usize,
@@ -177,14 +179,34 @@ pub fn evaluate(
     for &k in kinds {
         report.heads.push(match k {
             HeadKind::Typed(e) => evaluate_expert(model, samples, e, batch.max(1))?,
-            HeadKind::Text => evaluate_text(model, samples, max_new_tokens)?,
+            HeadKind::Text => {
+                let embedded = model.embedded().ok_or_else(|| {
+                    TrainingError::Unsupported(
+                        "the text head is scored on the embedded backbone; a frozen backbone's text answers are the released model's (`pvla run examples/embodied_r1_text.toml`)".into(),
+                    )
+                })?;
+                evaluate_text(embedded, samples, max_new_tokens)?
+            }
         });
     }
     Ok(report)
 }
 
+/// The typed predictions of expert `e` for `batch` (base encodings: the
+/// expert's own LoRA where the model has one).
+pub fn predict(model: &dyn Learner, batch: &[&Sample], e: Expert) -> Result<Vec<Prediction>> {
+    let enc = model.encode(batch, e, false)?;
+    let out = model.heads().forward(&enc, e)?;
+    let (_, _, gh, gw) = enc.visual_features.dims4()?;
+    let image = batch
+        .first()
+        .map(|s| s.image.dimensions())
+        .unwrap_or_default();
+    Ok(TypedHeads::decode(&out, (gh, gw), image)?)
+}
+
 fn evaluate_expert(
-    model: &GroundingModel,
+    model: &dyn Learner,
     samples: &[&Sample],
     e: Expert,
     batch: usize,
@@ -192,14 +214,11 @@ fn evaluate_expert(
     let mut all = PointTally::default();
     let mut by_task: BTreeMap<String, PointTally> = BTreeMap::new();
     let mut by_size: BTreeMap<TargetSize, PointTally> = BTreeMap::new();
-    let backbone = &model.config().backbone;
+    let patch = model.patch_px();
     let mut traj = [0f64; 5];
     let mut vab = [0f64; 2];
     for chunk in samples.chunks(batch) {
-        let images: Vec<_> = chunk.iter().map(|s| &s.image).collect();
-        let ps = prompts(chunk, e)?;
-        let pr: Vec<&str> = ps.iter().map(String::as_str).collect();
-        for (s, pred) in chunk.iter().zip(model.predict(&images, &pr, e)?) {
+        for (s, pred) in chunk.iter().zip(predict(model, chunk, e)?) {
             let r = &s.record;
             match (&pred, e) {
                 (Prediction::Trajectory(t), _) => {
@@ -232,7 +251,7 @@ fn evaluate_expert(
                         point_in_mask(pred.point(), mask),
                     );
                     let (w, h) = s.image.dimensions();
-                    let size = TargetSize::of(bbox, w, h, backbone.patch_size);
+                    let size = TargetSize::of(bbox, w, h, patch);
                     for tally in [
                         &mut all,
                         by_task.entry(r.task.clone()).or_default(),
@@ -464,15 +483,21 @@ impl EvalConfig {
             .iter()
             .map(|h| HeadKind::parse(h))
             .collect::<Result<Vec<_>>>()?;
-        let model = GroundingModel::load(&self.checkpoint, device)?;
+        // A frozen run's checkpoint holds heads.json; its cache sits beside it.
+        let model: Box<dyn Learner> = if self.checkpoint.join(HEADS_FILE).is_file() {
+            let cache = self.checkpoint.with_file_name("features");
+            Box::new(FrozenHeads::load(&self.checkpoint, &cache, device)?)
+        } else {
+            Box::new(GroundingModel::load(&self.checkpoint, device)?)
+        };
         let ds = crate::dataset::Dataset::load(
             &self.dataset,
             self.limit,
-            model.config().heads.waypoints,
+            model.heads_config().waypoints,
         )?;
         let samples: Vec<&Sample> = ds.samples.iter().collect();
         evaluate(
-            &model,
+            model.as_ref(),
             &samples,
             &kinds,
             self.batch_size,

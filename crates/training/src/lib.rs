@@ -3,7 +3,9 @@
 //! over held-out samples.
 //!
 //! [`dataset`] reads (and for tests synthesizes) the generator's samples;
-//! [`features`] keeps a frozen backbone's hidden states on disk;
+//! [`features`] keeps a frozen backbone's hidden states on disk and
+//! [`learner`] is what a run trains (the embedded model, or heads over a
+//! frozen Qwen2.5-VL);
 //! [`objective`] turns a batch into each expert's loss; [`train`] runs the
 //! stage schedule, [`grpo`] the group-relative refinement and [`optim`] the
 //! optimizer; [`eval`] scores a trained model (typed heads, the attention
@@ -15,6 +17,7 @@ pub mod error;
 pub mod eval;
 pub mod features;
 pub mod grpo;
+pub mod learner;
 pub mod objective;
 pub mod optim;
 pub mod train;

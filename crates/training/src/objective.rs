@@ -11,6 +11,7 @@ use pvla_contracts::TextOutput;
 
 use crate::dataset::Sample;
 use crate::error::{Result, TrainingError};
+use crate::learner::Learner;
 use pvla_backbone::tokenizer::{BOS, EOS, PAD};
 use pvla_backbone::{BatchedOutput, Expert};
 use pvla_grounding::heads::patch_index;
@@ -103,24 +104,18 @@ pub fn expert_loss(
     expert_loss_with(model, batch, e, w, true)
 }
 
-/// [`expert_loss`]; with `through_backbone = false` the encoding is detached,
-/// so backward stops at the adapter (a stage that trains neither the
-/// backbone nor this expert's LoRA need not differentiate through them).
+/// [`expert_loss`] for any [`Learner`]; with `through_backbone = false` the
+/// encoding is detached, so backward stops at the adapter (a stage that
+/// trains neither the backbone nor this expert's LoRA need not
+/// differentiate through them).
 pub fn expert_loss_with(
-    model: &GroundingModel,
+    model: &dyn Learner,
     batch: &[&Sample],
     e: Expert,
     w: &LossWeights,
     through_backbone: bool,
 ) -> Result<Tensor> {
-    let images: Vec<_> = batch.iter().map(|s| &s.image).collect();
-    let ps = prompts(batch, e)?;
-    let pr: Vec<&str> = ps.iter().map(String::as_str).collect();
-    let mut enc = model.encode(&images, &pr, e)?;
-    if !through_backbone {
-        enc.hidden = enc.hidden.detach();
-        enc.visual_features = enc.visual_features.detach();
-    }
+    let enc = model.encode(batch, e, through_backbone)?;
     heads_loss(model.heads(), &enc, batch, e, w)
 }
 

@@ -68,9 +68,11 @@ use crate::dataset::{Dataset, Sample};
 use crate::error::{Result, TrainingError};
 use crate::eval::{EvalReport, HeadKind, evaluate};
 use crate::grpo::{GrpoConfig, GrpoStats, grpo_loss};
-use crate::objective::{expert_loss_with, prompts, text_loss};
+use crate::learner::{FrozenBackboneConfig, FrozenHeads, Learner};
+use crate::objective::{expert_loss_with, text_loss};
 use crate::optim::{AdamWParams, CheckpointedAdamW};
 use pvla_backbone::Expert;
+use pvla_backbone::embedded::EmbeddedConfig;
 use pvla_backbone::tokenizer::Tokenizer;
 use pvla_grounding::heads::PointingHead;
 use pvla_grounding::losses::LossWeights;
@@ -205,6 +207,11 @@ pub struct TrainConfig {
     /// Continue from `out/checkpoint` when it exists.
     #[serde(default)]
     pub resume: bool,
+    /// A frozen backbone the heads read (`[backbone] kind = "qwen2_5_vl"`):
+    /// only the heads' groups train, from cached hidden states. Without it
+    /// the embedded backbone of `[model.backbone]` trains end to end.
+    #[serde(default)]
+    pub backbone: Option<FrozenBackboneConfig>,
     /// Model sizes.
     #[serde(default)]
     pub model: ModelConfig,
@@ -249,6 +256,10 @@ impl TrainConfig {
         cfg.dataset = abs(&cfg.dataset);
         cfg.out = abs(&cfg.out);
         cfg.eval_dataset = cfg.eval_dataset.as_deref().map(abs);
+        if let Some(b) = cfg.backbone.as_mut() {
+            b.checkpoint = abs(&b.checkpoint);
+            b.cache = b.cache.as_deref().map(abs);
+        }
         cfg.validate()?;
         Ok(cfg)
     }
@@ -265,8 +276,22 @@ impl TrainConfig {
                 "at least one [[stage]] is required",
             ));
         }
+        if self.backbone.is_some() && self.model.backbone != EmbeddedConfig::default() {
+            return Err(TrainingError::config(
+                "model.backbone",
+                "set",
+                "sizes the embedded backbone, which a run with [backbone] does not build",
+            ));
+        }
         for (i, s) in self.stages.iter().enumerate() {
             let field = |f: &str| format!("stage[{i}] ({}).{f}", s.name);
+            if self.backbone.is_some() && s.kind == StageKind::Text {
+                return Err(TrainingError::config(
+                    &field("kind"),
+                    "text",
+                    "trains the embedded backbone's LM; on a frozen [backbone] the text baseline is the released model itself",
+                ));
+            }
             if s.train.is_empty() {
                 return Err(TrainingError::config(
                     &field("train"),
@@ -317,7 +342,7 @@ impl TrainConfig {
 }
 
 /// Expands a stage's `train` list into existing group names.
-pub fn resolve_groups(model: &GroundingModel, stage: &StageConfig) -> Result<Vec<String>> {
+pub fn resolve_groups(model: &dyn Learner, stage: &StageConfig) -> Result<Vec<String>> {
     let groups = model.groups();
     let mut out = BTreeSet::new();
     for g in &stage.train {
@@ -405,12 +430,12 @@ fn draw(rng: &mut ChaCha8Rng, len: usize, n: usize) -> Vec<usize> {
 }
 
 /// A frozen copy of the Pointing head: the KL reference of GRPO.
-pub fn snapshot_pointing(model: &GroundingModel) -> Result<PointingHead> {
+pub fn snapshot_pointing(model: &dyn Learner) -> Result<PointingHead> {
     reference_head(model, pointing_tensors(model)?)
 }
 
 /// Detached copies of the Pointing head's tensors, by checkpoint name.
-fn pointing_tensors(model: &GroundingModel) -> Result<HashMap<String, Tensor>> {
+fn pointing_tensors(model: &dyn Learner) -> Result<HashMap<String, Tensor>> {
     let map = model
         .groups()
         .get("head.pointing")
@@ -424,32 +449,26 @@ fn pointing_tensors(model: &GroundingModel) -> Result<HashMap<String, Tensor>> {
 }
 
 /// A Pointing head built from `tensors` (a snapshot or a saved reference).
-fn reference_head(
-    model: &GroundingModel,
-    tensors: HashMap<String, Tensor>,
-) -> Result<PointingHead> {
+fn reference_head(model: &dyn Learner, tensors: HashMap<String, Tensor>) -> Result<PointingHead> {
     let vb = VarBuilder::from_tensors(tensors, candle_core::DType::F32, model.device());
     Ok(PointingHead::new(
-        &model.config().heads,
-        model.config().adapter.dim,
+        model.heads_config(),
+        model.adapter_config().dim,
         vb,
     )?)
 }
 
 /// One GRPO step's loss on `batch` against the reference head.
 pub fn grpo_step_loss(
-    model: &GroundingModel,
+    model: &dyn Learner,
     reference: &PointingHead,
     batch: &[&Sample],
     cfg: &GrpoConfig,
     seed: u64,
 ) -> Result<(Tensor, GrpoStats)> {
-    let images: Vec<_> = batch.iter().map(|s| &s.image).collect();
-    let ps = prompts(batch, Expert::Pointing)?;
-    let pr: Vec<&str> = ps.iter().map(String::as_str).collect();
-    let enc = model.encode(&images, &pr, Expert::Pointing)?;
-    let a = model.adapt(&enc, Expert::Pointing)?;
-    let head = model.pointing_head()?;
+    let enc = model.encode(batch, Expert::Pointing, false)?;
+    let a = model.heads().adapt(&enc, Expert::Pointing)?;
+    let head = model.heads().pointing_head()?;
     // Validation keeps GRPO stages to the Pointing head, so the adapter output is a constant here.
     let grounded = a.grounded.detach();
     let mu = head.forward(&grounded)?;
@@ -491,7 +510,7 @@ pub struct TrainSummary {
 /// Runs a [`TrainConfig`].
 pub struct Trainer {
     cfg: TrainConfig,
-    model: GroundingModel,
+    model: Box<dyn Learner>,
     train: Dataset,
     eval: Option<Dataset>,
 }
@@ -506,8 +525,24 @@ impl Trainer {
             None => None,
         };
         let ckpt = cfg.out.join("checkpoint");
-        let model = if cfg.resume && ckpt.join("train_state.json").exists() {
-            GroundingModel::load(&ckpt, device)?
+        let resuming = cfg.resume && ckpt.join("train_state.json").exists();
+        let model: Box<dyn Learner> = if let Some(b) = &cfg.backbone {
+            let cache = b.cache.clone().unwrap_or_else(|| cfg.out.join("features"));
+            if resuming {
+                Box::new(FrozenHeads::load(&ckpt, &cache, device)?)
+            } else {
+                Box::new(FrozenHeads::new(
+                    b,
+                    cfg.model.adapter,
+                    &cfg.model.heads,
+                    &cfg.model.experts,
+                    cfg.seed,
+                    &cache,
+                    device,
+                )?)
+            }
+        } else if resuming {
+            Box::new(GroundingModel::load(&ckpt, device)?)
         } else {
             let corpus = train.corpus()?;
             let tok = Tokenizer::build(
@@ -515,7 +550,12 @@ impl Trainer {
                 cfg.tokenizer.min_count,
                 cfg.tokenizer.max_size,
             );
-            GroundingModel::new(cfg.model.clone(), tok, cfg.seed, device)?
+            Box::new(GroundingModel::new(
+                cfg.model.clone(),
+                tok,
+                cfg.seed,
+                device,
+            )?)
         };
         Ok(Self {
             cfg,
@@ -526,8 +566,8 @@ impl Trainer {
     }
 
     /// The model being trained.
-    pub fn model(&self) -> &GroundingModel {
-        &self.model
+    pub fn model(&self) -> &dyn Learner {
+        self.model.as_ref()
     }
 
     fn resume_state(&self) -> Result<TrainState> {
@@ -600,7 +640,13 @@ impl Trainer {
             StageKind::Text => vec![HeadKind::Text],
             _ => stage.experts.iter().map(|e| HeadKind::Typed(*e)).collect(),
         };
-        evaluate(&self.model, &samples, &kinds, self.cfg.batch_size, 32)
+        evaluate(
+            self.model.as_ref(),
+            &samples,
+            &kinds,
+            self.cfg.batch_size,
+            32,
+        )
     }
 
     /// Runs every stage from where the checkpoint left off.
@@ -630,7 +676,7 @@ impl Trainer {
                 continue;
             }
             let first = if si == start.stage { start.step } else { 0 };
-            let groups = resolve_groups(&self.model, stage)?;
+            let groups = resolve_groups(self.model.as_ref(), stage)?;
             let vars = trainable_vars(self.model.groups(), &groups);
             let lr = stage.lr.unwrap_or(self.cfg.optimizer.lr);
             let mut opt = CheckpointedAdamW::new(
@@ -659,11 +705,11 @@ impl Trainer {
                     })?,
                 )
             } else {
-                Some(pointing_tensors(&self.model)?)
+                Some(pointing_tensors(self.model.as_ref())?)
             };
             let reference = reference_tensors
                 .clone()
-                .map(|t| reference_head(&self.model, t))
+                .map(|t| reference_head(self.model.as_ref(), t))
                 .transpose()?;
             let bar = if show_progress {
                 indicatif::ProgressBar::new(stage.steps as u64)
@@ -698,7 +744,12 @@ impl Trainer {
                         let batch: Vec<&Sample> =
                             idx.iter().map(|&i| &self.train.samples[i]).collect();
                         processed += batch.len();
-                        (text_loss(&self.model, &batch)?, String::new())
+                        let embedded = self.model.embedded().ok_or_else(|| {
+                            TrainingError::Unsupported(
+                                "a text stage needs the embedded backbone".into(),
+                            )
+                        })?;
+                        (text_loss(embedded, &batch)?, String::new())
                     }
                     StageKind::Supervised => {
                         let mut total: Option<Tensor> = None;
@@ -710,8 +761,13 @@ impl Trainer {
                             let through = groups
                                 .iter()
                                 .any(|g| g == "backbone" || *g == format!("lora.{e}"));
-                            let l =
-                                expert_loss_with(&self.model, &batch, e, &self.cfg.loss, through)?;
+                            let l = expert_loss_with(
+                                self.model.as_ref(),
+                                &batch,
+                                e,
+                                &self.cfg.loss,
+                                through,
+                            )?;
                             total = Some(match total {
                                 Some(t) => (t + l)?,
                                 None => l,
@@ -730,7 +786,7 @@ impl Trainer {
                         let noise_seed = rng.random::<u64>();
                         let reference = reference.as_ref().expect("made for GRPO stages");
                         let (l, st) = grpo_step_loss(
-                            &self.model,
+                            self.model.as_ref(),
                             reference,
                             &batch,
                             &stage.grpo,

@@ -16,10 +16,11 @@ use pvla_grounding::losses::LossWeights;
 use pvla_grounding::metrics::point_in_box;
 use pvla_grounding::typed::{BackboneWidths, TypedHeads};
 use pvla_training::dataset::{Dataset, Sample, write_synthetic};
+use pvla_training::eval::EvalConfig;
 use pvla_training::features::{FeatureCache, checkpoint_fingerprint};
 use pvla_training::objective::{heads_loss, query, target_region};
 use pvla_training::optim::{AdamWParams, CheckpointedAdamW};
-use pvla_training::train::{optimizer_step, trainable_vars};
+use pvla_training::train::{TrainConfig, Trainer, optimizer_step, trainable_vars};
 
 const EXPERTS: [Expert; 2] = [Expert::Pointing, Expert::Ofg];
 
@@ -265,4 +266,200 @@ fn a_corrupt_cache_entry_is_an_error_naming_the_file() {
     let e = cache.encode(&model, &s.image, &q).unwrap_err().to_string();
     assert!(e.contains(&entry.display().to_string()), "{e}");
     assert!(e.contains("not a cached encoding"), "{e}");
+}
+
+/// A `train.toml` whose `[backbone]` is the tiny Qwen2.5-VL fixture, with
+/// `stages` after the model sections.
+fn frozen_config(dir: &Path, out: &str, resume: bool, stages: &str) -> PathBuf {
+    let text = format!(
+        r#"seed = 3
+dataset = "data"
+out = "{out}"
+batch_size = 2
+eval_samples = 4
+resume = {resume}
+
+[backbone]
+kind = "qwen2_5_vl"
+checkpoint = {checkpoint:?}
+
+[model]
+experts = ["pointing", "ofg"]
+[model.adapter]
+dim = 32
+queries = 4
+heads = 1
+ffn = 64
+max_positions = 512
+[model.heads]
+ofg_channels = 8
+ofg_upsample = 4
+waypoints = 8
+vtg_dim = 32
+vtg_heads = 2
+initial_log_sigma = -3.0
+
+{stages}"#,
+        checkpoint = fixture().display().to_string()
+    );
+    let p = dir.join(format!("{out}.toml"));
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+/// The paper's head stages and GRPO on a frozen backbone.
+const FROZEN_STAGES: &str = r#"
+[[stage]]
+name = "geometry-warmup"
+experts = ["pointing", "ofg"]
+train = ["adapter", "queries", "head"]
+steps = 3
+
+[[stage]]
+name = "ofg-source"
+experts = ["ofg"]
+train = ["adapter", "queries.ofg", "head.ofg"]
+steps = 2
+
+[[stage]]
+name = "pointing-grpo"
+kind = "grpo"
+experts = ["pointing"]
+train = ["head.pointing"]
+steps = 2
+grpo = { samples = 4 }
+"#;
+
+fn logged_losses(log: &Path) -> Vec<f64> {
+    std::fs::read_to_string(log)
+        .unwrap()
+        .lines()
+        .filter_map(|l| {
+            serde_json::from_str::<serde_json::Value>(l)
+                .ok()?
+                .get("loss")?
+                .as_f64()
+        })
+        .collect()
+}
+
+#[test]
+fn pvla_train_runs_the_stage_schedule_on_a_frozen_backbone_and_resumes() {
+    let dir = tempfile::tempdir().unwrap();
+    write_synthetic(&dir.path().join("data"), 4, 224, 168, 9).unwrap();
+    let trainer = |out: &str, resume: bool| {
+        let cfg =
+            TrainConfig::load(&frozen_config(dir.path(), out, resume, FROZEN_STAGES)).unwrap();
+        Trainer::new(cfg, &Device::Cpu).unwrap()
+    };
+    let mut whole = trainer("whole", false);
+    let groups: Vec<String> = whole.model().groups().keys().cloned().collect();
+    assert_eq!(
+        groups,
+        [
+            "adapter",
+            "head.ofg",
+            "head.pointing",
+            "queries.ofg",
+            "queries.pointing"
+        ],
+        "only the heads train on a frozen backbone"
+    );
+    let summary = whole.run(false).unwrap();
+    assert_eq!(summary.final_loss.len(), 3);
+    let ckpt = dir.path().join("whole/checkpoint");
+    let heads: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(ckpt.join("heads.json")).unwrap()).unwrap();
+    assert_eq!(heads["kind"], "qwen2_5_vl");
+    assert!(ckpt.join("head_ofg.safetensors").is_file());
+    assert!(!ckpt.join("backbone.safetensors").exists());
+    // The cache holds one entry per sample and query (4 x 2 experts).
+    let cached = std::fs::read_dir(dir.path().join("whole/features"))
+        .unwrap()
+        .filter(|e| {
+            e.as_ref()
+                .unwrap()
+                .path()
+                .extension()
+                .is_some_and(|x| x == "safetensors")
+        })
+        .count();
+    assert_eq!(cached, 8);
+
+    // Stopped inside GRPO and resumed: the same losses as the whole run.
+    trainer("parts", true).run_limited(false, Some(6)).unwrap();
+    trainer("parts", true).run(false).unwrap();
+    assert_eq!(
+        logged_losses(&dir.path().join("parts/log.jsonl")),
+        logged_losses(&dir.path().join("whole/log.jsonl"))
+    );
+
+    // `pvla eval` reads the frozen checkpoint.
+    let eval = dir.path().join("eval.toml");
+    std::fs::write(
+        &eval,
+        "checkpoint = \"whole/checkpoint\"\ndataset = \"data\"\nheads = [\"pointing\", \"ofg\"]\n",
+    )
+    .unwrap();
+    let rep = EvalConfig::load(&eval).unwrap().run(&Device::Cpu).unwrap();
+    let names: Vec<&str> = rep.heads.iter().map(|h| h.head.as_str()).collect();
+    assert_eq!(names, ["pointing", "ofg"]);
+    assert!(rep.heads.iter().all(|h| h.pib.is_some()));
+    // The text head is the released model's on such a backbone.
+    std::fs::write(
+        &eval,
+        "checkpoint = \"whole/checkpoint\"\ndataset = \"data\"\nheads = [\"text\"]\n",
+    )
+    .unwrap();
+    let e = EvalConfig::load(&eval)
+        .unwrap()
+        .run(&Device::Cpu)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("embodied_r1_text.toml"), "{e}");
+
+    // A changed backbone checkpoint refuses the heads trained on the old one.
+    let changed = tempfile::tempdir().unwrap();
+    for entry in std::fs::read_dir(fixture()).unwrap() {
+        let p = entry.unwrap().path();
+        std::fs::copy(&p, changed.path().join(p.file_name().unwrap())).unwrap();
+    }
+    let heads_json = ckpt.join("heads.json");
+    let mut v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&heads_json).unwrap()).unwrap();
+    v["checkpoint"] = serde_json::json!(changed.path());
+    let gen_cfg = changed.path().join("generation_config.json");
+    let mut g = std::fs::read_to_string(&gen_cfg).unwrap();
+    g.push(' ');
+    std::fs::write(&gen_cfg, g).unwrap();
+    std::fs::write(&heads_json, v.to_string()).unwrap();
+    let e = EvalConfig::load(&eval)
+        .unwrap()
+        .run(&Device::Cpu)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("the backbone changed, retrain the heads"), "{e}");
+}
+
+#[test]
+fn a_frozen_run_refuses_backbone_stages_by_name() {
+    let dir = tempfile::tempdir().unwrap();
+    write_synthetic(&dir.path().join("data"), 2, 224, 168, 9).unwrap();
+    let text_stage =
+        "[[stage]]\nname = \"pretrain\"\nkind = \"text\"\nsteps = 1\ntrain = [\"backbone\"]\n";
+    let e = TrainConfig::load(&frozen_config(dir.path(), "t", false, text_stage))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("stage[0] (pretrain).kind"), "{e}");
+    let lora_stage =
+        "[[stage]]\nname = \"lora\"\nexperts = [\"pointing\"]\ntrain = [\"backbone\"]\nsteps = 1\n";
+    let cfg = TrainConfig::load(&frozen_config(dir.path(), "l", false, lora_stage)).unwrap();
+    let Err(err) = Trainer::new(cfg, &Device::Cpu).unwrap().run(false) else {
+        panic!("a frozen backbone trained")
+    };
+    let e = err.to_string();
+    assert!(
+        e.contains("unknown parameter group `backbone`") && e.contains("head.pointing"),
+        "{e}"
+    );
 }
