@@ -111,7 +111,7 @@ fn train_step(c: &mut Criterion) {
     let f = fixture();
     let batch: Vec<&Sample> = f.data.samples.iter().collect();
     let groups: Vec<String> = f.model.groups().keys().cloned().collect();
-    let vars = trainable_vars(&f.model, &groups);
+    let vars = trainable_vars(f.model.groups(), &groups);
     let mut opt = candle_nn::AdamW::new_lr(vars.clone(), 1e-4).expect("optimizer");
     let mut g = c.benchmark_group("train_step");
     g.sample_size(10);

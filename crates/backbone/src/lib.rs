@@ -9,11 +9,14 @@
 //! Hugging Face checkpoint. Each expert may carry its own [`lora`] state on
 //! the backbone's projections, so encoding names the [`Expert`] whose LoRA
 //! applies. [`tokenizer`] is the embedded backbone's vocabulary; Qwen2.5-VL's
-//! chat template lives with it in [`qwen2_5_vl::chat`].
+//! chat template lives with it in [`qwen2_5_vl::chat`]. [`fingerprint`]
+//! names a checkpoint's contents, for what is valid for one checkpoint only
+//! (typed heads trained on a frozen backbone, cached hidden states).
 
 mod backbone;
 pub mod embedded;
 pub mod error;
+pub mod fingerprint;
 pub mod init;
 pub mod layers;
 pub mod lora;

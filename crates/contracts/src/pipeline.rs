@@ -6,7 +6,7 @@
 //!
 //! | section | keys |
 //! |---|---|
-//! | `[backbone]` | `kind`, a registered backbone (`embedded`: the model directory `pvla train` writes, with model.json, tokenizer.json and one safetensors file per part; `qwen2_5_vl`: a Hugging Face checkpoint directory), and `checkpoint`, its directory |
+//! | `[backbone]` | `kind`, a registered backbone (`embedded`: the model directory `pvla train` writes, with model.json, tokenizer.json and one safetensors file per part; `qwen2_5_vl`: a Hugging Face checkpoint directory), `checkpoint`, its directory, and optionally `heads`, typed heads trained on that backbone frozen (the directory `pvla train` writes with `heads.json`) |
 //! | `[heads.<name>]` | `kind` and its settings: `pointing`: `queries`, `lora`; `ofg`: `heatmap = [H_o, W_o]` (required), `queries`, `lora`; `vtg`: `waypoints`, `lora`; `attention`: `lora`; `text`: `output = "point" \| "trajectory"` (required), `waypoints` (trajectory only), `max_new_tokens`, `lora` |
 //! | `[contract]` | `task_fields`: names of extra template variables the episodes provide |
 //! | `[contract.slots.<name>]` | `head` (a declared head), `consumes = "point" \| "heatmap" \| "trajectory"`, `order` (execution order, unique), `template` (optional for `pick` and `place`, which default to the paper's T_pick / T_place) |
@@ -86,6 +86,10 @@ pub struct Backbone {
     pub kind: Located<String>,
     /// The checkpoint directory, relative to the file that names it.
     pub checkpoint: Located<PathBuf>,
+    /// Typed heads trained on this backbone while it stayed frozen (the
+    /// directory `pvla train` writes with `heads.json`), for kinds whose
+    /// checkpoint holds none.
+    pub heads: Option<Located<PathBuf>>,
 }
 
 impl Backbone {
@@ -333,10 +337,11 @@ fn kind_of(node: &Node) -> Option<&str> {
 }
 
 fn read_backbone(node: &Node) -> Result<Backbone> {
-    let t = TableReader::new(node, "[backbone]", &["kind", "checkpoint"])?;
+    let t = TableReader::new(node, "[backbone]", &["kind", "checkpoint", "heads"])?;
     Ok(Backbone {
         kind: t.string("kind")?,
         checkpoint: t.path("checkpoint")?,
+        heads: t.opt_path("heads")?,
     })
 }
 

@@ -30,11 +30,12 @@
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use candle_core::Device;
-use candle_nn::VarMap;
+use candle_core::{DType, Device, Shape, Tensor};
+use candle_nn::VarBuilder;
+use candle_nn::init::Init;
+use candle_nn::var_builder::SimpleBackend;
 use criterion::{BatchSize, Criterion, criterion_group, criterion_main};
 use image::RgbImage;
-use pvla_backbone::init::SeededVarMap;
 use pvla_backbone::qwen2_5_vl::chat::ChatTokenizer;
 use pvla_backbone::qwen2_5_vl::{
     PreprocessorConfig, Qwen25Vl, Qwen25VlConfig, Qwen25VlOptions, TensorLayout,
@@ -43,6 +44,36 @@ use pvla_backbone::{Backbone, BackboneOutput, BatchedOutput, Expert};
 use pvla_grounding::adapter::AdapterConfig;
 use pvla_grounding::heads::HeadsConfig;
 use pvla_grounding::typed::{BackboneWidths, TypedHeads};
+
+/// Random weights made on request and kept by the model alone (a `VarMap`
+/// would hold a second reference to every tensor the model copies, which a
+/// 3B model cannot afford in 24 GB). Values are irrelevant to the timings;
+/// constants keep their hint (RMSNorm gains 1), the rest are N(0, 0.02).
+struct RandomWeights;
+
+impl SimpleBackend for RandomWeights {
+    fn get(
+        &self,
+        shape: Shape,
+        _name: &str,
+        init: Init,
+        dtype: DType,
+        dev: &Device,
+    ) -> candle_core::Result<Tensor> {
+        match init {
+            Init::Const(v) => Tensor::full(v as f32, shape, dev)?.to_dtype(dtype),
+            _ => Tensor::randn(0f32, 0.02, shape, dev)?.to_dtype(dtype),
+        }
+    }
+
+    fn get_unchecked(&self, name: &str, _: DType, _: &Device) -> candle_core::Result<Tensor> {
+        candle_core::bail!("{name}: random weights need a shape")
+    }
+
+    fn contains_tensor(&self, _name: &str) -> bool {
+        true
+    }
+}
 
 fn fixture_tokenizer() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -142,7 +173,7 @@ fn bench(c: &mut Criterion) {
         max_pixels: 1_605_632,
         ..PreprocessorConfig::default()
     };
-    let vb = SeededVarMap::new(VarMap::new(), 3).var_builder(&device);
+    let vb = VarBuilder::from_backend(Box::new(RandomWeights), DType::F32, device.clone());
     let model = Qwen25Vl::new(
         cfg,
         preprocessor,

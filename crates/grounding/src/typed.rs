@@ -25,6 +25,7 @@ use candle_core::{Device, Tensor};
 use candle_nn::VarMap;
 use pvla_backbone::init::SeededVarMap;
 use pvla_backbone::{BatchedOutput, Expert};
+use serde::{Deserialize, Serialize};
 
 use crate::adapter::{AdapterConfig, AdapterOutput, ExpertQueries, GroundingAdapter};
 use crate::error::{GroundingError, Result};
@@ -33,6 +34,90 @@ use crate::heads::{
     heatmap_peaks,
 };
 use crate::model::{HeadOutput, Prediction};
+
+/// The file of a heads checkpoint's configuration.
+pub const HEADS_FILE: &str = "heads.json";
+
+/// `heads.json`: typed heads trained on a frozen backbone (`pvla train` with
+/// `[backbone]`), beside their group files. Valid for the backbone
+/// checkpoint whose fingerprint it records
+/// ([`pvla_backbone::fingerprint::checkpoint_fingerprint`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HeadsCheckpoint {
+    /// The backbone kind.
+    pub kind: String,
+    /// The backbone's checkpoint directory when the heads were trained.
+    pub checkpoint: PathBuf,
+    /// Its fingerprint then.
+    pub fingerprint: String,
+    /// The adapter's sizes.
+    pub adapter: AdapterConfig,
+    /// The heads' sizes.
+    pub heads: HeadsConfig,
+    /// The experts.
+    pub experts: Vec<Expert>,
+}
+
+impl HeadsCheckpoint {
+    /// Reads `dir/heads.json`.
+    pub fn read(dir: &Path) -> Result<Self> {
+        let path = dir.join(HEADS_FILE);
+        let text = std::fs::read_to_string(&path).map_err(|e| GroundingError::io(&path, e))?;
+        serde_json::from_str(&text).map_err(|e| GroundingError::Format {
+            path,
+            message: e.to_string(),
+        })
+    }
+
+    /// Writes `dir/heads.json`.
+    pub fn write(&self, dir: &Path) -> Result<()> {
+        let path = dir.join(HEADS_FILE);
+        let text = serde_json::to_string_pretty(self).map_err(|e| GroundingError::Format {
+            path: path.clone(),
+            message: e.to_string(),
+        })?;
+        std::fs::write(&path, text).map_err(|e| GroundingError::io(&path, e))
+    }
+
+    /// An error unless the heads were trained on a backbone of `kind` whose
+    /// fingerprint is `now`.
+    pub fn check_backbone(&self, dir: &Path, kind: &str, now: &str) -> Result<()> {
+        let at = || dir.join(HEADS_FILE);
+        if self.kind != kind {
+            return Err(GroundingError::Format {
+                path: at(),
+                message: format!(
+                    "the heads were trained on a `{}` backbone, not `{kind}`",
+                    self.kind
+                ),
+            });
+        }
+        if self.fingerprint != now {
+            return Err(GroundingError::Format {
+                path: at(),
+                message: format!(
+                    "the heads were trained on {} with fingerprint {}, but the backbone's is {now} now: the backbone changed, retrain the heads",
+                    self.checkpoint.display(),
+                    self.fingerprint
+                ),
+            });
+        }
+        Ok(())
+    }
+
+    /// The heads it describes over a backbone of `widths`, with the weights in `dir`.
+    pub fn load_heads(
+        &self,
+        dir: &Path,
+        widths: BackboneWidths,
+        device: &Device,
+    ) -> Result<TypedHeads> {
+        let heads = TypedHeads::new(self.adapter, &self.heads, &self.experts, widths, 0, device)?;
+        load_groups(heads.groups(), dir, device)?;
+        Ok(heads)
+    }
+}
 
 /// The widths of the backbone the heads read.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

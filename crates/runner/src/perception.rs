@@ -26,8 +26,8 @@ use pvla_contracts::{
     ContractsError, GeometryKind, HeadSpec, Heatmap, Pipeline, PipelineDiagnostic, RgbImage, Slot,
     TextOutput,
 };
-use pvla_grounding::model::{GroundingModel, Prediction};
-use pvla_grounding::readout::{self, BackboneInfo, ReadoutModel};
+use pvla_grounding::model::Prediction;
+use pvla_grounding::readout::{self, BackboneInfo, CheckpointPaths, ReadoutModel, TypedHeadsInfo};
 use pvla_grounding::text_baseline::{self, Parsed};
 
 use crate::{Result, RunnerError};
@@ -91,16 +91,31 @@ impl Perception {
             )
         })?;
         let dir = &backbone.checkpoint;
-        (registered.locate)(&dir.value).map_err(|e| ContractsError::at(&dir.at, e.to_string()))?;
-        let model = (registered.open)(&dir.value, &Device::Cpu)?;
+        let paths = CheckpointPaths {
+            checkpoint: &dir.value,
+            heads: backbone.heads.as_ref().map(|h| h.value.as_path()),
+        };
+        // A problem with the heads is reported at `heads`, anything else at `checkpoint`.
+        let at = backbone.heads.as_ref().map_or(&dir.at, |h| &h.at);
+        (registered.locate)(&paths).map_err(|e| {
+            let msg = e.to_string();
+            if msg.starts_with("heads = ") {
+                ContractsError::at(at, msg)
+            } else {
+                ContractsError::at(&dir.at, msg)
+            }
+        })?;
+        let model = (registered.open)(&paths, &Device::Cpu)?;
+        let camera = &pipeline.camera.camera;
+        let typed = model.typed(camera.width(), camera.height())?;
         let mut heads = BTreeMap::new();
         for slot in &pipeline.contract.slots {
             let head = pipeline
                 .heads
                 .get(&slot.head)
                 .expect("the contracts crate checks that a slot's head is declared");
-            let bound = match model.typed() {
-                Some(m) => bind(m, &head.name, &head.spec)?,
+            let bound = match &typed {
+                Some(info) => bind(info, &head.name, &head.spec)?,
                 None => bind_text_only(backbone.kind(), &head.name, &head.spec)?,
             };
             heads.insert(slot.head.clone(), bound);
@@ -238,27 +253,26 @@ fn bind_text_only(kind: &str, name: &str, spec: &HeadSpec) -> Result<BoundHead> 
         other => Err(head_error(
             name,
             format!(
-                "a `{}` head needs head weights trained on {kind} hidden states, and this `{kind}` checkpoint carries none; on it `pvla run` reads `text` heads (the Embodied-R1 baseline)",
+                "a `{}` head needs head weights trained on {kind} hidden states, and this `{kind}` checkpoint carries none: name heads trained on it with [backbone] heads (`pvla train` with [backbone] kind = \"{kind}\" writes them), or read `text` heads (the Embodied-R1 baseline)",
                 other.kind()
             ),
         )),
     }
 }
 
-/// Check a pipeline head against the model and decide how to read it.
-fn bind(model: &GroundingModel, name: &str, spec: &HeadSpec) -> Result<BoundHead> {
-    let cfg = model.config();
+/// Check a pipeline head against the model's typed heads and decide how to read it.
+fn bind(info: &TypedHeadsInfo, name: &str, spec: &HeadSpec) -> Result<BoundHead> {
     let lora = |lora: Option<&str>| -> Result<Option<Expert>> {
         lora.map(|l| {
             Expert::parse(l)
                 .ok()
-                .filter(|e| cfg.experts.contains(e))
+                .filter(|e| info.loras.contains(e))
                 .ok_or_else(|| {
                     head_error(
                         name,
                         format!(
                             "lora `{l}` is not a LoRA state of this model (it has {})",
-                            names(&cfg.experts)
+                            names(&info.loras)
                         ),
                     )
                 })
@@ -266,20 +280,20 @@ fn bind(model: &GroundingModel, name: &str, spec: &HeadSpec) -> Result<BoundHead
         .transpose()
     };
     let expert = |e: Expert| -> Result<Expert> {
-        if cfg.experts.contains(&e) {
+        if info.experts.contains(&e) {
             Ok(e)
         } else {
             Err(head_error(
                 name,
                 format!(
                     "the model has no trained `{e}` head (it has {})",
-                    names(&cfg.experts)
+                    names(&info.experts)
                 ),
             ))
         }
     };
     let queries = |q: u32| -> Result<()> {
-        let have = cfg.adapter.queries;
+        let have = info.queries;
         if q as usize == have {
             Ok(())
         } else {
@@ -307,9 +321,7 @@ fn bind(model: &GroundingModel, name: &str, spec: &HeadSpec) -> Result<BoundHead
             heatmap_width,
         } => {
             queries(*q)?;
-            let (gh, gw) = cfg.backbone.grid();
-            let s = cfg.heads.ofg_upsample;
-            let (mh, mw) = (gh * s, gw * s);
+            let (mh, mw) = info.ofg_heatmap;
             if (*heatmap_height as usize, *heatmap_width as usize) != (mh, mw) {
                 return Err(head_error(
                     name,
@@ -324,12 +336,12 @@ fn bind(model: &GroundingModel, name: &str, spec: &HeadSpec) -> Result<BoundHead
             }
         }
         HeadSpec::Vtg { waypoints, lora: l } => {
-            if *waypoints as usize != cfg.heads.waypoints {
+            if *waypoints as usize != info.waypoints {
                 return Err(head_error(
                     name,
                     format!(
                         "waypoints = {waypoints}, but the model's VTG head emits {}",
-                        cfg.heads.waypoints
+                        info.waypoints
                     ),
                 ));
             }
@@ -351,7 +363,7 @@ fn bind(model: &GroundingModel, name: &str, spec: &HeadSpec) -> Result<BoundHead
                 return Err(head_error(
                     name,
                     format!(
-                        "lora `{l}`: the embedded backbone decodes text without LoRA (its language head was trained that way)"
+                        "lora `{l}`: text heads decode with the backbone's base weights (the embedded language head was trained that way)"
                     ),
                 ));
             }
@@ -364,6 +376,9 @@ fn bind(model: &GroundingModel, name: &str, spec: &HeadSpec) -> Result<BoundHead
 }
 
 fn names(experts: &[Expert]) -> String {
+    if experts.is_empty() {
+        return "none".into();
+    }
     experts
         .iter()
         .map(|e| e.as_str())

@@ -13,8 +13,10 @@ use candle_core::Device;
 use pvla_backbone::Expert;
 use pvla_backbone::qwen2_5_vl::{Qwen25Vl, Qwen25VlOptions, open_qwen2_5_vl};
 use pvla_contracts::{Pipeline, RgbImage};
-use pvla_grounding::model::{GroundingModel, Prediction};
-use pvla_grounding::readout::{self, BackboneInfo, ReadoutModel, RegisteredBackbone};
+use pvla_grounding::model::Prediction;
+use pvla_grounding::readout::{
+    self, BackboneInfo, CheckpointPaths, ReadoutModel, RegisteredBackbone, TypedHeadsInfo,
+};
 use pvla_grounding::{GroundingError, Result};
 use pvla_runner::{Perception, RunnerError};
 
@@ -34,8 +36,8 @@ mod tiny_fixture {
             })
         }
 
-        fn typed(&self) -> Option<&GroundingModel> {
-            None
+        fn typed(&self, _: u32, _: u32) -> Result<Option<TypedHeadsInfo>> {
+            Ok(None)
         }
 
         fn read_typed(
@@ -63,17 +65,20 @@ mod tiny_fixture {
         }
     }
 
-    fn locate(dir: &Path) -> Result<()> {
-        pvla_backbone::qwen2_5_vl::CheckpointFiles::locate(dir)?;
+    fn locate(paths: &CheckpointPaths) -> Result<()> {
+        pvla_backbone::qwen2_5_vl::CheckpointFiles::locate(paths.checkpoint)?;
         Ok(())
     }
 
-    fn open(dir: &Path, device: &Device) -> Result<Box<dyn ReadoutModel>> {
+    fn open(paths: &CheckpointPaths, device: &Device) -> Result<Box<dyn ReadoutModel>> {
         let options = Qwen25VlOptions {
             device: device.clone(),
             ..Qwen25VlOptions::default()
         };
-        Ok(Box::new(TinyFixture(open_qwen2_5_vl(dir, options)?)))
+        Ok(Box::new(TinyFixture(open_qwen2_5_vl(
+            paths.checkpoint,
+            options,
+        )?)))
     }
 
     inventory::submit!(RegisteredBackbone {
@@ -213,4 +218,140 @@ fn a_nora15_checkpoint_opens_as_qwen2_5_vl_and_reports_its_action_expert() {
     let notes = info.notes.join("\n");
     assert!(notes.contains("NORA-1.5 checkpoint"), "{notes}");
     assert!(notes.contains("action_expert.*"), "{notes}");
+}
+
+/// Typed heads trained on the frozen tiny Qwen2.5-VL (here: fresh heads of
+/// the right shape, saved as `pvla train` saves them), named by
+/// `[backbone] heads`: the pipeline's OFG and Pointing heads bind to them at
+/// the camera's size and read points; heads of another checkpoint are
+/// refused at `heads`.
+#[test]
+fn typed_heads_trained_on_a_frozen_qwen_are_read_through_backbone_heads() {
+    use pvla_backbone::fingerprint::checkpoint_fingerprint;
+    use pvla_grounding::adapter::AdapterConfig;
+    use pvla_grounding::heads::HeadsConfig;
+    use pvla_grounding::typed::{BackboneWidths, HeadsCheckpoint, TypedHeads, save_groups};
+
+    let fixture = root()
+        .join("crates/backbone/tests/fixtures/qwen2_5_vl/model_single")
+        .canonicalize()
+        .unwrap();
+    let model = open_qwen2_5_vl(&fixture, Qwen25VlOptions::default()).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let heads_dir = dir.path().join("heads");
+    std::fs::create_dir(&heads_dir).unwrap();
+    let adapter = AdapterConfig {
+        dim: 32,
+        queries: 8,
+        heads: 1,
+        ffn: 64,
+        max_positions: 1024,
+    };
+    let heads_cfg = HeadsConfig {
+        ofg_channels: 8,
+        ofg_upsample: 4,
+        ..HeadsConfig::default()
+    };
+    let experts = [Expert::Pointing, Expert::Ofg];
+    let typed = TypedHeads::new(
+        adapter,
+        &heads_cfg,
+        &experts,
+        BackboneWidths {
+            hidden_size: 64,
+            visual_channels: 64,
+        },
+        4,
+        &Device::Cpu,
+    )
+    .unwrap();
+    let ckpt = HeadsCheckpoint {
+        kind: "qwen2_5_vl".into(),
+        checkpoint: fixture.clone(),
+        fingerprint: checkpoint_fingerprint(&fixture, &model.fingerprint_settings()).unwrap(),
+        adapter,
+        heads: heads_cfg,
+        experts: experts.to_vec(),
+    };
+    ckpt.write(&heads_dir).unwrap();
+    save_groups(typed.groups(), &heads_dir).unwrap();
+
+    // The paper's contract on this backbone: OFG pick, Pointing
+    // place, no LoRA (the backbone is frozen), the OFG heatmap at 4x the
+    // merged grid of the 640x480 camera after the fixture's smart resize.
+    let p = readout::find("qwen2_5_vl").unwrap();
+    assert!(p.summary.contains("[backbone] heads"), "{}", p.summary);
+    let grid = {
+        use pvla_backbone::qwen2_5_vl::preprocess::smart_resize;
+        let pre = model.preprocessor();
+        let (h, w) = smart_resize(480, 640, pre.factor(), pre.min_pixels, pre.max_pixels).unwrap();
+        (h as usize / 28, w as usize / 28)
+    };
+    // Its text heads are replaced whole by heads of another kind.
+    let base = root()
+        .join("examples/embodied_r1_text.toml")
+        .canonicalize()
+        .unwrap();
+    let write = |heads: &Path, heatmap: (usize, usize)| {
+        let file = dir.path().join("pipeline.toml");
+        std::fs::write(
+            &file,
+            format!(
+                "extends = {:?}\n\n[backbone]\nkind = \"qwen2_5_vl\"\ncheckpoint = {:?}\nheads = {:?}\n\n[heads.pick]\nkind = \"ofg\"\nheatmap = [{}, {}]\nqueries = 8\n\n[heads.place]\nkind = \"pointing\"\nqueries = 8\n",
+                base.display().to_string(),
+                fixture.display().to_string(),
+                heads.display().to_string(),
+                heatmap.0,
+                heatmap.1,
+            ),
+        )
+        .unwrap();
+        Pipeline::load(&file)
+    };
+    let p = write(&heads_dir, (grid.0 * 4, grid.1 * 4)).unwrap();
+    let perception = Perception::open(&p).unwrap();
+    let image = RgbImage {
+        width: 640,
+        height: 480,
+        data: (0..640 * 480 * 3).map(|i| (i % 251) as u8).collect(),
+    };
+    for slot in &p.contract.slots {
+        let reading = perception
+            .read(slot, &image, "put the carrot on the plate")
+            .unwrap();
+        let point = reading.point.expect("a typed head gives a point");
+        assert!(
+            (0.0..=1.0).contains(&point[0]) && (0.0..=1.0).contains(&point[1]),
+            "{point:?}"
+        );
+    }
+
+    // A heatmap size the decoder does not emit is refused at the head.
+    let p = write(&heads_dir, (64, 64)).unwrap();
+    let Err(e) = Perception::open(&p) else {
+        panic!("a wrong heatmap bound")
+    };
+    assert!(
+        e.to_string().contains("the model's OFG decoder emits"),
+        "{e}"
+    );
+
+    // Heads recorded for another checkpoint are refused.
+    let mut other = ckpt.clone();
+    other.fingerprint = "0000000000000000".into();
+    other.write(&heads_dir).unwrap();
+    let p = write(&heads_dir, (grid.0 * 4, grid.1 * 4)).unwrap();
+    let Err(e) = Perception::open(&p) else {
+        panic!("stale heads opened")
+    };
+    assert!(e.to_string().contains("retrain the heads"), "{e}");
+
+    // A heads directory without heads.json is named at `heads`.
+    let empty = dir.path().join("empty");
+    std::fs::create_dir(&empty).unwrap();
+    let p = write(&empty, (grid.0 * 4, grid.1 * 4)).unwrap();
+    let Err(e) = Perception::open(&p) else {
+        panic!("empty heads opened")
+    };
+    assert!(format!("{e:?}").contains("no heads.json there"), "{e:?}");
 }

@@ -18,13 +18,13 @@ use serde::Serialize;
 
 use crate::dataset::Sample;
 use crate::error::{Result, TrainingError};
-use crate::learner::{FrozenHeads, HEADS_FILE, Learner};
+use crate::learner::{FrozenHeads, Learner};
 use crate::objective::{target_region, text_example};
 use pvla_backbone::Expert;
 use pvla_grounding::metrics::{Rate, point_in_box, point_in_mask, trajectory_errors, vabench_v};
 use pvla_grounding::model::{GroundingModel, Prediction};
 use pvla_grounding::text_baseline::{Parsed, parse};
-use pvla_grounding::typed::TypedHeads;
+use pvla_grounding::typed::{HEADS_FILE, TypedHeads};
 
 /// What `pvla eval` can score.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]

@@ -12,7 +12,8 @@
 //!   other pixels, or asked another query, is another entry), holding
 //!   `hidden` (`H_mm` [N, D]), `visual_features` (`F_vis` [C, h, w]) and
 //!   `ranges` (u32 [4]: visual start and end, text start and end);
-//! * `cache.json` with the fingerprint of what produced them (the
+//! * `cache.json` with the fingerprint of what produced them
+//!   ([`pvla_backbone::fingerprint::checkpoint_fingerprint`]: the
 //!   checkpoint's files, hashed whole, and the backbone settings); a cache
 //!   opened with another fingerprint is emptied first, so a changed
 //!   checkpoint never feeds stale states.
@@ -22,11 +23,11 @@
 
 use std::cell::Cell;
 use std::collections::HashMap;
-use std::io::Read;
 use std::path::{Path, PathBuf};
 
 use candle_core::{DType, Device, Tensor};
 use image::RgbImage;
+use pvla_backbone::fingerprint::Fnv64;
 use pvla_backbone::{Backbone, BackboneOutput};
 use serde::{Deserialize, Serialize};
 
@@ -38,64 +39,6 @@ const MANIFEST: &str = "cache.json";
 #[derive(Debug, Serialize, Deserialize)]
 struct Manifest {
     fingerprint: String,
-}
-
-/// 64-bit FNV-1a, streamed.
-#[derive(Debug, Clone, Copy)]
-struct Fnv(u64);
-
-impl Fnv {
-    fn new() -> Self {
-        Fnv(0xcbf2_9ce4_8422_2325)
-    }
-
-    fn update(&mut self, bytes: &[u8]) {
-        for &b in bytes {
-            self.0 ^= u64::from(b);
-            self.0 = self.0.wrapping_mul(0x0000_0100_0000_01B3);
-        }
-    }
-}
-
-/// The fingerprint of a checkpoint directory: every regular file under it
-/// (sorted by relative path), its name, length and bytes, hashed with
-/// 64-bit FNV-1a, plus `settings` (what else changes the hidden states, e.g.
-/// the hidden layer read and the image sizing). Reads the whole checkpoint
-/// once (seconds for a 3B model).
-pub fn checkpoint_fingerprint(dir: &Path, settings: &str) -> Result<String> {
-    fn files(dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
-        let entries = std::fs::read_dir(dir).map_err(|e| TrainingError::io(dir, e))?;
-        for entry in entries {
-            let path = entry.map_err(|e| TrainingError::io(dir, e))?.path();
-            if path.is_dir() {
-                files(&path, out)?;
-            } else if path.is_file() {
-                out.push(path);
-            }
-        }
-        Ok(())
-    }
-    let mut list = Vec::new();
-    files(dir, &mut list)?;
-    list.sort();
-    let mut h = Fnv::new();
-    let mut buf = vec![0u8; 1 << 20];
-    for path in &list {
-        let rel = path.strip_prefix(dir).unwrap_or(path);
-        h.update(rel.to_string_lossy().as_bytes());
-        let mut f = std::fs::File::open(path).map_err(|e| TrainingError::io(path, e))?;
-        let len = f.metadata().map_err(|e| TrainingError::io(path, e))?.len();
-        h.update(&len.to_le_bytes());
-        loop {
-            let n = f.read(&mut buf).map_err(|e| TrainingError::io(path, e))?;
-            if n == 0 {
-                break;
-            }
-            h.update(&buf[..n]);
-        }
-    }
-    h.update(settings.as_bytes());
-    Ok(format!("{:016x}", h.0))
 }
 
 /// Encodings of (image, query) pairs on disk, for one backbone state.
@@ -158,13 +101,13 @@ impl FeatureCache {
 
     /// The file of (image, query).
     fn entry(&self, image: &RgbImage, query: &str) -> PathBuf {
-        let mut h = Fnv::new();
+        let mut h = Fnv64::default();
         h.update(&image.width().to_le_bytes());
         h.update(&image.height().to_le_bytes());
         h.update(image.as_raw());
         h.update(&[0xff]);
         h.update(query.as_bytes());
-        self.dir.join(format!("{:016x}.safetensors", h.0))
+        self.dir.join(format!("{:016x}.safetensors", h.finish()))
     }
 
     /// `backbone`'s encoding of `image` and `query` with base weights, from

@@ -17,26 +17,30 @@
 //!   text baseline on such a backbone is the released model itself
 //!   (`examples/embodied_r1_text.toml`), not something trained here.
 //!
-//! A frozen run's checkpoint is `heads.json` (the backbone's kind, checkpoint
-//! directory and fingerprint, and the heads' sizes) beside the heads' group
-//! files; loading it refuses a backbone checkpoint whose fingerprint changed.
+//! A frozen run's checkpoint is `heads.json`
+//! ([`pvla_grounding::typed::HeadsCheckpoint`]: the backbone's kind,
+//! checkpoint directory and fingerprint, and the heads' sizes) beside the
+//! heads' group files; loading it refuses a backbone checkpoint whose
+//! fingerprint changed. `pvla run` reads the same directory as a pipeline's
+//! `[backbone] heads`.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use candle_core::Device;
 use candle_nn::VarMap;
+use pvla_backbone::fingerprint::checkpoint_fingerprint;
 use pvla_backbone::qwen2_5_vl::{Qwen25Vl, Qwen25VlOptions, open_qwen2_5_vl};
 use pvla_backbone::{Backbone, BackboneOutput, BatchedOutput, Expert};
 use pvla_grounding::adapter::AdapterConfig;
 use pvla_grounding::heads::HeadsConfig;
 use pvla_grounding::model::GroundingModel;
-use pvla_grounding::typed::{BackboneWidths, TypedHeads, load_groups, save_groups};
+use pvla_grounding::typed::{BackboneWidths, HeadsCheckpoint, TypedHeads, save_groups};
 use serde::{Deserialize, Serialize};
 
 use crate::dataset::Sample;
 use crate::error::{Result, TrainingError};
-use crate::features::{FeatureCache, checkpoint_fingerprint};
+use crate::features::FeatureCache;
 use crate::objective::{prompts, query};
 
 /// A model the trainer and the evaluation drive.
@@ -133,45 +137,13 @@ pub struct FrozenBackboneConfig {
 /// The backbone kinds a frozen run can read.
 const FROZEN_KINDS: &[&str] = &["qwen2_5_vl"];
 
-/// `heads.json`: everything needed to rebuild a frozen run's heads.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct FrozenHeadsConfig {
-    /// The backbone kind.
-    pub kind: String,
-    /// The backbone's checkpoint directory.
-    pub checkpoint: PathBuf,
-    /// Its fingerprint when the heads were trained.
-    pub fingerprint: String,
-    /// The adapter's sizes.
-    pub adapter: AdapterConfig,
-    /// The heads' sizes.
-    pub heads: HeadsConfig,
-    /// The experts.
-    pub experts: Vec<Expert>,
-}
-
-/// The file of a frozen run's heads configuration.
-pub const HEADS_FILE: &str = "heads.json";
-
 /// Typed heads over a frozen backbone, fed from the feature cache.
 pub struct FrozenHeads {
-    cfg: FrozenHeadsConfig,
+    cfg: HeadsCheckpoint,
     backbone: Qwen25Vl,
     heads: TypedHeads,
     cache: FeatureCache,
     device: Device,
-}
-
-/// What makes the backbone's hidden states what they are, beside its files.
-fn settings(backbone: &Qwen25Vl) -> String {
-    let p = backbone.preprocessor();
-    format!(
-        "hidden_layer={} min_pixels={} max_pixels={}",
-        backbone.hidden_layer(),
-        p.min_pixels,
-        p.max_pixels
-    )
 }
 
 fn open_backbone(kind: &str, checkpoint: &Path, device: &Device) -> Result<Qwen25Vl> {
@@ -203,8 +175,16 @@ impl FrozenHeads {
         cache_dir: &Path,
         device: &Device,
     ) -> Result<Self> {
+        if heads.ofg_pixel_channels > 0 {
+            return Err(TrainingError::config(
+                "model.heads.ofg_pixel_channels",
+                heads.ofg_pixel_channels,
+                "the OFG pixel skip reads a fixed-size input image, which a frozen backbone that resizes each image itself does not have; set it to 0",
+            ));
+        }
         let model = open_backbone(&backbone.kind, &backbone.checkpoint, device)?;
-        let fingerprint = checkpoint_fingerprint(&backbone.checkpoint, &settings(&model))?;
+        let fingerprint =
+            checkpoint_fingerprint(&backbone.checkpoint, &model.fingerprint_settings())?;
         let typed = TypedHeads::new(
             adapter,
             heads,
@@ -217,7 +197,7 @@ impl FrozenHeads {
             device,
         )?;
         Ok(Self {
-            cfg: FrozenHeadsConfig {
+            cfg: HeadsCheckpoint {
                 kind: backbone.kind.clone(),
                 checkpoint: backbone.checkpoint.clone(),
                 fingerprint: fingerprint.clone(),
@@ -236,37 +216,18 @@ impl FrozenHeads {
     /// `cache_dir`; the backbone's checkpoint must be the one the heads were
     /// trained on.
     pub fn load(dir: &Path, cache_dir: &Path, device: &Device) -> Result<Self> {
-        let path = dir.join(HEADS_FILE);
-        let text = std::fs::read_to_string(&path).map_err(|e| TrainingError::io(&path, e))?;
-        let cfg: FrozenHeadsConfig =
-            serde_json::from_str(&text).map_err(|e| TrainingError::Format {
-                path: path.clone(),
-                message: e.to_string(),
-            })?;
+        let cfg = HeadsCheckpoint::read(dir)?;
         let model = open_backbone(&cfg.kind, &cfg.checkpoint, device)?;
-        let now = checkpoint_fingerprint(&cfg.checkpoint, &settings(&model))?;
-        if now != cfg.fingerprint {
-            return Err(TrainingError::Format {
-                path,
-                message: format!(
-                    "the heads were trained on {} with fingerprint {}, but it is {now} now: the backbone changed, retrain the heads",
-                    cfg.checkpoint.display(),
-                    cfg.fingerprint
-                ),
-            });
-        }
-        let typed = TypedHeads::new(
-            cfg.adapter,
-            &cfg.heads,
-            &cfg.experts,
+        let now = checkpoint_fingerprint(&cfg.checkpoint, &model.fingerprint_settings())?;
+        cfg.check_backbone(dir, &cfg.kind, &now)?;
+        let typed = cfg.load_heads(
+            dir,
             BackboneWidths {
                 hidden_size: model.hidden_size(),
                 visual_channels: model.visual_channels(),
             },
-            0,
             device,
         )?;
-        load_groups(typed.groups(), dir, device)?;
         Ok(Self {
             cache: FeatureCache::open(cache_dir, &cfg.fingerprint, device)?,
             cfg,
@@ -277,7 +238,7 @@ impl FrozenHeads {
     }
 
     /// The configuration `heads.json` holds.
-    pub fn config(&self) -> &FrozenHeadsConfig {
+    pub fn config(&self) -> &HeadsCheckpoint {
         &self.cfg
     }
 
@@ -327,12 +288,7 @@ impl Learner for FrozenHeads {
 
     fn save(&self, dir: &Path) -> Result<()> {
         std::fs::create_dir_all(dir).map_err(|e| TrainingError::io(dir, e))?;
-        let path = dir.join(HEADS_FILE);
-        let text = serde_json::to_string_pretty(&self.cfg).map_err(|e| TrainingError::Format {
-            path: path.clone(),
-            message: e.to_string(),
-        })?;
-        std::fs::write(&path, text).map_err(|e| TrainingError::io(&path, e))?;
+        self.cfg.write(dir)?;
         Ok(save_groups(self.heads.groups(), dir)?)
     }
 

@@ -47,7 +47,20 @@
 //! grpo = { samples = 8, rho = 0.2 }
 //! ```
 //!
-//! `train` names parameter groups (see [`crate::model`]); `queries`, `head`
+//! With a `[backbone]` section the heads train on a frozen Hugging Face
+//! backbone instead of the embedded one ([`crate::learner::FrozenHeads`]):
+//!
+//! ```toml
+//! [backbone]
+//! kind = "qwen2_5_vl"
+//! checkpoint = "checkpoints/Embodied-R1-3B"   # or a NORA-1.5 directory
+//! cache = "runs/demo/features"                # optional; default <out>/features
+//! ```
+//!
+//! Only `adapter`, `queries.{e}` and `head.{e}` exist then; text stages and
+//! the `backbone`/`lora` groups are refused by name.
+//!
+//! `train` names parameter groups (see [`pvla_grounding::model`]); `queries`, `head`
 //! and `lora` expand to that group of every expert of the stage. Only the
 //! named groups reach the optimizer: everything else is frozen. Batches and
 //! GRPO noise are drawn from streams keyed by (seed, stage, step), so a run

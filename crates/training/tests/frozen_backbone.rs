@@ -8,6 +8,7 @@ use std::path::{Path, PathBuf};
 
 use candle_core::Device;
 use candle_nn::Optimizer;
+use pvla_backbone::fingerprint::checkpoint_fingerprint;
 use pvla_backbone::qwen2_5_vl::{Qwen25Vl, Qwen25VlOptions, open_qwen2_5_vl};
 use pvla_backbone::{Backbone, BackboneOutput, Expert};
 use pvla_grounding::adapter::AdapterConfig;
@@ -17,7 +18,7 @@ use pvla_grounding::metrics::point_in_box;
 use pvla_grounding::typed::{BackboneWidths, TypedHeads};
 use pvla_training::dataset::{Dataset, Sample, write_synthetic};
 use pvla_training::eval::EvalConfig;
-use pvla_training::features::{FeatureCache, checkpoint_fingerprint};
+use pvla_training::features::FeatureCache;
 use pvla_training::objective::{heads_loss, query, target_region};
 use pvla_training::optim::{AdamWParams, CheckpointedAdamW};
 use pvla_training::train::{TrainConfig, Trainer, optimizer_step, trainable_vars};
@@ -462,4 +463,28 @@ fn a_frozen_run_refuses_backbone_stages_by_name() {
         e.contains("unknown parameter group `backbone`") && e.contains("head.pointing"),
         "{e}"
     );
+}
+
+/// Every training and evaluation config under `examples/train` parses and
+/// validates (their data sets and checkpoints are made by the commands in
+/// their headers, not here).
+#[test]
+fn the_example_training_configs_are_valid() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../examples/train");
+    let mut frozen = 0;
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_none_or(|x| x != "toml") {
+            continue;
+        }
+        let text = std::fs::read_to_string(&path).unwrap();
+        if text.contains("[[stage]]") {
+            let cfg =
+                TrainConfig::load(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            frozen += usize::from(cfg.backbone.is_some());
+        } else {
+            EvalConfig::load(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        }
+    }
+    assert!(frozen >= 1, "no example trains heads on a frozen backbone");
 }

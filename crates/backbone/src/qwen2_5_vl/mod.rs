@@ -243,6 +243,15 @@ impl Qwen25Vl {
         self.hidden_layer
     }
 
+    /// What changes `encode`'s hidden states besides the checkpoint's files
+    /// (for [`crate::fingerprint::checkpoint_fingerprint`]).
+    pub fn fingerprint_settings(&self) -> String {
+        format!(
+            "hidden_layer={} min_pixels={} max_pixels={}",
+            self.hidden_layer, self.preprocessor.min_pixels, self.preprocessor.max_pixels
+        )
+    }
+
     /// Chooses which hidden states `encode` returns.
     pub fn set_hidden_layer(&mut self, layer: usize) -> Result<()> {
         let n = self.cfg.text.num_hidden_layers;

@@ -297,9 +297,14 @@ fn describe(pipeline: &Pipeline, report: &CheckReport) -> String {
     let backbone = &pipeline.backbone;
     let _ = writeln!(
         s,
-        "  {}, checkpoint {}",
+        "  {}, checkpoint {}{}",
         backbone.kind(),
-        backbone.checkpoint.value.display()
+        backbone.checkpoint.value.display(),
+        backbone
+            .heads
+            .as_ref()
+            .map(|h| format!(", typed heads {}", h.value.display()))
+            .unwrap_or_default()
     );
     // `check` has opened it already; the summary says what the kind is.
     if let Ok(registered) = pvla_grounding::readout::find(backbone.kind()) {

@@ -1,14 +1,14 @@
 //! `embedded`: the model directory `pvla train` writes (the embedded
 //! backbone with the adapter, the typed heads and their LoRA states).
 
-use std::path::Path;
-
 use candle_core::Device;
 use pvla_backbone::Expert;
 use pvla_backbone::embedded::DecodeOptions;
 use pvla_contracts::RgbImage;
 
-use super::{BackboneInfo, ReadoutModel, RegisteredBackbone, to_image};
+use super::{
+    BackboneInfo, CheckpointPaths, ReadoutModel, RegisteredBackbone, TypedHeadsInfo, to_image,
+};
 use crate::error::{GroundingError, Result};
 use crate::model::{GroundingModel, Prediction};
 
@@ -16,7 +16,14 @@ use crate::model::{GroundingModel, Prediction};
 /// `model.json` and checked as they load.
 const REQUIRED: [&str; 2] = ["model.json", "tokenizer.json"];
 
-fn locate(dir: &Path) -> Result<()> {
+fn locate(paths: &CheckpointPaths) -> Result<()> {
+    if let Some(heads) = paths.heads {
+        return Err(GroundingError::Unsupported(format!(
+            "heads = `{}`: an embedded model's directory holds its own heads; `heads` names heads trained on a frozen backbone (qwen2_5_vl)",
+            heads.display()
+        )));
+    }
+    let dir = paths.checkpoint;
     for file in REQUIRED {
         if !dir.join(file).is_file() {
             return Err(GroundingError::Unsupported(format!(
@@ -28,9 +35,12 @@ fn locate(dir: &Path) -> Result<()> {
     Ok(())
 }
 
-fn open(dir: &Path, device: &Device) -> Result<Box<dyn ReadoutModel>> {
-    locate(dir)?;
-    Ok(Box::new(Embedded(GroundingModel::load(dir, device)?)))
+fn open(paths: &CheckpointPaths, device: &Device) -> Result<Box<dyn ReadoutModel>> {
+    locate(paths)?;
+    Ok(Box::new(Embedded(GroundingModel::load(
+        paths.checkpoint,
+        device,
+    )?)))
 }
 
 inventory::submit!(RegisteredBackbone {
@@ -62,8 +72,18 @@ impl ReadoutModel for Embedded {
         })
     }
 
-    fn typed(&self) -> Option<&GroundingModel> {
-        Some(&self.0)
+    fn typed(&self, _width: u32, _height: u32) -> Result<Option<TypedHeadsInfo>> {
+        let c = self.0.config();
+        let (gh, gw) = c.backbone.grid();
+        let s = c.heads.ofg_upsample;
+        Ok(Some(TypedHeadsInfo {
+            experts: c.experts.clone(),
+            // Every expert of the embedded model carries its LoRA state.
+            loras: c.experts.clone(),
+            queries: c.adapter.queries,
+            waypoints: c.heads.waypoints,
+            ofg_heatmap: (gh * s, gw * s),
+        }))
     }
 
     fn read_typed(

@@ -8,8 +8,8 @@
 //! so adding a backbone is a module with a [`ReadoutModel`] and one
 //! [`RegisteredBackbone`]. Two are built in: [`embedded`] (the model `pvla
 //! train` writes, typed heads and text) and [`qwen2_5_vl`] (a Hugging Face
-//! Qwen2.5-VL checkpoint: Embodied-R1, NORA-1.5; text only until typed heads
-//! are trained on its hidden states).
+//! Qwen2.5-VL checkpoint: Embodied-R1, NORA-1.5; its text answers, and typed
+//! heads trained on it frozen when `[backbone] heads` names them).
 
 pub mod embedded;
 pub mod qwen2_5_vl;
@@ -21,7 +21,7 @@ use pvla_backbone::Expert;
 use pvla_contracts::RgbImage;
 
 use crate::error::{GroundingError, Result};
-use crate::model::{GroundingModel, Prediction};
+use crate::model::Prediction;
 
 /// What a loaded backbone reports about itself for one observation size.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -38,6 +38,33 @@ pub struct BackboneInfo {
     pub notes: Vec<String>,
 }
 
+/// Where a backbone's weights are.
+#[derive(Debug, Clone, Copy)]
+pub struct CheckpointPaths<'a> {
+    /// The backbone's checkpoint directory (`[backbone] checkpoint`).
+    pub checkpoint: &'a Path,
+    /// Typed heads trained on that backbone while it stayed frozen
+    /// (`[backbone] heads`: the directory `pvla train` writes with
+    /// `heads.json`), for kinds whose checkpoint holds none.
+    pub heads: Option<&'a Path>,
+}
+
+/// What a backbone's typed heads were trained as, for one observation size:
+/// what a pipeline's heads are bound against.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct TypedHeadsInfo {
+    /// The experts with trained heads.
+    pub experts: Vec<Expert>,
+    /// The experts with a LoRA state on the backbone.
+    pub loras: Vec<Expert>,
+    /// The adapter's learned queries per expert.
+    pub queries: usize,
+    /// The VTG head's waypoints.
+    pub waypoints: usize,
+    /// The OFG heatmap (rows, columns) for this observation size.
+    pub ofg_heatmap: (usize, usize),
+}
+
 /// A backbone opened from its checkpoint, with the typed heads it carries.
 ///
 /// Images are observations at any size: each backbone resizes them the way
@@ -46,9 +73,10 @@ pub struct BackboneInfo {
 pub trait ReadoutModel: Send {
     /// Hidden size, visual grid and text frame for a `width` x `height` observation.
     fn info(&self, width: u32, height: u32) -> Result<BackboneInfo>;
-    /// The typed heads trained on this backbone, if the checkpoint has any
-    /// (the runner binds a pipeline's typed heads against their config).
-    fn typed(&self) -> Option<&GroundingModel>;
+    /// The typed heads trained on this backbone, if it has any, as they
+    /// read a `width` x `height` observation (the runner binds a pipeline's
+    /// typed heads against this).
+    fn typed(&self, width: u32, height: u32) -> Result<Option<TypedHeadsInfo>>;
     /// `expert`'s typed head for `query`, the backbone under `lora`'s state.
     fn read_typed(
         &self,
@@ -61,10 +89,10 @@ pub trait ReadoutModel: Send {
     fn generate(&self, image: &RgbImage, prompt: &str, max_new_tokens: usize) -> Result<String>;
 }
 
-/// Checks a checkpoint directory without loading it.
-pub type LocateCheckpoint = fn(&Path) -> Result<()>;
-/// Opens a checkpoint directory on a device.
-pub type OpenCheckpoint = fn(&Path, &Device) -> Result<Box<dyn ReadoutModel>>;
+/// Checks the checkpoint (and heads) directories without loading them.
+pub type LocateCheckpoint = fn(&CheckpointPaths) -> Result<()>;
+/// Opens a checkpoint (and heads) on a device.
+pub type OpenCheckpoint = fn(&CheckpointPaths, &Device) -> Result<Box<dyn ReadoutModel>>;
 
 /// A backbone kind, registered with `inventory::submit!`.
 pub struct RegisteredBackbone {
