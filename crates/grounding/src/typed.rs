@@ -23,6 +23,7 @@ use std::path::{Path, PathBuf};
 
 use candle_core::{Device, Tensor};
 use candle_nn::VarMap;
+use pvla_backbone::fingerprint::checkpoint_fingerprint;
 use pvla_backbone::init::SeededVarMap;
 use pvla_backbone::{BatchedOutput, Expert};
 use serde::{Deserialize, Serialize};
@@ -41,7 +42,7 @@ pub const HEADS_FILE: &str = "heads.json";
 /// `heads.json`: typed heads trained on a frozen backbone (`pvla train` with
 /// `[backbone]`), beside their group files. Valid for the backbone
 /// checkpoint whose fingerprint it records
-/// ([`pvla_backbone::fingerprint::checkpoint_fingerprint`]).
+/// ([`checkpoint_fingerprint`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct HeadsCheckpoint {
@@ -80,42 +81,43 @@ impl HeadsCheckpoint {
         std::fs::write(&path, text).map_err(|e| GroundingError::io(&path, e))
     }
 
-    /// An error unless the heads were trained on a backbone of `kind` whose
-    /// fingerprint is `now`.
-    pub fn check_backbone(&self, dir: &Path, kind: &str, now: &str) -> Result<()> {
+    /// Reads `dir/heads.json` and its heads, over a backbone of `kind` and
+    /// `widths` whose checkpoint directory is `checkpoint`: an error unless
+    /// the heads were trained on that kind with the checkpoint's current
+    /// fingerprint (read with `settings`).
+    pub fn load_verified(
+        dir: &Path,
+        kind: &str,
+        checkpoint: &Path,
+        settings: &str,
+        widths: BackboneWidths,
+        device: &Device,
+    ) -> Result<(Self, TypedHeads)> {
+        let ckpt = Self::read(dir)?;
         let at = || dir.join(HEADS_FILE);
-        if self.kind != kind {
+        if ckpt.kind != kind {
             return Err(GroundingError::Format {
                 path: at(),
                 message: format!(
                     "the heads were trained on a `{}` backbone, not `{kind}`",
-                    self.kind
+                    ckpt.kind
                 ),
             });
         }
-        if self.fingerprint != now {
+        let now = checkpoint_fingerprint(checkpoint, settings)?;
+        if ckpt.fingerprint != now {
             return Err(GroundingError::Format {
                 path: at(),
                 message: format!(
                     "the heads were trained on {} with fingerprint {}, but the backbone's is {now} now: the backbone changed, retrain the heads",
-                    self.checkpoint.display(),
-                    self.fingerprint
+                    ckpt.checkpoint.display(),
+                    ckpt.fingerprint
                 ),
             });
         }
-        Ok(())
-    }
-
-    /// The heads it describes over a backbone of `widths`, with the weights in `dir`.
-    pub fn load_heads(
-        &self,
-        dir: &Path,
-        widths: BackboneWidths,
-        device: &Device,
-    ) -> Result<TypedHeads> {
-        let heads = TypedHeads::new(self.adapter, &self.heads, &self.experts, widths, 0, device)?;
+        let heads = TypedHeads::new(ckpt.adapter, &ckpt.heads, &ckpt.experts, widths, 0, device)?;
         load_groups(heads.groups(), dir, device)?;
-        Ok(heads)
+        Ok((ckpt, heads))
     }
 }
 

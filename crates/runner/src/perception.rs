@@ -95,16 +95,16 @@ impl Perception {
             checkpoint: &dir.value,
             heads: backbone.heads.as_ref().map(|h| h.value.as_path()),
         };
-        // A problem with the heads is reported at `heads`, anything else at `checkpoint`.
-        let at = backbone.heads.as_ref().map_or(&dir.at, |h| &h.at);
-        (registered.locate)(&paths).map_err(|e| {
-            let msg = e.to_string();
-            if msg.starts_with("heads = ") {
-                ContractsError::at(at, msg)
-            } else {
-                ContractsError::at(&dir.at, msg)
-            }
-        })?;
+        // The checkpoint alone first, then with the heads: a problem is
+        // reported at the key that names it.
+        let alone = CheckpointPaths {
+            heads: None,
+            ..paths
+        };
+        (registered.locate)(&alone).map_err(|e| ContractsError::at(&dir.at, e.to_string()))?;
+        if let Some(h) = &backbone.heads {
+            (registered.locate)(&paths).map_err(|e| ContractsError::at(&h.at, e.to_string()))?;
+        }
         let model = (registered.open)(&paths, &Device::Cpu)?;
         let camera = &pipeline.camera.camera;
         let typed = model.typed(camera.width(), camera.height())?;

@@ -216,12 +216,13 @@ impl FrozenHeads {
     /// `cache_dir`; the backbone's checkpoint must be the one the heads were
     /// trained on.
     pub fn load(dir: &Path, cache_dir: &Path, device: &Device) -> Result<Self> {
-        let cfg = HeadsCheckpoint::read(dir)?;
-        let model = open_backbone(&cfg.kind, &cfg.checkpoint, device)?;
-        let now = checkpoint_fingerprint(&cfg.checkpoint, &model.fingerprint_settings())?;
-        cfg.check_backbone(dir, &cfg.kind, &now)?;
-        let typed = cfg.load_heads(
+        let recorded = HeadsCheckpoint::read(dir)?;
+        let model = open_backbone(&recorded.kind, &recorded.checkpoint, device)?;
+        let (cfg, typed) = HeadsCheckpoint::load_verified(
             dir,
+            &recorded.kind,
+            &recorded.checkpoint,
+            &model.fingerprint_settings(),
             BackboneWidths {
                 hidden_size: model.hidden_size(),
                 visual_channels: model.visual_channels(),

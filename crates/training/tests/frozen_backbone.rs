@@ -4,6 +4,8 @@
 //! checkpoint empties the cache.
 #![allow(clippy::unwrap_used)]
 
+mod common;
+
 use std::path::{Path, PathBuf};
 
 use candle_core::Device;
@@ -23,10 +25,22 @@ use pvla_training::objective::{heads_loss, query, target_region};
 use pvla_training::optim::{AdamWParams, CheckpointedAdamW};
 use pvla_training::train::{TrainConfig, Trainer, optimizer_step, trainable_vars};
 
+use common::logged_losses;
+
 const EXPERTS: [Expert; 2] = [Expert::Pointing, Expert::Ofg];
 
 fn fixture() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../backbone/tests/fixtures/qwen2_5_vl/model_single")
+}
+
+/// A copy of the files directly in `from` (a fixture checkpoint), to change.
+pub fn copy_files(from: &Path) -> tempfile::TempDir {
+    let copy = tempfile::tempdir().unwrap();
+    for entry in std::fs::read_dir(from).unwrap() {
+        let p = entry.unwrap().path();
+        std::fs::copy(&p, copy.path().join(p.file_name().unwrap())).unwrap();
+    }
+    copy
 }
 
 fn qwen() -> Qwen25Vl {
@@ -232,11 +246,7 @@ fn a_changed_checkpoint_empties_the_cache() {
     assert_eq!(other.counts(), (0, 1));
 
     // A file changed inside the checkpoint changes its fingerprint.
-    let copy = tempfile::tempdir().unwrap();
-    for entry in std::fs::read_dir(fixture()).unwrap() {
-        let p = entry.unwrap().path();
-        std::fs::copy(&p, copy.path().join(p.file_name().unwrap())).unwrap();
-    }
+    let copy = copy_files(&fixture());
     let same = checkpoint_fingerprint(copy.path(), "hidden_layer=last").unwrap();
     assert_eq!(same, a, "the fingerprint is of the contents, not the path");
     let cfg = copy.path().join("generation_config.json");
@@ -331,19 +341,6 @@ steps = 2
 grpo = { samples = 4 }
 "#;
 
-fn logged_losses(log: &Path) -> Vec<f64> {
-    std::fs::read_to_string(log)
-        .unwrap()
-        .lines()
-        .filter_map(|l| {
-            serde_json::from_str::<serde_json::Value>(l)
-                .ok()?
-                .get("loss")?
-                .as_f64()
-        })
-        .collect()
-}
-
 #[test]
 fn pvla_train_runs_the_stage_schedule_on_a_frozen_backbone_and_resumes() {
     let dir = tempfile::tempdir().unwrap();
@@ -420,11 +417,7 @@ fn pvla_train_runs_the_stage_schedule_on_a_frozen_backbone_and_resumes() {
     assert!(e.contains("embodied_r1_text.toml"), "{e}");
 
     // A changed backbone checkpoint refuses the heads trained on the old one.
-    let changed = tempfile::tempdir().unwrap();
-    for entry in std::fs::read_dir(fixture()).unwrap() {
-        let p = entry.unwrap().path();
-        std::fs::copy(&p, changed.path().join(p.file_name().unwrap())).unwrap();
-    }
+    let changed = copy_files(&fixture());
     let heads_json = ckpt.join("heads.json");
     let mut v: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&heads_json).unwrap()).unwrap();

@@ -1,6 +1,10 @@
 //! The staged trainer end to end: config parsing, determinism, resume, eval.
 #![allow(clippy::unwrap_used)]
 
+mod common;
+
+use common::logged_losses;
+
 use pvla_training::dataset::write_synthetic;
 use pvla_training::eval::EvalConfig;
 use pvla_training::train::{TrainConfig, Trainer};
@@ -74,19 +78,6 @@ fn write_config(dir: &std::path::Path, out: &str, resume: bool) -> std::path::Pa
     p
 }
 
-fn losses(log: &std::path::Path) -> Vec<f64> {
-    std::fs::read_to_string(log)
-        .unwrap()
-        .lines()
-        .filter_map(|l| {
-            serde_json::from_str::<serde_json::Value>(l)
-                .ok()?
-                .get("loss")?
-                .as_f64()
-        })
-        .collect()
-}
-
 #[test]
 fn a_run_is_deterministic_resumable_and_evaluable() {
     let dir = tempfile::tempdir().unwrap();
@@ -100,14 +91,14 @@ fn a_run_is_deterministic_resumable_and_evaluable() {
     };
     let a = run("a", false);
     run("b", false);
-    let la = losses(&dir.path().join("a/log.jsonl"));
+    let la = logged_losses(&dir.path().join("a/log.jsonl"));
     assert_eq!(la.len(), 8);
-    assert_eq!(la, losses(&dir.path().join("b/log.jsonl")));
+    assert_eq!(la, logged_losses(&dir.path().join("b/log.jsonl")));
     assert_eq!(a.final_loss.len(), 4);
     // Resuming a finished run trains nothing more.
     let resumed = run("a", true);
     assert!(resumed.final_loss.is_empty());
-    assert_eq!(losses(&dir.path().join("a/log.jsonl")).len(), 8);
+    assert_eq!(logged_losses(&dir.path().join("a/log.jsonl")).len(), 8);
     // The checkpoint evaluates with every head kind.
     let eval = dir.path().join("eval.toml");
     std::fs::write(
@@ -139,7 +130,7 @@ fn a_run_stopped_mid_stage_resumes_exactly() {
     // 3 of the 8 steps: stops inside the second stage (2 steps per stage).
     let partial = trainer("parts", true).run_limited(false, Some(3)).unwrap();
     assert_eq!(partial.final_loss.len(), 1);
-    assert_eq!(losses(&dir.path().join("parts/log.jsonl")).len(), 3);
+    assert_eq!(logged_losses(&dir.path().join("parts/log.jsonl")).len(), 3);
     assert!(
         dir.path()
             .join("parts/checkpoint/optimizer.safetensors")
@@ -155,8 +146,8 @@ fn a_run_stopped_mid_stage_resumes_exactly() {
     );
     trainer("parts", true).run(false).unwrap();
     assert_eq!(
-        losses(&dir.path().join("parts/log.jsonl")),
-        losses(&dir.path().join("whole/log.jsonl"))
+        logged_losses(&dir.path().join("parts/log.jsonl")),
+        logged_losses(&dir.path().join("whole/log.jsonl"))
     );
 }
 

@@ -4,7 +4,6 @@
 //! (`[backbone] heads`, the directory `pvla train` writes with `heads.json`).
 
 use candle_core::Device;
-use pvla_backbone::fingerprint::checkpoint_fingerprint;
 use pvla_backbone::qwen2_5_vl::preprocess::smart_resize;
 use pvla_backbone::qwen2_5_vl::{CheckpointFiles, Qwen25Vl, Qwen25VlOptions, open_qwen2_5_vl};
 use pvla_backbone::{Backbone, BackboneOutput, Expert, TextGenerator};
@@ -48,23 +47,22 @@ fn open(paths: &CheckpointPaths, device: &Device) -> Result<Box<dyn ReadoutModel
             ..Qwen25VlOptions::default()
         },
     )?;
-    let heads = match paths.heads {
-        None => None,
-        Some(dir) => {
-            let ckpt = HeadsCheckpoint::read(dir)?;
-            let now = checkpoint_fingerprint(paths.checkpoint, &model.fingerprint_settings())?;
-            ckpt.check_backbone(dir, KIND, &now)?;
-            let typed = ckpt.load_heads(
+    let heads = paths
+        .heads
+        .map(|dir| {
+            HeadsCheckpoint::load_verified(
                 dir,
+                KIND,
+                paths.checkpoint,
+                &model.fingerprint_settings(),
                 BackboneWidths {
                     hidden_size: model.hidden_size(),
                     visual_channels: model.visual_channels(),
                 },
                 &device,
-            )?;
-            Some((ckpt, typed))
-        }
-    };
+            )
+        })
+        .transpose()?;
     Ok(Box::new(Qwen { model, heads }))
 }
 
@@ -95,12 +93,13 @@ impl Qwen {
 
 impl ReadoutModel for Qwen {
     fn info(&self, width: u32, height: u32) -> Result<BackboneInfo> {
-        let p = self.model.preprocessor();
-        let (rh, rw) = smart_resize(height, width, p.factor(), p.min_pixels, p.max_pixels)?;
+        let (gh, gw) = self.grid(width, height)?;
+        let f = self.model.preprocessor().factor();
         Ok(BackboneInfo {
             hidden_size: self.model.config().text.hidden_size,
-            visual_grid: self.grid(width, height)?,
-            text_frame: (rw, rh),
+            visual_grid: (gh, gw),
+            // The smart-resized image: the merged grid times the merge factor.
+            text_frame: (gw as u32 * f, gh as u32 * f),
             notes: self.model.checkpoint_notes().to_vec(),
         })
     }
