@@ -28,6 +28,9 @@ pub struct LossWeights {
     pub vtg: f64,
     /// Attention-readout cross-entropy (the ablation's own objective).
     pub aux: f64,
+    /// Pointing: how deep the point lies inside another object's box (the
+    /// scene's other candidates and clutter: the in-scene negatives).
+    pub pt_negative: f64,
     /// Source-over-distractor ranking.
     pub rank: f64,
     /// Distractor suppression.
@@ -49,6 +52,7 @@ impl Default for LossWeights {
             ofg_mask: 0.5,
             vtg: 1.0,
             aux: 1.0,
+            pt_negative: 0.0,
             rank: 0.1,
             suppress: 0.1,
             smooth_l1_beta: 0.05,
@@ -75,6 +79,22 @@ pub fn box_distance(points: &Tensor, boxes: &Tensor) -> Result<Tensor> {
     let above = (points - &hi)?.relu()?;
     let gap = (below + above)?;
     Ok((gap.sqr()?.sum(1)? + 1e-12)?.sqrt()?.mean_all()?)
+}
+
+/// In-scene negatives of a point head: points [B, 2] against up to K boxes
+/// per sample, [B, K, 4] with a validity mask [B, K] (1 = a negative box).
+/// Each point's depth inside a box is its distance to the nearest edge (0
+/// outside); the loss is the mean over samples of the summed depths, so its
+/// gradient pushes a point out of every box it should not be in.
+pub fn negative_box_depth(points: &Tensor, boxes: &Tensor, valid: &Tensor) -> Result<Tensor> {
+    let p = points.unsqueeze(1)?; // [B, 1, 2]
+    let lo = boxes.narrow(2, 0, 2)?;
+    let hi = boxes.narrow(2, 2, 2)?;
+    let from_lo = p.broadcast_sub(&lo)?; // [B, K, 2]
+    let to_hi = hi.broadcast_sub(&p)?;
+    let depth = Tensor::cat(&[from_lo, to_hi], 2)?.min(2)?.relu()?; // [B, K]
+    let b = points.dim(0)?.max(1) as f64;
+    Ok(((depth * valid)?.sum_all()? / b)?)
 }
 
 /// Gaussian keypoint targets [B, H_o, W_o] peaking at 1 on each point's cell (j = x (W_o-1), i = y (H_o-1)).
@@ -192,6 +212,23 @@ mod tests {
         let boxes = t(&[0.2, 0.2, 0.4, 0.4, 0.2, 0.2, 0.4, 0.4], &[2, 4]);
         let l = box_distance(&t(&[0.3, 0.3, 0.7, 0.8], &[2, 2]), &boxes).unwrap();
         assert!((scalar(l) - 0.5 / 2.0).abs() < 1e-5); // (0, hypot(0.3, 0.4)) / 2
+    }
+
+    #[test]
+    fn negative_box_depth_is_the_distance_to_the_nearest_edge_inside() {
+        // Sample 0: inside box 0 (0.05 from its left edge), outside box 1; sample 1: box 0
+        // is padding (invalid), inside box 1 0.1 from its bottom edge.
+        let points = t(&[0.25, 0.5, 0.5, 0.8], &[2, 2]);
+        let boxes = t(
+            &[
+                0.2, 0.2, 0.8, 0.8, 0.9, 0.9, 1.0, 1.0, //
+                0.0, 0.0, 1.0, 1.0, 0.3, 0.5, 0.7, 0.9,
+            ],
+            &[2, 2, 4],
+        );
+        let valid = t(&[1.0, 1.0, 0.0, 1.0], &[2, 2]);
+        let l = negative_box_depth(&points, &boxes, &valid).unwrap();
+        assert!((scalar(l) - (0.05 + 0.1) / 2.0).abs() < 1e-6);
     }
 
     #[test]

@@ -1,16 +1,11 @@
-//! Reader of the generated dataset directory (the WidowX sim writes it).
-//!
-//! `DIR/manifest.json` (`schema_version` 1, `generator`, `seed`, `n`, `width`,
-//! `height`, `camera`) and `DIR/samples.jsonl`, one sample per line with the
-//! fields of [`SampleRecord`]; image paths are relative to `DIR`. Every
-//! coordinate is normalized (x right, y down, in [0,1]); a value outside that
-//! range, a wrong trace length, an image of another size than the manifest's
-//! or a mask that is not 8-bit grey is an error naming the file and line.
+//! The training side of the generated data set: records read through
+//! [`pvla_dataset`] (the one schema the WidowX sim's generator and the
+//! synthetic writer write), with their images decoded and checked against the
+//! manifest's size (8-bit RGB, 8-bit grey masks), and the synthetic writer.
 
 use std::path::{Path, PathBuf};
 
 use image::RgbImage;
-use serde::{Deserialize, Serialize};
 
 use pvla_contracts::TextOutput;
 
@@ -18,73 +13,7 @@ use crate::error::{Result, TrainingError};
 use pvla_grounding::metrics::Mask;
 use pvla_grounding::model::QueryTarget;
 
-/// `manifest.json`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Manifest {
-    /// Must be 1.
-    pub schema_version: u32,
-    /// Who wrote the data set.
-    pub generator: String,
-    /// The generator's seed.
-    pub seed: u64,
-    /// Number of samples.
-    pub n: usize,
-    /// Image width in pixels.
-    pub width: u32,
-    /// Image height in pixels.
-    pub height: u32,
-    /// The camera model (kept as JSON: grounding works in image space).
-    pub camera: serde_json::Value,
-}
-
-/// A distractor object.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Distractor {
-    /// Its description.
-    pub description: String,
-    /// Its normalized box.
-    pub bbox: [f32; 4],
-}
-
-/// One line of `samples.jsonl`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct SampleRecord {
-    /// Sample id.
-    pub id: u32,
-    /// Task key.
-    pub task: String,
-    /// The task instruction.
-    pub instruction: String,
-    /// Source object description.
-    pub source: String,
-    /// Goal description.
-    pub goal: String,
-    /// RGB image path.
-    pub rgb: String,
-    /// Depth image path (16-bit millimetres; not read by grounding).
-    pub depth: String,
-    /// Source object mask.
-    pub source_mask: String,
-    /// Functional part mask.
-    pub part_mask: String,
-    /// Goal region mask.
-    pub goal_mask: String,
-    /// PICK contact on the functional part.
-    pub pick_point: [f32; 2],
-    /// Source box.
-    pub source_bbox: [f32; 4],
-    /// Functional part box.
-    pub part_bbox: [f32; 4],
-    /// Goal box.
-    pub goal_bbox: [f32; 4],
-    /// PLACE target.
-    pub place_point: [f32; 2],
-    /// 8 waypoints of the source along a successful episode.
-    pub trace: Vec<[f32; 2]>,
-    /// Distractor objects.
-    #[serde(default)]
-    pub distractors: Vec<Distractor>,
-}
+pub use pvla_dataset::{CandidateRole, Distractor, Manifest, SampleRecord};
 
 /// A sample with its images decoded.
 #[derive(Debug, Clone)]
@@ -110,60 +39,6 @@ pub struct Dataset {
     pub manifest: Manifest,
     /// Its samples, in file order.
     pub samples: Vec<Sample>,
-}
-
-fn format_err(path: &Path, message: String) -> TrainingError {
-    TrainingError::Format {
-        path: path.to_path_buf(),
-        message,
-    }
-}
-
-fn check_unit(path: &Path, line: usize, field: &str, values: &[f32]) -> Result<()> {
-    if let Some(v) = values.iter().find(|v| !(0.0..=1.0).contains(*v)) {
-        return Err(format_err(
-            path,
-            format!("line {line}: `{field}` value {v} is outside [0, 1]"),
-        ));
-    }
-    Ok(())
-}
-
-fn check_box(path: &Path, line: usize, field: &str, b: &[f32; 4]) -> Result<()> {
-    check_unit(path, line, field, b)?;
-    if b[0] > b[2] || b[1] > b[3] {
-        return Err(format_err(
-            path,
-            format!("line {line}: `{field}` {b:?} has min > max"),
-        ));
-    }
-    Ok(())
-}
-
-impl SampleRecord {
-    fn validate(&self, path: &Path, line: usize, waypoints: usize) -> Result<()> {
-        check_unit(path, line, "pick_point", &self.pick_point)?;
-        check_unit(path, line, "place_point", &self.place_point)?;
-        check_box(path, line, "source_bbox", &self.source_bbox)?;
-        check_box(path, line, "part_bbox", &self.part_bbox)?;
-        check_box(path, line, "goal_bbox", &self.goal_bbox)?;
-        if self.trace.len() != waypoints {
-            return Err(format_err(
-                path,
-                format!(
-                    "line {line}: `trace` has {} waypoints, expected {waypoints}",
-                    self.trace.len()
-                ),
-            ));
-        }
-        for p in &self.trace {
-            check_unit(path, line, "trace", p)?;
-        }
-        for d in &self.distractors {
-            check_box(path, line, "distractors.bbox", &d.bbox)?;
-        }
-        Ok(())
-    }
 }
 
 fn load_rgb(path: &Path, want: (u32, u32)) -> Result<RgbImage> {
@@ -228,44 +103,20 @@ fn load_mask(path: &Path, want: (u32, u32)) -> Result<Mask> {
 impl Dataset {
     /// Reads a data set; `limit` keeps only the first samples; traces must have `waypoints` points.
     pub fn load(dir: &Path, limit: Option<usize>, waypoints: usize) -> Result<Self> {
-        let mpath = dir.join("manifest.json");
-        let text = std::fs::read_to_string(&mpath).map_err(|e| TrainingError::io(&mpath, e))?;
-        let manifest: Manifest =
-            serde_json::from_str(&text).map_err(|e| format_err(&mpath, e.to_string()))?;
-        if manifest.schema_version != 1 {
-            return Err(format_err(
-                &mpath,
-                format!(
-                    "schema_version {} is not supported (expected 1)",
-                    manifest.schema_version
-                ),
-            ));
-        }
-        let spath = dir.join("samples.jsonl");
-        let text = std::fs::read_to_string(&spath).map_err(|e| TrainingError::io(&spath, e))?;
+        let manifest = Manifest::read(dir)?;
         let size = (manifest.width, manifest.height);
-        let mut samples = Vec::new();
-        for (i, line) in text.lines().enumerate() {
-            if line.trim().is_empty() {
-                continue;
-            }
-            if limit.is_some_and(|l| samples.len() >= l) {
-                break;
-            }
-            let record: SampleRecord = serde_json::from_str(line)
-                .map_err(|e| format_err(&spath, format!("line {}: {e}", i + 1)))?;
-            record.validate(&spath, i + 1, waypoints)?;
-            samples.push(Sample {
-                image: load_rgb(&dir.join(&record.rgb), size)?,
-                source_mask: load_mask(&dir.join(&record.source_mask), size)?,
-                part_mask: load_mask(&dir.join(&record.part_mask), size)?,
-                goal_mask: load_mask(&dir.join(&record.goal_mask), size)?,
-                record,
-            });
-        }
-        if samples.is_empty() {
-            return Err(format_err(&spath, "the data set has no samples".into()));
-        }
+        let samples = pvla_dataset::read_records(dir, limit, waypoints)?
+            .into_iter()
+            .map(|(_, record)| {
+                Ok(Sample {
+                    image: load_rgb(&dir.join(&record.rgb), size)?,
+                    source_mask: load_mask(&dir.join(&record.source_mask), size)?,
+                    part_mask: load_mask(&dir.join(&record.part_mask), size)?,
+                    goal_mask: load_mask(&dir.join(&record.goal_mask), size)?,
+                    record,
+                })
+            })
+            .collect::<Result<Vec<_>>>()?;
         Ok(Self {
             dir: dir.to_path_buf(),
             manifest,
@@ -296,21 +147,13 @@ impl Dataset {
 
 /// Writes a small synthetic data set in the generator's format (tests, benches, docs):
 /// a grey table, a red source box with a darker functional part, a green goal box,
-/// and a blue distractor, at positions drawn from `seed`.
+/// and a blue candidate source ("the blue cup"), at positions drawn from `seed`.
 pub fn write_synthetic(dir: &Path, n: usize, width: u32, height: u32, seed: u64) -> Result<()> {
     use rand::{Rng, SeedableRng};
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-    for sub in ["rgb", "depth", "masks"] {
-        std::fs::create_dir_all(dir.join(sub)).map_err(|e| TrainingError::io(dir.join(sub), e))?;
-    }
-    let manifest = serde_json::json!({
-        "schema_version": 1, "generator": "pvla-grounding synthetic", "seed": seed, "n": n,
-        "width": width, "height": height, "camera": {}
-    });
-    let mpath = dir.join("manifest.json");
-    std::fs::write(&mpath, manifest.to_string()).map_err(|e| TrainingError::io(&mpath, e))?;
+    Manifest::new("pvla-training synthetic", seed, n, (width, height), None).create(dir)?;
+    let mut records = pvla_dataset::RecordWriter::create(dir)?;
     let (w, h) = (width as f32, height as f32);
-    let mut lines = String::new();
     let to_box = |x0: f32, y0: f32, bw: f32, bh: f32| [x0, y0, x0 + bw, y0 + bh];
     let px = |b: [f32; 4]| {
         (
@@ -378,7 +221,7 @@ pub fn write_synthetic(dir: &Path, n: usize, width: u32, height: u32, seed: u64)
                 ]
             })
             .collect();
-        let name = format!("{id:06}");
+        let files = pvla_dataset::SampleFiles::for_id(id as u32);
         let save = |img: &image::DynamicImage, rel: &str| -> Result<()> {
             let p = dir.join(rel);
             img.save(&p).map_err(|e| TrainingError::Image {
@@ -386,23 +229,20 @@ pub fn write_synthetic(dir: &Path, n: usize, width: u32, height: u32, seed: u64)
                 message: e.to_string(),
             })
         };
-        save(
-            &image::DynamicImage::ImageRgb8(rgb),
-            &format!("rgb/{name}.png"),
-        )?;
+        save(&image::DynamicImage::ImageRgb8(rgb), &files.rgb)?;
         save(
             &image::DynamicImage::ImageLuma16(image::ImageBuffer::from_pixel(
                 width,
                 height,
                 image::Luma([800u16]),
             )),
-            &format!("depth/{name}.png"),
+            &files.depth,
         )?;
-        for (m, kind) in masks.iter().zip(["source", "part", "goal"]) {
-            save(
-                &image::DynamicImage::ImageLuma8(m.clone()),
-                &format!("masks/{name}_{kind}.png"),
-            )?;
+        for (m, rel) in masks
+            .iter()
+            .zip([&files.source_mask, &files.part_mask, &files.goal_mask])
+        {
+            save(&image::DynamicImage::ImageLuma8(m.clone()), rel)?;
         }
         let rec = SampleRecord {
             id: id as u32,
@@ -410,27 +250,28 @@ pub fn write_synthetic(dir: &Path, n: usize, width: u32, height: u32, seed: u64)
             instruction: "put carrot on plate".into(),
             source: "the red carrot".into(),
             goal: "the green plate".into(),
-            rgb: format!("rgb/{name}.png"),
-            depth: format!("depth/{name}.png"),
-            source_mask: format!("masks/{name}_source.png"),
-            part_mask: format!("masks/{name}_part.png"),
-            goal_mask: format!("masks/{name}_goal.png"),
+            rgb: files.rgb,
+            depth: files.depth,
+            source_mask: files.source_mask,
+            part_mask: files.part_mask,
+            goal_mask: files.goal_mask,
             pick_point: pick,
             source_bbox: src,
             part_bbox: part,
             goal_bbox: goal,
             place_point: place,
             trace,
+            // Another thing to pick: the counterfactual check names it.
             distractors: vec![Distractor {
                 description: "the blue cup".into(),
                 bbox: dis,
+                role: Some(CandidateRole::Source),
+                instruction: Some("put the blue cup on plate".into()),
             }],
         };
-        lines.push_str(&serde_json::to_string(&rec).map_err(|e| format_err(dir, e.to_string()))?);
-        lines.push('\n');
+        records.write(&rec)?;
     }
-    let spath = dir.join("samples.jsonl");
-    std::fs::write(&spath, lines).map_err(|e| TrainingError::io(&spath, e))
+    Ok(records.finish()?)
 }
 
 #[cfg(test)]
@@ -474,7 +315,7 @@ mod tests {
                     &m,
                     std::fs::read_to_string(&m)
                         .unwrap()
-                        .replace("\"width\":32", "\"width\":40"),
+                        .replace("\"width\": 32", "\"width\": 40"),
                 )
                 .unwrap();
                 Dataset::load(dir.path(), Some(1), 8).map(|_| ())

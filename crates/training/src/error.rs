@@ -70,6 +70,9 @@ pub enum TrainingError {
     /// The typed heads failed (readout, loading, saving).
     #[error(transparent)]
     Grounding(#[from] pvla_grounding::GroundingError),
+    /// The data set's files do not follow the schema.
+    #[error(transparent)]
+    Dataset(#[from] pvla_dataset::DatasetError),
     /// A query could not be built from its template.
     #[error(transparent)]
     Query(#[from] pvla_contracts::ContractsError),

@@ -16,13 +16,13 @@ use std::fmt;
 
 use serde::Serialize;
 
-use crate::dataset::Sample;
+use crate::dataset::{CandidateRole, Sample};
 use crate::error::{Result, TrainingError};
 use crate::learner::{FrozenHeads, Learner};
 use crate::objective::{target_region, text_example};
 use pvla_backbone::Expert;
 use pvla_grounding::metrics::{Rate, point_in_box, point_in_mask, trajectory_errors, vabench_v};
-use pvla_grounding::model::{GroundingModel, Prediction};
+use pvla_grounding::model::{GroundingModel, Prediction, QueryTarget};
 use pvla_grounding::text_baseline::{Parsed, parse};
 use pvla_grounding::typed::{HEADS_FILE, TypedHeads};
 
@@ -86,6 +86,24 @@ pub struct HeadReport {
     pub by_task: BTreeMap<String, PointScores>,
     /// Point heads: PIB and PIM per target size ([`TargetSize`]).
     pub by_size: BTreeMap<TargetSize, PointScores>,
+    /// Point heads, on samples with a candidate of the asked role: the
+    /// query naming that candidate instead ([`Counterfactual`]).
+    pub counterfactual: Option<Counterfactual>,
+}
+
+/// The counterfactual check: for the same image, the query names another
+/// candidate of the scene (another task's source for a pick, another
+/// receptacle for a place, with the instruction that names it); a readout
+/// that reads the words moves to that candidate.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct Counterfactual {
+    /// Samples with a candidate of the asked role.
+    pub samples: usize,
+    /// Percent of counterfactual readouts inside the named candidate's box.
+    pub moved: f64,
+    /// Percent still inside the original target's box (a text-blind readout
+    /// stays there).
+    pub stayed: f64,
 }
 
 /// PIB and PIM of one group of samples.
@@ -269,6 +287,9 @@ fn evaluate_expert(
         samples: n,
         ..HeadReport::default()
     };
+    if e != Expert::Vtg {
+        rep.counterfactual = counterfactual(model, samples, e, batch)?;
+    }
     if e == Expert::Vtg {
         let m = |v: f64| v / n.max(1) as f64;
         rep.rmse = Some([m(traj[0]), m(traj[1]), m(traj[2])]);
@@ -282,6 +303,56 @@ fn evaluate_expert(
         rep.by_size = by_size.into_iter().map(|(k, t)| (k, t.scores())).collect();
     }
     Ok(rep)
+}
+
+/// The sample with its query naming its first candidate of the role that
+/// expert `e` is asked about, and that candidate's box; `None` without one.
+pub fn counterfactual_sample(s: &Sample, e: Expert) -> Option<(Sample, [f32; 4])> {
+    let target = QueryTarget::for_expert(Some(e), s.record.id);
+    let role = match target {
+        QueryTarget::Pick => CandidateRole::Source,
+        QueryTarget::Place => CandidateRole::Goal,
+        QueryTarget::Trace => return None,
+    };
+    let candidate = s.record.distractors.iter().find(|d| d.role == Some(role))?;
+    let mut other = s.clone();
+    other.record.instruction = candidate.instruction.clone()?;
+    match role {
+        CandidateRole::Source => other.record.source = candidate.description.clone(),
+        CandidateRole::Goal => other.record.goal = candidate.description.clone(),
+    }
+    Some((other, candidate.bbox))
+}
+
+fn counterfactual(
+    model: &dyn Learner,
+    samples: &[&Sample],
+    e: Expert,
+    batch: usize,
+) -> Result<Option<Counterfactual>> {
+    let pairs: Vec<(&Sample, Sample, [f32; 4])> = samples
+        .iter()
+        .filter_map(|s| counterfactual_sample(s, e).map(|(c, b)| (*s, c, b)))
+        .collect();
+    if pairs.is_empty() {
+        return Ok(None);
+    }
+    let (mut moved, mut stayed) = (Rate::default(), Rate::default());
+    for chunk in pairs.chunks(batch) {
+        let others: Vec<&Sample> = chunk.iter().map(|(_, c, _)| c).collect();
+        for ((original, _, named), pred) in chunk.iter().zip(predict(model, &others, e)?) {
+            moved.record(point_in_box(pred.point(), *named));
+            stayed.record(point_in_box(
+                pred.point(),
+                target_region(original, Some(e)).0,
+            ));
+        }
+    }
+    Ok(Some(Counterfactual {
+        samples: pairs.len(),
+        moved: moved.percent(),
+        stayed: stayed.percent(),
+    }))
 }
 
 /// The text baseline's tallies.
@@ -407,6 +478,13 @@ impl fmt::Display for EvalReport {
                     f,
                     "  {group:<22} {:>6} {:>7.1} {:>7.1}",
                     v.samples, v.pib, v.pim
+                )?;
+            }
+            if let Some(c) = &r.counterfactual {
+                writeln!(
+                    f,
+                    "  counterfactual: {} samples naming another candidate: {:.1}% moved to it, {:.1}% stayed on the original target",
+                    c.samples, c.moved, c.stayed
                 )?;
             }
         }

@@ -94,6 +94,39 @@ fn distractor_cells(s: &Sample, source: &[f32], h: usize, w: usize) -> Vec<f32> 
     out
 }
 
+/// Every sample's other objects as boxes [B, K, 4] with a validity mask
+/// [B, K] (K the most any sample has; a box that holds the sample's own
+/// target point is not a negative, since boxes of neighbours may overlap).
+fn negative_boxes(batch: &[&Sample], e: Expert, dev: &Device) -> Result<(Tensor, Tensor)> {
+    let k = batch
+        .iter()
+        .map(|s| s.record.distractors.len())
+        .max()
+        .unwrap_or(0)
+        .max(1);
+    let mut boxes = Vec::with_capacity(batch.len() * k * 4);
+    let mut valid = Vec::with_capacity(batch.len() * k);
+    for s in batch {
+        let target = target_point(s, Some(e));
+        for i in 0..k {
+            match s.record.distractors.get(i) {
+                Some(d) if !pvla_grounding::metrics::point_in_box(target, d.bbox) => {
+                    boxes.extend(d.bbox);
+                    valid.push(1f32);
+                }
+                _ => {
+                    boxes.extend([0f32; 4]);
+                    valid.push(0.0);
+                }
+            }
+        }
+    }
+    Ok((
+        Tensor::from_vec(boxes, (batch.len(), k, 4), dev)?,
+        Tensor::from_vec(valid, (batch.len(), k), dev)?,
+    ))
+}
+
 /// The loss of expert `e` on `batch`, already weighted by the lambdas.
 pub fn expert_loss(
     model: &GroundingModel,
@@ -147,6 +180,10 @@ pub fn heads_loss(
                     .collect();
                 let boxes = Tensor::from_vec(boxes, (batch.len(), 4), dev)?;
                 loss = (loss + (losses::box_distance(&p, &boxes)? * w.r#box)?)?;
+            }
+            if w.pt_negative > 0.0 {
+                let (boxes, valid) = negative_boxes(batch, e, dev)?;
+                loss = (loss + (losses::negative_box_depth(&p, &boxes, &valid)? * w.pt_negative)?)?;
             }
             Ok(loss)
         }

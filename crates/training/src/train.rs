@@ -520,6 +520,50 @@ pub struct TrainSummary {
     pub last_eval: Option<EvalReport>,
 }
 
+/// What the trainer reports as it goes (the CLI draws its progress bar from it).
+#[derive(Debug, Clone, Copy)]
+pub enum Progress<'a> {
+    /// A stage begins (or resumes at step `first`) and will run to `steps`.
+    StageStarted {
+        stage: &'a str,
+        steps: usize,
+        first: usize,
+    },
+    /// Optimizer step `step` of `steps` is done.
+    Step {
+        stage: &'a str,
+        step: usize,
+        steps: usize,
+        loss: f64,
+        /// The GRPO stage's reward statistics of this step.
+        grpo: Option<&'a GrpoStats>,
+        /// The evaluation taken after this step, if one was.
+        eval: Option<&'a EvalReport>,
+    },
+    /// A stage ran to its end; `loss` is its last step's.
+    StageFinished { stage: &'a str, loss: f64 },
+    /// The step budget ran out before step `step` of the stage (checkpoint written).
+    Stopped { stage: &'a str, step: usize },
+}
+
+/// The optimizer and references of the stage in progress.
+struct StageState {
+    groups: Vec<String>,
+    vars: Vec<Var>,
+    lr: f64,
+    opt: CheckpointedAdamW,
+    reference_tensors: Option<HashMap<String, Tensor>>,
+    reference: Option<PointingHead>,
+}
+
+/// What a run accumulates across stages.
+struct RunProgress {
+    budget: Option<usize>,
+    processed: usize,
+    clock: std::time::Instant,
+    summary: TrainSummary,
+}
+
 /// Runs a [`TrainConfig`].
 pub struct Trainer {
     cfg: TrainConfig,
@@ -662,224 +706,255 @@ impl Trainer {
         )
     }
 
-    /// Runs every stage from where the checkpoint left off.
-    pub fn run(&mut self, show_progress: bool) -> Result<TrainSummary> {
-        self.run_limited(show_progress, None)
+    /// Runs every stage from where the checkpoint left off, reporting each
+    /// step to `progress`.
+    pub fn run(&mut self, progress: &mut dyn FnMut(Progress<'_>)) -> Result<TrainSummary> {
+        self.run_limited(progress, None)
     }
 
     /// Like [`Self::run`], but stops after `max_steps` optimizer steps (if
     /// given), with a checkpoint, so a long schedule can be trained in parts.
     pub fn run_limited(
         &mut self,
-        show_progress: bool,
+        progress: &mut dyn FnMut(Progress<'_>),
         max_steps: Option<usize>,
     ) -> Result<TrainSummary> {
-        let mut budget = max_steps;
         std::fs::create_dir_all(&self.cfg.out).map_err(|e| TrainingError::io(&self.cfg.out, e))?;
         let start = self.resume_state()?;
-        let mut summary = TrainSummary {
-            final_loss: Vec::new(),
-            samples_per_second: 0.0,
-            last_eval: None,
+        let mut run = RunProgress {
+            budget: max_steps,
+            processed: 0,
+            clock: std::time::Instant::now(),
+            summary: TrainSummary {
+                final_loss: Vec::new(),
+                samples_per_second: 0.0,
+                last_eval: None,
+            },
         };
-        let clock = std::time::Instant::now();
-        let mut processed = 0usize;
-        for (si, stage) in self.cfg.stages.clone().iter().enumerate() {
-            if si < start.stage {
-                continue;
-            }
-            let first = if si == start.stage { start.step } else { 0 };
-            let groups = resolve_groups(self.model.as_ref(), stage)?;
-            let vars = trainable_vars(self.model.groups(), &groups);
-            let lr = stage.lr.unwrap_or(self.cfg.optimizer.lr);
-            let mut opt = CheckpointedAdamW::new(
-                vars.clone(),
-                AdamWParams {
-                    lr,
-                    weight_decay: self.cfg.optimizer.weight_decay,
-                    ..AdamWParams::default()
-                },
-            )?;
-            if first > 0 {
-                opt.load(&self.optimizer_state_path(), first)?;
-            }
-            // GRPO's KL reference is the Pointing head as the stage began; a
-            // stage resumed mid-way reads it back instead of re-snapshotting.
-            let reference_tensors = if stage.kind != StageKind::Grpo {
-                None
-            } else if first > 0 {
-                let p = self.reference_path();
-                Some(
-                    candle_core::safetensors::load(&p, self.model.device()).map_err(|e| {
-                        TrainingError::Format {
-                            path: p.clone(),
-                            message: format!("cannot read the GRPO reference head: {e}"),
-                        }
-                    })?,
-                )
-            } else {
-                Some(pointing_tensors(self.model.as_ref())?)
-            };
-            let reference = reference_tensors
-                .clone()
-                .map(|t| reference_head(self.model.as_ref(), t))
-                .transpose()?;
-            let bar = if show_progress {
-                indicatif::ProgressBar::new(stage.steps as u64)
-            } else {
-                indicatif::ProgressBar::hidden()
-            };
-            bar.set_style(
-                indicatif::ProgressStyle::with_template(
-                    "{prefix:>22} [{bar:30}] {pos}/{len} {msg} ({eta})",
-                )
-                .expect("valid template")
-                .progress_chars("=> "),
-            );
-            bar.set_prefix(stage.name.clone());
-            bar.set_position(first as u64);
-            let mut metric = String::new();
-            let mut last_loss = f64::NAN;
-            for step in first..stage.steps {
-                if budget == Some(0) {
-                    // Stopped mid-stage; the last step wrote a checkpoint.
-                    bar.abandon();
-                    summary.samples_per_second =
-                        processed as f64 / clock.elapsed().as_secs_f64().max(1e-9);
-                    return Ok(summary);
-                }
-                opt.set_learning_rate(self.cfg.optimizer.lr_at(lr, step, stage.steps));
-                let mut rng = stream(self.cfg.seed, si, step, 0);
-                let n = self.train.samples.len();
-                let (loss, extra) = match stage.kind {
-                    StageKind::Text => {
-                        let idx = draw(&mut rng, n, self.cfg.batch_size);
-                        let batch: Vec<&Sample> =
-                            idx.iter().map(|&i| &self.train.samples[i]).collect();
-                        processed += batch.len();
-                        let embedded = self.model.embedded().ok_or_else(|| {
-                            TrainingError::Unsupported(
-                                "a text stage needs the embedded backbone".into(),
-                            )
-                        })?;
-                        (text_loss(embedded, &batch)?, String::new())
-                    }
-                    StageKind::Supervised => {
-                        let mut total: Option<Tensor> = None;
-                        for &e in &stage.experts {
-                            let idx = draw(&mut rng, n, self.cfg.batch_size);
-                            let batch: Vec<&Sample> =
-                                idx.iter().map(|&i| &self.train.samples[i]).collect();
-                            processed += batch.len();
-                            let through = groups
-                                .iter()
-                                .any(|g| g == "backbone" || *g == format!("lora.{e}"));
-                            let l = expert_loss_with(
-                                self.model.as_ref(),
-                                &batch,
-                                e,
-                                &self.cfg.loss,
-                                through,
-                            )?;
-                            total = Some(match total {
-                                Some(t) => (t + l)?,
-                                None => l,
-                            });
-                        }
-                        (
-                            total.expect("validated: a supervised stage has experts"),
-                            String::new(),
-                        )
-                    }
-                    StageKind::Grpo => {
-                        let idx = draw(&mut rng, n, self.cfg.batch_size);
-                        let batch: Vec<&Sample> =
-                            idx.iter().map(|&i| &self.train.samples[i]).collect();
-                        processed += batch.len();
-                        let noise_seed = rng.random::<u64>();
-                        let reference = reference.as_ref().expect("made for GRPO stages");
-                        let (l, st) = grpo_step_loss(
-                            self.model.as_ref(),
-                            reference,
-                            &batch,
-                            &stage.grpo,
-                            noise_seed,
-                        )?;
-                        (
-                            l,
-                            format!(
-                                " reward {:.3} in-box {:.0}%",
-                                st.mean_reward,
-                                100.0 * st.in_box
-                            ),
-                        )
-                    }
-                };
-                last_loss = f64::from(loss.to_scalar::<f32>()?);
-                if !last_loss.is_finite() {
-                    return Err(TrainingError::NonFinite {
-                        what: format!("loss of stage `{}` at step {step}", stage.name),
-                        value: last_loss as f32,
-                        index: 0,
-                    });
-                }
-                let gnorm = optimizer_step(&mut opt, &vars, &loss, self.cfg.optimizer.grad_clip)?;
-                let done = step + 1;
-                let end = done == stage.steps;
-                if (self.cfg.eval_every > 0 && done % self.cfg.eval_every == 0) || end {
-                    let rep = self.evaluate_stage(stage)?;
-                    metric = rep
-                        .heads
-                        .iter()
-                        .map(|h| match (h.pib, h.ade, h.text_accuracy) {
-                            (Some(p), _, _) => format!("{} PIB {p:.0}%", h.head),
-                            (_, Some(a), _) => format!("{} ADE {a:.3}", h.head),
-                            (_, _, Some(t)) => format!("text acc {t:.0}%"),
-                            _ => h.head.clone(),
-                        })
-                        .collect::<Vec<_>>()
-                        .join(" ");
-                    self.log(serde_json::json!({"stage": stage.name, "step": done, "eval": rep}))?;
-                    summary.last_eval = Some(rep);
-                }
-                self.log(serde_json::json!({
-                    "stage": stage.name,
-                    "step": done,
-                    "loss": last_loss,
-                    "grad_norm": gnorm,
-                    "elapsed_s": clock.elapsed().as_secs_f64(),
-                }))?;
-                bar.set_message(format!("loss {last_loss:.4}{extra} {metric}"));
-                bar.inc(1);
-                if let Some(b) = budget.as_mut() {
-                    *b = b.saturating_sub(1);
-                }
-                let out_of_budget = budget == Some(0);
-                if (self.cfg.checkpoint_every > 0 && done % self.cfg.checkpoint_every == 0)
-                    || end
-                    || out_of_budget
-                {
-                    let next = if end {
-                        TrainState {
-                            stage: si + 1,
-                            step: 0,
-                        }
-                    } else {
-                        TrainState {
-                            stage: si,
-                            step: done,
-                        }
-                    };
-                    self.checkpoint(next, (!end).then_some((&opt, reference_tensors.as_ref())))?;
-                }
-            }
-            bar.finish();
-            summary.final_loss.push((stage.name.clone(), last_loss));
-            if budget == Some(0) {
+        let stages = self.cfg.stages.clone();
+        for (index, stage) in stages.iter().enumerate().skip(start.stage) {
+            let first = if index == start.stage { start.step } else { 0 };
+            let finished = self.run_stage(index, stage, first, &mut run, progress)?;
+            if !finished {
                 break;
             }
         }
-        summary.samples_per_second = processed as f64 / clock.elapsed().as_secs_f64().max(1e-9);
-        Ok(summary)
+        run.summary.samples_per_second =
+            run.processed as f64 / run.clock.elapsed().as_secs_f64().max(1e-9);
+        Ok(run.summary)
+    }
+
+    /// Runs stage `index` from step `first`; whether it ran to its end (false:
+    /// the step budget ran out, with a checkpoint written).
+    fn run_stage(
+        &mut self,
+        index: usize,
+        stage: &StageConfig,
+        first: usize,
+        run: &mut RunProgress,
+        progress: &mut dyn FnMut(Progress<'_>),
+    ) -> Result<bool> {
+        let mut state = self.begin_stage(stage, first)?;
+        progress(Progress::StageStarted {
+            stage: &stage.name,
+            steps: stage.steps,
+            first,
+        });
+        let mut last_loss = f64::NAN;
+        for step in first..stage.steps {
+            if run.budget == Some(0) {
+                // Stopped mid-stage; the last step wrote a checkpoint.
+                progress(Progress::Stopped {
+                    stage: &stage.name,
+                    step,
+                });
+                return Ok(false);
+            }
+            let lr = self.cfg.optimizer.lr_at(state.lr, step, stage.steps);
+            state.opt.set_learning_rate(lr);
+            let mut rng = stream(self.cfg.seed, index, step, 0);
+            let (loss, grpo) = self.step_loss(stage, &state, &mut rng, &mut run.processed)?;
+            last_loss = f64::from(loss.to_scalar::<f32>()?);
+            if !last_loss.is_finite() {
+                return Err(TrainingError::NonFinite {
+                    what: format!("loss of stage `{}` at step {step}", stage.name),
+                    value: last_loss as f32,
+                    index: 0,
+                });
+            }
+            let grad_norm = optimizer_step(
+                &mut state.opt,
+                &state.vars,
+                &loss,
+                self.cfg.optimizer.grad_clip,
+            )?;
+            let done = step + 1;
+            let end = done == stage.steps;
+            let eval = if (self.cfg.eval_every > 0 && done % self.cfg.eval_every == 0) || end {
+                let report = self.evaluate_stage(stage)?;
+                self.log(serde_json::json!({"stage": stage.name, "step": done, "eval": report}))?;
+                run.summary.last_eval = Some(report);
+                run.summary.last_eval.as_ref()
+            } else {
+                None
+            };
+            self.log(serde_json::json!({
+                "stage": stage.name,
+                "step": done,
+                "loss": last_loss,
+                "grad_norm": grad_norm,
+                "elapsed_s": run.clock.elapsed().as_secs_f64(),
+            }))?;
+            progress(Progress::Step {
+                stage: &stage.name,
+                step: done,
+                steps: stage.steps,
+                loss: last_loss,
+                grpo: grpo.as_ref(),
+                eval,
+            });
+            if let Some(b) = run.budget.as_mut() {
+                *b = b.saturating_sub(1);
+            }
+            let out_of_budget = run.budget == Some(0);
+            if (self.cfg.checkpoint_every > 0 && done % self.cfg.checkpoint_every == 0)
+                || end
+                || out_of_budget
+            {
+                let next = if end {
+                    TrainState {
+                        stage: index + 1,
+                        step: 0,
+                    }
+                } else {
+                    TrainState {
+                        stage: index,
+                        step: done,
+                    }
+                };
+                let in_progress = (!end).then_some((&state.opt, state.reference_tensors.as_ref()));
+                self.checkpoint(next, in_progress)?;
+            }
+        }
+        progress(Progress::StageFinished {
+            stage: &stage.name,
+            loss: last_loss,
+        });
+        run.summary.final_loss.push((stage.name.clone(), last_loss));
+        Ok(run.budget != Some(0))
+    }
+
+    /// The optimizer over the stage's groups (its moments read back when the
+    /// stage resumes mid-way) and, for GRPO, the KL reference head.
+    fn begin_stage(&self, stage: &StageConfig, first: usize) -> Result<StageState> {
+        let groups = resolve_groups(self.model.as_ref(), stage)?;
+        let vars = trainable_vars(self.model.groups(), &groups);
+        let lr = stage.lr.unwrap_or(self.cfg.optimizer.lr);
+        let mut opt = CheckpointedAdamW::new(
+            vars.clone(),
+            AdamWParams {
+                lr,
+                weight_decay: self.cfg.optimizer.weight_decay,
+                ..AdamWParams::default()
+            },
+        )?;
+        if first > 0 {
+            opt.load(&self.optimizer_state_path(), first)?;
+        }
+        // GRPO's KL reference is the Pointing head as the stage began; a
+        // stage resumed mid-way reads it back instead of re-snapshotting.
+        let reference_tensors = if stage.kind != StageKind::Grpo {
+            None
+        } else if first > 0 {
+            let p = self.reference_path();
+            Some(
+                candle_core::safetensors::load(&p, self.model.device()).map_err(|e| {
+                    TrainingError::Format {
+                        path: p.clone(),
+                        message: format!("cannot read the GRPO reference head: {e}"),
+                    }
+                })?,
+            )
+        } else {
+            Some(pointing_tensors(self.model.as_ref())?)
+        };
+        let reference = reference_tensors
+            .clone()
+            .map(|t| reference_head(self.model.as_ref(), t))
+            .transpose()?;
+        Ok(StageState {
+            groups,
+            vars,
+            lr,
+            opt,
+            reference_tensors,
+            reference,
+        })
+    }
+
+    /// A batch of `self.cfg.batch_size` training samples drawn from `rng`.
+    fn draw_batch(&self, rng: &mut ChaCha8Rng, processed: &mut usize) -> Vec<&Sample> {
+        let idx = draw(rng, self.train.samples.len(), self.cfg.batch_size);
+        *processed += idx.len();
+        idx.iter().map(|&i| &self.train.samples[i]).collect()
+    }
+
+    /// One step's loss of the stage's kind (and GRPO's reward statistics).
+    fn step_loss(
+        &self,
+        stage: &StageConfig,
+        state: &StageState,
+        rng: &mut ChaCha8Rng,
+        processed: &mut usize,
+    ) -> Result<(Tensor, Option<GrpoStats>)> {
+        match stage.kind {
+            StageKind::Text => {
+                let batch = self.draw_batch(rng, processed);
+                let embedded = self.model.embedded().ok_or_else(|| {
+                    TrainingError::Unsupported("a text stage needs the embedded backbone".into())
+                })?;
+                Ok((text_loss(embedded, &batch)?, None))
+            }
+            StageKind::Supervised => {
+                // One batch per expert, each drawn in turn from the step's stream.
+                let mut total: Option<Tensor> = None;
+                for &e in &stage.experts {
+                    let batch = self.draw_batch(rng, processed);
+                    let through = state
+                        .groups
+                        .iter()
+                        .any(|g| g == "backbone" || *g == format!("lora.{e}"));
+                    let l =
+                        expert_loss_with(self.model.as_ref(), &batch, e, &self.cfg.loss, through)?;
+                    total = Some(match total {
+                        Some(t) => (t + l)?,
+                        None => l,
+                    });
+                }
+                let total = total.ok_or_else(|| {
+                    TrainingError::config(
+                        &format!("stage.{}.experts", stage.name),
+                        "[]",
+                        "a supervised stage trains at least one expert",
+                    )
+                })?;
+                Ok((total, None))
+            }
+            StageKind::Grpo => {
+                let batch = self.draw_batch(rng, processed);
+                let noise_seed = rng.random::<u64>();
+                let reference = state.reference.as_ref().ok_or_else(|| {
+                    TrainingError::Unsupported("a GRPO stage without its reference head".into())
+                })?;
+                let (l, stats) = grpo_step_loss(
+                    self.model.as_ref(),
+                    reference,
+                    &batch,
+                    &stage.grpo,
+                    noise_seed,
+                )?;
+                Ok((l, Some(stats)))
+            }
+        }
     }
 }

@@ -363,7 +363,7 @@ fn pvla_train_runs_the_stage_schedule_on_a_frozen_backbone_and_resumes() {
         ],
         "only the heads train on a frozen backbone"
     );
-    let summary = whole.run(false).unwrap();
+    let summary = whole.run(&mut |_| {}).unwrap();
     assert_eq!(summary.final_loss.len(), 3);
     let ckpt = dir.path().join("whole/checkpoint");
     let heads: serde_json::Value =
@@ -371,7 +371,8 @@ fn pvla_train_runs_the_stage_schedule_on_a_frozen_backbone_and_resumes() {
     assert_eq!(heads["kind"], "qwen2_5_vl");
     assert!(ckpt.join("head_ofg.safetensors").is_file());
     assert!(!ckpt.join("backbone.safetensors").exists());
-    // The cache holds one entry per sample and query (4 x 2 experts).
+    // The cache holds one entry per sample and query: 4 samples x 2 experts,
+    // and the evaluation's 4 counterfactual OFG queries (naming the blue cup).
     let cached = std::fs::read_dir(dir.path().join("whole/features"))
         .unwrap()
         .filter(|e| {
@@ -382,11 +383,13 @@ fn pvla_train_runs_the_stage_schedule_on_a_frozen_backbone_and_resumes() {
                 .is_some_and(|x| x == "safetensors")
         })
         .count();
-    assert_eq!(cached, 8);
+    assert_eq!(cached, 12);
 
     // Stopped inside GRPO and resumed: the same losses as the whole run.
-    trainer("parts", true).run_limited(false, Some(6)).unwrap();
-    trainer("parts", true).run(false).unwrap();
+    trainer("parts", true)
+        .run_limited(&mut |_| {}, Some(6))
+        .unwrap();
+    trainer("parts", true).run(&mut |_| {}).unwrap();
     assert_eq!(
         logged_losses(&dir.path().join("parts/log.jsonl")),
         logged_losses(&dir.path().join("whole/log.jsonl"))
@@ -448,7 +451,7 @@ fn a_frozen_run_refuses_backbone_stages_by_name() {
     let lora_stage =
         "[[stage]]\nname = \"lora\"\nexperts = [\"pointing\"]\ntrain = [\"backbone\"]\nsteps = 1\n";
     let cfg = TrainConfig::load(&frozen_config(dir.path(), "l", false, lora_stage)).unwrap();
-    let Err(err) = Trainer::new(cfg, &Device::Cpu).unwrap().run(false) else {
+    let Err(err) = Trainer::new(cfg, &Device::Cpu).unwrap().run(&mut |_| {}) else {
         panic!("a frozen backbone trained")
     };
     let e = err.to_string();

@@ -7,7 +7,7 @@ use common::logged_losses;
 
 use pvla_training::dataset::write_synthetic;
 use pvla_training::eval::EvalConfig;
-use pvla_training::train::{TrainConfig, Trainer};
+use pvla_training::train::{Progress, TrainConfig, Trainer};
 
 const MODEL: &str = r#"
 [model]
@@ -86,7 +86,7 @@ fn a_run_is_deterministic_resumable_and_evaluable() {
         let cfg = TrainConfig::load(&write_config(dir.path(), out, resume)).unwrap();
         Trainer::new(cfg, &candle_core::Device::Cpu)
             .unwrap()
-            .run(false)
+            .run(&mut |_| {})
             .unwrap()
     };
     let a = run("a", false);
@@ -113,7 +113,30 @@ fn a_run_is_deterministic_resumable_and_evaluable() {
     let heads: Vec<&str> = rep.heads.iter().map(|h| h.head.as_str()).collect();
     assert_eq!(heads, ["pointing", "ofg", "vtg", "attention", "text"]);
     assert!(rep.heads[2].ade.is_some() && rep.heads[4].parse_failure_rate.is_some());
+    // OFG picks, and every synthetic scene has another source to name; no
+    // receptacle candidate there, so Pointing has no counterfactual.
+    let counterfactual = rep.heads[1].counterfactual.unwrap();
+    assert_eq!(counterfactual.samples, 4);
+    assert!((0.0..=100.0).contains(&counterfactual.moved));
+    assert!(rep.heads[0].counterfactual.is_none());
+    assert!(rep.to_string().contains("counterfactual: 4 samples"));
     assert!(rep.to_string().contains("parse-fail%"));
+}
+
+/// A progress event in a line a test can compare.
+fn describe(p: &Progress<'_>) -> String {
+    match p {
+        Progress::StageStarted {
+            stage,
+            steps,
+            first,
+        } => format!("start {stage} {first}/{steps}"),
+        Progress::Step {
+            stage, step, loss, ..
+        } => format!("step {stage} {step} {loss}"),
+        Progress::StageFinished { stage, loss } => format!("finished {stage} {loss}"),
+        Progress::Stopped { stage, step } => format!("{stage} stopped at {step}"),
+    }
 }
 
 /// A run stopped mid-stage and resumed takes exactly the steps of the
@@ -126,10 +149,35 @@ fn a_run_stopped_mid_stage_resumes_exactly() {
         let cfg = TrainConfig::load(&write_config(dir.path(), out, resume)).unwrap();
         Trainer::new(cfg, &candle_core::Device::Cpu).unwrap()
     };
-    trainer("whole", false).run(false).unwrap();
+    // The progress callback sees every stage and step, as the log does.
+    let mut events = Vec::new();
+    let whole = trainer("whole", false)
+        .run(&mut |p| events.push(describe(&p)))
+        .unwrap();
+    let steps = events.iter().filter(|e| e.starts_with("step ")).count();
+    assert_eq!(steps, 8);
+    assert_eq!(events.iter().filter(|e| e.starts_with("start ")).count(), 4);
+    let finished: Vec<String> = whole
+        .final_loss
+        .iter()
+        .map(|(stage, loss)| format!("finished {stage} {loss}"))
+        .collect();
+    let reported: Vec<String> = events
+        .iter()
+        .filter(|e| e.starts_with("finished "))
+        .cloned()
+        .collect();
+    assert_eq!(reported, finished);
     // 3 of the 8 steps: stops inside the second stage (2 steps per stage).
-    let partial = trainer("parts", true).run_limited(false, Some(3)).unwrap();
+    let mut events = Vec::new();
+    let partial = trainer("parts", true)
+        .run_limited(&mut |p| events.push(describe(&p)), Some(3))
+        .unwrap();
     assert_eq!(partial.final_loss.len(), 1);
+    assert!(
+        events.last().is_some_and(|e| e.ends_with("stopped at 1")),
+        "{events:?}"
+    );
     assert_eq!(logged_losses(&dir.path().join("parts/log.jsonl")).len(), 3);
     assert!(
         dir.path()
@@ -138,13 +186,15 @@ fn a_run_stopped_mid_stage_resumes_exactly() {
     );
     // Then 4 more: stops inside the last stage (GRPO), whose KL reference
     // must come back from the checkpoint, not from the half-trained head.
-    trainer("parts", true).run_limited(false, Some(4)).unwrap();
+    trainer("parts", true)
+        .run_limited(&mut |_| {}, Some(4))
+        .unwrap();
     assert!(
         dir.path()
             .join("parts/checkpoint/grpo_reference.safetensors")
             .exists()
     );
-    trainer("parts", true).run(false).unwrap();
+    trainer("parts", true).run(&mut |_| {}).unwrap();
     assert_eq!(
         logged_losses(&dir.path().join("parts/log.jsonl")),
         logged_losses(&dir.path().join("whole/log.jsonl"))

@@ -1,9 +1,14 @@
-//! Labelled training scenes for the heads (the shared dataset format of the
-//! helper brief / ARCHITECTURE: manifest.json, samples.jsonl, rgb/, depth/,
-//! masks/).
+//! Labelled training scenes for the heads, written in the data set's one
+//! schema ([`pvla_dataset`]: manifest.json, samples.jsonl, rgb/, depth/,
+//! masks/), the one training reads.
 //!
 //! Each sample is a random layout of a task (cycling through the four tasks)
-//! with up to three distractors and jittered lighting. The RGB image is
+//! with up to three distractors and jittered lighting; a [`SceneMix`] makes a
+//! fraction of them instructed scenes (the task's pair among other tasks'
+//! sources and receptacles, recorded as candidate distractors, so only the
+//! words say which pair is meant) and rewords a fraction of the instructions
+//! (phrases unique in the scene: colour, noun, category; see
+//! [`crate::language`]). The RGB image is
 //! rendered at the camera's native 640x480 and area-resampled to the
 //! requested size with [`RgbImage::resized_area`], the same resize a pipeline
 //! applies to a live observation before the backbone sees it, so training and
@@ -20,21 +25,24 @@
 //! stream `id`, so a seed gives the same files however many threads make
 //! them.
 
-use std::fs;
-use std::io::Write;
 use std::path::Path;
 
 use glam::DVec3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use serde::Serialize;
 
 use pvla_interface::RgbImage;
+
+use pvla_dataset::{CandidateRole, Distractor, Manifest, RecordWriter, SampleFiles, SampleRecord};
+
+pub use pvla_dataset::SceneMix;
 
 use crate::SimError;
 use crate::camera::simpler_camera;
 use crate::episode::{Episode, GOAL, SOURCE};
 use crate::imaging;
+use crate::language;
+use crate::objects::ObjectKind;
 use crate::oracle;
 use crate::render::{Frame, Lighting};
 use crate::tasks::Task;
@@ -44,58 +52,33 @@ use pvla_geometry::PosedCamera;
 use pvla_interface::{CollisionSource, CollisionWorld, EpisodeSpec, GeometryKind, SlotTarget};
 use pvla_motion_planner::{MotionPlanner, PlannerConfig};
 
-/// Version of the dataset layout.
-pub const SCHEMA_VERSION: u32 = 1;
 /// Waypoints per trace.
 pub const TRACE_POINTS: usize = 8;
 /// Scripted episodes tried per sample before giving up.
 const MAX_ATTEMPTS: usize = 20;
 const MAX_DISTRACTORS: usize = 3;
 
-/// `manifest.json`.
-#[derive(Debug, Clone, Serialize)]
-pub struct Manifest {
-    pub schema_version: u32,
-    pub generator: String,
-    pub seed: u64,
-    pub n: u32,
-    pub width: u32,
-    pub height: u32,
-    pub camera: pvla_interface::CameraModel,
+/// One Bernoulli draw of `fraction`, taking nothing from `rng` when it is 0,
+/// so the default mix draws the same scenes and images from a seed as the
+/// generator did before the mix existed.
+fn draw_fraction(fraction: f64, rng: &mut ChaCha8Rng) -> bool {
+    fraction > 0.0 && rng.random_bool(fraction)
 }
 
-/// One distractor's label.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct DistractorLabel {
-    pub description: String,
-    pub bbox: [f64; 4],
-}
-
-/// One line of `samples.jsonl`.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct Sample {
-    pub id: u32,
-    pub task: String,
-    pub instruction: String,
-    pub source: String,
-    pub goal: String,
-    pub rgb: String,
-    pub depth: String,
-    pub source_mask: String,
-    pub part_mask: String,
-    pub goal_mask: String,
-    pub pick_point: [f64; 2],
-    pub source_bbox: [f64; 4],
-    pub part_bbox: [f64; 4],
-    pub goal_bbox: [f64; 4],
-    pub place_point: [f64; 2],
-    pub trace: Vec<[f64; 2]>,
-    pub distractors: Vec<DistractorLabel>,
+/// The role a distractor of this kind has in the other tasks' instructions.
+fn candidate_role(kind: ObjectKind) -> Option<CandidateRole> {
+    if Task::ALL.iter().any(|t| t.source() == kind) {
+        Some(CandidateRole::Source)
+    } else if Task::ALL.iter().any(|t| t.goal() == kind) {
+        Some(CandidateRole::Goal)
+    } else {
+        None
+    }
 }
 
 /// A rendered, labelled sample before it is written.
 pub struct LabelledScene {
-    pub sample: Sample,
+    pub sample: SampleRecord,
     /// At the requested size: depth and the label buffers.
     pub frame: Frame,
     /// The native render, area-resampled to the requested size.
@@ -139,6 +122,11 @@ fn snap_to_mask(point: [f64; 2], mask: &[bool], width: u32, height: u32) -> Opti
             da.total_cmp(&db)
         })
         .map(|(x, y)| [x / w, y / h])
+}
+
+/// A label as the schema stores it (f32: normalized coordinates need no more).
+fn narrow<const N: usize>(values: [f64; N]) -> [f32; N] {
+    values.map(|v| v as f32)
 }
 
 /// Linear resampling of a polyline to `n` points equally spaced by arc length.
@@ -193,6 +181,7 @@ fn jittered_lighting(rng: &mut ChaCha8Rng) -> Lighting {
 pub fn labelled_scene(
     id: u32,
     camera: &PosedCamera,
+    mix: SceneMix,
     rng: &mut ChaCha8Rng,
 ) -> Result<LabelledScene, SimError> {
     let native = simpler_camera(640, 480)?;
@@ -204,8 +193,14 @@ pub fn labelled_scene(
     })?;
     let mut planner = MotionPlanner::new(PlannerConfig::default())
         .map_err(|e| SimError::InvalidArgument(e.to_string()))?;
+    let instructed = draw_fraction(mix.instructed, rng);
+    let reworded = draw_fraction(mix.reworded, rng);
     for _ in 0..MAX_ATTEMPTS {
-        let layout = task.random_layout(rng, MAX_DISTRACTORS);
+        let layout = if instructed {
+            task.instructed_layout(rng)
+        } else {
+            task.random_layout(rng, MAX_DISTRACTORS)
+        };
         let lighting = jittered_lighting(rng);
         let episode = Episode::new(task, layout.clone())?;
         let frame = episode.render(camera, &lighting);
@@ -237,9 +232,12 @@ pub fn labelled_scene(
         for index in 2..episode.world.objects.len() {
             let mask = frame.mask(|i, _| i == Episode::instance_of(index));
             if let Some(b) = bbox(&mask, w, h) {
-                distractors.push(DistractorLabel {
-                    description: episode.world.objects[index].model.description.clone(),
-                    bbox: b,
+                let model = &episode.world.objects[index].model;
+                distractors.push(Distractor {
+                    description: model.description.clone(),
+                    bbox: narrow(b),
+                    role: candidate_role(model.kind),
+                    instruction: None,
                 });
             }
         }
@@ -255,10 +253,27 @@ pub fn labelled_scene(
             .iter()
             .filter_map(|p| camera.project_normalized(*p))
             .collect();
-        let trace = resample(&track, TRACE_POINTS);
-        let source = &episode.world.objects[SOURCE].model.description;
-        let goal = &episode.world.objects[GOAL].model.description;
-        let stem = format!("{id:06}");
+        let trace = resample(&track, TRACE_POINTS)
+            .into_iter()
+            .map(narrow)
+            .collect();
+        let scene: Vec<ObjectKind> = episode.world.objects.iter().map(|o| o.model.kind).collect();
+        let wording = reworded
+            .then(|| language::reworded(task, &scene, rng))
+            .flatten()
+            .unwrap_or_else(|| language::Wording {
+                instruction: task.instruction().into(),
+                source: episode.world.objects[SOURCE].model.description.clone(),
+                goal: episode.world.objects[GOAL].model.description.clone(),
+            });
+        // Each candidate's counterfactual: the instruction naming it instead.
+        for d in &mut distractors {
+            d.instruction = d.role.map(|role| match role {
+                CandidateRole::Source => language::instruction(task, &d.description, &wording.goal),
+                CandidateRole::Goal => language::instruction(task, &wording.source, &d.description),
+            });
+        }
+        let files = SampleFiles::for_id(id);
         let rgb = if (native.width(), native.height()) == (w, h) {
             frame.rgb_image()
         } else {
@@ -268,27 +283,33 @@ pub fn labelled_scene(
                 .resized_area(w, h)
                 .map_err(|e| SimError::InvalidArgument(e.to_string()))?
         };
+        let sample = SampleRecord {
+            id,
+            task: task.key().into(),
+            instruction: wording.instruction,
+            source: wording.source,
+            goal: wording.goal,
+            rgb: files.rgb,
+            depth: files.depth,
+            source_mask: files.source_mask,
+            part_mask: files.part_mask,
+            goal_mask: files.goal_mask,
+            pick_point: narrow(pick_point),
+            source_bbox: narrow(source_bbox),
+            part_bbox: narrow(part_bbox),
+            goal_bbox: narrow(goal_bbox),
+            place_point: narrow(place_point),
+            trace,
+            distractors,
+        };
+        // A label the schema refuses (a waypoint that left the frame) is a
+        // layout to redraw, not a data set to abort.
+        if sample.validate(TRACE_POINTS).is_err() {
+            continue;
+        }
         return Ok(LabelledScene {
             rgb,
-            sample: Sample {
-                id,
-                task: task.key().into(),
-                instruction: task.instruction().into(),
-                source: source.clone(),
-                goal: goal.clone(),
-                rgb: format!("rgb/{stem}.png"),
-                depth: format!("depth/{stem}.png"),
-                source_mask: format!("masks/{stem}_source.png"),
-                part_mask: format!("masks/{stem}_part.png"),
-                goal_mask: format!("masks/{stem}_goal.png"),
-                pick_point,
-                source_bbox,
-                part_bbox,
-                goal_bbox,
-                place_point,
-                trace,
-                distractors,
-            },
+            sample,
             frame,
             source_mask,
             part_mask,
@@ -352,14 +373,7 @@ fn scripted_episode(
     Ok(report.outcome.success)
 }
 
-fn io_error(path: &Path, e: std::io::Error) -> SimError {
-    SimError::Io {
-        path: path.display().to_string(),
-        message: e.to_string(),
-    }
-}
-
-/// Write `n` samples of size `width` x `height` from `seed` into `out`, made
+/// Write `n` samples of size `width` x `height` from `seed` and `mix` into `out`, made
 /// by `threads` workers (at least one). `progress` is called with the number
 /// of samples written so far; `samples.jsonl` is written in id order.
 pub fn generate(
@@ -367,36 +381,27 @@ pub fn generate(
     n: u32,
     seed: u64,
     (width, height): (u32, u32),
+    mix: SceneMix,
     threads: usize,
     mut progress: impl FnMut(u32),
 ) -> Result<Manifest, SimError> {
+    mix.validate().map_err(SimError::InvalidArgument)?;
     let camera = simpler_camera(width, height)?;
-    for dir in ["rgb", "depth", "masks"] {
-        let d = out.join(dir);
-        fs::create_dir_all(&d).map_err(|e| io_error(&d, e))?;
-    }
-    let manifest = Manifest {
-        schema_version: SCHEMA_VERSION,
-        generator: format!("pvla-widowx-sim {}", env!("CARGO_PKG_VERSION")),
+    let mut manifest = Manifest::new(
+        format!("pvla-widowx-sim {}", env!("CARGO_PKG_VERSION")),
         seed,
-        n,
-        width,
-        height,
-        camera: camera.to_model(),
-    };
-    let manifest_path = out.join("manifest.json");
-    fs::write(
-        &manifest_path,
-        serde_json::to_string_pretty(&manifest).expect("the manifest serializes"),
-    )
-    .map_err(|e| io_error(&manifest_path, e))?;
-    let samples_path = out.join("samples.jsonl");
-    let mut samples = fs::File::create(&samples_path).map_err(|e| io_error(&samples_path, e))?;
+        n as usize,
+        (width, height),
+        Some(camera.to_model()),
+    );
+    manifest.scene_mix = (mix != SceneMix::default()).then_some(mix);
+    manifest.create(out)?;
+    let mut samples = RecordWriter::create(out)?;
 
     // Workers take ids from a shared counter and send finished samples back;
     // this thread writes the JSONL lines in id order as they become ready.
     let next = std::sync::atomic::AtomicU32::new(0);
-    let (tx, rx) = std::sync::mpsc::channel::<(u32, Result<Sample, SimError>)>();
+    let (tx, rx) = std::sync::mpsc::channel::<(u32, Result<SampleRecord, SimError>)>();
     std::thread::scope(|scope| {
         for _ in 0..threads.max(1) {
             let tx = tx.clone();
@@ -407,7 +412,7 @@ pub fn generate(
                     if id >= n {
                         break;
                     }
-                    let result = write_sample(out, id, seed, camera);
+                    let result = write_sample(out, id, seed, camera, mix);
                     let failed = result.is_err();
                     if tx.send((id, result)).is_err() || failed {
                         // Stop taking ids: the writer has what it needs to report.
@@ -423,26 +428,28 @@ pub fn generate(
         for (id, result) in rx {
             ready.insert(id, result?);
             while let Some(sample) = ready.remove(&written) {
-                writeln!(
-                    samples,
-                    "{}",
-                    serde_json::to_string(&sample).expect("a sample serializes")
-                )
-                .map_err(|e| io_error(&samples_path, e))?;
+                samples.write(&sample)?;
                 written += 1;
                 progress(written);
             }
         }
         Ok::<(), SimError>(())
     })?;
+    samples.finish()?;
     Ok(manifest)
 }
 
 /// Make sample `id` and write its images; returns its JSONL record.
-fn write_sample(out: &Path, id: u32, seed: u64, camera: &PosedCamera) -> Result<Sample, SimError> {
+fn write_sample(
+    out: &Path,
+    id: u32,
+    seed: u64,
+    camera: &PosedCamera,
+    mix: SceneMix,
+) -> Result<SampleRecord, SimError> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     rng.set_stream(u64::from(id));
-    let scene = labelled_scene(id, camera, &mut rng)?;
+    let scene = labelled_scene(id, camera, mix, &mut rng)?;
     let s = scene.sample;
     let (w, h) = (camera.width(), camera.height());
     imaging::save_rgb_image(&scene.rgb, &out.join(&s.rgb))?;

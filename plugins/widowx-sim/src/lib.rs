@@ -21,6 +21,7 @@ pub mod camera;
 pub mod dataset;
 pub mod episode;
 pub mod imaging;
+pub mod language;
 pub mod mesh;
 pub mod objects;
 pub mod oracle;
@@ -45,4 +46,6 @@ pub enum SimError {
     InvalidArgument(String),
     #[error("{path}: {message}")]
     Io { path: String, message: String },
+    #[error(transparent)]
+    Dataset(#[from] pvla_dataset::DatasetError),
 }

@@ -34,8 +34,8 @@ fn labels_match_images_and_seed_is_deterministic() {
     let a = tempfile::tempdir().unwrap();
     let b = tempfile::tempdir().unwrap();
     // Determinism for a seed holds whatever the number of workers.
-    dataset::generate(a.path(), 4, 11, (w, h), 1, |_| {}).unwrap();
-    dataset::generate(b.path(), 4, 11, (w, h), 2, |_| {}).unwrap();
+    dataset::generate(a.path(), 4, 11, (w, h), Default::default(), 1, |_| {}).unwrap();
+    dataset::generate(b.path(), 4, 11, (w, h), Default::default(), 2, |_| {}).unwrap();
 
     let manifest: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(a.path().join("manifest.json")).unwrap())
@@ -117,4 +117,55 @@ fn labels_match_images_and_seed_is_deterministic() {
             "{entry} differs between two runs with the same seed"
         );
     }
+}
+
+/// Instructed and reworded samples: the task's pair among other tasks'
+/// candidates (each recorded with its role), and instructions whose phrases
+/// name source and goal uniquely in the scene.
+#[test]
+fn instructed_reworded_samples_name_the_pair_among_candidates() {
+    let dir = tempfile::tempdir().unwrap();
+    let mix = dataset::SceneMix {
+        instructed: 1.0,
+        reworded: 1.0,
+    };
+    dataset::generate(dir.path(), 8, 5, (160, 120), mix, 2, |_| {}).unwrap();
+    let manifest: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("manifest.json")).unwrap())
+            .unwrap();
+    assert_eq!(manifest["scene_mix"]["instructed"], 1.0);
+    let samples = read_json_lines(&dir.path().join("samples.jsonl"));
+    let mut reworded = 0;
+    for s in &samples {
+        let (source, goal) = (s["source"].as_str().unwrap(), s["goal"].as_str().unwrap());
+        let instruction = s["instruction"].as_str().unwrap();
+        assert!(
+            instruction.contains(source) && instruction.contains(goal),
+            "{instruction:?} names {source:?} and {goal:?}"
+        );
+        let distractors = s["distractors"].as_array().unwrap();
+        let roles: Vec<&str> = distractors
+            .iter()
+            .filter_map(|d| d["role"].as_str())
+            .collect();
+        // Instructed scenes hold one other receptacle and one or two other sources.
+        assert_eq!(roles.iter().filter(|r| **r == "goal").count(), 1, "{s}");
+        assert!(
+            (1..=2).contains(&roles.iter().filter(|r| **r == "source").count()),
+            "{s}"
+        );
+        for d in distractors {
+            let other = d["description"].as_str().unwrap();
+            assert!(
+                other != source && other != goal,
+                "{other} is the pair's name"
+            );
+        }
+        let task = s["task"].as_str().unwrap();
+        let canonical = pvla_widowx_sim::tasks::Task::from_key(task)
+            .unwrap()
+            .instruction();
+        reworded += usize::from(instruction != canonical);
+    }
+    assert!(reworded >= 4, "only {reworded} of 8 instructions reworded");
 }

@@ -24,6 +24,15 @@ pub enum DatasetCommand {
         width: u32,
         #[arg(long, default_value_t = 480)]
         height: u32,
+        /// Fraction of instructed scenes: the task's pair among other tasks'
+        /// sources and receptacles, so only the instruction says which pair
+        /// is meant.
+        #[arg(long, default_value_t = 0.0)]
+        instructed: f64,
+        /// Fraction of reworded instructions (source and goal named by
+        /// colour, noun or category, where unique in the scene).
+        #[arg(long, default_value_t = 0.0)]
+        reworded: f64,
         /// Worker threads (default: the machine's available parallelism).
         /// The files do not depend on it.
         #[arg(long)]
@@ -38,13 +47,19 @@ pub fn run(args: Args) -> ExitCode {
         seed,
         width,
         height,
+        instructed,
+        reworded,
         threads,
     } = args.command;
     let threads = threads
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, usize::from))
         .max(1);
+    let mix = pvla_widowx_sim::dataset::SceneMix {
+        instructed,
+        reworded,
+    };
     let result =
-        pvla_widowx_sim::dataset::generate(&out, n, seed, (width, height), threads, |done| {
+        pvla_widowx_sim::dataset::generate(&out, n, seed, (width, height), mix, threads, |done| {
             if done % 50 == 0 || done == n {
                 eprintln!("pvla dataset: {done}/{n} samples");
             }

@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use pvla_training::train::{TrainConfig, Trainer};
+use pvla_training::train::{Progress, TrainConfig, Trainer};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -25,7 +25,9 @@ pub fn run(args: Args) -> ExitCode {
         for (group, n) in trainer.model().parameter_counts() {
             eprintln!("{group:>18}: {n} parameters");
         }
-        let summary = trainer.run_limited(!args.quiet, args.max_steps.map(|n| n as usize))?;
+        let mut bar = StageBar::new(!args.quiet);
+        let summary =
+            trainer.run_limited(&mut |p| bar.report(p), args.max_steps.map(|n| n as usize))?;
         Ok((out, summary))
     });
     match result {
@@ -43,6 +45,83 @@ pub fn run(args: Args) -> ExitCode {
         Err(e) => {
             eprintln!("pvla train: {e}");
             ExitCode::FAILURE
+        }
+    }
+}
+
+/// The terminal's view of the trainer's [`Progress`]: one bar per stage with
+/// the last loss, GRPO's reward and the last evaluation's figures.
+struct StageBar {
+    visible: bool,
+    bar: indicatif::ProgressBar,
+    metric: String,
+}
+
+impl StageBar {
+    fn new(visible: bool) -> Self {
+        Self {
+            visible,
+            bar: indicatif::ProgressBar::hidden(),
+            metric: String::new(),
+        }
+    }
+
+    fn report(&mut self, progress: Progress<'_>) {
+        match progress {
+            Progress::StageStarted {
+                stage,
+                steps,
+                first,
+            } => {
+                self.bar = if self.visible {
+                    indicatif::ProgressBar::new(steps as u64)
+                } else {
+                    indicatif::ProgressBar::hidden()
+                };
+                self.bar.set_style(
+                    indicatif::ProgressStyle::with_template(
+                        "{prefix:>22} [{bar:30}] {pos}/{len} {msg} ({eta})",
+                    )
+                    .expect("valid template")
+                    .progress_chars("=> "),
+                );
+                self.bar.set_prefix(stage.to_string());
+                self.bar.set_position(first as u64);
+                self.metric.clear();
+            }
+            Progress::Step {
+                step,
+                loss,
+                grpo,
+                eval,
+                ..
+            } => {
+                if let Some(report) = eval {
+                    self.metric = report
+                        .heads
+                        .iter()
+                        .map(|h| match (h.pib, h.ade, h.text_accuracy) {
+                            (Some(p), _, _) => format!("{} PIB {p:.0}%", h.head),
+                            (_, Some(a), _) => format!("{} ADE {a:.3}", h.head),
+                            (_, _, Some(t)) => format!("text acc {t:.0}%"),
+                            _ => h.head.clone(),
+                        })
+                        .collect::<Vec<_>>()
+                        .join(" ");
+                }
+                let reward = grpo.map_or(String::new(), |g| {
+                    format!(
+                        " reward {:.3} in-box {:.0}%",
+                        g.mean_reward,
+                        100.0 * g.in_box
+                    )
+                });
+                self.bar
+                    .set_message(format!("loss {loss:.4}{reward} {}", self.metric));
+                self.bar.set_position(step as u64);
+            }
+            Progress::StageFinished { .. } => self.bar.finish(),
+            Progress::Stopped { .. } => self.bar.abandon(),
         }
     }
 }
