@@ -2,7 +2,9 @@
 //!
 //! * [`PointingHead`]: a pointer query attends over G_pt, then
 //!   `(x, y) = sigmoid(W_p LN(z) + b_p)`; it also carries the GRPO policy's
-//!   log standard deviation `s` (sigma = exp(s)).
+//!   log standard deviation `s` (sigma = exp(s)). With `pointing_upsample >
+//!   0` (our extension, the pixel path) `LN(z)` conditions a heatmap decoder
+//!   of the OFG design instead and the point is the heatmap's soft-argmax.
 //! * [`OfgHead`]: FiLM of F_vis by g_ofg, `F' = gamma(g) * F_vis + beta(g)`
 //!   with `gamma = 1 + W_gamma g` (identity at initialisation), then a
 //!   convolutional decoder to heatmap logits at `upsample` times the patch grid.
@@ -18,7 +20,8 @@
 //!
 //! Tensor names (`head_{expert}.safetensors`):
 //! pointing: `pointer_query` [1, d], `w_q.weight`, `w_k.weight`, `w_v.weight`
-//! [d, d], `ln.{weight,bias}` [d], `proj.{weight [2, d], bias [2]}`, `log_sigma` [2];
+//! [d, d], `ln.{weight,bias}` [d], `proj.{weight [2, d], bias [2]}`, `log_sigma` [2]
+//! (the pixel path: `heatmap.*`, the OFG decoder's tensors, instead of `proj`);
 //! ofg: `film.{weight [2C, d], bias [2C]}`, `conv1.{weight [c, C, 3, 3], bias}`,
 //! `conv2.{weight [c, c, 3, 3], bias}`, `out.{weight [1, c, 1, 1], bias [1]}`,
 //! and with a pixel skip of k channels `pixel_stem.{weight [k, 3, 3, 3], bias}`,
@@ -54,6 +57,23 @@ pub struct HeadsConfig {
     pub vtg_heads: usize,
     /// Initial GRPO log standard deviation s.
     pub initial_log_sigma: f64,
+    /// Pointing's pixel path (our extension of the paper): 0 is the paper's
+    /// head, a linear map of the pointer readout to (x, y); k > 0 decodes the
+    /// readout into a heatmap at k times the patch grid (the OFG decoder's
+    /// design, FiLM-conditioned on the readout) and reads the point as its
+    /// soft-argmax, so a goal smaller than a patch can still be located.
+    #[serde(default)]
+    pub pointing_upsample: usize,
+    /// Channels of that decoder.
+    #[serde(default = "default_decoder_channels")]
+    pub pointing_channels: usize,
+    /// Channels of its pixel skip (0: none); as `ofg_pixel_channels`.
+    #[serde(default)]
+    pub pointing_pixel_channels: usize,
+}
+
+fn default_decoder_channels() -> usize {
+    32
 }
 
 impl Default for HeadsConfig {
@@ -66,6 +86,9 @@ impl Default for HeadsConfig {
             vtg_dim: 128,
             vtg_heads: 4,
             initial_log_sigma: -3.0,
+            pointing_upsample: 0,
+            pointing_channels: default_decoder_channels(),
+            pointing_pixel_channels: 0,
         }
     }
 }
@@ -98,7 +121,25 @@ impl HeadsConfig {
     }
 }
 
-/// Pointer query -> attention over G_pt -> LN -> linear -> sigmoid.
+/// How the Pointing head turns its readout into a point.
+#[derive(Debug, Clone)]
+enum PointReadout {
+    /// The paper's: LN -> linear -> sigmoid.
+    Linear(Linear),
+    /// The pixel path: a heatmap decoded from the readout, read by soft-argmax.
+    Heatmap(Box<HeatmapDecoder>),
+}
+
+/// What the Pointing head gives: points [B, 2] in [0, 1] and, on the pixel
+/// path, the heatmap logits [B, H_o, W_o] they were read from.
+#[derive(Debug, Clone)]
+pub struct PointOutput {
+    pub points: Tensor,
+    pub heatmap: Option<Tensor>,
+}
+
+/// Pointer query -> attention over G_pt -> LN -> linear -> sigmoid (or, on
+/// the pixel path, -> heatmap decoder -> soft-argmax).
 #[derive(Debug, Clone)]
 pub struct PointingHead {
     pointer_query: Tensor,
@@ -106,13 +147,32 @@ pub struct PointingHead {
     w_k: Linear,
     w_v: Linear,
     ln: LayerNorm,
-    proj: Linear,
+    readout: PointReadout,
     log_sigma: Tensor,
 }
 
 impl PointingHead {
-    /// A head over grounded tokens of width `dim`.
-    pub fn new(cfg: &HeadsConfig, dim: usize, vb: VarBuilder) -> Result<Self> {
+    /// A head over grounded tokens of width `dim`; the pixel path decodes
+    /// F_vis of `visual_channels` channels.
+    pub fn new(
+        cfg: &HeadsConfig,
+        dim: usize,
+        visual_channels: usize,
+        vb: VarBuilder,
+    ) -> Result<Self> {
+        let readout = match cfg.pointing_upsample {
+            0 => PointReadout::Linear(candle_nn::linear(dim, 2, vb.pp("proj"))?),
+            upsample => PointReadout::Heatmap(Box::new(HeatmapDecoder::new(
+                DecoderSize {
+                    query: dim,
+                    visual: visual_channels,
+                    channels: cfg.pointing_channels,
+                    upsample,
+                    pixel_channels: cfg.pointing_pixel_channels,
+                },
+                vb.pp("heatmap"),
+            )?)),
+        };
         Ok(Self {
             pointer_query: vb.get_with_hints(
                 (1, dim),
@@ -126,7 +186,7 @@ impl PointingHead {
             w_k: candle_nn::linear_no_bias(dim, dim, vb.pp("w_k"))?,
             w_v: candle_nn::linear_no_bias(dim, dim, vb.pp("w_v"))?,
             ln: LayerNorm::new(dim, vb.pp("ln"))?,
-            proj: candle_nn::linear(dim, 2, vb.pp("proj"))?,
+            readout,
             log_sigma: vb.get_with_hints(
                 2,
                 "log_sigma",
@@ -135,23 +195,69 @@ impl PointingHead {
         })
     }
 
-    /// G_pt [B, n_q, d] -> (x, y) [B, 2] in [0, 1].
-    pub fn forward(&self, grounded: &Tensor) -> Result<Tensor> {
+    /// G_pt [B, n_q, d] (and, for the pixel path, F_vis [B, C, h, w] and the
+    /// input images) -> points [B, 2] in [0, 1].
+    pub fn forward(
+        &self,
+        grounded: &Tensor,
+        visual: &Tensor,
+        pixels: Option<&Tensor>,
+    ) -> Result<PointOutput> {
         let d = grounded.dim(D::Minus1)?;
         let q = self.w_q.forward(&self.pointer_query)?; // [1, d]
         let k = self.w_k.forward(grounded)?; // [B, n, d]
         let v = self.w_v.forward(grounded)?;
         let a = softmax(&(k.broadcast_matmul(&q.t()?)?.transpose(1, 2)? / (d as f64).sqrt())?)?; // [B, 1, n]
-        let z = a.matmul(&v)?.squeeze(1)?; // [B, d]
-        Ok(candle_nn::ops::sigmoid(
-            &self.proj.forward(&self.ln.forward(&z)?)?,
-        )?)
+        let z = self.ln.forward(&a.matmul(&v)?.squeeze(1)?)?; // [B, d]
+        match &self.readout {
+            PointReadout::Linear(proj) => Ok(PointOutput {
+                points: candle_nn::ops::sigmoid(&proj.forward(&z)?)?,
+                heatmap: None,
+            }),
+            PointReadout::Heatmap(decoder) => {
+                let logits = decoder.forward(visual, &z, pixels, "Pointing")?;
+                Ok(PointOutput {
+                    points: soft_argmax(&logits)?,
+                    heatmap: Some(logits),
+                })
+            }
+        }
     }
 
     /// s, the GRPO policy's log standard deviation [2].
     pub fn log_sigma(&self) -> &Tensor {
         &self.log_sigma
     }
+}
+
+/// The expected normalized cell of each heatmap's softmax: logits
+/// [B, H_o, W_o] -> points [B, 2] (x = j / (W_o - 1), y = i / (H_o - 1)),
+/// differentiable, inside [0, 1].
+pub fn soft_argmax(logits: &Tensor) -> Result<Tensor> {
+    let (b, h, w) = logits.dims3()?;
+    if h < 2 || w < 2 {
+        return Err(GroundingError::Shape {
+            what: "Pointing heatmap".into(),
+            got: logits.dims().to_vec(),
+            expected: "[B, H_o, W_o] with both sides at least 2".into(),
+        });
+    }
+    let p = candle_nn::ops::softmax(&logits.reshape((b, h * w))?, D::Minus1)?;
+    let dev = logits.device();
+    let xs: Vec<f32> = (0..h * w)
+        .map(|c| (c % w) as f32 / (w - 1) as f32)
+        .collect();
+    let ys: Vec<f32> = (0..h * w)
+        .map(|c| (c / w) as f32 / (h - 1) as f32)
+        .collect();
+    let coords = Tensor::stack(
+        &[
+            Tensor::from_vec(xs, h * w, dev)?,
+            Tensor::from_vec(ys, h * w, dev)?,
+        ],
+        1,
+    )?; // [H_o W_o, 2]
+    Ok(p.matmul(&coords)?)
 }
 
 /// The OFG decoder's shortcut from the input pixels.
@@ -162,9 +268,24 @@ struct PixelSkip {
     fuse: Conv2d,
 }
 
-/// FiLM-modulated convolutional heatmap decoder.
+/// The sizes of a [`HeatmapDecoder`].
+#[derive(Debug, Clone, Copy)]
+struct DecoderSize {
+    /// Width of the conditioning vector g.
+    query: usize,
+    /// Channels of F_vis.
+    visual: usize,
+    /// Decoder channels.
+    channels: usize,
+    /// Heatmap resolution as a multiple of the patch grid.
+    upsample: usize,
+    /// Channels of the pixel skip (0: none).
+    pixel_channels: usize,
+}
+
+/// FiLM-modulated convolutional heatmap decoder (OFG's, and Pointing's pixel path).
 #[derive(Debug, Clone)]
-pub struct OfgHead {
+struct HeatmapDecoder {
     film: Linear,
     conv1: Conv2d,
     conv2: Conv2d,
@@ -174,19 +295,18 @@ pub struct OfgHead {
     upsample: usize,
 }
 
-impl OfgHead {
-    /// A head over F_vis with `channels` channels, modulated by g of width `dim`.
-    pub fn new(cfg: &HeadsConfig, dim: usize, channels: usize, vb: VarBuilder) -> Result<Self> {
+impl HeatmapDecoder {
+    fn new(size: DecoderSize, vb: VarBuilder) -> Result<Self> {
         let pad = Conv2dConfig {
             padding: 1,
             ..Default::default()
         };
-        let c = cfg.ofg_channels;
+        let c = size.channels;
         Ok(Self {
-            film: candle_nn::linear(dim, 2 * channels, vb.pp("film"))?,
-            conv1: candle_nn::conv2d(channels, c, 3, pad, vb.pp("conv1"))?,
+            film: candle_nn::linear(size.query, 2 * size.visual, vb.pp("film"))?,
+            conv1: candle_nn::conv2d(size.visual, c, 3, pad, vb.pp("conv1"))?,
             conv2: candle_nn::conv2d(c, c, 3, pad, vb.pp("conv2"))?,
-            pixel_skip: match cfg.ofg_pixel_channels {
+            pixel_skip: match size.pixel_channels {
                 0 => None,
                 k => Some(PixelSkip {
                     stem: candle_nn::conv2d(3, k, 3, pad, vb.pp("pixel_stem"))?,
@@ -205,18 +325,20 @@ impl OfgHead {
                 ),
                 Conv2dConfig::default(),
             ),
-            channels,
-            upsample: cfg.ofg_upsample,
+            channels: size.visual,
+            upsample: size.upsample,
         })
     }
 
-    /// F_vis [B, C, h, w], g_ofg [B, d] and, for a head with a pixel skip,
-    /// the input images [B, 3, H, W] -> heatmap logits [B, s h, s w].
-    pub fn forward(
+    /// F_vis [B, C, h, w], g [B, d] and, for a decoder with a pixel skip,
+    /// the input images [B, 3, H, W] -> heatmap logits [B, s h, s w];
+    /// `head` names the head in errors.
+    fn forward(
         &self,
         visual: &Tensor,
         pooled: &Tensor,
         pixels: Option<&Tensor>,
+        head: &str,
     ) -> Result<Tensor> {
         let (b, c, h, w) = visual.dims4()?;
         if c != self.channels {
@@ -236,14 +358,14 @@ impl OfgHead {
         if let Some(skip) = &self.pixel_skip {
             let (ho, wo) = (h * self.upsample, w * self.upsample);
             let pixels = pixels.ok_or_else(|| {
-                GroundingError::Unsupported(
-                    "this OFG head reads the input pixels, but the backbone gave none (it has no fixed input size)".into(),
-                )
+                GroundingError::Unsupported(format!(
+                    "this {head} head reads the input pixels, but the backbone gave none (it has no fixed input size)"
+                ))
             })?;
             let (_, _, ih, iw) = pixels.dims4()?;
             if ih % ho != 0 || iw % wo != 0 {
                 return Err(GroundingError::Shape {
-                    what: "OFG pixel skip input".into(),
+                    what: format!("{head} pixel skip input"),
                     got: pixels.dims().to_vec(),
                     expected: format!("an image size that is a multiple of the {ho}x{wo} heatmap"),
                 });
@@ -254,6 +376,41 @@ impl OfgHead {
             x = skip.fuse.forward(&Tensor::cat(&[&x, &p], 1)?)?.gelu_erf()?;
         }
         Ok(self.out.forward(&x)?.squeeze(1)?)
+    }
+}
+
+/// FiLM-modulated convolutional heatmap decoder of the OFG expert.
+#[derive(Debug, Clone)]
+pub struct OfgHead {
+    decoder: HeatmapDecoder,
+}
+
+impl OfgHead {
+    /// A head over F_vis with `channels` channels, modulated by g of width `dim`.
+    pub fn new(cfg: &HeadsConfig, dim: usize, channels: usize, vb: VarBuilder) -> Result<Self> {
+        Ok(Self {
+            decoder: HeatmapDecoder::new(
+                DecoderSize {
+                    query: dim,
+                    visual: channels,
+                    channels: cfg.ofg_channels,
+                    upsample: cfg.ofg_upsample,
+                    pixel_channels: cfg.ofg_pixel_channels,
+                },
+                vb,
+            )?,
+        })
+    }
+
+    /// F_vis [B, C, h, w], g_ofg [B, d] and, for a head with a pixel skip,
+    /// the input images [B, 3, H, W] -> heatmap logits [B, s h, s w].
+    pub fn forward(
+        &self,
+        visual: &Tensor,
+        pooled: &Tensor,
+        pixels: Option<&Tensor>,
+    ) -> Result<Tensor> {
+        self.decoder.forward(visual, pooled, pixels, "OFG")
     }
 }
 
@@ -422,6 +579,78 @@ mod tests {
                 .unwrap_err()
                 .to_string()
                 .contains("NaN")
+        );
+    }
+
+    #[test]
+    fn soft_argmax_is_the_expected_cell() {
+        let dev = Device::Cpu;
+        // A 2x3 map with all mass on cell (1, 2) -> (1, 1); uniform -> the centre.
+        let peaked = Tensor::from_vec(
+            vec![
+                -1e4f32, -1e4, -1e4, -1e4, -1e4, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+            ],
+            (2, 2, 3),
+            &dev,
+        )
+        .unwrap();
+        let p = soft_argmax(&peaked).unwrap().to_vec2::<f32>().unwrap();
+        assert!(
+            (p[0][0] - 1.0).abs() < 1e-5 && (p[0][1] - 1.0).abs() < 1e-5,
+            "{p:?}"
+        );
+        assert!(
+            (p[1][0] - 0.5).abs() < 1e-6 && (p[1][1] - 0.5).abs() < 1e-6,
+            "{p:?}"
+        );
+        let thin = Tensor::zeros((1, 1, 3), DType::F32, &dev).unwrap();
+        assert!(soft_argmax(&thin).is_err());
+    }
+
+    #[test]
+    fn the_pointing_pixel_path_decodes_a_heatmap_to_its_point() {
+        let dev = Device::Cpu;
+        let cfg = HeadsConfig {
+            pointing_upsample: 2,
+            pointing_channels: 8,
+            pointing_pixel_channels: 4,
+            ..HeadsConfig::default()
+        };
+        let map = candle_nn::VarMap::new();
+        let vb = VarBuilder::from_varmap(&map, DType::F32, &dev);
+        let head = PointingHead::new(&cfg, 8, 6, vb).unwrap();
+        let names: Vec<String> = map.data().lock().unwrap().keys().cloned().collect();
+        assert!(
+            names.iter().any(|k| k == "heatmap.pixel_stem.weight"),
+            "{names:?}"
+        );
+        assert!(!names.iter().any(|k| k.starts_with("proj.")), "{names:?}");
+        let grounded = Tensor::randn(0f32, 1.0, (2, 5, 8), &dev).unwrap();
+        let visual = Tensor::randn(0f32, 1.0, (2, 6, 3, 4), &dev).unwrap();
+        let pixels = Tensor::rand(0f32, 1.0, (2, 3, 12, 16), &dev).unwrap();
+        let out = head.forward(&grounded, &visual, Some(&pixels)).unwrap();
+        let heatmap = out.heatmap.unwrap();
+        assert_eq!(heatmap.dims(), [2, 6, 8]);
+        let points = out.points.to_vec2::<f32>().unwrap();
+        let expected = soft_argmax(&heatmap).unwrap().to_vec2::<f32>().unwrap();
+        assert_eq!(points, expected);
+        assert!(points.iter().flatten().all(|v| (0.0..=1.0).contains(v)));
+        let e = head
+            .forward(&grounded, &visual, None)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("Pointing head reads the input pixels"), "{e}");
+        // The paper's head has `proj` and no heatmap.
+        let map = candle_nn::VarMap::new();
+        let vb = VarBuilder::from_varmap(&map, DType::F32, &dev);
+        let paper = PointingHead::new(&HeadsConfig::default(), 8, 6, vb).unwrap();
+        assert!(map.data().lock().unwrap().contains_key("proj.weight"));
+        assert!(
+            paper
+                .forward(&grounded, &visual, None)
+                .unwrap()
+                .heatmap
+                .is_none()
         );
     }
 

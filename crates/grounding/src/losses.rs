@@ -28,6 +28,10 @@ pub struct LossWeights {
     pub vtg: f64,
     /// Attention-readout cross-entropy (the ablation's own objective).
     pub aux: f64,
+    /// Pointing's pixel path: cross-entropy of its heatmap against the
+    /// normalized Gaussian around the target, so the soft-argmax reads one
+    /// peak, not the mean of several.
+    pub pt_heatmap: f64,
     /// Pointing: how deep the point lies inside another object's box (the
     /// scene's other candidates and clutter: the in-scene negatives).
     pub pt_negative: f64,
@@ -52,6 +56,7 @@ impl Default for LossWeights {
             ofg_mask: 0.5,
             vtg: 1.0,
             aux: 1.0,
+            pt_heatmap: 1.0,
             pt_negative: 0.0,
             rank: 0.1,
             suppress: 0.1,
@@ -79,6 +84,17 @@ pub fn box_distance(points: &Tensor, boxes: &Tensor) -> Result<Tensor> {
     let above = (points - &hi)?.relu()?;
     let gap = (below + above)?;
     Ok((gap.sqr()?.sum(1)? + 1e-12)?.sqrt()?.mean_all()?)
+}
+
+/// Cross-entropy of heatmap logits [B, H, W] against non-negative targets
+/// [B, H, W] normalized per sample to a distribution: the mean over samples
+/// of `-sum_c t_c log softmax(logits)_c`.
+pub fn heatmap_cross_entropy(logits: &Tensor, targets: &Tensor) -> Result<Tensor> {
+    let b = logits.dim(0)?;
+    let logp = log_softmax(&logits.flatten_from(1)?)?;
+    let t = targets.flatten_from(1)?;
+    let t = t.broadcast_div(&(t.sum_keepdim(1)? + 1e-12)?)?;
+    Ok(((t * logp)?.sum_all()?.neg()? / b.max(1) as f64)?)
 }
 
 /// In-scene negatives of a point head: points [B, 2] against up to K boxes
@@ -212,6 +228,19 @@ mod tests {
         let boxes = t(&[0.2, 0.2, 0.4, 0.4, 0.2, 0.2, 0.4, 0.4], &[2, 4]);
         let l = box_distance(&t(&[0.3, 0.3, 0.7, 0.8], &[2, 2]), &boxes).unwrap();
         assert!((scalar(l) - 0.5 / 2.0).abs() < 1e-5); // (0, hypot(0.3, 0.4)) / 2
+    }
+
+    #[test]
+    fn heatmap_cross_entropy_is_least_at_the_target() {
+        // Uniform logits over 4 cells: ln 4 whatever the target; logits peaked
+        // where the target is give less.
+        let target = t(&[0.0, 2.0, 0.0, 0.0], &[1, 2, 2]);
+        let ce = |logits: &[f32]| {
+            scalar(heatmap_cross_entropy(&t(logits, &[1, 2, 2]), &target).unwrap())
+        };
+        let uniform = ce(&[0.0; 4]);
+        assert!((uniform - 4f32.ln()).abs() < 1e-6);
+        assert!(ce(&[0.0, 3.0, 0.0, 0.0]) < uniform && uniform < ce(&[3.0, 0.0, 0.0, 0.0]));
     }
 
     #[test]

@@ -141,8 +141,12 @@ impl Prediction {
 /// The raw head output of a batch.
 #[derive(Debug, Clone)]
 pub enum HeadOutput {
-    /// [B, 2].
-    Points(Tensor),
+    /// [B, 2], and on Pointing's pixel path the heatmap logits [B, H_o, W_o]
+    /// they were read from.
+    Points {
+        points: Tensor,
+        heatmap: Option<Tensor>,
+    },
     /// [B, H_o, W_o] logits.
     Heatmaps(Tensor),
     /// [B, T, 2].

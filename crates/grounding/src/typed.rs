@@ -138,6 +138,7 @@ pub struct TypedHeads {
     pointing: Option<PointingHead>,
     ofg: Option<OfgHead>,
     vtg: Option<VtgHead>,
+    widths: BackboneWidths,
     groups: BTreeMap<String, VarMap>,
 }
 
@@ -176,6 +177,7 @@ impl TypedHeads {
                     pointing = Some(PointingHead::new(
                         heads,
                         adapter.dim,
+                        widths.visual_channels,
                         vb(format!("head.{e}")),
                     )?)
                 }
@@ -205,8 +207,14 @@ impl TypedHeads {
             pointing,
             ofg,
             vtg,
+            widths,
             groups,
         })
+    }
+
+    /// The widths of the backbone output these heads read.
+    pub fn widths(&self) -> BackboneWidths {
+        self.widths
     }
 
     /// The experts these heads serve.
@@ -245,7 +253,15 @@ impl TypedHeads {
         Ok(match e {
             Expert::Pointing => {
                 let a = self.adapt(enc, e)?;
-                HeadOutput::Points(self.pointing_head()?.forward(&a.grounded)?)
+                let out = self.pointing_head()?.forward(
+                    &a.grounded,
+                    &enc.visual_features,
+                    enc.pixels.as_ref(),
+                )?;
+                HeadOutput::Points {
+                    points: out.points,
+                    heatmap: out.heatmap,
+                }
             }
             Expert::Ofg => {
                 let a = self.adapt(enc, e)?;
@@ -286,7 +302,7 @@ impl TypedHeads {
         image: (u32, u32),
     ) -> Result<Vec<Prediction>> {
         Ok(match out {
-            HeadOutput::Points(t) => {
+            HeadOutput::Points { points: t, .. } => {
                 pvla_backbone::ensure_finite("pointing output", t)?;
                 t.to_vec2::<f32>()?
                     .into_iter()

@@ -164,15 +164,17 @@ pub fn heads_loss(
 ) -> Result<Tensor> {
     let dev = enc.hidden.device();
     match heads.forward(enc, e)? {
-        HeadOutput::Points(p) => {
-            let target = points_tensor(
-                &batch
-                    .iter()
-                    .map(|s| target_point(s, Some(e)))
-                    .collect::<Vec<_>>(),
-                dev,
-            )?;
+        HeadOutput::Points { points: p, heatmap } => {
+            let targets: Vec<[f32; 2]> = batch.iter().map(|s| target_point(s, Some(e))).collect();
+            let target = points_tensor(&targets, dev)?;
             let mut loss = (losses::smooth_l1(&p, &target, w.smooth_l1_beta)? * w.pt)?;
+            if let Some(logits) = heatmap
+                && w.pt_heatmap > 0.0
+            {
+                let (_, h, wd) = logits.dims3()?;
+                let gauss = losses::gaussian_targets(&targets, h, wd, w.gaussian_sigma, dev)?;
+                loss = (loss + (losses::heatmap_cross_entropy(&logits, &gauss)? * w.pt_heatmap)?)?;
+            }
             if w.r#box > 0.0 {
                 let boxes: Vec<f32> = batch
                     .iter()

@@ -467,6 +467,7 @@ fn reference_head(model: &dyn Learner, tensors: HashMap<String, Tensor>) -> Resu
     Ok(PointingHead::new(
         model.heads_config(),
         model.adapter_config().dim,
+        model.heads().widths().visual_channels,
         vb,
     )?)
 }
@@ -484,8 +485,13 @@ pub fn grpo_step_loss(
     let head = model.heads().pointing_head()?;
     // Validation keeps GRPO stages to the Pointing head, so the adapter output is a constant here.
     let grounded = a.grounded.detach();
-    let mu = head.forward(&grounded)?;
-    let mu_ref = reference.forward(&grounded)?.detach();
+    let visual = enc.visual_features.detach();
+    let pixels = enc.pixels.as_ref();
+    let mu = head.forward(&grounded, &visual, pixels)?.points;
+    let mu_ref = reference
+        .forward(&grounded, &visual, pixels)?
+        .points
+        .detach();
     let boxes: Vec<[f32; 4]> = batch.iter().map(|s| s.record.goal_bbox).collect();
     let targets: Vec<[f32; 2]> = batch.iter().map(|s| s.record.place_point).collect();
     grpo_loss(

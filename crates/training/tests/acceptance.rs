@@ -57,6 +57,7 @@ fn model_config() -> ModelConfig {
             vtg_dim: 32,
             vtg_heads: 2,
             initial_log_sigma: -3.0,
+            ..HeadsConfig::default()
         },
         experts: Expert::ALL.to_vec(),
     }
@@ -147,6 +148,42 @@ fn pointing_head_overfits_a_tiny_batch() {
         "pointing loss {first} -> {last}"
     );
     assert_eq!(pib(&model, &batch, Expert::Pointing), 100.0);
+}
+
+/// Pointing's pixel path (a heatmap at 2x the patch grid with a pixel skip,
+/// read by soft-argmax) trains with the same objective plus its heatmap term.
+#[test]
+fn pointing_pixel_path_overfits_a_tiny_batch() {
+    let (_d, ds) = dataset(4, 13);
+    let mut cfg = model_config();
+    cfg.heads.pointing_upsample = 2;
+    cfg.heads.pointing_channels = 8;
+    cfg.heads.pointing_pixel_channels = 4;
+    let corpus = ds.corpus().unwrap();
+    let tok = Tokenizer::build(corpus.iter().map(String::as_str), 1, 512);
+    let model = GroundingModel::new(cfg, tok, 3, &Device::Cpu).unwrap();
+    let batch: Vec<&Sample> = ds.samples.iter().collect();
+    let (first, last) = fit(
+        &model,
+        &batch,
+        Expert::Pointing,
+        &all_groups(&model),
+        150,
+        5e-3,
+        &LossWeights::default(),
+    );
+    // The heatmap term's floor is the Gaussian target's entropy (about 3.6
+    // nats at sigma 1.5 cells), so judge the points themselves.
+    assert!(last < first, "pointing pixel path loss {first} -> {last}");
+    assert_eq!(pib(&model, &batch, Expert::Pointing), 100.0);
+    for (s, p) in batch
+        .iter()
+        .zip(predictions(&model, &batch, Expert::Pointing))
+    {
+        let (p, t) = (p.point(), s.record.place_point);
+        let err = (p[0] - t[0]).hypot(p[1] - t[1]);
+        assert!(err < 0.03, "sample {}: {p:?} vs {t:?}", s.record.id);
+    }
 }
 
 #[test]
