@@ -72,6 +72,7 @@ impl World for Still {
             name: "still".into(),
             version: "1".into(),
             tasks: vec!["still".into()],
+            suites: Default::default(),
             commands: vec![CommandKind::EndEffectorDeltas],
             robot: "none".into(),
             joint_names: self.observation.robot.joint_names.clone(),

@@ -274,6 +274,58 @@ fn a_valid_pipeline_prints_its_resolved_contract() {
     }
 }
 
+/// `[run] suite` and `pvla run --suite` take the world's named task lists;
+/// a name the world does not know is refused with the names it has.
+#[test]
+fn a_suite_names_the_worlds_tasks() {
+    let root = workspace_root();
+    let out = pvla(&root, &["check", "examples/bridge_widowx_instructed.toml"]);
+    let stdout = text(&out.stdout);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    assert!(stdout.contains("suite instructed"), "{stdout}");
+    assert!(stdout.contains("96 episodes planned"), "{stdout}");
+
+    let dir = tempfile::tempdir().unwrap();
+    let pipeline = dir.path().join("unknown_suite.toml");
+    std::fs::write(
+        &pipeline,
+        format!(
+            "extends = \"{}\"\n\n[run]\nsuite = \"nope\"\n",
+            root.join("examples/bridge_widowx.toml").display()
+        ),
+    )
+    .unwrap();
+    let out = pvla(dir.path(), &["check", "unknown_suite.toml"]);
+    let stderr = text(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        stderr.contains("world `widowx-sim` has no suite `nope` (it has canonical, instructed)")
+            && stderr.contains("unknown_suite.toml:4:"),
+        "{stderr}"
+    );
+    let out = pvla(
+        dir.path(),
+        &[
+            "run",
+            root.join("examples/bridge_widowx.toml").to_str().unwrap(),
+            "--suite",
+            "nope",
+            "--out",
+            "run",
+        ],
+    );
+    let stderr = text(&out.stderr);
+    assert!(
+        !out.status.success()
+            && stderr.contains("invalid argument --suite: world `widowx-sim` has no suite `nope`"),
+        "{stderr}"
+    );
+    assert!(
+        !dir.path().join("run").exists(),
+        "a refused run leaves no directory"
+    );
+}
+
 /// Every example pipeline passes `pvla check`.
 #[test]
 fn every_example_passes_check() {

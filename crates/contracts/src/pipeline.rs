@@ -15,7 +15,7 @@
 //! | `[world]` (optional, default `builtin = "widowx-sim"`) | exactly one of `builtin`, `plugin` (with optional `sha256`), `remote = "pvla/world/<name>"` (with optional `timeout_ms`); `config`: a free table passed to the world as JSON |
 //! | `[executor]` | exactly one of `builtin = "<name>"`, `plugin = "<path>"` (with optional `sha256`), `remote = "pvla/executor/<name>"` (with optional `timeout_ms`, default 10 000); `config`: a free table passed to the executor as JSON; `collision = "depth" \| "simulator" \| "none"` (default `depth`: obstacles built from the depth image); `max_calls` (executor calls per episode, default 2000) |
 //! | `[transport]` (optional, default local) | `kind = "local" \| "zenoh" \| "lcm"`; `[transport.zenoh]`: `listen`, `connect` (endpoints such as `tcp/127.0.0.1:7447`), `config_file`; `[transport.lcm]`: `url` (`udpm://...`, `memq://`) |
-//! | `[run]` | `tasks` (task keys), `episodes` (per task), `seed` (optional: randomized layouts from this seed instead of the canonical ones), `output` (directory) |
+//! | `[run]` | `tasks` (task keys) or `suite` (one of the world's named task lists, e.g. `instructed`; given, it replaces `tasks`, so a pipeline can extend one that lists tasks), `episodes` (per task), `seed` (optional: randomized layouts from this seed instead of the canonical ones), `output` (directory) |
 //!
 //! Defaults where a key is optional: `queries = 8` (the paper's best),
 //! `waypoints = 8` (T = 8), `max_new_tokens = 256`, no LoRA, no depth range
@@ -211,8 +211,11 @@ impl Transport {
 /// `[run]`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RunConfig {
-    /// Task keys; the executor checks them.
+    /// Task keys; the world checks them. Empty when `suite` names them.
     pub tasks: Vec<Located<String>>,
+    /// One of the world's suites (`WorldDescription::suites`): its tasks
+    /// replace `tasks`.
+    pub suite: Option<Located<String>>,
     /// Episodes per task.
     pub episodes: u32,
     /// Randomized layouts drawn from this seed; `None`: the executor's
@@ -960,12 +963,27 @@ fn check_endpoint(endpoint: Located<String>, field: &str) -> Result<String> {
 }
 
 fn read_run(node: &Node) -> Result<RunConfig> {
-    let t = TableReader::new(node, "[run]", &["tasks", "episodes", "seed", "output"])?;
-    let (items, tasks_at) = t.array("tasks")?;
-    let tasks = string_array(items, &t.field("tasks"))?;
-    if tasks.is_empty() {
-        return Err(ContractsError::at(tasks_at, "`tasks` in [run] is empty"));
+    let t = TableReader::new(
+        node,
+        "[run]",
+        &["tasks", "suite", "episodes", "seed", "output"],
+    )?;
+    let suite = t.opt_string("suite")?;
+    if let Some(name) = &suite
+        && name.value.trim().is_empty()
+    {
+        return Err(ContractsError::at(&name.at, "`suite` in [run] is empty"));
     }
+    let tasks = if suite.is_some() && !t.has("tasks") {
+        Vec::new()
+    } else {
+        let (items, tasks_at) = t.array("tasks")?;
+        let tasks = string_array(items, &t.field("tasks"))?;
+        if tasks.is_empty() {
+            return Err(ContractsError::at(tasks_at, "`tasks` in [run] is empty"));
+        }
+        tasks
+    };
     for (i, task) in tasks.iter().enumerate() {
         if task.value.trim().is_empty() {
             return Err(ContractsError::at(&task.at, "a task key must not be empty"));
@@ -1004,6 +1022,7 @@ fn read_run(node: &Node) -> Result<RunConfig> {
     };
     Ok(RunConfig {
         tasks,
+        suite,
         episodes: episodes.value,
         seed,
         output: t.path("output")?,
@@ -1443,6 +1462,11 @@ output = "runs/test"
         assert_eq!(at, (2, 20));
         let (message, _) = error_of("[run]\ntasks = []\n");
         assert!(message.contains("`tasks` in [run] is empty"), "{message}");
+        let (message, _) = error_of("[run]\nsuite = \" \"\n");
+        assert!(message.contains("`suite` in [run] is empty"), "{message}");
+        // A suite replaces the tasks of the file it extends.
+        let p = load_with("[run]\nsuite = \"instructed\"\n").unwrap();
+        assert_eq!(p.run.suite.unwrap().value, "instructed");
     }
 
     #[test]

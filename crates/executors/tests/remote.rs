@@ -103,6 +103,7 @@ impl World for PointMass {
             name: "point-mass".into(),
             version: "1".into(),
             tasks: vec!["reach".into()],
+            suites: Default::default(),
             commands: vec![CommandKind::EndEffectorDeltas, CommandKind::Gripper],
             robot: "point".into(),
             joint_names: vec!["x".into(), "y".into(), "z".into()],

@@ -21,6 +21,10 @@ pub struct WorldDescription {
     pub version: String,
     /// The task keys `reset` accepts.
     pub tasks: Vec<String>,
+    /// Named lists of those tasks (a benchmark's suites, e.g. `canonical`
+    /// and `instructed`): what `[run] suite` and `pvla run --suite` select.
+    #[serde(default)]
+    pub suites: BTreeMap<String, Vec<String>>,
     /// The commands `apply` accepts.
     pub commands: Vec<CommandKind>,
     /// The robot's model name, e.g. `"wx250s"`.

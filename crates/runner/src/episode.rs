@@ -558,7 +558,16 @@ pub fn check_world(pipeline: &Pipeline, world: &WorldDescription) -> Result<()> 
             world.name
         )));
     }
-    for task in &pipeline.run.tasks {
+    if let Some(suite) = &pipeline.run.suite {
+        suite_tasks(world, &suite.value)
+            .map_err(|message| ContractsError::at(&suite.at, message))?;
+    }
+    for task in pipeline
+        .run
+        .tasks
+        .iter()
+        .filter(|_| pipeline.run.suite.is_none())
+    {
         if !world.tasks.iter().any(|t| t == &task.value) {
             return Err(ContractsError::at(
                 &task.at,
@@ -573,6 +582,52 @@ pub fn check_world(pipeline: &Pipeline, world: &WorldDescription) -> Result<()> 
         }
     }
     check_camera(pipeline, &world.camera)
+}
+
+/// The tasks of `world`'s suite `name`, or why there are none.
+pub fn suite_tasks<'w>(
+    world: &'w WorldDescription,
+    name: &str,
+) -> std::result::Result<&'w [String], String> {
+    world.suites.get(name).map(Vec::as_slice).ok_or_else(|| {
+        let known: Vec<&str> = world.suites.keys().map(String::as_str).collect();
+        format!(
+            "world `{}` has no suite `{name}` ({})",
+            world.name,
+            if known.is_empty() {
+                "it names none".to_string()
+            } else {
+                format!("it has {}", known.join(", "))
+            }
+        )
+    })
+}
+
+/// The tasks a run plans: `--tasks`, else `--suite`'s, else `[run] suite`'s,
+/// else `[run] tasks`.
+pub fn planned_tasks(
+    pipeline: &Pipeline,
+    world: &WorldDescription,
+    tasks: Option<&[String]>,
+    suite: Option<&str>,
+) -> Result<Vec<String>> {
+    if let Some(tasks) = tasks {
+        return Ok(tasks.to_vec());
+    }
+    if let Some(name) = suite {
+        return suite_tasks(world, name)
+            .map(<[String]>::to_vec)
+            .map_err(|message| RunnerError::Argument {
+                argument: "--suite".into(),
+                message,
+            });
+    }
+    match &pipeline.run.suite {
+        Some(name) => Ok(suite_tasks(world, &name.value)
+            .map_err(|message| ContractsError::at(&name.at, message))?
+            .to_vec()),
+        None => Ok(pipeline.run.tasks.iter().map(|t| t.value.clone()).collect()),
+    }
 }
 
 /// The world's camera must be the pipeline's (at the observation's size):

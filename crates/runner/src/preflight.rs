@@ -17,7 +17,9 @@ use pvla_executors::{Executor, ExecutorError, World};
 use pvla_grounding::readout::BackboneInfo;
 use pvla_interface::{ExecutorDescription, WorldDescription};
 
-use crate::episode::{EpisodeRunner, check_slots, check_world, open_executor, open_world};
+use crate::episode::{
+    EpisodeRunner, check_slots, check_world, open_executor, open_world, planned_tasks,
+};
 use crate::perception::Perception;
 use crate::plan::{EpisodePlan, EpisodeSelection};
 use crate::{Result, RunnerError};
@@ -32,7 +34,6 @@ pub struct Opened {
 /// Open the pipeline's backbone, world and executor and check that they
 /// fit together; any failure stops the run before it touches its directory.
 pub fn open_pipeline(pipeline: &Pipeline) -> Result<Opened> {
-    default_plan(pipeline)?;
     let perception = open_perception(pipeline)?;
     let world = open_world(pipeline).map_err(|e| at_source(&pipeline.world.source, e))?;
     let world_description = world.describe();
@@ -53,8 +54,8 @@ pub struct CheckReport {
     pub backbone: BackboneInfo,
     pub world: Reached<WorldDescription>,
     pub executor: Reached<ExecutorDescription>,
-    /// Episodes `[run]` plans.
-    pub episodes: usize,
+    /// Episodes `[run]` plans (unknown when a suite's world did not answer).
+    pub episodes: Option<usize>,
 }
 
 /// A component that was opened and described, or a remote one that did not
@@ -77,7 +78,6 @@ impl<T> Reached<T> {
 /// Every check [`open_pipeline`] makes, without running an episode; a
 /// remote component that does not answer is reported, not an error.
 pub fn check_pipeline(pipeline: &Pipeline) -> Result<CheckReport> {
-    let plan = default_plan(pipeline)?;
     let camera = &pipeline.camera.camera;
     let backbone = open_perception(pipeline)?
         .backbone_info(camera.width(), camera.height())
@@ -97,22 +97,28 @@ pub fn check_pipeline(pipeline: &Pipeline) -> Result<CheckReport> {
         }
         _ => {}
     }
+    // A suite's tasks are the world's to name: unknown while it does not answer.
+    let tasks = match (world.described(), &pipeline.run.suite) {
+        (Some(w), _) => Some(planned_tasks(pipeline, w, None, None)?),
+        (None, Some(_)) => None,
+        (None, None) => Some(pipeline.run.tasks.iter().map(|t| t.value.clone()).collect()),
+    };
+    let episodes = tasks
+        .map(|tasks| {
+            EpisodePlan::new(
+                &tasks,
+                &EpisodeSelection::First(pipeline.run.episodes),
+                pipeline.run.seed,
+            )
+            .map(|plan| plan.episodes.len())
+        })
+        .transpose()?;
     Ok(CheckReport {
         backbone,
         world,
         executor,
-        episodes: plan.episodes.len(),
+        episodes,
     })
-}
-
-/// The plan of `[run]` as written (the command line may narrow it).
-fn default_plan(pipeline: &Pipeline) -> Result<EpisodePlan> {
-    let tasks: Vec<String> = pipeline.run.tasks.iter().map(|t| t.value.clone()).collect();
-    EpisodePlan::new(
-        &tasks,
-        &EpisodeSelection::First(pipeline.run.episodes),
-        pipeline.run.seed,
-    )
 }
 
 /// The backbone and heads; a model that cannot be loaded is reported at the

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use pvla_contracts::Pipeline;
 use pvla_interface::WorldDescription;
 
-use crate::episode::EpisodeRunner;
+use crate::episode::{EpisodeRunner, planned_tasks};
 use crate::overlay;
 use crate::plan::{EpisodePlan, EpisodeSelection};
 use crate::preflight::{Opened, open_pipeline};
@@ -21,8 +21,10 @@ pub struct RunOptions {
     /// Randomized layouts from this seed (default: `[run] seed`, and without
     /// one the canonical layouts).
     pub seed: Option<u64>,
-    /// Only these tasks (default: `[run] tasks`).
+    /// Only these tasks (default: `[run] suite`'s or `[run] tasks`).
     pub tasks: Option<Vec<String>>,
+    /// The tasks of this suite of the world (default: `[run]`'s).
+    pub suite: Option<String>,
     /// Only these episodes of each task (default: the first `[run] episodes`).
     pub episodes: Option<EpisodeSelection>,
     /// Continue the run in the directory instead of refusing it.
@@ -59,29 +61,33 @@ pub fn run_pipeline(
     options: &RunOptions,
     mut progress: impl FnMut(RunProgress<'_>),
 ) -> Result<Summary> {
-    let tasks = options
-        .tasks
-        .clone()
-        .unwrap_or_else(|| pipeline.run.tasks.iter().map(|t| t.value.clone()).collect());
     let selection = options
         .episodes
         .clone()
         .unwrap_or(EpisodeSelection::First(pipeline.run.episodes));
     let seed = options.seed.or(pipeline.run.seed);
-    let plan = EpisodePlan::new(&tasks, &selection, seed)?;
-    let dir = run_dir(pipeline, options);
-    let identity = RunIdentity {
-        pipeline: pipeline.path.clone(),
-        plan: plan.episodes.clone(),
-    };
     // Load the model and executor before touching the directory, so a
-    // pipeline that cannot run leaves no half-made run behind.
+    // pipeline that cannot run leaves no half-made run behind; the world
+    // names a suite's tasks.
     let Opened {
         perception,
         world,
         executor,
     } = open_pipeline(pipeline)?;
-    check_tasks(&plan, &world.describe())?;
+    let description = world.describe();
+    let tasks = planned_tasks(
+        pipeline,
+        &description,
+        options.tasks.as_deref(),
+        options.suite.as_deref(),
+    )?;
+    let plan = EpisodePlan::new(&tasks, &selection, seed)?;
+    check_tasks(&plan, &description)?;
+    let dir = run_dir(pipeline, options);
+    let identity = RunIdentity {
+        pipeline: pipeline.path.clone(),
+        plan: plan.episodes.clone(),
+    };
     let mut runner = EpisodeRunner::new(pipeline, &perception, world, executor)?;
     let setup = ExecutionSetup {
         world: runner.world_description().name.clone(),
@@ -136,8 +142,8 @@ pub fn run_pipeline(
     Ok(summary)
 }
 
-/// Every planned task (`--tasks` may name others than `[run]`) must be one
-/// of the world's.
+/// Every planned task (`--tasks` may name others than `[run]`'s) must be
+/// one of the world's.
 fn check_tasks(plan: &EpisodePlan, world: &WorldDescription) -> Result<()> {
     match plan.tasks().into_iter().find(|t| !world.tasks.contains(t)) {
         None => Ok(()),

@@ -166,6 +166,7 @@ fn interop_messages() -> Vec<Message> {
                 name: "widowx-sim".into(),
                 version: "0.3".into(),
                 tasks: vec!["spoon_on_towel".into(), "cube_in_bowl".into()],
+                suites: Default::default(),
                 commands: pvla_interface::CommandKind::ALL.to_vec(),
                 robot: "widowx_250s".into(),
                 joint_names: common::robot().joint_names,

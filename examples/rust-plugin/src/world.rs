@@ -98,6 +98,7 @@ impl World for PointMassWorld {
             name: "point-mass".into(),
             version: env!("CARGO_PKG_VERSION").into(),
             tasks: vec!["reach_goal".into()],
+            suites: Default::default(),
             commands: vec![CommandKind::EndEffectorDeltas, CommandKind::Gripper],
             robot: "point-mass".into(),
             joint_names: JOINTS.map(String::from).to_vec(),

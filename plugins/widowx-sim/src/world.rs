@@ -36,7 +36,7 @@ use crate::camera::simpler_camera;
 use crate::episode::{Episode, GOAL, SOURCE};
 use crate::physics::GripperCommand;
 use crate::render::Lighting;
-use crate::tasks::{CONTROL_HZ, PHYSICS_HZ, SuiteTask, Task};
+use crate::tasks::{CONTROL_HZ, PHYSICS_HZ, Suite, SuiteTask, Task};
 use pvla_geometry::PosedCamera;
 
 /// World name in the built-in registry.
@@ -462,6 +462,19 @@ impl World for WidowXWorld {
             name: NAME.into(),
             version: env!("CARGO_PKG_VERSION").into(),
             tasks: SuiteTask::all().into_iter().map(SuiteTask::key).collect(),
+            suites: [
+                ("canonical", Suite::Canonical),
+                ("instructed", Suite::Instructed),
+            ]
+            .into_iter()
+            .map(|(name, suite)| {
+                let keys = Task::ALL
+                    .into_iter()
+                    .map(|task| SuiteTask { task, suite }.key())
+                    .collect();
+                (name.to_string(), keys)
+            })
+            .collect(),
             commands: CommandKind::ALL.to_vec(),
             robot: "wx250s".into(),
             joint_names: self.robot.joint_names(),

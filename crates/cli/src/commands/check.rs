@@ -433,7 +433,15 @@ fn describe(pipeline: &Pipeline, report: &CheckReport) -> String {
     let run = &pipeline.run;
     let tasks: Vec<&str> = run.tasks.iter().map(|t| t.value.as_str()).collect();
     let _ = writeln!(s, "\nrun");
-    let _ = writeln!(s, "  tasks {}", tasks.join(", "));
+    match &run.suite {
+        Some(suite) => writeln!(
+            s,
+            "  suite {} (the world's tasks of that name)",
+            suite.value
+        ),
+        None => writeln!(s, "  tasks {}", tasks.join(", ")),
+    }
+    .ok();
     let layouts = match run.seed {
         Some(seed) => format!("randomized layouts from seed {seed}"),
         None => "canonical layouts".to_string(),
@@ -444,6 +452,13 @@ fn describe(pipeline: &Pipeline, report: &CheckReport) -> String {
         run.episodes,
         run.output.value.display()
     );
+    let _ = match report.episodes {
+        Some(n) => writeln!(s, "  {n} episodes planned"),
+        None => writeln!(
+            s,
+            "  episodes planned: unknown (the world that names the suite's tasks did not answer)"
+        ),
+    };
     s
 }
 

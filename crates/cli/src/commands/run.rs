@@ -19,9 +19,13 @@ pub struct Args {
     /// (at most 2^53 - 1, so records stay exact in double-based JSON readers).
     #[arg(long, value_parser = clap::value_parser!(u64).range(..=pvla_interface::MAX_JSON_SAFE_SEED))]
     pub seed: Option<u64>,
-    /// Only these tasks, comma-separated (default: `[run] tasks`).
-    #[arg(long, value_delimiter = ',')]
+    /// Only these tasks, comma-separated (default: `[run] suite`'s or `[run] tasks`).
+    #[arg(long, value_delimiter = ',', conflicts_with = "suite")]
     pub tasks: Option<Vec<String>>,
+    /// The tasks of one of the world's suites, e.g. `canonical` or
+    /// `instructed` on the WidowX sim (default: `[run]`'s).
+    #[arg(long)]
+    pub suite: Option<String>,
     /// The first N episodes of each task, or a list such as `0,3,10-12`
     /// (default: `[run] episodes`).
     #[arg(long)]
@@ -64,6 +68,7 @@ fn execute(pipeline: &Pipeline, args: &Args) -> Result<(), RunnerError> {
         out: args.out.clone(),
         seed: args.seed,
         tasks: args.tasks.clone(),
+        suite: args.suite.clone(),
         episodes: args
             .episodes
             .as_deref()
