@@ -1,11 +1,12 @@
 //! Grounding latency and training throughput (criterion).
 //!
-//! * `readout_vs_text`: per-sample latency of the typed readout (backbone +
-//!   adapter + Pointing head) against text decoding of an Embodied-R1 answer
-//!   on the same backbone and samples. Text decoding is held to the length of
-//!   the correct answer (`min_new_tokens` = `max_new_tokens` = its token
-//!   count), so an untrained backbone decodes as many tokens as a trained one.
-//!   The ratio of the two medians is the figure of merit.
+//! * `readout_vs_text`: per-sample latency of the shipped model
+//!   (`assets/bridge-model`) answering the same place query two ways, on
+//!   WidowX-sim scenes at its input size: the typed readout (backbone +
+//!   adapter + Pointing head) against its text baseline decoding an
+//!   Embodied-R1 answer greedily until EOS (at most 32 tokens, as `pvla
+//!   run`'s text heads). The ratio of the two medians is the figure of merit;
+//!   the setup prints the tokens the text side decoded.
 //! * `heads_only`: each head given precomputed H_mm (batch 1).
 //! * `train_step`: one supervised optimizer step of the Pointing expert over a
 //!   batch (throughput in samples per second).
@@ -14,11 +15,13 @@
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use pointing_vla::backbone::Expert;
 use pointing_vla::backbone::embedded::DecodeOptions;
-use pointing_vla::backbone::tokenizer::{EOS, Tokenizer};
+use pointing_vla::backbone::tokenizer::Tokenizer;
+use pointing_vla::contracts::TextOutput;
 use pointing_vla::grounding::losses::LossWeights;
 use pointing_vla::grounding::model::{GroundingModel, ModelConfig};
+use pointing_vla::grounding::text_baseline;
 use pointing_vla::training::dataset::{Dataset, Sample, write_synthetic};
-use pointing_vla::training::objective::{expert_loss, prompts, text_example};
+use pointing_vla::training::objective::{expert_loss, prompts};
 use pointing_vla::training::train::{optimizer_step, trainable_vars};
 
 struct Fixture {
@@ -49,36 +52,70 @@ fn fixture() -> Fixture {
     }
 }
 
+/// The shipped model and `n` WidowX-sim scenes (seed 9, none of training's
+/// draws) at its input size.
+fn shipped(n: u32) -> Fixture {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let model = GroundingModel::load(&root.join("assets/bridge-model"), &candle_core::Device::Cpu)
+        .expect("assets/bridge-model");
+    let cfg = model.config().clone();
+    let dir = tempfile::tempdir().expect("tempdir");
+    let size = (cfg.backbone.image_width, cfg.backbone.image_height);
+    let mix = pvla_widowx_sim::dataset::SceneMix::default();
+    pvla_widowx_sim::dataset::generate(dir.path(), n, 9, size, mix, 2, |_| {}).expect("scenes");
+    let data = Dataset::load(dir.path(), None, cfg.heads.waypoints).expect("load");
+    Fixture {
+        _dir: dir,
+        data,
+        model,
+    }
+}
+
 fn readout_vs_text(c: &mut Criterion) {
-    let f = fixture();
-    let samples: Vec<&Sample> = f.data.samples.iter().take(4).collect();
+    let f = shipped(4);
+    let samples: Vec<&Sample> = f.data.samples.iter().collect();
+    // Both sides answer the place query Pointing is trained on.
+    let queries: Vec<String> = samples
+        .iter()
+        .map(|s| prompts(&[s], Expert::Pointing).unwrap().remove(0))
+        .collect();
+    let text_prompts: Vec<String> = queries
+        .iter()
+        .map(|q| text_baseline::slot_prompt(q, TextOutput::Point))
+        .collect();
+    let opts = DecodeOptions {
+        max_new_tokens: 32,
+        ..DecodeOptions::default()
+    };
+    let decoded: Vec<usize> = samples
+        .iter()
+        .zip(&text_prompts)
+        .map(|(s, p)| {
+            f.model
+                .backbone()
+                .generate_with(&s.image, p, opts)
+                .expect("generate")
+                .generated_tokens
+        })
+        .collect();
+    println!("readout_vs_text: the text baseline decodes {decoded:?} tokens on the 4 scenes");
     let mut g = c.benchmark_group("readout_vs_text");
     g.sample_size(20);
     g.bench_function("typed_pointing", |b| {
         b.iter(|| {
-            for s in &samples {
-                let ps = prompts(&[s], Expert::Pointing).unwrap();
+            for (s, q) in samples.iter().zip(&queries) {
                 f.model
-                    .predict(&[&s.image], &[ps[0].as_str()], Expert::Pointing)
+                    .predict(&[&s.image], &[q.as_str()], Expert::Pointing)
                     .expect("predict");
             }
         })
     });
     g.bench_function("text_decoding", |b| {
         b.iter(|| {
-            for s in &samples {
-                let (prompt, answer) = text_example(s).unwrap();
-                let mut ids = f.model.backbone().tokenizer().encode(&answer);
-                ids.push(EOS);
-                let n = ids.len();
-                let opts = DecodeOptions {
-                    max_new_tokens: n,
-                    min_new_tokens: n,
-                    ..DecodeOptions::default()
-                };
+            for (s, p) in samples.iter().zip(&text_prompts) {
                 f.model
                     .backbone()
-                    .generate_with(&s.image, &prompt, opts)
+                    .generate_with(&s.image, p, opts)
                     .expect("generate");
             }
         })

@@ -27,6 +27,7 @@ run() { # run <name> <pipeline> [args...]: the run and its printed table
 run main examples/bridge_widowx.toml
 run main_grasp_hint examples/debug/bridge_widowx_grasp_hint.toml
 run random_2027 examples/bridge_widowx.toml --seed 2027
+run random_4711 examples/bridge_widowx.toml --seed 4711
 # The instructed suite (other tasks' objects in every scene) and its
 # text-blind control (slot queries without object words).
 run instructed examples/bridge_widowx_instructed.toml
@@ -43,6 +44,14 @@ mkdir -p "$OUT/eval"
     echo "# pvla eval examples/train/heldout.toml (data: pvla dataset generate --out data/bridge-test --n 256 --seed 3 --width 128 --height 96)"
     "$P" eval examples/train/heldout.toml
 } | tee "$OUT/eval/heldout_seed3.txt"
+# The same heads on instructed held-out scenes (seed 4: the pair among other
+# tasks' candidates), with the counterfactual check: the query names another
+# candidate of the same image; does the readout move to it?
+"$P" dataset generate --out data/instructed-test --n 128 --seed 4 --width 128 --height 96 --instructed 1.0
+{
+    echo "# pvla eval examples/train/heldout_instructed.toml (data: pvla dataset generate --out data/instructed-test --n 128 --seed 4 --width 128 --height 96 --instructed 1.0)"
+    "$P" eval examples/train/heldout_instructed.toml
+} | tee "$OUT/eval/instructed_seed4.txt"
 
 # The world, the grasp from perception and the planner executor alone.
 mkdir -p "$OUT/oracle"

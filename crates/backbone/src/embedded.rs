@@ -255,6 +255,10 @@ pub struct EmbeddedBackbone {
     norm: LayerNorm,
     lm_head: Linear,
     loras: BTreeMap<Expert, ExpertLora>,
+    /// The text baseline's own LoRA state: language-model answers decode
+    /// through it, so later stages that retrain the base weights for the
+    /// typed heads can leave the baseline a state of its own to relearn.
+    text_lora: Option<ExpertLora>,
     device: Device,
 }
 
@@ -282,12 +286,14 @@ impl Default for DecodeOptions {
 }
 
 impl EmbeddedBackbone {
-    /// Builds the model from `vb` (base weights) and one `VarBuilder` per expert LoRA.
+    /// Builds the model from `vb` (base weights), one `VarBuilder` per expert
+    /// LoRA and, when the text baseline has a LoRA state of its own, its `VarBuilder`.
     pub fn new(
         cfg: EmbeddedConfig,
         tokenizer: Tokenizer,
         vb: VarBuilder,
         lora_vbs: &[(Expert, VarBuilder)],
+        text_lora_vb: Option<VarBuilder>,
     ) -> Result<Self> {
         cfg.validate()?;
         let v = tokenizer.vocab_size();
@@ -301,6 +307,9 @@ impl EmbeddedBackbone {
                 ExpertLora::new(&cfg.lora, cfg.layers, cfg.hidden, lvb.clone())?,
             );
         }
+        let text_lora = text_lora_vb
+            .map(|tvb| ExpertLora::new(&cfg.lora, cfg.layers, cfg.hidden, tvb))
+            .transpose()?;
         Ok(Self {
             vision: VisionTower::new(&cfg, vb.pp("vision"))?,
             vis_proj: candle_nn::linear(cfg.vision_hidden, cfg.hidden, vb.pp("vis_proj"))?,
@@ -314,6 +323,7 @@ impl EmbeddedBackbone {
             norm: LayerNorm::new(cfg.hidden, vb.pp("norm"))?,
             lm_head: candle_nn::linear_no_bias(cfg.hidden, v, vb.pp("lm_head"))?,
             loras,
+            text_lora,
             device: vb.device().clone(),
             cfg,
             tokenizer,
@@ -338,7 +348,7 @@ impl EmbeddedBackbone {
                 )
             })
             .collect();
-        Self::new(cfg, tokenizer, vb, &lvbs)
+        Self::new(cfg, tokenizer, vb, &lvbs, None)
     }
 
     /// The configuration.
@@ -439,10 +449,16 @@ impl EmbeddedBackbone {
         Ok((h, fvis))
     }
 
-    /// LM logits [B, n_vis + L, V] of a batch (base weights), for the text baseline's training.
+    /// Whether the text baseline decodes through a LoRA state of its own.
+    pub fn has_text_lora(&self) -> bool {
+        self.text_lora.is_some()
+    }
+
+    /// LM logits [B, n_vis + L, V] of a batch (base weights and the text
+    /// baseline's LoRA when there is one), for the text baseline's training.
     pub fn lm_logits(&self, images: &Tensor, ids: &Tensor) -> Result<Tensor> {
         let (x, _) = self.embed(images, ids, 0)?;
-        let (_, normed) = self.run_layers(x, None, None)?;
+        let (_, normed) = self.run_layers(x, self.text_lora.as_ref(), None)?;
         Ok(self.lm_head.forward(&normed)?)
     }
 
@@ -462,7 +478,7 @@ impl EmbeddedBackbone {
         let (x, _) = self.embed(&img, &ids_t, 0)?;
         let prefix = x.dim(1)?;
         let mut caches = vec![KvCache::default(); self.layers.len()];
-        let (_, normed) = self.run_layers(x, None, Some(&mut caches))?;
+        let (_, normed) = self.run_layers(x, self.text_lora.as_ref(), Some(&mut caches))?;
         let mut logits = self
             .lm_head
             .forward(&normed.i((0, prefix - 1))?.unsqueeze(0)?)?
@@ -504,7 +520,7 @@ impl EmbeddedBackbone {
                 .embed_positions
                 .forward(&Tensor::new(&[pos as u32], &self.device)?)?;
             let x = emb.broadcast_add(&p)?;
-            let (_, normed) = self.run_layers(x, None, Some(&mut caches))?;
+            let (_, normed) = self.run_layers(x, self.text_lora.as_ref(), Some(&mut caches))?;
             logits = self
                 .lm_head
                 .forward(&normed.i((0, 0))?.unsqueeze(0)?)?

@@ -12,6 +12,7 @@
 //! | `queries.{e}` | `adapter.safetensors` | expert e's learned queries, tensor `queries.{e}` |
 //! | `head.{e}` | `head_{e}.safetensors` | expert e's decoder (names in [`crate::heads`]) |
 //! | `lora.{e}` | `lora_{e}.safetensors` | expert e's LoRA (names in [`crate::lora`]) |
+//! | `lora.text` | `lora_text.safetensors` | the text baseline's LoRA, when `text_lora` |
 //!
 //! `model.json` holds the [`ModelConfig`] and `tokenizer.json` the vocabulary.
 
@@ -51,6 +52,12 @@ pub struct ModelConfig {
     /// The experts the model carries.
     #[serde(default = "all_experts")]
     pub experts: Vec<Expert>,
+    /// The text-coordinate baseline decodes through a LoRA state of its own
+    /// (group `lora.text`), which a text stage can train after the typed
+    /// experts' stages have rewritten the base weights; without it the
+    /// baseline decodes with the base weights.
+    #[serde(default)]
+    pub text_lora: bool,
 }
 
 fn all_experts() -> Vec<Expert> {
@@ -64,6 +71,7 @@ impl Default for ModelConfig {
             adapter: AdapterConfig::default(),
             heads: HeadsConfig::default(),
             experts: all_experts(),
+            text_lora: false,
         }
     }
 }
@@ -179,11 +187,13 @@ impl GroundingModel {
             .iter()
             .map(|e| (*e, vb(format!("lora.{e}"))))
             .collect();
+        let text_lora_vb = cfg.text_lora.then(|| vb("lora.text".into()));
         let backbone = EmbeddedBackbone::new(
             cfg.backbone.clone(),
             tokenizer,
             vb("backbone".into()),
             &lora_vbs,
+            text_lora_vb,
         )?;
         cfg.heads.validate()?;
         if cfg.heads.ofg_pixel_channels > 0 {

@@ -558,28 +558,27 @@ pub fn check_world(pipeline: &Pipeline, world: &WorldDescription) -> Result<()> 
             world.name
         )));
     }
+    // A suite replaces the tasks of the file it extends, so only one of the
+    // two is the world's to know.
     if let Some(suite) = &pipeline.run.suite {
         suite_tasks(world, &suite.value)
             .map_err(|message| ContractsError::at(&suite.at, message))?;
-    }
-    for task in pipeline
+    } else if let Some(task) = pipeline
         .run
         .tasks
         .iter()
-        .filter(|_| pipeline.run.suite.is_none())
+        .find(|t| !world.tasks.iter().any(|w| w == &t.value))
     {
-        if !world.tasks.iter().any(|t| t == &task.value) {
-            return Err(ContractsError::at(
-                &task.at,
-                format!(
-                    "world `{}` has no task `{}` (it has {})",
-                    world.name,
-                    task.value,
-                    world.tasks.join(", ")
-                ),
-            )
-            .into());
-        }
+        return Err(ContractsError::at(
+            &task.at,
+            format!(
+                "world `{}` has no task `{}` (it has {})",
+                world.name,
+                task.value,
+                world.tasks.join(", ")
+            ),
+        )
+        .into());
     }
     check_camera(pipeline, &world.camera)
 }

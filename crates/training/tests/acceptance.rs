@@ -60,6 +60,7 @@ fn model_config() -> ModelConfig {
             ..HeadsConfig::default()
         },
         experts: Expert::ALL.to_vec(),
+        text_lora: false,
     }
 }
 
@@ -270,6 +271,73 @@ fn attention_readout_overfits_a_tiny_batch() {
         "attention loss {first} -> {last}"
     );
     assert_eq!(pib(&model, &batch, Expert::Attention), 100.0);
+}
+
+/// The text baseline's own LoRA (`text_lora`): a text stage that trains
+/// only `lora.text` teaches the baseline its answers while the base weights,
+/// and so every typed expert's encoding, stay exactly as they were; the state
+/// is saved as `lora_text.safetensors` and decodes the same after a reload.
+#[test]
+fn text_lora_learns_answers_without_moving_the_base_weights() {
+    let (_d, ds) = dataset(2, 16);
+    let corpus = ds.corpus().unwrap();
+    let tok = Tokenizer::build(corpus.iter().map(String::as_str), 1, 512);
+    let cfg = ModelConfig {
+        text_lora: true,
+        ..model_config()
+    };
+    let model = GroundingModel::new(cfg, tok, 6, &Device::Cpu).unwrap();
+    let batch: Vec<&Sample> = ds.samples.iter().collect();
+    let images: Vec<_> = batch.iter().map(|s| &s.image).collect();
+    let queries = prompts(&batch, Expert::Pointing).unwrap();
+    let queries: Vec<&str> = queries.iter().map(String::as_str).collect();
+    let hidden = |m: &GroundingModel| {
+        m.encode(&images, &queries, Expert::Pointing)
+            .unwrap()
+            .hidden
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap()
+    };
+    let before = hidden(&model);
+    let loss_of = |m: &GroundingModel| text_loss(m, &batch).unwrap().to_scalar::<f32>().unwrap();
+    let first = loss_of(&model);
+    let vars = trainable_vars(model.groups(), &["lora.text".to_string()]);
+    assert!(!vars.is_empty(), "no lora.text variables");
+    let mut opt = AdamW::new(
+        vars.clone(),
+        ParamsAdamW {
+            lr: 2e-2,
+            weight_decay: 0.0,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    for _ in 0..60 {
+        let loss = text_loss(&model, &batch).unwrap();
+        optimizer_step(&mut opt, &vars, &loss, 1.0).unwrap();
+    }
+    let last = loss_of(&model);
+    assert!(
+        last < first / 4.0,
+        "text loss through lora.text {first} -> {last}"
+    );
+    assert_eq!(hidden(&model), before, "a typed expert's encoding moved");
+
+    let dir = tempfile::tempdir().unwrap();
+    model.save(dir.path()).unwrap();
+    assert!(dir.path().join("lora_text.safetensors").is_file());
+    let loaded = GroundingModel::load(dir.path(), &Device::Cpu).unwrap();
+    assert!(loaded.backbone().has_text_lora());
+    let (p, _) = pvla_training::objective::text_example(batch[0]).unwrap();
+    let decode = |m: &GroundingModel| {
+        m.backbone()
+            .generate_uncached(&batch[0].image, &p, 24)
+            .unwrap()
+    };
+    assert_eq!(decode(&loaded), decode(&model));
+    assert_eq!(loss_of(&loaded), last);
 }
 
 #[test]
