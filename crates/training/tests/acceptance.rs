@@ -113,6 +113,25 @@ fn fit(
     (first, last)
 }
 
+/// `steps` AdamW steps of the text baseline's LM loss on `groups`.
+fn fit_text(model: &GroundingModel, batch: &[&Sample], groups: &[String], steps: usize, lr: f64) {
+    let vars = trainable_vars(model.groups(), groups);
+    assert!(!vars.is_empty(), "no variables in {groups:?}");
+    let mut opt = AdamW::new(
+        vars.clone(),
+        ParamsAdamW {
+            lr,
+            weight_decay: 0.0,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    for _ in 0..steps {
+        let loss = text_loss(model, batch).unwrap();
+        optimizer_step(&mut opt, &vars, &loss, 1.0).unwrap();
+    }
+}
+
 fn predictions(model: &GroundingModel, batch: &[&Sample], e: Expert) -> Vec<Prediction> {
     let images: Vec<_> = batch.iter().map(|s| &s.image).collect();
     let ps = prompts(batch, e).unwrap();
@@ -303,21 +322,7 @@ fn text_lora_learns_answers_without_moving_the_base_weights() {
     let before = hidden(&model);
     let loss_of = |m: &GroundingModel| text_loss(m, &batch).unwrap().to_scalar::<f32>().unwrap();
     let first = loss_of(&model);
-    let vars = trainable_vars(model.groups(), &["lora.text".to_string()]);
-    assert!(!vars.is_empty(), "no lora.text variables");
-    let mut opt = AdamW::new(
-        vars.clone(),
-        ParamsAdamW {
-            lr: 2e-2,
-            weight_decay: 0.0,
-            ..Default::default()
-        },
-    )
-    .unwrap();
-    for _ in 0..60 {
-        let loss = text_loss(&model, &batch).unwrap();
-        optimizer_step(&mut opt, &vars, &loss, 1.0).unwrap();
-    }
+    fit_text(&model, &batch, &["lora.text".to_string()], 60, 2e-2);
     let last = loss_of(&model);
     assert!(
         last < first / 4.0,
@@ -345,20 +350,7 @@ fn text_baseline_overfits_and_decodes_parseable_answers() {
     let (_d, ds) = dataset(2, 15);
     let model = model_for(&ds, 5);
     let batch: Vec<&Sample> = ds.samples.iter().collect();
-    let vars = trainable_vars(model.groups(), &["backbone".to_string()]);
-    let mut opt = AdamW::new(
-        vars.clone(),
-        ParamsAdamW {
-            lr: 5e-3,
-            weight_decay: 0.0,
-            ..Default::default()
-        },
-    )
-    .unwrap();
-    for _ in 0..80 {
-        let loss = text_loss(&model, &batch).unwrap();
-        optimizer_step(&mut opt, &vars, &loss, 1.0).unwrap();
-    }
+    fit_text(&model, &batch, &["backbone".to_string()], 80, 5e-3);
     let loss = text_loss(&model, &batch)
         .unwrap()
         .to_scalar::<f32>()
