@@ -11,7 +11,7 @@ use pvla_widowx_sim::tasks::Task;
 fn physics(c: &mut Criterion) {
     let mut group = c.benchmark_group("sim_physics");
     for task in [Task::StackCube, Task::EggplantInBasket] {
-        let mut episode = Episode::new(task, task.canonical_layout(0).unwrap()).unwrap();
+        let mut episode = Episode::new(task.assignment(), task.canonical_layout(0).unwrap()).unwrap();
         group.bench_function(format!("{}_100_steps", task.key()), |b| {
             b.iter(|| {
                 for _ in 0..100 {
@@ -27,7 +27,7 @@ fn render(c: &mut Criterion) {
     let mut group = c.benchmark_group("sim_render");
     let camera = simpler_camera(640, 480).unwrap();
     for task in Task::ALL {
-        let episode = Episode::new(task, task.canonical_layout(0).unwrap()).unwrap();
+        let episode = Episode::new(task.assignment(), task.canonical_layout(0).unwrap()).unwrap();
         group.bench_function(format!("{}_640x480", task.key()), |b| {
             b.iter(|| episode.render(&camera, &Lighting::default()))
         });

@@ -45,7 +45,7 @@ use crate::language;
 use crate::objects::ObjectKind;
 use crate::oracle;
 use crate::render::{Frame, Lighting};
-use crate::tasks::Task;
+use crate::tasks::{self, Suite, SuiteTask, Task};
 use crate::world::{SimConfig, WidowXWorld};
 use pvla_executors::{DriveLimits, World, drive};
 use pvla_geometry::PosedCamera;
@@ -195,14 +195,29 @@ pub fn labelled_scene(
         .map_err(|e| SimError::InvalidArgument(e.to_string()))?;
     let instructed = draw_fraction(mix.instructed, rng);
     let reworded = draw_fraction(mix.reworded, rng);
+    // An instructed sample names the task's source and any receptacle it
+    // fits, among other sources and receptacles; its key is the instructed
+    // suite's (`instructed_spoon`), so per-task figures keep the two apart.
+    let (assignment, key) = if instructed {
+        let goals = tasks::goals_for(task.source());
+        let goal = goals[rng.random_range(0..goals.len())];
+        let key = SuiteTask {
+            task,
+            suite: Suite::Instructed,
+        }
+        .key();
+        (tasks::instructed(task.source(), goal), key)
+    } else {
+        (task.assignment(), task.key().to_string())
+    };
     for _ in 0..MAX_ATTEMPTS {
         let layout = if instructed {
-            task.instructed_layout(rng)
+            assignment.instructed_layout(rng)
         } else {
-            task.random_layout(rng, MAX_DISTRACTORS)
+            assignment.random_layout(rng, MAX_DISTRACTORS)
         };
         let lighting = jittered_lighting(rng);
-        let episode = Episode::new(task, layout.clone())?;
+        let episode = Episode::new(assignment.clone(), layout.clone())?;
         let frame = episode.render(camera, &lighting);
         let (w, h) = (frame.width, frame.height);
         let source_id = Episode::instance_of(SOURCE);
@@ -229,6 +244,7 @@ pub fn labelled_scene(
             continue;
         };
         let mut distractors = Vec::new();
+        let mut distractor_kinds = Vec::new();
         for index in 2..episode.world.objects.len() {
             let mask = frame.mask(|i, _| i == Episode::instance_of(index));
             if let Some(b) = bbox(&mask, w, h) {
@@ -239,11 +255,12 @@ pub fn labelled_scene(
                     role: candidate_role(model.kind),
                     instruction: None,
                 });
+                distractor_kinds.push(model.kind);
             }
         }
         // The scripted episode that gives the trace.
-        let observation = sim.start_with(task, layout)?;
-        if !scripted_episode(&mut sim, &mut planner, task, &observation, &targets)? {
+        let observation = sim.start_with(assignment.clone(), layout)?;
+        if !scripted_episode(&mut sim, &mut planner, &key, &observation, &targets)? {
             continue;
         }
         let track: Vec<[f64; 2]> = sim
@@ -259,18 +276,22 @@ pub fn labelled_scene(
             .collect();
         let scene: Vec<ObjectKind> = episode.world.objects.iter().map(|o| o.model.kind).collect();
         let wording = reworded
-            .then(|| language::reworded(task, &scene, rng))
+            .then(|| language::reworded(&scene, rng))
             .flatten()
             .unwrap_or_else(|| language::Wording {
-                instruction: task.instruction().into(),
+                instruction: assignment.instruction.clone(),
                 source: episode.world.objects[SOURCE].model.description.clone(),
                 goal: episode.world.objects[GOAL].model.description.clone(),
             });
         // Each candidate's counterfactual: the instruction naming it instead.
-        for d in &mut distractors {
+        for (d, kind) in distractors.iter_mut().zip(&distractor_kinds) {
             d.instruction = d.role.map(|role| match role {
-                CandidateRole::Source => language::instruction(task, &d.description, &wording.goal),
-                CandidateRole::Goal => language::instruction(task, &wording.source, &d.description),
+                CandidateRole::Source => {
+                    language::instruction(assignment.goal, &d.description, &wording.goal)
+                }
+                CandidateRole::Goal => {
+                    language::instruction(*kind, &wording.source, &d.description)
+                }
             });
         }
         let files = SampleFiles::for_id(id);
@@ -285,7 +306,7 @@ pub fn labelled_scene(
         };
         let sample = SampleRecord {
             id,
-            task: task.key().into(),
+            task: key.clone(),
             instruction: wording.instruction,
             source: wording.source,
             goal: wording.goal,
@@ -317,8 +338,7 @@ pub fn labelled_scene(
         });
     }
     Err(SimError::InvalidArgument(format!(
-        "sample {id} ({}): no successful scripted episode in {MAX_ATTEMPTS} random layouts",
-        task.key()
+        "sample {id} ({key}): no successful scripted episode in {MAX_ATTEMPTS} random layouts"
     )))
 }
 
@@ -328,7 +348,7 @@ pub fn labelled_scene(
 fn scripted_episode(
     sim: &mut WidowXWorld,
     planner: &mut MotionPlanner,
-    task: Task,
+    task: &str,
     observation: &pvla_interface::Observation,
     targets: &oracle::OracleTargets,
 ) -> Result<bool, SimError> {
@@ -353,7 +373,7 @@ fn scripted_episode(
         obstacles: sim.collision_boxes().map_err(sim_error)?,
     };
     let spec = EpisodeSpec {
-        task: task.key().into(),
+        task: task.into(),
         episode: 0,
         seed: None,
     };

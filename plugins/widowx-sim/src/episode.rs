@@ -16,7 +16,7 @@ use crate::objects::ObjectModel;
 use crate::physics::{ArmFrames, GripperCommand, TABLE_CENTER, TABLE_HALF, World};
 use crate::render::{self, Frame, Lighting, RenderItem};
 use crate::success::{self, Criteria, Measurement, SuccessFlags};
-use crate::tasks::{CONTROL_HZ, Layout, PHYSICS_HZ, Task};
+use crate::tasks::{Assignment, CONTROL_HZ, Layout, PHYSICS_HZ};
 use pvla_geometry::PosedCamera;
 
 /// SimplerEnv's initial arm configuration (6 arm joints; fingers open).
@@ -62,7 +62,7 @@ struct SceneMeshes {
 
 /// A running episode.
 pub struct Episode {
-    pub task: Task,
+    pub assignment: Assignment,
     pub layout: Layout,
     pub robot: RobotModel,
     pub world: World,
@@ -76,8 +76,8 @@ pub struct Episode {
 }
 
 impl Episode {
-    /// Set up `task` with `layout`, the arm at SimplerEnv's initial qpos.
-    pub fn new(task: Task, layout: Layout) -> Result<Episode, SimError> {
+    /// Set up `assignment` with `layout`, the arm at SimplerEnv's initial qpos.
+    pub fn new(assignment: Assignment, layout: Layout) -> Result<Episode, SimError> {
         let robot = RobotModel::wx250s();
         let q = INITIAL_QPOS.to_vec();
         let frames = ArmFrames {
@@ -93,8 +93,8 @@ impl Episode {
                 DQuat::from_rotation_z(p.yaw),
             )
         };
-        objects.push(place(ObjectModel::of(task.source()), &layout.source));
-        objects.push(place(ObjectModel::of(task.goal()), &layout.goal));
+        objects.push(place(ObjectModel::of(assignment.source), &layout.source));
+        objects.push(place(ObjectModel::of(assignment.goal), &layout.goal));
         for (kind, p) in &layout.distractors {
             objects.push(place(ObjectModel::of(*kind), p));
         }
@@ -118,7 +118,7 @@ impl Episode {
         };
         let world = World::new(objects, frames);
         let mut episode = Episode {
-            task,
+            assignment,
             layout,
             robot,
             world,
@@ -145,7 +145,7 @@ impl Episode {
 
     /// Whether the step limit is reached.
     pub fn finished(&self) -> bool {
-        self.control_steps() >= u64::from(self.task.max_steps())
+        self.control_steps() >= u64::from(self.assignment.max_steps())
     }
 
     pub fn q(&self) -> &[f64] {
@@ -178,8 +178,8 @@ impl Episode {
         let m = self.measurement();
         self.grasp_steps = if m.grasped { self.grasp_steps + 1 } else { 0 };
         let criteria = Criteria {
-            z_threshold: self.task.z_threshold(),
-            exclusive_contact: self.task.requires_exclusive_contact(),
+            z_threshold: self.assignment.z_threshold(),
+            exclusive_contact: self.assignment.requires_exclusive_contact(),
         };
         self.flags = success::check(&criteria, &m, self.grasp_steps);
         self.source_track.push(m.source_position);
@@ -359,8 +359,8 @@ mod tests {
     /// object's centre.
     #[test]
     fn instance_ids_match_projected_centres() {
-        for task in Task::ALL {
-            let episode = Episode::new(task, task.canonical_layout(3).unwrap()).unwrap();
+        for task in crate::tasks::Task::ALL {
+            let episode = Episode::new(task.assignment(), task.canonical_layout(3).unwrap()).unwrap();
             let camera = crate::camera::simpler_camera(320, 240).unwrap();
             let frame = episode.render(&camera, &Lighting::default());
             for index in [SOURCE, GOAL] {

@@ -14,7 +14,6 @@
 use rand::Rng;
 
 use crate::objects::ObjectKind;
-use crate::tasks::Task;
 
 /// What a phrase can say of an object.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -113,14 +112,15 @@ pub fn unique_phrases(scene: &[ObjectKind], index: usize) -> Vec<String> {
         .collect()
 }
 
-/// A task's instruction with its source and goal named by `source` and
-/// `goal` (phrases with their article), in the verb of the task's
-/// SimplerEnv instruction.
-pub fn instruction(task: Task, source: &str, goal: &str) -> String {
-    match task {
-        Task::StackCube => format!("stack {source} on {goal}"),
-        Task::EggplantInBasket => format!("put {source} into {goal}"),
-        Task::SpoonOnTowel | Task::CarrotOnPlate => format!("put {source} on {goal}"),
+/// An instruction to put the object named `source` on the receptacle `goal`
+/// named `goal_phrase` (phrases with their article), in the verb SimplerEnv's
+/// instruction for that receptacle uses: "stack ... on" the yellow cube,
+/// "put ... into" the basket, "put ... on" the rest.
+pub fn instruction(goal: ObjectKind, source: &str, goal_phrase: &str) -> String {
+    match goal {
+        ObjectKind::YellowCube => format!("stack {source} on {goal_phrase}"),
+        ObjectKind::YellowBasket => format!("put {source} into {goal_phrase}"),
+        _ => format!("put {source} on {goal_phrase}"),
     }
 }
 
@@ -132,10 +132,10 @@ pub struct Wording {
     pub goal: String,
 }
 
-/// A reworded instruction for `task` in `scene` (source first, goal second):
+/// A reworded instruction for `scene` (its source first, its goal second):
 /// source and goal each named by a phrase drawn from their unique ones.
 /// `None` when an object has no unique phrase (two identical objects).
-pub fn reworded(task: Task, scene: &[ObjectKind], rng: &mut impl Rng) -> Option<Wording> {
+pub fn reworded(scene: &[ObjectKind], rng: &mut impl Rng) -> Option<Wording> {
     let mut pick = |index: usize| {
         let phrases = unique_phrases(scene, index);
         (!phrases.is_empty()).then(|| phrases[rng.random_range(0..phrases.len())].clone())
@@ -143,7 +143,7 @@ pub fn reworded(task: Task, scene: &[ObjectKind], rng: &mut impl Rng) -> Option<
     let source = pick(0)?;
     let goal = pick(1)?;
     Some(Wording {
-        instruction: instruction(task, &source, &goal),
+        instruction: instruction(scene[1], &source, &goal),
         source,
         goal,
     })
@@ -153,6 +153,7 @@ pub fn reworded(task: Task, scene: &[ObjectKind], rng: &mut impl Rng) -> Option<
 mod tests {
     use super::*;
     use crate::objects::{DISTRACTORS, ObjectModel};
+    use crate::tasks::Task;
 
     #[test]
     fn phrases_are_unique_in_the_scene() {

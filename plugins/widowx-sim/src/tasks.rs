@@ -95,14 +95,6 @@ impl Task {
         }
     }
 
-    /// Control steps (at 5 Hz) before the episode ends.
-    pub fn max_steps(self) -> u32 {
-        match self {
-            Task::EggplantInBasket => 120,
-            _ => 60,
-        }
-    }
-
     pub fn source(self) -> ObjectKind {
         match self {
             Task::SpoonOnTowel => ObjectKind::Spoon,
@@ -121,17 +113,13 @@ impl Task {
         }
     }
 
-    /// Upper bound of the z gap between source and target (REFERENCE.md section 2).
-    pub fn z_threshold(self) -> f64 {
-        match self {
-            Task::EggplantInBasket => 0.06,
-            _ => 0.02,
+    /// The task as an assignment, in SimplerEnv's words.
+    pub fn assignment(self) -> Assignment {
+        Assignment {
+            source: self.source(),
+            goal: self.goal(),
+            instruction: self.instruction().into(),
         }
-    }
-
-    /// Whether the source must touch nothing but the target or the robot.
-    pub fn requires_exclusive_contact(self) -> bool {
-        matches!(self, Task::CarrotOnPlate | Task::StackCube)
     }
 
     /// The canonical layout of episode `episode` (0..24).
@@ -195,14 +183,67 @@ impl Task {
             }
         })
     }
+}
 
-    /// A random layout in the task's workspace: source and goal apart, and up
-    /// to `max_distractors` distractors clear of both.
-    pub fn random_layout(self, rng: &mut impl Rng, max_distractors: usize) -> Layout {
+/// What one episode asks: move `source` onto or into `goal`, in the words of
+/// `instruction`. A canonical task is one (in SimplerEnv's words); the
+/// instructed suite names other pairs of the same objects. The success
+/// thresholds and the step limit follow the goal, as SimplerEnv's do for its
+/// four tasks: the basket's looser z gap and longer limit, the plate's and
+/// the cube's rule that the source touch nothing else.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Assignment {
+    pub source: ObjectKind,
+    pub goal: ObjectKind,
+    pub instruction: String,
+}
+
+impl Assignment {
+    /// Control steps (at 5 Hz) before the episode ends.
+    pub fn max_steps(&self) -> u32 {
+        match self.goal {
+            ObjectKind::YellowBasket => 120,
+            _ => 60,
+        }
+    }
+
+    /// Upper bound of the z gap between source and target (REFERENCE.md section 2).
+    pub fn z_threshold(&self) -> f64 {
+        match self.goal {
+            ObjectKind::YellowBasket => 0.06,
+            _ => 0.02,
+        }
+    }
+
+    /// Whether the source must touch nothing but the target or the robot.
+    pub fn requires_exclusive_contact(&self) -> bool {
+        matches!(self.goal, ObjectKind::Plate | ObjectKind::YellowCube)
+    }
+
+    /// Smallest source-goal centre distance that keeps the two from
+    /// overlapping: the larger of the two objects' task clearances (spoon,
+    /// carrot, towel, plate 16 cm; the cubes 8 cm; eggplant and basket 17 cm).
+    fn layout_clearance(&self) -> f64 {
+        let clearance = |kind: ObjectKind| -> f64 {
+            match kind {
+            ObjectKind::GreenCube | ObjectKind::YellowCube => 0.08,
+            ObjectKind::Eggplant | ObjectKind::YellowBasket => 0.17,
+            _ => 0.16,
+            }
+        };
+        clearance(self.source).max(clearance(self.goal))
+    }
+
+    /// A random layout in the workspace: source and goal apart, and up to
+    /// `max_distractors` distractors clear of both.
+    pub fn random_layout(&self, rng: &mut impl Rng, max_distractors: usize) -> Layout {
         let region = |rng: &mut dyn rand::RngCore| {
             [rng.random_range(0.22..0.40), rng.random_range(-0.08..0.13)]
         };
         let clearance = self.layout_clearance();
+        // The cube and the basket keep roughly the camera-facing yaw of
+        // SimplerEnv's scenes; the flat goals turn freely.
+        let square_goal = matches!(self.goal, ObjectKind::YellowCube | ObjectKind::YellowBasket);
         let (source, goal) = loop {
             let s = region(rng);
             let g = region(rng);
@@ -214,7 +255,7 @@ impl Task {
                     },
                     Placement {
                         xy: g,
-                        yaw: if self == Task::StackCube || self == Task::EggplantInBasket {
+                        yaw: if square_goal {
                             rng.random_range(-0.4..0.4)
                         } else {
                             rng.random_range(-PI..PI)
@@ -252,123 +293,17 @@ impl Task {
         }
     }
 
-    /// Smallest source-goal centre distance that keeps the two from overlapping.
-    fn layout_clearance(self) -> f64 {
-        match self {
-            Task::SpoonOnTowel => 0.16,
-            Task::CarrotOnPlate => 0.16,
-            Task::StackCube => 0.08,
-            Task::EggplantInBasket => 0.17,
-        }
-    }
-}
-
-/// Which layouts a task key draws from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum Suite {
-    /// SimplerEnv's scenes: one candidate per role, so the image alone says
-    /// what to pick and where to place it.
-    Canonical,
-    /// Scenes where the words decide: the task's source and goal stand among
-    /// other tasks' sources and receptacles, and only the instruction says
-    /// which pair is meant. Success needs the named pair.
-    Instructed,
-}
-
-/// A task in a suite, as the world names it: `carrot_on_plate` (canonical)
-/// or `instructed_carrot_on_plate`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub struct SuiteTask {
-    pub task: Task,
-    pub suite: Suite,
-}
-
-/// The key prefix of the instructed suite.
-const INSTRUCTED_PREFIX: &str = "instructed_";
-
-impl SuiteTask {
-    /// Every task of every suite, canonical first.
-    pub fn all() -> Vec<SuiteTask> {
-        [Suite::Canonical, Suite::Instructed]
-            .into_iter()
-            .flat_map(|suite| {
-                Task::ALL
-                    .into_iter()
-                    .map(move |task| SuiteTask { task, suite })
-            })
-            .collect()
-    }
-
-    pub fn key(self) -> String {
-        match self.suite {
-            Suite::Canonical => self.task.key().to_string(),
-            Suite::Instructed => format!("{INSTRUCTED_PREFIX}{}", self.task.key()),
-        }
-    }
-
-    pub fn from_key(key: &str) -> Result<SuiteTask, SimError> {
-        let (suite, base) = match key.strip_prefix(INSTRUCTED_PREFIX) {
-            Some(base) => (Suite::Instructed, base),
-            None => (Suite::Canonical, key),
-        };
-        match Task::from_key(base) {
-            Ok(task) => Ok(SuiteTask { task, suite }),
-            Err(_) => Err(SimError::UnknownTask {
-                task: key.to_string(),
-                known: SuiteTask::all()
-                    .into_iter()
-                    .map(SuiteTask::key)
-                    .collect::<Vec<_>>()
-                    .join(", "),
-            }),
-        }
-    }
-
-    /// The layout of episode `episode` (0..24), or the one drawn from `seed`.
-    /// The instructed suite's 24 episodes per task are draws from seeds of
-    /// their own, fixed per task and index.
-    pub fn layout(self, episode: u32, seed: Option<u64>) -> Result<Layout, SimError> {
-        let rng = |seed: u64| rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-        match (self.suite, seed) {
-            (Suite::Canonical, Some(seed)) => Ok(self.task.random_layout(&mut rng(seed), 0)),
-            (Suite::Canonical, None) => self.task.canonical_layout(episode),
-            (Suite::Instructed, Some(seed)) => Ok(self.task.instructed_layout(&mut rng(seed))),
-            (Suite::Instructed, None) => {
-                if episode >= EPISODES_PER_TASK {
-                    return Err(SimError::EpisodeOutOfRange {
-                        task: self.key(),
-                        episode,
-                        count: EPISODES_PER_TASK,
-                    });
-                }
-                let index = Task::ALL.iter().position(|t| *t == self.task).unwrap_or(0) as u64;
-                let seed = INSTRUCTED_SEEDS + 1000 * index + u64::from(episode);
-                Ok(self.task.instructed_layout(&mut rng(seed)))
-            }
-        }
-    }
-}
-
-/// Base of the instructed suite's fixed episode seeds (not a run seed:
-/// `pvla run --seed` draws its own).
-const INSTRUCTED_SEEDS: u64 = 0x1257_0000;
-
-impl Task {
-    /// A scene where the words decide: the task's source and goal placed as
-    /// in [`Task::random_layout`], with one or two other tasks' sources and
-    /// one other task's receptacle beside them (4 or 5 candidates), each
-    /// clear of the others and of the source-goal corridor.
-    pub fn instructed_layout(self, rng: &mut impl Rng) -> Layout {
-        let mut others_source: Vec<ObjectKind> = Task::ALL
-            .into_iter()
-            .filter(|t| *t != self)
-            .map(Task::source)
-            .collect();
-        let mut others_goal: Vec<ObjectKind> = Task::ALL
-            .into_iter()
-            .filter(|t| *t != self)
-            .map(Task::goal)
-            .collect();
+    /// A scene where the words decide: this source and goal placed as in
+    /// [`Assignment::random_layout`], with one or two other sources and one
+    /// other receptacle beside them (4 or 5 candidates), each clear of the
+    /// others and of the source-goal corridor. The scene holds several pairs
+    /// (the other sources with the named goal, the named source with the
+    /// other receptacle), so only the instruction says which one is meant.
+    pub fn instructed_layout(&self, rng: &mut impl Rng) -> Layout {
+        let mut others_source: Vec<ObjectKind> =
+            SOURCES.into_iter().filter(|k| *k != self.source).collect();
+        let mut others_goal: Vec<ObjectKind> =
+            GOALS.into_iter().filter(|k| *k != self.goal).collect();
         others_source.shuffle(rng);
         others_goal.shuffle(rng);
         let n_sources = rng.random_range(1..=2);
@@ -384,8 +319,8 @@ impl Task {
         loop {
             let base = self.random_layout(rng, 0);
             let mut placed: Vec<([f64; 2], f64)> = vec![
-                (base.source.xy, radius(self.source())),
-                (base.goal.xy, radius(self.goal())),
+                (base.source.xy, radius(self.source)),
+                (base.goal.xy, radius(self.goal)),
             ];
             let mut distractors = Vec::with_capacity(extras.len());
             for &kind in &extras {
@@ -415,6 +350,165 @@ impl Task {
         }
     }
 }
+
+/// The objects the tasks pick up, in [`Task::ALL`]'s order.
+pub const SOURCES: [ObjectKind; 4] = [
+    ObjectKind::Spoon,
+    ObjectKind::Carrot,
+    ObjectKind::GreenCube,
+    ObjectKind::Eggplant,
+];
+/// The receptacles of the tasks, in [`Task::ALL`]'s order.
+pub const GOALS: [ObjectKind; 4] = [
+    ObjectKind::Towel,
+    ObjectKind::Plate,
+    ObjectKind::YellowCube,
+    ObjectKind::YellowBasket,
+];
+
+/// Whether `source` can be put on (or into) `goal` so that SimplerEnv's
+/// success check can pass: every source fits the towel; the plate takes all
+/// but the eggplant (longer than the plate, its centre comes to rest off
+/// it); only the green cube stacks on the yellow one, and only the eggplant
+/// goes into the basket (the check wants the source's centre above the
+/// target's, which a spoon, a carrot or a cube lying on the basket's floor
+/// is not). Measured with `pvla sim oracle --task instructed`.
+pub fn fits(source: ObjectKind, goal: ObjectKind) -> bool {
+    match goal {
+        ObjectKind::YellowCube => source == ObjectKind::GreenCube,
+        ObjectKind::YellowBasket => source == ObjectKind::Eggplant,
+        ObjectKind::Plate => source != ObjectKind::Eggplant,
+        _ => true,
+    }
+}
+
+/// The receptacles `source` fits, in [`GOALS`]' order.
+pub fn goals_for(source: ObjectKind) -> Vec<ObjectKind> {
+    GOALS.into_iter().filter(|g| fits(source, *g)).collect()
+}
+
+/// Which layouts a task key draws from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Suite {
+    /// SimplerEnv's scenes: one candidate per role, so the image alone says
+    /// what to pick and where to place it.
+    Canonical,
+    /// Scenes where the words decide: two or three sources and two
+    /// receptacles, the instruction naming one of each (any receptacle the
+    /// source fits, not only its SimplerEnv partner), so only the words say
+    /// which pair is meant. Success needs the named pair.
+    Instructed,
+}
+
+/// A task in a suite, as the world names it: `carrot_on_plate` (canonical)
+/// or `instructed_carrot` (the instructed suite's episodes with the
+/// carrot named as the source; the goal changes with the episode).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct SuiteTask {
+    /// In the instructed suite, the task whose source is named.
+    pub task: Task,
+    pub suite: Suite,
+}
+
+/// The key prefix of the instructed suite.
+const INSTRUCTED_PREFIX: &str = "instructed_";
+
+impl SuiteTask {
+    /// Every task of every suite, canonical first.
+    pub fn all() -> Vec<SuiteTask> {
+        [Suite::Canonical, Suite::Instructed]
+            .into_iter()
+            .flat_map(|suite| {
+                Task::ALL
+                    .into_iter()
+                    .map(move |task| SuiteTask { task, suite })
+            })
+            .collect()
+    }
+
+    pub fn key(self) -> String {
+        match self.suite {
+            Suite::Canonical => self.task.key().to_string(),
+            Suite::Instructed => format!("{INSTRUCTED_PREFIX}{}", source_key(self.task.source())),
+        }
+    }
+
+    pub fn from_key(key: &str) -> Result<SuiteTask, SimError> {
+        SuiteTask::all()
+            .into_iter()
+            .find(|t| t.key() == key)
+            .ok_or_else(|| SimError::UnknownTask {
+                task: key.to_string(),
+                known: SuiteTask::all()
+                    .into_iter()
+                    .map(SuiteTask::key)
+                    .collect::<Vec<_>>()
+                    .join(", "),
+            })
+    }
+
+    /// What episode `episode` (0..24) asks and where everything starts, or
+    /// the draw from `seed`. A canonical task asks its own pair in
+    /// SimplerEnv's words. An instructed episode names the task's source and
+    /// a receptacle it fits (the fixed episodes cycle through them, a seed
+    /// draws one) in the canonical descriptions; its 24 fixed episodes are
+    /// draws from seeds of their own, per task and index.
+    pub fn episode(self, episode: u32, seed: Option<u64>) -> Result<(Assignment, Layout), SimError> {
+        let rng = |seed: u64| rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let canonical = self.task.assignment();
+        match (self.suite, seed) {
+            (Suite::Canonical, Some(seed)) => {
+                let layout = canonical.random_layout(&mut rng(seed), 0);
+                Ok((canonical, layout))
+            }
+            (Suite::Canonical, None) => Ok((canonical, self.task.canonical_layout(episode)?)),
+            (Suite::Instructed, _) => {
+                if seed.is_none() && episode >= EPISODES_PER_TASK {
+                    return Err(SimError::EpisodeOutOfRange {
+                        task: self.key(),
+                        episode,
+                        count: EPISODES_PER_TASK,
+                    });
+                }
+                let index = Task::ALL.iter().position(|t| *t == self.task).unwrap_or(0) as u64;
+                let mut rng =
+                    rng(seed.unwrap_or(INSTRUCTED_SEEDS + 1000 * index + u64::from(episode)));
+                let goals = goals_for(self.task.source());
+                let goal = match seed {
+                    Some(_) => goals[rng.random_range(0..goals.len())],
+                    None => goals[episode as usize % goals.len()],
+                };
+                let assignment = instructed(self.task.source(), goal);
+                let layout = assignment.instructed_layout(&mut rng);
+                Ok((assignment, layout))
+            }
+        }
+    }
+}
+
+/// `source` onto `goal`, in the objects' canonical descriptions and the verb
+/// the goal takes ([`crate::language::instruction`]).
+pub fn instructed(source: ObjectKind, goal: ObjectKind) -> Assignment {
+    Assignment {
+        source,
+        goal,
+        instruction: crate::language::instruction(
+            goal,
+            &ObjectModel::of(source).description,
+            &ObjectModel::of(goal).description,
+        ),
+    }
+}
+
+/// An object's key in task names: its description without the article
+/// (`green_block`).
+fn source_key(kind: ObjectKind) -> String {
+    crate::episode::object_key(&ObjectModel::of(kind))
+}
+
+/// Base of the instructed suite's fixed episode seeds (not a run seed:
+/// `pvla run --seed` draws its own).
+const INSTRUCTED_SEEDS: u64 = 0x1257_0000;
 
 /// Where the basket stands in the eggplant task (robot frame).
 pub const EGGPLANT_BASKET_XY: [f64; 2] = [0.31, -0.07];
@@ -475,42 +569,52 @@ mod tests {
     use super::*;
     use rand::SeedableRng;
 
-    /// Instructed scenes: the task's pair among other tasks' candidates, each
-    /// kind once, apart from one another; 24 distinct episodes per task,
-    /// the same on every call.
+    /// Instructed scenes: the named source and a goal it fits among other
+    /// sources and receptacles, each kind once, apart from one another; the
+    /// 24 episodes of a source cycle through its goals (not only its
+    /// SimplerEnv partner), are distinct, and the same on every call.
     #[test]
-    fn instructed_scenes_hold_the_named_pair_among_other_candidates() {
+    fn instructed_episodes_name_one_pair_among_several() {
+        let mut crossed = 0;
         for task in Task::ALL {
             let t = SuiteTask {
                 task,
                 suite: Suite::Instructed,
             };
-            let layouts: Vec<Layout> = (0..24).map(|e| t.layout(e, None).unwrap()).collect();
-            assert_eq!(layouts[5], t.layout(5, None).unwrap(), "reproducible");
-            for (e, layout) in layouts.iter().enumerate() {
+            let episodes: Vec<(Assignment, Layout)> =
+                (0..24).map(|e| t.episode(e, None).unwrap()).collect();
+            assert_eq!(episodes[5], t.episode(5, None).unwrap(), "reproducible");
+            let goals: Vec<ObjectKind> = episodes.iter().map(|(a, _)| a.goal).collect();
+            assert_eq!(
+                goals[..goals_for(task.source()).len()],
+                goals_for(task.source())[..],
+                "{}: every goal the source fits",
+                t.key()
+            );
+            for (e, (assignment, layout)) in episodes.iter().enumerate() {
+                assert_eq!(assignment.source, task.source());
+                assert!(fits(assignment.source, assignment.goal));
+                crossed += usize::from(assignment.goal != task.goal());
                 assert!(
-                    !layouts[..e].contains(layout),
+                    !episodes[..e].iter().any(|(_, l)| l == layout),
                     "{} episode {e} repeats",
                     t.key()
                 );
-                let mut kinds = vec![task.source(), task.goal()];
+                let mut kinds = vec![assignment.source, assignment.goal];
                 kinds.extend(layout.distractors.iter().map(|(k, _)| *k));
                 assert!((4..=5).contains(&kinds.len()), "{kinds:?}");
                 let mut unique = kinds.clone();
                 unique.sort_by_key(|k| format!("{k:?}"));
                 unique.dedup();
                 assert_eq!(unique.len(), kinds.len(), "a kind twice: {kinds:?}");
-                let others: Vec<ObjectKind> = Task::ALL
-                    .into_iter()
-                    .filter(|o| *o != task)
-                    .flat_map(|o| [o.source(), o.goal()])
-                    .collect();
-                assert!(layout.distractors.iter().all(|(k, _)| others.contains(k)));
-                // At least two candidates per role: another source and another receptacle.
-                let sources = Task::ALL.map(Task::source);
-                let goals = Task::ALL.map(Task::goal);
-                assert!(kinds.iter().filter(|k| sources.contains(k)).count() >= 2);
-                assert!(kinds.iter().filter(|k| goals.contains(k)).count() >= 2);
+                // At least two candidates per role, all of them the tasks' objects.
+                assert!(kinds.iter().filter(|k| SOURCES.contains(k)).count() >= 2);
+                assert!(kinds.iter().filter(|k| GOALS.contains(k)).count() >= 2);
+                assert!(
+                    kinds
+                        .iter()
+                        .all(|k| SOURCES.contains(k) || GOALS.contains(k))
+                );
                 let xy: Vec<[f64; 2]> = [layout.source.xy, layout.goal.xy]
                     .into_iter()
                     .chain(layout.distractors.iter().map(|(_, p)| p.xy))
@@ -521,7 +625,40 @@ mod tests {
                     }
                 }
             }
-            assert!(t.layout(24, None).is_err());
+            assert!(t.episode(24, None).is_err());
+            // A seed draws its own scene past the 24 fixed episodes.
+            assert!(t.episode(24, Some(11)).is_ok());
+        }
+        // Half the episodes or more name a pair that is not a SimplerEnv task.
+        assert!(crossed >= 96 / 2, "{crossed} crossed pairs of 96");
+    }
+
+    /// The thresholds follow the goal and give the canonical tasks
+    /// SimplerEnv's own.
+    #[test]
+    fn canonical_assignments_keep_simpler_env_criteria() {
+        let criteria = |t: Task| {
+            let a = t.assignment();
+            (a.max_steps(), a.z_threshold(), a.requires_exclusive_contact())
+        };
+        assert_eq!(criteria(Task::SpoonOnTowel), (60, 0.02, false));
+        assert_eq!(criteria(Task::CarrotOnPlate), (60, 0.02, true));
+        assert_eq!(criteria(Task::StackCube), (60, 0.02, true));
+        assert_eq!(criteria(Task::EggplantInBasket), (120, 0.06, false));
+        assert_eq!(
+            instructed(ObjectKind::Carrot, ObjectKind::Towel).instruction,
+            "put the carrot on the towel"
+        );
+        assert_eq!(
+            instructed(ObjectKind::GreenCube, ObjectKind::YellowCube).instruction,
+            Task::StackCube.instruction()
+        );
+        assert!(!fits(ObjectKind::Eggplant, ObjectKind::YellowCube));
+        assert!(!fits(ObjectKind::Spoon, ObjectKind::YellowBasket));
+        // Every source has its SimplerEnv goal and another.
+        for task in Task::ALL {
+            let goals = goals_for(task.source());
+            assert!(goals.contains(&task.goal()) && goals.len() >= 2, "{goals:?}");
         }
     }
 
@@ -531,11 +668,11 @@ mod tests {
             assert_eq!(SuiteTask::from_key(&t.key()).unwrap(), t);
         }
         assert_eq!(SuiteTask::all().len(), 8);
-        let err = SuiteTask::from_key("instructed_spoon")
+        let err = SuiteTask::from_key("instructed_spoon_on_towel")
             .unwrap_err()
             .to_string();
         assert!(
-            err.contains("instructed_spoon_on_towel") && err.contains("stack_cube"),
+            err.contains("instructed_green_block") && err.contains("stack_cube"),
             "{err}"
         );
     }
@@ -588,9 +725,9 @@ mod tests {
     #[test]
     fn random_layouts_are_seeded() {
         let a =
-            Task::CarrotOnPlate.random_layout(&mut rand_chacha::ChaCha8Rng::seed_from_u64(3), 3);
+            Task::CarrotOnPlate.assignment().random_layout(&mut rand_chacha::ChaCha8Rng::seed_from_u64(3), 3);
         let b =
-            Task::CarrotOnPlate.random_layout(&mut rand_chacha::ChaCha8Rng::seed_from_u64(3), 3);
+            Task::CarrotOnPlate.assignment().random_layout(&mut rand_chacha::ChaCha8Rng::seed_from_u64(3), 3);
         assert_eq!(a, b);
         assert!(dist(a.source.xy, a.goal.xy) >= 0.16);
     }

@@ -36,7 +36,7 @@ use crate::camera::simpler_camera;
 use crate::episode::{Episode, GOAL, SOURCE};
 use crate::physics::GripperCommand;
 use crate::render::Lighting;
-use crate::tasks::{CONTROL_HZ, PHYSICS_HZ, Suite, SuiteTask, Task};
+use crate::tasks::{Assignment, CONTROL_HZ, PHYSICS_HZ, Suite, SuiteTask, Task};
 use pvla_geometry::PosedCamera;
 
 /// World name in the built-in registry.
@@ -165,18 +165,18 @@ impl WidowXWorld {
 
     /// Set up an episode directly from a task and layout choice.
     pub fn start(&mut self, spec: &EpisodeSpec) -> Result<Observation, SimError> {
-        let task = SuiteTask::from_key(&spec.task)?;
-        let layout = task.layout(spec.episode, spec.seed)?;
-        self.start_with(task.task, layout)
+        let (assignment, layout) =
+            SuiteTask::from_key(&spec.task)?.episode(spec.episode, spec.seed)?;
+        self.start_with(assignment, layout)
     }
 
-    /// Set up an episode of `task` with an explicit layout.
+    /// Set up an episode of `assignment` with an explicit layout.
     pub fn start_with(
         &mut self,
-        task: Task,
+        assignment: Assignment,
         layout: crate::tasks::Layout,
     ) -> Result<Observation, SimError> {
-        let episode = Episode::new(task, layout)?;
+        let episode = Episode::new(assignment, layout)?;
         let start_z = episode.world.object_pose(SOURCE).1.z;
         self.episode = Some(Running {
             episode,
@@ -447,7 +447,7 @@ pub fn observe(episode: &Episode, camera: &PosedCamera, robot: RobotState) -> Ob
         }),
         camera: camera.to_model(),
         robot,
-        instruction: episode.task.instruction().to_string(),
+        instruction: episode.assignment.instruction.clone(),
         fields,
     }
 }

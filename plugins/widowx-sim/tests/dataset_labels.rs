@@ -119,15 +119,17 @@ fn labels_match_images_and_seed_is_deterministic() {
     }
 }
 
-/// Instructed and reworded samples: the task's pair among other tasks'
-/// candidates (each recorded with its role), and instructions whose phrases
-/// name source and goal uniquely in the scene.
+/// Instructed and reworded samples: a named source and goal among other
+/// sources and receptacles (each recorded with its role), pairs that cross
+/// the SimplerEnv tasks, labels on the named objects, and instructions whose
+/// phrases name source and goal uniquely in the scene.
 #[test]
 fn instructed_reworded_samples_name_the_pair_among_candidates() {
+    use pvla_widowx_sim::tasks::{self, SuiteTask, Task};
     let dir = tempfile::tempdir().unwrap();
     let mix = dataset::SceneMix {
         instructed: 1.0,
-        reworded: 1.0,
+        reworded: 0.5,
     };
     dataset::generate(dir.path(), 8, 5, (160, 120), mix, 2, |_| {}).unwrap();
     let manifest: serde_json::Value =
@@ -135,7 +137,15 @@ fn instructed_reworded_samples_name_the_pair_among_candidates() {
             .unwrap();
     assert_eq!(manifest["scene_mix"]["instructed"], 1.0);
     let samples = read_json_lines(&dir.path().join("samples.jsonl"));
-    let mut reworded = 0;
+    let simpler_pairs: Vec<(String, String)> = Task::ALL
+        .iter()
+        .map(|t| {
+            let a = t.assignment();
+            let d = |k| pvla_widowx_sim::objects::ObjectModel::of(k).description;
+            (d(a.source), d(a.goal))
+        })
+        .collect();
+    let (mut reworded, mut crossed) = (0, 0);
     for s in &samples {
         let (source, goal) = (s["source"].as_str().unwrap(), s["goal"].as_str().unwrap());
         let instruction = s["instruction"].as_str().unwrap();
@@ -143,6 +153,9 @@ fn instructed_reworded_samples_name_the_pair_among_candidates() {
             instruction.contains(source) && instruction.contains(goal),
             "{instruction:?} names {source:?} and {goal:?}"
         );
+        // The labels sit on the named objects.
+        assert!(inside(point(&s["pick_point"]), &s["source_bbox"], 0.01), "{s}");
+        assert!(inside(point(&s["place_point"]), &s["goal_bbox"], 0.02), "{s}");
         let distractors = s["distractors"].as_array().unwrap();
         let roles: Vec<&str> = distractors
             .iter()
@@ -161,11 +174,17 @@ fn instructed_reworded_samples_name_the_pair_among_candidates() {
                 "{other} is the pair's name"
             );
         }
-        let task = s["task"].as_str().unwrap();
-        let canonical = pvla_widowx_sim::tasks::Task::from_key(task)
-            .unwrap()
-            .instruction();
-        reworded += usize::from(instruction != canonical);
+        let task = SuiteTask::from_key(s["task"].as_str().unwrap()).unwrap();
+        let plain: Vec<String> = tasks::goals_for(task.task.source())
+            .into_iter()
+            .map(|g| tasks::instructed(task.task.source(), g).instruction)
+            .collect();
+        reworded += usize::from(!plain.iter().any(|p| p == instruction));
+        crossed += usize::from(
+            plain.iter().any(|p| p == instruction)
+                && !simpler_pairs.contains(&(source.to_string(), goal.to_string())),
+        );
     }
-    assert!(reworded >= 4, "only {reworded} of 8 instructions reworded");
+    assert!(reworded >= 2, "only {reworded} of 8 instructions reworded");
+    assert!(crossed >= 1, "no sample names a pair across the tasks");
 }

@@ -27,9 +27,11 @@ pub enum SimCommand {
     /// success table.
     Oracle {
         /// A task key (spoon_on_towel, carrot_on_plate, stack_cube,
-        /// eggplant_in_basket, or the same with `instructed_` before it),
+        /// eggplant_in_basket, or an instructed one: instructed_spoon,
+        /// instructed_carrot, instructed_green_block, instructed_eggplant),
         /// `all` (the four canonical tasks) or `instructed` (the four
-        /// instructed ones: other tasks' objects in the scene).
+        /// instructed ones: several sources and receptacles in the scene,
+        /// the instruction naming one of each).
         #[arg(long, default_value = "all")]
         task: String,
         /// Run random layouts instead of the canonical episodes: episode `i`
@@ -221,9 +223,9 @@ fn render(
     width: u32,
     height: u32,
 ) -> Result<ExitCode, SimError> {
-    let task = SuiteTask::from_key(key)?;
+    let (assignment, layout) = SuiteTask::from_key(key)?.episode(episode, None)?;
     let camera = simpler_camera(width, height)?;
-    let scene = Episode::new(task.task, task.layout(episode, None)?)?;
+    let scene = Episode::new(assignment, layout)?;
     let frame = scene.render(&camera, &Lighting::default());
     imaging::save_rgb(&frame, out)?;
     let stem = out
