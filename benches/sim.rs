@@ -11,7 +11,8 @@ use pvla_widowx_sim::tasks::Task;
 fn physics(c: &mut Criterion) {
     let mut group = c.benchmark_group("sim_physics");
     for task in [Task::StackCube, Task::EggplantInBasket] {
-        let mut episode = Episode::new(task.assignment(), task.canonical_layout(0).unwrap()).unwrap();
+        let mut episode =
+            Episode::new(task.assignment(), task.canonical_layout(0).unwrap()).unwrap();
         group.bench_function(format!("{}_100_steps", task.key()), |b| {
             b.iter(|| {
                 for _ in 0..100 {

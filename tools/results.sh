@@ -28,8 +28,9 @@ run main examples/bridge_widowx.toml
 run main_grasp_hint examples/debug/bridge_widowx_grasp_hint.toml
 run random_2027 examples/bridge_widowx.toml --seed 2027
 run random_4711 examples/bridge_widowx.toml --seed 4711
-# The instructed suite (other tasks' objects in every scene) and its
-# text-blind control (slot queries without object words).
+# The instructed suite (two or three sources and two receptacles in every
+# scene, the instruction naming one of each) and its text-blind control
+# (slot queries without object words).
 run instructed examples/bridge_widowx_instructed.toml
 run instructed_wordless examples/bridge_widowx_instructed_wordless.toml
 for a in ofg_pointing ofg_attention attention_pointing attention_attention text_text; do
@@ -44,9 +45,9 @@ mkdir -p "$OUT/eval"
     echo "# pvla eval examples/train/heldout.toml (data: pvla dataset generate --out data/bridge-test --n 256 --seed 3 --width 128 --height 96)"
     "$P" eval examples/train/heldout.toml
 } | tee "$OUT/eval/heldout_seed3.txt"
-# The same heads on instructed held-out scenes (seed 4: the pair among other
-# tasks' candidates), with the counterfactual check: the query names another
-# candidate of the same image; does the readout move to it?
+# The same heads on instructed held-out scenes (seed 4: the named pair among
+# other sources and receptacles), with the counterfactual check: the query
+# names another candidate of the same image; does the readout move to it?
 "$P" dataset generate --out data/instructed-test --n 128 --seed 4 --width 128 --height 96 --instructed 1.0
 {
     echo "# pvla eval examples/train/heldout_instructed.toml (data: pvla dataset generate --out data/instructed-test --n 128 --seed 4 --width 128 --height 96 --instructed 1.0)"

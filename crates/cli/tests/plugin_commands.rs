@@ -1,7 +1,9 @@
 //! `pvla plugin check` and `pvla plugins` run as a user runs them, on plugins
-//! built for real.
+//! built for real, and `pvla plugin check-remote` on a world served by
+//! `pvla serve-world` over Zenoh on loopback.
 #![allow(clippy::unwrap_used)]
 
+mod served;
 #[path = "../../executors/tests/support/mod.rs"]
 mod support;
 
@@ -285,5 +287,74 @@ fn dlopen_failures_carry_the_system_reason() {
     assert!(
         row(&table, "abi_version").contains("invalid ELF header"),
         "{table}"
+    );
+}
+
+/// The world cases over a transport: the widowx-sim world served in its own
+/// process passes all six (its server refuses the NaN command the checker
+/// sends past the client's own checks); a key nobody serves fails
+/// `world_describe` by name and runs nothing else.
+#[test]
+fn check_remote_passes_a_served_world_and_fails_an_absent_one() {
+    let endpoint = served::free_endpoint();
+    let _world = served::Served::start(&[
+        "serve-world",
+        "--world",
+        "widowx-sim",
+        "--key",
+        "pvla/world/sim",
+        "--listen",
+        &endpoint,
+    ]);
+    let out = pvla(&[
+        "plugin",
+        "check-remote",
+        "pvla/world/sim",
+        "--connect",
+        &endpoint,
+    ]);
+    let table = stdout(&out);
+    assert!(
+        out.status.success(),
+        "{table}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        table.contains("6 cases, 6 passed, 0 skipped, 0 failed"),
+        "{table}"
+    );
+    assert!(
+        row(&table, "world_apply_refused").contains("refused"),
+        "{table}"
+    );
+    assert!(
+        row(&table, "world_evaluate").contains("not a success"),
+        "{table}"
+    );
+
+    let out = pvla(&[
+        "plugin",
+        "check-remote",
+        "pvla/world/nobody",
+        "--connect",
+        &endpoint,
+        "--timeout-ms",
+        "500",
+    ]);
+    let table = stdout(&out);
+    assert_eq!(out.status.code(), Some(1), "{table}");
+    assert!(row(&table, "world_describe").contains("FAIL"), "{table}");
+    assert!(
+        row(&table, "world_describe").contains("pvla/world/nobody"),
+        "{table}"
+    );
+    assert!(row(&table, "world_reset").contains("not run"), "{table}");
+
+    let out = pvla(&["plugin", "check-remote", "pvla/executor/planner"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("pvla/world/"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
     );
 }

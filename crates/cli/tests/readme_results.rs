@@ -25,12 +25,15 @@ fn number(cell: &str) -> String {
     cell.trim_matches('*').to_string()
 }
 
-/// The task whose key names this column's object.
+/// The task whose key names this column's object: the canonical suite's
+/// `stack_cube`, the instructed suite's `instructed_green_block` (its tasks
+/// are keyed by the named source).
 fn task_for(column: &str) -> Option<&'static str> {
     match column {
         "Spoon" => Some("spoon"),
         "Carrot" => Some("carrot"),
         "Stack" => Some("stack"),
+        "Green block" => Some("green_block"),
         "Eggplant" => Some("eggplant"),
         _ => None,
     }

@@ -93,7 +93,7 @@ pub struct Manifest {
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SceneMix {
-    /// Instructed scenes: the task's pair among other tasks' sources and
+    /// Instructed scenes: the named source and goal among other sources and
     /// goals (recorded as candidate distractors), so the words decide.
     pub instructed: f64,
     /// Reworded instructions: source and goal named by other phrases that

@@ -23,11 +23,11 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use pvla_interface::{
-    CameraModel, CollisionSource, CollisionWorld, Command as WorldCommand, CommandKind,
-    ConsumedSlot, DepthImage, EndEffectorDeltas, EpisodeSpec, ExecuteRequest, ExecutorDescription,
-    ExecutorKind, GeometryKind, GraspPose, GraspSource, GripperAction, GripperCommand, Heatmap,
-    JointTrajectory, JointVelocities, Observation, Pose, RgbImage, RobotState, SceneBox,
-    SlotTarget, WorldDescription,
+    ApplyReport, CameraModel, CollisionSource, CollisionWorld, Command as WorldCommand,
+    CommandKind, ConsumedSlot, DepthImage, EndEffectorDeltas, EpisodeSpec, Evaluation,
+    ExecuteRequest, ExecutorDescription, ExecutorKind, GeometryKind, GraspPose, GraspSource,
+    GripperAction, GripperCommand, Heatmap, JointTrajectory, JointVelocities, Observation, Pose,
+    RgbImage, RobotState, SceneBox, SlotTarget, WorldDescription,
 };
 use serde::{Deserialize, Serialize};
 
@@ -310,7 +310,8 @@ impl CaseResult {
 /// [`Case::EXECUTOR`] / [`Case::WORLD`] order.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ConformanceReport {
-    pub plugin: PathBuf,
+    /// The plugin file checked, or the key of the remote world.
+    pub target: String,
     pub results: Vec<CaseResult>,
 }
 
@@ -377,7 +378,7 @@ pub fn run_suite(
         }
     }
     ConformanceReport {
-        plugin: options.plugin.clone(),
+        target: options.plugin.display().to_string(),
         results,
     }
 }
@@ -1000,6 +1001,55 @@ fn non_finite_request(
     Ok((request, format!("slot `{slot}` {what}")))
 }
 
+/// The calls the world cases make, on a library's world through the C ABI
+/// or on a world served over a transport.
+trait WorldUnderTest {
+    fn describe_now(&mut self) -> Result<WorldDescription, ExecutorError>;
+    fn reset(&mut self, episode: &EpisodeSpec) -> Result<Observation, ExecutorError>;
+    fn observe(&mut self) -> Result<Observation, ExecutorError>;
+    /// Sends `command` without the host's checks (what is under test is
+    /// whether the world refuses it).
+    fn apply_unchecked(&mut self, command: &WorldCommand) -> Result<ApplyReport, ExecutorError>;
+    fn evaluate(&mut self) -> Result<Evaluation, ExecutorError>;
+}
+
+impl WorldUnderTest for WorldInstance {
+    fn describe_now(&mut self) -> Result<WorldDescription, ExecutorError> {
+        self.describe()
+    }
+    fn reset(&mut self, episode: &EpisodeSpec) -> Result<Observation, ExecutorError> {
+        WorldInstance::reset(self, episode)
+    }
+    fn observe(&mut self) -> Result<Observation, ExecutorError> {
+        WorldInstance::observe(self)
+    }
+    fn apply_unchecked(&mut self, command: &WorldCommand) -> Result<ApplyReport, ExecutorError> {
+        WorldInstance::apply_unchecked(self, command)
+    }
+    fn evaluate(&mut self) -> Result<Evaluation, ExecutorError> {
+        WorldInstance::evaluate(self)
+    }
+}
+
+#[cfg(feature = "remote")]
+impl WorldUnderTest for crate::remote::RemoteWorld {
+    fn describe_now(&mut self) -> Result<WorldDescription, ExecutorError> {
+        self.fetch_description()
+    }
+    fn reset(&mut self, episode: &EpisodeSpec) -> Result<Observation, ExecutorError> {
+        crate::World::reset(self, episode)
+    }
+    fn observe(&mut self) -> Result<Observation, ExecutorError> {
+        crate::World::observe(self)
+    }
+    fn apply_unchecked(&mut self, command: &WorldCommand) -> Result<ApplyReport, ExecutorError> {
+        crate::remote::RemoteWorld::apply_unchecked(self, command)
+    }
+    fn evaluate(&mut self) -> Result<Evaluation, ExecutorError> {
+        crate::World::evaluate(self)
+    }
+}
+
 fn check_world(case: Case, options: &ConformanceOptions) -> Checked {
     let library = WorldLibrary::load(&options.plugin, options.sha256.as_deref())
         .map_err(|e| e.to_string())?;
@@ -1010,10 +1060,29 @@ fn check_world(case: Case, options: &ConformanceOptions) -> Checked {
             .instantiate(&config_text)
             .map_err(|e| format!("create failed: {e}"))
     };
-    let ready = || -> Result<(WorldInstance, WorldDescription, Observation), String> {
+    match case {
+        Case::WorldAbiVersion => Ok(format!(
+            "plugin world ABI {}, host world ABI {}; sha256 {}",
+            library.abi_version(),
+            abi::PVLA_WORLD_ABI_VERSION,
+            library.sha256()
+        )),
+        Case::WorldCreateNonObjectConfig => expect_config_refusal(library.instantiate("[]"), "[]"),
+        Case::WorldCreateUnknownKey => check_unknown_key(config, |text| library.instantiate(text)),
+        other => check_world_calls(other, create),
+    }
+}
+
+/// The cases that only call the world (no ABI, no config), on a world
+/// `create` makes afresh for each case.
+fn check_world_calls<W: WorldUnderTest>(
+    case: Case,
+    create: impl Fn() -> Result<W, String>,
+) -> Checked {
+    let ready = || -> Result<(W, WorldDescription, Observation), String> {
         let mut world = create()?;
         let description = world
-            .describe()
+            .describe_now()
             .map_err(|e| format!("describe failed: {e}"))?;
         let episode = first_episode(&description)?;
         let observation = world
@@ -1022,18 +1091,10 @@ fn check_world(case: Case, options: &ConformanceOptions) -> Checked {
         Ok((world, description, observation))
     };
     match case {
-        Case::WorldAbiVersion => Ok(format!(
-            "plugin world ABI {}, host world ABI {}; sha256 {}",
-            library.abi_version(),
-            abi::PVLA_WORLD_ABI_VERSION,
-            library.sha256()
-        )),
         Case::WorldDescribe => {
-            let d = create()?.describe().map_err(|e| e.to_string())?;
+            let d = create()?.describe_now().map_err(|e| e.to_string())?;
             check_world_description(&d)
         }
-        Case::WorldCreateNonObjectConfig => expect_config_refusal(library.instantiate("[]"), "[]"),
-        Case::WorldCreateUnknownKey => check_unknown_key(config, |text| library.instantiate(text)),
         Case::WorldReset => {
             let (_, description, observation) = ready()?;
             Ok(format!(
@@ -1071,7 +1132,7 @@ fn check_world(case: Case, options: &ConformanceOptions) -> Checked {
                 Err(ExecutorError::InvalidRequest(_)) => {}
                 Err(e) => {
                     return Err(format!(
-                        "refused a {kind} command with {what}, but not with PVLA_STATUS_INVALID_REQUEST: {e}"
+                        "refused a {kind} command with {what}, but not as an invalid request: {e}"
                     ));
                 }
             }
@@ -1107,6 +1168,59 @@ fn check_world(case: Case, options: &ConformanceOptions) -> Checked {
             Ok("destroyed after reset, apply and evaluate".into())
         }
         other => Err(format!("{} is not a world case", other.name())),
+    }
+}
+
+/// The world cases a world served over a transport gets: every call case
+/// (creating, configuring and destroying it are the server's business).
+#[cfg(feature = "remote")]
+pub const REMOTE_WORLD: [Case; 6] = [
+    Case::WorldDescribe,
+    Case::WorldReset,
+    Case::WorldObserve,
+    Case::WorldApplyEachCommand,
+    Case::WorldApplyRefused,
+    Case::WorldEvaluate,
+];
+
+/// Runs [`REMOTE_WORLD`] on the world served on `key` (`pvla/world/<name>`)
+/// over `transport`, each case with a client of its own whose calls wait at
+/// most `timeout`. When the world does not answer `describe`, the other
+/// cases are reported as failed without being run.
+#[cfg(feature = "remote")]
+pub fn run_remote_world_suite(
+    key: &str,
+    transport: &std::sync::Arc<crate::remote::BlockingTransport>,
+    timeout: Duration,
+) -> ConformanceReport {
+    let create = || {
+        crate::remote::RemoteWorld::over(transport.clone(), key, timeout)
+            .map_err(|e| format!("cannot reach `{key}`: {e}"))
+    };
+    let run = |case: Case| {
+        let (verdict, detail) = match check_world_calls(case, create) {
+            Ok(detail) => (Verdict::Pass, detail),
+            Err(detail) => (Verdict::Fail, detail),
+        };
+        CaseResult {
+            case,
+            verdict,
+            detail,
+        }
+    };
+    let first = run(REMOTE_WORLD[0]);
+    let reached = first.ok();
+    let mut results = vec![first];
+    for &case in &REMOTE_WORLD[1..] {
+        results.push(if reached {
+            run(case)
+        } else {
+            CaseResult::failed(case, "not run: the world did not answer `describe`")
+        });
+    }
+    ConformanceReport {
+        target: key.to_string(),
+        results,
     }
 }
 

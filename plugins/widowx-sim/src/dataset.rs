@@ -4,9 +4,10 @@
 //!
 //! Each sample is a random layout of a task (cycling through the four tasks)
 //! with up to three distractors and jittered lighting; a [`SceneMix`] makes a
-//! fraction of them instructed scenes (the task's pair among other tasks'
-//! sources and receptacles, recorded as candidate distractors, so only the
-//! words say which pair is meant) and rewords a fraction of the instructions
+//! fraction of them instructed scenes (the task's source and any receptacle
+//! it fits, named among other sources and receptacles that are recorded as
+//! candidate distractors, so only the words say which pair is meant; see
+//! [`crate::tasks::Assignment::instructed_layout`]) and rewords a fraction of the instructions
 //! (phrases unique in the scene: colour, noun, category; see
 //! [`crate::language`]). The RGB image is
 //! rendered at the camera's native 640x480 and area-resampled to the

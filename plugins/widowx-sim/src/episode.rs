@@ -360,7 +360,8 @@ mod tests {
     #[test]
     fn instance_ids_match_projected_centres() {
         for task in crate::tasks::Task::ALL {
-            let episode = Episode::new(task.assignment(), task.canonical_layout(3).unwrap()).unwrap();
+            let episode =
+                Episode::new(task.assignment(), task.canonical_layout(3).unwrap()).unwrap();
             let camera = crate::camera::simpler_camera(320, 240).unwrap();
             let frame = episode.render(&camera, &Lighting::default());
             for index in [SOURCE, GOAL] {

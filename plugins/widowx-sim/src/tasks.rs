@@ -220,18 +220,9 @@ impl Assignment {
         matches!(self.goal, ObjectKind::Plate | ObjectKind::YellowCube)
     }
 
-    /// Smallest source-goal centre distance that keeps the two from
-    /// overlapping: the larger of the two objects' task clearances (spoon,
-    /// carrot, towel, plate 16 cm; the cubes 8 cm; eggplant and basket 17 cm).
+    /// Smallest source-goal centre distance that keeps the two apart.
     fn layout_clearance(&self) -> f64 {
-        let clearance = |kind: ObjectKind| -> f64 {
-            match kind {
-            ObjectKind::GreenCube | ObjectKind::YellowCube => 0.08,
-            ObjectKind::Eggplant | ObjectKind::YellowBasket => 0.17,
-            _ => 0.16,
-            }
-        };
-        clearance(self.source).max(clearance(self.goal))
+        pair_clearance(self.source, self.goal)
     }
 
     /// A random layout in the workspace: source and goal apart, and up to
@@ -241,9 +232,6 @@ impl Assignment {
             [rng.random_range(0.22..0.40), rng.random_range(-0.08..0.13)]
         };
         let clearance = self.layout_clearance();
-        // The cube and the basket keep roughly the camera-facing yaw of
-        // SimplerEnv's scenes; the flat goals turn freely.
-        let square_goal = matches!(self.goal, ObjectKind::YellowCube | ObjectKind::YellowBasket);
         let (source, goal) = loop {
             let s = region(rng);
             let g = region(rng);
@@ -255,11 +243,7 @@ impl Assignment {
                     },
                     Placement {
                         xy: g,
-                        yaw: if square_goal {
-                            rng.random_range(-0.4..0.4)
-                        } else {
-                            rng.random_range(-PI..PI)
-                        },
+                        yaw: layout_yaw(self.goal, rng),
                     },
                 );
             }
@@ -293,12 +277,17 @@ impl Assignment {
         }
     }
 
-    /// A scene where the words decide: this source and goal placed as in
-    /// [`Assignment::random_layout`], with one or two other sources and one
-    /// other receptacle beside them (4 or 5 candidates), each clear of the
-    /// others and of the source-goal corridor. The scene holds several pairs
-    /// (the other sources with the named goal, the named source with the
-    /// other receptacle), so only the instruction says which one is meant.
+    /// A scene where the words decide: this source and goal with one or two
+    /// other sources and one other receptacle (4 or 5 candidates). Every
+    /// candidate is placed by the same rule, in a random order: one region
+    /// (0.19 to 0.43 m ahead of the base, -0.13 to 0.19 m across: the arm
+    /// reaches a candidate anywhere in it, measured with `pvla sim oracle
+    /// --task instructed`), one yaw rule per kind (the cube and the basket
+    /// near camera-facing, the rest free), and one spacing rule for every
+    /// pair of objects (a source and a receptacle keep the clearance their
+    /// task would, two of a role their radii apart). The scene then holds
+    /// several pairs a task could name, placed alike, so nothing in the
+    /// image tells the named one from the others: only the instruction does.
     pub fn instructed_layout(&self, rng: &mut impl Rng) -> Layout {
         let mut others_source: Vec<ObjectKind> =
             SOURCES.into_iter().filter(|k| *k != self.source).collect();
@@ -307,47 +296,73 @@ impl Assignment {
         others_source.shuffle(rng);
         others_goal.shuffle(rng);
         let n_sources = rng.random_range(1..=2);
-        let extras: Vec<ObjectKind> = others_goal[..1]
-            .iter()
-            .chain(&others_source[..n_sources])
-            .copied()
+        // The named source and goal first, then the others.
+        let kinds: Vec<ObjectKind> = [self.source, self.goal]
+            .into_iter()
+            .chain(others_goal[..1].iter().copied())
+            .chain(others_source[..n_sources].iter().copied())
             .collect();
         let radius = |kind: ObjectKind| {
             let h = ObjectModel::of(kind).half_extents();
             h.x.hypot(h.y)
         };
-        loop {
-            let base = self.random_layout(rng, 0);
-            let mut placed: Vec<([f64; 2], f64)> = vec![
-                (base.source.xy, radius(self.source)),
-                (base.goal.xy, radius(self.goal)),
-            ];
-            let mut distractors = Vec::with_capacity(extras.len());
-            for &kind in &extras {
-                let r = radius(kind);
+        let spacing =
+            |a: ObjectKind, b: ObjectKind| match (SOURCES.contains(&a), SOURCES.contains(&b)) {
+                (true, false) => pair_clearance(a, b),
+                (false, true) => pair_clearance(b, a),
+                _ => radius(a) + radius(b) + 0.01,
+            };
+        'layout: loop {
+            let mut order: Vec<usize> = (0..kinds.len()).collect();
+            order.shuffle(rng);
+            let mut placed: Vec<Option<Placement>> = vec![None; kinds.len()];
+            for &i in &order {
                 let spot = (0..200).find_map(|_| {
-                    let xy = [rng.random_range(0.16..0.46), rng.random_range(-0.16..0.22)];
-                    let clear = placed.iter().all(|(p, rp)| dist(*p, xy) > r + rp + 0.01);
-                    let off_path = segment_distance(xy, base.source.xy, base.goal.xy) > r + 0.05;
-                    (clear && off_path).then_some(xy)
+                    let xy = [rng.random_range(0.19..0.43), rng.random_range(-0.13..0.19)];
+                    let clear = placed.iter().zip(&kinds).all(|(p, &other)| {
+                        p.is_none_or(|p| dist(p.xy, xy) >= spacing(kinds[i], other))
+                    });
+                    clear.then_some(xy)
                 });
-                let Some(xy) = spot else { break };
-                placed.push((xy, r));
-                distractors.push((
-                    kind,
-                    Placement {
-                        xy,
-                        yaw: rng.random_range(-PI..PI),
-                    },
-                ));
+                let Some(xy) = spot else { continue 'layout };
+                placed[i] = Some(Placement {
+                    xy,
+                    yaw: layout_yaw(kinds[i], rng),
+                });
             }
-            if distractors.len() == extras.len() {
+            let mut placed = placed.into_iter().flatten();
+            if let (Some(source), Some(goal)) = (placed.next(), placed.next()) {
                 return Layout {
-                    distractors,
-                    ..base
+                    source,
+                    goal,
+                    distractors: kinds[2..].iter().copied().zip(placed).collect(),
                 };
             }
         }
+    }
+}
+
+/// Smallest centre distance between a source and a goal that keeps the two
+/// from overlapping: the larger of the two objects' task clearances (spoon,
+/// carrot, towel, plate 16 cm; the cubes 8 cm; eggplant and basket 17 cm).
+fn pair_clearance(source: ObjectKind, goal: ObjectKind) -> f64 {
+    let clearance = |kind: ObjectKind| -> f64 {
+        match kind {
+            ObjectKind::GreenCube | ObjectKind::YellowCube => 0.08,
+            ObjectKind::Eggplant | ObjectKind::YellowBasket => 0.17,
+            _ => 0.16,
+        }
+    };
+    clearance(source).max(clearance(goal))
+}
+
+/// The yaw a layout gives an object: the cube and the basket keep roughly the
+/// camera-facing yaw of SimplerEnv's scenes; the rest turn freely.
+fn layout_yaw(kind: ObjectKind, rng: &mut impl Rng) -> f64 {
+    if matches!(kind, ObjectKind::YellowCube | ObjectKind::YellowBasket) {
+        rng.random_range(-0.4..0.4)
+    } else {
+        rng.random_range(-PI..PI)
     }
 }
 
@@ -453,7 +468,11 @@ impl SuiteTask {
     /// a receptacle it fits (the fixed episodes cycle through them, a seed
     /// draws one) in the canonical descriptions; its 24 fixed episodes are
     /// draws from seeds of their own, per task and index.
-    pub fn episode(self, episode: u32, seed: Option<u64>) -> Result<(Assignment, Layout), SimError> {
+    pub fn episode(
+        self,
+        episode: u32,
+        seed: Option<u64>,
+    ) -> Result<(Assignment, Layout), SimError> {
         let rng = |seed: u64| rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let canonical = self.task.assignment();
         match (self.suite, seed) {
@@ -639,7 +658,11 @@ mod tests {
     fn canonical_assignments_keep_simpler_env_criteria() {
         let criteria = |t: Task| {
             let a = t.assignment();
-            (a.max_steps(), a.z_threshold(), a.requires_exclusive_contact())
+            (
+                a.max_steps(),
+                a.z_threshold(),
+                a.requires_exclusive_contact(),
+            )
         };
         assert_eq!(criteria(Task::SpoonOnTowel), (60, 0.02, false));
         assert_eq!(criteria(Task::CarrotOnPlate), (60, 0.02, true));
@@ -658,7 +681,10 @@ mod tests {
         // Every source has its SimplerEnv goal and another.
         for task in Task::ALL {
             let goals = goals_for(task.source());
-            assert!(goals.contains(&task.goal()) && goals.len() >= 2, "{goals:?}");
+            assert!(
+                goals.contains(&task.goal()) && goals.len() >= 2,
+                "{goals:?}"
+            );
         }
     }
 
@@ -724,10 +750,12 @@ mod tests {
 
     #[test]
     fn random_layouts_are_seeded() {
-        let a =
-            Task::CarrotOnPlate.assignment().random_layout(&mut rand_chacha::ChaCha8Rng::seed_from_u64(3), 3);
-        let b =
-            Task::CarrotOnPlate.assignment().random_layout(&mut rand_chacha::ChaCha8Rng::seed_from_u64(3), 3);
+        let a = Task::CarrotOnPlate
+            .assignment()
+            .random_layout(&mut rand_chacha::ChaCha8Rng::seed_from_u64(3), 3);
+        let b = Task::CarrotOnPlate
+            .assignment()
+            .random_layout(&mut rand_chacha::ChaCha8Rng::seed_from_u64(3), 3);
         assert_eq!(a, b);
         assert!(dist(a.source.xy, a.goal.xy) >= 0.16);
     }

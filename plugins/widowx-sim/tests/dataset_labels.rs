@@ -154,8 +154,14 @@ fn instructed_reworded_samples_name_the_pair_among_candidates() {
             "{instruction:?} names {source:?} and {goal:?}"
         );
         // The labels sit on the named objects.
-        assert!(inside(point(&s["pick_point"]), &s["source_bbox"], 0.01), "{s}");
-        assert!(inside(point(&s["place_point"]), &s["goal_bbox"], 0.02), "{s}");
+        assert!(
+            inside(point(&s["pick_point"]), &s["source_bbox"], 0.01),
+            "{s}"
+        );
+        assert!(
+            inside(point(&s["place_point"]), &s["goal_bbox"], 0.02),
+            "{s}"
+        );
         let distractors = s["distractors"].as_array().unwrap();
         let roles: Vec<&str> = distractors
             .iter()

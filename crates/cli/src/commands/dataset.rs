@@ -24,9 +24,9 @@ pub enum DatasetCommand {
         width: u32,
         #[arg(long, default_value_t = 480)]
         height: u32,
-        /// Fraction of instructed scenes: the task's pair among other tasks'
-        /// sources and receptacles, so only the instruction says which pair
-        /// is meant.
+        /// Fraction of instructed scenes: two or three sources and two
+        /// receptacles, the instruction naming the task's source and any
+        /// receptacle it fits, so only the words say which pair is meant.
         #[arg(long, default_value_t = 0.0)]
         instructed: f64,
         /// Fraction of reworded instructions (source and goal named by

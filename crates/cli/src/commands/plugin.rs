@@ -1,9 +1,13 @@
-//! `pvla plugin check <path>`: the executor plugin conformance suite.
+//! `pvla plugin check <path>`: the plugin conformance suite, and `pvla
+//! plugin check-remote <key>`: its world cases on a world served over a
+//! transport (a sidecar in another language, a robot's computer).
 //!
-//! Each case runs in a child process (`pvla plugin run-case`, hidden), so a
-//! plugin that crashes or hangs on bad input shows up as a failed row, and
-//! the table is still printed. `--in-process` runs the cases in this
-//! process instead (faster, but a crash ends the check).
+//! Each case of `check` runs in a child process (`pvla plugin run-case`,
+//! hidden), so a plugin that crashes or hangs on bad input shows up as a
+//! failed row, and the table is still printed. `--in-process` runs the cases
+//! in this process instead (faster, but a crash ends the check). A remote
+//! world cannot crash the checker, so `check-remote` runs in process, each
+//! call bounded by `--timeout-ms`.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -24,6 +28,9 @@ pub struct Args {
 enum PluginCommand {
     /// Run the conformance suite on a plugin library and print a table of results.
     Check(CheckArgs),
+    /// Run the world cases on a world served over a transport
+    /// (`pvla/world/<name>`) and print the table.
+    CheckRemote(CheckRemoteArgs),
     /// Run one conformance case and print its result as JSON (used by `check`).
     #[command(hide = true)]
     RunCase(RunCaseArgs),
@@ -134,6 +141,17 @@ struct CheckArgs {
 }
 
 #[derive(Debug, clap::Args)]
+struct CheckRemoteArgs {
+    /// The key the world is served on: `pvla/world/<name>`.
+    key: String,
+    #[command(flatten)]
+    transport: super::serve::TransportArgs,
+    /// How long each call waits for its reply, in milliseconds.
+    #[arg(long, default_value_t = 30_000)]
+    timeout_ms: u64,
+}
+
+#[derive(Debug, clap::Args)]
 struct RunCaseArgs {
     #[command(flatten)]
     target: Target,
@@ -145,6 +163,7 @@ struct RunCaseArgs {
 pub fn run(args: Args) -> ExitCode {
     match args.command {
         PluginCommand::Check(args) => check(args),
+        PluginCommand::CheckRemote(args) => check_remote(args),
         PluginCommand::RunCase(args) => run_case(args),
     }
 }
@@ -189,6 +208,40 @@ fn check(args: CheckArgs) -> ExitCode {
         );
         conformance::run_suite(&options, |case| runner.run(case))
     };
+    print_report(&report)
+}
+
+fn check_remote(args: CheckRemoteArgs) -> ExitCode {
+    let opened = pvla_executors::remote::check_world_key(&args.key)
+        .map_err(|e| e.to_string())
+        .and_then(|()| args.transport.settings())
+        .and_then(|settings| {
+            pvla_executors::remote::BlockingTransport::open(&settings)
+                .map_err(|e| format!("cannot open the transport: {e}"))
+        });
+    let transport = match opened {
+        Ok(transport) => std::sync::Arc::new(transport),
+        Err(message) => {
+            eprintln!("pvla plugin check-remote: {message}");
+            return ExitCode::from(2);
+        }
+    };
+    println!(
+        "pvla plugin check-remote {} over {} (calls time out after {} ms)",
+        args.key,
+        transport.backend(),
+        args.timeout_ms
+    );
+    let report = conformance::run_remote_world_suite(
+        &args.key,
+        &transport,
+        Duration::from_millis(args.timeout_ms),
+    );
+    print_report(&report)
+}
+
+/// The table, the counts, and success when no case failed.
+fn print_report(report: &conformance::ConformanceReport) -> ExitCode {
     print!("{}", report.table());
     println!(
         "{} cases, {} passed, {} skipped, {} failed",

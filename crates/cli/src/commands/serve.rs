@@ -48,12 +48,20 @@ struct Common {
     /// Refuse a plugin file unless its sha256 is this (64 hex digits).
     #[arg(long)]
     sha256: Option<String>,
-    /// The transport to serve on.
-    #[arg(long, value_enum, default_value = "zenoh")]
-    transport: TransportKind,
     /// The key to serve under: `pvla/executor/<name>` or `pvla/world/<name>`.
     #[arg(long)]
     key: String,
+    #[command(flatten)]
+    transport: TransportArgs,
+}
+
+/// Which transport to open, and its endpoints (`pvla serve-*`, `pvla plugin
+/// check-remote`).
+#[derive(Debug, clap::Args)]
+pub struct TransportArgs {
+    /// The transport to use.
+    #[arg(long, value_enum, default_value = "zenoh")]
+    transport: TransportKind,
     /// Zenoh endpoints to listen on (repeatable), e.g. `tcp/127.0.0.1:7447`.
     #[arg(long)]
     listen: Vec<String>,
@@ -96,7 +104,7 @@ fn prepare(common: &Common) -> Result<(serde_json::Value, Arc<BlockingTransport>
     if !config.is_object() {
         return Err(format!("--config must be a JSON object, got {config}"));
     }
-    let settings = transport_settings(common)?;
+    let settings = common.transport.settings()?;
     let transport = Arc::new(
         BlockingTransport::open(&settings)
             .map_err(|e| format!("cannot open the transport: {e}"))?,
@@ -148,36 +156,42 @@ fn park() -> ! {
     }
 }
 
-fn transport_settings(args: &Common) -> Result<TransportConfig, String> {
-    match args.transport {
-        TransportKind::Zenoh => {
-            if args.lcm_url.is_some() {
-                return Err("--lcm-url applies only to --transport lcm".to_string());
+impl TransportArgs {
+    /// The transport settings these flags name.
+    pub fn settings(&self) -> Result<TransportConfig, String> {
+        let args = self;
+        match args.transport {
+            TransportKind::Zenoh => {
+                if args.lcm_url.is_some() {
+                    return Err("--lcm-url applies only to --transport lcm".to_string());
+                }
+                Ok(TransportConfig {
+                    kind: Backend::Zenoh,
+                    zenoh: ZenohConfig {
+                        listen: args.listen.clone(),
+                        connect: args.connect.clone(),
+                        config_file: None,
+                        multicast_scouting: false,
+                    },
+                    lcm: LcmConfig::default(),
+                })
             }
-            Ok(TransportConfig {
-                kind: Backend::Zenoh,
-                zenoh: ZenohConfig {
-                    listen: args.listen.clone(),
-                    connect: args.connect.clone(),
-                    config_file: None,
-                    multicast_scouting: false,
-                },
-                lcm: LcmConfig::default(),
-            })
-        }
-        TransportKind::Lcm => {
-            if !args.listen.is_empty() || !args.connect.is_empty() {
-                return Err("--listen and --connect apply only to --transport zenoh".to_string());
+            TransportKind::Lcm => {
+                if !args.listen.is_empty() || !args.connect.is_empty() {
+                    return Err(
+                        "--listen and --connect apply only to --transport zenoh".to_string()
+                    );
+                }
+                Ok(TransportConfig {
+                    kind: Backend::Lcm,
+                    zenoh: ZenohConfig::default(),
+                    lcm: args
+                        .lcm_url
+                        .clone()
+                        .map(|url| LcmConfig { url })
+                        .unwrap_or_default(),
+                })
             }
-            Ok(TransportConfig {
-                kind: Backend::Lcm,
-                zenoh: ZenohConfig::default(),
-                lcm: args
-                    .lcm_url
-                    .clone()
-                    .map(|url| LcmConfig { url })
-                    .unwrap_or_default(),
-            })
         }
     }
 }

@@ -77,6 +77,23 @@ impl RemoteWorld {
         self.link.timeout
     }
 
+    /// Sends `command` without checking it first, for the conformance
+    /// cases that test whether the server refuses what the client would not
+    /// send.
+    pub(crate) fn apply_unchecked(
+        &mut self,
+        command: &Command,
+    ) -> Result<ApplyReport, ExecutorError> {
+        let message = Message::Command(CommandMsg {
+            header: Header::now("base_link"),
+            command: command.clone(),
+        });
+        match self.link.call("apply", &message)? {
+            Message::ApplyReport(r) => Ok(r.report),
+            other => Err(self.link.unexpected("apply", "an apply_report", &other)),
+        }
+    }
+
     /// Asks the server for its description now.
     pub fn fetch_description(&self) -> Result<WorldDescription, ExecutorError> {
         describe(&self.link)
@@ -126,14 +143,7 @@ impl World for RemoteWorld {
         command
             .validate()
             .map_err(|e| ExecutorError::InvalidRequest(e.to_string()))?;
-        let message = Message::Command(CommandMsg {
-            header: Header::now("base_link"),
-            command: command.clone(),
-        });
-        match self.link.call("apply", &message)? {
-            Message::ApplyReport(r) => Ok(r.report),
-            other => Err(self.link.unexpected("apply", "an apply_report", &other)),
-        }
+        self.apply_unchecked(command)
     }
 
     fn evaluate(&mut self) -> Result<Evaluation, ExecutorError> {
