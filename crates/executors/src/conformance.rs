@@ -1129,7 +1129,7 @@ fn check_world_calls<W: WorldUnderTest>(
             let (bad, what) = nan_command(kind, &description, &observation.robot)?;
             match world.apply_unchecked(&bad) {
                 Ok(_) => return Err(format!("applied a {kind} command with {what}")),
-                Err(ExecutorError::InvalidRequest(_)) => {}
+                Err(e) if refused_as_invalid(&e) => {}
                 Err(e) => {
                     return Err(format!(
                         "refused a {kind} command with {what}, but not as an invalid request: {e}"
@@ -1299,6 +1299,21 @@ fn arm_positions(
         })
         .collect::<Result<Vec<_>, _>>()?;
     Ok((description.joint_names.clone(), positions))
+}
+
+/// Whether `e` refuses a request as invalid: in process or through a plugin
+/// an [`ExecutorError::InvalidRequest`], from a world served over a
+/// transport its `invalid_request` error reply (which the client carries as
+/// [`ExecutorError::Remote`], the server's message after the kind).
+fn refused_as_invalid(e: &ExecutorError) -> bool {
+    match e {
+        ExecutorError::InvalidRequest(_) => true,
+        #[cfg(feature = "remote")]
+        ExecutorError::Remote { message, .. } => {
+            message.starts_with(&format!("{}:", pvla_transport::ErrorKind::InvalidRequest))
+        }
+        _ => false,
+    }
 }
 
 /// A small valid command of `kind`: hold the current joints for two rows, open

@@ -157,14 +157,14 @@ fn libero_sidecar_serves_the_world_protocol() {
     assert_eq!(o.fields["source"], "the black bowl");
     assert_eq!(o.fields["goal"], "the plate");
     assert_eq!(o.fields["bddl_goal"], "(On akita_black_bowl_1 plate_1)");
-    assert_eq!(o.camera, d.camera, "the description's camera is this scene's");
+    assert_eq!(
+        o.camera, d.camera,
+        "the description's camera is this scene's"
+    );
     assert_eq!(o.robot.joint_names.len(), 9, "7 arm joints, 2 fingers");
     let tool = o.robot.end_effector.unwrap();
     // The Panda starts above the table, in front of its base.
-    assert!(
-        tool.position[0] > 0.2 && tool.position[2] > 0.1,
-        "{tool:?}"
-    );
+    assert!(tool.position[0] > 0.2 && tool.position[2] > 0.1, "{tool:?}");
     // LIBERO's table top is 0.9 m above the floor, the robot base 0.912 m:
     // the depth image lifts the table to z = -0.012 m in the robot frame.
     let z = table_height(&o);
@@ -178,7 +178,9 @@ fn libero_sidecar_serves_the_world_protocol() {
 
     // apply: a zero delta, then the gripper both ways.
     let report = timed("apply 1 zero end-effector delta", || {
-        world.apply(&deltas(vec![[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]])).unwrap()
+        world
+            .apply(&deltas(vec![[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]]))
+            .unwrap()
     });
     assert!((report.time_s - 0.05).abs() < 1e-9, "{}", report.time_s);
     assert!(!report.episode_over);
@@ -191,7 +193,10 @@ fn libero_sidecar_serves_the_world_protocol() {
             .unwrap()
     });
     let up = chunk.robot.end_effector.unwrap().position[2] - tool.position[2];
-    assert!(up > 0.01, "20 steps of +1 cm along z raised the tool {up} m");
+    assert!(
+        up > 0.01,
+        "20 steps of +1 cm along z raised the tool {up} m"
+    );
     let closed = timed("apply gripper close", || {
         world
             .apply(&Command::Gripper(GripperCommand {
@@ -262,12 +267,13 @@ fn libero_sidecar_serves_the_world_protocol() {
         "0.05 m",
     );
     refused(
-        world.apply(&Command::JointTrajectory(JointTrajectory {
-            joint_names: d.joint_names.clone(),
-            dt: 0.1,
-            positions: vec![o.robot.positions[..7].to_vec()],
-        }))
-        .map(|_| ()),
+        world
+            .apply(&Command::JointTrajectory(JointTrajectory {
+                joint_names: d.joint_names.clone(),
+                dt: 0.1,
+                positions: vec![o.robot.positions[..7].to_vec()],
+            }))
+            .map(|_| ()),
         "not joint_trajectory",
     );
     refused(
