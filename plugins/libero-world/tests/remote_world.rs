@@ -222,7 +222,7 @@ fn libero_sidecar_serves_the_world_protocol() {
     let e = world.evaluate().unwrap();
     assert!(!e.success);
     assert_eq!(e.failure.as_ref().unwrap().stage, FailureStage::Grasp);
-    assert_eq!(e.facts["goal_met"], false);
+    assert!(!e.facts["goal_met"], "{e:?}");
     eprintln!("evaluation after reset: {e:?}");
 
     // Refusals. A NaN command: the client refuses it before it leaves...
