@@ -365,17 +365,11 @@ pub fn run_suite(
     };
     let mut results = Vec::new();
     for kind in kinds {
-        let cases = Case::of(kind);
-        let first = runner(cases[0]);
-        let loaded = first.ok();
-        results.push(first);
-        for &case in &cases[1..] {
-            results.push(if loaded {
-                runner(case)
-            } else {
-                CaseResult::failed(case, "not run: the plugin did not load")
-            });
-        }
+        results.extend(run_gated(
+            Case::of(kind),
+            &mut runner,
+            "not run: the plugin did not load",
+        ));
     }
     ConformanceReport {
         target: options.plugin.display().to_string(),
@@ -1208,20 +1202,38 @@ pub fn run_remote_world_suite(
             detail,
         }
     };
-    let first = run(REMOTE_WORLD[0]);
-    let reached = first.ok();
-    let mut results = vec![first];
-    for &case in &REMOTE_WORLD[1..] {
-        results.push(if reached {
-            run(case)
-        } else {
-            CaseResult::failed(case, "not run: the world did not answer `describe`")
-        });
-    }
     ConformanceReport {
         target: key.to_string(),
-        results,
+        results: run_gated(
+            &REMOTE_WORLD,
+            run,
+            "not run: the world did not answer `describe`",
+        ),
     }
+}
+
+/// Runs `cases` in order; when the first fails (the plugin did not load, the
+/// world did not answer), the rest are reported as failed with `why_not`
+/// instead of being run.
+fn run_gated(
+    cases: &[Case],
+    mut run: impl FnMut(Case) -> CaseResult,
+    why_not: &str,
+) -> Vec<CaseResult> {
+    let Some((&first, rest)) = cases.split_first() else {
+        return Vec::new();
+    };
+    let first = run(first);
+    let gate_open = first.ok();
+    let mut results = vec![first];
+    results.extend(rest.iter().map(|&case| {
+        if gate_open {
+            run(case)
+        } else {
+            CaseResult::failed(case, why_not)
+        }
+    }));
+    results
 }
 
 fn first_episode(description: &WorldDescription) -> Result<EpisodeSpec, String> {
