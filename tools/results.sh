@@ -60,6 +60,10 @@ mkdir -p "$OUT/oracle"
 "$P" sim oracle --task all --seed 7 --episodes 96 | tee "$OUT/oracle/seed_7.txt"
 "$P" sim oracle --task all --grasp-hint | tee "$OUT/oracle/canonical_grasp_hint.txt"
 "$P" sim oracle --task instructed | tee "$OUT/oracle/instructed.txt"
+# The same with the Cartesian planner (end-effector deltas through the
+# sim's controller, the executor LIBERO's Panda uses), and the main job with it.
+"$P" sim oracle --task all --executor cartesian-planner --collision none | tee "$OUT/oracle/canonical_cartesian.txt"
+run cartesian examples/bridge_widowx_cartesian.toml
 
 # The pure C executor (examples/c-plugin/cartesian_pick_place.c) against the
 # widowx-sim world, on the main contract.

@@ -12,6 +12,11 @@
 //!   through a small convolutional skip at the heatmap's resolution (a U-Net
 //!   style shortcut): F_vis alone is one vector per 16x16 patch, too coarse
 //!   for a contact point on a spoon handle a few pixels wide.
+//!   With `ofg_match_maps = m > 0` (our extension) m maps
+//!   `M_k(i, j) = <W_m,k g, F_vis(i, j)> / sqrt(C)` join F' at the decoder's
+//!   input: FiLM scales each channel alike at every location, so on its own
+//!   it can say which features matter but not which of two similar objects is
+//!   meant; a match map scores each patch against the query directly.
 //!   The peak (i*, j*) maps to (j*/(W_o-1), i*/(H_o-1)).
 //! * [`VtgHead`]: T learned waypoint queries plus fixed sinusoidal temporal
 //!   encodings attend H_mm directly; `tau_t = sigmoid(W_tau z_t + b_tau)`.
@@ -26,6 +31,7 @@
 //! `conv2.{weight [c, c, 3, 3], bias}`, `out.{weight [1, c, 1, 1], bias [1]}`,
 //! and with a pixel skip of k channels `pixel_stem.{weight [k, 3, 3, 3], bias}`,
 //! `pixel_conv.{weight [k, k, 3, 3], bias}`, `fuse.{weight [c, c + k, 3, 3], bias}`;
+//! with m query match maps `match.weight` [m C, d] and `conv1.weight` [c, C + m, 3, 3];
 //! vtg: `queries` [T, d_v], `w_q.weight` [d_v, d_v], `w_k.weight`, `w_v.weight`
 //! [d_v, D], `proj.{weight [2, d_v], bias [2]}`.
 
@@ -70,6 +76,15 @@ pub struct HeadsConfig {
     /// Channels of its pixel skip (0: none); as `ofg_pixel_channels`.
     #[serde(default)]
     pub pointing_pixel_channels: usize,
+    /// Query match maps of the OFG decoder (0: none, FiLM only; our
+    /// extension): k maps `<W_m,k g, F_vis(i, j)>` that score each patch
+    /// against the query, so the words can say *where*, not only which
+    /// channels matter (FiLM is the same at every location).
+    #[serde(default)]
+    pub ofg_match_maps: usize,
+    /// As `ofg_match_maps`, for Pointing's pixel path.
+    #[serde(default)]
+    pub pointing_match_maps: usize,
 }
 
 fn default_decoder_channels() -> usize {
@@ -89,6 +104,8 @@ impl Default for HeadsConfig {
             pointing_upsample: 0,
             pointing_channels: default_decoder_channels(),
             pointing_pixel_channels: 0,
+            ofg_match_maps: 0,
+            pointing_match_maps: 0,
         }
     }
 }
@@ -169,6 +186,7 @@ impl PointingHead {
                     channels: cfg.pointing_channels,
                     upsample,
                     pixel_channels: cfg.pointing_pixel_channels,
+                    match_maps: cfg.pointing_match_maps,
                 },
                 vb.pp("heatmap"),
             )?)),
@@ -281,12 +299,17 @@ struct DecoderSize {
     upsample: usize,
     /// Channels of the pixel skip (0: none).
     pixel_channels: usize,
+    /// Query match maps (0: none).
+    match_maps: usize,
 }
 
-/// FiLM-modulated convolutional heatmap decoder (OFG's, and Pointing's pixel path).
+/// FiLM-modulated convolutional heatmap decoder (OFG's, and Pointing's pixel
+/// path), optionally with query match maps beside the modulated features.
 #[derive(Debug, Clone)]
 struct HeatmapDecoder {
     film: Linear,
+    matcher: Option<Linear>,
+    match_maps: usize,
     conv1: Conv2d,
     conv2: Conv2d,
     out: Conv2d,
@@ -304,7 +327,16 @@ impl HeatmapDecoder {
         let c = size.channels;
         Ok(Self {
             film: candle_nn::linear(size.query, 2 * size.visual, vb.pp("film"))?,
-            conv1: candle_nn::conv2d(size.visual, c, 3, pad, vb.pp("conv1"))?,
+            matcher: match size.match_maps {
+                0 => None,
+                k => Some(candle_nn::linear_no_bias(
+                    size.query,
+                    k * size.visual,
+                    vb.pp("match"),
+                )?),
+            },
+            match_maps: size.match_maps,
+            conv1: candle_nn::conv2d(size.visual + size.match_maps, c, 3, pad, vb.pp("conv1"))?,
             conv2: candle_nn::conv2d(c, c, 3, pad, vb.pp("conv2"))?,
             pixel_skip: match size.pixel_channels {
                 0 => None,
@@ -351,7 +383,15 @@ impl HeatmapDecoder {
         let film = self.film.forward(pooled)?.reshape((b, 2 * c, 1, 1))?;
         let gamma = (film.narrow(1, 0, c)? + 1.0)?;
         let beta = film.narrow(1, c, c)?;
-        let f = visual.broadcast_mul(&gamma)?.broadcast_add(&beta)?;
+        let mut f = visual.broadcast_mul(&gamma)?.broadcast_add(&beta)?;
+        if let Some(matcher) = &self.matcher {
+            // [B, k, C] x [B, C, h w] -> [B, k, h, w], scaled as attention scores.
+            let k = self.match_maps;
+            let m = matcher.forward(pooled)?.reshape((b, k, c))?;
+            let maps = (m.matmul(&visual.reshape((b, c, h * w))?)? / (c as f64).sqrt())?
+                .reshape((b, k, h, w))?;
+            f = Tensor::cat(&[&f, &maps], 1)?;
+        }
         let x = self.conv1.forward(&f)?.gelu_erf()?;
         let x = x.upsample_nearest2d(h * self.upsample, w * self.upsample)?;
         let mut x = self.conv2.forward(&x)?.gelu_erf()?;
@@ -396,6 +436,7 @@ impl OfgHead {
                     channels: cfg.ofg_channels,
                     upsample: cfg.ofg_upsample,
                     pixel_channels: cfg.ofg_pixel_channels,
+                    match_maps: cfg.ofg_match_maps,
                 },
                 vb,
             )?,
@@ -699,6 +740,63 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("6x8"), "{e}");
+    }
+
+    #[test]
+    fn match_maps_let_the_query_choose_the_location() {
+        // Two patches carry different features; FiLM is held at identity, so
+        // only the match maps tell the decoder which query asks for which.
+        let dev = Device::Cpu;
+        let cfg = HeadsConfig {
+            ofg_upsample: 1,
+            ofg_channels: 8,
+            ofg_match_maps: 2,
+            ..HeadsConfig::default()
+        };
+        let map = candle_nn::VarMap::new();
+        let vb = VarBuilder::from_varmap(&map, DType::F32, &dev);
+        let head = OfgHead::new(&cfg, 4, 6, vb).unwrap();
+        let trained: Vec<candle_core::Var> = {
+            let data = map.data().lock().unwrap();
+            assert_eq!(data["match.weight"].dims(), [12, 4]);
+            assert_eq!(data["conv1.weight"].dims(), [8, 8, 3, 3]);
+            data.iter()
+                .filter(|(k, _)| !k.starts_with("film."))
+                .map(|(_, v)| v.clone())
+                .collect()
+        };
+        for (k, v) in map.data().lock().unwrap().iter() {
+            if k.starts_with("film.") {
+                v.set(&v.zeros_like().unwrap()).unwrap();
+            }
+        }
+        let mut f = vec![0f32; 2 * 6 * 12];
+        for b in 0..2 {
+            f[b * 72] = 1.0; // channel 0 at patch (0, 0)
+            f[b * 72 + 12 + 11] = 1.0; // channel 1 at patch (2, 3)
+        }
+        let visual = Tensor::from_vec(f, (2, 6, 3, 4), &dev).unwrap();
+        let queries = Tensor::new(&[[1f32, 0., 0., 0.], [0., 1., 0., 0.]], &dev).unwrap();
+        // Query 0 asks for patch (0, 0) = cell 0, query 1 for patch (2, 3) = cell 11.
+        let target = Tensor::new(&[0u32, 11], &dev).unwrap();
+        let mut opt = candle_nn::AdamW::new(
+            trained,
+            candle_nn::ParamsAdamW {
+                lr: 0.05,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        use candle_nn::Optimizer;
+        for _ in 0..200 {
+            let logits = head.forward(&visual, &queries, None).unwrap();
+            let logp = candle_nn::ops::log_softmax(&logits.reshape((2, 12)).unwrap(), 1).unwrap();
+            let loss = candle_nn::loss::nll(&logp, &target).unwrap();
+            opt.backward_step(&loss).unwrap();
+        }
+        let logits = head.forward(&visual, &queries, None).unwrap();
+        let peaks = heatmap_peaks(&logits).unwrap();
+        assert_eq!(peaks, vec![[0.0, 0.0], [1.0, 1.0]], "{logits}");
     }
 
     #[test]

@@ -472,15 +472,31 @@ impl MotionPlanner {
     }
 }
 
-impl PickPlace {
-    /// Reads the PICK target with its grasp, the PLACE target and the
-    /// collision world of step 0 of `request`; `executor` names the caller
-    /// in errors, `model` is the robot whose joints the request reports.
+/// Where a top-down pick-and-place goes, from the slot targets alone: what
+/// every pick-and-place executor reads the same way (this one, the
+/// Cartesian planner of `plugins/cartesian-planner`, the `openpi` handoff).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PickPlaceTargets {
+    /// The grasp's pinch point (the tool goes to `grasp_z` above it).
+    pub pinch: DVec3,
+    /// Yaw of the top-down grasp: the PICK slot's orientation, else the
+    /// grasp's.
+    pub yaw: f64,
+    /// Height of the tool at the grasp, at least 2 mm above the support.
+    pub grasp_z: f64,
+    /// The PLACE point.
+    pub place: DVec3,
+    /// Height of the tool when the held object is released above `place`.
+    pub release_z: f64,
+}
+
+impl PickPlaceTargets {
+    /// Reads the PICK target with its grasp and the PLACE target of
+    /// `request`; `executor` names the caller in errors.
     pub fn from_request(
         executor: &str,
-        model: &RobotModel,
         request: &ExecuteRequest,
-    ) -> Result<PickPlace, ExecutorError> {
+    ) -> Result<PickPlaceTargets, ExecutorError> {
         let pick = slot(executor, request, "pick")?;
         let place = slot(executor, request, "place")?;
         let grasp: &GraspPose = pick.grasp.as_ref().ok_or_else(|| {
@@ -517,8 +533,28 @@ impl PickPlace {
         let grasp_z = pinch.z.max(grasp.support_z + MIN_EE_HEIGHT);
         // How far the pinch sits above the held object's bottom (the support).
         let held_offset = (grasp_z - grasp.support_z).max(0.0);
-        let place_p = DVec3::from_array(place.position);
-        let release_z = (place_p.z + held_offset + RELEASE_GAP).max(MIN_EE_HEIGHT);
+        let place = DVec3::from_array(place.position);
+        let release_z = (place.z + held_offset + RELEASE_GAP).max(MIN_EE_HEIGHT);
+        Ok(PickPlaceTargets {
+            pinch,
+            yaw,
+            grasp_z,
+            place,
+            release_z,
+        })
+    }
+}
+
+impl PickPlace {
+    /// Reads the PICK target with its grasp, the PLACE target and the
+    /// collision world of step 0 of `request`; `executor` names the caller
+    /// in errors, `model` is the robot whose joints the request reports.
+    pub fn from_request(
+        executor: &str,
+        model: &RobotModel,
+        request: &ExecuteRequest,
+    ) -> Result<PickPlace, ExecutorError> {
+        let t = PickPlaceTargets::from_request(executor, request)?;
         let start = arm_joints(executor, model, &request.robot)?;
         let obstacles = without_robot(executor, model, &start, &request.collision.obstacles)?;
         let near = |p: DVec3, margin: f64| -> Vec<usize> {
@@ -529,14 +565,14 @@ impl PickPlace {
                 .map(|(i, _)| i)
                 .collect()
         };
-        let source = near(pinch, SOURCE_MARGIN);
-        let goal = near(place_p, GOAL_MARGIN);
+        let source = near(t.pinch, SOURCE_MARGIN);
+        let goal = near(t.place, GOAL_MARGIN);
         Ok(PickPlace {
-            pinch,
-            yaw,
-            grasp_z,
-            place: place_p,
-            release_z,
+            pinch: t.pinch,
+            yaw: t.yaw,
+            grasp_z: t.grasp_z,
+            place: t.place,
+            release_z: t.release_z,
             source,
             goal,
             obstacles,

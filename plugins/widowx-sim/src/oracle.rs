@@ -11,7 +11,7 @@
 //! would: the grasp (yaw, centring, height) comes from perception.
 
 use glam::DVec3;
-use pvla_executors::{DriveLimits, DriveReport, World, drive};
+use pvla_executors::{DriveLimits, DriveReport, Executor, World, drive};
 use pvla_geometry::GraspOptions;
 use pvla_geometry::boundary::{
     camera_of, collision_from_observation, grasp_from_observation, tabletop_obstacle_options,
@@ -19,7 +19,6 @@ use pvla_geometry::boundary::{
 use pvla_interface::{
     CollisionSource, CollisionWorld, EpisodeSpec, Failure, FailureStage, GeometryKind, SlotTarget,
 };
-use pvla_motion_planner::MotionPlanner;
 
 use crate::SimError;
 use crate::episode::{Episode, GOAL, SOURCE};
@@ -121,7 +120,7 @@ pub fn projected_targets(
 /// [`run_with_targets`].
 pub fn run_episode(
     world: &mut WidowXWorld,
-    planner: &mut MotionPlanner,
+    planner: &mut dyn Executor,
     spec: &EpisodeSpec,
     collision: CollisionSource,
 ) -> Result<OracleResult, SimError> {
@@ -145,7 +144,7 @@ pub fn run_episode(
 /// collision world, then the same drive loop `pvla run` uses.
 pub fn run_with_targets(
     world: &mut dyn World,
-    planner: &mut MotionPlanner,
+    planner: &mut dyn Executor,
     spec: &EpisodeSpec,
     targets: &ProjectedTargets,
     collision: CollisionSource,

@@ -4,7 +4,6 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use pvla_interface::{CollisionSource, EpisodeSpec, FailureStage, MAX_JSON_SAFE_SEED};
-use pvla_motion_planner::{MotionPlanner, PlannerConfig};
 use pvla_widowx_sim::camera::simpler_camera;
 use pvla_widowx_sim::episode::Episode;
 use pvla_widowx_sim::oracle;
@@ -48,6 +47,15 @@ pub enum SimCommand {
         /// Where the planner's obstacles come from: depth, simulator or none.
         #[arg(long, default_value = "depth")]
         collision: String,
+        /// The built-in executor that moves the arm: `motion-planner` (joint
+        /// trajectories) or `cartesian-planner` (end-effector deltas through
+        /// the sim's end-effector controller).
+        #[arg(long, default_value = pvla_motion_planner::NAME)]
+        executor: String,
+        /// The executor's config table as JSON (default: `{}`; for
+        /// `cartesian-planner`, the WidowX 250s tool axes).
+        #[arg(long)]
+        executor_config: Option<String>,
     },
     /// Render one canonical episode's first frame: RGB and a depth picture
     /// (`<out stem>_depth.png`).
@@ -73,7 +81,16 @@ pub fn run(args: Args) -> ExitCode {
             episodes,
             grasp_hint,
             collision,
-        } => run_oracle(&task, seed, episodes, grasp_hint, &collision),
+            executor,
+            executor_config,
+        } => run_oracle(
+            &task,
+            seed,
+            episodes,
+            grasp_hint,
+            &collision,
+            (&executor, executor_config.as_deref()),
+        ),
         SimCommand::Render {
             task,
             episode,
@@ -107,12 +124,34 @@ fn tasks(key: &str) -> Result<Vec<SuiteTask>, SimError> {
     }
 }
 
+/// The executor `pvla sim oracle` drives: its name and config.
+fn oracle_executor(
+    name: &str,
+    config: Option<&str>,
+) -> Result<Box<dyn pvla_executors::Executor>, SimError> {
+    let config = match config {
+        Some(text) => serde_json::from_str(text).map_err(|e| {
+            SimError::InvalidArgument(format!("--executor-config is not a JSON table: {e}"))
+        })?,
+        // This command's robot is always the WidowX 250s: its tool frame
+        // (`ee_gripper_link`) points x out of the gripper and closes along y.
+        None if name == pvla_cartesian_planner::NAME => serde_json::json!({
+            "approach_axis": [1.0, 0.0, 0.0],
+            "closing_axis": [0.0, 1.0, 0.0],
+        }),
+        None => serde_json::Value::Null,
+    };
+    pvla_executors::create_builtin(name, &config)
+        .map_err(|e| SimError::InvalidArgument(format!("--executor {name}: {e}")))
+}
+
 fn run_oracle(
     key: &str,
     seed: Option<u64>,
     episodes: u32,
     grasp_hint: bool,
     collision: &str,
+    (executor, executor_config): (&str, Option<&str>),
 ) -> Result<ExitCode, SimError> {
     if seed.is_some() && episodes == 0 {
         return Err(SimError::InvalidArgument(
@@ -142,7 +181,7 @@ fn run_oracle(
         None => println!("canonical layouts: {EPISODES_PER_TASK} per task"),
     }
     println!(
-        "world widowx-sim, executor motion-planner, grasps from {}, collision world from {collision}",
+        "world widowx-sim, executor {executor}, grasps from {}, collision world from {collision}",
         if grasp_hint {
             "simulator [DEBUG AID: not a reported figure]"
         } else {
@@ -157,8 +196,7 @@ fn run_oracle(
         grasp_hint,
         ..SimConfig::default()
     })?;
-    let mut planner = MotionPlanner::new(PlannerConfig::default())
-        .map_err(|e| SimError::InvalidArgument(e.to_string()))?;
+    let mut planner = oracle_executor(executor, executor_config)?;
     for task in tasks(key)? {
         let specs: Vec<EpisodeSpec> = match seed {
             Some(seed) => (0..episodes)
@@ -180,7 +218,7 @@ fn run_oracle(
         for spec in &specs {
             results.push(oracle::run_episode(
                 &mut world,
-                &mut planner,
+                planner.as_mut(),
                 spec,
                 collision,
             )?);
