@@ -26,13 +26,17 @@
 //! controller holds); stopped further away, or not there after
 //! `max_calls_per_segment` calls, the episode fails at that segment's stage.
 //!
+//! At the grasp the tool is turned about the vertical to the grasp's yaw,
+//! keeping the tilt it starts with (`orientation = "keep_tilt"`, the
+//! default), or turned exactly top-down (`"top_down"`).
+//!
 //! It avoids no obstacles (it describes no `collision_aware` capability):
 //! moves between the approach and transfer heights are straight lines in
 //! the free space above the table, which is what LIBERO's pick-and-place
 //! scenes and the Bridge tasks leave free. The tool frame is the robot's:
 //! `approach_axis` is the tool-frame axis that points out of the gripper
 //! (down, at a top-down grasp) and `closing_axis` the one the jaws close
-//! along; the WidowX 250s (`ee_gripper_link`) has `[1, 0, 0]` and
+//! along (`approach_axis` is used by `"top_down"` only); the WidowX 250s (`ee_gripper_link`) has `[1, 0, 0]` and
 //! `[0, 1, 0]`, LIBERO's Panda (`gripper0_grip_site`) `[0, 0, 1]` and
 //! `[0, 1, 0]`.
 
@@ -53,9 +57,22 @@ pub const NAME: &str = "cartesian-planner";
 /// A move has stopped when a call brought the tool less than this much closer.
 const STOPPED_M: f64 = 0.001;
 
+/// How the tool is oriented at the grasp (and kept through the carry).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GraspOrientation {
+    /// The start orientation turned about the vertical to the grasp's yaw:
+    /// the tilt the arm starts with is kept (`"keep_tilt"`, the default; a
+    /// 6-joint WidowX reaches far layouts only with its natural tilt).
+    KeepTilt,
+    /// Exactly top-down, the approach axis pointing down (`"top_down"`).
+    TopDown,
+}
+
 /// Settings from the pipeline's `[executor] config` table.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CartesianConfig {
+    /// How the tool is oriented at the grasp.
+    pub orientation: GraspOrientation,
     /// Tool-frame axis pointing out of the gripper (unit).
     pub approach_axis: DVec3,
     /// Tool-frame axis the jaws close along (unit, perpendicular to `approach_axis`).
@@ -87,7 +104,8 @@ pub struct CartesianConfig {
 
 impl CartesianConfig {
     /// The keys [`CartesianConfig::from_json`] reads.
-    pub const KEYS: [&str; 13] = [
+    pub const KEYS: [&str; 14] = [
+        "orientation",
         "approach_axis",
         "closing_axis",
         "approach_height_m",
@@ -104,7 +122,7 @@ impl CartesianConfig {
     ];
 
     /// A configuration for a robot with these tool axes and the defaults
-    /// for everything else (8 cm approach, 10 cm lift, 10 cm/s, 5 cm/s
+    /// for everything else (the start tilt kept, 8 cm approach, 10 cm lift, 10 cm/s, 5 cm/s
     /// carrying, 1 rad/s,
     /// 20 Hz, 10 rows a call, 5 mm and 0.05 rad, settled within 2 cm, 60
     /// calls a move).
@@ -132,6 +150,7 @@ impl CartesianConfig {
             )));
         }
         Ok(CartesianConfig {
+            orientation: GraspOrientation::KeepTilt,
             approach_axis: a,
             closing_axis: c,
             approach_height_m: 0.08,
@@ -192,6 +211,18 @@ impl CartesianConfig {
             };
             let number = match key.as_str() {
                 "approach_axis" | "closing_axis" => continue,
+                "orientation" => {
+                    out.orientation = match value.as_str() {
+                        Some("keep_tilt") => GraspOrientation::KeepTilt,
+                        Some("top_down") => GraspOrientation::TopDown,
+                        _ => {
+                            return Err(ExecutorError::InvalidConfig(format!(
+                                "{NAME} config `orientation` must be \"keep_tilt\" or \"top_down\", got {value}"
+                            )));
+                        }
+                    };
+                    continue;
+                }
                 "rows_per_call" => {
                     out.rows_per_call = count()?;
                     continue;
@@ -299,6 +330,19 @@ impl CartesianConfig {
         } else {
             b
         }
+    }
+
+    /// `current` turned about the vertical until its jaws close along the
+    /// grasp's yaw (or yaw + pi, whichever is nearer): the tilt the arm
+    /// starts with is kept.
+    pub fn yaw_only_orientation(&self, yaw: f64, current: DQuat) -> DQuat {
+        let c = current * self.closing_axis;
+        let now = (-c.x).atan2(c.y);
+        let mut d = (yaw - now).rem_euclid(std::f64::consts::PI);
+        if d > std::f64::consts::FRAC_PI_2 {
+            d -= std::f64::consts::PI;
+        }
+        (DQuat::from_rotation_z(d) * current).normalize()
     }
 }
 
@@ -545,7 +589,12 @@ impl Executor for CartesianPlanner {
             let targets = PickPlaceTargets::from_request(NAME, request)?;
             let current = DQuat::from_array(tool.orientation_xyzw).normalize();
             self.episode = Some(Episode {
-                orientation: self.cfg.grasp_orientation(targets.yaw, current),
+                orientation: match self.cfg.orientation {
+                    GraspOrientation::KeepTilt => {
+                        self.cfg.yaw_only_orientation(targets.yaw, current)
+                    }
+                    GraspOrientation::TopDown => self.cfg.grasp_orientation(targets.yaw, current),
+                },
                 targets,
                 next: 0,
                 calls: 0,
@@ -659,6 +708,30 @@ mod tests {
         let a = cfg.grasp_orientation(0.3, DQuat::IDENTITY);
         let flipped = DQuat::from_rotation_z(std::f64::consts::PI) * a;
         assert!(cfg.grasp_orientation(0.3, flipped).angle_between(flipped) < 1e-9);
+    }
+
+    #[test]
+    fn keep_tilt_turns_about_the_vertical_only() {
+        let cfg = widowx();
+        let start = DQuat::from_rotation_z(0.3) * DQuat::from_rotation_y(1.2);
+        for yaw in [-1.4, -0.2, 0.0, 0.9, 1.5] {
+            let q = cfg.yaw_only_orientation(yaw, start);
+            // The tilt is the start's: the approach axis keeps its height.
+            assert!(((q * DVec3::X).z - (start * DVec3::X).z).abs() < 1e-12);
+            let c = q * DVec3::Y;
+            let k = DVec3::new(-f64::sin(yaw), yaw.cos(), 0.0);
+            let horizontal = DVec3::new(c.x, c.y, 0.0).normalize();
+            assert!(horizontal.cross(k).length() < 1e-9, "{yaw}: {c}");
+            // The nearer of yaw and yaw + pi: at most a quarter turn.
+            assert!(q.angle_between(start) <= std::f64::consts::FRAC_PI_2 + 1e-9);
+        }
+        let e = CartesianConfig::from_json(&json!({
+            "approach_axis": [1, 0, 0], "closing_axis": [0, 1, 0], "orientation": "down"
+        }))
+        .map(|_| ())
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("`orientation`"), "{e}");
     }
 
     /// The tool pose after `rows`, as an ideal end-effector controller moves it.
