@@ -12,6 +12,8 @@
 //! - [`host`]: loading a plugin (version check, symbols, sha256 pin).
 //! - [`sdk`] and [`export_executor!`]: turning a Rust [`Executor`] into a plugin.
 //! - [`conformance`]: the checks `pvla plugin check` runs on a plugin.
+//! - [`pick_place`]: the grasp and release places every pick-and-place
+//!   planner executor reads from its slot targets.
 //! - [`validate_request`] / [`validate_outcome`]: the boundary checks both
 //!   sides run.
 //! - `remote` (feature `remote`, default): an executor served in its own
@@ -25,6 +27,7 @@ pub mod abi;
 pub mod conformance;
 pub mod drive;
 pub mod host;
+pub mod pick_place;
 #[cfg(feature = "remote")]
 pub mod remote;
 pub mod sdk;
@@ -126,22 +129,23 @@ pub enum ExecutorError {
         function: &'static str,
         message: String,
     },
-    /// A remote executor gave no reply within the timeout: nobody serves the
+    /// A remote executor or world gave no reply within the timeout (the key,
+    /// `pvla/executor/...` or `pvla/world/...`, says which): nobody serves the
     /// key, or the serving process died mid-request. An episode loop records
     /// it as a failed episode (`remote::unreachable_outcome`) and goes on.
-    #[error("remote executor `{key}` unreachable: no reply within {timeout:?} ({message})")]
+    #[error("remote `{key}` unreachable: no reply within {timeout:?} ({message})")]
     Unreachable {
         key: String,
         timeout: std::time::Duration,
         message: String,
     },
-    /// The remote executor answered with an error (the executor's own error
+    /// The remote executor or world answered with an error (its own error
     /// text, or its server refusing the request).
-    #[error("remote executor `{key}` answered with an error: {message}")]
+    #[error("remote `{key}` answered with an error: {message}")]
     Remote { key: String, message: String },
-    /// The transport to a remote executor failed other than by silence (it
+    /// The transport to a remote executor or world failed other than by silence (it
     /// could not be opened, a reply did not decode or was of the wrong kind).
-    #[error("transport to remote executor `{key}` failed: {message}")]
+    #[error("transport to remote `{key}` failed: {message}")]
     Transport { key: String, message: String },
 }
 

@@ -14,7 +14,8 @@
 //! Segments, as the joint-space `motion-planner`: open, approach above the
 //! grasp, descend, close, lift, transfer above the place point, lower,
 //! release, retreat. The grasp and place heights come from
-//! [`PickPlaceTargets`], so both planners put the tool at the same places.
+//! [`PickPlaceTargets`] (`pvla_executors::pick_place`), so both planners put
+//! the tool at the same places.
 //! Each move is a straight line at most `speed_m_s` fast (`carry_speed_m_s`
 //! with the object in the gripper), turning at most
 //! `turn_rad_s`, sent as `rows_per_call` rows per call and re-aimed at each
@@ -43,13 +44,13 @@
 use std::time::Instant;
 
 use glam::{DMat3, DQuat, DVec3, EulerRot};
+use pvla_executors::pick_place::PickPlaceTargets;
 use pvla_executors::{BuiltinExecutor, Executor, ExecutorError, FromConfig};
 use pvla_interface::{
     Command, CommandKind, ConsumedSlot, EndEffectorDeltas, EpisodeSpec, ExecuteRequest,
     ExecuteStep, ExecutionTimings, ExecutorDescription, ExecutorKind, Failure, FailureStage,
     GeometryKind, GripperAction, GripperCommand, Pose, SegmentPlan,
 };
-use pvla_motion_planner::PickPlaceTargets;
 
 /// Executor name in the built-in registry.
 pub const NAME: &str = "cartesian-planner";

@@ -33,11 +33,12 @@ pub mod planner;
 pub mod remote;
 
 use glam::{DQuat, DVec3};
+use pvla_executors::pick_place::PickPlaceTargets;
 use pvla_executors::{BuiltinExecutor, Executor, ExecutorError, FromConfig};
 use pvla_interface::{
     Command, CommandKind, ConsumedSlot, EpisodeSpec, ExecuteRequest, ExecuteStep, ExecutionTimings,
-    ExecutorDescription, ExecutorKind, Failure, FailureStage, GeometryKind, GraspPose,
-    GripperAction, GripperCommand, RobotState, SceneBox, SegmentPlan, SlotTarget,
+    ExecutorDescription, ExecutorKind, Failure, FailureStage, GeometryKind, GripperAction,
+    GripperCommand, RobotState, SceneBox, SegmentPlan,
 };
 use pvla_motion::RobotModel;
 
@@ -55,10 +56,6 @@ pub const SOURCE_MARGIN: f64 = 0.03;
 /// An obstacle whose footprint is this close (m, in xy) to the place point
 /// is the goal.
 pub const GOAL_MARGIN: f64 = 0.02;
-/// Gap under the held object when it is released.
-const RELEASE_GAP: f64 = 0.01;
-/// Lowest end-effector point above the support.
-const MIN_EE_HEIGHT: f64 = 0.002;
 
 /// Settings from the pipeline's `[executor] config` table (the keys every
 /// planner executor shares).
@@ -472,79 +469,6 @@ impl MotionPlanner {
     }
 }
 
-/// Where a top-down pick-and-place goes, from the slot targets alone: what
-/// every pick-and-place executor reads the same way (this one, the
-/// Cartesian planner of `plugins/cartesian-planner`, the `openpi` handoff).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct PickPlaceTargets {
-    /// The grasp's pinch point (the tool goes to `grasp_z` above it).
-    pub pinch: DVec3,
-    /// Yaw of the top-down grasp: the PICK slot's orientation, else the
-    /// grasp's.
-    pub yaw: f64,
-    /// Height of the tool at the grasp, at least 2 mm above the support.
-    pub grasp_z: f64,
-    /// The PLACE point.
-    pub place: DVec3,
-    /// Height of the tool when the held object is released above `place`.
-    pub release_z: f64,
-}
-
-impl PickPlaceTargets {
-    /// Reads the PICK target with its grasp and the PLACE target of
-    /// `request`; `executor` names the caller in errors.
-    pub fn from_request(
-        executor: &str,
-        request: &ExecuteRequest,
-    ) -> Result<PickPlaceTargets, ExecutorError> {
-        let pick = slot(executor, request, "pick")?;
-        let place = slot(executor, request, "place")?;
-        let grasp: &GraspPose = pick.grasp.as_ref().ok_or_else(|| {
-            ExecutorError::InvalidRequest(format!(
-                "{}: slot `pick` carries no grasp (the runner computes one for slots described with grasp = true)",
-                executor
-            ))
-        })?;
-        let finite = |v: &[f64], what: &str| {
-            if v.iter().all(|x| x.is_finite()) {
-                Ok(())
-            } else {
-                Err(ExecutorError::InvalidRequest(format!(
-                    "{}: {what} {v:?} is not finite",
-                    executor
-                )))
-            }
-        };
-        finite(&grasp.position, "slot `pick` grasp position")?;
-        finite(
-            &[grasp.yaw, grasp.support_z],
-            "slot `pick` grasp yaw/support",
-        )?;
-        finite(&place.position, "slot `place` position")?;
-        let yaw = match pick.orientation_xyzw {
-            Some(q) => {
-                finite(&q, "slot `pick` orientation")?;
-                let y = DQuat::from_array(q).normalize() * DVec3::Y;
-                (-y.x).atan2(y.y)
-            }
-            None => grasp.yaw,
-        };
-        let pinch = DVec3::from_array(grasp.position);
-        let grasp_z = pinch.z.max(grasp.support_z + MIN_EE_HEIGHT);
-        // How far the pinch sits above the held object's bottom (the support).
-        let held_offset = (grasp_z - grasp.support_z).max(0.0);
-        let place = DVec3::from_array(place.position);
-        let release_z = (place.z + held_offset + RELEASE_GAP).max(MIN_EE_HEIGHT);
-        Ok(PickPlaceTargets {
-            pinch,
-            yaw,
-            grasp_z,
-            place,
-            release_z,
-        })
-    }
-}
-
 impl PickPlace {
     /// Reads the PICK target with its grasp, the PLACE target and the
     /// collision world of step 0 of `request`; `executor` names the caller
@@ -661,28 +585,6 @@ fn footprint_distance(b: &SceneBox, p: DVec3) -> f64 {
     let dx = (local.x.abs() - b.half_extents[0]).max(0.0);
     let dy = (local.y.abs() - b.half_extents[1]).max(0.0);
     (dx * dx + dy * dy).sqrt()
-}
-
-fn slot<'a>(
-    executor: &str,
-    request: &'a ExecuteRequest,
-    name: &str,
-) -> Result<&'a SlotTarget, ExecutorError> {
-    request
-        .targets
-        .iter()
-        .find(|t| t.slot == name)
-        .ok_or_else(|| {
-            ExecutorError::InvalidRequest(format!(
-                "{executor} needs a `{name}` target; the request has [{}]",
-                request
-                    .targets
-                    .iter()
-                    .map(|t| t.slot.as_str())
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            ))
-        })
 }
 
 impl Executor for MotionPlanner {

@@ -1,0 +1,110 @@
+//! What a top-down pick-and-place executor reads from its slot targets: the
+//! pinch point and yaw of the PICK grasp, the PLACE point, and the tool
+//! heights at the grasp and at the release. Shared so that every planner
+//! executor puts the tool at the same places, whichever way it moves it.
+
+use glam::{DQuat, DVec3};
+use pvla_interface::{ExecuteRequest, GraspPose, SlotTarget};
+
+use crate::ExecutorError;
+
+/// Gap under the held object when it is released, metres.
+pub const RELEASE_GAP: f64 = 0.01;
+/// Lowest tool point above the support, metres.
+pub const MIN_EE_HEIGHT: f64 = 0.002;
+
+/// Where a top-down pick-and-place goes, from the slot targets alone: what
+/// every pick-and-place executor reads the same way (`motion-planner`,
+/// `cartesian-planner`, the `openpi` handoff through `motion-planner`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PickPlaceTargets {
+    /// The grasp's pinch point (the tool goes to `grasp_z` above it).
+    pub pinch: DVec3,
+    /// Yaw of the top-down grasp: the PICK slot's orientation, else the
+    /// grasp's.
+    pub yaw: f64,
+    /// Height of the tool at the grasp, at least 2 mm above the support.
+    pub grasp_z: f64,
+    /// The PLACE point.
+    pub place: DVec3,
+    /// Height of the tool when the held object is released above `place`.
+    pub release_z: f64,
+}
+
+impl PickPlaceTargets {
+    /// Reads the PICK target with its grasp and the PLACE target of
+    /// `request`; `executor` names the caller in errors.
+    pub fn from_request(
+        executor: &str,
+        request: &ExecuteRequest,
+    ) -> Result<PickPlaceTargets, ExecutorError> {
+        let pick = slot(executor, request, "pick")?;
+        let place = slot(executor, request, "place")?;
+        let grasp: &GraspPose = pick.grasp.as_ref().ok_or_else(|| {
+            ExecutorError::InvalidRequest(format!(
+                "{}: slot `pick` carries no grasp (the runner computes one for slots described with grasp = true)",
+                executor
+            ))
+        })?;
+        let finite = |v: &[f64], what: &str| {
+            if v.iter().all(|x| x.is_finite()) {
+                Ok(())
+            } else {
+                Err(ExecutorError::InvalidRequest(format!(
+                    "{}: {what} {v:?} is not finite",
+                    executor
+                )))
+            }
+        };
+        finite(&grasp.position, "slot `pick` grasp position")?;
+        finite(
+            &[grasp.yaw, grasp.support_z],
+            "slot `pick` grasp yaw/support",
+        )?;
+        finite(&place.position, "slot `place` position")?;
+        let yaw = match pick.orientation_xyzw {
+            Some(q) => {
+                finite(&q, "slot `pick` orientation")?;
+                let y = DQuat::from_array(q).normalize() * DVec3::Y;
+                (-y.x).atan2(y.y)
+            }
+            None => grasp.yaw,
+        };
+        let pinch = DVec3::from_array(grasp.position);
+        let grasp_z = pinch.z.max(grasp.support_z + MIN_EE_HEIGHT);
+        // How far the pinch sits above the held object's bottom (the support).
+        let held_offset = (grasp_z - grasp.support_z).max(0.0);
+        let place = DVec3::from_array(place.position);
+        let release_z = (place.z + held_offset + RELEASE_GAP).max(MIN_EE_HEIGHT);
+        Ok(PickPlaceTargets {
+            pinch,
+            yaw,
+            grasp_z,
+            place,
+            release_z,
+        })
+    }
+}
+
+/// The target of slot `name` in `request`; `executor` names the caller in errors.
+pub fn slot<'a>(
+    executor: &str,
+    request: &'a ExecuteRequest,
+    name: &str,
+) -> Result<&'a SlotTarget, ExecutorError> {
+    request
+        .targets
+        .iter()
+        .find(|t| t.slot == name)
+        .ok_or_else(|| {
+            ExecutorError::InvalidRequest(format!(
+                "{executor} needs a `{name}` target; the request has [{}]",
+                request
+                    .targets
+                    .iter()
+                    .map(|t| t.slot.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ))
+        })
+}
