@@ -22,7 +22,7 @@
 //! call from the pose the world reports (a closed loop: a controller that
 //! lags or undershoots is corrected on the next call). A move ends when the
 //! tool is within `tolerance_m` and `turn_tolerance_rad` of its goal, or
-//! when it has stopped (less than 1 mm closer over a call) within
+//! when it has stopped (less than 1 mm and 0.01 rad nearer over a call) within
 //! `settle_tolerance_m` (a finger resting on the table, an offset the
 //! controller holds); stopped further away, or not there after
 //! `max_calls_per_segment` calls, the episode fails at that segment's stage.
@@ -55,8 +55,10 @@ use pvla_interface::{
 /// Executor name in the built-in registry.
 pub const NAME: &str = "cartesian-planner";
 
-/// A move has stopped when a call brought the tool less than this much closer.
+/// A move has stopped when a call brought the tool less than this much
+/// closer and turned it less than [`STOPPED_RAD`] nearer its goal.
 const STOPPED_M: f64 = 0.001;
+const STOPPED_RAD: f64 = 0.01;
 
 /// How the tool is oriented at the grasp (and kept through the carry).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -424,9 +426,10 @@ struct Episode {
     orientation: DQuat,
     targets: PickPlaceTargets,
     next: usize,
-    /// Calls spent on the current move, and its error after the last one.
+    /// Calls spent on the current move, and its distance and angle to the
+    /// goal at the last one.
     calls: u32,
-    last_error_m: Option<f64>,
+    last_error: Option<(f64, f64)>,
 }
 
 impl Episode {
@@ -478,7 +481,7 @@ impl CartesianPlanner {
             });
             episode.next += 1;
             episode.calls = 0;
-            episode.last_error_m = None;
+            episode.last_error = None;
         };
         while let Some(&segment) = Segment::ORDER.get(episode.next) {
             if let Some(action) = segment.gripper() {
@@ -495,8 +498,8 @@ impl CartesianPlanner {
                 .normalize()
                 .angle_between(goal.1);
             let stopped = episode
-                .last_error_m
-                .is_some_and(|last| last - error_m < STOPPED_M);
+                .last_error
+                .is_some_and(|(m, rad)| m - error_m < STOPPED_M && rad - turn < STOPPED_RAD);
             if error_m <= cfg.tolerance_m && turn <= cfg.turn_tolerance_rad
                 || stopped && error_m <= cfg.settle_tolerance_m
             {
@@ -527,7 +530,7 @@ impl CartesianPlanner {
                 )));
             }
             episode.calls += 1;
-            episode.last_error_m = Some(error_m);
+            episode.last_error = Some((error_m, turn));
             let held = segment.held_gripper();
             let speed = if held == 0.0 {
                 cfg.carry_speed_m_s
@@ -599,7 +602,7 @@ impl Executor for CartesianPlanner {
                 targets,
                 next: 0,
                 calls: 0,
-                last_error_m: None,
+                last_error: None,
             });
         }
         let mut plans = Vec::new();
@@ -646,8 +649,8 @@ fn create(config: &serde_json::Value) -> Result<Box<dyn Executor>, ExecutorError
 
 inventory::submit!(BuiltinExecutor { name: NAME, create });
 
-// The cdylib is a C ABI executor plugin; behind `plugin` so that binaries
-// linking the rlib carry no exported symbols.
+// The cdylib is a C ABI executor plugin with `--features plugin` (see
+// Cargo.toml for why that is not a default).
 #[cfg(feature = "plugin")]
 pvla_executors::export_executor!(CartesianPlanner);
 
@@ -819,11 +822,19 @@ mod tests {
     /// tool cannot go below `floor_z`; the commands' kinds in order and the
     /// last step.
     fn run(floor_z: f64) -> (Vec<String>, ExecuteStep) {
-        let mut planner = CartesianPlanner::new(widowx());
-        let mut tool = Pose {
+        let start = Pose {
             position: [0.2, 0.0, 0.2],
             orientation_xyzw: DQuat::from_rotation_y(std::f64::consts::FRAC_PI_2).to_array(),
         };
+        let (kinds, last, _) = run_from(start, floor_z);
+        (kinds, last)
+    }
+
+    /// As [`run`] from tool pose `start`; also the tool pose when the jaws close.
+    fn run_from(start: Pose, floor_z: f64) -> (Vec<String>, ExecuteStep, Option<Pose>) {
+        let mut planner = CartesianPlanner::new(widowx());
+        let mut tool = start;
+        let mut at_close = None;
         let mut kinds = Vec::new();
         for step in 0..400 {
             let answer = planner
@@ -831,7 +842,12 @@ mod tests {
                 .unwrap_or_else(|e| panic!("{e}"));
             for c in &answer.commands {
                 match c {
-                    Command::Gripper(g) => kinds.push(format!("{:?}", g.action)),
+                    Command::Gripper(g) => {
+                        if g.action == GripperAction::Close {
+                            at_close = Some(tool);
+                        }
+                        kinds.push(format!("{:?}", g.action));
+                    }
                     Command::EndEffectorDeltas(d) => {
                         integrate(&mut tool, &d.actions);
                         tool.position[2] = tool.position[2].max(floor_z);
@@ -843,10 +859,31 @@ mod tests {
                 }
             }
             if answer.done {
-                return (kinds, answer);
+                return (kinds, answer, at_close);
             }
         }
         panic!("no done in 400 calls: {kinds:?}");
+    }
+
+    #[test]
+    fn a_move_that_only_turns_is_not_taken_for_stopped() {
+        // The tool starts where the approach goes, a quarter turn off the
+        // grasp's yaw (0): the approach is all turn and must still finish it.
+        let start = Pose {
+            position: [0.30, 0.05, 0.02 + 0.08],
+            orientation_xyzw: (DQuat::from_rotation_z(1.2)
+                * DQuat::from_rotation_y(std::f64::consts::FRAC_PI_2))
+            .to_array(),
+        };
+        let (_, last, at_close) = run_from(start, f64::NEG_INFINITY);
+        assert!(last.failure.is_none(), "{:?}", last.failure);
+        let q = DQuat::from_array(
+            at_close
+                .unwrap_or_else(|| panic!("no close"))
+                .orientation_xyzw,
+        );
+        let grasp = DQuat::from_rotation_y(std::f64::consts::FRAC_PI_2);
+        assert!(q.angle_between(grasp) <= widowx().turn_tolerance_rad, "{q}");
     }
 
     #[test]

@@ -1,5 +1,5 @@
 //! The Cartesian planner built as a C ABI plugin
-//! (`libpvla_cartesian_planner.so`) passes the executor conformance suite
+//! (`libpvla_cartesian_planner.so`, `--features plugin`) passes the executor conformance suite
 //! and describes itself through the ABI as the built-in does.
 #![allow(clippy::unwrap_used)]
 
@@ -14,7 +14,7 @@ use serde_json::json;
 
 #[test]
 fn the_cartesian_planner_plugin_passes_executor_conformance() {
-    let plugin = support::build_rust_plugin("pvla-cartesian-planner");
+    let plugin = support::build_rust_plugin_with("pvla-cartesian-planner", &["plugin"]);
     assert_eq!(
         conformance::exported_kinds(&plugin).unwrap(),
         [PluginKind::Executor]

@@ -94,6 +94,12 @@ pub fn compile_c_program(source: &Path) -> PathBuf {
 /// Builds the cdylib of workspace package `package` with the cargo that runs
 /// these tests, in the same profile, and returns the library's path.
 pub fn build_rust_plugin(package: &str) -> PathBuf {
+    build_rust_plugin_with(package, &[])
+}
+
+/// As [`build_rust_plugin`], with the package's `features` turned on (for a
+/// package whose C ABI exports are not a default feature).
+pub fn build_rust_plugin_with(package: &str, features: &[&str]) -> PathBuf {
     // One cargo build at a time from this process; cargo's own lock would
     // serialise them anyway, this keeps the output readable.
     static BUILD: Mutex<()> = Mutex::new(());
@@ -111,6 +117,9 @@ pub fn build_rust_plugin(package: &str) -> PathBuf {
         "--message-format=json-render-diagnostics",
     ]);
     command.arg("--target-dir").arg(&target_dir);
+    if !features.is_empty() {
+        command.arg("--features").arg(features.join(","));
+    }
     if !cfg!(debug_assertions) {
         command.arg("--release");
     }
