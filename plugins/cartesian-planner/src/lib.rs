@@ -187,17 +187,13 @@ impl CartesianConfig {
                      LIBERO's Panda: [0, 0, 1] and [0, 1, 0])"
                 ))
             })?;
-            let v: Option<Vec<f64>> = value
-                .as_array()
-                .map(|a| a.iter().filter_map(serde_json::Value::as_f64).collect());
-            match v {
-                Some(v) if v.len() == 3 && value.as_array().is_some_and(|a| a.len() == 3) => {
-                    Ok(DVec3::new(v[0], v[1], v[2]))
-                }
-                _ => Err(ExecutorError::InvalidConfig(format!(
-                    "{NAME} config `{key}` must be an array of three numbers, got {value}"
-                ))),
-            }
+            serde_json::from_value::<[f64; 3]>(value.clone())
+                .map(DVec3::from_array)
+                .map_err(|_| {
+                    ExecutorError::InvalidConfig(format!(
+                        "{NAME} config `{key}` must be an array of three numbers, got {value}"
+                    ))
+                })
         };
         let mut out = CartesianConfig::for_tool(axis("approach_axis")?, axis("closing_axis")?)?;
         for (key, value) in table {
@@ -410,12 +406,9 @@ impl Segment {
         }
     }
 
-    /// The gripper target the delta rows of a move hold (1 open, 0 closed).
-    fn held_gripper(self) -> f64 {
-        match self {
-            Segment::Lift | Segment::Transfer | Segment::Lower => 0.0,
-            _ => 1.0,
-        }
+    /// Whether the object is in the gripper during the move.
+    fn carrying(self) -> bool {
+        matches!(self, Segment::Lift | Segment::Transfer | Segment::Lower)
     }
 }
 
@@ -531,13 +524,13 @@ impl CartesianPlanner {
             }
             episode.calls += 1;
             episode.last_error = Some((error_m, turn));
-            let held = segment.held_gripper();
-            let speed = if held == 0.0 {
-                cfg.carry_speed_m_s
+            // Rows hold the gripper target: 0 closed while carrying, 1 open.
+            let (speed, gripper) = if segment.carrying() {
+                (cfg.carry_speed_m_s, 0.0)
             } else {
-                cfg.speed_m_s
+                (cfg.speed_m_s, 1.0)
             };
-            let actions = cfg.rows_towards(tool, goal, speed, held);
+            let actions = cfg.rows_towards(tool, goal, speed, gripper);
             return Ok(Some(Command::EndEffectorDeltas(EndEffectorDeltas {
                 rate_hz: cfg.rate_hz,
                 actions,

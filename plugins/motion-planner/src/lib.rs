@@ -202,17 +202,8 @@ impl Segment {
 /// `handoff` guidance) place them exactly as this executor does.
 #[derive(Debug, Clone)]
 pub struct PickPlace {
-    /// The grasp's pinch point (the tool goes to `grasp_z` above it).
-    pub pinch: DVec3,
-    /// Yaw of the top-down grasp: the PICK slot's orientation, else the
-    /// grasp's.
-    pub yaw: f64,
-    /// Height of the tool at the grasp, at least 2 mm above the support.
-    pub grasp_z: f64,
-    /// The PLACE point.
-    pub place: DVec3,
-    /// Height of the tool when the held object is released above `place`.
-    pub release_z: f64,
+    /// Grasp and release places, as every pick-and-place executor reads them.
+    pub targets: PickPlaceTargets,
     /// The collision world less the robot itself.
     pub obstacles: Vec<SceneBox>,
     /// Indices into `obstacles` of the grasped object and of the goal.
@@ -334,7 +325,7 @@ impl MotionPlanner {
         let target = |xy: DVec3, z: f64| ToolGoal {
             position: [xy.x, xy.y, z],
             orientation: GoalOrientation::TopDown {
-                yaw: Some(episode.at.yaw),
+                yaw: Some(episode.at.targets.yaw),
             },
         };
         let (goal, straight, excluded): (ToolGoal, bool, Vec<usize>) = match segment {
@@ -354,42 +345,42 @@ impl MotionPlanner {
             }
             Segment::Approach => (
                 target(
-                    episode.at.pinch,
-                    episode.at.grasp_z + self.config.approach_height_m,
+                    episode.at.targets.pinch,
+                    episode.at.targets.grasp_z + self.config.approach_height_m,
                 ),
                 false,
                 Vec::new(),
             ),
             Segment::Descend => (
-                target(episode.at.pinch, episode.at.grasp_z),
+                target(episode.at.targets.pinch, episode.at.targets.grasp_z),
                 true,
                 episode.at.source.clone(),
             ),
             Segment::Lift => (
                 target(
-                    episode.at.pinch,
-                    episode.at.grasp_z + self.config.lift_height_m,
+                    episode.at.targets.pinch,
+                    episode.at.targets.grasp_z + self.config.lift_height_m,
                 ),
                 true,
                 episode.at.source.clone(),
             ),
             Segment::Transfer => (
                 target(
-                    episode.at.place,
-                    episode.at.release_z + self.config.approach_height_m,
+                    episode.at.targets.place,
+                    episode.at.targets.release_z + self.config.approach_height_m,
                 ),
                 false,
                 episode.at.source.clone(),
             ),
             Segment::Lower | Segment::Retreat => {
                 let z = if segment == Segment::Lower {
-                    episode.at.release_z
+                    episode.at.targets.release_z
                 } else {
-                    episode.at.release_z + self.config.approach_height_m
+                    episode.at.targets.release_z + self.config.approach_height_m
                 };
                 let mut ex = episode.at.source.clone();
                 ex.extend(&episode.at.goal);
-                (target(episode.at.place, z), true, ex)
+                (target(episode.at.targets.place, z), true, ex)
             }
         };
         let boxes = episode.at.obstacles_without(&excluded);
@@ -492,11 +483,7 @@ impl PickPlace {
         let source = near(t.pinch, SOURCE_MARGIN);
         let goal = near(t.place, GOAL_MARGIN);
         Ok(PickPlace {
-            pinch: t.pinch,
-            yaw: t.yaw,
-            grasp_z: t.grasp_z,
-            place: t.place,
-            release_z: t.release_z,
+            targets: t,
             source,
             goal,
             obstacles,

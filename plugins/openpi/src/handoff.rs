@@ -220,9 +220,9 @@ impl Handoff {
         let step = match stage {
             Stage::Approach => {
                 let goal = top_down(
-                    at.pinch,
-                    at.grasp_z + self.config.planner.approach_height_m,
-                    at.yaw,
+                    at.targets.pinch,
+                    at.targets.grasp_z + self.config.planner.approach_height_m,
+                    at.targets.yaw,
                 );
                 let step = self.planned(
                     "approach",
@@ -269,9 +269,9 @@ impl Handoff {
             }
             Stage::Transfer => {
                 let goal = top_down(
-                    at.place,
-                    at.release_z + self.config.planner.approach_height_m,
-                    at.yaw,
+                    at.targets.place,
+                    at.targets.release_z + self.config.planner.approach_height_m,
+                    at.targets.yaw,
                 );
                 let step = self.planned(
                     "transfer",
