@@ -13,7 +13,7 @@ mod support;
 
 use std::process::Stdio;
 
-use served::{Served, free_endpoint, pvla, recorded, wait_for_records};
+use served::{Served, free_endpoint, pvla, recorded, wait_for_failure, wait_for_records};
 
 #[test]
 fn killed_and_restarted_servers_cost_episodes_not_the_run() {
@@ -63,9 +63,13 @@ fn killed_and_restarted_servers_cost_episodes_not_the_run() {
 
     wait_for_records(&log, 2, &mut run);
     world.kill();
+    wait_for_failure(&log, 2, "unreachable", &mut run);
     let world = Served::start(&world_args);
-    wait_for_records(&log, 7, &mut run);
+    let restarted = recorded(&log).len();
+    wait_for_records(&log, restarted + 2, &mut run);
+    let before_executor = recorded(&log).len();
     executor.kill();
+    wait_for_failure(&log, before_executor, "unreachable", &mut run);
     let _executor = Served::start(&executor_args);
 
     let output = run.wait_with_output().unwrap();

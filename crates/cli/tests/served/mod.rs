@@ -71,16 +71,46 @@ pub fn recorded(log: &Path) -> Vec<serde_json::Value> {
 
 /// Waits until the log holds at least `n` records (or the run ended).
 pub fn wait_for_records(log: &Path, n: usize, run: &mut Child) {
+    wait_until(log, run, &format!("record {n}"), |records| {
+        records.len() >= n
+    });
+}
+
+/// Waits until the log holds more than `after` records and one of those
+/// later records failed for a reason containing `reason`. A test that kills a
+/// server keeps it dead until this returns: restarted at once, the server can
+/// be back before the run's next call, and no episode meets it dead.
+pub fn wait_for_failure(log: &Path, after: usize, reason: &str, run: &mut Child) {
+    wait_until(log, run, &format!("a failure '{reason}'"), |records| {
+        records.iter().skip(after).any(|r| {
+            r["failure"]["reason"]
+                .as_str()
+                .is_some_and(|why| why.contains(reason))
+        })
+    });
+}
+
+fn wait_until(
+    log: &Path,
+    run: &mut Child,
+    what: &str,
+    done: impl Fn(&[serde_json::Value]) -> bool,
+) {
     let started = Instant::now();
-    while recorded(log).len() < n {
+    loop {
+        let records = recorded(log);
+        if done(&records) {
+            return;
+        }
         assert!(
             run.try_wait().unwrap().is_none(),
-            "the run ended after {} records",
-            recorded(log).len()
+            "the run ended after {} records, before {what}",
+            records.len()
         );
         assert!(
             started.elapsed() < Duration::from_secs(600),
-            "no record {n} after 10 min"
+            "no {what} after 10 min ({} records)",
+            records.len()
         );
         std::thread::sleep(Duration::from_millis(50));
     }
