@@ -9,7 +9,7 @@
 //! | `[backbone]` | `kind`, a registered backbone (`embedded`: the model directory `pvla train` writes, with model.json, tokenizer.json and one safetensors file per part; `qwen2_5_vl`: a Hugging Face checkpoint directory), `checkpoint`, its directory, and optionally `heads`, typed heads trained on that backbone frozen (the directory `pvla train` writes with `heads.json`) |
 //! | `[heads.<name>]` | `kind` and its settings: `pointing`: `queries`, `lora`; `ofg`: `heatmap = [H_o, W_o]` (required), `queries`, `lora`; `vtg`: `waypoints`, `lora`; `attention`: `lora`; `text`: `output = "point" \| "trajectory"` (required), `waypoints` (trajectory only), `max_new_tokens`, `lora` |
 //! | `[contract]` | `task_fields`: names of extra template variables the episodes provide |
-//! | `[contract.slots.<name>]` | `head` (a declared head), `consumes = "point" \| "heatmap" \| "trajectory"`, `order` (execution order, unique), `template` (optional for `pick` and `place`, which default to the paper's T_pick / T_place) |
+//! | `[contract.slots.<name>]` | `head` (a declared head), `consumes = "point" \| "heatmap" \| "trajectory"`, `order` (execution order, unique), `template` (optional for `pick` and `place`, which default to the paper's T_pick / T_place), `lift = "point" \| "compact_top"` (optional, default `point`: how the image point becomes the robot-frame target, see [`SlotLift`]) |
 //! | `[camera]` | `preset = "simpler_env_3rd_view"`, or `width`, `height`, `fx`, `fy`, `cx`, `cy` and `[camera.robot_from_camera]` with `translation` and `rotation_xyzw` or `rotation_wxyz` |
 //! | `[camera.depth]` | `policy = "exact" \| "window" \| "exact_or_window"`, `k` (odd window size, window policies), `min_m` and `max_m` (both or neither) |
 //! | `[world]` (optional, default `builtin = "widowx-sim"`) | exactly one of `builtin`, `plugin` (with optional `sha256`), `remote = "pvla/world/<name>"` (with optional `timeout_ms`); `config`: a free table passed to the world as JSON |
@@ -122,8 +122,34 @@ pub struct Slot {
     /// Whether the template is the slot's default (no `template` key).
     pub default_template: bool,
     pub order: u32,
+    /// How the slot's image point becomes its robot-frame target.
+    pub lift: SlotLift,
     /// The `[contract.slots.<name>]` key.
     pub at: Location,
+}
+
+/// How a slot's image point is lifted to the robot frame (`lift`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum SlotLift {
+    /// The point at its depth, through K and T_r<-c (the paper's equation).
+    #[default]
+    Point,
+    /// As `Point`, then moved to the centre of the top face when it lies on
+    /// a compact object (a block that fits between the jaws whichever way
+    /// it is turned; `pvla_geometry::compact_top_centre`): a PLACE onto a
+    /// block releases over the block's middle wherever on its top the head
+    /// pointed. On anything else (a plate, a towel, the table) the point
+    /// stays. Our extension of the paper, for stacking.
+    CompactTop,
+}
+
+impl SlotLift {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            SlotLift::Point => "point",
+            SlotLift::CompactTop => "compact_top",
+        }
+    }
 }
 
 /// `[executor]`.
@@ -568,7 +594,7 @@ fn read_slot(
     let t = TableReader::new(
         &entry.node,
         section,
-        &["head", "consumes", "order", "template"],
+        &["head", "consumes", "order", "template", "lift"],
     )?;
     let head_name = t.string("head")?;
     let Some(head) = heads.get(&head_name.value) else {
@@ -620,6 +646,21 @@ fn read_slot(
             .into());
     };
     let order = t.u32("order")?.value;
+    let lift = match t.opt_string("lift")? {
+        None => SlotLift::Point,
+        Some(v) => match v.value.as_str() {
+            "point" => SlotLift::Point,
+            "compact_top" => SlotLift::CompactTop,
+            other => {
+                return Err(PipelineDiagnostic::new(
+                    v.at.clone(),
+                    format!("unknown lift `{other}` in {}", t.name),
+                )
+                .with_help("a slot lifts its `point`, or its point onto a `compact_top`")
+                .into());
+            }
+        },
+    };
     let (template, default_template) = match t.opt_string("template")? {
         Some(text) => (parse_template_at(&text, known)?, false),
         None => match template::default_template(name) {
@@ -643,6 +684,7 @@ fn read_slot(
         template,
         default_template,
         order,
+        lift,
         at: entry.key_at.clone(),
     })
 }
@@ -1174,6 +1216,22 @@ output = "runs/test"
         assert!(p.backbone.checkpoint.at.path().ends_with("base.toml"));
         assert_eq!(p.run.seed, Some(3));
         assert_eq!(p.run.tasks[0].value, "spoon_on_towel");
+    }
+
+    #[test]
+    fn a_slot_lift_defaults_to_the_point_and_is_checked() {
+        let p = load_with("").unwrap();
+        assert!(p.contract.slots.iter().all(|s| s.lift == SlotLift::Point));
+        let p = load_with("[contract.slots.place]\nlift = \"compact_top\"\n").unwrap();
+        assert_eq!(p.contract.slots[1].lift, SlotLift::CompactTop);
+        assert_eq!(p.contract.slots[0].lift, SlotLift::Point);
+        let (message, at) = error_of("[contract.slots.place]\nlift = \"centroid\"\n");
+        assert!(
+            message.contains("unknown lift `centroid`")
+                && message.contains("[contract.slots.place]"),
+            "{message}"
+        );
+        assert_eq!(at.0, 2);
     }
 
     #[test]

@@ -6,6 +6,8 @@
 //!   a [`CameraModel`] as intrinsics plus T_r<-c and back.
 //! - [`grasp_from_observation`]: the PICK grasp from the depth image
 //!   ([`compute_grasp`]), as the boundary's [`GraspPose`].
+//! - [`compact_top_from_observation`]: the centre of a small block's top
+//!   under a PLACE point ([`compact_top_centre`]).
 //! - [`collision_from_observation`]: obstacle boxes built from the depth
 //!   image ([`obstacles_from_depth`]), as the boundary's [`SceneBox`]es.
 //!
@@ -16,7 +18,7 @@ use glam::DVec3;
 use pvla_interface::{CameraModel, GraspPose, GraspSource, Heatmap, Observation, SceneBox};
 
 use crate::error::{GeometryError, Result};
-use crate::grasp::{GraspHeatmap, GraspOptions, GraspTarget, compute_grasp};
+use crate::grasp::{GraspHeatmap, GraspOptions, GraspTarget, compact_top_centre, compute_grasp};
 use crate::obstacles::{ObstacleOptions, obstacles_from_depth};
 use crate::{DepthView, NormalizedPoint, PinholeCamera, PosedCamera, RigidTransform};
 
@@ -109,6 +111,24 @@ pub fn grasp_from_observation(
         surface_z: g.top_z_m,
         source: GraspSource::Perception,
     })
+}
+
+/// The centre of the top face of the compact object under normalized image
+/// `point`, from the observation's depth image, or `None` when the point is
+/// not on a compact object ([`compact_top_centre`]).
+pub fn compact_top_from_observation(
+    observation: &Observation,
+    camera: &PinholeCamera,
+    robot_from_camera: &RigidTransform,
+    point: [f64; 2],
+    options: &GraspOptions,
+) -> Result<Option<[f64; 3]>> {
+    let (view, camera) = depth_and_camera(observation, camera)?;
+    let point = NormalizedPoint::new(point[0], point[1])?;
+    Ok(
+        compact_top_centre(&view, &camera, robot_from_camera, point, options)?
+            .map(|c| c.to_array()),
+    )
 }
 
 /// Highest point (robot frame, metres) [`tabletop_obstacle_options`] keeps.

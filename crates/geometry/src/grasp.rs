@@ -60,6 +60,15 @@
 //!    tilts the axis; recentred across the jaws, the clipped part is
 //!    symmetric about the part's centre line again. The disc never moves
 //!    along the part, so a long object still gives its local axis.
+//!
+//!    **Compact objects** (step 7b). When the whole segment's footprint is
+//!    no wider than [`GraspOptions::compact_extent_m`] in any direction (a
+//!    block that fits between the jaws whichever way it is turned), the
+//!    pinch goes to the middle of its top face, along the part as well as
+//!    across it: the contact point's offset along a small block would
+//!    otherwise be carried into the release (a stacked block lands that far
+//!    off the one below). [`compact_top_centre`] measures the same centre
+//!    for a PLACE point.
 //! 8. **Height.** The top is the [`GraspOptions::top_percentile`] quantile of
 //!    the local points' heights above the plane. The pinch goes
 //!    `grasp_height_fraction` (half) of the way up, but no deeper than
@@ -277,6 +286,12 @@ pub struct GraspOptions {
     /// are left out of it (the width and height use all local points).
     /// Default 0.1 (logits within ln 10 of the peak).
     pub heatmap_threshold: f64,
+    /// An object whose footprint is at most this wide in every direction
+    /// is *compact* (module docs, step 7b): pinched at the middle of its top,
+    /// and the target of [`compact_top_centre`]. Default 0.05 m: about the
+    /// jaw opening, so a 3 cm block (4.2 cm across its diagonal) is compact,
+    /// a carrot, a spoon, an eggplant, a plate or a towel is not.
+    pub compact_extent_m: f64,
     /// Depth readings outside this range are no reading.
     /// Default \[0.05, 10\] m.
     pub depth_range: DepthRange,
@@ -301,6 +316,7 @@ impl Default for GraspOptions {
             min_points: 10,
             ridge_fraction: 0.2,
             heatmap_threshold: 0.1,
+            compact_extent_m: 0.05,
             depth_range: DepthRange::new(0.05, 10.0).expect("a constant valid range"),
         }
     }
@@ -325,6 +341,7 @@ impl GraspOptions {
             ("max_opening_m", self.max_opening_m),
             ("max_grasp_depth_m", self.max_grasp_depth_m),
             ("max_depth_step_m", self.max_depth_step_m),
+            ("compact_extent_m", self.compact_extent_m),
         ];
         for (name, value) in positive {
             if !value.is_finite() || value <= 0.0 {
@@ -420,7 +437,8 @@ fn bad_option(name: &'static str, value: f64, reason: &'static str) -> GeometryE
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct GraspPose {
     /// Where the pads' midpoint goes: centred across the jaws, at the
-    /// contact along the part, at the grasp height. Metres.
+    /// contact along the part (at the middle of the top for a compact
+    /// object, module docs step 7b), at the grasp height. Metres.
     pub position: DVec3,
     /// The horizontal unit direction the jaws close along,
     /// (-sin yaw, cos yaw, 0).
@@ -512,57 +530,15 @@ pub fn compute_grasp(
     target: &GraspTarget<'_>,
     options: &GraspOptions,
 ) -> Result<GraspPose> {
-    options.validate()?;
-    if depth.width() != camera.width() || depth.height() != camera.height() {
-        return Err(GeometryError::DepthCameraSizeMismatch {
-            depth_width: depth.width(),
-            depth_height: depth.height(),
-            camera_width: camera.width(),
-            camera_height: camera.height(),
-        });
-    }
     let (width, height) = (camera.width(), camera.height());
-    let pixel = target.point.to_pixel(width, height)?;
-    let (col, row) = pixel.nearest_pixel(width, height)?;
-    let range = options.depth_range;
-
-    // 1. The depth at the point (or the median around it) sizes the window.
-    let d0 = seed_depth(depth, col, row, options.seed_search_px, &range)?;
-    let half_u = (options.support_radius_m * camera.fx() / d0).ceil() as i64
-        + i64::from(options.seed_search_px);
-    let half_v = (options.support_radius_m * camera.fy() / d0).ceil() as i64
-        + i64::from(options.seed_search_px);
-    let c0 = (i64::from(col) - half_u).max(0) as u32;
-    let c1 = (i64::from(col) + half_u).min(i64::from(width) - 1) as u32;
-    let r0 = (i64::from(row) - half_v).max(0) as u32;
-    let r1 = (i64::from(row) + half_v).min(i64::from(height) - 1) as u32;
-    let window = Window::lift(depth, camera, robot_from_camera, &range, (c0, c1), (r0, r1));
-    let centre = {
-        let ray = robot_from_camera.transform_vector(camera.ray(pixel));
-        robot_from_camera.translation() + ray * d0
-    };
-    let centre_xy = centre.truncate();
-
-    // 2. The support plane.
-    let plane = support_plane(&window, centre, options, (col, row))?;
-
-    // Heights above the plane (NaN where there is no reading).
-    let heights: Vec<f32> = window
-        .points
-        .iter()
-        .map(|p| {
-            if p.x.is_nan() {
-                f32::NAN
-            } else {
-                (f64::from(p.z) - plane.z_at(p.x.into(), p.y.into())) as f32
-            }
-        })
-        .collect();
-    // 3. The seed.
-    let seed = find_seed(&window, &heights, (col, row), options, &plane)?;
-
-    // 4. The segment.
-    let segment = flood_fill(&window, &heights, seed, centre_xy, options);
+    let Segmented {
+        window,
+        heights,
+        plane,
+        seed,
+        segment,
+        d0,
+    } = Segmented::at(depth, camera, robot_from_camera, target.point, options)?;
 
     // 5.-7. The local part, its axes, width and centre, recentred across
     // the jaws (see the module docs).
@@ -620,7 +596,9 @@ pub fn compute_grasp(
             max_opening_m: options.max_opening_m,
         });
     }
-    let pinch_xy = disc_centre;
+    // 7b. A compact object is pinched at the middle of its top.
+    let pinch_xy =
+        compact_top(&window, &segment, &heights, options).map_or(disc_centre, |(centre, _)| centre);
 
     // 8. Heights.
     let mut local_heights: Vec<f64> = local.iter().map(|&k| f64::from(heights[k])).collect();
@@ -654,6 +632,173 @@ pub fn compute_grasp(
         eigenvalue_ratio,
         seed_pixel: seed,
     })
+}
+
+/// Steps 1-4 of the module docs for the object under `point`: the lifted
+/// window, the support plane, every window pixel's height above it, the
+/// seed and the flood-filled segment.
+struct Segmented {
+    window: Window,
+    heights: Vec<f32>,
+    plane: Plane,
+    seed: (u32, u32),
+    segment: Vec<usize>,
+    /// The depth at the point (or the median around it), metres.
+    d0: f64,
+}
+
+impl Segmented {
+    fn at(
+        depth: &DepthView<'_>,
+        camera: &PinholeCamera,
+        robot_from_camera: &RigidTransform,
+        point: NormalizedPoint,
+        options: &GraspOptions,
+    ) -> Result<Self> {
+        options.validate()?;
+        if depth.width() != camera.width() || depth.height() != camera.height() {
+            return Err(GeometryError::DepthCameraSizeMismatch {
+                depth_width: depth.width(),
+                depth_height: depth.height(),
+                camera_width: camera.width(),
+                camera_height: camera.height(),
+            });
+        }
+        let (width, height) = (camera.width(), camera.height());
+        let pixel = point.to_pixel(width, height)?;
+        let (col, row) = pixel.nearest_pixel(width, height)?;
+        let range = options.depth_range;
+
+        // 1. The depth at the point (or the median around it) sizes the window.
+        let d0 = seed_depth(depth, col, row, options.seed_search_px, &range)?;
+        let half_u = (options.support_radius_m * camera.fx() / d0).ceil() as i64
+            + i64::from(options.seed_search_px);
+        let half_v = (options.support_radius_m * camera.fy() / d0).ceil() as i64
+            + i64::from(options.seed_search_px);
+        let c0 = (i64::from(col) - half_u).max(0) as u32;
+        let c1 = (i64::from(col) + half_u).min(i64::from(width) - 1) as u32;
+        let r0 = (i64::from(row) - half_v).max(0) as u32;
+        let r1 = (i64::from(row) + half_v).min(i64::from(height) - 1) as u32;
+        let window = Window::lift(depth, camera, robot_from_camera, &range, (c0, c1), (r0, r1));
+        let centre = {
+            let ray = robot_from_camera.transform_vector(camera.ray(pixel));
+            robot_from_camera.translation() + ray * d0
+        };
+        let centre_xy = centre.truncate();
+
+        // 2. The support plane.
+        let plane = support_plane(&window, centre, options, (col, row))?;
+
+        // Heights above the plane (NaN where there is no reading).
+        let heights: Vec<f32> = window
+            .points
+            .iter()
+            .map(|p| {
+                if p.x.is_nan() {
+                    f32::NAN
+                } else {
+                    (f64::from(p.z) - plane.z_at(p.x.into(), p.y.into())) as f32
+                }
+            })
+            .collect();
+        // 3. The seed.
+        let seed = find_seed(&window, &heights, (col, row), options, &plane)?;
+
+        // 4. The segment.
+        let segment = flood_fill(&window, &heights, seed, centre_xy, options);
+        Ok(Self {
+            window,
+            heights,
+            plane,
+            seed,
+            segment,
+            d0,
+        })
+    }
+}
+
+/// The middle (xy) of the top face of a compact object and the height of
+/// that top above the support (module docs, step 7b), or `None` when the
+/// segment's footprint is wider than [`GraspOptions::compact_extent_m`] in
+/// some direction.
+///
+/// The width is measured every 15 degrees between robust quantiles, so a
+/// block turned any way is judged by its widest extent (a square's
+/// diagonal). The top face is the segment's points within
+/// [`GraspOptions::ridge_fraction`] of its height below its top (at least 3
+/// mm); its middle is halfway between its robust extremes along x and along
+/// y, which is the centre of a face symmetric about its centre (a
+/// rectangle, a disc) whatever its turn, and is not pulled towards the side
+/// faces the camera sees.
+fn compact_top(
+    window: &Window,
+    segment: &[usize],
+    heights: &[f32],
+    options: &GraspOptions,
+) -> Option<(DVec2, f64)> {
+    const DIRECTIONS: usize = 12;
+    if segment.len() < options.min_points {
+        return None;
+    }
+    let xy = |k: usize| {
+        let p = window.points[k];
+        DVec2::new(p.x.into(), p.y.into())
+    };
+    let extent = |points: &[usize], direction: DVec2| {
+        let mut along: Vec<f64> = points.iter().map(|&k| xy(k).dot(direction)).collect();
+        let lo = quantile(&mut along, options.width_percentile);
+        let hi = quantile(&mut along, 1.0 - options.width_percentile);
+        (lo, hi)
+    };
+    let widest = (0..DIRECTIONS)
+        .map(|i| {
+            let angle = std::f64::consts::PI * i as f64 / DIRECTIONS as f64;
+            let (lo, hi) = extent(segment, DVec2::from_angle(angle));
+            hi - lo
+        })
+        .fold(0.0, f64::max);
+    if widest > options.compact_extent_m {
+        return None;
+    }
+    let top = ridge_of(segment, heights, options);
+    if top.len() < options.min_points {
+        return None;
+    }
+    let mut h: Vec<f64> = segment.iter().map(|&k| f64::from(heights[k])).collect();
+    let height = quantile(&mut h, options.top_percentile).max(0.0);
+    let (x0, x1) = extent(&top, DVec2::X);
+    let (y0, y1) = extent(&top, DVec2::Y);
+    Some((DVec2::new((x0 + x1) / 2.0, (y0 + y1) / 2.0), height))
+}
+
+/// The centre of the top face of the compact object (module docs, step 7b)
+/// under normalized image `point`, in the robot frame at the top's height;
+/// `None` when the point is not on an object (it is on the support itself)
+/// or the object under it is not compact. A PLACE onto a block (stacking)
+/// then releases over the block's middle wherever on its top the head
+/// pointed; a PLACE onto a plate, a towel or into a basket keeps its point.
+///
+/// Errors are those of [`compute_grasp`] before its step 3: no depth near
+/// the point, no support, invalid options, sizes that disagree.
+pub fn compact_top_centre(
+    depth: &DepthView<'_>,
+    camera: &PinholeCamera,
+    robot_from_camera: &RigidTransform,
+    point: NormalizedPoint,
+    options: &GraspOptions,
+) -> Result<Option<DVec3>> {
+    let segmented = match Segmented::at(depth, camera, robot_from_camera, point, options) {
+        Ok(s) => s,
+        Err(GeometryError::NoObjectAtGraspPoint { .. }) => return Ok(None),
+        Err(e) => return Err(e),
+    };
+    Ok(compact_top(
+        &segmented.window,
+        &segmented.segment,
+        &segmented.heights,
+        options,
+    )
+    .map(|(centre, height)| centre.extend(segmented.plane.z_at(centre.x, centre.y) + height)))
 }
 
 /// The ridge of `strip`: its points within [`GraspOptions::ridge_fraction`]

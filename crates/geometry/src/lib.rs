@@ -15,7 +15,8 @@
 //! - [`calibration`] estimates T_r<-c from point correspondences.
 //! - [`grasp`] computes a top-down parallel-jaw [`GraspPose`] from a depth
 //!   image and a PICK point ([`compute_grasp`]): support plane, object
-//!   segment, local axis, width and height.
+//!   segment, local axis, width and height; [`compact_top_centre`] finds the
+//!   middle of a small block's top under a PLACE point.
 //! - [`boundary`] applies the grasp and the obstacles to the boundary types
 //!   of `pvla-interface` (an `Observation` in, a `GraspPose` or `SceneBox`es out).
 //! - `strategies` (feature `proptest`) has proptest strategies for all of these.
@@ -42,7 +43,8 @@ pub use camera::{CAMERA_PRESET_NAMES, CameraPreset, FieldOfView, PinholeCamera, 
 pub use depth::{DepthLookup, DepthPolicy, DepthRange, DepthSample, DepthSource, DepthView};
 pub use error::{GeometryError, InvalidDepthReason, Result};
 pub use grasp::{
-    GraspHeatmap, GraspOptions, GraspPose, GraspTarget, MAX_SUPPORT_TILT_RAD, compute_grasp,
+    GraspHeatmap, GraspOptions, GraspPose, GraspTarget, MAX_SUPPORT_TILT_RAD, compact_top_centre,
+    compute_grasp,
 };
 pub use lift::{
     LiftedPoint, PointCloud, lift, lift_depth_image, lift_depth_image_into, lift_pixel,

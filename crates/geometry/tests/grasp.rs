@@ -10,7 +10,7 @@ use proptest::prelude::*;
 use pvla_geometry::strategies::{SceneBox, render_tabletop_depth};
 use pvla_geometry::{
     DepthView, GeometryError, GraspHeatmap, GraspOptions, GraspPose, GraspTarget, NormalizedPoint,
-    PinholeCamera, RigidTransform, compute_grasp,
+    PinholeCamera, RigidTransform, compact_top_centre, compute_grasp,
 };
 
 /// Tolerances the clean-image properties assert (640x480).
@@ -161,16 +161,31 @@ fn check_grasp(
     prop_assert!(grasp.yaw_rad > -PI / 2.0 && grasp.yaw_rad <= PI / 2.0);
     let closing = DVec3::new(-grasp.yaw_rad.sin(), grasp.yaw_rad.cos(), 0.0);
     prop_assert!((closing - grasp.closing_axis).length() < 1e-12);
-    // Centred across the jaws, where the target is along the part.
+    // Centred across the jaws, where the target is along the part; at the
+    // middle along it too when the box is compact (its diagonal within the
+    // 5 cm of `compact_extent_m`; 3 mm either side of it, which the 15-degree
+    // width directions and the quantiles blur, may go either way).
     let off_centre = (grasp.position - b.centre).dot(narrow);
     prop_assert!(
         off_centre.abs() <= tol.centre,
         "pinch {off_centre:.4} m off the centre line: {grasp:?}"
     );
-    let along = (grasp.position - target).dot(long);
+    let diagonal = b.size.x.hypot(b.size.y);
+    let compact = GraspOptions::default().compact_extent_m;
+    let from_target = (grasp.position - target).dot(long);
+    let from_middle = (grasp.position - b.centre).dot(long);
+    let along = if diagonal < compact - 0.003 {
+        from_middle
+    } else if diagonal > compact + 0.003 {
+        from_target
+    } else if from_middle.abs() < from_target.abs() {
+        from_middle
+    } else {
+        from_target
+    };
     prop_assert!(
         along.abs() <= 2.0 * tol.centre,
-        "pinch {along:.4} m along the part from the target"
+        "pinch {along:.4} m along the part from where it belongs (diagonal {diagonal:.3} m): {grasp:?}"
     );
     prop_assert!(
         (grasp.support_z_m - table_z).abs() <= tol.support,
@@ -381,6 +396,63 @@ fn square_cube_is_ambiguous_but_valid() {
         grasp.object_width_m > 0.027 && grasp.object_width_m < 0.045,
         "{grasp:?}"
     );
+}
+
+/// A 3 cm block, turned any way, pointed at anywhere on its top: the pinch
+/// goes to the middle of the top (compact, step 7b), and
+/// `compact_top_centre` finds the same centre at the top's height.
+#[test]
+fn compact_block_is_pinched_and_placed_at_its_middle() {
+    let camera = camera_640();
+    let t = robot_from_camera();
+    for (yaw, across, along) in [
+        (0.0, 0.4, 0.4),
+        (0.3, -0.4, 0.35),
+        (0.9, 0.35, -0.4),
+        (-1.2, -0.3, -0.3),
+    ] {
+        let block = SceneBox::on_table(0.0, 0.32, 0.02, yaw, DVec3::splat(0.03));
+        let target =
+            block.top_centre() + block.x_axis() * (along * 0.03) + block.y_axis() * (across * 0.03);
+        let point = image_point(&camera, &t, target).unwrap();
+        let depth = render_tabletop_depth(&camera, &t, 0.0, &[block]);
+        let grasp = grasp_at(&camera, &depth, point, &GraspOptions::default()).unwrap();
+        let off = (grasp.position - block.centre).truncate().length();
+        assert!(
+            off < CENTRE_TOL_M,
+            "yaw {yaw}: pinch {off:.4} m off the middle: {grasp:?}"
+        );
+        let view = DepthView::metres(640, 480, &depth).unwrap();
+        let top = compact_top_centre(&view, &camera, &t, point, &GraspOptions::default())
+            .unwrap()
+            .expect("a 3 cm block is compact");
+        assert!(
+            (top - block.top_centre()).length() < CENTRE_TOL_M,
+            "yaw {yaw}: top centre {top} vs {}",
+            block.top_centre()
+        );
+    }
+}
+
+/// `compact_top_centre` leaves a point alone where it is not on a compact
+/// object: on the table, on a long bar, on a wide slab (a plate's size).
+#[test]
+fn compact_top_centre_ignores_what_is_not_a_block() {
+    let camera = camera_640();
+    let t = robot_from_camera();
+    let bar = SceneBox::on_table(0.0, 0.3, -0.05, 0.5, DVec3::new(0.12, 0.02, 0.02));
+    let slab = SceneBox::on_table(0.0, 0.3, 0.12, 0.2, DVec3::new(0.16, 0.16, 0.015));
+    let depth = render_tabletop_depth(&camera, &t, 0.0, &[bar, slab]);
+    let view = DepthView::metres(640, 480, &depth).unwrap();
+    for at in [
+        DVec3::new(0.25, 0.03, 0.0),
+        bar.top_centre() + bar.x_axis() * 0.03,
+        slab.top_centre() + slab.x_axis() * 0.02,
+    ] {
+        let point = image_point(&camera, &t, at).unwrap();
+        let top = compact_top_centre(&view, &camera, &t, point, &GraspOptions::default()).unwrap();
+        assert_eq!(top, None, "at {at}");
+    }
 }
 
 /// A box wider than the jaws in both directions is an error naming both widths.

@@ -6,7 +6,7 @@ use std::time::Duration;
 use pvla_contracts::{
     CollisionSource, CollisionWorld, ComponentSource, ConsumedSlot, ContractsError, DepthImage,
     ExecuteOutcome, ExecutorDescription, Failure, FailureStage, GraspPose, GraspSource,
-    Observation, Pipeline, QueryValues, SceneBox, SlotTarget,
+    Observation, Pipeline, QueryValues, SceneBox, SlotLift, SlotTarget,
 };
 use pvla_executors::remote::{
     RemoteExecutor, RemoteWorld, UNREACHABLE_REASON, WORLD_UNREACHABLE_REASON, unreachable_outcome,
@@ -16,7 +16,8 @@ use pvla_executors::{
     create_builtin_world, drive,
 };
 use pvla_geometry::boundary::{
-    collision_from_observation, grasp_from_observation, tabletop_obstacle_options,
+    collision_from_observation, compact_top_from_observation, grasp_from_observation,
+    tabletop_obstacle_options,
 };
 use pvla_geometry::{DepthView, GraspOptions, NormalizedPoint, PinholeCamera, lift_pixel};
 use pvla_interface::{CameraModel, WorldDescription};
@@ -247,7 +248,15 @@ impl<'a> EpisodeRunner<'a> {
                         .unwrap_or_else(|| "the head gave no point".into())
                 })
                 .and_then(|p| {
-                    let (position, depth_m) = self.lift(p, &observation)?;
+                    let (point_position, depth_m) = self.lift(p, &observation)?;
+                    let position = match slot.lift {
+                        SlotLift::Point => point_position,
+                        SlotLift::CompactTop => {
+                            let top = self.compact_top(p, &observation)?;
+                            record.point_position = top.map(|_| point_position);
+                            top.unwrap_or(point_position)
+                        }
+                    };
                     record.position = Some(position);
                     record.depth_m = Some(depth_m);
                     Ok((p, position))
@@ -391,6 +400,24 @@ impl<'a> EpisodeRunner<'a> {
             &GraspOptions::default(),
         )
         .map_err(|e| format!("grasp from perception: {e}"))
+    }
+
+    /// The centre of the top of the compact object under `point`, if it is
+    /// on one (a slot with `lift = "compact_top"`).
+    fn compact_top(
+        &self,
+        point: [f64; 2],
+        observation: &Observation,
+    ) -> std::result::Result<Option<[f64; 3]>, String> {
+        let setup = &self.pipeline.camera;
+        compact_top_from_observation(
+            observation,
+            &setup.camera,
+            &setup.robot_from_camera,
+            point,
+            &GraspOptions::default(),
+        )
+        .map_err(|e| format!("compact top under image point {point:?}: {e}"))
     }
 
     /// Obstacles built from the depth image: the support and one box per

@@ -38,6 +38,10 @@ pub struct SlotRecord {
     pub image_point: Option<[f64; 2]>,
     /// The lifted target, robot frame, metres.
     pub position: Option<[f64; 3]>,
+    /// The image point at its depth, when the slot's `lift` moved the target
+    /// away from it (`compact_top`: `position` is then the block's top centre).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub point_position: Option<[f64; 3]>,
     /// The depth the lift used, metres.
     pub depth_m: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -64,6 +68,7 @@ impl SlotRecord {
             query: query.to_string(),
             image_point: reading.point,
             position: None,
+            point_position: None,
             depth_m: None,
             trajectory: reading.trajectory.clone(),
             text: reading.text.clone(),

@@ -354,6 +354,9 @@ fn describe(pipeline: &Pipeline, report: &CheckReport) -> String {
             ""
         };
         let _ = writeln!(s, "     template{default}: {:?}", slot.template.text());
+        if slot.lift != pvla_contracts::SlotLift::Point {
+            let _ = writeln!(s, "     lift: {}", slot.lift.as_str());
+        }
     }
     let unused: Vec<&str> = pipeline
         .heads
