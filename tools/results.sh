@@ -2,7 +2,7 @@
 # Regenerates every figure of the README's Results section into
 # docs/results/: each run's summary.json and episodes.jsonl, and the oracle
 # and C-executor tables as text. Run from the repository root after
-# `cargo build --release -p pvla`; about 10 minutes on 2 cores.
+# `cargo build --release -p pvla`; about 22 minutes on 2 cores.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 P="${CARGO_TARGET_DIR:-target}/release/pvla"
@@ -64,6 +64,17 @@ mkdir -p "$OUT/oracle"
 # sim's controller, the executor LIBERO's Panda uses), and the main job with it.
 "$P" sim oracle --task all --executor cartesian-planner --collision none | tee "$OUT/oracle/canonical_cartesian.txt"
 run cartesian examples/bridge_widowx_cartesian.toml
+# Its two grasp orientations on a validation draw (random layouts of seed 7).
+{
+    echo "# The Cartesian planner's two grasp orientations on a validation draw (random layouts of seed 7, 24 per task, ground-truth targets, perceived grasps):"
+    echo "# pvla sim oracle --task all --seed 7 --episodes 24 --executor cartesian-planner --collision none --executor-config '{\"approach_axis\":[1,0,0],\"closing_axis\":[0,1,0],\"orientation\":\"<mode>\"}'"
+    for mode in keep_tilt top_down; do
+        echo "== $mode"
+        "$P" sim oracle --task all --seed 7 --episodes 24 --executor cartesian-planner --collision none \
+            --executor-config "{\"approach_axis\":[1,0,0],\"closing_axis\":[0,1,0],\"orientation\":\"$mode\"}" |
+            grep -E '^(spoon|carrot|stack|eggplant)'
+    done
+} | tee "$OUT/oracle/cartesian_orientation_seed7.txt"
 
 # The pure C executor (examples/c-plugin/cartesian_pick_place.c) against the
 # widowx-sim world, on the main contract.
