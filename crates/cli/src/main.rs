@@ -9,6 +9,7 @@ mod commands;
 // Built-in executors register themselves with `inventory`; naming the crate
 // keeps it linked into the binary (the planner is named by `pvla sim`).
 use pvla_cartesian_planner as _;
+use pvla_libero_world as _;
 use pvla_nora as _;
 use pvla_openpi as _;
 

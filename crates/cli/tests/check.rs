@@ -326,6 +326,51 @@ fn a_suite_names_the_worlds_tasks() {
     );
 }
 
+/// The built-in `libero` world starts LIBERO's sidecar itself; where its
+/// venv is not installed, `pvla check` says so and how to build it.
+#[test]
+fn a_libero_world_without_its_venv_says_what_is_missing() {
+    let root = workspace_root();
+    let dir = tempfile::tempdir().unwrap();
+    let pipeline = dir.path().join("libero.toml");
+    std::fs::write(
+        &pipeline,
+        format!(
+            "extends = \"{}\"\n\n[world]\nbuiltin = \"libero\"\nconfig = {{ suites = [\"libero_object\"] }}\n",
+            root.join("examples/bridge_widowx.toml").display()
+        ),
+    )
+    .unwrap();
+    let venv = dir.path().join("no-venv-here");
+    let out = Command::new(env!("CARGO_BIN_EXE_pvla"))
+        .args(["check", "libero.toml"])
+        .current_dir(dir.path())
+        .env("PVLA_LIBERO_VENV", &venv)
+        .output()
+        .unwrap();
+    let stderr = text(&out.stderr);
+    assert!(!out.status.success(), "{}", text(&out.stdout));
+    assert!(
+        stderr.contains(&format!("no LIBERO venv at {}", venv.display()))
+            && stderr.contains("plugins/libero-world/setup.sh"),
+        "{stderr}"
+    );
+    std::fs::write(
+        &pipeline,
+        format!(
+            "extends = \"{}\"\n\n[world]\nbuiltin = \"libero\"\nconfig = {{ suite = \"libero_object\" }}\n",
+            root.join("examples/bridge_widowx.toml").display()
+        ),
+    )
+    .unwrap();
+    let out = pvla(dir.path(), &["check", "libero.toml"]);
+    let stderr = text(&out.stderr);
+    assert!(
+        !out.status.success() && stderr.contains("unknown field `suite`"),
+        "{stderr}"
+    );
+}
+
 /// Every example pipeline passes `pvla check`.
 #[test]
 fn every_example_passes_check() {
@@ -365,6 +410,16 @@ fn every_example_passes_check() {
         if stderr.contains("checkpoint directory checkpoints/Embodied-R1-3B") {
             assert!(
                 example.to_string_lossy().contains("embodied_r1"),
+                "{}",
+                example.display()
+            );
+            continue;
+        }
+        // The LIBERO pipelines need the venv plugins/libero-world/setup.sh
+        // builds (2.2 GB, not in CI); without it `pvla check` says so.
+        if stderr.contains("world `libero` cannot start: no LIBERO venv") {
+            assert!(
+                example.to_string_lossy().contains("libero_"),
                 "{}",
                 example.display()
             );

@@ -70,6 +70,10 @@ pub enum ExecutorError {
     /// The executor failed in a way that is not the task's outcome.
     #[error("executor `{executor}` failed: {message}")]
     Internal { executor: String, message: String },
+    /// A world that cannot start: what it runs on is not installed, or its
+    /// process did not come up; the message says which and what to do.
+    #[error("world `{world}` cannot start: {message}")]
+    WorldUnavailable { world: String, message: String },
     /// An outcome that contradicts itself (success with a failure, NaN timings, ...).
     #[error("invalid outcome: {0}")]
     InvalidOutcome(String),

@@ -3,8 +3,8 @@
 //!
 //! The sidecar serves LIBERO's tasks as a world (`pvla/world/<name>`) over
 //! Zenoh; `RemoteWorld` reaches it like any served world (see `README.md`).
-//! This crate only manages the process, for the end-to-end test and for
-//! scripts.
+//! [`builtin`] registers the built-in world `libero`, which starts the
+//! sidecar itself and reaches it that way.
 
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
@@ -13,6 +13,8 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use thiserror::Error;
+
+pub mod builtin;
 
 /// The environment variable naming the venv (default
 /// `$HOME/.cache/pvla-libero/venv`), as `setup.sh` reads it.

@@ -1,0 +1,197 @@
+//! The built-in world `libero`: a pipeline's `[world] builtin = "libero"`
+//! starts the sidecar in LIBERO's venv on a free loopback port, waits for
+//! its `ready` line and reaches it as a [`RemoteWorld`], so that `pvla run`
+//! and `pvla check` need no sidecar started by hand and no `[transport]`.
+//! Without the venv, creating the world is an error that says how to build
+//! it (`plugins/libero-world/setup.sh`). The sidecar is killed when the
+//! world is dropped.
+//!
+//! Config (`[world.config]`, every key optional, others refused):
+//!
+//! | key | meaning | default |
+//! |---|---|---|
+//! | `suites` | LIBERO suites to serve, e.g. `["libero_object"]` | all five |
+//! | `size` | square camera image side, pixels | 256 |
+//! | `ready_timeout_s` | how long the sidecar's warm-up may take | 300 |
+//! | `call_timeout_ms` | how long each world call may take | 120 000 |
+
+use std::time::Duration;
+
+use pvla_executors::remote::{RemoteWorld, TransportConfig};
+use pvla_executors::{BuiltinWorld, ExecutorError, World};
+use pvla_interface::{
+    ApplyReport, Command, EpisodeSpec, Evaluation, GraspPose, Observation, SceneBox,
+    WorldDescription,
+};
+use pvla_transport::{Backend, ZenohConfig};
+use serde::Deserialize;
+
+use crate::{Sidecar, SidecarOptions, venv_python};
+
+/// The name a pipeline's `[world] builtin = "..."` uses.
+pub const NAME: &str = "libero";
+/// The key the sidecar serves on.
+const KEY: &str = "pvla/world/libero";
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct LiberoConfig {
+    #[serde(default)]
+    suites: Vec<String>,
+    #[serde(default = "default_size")]
+    size: u32,
+    #[serde(default = "default_ready_timeout_s")]
+    ready_timeout_s: f64,
+    #[serde(default = "default_call_timeout_ms")]
+    call_timeout_ms: u64,
+}
+
+fn default_size() -> u32 {
+    256
+}
+
+// The sidecar's warm-up (catalogue, first env, one reset) took 40 s on 2
+// cores; a machine busy with other work needs several times that.
+fn default_ready_timeout_s() -> f64 {
+    300.0
+}
+
+// A reset builds the task's env on first use, which can take a minute.
+fn default_call_timeout_ms() -> u64 {
+    120_000
+}
+
+/// LIBERO served by a sidecar this world started. Fields drop in order:
+/// the Zenoh session closes before the sidecar is killed.
+pub struct LiberoWorld {
+    remote: RemoteWorld,
+    _sidecar: Sidecar,
+}
+
+impl LiberoWorld {
+    /// Starts the sidecar with `config` (the pipeline's `[world.config]`)
+    /// and connects to it.
+    pub fn start(config: &serde_json::Value) -> Result<Self, ExecutorError> {
+        let config: LiberoConfig = serde_json::from_value(config.clone())
+            .map_err(|e| ExecutorError::InvalidConfig(format!("world `{NAME}`: {e}")))?;
+        if !(config.ready_timeout_s.is_finite() && config.ready_timeout_s > 0.0) {
+            return Err(ExecutorError::InvalidConfig(format!(
+                "world `{NAME}`: ready_timeout_s {} must be a positive number of seconds",
+                config.ready_timeout_s
+            )));
+        }
+        if config.size == 0 {
+            return Err(ExecutorError::InvalidConfig(format!(
+                "world `{NAME}`: size must be at least 1 pixel"
+            )));
+        }
+        let failed = |message: String| ExecutorError::WorldUnavailable {
+            world: NAME.to_string(),
+            message,
+        };
+        let python = venv_python().map_err(|e| failed(e.to_string()))?;
+        let listen = free_loopback_endpoint().map_err(failed)?;
+        let sidecar = Sidecar::start(&SidecarOptions {
+            python,
+            listen: listen.clone(),
+            key: KEY.to_string(),
+            suites: config.suites,
+            size: config.size,
+            ready_timeout: Duration::from_secs_f64(config.ready_timeout_s),
+        })
+        .map_err(|e| failed(e.to_string()))?;
+        let settings = TransportConfig {
+            kind: Backend::Zenoh,
+            zenoh: ZenohConfig {
+                connect: vec![listen],
+                ..ZenohConfig::default()
+            },
+            lcm: Default::default(),
+        };
+        let remote = RemoteWorld::connect(
+            KEY,
+            &settings,
+            Duration::from_millis(config.call_timeout_ms),
+        )?;
+        Ok(LiberoWorld {
+            remote,
+            _sidecar: sidecar,
+        })
+    }
+}
+
+/// A loopback TCP endpoint nobody listens on now, in Zenoh's notation (the
+/// port is free when asked; the sidecar binds it a moment later, and a
+/// failure to bind shows in its output).
+fn free_loopback_endpoint() -> Result<String, String> {
+    let listener = std::net::TcpListener::bind("127.0.0.1:0")
+        .map_err(|e| format!("no free loopback port: {e}"))?;
+    let port = listener
+        .local_addr()
+        .map_err(|e| format!("no free loopback port: {e}"))?
+        .port();
+    Ok(format!("tcp/127.0.0.1:{port}"))
+}
+
+impl World for LiberoWorld {
+    fn describe(&self) -> WorldDescription {
+        self.remote.describe()
+    }
+
+    fn reset(&mut self, episode: &EpisodeSpec) -> Result<Observation, ExecutorError> {
+        self.remote.reset(episode)
+    }
+
+    fn observe(&mut self) -> Result<Observation, ExecutorError> {
+        self.remote.observe()
+    }
+
+    fn apply(&mut self, command: &Command) -> Result<ApplyReport, ExecutorError> {
+        self.remote.apply(command)
+    }
+
+    fn evaluate(&mut self) -> Result<Evaluation, ExecutorError> {
+        self.remote.evaluate()
+    }
+
+    fn collision_boxes(&mut self) -> Result<Vec<SceneBox>, ExecutorError> {
+        self.remote.collision_boxes()
+    }
+
+    fn grasp_hint(&mut self, pick: [f64; 3]) -> Result<GraspPose, ExecutorError> {
+        self.remote.grasp_hint(pick)
+    }
+}
+
+fn create(config: &serde_json::Value) -> Result<Box<dyn World>, ExecutorError> {
+    Ok(Box::new(LiberoWorld::start(config)?))
+}
+
+inventory::submit!(BuiltinWorld { name: NAME, create });
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bad_configs_are_refused_before_anything_starts() {
+        for (config, says) in [
+            (
+                serde_json::json!({"suite": ["libero_object"]}),
+                "unknown field `suite`",
+            ),
+            (serde_json::json!({"size": -3}), "size"),
+            (
+                serde_json::json!({"ready_timeout_s": 0.0}),
+                "ready_timeout_s",
+            ),
+            (serde_json::json!({"size": 0}), "size must be at least 1"),
+        ] {
+            let message = LiberoWorld::start(&config).err().map(|e| e.to_string());
+            assert!(
+                message.as_deref().is_some_and(|m| m.contains(says)),
+                "{config}: {message:?}"
+            );
+        }
+    }
+}
