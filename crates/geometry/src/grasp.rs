@@ -656,14 +656,7 @@ impl Segmented {
         options: &GraspOptions,
     ) -> Result<Self> {
         options.validate()?;
-        if depth.width() != camera.width() || depth.height() != camera.height() {
-            return Err(GeometryError::DepthCameraSizeMismatch {
-                depth_width: depth.width(),
-                depth_height: depth.height(),
-                camera_width: camera.width(),
-                camera_height: camera.height(),
-            });
-        }
+        crate::lift::check_sizes(depth, camera)?;
         let (width, height) = (camera.width(), camera.height());
         let pixel = point.to_pixel(width, height)?;
         let (col, row) = pixel.nearest_pixel(width, height)?;
