@@ -366,7 +366,7 @@ fn a_libero_world_without_its_venv_says_what_is_missing() {
     let out = pvla(dir.path(), &["check", "libero.toml"]);
     let stderr = text(&out.stderr);
     assert!(
-        !out.status.success() && stderr.contains("unknown field `suite`"),
+        !out.status.success() && stderr.contains("unknown key `suite`"),
         "{stderr}"
     );
 }

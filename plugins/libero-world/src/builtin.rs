@@ -24,7 +24,7 @@ use pvla_interface::{
     WorldDescription,
 };
 use pvla_transport::{Backend, ZenohConfig};
-use serde::Deserialize;
+use serde::de::DeserializeOwned;
 
 use crate::{Sidecar, SidecarOptions, venv_python};
 
@@ -33,32 +33,76 @@ pub const NAME: &str = "libero";
 /// The key the sidecar serves on.
 const KEY: &str = "pvla/world/libero";
 
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
+/// The keys of `[world.config]`.
+const KEYS: [&str; 4] = ["suites", "size", "ready_timeout_s", "call_timeout_ms"];
+
+const DEFAULT_SIZE: u32 = 256;
+// The sidecar's warm-up (catalogue, first env, one reset) took 40 s on 2
+// cores; a machine busy with other work needs several times that.
+const DEFAULT_READY_TIMEOUT_S: f64 = 300.0;
+// A reset builds the task's env on first use, which can take a minute.
+const DEFAULT_CALL_TIMEOUT_MS: u64 = 120_000;
+
+#[derive(Debug)]
 struct LiberoConfig {
-    #[serde(default)]
     suites: Vec<String>,
-    #[serde(default = "default_size")]
     size: u32,
-    #[serde(default = "default_ready_timeout_s")]
     ready_timeout_s: f64,
-    #[serde(default = "default_call_timeout_ms")]
     call_timeout_ms: u64,
 }
 
-fn default_size() -> u32 {
-    256
+impl LiberoConfig {
+    /// Reads `config`; an unknown key or a value of the wrong type is an
+    /// error naming the key.
+    fn from_json(config: &serde_json::Value) -> Result<Self, ExecutorError> {
+        let invalid =
+            |message: String| ExecutorError::InvalidConfig(format!("world `{NAME}`: {message}"));
+        let empty = serde_json::Map::new();
+        let map = match config {
+            serde_json::Value::Object(map) => map,
+            serde_json::Value::Null => &empty,
+            other => {
+                return Err(invalid(format!("the config must be a table, not {other}")));
+            }
+        };
+        if let Some(key) = map.keys().find(|k| !KEYS.contains(&k.as_str())) {
+            return Err(invalid(format!(
+                "unknown key `{key}` (the keys are {})",
+                KEYS.join(", ")
+            )));
+        }
+        let config = LiberoConfig {
+            suites: field(map, "suites", Vec::new()).map_err(invalid)?,
+            size: field(map, "size", DEFAULT_SIZE).map_err(invalid)?,
+            ready_timeout_s: field(map, "ready_timeout_s", DEFAULT_READY_TIMEOUT_S)
+                .map_err(invalid)?,
+            call_timeout_ms: field(map, "call_timeout_ms", DEFAULT_CALL_TIMEOUT_MS)
+                .map_err(invalid)?,
+        };
+        if !(config.ready_timeout_s.is_finite() && config.ready_timeout_s > 0.0) {
+            return Err(invalid(format!(
+                "`ready_timeout_s` = {} must be a positive number of seconds",
+                config.ready_timeout_s
+            )));
+        }
+        if config.size == 0 {
+            return Err(invalid("`size` must be at least 1 pixel".into()));
+        }
+        Ok(config)
+    }
 }
 
-// The sidecar's warm-up (catalogue, first env, one reset) took 40 s on 2
-// cores; a machine busy with other work needs several times that.
-fn default_ready_timeout_s() -> f64 {
-    300.0
-}
-
-// A reset builds the task's env on first use, which can take a minute.
-fn default_call_timeout_ms() -> u64 {
-    120_000
+/// `map[key]` as a `T`, `default` when absent; the error names the key and
+/// the value.
+fn field<T: DeserializeOwned>(
+    map: &serde_json::Map<String, serde_json::Value>,
+    key: &str,
+    default: T,
+) -> Result<T, String> {
+    match map.get(key) {
+        None => Ok(default),
+        Some(v) => serde_json::from_value(v.clone()).map_err(|e| format!("`{key}` = {v}: {e}")),
+    }
 }
 
 /// LIBERO served by a sidecar this world started. Fields drop in order:
@@ -72,19 +116,7 @@ impl LiberoWorld {
     /// Starts the sidecar with `config` (the pipeline's `[world.config]`)
     /// and connects to it.
     pub fn start(config: &serde_json::Value) -> Result<Self, ExecutorError> {
-        let config: LiberoConfig = serde_json::from_value(config.clone())
-            .map_err(|e| ExecutorError::InvalidConfig(format!("world `{NAME}`: {e}")))?;
-        if !(config.ready_timeout_s.is_finite() && config.ready_timeout_s > 0.0) {
-            return Err(ExecutorError::InvalidConfig(format!(
-                "world `{NAME}`: ready_timeout_s {} must be a positive number of seconds",
-                config.ready_timeout_s
-            )));
-        }
-        if config.size == 0 {
-            return Err(ExecutorError::InvalidConfig(format!(
-                "world `{NAME}`: size must be at least 1 pixel"
-            )));
-        }
+        let config = LiberoConfig::from_json(config)?;
         let failed = |message: String| ExecutorError::WorldUnavailable {
             world: NAME.to_string(),
             message,
@@ -178,14 +210,19 @@ mod tests {
         for (config, says) in [
             (
                 serde_json::json!({"suite": ["libero_object"]}),
-                "unknown field `suite`",
+                "unknown key `suite`",
             ),
-            (serde_json::json!({"size": -3}), "size"),
+            (serde_json::json!({"size": -3}), "`size` = -3"),
+            (
+                serde_json::json!({"suites": "libero_object"}),
+                "`suites` = \"libero_object\"",
+            ),
             (
                 serde_json::json!({"ready_timeout_s": 0.0}),
-                "ready_timeout_s",
+                "`ready_timeout_s` = 0",
             ),
-            (serde_json::json!({"size": 0}), "size must be at least 1"),
+            (serde_json::json!({"size": 0}), "`size` must be at least 1"),
+            (serde_json::json!([1, 2]), "must be a table"),
         ] {
             let message = LiberoWorld::start(&config).err().map(|e| e.to_string());
             assert!(
