@@ -575,7 +575,7 @@ pub fn compute_grasp(
             .copied()
             .filter(|&k| (xy(k).dot(major) - along_pinch).abs() <= RIDGE_STRIP_HALF_M)
             .collect();
-        let ridge = ridge_of(&strip, &heights, options);
+        let (ridge, _) = ridge_of(&strip, &heights, options);
         let (middle, width) = if ridge.len() >= options.min_points {
             let mut crest: Vec<f64> = ridge.iter().map(|&k| xy(k).dot(closing)).collect();
             let middle = (quantile(&mut crest, options.width_percentile)
@@ -717,7 +717,9 @@ impl Segmented {
 ///
 /// The width is measured every 15 degrees between robust quantiles, so a
 /// block turned any way is judged by its widest extent (a square's
-/// diagonal). The top face is the segment's points within
+/// diagonal). Along a diagonal the footprint thins to corners, which the
+/// quantiles cut: a square's diagonal reads up to 14 % short, a thin
+/// rectangle's length 2 %. The top face is the segment's points within
 /// [`GraspOptions::ridge_fraction`] of its height below its top (at least 3
 /// mm); its middle is halfway between its robust extremes along x and along
 /// y, which is the centre of a face symmetric about its centre (a
@@ -753,12 +755,11 @@ fn compact_top(
     if widest > options.compact_extent_m {
         return None;
     }
-    let top = ridge_of(segment, heights, options);
+    let (top, height) = ridge_of(segment, heights, options);
     if top.len() < options.min_points {
         return None;
     }
-    let mut h: Vec<f64> = segment.iter().map(|&k| f64::from(heights[k])).collect();
-    let height = quantile(&mut h, options.top_percentile).max(0.0);
+    let height = height.max(0.0);
     let (x0, x1) = extent(&top, DVec2::X);
     let (y0, y1) = extent(&top, DVec2::Y);
     Some((DVec2::new((x0 + x1) / 2.0, (y0 + y1) / 2.0), height))
@@ -795,19 +796,21 @@ pub fn compact_top_centre(
 }
 
 /// The ridge of `strip`: its points within [`GraspOptions::ridge_fraction`]
-/// of the strip's height (at least 3 mm) below its top.
-fn ridge_of(strip: &[usize], heights: &[f32], options: &GraspOptions) -> Vec<usize> {
+/// of the strip's height (at least 3 mm) below its top, and that top (the
+/// [`GraspOptions::top_percentile`] quantile of its heights).
+fn ridge_of(strip: &[usize], heights: &[f32], options: &GraspOptions) -> (Vec<usize>, f64) {
     if strip.is_empty() {
-        return Vec::new();
+        return (Vec::new(), 0.0);
     }
     let mut h: Vec<f64> = strip.iter().map(|&k| f64::from(heights[k])).collect();
     let top = quantile(&mut h, options.top_percentile);
     let floor = top - (options.ridge_fraction * top).max(0.003);
-    strip
+    let ridge = strip
         .iter()
         .copied()
         .filter(|&k| f64::from(heights[k]) >= floor)
-        .collect()
+        .collect();
+    (ridge, top)
 }
 
 /// The segment's points within the local radius (xy) of `centre`.

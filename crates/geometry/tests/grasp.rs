@@ -163,8 +163,10 @@ fn check_grasp(
     prop_assert!((closing - grasp.closing_axis).length() < 1e-12);
     // Centred across the jaws, where the target is along the part; at the
     // middle along it too when the box is compact (its diagonal within the
-    // 5 cm of `compact_extent_m`; 3 mm either side of it, which the 15-degree
-    // width directions and the quantiles blur, may go either way).
+    // 5 cm of `compact_extent_m`). The robust widest extent reads a diagonal
+    // up to 14 % short (`compact_top`), and the 15-degree directions and the
+    // camera's view blur it by a few millimetres more: a diagonal from 3 mm
+    // under the limit to 15 % (plus 3 mm) over it may go either way.
     let off_centre = (grasp.position - b.centre).dot(narrow);
     prop_assert!(
         off_centre.abs() <= tol.centre,
@@ -176,7 +178,7 @@ fn check_grasp(
     let from_middle = (grasp.position - b.centre).dot(long);
     let along = if diagonal < compact - 0.003 {
         from_middle
-    } else if diagonal > compact + 0.003 {
+    } else if diagonal > (compact + 0.003) / 0.85 {
         from_target
     } else if from_middle.abs() < from_target.abs() {
         from_middle
