@@ -76,3 +76,13 @@ def rotation_vector(r: np.ndarray) -> np.ndarray:
         axis = v[:, np.argmax(w)]
         return axis * angle
     return axis / n * angle
+
+
+def axis_angle_matrix(v: np.ndarray) -> np.ndarray:
+    """The rotation of rotation vector `v` (axis * angle), Rodrigues' formula."""
+    angle = float(np.linalg.norm(v))
+    if angle < 1e-12:
+        return np.eye(3)
+    x, y, z = np.asarray(v) / angle
+    k = np.array([[0, -z, y], [z, 0, -x], [-y, x, 0]])
+    return np.eye(3) + math.sin(angle) * k + (1.0 - math.cos(angle)) * (k @ k)

@@ -281,11 +281,8 @@ class LiberoWorld:
         kind = command["type"]
         started = time.perf_counter()
         if kind == "end_effector_deltas":
-            steps = self._osc_actions(episode, command["rate_hz"], command["actions"])
-            for action in steps:
-                if episode.over:
-                    break
-                self._step(episode, action)
+            steps = self._world_deltas(episode, command["rate_hz"], command["actions"])
+            self._track(episode, steps)
         elif kind == "gripper":
             self._gripper(episode, command["action"] == "close", command.get("force_limit_n"))
         else:
@@ -383,16 +380,16 @@ class LiberoWorld:
 
     # -- control --------------------------------------------------------------
 
-    def _osc_actions(self, episode: Episode, rate_hz: float, rows: list[list[float]]) -> list[np.ndarray]:
-        """The OSC actions of a chunk of robot-frame deltas, one per control step.
+    def _world_deltas(self, episode: Episode, rate_hz: float, rows: list[list[float]]) -> list[tuple]:
+        """The tool deltas of a chunk of robot-frame rows, one per control
+        step, in the world frame the controller works in.
 
         Rows at another rate than 20 Hz are resampled in time: control step k
         takes the share of each row's delta that falls in its interval (rotation
         deltas add as rotation vectors, exact for the small rotations of one
-        step) and the gripper target of the last row it overlaps. Then each is
-        turned from the robot frame into the world frame the controller works
-        in and scaled to its [-1, 1] input; a step past the controller's
-        range is refused, naming it, rather than clipped in silence."""
+        step) and the gripper target of the last row it overlaps. A step past
+        the controller's range in one control step is refused, naming it,
+        rather than clipped in silence."""
         deltas = []
         for row in rows:
             rotvec = frames.rotation_vector(frames.rpy_matrix(row[3], row[4], row[5]))
@@ -419,13 +416,12 @@ class LiberoWorld:
                         grip = g
                 per_step.append((dp, dr, grip))
         rot = episode.world_from_base[:3, :3]
-        actions = []
+        out = []
         for k, (dp, dr, grip) in enumerate(per_step):
-            a = np.empty(7)
-            a[:3] = rot @ dp / OSC_MAX_TRANSLATION_M
-            a[3:6] = rot @ dr / OSC_MAX_ROTATION_RAD
-            worst = int(np.argmax(np.abs(a[:6])))
-            if abs(a[worst]) > 1.0 + 1e-9:
+            dp_w, dr_w = rot @ dp, rot @ dr
+            scaled = np.concatenate([dp_w / OSC_MAX_TRANSLATION_M, dr_w / OSC_MAX_ROTATION_RAD])
+            worst = int(np.argmax(np.abs(scaled)))
+            if abs(scaled[worst]) > 1.0 + 1e-9:
                 where = f"action {k}" if per_step is deltas else f"control step {k} (rows resampled from {rate_hz:g} Hz to {CONTROL_HZ:g} Hz)"
                 limit = (
                     f"{OSC_MAX_TRANSLATION_M} m of translation per axis"
@@ -433,14 +429,39 @@ class LiberoWorld:
                     else f"{OSC_MAX_ROTATION_RAD} rad of rotation (axis-angle) per axis"
                 )
                 raise invalid(
-                    f"end_effector_deltas: {where} asks for {abs(a[worst]) * (OSC_MAX_TRANSLATION_M if worst < 3 else OSC_MAX_ROTATION_RAD):.4f} "
+                    f"end_effector_deltas: {where} asks for {abs(scaled[worst]) * (OSC_MAX_TRANSLATION_M if worst < 3 else OSC_MAX_ROTATION_RAD):.4f} "
                     f"along world axis {'xyz'[worst % 3]}, past the OSC controller's {limit} in one {1000 / CONTROL_HZ:g} ms step"
                 )
+            out.append((dp_w, dr_w, grip))
+        return out
+
+    def _track(self, episode: Episode, steps: list[tuple]) -> None:
+        """Makes the tool follow the chunk's path: one control step per
+        delta, each aiming the OSC controller at the path's pose so far.
+
+        robosuite's `OSC_POSE` takes each action as a goal offset from the
+        current pose and closes only part of it in one 50 ms step (its
+        impedance at the default gains: about a quarter), so actions equal
+        to the deltas would move the tool a quarter as far as asked. The
+        path starts at the tool's pose when the chunk arrives (a chunk
+        that finds the tool lagging does not inherit the lag: the executor
+        sees where the tool is and plans from there); each step's action is
+        the offset from where the tool is to where the path is, clipped to
+        the controller's input range."""
+        env = episode.env
+        path = self._tool_world(env)
+        for dp, dr, grip in steps:
+            if episode.over:
+                break
+            path = frames.homogeneous(frames.axis_angle_matrix(dr) @ path[:3, :3], path[:3, 3] + dp)
+            now = self._tool_world(env)
+            a = np.empty(7)
+            a[:3] = np.clip((path[:3, 3] - now[:3, 3]) / OSC_MAX_TRANSLATION_M, -1.0, 1.0)
+            a[3:6] = np.clip(frames.rotation_vector(path[:3, :3] @ now[:3, :3].T) / OSC_MAX_ROTATION_RAD, -1.0, 1.0)
             # Gripper: 1 open .. 0 closed -> robosuite's -1 open .. +1 close.
             # The Panda gripper acts on the sign only: 0.5 holds it as it is.
             a[6] = 1.0 - 2.0 * grip
-            actions.append(a)
-        return actions
+            self._step(episode, a)
 
     def _step(self, episode: Episode, action: np.ndarray) -> None:
         env = episode.env

@@ -201,3 +201,96 @@ fn bad_arguments_and_mismatched_heads_are_errors_naming_them() {
         "{err}"
     );
 }
+
+/// `pvla sim targets` writes the WidowX sim's ground truth; `pvla run
+/// --targets` reads it instead of the heads (no model loaded): every slot's
+/// head is the file's source, its target the file's position, its grasp
+/// from perception at the file's point, and the summary says where the
+/// points came from. A file without a planned episode is refused before
+/// the run starts, naming it.
+#[test]
+fn a_run_reads_its_slot_points_from_a_targets_file() {
+    let out = tempfile::tempdir().unwrap();
+    let file = out.path().join("targets.jsonl");
+    let file_s = file.to_str().unwrap();
+    let made = pvla(&[
+        "sim",
+        "targets",
+        "--task",
+        "stack_cube",
+        "--episodes",
+        "1",
+        "--out",
+        file_s,
+    ]);
+    assert!(made.status.success(), "{}", text(&made.stderr));
+    let line: serde_json::Value = serde_json::from_str(
+        std::fs::read_to_string(&file)
+            .unwrap()
+            .lines()
+            .next()
+            .unwrap(),
+    )
+    .unwrap();
+    let again = pvla(&["sim", "targets", "--task", "stack_cube", "--out", file_s]);
+    assert!(
+        !again.status.success(),
+        "an existing file is not overwritten"
+    );
+
+    let dir = out.path().join("run");
+    let dir_s = dir.to_str().unwrap();
+    let ran = pvla(&[
+        "run",
+        PIPELINE,
+        "--targets",
+        file_s,
+        "--tasks",
+        "stack_cube",
+        "--episodes",
+        "1",
+        "--out",
+        dir_s,
+        "--quiet",
+        "--no-overlays",
+    ]);
+    assert!(ran.status.success(), "{}", text(&ran.stderr));
+    assert!(
+        text(&ran.stdout).contains(&format!("slot points from file {file_s}, not the heads")),
+        "{}",
+        text(&ran.stdout)
+    );
+    let record = &records(&dir)[0];
+    for slot in record["slots"].as_array().unwrap() {
+        let name = slot["slot"].as_str().unwrap();
+        assert_eq!(slot["head"], line["source"], "{slot}");
+        assert_eq!(slot["image_point"], line["slots"][name]["point"], "{slot}");
+        assert_eq!(slot["position"], line["slots"][name]["position"], "{slot}");
+    }
+    let pick = &record["slots"][0];
+    assert_eq!(pick["grasp"]["source"], "perception", "{pick}");
+
+    let refused = pvla(&[
+        "run",
+        PIPELINE,
+        "--targets",
+        file_s,
+        "--tasks",
+        "stack_cube",
+        "--episodes",
+        "2",
+        "--out",
+        out.path().join("run2").to_str().unwrap(),
+        "--quiet",
+    ]);
+    assert!(!refused.status.success());
+    let err = text(&refused.stderr);
+    assert!(
+        err.contains("no line for task `stack_cube` episode 1"),
+        "{err}"
+    );
+    assert!(
+        !out.path().join("run2").exists(),
+        "a refused run leaves no directory"
+    );
+}

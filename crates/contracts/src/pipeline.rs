@@ -14,6 +14,7 @@
 //! | `[camera.depth]` | `policy = "exact" \| "window" \| "exact_or_window"`, `k` (odd window size, window policies), `min_m` and `max_m` (both or neither) |
 //! | `[world]` (optional, default `builtin = "widowx-sim"`) | exactly one of `builtin`, `plugin` (with optional `sha256`), `remote = "pvla/world/<name>"` (with optional `timeout_ms`); `config`: a free table passed to the world as JSON |
 //! | `[executor]` | exactly one of `builtin = "<name>"`, `plugin = "<path>"` (with optional `sha256`), `remote = "pvla/executor/<name>"` (with optional `timeout_ms`, default 10 000); `config`: a free table passed to the executor as JSON; `collision = "depth" \| "simulator" \| "none"` (default `depth`: obstacles built from the depth image); `max_calls` (executor calls per episode, default 2000) |
+//! | `[grasp]` (optional) | the gripper's numbers for the grasp from perception (`pvla_geometry::GraspOptions`; unset keys keep its WidowX 250s defaults): `max_opening_m`, `opening_margin_m`, `compact_extent_m`, `max_grasp_depth_m`, `grasp_height_fraction`, `local_radius_m`, `max_object_height_m`, and the hand's box above the fingers, whose clearance the grasp keeps from neighbours: `hand_half_length_m` (0: not checked), `hand_half_width_m`, `hand_height_m` |
 //! | `[transport]` (optional, default local) | `kind = "local" \| "zenoh" \| "lcm"`; `[transport.zenoh]`: `listen`, `connect` (endpoints such as `tcp/127.0.0.1:7447`), `config_file`; `[transport.lcm]`: `url` (`udpm://...`, `memq://`) |
 //! | `[run]` | `tasks` (task keys) or `suite` (one of the world's named task lists, e.g. `instructed`; given, it replaces `tasks`, so a pipeline can extend one that lists tasks), `episodes` (per task), `seed` (optional: randomized layouts from this seed instead of the canonical ones), `output` (directory) |
 //!
@@ -54,6 +55,7 @@ use crate::heads::{
 use crate::kinds::{GeometryKind, Readout, TargetGeometry, readout};
 use crate::reader::{self, Result, TableReader, string_array};
 use crate::source::{Located, Location, most_derived};
+use pvla_geometry::GraspOptions;
 use pvla_interface::{CollisionSource, MAX_JSON_SAFE_SEED};
 
 use crate::template::{self, BUILTIN_VARIABLES, QueryTemplate, is_identifier, offset_in_literal};
@@ -71,6 +73,52 @@ pub struct Pipeline {
     pub executor: ExecutorConfig,
     pub transport: Transport,
     pub run: RunConfig,
+    /// The grasp from perception's options: `[grasp]` over the defaults.
+    pub grasp: GraspOptions,
+}
+
+/// The `[grasp]` keys: what differs between grippers.
+const GRASP_KEYS: &[&str] = &[
+    "max_opening_m",
+    "opening_margin_m",
+    "compact_extent_m",
+    "max_grasp_depth_m",
+    "grasp_height_fraction",
+    "local_radius_m",
+    "max_object_height_m",
+    "hand_half_length_m",
+    "hand_half_width_m",
+    "hand_height_m",
+];
+
+/// `[grasp]` over [`GraspOptions::default`], validated (a bad value is
+/// reported at its key).
+fn read_grasp(node: &Node) -> Result<GraspOptions> {
+    let t = TableReader::new(node, "[grasp]", GRASP_KEYS)?;
+    let mut options = GraspOptions::default();
+    for &key in GRASP_KEYS {
+        let Some(value) = t.opt_float(key)? else {
+            continue;
+        };
+        let field = match key {
+            "max_opening_m" => &mut options.max_opening_m,
+            "opening_margin_m" => &mut options.opening_margin_m,
+            "compact_extent_m" => &mut options.compact_extent_m,
+            "max_grasp_depth_m" => &mut options.max_grasp_depth_m,
+            "grasp_height_fraction" => &mut options.grasp_height_fraction,
+            "local_radius_m" => &mut options.local_radius_m,
+            "max_object_height_m" => &mut options.max_object_height_m,
+            "hand_half_length_m" => &mut options.hand_half_length_m,
+            "hand_half_width_m" => &mut options.hand_half_width_m,
+            "hand_height_m" => &mut options.hand_height_m,
+            _ => unreachable!("GRASP_KEYS lists the keys matched here"),
+        };
+        *field = value.value;
+        if let Err(e) = options.validate() {
+            return Err(ContractsError::at(&value.at, format!("[grasp] {e}")));
+        }
+    }
+    Ok(options)
 }
 
 /// The vision-language backbone: a registered kind and the checkpoint
@@ -259,6 +307,7 @@ const TOP_LEVEL_KEYS: &[&str] = &[
     "executor",
     "transport",
     "run",
+    "grasp",
 ];
 
 impl Pipeline {
@@ -322,6 +371,10 @@ impl Pipeline {
             }
         }
         let run = read_run(section("run")?)?;
+        let grasp = match top.get("grasp") {
+            Some(node) => read_grasp(node)?,
+            None => GraspOptions::default(),
+        };
         Ok(Pipeline {
             path: path.to_path_buf(),
             backbone,
@@ -332,6 +385,7 @@ impl Pipeline {
             executor,
             transport,
             run,
+            grasp,
         })
     }
 }
@@ -1123,6 +1177,32 @@ output = "runs/test"
         let child = dir.path().join("child.toml");
         std::fs::write(&child, format!("extends = \"base.toml\"\n{extra}")).unwrap();
         Pipeline::load(&child)
+    }
+
+    #[test]
+    fn grasp_overrides_the_gripper_numbers_and_refuses_bad_ones() {
+        let p = load_with("").unwrap();
+        assert_eq!(p.grasp, GraspOptions::default());
+        let p = load_with("[grasp]\nmax_opening_m = 0.08\ncompact_extent_m = 0.075\n").unwrap();
+        assert_eq!(p.grasp.max_opening_m, 0.08);
+        assert_eq!(p.grasp.compact_extent_m, 0.075);
+        assert_eq!(
+            p.grasp.opening_margin_m,
+            GraspOptions::default().opening_margin_m
+        );
+        let (message, at) = error_of("[grasp]\nmax_openin_m = 0.08\n");
+        assert!(
+            message.contains("unknown key `max_openin_m` in [grasp]"),
+            "{message}"
+        );
+        assert_eq!(at.0, 2);
+        let (message, at) =
+            error_of("[grasp]\nmax_opening_m = 0.08\ngrasp_height_fraction = 1.5\n");
+        assert!(message.contains("grasp_height_fraction"), "{message}");
+        assert!(message.contains("(0, 1]"), "{message}");
+        assert_eq!(at.0, 3);
+        let (message, _) = error_of("[grasp]\nmax_opening_m = \"wide\"\n");
+        assert!(message.contains("max_opening_m"), "{message}");
     }
 
     /// The error of `extra`, with its (line, column) in the child file.

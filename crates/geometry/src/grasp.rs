@@ -74,6 +74,17 @@
 //!    `grasp_height_fraction` (half) of the way up, but no deeper than
 //!    `max_grasp_depth_m` below the top, at least `min_grasp_height_m` above
 //!    the support, and never above the top.
+//! 9. **Hand clearance** (when [`GraspOptions::hand_half_length_m`] is not
+//!    0). The hand above the fingers is a box around the pinch,
+//!    `hand_half_length_m` along the closing axis and `hand_half_width_m`
+//!    across it, from `hand_height_m` above the pinch up. When at least
+//!    `min_points` window points that are not the object stand in it (a
+//!    tall neighbour beside a flat box), the pinch slides along the part,
+//!    in 5 mm steps and no nearer than 1 cm to the part's ends, to the
+//!    nearest place where fewer do, or the part is turned
+//!    (the jaws close along it) when it fits between them whole and that
+//!    clears the hand; with neither, the grasp stays as it was, and
+//!    `hand_blocked_points` says how many points are in the hand's way.
 //!
 //! The grasp is top-down: the gripper approaches along -z and the jaws
 //! close horizontally. Depth readings that are 0, NaN, infinite or outside
@@ -292,6 +303,15 @@ pub struct GraspOptions {
     /// jaw opening, so a 3 cm block (4.2 cm across its diagonal) is compact,
     /// a carrot, a spoon, an eggplant, a plate or a towel is not.
     pub compact_extent_m: f64,
+    /// Half the hand's length along the closing axis, metres (step 9);
+    /// 0 (the default) checks no clearance. The Panda's hand: 0.1.
+    pub hand_half_length_m: f64,
+    /// Half the hand's width across the closing axis, metres (step 9).
+    /// Default 0.032 (the Panda's hand).
+    pub hand_half_width_m: f64,
+    /// Height of the hand's underside above the pinch point, metres (step
+    /// 9): the fingers' length below it. Default 0.031 (the Panda's).
+    pub hand_height_m: f64,
     /// Depth readings outside this range are no reading.
     /// Default \[0.05, 10\] m.
     pub depth_range: DepthRange,
@@ -317,6 +337,9 @@ impl Default for GraspOptions {
             ridge_fraction: 0.2,
             heatmap_threshold: 0.1,
             compact_extent_m: 0.05,
+            hand_half_length_m: 0.0,
+            hand_half_width_m: 0.032,
+            hand_height_m: 0.031,
             depth_range: DepthRange::new(0.05, 10.0).expect("a constant valid range"),
         }
     }
@@ -351,6 +374,9 @@ impl GraspOptions {
         let non_negative = [
             ("opening_margin_m", self.opening_margin_m),
             ("min_grasp_height_m", self.min_grasp_height_m),
+            ("hand_half_length_m", self.hand_half_length_m),
+            ("hand_half_width_m", self.hand_half_width_m),
+            ("hand_height_m", self.hand_height_m),
         ];
         for (name, value) in non_negative {
             if !value.is_finite() || value < 0.0 {
@@ -468,6 +494,9 @@ pub struct GraspPose {
     /// The seed pixel (col, row): the target pixel or the nearest pixel
     /// above the support.
     pub seed_pixel: (u32, u32),
+    /// Points not of the object in the hand's way at the final pinch (step
+    /// 9; 0 when the clearance is not checked or was found).
+    pub hand_blocked_points: usize,
 }
 
 /// The grasp for `target` (see the module docs for the method).
@@ -618,8 +647,39 @@ pub fn compute_grasp(
     }
     closing = DVec2::new(-yaw.sin(), yaw.cos());
 
+    // 9. The hand's clearance.
+    let pinch_z = support_z_m + grasp_height;
+    let mut pinch_xy = pinch_xy;
+    let mut object_width_m = object_width_m;
+    let mut hand_blocked_points = 0;
+    if options.hand_half_length_m > 0.0 {
+        let hand = Hand::new(&window, &segment, pinch_z + options.hand_height_m, options);
+        hand_blocked_points = hand.blocked(pinch_xy, closing);
+        if hand_blocked_points >= options.min_points {
+            let major = closing.perp();
+            if let Some(moved) = hand.slide(&segment, pinch_xy, closing, major) {
+                pinch_xy = moved;
+                hand_blocked_points = 0;
+            } else if let Some(length) = hand.turned_width(&segment, pinch_xy, major)
+                && length <= options.max_opening_m
+                && hand.blocked(pinch_xy, major) < options.min_points
+            {
+                closing = major;
+                object_width_m = length;
+                hand_blocked_points = 0;
+                yaw = f64::atan2(-closing.x, closing.y);
+                if yaw <= -std::f64::consts::FRAC_PI_2 {
+                    yaw += std::f64::consts::PI;
+                } else if yaw > std::f64::consts::FRAC_PI_2 {
+                    yaw -= std::f64::consts::PI;
+                }
+                closing = DVec2::new(-yaw.sin(), yaw.cos());
+            }
+        }
+    }
+
     Ok(GraspPose {
-        position: pinch_xy.extend(support_z_m + grasp_height),
+        position: pinch_xy.extend(pinch_z),
         closing_axis: closing.extend(0.0),
         yaw_rad: yaw,
         object_width_m,
@@ -631,7 +691,109 @@ pub fn compute_grasp(
         segment_points: segment.len(),
         eigenvalue_ratio,
         seed_pixel: seed,
+        hand_blocked_points,
     })
+}
+
+/// Slide step of the pinch along the part in step 9, metres.
+const HAND_SLIDE_STEP_M: f64 = 0.005;
+
+/// How far inside the part's ends a slid pinch stays (step 9), metres:
+/// about a finger pad's half width, so both pads still close on the part.
+const PAD_MARGIN_M: f64 = 0.01;
+
+/// The window's points that could touch the hand (step 9): not the
+/// object's, and above the hand's underside.
+struct Hand<'w> {
+    window: &'w Window,
+    /// Points of the window standing above the hand's underside, not the object's.
+    tall: Vec<DVec2>,
+    options: &'w GraspOptions,
+}
+
+impl<'w> Hand<'w> {
+    fn new(
+        window: &'w Window,
+        segment: &[usize],
+        underside_z: f64,
+        options: &'w GraspOptions,
+    ) -> Self {
+        let mut object = vec![false; window.points.len()];
+        for &k in segment {
+            object[k] = true;
+        }
+        let tall = window
+            .points
+            .iter()
+            .zip(&object)
+            .filter(|(p, own)| !**own && !p.x.is_nan() && f64::from(p.z) > underside_z)
+            .map(|(p, _)| DVec2::new(p.x.into(), p.y.into()))
+            .collect();
+        Hand {
+            window,
+            tall,
+            options,
+        }
+    }
+
+    /// How many tall points the hand at `centre`, jaws along `closing`, covers.
+    fn blocked(&self, centre: DVec2, closing: DVec2) -> usize {
+        let across = closing.perp();
+        self.tall
+            .iter()
+            .filter(|&&p| {
+                let d = p - centre;
+                d.dot(closing).abs() <= self.options.hand_half_length_m
+                    && d.dot(across).abs() <= self.options.hand_half_width_m
+            })
+            .count()
+    }
+
+    /// The segment's robust extent along `axis` through `centre`: (lo, hi).
+    fn extent(&self, segment: &[usize], centre: DVec2, axis: DVec2) -> (f64, f64) {
+        let mut along: Vec<f64> = segment
+            .iter()
+            .map(|&k| {
+                let p = self.window.points[k];
+                (DVec2::new(p.x.into(), p.y.into()) - centre).dot(axis)
+            })
+            .collect();
+        (
+            quantile(&mut along, self.options.width_percentile),
+            quantile(&mut along, 1.0 - self.options.width_percentile),
+        )
+    }
+
+    /// The nearest pinch along the part (`major`) where the hand is clear,
+    /// the pads staying [`PAD_MARGIN_M`] inside the part's ends.
+    fn slide(
+        &self,
+        segment: &[usize],
+        pinch: DVec2,
+        closing: DVec2,
+        major: DVec2,
+    ) -> Option<DVec2> {
+        let (lo, hi) = self.extent(segment, pinch, major);
+        let margin = PAD_MARGIN_M.min((hi - lo) / 2.0);
+        let (lo, hi) = (lo + margin, hi - margin);
+        let steps = ((hi - lo).max(0.0) / HAND_SLIDE_STEP_M) as i64 + 1;
+        (1..=steps)
+            .flat_map(|i| [i, -i])
+            .map(|i| i as f64 * HAND_SLIDE_STEP_M)
+            .filter(|s| (lo..=hi).contains(s))
+            .map(|s| pinch + major * s)
+            .find(|&c| self.blocked(c, closing) < self.options.min_points)
+    }
+
+    /// The part's whole length along `major` (what the jaws would close
+    /// on if turned); `None` without enough points.
+    fn turned_width(&self, segment: &[usize], pinch: DVec2, major: DVec2) -> Option<f64> {
+        if segment.len() < self.options.min_points {
+            return None;
+        }
+        let (lo, hi) = self.extent(segment, pinch, major);
+        Some(hi - lo)
+    }
 }
 
 /// Steps 1-4 of the module docs for the object under `point`: the lifted

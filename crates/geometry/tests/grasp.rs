@@ -457,6 +457,74 @@ fn compact_top_centre_ignores_what_is_not_a_block() {
     }
 }
 
+/// Step 9: a flat box (8.3 x 4.3 x 2 cm, the jaws closing across its 4.3
+/// cm) with a tall box 3.3 cm beside it along the closing axis, overlapping
+/// half its length: the Panda-sized hand (20 x 6.4 cm, 3.1 cm above the
+/// pinch) would hit the tall box, so the pinch slides along the flat box
+/// away from it; unchecked, it stays at the target. A neighbour along the
+/// whole length leaves the grasp where it was and says the hand is blocked.
+#[test]
+fn the_hand_keeps_clear_of_a_tall_neighbour() {
+    let camera = camera_640();
+    let t = robot_from_camera();
+    let flat = SceneBox::on_table(0.0, 0.30, 0.0, 0.0, DVec3::new(0.083, 0.043, 0.02));
+    let panda = GraspOptions {
+        max_opening_m: 0.08,
+        compact_extent_m: 0.075,
+        max_grasp_depth_m: 0.03,
+        hand_half_length_m: 0.1,
+        hand_half_width_m: 0.032,
+        hand_height_m: 0.031,
+        ..GraspOptions::default()
+    };
+    let beside = |x: f64, length: f64| {
+        SceneBox::on_table(
+            0.0,
+            x,
+            -(0.0215 + 0.033 + 0.04),
+            0.0,
+            DVec3::new(length, 0.08, 0.08),
+        )
+    };
+    let point = image_point(&camera, &t, flat.top_centre()).unwrap();
+
+    let half_over = render_tabletop_depth(&camera, &t, 0.0, &[flat, beside(0.355, 0.08)]);
+    let unchecked = GraspOptions {
+        hand_half_length_m: 0.0,
+        ..panda
+    };
+    let stays = grasp_at(&camera, &half_over, point, &unchecked).unwrap();
+    assert!((stays.position.x - 0.30).abs() < CENTRE_TOL_M, "{stays:?}");
+    assert_eq!(stays.hand_blocked_points, 0);
+    let slid = grasp_at(&camera, &half_over, point, &panda).unwrap();
+    assert!(
+        axis_error(slid.closing_axis, DVec3::Y) < 0.1,
+        "the jaws still close across the box: {slid:?}"
+    );
+    // Clear of the neighbour (its near end at x = 0.315) by the hand's half
+    // width, and still 1 cm inside the box's end (x = 0.2585).
+    assert!(
+        slid.position.x <= 0.315 - 0.032 + 0.003 && slid.position.x >= 0.2685 - 0.003,
+        "{slid:?}"
+    );
+    assert!(
+        (slid.position.y - flat.centre.y).abs() < CENTRE_TOL_M,
+        "{slid:?}"
+    );
+    assert_eq!(slid.hand_blocked_points, 0);
+
+    let all_along = render_tabletop_depth(&camera, &t, 0.0, &[flat, beside(0.30, 0.2)]);
+    let blocked = grasp_at(&camera, &all_along, point, &panda).unwrap();
+    assert!(
+        blocked.hand_blocked_points >= panda.min_points,
+        "{blocked:?}"
+    );
+    assert!(
+        (blocked.position.x - 0.30).abs() < CENTRE_TOL_M,
+        "{blocked:?}"
+    );
+}
+
 /// A box wider than the jaws in both directions is an error naming both widths.
 #[test]
 fn too_wide_is_an_error() {

@@ -19,12 +19,13 @@ use pvla_geometry::boundary::{
     collision_from_observation, compact_top_from_observation, grasp_from_observation,
     tabletop_obstacle_options,
 };
-use pvla_geometry::{DepthView, GraspOptions, NormalizedPoint, PinholeCamera, lift_pixel};
+use pvla_geometry::{DepthView, NormalizedPoint, PinholeCamera, lift_pixel};
 use pvla_interface::{CameraModel, WorldDescription};
 
 use crate::perception::{Perception, Reading};
 use crate::plan::PlannedEpisode;
 use crate::record::{EXECUTION_FAILED, EpisodeRecord, SlotRecord};
+use crate::targets::RecordedTargets;
 use crate::{Result, RunnerError};
 
 /// Construct the pipeline's executor: built in, a plugin, or remote.
@@ -103,10 +104,30 @@ pub fn grasp_source(world: &WorldDescription) -> GraspSource {
     }
 }
 
+/// Where a run's slots read their image points.
+#[derive(Clone, Copy)]
+pub enum SlotReader<'a> {
+    /// The pipeline's heads on the loaded backbone.
+    Heads(&'a Perception),
+    /// A targets file (`pvla run --targets`): ground truth or points
+    /// computed elsewhere, no model loaded.
+    Recorded(&'a RecordedTargets),
+}
+
+impl SlotReader<'_> {
+    /// `heads`, or `file <path>`: what a summary says the points came from.
+    pub fn describe(&self) -> String {
+        match self {
+            SlotReader::Heads(_) => "heads".into(),
+            SlotReader::Recorded(t) => format!("file {}", t.path().display()),
+        }
+    }
+}
+
 /// Runs episodes of one pipeline: one world, one executor.
 pub struct EpisodeRunner<'a> {
     pipeline: &'a Pipeline,
-    perception: &'a Perception,
+    reader: SlotReader<'a>,
     world: Box<dyn World>,
     executor: Box<dyn Executor>,
     executor_description: ExecutorDescription,
@@ -127,7 +148,7 @@ impl<'a> EpisodeRunner<'a> {
     /// Set up, after [`EpisodeRunner::check`].
     pub fn new(
         pipeline: &'a Pipeline,
-        perception: &'a Perception,
+        reader: SlotReader<'a>,
         world: Box<dyn World>,
         executor: Box<dyn Executor>,
     ) -> Result<Self> {
@@ -136,7 +157,7 @@ impl<'a> EpisodeRunner<'a> {
         Self::check(pipeline, &executor_description, &world_description)?;
         Ok(EpisodeRunner {
             pipeline,
-            perception,
+            reader,
             grasps: grasp_source(&world_description),
             world,
             executor,
@@ -231,7 +252,12 @@ impl<'a> EpisodeRunner<'a> {
             let _slot =
                 tracing::debug_span!("slot", name = %slot.name, head = %slot.head).entered();
             let query = slot.template.render(&values)?;
-            let reading = self.perception.read(slot, &observation.rgb, &query)?;
+            let (reading, given_position) = match self.reader {
+                SlotReader::Heads(perception) => {
+                    (perception.read(slot, &observation.rgb, &query)?, None)
+                }
+                SlotReader::Recorded(targets) => targets.read(planned, &slot.name)?,
+            };
             tracing::debug!(query = %query, point = ?reading.point, "read");
             let mut record = SlotRecord::from_reading(&slot.name, &query, &reading);
             let wants_grasp = self
@@ -248,6 +274,10 @@ impl<'a> EpisodeRunner<'a> {
                         .unwrap_or_else(|| "the head gave no point".into())
                 })
                 .and_then(|p| {
+                    if let Some(position) = given_position {
+                        record.position = Some(position);
+                        return Ok((p, position));
+                    }
                     let (point_position, depth_m) = self.lift(p, &observation)?;
                     let position = match slot.lift {
                         SlotLift::Point => point_position,
@@ -397,7 +427,7 @@ impl<'a> EpisodeRunner<'a> {
             &setup.robot_from_camera,
             point,
             heatmap,
-            &GraspOptions::default(),
+            &self.pipeline.grasp,
         )
         .map_err(|e| format!("grasp from perception: {e}"))
     }
@@ -415,7 +445,7 @@ impl<'a> EpisodeRunner<'a> {
             &setup.camera,
             &setup.robot_from_camera,
             point,
-            &GraspOptions::default(),
+            &self.pipeline.grasp,
         )
         .map_err(|e| format!("compact top under image point {point:?}: {e}"))
     }

@@ -7,7 +7,8 @@
 //! grasp and the collision world from the depth image, drive the executor
 //! against the world until it is done and let the world judge
 //! ([`episode`]), and append the episode's record to `episodes.jsonl`
-//! ([`record`]) as soon as it ends. [`summary`]
+//! ([`record`]) as soon as it ends. A run may read its slots' points from a
+//! file instead of the heads ([`targets`]: an oracle run). [`summary`]
 //! turns the records into the paper's table; [`overlay`] draws what each
 //! slot pointed at.
 //!
@@ -22,16 +23,18 @@ pub mod preflight;
 pub mod record;
 pub mod run;
 pub mod summary;
+pub mod targets;
 
 use std::path::PathBuf;
 
-pub use episode::{EpisodeRunner, open_executor, open_world};
+pub use episode::{EpisodeRunner, SlotReader, open_executor, open_world};
 pub use perception::{Perception, Reading};
 pub use plan::{EpisodePlan, EpisodeSelection, PlannedEpisode};
 pub use preflight::{CheckReport, Opened, Reached, check_pipeline, open_pipeline};
 pub use record::{EpisodeLog, EpisodeRecord, SlotRecord};
 pub use run::{RunOptions, RunProgress, run_dir, run_pipeline};
 pub use summary::Summary;
+pub use targets::RecordedTargets;
 
 /// Everything that stops a run (an episode that fails is a record, not an error).
 #[derive(Debug, thiserror::Error)]

@@ -26,15 +26,18 @@ use crate::{Result, RunnerError};
 
 /// A pipeline with everything opened and checked: ready for its first episode.
 pub struct Opened {
-    pub perception: Perception,
+    /// The backbone and heads; `None` when the run reads its points from a
+    /// targets file.
+    pub perception: Option<Perception>,
     pub world: Box<dyn World>,
     pub executor: Box<dyn Executor>,
 }
 
-/// Open the pipeline's backbone, world and executor and check that they
-/// fit together; any failure stops the run before it touches its directory.
-pub fn open_pipeline(pipeline: &Pipeline) -> Result<Opened> {
-    let perception = open_perception(pipeline)?;
+/// Open the pipeline's backbone (unless `heads` is false: the points come
+/// from elsewhere), world and executor and check that they fit together;
+/// any failure stops the run before it touches its directory.
+pub fn open_pipeline(pipeline: &Pipeline, heads: bool) -> Result<Opened> {
+    let perception = heads.then(|| open_perception(pipeline)).transpose()?;
     let world = open_world(pipeline).map_err(|e| at_source(&pipeline.world.source, e))?;
     let world_description = world.describe();
     check_world(pipeline, &world_description).map_err(|e| placed(pipeline, e))?;

@@ -154,6 +154,16 @@ pub struct RunIdentity {
     pub pipeline: PathBuf,
     /// Every planned episode, in order.
     pub plan: Vec<PlannedEpisode>,
+    /// The targets file the slots read instead of the heads.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub targets: Option<PathBuf>,
+}
+
+fn targets_text(targets: Option<&Path>) -> String {
+    match targets {
+        None => "the heads".into(),
+        Some(p) => format!("the targets file {}", p.display()),
+    }
 }
 
 /// The append-only episode log of a run directory.
@@ -198,6 +208,16 @@ impl EpisodeLog {
             .map_err(|e| RunnerError::io(&identity_path, e))?;
         let recorded: RunIdentity =
             serde_json::from_str(&text).map_err(|e| RunnerError::io(&identity_path, e))?;
+        if recorded.targets != identity.targets {
+            return Err(RunnerError::Resume {
+                dir: dir.to_path_buf(),
+                message: format!(
+                    "it holds a run whose points came from {}, not {}",
+                    targets_text(recorded.targets.as_deref()),
+                    targets_text(identity.targets.as_deref())
+                ),
+            });
+        }
         if recorded.plan != identity.plan {
             return Err(RunnerError::Resume {
                 dir: dir.to_path_buf(),
@@ -311,6 +331,7 @@ mod tests {
         RunIdentity {
             pipeline: "p.toml".into(),
             plan: (0..n).map(episode).collect(),
+            targets: None,
         }
     }
 

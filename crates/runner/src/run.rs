@@ -5,12 +5,13 @@ use std::path::{Path, PathBuf};
 use pvla_contracts::Pipeline;
 use pvla_interface::WorldDescription;
 
-use crate::episode::{EpisodeRunner, planned_tasks};
+use crate::episode::{EpisodeRunner, SlotReader, planned_tasks};
 use crate::overlay;
 use crate::plan::{EpisodePlan, EpisodeSelection};
 use crate::preflight::{Opened, open_pipeline};
 use crate::record::{EpisodeLog, EpisodeRecord, RunIdentity};
 use crate::summary::{ExecutionSetup, Summary};
+use crate::targets::RecordedTargets;
 use crate::{Result, RunnerError};
 
 /// What the command line may change of the pipeline's `[run]`.
@@ -31,6 +32,9 @@ pub struct RunOptions {
     pub resume: bool,
     /// Write `overlays/<episode>.png`.
     pub overlays: bool,
+    /// Read every slot's point from this targets file instead of the heads
+    /// ([`crate::targets`]); no model is loaded.
+    pub targets: Option<PathBuf>,
 }
 
 /// Where a run stands, for a progress display.
@@ -69,11 +73,16 @@ pub fn run_pipeline(
     // Load the model and executor before touching the directory, so a
     // pipeline that cannot run leaves no half-made run behind; the world
     // names a suite's tasks.
+    let recorded = options
+        .targets
+        .as_deref()
+        .map(RecordedTargets::load)
+        .transpose()?;
     let Opened {
         perception,
         world,
         executor,
-    } = open_pipeline(pipeline)?;
+    } = open_pipeline(pipeline, recorded.is_none())?;
     let description = world.describe();
     let tasks = planned_tasks(
         pipeline,
@@ -83,13 +92,23 @@ pub fn run_pipeline(
     )?;
     let plan = EpisodePlan::new(&tasks, &selection, seed)?;
     check_tasks(&plan, &description)?;
+    let reader = match (&recorded, &perception) {
+        (Some(targets), _) => {
+            targets.check(pipeline, &plan.episodes)?;
+            SlotReader::Recorded(targets)
+        }
+        (None, Some(perception)) => SlotReader::Heads(perception),
+        (None, None) => unreachable!("open_pipeline loads the heads when there is no targets file"),
+    };
     let dir = run_dir(pipeline, options);
     let identity = RunIdentity {
         pipeline: pipeline.path.clone(),
         plan: plan.episodes.clone(),
+        targets: options.targets.clone(),
     };
-    let mut runner = EpisodeRunner::new(pipeline, &perception, world, executor)?;
+    let mut runner = EpisodeRunner::new(pipeline, reader, world, executor)?;
     let setup = ExecutionSetup {
+        targets: reader.describe(),
         world: runner.world_description().name.clone(),
         executor: runner.executor_description().name.clone(),
         grasp: runner.grasp_source().as_str().into(),

@@ -89,6 +89,14 @@ pub struct ExecutionSetup {
     pub grasp: String,
     /// `depth`, `simulator` or `none`.
     pub collision: String,
+    /// Where the slots' points came from: `heads`, or `file <path>` (a
+    /// targets file: an oracle run).
+    #[serde(default = "heads")]
+    pub targets: String,
+}
+
+fn heads() -> String {
+    "heads".into()
 }
 
 fn mean(values: impl Iterator<Item = f64>) -> f64 {
@@ -227,6 +235,13 @@ impl fmt::Display for Summary {
             "world {}, executor {}, grasps from {}{hint}, collision world from {}",
             self.setup.world, self.setup.executor, self.setup.grasp, self.setup.collision
         )?;
+        if self.setup.targets != "heads" {
+            writeln!(
+                f,
+                "slot points from {}, not the heads: the execution side alone",
+                self.setup.targets
+            )?;
+        }
         let width = self
             .tasks
             .iter()
@@ -483,6 +498,7 @@ mod tests {
             executor: "motion-planner".into(),
             grasp: grasp.into(),
             collision: "depth".into(),
+            targets: "heads".into(),
         };
         let s = Summary::new("p.toml".into(), setup("perception"), None, &tasks, &records);
         assert_eq!(s.tasks[0].success_rate, 50.0);
@@ -536,6 +552,7 @@ mod tests {
             executor: "curobo-planner".into(),
             grasp: "perception".into(),
             collision: "depth".into(),
+            targets: "heads".into(),
         };
         let s = Summary::new("p.toml".into(), setup, None, &tasks, &records);
         let spoon = &s.tasks[0];

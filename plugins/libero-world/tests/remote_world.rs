@@ -192,10 +192,13 @@ fn libero_sidecar_serves_the_world_protocol() {
             .apply(&deltas(vec![[0.0, 0.0, 0.01, 0.0, 0.0, 0.0, 1.0]; 20]))
             .unwrap()
     });
+    // The world makes the tool follow the deltas' path (the OSC
+    // controller alone would close about a quarter of each step): all of
+    // it but the controller's lag of a few steps.
     let up = chunk.robot.end_effector.unwrap().position[2] - tool.position[2];
     assert!(
-        up > 0.01,
-        "20 steps of +1 cm along z raised the tool {up} m"
+        (0.15..=0.21).contains(&up),
+        "20 steps of +1 cm along z raised the tool {up} m, not about 0.2 m"
     );
     let closed = timed("apply gripper close", || {
         world

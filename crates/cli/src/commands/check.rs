@@ -407,6 +407,16 @@ fn describe(pipeline: &Pipeline, report: &CheckReport) -> String {
         "  collision world from {}, at most {} calls per episode",
         pipeline.executor.collision, pipeline.executor.max_calls
     );
+    let g = &pipeline.grasp;
+    let _ = writeln!(
+        s,
+        "  grasp from perception: jaws open at most {} m (+{} m margin), compact below {} m, pads reach {} m below the top, pinch at {} of the height",
+        g.max_opening_m,
+        g.opening_margin_m,
+        g.compact_extent_m,
+        g.max_grasp_depth_m,
+        g.grasp_height_fraction
+    );
 
     let _ = writeln!(s, "\ntransport");
     match &pipeline.transport {

@@ -37,6 +37,12 @@ pub struct Args {
     /// Do not write the per-episode overlay pictures.
     #[arg(long)]
     pub no_overlays: bool,
+    /// Read every slot's image point from this JSON Lines file instead of
+    /// the heads (no model is loaded): an oracle run with a world's ground
+    /// truth (plugins/libero-world/oracle.py writes one), or points computed
+    /// elsewhere. Lift, grasp, executor and world are the pipeline's.
+    #[arg(long)]
+    pub targets: Option<PathBuf>,
     /// Hide the progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -76,6 +82,7 @@ fn execute(pipeline: &Pipeline, args: &Args) -> Result<(), RunnerError> {
             .transpose()?,
         resume: args.resume,
         overlays: !args.no_overlays,
+        targets: args.targets.clone(),
     };
     let dir = run_dir(pipeline, &options);
     let bar = ProgressBar::hidden();

@@ -1,4 +1,5 @@
-//! `pvla sim oracle` and `pvla sim render`: the WidowX Bridge simulator.
+//! `pvla sim oracle`, `pvla sim targets` and `pvla sim render`: the WidowX
+//! Bridge simulator.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -57,6 +58,24 @@ pub enum SimCommand {
         #[arg(long)]
         executor_config: Option<String>,
     },
+    /// Write the ground-truth targets of episodes as a targets file for
+    /// `pvla run --targets` (slots `pick` and `place`: the oracle's points
+    /// and robot-frame positions), one JSON line an episode.
+    Targets {
+        /// A task key, `all` or `instructed` (as for `oracle`).
+        #[arg(long, default_value = "all")]
+        task: String,
+        /// Randomized layouts as `pvla run --seed S` draws them, instead of
+        /// the canonical ones.
+        #[arg(long, value_parser = clap::value_parser!(u64).range(..=MAX_JSON_SAFE_SEED))]
+        seed: Option<u64>,
+        /// Episodes per task (default: the 24 canonical layouts).
+        #[arg(long, default_value_t = EPISODES_PER_TASK)]
+        episodes: u32,
+        /// The file to write (refused if it exists).
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Render one canonical episode's first frame: RGB and a depth picture
     /// (`<out stem>_depth.png`).
     Render {
@@ -91,6 +110,12 @@ pub fn run(args: Args) -> ExitCode {
             &collision,
             (&executor, executor_config.as_deref()),
         ),
+        SimCommand::Targets {
+            task,
+            seed,
+            episodes,
+            out,
+        } => write_targets(&task, seed, episodes, &out),
         SimCommand::Render {
             task,
             episode,
@@ -106,6 +131,66 @@ pub fn run(args: Args) -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+/// What `pvla sim targets` writes in each line's `source`.
+const TARGETS_SOURCE: &str = "widowx-sim ground truth (pvla sim targets)";
+
+fn write_targets(
+    key: &str,
+    seed: Option<u64>,
+    episodes: u32,
+    out: &std::path::Path,
+) -> Result<ExitCode, SimError> {
+    if seed.is_none() && episodes > EPISODES_PER_TASK {
+        return Err(SimError::InvalidArgument(format!(
+            "--episodes {episodes}: there are {EPISODES_PER_TASK} canonical layouts per task (pass --seed for more)"
+        )));
+    }
+    let mut world = WidowXWorld::new(SimConfig::default())?;
+    let mut lines = String::new();
+    for task in tasks(key)? {
+        for episode in 0..episodes {
+            let spec = EpisodeSpec {
+                task: task.key(),
+                episode,
+                seed: seed.map(|s| pvla_runner::plan::layout_seed(s, &task.key(), episode)),
+            };
+            let Some(t) = oracle::projected_targets(&mut world, &spec)? else {
+                return Err(SimError::InvalidArgument(format!(
+                    "task `{}` episode {episode}: a target is behind the camera",
+                    spec.task
+                )));
+            };
+            let slot = |point: [f64; 2], position: glam::DVec3| serde_json::json!({ "point": point, "position": position.to_array() });
+            let mut line = serde_json::json!({
+                "task": spec.task,
+                "episode": episode,
+                "source": TARGETS_SOURCE,
+                "slots": {
+                    "pick": slot(t.pick_point, t.targets.pick),
+                    "place": slot(t.place_point, t.targets.place),
+                },
+            });
+            if let Some(s) = spec.seed {
+                line["seed"] = s.into();
+            }
+            lines.push_str(&line.to_string());
+            lines.push('\n');
+        }
+    }
+    let io = |e: std::io::Error| SimError::Io {
+        path: out.display().to_string(),
+        message: e.to_string(),
+    };
+    let mut file = std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .open(out)
+        .map_err(io)?;
+    std::io::Write::write_all(&mut file, lines.as_bytes()).map_err(io)?;
+    println!("{}: {} episodes", out.display(), lines.lines().count());
+    Ok(ExitCode::SUCCESS)
 }
 
 /// `all`: the canonical suite's four tasks; `instructed`: the instructed
