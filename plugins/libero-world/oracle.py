@@ -43,7 +43,7 @@ import numpy as np  # noqa: E402
 
 import frames  # noqa: E402
 import tasks  # noqa: E402
-from world import LiberoWorld  # noqa: E402
+from world import LiberoWorld, body_tree  # noqa: E402
 
 # A container's top-of-footprint ray lands this fraction of its height
 # below its top or more (a bowl's floor); a solid object's top is its top.
@@ -71,19 +71,6 @@ def layout_seed(seed: int, task: str, episode: int) -> int:
     for b in task.encode():
         h = ((h ^ b) * 0x100000001B3) & MASK64
     return _splitmix(_splitmix(seed ^ h) ^ episode) & MAX_JSON_SAFE_SEED
-
-
-def body_tree(model, root_id: int) -> set[int]:
-    """`root_id` and every body below it."""
-    parents = np.asarray(model.body_parentid)
-    bodies = {root_id}
-    for b in range(model.nbody):
-        a = b
-        while a != 0 and a not in bodies:
-            a = parents[a]
-        if a in bodies:
-            bodies.add(b)
-    return bodies
 
 
 def thing_geoms(env, name: str) -> tuple[str, set[int]]:

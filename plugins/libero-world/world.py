@@ -57,6 +57,19 @@ CONTROL_HZ = 20.0
 ROBOT = "mounted_panda"
 
 
+def body_tree(model, root_id: int) -> set[int]:
+    """`root_id` and every body below it: an object's or fixture's bodies."""
+    parents = np.asarray(model.body_parentid)
+    bodies = {root_id}
+    for b in range(model.nbody):
+        a = b
+        while a != 0 and a not in bodies:
+            a = parents[a]
+        if a in bodies:
+            bodies.add(b)
+    return bodies
+
+
 class Episode:
     """What the world knows of the episode in progress."""
 
@@ -333,18 +346,10 @@ class LiberoWorld:
         env = episode.env.env
         sim = env.sim
         model = sim.model
-        parents = np.asarray(model.body_parentid)
         groups = [(name, obj.root_body) for name, obj in {**env.fixtures_dict, **env.objects_dict}.items()]
         boxes = []
         for name, root in groups:
-            root_id = model.body_name2id(root)
-            bodies = {root_id}
-            for b in range(model.nbody):
-                a = b
-                while a != 0 and a not in bodies:
-                    a = parents[a]
-                if a in bodies:
-                    bodies.add(b)
+            bodies = body_tree(model, model.body_name2id(root))
             box = self._geoms_box(episode, [g for g in range(model.ngeom) if model.geom_bodyid[g] in bodies])
             if box is not None:
                 boxes.append({"name": name, **box})

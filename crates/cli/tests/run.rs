@@ -238,22 +238,24 @@ fn a_run_reads_its_slot_points_from_a_targets_file() {
         "an existing file is not overwritten"
     );
 
+    let run = |episodes: &str, dir: &Path| {
+        pvla(&[
+            "run",
+            PIPELINE,
+            "--targets",
+            file_s,
+            "--tasks",
+            "stack_cube",
+            "--episodes",
+            episodes,
+            "--out",
+            dir.to_str().unwrap(),
+            "--quiet",
+            "--no-overlays",
+        ])
+    };
     let dir = out.path().join("run");
-    let dir_s = dir.to_str().unwrap();
-    let ran = pvla(&[
-        "run",
-        PIPELINE,
-        "--targets",
-        file_s,
-        "--tasks",
-        "stack_cube",
-        "--episodes",
-        "1",
-        "--out",
-        dir_s,
-        "--quiet",
-        "--no-overlays",
-    ]);
+    let ran = run("1", &dir);
     assert!(ran.status.success(), "{}", text(&ran.stderr));
     assert!(
         text(&ran.stdout).contains(&format!("slot points from file {file_s}, not the heads")),
@@ -270,19 +272,7 @@ fn a_run_reads_its_slot_points_from_a_targets_file() {
     let pick = &record["slots"][0];
     assert_eq!(pick["grasp"]["source"], "perception", "{pick}");
 
-    let refused = pvla(&[
-        "run",
-        PIPELINE,
-        "--targets",
-        file_s,
-        "--tasks",
-        "stack_cube",
-        "--episodes",
-        "2",
-        "--out",
-        out.path().join("run2").to_str().unwrap(),
-        "--quiet",
-    ]);
+    let refused = run("2", &out.path().join("run2"));
     assert!(!refused.status.success());
     let err = text(&refused.stderr);
     assert!(
