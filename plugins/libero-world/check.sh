@@ -13,7 +13,9 @@
 # NaN delta, by the client and by the sidecar; a step past the controller's
 # range; joint_trajectory; init state 50; an unknown task); collision_boxes;
 # grasp_hint (not offered); a second suite's task built and reset. It prints
-# the time of each call.
+# the time of each call. Then the oracle path: oracle.py's ground truth for
+# two init states of libero_object_00 run by `pvla run --targets`, both of
+# which must succeed.
 #
 # Needs the venv setup.sh builds (PVLA_LIBERO_VENV, default
 # $HOME/.cache/pvla-libero/venv); without it, it says so and stops.
@@ -29,3 +31,22 @@ fi
 export PVLA_LIBERO_VENV="$VENV"
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/pvla-target}"
 cargo test -p pvla-libero-world --test remote_world -- --ignored --nocapture
+
+# The oracle path end to end: oracle.py's ground truth for two init states of
+# libero_object_00, `pvla run --targets` through the built-in world, the
+# Cartesian planner and LIBERO's check_success(); both must succeed.
+cargo build -q --release -p pvla
+work="$(mktemp -d)"
+trap 'rm -rf "$work"' EXIT
+"$VENV/bin/python" plugins/libero-world/oracle.py --suite libero_object --tasks libero_object_00 --episodes 2 \
+    2>/dev/null > "$work/targets.jsonl"
+"$CARGO_TARGET_DIR/release/pvla" run examples/libero_object.toml --targets "$work/targets.jsonl" \
+    --tasks libero_object_00 --episodes 2 --out "$work/run" --quiet --no-overlays 2>/dev/null | sed -n '/^success/,/^  episodes/p'
+"$VENV/bin/python" - "$work/run/episodes.jsonl" <<'PY'
+import json, sys
+episodes = [json.loads(line) for line in open(sys.argv[1])]
+ok = sum(1 for e in episodes if e["success"])
+if ok != len(episodes) or not episodes:
+    sys.exit(f"oracle smoke: {ok} of {len(episodes)} episodes succeeded, expected all")
+print(f"oracle smoke: {ok}/{len(episodes)} episodes succeeded")
+PY

@@ -218,15 +218,19 @@ def main() -> None:
             sim = env.env.sim
             cam = sim.model.camera_name2id(args.camera)
             camera_world = np.asarray(sim.data.cam_xpos[cam]).copy()
+            try:
+                slots = {
+                    args.pick_slot: target(world, observation, pick_point(env, source, camera_world), source),
+                    args.place_slot: target(world, observation, place_point(env, goal), goal),
+                }
+            except ValueError as e:
+                sys.exit(f"oracle.py: task {key} episode {episode}{'' if seed is None else f' (seed {seed})'}: {e}")
             line = {
                 "task": key,
                 "episode": episode,
                 **({} if seed is None else {"seed": seed}),
                 "source": SOURCE,
-                "slots": {
-                    args.pick_slot: target(world, observation, pick_point(env, source, camera_world), source),
-                    args.place_slot: target(world, observation, place_point(env, goal), goal),
-                },
+                "slots": slots,
             }
             print(json.dumps(line), flush=True)
 
