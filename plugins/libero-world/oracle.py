@@ -13,7 +13,8 @@ read from the simulator's geometry:
   middle of its footprint meets it (what a depth lookup at the right pixel
   gives). A container (a bowl: that ray meets its floor far below its top)
   is picked at its rim instead, on the side facing the camera, where the
-  rim's top is.
+  rim's top is. A PICK point the camera does not see (a rim is seen edge
+  on) moves to the nearest pixel whose surface is within 1.5 cm of it.
 - PLACE: where a vertical ray down the middle of the goal (or of a fixture
   region's site) meets it: a plate's surface, a basket's floor.
 
@@ -183,6 +184,43 @@ def target(world: LiberoWorld, observation: dict, p_world: np.ndarray, thing: st
     return out
 
 
+# How far (pixels) around a hidden PICK point's projection a visible pixel of
+# the surface near it is looked for.
+SEEN_SEARCH_PX = 8
+
+
+def seen_instead(world: LiberoWorld, observation: dict, p_world: np.ndarray, out: dict) -> dict:
+    """A PICK point the camera does not see (a bowl's rim is a few
+    millimetres thick and seen edge on) moved to the pixel within
+    SEEN_SEARCH_PX whose depth-lifted point is nearest the target, when that
+    point is within VISIBLE_TOLERANCE_M of it: what a perfect head would
+    point at, and the pixel the grasp from perception then segments from.
+    The position stays the ground truth."""
+    camera = observation["camera"]
+    sim = world.episode.env.env.sim
+    cam = sim.model.camera_name2id(world.camera)
+    world_from_cam = frames.homogeneous(sim.data.cam_xmat[cam].reshape(3, 3) @ frames.GL_TO_CV, sim.data.cam_xpos[cam].copy())
+    depth = observation["depth"]
+    h, w = depth.shape
+    col = round(out["point"][0] * (w - 1))
+    row = round(out["point"][1] * (h - 1))
+    r0, r1 = max(0, row - SEEN_SEARCH_PX), min(h, row + SEEN_SEARCH_PX + 1)
+    c0, c1 = max(0, col - SEEN_SEARCH_PX), min(w, col + SEEN_SEARCH_PX + 1)
+    rows, cols = np.mgrid[r0:r1, c0:c1]
+    d = depth[r0:r1, c0:c1].astype(np.float64)
+    rays = np.stack([(cols - camera["cx"]) / camera["fx"], (rows - camera["cy"]) / camera["fy"], np.ones_like(d)], axis=-1)
+    points = (rays * d[..., None]) @ world_from_cam[:3, :3].T + world_from_cam[:3, 3]
+    gap = np.linalg.norm(points - p_world, axis=-1)
+    gap[d <= 0] = np.inf
+    i = np.unravel_index(int(np.argmin(gap)), gap.shape)
+    if gap[i] < VISIBLE_TOLERANCE_M:
+        out = dict(out)
+        out["point"] = [float(cols[i] / (w - 1)), float(rows[i] / (h - 1))]
+        out["visible"] = True
+        out["moved_to_seen"] = True
+    return out
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--suite", required=True, choices=tasks.SUITES)
@@ -219,8 +257,12 @@ def main() -> None:
             cam = sim.model.camera_name2id(args.camera)
             camera_world = np.asarray(sim.data.cam_xpos[cam]).copy()
             try:
+                pick = pick_point(env, source, camera_world)
+                pick_target = target(world, observation, pick, source)
+                if not pick_target["visible"]:
+                    pick_target = seen_instead(world, observation, pick, pick_target)
                 slots = {
-                    args.pick_slot: target(world, observation, pick_point(env, source, camera_world), source),
+                    args.pick_slot: pick_target,
                     args.place_slot: target(world, observation, place_point(env, goal), goal),
                 }
             except ValueError as e:
