@@ -156,11 +156,17 @@ def place_point(env, name: str) -> np.ndarray:
     return np.array([centre[0], centre[1], z])
 
 
+def camera_pose(sim, camera_name: str) -> np.ndarray:
+    """World-from-camera of `camera_name` in OpenCV axes (what the
+    observation's camera model reports, in the world frame)."""
+    cam = sim.model.camera_name2id(camera_name)
+    return frames.homogeneous(sim.data.cam_xmat[cam].reshape(3, 3) @ frames.GL_TO_CV, sim.data.cam_xpos[cam].copy())
+
+
 def project(sim, camera_name: str, camera: dict, p_world: np.ndarray) -> tuple[list[float], float]:
     """Normalized image point (u / (W - 1), v / (H - 1)) and depth of
     `p_world` in the camera the observation reports (OpenCV axes)."""
-    cam = sim.model.camera_name2id(camera_name)
-    world_from_cam = frames.homogeneous(sim.data.cam_xmat[cam].reshape(3, 3) @ frames.GL_TO_CV, sim.data.cam_xpos[cam].copy())
+    world_from_cam = camera_pose(sim, camera_name)
     p = (frames.invert(world_from_cam) @ np.append(p_world, 1.0))[:3]
     u = camera["fx"] * p[0] / p[2] + camera["cx"]
     v = camera["fy"] * p[1] / p[2] + camera["cy"]
@@ -198,8 +204,7 @@ def seen_instead(world: LiberoWorld, observation: dict, p_world: np.ndarray, out
     The position stays the ground truth."""
     camera = observation["camera"]
     sim = world.episode.env.env.sim
-    cam = sim.model.camera_name2id(world.camera)
-    world_from_cam = frames.homogeneous(sim.data.cam_xmat[cam].reshape(3, 3) @ frames.GL_TO_CV, sim.data.cam_xpos[cam].copy())
+    world_from_cam = camera_pose(sim, world.camera)
     depth = observation["depth"]
     h, w = depth.shape
     col = round(out["point"][0] * (w - 1))

@@ -638,15 +638,6 @@ pub fn compute_grasp(
         .min(object_height_m);
     let support_z_m = plane.z_at(pinch_xy.x, pinch_xy.y);
 
-    // Yaw in (-pi/2, pi/2], with the axis recomputed from it so both agree.
-    let mut yaw = f64::atan2(-closing.x, closing.y);
-    if yaw <= -std::f64::consts::FRAC_PI_2 {
-        yaw += std::f64::consts::PI;
-    } else if yaw > std::f64::consts::FRAC_PI_2 {
-        yaw -= std::f64::consts::PI;
-    }
-    closing = DVec2::new(-yaw.sin(), yaw.cos());
-
     // 9. The hand's clearance.
     let pinch_z = support_z_m + grasp_height;
     let mut pinch_xy = pinch_xy;
@@ -660,23 +651,25 @@ pub fn compute_grasp(
             if let Some(moved) = hand.slide(&segment, pinch_xy, closing, major) {
                 pinch_xy = moved;
                 hand_blocked_points = 0;
-            } else if let Some(length) = hand.turned_width(&segment, pinch_xy, major)
-                && length <= options.max_opening_m
+            } else if let (lo, hi) = hand.extent(&segment, pinch_xy, major)
+                && hi - lo <= options.max_opening_m
                 && hand.blocked(pinch_xy, major) < options.min_points
             {
                 closing = major;
-                object_width_m = length;
+                object_width_m = hi - lo;
                 hand_blocked_points = 0;
-                yaw = f64::atan2(-closing.x, closing.y);
-                if yaw <= -std::f64::consts::FRAC_PI_2 {
-                    yaw += std::f64::consts::PI;
-                } else if yaw > std::f64::consts::FRAC_PI_2 {
-                    yaw -= std::f64::consts::PI;
-                }
-                closing = DVec2::new(-yaw.sin(), yaw.cos());
             }
         }
     }
+
+    // Yaw in (-pi/2, pi/2], with the axis recomputed from it so both agree.
+    let mut yaw = f64::atan2(-closing.x, closing.y);
+    if yaw <= -std::f64::consts::FRAC_PI_2 {
+        yaw += std::f64::consts::PI;
+    } else if yaw > std::f64::consts::FRAC_PI_2 {
+        yaw -= std::f64::consts::PI;
+    }
+    closing = DVec2::new(-yaw.sin(), yaw.cos());
 
     Ok(GraspPose {
         position: pinch_xy.extend(pinch_z),
@@ -783,16 +776,6 @@ impl<'w> Hand<'w> {
             .filter(|s| (lo..=hi).contains(s))
             .map(|s| pinch + major * s)
             .find(|&c| self.blocked(c, closing) < self.options.min_points)
-    }
-
-    /// The part's whole length along `major` (what the jaws would close
-    /// on if turned); `None` without enough points.
-    fn turned_width(&self, segment: &[usize], pinch: DVec2, major: DVec2) -> Option<f64> {
-        if segment.len() < self.options.min_points {
-            return None;
-        }
-        let (lo, hi) = self.extent(segment, pinch, major);
-        Some(hi - lo)
     }
 }
 
