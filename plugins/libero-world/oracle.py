@@ -12,9 +12,12 @@ read from the simulator's geometry:
 - PICK: the top of the source object, where a vertical ray from above the
   middle of its footprint meets it (what a depth lookup at the right pixel
   gives). A container (a bowl: that ray meets its floor far below its top)
-  is picked at its rim instead, on the side facing the camera, where the
-  rim's top is. A PICK point the camera does not see (a rim is seen edge
-  on) moves to the nearest pixel whose surface is within 1.5 cm of it.
+  is picked at its rim instead, on the side facing the robot: held there,
+  the bowl is carried and released a radius beyond the pinch, away from
+  the robot, so a far plate stays in the arm's reach (the camera, facing
+  the robot, sees that rim's top over the bowl). A PICK point the camera
+  does not see (a rim is seen edge on) moves to the nearest pixel whose
+  surface is within 1.5 cm of it.
 - PLACE: where a vertical ray down the middle of the goal (or of a fixture
   region's site) meets it: a plate's surface, a basket's floor.
 
@@ -112,7 +115,9 @@ def ray_down(sim, xy, z_from: float, geoms: set[int]) -> float | None:
     return z_from - distance
 
 
-def pick_point(env, name: str, camera_world: np.ndarray) -> np.ndarray:
+def pick_point(env, name: str, rim_toward: np.ndarray) -> np.ndarray:
+    """The PICK point on `name` (module docs); a container's is on its rim
+    on the side toward the world point `rim_toward`."""
     sim = env.env.sim
     _, geoms = thing_geoms(env, name)
     lo, hi = world_aabb(sim, geoms)
@@ -122,9 +127,9 @@ def pick_point(env, name: str, camera_world: np.ndarray) -> np.ndarray:
     height = hi[2] - lo[2]
     if z is not None and hi[2] - z < CONTAINER_DEPTH_FRACTION * height:
         return np.array([centre[0], centre[1], z])
-    # A container: walk from the middle towards the camera (in xy) and take
-    # the highest point the ray meets on the way: the rim's top.
-    toward = camera_world[:2] - centre
+    # A container: walk from the middle towards `rim_toward` (in xy) and
+    # take the highest point the ray meets on the way: the rim's top.
+    toward = rim_toward[:2] - centre
     toward /= np.linalg.norm(toward)
     radius = float(np.max(hi[:2] - lo[:2])) / 2.0
     best = None
@@ -259,10 +264,9 @@ def main() -> None:
                 observation = world.reset({"task": key, "episode": episode, "seed": seed})
             env = world.episode.env
             sim = env.env.sim
-            cam = sim.model.camera_name2id(args.camera)
-            camera_world = np.asarray(sim.data.cam_xpos[cam]).copy()
+            robot_world = frames.invert(world.episode.base_from_world)[:3, 3]
             try:
-                pick = pick_point(env, source, camera_world)
+                pick = pick_point(env, source, robot_world)
                 pick_target = target(world, observation, pick, source)
                 if not pick_target["visible"]:
                     pick_target = seen_instead(world, observation, pick, pick_target)

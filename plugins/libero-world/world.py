@@ -237,7 +237,18 @@ class LiberoWorld:
             # LIBERO's own random placement in the BDDL's init regions (its
             # samplers draw from numpy's global generator).
             np.random.seed(spec["seed"] % 2**32)
-            env.reset()
+            # A hard reset (the model rebuilt from its XML): LIBERO's sampler
+            # for objects on a fixture's region adds the region's *world*
+            # position to the fixture's, which is right only while the
+            # fixture sits where the XML puts it; after a soft reset it sits
+            # where the last episode placed it, and a bowl "on the stove"
+            # lands beside the robot instead.
+            inner = env.env
+            inner.hard_reset = True
+            try:
+                env.reset()
+            finally:
+                inner.hard_reset = False
         else:
             env.reset()
             env.set_init_state(states[spec["episode"]])

@@ -28,8 +28,8 @@ pub use error::{ContractsError, PipelineDiagnostic};
 pub use heads::{Head, HeadKind, HeadSpec, TextOutput};
 pub use kinds::{GeometryKind, Readout, TargetGeometry};
 pub use pipeline::{
-    Backbone, ComponentSource, Contract, ExecutorConfig, Pipeline, RunConfig, Slot, SlotLift,
-    Transport, WorldConfig,
+    Backbone, ComponentSource, Contract, ExecutorConfig, Pipeline, ReleaseOver, RunConfig, Slot,
+    SlotLift, Transport, WorldConfig,
 };
 pub use pvla_interface::{
     CameraModel, CollisionSource, CollisionWorld, ConsumedSlot, DepthImage,

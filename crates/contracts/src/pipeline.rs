@@ -14,7 +14,7 @@
 //! | `[camera.depth]` | `policy = "exact" \| "window" \| "exact_or_window"`, `k` (odd window size, window policies), `min_m` and `max_m` (both or neither) |
 //! | `[world]` (optional, default `builtin = "widowx-sim"`) | exactly one of `builtin`, `plugin` (with optional `sha256`), `remote = "pvla/world/<name>"` (with optional `timeout_ms`); `config`: a free table passed to the world as JSON |
 //! | `[executor]` | exactly one of `builtin = "<name>"`, `plugin = "<path>"` (with optional `sha256`), `remote = "pvla/executor/<name>"` (with optional `timeout_ms`, default 10 000); `config`: a free table passed to the executor as JSON; `collision = "depth" \| "simulator" \| "none"` (default `depth`: obstacles built from the depth image); `max_calls` (executor calls per episode, default 2000) |
-//! | `[grasp]` (optional) | the gripper's numbers for the grasp from perception (`pvla_geometry::GraspOptions`; unset keys keep its WidowX 250s defaults): `max_opening_m`, `opening_margin_m`, `compact_extent_m`, `max_grasp_depth_m`, `grasp_height_fraction`, `local_radius_m`, `max_object_height_m`, and the hand's box above the fingers, whose clearance the grasp keeps from neighbours: `hand_half_length_m` (0: not checked), `hand_half_width_m`, `hand_height_m` |
+//! | `[grasp]` (optional) | the gripper's numbers for the grasp from perception (`pvla_geometry::GraspOptions`; unset keys keep its WidowX 250s defaults): `max_opening_m`, `opening_margin_m`, `compact_extent_m`, `max_grasp_depth_m`, `grasp_height_fraction`, `local_radius_m`, `max_object_height_m`, `support_radius_m` (how far around the point the depth is read: past an object's far side, for its footprint centre), and the hand's box above the fingers, whose clearance the grasp keeps from neighbours: `hand_half_length_m` (0: not checked), `hand_half_width_m`, `hand_height_m`; `release_over = "pinch" \| "object_centre"` (default `pinch`: see [`ReleaseOver`]) |
 //! | `[transport]` (optional, default local) | `kind = "local" \| "zenoh" \| "lcm"`; `[transport.zenoh]`: `listen`, `connect` (endpoints such as `tcp/127.0.0.1:7447`), `config_file`; `[transport.lcm]`: `url` (`udpm://...`, `memq://`) |
 //! | `[run]` | `tasks` (task keys) or `suite` (one of the world's named task lists, e.g. `instructed`; given, it replaces `tasks`, so a pipeline can extend one that lists tasks), `episodes` (per task), `seed` (optional: randomized layouts from this seed instead of the canonical ones), `output` (directory) |
 //!
@@ -75,6 +75,31 @@ pub struct Pipeline {
     pub run: RunConfig,
     /// The grasp from perception's options: `[grasp]` over the defaults.
     pub grasp: GraspOptions,
+    /// What the release puts over the PLACE point (`[grasp] release_over`).
+    pub release_over: ReleaseOver,
+}
+
+/// What a pick-and-place release puts over the PLACE point.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ReleaseOver {
+    /// The pinch (the paper's PLACE: the tool goes to the point). Right for
+    /// an object held at its middle (a block, a can).
+    #[default]
+    Pinch,
+    /// The held object's footprint centre as perception measured it at the
+    /// grasp (`pvla_geometry::GraspPose::footprint_centre`, sent to the
+    /// executor as the grasp's `object_centre`): a bowl held by its rim
+    /// lands centred on the plate, not a radius off.
+    ObjectCentre,
+}
+
+impl ReleaseOver {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ReleaseOver::Pinch => "pinch",
+            ReleaseOver::ObjectCentre => "object_centre",
+        }
+    }
 }
 
 /// The `[grasp]` keys: what differs between grippers.
@@ -86,17 +111,36 @@ const GRASP_KEYS: &[&str] = &[
     "grasp_height_fraction",
     "local_radius_m",
     "max_object_height_m",
+    "support_radius_m",
     "hand_half_length_m",
     "hand_half_width_m",
     "hand_height_m",
+    "release_over",
 ];
 
 /// `[grasp]` over [`GraspOptions::default`], validated (a bad value is
-/// reported at its key).
-fn read_grasp(node: &Node) -> Result<GraspOptions> {
+/// reported at its key), and its `release_over`.
+fn read_grasp(node: &Node) -> Result<(GraspOptions, ReleaseOver)> {
     let t = TableReader::new(node, "[grasp]", GRASP_KEYS)?;
+    let release_over = match t.opt_string("release_over")? {
+        None => ReleaseOver::default(),
+        Some(v) => match v.value.as_str() {
+            "pinch" => ReleaseOver::Pinch,
+            "object_centre" => ReleaseOver::ObjectCentre,
+            other => {
+                return Err(PipelineDiagnostic::new(
+                    v.at.clone(),
+                    format!("unknown release_over `{other}` in [grasp]"),
+                )
+                .with_help(
+                    "the release puts the `pinch` or the `object_centre` over the PLACE point",
+                )
+                .into());
+            }
+        },
+    };
     let mut options = GraspOptions::default();
-    for &key in GRASP_KEYS {
+    for &key in GRASP_KEYS.iter().filter(|&&k| k != "release_over") {
         let Some(value) = t.opt_float(key)? else {
             continue;
         };
@@ -108,6 +152,7 @@ fn read_grasp(node: &Node) -> Result<GraspOptions> {
             "grasp_height_fraction" => &mut options.grasp_height_fraction,
             "local_radius_m" => &mut options.local_radius_m,
             "max_object_height_m" => &mut options.max_object_height_m,
+            "support_radius_m" => &mut options.support_radius_m,
             "hand_half_length_m" => &mut options.hand_half_length_m,
             "hand_half_width_m" => &mut options.hand_half_width_m,
             "hand_height_m" => &mut options.hand_height_m,
@@ -118,7 +163,7 @@ fn read_grasp(node: &Node) -> Result<GraspOptions> {
             return Err(ContractsError::at(&value.at, format!("[grasp] {e}")));
         }
     }
-    Ok(options)
+    Ok((options, release_over))
 }
 
 /// The vision-language backbone: a registered kind and the checkpoint
@@ -371,9 +416,9 @@ impl Pipeline {
             }
         }
         let run = read_run(section("run")?)?;
-        let grasp = match top.get("grasp") {
+        let (grasp, release_over) = match top.get("grasp") {
             Some(node) => read_grasp(node)?,
-            None => GraspOptions::default(),
+            None => (GraspOptions::default(), ReleaseOver::default()),
         };
         Ok(Pipeline {
             path: path.to_path_buf(),
@@ -386,6 +431,7 @@ impl Pipeline {
             transport,
             run,
             grasp,
+            release_over,
         })
     }
 }

@@ -49,7 +49,7 @@
 extern "C" {
 #endif
 
-#define PVLA_EXECUTOR_ABI_VERSION 2u
+#define PVLA_EXECUTOR_ABI_VERSION 3u
 
 /* Shared with pvla_world.h. */
 #ifndef PVLA_STATUS_CODES
@@ -77,6 +77,8 @@ typedef struct PvlaGraspPose {
     double support_z;        /* height of the surface the object rests on */
     double surface_z;        /* height of the object's top near the pinch point */
     uint32_t source;         /* PVLA_GRASP_* */
+    uint32_t has_object_centre; /* 1 when object_centre is set: the release puts it, not the pinch, over the PLACE point */
+    double object_centre[2]; /* the held object's footprint centre (x, y), metres */
 } PvlaGraspPose;
 
 /* One slot's target in the robot frame (base_link, metres, z up). */

@@ -29,7 +29,7 @@ use serde::{Deserialize, Serialize};
 /// Version of the executor ABI. A host refuses a plugin reporting any other
 /// value. Bumped on any change to a struct layout, a function signature, a
 /// status code or the meaning of a field.
-pub const PVLA_EXECUTOR_ABI_VERSION: u32 = 2;
+pub const PVLA_EXECUTOR_ABI_VERSION: u32 = 3;
 /// Version of the world ABI, with the same rules.
 pub const PVLA_WORLD_ABI_VERSION: u32 = 1;
 
@@ -121,6 +121,11 @@ pub struct PvlaGraspPose {
     pub surface_z: f64,
     /// `PVLA_GRASP_*`.
     pub source: u32,
+    /// 1 when `object_centre` is set, else 0.
+    pub has_object_centre: u32,
+    /// The held object's footprint centre (x, y), metres: the release puts
+    /// it, not the pinch, over the PLACE point.
+    pub object_centre: [f64; 2],
 }
 
 /// One slot's target in the robot frame. Every pointer is owned by the host

@@ -823,6 +823,7 @@ fn conformance_grasp(position: [f64; 3]) -> GraspPose {
         support_z: 0.0,
         surface_z: position[2] + 0.015,
         source: GraspSource::Perception,
+        object_centre: None,
     }
 }
 

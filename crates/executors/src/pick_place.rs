@@ -25,7 +25,11 @@ pub struct PickPlaceTargets {
     pub yaw: f64,
     /// Height of the tool at the grasp, at least 2 mm above the support.
     pub grasp_z: f64,
-    /// The PLACE point.
+    /// Where the pinch goes over at the release: the PLACE point, moved by
+    /// the held object's offset from the pinch when the grasp carries its
+    /// `object_centre` (the object's centre, not the pinch, lands on the
+    /// point; the yaw is held from the grasp to the release, so the offset
+    /// is the same in the robot frame).
     pub place: DVec3,
     /// Height of the tool when the held object is released above `place`.
     pub release_z: f64,
@@ -74,7 +78,11 @@ impl PickPlaceTargets {
         let grasp_z = pinch.z.max(grasp.support_z + MIN_EE_HEIGHT);
         // How far the pinch sits above the held object's bottom (the support).
         let held_offset = (grasp_z - grasp.support_z).max(0.0);
-        let place = DVec3::from_array(place.position);
+        let mut place = DVec3::from_array(place.position);
+        if let Some(centre) = grasp.object_centre {
+            place.x += pinch.x - centre[0];
+            place.y += pinch.y - centre[1];
+        }
         let release_z = (place.z + held_offset + RELEASE_GAP).max(MIN_EE_HEIGHT);
         Ok(PickPlaceTargets {
             pinch,
@@ -107,4 +115,57 @@ pub fn slot<'a>(
                     .join(", ")
             ))
         })
+}
+
+#[cfg(test)]
+mod tests {
+    use pvla_interface::{CollisionWorld, GeometryKind, GraspSource, RobotState};
+
+    use super::*;
+
+    fn request(object_centre: Option<[f64; 2]>) -> ExecuteRequest {
+        let target = |slot: &str, position: [f64; 3], grasp: Option<GraspPose>| SlotTarget {
+            slot: slot.into(),
+            head: "test".into(),
+            kind: GeometryKind::Point,
+            position,
+            orientation_xyzw: None,
+            image_point: [0.5, 0.5],
+            heatmap: None,
+            trajectory: None,
+            grasp,
+        };
+        let grasp = GraspPose {
+            position: [0.40, 0.10, 0.03],
+            closing_axis: [0.0, 1.0, 0.0],
+            yaw: 0.0,
+            object_width_m: 0.005,
+            opening_m: 0.02,
+            support_z: 0.0,
+            surface_z: 0.05,
+            source: GraspSource::Perception,
+            object_centre,
+        };
+        ExecuteRequest {
+            step: 0,
+            targets: vec![
+                target("pick", [0.40, 0.10, 0.05], Some(grasp)),
+                target("place", [0.60, -0.10, 0.01], None),
+            ],
+            robot: RobotState::default(),
+            observation: None,
+            collision: CollisionWorld::empty(),
+        }
+    }
+
+    #[test]
+    fn the_release_puts_the_object_centre_over_the_place_point_when_given() {
+        let pinch = PickPlaceTargets::from_request("test", &request(None)).unwrap();
+        assert_eq!(pinch.place, DVec3::new(0.60, -0.10, 0.01));
+        // Held 6 cm in front of its centre: the pinch is released 6 cm in
+        // front of the PLACE point, so the centre lands on it.
+        let centred = PickPlaceTargets::from_request("test", &request(Some([0.46, 0.10]))).unwrap();
+        assert!((centred.place - DVec3::new(0.54, -0.10, 0.01)).length() < 1e-12);
+        assert_eq!(centred.release_z, pinch.release_z);
+    }
 }

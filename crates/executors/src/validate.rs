@@ -299,6 +299,9 @@ fn scene_box(obstacle: &SceneBox) -> Result<(), String> {
 fn grasp_pose(grasp: &GraspPose, what: &str) -> Result<(), String> {
     finite_all(&grasp.position, || format!("{what}.position"))?;
     finite_all(&grasp.closing_axis, || format!("{what}.closing_axis"))?;
+    if let Some(centre) = &grasp.object_centre {
+        finite_all(centre, || format!("{what}.object_centre"))?;
+    }
     for (name, value) in [
         ("yaw", grasp.yaw),
         ("object_width_m", grasp.object_width_m),
@@ -486,6 +489,7 @@ mod tests {
             support_z: 0.0,
             surface_z: 0.04,
             source: GraspSource::Perception,
+            object_centre: None,
         });
         assert!(refusal(&request(vec![pick])).contains("slot `pick` grasp.opening_m is NaN"));
     }

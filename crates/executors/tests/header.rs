@@ -48,7 +48,9 @@ fn rust_layout() -> BTreeMap<String, i64> {
         opening_m,
         support_z,
         surface_z,
-        source
+        source,
+        has_object_centre,
+        object_centre
     });
     layout!(PvlaObservationView {
         rgb,

@@ -275,14 +275,15 @@ fn wrong_abi_version_is_refused_with_both_versions() {
             err,
             ExecutorError::AbiMismatch {
                 plugin: 1,
-                host: 2,
+                host: abi::PVLA_EXECUTOR_ABI_VERSION,
                 ..
             }
         ),
         "{message}"
     );
     assert!(
-        message.contains("version 1,") && message.contains("version 2"),
+        message.contains("version 1,")
+            && message.contains(&format!("version {}", abi::PVLA_EXECUTOR_ABI_VERSION)),
         "{message}"
     );
 }

@@ -110,6 +110,7 @@ pub fn grasp_from_observation(
         support_z: g.support_z_m,
         surface_z: g.top_z_m,
         source: GraspSource::Perception,
+        object_centre: g.footprint_centre.map(|c| c.to_array()),
     })
 }
 

@@ -85,6 +85,18 @@
 //!    (the jaws close along it) when it fits between them whole and that
 //!    clears the hand; with neither, the grasp stays as it was, and
 //!    `hand_blocked_points` says how many points are in the hand's way.
+//! 10. **Footprint centre.** The middle of the whole segment's robust
+//!     extents along x and y (the [`GraspOptions::width_percentile`]
+//!     quantiles): where a symmetric object's centre is whatever side of it
+//!     the pinch is on (a bowl held by its rim). The near sides the camera
+//!     sees and the tops lie over the footprint, so the hidden far sides do
+//!     not move it. A segment that reaches the window's edge inside the
+//!     image, or would grow past the support radius, is cut there, and its
+//!     centre is not known: `None`
+//!     ([`GraspOptions::support_radius_m`] must reach past the object's far
+//!     side from the point). One cut by the image's edge is measured as far
+//!     as it is seen (a bowl at the edge of the view is placed by the part
+//!     the camera shows).
 //!
 //! The grasp is top-down: the gripper approaches along -z and the jaws
 //! close horizontally. Depth readings that are 0, NaN, infinite or outside
@@ -497,6 +509,11 @@ pub struct GraspPose {
     /// Points not of the object in the hand's way at the final pinch (step
     /// 9; 0 when the clearance is not checked or was found).
     pub hand_blocked_points: usize,
+    /// The middle of the object's footprint in xy (step 10), metres: what
+    /// a placement puts over its target when the pinch is off the object's
+    /// centre. `None` when the segment is cut by the window's or the
+    /// image's edge.
+    pub footprint_centre: Option<DVec2>,
 }
 
 /// The grasp for `target` (see the module docs for the method).
@@ -566,6 +583,7 @@ pub fn compute_grasp(
         plane,
         seed,
         segment,
+        segment_cut,
         d0,
     } = Segmented::at(depth, camera, robot_from_camera, target.point, options)?;
 
@@ -671,6 +689,9 @@ pub fn compute_grasp(
     }
     closing = DVec2::new(-yaw.sin(), yaw.cos());
 
+    // 10. The footprint's middle, if the whole footprint is in the window.
+    let footprint_centre = (!segment_cut).then(|| footprint_middle(&window, &segment, options));
+
     Ok(GraspPose {
         position: pinch_xy.extend(pinch_z),
         closing_axis: closing.extend(0.0),
@@ -685,7 +706,23 @@ pub fn compute_grasp(
         eigenvalue_ratio,
         seed_pixel: seed,
         hand_blocked_points,
+        footprint_centre,
     })
+}
+
+/// The middle of the robust x and y extents of `points` (module docs, steps
+/// 7b and 10).
+fn footprint_middle(window: &Window, points: &[usize], options: &GraspOptions) -> DVec2 {
+    let extent = |axis: fn(&Vec3) -> f32| {
+        let mut along: Vec<f64> = points
+            .iter()
+            .map(|&k| f64::from(axis(&window.points[k])))
+            .collect();
+        let lo = quantile(&mut along, options.width_percentile);
+        let hi = quantile(&mut along, 1.0 - options.width_percentile);
+        (lo + hi) / 2.0
+    };
+    DVec2::new(extent(|p| p.x), extent(|p| p.y))
 }
 
 /// Slide step of the pinch along the part in step 9, metres.
@@ -788,6 +825,10 @@ struct Segmented {
     plane: Plane,
     seed: (u32, u32),
     segment: Vec<usize>,
+    /// Whether the segment was cut: it reaches the window's edge inside
+    /// the image, or a pixel that would join it lies beyond the support
+    /// radius.
+    segment_cut: bool,
     /// The depth at the point (or the median around it), metres.
     d0: f64,
 }
@@ -843,13 +884,15 @@ impl Segmented {
         let seed = find_seed(&window, &heights, (col, row), options, &plane)?;
 
         // 4. The segment.
-        let segment = flood_fill(&window, &heights, seed, centre_xy, options);
+        let (segment, segment_cut) =
+            flood_fill(&window, &heights, seed, centre_xy, (width, height), options);
         Ok(Self {
             window,
             heights,
             plane,
             seed,
             segment,
+            segment_cut,
             d0,
         })
     }
@@ -904,10 +947,7 @@ fn compact_top(
     if top.len() < options.min_points {
         return None;
     }
-    let height = height.max(0.0);
-    let (x0, x1) = extent(&top, DVec2::X);
-    let (y0, y1) = extent(&top, DVec2::Y);
-    Some((DVec2::new((x0 + x1) / 2.0, (y0 + y1) / 2.0), height))
+    Some((footprint_middle(window, &top, options), height.max(0.0)))
 }
 
 /// The centre of the top face of the compact object (module docs, step 7b)
@@ -1366,14 +1406,16 @@ fn find_seed(
 }
 
 /// 8-connected flood fill from `seed` over pixels above the support, within
-/// the support radius, across depth steps of at most `max_depth_step_m`.
+/// the support radius, across depth steps of at most `max_depth_step_m`; and
+/// whether it was cut (`Segmented::segment_cut`) in an image of size `image`.
 fn flood_fill(
     window: &Window,
     heights: &[f32],
     seed: (u32, u32),
     centre: DVec2,
+    image: (u32, u32),
     options: &GraspOptions,
-) -> Vec<usize> {
+) -> (Vec<usize>, bool) {
     let min_h = options.min_object_height_m as f32;
     let step = options.max_depth_step_m as f32;
     let r2 = options.support_radius_m * options.support_radius_m;
@@ -1381,6 +1423,7 @@ fn flood_fill(
     let start = window.index(seed.0, seed.1);
     visited[start] = true;
     let mut segment = vec![start];
+    let mut cut = false;
     let mut next = 0;
     let (cols, rows) = (i64::from(window.cols), i64::from(window.rows));
     while next < segment.len() {
@@ -1400,6 +1443,14 @@ fn flood_fill(
         ] {
             let (nc, nr) = (c + dc, r + dr);
             if nc < 0 || nr < 0 || nc >= cols || nr >= rows {
+                // What lies past the window's edge is not known; past the
+                // image's edge nothing is seen, so the footprint is what
+                // the camera shows of it.
+                let image_edge = (nc < 0 && window.c0 == 0)
+                    || (nr < 0 && window.r0 == 0)
+                    || (nc >= cols && window.c0 + window.cols == image.0)
+                    || (nr >= rows && window.r0 + window.rows == image.1);
+                cut |= !image_edge;
                 continue;
             }
             let n = (nr * cols + nc) as usize;
@@ -1410,13 +1461,14 @@ fn flood_fill(
             }
             let p = window.points[n];
             if (DVec2::new(p.x.into(), p.y.into()) - centre).length_squared() > r2 {
+                cut = true;
                 continue;
             }
             visited[n] = true;
             segment.push(n);
         }
     }
-    segment
+    (segment, cut)
 }
 
 /// The major axis (unit xy) of the weighted covariance of the local part's

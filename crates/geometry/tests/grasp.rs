@@ -525,6 +525,81 @@ fn the_hand_keeps_clear_of_a_tall_neighbour() {
     );
 }
 
+/// A tray held by its near wall (a bowl by its rim): the pinch is on the
+/// wall, the footprint centre is the tray's middle, a wall's half span away.
+#[test]
+fn a_rim_grasp_reports_the_object_centre() {
+    let camera = camera_640();
+    let t = robot_from_camera();
+    let panda = GraspOptions {
+        max_opening_m: 0.08,
+        compact_extent_m: 0.075,
+        max_grasp_depth_m: 0.03,
+        support_radius_m: 0.18,
+        ..GraspOptions::default()
+    };
+    for (centre, yaw) in [
+        (DVec3::new(0.30, 0.0, 0.0), 0.0),
+        (DVec3::new(0.28, 0.04, 0.0), 0.3),
+    ] {
+        // Four 5 mm walls, 4 cm tall, around a 12 cm square.
+        let (half, wall, tall) = (0.06, 0.005, 0.04);
+        let along = DVec3::new(f64::cos(yaw), f64::sin(yaw), 0.0);
+        let across = DVec3::new(-along.y, along.x, 0.0);
+        let walls: Vec<SceneBox> = [
+            (along, true),
+            (-along, true),
+            (across, false),
+            (-across, false),
+        ]
+        .into_iter()
+        .map(|(normal, spans_across)| {
+            let at = centre + normal * (half - wall / 2.0);
+            let size = if spans_across {
+                DVec3::new(wall, 2.0 * half, tall)
+            } else {
+                DVec3::new(2.0 * half, wall, tall)
+            };
+            SceneBox::on_table(0.0, at.x, at.y, yaw, size)
+        })
+        .collect();
+        let depth = render_tabletop_depth(&camera, &t, 0.0, &walls);
+        // The wall nearest the camera, at its top.
+        let near = centre - along * (half - wall / 2.0) + DVec3::Z * tall;
+        let grasp = grasp_at(
+            &camera,
+            &depth,
+            image_point(&camera, &t, near).unwrap(),
+            &panda,
+        )
+        .unwrap();
+        assert!(
+            (grasp.position.truncate() - near.truncate()).length() < 0.006,
+            "the pinch is on the near wall: {grasp:?}"
+        );
+        let found = grasp
+            .footprint_centre
+            .expect("the whole tray is in the window");
+        assert!(
+            (found - centre.truncate()).length() < 0.006,
+            "the footprint centre is the tray's middle {centre}: {grasp:?}"
+        );
+        // A window that ends inside the tray cuts it: its centre is unknown.
+        let short = GraspOptions {
+            support_radius_m: 0.08,
+            ..panda
+        };
+        let cut = grasp_at(
+            &camera,
+            &depth,
+            image_point(&camera, &t, near).unwrap(),
+            &short,
+        )
+        .unwrap();
+        assert_eq!(cut.footprint_centre, None, "{cut:?}");
+    }
+}
+
 /// A box wider than the jaws in both directions is an error naming both widths.
 #[test]
 fn too_wide_is_an_error() {

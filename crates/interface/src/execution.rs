@@ -98,6 +98,13 @@ pub struct GraspPose {
     /// Height of the object's top near the pinch point, metres.
     pub surface_z: f64,
     pub source: GraspSource,
+    /// The held object's footprint centre (x, y), metres, when the
+    /// pipeline places objects by their centre (`[grasp] place =
+    /// "centre"`): the release then puts this point, not the pinch, over
+    /// the PLACE point (a bowl held by its rim lands centred, not a radius
+    /// off). `None`: the pinch goes over the PLACE point.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub object_centre: Option<[f64; 2]>,
 }
 
 /// A pose in the robot frame.

@@ -6,7 +6,7 @@ use std::time::Duration;
 use pvla_contracts::{
     CollisionSource, CollisionWorld, ComponentSource, ConsumedSlot, ContractsError, DepthImage,
     ExecuteOutcome, ExecutorDescription, Failure, FailureStage, GraspPose, GraspSource,
-    Observation, Pipeline, QueryValues, SceneBox, SlotLift, SlotTarget,
+    Observation, Pipeline, QueryValues, ReleaseOver, SceneBox, SlotLift, SlotTarget,
 };
 use pvla_executors::remote::{
     RemoteExecutor, RemoteWorld, UNREACHABLE_REASON, WORLD_UNREACHABLE_REASON, unreachable_outcome,
@@ -421,7 +421,7 @@ impl<'a> EpisodeRunner<'a> {
                 .map_err(|e| format!("grasp hint: {e}"));
         }
         let setup = &self.pipeline.camera;
-        grasp_from_observation(
+        let mut grasp = grasp_from_observation(
             observation,
             &setup.camera,
             &setup.robot_from_camera,
@@ -429,7 +429,22 @@ impl<'a> EpisodeRunner<'a> {
             heatmap,
             &self.pipeline.grasp,
         )
-        .map_err(|e| format!("grasp from perception: {e}"))
+        .map_err(|e| format!("grasp from perception: {e}"))?;
+        // The executor puts the object's centre over the PLACE point only
+        // when the pipeline says so ([grasp] release_over).
+        match self.pipeline.release_over {
+            ReleaseOver::Pinch => grasp.object_centre = None,
+            ReleaseOver::ObjectCentre if grasp.object_centre.is_none() => {
+                return Err(format!(
+                    "grasp from perception: the object's footprint reaches the edge of the depth read \
+                     around the point ([grasp] support_radius_m = {} m) or of the image, so its centre, \
+                     which the release puts over the PLACE point ([grasp] release_over = \"object_centre\"), is unknown",
+                    self.pipeline.grasp.support_radius_m
+                ));
+            }
+            ReleaseOver::ObjectCentre => {}
+        }
+        Ok(grasp)
     }
 
     /// The centre of the top of the compact object under `point`, if it is

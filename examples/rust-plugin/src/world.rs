@@ -201,6 +201,7 @@ impl World for PointMassWorld {
             support_z: 0.0,
             surface_z: pick[2] + 0.015,
             source: GraspSource::Simulator,
+            object_centre: None,
         })
     }
 }

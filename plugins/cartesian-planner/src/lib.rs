@@ -783,6 +783,7 @@ mod tests {
             support_z: 0.0,
             surface_z: 0.04,
             source: GraspSource::Perception,
+            object_centre: None,
         };
         let target = |slot: &str, position: [f64; 3], grasp| SlotTarget {
             slot: slot.into(),

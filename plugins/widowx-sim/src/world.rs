@@ -403,6 +403,7 @@ impl WidowXWorld {
             support_z: bottom,
             surface_z: top,
             source: GraspSource::Simulator,
+            object_centre: None,
         })
     }
 }

@@ -410,12 +410,14 @@ fn describe(pipeline: &Pipeline, report: &CheckReport) -> String {
     let g = &pipeline.grasp;
     let _ = writeln!(
         s,
-        "  grasp from perception: jaws open at most {} m (+{} m margin), compact below {} m, pads reach {} m below the top, pinch at {} of the height",
+        "  grasp from perception: jaws open at most {} m (+{} m margin), compact below {} m, pads reach {} m below the top, pinch at {} of the height, depth read within {} m; the release puts the {} over the PLACE point",
         g.max_opening_m,
         g.opening_margin_m,
         g.compact_extent_m,
         g.max_grasp_depth_m,
-        g.grasp_height_fraction
+        g.grasp_height_fraction,
+        g.support_radius_m,
+        pipeline.release_over.as_str().replace('_', " ")
     );
 
     let _ = writeln!(s, "\ntransport");

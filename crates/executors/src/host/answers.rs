@@ -165,6 +165,7 @@ mod tests {
             support_z: 0.0,
             surface_z: 0.03,
             source: GraspSource::Perception,
+            object_centre: None,
         };
         let json = |v: serde_json::Value| v.to_string();
         vec![

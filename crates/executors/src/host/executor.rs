@@ -211,6 +211,8 @@ pub(crate) fn grasp_to_c(grasp: &GraspPose) -> PvlaGraspPose {
         support_z: grasp.support_z,
         surface_z: grasp.surface_z,
         source: abi::grasp_source_code(grasp.source),
+        has_object_centre: u32::from(grasp.object_centre.is_some()),
+        object_centre: grasp.object_centre.unwrap_or_default(),
     }
 }
 

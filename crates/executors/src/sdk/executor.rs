@@ -198,6 +198,15 @@ fn grasp_from_c(slot: &str, g: &PvlaGraspPose) -> Result<GraspPose, ExecutorErro
         support_z: g.support_z,
         surface_z: g.surface_z,
         source,
+        object_centre: match g.has_object_centre {
+            0 => None,
+            1 => Some(g.object_centre),
+            other => {
+                return Err(ExecutorError::InvalidRequest(format!(
+                    "slot `{slot}` grasp has has_object_centre = {other} (0 or 1)"
+                )));
+            }
+        },
     })
 }
 

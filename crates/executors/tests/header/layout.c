@@ -63,6 +63,8 @@ int main(void) {
     FIELD(PvlaGraspPose, support_z);
     FIELD(PvlaGraspPose, surface_z);
     FIELD(PvlaGraspPose, source);
+    FIELD(PvlaGraspPose, has_object_centre);
+    FIELD(PvlaGraspPose, object_centre);
 #define OBSERVATION(T) \
     SIZE(T); FIELD(T, rgb); FIELD(T, width); FIELD(T, height); FIELD(T, depth); \
     FIELD(T, depth_width); FIELD(T, depth_height); FIELD(T, meta_json)

@@ -810,7 +810,10 @@ fn grasp(w: &mut Writer, field: &str, g: &GraspPose) -> Result<(), TransportErro
         g.support_z,
         g.surface_z,
     ]);
-    w.code(&format!("{field}.source"), &GRASP_SOURCES, g.source)
+    w.code(&format!("{field}.source"), &GRASP_SOURCES, g.source)?;
+    w.bool(g.object_centre.is_some());
+    w.f64s(&g.object_centre.unwrap_or_default());
+    Ok(())
 }
 
 fn read_grasp(r: &mut Reader, field: &str) -> Result<GraspPose, TransportError> {
@@ -822,6 +825,8 @@ fn read_grasp(r: &mut Reader, field: &str) -> Result<GraspPose, TransportError> 
         &GRASP_SOURCES,
         GraspSource::as_str,
     )?;
+    let has_object_centre = r.bool(&format!("{field}.has_object_centre"))?;
+    let object_centre = r.f64_array::<2>()?;
     Ok(GraspPose {
         position,
         closing_axis,
@@ -831,6 +836,7 @@ fn read_grasp(r: &mut Reader, field: &str) -> Result<GraspPose, TransportError> 
         support_z,
         surface_z,
         source,
+        object_centre: has_object_centre.then_some(object_centre),
     })
 }
 
@@ -845,6 +851,7 @@ fn no_grasp() -> GraspPose {
         support_z: 0.0,
         surface_z: 0.0,
         source: GRASP_SOURCES[0],
+        object_centre: None,
     }
 }
 

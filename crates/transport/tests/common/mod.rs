@@ -116,6 +116,7 @@ pub fn grasp() -> GraspPose {
         support_z: 0.0,
         surface_z: 0.03,
         source: GraspSource::Perception,
+        object_centre: Some([0.31, 0.02]),
     }
 }
 
