@@ -193,7 +193,14 @@ def command(body: dict) -> dict:
             limit = _real(limit, "body.force_limit_n")
             if not (math.isfinite(limit) and limit > 0):
                 raise invalid(f"gripper: force_limit_n must be positive and finite, got {limit}")
-        return {"type": kind, "action": action, "force_limit_n": limit}
+        opening = _opt(body, "opening_m")
+        if opening is not None:
+            opening = _real(opening, "body.opening_m")
+            if not (math.isfinite(opening) and opening > 0):
+                raise invalid(f"gripper: opening_m must be positive and finite, got {opening}")
+            if action == "close":
+                raise invalid("gripper: opening_m is for opening, not closing")
+        return {"type": kind, "action": action, "force_limit_n": limit, "opening_m": opening}
     if kind == "end_effector_deltas":
         rate = _positive_rate(_req(body, "rate_hz", "body"), "body.rate_hz")
         rows = _finite_rows(_req(body, "actions", "body"), "body.actions", 7)

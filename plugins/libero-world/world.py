@@ -308,7 +308,7 @@ class LiberoWorld:
             steps = self._world_deltas(episode, command["rate_hz"], command["actions"])
             self._track(episode, steps)
         elif kind == "gripper":
-            self._gripper(episode, command["action"] == "close", command.get("force_limit_n"))
+            self._gripper(episode, command["action"] == "close", command.get("force_limit_n"), command.get("opening_m"))
         else:
             raise invalid(
                 f"libero-world accepts end_effector_deltas and gripper (LIBERO's OSC_POSE controller at {CONTROL_HZ:g} Hz), not {kind}: it runs no joint controller"
@@ -474,9 +474,10 @@ class LiberoWorld:
             a = np.empty(7)
             a[:3] = np.clip((path[:3, 3] - now[:3, 3]) / OSC_MAX_TRANSLATION_M, -1.0, 1.0)
             a[3:6] = np.clip(frames.rotation_vector(path[:3, :3] @ now[:3, :3].T) / OSC_MAX_ROTATION_RAD, -1.0, 1.0)
-            # Gripper: 1 open .. 0 closed -> robosuite's -1 open .. +1 close.
-            # The Panda gripper acts on the sign only: 0.5 holds it as it is.
-            a[6] = 1.0 - 2.0 * grip
+            # Gripper: the row's target opening, 1 open .. 0 closed, is
+            # robosuite's finger target -1 open .. +1 closed, which the
+            # Panda gripper moves towards by the action's sign.
+            a[6] = self._finger_action(env, 1.0 - 2.0 * grip)
             self._step(episode, a)
 
     def _step(self, episode: Episode, action: np.ndarray) -> None:
@@ -506,24 +507,51 @@ class LiberoWorld:
         a[6] = gripper
         return a
 
-    def _gripper(self, episode: Episode, close: bool, force_limit_n: float | None) -> None:
-        """Moves the fingers with the tool held where it is, until they stop."""
+    def _gripper(self, episode: Episode, close: bool, force_limit_n: float | None, opening_m: float | None = None) -> None:
+        """Moves the fingers with the tool held where it is, until they stop:
+        closed, fully open, or open `opening_m` apart."""
         env = episode.env
         if close:
             self._set_grip_force(env, force_limit_n)
         robot = env.env.robots[0]
         hold = self._tool_world(env)
-        target = 1.0 if close else -1.0
+        # Finger 2's current_action: +1 fully closed, -1 fully open.
+        if close:
+            target = 1.0
+        elif opening_m is None:
+            target = -1.0
+        else:
+            target = max(-1.0, 1.0 - 2.0 * opening_m / self._finger_span(env))
         for i in range(GRIPPER_MAX_STEPS):
             if episode.over:
                 return
-            self._step(episode, self._hold_action(episode, hold, target))
-            # current_action is (finger 1, finger 2), moving in opposite
-            # directions; finger 2's reads +1 fully closed, -1 fully open.
-            saturated = abs(float(robot.gripper.current_action[1]) - target) < 1e-9
+            sign = self._finger_action(env, target)
+            self._step(episode, self._hold_action(episode, hold, sign))
             speed = float(np.max(np.abs(env.env.sim.data.qvel[robot._ref_gripper_joint_vel_indexes])))
-            if saturated and speed < GRIPPER_STILL_M_S:
+            if sign == 0.0 and speed < GRIPPER_STILL_M_S:
                 return
+
+    def _finger_action(self, env, target: float) -> float:
+        """The gripper action (-1, 0 or +1) that moves robosuite's finger
+        target (finger 2's current_action: +1 fully closed, -1 fully open)
+        towards `target`. The target moves a whole step's travel per control
+        step (the gripper's speed at each substep), so it stops at the last
+        step no narrower than `target` asks for."""
+        robot = env.env.robots[0]
+        now = float(robot.gripper.current_action[1])
+        step = robot.gripper.speed * env.env.control_timestep / env.env.model_timestep
+        if now > target + 1e-9:
+            return -1.0
+        if now + step <= target + 1e-9:
+            return 1.0
+        return 0.0
+
+    def _finger_span(self, env) -> float:
+        """How far apart the fingers are fully open, metres: the sum of the
+        finger joints' ranges."""
+        model = env.env.sim.model
+        ids = [model.joint_name2id(j) for j in env.env.robots[0].gripper_joints]
+        return float(sum(model.jnt_range[i][1] - model.jnt_range[i][0] for i in ids))
 
     def _set_grip_force(self, env, force_limit_n: float | None) -> None:
         """Caps the finger actuators' force (robosuite's Panda gripper: 20 N

@@ -14,7 +14,7 @@
 //! | `[camera.depth]` | `policy = "exact" \| "window" \| "exact_or_window"`, `k` (odd window size, window policies), `min_m` and `max_m` (both or neither) |
 //! | `[world]` (optional, default `builtin = "widowx-sim"`) | exactly one of `builtin`, `plugin` (with optional `sha256`), `remote = "pvla/world/<name>"` (with optional `timeout_ms`); `config`: a free table passed to the world as JSON |
 //! | `[executor]` | exactly one of `builtin = "<name>"`, `plugin = "<path>"` (with optional `sha256`), `remote = "pvla/executor/<name>"` (with optional `timeout_ms`, default 10 000); `config`: a free table passed to the executor as JSON; `collision = "depth" \| "simulator" \| "none"` (default `depth`: obstacles built from the depth image); `max_calls` (executor calls per episode, default 2000) |
-//! | `[grasp]` (optional) | the gripper's numbers for the grasp from perception (`pvla_geometry::GraspOptions`; unset keys keep its WidowX 250s defaults): `max_opening_m`, `opening_margin_m`, `compact_extent_m`, `max_grasp_depth_m`, `grasp_height_fraction`, `local_radius_m`, `max_object_height_m`, `support_radius_m` (how far around the point the depth is read: past an object's far side, for its footprint centre), and the hand's box above the fingers, whose clearance the grasp keeps from neighbours: `hand_half_length_m` (0: not checked), `hand_half_width_m`, `hand_height_m`; `release_over = "pinch" \| "object_centre"` (default `pinch`: see [`ReleaseOver`]) |
+//! | `[grasp]` (optional) | the gripper's numbers for the grasp from perception (`pvla_geometry::GraspOptions`; unset keys keep its WidowX 250s defaults): `max_opening_m`, `opening_margin_m`, `compact_extent_m`, `pad_reach_m` (how far below the pinch the pads reach: the width is measured on what they close on; default: every point), `max_grasp_depth_m`, `grasp_height_fraction`, `local_radius_m`, `max_object_height_m`, `support_radius_m` (how far around the point the depth is read: past an object's far side, for its footprint centre), and the hand's box above the fingers, whose clearance the grasp keeps from neighbours: `hand_half_length_m` (0: not checked), `hand_half_width_m`, `hand_height_m`; `release_over = "pinch" \| "object_centre"` (default `pinch`: see [`ReleaseOver`]) |
 //! | `[transport]` (optional, default local) | `kind = "local" \| "zenoh" \| "lcm"`; `[transport.zenoh]`: `listen`, `connect` (endpoints such as `tcp/127.0.0.1:7447`), `config_file`; `[transport.lcm]`: `url` (`udpm://...`, `memq://`) |
 //! | `[run]` | `tasks` (task keys) or `suite` (one of the world's named task lists, e.g. `instructed`; given, it replaces `tasks`, so a pipeline can extend one that lists tasks), `episodes` (per task), `seed` (optional: randomized layouts from this seed instead of the canonical ones), `output` (directory) |
 //!
@@ -107,6 +107,7 @@ const GRASP_KEYS: &[&str] = &[
     "max_opening_m",
     "opening_margin_m",
     "compact_extent_m",
+    "pad_reach_m",
     "max_grasp_depth_m",
     "grasp_height_fraction",
     "local_radius_m",
@@ -148,6 +149,7 @@ fn read_grasp(node: &Node) -> Result<(GraspOptions, ReleaseOver)> {
             "max_opening_m" => &mut options.max_opening_m,
             "opening_margin_m" => &mut options.opening_margin_m,
             "compact_extent_m" => &mut options.compact_extent_m,
+            "pad_reach_m" => &mut options.pad_reach_m,
             "max_grasp_depth_m" => &mut options.max_grasp_depth_m,
             "grasp_height_fraction" => &mut options.grasp_height_fraction,
             "local_radius_m" => &mut options.local_radius_m,
@@ -1247,6 +1249,19 @@ output = "runs/test"
         assert!(message.contains("grasp_height_fraction"), "{message}");
         assert!(message.contains("(0, 1]"), "{message}");
         assert_eq!(at.0, 3);
+        let p = load_with(
+            "[grasp]\nrelease_over = \"object_centre\"\npad_reach_m = 0.01\nsupport_radius_m = 0.18\n",
+        )
+        .unwrap();
+        assert_eq!(p.release_over, ReleaseOver::ObjectCentre);
+        assert_eq!(p.grasp.pad_reach_m, 0.01);
+        assert_eq!(p.grasp.support_radius_m, 0.18);
+        assert_eq!(load_with("").unwrap().release_over, ReleaseOver::Pinch);
+        let (message, _) = error_of("[grasp]\nrelease_over = \"centroid\"\n");
+        assert!(
+            message.contains("unknown release_over `centroid`"),
+            "{message}"
+        );
         let (message, _) = error_of("[grasp]\nmax_opening_m = \"wide\"\n");
         assert!(message.contains("max_opening_m"), "{message}");
     }

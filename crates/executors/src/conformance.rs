@@ -1349,6 +1349,7 @@ fn small_command(
         CommandKind::Gripper => WorldCommand::Gripper(GripperCommand {
             action: GripperAction::Open,
             force_limit_n: None,
+            opening_m: None,
         }),
         CommandKind::EndEffectorDeltas => WorldCommand::EndEffectorDeltas(EndEffectorDeltas {
             rate_hz,

@@ -33,6 +33,8 @@ pub struct PickPlaceTargets {
     pub place: DVec3,
     /// Height of the tool when the held object is released above `place`.
     pub release_z: f64,
+    /// The grasp's jaw opening, metres.
+    pub opening_m: f64,
 }
 
 impl PickPlaceTargets {
@@ -90,6 +92,7 @@ impl PickPlaceTargets {
             grasp_z,
             place,
             release_z,
+            opening_m: grasp.opening_m,
         })
     }
 }

@@ -231,6 +231,7 @@ impl Executor for Stepper {
             vec![Command::Gripper(GripperCommand {
                 action: GripperAction::Open,
                 force_limit_n: None,
+                opening_m: None,
             })]
         } else {
             vec![Command::EndEffectorDeltas(EndEffectorDeltas {
@@ -314,6 +315,7 @@ fn commands() -> Vec<Command> {
         Command::Gripper(GripperCommand {
             action: GripperAction::Close,
             force_limit_n: Some(4.0),
+            opening_m: None,
         }),
         Command::EndEffectorDeltas(EndEffectorDeltas {
             rate_hz: 5.0,

@@ -74,6 +74,14 @@
 //!    `grasp_height_fraction` (half) of the way up, but no deeper than
 //!    `max_grasp_depth_m` below the top, at least `min_grasp_height_m` above
 //!    the support, and never above the top.
+//!
+//!    **Width at the pads** (step 8b, when [`GraspOptions::pad_reach_m`]
+//!    is finite). The width of step 7 is measured again on the local
+//!    points no lower than `pad_reach_m` below the pinch, about the same
+//!    centre: what the jaws close on. A part that falls away below its top
+//!    (a bowl's rim, its inner wall seen sloping to the floor) is then as
+//!    wide as its top, not as the slope; a box's vertical sides give the
+//!    same width either way. The jaws' limit is checked on this width.
 //! 9. **Hand clearance** (when [`GraspOptions::hand_half_length_m`] is not
 //!    0). The hand above the fingers is a box around the pinch,
 //!    `hand_half_length_m` along the closing axis and `hand_half_width_m`
@@ -315,6 +323,13 @@ pub struct GraspOptions {
     /// jaw opening, so a 3 cm block (4.2 cm across its diagonal) is compact,
     /// a carrot, a spoon, an eggplant, a plate or a towel is not.
     pub compact_extent_m: f64,
+    /// How far below the pinch the finger pads reach, metres (module docs,
+    /// step 8b): the width is measured on the local points no lower than
+    /// this below the pinch, what the jaws close on. A bowl's inner wall,
+    /// seen falling away below its rim, then does not widen the rim into a
+    /// 6 cm part. Default infinite: every local point counts (the WidowX
+    /// pipelines' grasps).
+    pub pad_reach_m: f64,
     /// Half the hand's length along the closing axis, metres (step 9);
     /// 0 (the default) checks no clearance. The Panda's hand: 0.1.
     pub hand_half_length_m: f64,
@@ -349,6 +364,7 @@ impl Default for GraspOptions {
             ridge_fraction: 0.2,
             heatmap_threshold: 0.1,
             compact_extent_m: 0.05,
+            pad_reach_m: f64::INFINITY,
             hand_half_length_m: 0.0,
             hand_half_width_m: 0.032,
             hand_height_m: 0.031,
@@ -394,6 +410,13 @@ impl GraspOptions {
             if !value.is_finite() || value < 0.0 {
                 return Err(bad_option(name, value, "must be non-negative and finite"));
             }
+        }
+        if self.pad_reach_m.is_nan() || self.pad_reach_m < 0.0 {
+            return Err(bad_option(
+                "pad_reach_m",
+                self.pad_reach_m,
+                "must be non-negative (infinite: every point counts)",
+            ));
         }
         let fractions = [
             (
@@ -633,16 +656,10 @@ pub fn compute_grasp(
             ((lo + hi) / 2.0, hi - lo)
         };
         disc_centre = seed_xy + major * along_pinch + closing * middle;
-        part = Some((local, closing, eigenvalue_ratio, width));
+        part = Some((local, closing, eigenvalue_ratio, width, middle));
     }
-    let (local, mut closing, eigenvalue_ratio, object_width_m) =
+    let (local, mut closing, eigenvalue_ratio, object_width_m, middle) =
         part.expect("at least one iteration");
-    if object_width_m > options.max_opening_m {
-        return Err(GeometryError::ObjectTooWide {
-            width_m: object_width_m,
-            max_opening_m: options.max_opening_m,
-        });
-    }
     // 7b. A compact object is pinched at the middle of its top.
     let pinch_xy =
         compact_top(&window, &segment, &heights, options).map_or(disc_centre, |(centre, _)| centre);
@@ -655,6 +672,35 @@ pub fn compute_grasp(
         .max(options.min_grasp_height_m)
         .min(object_height_m);
     let support_z_m = plane.z_at(pinch_xy.x, pinch_xy.y);
+
+    // 8b. The width where the pads close: the local points they reach,
+    // mirrored about the same centre as in step 7.
+    let object_width_m = if options.pad_reach_m.is_finite() {
+        let floor = grasp_height - options.pad_reach_m;
+        let mut across: Vec<f64> = local
+            .iter()
+            .filter(|&&k| f64::from(heights[k]) >= floor)
+            .map(|&k| {
+                let p = window.points[k];
+                (DVec2::new(p.x.into(), p.y.into()) - seed_xy).dot(closing)
+            })
+            .collect();
+        if across.len() >= options.min_points {
+            let lo = quantile(&mut across, options.width_percentile);
+            let hi = quantile(&mut across, 1.0 - options.width_percentile);
+            2.0 * (middle - lo).max(hi - middle)
+        } else {
+            object_width_m
+        }
+    } else {
+        object_width_m
+    };
+    if object_width_m > options.max_opening_m {
+        return Err(GeometryError::ObjectTooWide {
+            width_m: object_width_m,
+            max_opening_m: options.max_opening_m,
+        });
+    }
 
     // 9. The hand's clearance.
     let pinch_z = support_z_m + grasp_height;

@@ -600,6 +600,48 @@ fn a_rim_grasp_reports_the_object_centre() {
     }
 }
 
+/// A thin wall with a low ledge along its near side (a bowl's rim above its
+/// floor): with every point counted, the ledge widens the part the jaws
+/// close on; with the pads' reach, only the wall is between them.
+#[test]
+fn the_width_at_the_pads_leaves_out_what_lies_below_them() {
+    let camera = camera_640();
+    let t = robot_from_camera();
+    let wall = SceneBox::on_table(0.0, 0.30, 0.0, 0.0, DVec3::new(0.006, 0.08, 0.04));
+    let ledge = SceneBox::on_table(0.0, 0.282, 0.0, 0.0, DVec3::new(0.03, 0.08, 0.006));
+    let depth = render_tabletop_depth(&camera, &t, 0.0, &[wall, ledge]);
+    let point = image_point(&camera, &t, wall.top_centre()).unwrap();
+    let all = GraspOptions {
+        max_opening_m: 0.08,
+        compact_extent_m: 0.02,
+        max_grasp_depth_m: 0.02,
+        ..GraspOptions::default()
+    };
+    let wide = grasp_at(&camera, &depth, point, &all).unwrap();
+    assert!(wide.object_width_m > 0.03, "the ledge counts: {wide:?}");
+    let at_pads = GraspOptions {
+        pad_reach_m: 0.01,
+        ..all
+    };
+    let narrow = grasp_at(&camera, &depth, point, &at_pads).unwrap();
+    assert!(
+        narrow.object_width_m < 0.015,
+        "only the wall is between the pads: {narrow:?}"
+    );
+    assert!(
+        (narrow.position.x - 0.30).abs() < CENTRE_TOL_M,
+        "the pinch stays on the wall: {narrow:?}"
+    );
+    let bad = GraspOptions {
+        pad_reach_m: -0.01,
+        ..all
+    };
+    let message = grasp_at(&camera, &depth, point, &bad)
+        .unwrap_err()
+        .to_string();
+    assert!(message.contains("pad_reach_m"), "{message}");
+}
+
 /// A box wider than the jaws in both directions is an error naming both widths.
 #[test]
 fn too_wide_is_an_error() {

@@ -77,6 +77,11 @@ pub struct GripperCommand {
     /// Grip force limit in newtons when closing; `None`: the world's default.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub force_limit_n: Option<f64>,
+    /// When opening: how far apart the fingers go, metres (a grasp's
+    /// opening, so the inner finger of a rim grasp stays near the wall);
+    /// `None`: fully open. A world that cannot open to a width refuses it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub opening_m: Option<f64>,
 }
 
 /// End-effector deltas in the robot frame, the action space of Bridge-style
@@ -153,10 +158,16 @@ impl Command {
                 }
                 Ok(())
             }
-            Command::Gripper(g) => match g.force_limit_n {
-                Some(f) if !(f.is_finite() && f > 0.0) => bad(format!(
+            Command::Gripper(g) => match (g.force_limit_n, g.opening_m) {
+                (Some(f), _) if !(f.is_finite() && f > 0.0) => bad(format!(
                     "gripper: force_limit_n must be positive and finite, got {f}"
                 )),
+                (_, Some(w)) if !(w.is_finite() && w > 0.0) => bad(format!(
+                    "gripper: opening_m must be positive and finite, got {w}"
+                )),
+                (_, Some(_)) if g.action == GripperAction::Close => {
+                    bad("gripper: opening_m is for opening, not closing".into())
+                }
                 _ => Ok(()),
             },
             Command::EndEffectorDeltas(d) => {
@@ -213,6 +224,7 @@ mod tests {
         let c = Command::Gripper(GripperCommand {
             action: GripperAction::Close,
             force_limit_n: Some(5.0),
+            opening_m: None,
         });
         let json = serde_json::to_string(&c).unwrap();
         assert_eq!(
@@ -243,6 +255,23 @@ mod tests {
             actions: vec![[0.0, 0.0, f64::NAN, 0.0, 0.0, 0.0, 1.0]],
         });
         assert!(deltas.validate().unwrap_err().to_string().contains("NaN"));
+        let gripper = |action, opening_m| {
+            Command::Gripper(GripperCommand {
+                action,
+                force_limit_n: None,
+                opening_m,
+            })
+            .validate()
+        };
+        assert!(gripper(GripperAction::Open, Some(0.04)).is_ok());
+        let e = gripper(GripperAction::Open, Some(-0.01))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("opening_m must be positive"), "{e}");
+        let e = gripper(GripperAction::Close, Some(0.04))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("opening_m is for opening"), "{e}");
         let rate = Command::JointVelocities(JointVelocities {
             rate_hz: 0.0,
             joint_names: vec![],

@@ -272,6 +272,7 @@ async fn a_python_queryable_answers_a_rust_request() {
             RobotCommand::Gripper(GripperCommand {
                 action: GripperAction::Close,
                 force_limit_n: None,
+                opening_m: None,
             }),
         ]
     );

@@ -27,6 +27,11 @@
 //! controller holds); stopped further away, or not there after
 //! `max_calls_per_segment` calls, the episode fails at that segment's stage.
 //!
+//! The fingers open fully before the approach, or only to the grasp's
+//! opening (with `finger_span_m`, the gripper's full opening, set: a bowl's
+//! rim grasp, whose inner finger would otherwise reach the middle of the
+//! bowl).
+//!
 //! At the grasp the tool is turned about the vertical to the grasp's yaw,
 //! keeping the tilt it starts with (`orientation = "keep_tilt"`, the
 //! default), or turned exactly top-down (`"top_down"`).
@@ -103,11 +108,18 @@ pub struct CartesianConfig {
     pub settle_tolerance_m: f64,
     /// Calls one move may take.
     pub max_calls_per_segment: u32,
+    /// The fingers' full opening, metres (`finger_span_m`). When set, the
+    /// fingers open only to the grasp's opening before the approach (a
+    /// gripper command with `opening_m`, and rows whose gripper column is
+    /// that opening over the span until the close), so the inner finger of
+    /// a rim grasp stays near the wall; unset (the default), fully. The
+    /// world must accept a gripper `opening_m`.
+    pub finger_span_m: Option<f64>,
 }
 
 impl CartesianConfig {
     /// The keys [`CartesianConfig::from_json`] reads.
-    pub const KEYS: [&str; 14] = [
+    pub const KEYS: [&str; 15] = [
         "orientation",
         "approach_axis",
         "closing_axis",
@@ -122,6 +134,7 @@ impl CartesianConfig {
         "turn_tolerance_rad",
         "settle_tolerance_m",
         "max_calls_per_segment",
+        "finger_span_m",
     ];
 
     /// A configuration for a robot with these tool axes and the defaults
@@ -167,6 +180,7 @@ impl CartesianConfig {
             turn_tolerance_rad: 0.05,
             settle_tolerance_m: 0.02,
             max_calls_per_segment: 60,
+            finger_span_m: None,
         })
     }
 
@@ -226,6 +240,7 @@ impl CartesianConfig {
                     out.rows_per_call = count()?;
                     continue;
                 }
+                "finger_span_m" => out.finger_span_m.insert(0.0),
                 "max_calls_per_segment" => {
                     out.max_calls_per_segment = count()?;
                     continue;
@@ -426,6 +441,18 @@ struct Episode {
 }
 
 impl Episode {
+    /// The gripper column of move `segment`'s rows when not carrying: the
+    /// grasp's opening over the span before the close (`finger_span_m`
+    /// set), else fully open.
+    fn opening(&self, cfg: &CartesianConfig, segment: Segment) -> f64 {
+        match cfg.finger_span_m {
+            Some(span) if matches!(segment, Segment::Approach | Segment::Descend) => {
+                (self.targets.opening_m / span).clamp(0.0, 1.0)
+            }
+            _ => 1.0,
+        }
+    }
+
     /// Where move `segment` takes the tool.
     fn goal(&self, cfg: &CartesianConfig, segment: Segment) -> DVec3 {
         let t = &self.targets;
@@ -479,9 +506,13 @@ impl CartesianPlanner {
         while let Some(&segment) = Segment::ORDER.get(episode.next) {
             if let Some(action) = segment.gripper() {
                 done(episode, plans, segment);
+                // Only the first opening (before the approach) is to the
+                // grasp's width; the release opens fully.
+                let to_grasp = cfg.finger_span_m.is_some() && segment == Segment::Open;
                 return Ok(Some(Command::Gripper(GripperCommand {
                     action,
                     force_limit_n: None,
+                    opening_m: to_grasp.then_some(episode.targets.opening_m),
                 })));
             }
             let goal = (episode.goal(&cfg, segment), episode.orientation);
@@ -528,7 +559,7 @@ impl CartesianPlanner {
             let (speed, gripper) = if segment.carrying() {
                 (cfg.carry_speed_m_s, 0.0)
             } else {
-                (cfg.speed_m_s, 1.0)
+                (cfg.speed_m_s, episode.opening(&cfg, segment))
             };
             let actions = cfg.rows_towards(tool, goal, speed, gripper);
             return Ok(Some(Command::EndEffectorDeltas(EndEffectorDeltas {
@@ -857,6 +888,61 @@ mod tests {
             }
         }
         panic!("no done in 400 calls: {kinds:?}");
+    }
+
+    #[test]
+    fn with_the_finger_span_the_fingers_open_to_the_grasp_until_the_close() {
+        let cfg = CartesianConfig {
+            finger_span_m: Some(0.08),
+            ..widowx()
+        };
+        let mut planner = CartesianPlanner::new(cfg);
+        let mut tool = Pose {
+            position: [0.2, 0.0, 0.2],
+            orientation_xyzw: DQuat::from_rotation_y(std::f64::consts::FRAC_PI_2).to_array(),
+        };
+        // (gripper command's opening, or the rows' gripper column) in order.
+        let mut openings = Vec::new();
+        for step in 0..400 {
+            let answer = planner.execute(&request(step, tool)).unwrap();
+            for c in &answer.commands {
+                match c {
+                    Command::Gripper(g) => openings.push((format!("{:?}", g.action), g.opening_m)),
+                    Command::EndEffectorDeltas(d) => {
+                        integrate(&mut tool, &d.actions);
+                        let column = d.actions[0][6];
+                        if openings
+                            .last()
+                            .is_none_or(|(k, o)| k != "rows" || *o != Some(column))
+                        {
+                            openings.push(("rows".into(), Some(column)));
+                        }
+                    }
+                    other => panic!("unexpected {other:?}"),
+                }
+            }
+            if answer.done {
+                assert!(answer.failure.is_none(), "{:?}", answer.failure);
+                break;
+            }
+        }
+        // The grasp opens 5 cm of the 8: 0.625 of the span until the close,
+        // then closed while carrying, fully open after the release.
+        assert_eq!(
+            openings,
+            [
+                ("Open".to_string(), Some(0.05)),
+                ("rows".into(), Some(0.625)),
+                ("Close".into(), None),
+                ("rows".into(), Some(0.0)),
+                ("Open".into(), None),
+                ("rows".into(), Some(1.0)),
+            ],
+            "{openings:?}"
+        );
+        let bad = serde_json::json!({"approach_axis": [1, 0, 0], "closing_axis": [0, 1, 0], "finger_span_m": 0});
+        let message = CartesianConfig::from_json(&bad).unwrap_err().to_string();
+        assert!(message.contains("finger_span_m"), "{message}");
     }
 
     #[test]

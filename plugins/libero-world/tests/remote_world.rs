@@ -205,6 +205,7 @@ fn libero_sidecar_serves_the_world_protocol() {
             .apply(&Command::Gripper(GripperCommand {
                 action: GripperAction::Close,
                 force_limit_n: Some(10.0),
+                opening_m: None,
             }))
             .unwrap()
     });
@@ -218,6 +219,7 @@ fn libero_sidecar_serves_the_world_protocol() {
         .apply(&Command::Gripper(GripperCommand {
             action: GripperAction::Open,
             force_limit_n: None,
+            opening_m: None,
         }))
         .unwrap();
 

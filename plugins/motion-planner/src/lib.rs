@@ -340,6 +340,7 @@ impl MotionPlanner {
                     Ok(Command::Gripper(GripperCommand {
                         action,
                         force_limit_n: None,
+                        opening_m: None,
                     })),
                 ));
             }

@@ -334,6 +334,7 @@ impl Handoff {
                     Command::Gripper(GripperCommand {
                         action: GripperAction::Open,
                         force_limit_n: None,
+                        opening_m: None,
                     }),
                 );
                 step.done = true;

@@ -505,6 +505,11 @@ impl World for WidowXWorld {
         match command {
             Command::JointTrajectory(t) => self.apply_trajectory(t)?,
             Command::Gripper(g) => {
+                if let Some(w) = g.opening_m {
+                    return Err(ExecutorError::InvalidRequest(format!(
+                        "widowx-sim: the gripper opens fully; it cannot open to {w} m (opening_m)"
+                    )));
+                }
                 let open = g.action == GripperAction::Open;
                 self.set_gripper(open).map_err(internal)?;
                 self.wait(if open { OPEN_STEPS } else { CLOSE_STEPS })

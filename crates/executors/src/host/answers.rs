@@ -125,6 +125,7 @@ mod tests {
                 Command::Gripper(GripperCommand {
                     action: GripperAction::Close,
                     force_limit_n: Some(10.0),
+                    opening_m: None,
                 }),
             ],
             done: true,

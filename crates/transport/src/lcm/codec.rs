@@ -1172,6 +1172,8 @@ fn command(w: &mut Writer, field: &str, c: &Command) -> Result<(), TransportErro
         )?;
         w.bool(g.force_limit_n.is_some());
         w.f64(g.force_limit_n.unwrap_or(0.0));
+        w.bool(g.opening_m.is_some());
+        w.f64(g.opening_m.unwrap_or(0.0));
     }
     w.i8(present(CommandKind::EndEffectorDeltas));
     if let Command::EndEffectorDeltas(d) = c {
@@ -1242,9 +1244,12 @@ fn read_command(r: &mut Reader, field: &str) -> Result<Command, TransportError> 
         )?;
         let has_force = r.bool(&format!("{field}.gripper.has_force_limit"))?;
         let force = r.f64()?;
+        let has_opening = r.bool(&format!("{field}.gripper.has_opening"))?;
+        let opening = r.f64()?;
         found.push(Command::Gripper(GripperCommand {
             action,
             force_limit_n: has_force.then_some(force),
+            opening_m: has_opening.then_some(opening),
         }));
     }
     if present(r, CommandKind::EndEffectorDeltas)? {

@@ -211,10 +211,12 @@ pub fn commands() -> Vec<Command> {
         Command::Gripper(GripperCommand {
             action: GripperAction::Close,
             force_limit_n: Some(5.0),
+            opening_m: None,
         }),
         Command::Gripper(GripperCommand {
             action: GripperAction::Open,
             force_limit_n: None,
+            opening_m: None,
         }),
         Command::EndEffectorDeltas(EndEffectorDeltas {
             rate_hz: 5.0,

@@ -109,6 +109,8 @@ def command(c):
         out["action"] = GRIPPER_ACTIONS[body.action]
         if body.has_force_limit:
             out["force_limit_n"] = body.force_limit_n
+        if body.has_opening:
+            out["opening_m"] = body.opening_m
     elif kind == "end_effector_deltas":
         out.update(rate_hz=body.rate_hz, actions=[list(r) for r in body.actions])
     else:
@@ -231,6 +233,7 @@ def gripper_command(action, force=None):
     g.action = GRIPPER_ACTIONS.index(action)
     g.has_force_limit = force is not None
     g.force_limit_n = force or 0.0
+    g.has_opening, g.opening_m = False, 0.0
     c = command_data_t()
     c.kind = COMMAND_KINDS.index("gripper")
     c.gripper, c.num_gripper = [g], 1

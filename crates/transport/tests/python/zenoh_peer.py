@@ -235,6 +235,9 @@ def command(m, path):
         out["action"] = enum(req(m, "action", path), f"{path}.action", ("open", "close"))
         limit = opt(m, "force_limit_n", path)
         out["force_limit_n"] = None if limit is None else real(limit, f"{path}.force_limit_n")
+        opening = opt(m, "opening_m", path)
+        if opening is not None:
+            out["opening_m"] = real(opening, f"{path}.opening_m")
     elif kind == "end_effector_deltas":
         out["rate_hz"] = real(req(m, "rate_hz", path), f"{path}.rate_hz")
         out["actions"] = array(req(m, "actions", path), f"{path}.actions", reals(7))
