@@ -15,9 +15,10 @@ read from the simulator's geometry:
   is picked at its rim instead, on the side facing the robot: held there,
   the bowl is carried and released a radius beyond the pinch, away from
   the robot, so a far plate stays in the arm's reach (the camera, facing
-  the robot, sees that rim's top over the bowl). A PICK point the camera
-  does not see (a rim is seen edge on) moves to the nearest pixel whose
-  surface is within 1.5 cm of it.
+  the robot, sees that rim's top over the bowl; where that side is out of
+  the image, the nearest side turned from it, in 30-degree steps, that the
+  camera sees). A PICK point the camera does not see (a rim is seen edge
+  on) moves to the nearest pixel whose surface is within 1.5 cm of it.
 - PLACE: where a vertical ray down the middle of the goal (or of a fixture
   region's site) meets it: a plate's surface, a basket's floor.
 
@@ -231,6 +232,44 @@ def seen_instead(world: LiberoWorld, observation: dict, p_world: np.ndarray, out
     return out
 
 
+# Turns (degrees) of the rim's side away from the robot's, in the order tried
+# when the camera does not see that side.
+RIM_TURNS_DEG = (0, 30, -30, 60, -60, 90, -90, 120, -120, 150, -150, 180)
+
+
+def seen_pick(world: LiberoWorld, observation: dict, env, source: str, robot_world: np.ndarray) -> dict:
+    """The PICK target on `source` (module docs): a container's rim point on
+    the robot's side or, when the camera does not see that side (out of the
+    image, hidden), the nearest side turned from it that it sees; a point
+    not seen moved to the nearest seen pixel. With no side seen, the first
+    one in the image, marked not visible."""
+    sim = env.env.sim
+    _, geoms = thing_geoms(env, source)
+    lo, hi = world_aabb(sim, geoms)
+    centre = (lo + hi) / 2.0
+    last_error, unseen = None, None
+    for turn in RIM_TURNS_DEG:
+        a = np.radians(turn)
+        d = robot_world[:2] - centre[:2]
+        toward = centre[:2] + np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]) @ d
+        pick = pick_point(env, source, np.append(toward, centre[2]))
+        try:
+            out = target(world, observation, pick, source)
+        except ValueError as e:
+            last_error = e
+            continue
+        if not out["visible"]:
+            out = seen_instead(world, observation, pick, out)
+        if out["visible"]:
+            if turn:
+                out["rim_turned_deg"] = turn
+            return out
+        unseen = unseen or out
+    if unseen is None:
+        raise last_error
+    return unseen
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--suite", required=True, choices=tasks.SUITES)
@@ -266,10 +305,7 @@ def main() -> None:
             sim = env.env.sim
             robot_world = frames.invert(world.episode.base_from_world)[:3, 3]
             try:
-                pick = pick_point(env, source, robot_world)
-                pick_target = target(world, observation, pick, source)
-                if not pick_target["visible"]:
-                    pick_target = seen_instead(world, observation, pick, pick_target)
+                pick_target = seen_pick(world, observation, env, source, robot_world)
                 slots = {
                     args.pick_slot: pick_target,
                     args.place_slot: target(world, observation, place_point(env, goal), goal),
