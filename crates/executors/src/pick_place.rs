@@ -122,52 +122,36 @@ pub fn slot<'a>(
 
 #[cfg(test)]
 mod tests {
-    use pvla_interface::{CollisionWorld, GeometryKind, GraspSource, RobotState};
-
     use super::*;
 
-    fn request(object_centre: Option<[f64; 2]>) -> ExecuteRequest {
-        let target = |slot: &str, position: [f64; 3], grasp: Option<GraspPose>| SlotTarget {
-            slot: slot.into(),
-            head: "test".into(),
-            kind: GeometryKind::Point,
-            position,
-            orientation_xyzw: None,
-            image_point: [0.5, 0.5],
-            heatmap: None,
-            trajectory: None,
-            grasp,
+    /// A request whose grasp holds the object at (0.40, 0.10), its centre
+    /// where `object_centre` says.
+    fn request(object_centre: &str) -> ExecuteRequest {
+        let target = |slot: &str, position: &str, grasp: &str| {
+            format!(
+                r#"{{"slot": "{slot}", "head": "test", "kind": "point", "position": {position}, "image_point": [0.5, 0.5]{grasp}}}"#
+            )
         };
-        let grasp = GraspPose {
-            position: [0.40, 0.10, 0.03],
-            closing_axis: [0.0, 1.0, 0.0],
-            yaw: 0.0,
-            object_width_m: 0.005,
-            opening_m: 0.02,
-            support_z: 0.0,
-            surface_z: 0.05,
-            source: GraspSource::Perception,
-            object_centre,
-        };
-        ExecuteRequest {
-            step: 0,
-            targets: vec![
-                target("pick", [0.40, 0.10, 0.05], Some(grasp)),
-                target("place", [0.60, -0.10, 0.01], None),
-            ],
-            robot: RobotState::default(),
-            observation: None,
-            collision: CollisionWorld::empty(),
-        }
+        let grasp = format!(
+            r#", "grasp": {{"position": [0.40, 0.10, 0.03], "closing_axis": [0.0, 1.0, 0.0], "yaw": 0.0, "object_width_m": 0.005, "opening_m": 0.02, "support_z": 0.0, "surface_z": 0.05, "source": "perception"{object_centre}}}"#
+        );
+        let json = format!(
+            r#"{{"step": 0, "targets": [{}, {}], "robot": {{"joint_names": [], "positions": []}}, "collision": {{"source": "none", "obstacles": []}}}}"#,
+            target("pick", "[0.40, 0.10, 0.05]", &grasp),
+            target("place", "[0.60, -0.10, 0.01]", "")
+        );
+        serde_json::from_str(&json).unwrap_or_else(|e| panic!("{e}: {json}"))
     }
 
     #[test]
     fn the_release_puts_the_object_centre_over_the_place_point_when_given() {
-        let pinch = PickPlaceTargets::from_request("test", &request(None)).unwrap();
+        let pinch = PickPlaceTargets::from_request("test", &request("")).unwrap();
         assert_eq!(pinch.place, DVec3::new(0.60, -0.10, 0.01));
         // Held 6 cm in front of its centre: the pinch is released 6 cm in
         // front of the PLACE point, so the centre lands on it.
-        let centred = PickPlaceTargets::from_request("test", &request(Some([0.46, 0.10]))).unwrap();
+        let centred =
+            PickPlaceTargets::from_request("test", &request(r#", "object_centre": [0.46, 0.10]"#))
+                .unwrap();
         assert!((centred.place - DVec3::new(0.54, -0.10, 0.01)).length() < 1e-12);
         assert_eq!(centred.release_z, pinch.release_z);
     }
