@@ -215,13 +215,29 @@ fn libero_sidecar_serves_the_world_protocol() {
         fingers[0] < 0.005 && fingers[1] > -0.005,
         "closed on nothing: {fingers:?}"
     );
-    world
+    // Open to a width: the fingers stop no narrower than asked, within the
+    // 1 cm the finger target moves a control step.
+    let half_open = world
+        .apply(&Command::Gripper(GripperCommand {
+            action: GripperAction::Open,
+            force_limit_n: None,
+            opening_m: Some(0.04),
+        }))
+        .unwrap();
+    let apart = half_open.robot.positions[7] - half_open.robot.positions[8];
+    assert!(
+        (0.035..=0.055).contains(&apart),
+        "opened to 4 cm, the fingers are {apart} m apart"
+    );
+    let open = world
         .apply(&Command::Gripper(GripperCommand {
             action: GripperAction::Open,
             force_limit_n: None,
             opening_m: None,
         }))
         .unwrap();
+    let apart = open.robot.positions[7] - open.robot.positions[8];
+    assert!(apart > 0.07, "fully open, the fingers are {apart} m apart");
 
     // evaluate: nothing done, not a success.
     let e = world.evaluate().unwrap();
