@@ -139,7 +139,11 @@ fn a_wrong_abi_version_fails_the_check_with_both_versions() {
     assert_eq!(output.status.code(), Some(1), "{table}");
     let abi = row(&table, "abi_version");
     assert!(
-        abi.contains("version 1") && abi.contains("version 2"),
+        abi.contains("version 1")
+            && abi.contains(&format!(
+                "version {}",
+                pvla_executors::abi::PVLA_EXECUTOR_ABI_VERSION
+            )),
         "{table}"
     );
     assert!(row(&table, "execute_valid").contains("not run"), "{table}");
