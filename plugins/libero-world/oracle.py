@@ -48,7 +48,7 @@ import numpy as np  # noqa: E402
 
 import frames  # noqa: E402
 import tasks  # noqa: E402
-from world import LiberoWorld, body_tree  # noqa: E402
+from world import LiberoWorld, body_tree, camera_pose  # noqa: E402
 
 # A container's top-of-footprint ray lands this fraction of its height
 # below its top or more (a bowl's floor); a solid object's top is its top.
@@ -116,9 +116,10 @@ def ray_down(sim, xy, z_from: float, geoms: set[int]) -> float | None:
     return z_from - distance
 
 
-def pick_point(env, name: str, rim_toward: np.ndarray) -> np.ndarray:
-    """The PICK point on `name` (module docs); a container's is on its rim
-    on the side toward the world point `rim_toward`."""
+def pick_point(env, name: str, robot_world: np.ndarray, turn_deg: float) -> tuple[np.ndarray, bool]:
+    """The PICK point on `name` (module docs), and whether `name` is a
+    container; a container's point is on its rim, on the side toward the
+    robot's base `robot_world` turned by `turn_deg` about the vertical."""
     sim = env.env.sim
     _, geoms = thing_geoms(env, name)
     lo, hi = world_aabb(sim, geoms)
@@ -127,10 +128,12 @@ def pick_point(env, name: str, rim_toward: np.ndarray) -> np.ndarray:
     z = ray_down(sim, centre, above, geoms)
     height = hi[2] - lo[2]
     if z is not None and hi[2] - z < CONTAINER_DEPTH_FRACTION * height:
-        return np.array([centre[0], centre[1], z])
-    # A container: walk from the middle towards `rim_toward` (in xy) and
-    # take the highest point the ray meets on the way: the rim's top.
-    toward = rim_toward[:2] - centre
+        return np.array([centre[0], centre[1], z]), False
+    # A container: walk from the middle towards that side (in xy) and take
+    # the highest point the ray meets on the way: the rim's top.
+    a = np.radians(turn_deg)
+    turn = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    toward = turn @ (robot_world[:2] - centre)
     toward /= np.linalg.norm(toward)
     radius = float(np.max(hi[:2] - lo[:2])) / 2.0
     best = None
@@ -141,7 +144,7 @@ def pick_point(env, name: str, rim_toward: np.ndarray) -> np.ndarray:
             best = np.array([xy[0], xy[1], zr])
     if best is None:
         raise ValueError(f"no ray from above meets `{name}`")
-    return best
+    return best, True
 
 
 def place_point(env, name: str) -> np.ndarray:
@@ -160,13 +163,6 @@ def place_point(env, name: str) -> np.ndarray:
     if z is None:
         raise ValueError(f"the ray down the middle of `{name}` meets something else first")
     return np.array([centre[0], centre[1], z])
-
-
-def camera_pose(sim, camera_name: str) -> np.ndarray:
-    """World-from-camera of `camera_name` in OpenCV axes (what the
-    observation's camera model reports, in the world frame)."""
-    cam = sim.model.camera_name2id(camera_name)
-    return frames.homogeneous(sim.data.cam_xmat[cam].reshape(3, 3) @ frames.GL_TO_CV, sim.data.cam_xpos[cam].copy())
 
 
 def project(sim, camera_name: str, camera: dict, p_world: np.ndarray) -> tuple[list[float], float]:
@@ -243,20 +239,15 @@ def seen_pick(world: LiberoWorld, observation: dict, env, source: str, robot_wor
     image, hidden), the nearest side turned from it that it sees; a point
     not seen moved to the nearest seen pixel. With no side seen, the first
     one in the image, marked not visible."""
-    sim = env.env.sim
-    _, geoms = thing_geoms(env, source)
-    lo, hi = world_aabb(sim, geoms)
-    centre = (lo + hi) / 2.0
     last_error, unseen = None, None
     for turn in RIM_TURNS_DEG:
-        a = np.radians(turn)
-        d = robot_world[:2] - centre[:2]
-        toward = centre[:2] + np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]) @ d
-        pick = pick_point(env, source, np.append(toward, centre[2]))
+        pick, container = pick_point(env, source, robot_world, turn)
         try:
             out = target(world, observation, pick, source)
         except ValueError as e:
             last_error = e
+            if not container:
+                break
             continue
         if not out["visible"]:
             out = seen_instead(world, observation, pick, out)
@@ -265,6 +256,9 @@ def seen_pick(world: LiberoWorld, observation: dict, env, source: str, robot_wor
                 out["rim_turned_deg"] = turn
             return out
         unseen = unseen or out
+        if not container:
+            # A solid's point does not depend on the side: no other to try.
+            break
     if unseen is None:
         raise last_error
     return unseen

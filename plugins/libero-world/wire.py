@@ -179,6 +179,17 @@ def _finite_rows(rows: list, path: str, width: int | None) -> list[list[float]]:
     return out
 
 
+def _opt_positive(body: dict, key: str) -> float | None:
+    """Optional gripper number `key` of `body`: positive and finite."""
+    value = _opt(body, key)
+    if value is None:
+        return None
+    value = _real(value, f"body.{key}")
+    if not (math.isfinite(value) and value > 0):
+        raise invalid(f"gripper: {key} must be positive and finite, got {value}")
+    return value
+
+
 def command(body: dict) -> dict:
     """A `command` body, checked as `Command::validate` checks it."""
     kind = _text(_req(body, "type", "body"), "body.type")
@@ -188,18 +199,10 @@ def command(body: dict) -> dict:
         action = _text(_req(body, "action", "body"), "body.action")
         if action not in ("open", "close"):
             raise invalid(f"body.action `{action}` is neither open nor close")
-        limit = _opt(body, "force_limit_n")
-        if limit is not None:
-            limit = _real(limit, "body.force_limit_n")
-            if not (math.isfinite(limit) and limit > 0):
-                raise invalid(f"gripper: force_limit_n must be positive and finite, got {limit}")
-        opening = _opt(body, "opening_m")
-        if opening is not None:
-            opening = _real(opening, "body.opening_m")
-            if not (math.isfinite(opening) and opening > 0):
-                raise invalid(f"gripper: opening_m must be positive and finite, got {opening}")
-            if action == "close":
-                raise invalid("gripper: opening_m is for opening, not closing")
+        limit = _opt_positive(body, "force_limit_n")
+        opening = _opt_positive(body, "opening_m")
+        if opening is not None and action == "close":
+            raise invalid("gripper: opening_m is for opening, not closing")
         return {"type": kind, "action": action, "force_limit_n": limit, "opening_m": opening}
     if kind == "end_effector_deltas":
         rate = _positive_rate(_req(body, "rate_hz", "body"), "body.rate_hz")

@@ -57,6 +57,13 @@ CONTROL_HZ = 20.0
 ROBOT = "mounted_panda"
 
 
+def camera_pose(sim, camera_name: str) -> np.ndarray:
+    """World-from-camera of `camera_name` in OpenCV axes (x right, y down,
+    z forward): MuJoCo's camera frame looks down its -z with y up."""
+    cam = sim.model.camera_name2id(camera_name)
+    return frames.homogeneous(sim.data.cam_xmat[cam].reshape(3, 3) @ frames.GL_TO_CV, sim.data.cam_xpos[cam].copy())
+
+
 def body_tree(model, root_id: int) -> set[int]:
     """`root_id` and every body below it: an object's or fixture's bodies."""
     parents = np.asarray(model.body_parentid)
@@ -162,10 +169,7 @@ class LiberoWorld:
         cam = sim.model.camera_name2id(self.camera)
         fovy = math.radians(float(sim.model.cam_fovy[cam]))
         f = (self.height / 2.0) / math.tan(fovy / 2.0)
-        world_from_cam = frames.homogeneous(
-            sim.data.cam_xmat[cam].reshape(3, 3) @ frames.GL_TO_CV, sim.data.cam_xpos[cam].copy()
-        )
-        base_from_cam = base_from_world @ world_from_cam
+        base_from_cam = base_from_world @ camera_pose(sim, self.camera)
         # Pixel centres at integer coordinates (the project's convention,
         # u = (W - 1) x): the optical axis, at the middle of the viewport,
         # is at (W - 1) / 2. robosuite's own K writes W / 2 (pixel corners).

@@ -102,27 +102,33 @@ impl ReleaseOver {
     }
 }
 
-/// The `[grasp]` keys: what differs between grippers.
-const GRASP_KEYS: &[&str] = &[
-    "max_opening_m",
-    "opening_margin_m",
-    "compact_extent_m",
-    "pad_reach_m",
-    "max_grasp_depth_m",
-    "grasp_height_fraction",
-    "local_radius_m",
-    "max_object_height_m",
-    "support_radius_m",
-    "hand_half_length_m",
-    "hand_half_width_m",
-    "hand_height_m",
-    "release_over",
+/// The numeric `[grasp]` keys, what differs between grippers, and the
+/// [`GraspOptions`] field each sets.
+type GraspField = fn(&mut GraspOptions) -> &mut f64;
+const GRASP_NUMBERS: &[(&str, GraspField)] = &[
+    ("max_opening_m", |o| &mut o.max_opening_m),
+    ("opening_margin_m", |o| &mut o.opening_margin_m),
+    ("compact_extent_m", |o| &mut o.compact_extent_m),
+    ("pad_reach_m", |o| &mut o.pad_reach_m),
+    ("max_grasp_depth_m", |o| &mut o.max_grasp_depth_m),
+    ("grasp_height_fraction", |o| &mut o.grasp_height_fraction),
+    ("local_radius_m", |o| &mut o.local_radius_m),
+    ("max_object_height_m", |o| &mut o.max_object_height_m),
+    ("support_radius_m", |o| &mut o.support_radius_m),
+    ("hand_half_length_m", |o| &mut o.hand_half_length_m),
+    ("hand_half_width_m", |o| &mut o.hand_half_width_m),
+    ("hand_height_m", |o| &mut o.hand_height_m),
 ];
 
 /// `[grasp]` over [`GraspOptions::default`], validated (a bad value is
 /// reported at its key), and its `release_over`.
 fn read_grasp(node: &Node) -> Result<(GraspOptions, ReleaseOver)> {
-    let t = TableReader::new(node, "[grasp]", GRASP_KEYS)?;
+    let keys: Vec<&str> = GRASP_NUMBERS
+        .iter()
+        .map(|(key, _)| *key)
+        .chain(["release_over"])
+        .collect();
+    let t = TableReader::new(node, "[grasp]", &keys)?;
     let release_over = match t.opt_string("release_over")? {
         None => ReleaseOver::default(),
         Some(v) => match v.value.as_str() {
@@ -141,26 +147,11 @@ fn read_grasp(node: &Node) -> Result<(GraspOptions, ReleaseOver)> {
         },
     };
     let mut options = GraspOptions::default();
-    for &key in GRASP_KEYS.iter().filter(|&&k| k != "release_over") {
+    for &(key, field) in GRASP_NUMBERS {
         let Some(value) = t.opt_float(key)? else {
             continue;
         };
-        let field = match key {
-            "max_opening_m" => &mut options.max_opening_m,
-            "opening_margin_m" => &mut options.opening_margin_m,
-            "compact_extent_m" => &mut options.compact_extent_m,
-            "pad_reach_m" => &mut options.pad_reach_m,
-            "max_grasp_depth_m" => &mut options.max_grasp_depth_m,
-            "grasp_height_fraction" => &mut options.grasp_height_fraction,
-            "local_radius_m" => &mut options.local_radius_m,
-            "max_object_height_m" => &mut options.max_object_height_m,
-            "support_radius_m" => &mut options.support_radius_m,
-            "hand_half_length_m" => &mut options.hand_half_length_m,
-            "hand_half_width_m" => &mut options.hand_half_width_m,
-            "hand_height_m" => &mut options.hand_height_m,
-            _ => unreachable!("GRASP_KEYS lists the keys matched here"),
-        };
-        *field = value.value;
+        *field(&mut options) = value.value;
         if let Err(e) = options.validate() {
             return Err(ContractsError::at(&value.at, format!("[grasp] {e}")));
         }

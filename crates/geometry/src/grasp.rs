@@ -635,9 +635,7 @@ pub fn compute_grasp(
             let p = window.points[k];
             DVec2::new(p.x.into(), p.y.into()) - seed_xy
         };
-        let mut across: Vec<f64> = local.iter().map(|&k| xy(k).dot(closing)).collect();
-        let lo = quantile(&mut across, options.width_percentile);
-        let hi = quantile(&mut across, 1.0 - options.width_percentile);
+        let (lo, hi) = robust_extent(&window, &local, seed_xy, closing, options);
         // The ridge on the strip across the jaws at the pinch.
         let along_pinch = (disc_centre - seed_xy).dot(major);
         let strip: Vec<usize> = local
@@ -647,10 +645,8 @@ pub fn compute_grasp(
             .collect();
         let (ridge, _) = ridge_of(&strip, &heights, options);
         let (middle, width) = if ridge.len() >= options.min_points {
-            let mut crest: Vec<f64> = ridge.iter().map(|&k| xy(k).dot(closing)).collect();
-            let middle = (quantile(&mut crest, options.width_percentile)
-                + quantile(&mut crest, 1.0 - options.width_percentile))
-                / 2.0;
+            let (crest_lo, crest_hi) = robust_extent(&window, &ridge, seed_xy, closing, options);
+            let middle = (crest_lo + crest_hi) / 2.0;
             (middle, 2.0 * (middle - lo).max(hi - middle))
         } else {
             ((lo + hi) / 2.0, hi - lo)
@@ -675,25 +671,20 @@ pub fn compute_grasp(
 
     // 8b. The width where the pads close: the local points they reach,
     // mirrored about the same centre as in step 7.
-    let object_width_m = if options.pad_reach_m.is_finite() {
-        let floor = grasp_height - options.pad_reach_m;
-        let mut across: Vec<f64> = local
+    let floor = grasp_height - options.pad_reach_m;
+    let at_pads = options.pad_reach_m.is_finite().then(|| {
+        local
             .iter()
-            .filter(|&&k| f64::from(heights[k]) >= floor)
-            .map(|&k| {
-                let p = window.points[k];
-                (DVec2::new(p.x.into(), p.y.into()) - seed_xy).dot(closing)
-            })
-            .collect();
-        if across.len() >= options.min_points {
-            let lo = quantile(&mut across, options.width_percentile);
-            let hi = quantile(&mut across, 1.0 - options.width_percentile);
+            .copied()
+            .filter(|&k| f64::from(heights[k]) >= floor)
+            .collect::<Vec<usize>>()
+    });
+    let object_width_m = match at_pads {
+        Some(points) if points.len() >= options.min_points => {
+            let (lo, hi) = robust_extent(&window, &points, seed_xy, closing, options);
             2.0 * (middle - lo).max(hi - middle)
-        } else {
-            object_width_m
         }
-    } else {
-        object_width_m
+        _ => object_width_m,
     };
     if object_width_m > options.max_opening_m {
         return Err(GeometryError::ObjectTooWide {
@@ -756,19 +747,37 @@ pub fn compute_grasp(
     })
 }
 
+/// The robust extent (lo, hi) of window `points` along unit `axis`, measured
+/// from `origin` in xy: their [`GraspOptions::width_percentile`] and 1 -
+/// `width_percentile` quantiles (steps 7, 7b, 8b, 9 and 10).
+fn robust_extent(
+    window: &Window,
+    points: &[usize],
+    origin: DVec2,
+    axis: DVec2,
+    options: &GraspOptions,
+) -> (f64, f64) {
+    let mut along: Vec<f64> = points
+        .iter()
+        .map(|&k| {
+            let p = window.points[k];
+            (DVec2::new(p.x.into(), p.y.into()) - origin).dot(axis)
+        })
+        .collect();
+    (
+        quantile(&mut along, options.width_percentile),
+        quantile(&mut along, 1.0 - options.width_percentile),
+    )
+}
+
 /// The middle of the robust x and y extents of `points` (module docs, steps
 /// 7b and 10).
 fn footprint_middle(window: &Window, points: &[usize], options: &GraspOptions) -> DVec2 {
-    let extent = |axis: fn(&Vec3) -> f32| {
-        let mut along: Vec<f64> = points
-            .iter()
-            .map(|&k| f64::from(axis(&window.points[k])))
-            .collect();
-        let lo = quantile(&mut along, options.width_percentile);
-        let hi = quantile(&mut along, 1.0 - options.width_percentile);
+    let middle = |axis| {
+        let (lo, hi) = robust_extent(window, points, DVec2::ZERO, axis, options);
         (lo + hi) / 2.0
     };
-    DVec2::new(extent(|p| p.x), extent(|p| p.y))
+    DVec2::new(middle(DVec2::X), middle(DVec2::Y))
 }
 
 /// Slide step of the pinch along the part in step 9, metres.
@@ -827,17 +836,7 @@ impl<'w> Hand<'w> {
 
     /// The segment's robust extent along `axis` through `centre`: (lo, hi).
     fn extent(&self, segment: &[usize], centre: DVec2, axis: DVec2) -> (f64, f64) {
-        let mut along: Vec<f64> = segment
-            .iter()
-            .map(|&k| {
-                let p = self.window.points[k];
-                (DVec2::new(p.x.into(), p.y.into()) - centre).dot(axis)
-            })
-            .collect();
-        (
-            quantile(&mut along, self.options.width_percentile),
-            quantile(&mut along, 1.0 - self.options.width_percentile),
-        )
+        robust_extent(self.window, segment, centre, axis, self.options)
     }
 
     /// The nearest pinch along the part (`major`) where the hand is clear,
@@ -969,20 +968,16 @@ fn compact_top(
     if segment.len() < options.min_points {
         return None;
     }
-    let xy = |k: usize| {
-        let p = window.points[k];
-        DVec2::new(p.x.into(), p.y.into())
-    };
-    let extent = |points: &[usize], direction: DVec2| {
-        let mut along: Vec<f64> = points.iter().map(|&k| xy(k).dot(direction)).collect();
-        let lo = quantile(&mut along, options.width_percentile);
-        let hi = quantile(&mut along, 1.0 - options.width_percentile);
-        (lo, hi)
-    };
     let widest = (0..DIRECTIONS)
         .map(|i| {
             let angle = std::f64::consts::PI * i as f64 / DIRECTIONS as f64;
-            let (lo, hi) = extent(segment, DVec2::from_angle(angle));
+            let (lo, hi) = robust_extent(
+                window,
+                segment,
+                DVec2::ZERO,
+                DVec2::from_angle(angle),
+                options,
+            );
             hi - lo
         })
         .fold(0.0, f64::max);
