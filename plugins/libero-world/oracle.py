@@ -48,7 +48,7 @@ import numpy as np  # noqa: E402
 
 import frames  # noqa: E402
 import tasks  # noqa: E402
-from world import LiberoWorld, body_tree, camera_pose  # noqa: E402
+from world import LiberoWorld, Settle, body_tree, camera_pose  # noqa: E402
 
 # A container's top-of-footprint ray lands this fraction of its height
 # below its top or more (a bowl's floor); a solid object's top is its top.
@@ -278,10 +278,14 @@ def main() -> None:
     p.add_argument("--camera", default="agentview")
     p.add_argument("--pick-slot", default="pick")
     p.add_argument("--place-slot", default="place")
+    # The targets are read from the scene after the world's settle: give the
+    # settle options of the pipeline's world config.
+    Settle.add_arguments(p)
     args = p.parse_args()
+    settle = Settle.from_arguments(args)
     with contextlib.redirect_stdout(sys.stderr):
         catalogue = tasks.load_catalogue([args.suite])
-    world = LiberoWorld(catalogue, args.size, args.size, args.camera, 1)
+    world = LiberoWorld(catalogue, args.size, args.size, args.camera, 1, settle)
     keys = args.tasks.split(",") if args.tasks else [k for k, t in catalogue.items() if t.pick_place]
     for key in keys:
         task = catalogue.get(key)

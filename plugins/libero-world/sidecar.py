@@ -46,7 +46,7 @@ import zenoh  # noqa: E402
 
 import tasks  # noqa: E402
 import wire  # noqa: E402
-from world import LiberoWorld  # noqa: E402
+from world import LiberoWorld, Settle  # noqa: E402
 
 NAME = "libero-world"
 VERSION = "0.1.0"
@@ -158,7 +158,9 @@ def main() -> None:
     parser.add_argument("--size", type=int, default=256, help="square image side in pixels (openpi's LIBERO runs use 256)")
     parser.add_argument("--camera", default="agentview")
     parser.add_argument("--env-cache", type=int, default=2, help="envs kept built at once (one per task, LRU)")
+    Settle.add_arguments(parser)
     args = parser.parse_args()
+    settle = Settle.from_arguments(args)
     name = args.key[len(PREFIX) :] if args.key.startswith(PREFIX) else ""
     if not name or any(c in name for c in "*$?#/"):
         raise SystemExit(f"--key must be {PREFIX}<name> with a plain name, got {args.key!r}")
@@ -177,7 +179,7 @@ def main() -> None:
     # LIBERO prints progress on stdout; stdout is for the `ready` line.
     with contextlib.redirect_stdout(sys.stderr):
         catalogue = tasks.load_catalogue(suites)
-        world = LiberoWorld(catalogue, args.size, args.size, args.camera, args.env_cache)
+        world = LiberoWorld(catalogue, args.size, args.size, args.camera, args.env_cache, settle)
         world.warm_up(next(iter(catalogue)))
     warmup_s = time.perf_counter() - started
 
@@ -196,7 +198,7 @@ def main() -> None:
     pick_place = sum(1 for t in catalogue.values() if t.pick_place)
     print(
         f"ready {args.key} {NAME} {server.version}: {len(catalogue)} tasks ({pick_place} pick-and-place) "
-        f"of {', '.join(suites)}, {args.size}x{args.size} {args.camera}, MUJOCO_GL={os.environ['MUJOCO_GL']} "
+        f"of {', '.join(suites)}, {args.size}x{args.size} {args.camera}, settle {settle.describe()}, MUJOCO_GL={os.environ['MUJOCO_GL']} "
         f"(warm-up {warmup_s:.1f} s)",
         flush=True,
     )

@@ -32,6 +32,53 @@ from wire import Refusal, invalid
 # starts its clock and step budget after them.
 SETTLE_STEPS = 10
 
+
+class Settle:
+    """How `reset` lets the scene come to rest before the first observation.
+
+    Always `steps` control steps with the arm still and the gripper open
+    (openpi's protocol). With `until_still_m_s`, it then goes on while any
+    object's free joint moves faster than that (m/s, and rad/s for its
+    turning), at most `max_steps` in all: in LIBERO-Spatial's "bowl on the
+    ramekin" scenes the bowl is still sliding off the ramekin after ten
+    steps, and an observation taken then shows it where it will not be.
+    Steps past `steps` are charged to the episode's step budget: waiting
+    longer than the protocol must not buy time."""
+
+    def __init__(self, steps: int = SETTLE_STEPS, until_still_m_s: float | None = None, max_steps: int = 60):
+        if steps < 0:
+            raise ValueError(f"settle steps must be at least 0, got {steps}")
+        if until_still_m_s is not None and not until_still_m_s > 0.0:
+            raise ValueError(f"settle until-still speed must be positive (m/s), got {until_still_m_s}")
+        if max_steps < steps:
+            raise ValueError(f"settle max steps ({max_steps}) must be at least its steps ({steps})")
+        self.steps = steps
+        self.until_still_m_s = until_still_m_s
+        self.max_steps = max_steps
+
+    @staticmethod
+    def add_arguments(parser) -> None:
+        """The settle's command-line options, the same for the sidecar and
+        oracle.py (whose targets must be read from the scene the world
+        serves)."""
+        parser.add_argument("--settle-steps", type=int, default=SETTLE_STEPS, help="control steps the scene settles after a reset (openpi's 10)")
+        parser.add_argument(
+            "--settle-until-still", type=float, metavar="M_S", help="then settle on until every object moves slower than this (m/s, rad/s)"
+        )
+        parser.add_argument("--settle-max-steps", type=int, default=60, help="at most this many settle steps in all")
+
+    @classmethod
+    def from_arguments(cls, args) -> "Settle":
+        try:
+            return cls(args.settle_steps, args.settle_until_still, args.settle_max_steps)
+        except ValueError as e:
+            raise SystemExit(f"--settle-*: {e}") from None
+
+    def describe(self) -> str:
+        if self.until_still_m_s is None:
+            return f"{self.steps} steps"
+        return f"{self.steps} steps, then until every object moves under {self.until_still_m_s:g} m/s (at most {self.max_steps})"
+
 # robosuite's OSC_POSE default (controllers/config/osc_pose.json in
 # robosuite 1.4.0): an action in [-1, 1] per axis becomes a goal offset of
 # up to 0.05 m and 0.5 rad (axis-angle) from the current tool pose.
@@ -80,13 +127,16 @@ def body_tree(model, root_id: int) -> set[int]:
 class Episode:
     """What the world knows of the episode in progress."""
 
-    def __init__(self, task, spec, env, base_from_world, source_start_z):
+    def __init__(self, task, spec, env, base_from_world, source_start_z, settle_steps: int, charged_steps: int, settled: bool):
         self.task = task
         self.spec = spec
         self.env = env
         self.base_from_world = base_from_world
         self.world_from_base = frames.invert(base_from_world)
-        self.steps = 0
+        # The settle steps taken, and those of them charged to the budget.
+        self.settle_steps = settle_steps
+        self.settled = settled
+        self.steps = charged_steps
         self.goal_met = False
         self.evaluated = False
         self.grasped = False
@@ -99,8 +149,9 @@ class Episode:
 
 
 class LiberoWorld:
-    def __init__(self, catalogue: dict, width: int, height: int, camera: str, env_cache: int):
+    def __init__(self, catalogue: dict, width: int, height: int, camera: str, env_cache: int, settle: Settle | None = None):
         self.catalogue = catalogue
+        self.settle = settle if settle is not None else Settle()
         self.width = width
         self.height = height
         self.camera = camera
@@ -258,17 +309,38 @@ class LiberoWorld:
             env.set_init_state(states[spec["episode"]])
         # Fresh gripper force limits: a previous episode's force_limit_n must not leak.
         self._set_grip_force(env, None)
-        settle = np.zeros(7)
-        settle[6] = -1.0  # open
-        for _ in range(SETTLE_STEPS):
-            env.step(settle)
+        settle_steps, settled = self._settle(env)
         base_from_world = self._base_from_world(env)
         source_z = None
         if task.pick_place:
             source_z = float(env.env.sim.data.body_xpos[env.env.obj_body_id[task.goal[0][1]]][2])
-        self.episode = Episode(task, spec, env, base_from_world, source_z)
+        charged = settle_steps - self.settle.steps
+        self.episode = Episode(task, spec, env, base_from_world, source_z, settle_steps, charged, settled)
         self.timings["reset_s"].append(time.perf_counter() - started)
         return self.observe()
+
+    def _settle(self, env) -> tuple[int, bool]:
+        """Steps the still arm with the gripper open as `self.settle` says;
+        returns the steps taken and whether the scene was then still."""
+        hold = np.zeros(7)
+        hold[6] = -1.0  # open
+        for _ in range(self.settle.steps):
+            env.step(hold)
+        taken = self.settle.steps
+        if self.settle.until_still_m_s is None:
+            return taken, True
+        sim = env.env.sim
+        model = sim.model
+        # The velocity columns of every free joint: the movable objects.
+        free = [j for j in range(model.njnt) if model.jnt_type[j] == 0]
+        columns = np.concatenate([np.arange(model.jnt_dofadr[j], model.jnt_dofadr[j] + 6) for j in free]) if free else None
+        while True:
+            if columns is None or float(np.max(np.abs(sim.data.qvel[columns]))) < self.settle.until_still_m_s:
+                return taken, True
+            if taken >= self.settle.max_steps:
+                return taken, False
+            env.step(hold)
+            taken += 1
 
     def observe(self) -> dict:
         episode = self._running()
@@ -333,6 +405,10 @@ class LiberoWorld:
         # step its goal holds (the env's `done`); openpi's loop stops there.
         success = episode.goal_met or met_now
         facts = {"goal_met": success, "goal_met_at_end": met_now}
+        if self.settle.until_still_m_s is not None:
+            # Whether the scene came to rest before the first observation
+            # (or the settle ran out of steps with something still moving).
+            facts["settled"] = episode.settled
         if task.pick_place:
             facts["grasped"] = episode.grasped
             facts["lifted"] = episode.lifted
@@ -598,4 +674,4 @@ class LiberoWorld:
         }
 
 
-__all__ = ["LiberoWorld", "Refusal"]
+__all__ = ["LiberoWorld", "Refusal", "Settle"]

@@ -14,6 +14,12 @@
 //! | `size` | square camera image side, pixels | 256 |
 //! | `ready_timeout_s` | how long the sidecar's warm-up may take | 300 |
 //! | `call_timeout_ms` | how long each world call may take | 120 000 |
+//! | `settle_steps` | control steps a reset lets the scene settle, arm still (openpi's protocol) | 10 |
+//! | `settle_until_still_m_s` | then on until every object moves slower than this (m/s, rad/s); the extra steps are charged to the episode's budget | none |
+//! | `settle_max_steps` | at most this many settle steps in all | 60 |
+//!
+//! `plugins/libero-world/oracle.py` must be given the same settle
+//! (`--settle-until-still`, ...): its targets are read from the settled scene.
 
 use std::time::Duration;
 
@@ -26,7 +32,7 @@ use pvla_interface::{
 use pvla_transport::{Backend, ZenohConfig};
 use serde::de::DeserializeOwned;
 
-use crate::{Sidecar, SidecarOptions, venv_python};
+use crate::{Settle, Sidecar, SidecarOptions, venv_python};
 
 /// The name a pipeline's `[world] builtin = "..."` uses.
 pub const NAME: &str = "libero";
@@ -34,7 +40,15 @@ pub const NAME: &str = "libero";
 const KEY: &str = "pvla/world/libero";
 
 /// The keys of `[world.config]`.
-const KEYS: [&str; 4] = ["suites", "size", "ready_timeout_s", "call_timeout_ms"];
+const KEYS: [&str; 7] = [
+    "suites",
+    "size",
+    "ready_timeout_s",
+    "call_timeout_ms",
+    "settle_steps",
+    "settle_until_still_m_s",
+    "settle_max_steps",
+];
 
 const DEFAULT_SIZE: u32 = 256;
 // The sidecar's warm-up (catalogue, first env, one reset) took 40 s on 2
@@ -49,6 +63,7 @@ struct LiberoConfig {
     size: u32,
     ready_timeout_s: f64,
     call_timeout_ms: u64,
+    settle: Settle,
 }
 
 impl LiberoConfig {
@@ -78,7 +93,26 @@ impl LiberoConfig {
                 .map_err(invalid)?,
             call_timeout_ms: field(map, "call_timeout_ms", DEFAULT_CALL_TIMEOUT_MS)
                 .map_err(invalid)?,
+            settle: Settle {
+                steps: field(map, "settle_steps", Settle::default().steps).map_err(invalid)?,
+                until_still_m_s: field(map, "settle_until_still_m_s", None).map_err(invalid)?,
+                max_steps: field(map, "settle_max_steps", Settle::default().max_steps)
+                    .map_err(invalid)?,
+            },
         };
+        if let Some(speed) = config.settle.until_still_m_s
+            && !(speed.is_finite() && speed > 0.0)
+        {
+            return Err(invalid(format!(
+                "`settle_until_still_m_s` = {speed} must be a positive speed (m/s)"
+            )));
+        }
+        if config.settle.max_steps < config.settle.steps {
+            return Err(invalid(format!(
+                "`settle_max_steps` = {} must be at least `settle_steps` = {}",
+                config.settle.max_steps, config.settle.steps
+            )));
+        }
         if !(config.ready_timeout_s.is_finite() && config.ready_timeout_s > 0.0) {
             return Err(invalid(format!(
                 "`ready_timeout_s` = {} must be a positive number of seconds",
@@ -130,6 +164,7 @@ impl LiberoWorld {
             suites: config.suites,
             size: config.size,
             ready_timeout: Duration::from_secs_f64(config.ready_timeout_s),
+            settle: config.settle,
         })
         .map_err(|e| failed(e.to_string()))?;
         let settings = TransportConfig {
@@ -222,6 +257,18 @@ mod tests {
                 "`ready_timeout_s` = 0",
             ),
             (serde_json::json!({"size": 0}), "`size` must be at least 1"),
+            (
+                serde_json::json!({"settle_until_still_m_s": 0.0}),
+                "`settle_until_still_m_s` = 0 must be a positive speed",
+            ),
+            (
+                serde_json::json!({"settle_steps": 20, "settle_max_steps": 12}),
+                "`settle_max_steps` = 12 must be at least `settle_steps` = 20",
+            ),
+            (
+                serde_json::json!({"settle_steps": -1}),
+                "`settle_steps` = -1",
+            ),
             (serde_json::json!([1, 2]), "must be a table"),
         ] {
             let message = LiberoWorld::start(&config).err().map(|e| e.to_string());

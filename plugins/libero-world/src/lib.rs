@@ -82,6 +82,47 @@ pub struct SidecarOptions {
     pub size: u32,
     /// How long warm-up (catalogue, first env, one reset) may take.
     pub ready_timeout: Duration,
+    /// How a reset lets the scene come to rest.
+    pub settle: Settle,
+}
+
+/// How the sidecar's reset lets the scene come to rest before the first
+/// observation (world.py's `Settle`): `steps` control steps with the arm
+/// still (openpi's protocol: 10), then, with `until_still_m_s`, on until
+/// every object's free joint moves slower than that, at most `max_steps`
+/// in all; the steps past `steps` are charged to the episode's budget.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Settle {
+    pub steps: u32,
+    pub until_still_m_s: Option<f64>,
+    pub max_steps: u32,
+}
+
+impl Default for Settle {
+    /// openpi's protocol: 10 steps, no more.
+    fn default() -> Self {
+        Settle {
+            steps: 10,
+            until_still_m_s: None,
+            max_steps: 60,
+        }
+    }
+}
+
+impl Settle {
+    /// The sidecar's (and oracle.py's) command-line options for it.
+    pub fn args(&self) -> Vec<String> {
+        let mut args = vec![
+            "--settle-steps".to_string(),
+            self.steps.to_string(),
+            "--settle-max-steps".to_string(),
+            self.max_steps.to_string(),
+        ];
+        if let Some(speed) = self.until_still_m_s {
+            args.extend(["--settle-until-still".to_string(), speed.to_string()]);
+        }
+        args
+    }
 }
 
 /// A running sidecar; killed when dropped.
@@ -109,6 +150,7 @@ impl Sidecar {
         if !options.suites.is_empty() {
             command.args(["--suites", &options.suites.join(",")]);
         }
+        command.args(options.settle.args());
         let mut child = command
             .stdout(Stdio::piped())
             .spawn()

@@ -19,7 +19,7 @@ use pvla_interface::{
     Command, CommandKind, EndEffectorDeltas, EpisodeSpec, FailureStage, GripperAction,
     GripperCommand, JointTrajectory, Observation,
 };
-use pvla_libero_world::{Sidecar, SidecarOptions, venv_python};
+use pvla_libero_world::{Settle, Sidecar, SidecarOptions, venv_python};
 use pvla_transport::{
     Backend, BlockingTransport, CommandMsg, ErrorKind, Header, Message, TransportConfig,
     ZenohConfig,
@@ -105,6 +105,7 @@ fn libero_sidecar_serves_the_world_protocol() {
             suites: vec!["libero_spatial".into(), "libero_object".into()],
             size: SIZE,
             ready_timeout: Duration::from_secs(300),
+            settle: Settle::default(),
         })
         .unwrap()
     });
