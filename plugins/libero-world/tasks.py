@@ -78,6 +78,9 @@ class Task:
     fixtures: dict  # instance -> category
     regions: list
     max_steps: int
+    # Every init predicate places its object on a table's region: LIBERO's
+    # seeded placement is right after a soft reset too (world.py's reset).
+    placed_on_tables: bool = False
     fields: dict = field(default_factory=dict)  # source / goal when pick-and-place
     skip_reason: str | None = None  # why it is not a pick-and-place
 
@@ -193,6 +196,11 @@ def load_catalogue(suites=SUITES) -> dict[str, Task]:
                 fixtures=_instances(parsed["fixtures"]),
                 regions=list(parsed["regions"].keys()),
                 max_steps=MAX_STEPS[suite_name],
+                placed_on_tables=all(
+                    len(p) == 3 and p[2] in parsed["regions"] and parsed["regions"][p[2]]["target"] in TABLES
+                    for p in parsed["initial_state"]
+                    if p[0] == "on"
+                ),
             )
             classify(task)
             catalogue[key] = task

@@ -279,7 +279,12 @@ class LiberoWorld:
         self.arm_joints, _ = self.joint_names(env)
         self.episode = None
 
-    def reset(self, spec: dict) -> dict:
+    def reset(self, spec: dict, fast_layout: bool = False) -> dict:
+        """Sets up the episode `spec` names and returns its first
+        observation. `fast_layout` (the data set generator's): a seeded
+        layout of a task whose objects all start on a table's regions comes
+        from a soft reset, which places them right (the hard reset below is
+        for objects on a fixture's), a second and a half sooner."""
         task = self._task(spec["task"])
         states = catalogue_mod.init_states(task)
         if spec["seed"] is None and not 0 <= spec["episode"] < len(states):
@@ -299,7 +304,7 @@ class LiberoWorld:
             # where the last episode placed it, and a bowl "on the stove"
             # lands beside the robot instead.
             inner = env.env
-            inner.hard_reset = True
+            inner.hard_reset = not (fast_layout and task.placed_on_tables)
             try:
                 env.reset()
             finally:

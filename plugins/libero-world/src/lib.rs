@@ -4,7 +4,8 @@
 //! The sidecar serves LIBERO's tasks as a world (`pvla/world/<name>`) over
 //! Zenoh; `RemoteWorld` reaches it like any served world (see `README.md`).
 //! [`builtin`] registers the built-in world `libero`, which starts the
-//! sidecar itself and reaches it that way.
+//! sidecar itself and reaches it that way; [`dataset`] generates training
+//! data from LIBERO's scenes (`pvla dataset generate --world libero`).
 
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
@@ -15,6 +16,7 @@ use std::time::{Duration, Instant};
 use thiserror::Error;
 
 pub mod builtin;
+pub mod dataset;
 
 /// The environment variable naming the venv (default
 /// `$HOME/.cache/pvla-libero/venv`), as `setup.sh` reads it.
@@ -38,6 +40,9 @@ pub enum LiberoError {
         status: String,
         said: Vec<String>,
     },
+    /// The data set generator failed, or what it wrote does not read back.
+    #[error("libero dataset: {0}")]
+    Dataset(String),
 }
 
 /// The sidecar script.
