@@ -466,7 +466,11 @@ class Generator:
         self.pairings = Pairings(catalogue)
         self.world = LiberoWorld(catalogue, args.render, args.render, args.camera, 2, Settle.from_arguments(args))
         self.resampler = Resampler(args.size, args.render)
-        order = list(keys)
+        # A suite given `--repeat SUITE=K` has each of its tasks K times in
+        # the draw: LIBERO-Spatial's ten scenes are outnumbered by LIBERO-90's
+        # sixty-eight, and its two-bowl scenes are where the relations are.
+        repeat = dict(args.repeat)
+        order = [k for k in keys for _ in range(repeat.get(catalogue[k].suite, 1))]
         random.Random(args.seed).shuffle(order)
         self.order = order
         self.skipped: dict[str, int] = {}
@@ -602,6 +606,14 @@ def main() -> None:
     p.add_argument("--instructed", type=float, default=1.0, help="fraction of layouts that also give samples of other sources and goals")
     p.add_argument("--extra", type=int, default=3, help="how many such samples a layout gives")
     p.add_argument("--reworded", type=float, default=0.3, help="fraction of unique sources still named by a relation")
+    p.add_argument(
+        "--repeat",
+        action="append",
+        default=[],
+        type=lambda v: (v.partition("=")[0], int(v.partition("=")[2])),
+        metavar="SUITE=K",
+        help="draw each task of SUITE K times as often (repeatable)",
+    )
     p.add_argument("--workers", type=int, default=1, help="processes drawing layouts (the files do not depend on it)")
     Settle.add_arguments(p)
     args = p.parse_args()
@@ -619,6 +631,9 @@ def main() -> None:
     unknown = [s for s in suites if s not in tasks.SUITES]
     if unknown:
         raise SystemExit(f"dataset.py: --suites: unknown {unknown}; the suites are {', '.join(tasks.SUITES)}")
+    for suite, k in args.repeat:
+        if suite not in suites or k < 1:
+            raise SystemExit(f"dataset.py: --repeat {suite}={k}: the suite must be one of --suites ({', '.join(suites)}) and K at least 1")
     with contextlib.redirect_stdout(sys.stderr):
         catalogue = tasks.load_catalogue(suites)
     if args.tasks:

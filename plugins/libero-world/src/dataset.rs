@@ -29,6 +29,8 @@ pub struct DatasetOptions {
     pub suites: Vec<String>,
     /// Task keys instead of whole suites (empty: every pick-and-place task).
     pub tasks: Vec<String>,
+    /// `(suite, k)`: each task of the suite drawn k times as often.
+    pub repeat: Vec<(String, u32)>,
     /// Square image side of the data set, pixels.
     pub size: u32,
     /// Square render side (the world's), a multiple of `size`.
@@ -89,6 +91,9 @@ pub fn generate(options: &DatasetOptions) -> Result<(Manifest, Vec<SampleRecord>
     if !options.tasks.is_empty() {
         command.args(["--tasks", &options.tasks.join(",")]);
     }
+    for (suite, k) in &options.repeat {
+        command.args(["--repeat", &format!("{suite}={k}")]);
+    }
     let status = command.status().map_err(|e| LiberoError::Spawn {
         python: python.clone(),
         script: script.clone(),
@@ -148,6 +153,7 @@ mod tests {
             seed: 1,
             suites: Vec::new(),
             tasks: Vec::new(),
+            repeat: Vec::new(),
             size: 128,
             render: 256,
             instructed: 0.5,

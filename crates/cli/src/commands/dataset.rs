@@ -65,6 +65,10 @@ pub enum DatasetCommand {
         /// LIBERO: comma-separated task keys instead of whole suites.
         #[arg(long, value_delimiter = ',')]
         tasks: Vec<String>,
+        /// LIBERO: `SUITE=K` draws each task of SUITE K times as often
+        /// (repeatable).
+        #[arg(long, value_parser = parse_repeat)]
+        repeat: Vec<(String, u32)>,
         /// LIBERO: the render side (the world's `size`), a multiple of the
         /// image side.
         #[arg(long, default_value_t = 256)]
@@ -89,6 +93,7 @@ pub fn run(args: Args) -> ExitCode {
         threads,
         suites,
         tasks,
+        repeat,
         render,
         settle_until_still,
     } = args.command;
@@ -97,9 +102,13 @@ pub fn run(args: Args) -> ExitCode {
         .max(1);
     match world {
         DatasetWorld::Widowx => {
-            if !suites.is_empty() || !tasks.is_empty() || settle_until_still.is_some() {
+            if !suites.is_empty()
+                || !tasks.is_empty()
+                || !repeat.is_empty()
+                || settle_until_still.is_some()
+            {
                 eprintln!(
-                    "pvla dataset generate: --suites, --tasks and --settle-until-still are for --world libero"
+                    "pvla dataset generate: --suites, --tasks, --repeat and --settle-until-still are for --world libero"
                 );
                 return ExitCode::FAILURE;
             }
@@ -128,6 +137,7 @@ pub fn run(args: Args) -> ExitCode {
                 seed,
                 suites,
                 tasks,
+                repeat,
                 size,
                 render,
                 instructed,
@@ -159,6 +169,17 @@ pub fn run(args: Args) -> ExitCode {
                 }
             }
         }
+    }
+}
+
+/// `SUITE=K` with K a positive count.
+fn parse_repeat(value: &str) -> Result<(String, u32), String> {
+    let (suite, k) = value
+        .split_once('=')
+        .ok_or_else(|| format!("`{value}` is not SUITE=K"))?;
+    match k.parse::<u32>() {
+        Ok(k) if k >= 1 && !suite.is_empty() => Ok((suite.to_string(), k)),
+        _ => Err(format!("`{value}`: K must be a count of at least 1 after a suite name")),
     }
 }
 
