@@ -179,7 +179,9 @@ fn parse_repeat(value: &str) -> Result<(String, u32), String> {
         .ok_or_else(|| format!("`{value}` is not SUITE=K"))?;
     match k.parse::<u32>() {
         Ok(k) if k >= 1 && !suite.is_empty() => Ok((suite.to_string(), k)),
-        _ => Err(format!("`{value}`: K must be a count of at least 1 after a suite name")),
+        _ => Err(format!(
+            "`{value}`: K must be a count of at least 1 after a suite name"
+        )),
     }
 }
 
