@@ -114,7 +114,7 @@ class Pairings:
                 pred, source, goal = task.goal[0]
                 self.sources.add(task.objects[source])
                 # A goal object, or an object's region ("basket_1_contain_region").
-                owner = goal if goal in task.objects else max((o for o in task.objects if goal.startswith(o + "_")), key=len, default=None)
+                owner = tasks.owner_of(goal, task.objects)
                 if owner is not None:
                     self.goals.setdefault(task.objects[owner], "in" if pred == "in" else "on")
                     given.setdefault(task.objects[owner], set()).add(task.objects[source])
@@ -154,6 +154,12 @@ class Scene:
             self.masks[name] = np.isin(geom_of_pixel, list(geoms))
             self.boxes[name] = world_aabb(sim, geoms)
         self.movable = [n for n in env.env.objects_dict if self.masks[n].sum() >= MIN_PIXELS]
+        # Every pixel's depth-lifted point (world frame; NaN without a
+        # reading), shared by the layout's samples.
+        depth = observation["depth"].astype(np.float64)
+        rows, cols = np.mgrid[0:h, 0:w]
+        self.points = frames.lift_pixels(depth, rows, cols, observation["camera"], camera_pose(sim, world.camera))
+        self.points[depth <= 0] = np.nan
         # Contacts between things: who rests on whom.
         owner_of_geom = {g: n for n, gs in self.geoms.items() for g in gs}
         self.touching: dict[str, set[str]] = {n: set() for n in self.geoms}
@@ -360,19 +366,6 @@ class Writer:
         os.replace(path + ".tmp", path)
 
 
-def lifted_points(observation: dict, sim, camera_name: str) -> np.ndarray:
-    """Every pixel's depth-lifted point, world frame, (H, W, 3); NaN without a reading."""
-    cam = observation["camera"]
-    depth = observation["depth"].astype(np.float64)
-    h, w = depth.shape
-    rows, cols = np.mgrid[0:h, 0:w]
-    rays = np.stack([(cols - cam["cx"]) / cam["fx"], (rows - cam["cy"]) / cam["fy"], np.ones_like(depth)], axis=-1)
-    world_from_cam = camera_pose(sim, camera_name)
-    points = (rays * depth[..., None]) @ world_from_cam[:3, :3].T + world_from_cam[:3, 3]
-    points[depth <= 0] = np.nan
-    return points
-
-
 def trace(world: LiberoWorld, observation: dict, pick: np.ndarray, place: np.ndarray) -> list[list[float]] | None:
     """8 waypoints (normalized, render size) of the source lifted, carried
     over the goal and lowered onto it, evenly spaced along the path; None
@@ -408,8 +401,8 @@ def sample_labels(scene: Scene, source: str, goal: str, resampler: Resampler) ->
     """Points, masks and trace of moving `source` to `goal` in `scene`, or
     why they cannot be read."""
     world, observation, env = scene.world, scene.observation, scene.env
-    sim = env.env.sim
-    robot_world = frames.invert(world.episode.base_from_world)[:3, 3]
+    world_from_base = world.episode.world_from_base
+    robot_world = world_from_base[:3, 3]
     try:
         pick = seen_pick(world, observation, env, source, robot_world)
         place_world = place_point(env, goal)
@@ -420,8 +413,8 @@ def sample_labels(scene: Scene, source: str, goal: str, resampler: Resampler) ->
     if not pick["visible"]:
         return "the source's PICK point is hidden"
     source_mask = scene.masks[source]
-    points = lifted_points(observation, sim, world.camera)
-    pick_world = frames.invert(world.episode.base_from_world) @ np.append(pick["position"], 1.0)
+    points = scene.points
+    pick_world = world_from_base @ np.append(pick["position"], 1.0)
     near_pick = np.linalg.norm(points - pick_world[:3], axis=-1) < PART_RADIUS_M
     part_mask = source_mask & near_pick
     owner, _ = thing_geoms(env, goal)
@@ -489,6 +482,8 @@ class Generator:
         with contextlib.redirect_stdout(sys.stderr):
             observation = self.world.reset({"task": key, "episode": 0, "seed": seed}, fast_layout=True)
         scene = Scene(self.world, observation, task)
+        # The movable objects' boxes at the data set's size, for every sample's distractors.
+        boxes = {d: bbox(self.resampler.mask(scene.masks[d])) for d in scene.movable}
         samples = []
         (pred, source, goal) = task.goal[0]
         pairs = [(source, goal, task.language)]
@@ -547,7 +542,7 @@ class Generator:
             for d in scene.movable:
                 if d in (s, g, goal_owner):
                     continue
-                db = bbox(self.resampler.mask(scene.masks[d]))
+                db = boxes[d]
                 if db is None:
                     continue
                 dname = scene.describe(d, rng, 0.0, exclude=g)

@@ -86,3 +86,11 @@ def axis_angle_matrix(v: np.ndarray) -> np.ndarray:
     x, y, z = np.asarray(v) / angle
     k = np.array([[0, -z, y], [z, 0, -x], [-y, x, 0]])
     return np.eye(3) + math.sin(angle) * k + (1.0 - math.cos(angle)) * (k @ k)
+
+
+def lift_pixels(depth: np.ndarray, rows: np.ndarray, cols: np.ndarray, camera: dict, world_from_cam: np.ndarray) -> np.ndarray:
+    """The points (..., 3) that pixels (`rows`, `cols`) at `depth` (metres
+    along the optical axis) are, through the observation's `camera` (fx, fy,
+    cx, cy) and the camera's pose `world_from_cam` (OpenCV axes)."""
+    rays = np.stack([(cols - camera["cx"]) / camera["fx"], (rows - camera["cy"]) / camera["fy"], np.ones_like(depth)], axis=-1)
+    return (rays * depth[..., None]) @ world_from_cam[:3, :3].T + world_from_cam[:3, 3]

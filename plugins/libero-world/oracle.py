@@ -84,7 +84,7 @@ def thing_geoms(env, name: str) -> tuple[str, set[int]]:
     inner = env.env
     model = inner.sim.model
     things = {**inner.fixtures_dict, **inner.objects_dict}
-    owner = name if name in things else max((t for t in things if name.startswith(t + "_")), key=len, default=None)
+    owner = tasks.owner_of(name, things)
     if owner is None:
         raise ValueError(f"`{name}` is neither an object, a fixture nor a region of one")
     bodies = body_tree(model, model.body_name2id(things[owner].root_body))
@@ -215,8 +215,7 @@ def seen_instead(world: LiberoWorld, observation: dict, p_world: np.ndarray, out
     c0, c1 = max(0, col - SEEN_SEARCH_PX), min(w, col + SEEN_SEARCH_PX + 1)
     rows, cols = np.mgrid[r0:r1, c0:c1]
     d = depth[r0:r1, c0:c1].astype(np.float64)
-    rays = np.stack([(cols - camera["cx"]) / camera["fx"], (rows - camera["cy"]) / camera["fy"], np.ones_like(d)], axis=-1)
-    points = (rays * d[..., None]) @ world_from_cam[:3, :3].T + world_from_cam[:3, 3]
+    points = frames.lift_pixels(d, rows, cols, camera, world_from_cam)
     gap = np.linalg.norm(points - p_world, axis=-1)
     gap[d <= 0] = np.inf
     i = np.unravel_index(int(np.argmin(gap)), gap.shape)

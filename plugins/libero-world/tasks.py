@@ -98,6 +98,14 @@ def _instances(group: dict) -> dict:
     return {inst: cat for cat, insts in group.items() for inst in insts}
 
 
+def owner_of(name: str, things) -> str | None:
+    """The thing (object or fixture instance) `name` is, or whose region it
+    names (`basket_1_contain_region` -> `basket_1`); None for neither."""
+    if name in things:
+        return name
+    return max((t for t in things if name.startswith(t + "_")), key=len, default=None)
+
+
 def describe_thing(name: str, objects: dict, fixtures: dict) -> str:
     """A readable noun phrase for a BDDL goal argument: an object instance
     (`akita_black_bowl_1` -> "the black bowl"), a fixture, or a region of one
@@ -109,7 +117,7 @@ def describe_thing(name: str, objects: dict, fixtures: dict) -> str:
     if name in fixtures:
         return "the " + readable_category(fixtures[name])
     owners = {**fixtures, **objects}
-    owner = max((o for o in owners if name.startswith(o + "_")), key=len, default=None)
+    owner = owner_of(name, owners)
     if owner is None:
         raise ValueError(f"`{name}` is neither an object, a fixture nor a region of one")
     thing = readable_category(owners[owner])

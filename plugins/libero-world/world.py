@@ -31,6 +31,8 @@ from wire import Refusal, invalid
 # policy's first action. The world does the same inside `reset`, and
 # starts its clock and step budget after them.
 SETTLE_STEPS = 10
+# At most this many settle steps in all when settling until still (3 s).
+SETTLE_MAX_STEPS = 60
 
 
 class Settle:
@@ -45,7 +47,7 @@ class Settle:
     Steps past `steps` are charged to the episode's step budget: waiting
     longer than the protocol must not buy time."""
 
-    def __init__(self, steps: int = SETTLE_STEPS, until_still_m_s: float | None = None, max_steps: int = 60):
+    def __init__(self, steps: int = SETTLE_STEPS, until_still_m_s: float | None = None, max_steps: int = SETTLE_MAX_STEPS):
         if steps < 0:
             raise ValueError(f"settle steps must be at least 0, got {steps}")
         if until_still_m_s is not None and not until_still_m_s > 0.0:
@@ -65,7 +67,7 @@ class Settle:
         parser.add_argument(
             "--settle-until-still", type=float, metavar="M_S", help="then settle on until every object moves slower than this (m/s, rad/s)"
         )
-        parser.add_argument("--settle-max-steps", type=int, default=60, help="at most this many settle steps in all")
+        parser.add_argument("--settle-max-steps", type=int, default=SETTLE_MAX_STEPS, help="at most this many settle steps in all")
 
     @classmethod
     def from_arguments(cls, args) -> "Settle":
