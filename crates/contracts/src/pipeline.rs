@@ -9,7 +9,7 @@
 //! | `[backbone]` | `kind`, a registered backbone (`embedded`: the model directory `pvla train` writes, with model.json, tokenizer.json and one safetensors file per part; `qwen2_5_vl`: a Hugging Face checkpoint directory), `checkpoint`, its directory, and optionally `heads`, typed heads trained on that backbone frozen (the directory `pvla train` writes with `heads.json`) |
 //! | `[heads.<name>]` | `kind` and its settings: `pointing`: `queries`, `lora`; `ofg`: `heatmap = [H_o, W_o]` (required), `queries`, `lora`; `vtg`: `waypoints`, `lora`; `attention`: `lora`; `text`: `output = "point" \| "trajectory"` (required), `waypoints` (trajectory only), `max_new_tokens`, `lora` |
 //! | `[contract]` | `task_fields`: names of extra template variables the episodes provide |
-//! | `[contract.slots.<name>]` | `head` (a declared head), `consumes = "point" \| "heatmap" \| "trajectory"`, `order` (execution order, unique), `template` (optional for `pick` and `place`, which default to the paper's T_pick / T_place), `lift = "point" \| "compact_top"` (optional, default `point`: how the image point becomes the robot-frame target, see [`SlotLift`]) |
+//! | `[contract.slots.<name>]` | `head` (a declared head), `consumes = "point" \| "heatmap" \| "trajectory"`, `order` (execution order, unique), `template` (optional for `pick` and `place`, which default to the paper's T_pick / T_place), `lift = "point" \| "compact_top" \| "footprint_centre"` (optional, default `point`: how the image point becomes the robot-frame target, see [`SlotLift`]), `lift_radius_m` (with `footprint_centre` only: how far around the point the goal is looked for; default `[grasp] support_radius_m`) |
 //! | `[camera]` | `preset = "simpler_env_3rd_view"`, or `width`, `height`, `fx`, `fy`, `cx`, `cy` and `[camera.robot_from_camera]` with `translation` and `rotation_xyzw` or `rotation_wxyz` |
 //! | `[camera.depth]` | `policy = "exact" \| "window" \| "exact_or_window"`, `k` (odd window size, window policies), `min_m` and `max_m` (both or neither) |
 //! | `[world]` (optional, default `builtin = "widowx-sim"`) | exactly one of `builtin`, `plugin` (with optional `sha256`), `remote = "pvla/world/<name>"` (with optional `timeout_ms`); `config`: a free table passed to the world as JSON |
@@ -215,7 +215,7 @@ pub struct Slot {
 }
 
 /// How a slot's image point is lifted to the robot frame (`lift`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub enum SlotLift {
     /// The point at its depth, through K and T_r<-c (the paper's equation).
     #[default]
@@ -227,6 +227,20 @@ pub enum SlotLift {
     /// pointed. On anything else (a plate, a towel, the table) the point
     /// stays. Our extension of the paper, for stacking.
     CompactTop,
+    /// As `Point`, then moved to the middle of the footprint of the object
+    /// under it, at its top (`pvla_geometry::footprint_top_centre`): a PLACE
+    /// into a basket or onto a plate releases over its middle wherever on
+    /// it the head pointed (a basket's floor is mostly hidden behind its
+    /// near wall, so its point is as often on a wall or the rim). The depth
+    /// is read `radius_m` around the point (`lift_radius_m`; default the
+    /// `[grasp]` `support_radius_m`), which must reach past the widest goal's
+    /// far side. Where the point is on the support itself, or the object
+    /// runs past that radius (a cabinet, a counter), the point stays. Our
+    /// extension of the paper, for containers.
+    FootprintCentre {
+        /// How far around the point the depth is read, metres.
+        radius_m: Option<f64>,
+    },
 }
 
 impl SlotLift {
@@ -234,6 +248,7 @@ impl SlotLift {
         match self {
             SlotLift::Point => "point",
             SlotLift::CompactTop => "compact_top",
+            SlotLift::FootprintCentre { .. } => "footprint_centre",
         }
     }
 }
@@ -687,7 +702,14 @@ fn read_slot(
     let t = TableReader::new(
         &entry.node,
         section,
-        &["head", "consumes", "order", "template", "lift"],
+        &[
+            "head",
+            "consumes",
+            "order",
+            "template",
+            "lift",
+            "lift_radius_m",
+        ],
     )?;
     let head_name = t.string("head")?;
     let Some(head) = heads.get(&head_name.value) else {
@@ -744,15 +766,49 @@ fn read_slot(
         Some(v) => match v.value.as_str() {
             "point" => SlotLift::Point,
             "compact_top" => SlotLift::CompactTop,
+            "footprint_centre" => SlotLift::FootprintCentre { radius_m: None },
             other => {
                 return Err(PipelineDiagnostic::new(
                     v.at.clone(),
                     format!("unknown lift `{other}` in {}", t.name),
                 )
-                .with_help("a slot lifts its `point`, or its point onto a `compact_top`")
+                .with_help(
+                    "a slot lifts its `point`, its point onto a `compact_top`, or onto the \
+                     `footprint_centre` of what it is on",
+                )
                 .into());
             }
         },
+    };
+    let lift = match (t.opt_float("lift_radius_m")?, lift) {
+        (None, lift) => lift,
+        (Some(r), SlotLift::FootprintCentre { .. }) => {
+            if !(r.value.is_finite() && r.value > 0.0) {
+                return Err(PipelineDiagnostic::new(
+                    r.at.clone(),
+                    format!(
+                        "lift_radius_m = {} in {} is not a positive length",
+                        r.value, t.name
+                    ),
+                )
+                .with_help("metres around the point in which the goal's footprint is looked for")
+                .into());
+            }
+            SlotLift::FootprintCentre {
+                radius_m: Some(r.value),
+            }
+        }
+        (Some(r), lift) => {
+            return Err(PipelineDiagnostic::new(
+                r.at.clone(),
+                format!(
+                    "lift_radius_m in {} is read only with lift = \"footprint_centre\", not `{}`",
+                    t.name,
+                    lift.as_str()
+                ),
+            )
+            .into());
+        }
     };
     let (template, default_template) = match t.opt_string("template")? {
         Some(text) => (parse_template_at(&text, known)?, false),
@@ -1361,6 +1417,34 @@ output = "runs/test"
         assert!(
             message.contains("unknown lift `centroid`")
                 && message.contains("[contract.slots.place]"),
+            "{message}"
+        );
+        assert_eq!(at.0, 2);
+    }
+
+    #[test]
+    fn a_footprint_lift_reads_its_radius_and_refuses_a_bad_one() {
+        let p = load_with("[contract.slots.place]\nlift = \"footprint_centre\"\n").unwrap();
+        assert_eq!(
+            p.contract.slots[1].lift,
+            SlotLift::FootprintCentre { radius_m: None }
+        );
+        let p =
+            load_with("[contract.slots.place]\nlift = \"footprint_centre\"\nlift_radius_m = 0.2\n")
+                .unwrap();
+        assert_eq!(
+            p.contract.slots[1].lift,
+            SlotLift::FootprintCentre {
+                radius_m: Some(0.2)
+            }
+        );
+        let (message, at) =
+            error_of("[contract.slots.place]\nlift = \"footprint_centre\"\nlift_radius_m = -0.2\n");
+        assert!(message.contains("not a positive length"), "{message}");
+        assert_eq!(at.0, 3);
+        let (message, at) = error_of("[contract.slots.place]\nlift_radius_m = 0.2\n");
+        assert!(
+            message.contains("read only with lift = \"footprint_centre\", not `point`"),
             "{message}"
         );
         assert_eq!(at.0, 2);

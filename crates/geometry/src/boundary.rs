@@ -8,6 +8,9 @@
 //!   ([`compute_grasp`]), as the boundary's [`GraspPose`].
 //! - [`compact_top_from_observation`]: the centre of a small block's top
 //!   under a PLACE point ([`compact_top_centre`]).
+//! - [`footprint_top_from_observation`]: the middle of a container's or a
+//!   plate's footprint under a PLACE point, at its top
+//!   ([`footprint_top_centre`]).
 //! - [`collision_from_observation`]: obstacle boxes built from the depth
 //!   image ([`obstacles_from_depth`]), as the boundary's [`SceneBox`]es.
 //!
@@ -18,7 +21,10 @@ use glam::DVec3;
 use pvla_interface::{CameraModel, GraspPose, GraspSource, Heatmap, Observation, SceneBox};
 
 use crate::error::{GeometryError, Result};
-use crate::grasp::{GraspHeatmap, GraspOptions, GraspTarget, compact_top_centre, compute_grasp};
+use crate::grasp::{
+    GraspHeatmap, GraspOptions, GraspTarget, compact_top_centre, compute_grasp,
+    footprint_top_centre,
+};
 use crate::obstacles::{ObstacleOptions, obstacles_from_depth};
 use crate::{DepthView, NormalizedPoint, PinholeCamera, PosedCamera, RigidTransform};
 
@@ -128,6 +134,25 @@ pub fn compact_top_from_observation(
     let point = NormalizedPoint::new(point[0], point[1])?;
     Ok(
         compact_top_centre(&view, &camera, robot_from_camera, point, options)?
+            .map(|c| c.to_array()),
+    )
+}
+
+/// The middle of the footprint of the object under normalized image
+/// `point`, at its top, from the observation's depth image, or `None` when
+/// the point is not on an object or the object is not seen whole
+/// ([`footprint_top_centre`]).
+pub fn footprint_top_from_observation(
+    observation: &Observation,
+    camera: &PinholeCamera,
+    robot_from_camera: &RigidTransform,
+    point: [f64; 2],
+    options: &GraspOptions,
+) -> Result<Option<[f64; 3]>> {
+    let (view, camera) = depth_and_camera(observation, camera)?;
+    let point = NormalizedPoint::new(point[0], point[1])?;
+    Ok(
+        footprint_top_centre(&view, &camera, robot_from_camera, point, options)?
             .map(|c| c.to_array()),
     )
 }

@@ -879,6 +879,22 @@ struct Segmented {
 }
 
 impl Segmented {
+    /// [`Segmented::at`], or `None` when the point is on the support itself
+    /// (no object stands under it).
+    fn on_object(
+        depth: &DepthView<'_>,
+        camera: &PinholeCamera,
+        robot_from_camera: &RigidTransform,
+        point: NormalizedPoint,
+        options: &GraspOptions,
+    ) -> Result<Option<Self>> {
+        match Self::at(depth, camera, robot_from_camera, point, options) {
+            Ok(s) => Ok(Some(s)),
+            Err(GeometryError::NoObjectAtGraspPoint { .. }) => Ok(None),
+            Err(e) => Err(e),
+        }
+    }
+
     fn at(
         depth: &DepthView<'_>,
         camera: &PinholeCamera,
@@ -1007,10 +1023,9 @@ pub fn compact_top_centre(
     point: NormalizedPoint,
     options: &GraspOptions,
 ) -> Result<Option<DVec3>> {
-    let segmented = match Segmented::at(depth, camera, robot_from_camera, point, options) {
-        Ok(s) => s,
-        Err(GeometryError::NoObjectAtGraspPoint { .. }) => return Ok(None),
-        Err(e) => return Err(e),
+    let Some(segmented) = Segmented::on_object(depth, camera, robot_from_camera, point, options)?
+    else {
+        return Ok(None);
     };
     Ok(compact_top(
         &segmented.window,
@@ -1019,6 +1034,44 @@ pub fn compact_top_centre(
         options,
     )
     .map(|(centre, height)| centre.extend(segmented.plane.z_at(centre.x, centre.y) + height)))
+}
+
+/// The middle of the footprint of the object under normalized image
+/// `point` (module docs, step 10: halfway between its robust x and y
+/// extremes), in the robot frame at the height of the object's top (the
+/// [`GraspOptions::top_percentile`] of its heights); `None` when the point
+/// is not on an object (it is on the support itself), when the object's
+/// footprint is cut (it runs past [`GraspOptions::support_radius_m`] around
+/// the point or out of the image: a cabinet, a table's far part), or when
+/// fewer than [`GraspOptions::min_points`] pixels were seen of it.
+///
+/// A PLACE into a container or onto a plate then releases over its middle
+/// wherever on it the head pointed: the point a head gives on a basket is
+/// on the rim or a wall as often as on the floor, which from a camera 45
+/// degrees up is mostly hidden behind the near wall. The middle of what is
+/// seen is the container's: its far wall's inner face is seen, its near
+/// wall's outer face too, and its walls are thin.
+///
+/// Errors are those of [`compact_top_centre`].
+pub fn footprint_top_centre(
+    depth: &DepthView<'_>,
+    camera: &PinholeCamera,
+    robot_from_camera: &RigidTransform,
+    point: NormalizedPoint,
+    options: &GraspOptions,
+) -> Result<Option<DVec3>> {
+    let Some(segmented) = Segmented::on_object(depth, camera, robot_from_camera, point, options)?
+    else {
+        return Ok(None);
+    };
+    if segmented.segment_cut || segmented.segment.len() < options.min_points {
+        return Ok(None);
+    }
+    let centre = footprint_middle(&segmented.window, &segmented.segment, options);
+    let (_, top) = ridge_of(&segmented.segment, &segmented.heights, options);
+    Ok(Some(centre.extend(
+        segmented.plane.z_at(centre.x, centre.y) + top.max(0.0),
+    )))
 }
 
 /// The ridge of `strip`: its points within [`GraspOptions::ridge_fraction`]

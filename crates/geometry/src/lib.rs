@@ -16,7 +16,8 @@
 //! - [`grasp`] computes a top-down parallel-jaw [`GraspPose`] from a depth
 //!   image and a PICK point ([`compute_grasp`]): support plane, object
 //!   segment, local axis, width and height; [`compact_top_centre`] finds the
-//!   middle of a small block's top under a PLACE point.
+//!   middle of a small block's top under a PLACE point,
+//!   [`footprint_top_centre`] the middle of a basket or a plate.
 //! - [`boundary`] applies the grasp and the obstacles to the boundary types
 //!   of `pvla-interface` (an `Observation` in, a `GraspPose` or `SceneBox`es out).
 //! - `strategies` (feature `proptest`) has proptest strategies for all of these.
@@ -44,7 +45,7 @@ pub use depth::{DepthLookup, DepthPolicy, DepthRange, DepthSample, DepthSource, 
 pub use error::{GeometryError, InvalidDepthReason, Result};
 pub use grasp::{
     GraspHeatmap, GraspOptions, GraspPose, GraspTarget, MAX_SUPPORT_TILT_RAD, compact_top_centre,
-    compute_grasp,
+    compute_grasp, footprint_top_centre,
 };
 pub use lift::{
     LiftedPoint, PointCloud, lift, lift_depth_image, lift_depth_image_into, lift_pixel,

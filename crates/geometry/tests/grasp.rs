@@ -10,7 +10,7 @@ use proptest::prelude::*;
 use pvla_geometry::strategies::{SceneBox, render_tabletop_depth};
 use pvla_geometry::{
     DepthView, GeometryError, GraspHeatmap, GraspOptions, GraspPose, GraspTarget, NormalizedPoint,
-    PinholeCamera, RigidTransform, compact_top_centre, compute_grasp,
+    PinholeCamera, RigidTransform, compact_top_centre, compute_grasp, footprint_top_centre,
 };
 
 /// Tolerances the clean-image properties assert (640x480).
@@ -455,6 +455,95 @@ fn compact_top_centre_ignores_what_is_not_a_block() {
         let top = compact_top_centre(&view, &camera, &t, point, &GraspOptions::default()).unwrap();
         assert_eq!(top, None, "at {at}");
     }
+}
+
+/// An open basket of thin boxes (16 x 12 cm, walls 6 cm high and 8 mm
+/// thick, a 1 cm floor), turned: `footprint_top_centre` puts a point on its
+/// far wall, its near wall, a side wall's top or its floor at the basket's
+/// middle at its rim's height (the camera sees the far wall's inner face
+/// and the near wall's outer one); a point on a plate-sized slab goes to
+/// the slab's middle. On the table, or with a radius the basket runs past,
+/// there is nothing to move to.
+#[test]
+fn footprint_top_centre_finds_a_baskets_middle_wherever_it_is_pointed_at() {
+    let camera = camera_640();
+    let t = robot_from_camera();
+    let (x, y, yaw): (f64, f64, f64) = (0.34, 0.02, 0.35);
+    let (length, width, height, wall) = (0.16, 0.12, 0.06, 0.008);
+    let along = DVec3::new(yaw.cos(), yaw.sin(), 0.0);
+    let across = DVec3::new(-yaw.sin(), yaw.cos(), 0.0);
+    let at = |a: f64, b: f64| DVec3::new(x, y, 0.0) + along * a + across * b;
+    let part = |a: f64, b: f64, size: DVec3| {
+        let c = at(a, b);
+        SceneBox::on_table(0.0, c.x, c.y, yaw, size)
+    };
+    let basket = [
+        part(0.0, 0.0, DVec3::new(length, width, 0.01)),
+        part((length - wall) / 2.0, 0.0, DVec3::new(wall, width, height)),
+        part(-(length - wall) / 2.0, 0.0, DVec3::new(wall, width, height)),
+        part(0.0, (width - wall) / 2.0, DVec3::new(length, wall, height)),
+        part(0.0, -(width - wall) / 2.0, DVec3::new(length, wall, height)),
+    ];
+    let slab = SceneBox::on_table(0.0, 0.30, -0.16, 0.2, DVec3::new(0.16, 0.16, 0.015));
+    let mut scene = basket.to_vec();
+    scene.push(slab);
+    let depth = render_tabletop_depth(&camera, &t, 0.0, &scene);
+    let view = DepthView::metres(640, 480, &depth).unwrap();
+    let options = GraspOptions {
+        support_radius_m: 0.2,
+        ..GraspOptions::default()
+    };
+    let middle = at(0.0, 0.0) + DVec3::Z * height;
+    for (what, point) in [
+        (
+            "far wall",
+            at((length - wall) / 2.0, 0.02) + DVec3::Z * 0.03,
+        ),
+        ("near wall", at(-length / 2.0, -0.02) + DVec3::Z * 0.04),
+        (
+            "side wall's top",
+            at(0.03, (width - wall) / 2.0) + DVec3::Z * height,
+        ),
+        ("floor", at(0.05, 0.0) + DVec3::Z * 0.01),
+    ] {
+        let point = image_point(&camera, &t, point).unwrap();
+        let found = footprint_top_centre(&view, &camera, &t, point, &options)
+            .unwrap()
+            .unwrap_or_else(|| panic!("{what}: no footprint"));
+        let off = (found - middle).truncate().length();
+        assert!(off < 0.01, "{what}: {found} is {off:.4} m off {middle}");
+        assert!((found.z - height).abs() < HEIGHT_TOL_M, "{what}: {found}");
+    }
+    let on_slab = image_point(&camera, &t, slab.top_centre() + slab.x_axis() * 0.06).unwrap();
+    let found = footprint_top_centre(&view, &camera, &t, on_slab, &options)
+        .unwrap()
+        .unwrap();
+    // The footprint's quantiles cut the near corners' denser pixels less
+    // than the far ones': a few millimetres toward the camera.
+    assert!(
+        (found - slab.top_centre()).length() < 0.008,
+        "slab: {found} vs {}",
+        slab.top_centre()
+    );
+    let table = image_point(&camera, &t, DVec3::new(0.25, 0.2, 0.0)).unwrap();
+    assert_eq!(
+        footprint_top_centre(&view, &camera, &t, table, &options).unwrap(),
+        None
+    );
+    let narrow = GraspOptions {
+        support_radius_m: 0.06,
+        ..GraspOptions::default()
+    };
+    let far_wall = image_point(
+        &camera,
+        &t,
+        at((length - wall) / 2.0, 0.0) + DVec3::Z * 0.03,
+    );
+    assert_eq!(
+        footprint_top_centre(&view, &camera, &t, far_wall.unwrap(), &narrow).unwrap(),
+        None,
+        "a basket wider than the radius is cut"
+    );
 }
 
 /// Step 9: a flat box (8.3 x 4.3 x 2 cm, the jaws closing across its 4.3

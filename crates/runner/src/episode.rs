@@ -16,10 +16,10 @@ use pvla_executors::{
     create_builtin_world, drive,
 };
 use pvla_geometry::boundary::{
-    collision_from_observation, compact_top_from_observation, grasp_from_observation,
-    tabletop_obstacle_options,
+    collision_from_observation, compact_top_from_observation, footprint_top_from_observation,
+    grasp_from_observation, tabletop_obstacle_options,
 };
-use pvla_geometry::{DepthView, NormalizedPoint, PinholeCamera, lift_pixel};
+use pvla_geometry::{DepthView, GraspOptions, NormalizedPoint, PinholeCamera, lift_pixel};
 use pvla_interface::{CameraModel, WorldDescription};
 
 use crate::perception::{Perception, Reading};
@@ -286,6 +286,11 @@ impl<'a> EpisodeRunner<'a> {
                             record.point_position = top.map(|_| point_position);
                             top.unwrap_or(point_position)
                         }
+                        SlotLift::FootprintCentre { radius_m } => {
+                            let middle = self.footprint_top(p, radius_m, &observation)?;
+                            record.point_position = middle.map(|_| point_position);
+                            middle.unwrap_or(point_position)
+                        }
                     };
                     record.position = Some(position);
                     record.depth_m = Some(depth_m);
@@ -463,6 +468,30 @@ impl<'a> EpisodeRunner<'a> {
             &self.pipeline.grasp,
         )
         .map_err(|e| format!("compact top under image point {point:?}: {e}"))
+    }
+
+    /// The middle of the footprint of the object under `point`, at its top,
+    /// if it is on one seen whole within `radius_m` (default the `[grasp]`
+    /// support radius) of the point (a slot with `lift = "footprint_centre"`).
+    fn footprint_top(
+        &self,
+        point: [f64; 2],
+        radius_m: Option<f64>,
+        observation: &Observation,
+    ) -> std::result::Result<Option<[f64; 3]>, String> {
+        let setup = &self.pipeline.camera;
+        let options = GraspOptions {
+            support_radius_m: radius_m.unwrap_or(self.pipeline.grasp.support_radius_m),
+            ..self.pipeline.grasp
+        };
+        footprint_top_from_observation(
+            observation,
+            &setup.camera,
+            &setup.robot_from_camera,
+            point,
+            &options,
+        )
+        .map_err(|e| format!("footprint under image point {point:?}: {e}"))
     }
 
     /// Obstacles built from the depth image: the support and one box per

@@ -354,8 +354,16 @@ fn describe(pipeline: &Pipeline, report: &CheckReport) -> String {
             ""
         };
         let _ = writeln!(s, "     template{default}: {:?}", slot.template.text());
-        if slot.lift != pvla_contracts::SlotLift::Point {
-            let _ = writeln!(s, "     lift: {}", slot.lift.as_str());
+        match slot.lift {
+            pvla_contracts::SlotLift::Point => {}
+            pvla_contracts::SlotLift::FootprintCentre {
+                radius_m: Some(radius),
+            } => {
+                let _ = writeln!(s, "     lift: footprint_centre within {radius} m");
+            }
+            lift => {
+                let _ = writeln!(s, "     lift: {}", lift.as_str());
+            }
         }
     }
     let unused: Vec<&str> = pipeline
