@@ -17,6 +17,12 @@
 //!   input: FiLM scales each channel alike at every location, so on its own
 //!   it can say which features matter but not which of two similar objects is
 //!   meant; a match map scores each patch against the query directly.
+//!   With `ofg_pixel_match_maps = n > 0` as well (our extension) n maps
+//!   `P_k(i, j) = <W_p,k g, S(i, j)> / sqrt(k_s)` score the pixel skip's
+//!   features S at the heatmap's resolution against the query, and join the
+//!   skip at the fuse: a patch (16 pixels) holds two or three small objects
+//!   of a crowded scene, whose names F_vis alone cannot tell apart inside
+//!   it, while their pixels differ (a red can, a blue box).
 //!   The peak (i*, j*) maps to (j*/(W_o-1), i*/(H_o-1)).
 //! * [`VtgHead`]: T learned waypoint queries plus fixed sinusoidal temporal
 //!   encodings attend H_mm directly; `tau_t = sigmoid(W_tau z_t + b_tau)`.
@@ -32,6 +38,7 @@
 //! and with a pixel skip of k channels `pixel_stem.{weight [k, 3, 3, 3], bias}`,
 //! `pixel_conv.{weight [k, k, 3, 3], bias}`, `fuse.{weight [c, c + k, 3, 3], bias}`;
 //! with m query match maps `match.weight` [m C, d] and `conv1.weight` [c, C + m, 3, 3];
+//! with n pixel match maps `pixel_match.weight` [n k, d] and `fuse.weight` [c, c + k + n, 3, 3];
 //! vtg: `queries` [T, d_v], `w_q.weight` [d_v, d_v], `w_k.weight`, `w_v.weight`
 //! [d_v, D], `proj.{weight [2, d_v], bias [2]}`.
 
@@ -85,6 +92,13 @@ pub struct HeadsConfig {
     /// As `ofg_match_maps`, for Pointing's pixel path.
     #[serde(default)]
     pub pointing_match_maps: usize,
+    /// Query match maps of the OFG decoder's pixel skip (0: none; our
+    /// extension, needs `ofg_pixel_channels > 0`): n maps `<W_p,k g, S(i, j)>`
+    /// that score the skip's features at the heatmap's resolution against
+    /// the query, so the words can pick one of several objects inside a
+    /// patch by how it looks.
+    #[serde(default)]
+    pub ofg_pixel_match_maps: usize,
 }
 
 fn default_decoder_channels() -> usize {
@@ -106,6 +120,7 @@ impl Default for HeadsConfig {
             pointing_pixel_channels: 0,
             ofg_match_maps: 0,
             pointing_match_maps: 0,
+            ofg_pixel_match_maps: 0,
         }
     }
 }
@@ -125,6 +140,13 @@ impl HeadsConfig {
                 "heads.waypoints",
                 self.waypoints,
                 "must be at least 2",
+            ));
+        }
+        if self.ofg_pixel_match_maps > 0 && self.ofg_pixel_channels == 0 {
+            return Err(GroundingError::config(
+                "heads.ofg_pixel_match_maps",
+                self.ofg_pixel_match_maps,
+                "needs the pixel skip it scores (heads.ofg_pixel_channels > 0)",
             ));
         }
         if self.vtg_heads == 0 || !self.vtg_dim.is_multiple_of(self.vtg_heads) {
@@ -187,6 +209,7 @@ impl PointingHead {
                     upsample,
                     pixel_channels: cfg.pointing_pixel_channels,
                     match_maps: cfg.pointing_match_maps,
+                    pixel_match_maps: 0,
                 },
                 vb.pp("heatmap"),
             )?)),
@@ -283,6 +306,8 @@ pub fn soft_argmax(logits: &Tensor) -> Result<Tensor> {
 struct PixelSkip {
     stem: Conv2d,
     conv: Conv2d,
+    /// The query match maps of the skip's features, with their number.
+    matcher: Option<(Linear, usize)>,
     fuse: Conv2d,
 }
 
@@ -301,6 +326,8 @@ struct DecoderSize {
     pixel_channels: usize,
     /// Query match maps (0: none).
     match_maps: usize,
+    /// Query match maps of the pixel skip (0: none).
+    pixel_match_maps: usize,
 }
 
 /// FiLM-modulated convolutional heatmap decoder (OFG's, and Pointing's pixel
@@ -343,7 +370,20 @@ impl HeatmapDecoder {
                 k => Some(PixelSkip {
                     stem: candle_nn::conv2d(3, k, 3, pad, vb.pp("pixel_stem"))?,
                     conv: candle_nn::conv2d(k, k, 3, pad, vb.pp("pixel_conv"))?,
-                    fuse: candle_nn::conv2d(c + k, c, 3, pad, vb.pp("fuse"))?,
+                    matcher: match size.pixel_match_maps {
+                        0 => None,
+                        n => Some((
+                            candle_nn::linear_no_bias(size.query, n * k, vb.pp("pixel_match"))?,
+                            n,
+                        )),
+                    },
+                    fuse: candle_nn::conv2d(
+                        c + k + size.pixel_match_maps,
+                        c,
+                        3,
+                        pad,
+                        vb.pp("fuse"),
+                    )?,
                 }),
             },
             // The logit layer starts at zero: a random one makes the first steps'
@@ -413,7 +453,16 @@ impl HeatmapDecoder {
             let p = skip.stem.forward(pixels)?.gelu_erf()?;
             let p = p.avg_pool2d((ih / ho, iw / wo))?;
             let p = skip.conv.forward(&p)?.gelu_erf()?;
-            x = skip.fuse.forward(&Tensor::cat(&[&x, &p], 1)?)?.gelu_erf()?;
+            let mut parts = vec![x, p];
+            if let Some((matcher, n)) = &skip.matcher {
+                // [B, n, k] x [B, k, ho wo] -> [B, n, ho, wo], as the patch maps.
+                let k = parts[1].dim(1)?;
+                let m = matcher.forward(pooled)?.reshape((b, *n, k))?;
+                let maps = (m.matmul(&parts[1].reshape((b, k, ho * wo))?)? / (k as f64).sqrt())?
+                    .reshape((b, *n, ho, wo))?;
+                parts.push(maps);
+            }
+            x = skip.fuse.forward(&Tensor::cat(&parts, 1)?)?.gelu_erf()?;
         }
         Ok(self.out.forward(&x)?.squeeze(1)?)
     }
@@ -437,6 +486,7 @@ impl OfgHead {
                     upsample: cfg.ofg_upsample,
                     pixel_channels: cfg.ofg_pixel_channels,
                     match_maps: cfg.ofg_match_maps,
+                    pixel_match_maps: cfg.ofg_pixel_match_maps,
                 },
                 vb,
             )?,
@@ -797,6 +847,75 @@ mod tests {
         let logits = head.forward(&visual, &queries, None).unwrap();
         let peaks = heatmap_peaks(&logits).unwrap();
         assert_eq!(peaks, vec![[0.0, 0.0], [1.0, 1.0]], "{logits}");
+    }
+
+    #[test]
+    fn pixel_match_maps_let_the_query_choose_inside_a_patch() {
+        // One patch, its feature the same for both queries, FiLM held at
+        // identity: only the pixel match maps can tell which of the two
+        // coloured blobs inside the patch a query asks for.
+        let dev = Device::Cpu;
+        let cfg = HeadsConfig {
+            ofg_upsample: 2,
+            ofg_channels: 8,
+            ofg_pixel_channels: 4,
+            ofg_pixel_match_maps: 2,
+            ..HeadsConfig::default()
+        };
+        let map = candle_nn::VarMap::new();
+        let vb = VarBuilder::from_varmap(&map, DType::F32, &dev);
+        let head = OfgHead::new(&cfg, 4, 6, vb).unwrap();
+        let trained: Vec<candle_core::Var> = {
+            let data = map.data().lock().unwrap();
+            assert_eq!(data["pixel_match.weight"].dims(), [8, 4]);
+            assert_eq!(data["fuse.weight"].dims(), [8, 8 + 4 + 2, 3, 3]);
+            data.iter()
+                .filter(|(k, _)| !k.starts_with("film."))
+                .map(|(_, v)| v.clone())
+                .collect()
+        };
+        for (k, v) in map.data().lock().unwrap().iter() {
+            if k.starts_with("film.") {
+                v.set(&v.zeros_like().unwrap()).unwrap();
+            }
+        }
+        let visual = Tensor::ones((2, 6, 1, 1), DType::F32, &dev).unwrap();
+        // A 4 x 4 image: red in its top-left 2 x 2 cell, blue bottom-right.
+        let mut px = vec![0f32; 2 * 3 * 16];
+        for b in 0..2 {
+            for (row, col) in [(0, 0), (0, 1), (1, 0), (1, 1)] {
+                px[b * 48 + row * 4 + col] = 1.0;
+                px[b * 48 + 2 * 16 + (row + 2) * 4 + col + 2] = 1.0;
+            }
+        }
+        let pixels = Tensor::from_vec(px, (2, 3, 4, 4), &dev).unwrap();
+        let queries = Tensor::new(&[[1f32, 0., 0., 0.], [0., 1., 0., 0.]], &dev).unwrap();
+        // Query 0 asks for the red cell 0, query 1 for the blue cell 3.
+        let target = Tensor::new(&[0u32, 3], &dev).unwrap();
+        let mut opt = candle_nn::AdamW::new(
+            trained,
+            candle_nn::ParamsAdamW {
+                lr: 0.05,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        use candle_nn::Optimizer;
+        for _ in 0..200 {
+            let logits = head.forward(&visual, &queries, Some(&pixels)).unwrap();
+            let logp = candle_nn::ops::log_softmax(&logits.reshape((2, 4)).unwrap(), 1).unwrap();
+            let loss = candle_nn::loss::nll(&logp, &target).unwrap();
+            opt.backward_step(&loss).unwrap();
+        }
+        let logits = head.forward(&visual, &queries, Some(&pixels)).unwrap();
+        let peaks = heatmap_peaks(&logits).unwrap();
+        assert_eq!(peaks, vec![[0.0, 0.0], [1.0, 1.0]], "{logits}");
+        let without_skip = HeadsConfig {
+            ofg_pixel_channels: 0,
+            ..cfg
+        };
+        let e = without_skip.validate().unwrap_err().to_string();
+        assert!(e.contains("ofg_pixel_match_maps"), "{e}");
     }
 
     #[test]
