@@ -6,11 +6,11 @@
 //!   a [`CameraModel`] as intrinsics plus T_r<-c and back.
 //! - [`grasp_from_observation`]: the PICK grasp from the depth image
 //!   ([`compute_grasp`]), as the boundary's [`GraspPose`].
-//! - [`compact_top_from_observation`]: the centre of a small block's top
-//!   under a PLACE point ([`compact_top_centre`]).
-//! - [`footprint_top_from_observation`]: the middle of a container's or a
-//!   plate's footprint under a PLACE point, at its top
-//!   ([`footprint_top_centre`]).
+//! - [`place_from_observation`]: a PLACE point moved by a [`PlaceLift`]:
+//!   to the centre of a small block's top
+//!   ([`compact_top_centre`](crate::compact_top_centre)) or the middle of a
+//!   container's or a plate's footprint, at its top
+//!   ([`footprint_top_centre`](crate::footprint_top_centre)).
 //! - [`collision_from_observation`]: obstacle boxes built from the depth
 //!   image ([`obstacles_from_depth`]), as the boundary's [`SceneBox`]es.
 //!
@@ -21,10 +21,7 @@ use glam::DVec3;
 use pvla_interface::{CameraModel, GraspPose, GraspSource, Heatmap, Observation, SceneBox};
 
 use crate::error::{GeometryError, Result};
-use crate::grasp::{
-    GraspHeatmap, GraspOptions, GraspTarget, compact_top_centre, compute_grasp,
-    footprint_top_centre,
-};
+use crate::grasp::{GraspHeatmap, GraspOptions, GraspTarget, compute_grasp};
 use crate::obstacles::{ObstacleOptions, obstacles_from_depth};
 use crate::{DepthView, NormalizedPoint, PinholeCamera, PosedCamera, RigidTransform};
 
@@ -120,29 +117,23 @@ pub fn grasp_from_observation(
     })
 }
 
-/// The centre of the top face of the compact object under normalized image
-/// `point`, from the observation's depth image, or `None` when the point is
-/// not on a compact object ([`compact_top_centre`]).
-pub fn compact_top_from_observation(
-    observation: &Observation,
-    camera: &PinholeCamera,
-    robot_from_camera: &RigidTransform,
-    point: [f64; 2],
-    options: &GraspOptions,
-) -> Result<Option<[f64; 3]>> {
-    let (view, camera) = depth_and_camera(observation, camera)?;
-    let point = NormalizedPoint::new(point[0], point[1])?;
-    Ok(
-        compact_top_centre(&view, &camera, robot_from_camera, point, options)?
-            .map(|c| c.to_array()),
-    )
-}
+/// A PLACE lift on a depth image:
+/// [`compact_top_centre`](crate::compact_top_centre) (the middle of a
+/// block's top) or [`footprint_top_centre`](crate::footprint_top_centre)
+/// (the middle of a basket or a plate, at its top); `None` where the point
+/// stays.
+pub type PlaceLift = fn(
+    &DepthView<'_>,
+    &PinholeCamera,
+    &RigidTransform,
+    NormalizedPoint,
+    &GraspOptions,
+) -> Result<Option<DVec3>>;
 
-/// The middle of the footprint of the object under normalized image
-/// `point`, at its top, from the observation's depth image, or `None` when
-/// the point is not on an object or the object is not seen whole
-/// ([`footprint_top_centre`]).
-pub fn footprint_top_from_observation(
+/// `lift` at normalized image `point` on the observation's depth image,
+/// with `camera` rescaled to it.
+pub fn place_from_observation(
+    lift: PlaceLift,
     observation: &Observation,
     camera: &PinholeCamera,
     robot_from_camera: &RigidTransform,
@@ -151,10 +142,7 @@ pub fn footprint_top_from_observation(
 ) -> Result<Option<[f64; 3]>> {
     let (view, camera) = depth_and_camera(observation, camera)?;
     let point = NormalizedPoint::new(point[0], point[1])?;
-    Ok(
-        footprint_top_centre(&view, &camera, robot_from_camera, point, options)?
-            .map(|c| c.to_array()),
-    )
+    Ok(lift(&view, &camera, robot_from_camera, point, options)?.map(|c| c.to_array()))
 }
 
 /// Highest point (robot frame, metres) [`tabletop_obstacle_options`] keeps.

@@ -806,19 +806,10 @@ mod tests {
         let map = candle_nn::VarMap::new();
         let vb = VarBuilder::from_varmap(&map, DType::F32, &dev);
         let head = OfgHead::new(&cfg, 4, 6, vb).unwrap();
-        let trained: Vec<candle_core::Var> = {
+        {
             let data = map.data().lock().unwrap();
             assert_eq!(data["match.weight"].dims(), [12, 4]);
             assert_eq!(data["conv1.weight"].dims(), [8, 8, 3, 3]);
-            data.iter()
-                .filter(|(k, _)| !k.starts_with("film."))
-                .map(|(_, v)| v.clone())
-                .collect()
-        };
-        for (k, v) in map.data().lock().unwrap().iter() {
-            if k.starts_with("film.") {
-                v.set(&v.zeros_like().unwrap()).unwrap();
-            }
         }
         let mut f = vec![0f32; 2 * 6 * 12];
         for b in 0..2 {
@@ -828,7 +819,35 @@ mod tests {
         let visual = Tensor::from_vec(f, (2, 6, 3, 4), &dev).unwrap();
         let queries = Tensor::new(&[[1f32, 0., 0., 0.], [0., 1., 0., 0.]], &dev).unwrap();
         // Query 0 asks for patch (0, 0) = cell 0, query 1 for patch (2, 3) = cell 11.
-        let target = Tensor::new(&[0u32, 11], &dev).unwrap();
+        let logits = fit_with_film_held(&map, &head, &visual, &queries, None, [0, 11]);
+        let peaks = heatmap_peaks(&logits).unwrap();
+        assert_eq!(peaks, vec![[0.0, 0.0], [1.0, 1.0]], "{logits}");
+    }
+
+    /// Trains every tensor of `map` but FiLM's, which is held at identity
+    /// (zero), for 200 steps of a softmax over the heatmap's cells towards
+    /// cell `targets[b]` for query `b` of two; the logits after.
+    fn fit_with_film_held(
+        map: &candle_nn::VarMap,
+        head: &OfgHead,
+        visual: &Tensor,
+        queries: &Tensor,
+        pixels: Option<&Tensor>,
+        targets: [u32; 2],
+    ) -> Tensor {
+        let trained: Vec<candle_core::Var> = {
+            let data = map.data().lock().unwrap();
+            for (k, v) in data.iter() {
+                if k.starts_with("film.") {
+                    v.set(&v.zeros_like().unwrap()).unwrap();
+                }
+            }
+            data.iter()
+                .filter(|(k, _)| !k.starts_with("film."))
+                .map(|(_, v)| v.clone())
+                .collect()
+        };
+        let target = Tensor::new(&targets, visual.device()).unwrap();
         let mut opt = candle_nn::AdamW::new(
             trained,
             candle_nn::ParamsAdamW {
@@ -839,14 +858,14 @@ mod tests {
         .unwrap();
         use candle_nn::Optimizer;
         for _ in 0..200 {
-            let logits = head.forward(&visual, &queries, None).unwrap();
-            let logp = candle_nn::ops::log_softmax(&logits.reshape((2, 12)).unwrap(), 1).unwrap();
+            let logits = head.forward(visual, queries, pixels).unwrap();
+            let cells = logits.dim(1).unwrap() * logits.dim(2).unwrap();
+            let logp =
+                candle_nn::ops::log_softmax(&logits.reshape((2, cells)).unwrap(), 1).unwrap();
             let loss = candle_nn::loss::nll(&logp, &target).unwrap();
             opt.backward_step(&loss).unwrap();
         }
-        let logits = head.forward(&visual, &queries, None).unwrap();
-        let peaks = heatmap_peaks(&logits).unwrap();
-        assert_eq!(peaks, vec![[0.0, 0.0], [1.0, 1.0]], "{logits}");
+        head.forward(visual, queries, pixels).unwrap()
     }
 
     #[test]
@@ -865,19 +884,10 @@ mod tests {
         let map = candle_nn::VarMap::new();
         let vb = VarBuilder::from_varmap(&map, DType::F32, &dev);
         let head = OfgHead::new(&cfg, 4, 6, vb).unwrap();
-        let trained: Vec<candle_core::Var> = {
+        {
             let data = map.data().lock().unwrap();
             assert_eq!(data["pixel_match.weight"].dims(), [8, 4]);
             assert_eq!(data["fuse.weight"].dims(), [8, 8 + 4 + 2, 3, 3]);
-            data.iter()
-                .filter(|(k, _)| !k.starts_with("film."))
-                .map(|(_, v)| v.clone())
-                .collect()
-        };
-        for (k, v) in map.data().lock().unwrap().iter() {
-            if k.starts_with("film.") {
-                v.set(&v.zeros_like().unwrap()).unwrap();
-            }
         }
         let visual = Tensor::ones((2, 6, 1, 1), DType::F32, &dev).unwrap();
         // A 4 x 4 image: red in its top-left 2 x 2 cell, blue bottom-right.
@@ -891,23 +901,7 @@ mod tests {
         let pixels = Tensor::from_vec(px, (2, 3, 4, 4), &dev).unwrap();
         let queries = Tensor::new(&[[1f32, 0., 0., 0.], [0., 1., 0., 0.]], &dev).unwrap();
         // Query 0 asks for the red cell 0, query 1 for the blue cell 3.
-        let target = Tensor::new(&[0u32, 3], &dev).unwrap();
-        let mut opt = candle_nn::AdamW::new(
-            trained,
-            candle_nn::ParamsAdamW {
-                lr: 0.05,
-                ..Default::default()
-            },
-        )
-        .unwrap();
-        use candle_nn::Optimizer;
-        for _ in 0..200 {
-            let logits = head.forward(&visual, &queries, Some(&pixels)).unwrap();
-            let logp = candle_nn::ops::log_softmax(&logits.reshape((2, 4)).unwrap(), 1).unwrap();
-            let loss = candle_nn::loss::nll(&logp, &target).unwrap();
-            opt.backward_step(&loss).unwrap();
-        }
-        let logits = head.forward(&visual, &queries, Some(&pixels)).unwrap();
+        let logits = fit_with_film_held(&map, &head, &visual, &queries, Some(&pixels), [0, 3]);
         let peaks = heatmap_peaks(&logits).unwrap();
         assert_eq!(peaks, vec![[0.0, 0.0], [1.0, 1.0]], "{logits}");
         let without_skip = HeadsConfig {

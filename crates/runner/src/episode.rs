@@ -16,10 +16,13 @@ use pvla_executors::{
     create_builtin_world, drive,
 };
 use pvla_geometry::boundary::{
-    collision_from_observation, compact_top_from_observation, footprint_top_from_observation,
-    grasp_from_observation, tabletop_obstacle_options,
+    collision_from_observation, grasp_from_observation, place_from_observation,
+    tabletop_obstacle_options,
 };
-use pvla_geometry::{DepthView, GraspOptions, NormalizedPoint, PinholeCamera, lift_pixel};
+use pvla_geometry::{
+    DepthView, GraspOptions, NormalizedPoint, PinholeCamera, compact_top_centre,
+    footprint_top_centre, lift_pixel,
+};
 use pvla_interface::{CameraModel, WorldDescription};
 
 use crate::perception::{Perception, Reading};
@@ -460,7 +463,8 @@ impl<'a> EpisodeRunner<'a> {
         observation: &Observation,
     ) -> std::result::Result<Option<[f64; 3]>, String> {
         let setup = &self.pipeline.camera;
-        compact_top_from_observation(
+        place_from_observation(
+            compact_top_centre,
             observation,
             &setup.camera,
             &setup.robot_from_camera,
@@ -484,7 +488,8 @@ impl<'a> EpisodeRunner<'a> {
             support_radius_m: radius_m.unwrap_or(self.pipeline.grasp.support_radius_m),
             ..self.pipeline.grasp
         };
-        footprint_top_from_observation(
+        place_from_observation(
+            footprint_top_centre,
             observation,
             &setup.camera,
             &setup.robot_from_camera,
