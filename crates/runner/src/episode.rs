@@ -16,7 +16,7 @@ use pvla_executors::{
     create_builtin_world, drive,
 };
 use pvla_geometry::boundary::{
-    collision_from_observation, grasp_from_observation, place_from_observation,
+    PlaceLift, collision_from_observation, grasp_from_observation, place_from_observation,
     tabletop_obstacle_options,
 };
 use pvla_geometry::{
@@ -282,19 +282,9 @@ impl<'a> EpisodeRunner<'a> {
                         return Ok((p, position));
                     }
                     let (point_position, depth_m) = self.lift(p, &observation)?;
-                    let position = match slot.lift {
-                        SlotLift::Point => point_position,
-                        SlotLift::CompactTop => {
-                            let top = self.compact_top(p, &observation)?;
-                            record.point_position = top.map(|_| point_position);
-                            top.unwrap_or(point_position)
-                        }
-                        SlotLift::FootprintCentre { radius_m } => {
-                            let middle = self.footprint_top(p, radius_m, &observation)?;
-                            record.point_position = middle.map(|_| point_position);
-                            middle.unwrap_or(point_position)
-                        }
-                    };
+                    let moved = self.place_lift(slot.lift, p, &observation)?;
+                    record.point_position = moved.map(|_| point_position);
+                    let position = moved.unwrap_or(point_position);
                     record.position = Some(position);
                     record.depth_m = Some(depth_m);
                     Ok((p, position))
@@ -455,48 +445,40 @@ impl<'a> EpisodeRunner<'a> {
         Ok(grasp)
     }
 
-    /// The centre of the top of the compact object under `point`, if it is
-    /// on one (a slot with `lift = "compact_top"`).
-    fn compact_top(
+    /// Where a slot's `lift` moves its image point `point`: onto the centre
+    /// of a compact object's top (`compact_top`), or the middle of the
+    /// footprint of the object under it, at its top, seen whole within its
+    /// `radius_m` (default the `[grasp]` support radius;
+    /// `footprint_centre`); `None` where the point stays.
+    fn place_lift(
         &self,
+        lift: SlotLift,
         point: [f64; 2],
         observation: &Observation,
     ) -> std::result::Result<Option<[f64; 3]>, String> {
-        let setup = &self.pipeline.camera;
-        place_from_observation(
-            compact_top_centre,
-            observation,
-            &setup.camera,
-            &setup.robot_from_camera,
-            point,
-            &self.pipeline.grasp,
-        )
-        .map_err(|e| format!("compact top under image point {point:?}: {e}"))
-    }
-
-    /// The middle of the footprint of the object under `point`, at its top,
-    /// if it is on one seen whole within `radius_m` (default the `[grasp]`
-    /// support radius) of the point (a slot with `lift = "footprint_centre"`).
-    fn footprint_top(
-        &self,
-        point: [f64; 2],
-        radius_m: Option<f64>,
-        observation: &Observation,
-    ) -> std::result::Result<Option<[f64; 3]>, String> {
-        let setup = &self.pipeline.camera;
-        let options = GraspOptions {
-            support_radius_m: radius_m.unwrap_or(self.pipeline.grasp.support_radius_m),
-            ..self.pipeline.grasp
+        let grasp = self.pipeline.grasp;
+        let (lift_fn, options, what): (PlaceLift, GraspOptions, &str) = match lift {
+            SlotLift::Point => return Ok(None),
+            SlotLift::CompactTop => (compact_top_centre, grasp, "compact top"),
+            SlotLift::FootprintCentre { radius_m } => (
+                footprint_top_centre,
+                GraspOptions {
+                    support_radius_m: radius_m.unwrap_or(grasp.support_radius_m),
+                    ..grasp
+                },
+                "footprint",
+            ),
         };
+        let setup = &self.pipeline.camera;
         place_from_observation(
-            footprint_top_centre,
+            lift_fn,
             observation,
             &setup.camera,
             &setup.robot_from_camera,
             point,
             &options,
         )
-        .map_err(|e| format!("footprint under image point {point:?}: {e}"))
+        .map_err(|e| format!("{what} under image point {point:?}: {e}"))
     }
 
     /// Obstacles built from the depth image: the support and one box per
