@@ -37,6 +37,7 @@
 //! experts = ["ofg"]
 //! train = ["lora.ofg", "adapter", "queries.ofg", "head.ofg"]
 //! steps = 100
+//! datasets = ["data/train", "data/more"]  # optional: this stage's batches, pooled
 //!
 //! [[stage]]
 //! name = "pointing-grpo"
@@ -164,6 +165,11 @@ pub struct StageConfig {
     /// Peak learning rate override.
     #[serde(default)]
     pub lr: Option<f64>,
+    /// Data sets this stage draws its batches from, pooled (relative to the
+    /// file; default: the run's `dataset`). A late stage can so add scenes
+    /// the earlier ones did not see without changing what they trained on.
+    #[serde(default)]
+    pub datasets: Vec<PathBuf>,
     /// GRPO hyper-parameters (for `kind = "grpo"`).
     #[serde(default)]
     pub grpo: GrpoConfig,
@@ -269,6 +275,11 @@ impl TrainConfig {
         cfg.dataset = abs(&cfg.dataset);
         cfg.out = abs(&cfg.out);
         cfg.eval_dataset = cfg.eval_dataset.as_deref().map(abs);
+        for stage in &mut cfg.stages {
+            for d in &mut stage.datasets {
+                *d = abs(d);
+            }
+        }
         if let Some(b) = cfg.backbone.as_mut() {
             b.checkpoint = abs(&b.checkpoint);
             b.cache = b.cache.as_deref().map(abs);
@@ -574,15 +585,59 @@ struct RunProgress {
 pub struct Trainer {
     cfg: TrainConfig,
     model: Box<dyn Learner>,
-    train: Dataset,
+    /// Every training data set, each loaded once: the run's `dataset` first,
+    /// then those the stages name.
+    data: Vec<Dataset>,
+    /// Per stage, the indices into `data` it draws from.
+    pools: Vec<Vec<usize>>,
     eval: Option<Dataset>,
+}
+
+/// The training data sets of `cfg` (the run's first) and each stage's pool
+/// of them; a directory named by several stages is read once.
+fn load_training_data(cfg: &TrainConfig) -> Result<(Vec<Dataset>, Vec<Vec<usize>>)> {
+    let waypoints = cfg.model.heads.waypoints;
+    let mut data = vec![Dataset::load(&cfg.dataset, cfg.limit, waypoints)?];
+    // Compared as canonical paths, so `data/a` and `./data/a` are one set.
+    let key = |p: &Path| std::fs::canonicalize(p).unwrap_or_else(|_| p.to_path_buf());
+    let mut keys = vec![key(&cfg.dataset)];
+    let mut pools = Vec::with_capacity(cfg.stages.len());
+    for (s, stage) in cfg.stages.iter().enumerate() {
+        if stage.datasets.is_empty() {
+            pools.push(vec![0]);
+            continue;
+        }
+        let mut pool = Vec::with_capacity(stage.datasets.len());
+        for dir in &stage.datasets {
+            let k = key(dir);
+            let index = match keys.iter().position(|known| *known == k) {
+                Some(i) => i,
+                None => {
+                    data.push(Dataset::load(dir, cfg.limit, waypoints)?);
+                    keys.push(k);
+                    data.len() - 1
+                }
+            };
+            if pool.contains(&index) {
+                // Listed twice it would be drawn twice as often, unsaid.
+                return Err(TrainingError::config(
+                    &format!("stage[{s}] ({}).datasets", stage.name),
+                    dir.display(),
+                    "names a data set the stage already lists",
+                ));
+            }
+            pool.push(index);
+        }
+        pools.push(pool);
+    }
+    Ok((data, pools))
 }
 
 impl Trainer {
     /// Loads the data, builds the tokenizer from the training text and the model (or resumes).
     pub fn new(cfg: TrainConfig, device: &Device) -> Result<Self> {
         let waypoints = cfg.model.heads.waypoints;
-        let train = Dataset::load(&cfg.dataset, cfg.limit, waypoints)?;
+        let (data, pools) = load_training_data(&cfg)?;
         let eval = match &cfg.eval_dataset {
             Some(p) => Some(Dataset::load(p, Some(cfg.eval_samples), waypoints)?),
             None => None,
@@ -607,7 +662,10 @@ impl Trainer {
         } else if resuming {
             Box::new(GroundingModel::load(&ckpt, device)?)
         } else {
-            let corpus = train.corpus()?;
+            let mut corpus = Vec::new();
+            for ds in &data {
+                corpus.extend(ds.corpus()?);
+            }
             let tok = Tokenizer::build(
                 corpus.iter().map(String::as_str),
                 cfg.tokenizer.min_count,
@@ -623,7 +681,8 @@ impl Trainer {
         Ok(Self {
             cfg,
             model,
-            train,
+            data,
+            pools,
             eval,
         })
     }
@@ -631,6 +690,16 @@ impl Trainer {
     /// The model being trained.
     pub fn model(&self) -> &dyn Learner {
         self.model.as_ref()
+    }
+
+    /// The data sets stage `index` draws from, with their sample counts
+    /// (none for a stage the schedule does not have).
+    pub fn stage_data(&self, index: usize) -> Vec<(&Path, usize)> {
+        self.pools.get(index).map_or_else(Vec::new, |pool| {
+            pool.iter()
+                .map(|&i| (self.data[i].dir.as_path(), self.data[i].samples.len()))
+                .collect()
+        })
     }
 
     fn resume_state(&self) -> Result<TrainState> {
@@ -697,7 +766,7 @@ impl Trainer {
 
     /// Scores the heads a stage trains on the evaluation set.
     pub fn evaluate_stage(&self, stage: &StageConfig) -> Result<EvalReport> {
-        let ds = self.eval.as_ref().unwrap_or(&self.train);
+        let ds = self.eval.as_ref().unwrap_or(&self.data[0]);
         let samples: Vec<&Sample> = ds.samples.iter().take(self.cfg.eval_samples).collect();
         let kinds: Vec<HeadKind> = match stage.kind {
             StageKind::Text => vec![HeadKind::Text],
@@ -779,7 +848,8 @@ impl Trainer {
             let lr = self.cfg.optimizer.lr_at(state.lr, step, stage.steps);
             state.opt.set_learning_rate(lr);
             let mut rng = stream(self.cfg.seed, index, step, 0);
-            let (loss, grpo) = self.step_loss(stage, &state, &mut rng, &mut run.processed)?;
+            let (loss, grpo) =
+                self.step_loss(index, stage, &state, &mut rng, &mut run.processed)?;
             last_loss = f64::from(loss.to_scalar::<f32>()?);
             if !last_loss.is_finite() {
                 return Err(TrainingError::NonFinite {
@@ -898,16 +968,27 @@ impl Trainer {
         })
     }
 
-    /// A batch of `self.cfg.batch_size` training samples drawn from `rng`.
-    fn draw_batch(&self, rng: &mut ChaCha8Rng, processed: &mut usize) -> Vec<&Sample> {
-        let idx = draw(rng, self.train.samples.len(), self.cfg.batch_size);
+    /// A batch of `self.cfg.batch_size` training samples of stage `index`'s
+    /// pool drawn from `rng`, uniformly over the pool's samples.
+    fn draw_batch(
+        &self,
+        index: usize,
+        rng: &mut ChaCha8Rng,
+        processed: &mut usize,
+    ) -> Vec<&Sample> {
+        let samples: Vec<&Sample> = self.pools[index]
+            .iter()
+            .flat_map(|&i| &self.data[i].samples)
+            .collect();
+        let idx = draw(rng, samples.len(), self.cfg.batch_size);
         *processed += idx.len();
-        idx.iter().map(|&i| &self.train.samples[i]).collect()
+        idx.into_iter().map(|i| samples[i]).collect()
     }
 
-    /// One step's loss of the stage's kind (and GRPO's reward statistics).
+    /// One step's loss of stage `index`'s kind (and GRPO's reward statistics).
     fn step_loss(
         &self,
+        index: usize,
         stage: &StageConfig,
         state: &StageState,
         rng: &mut ChaCha8Rng,
@@ -915,7 +996,7 @@ impl Trainer {
     ) -> Result<(Tensor, Option<GrpoStats>)> {
         match stage.kind {
             StageKind::Text => {
-                let batch = self.draw_batch(rng, processed);
+                let batch = self.draw_batch(index, rng, processed);
                 let embedded = self.model.embedded().ok_or_else(|| {
                     TrainingError::Unsupported("a text stage needs the embedded backbone".into())
                 })?;
@@ -925,7 +1006,7 @@ impl Trainer {
                 // One batch per expert, each drawn in turn from the step's stream.
                 let mut total: Option<Tensor> = None;
                 for &e in &stage.experts {
-                    let batch = self.draw_batch(rng, processed);
+                    let batch = self.draw_batch(index, rng, processed);
                     let through = state
                         .groups
                         .iter()
@@ -947,7 +1028,7 @@ impl Trainer {
                 Ok((total, None))
             }
             StageKind::Grpo => {
-                let batch = self.draw_batch(rng, processed);
+                let batch = self.draw_batch(index, rng, processed);
                 let noise_seed = rng.random::<u64>();
                 let reference = state.reference.as_ref().ok_or_else(|| {
                     TrainingError::Unsupported("a GRPO stage without its reference head".into())

@@ -70,8 +70,18 @@ grpo = { samples = 4 }
 "#;
 
 fn write_config(dir: &std::path::Path, out: &str, resume: bool) -> std::path::PathBuf {
+    config_with_stages(dir, out, resume, STAGES)
+}
+
+/// A config of the test model with `stages` as its schedule.
+fn config_with_stages(
+    dir: &std::path::Path,
+    out: &str,
+    resume: bool,
+    stages: &str,
+) -> std::path::PathBuf {
     let text = format!(
-        "seed = 5\ndataset = \"data\"\nout = \"{out}\"\nbatch_size = 2\neval_every = 0\neval_samples = 2\nresume = {resume}\n{MODEL}\n{STAGES}"
+        "seed = 5\ndataset = \"data\"\nout = \"{out}\"\nbatch_size = 2\neval_every = 0\neval_samples = 2\nresume = {resume}\n{MODEL}\n{stages}"
     );
     let p = dir.join(format!("{out}.toml"));
     std::fs::write(&p, text).unwrap();
@@ -227,5 +237,58 @@ fn bad_configs_are_named() {
             .unwrap_err()
             .to_string()
             .contains("batch_size = 0")
+    );
+}
+
+/// A config of the test model with one warm-up stage, drawing from `datasets`
+/// (a TOML array, or none for the run's `dataset`).
+fn pooled_config(dir: &std::path::Path, out: &str, datasets: Option<&str>) -> std::path::PathBuf {
+    let datasets = datasets.map_or(String::new(), |d| format!("datasets = {d}\n"));
+    let stage = format!(
+        "[[stage]]\nname = \"warmup\"\nexperts = [\"ofg\"]\ntrain = [\"adapter\", \"queries\", \"head\"]\nsteps = 3\n{datasets}"
+    );
+    config_with_stages(dir, out, false, &stage)
+}
+
+#[test]
+fn a_stage_draws_from_the_data_sets_it_names() {
+    let dir = tempfile::tempdir().unwrap();
+    write_synthetic(&dir.path().join("data"), 6, 32, 24, 3).unwrap();
+    write_synthetic(&dir.path().join("extra"), 4, 32, 24, 9).unwrap();
+    let trainer = |out: &str, datasets: Option<&str>| {
+        let cfg = TrainConfig::load(&pooled_config(dir.path(), out, datasets)).unwrap();
+        Trainer::new(cfg, &candle_core::Device::Cpu)
+    };
+    let counts = |t: &Trainer| -> Vec<usize> { t.stage_data(0).iter().map(|d| d.1).collect() };
+    // The run's own data set is read once, whichever way a stage spells it.
+    let pooled = trainer("pooled", Some("[\"./data\", \"extra\"]")).unwrap();
+    assert_eq!(counts(&pooled), [6, 4]);
+    assert!(pooled.stage_data(1).is_empty());
+    let default = trainer("default", None).unwrap();
+    assert_eq!(counts(&default), [6]);
+    // The batches come from the pool: a stage on `extra` alone trains on
+    // other samples than one on the run's data set, deterministically.
+    let run = |out: &str, datasets: Option<&str>| {
+        trainer(out, datasets).unwrap().run(&mut |_| {}).unwrap();
+        logged_losses(&dir.path().join(out).join("log.jsonl"))
+    };
+    let on_data = run("on_data", None);
+    let on_extra = run("on_extra", Some("[\"extra\"]"));
+    assert_eq!(on_extra, run("on_extra_again", Some("[\"extra\"]")));
+    assert_eq!(on_data.len(), 3);
+    assert_ne!(on_data, on_extra);
+    // A missing directory is named; one listed twice is refused by key, however spelt.
+    let err = trainer("missing", Some("[\"nowhere\"]"))
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(err.contains("nowhere"), "{err}");
+    let err = trainer("twice", Some("[\"extra\", \"./extra\"]"))
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        err.contains("stage[0] (warmup).datasets") && err.contains("already lists"),
+        "{err}"
     );
 }

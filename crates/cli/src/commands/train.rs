@@ -21,9 +21,18 @@ pub struct Args {
 pub fn run(args: Args) -> ExitCode {
     let result = TrainConfig::load(&args.config).and_then(|cfg| {
         let out = cfg.out.clone();
+        let stages: Vec<String> = cfg.stages.iter().map(|s| s.name.clone()).collect();
         let mut trainer = Trainer::new(cfg, &candle_core::Device::Cpu)?;
         for (group, n) in trainer.model().parameter_counts() {
             eprintln!("{group:>18}: {n} parameters");
+        }
+        for (i, name) in stages.iter().enumerate() {
+            let data: Vec<String> = trainer
+                .stage_data(i)
+                .iter()
+                .map(|(dir, n)| format!("{} ({n})", dir.display()))
+                .collect();
+            eprintln!("stage {name}: samples from {}", data.join(", "));
         }
         let mut bar = StageBar::new(!args.quiet);
         let summary =
