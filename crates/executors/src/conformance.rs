@@ -649,9 +649,10 @@ fn run_episode(
     let first_observation = request.observation.clone();
     let targets = request.targets.len();
     let mut commands = 0;
+    let mut asked = false;
     for step in 0..MAX_STEPS {
         request.step = step;
-        if step > 0 && !description.observe_every_step {
+        if step > 0 && !description.observe_every_step && !asked {
             request.observation = None;
         } else {
             request.observation.clone_from(&first_observation);
@@ -675,6 +676,7 @@ fn run_episode(
             )));
         }
         commands += answer.commands.len();
+        asked = answer.observe_next;
         if answer.done {
             return Ok(match answer.failure {
                 None => EpisodeOutcome::Succeeded {

@@ -1,7 +1,8 @@
 //! The episode protocol between an executor and a world, in one place.
 //!
 //! [`drive`] calls the executor with `step` 0, 1, 2, ... and applies every
-//! command of each answer to the world, until an answer is `done`, the
+//! command of each answer to the world (observing it again for the next call
+//! when the executor observes every step or the answer asks, `observe_next`), until an answer is `done`, the
 //! world's episode is over, or the call budget is spent; then the world
 //! judges the episode. The runner, the oracle and the dataset generator all
 //! run episodes through it, so they cannot drift apart.
@@ -134,7 +135,7 @@ pub fn drive(
             break;
         }
         request.step += 1;
-        request.observation = if every_step {
+        request.observation = if every_step || step.observe_next {
             Some(world.observe()?)
         } else {
             None

@@ -31,6 +31,11 @@ pub struct PickPlaceTargets {
     /// point; the yaw is held from the grasp to the release, so the offset
     /// is the same in the robot frame).
     pub place: DVec3,
+    /// The PLACE slot's point itself (`place` before the object's offset):
+    /// what a planner that measures the held object again moves from.
+    pub place_point: DVec3,
+    /// Height of the support the object was picked from (the grasp's).
+    pub support_z: f64,
     /// Height of the tool when the held object is released above `place`.
     pub release_z: f64,
     /// The grasp's jaw opening, metres.
@@ -80,7 +85,8 @@ impl PickPlaceTargets {
         let grasp_z = pinch.z.max(grasp.support_z + MIN_EE_HEIGHT);
         // How far the pinch sits above the held object's bottom (the support).
         let held_offset = (grasp_z - grasp.support_z).max(0.0);
-        let mut place = DVec3::from_array(place.position);
+        let place_point = DVec3::from_array(place.position);
+        let mut place = place_point;
         if let Some(centre) = grasp.object_centre {
             place.x += pinch.x - centre[0];
             place.y += pinch.y - centre[1];
@@ -91,6 +97,8 @@ impl PickPlaceTargets {
             yaw,
             grasp_z,
             place,
+            place_point,
+            support_z: grasp.support_z,
             release_z,
             opening_m: grasp.opening_m,
         })
@@ -153,6 +161,7 @@ mod tests {
             PickPlaceTargets::from_request("test", &request(r#", "object_centre": [0.46, 0.10]"#))
                 .unwrap();
         assert!((centred.place - DVec3::new(0.54, -0.10, 0.01)).length() < 1e-12);
+        assert_eq!(centred.place_point, pinch.place);
         assert_eq!(centred.release_z, pinch.release_z);
     }
 }

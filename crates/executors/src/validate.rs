@@ -550,6 +550,7 @@ mod tests {
             failure: None,
             timings: ExecutionTimings::default(),
             plans: Vec::new(),
+            observe_next: false,
         };
         validate_step(&ok).unwrap();
         let mut failing = ok.clone();

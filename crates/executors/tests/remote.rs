@@ -220,6 +220,7 @@ impl Executor for Stepper {
                 }),
                 timings: ExecutionTimings::default(),
                 plans: Vec::new(),
+                observe_next: false,
             });
         };
         let at = &request.robot.positions;
@@ -248,6 +249,7 @@ impl Executor for Stepper {
                 execution_s: 0.0,
             },
             plans: Vec::new(),
+            observe_next: false,
         })
     }
 }
@@ -452,6 +454,70 @@ fn a_remote_executor_over_zenoh_runs_a_multi_step_episode() {
         (at[0] - 0.12).abs() < 1e-9 && (at[1] + 0.04).abs() < 1e-9,
         "{at:?}"
     );
+}
+
+/// A planner that asks for an observation after its second call only, and
+/// reports per call (as a plan) whether its request carried one.
+struct Looker;
+
+impl Executor for Looker {
+    fn describe(&self) -> ExecutorDescription {
+        ExecutorDescription {
+            name: "looker".into(),
+            kind: ExecutorKind::Planner,
+            ..Stepper.describe()
+        }
+    }
+
+    fn reset(&mut self, _episode: &EpisodeSpec) -> Result<(), ExecutorError> {
+        Ok(())
+    }
+
+    fn execute(&mut self, request: &ExecuteRequest) -> Result<ExecuteStep, ExecutorError> {
+        let seen = if request.observation.is_some() {
+            "observed"
+        } else {
+            "blind"
+        };
+        Ok(ExecuteStep {
+            commands: vec![Command::EndEffectorDeltas(EndEffectorDeltas {
+                rate_hz: 5.0,
+                actions: vec![[0.01, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]],
+            })],
+            done: request.step == 3,
+            failure: None,
+            timings: ExecutionTimings::default(),
+            plans: vec![pvla_interface::SegmentPlan {
+                segment: format!("step {}", request.step),
+                status: seen.into(),
+                solve_time_s: 0.0,
+            }],
+            observe_next: request.step == 1,
+        })
+    }
+}
+
+#[test]
+fn an_answer_that_asks_gets_an_observation_with_the_next_call_over_zenoh() {
+    let (server, client) = zenoh_pair();
+    let _served = serve_executor(Box::new(Looker), &server, "pvla/executor/looker").unwrap();
+    let mut executor = eventually(|| {
+        RemoteExecutor::open("pvla/executor/looker", &client, Duration::from_secs(2))
+    });
+    let mut world = PointMass::new();
+    let first = world.reset(&episode()).unwrap();
+    let report = pvla_executors::drive(
+        &mut world,
+        &mut executor,
+        &episode(),
+        Vec::new(),
+        &first,
+        CollisionWorld::empty(),
+        pvla_executors::DriveLimits::default(),
+    )
+    .unwrap();
+    let seen: Vec<&str> = report.plans.iter().map(|p| p.status.as_str()).collect();
+    assert_eq!(seen, ["observed", "blind", "observed", "blind"]);
 }
 
 #[test]

@@ -28,6 +28,7 @@ pub mod camera;
 pub mod depth;
 pub mod error;
 pub mod grasp;
+pub mod held;
 pub mod lift;
 pub mod obstacles;
 pub mod pixel;
@@ -46,6 +47,10 @@ pub use error::{GeometryError, InvalidDepthReason, Result};
 pub use grasp::{
     GraspHeatmap, GraspOptions, GraspPose, GraspTarget, MAX_SUPPORT_TILT_RAD, compact_top_centre,
     compute_grasp, footprint_top_centre,
+};
+pub use held::{
+    FINGER_BELOW_TOOL_M, FINGER_CLEARANCE_M, FINGER_HALF_WIDTH_M, HELD_ABOVE_TOOL_M, HeldObject,
+    HeldOptions, HeldRegion, held_object_centre,
 };
 pub use lift::{
     LiftedPoint, PointCloud, lift, lift_depth_image, lift_depth_image_into, lift_pixel,

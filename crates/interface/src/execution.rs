@@ -200,8 +200,9 @@ pub struct ExecuteRequest {
     pub targets: Vec<SlotTarget>,
     /// The robot's state now (after the previous answer's commands).
     pub robot: RobotState,
-    /// What the robot sees: always on step 0; on later steps only for an
-    /// executor that describes `observe_every_step` (a policy).
+    /// What the robot sees: always on step 0; on later steps for an
+    /// executor that describes `observe_every_step` (a policy), or after an
+    /// answer that asked for it (`ExecuteStep::observe_next`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub observation: Option<Observation>,
     /// The obstacles to avoid (the same on every call of an episode).
@@ -227,6 +228,12 @@ pub struct ExecuteStep {
     /// in order (a planner executor's; empty for a policy).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub plans: Vec<SegmentPlan>,
+    /// The next request is to carry an observation taken after these
+    /// commands: a planner that looks again at one moment of the episode
+    /// (the object just lifted) without the cost of an observation at
+    /// every call. Absent is false.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub observe_next: bool,
 }
 
 /// What a planner executor's motion planner said for one segment of the

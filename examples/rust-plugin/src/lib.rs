@@ -163,6 +163,7 @@ impl Executor for ReachabilityExecutor {
                 execution_s: 0.0,
             },
             plans: Vec::new(),
+            observe_next: false,
         })
     }
 }

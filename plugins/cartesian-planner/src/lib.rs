@@ -32,6 +32,20 @@
 //! rim grasp, whose inner finger would otherwise reach the middle of the
 //! bowl).
 //!
+//! With `held_object_radius_m` set, the held object is measured again once
+//! it is lifted (`pvla_geometry::held_object_centre`: the points within that
+//! radius of the tool that came nearer the camera since the episode's first
+//! observation, less the fingers and the hand), and that centre, not the
+//! one the grasp measured on the table, goes over the PLACE point: a depth
+//! segment on the table cannot tell an object from one it touches (a bowl
+//! leaning on a ramekin), nor see a grasp that shifted the object. The
+//! executor asks for an observation after the rows that end the lift
+//! (`ExecuteStep::observe_next`; not at every call: a LIBERO render costs
+//! 0.1 s), and the world must give depth. It applies only where the grasp carries an `object_centre`
+//! (`[grasp] release_over = "object_centre"`); a held object not seen (fewer
+//! than 10 points) keeps the grasp's. The step is reported as a `measure
+//! held` segment, `Success` or `Not Seen`.
+//!
 //! At the grasp the tool is turned about the vertical to the grasp's yaw,
 //! keeping the tilt it starts with (`orientation = "keep_tilt"`, the
 //! default), or turned exactly top-down (`"top_down"`).
@@ -48,13 +62,14 @@
 
 use std::time::Instant;
 
-use glam::{DMat3, DQuat, DVec3, EulerRot};
+use glam::{DMat3, DQuat, DVec2, DVec3, EulerRot};
 use pvla_executors::pick_place::PickPlaceTargets;
 use pvla_executors::{BuiltinExecutor, Executor, ExecutorError, FromConfig};
+use pvla_geometry::{DepthView, HeldOptions, HeldRegion, PosedCamera, held_object_centre};
 use pvla_interface::{
-    Command, CommandKind, ConsumedSlot, EndEffectorDeltas, EpisodeSpec, ExecuteRequest,
+    Command, CommandKind, ConsumedSlot, DepthImage, EndEffectorDeltas, EpisodeSpec, ExecuteRequest,
     ExecuteStep, ExecutionTimings, ExecutorDescription, ExecutorKind, Failure, FailureStage,
-    GeometryKind, GripperAction, GripperCommand, Pose, SegmentPlan,
+    GeometryKind, GripperAction, GripperCommand, Observation, Pose, SegmentPlan,
 };
 
 /// Executor name in the built-in registry.
@@ -115,11 +130,16 @@ pub struct CartesianConfig {
     /// a rim grasp stays near the wall; unset (the default), fully. The
     /// world must accept a gripper `opening_m`.
     pub finger_span_m: Option<f64>,
+    /// How far from the tool (xy) a held object may reach, metres
+    /// (`held_object_radius_m`). When set, the object is measured again
+    /// after the lift (module docs); unset (the default), the grasp's
+    /// centre is used.
+    pub held_object_radius_m: Option<f64>,
 }
 
 impl CartesianConfig {
     /// The keys [`CartesianConfig::from_json`] reads.
-    pub const KEYS: [&str; 15] = [
+    pub const KEYS: [&str; 16] = [
         "orientation",
         "approach_axis",
         "closing_axis",
@@ -135,6 +155,7 @@ impl CartesianConfig {
         "settle_tolerance_m",
         "max_calls_per_segment",
         "finger_span_m",
+        "held_object_radius_m",
     ];
 
     /// A configuration for a robot with these tool axes and the defaults
@@ -181,6 +202,7 @@ impl CartesianConfig {
             settle_tolerance_m: 0.02,
             max_calls_per_segment: 60,
             finger_span_m: None,
+            held_object_radius_m: None,
         })
     }
 
@@ -241,6 +263,7 @@ impl CartesianConfig {
                     continue;
                 }
                 "finger_span_m" => out.finger_span_m.insert(0.0),
+                "held_object_radius_m" => out.held_object_radius_m.insert(0.0),
                 "max_calls_per_segment" => {
                     out.max_calls_per_segment = count()?;
                     continue;
@@ -438,6 +461,28 @@ struct Episode {
     /// goal at the last one.
     calls: u32,
     last_error: Option<(f64, f64)>,
+    /// The episode's first depth image, while the held object is still to
+    /// be measured (`held_object_radius_m` set and the grasp's centre
+    /// released over the PLACE point); taken when it is.
+    first_depth: Option<DepthImage>,
+    /// The rows last sent end at the move's goal (the tool should be there
+    /// at the next call).
+    rows_reach_goal: bool,
+}
+
+impl Episode {
+    /// Whether the next call is to carry an observation: the held object is
+    /// still to be measured and the rows just sent end the lift (the
+    /// measurement is made at the call that finds it done; a lagging
+    /// controller asks again).
+    fn wants_observation(&self) -> bool {
+        self.first_depth.is_some()
+            && match Segment::ORDER.get(self.next) {
+                Some(Segment::Lift) => self.rows_reach_goal,
+                Some(Segment::Transfer) => true,
+                _ => false,
+            }
+    }
 }
 
 impl Episode {
@@ -469,6 +514,58 @@ impl Episode {
     }
 }
 
+/// The `measure held` step: the held object's centre from the first depth
+/// image `before` and `observation` (the object lifted), and `place` moved
+/// so that centre lands on the PLACE point; the step's status.
+fn measure_held(
+    targets: &mut PickPlaceTargets,
+    before: &DepthImage,
+    observation: Option<&Observation>,
+    tool: &Pose,
+    radius_m: f64,
+) -> Result<&'static str, String> {
+    let observation = observation.ok_or("the world gave no observation after the lift")?;
+    let now = observation
+        .depth
+        .as_ref()
+        .ok_or("the observation after the lift has no depth image")?;
+    fn view(d: &DepthImage) -> Result<DepthView<'_>, String> {
+        DepthView::metres(d.width, d.height, &d.data).map_err(|e| format!("depth image: {e}"))
+    }
+    let camera = PosedCamera::from_model(&observation.camera)
+        .and_then(|c| c.rescaled(now.width, now.height))
+        .map_err(|e| format!("the observation's camera: {e}"))?;
+    let tool_at = DVec3::from_array(tool.position);
+    let region = HeldRegion {
+        tool: tool_at,
+        closing_axis: DVec2::new(-targets.yaw.sin(), targets.yaw.cos()),
+        opening_m: targets.opening_m,
+        radius_m,
+        // Half the lift above the support: what stood on it stays below.
+        floor_z: targets.support_z + 0.5 * (tool_at.z - targets.grasp_z).max(0.0),
+    };
+    let held = held_object_centre(
+        &view(before)?,
+        &view(now)?,
+        &camera,
+        &region,
+        &HeldOptions::default(),
+    )
+    .map_err(|e| e.to_string())?;
+    Ok(match held {
+        Some(held) => {
+            let offset = tool_at.truncate() - held.centre;
+            let place = targets.place_point.truncate() + offset;
+            targets.place = DVec3::new(place.x, place.y, targets.place.z);
+            SegmentPlan::SUCCESS
+        }
+        None => NOT_SEEN,
+    })
+}
+
+/// The `measure held` status when too few points were the held object's.
+const NOT_SEEN: &str = "Not Seen";
+
 /// The Cartesian planner executor.
 pub struct CartesianPlanner {
     cfg: CartesianConfig,
@@ -484,6 +581,7 @@ impl CartesianPlanner {
     fn next_commands(
         &mut self,
         tool: &Pose,
+        observation: Option<&Observation>,
         plans: &mut Vec<SegmentPlan>,
     ) -> Result<Option<Command>, Failure> {
         let cfg = self.cfg;
@@ -504,6 +602,23 @@ impl CartesianPlanner {
             episode.last_error = None;
         };
         while let Some(&segment) = Segment::ORDER.get(episode.next) {
+            // Lifted: the held object, measured again, before the transfer.
+            if segment == Segment::Transfer
+                && let (Some(radius_m), Some(before)) =
+                    (cfg.held_object_radius_m, episode.first_depth.take())
+            {
+                let status =
+                    measure_held(&mut episode.targets, &before, observation, tool, radius_m)
+                        .map_err(|why| Failure {
+                            stage: FailureStage::Transfer,
+                            reason: format!("{NAME}: measure held: {why}"),
+                        })?;
+                plans.push(SegmentPlan {
+                    segment: "measure held".into(),
+                    status: status.into(),
+                    solve_time_s: 0.0,
+                });
+            }
             if let Some(action) = segment.gripper() {
                 done(episode, plans, segment);
                 // Only the first opening (before the approach) is to the
@@ -562,6 +677,10 @@ impl CartesianPlanner {
                 (cfg.speed_m_s, episode.opening(&cfg, segment))
             };
             let actions = cfg.rows_towards(tool, goal, speed, gripper);
+            let end = actions
+                .iter()
+                .fold(here, |p, r| p + DVec3::new(r[0], r[1], r[2]));
+            episode.rows_reach_goal = end.distance(goal.0) < 1e-9;
             return Ok(Some(Command::EndEffectorDeltas(EndEffectorDeltas {
                 rate_hz: cfg.rate_hz,
                 actions,
@@ -615,6 +734,25 @@ impl Executor for CartesianPlanner {
         }
         if request.step == 0 {
             let targets = PickPlaceTargets::from_request(NAME, request)?;
+            let centred = pvla_executors::pick_place::slot(NAME, request, "pick")?
+                .grasp
+                .as_ref()
+                .is_some_and(|g| g.object_centre.is_some());
+            let first_depth = match (self.cfg.held_object_radius_m, centred) {
+                (Some(_), true) => Some(
+                    request
+                        .observation
+                        .as_ref()
+                        .and_then(|o| o.depth.clone())
+                        .ok_or_else(|| {
+                            ExecutorError::InvalidRequest(format!(
+                                "{NAME} config `held_object_radius_m` measures the held object \
+                                 on depth images, but step 0's request has no observation with depth"
+                            ))
+                        })?,
+                ),
+                _ => None,
+            };
             let current = DQuat::from_array(tool.orientation_xyzw).normalize();
             self.episode = Some(Episode {
                 orientation: match self.cfg.orientation {
@@ -627,10 +765,16 @@ impl Executor for CartesianPlanner {
                 next: 0,
                 calls: 0,
                 last_error: None,
+                first_depth,
+                rows_reach_goal: false,
             });
         }
         let mut plans = Vec::new();
-        let next = self.next_commands(&tool, &mut plans);
+        let next = self.next_commands(&tool, request.observation.as_ref(), &mut plans);
+        let observe_next = self
+            .episode
+            .as_ref()
+            .is_some_and(Episode::wants_observation);
         let timings = ExecutionTimings {
             planning_s: started.elapsed().as_secs_f64(),
             execution_s: 0.0,
@@ -642,6 +786,7 @@ impl Executor for CartesianPlanner {
                 failure: None,
                 timings,
                 plans,
+                observe_next,
             },
             Ok(None) => ExecuteStep {
                 commands: Vec::new(),
@@ -649,6 +794,7 @@ impl Executor for CartesianPlanner {
                 failure: None,
                 timings,
                 plans,
+                observe_next: false,
             },
             Err(failure) => ExecuteStep {
                 commands: Vec::new(),
@@ -656,6 +802,7 @@ impl Executor for CartesianPlanner {
                 failure: Some(failure),
                 timings,
                 plans,
+                observe_next: false,
             },
         })
     }
@@ -888,6 +1035,148 @@ mod tests {
             }
         }
         panic!("no done in 400 calls: {kinds:?}");
+    }
+
+    /// A camera 1 m over (0.3, 0) looking straight down, 120x120 pixels.
+    fn overhead() -> pvla_interface::CameraModel {
+        pvla_interface::CameraModel {
+            width: 120,
+            height: 120,
+            fx: 120.0,
+            fy: 120.0,
+            cx: 59.5,
+            cy: 59.5,
+            robot_from_camera_translation: [0.3, 0.0, 1.0],
+            robot_from_camera_rotation_xyzw: [1.0, 0.0, 0.0, 0.0],
+        }
+    }
+
+    /// What [`overhead`] sees of a flat disc (centre, radius, top) over a
+    /// table at z = 0.
+    fn observe_disc(centre: DVec2, radius: f64, top: f64) -> Observation {
+        let camera = overhead();
+        let posed = PosedCamera::from_model(&camera).unwrap();
+        let mut data = vec![1.0f32; 120 * 120];
+        for row in 0..120u32 {
+            for col in 0..120u32 {
+                let pixel = pvla_geometry::PixelPoint::new(col.into(), row.into()).unwrap();
+                let on_top = posed.back_project(pixel, 1.0 - top).unwrap();
+                if on_top.truncate().distance(centre) <= radius {
+                    data[(row * 120 + col) as usize] = (1.0 - top) as f32;
+                }
+            }
+        }
+        Observation {
+            rgb: pvla_interface::RgbImage {
+                width: 120,
+                height: 120,
+                data: vec![0; 120 * 120 * 3],
+            },
+            depth: Some(DepthImage {
+                width: 120,
+                height: 120,
+                data,
+            }),
+            camera,
+            robot: RobotState {
+                joint_names: Vec::new(),
+                positions: Vec::new(),
+                end_effector: None,
+            },
+            instruction: "put the bowl on the plate".into(),
+            fields: Default::default(),
+        }
+    }
+
+    #[test]
+    fn the_held_object_measured_after_the_lift_goes_over_the_place_point() {
+        // A bowl of 6 cm radius held by its rim at the grasp's pinch (0.30,
+        // 0.05), its centre 5 cm along the closing axis (y); the grasp
+        // measured it 3 cm further (a neighbour in its segment).
+        let pinch = DVec2::new(0.30, 0.05);
+        let bowl = DVec2::new(0.30, 0.10);
+        let cfg = CartesianConfig {
+            held_object_radius_m: Some(0.14),
+            ..widowx()
+        };
+        let mut planner = CartesianPlanner::new(cfg);
+        assert!(!planner.describe().observe_every_step);
+        let mut tool = Pose {
+            position: [0.2, 0.0, 0.2],
+            orientation_xyzw: DQuat::from_rotation_y(std::f64::consts::FRAC_PI_2).to_array(),
+        };
+        let mut held = false;
+        let mut release = None;
+        let mut plans = Vec::new();
+        // Observations after step 0: only where an answer asked, as `drive` gives them.
+        let (mut asked, mut observed) = (false, 0);
+        for step in 0..400 {
+            let mut req = request(step, tool);
+            if let Some(g) = req.targets[0].grasp.as_mut() {
+                g.object_centre = Some([0.30, 0.13]);
+            }
+            // On the table, or carried 5 cm off the tool, its top 1 cm over it.
+            let (centre, top) = if held {
+                let at = DVec3::from_array(tool.position);
+                (at.truncate() + (bowl - pinch), at.z + 0.01)
+            } else {
+                (bowl, 0.03)
+            };
+            if step == 0 || asked {
+                req.observation = Some(observe_disc(centre, 0.06, top));
+                observed += usize::from(step > 0);
+            }
+            let answer = planner.execute(&req).unwrap_or_else(|e| panic!("{e}"));
+            asked = answer.observe_next;
+            plans.extend(answer.plans.iter().cloned());
+            for c in &answer.commands {
+                match c {
+                    Command::Gripper(g) if g.action == GripperAction::Close => held = true,
+                    Command::Gripper(g) if held && g.action == GripperAction::Open => {
+                        held = false;
+                        release = Some(tool);
+                    }
+                    Command::Gripper(_) => {}
+                    Command::EndEffectorDeltas(d) => integrate(&mut tool, &d.actions),
+                    other => panic!("unexpected {other:?}"),
+                }
+            }
+            if answer.done {
+                assert!(answer.failure.is_none(), "{:?}", answer.failure);
+                break;
+            }
+        }
+        let measured: Vec<&str> = plans
+            .iter()
+            .filter(|p| p.segment == "measure held")
+            .map(|p| p.status.as_str())
+            .collect();
+        assert_eq!(measured, [SegmentPlan::SUCCESS]);
+        // Asked for when the lift's last rows were sent: one or two, not every call.
+        assert!(
+            (1..=2).contains(&observed),
+            "{observed} observations asked for"
+        );
+        // The bowl's centre over the PLACE point (0.25, -0.10): the tool
+        // 5 cm short of it, not the grasp's 8.
+        let at = DVec2::from_array(
+            release.unwrap_or_else(|| panic!("never released")).position[..2]
+                .try_into()
+                .unwrap(),
+        );
+        let expected = DVec2::new(0.25, -0.10) + (pinch - bowl);
+        assert!(
+            at.distance(expected) < 0.012,
+            "released at {at}, expected {expected}"
+        );
+        // Without depth at step 0 the setting is refused, naming it.
+        let mut planner = CartesianPlanner::new(cfg);
+        let mut req = request(0, tool);
+        if let Some(g) = req.targets[0].grasp.as_mut() {
+            g.object_centre = Some([0.30, 0.13]);
+        }
+        let e = planner.execute(&req).unwrap_err().to_string();
+        assert!(e.contains("held_object_radius_m"), "{e}");
     }
 
     #[test]

@@ -618,6 +618,7 @@ impl Executor for MotionPlanner {
                     failure: Some(failure),
                     timings: ExecutionTimings::default(),
                     plans: Vec::new(),
+                    observe_next: false,
                 });
             }
         }
@@ -637,6 +638,7 @@ impl Executor for MotionPlanner {
                 failure: None,
                 timings,
                 plans,
+                observe_next: false,
             },
             Err(failure) => ExecuteStep {
                 commands: Vec::new(),
@@ -644,6 +646,7 @@ impl Executor for MotionPlanner {
                 failure: Some(failure),
                 timings,
                 plans,
+                observe_next: false,
             },
         })
     }

@@ -170,6 +170,7 @@ impl Executor for OpenpiExecutor {
                 failure: None,
                 timings,
                 plans: Vec::new(),
+                observe_next: false,
             },
             Err(failure) => ExecuteStep {
                 commands: Vec::new(),
@@ -177,6 +178,7 @@ impl Executor for OpenpiExecutor {
                 failure: Some(failure),
                 timings,
                 plans: Vec::new(),
+                observe_next: false,
             },
         })
     }

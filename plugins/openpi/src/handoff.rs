@@ -424,6 +424,7 @@ impl Handoff {
                 failure: None,
                 timings,
                 plans,
+                observe_next: false,
             },
             _ => ExecuteStep {
                 commands: Vec::new(),
@@ -434,6 +435,7 @@ impl Handoff {
                 }),
                 timings,
                 plans,
+                observe_next: false,
             },
         })
     }
@@ -458,6 +460,7 @@ fn give_up(stage: FailureStage, reason: String) -> ExecuteStep {
         failure: Some(Failure { stage, reason }),
         timings: ExecutionTimings::default(),
         plans: Vec::new(),
+        observe_next: false,
     }
 }
 
@@ -487,6 +490,7 @@ fn policy_step(step: PolicyStep) -> (ExecuteStep, Vec<f64>) {
                     failure: None,
                     timings,
                     plans: Vec::new(),
+                    observe_next: false,
                 },
                 openings,
             )
@@ -498,6 +502,7 @@ fn policy_step(step: PolicyStep) -> (ExecuteStep, Vec<f64>) {
                 failure: Some(failure),
                 timings,
                 plans: Vec::new(),
+                observe_next: false,
             },
             Vec::new(),
         ),

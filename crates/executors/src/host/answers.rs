@@ -135,6 +135,7 @@ mod tests {
             }),
             timings: Default::default(),
             plans: Vec::new(),
+            observe_next: false,
         };
         let report = ApplyReport {
             robot: RobotState {

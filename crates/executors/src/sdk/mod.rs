@@ -36,7 +36,7 @@
 //!         Ok(())
 //!     }
 //!     fn execute(&mut self, _: &ExecuteRequest) -> Result<ExecuteStep, ExecutorError> {
-//!         Ok(ExecuteStep { commands: vec![], done: true, failure: None, timings: Default::default(), plans: vec![] })
+//!         Ok(ExecuteStep { commands: vec![], done: true, failure: None, timings: Default::default(), plans: vec![], observe_next: false })
 //!     }
 //! }
 //!

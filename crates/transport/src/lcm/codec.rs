@@ -1289,7 +1289,9 @@ fn read_command(r: &mut Reader, field: &str) -> Result<Command, TransportError> 
 }
 
 /// `execute_result_t` has no field for the step's `plans` (a planner
-/// executor's per-segment statuses): they are not sent over LCM.
+/// executor's per-segment statuses) nor for `observe_next`: they are not
+/// sent over LCM (an executor that wants observations later in an episode
+/// describes `observe_every_step` there).
 fn execute_step(w: &mut Writer, s: &ExecuteStep) -> Result<(), TransportError> {
     w.i32(w.count("commands", s.commands.len())?);
     for (i, c) in s.commands.iter().enumerate() {
@@ -1320,5 +1322,6 @@ fn read_execute_step(r: &mut Reader) -> Result<ExecuteStep, TransportError> {
             execution_s,
         },
         plans: Vec::new(),
+        observe_next: false,
     })
 }

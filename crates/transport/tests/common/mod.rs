@@ -246,6 +246,7 @@ pub fn execute_result() -> ExecuteResult {
                 execution_s: 2.5,
             },
             plans: Vec::new(),
+            observe_next: false,
         },
     }
 }
@@ -275,6 +276,7 @@ pub fn samples() -> Vec<Message> {
                 failure: None,
                 timings: ExecutionTimings::default(),
                 plans: Vec::new(),
+                observe_next: false,
             },
         }
         .into(),
