@@ -483,9 +483,7 @@ impl Episode {
                 _ => false,
             }
     }
-}
 
-impl Episode {
     /// The gripper column of move `segment`'s rows when not carrying: the
     /// grasp's opening over the span before the close (`finger_span_m`
     /// set), else fully open.
