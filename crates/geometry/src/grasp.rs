@@ -1630,7 +1630,7 @@ fn principal_axis(
 
 /// The `q` quantile (0..=1) by nearest rank; reorders `values`, which must
 /// be non-empty and free of NaN.
-fn quantile(values: &mut [f64], q: f64) -> f64 {
+pub(crate) fn quantile(values: &mut [f64], q: f64) -> f64 {
     let k = ((values.len() - 1) as f64 * q).round() as usize;
     *values.select_nth_unstable_by(k, f64::total_cmp).1
 }

@@ -36,6 +36,7 @@ use glam::{DVec2, DVec3};
 use crate::camera::PosedCamera;
 use crate::depth::{DepthRange, DepthView};
 use crate::error::{GeometryError, Result};
+use crate::grasp::quantile;
 use crate::pixel::PixelPoint;
 
 /// Points more than this above the tool are the hand and the arm, metres.
@@ -167,12 +168,6 @@ pub fn held_object_centre(
         centre: DVec2::new(middle(&mut xs), middle(&mut ys)),
         points,
     }))
-}
-
-/// The `q` quantile of `values` (nearest rank), reordering them.
-fn quantile(values: &mut [f64], q: f64) -> f64 {
-    let k = ((values.len() - 1) as f64 * q).round() as usize;
-    *values.select_nth_unstable_by(k, f64::total_cmp).1
 }
 
 #[cfg(test)]
