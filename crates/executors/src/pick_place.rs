@@ -3,7 +3,7 @@
 //! heights at the grasp and at the release. Shared so that every planner
 //! executor puts the tool at the same places, whichever way it moves it.
 
-use glam::{DQuat, DVec3};
+use glam::{DQuat, DVec2, DVec3};
 use pvla_interface::{ExecuteRequest, GraspPose, SlotTarget};
 
 use crate::ExecutorError;
@@ -36,6 +36,9 @@ pub struct PickPlaceTargets {
     pub place_point: DVec3,
     /// Height of the support the object was picked from (the grasp's).
     pub support_z: f64,
+    /// The held object's footprint centre (x, y) the grasp measured, when
+    /// it carries one (then `place` is moved from `place_point` by it).
+    pub object_centre: Option<DVec2>,
     /// Height of the tool when the held object is released above `place`.
     pub release_z: f64,
     /// The grasp's jaw opening, metres.
@@ -99,6 +102,7 @@ impl PickPlaceTargets {
             place,
             place_point,
             support_z: grasp.support_z,
+            object_centre: grasp.object_centre.map(DVec2::from_array),
             release_z,
             opening_m: grasp.opening_m,
         })

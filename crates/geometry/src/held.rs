@@ -35,8 +35,9 @@ use glam::{DVec2, DVec3};
 
 use crate::camera::PosedCamera;
 use crate::depth::{DepthRange, DepthView};
-use crate::error::{GeometryError, Result};
+use crate::error::Result;
 use crate::grasp::quantile;
+use crate::lift::check_sizes;
 use crate::pixel::PixelPoint;
 
 /// Points more than this above the tool are the hand and the arm, metres.
@@ -113,16 +114,8 @@ pub fn held_object_centre(
     region: &HeldRegion,
     options: &HeldOptions,
 ) -> Result<Option<HeldObject>> {
-    for view in [before, now] {
-        if (view.width(), view.height()) != (camera.width(), camera.height()) {
-            return Err(GeometryError::DepthCameraSizeMismatch {
-                depth_width: view.width(),
-                depth_height: view.height(),
-                camera_width: camera.width(),
-                camera_height: camera.height(),
-            });
-        }
-    }
+    check_sizes(before, &camera.intrinsics)?;
+    check_sizes(now, &camera.intrinsics)?;
     let valid = |d: f64| options.depth_range.check(d).is_ok();
     let tool_xy = region.tool.truncate();
     let fingers_along = region.opening_m / 2.0 + FINGER_CLEARANCE_M;
@@ -173,6 +166,7 @@ pub fn held_object_centre(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::GeometryError;
     use crate::{PinholeCamera, RigidTransform};
 
     /// A camera 1 m above the robot's origin looking straight down (camera

@@ -976,13 +976,23 @@ impl Trainer {
         rng: &mut ChaCha8Rng,
         processed: &mut usize,
     ) -> Vec<&Sample> {
-        let samples: Vec<&Sample> = self.pools[index]
-            .iter()
-            .flat_map(|&i| &self.data[i].samples)
-            .collect();
-        let idx = draw(rng, samples.len(), self.cfg.batch_size);
+        let pool = &self.pools[index];
+        let total = pool.iter().map(|&i| self.data[i].samples.len()).sum();
+        let idx = draw(rng, total, self.cfg.batch_size);
         *processed += idx.len();
-        idx.into_iter().map(|i| samples[i]).collect()
+        // Index k of the pool is sample k of its sets laid end to end.
+        idx.into_iter()
+            .map(|mut k| {
+                for &i in pool {
+                    let samples = &self.data[i].samples;
+                    if k < samples.len() {
+                        return &samples[k];
+                    }
+                    k -= samples.len();
+                }
+                unreachable!("draw gives indices below the pool's total")
+            })
+            .collect()
     }
 
     /// One step's loss of stage `index`'s kind (and GRPO's reward statistics).

@@ -732,12 +732,8 @@ impl Executor for CartesianPlanner {
         }
         if request.step == 0 {
             let targets = PickPlaceTargets::from_request(NAME, request)?;
-            let centred = pvla_executors::pick_place::slot(NAME, request, "pick")?
-                .grasp
-                .as_ref()
-                .is_some_and(|g| g.object_centre.is_some());
-            let first_depth = match (self.cfg.held_object_radius_m, centred) {
-                (Some(_), true) => Some(
+            let first_depth = match (self.cfg.held_object_radius_m, targets.object_centre) {
+                (Some(_), Some(_)) => Some(
                     request
                         .observation
                         .as_ref()
