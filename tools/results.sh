@@ -92,9 +92,9 @@ run c_executor "$TMP/c_executor.toml"
 # the curobo-planner executor over Zenoh to the sidecar, here on its numpy
 # planner double (python3 with the sidecar's packages, as .ci/run installs
 # them). The same on curobo-metal is opt-in (a 5.6 GB environment):
-# plugins/curobo-bridge/check.sh --main, into docs/results/curobo_metal/.
+# plugins/executors/curobo-bridge/check.sh --main, into docs/results/curobo_metal/.
 "$P" robot export --out "$TMP/robot"
-python3 plugins/curobo-bridge/sidecar.py --robot "$TMP/robot/wx250s.yml" \
+python3 plugins/executors/curobo-bridge/sidecar.py --robot "$TMP/robot/wx250s.yml" \
     --listen tcp/127.0.0.1:7460 --backend double > "$TMP/sidecar.out" &
 SIDECAR=$!
 trap 'kill "$SIDECAR" 2>/dev/null || true; rm -rf "$TMP"' EXIT

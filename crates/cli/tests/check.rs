@@ -352,7 +352,7 @@ fn a_libero_world_without_its_venv_says_what_is_missing() {
     assert!(!out.status.success(), "{}", text(&out.stdout));
     assert!(
         stderr.contains(&format!("no LIBERO venv at {}", venv.display()))
-            && stderr.contains("plugins/libero-world/setup.sh"),
+            && stderr.contains("plugins/worlds/libero/setup.sh"),
         "{stderr}"
     );
     std::fs::write(
@@ -415,7 +415,7 @@ fn every_example_passes_check() {
             );
             continue;
         }
-        // The LIBERO pipelines need the venv plugins/libero-world/setup.sh
+        // The LIBERO pipelines need the venv plugins/worlds/libero/setup.sh
         // builds (2.2 GB, not in CI); without it `pvla check` says so.
         if stderr.contains("world `libero` cannot start: no LIBERO venv") {
             assert!(

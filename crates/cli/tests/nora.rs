@@ -1,10 +1,10 @@
 //! `pvla run` of `examples/nora15_widowx.toml` with the NORA sidecar
-//! (`plugins/nora/sidecar.py`, its **stub** model: no NORA-1.5 here)
+//! (`plugins/executors/nora/sidecar.py`, its **stub** model: no NORA-1.5 here)
 //! killed and restarted mid-run: every planned episode is recorded once, in
 //! order; those that met no sidecar are failures saying "unreachable"; the
 //! episodes before and after are ordinary stub episodes (12 policy calls of
 //! 5 rows, unnormalized here with the statistics fixture of
-//! `plugins/nora/tests/fixtures`). Needs python3 with eclipse-zenoh,
+//! `plugins/executors/nora/tests/fixtures`). Needs python3 with eclipse-zenoh,
 //! msgpack, numpy: SKIPPED loudly without, mandatory under CI=true.
 #![allow(clippy::unwrap_used)]
 
@@ -36,7 +36,7 @@ fn python_ready() -> bool {
 
 fn sidecar(endpoint: &str) -> Child {
     let mut child = Command::new("python3")
-        .arg(support::workspace_root().join("plugins/nora/sidecar.py"))
+        .arg(support::workspace_root().join("plugins/executors/nora/sidecar.py"))
         .args(["--stub", "--listen", endpoint])
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit())
@@ -61,7 +61,7 @@ fn a_killed_and_restarted_nora_sidecar_costs_episodes_not_the_run() {
     let out = dir.path().join("run");
     let log = out.join("episodes.jsonl");
     let example = support::workspace_root().join("examples/nora15_widowx.toml");
-    let stats = support::workspace_root().join("plugins/nora/tests/fixtures/norm_stats.json");
+    let stats = support::workspace_root().join("plugins/executors/nora/tests/fixtures/norm_stats.json");
     let pipeline = dir.path().join("nora.toml");
     let episodes = 10;
     std::fs::write(

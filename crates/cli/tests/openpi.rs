@@ -2,7 +2,7 @@
 //! reads PICK and PLACE, the built-in `openpi` executor drives the WidowX
 //! world through the real openpi protocol, against a **scripted test
 //! policy** served on loopback by this test (a stand-in for pi0.5, which
-//! this machine cannot run: `plugins/openpi/tests/support/scripted.rs`).
+//! this machine cannot run: `plugins/executors/openpi/tests/support/scripted.rs`).
 //! With each guidance mode; a server error on the first call is the first
 //! episode's recorded failure and the next episode runs; the records and
 //! the table carry the controller accounting. `handoff` runs against the
@@ -11,7 +11,7 @@
 
 // Shared with pvla-openpi's own tests, which use every scripted failure.
 #[allow(dead_code)]
-#[path = "../../../plugins/openpi/tests/support/scripted.rs"]
+#[path = "../../../plugins/executors/openpi/tests/support/scripted.rs"]
 mod scripted;
 #[path = "../../executors/tests/support/mod.rs"]
 mod support;

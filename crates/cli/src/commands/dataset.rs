@@ -1,6 +1,6 @@
 //! `pvla dataset generate`: labelled training scenes from a simulator: the
 //! embedded WidowX sim, or LIBERO's scenes through its venv
-//! (`plugins/libero-world/dataset.py`).
+//! (`plugins/worlds/libero/dataset.py`).
 
 use std::path::PathBuf;
 use std::process::ExitCode;

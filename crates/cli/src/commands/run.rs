@@ -39,7 +39,7 @@ pub struct Args {
     pub no_overlays: bool,
     /// Read every slot's image point from this JSON Lines file instead of
     /// the heads (no model is loaded): an oracle run with a world's ground
-    /// truth (plugins/libero-world/oracle.py writes one), or points computed
+    /// truth (plugins/worlds/libero/oracle.py writes one), or points computed
     /// elsewhere. Lift, grasp, executor and world are the pipeline's.
     #[arg(long)]
     pub targets: Option<PathBuf>,

@@ -11,7 +11,7 @@ import contextlib
 import os
 import sys
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "../../../../plugins/libero-world"))
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "../../../../plugins/worlds/libero"))
 import tasks  # noqa: E402
 from world import LiberoWorld, Settle  # noqa: E402
 

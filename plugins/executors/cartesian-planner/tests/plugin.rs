@@ -1,0 +1,42 @@
+//! The Cartesian planner built as a C ABI plugin
+//! (`libpvla_cartesian_planner.so`, `--features plugin`) passes the executor conformance suite
+//! and describes itself through the ABI as the built-in does.
+#![allow(clippy::unwrap_used)]
+
+#[path = "../../../../crates/executors/tests/support/mod.rs"]
+mod support;
+
+use pvla_cartesian_planner::CartesianPlanner;
+use pvla_executors::conformance::{self, Case, ConformanceOptions, PluginKind};
+use pvla_executors::{Executor, FromConfig, PluginExecutor};
+use pvla_interface::EpisodeSpec;
+use serde_json::json;
+
+#[test]
+fn the_cartesian_planner_plugin_passes_executor_conformance() {
+    let plugin = support::build_rust_plugin_with("pvla-cartesian-planner", &["plugin"]);
+    assert_eq!(
+        conformance::exported_kinds(&plugin).unwrap(),
+        [PluginKind::Executor]
+    );
+    // The conformance robot's tool points z down and x forward.
+    let config = json!({"approach_axis": [0, 0, 1], "closing_axis": [0, 1, 0]});
+    let options = ConformanceOptions {
+        plugin: plugin.clone(),
+        sha256: None,
+        config: config.clone(),
+        world_config: None,
+        failure_config: None,
+        episode: EpisodeSpec {
+            task: "conformance".into(),
+            episode: 0,
+            seed: None,
+        },
+    };
+    let report = conformance::run_suite(&options, |case| conformance::run_case(case, &options));
+    assert!(report.passed(), "\n{}", report.table());
+    assert_eq!(report.results.len(), Case::of(PluginKind::Executor).len());
+    let loaded = PluginExecutor::open(&plugin, None, &config).unwrap();
+    let builtin = CartesianPlanner::from_config(&config).unwrap();
+    assert_eq!(loaded.describe(), builtin.describe());
+}

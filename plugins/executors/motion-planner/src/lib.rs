@@ -1,0 +1,670 @@
+//! The built-in planner executor (`motion-planner`): a PICK grasp and a
+//! PLACE point become collision-aware joint trajectories for a WidowX 250s,
+//! planned with `pvla-motion`.
+//!
+//! It sees what a robot has: the slot targets (the PICK slot with the
+//! [`GraspPose`] the runner computed from perception), the robot's joint
+//! state, and a collision world whose source is named. Segments, one per
+//! `execute` call so that each is planned from the state the world reports:
+//! approach above the grasp, descend, close, lift, transfer above the place,
+//! lower, release, retreat. Free-space moves use
+//! `Planner::plan_to_pose`, straight vertical ones `plan_cartesian`. The
+//! obstacle being grasped is left out of the segments that must touch it,
+//! and the goal out of those that lower onto it: an obstacle is "the
+//! source" when the pinch point lies within [`SOURCE_MARGIN`] of its
+//! footprint, "the goal" when the place point lies within [`GOAL_MARGIN`]
+//! of it; no obstacle is recognised by name. A collision world built from
+//! depth also holds the robot itself (the camera sees the arm): obstacles
+//! the robot's collision model already penetrates at its starting joints
+//! are the robot and are dropped (a self filter, as depth-based planning
+//! stacks do with the robot model).
+//!
+//! The executor is written once against the [`planner::Planner`] protocol:
+//! `motion-planner` plans with `pvla-motion` in process
+//! ([`planner::InProcessPlanner`]); `curobo-planner` (feature `remote`)
+//! sends the same calls to the cuRobo sidecar of `plugins/executors/curobo-bridge`
+//! over Zenoh ([`remote::RemotePlanner`]). A planner that does not answer
+//! ends the episode as a planning failure naming it; the next episode asks
+//! again, so a restarted sidecar is used as soon as it is back.
+
+mod error;
+pub mod planner;
+#[cfg(feature = "remote")]
+pub mod remote;
+
+use glam::{DQuat, DVec3};
+use pvla_executors::pick_place::PickPlaceTargets;
+use pvla_executors::{BuiltinExecutor, Executor, ExecutorError, FromConfig};
+use pvla_interface::{
+    Command, CommandKind, ConsumedSlot, EpisodeSpec, ExecuteRequest, ExecuteStep, ExecutionTimings,
+    ExecutorDescription, ExecutorKind, Failure, FailureStage, GeometryKind, GripperAction,
+    GripperCommand, RobotState, SceneBox, SegmentPlan,
+};
+use pvla_motion::RobotModel;
+
+pub use error::PlannerError;
+use planner::{
+    GoalOrientation, InProcessPlanner, JointState, PathKind, PlanPoseRequest, Planner,
+    SetWorldRequest, ToolGoal, default_speeds,
+};
+
+/// Executor name in the built-in registry.
+pub const NAME: &str = "motion-planner";
+/// An obstacle whose footprint is this close (m, in xy) to the pinch point
+/// is the object being grasped.
+pub const SOURCE_MARGIN: f64 = 0.03;
+/// An obstacle whose footprint is this close (m, in xy) to the place point
+/// is the goal.
+pub const GOAL_MARGIN: f64 = 0.02;
+
+/// Settings from the pipeline's `[executor] config` table (the keys every
+/// planner executor shares).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlannerConfig {
+    /// Height of the approach and transfer poses above the grasp / release.
+    pub approach_height_m: f64,
+    /// Lift after closing.
+    pub lift_height_m: f64,
+    /// Fraction of the joint velocity limits used while carrying: a friction
+    /// grasp slips under the accelerations of a full-speed move.
+    pub carry_velocity_scale: f64,
+    /// Cartesian speed while carrying, m/s.
+    pub carry_cartesian_speed: f64,
+}
+
+impl Default for PlannerConfig {
+    fn default() -> PlannerConfig {
+        PlannerConfig {
+            approach_height_m: 0.08,
+            lift_height_m: 0.10,
+            carry_velocity_scale: 0.25,
+            carry_cartesian_speed: 0.06,
+        }
+    }
+}
+
+impl PlannerConfig {
+    /// The keys [`PlannerConfig::from_json`] reads.
+    pub const KEYS: [&str; 4] = [
+        "approach_height_m",
+        "lift_height_m",
+        "carry_velocity_scale",
+        "carry_cartesian_speed",
+    ];
+
+    /// Parse the config table; every key optional, unknown keys refused.
+    pub fn from_json(config: &serde_json::Value) -> Result<PlannerConfig, ExecutorError> {
+        PlannerConfig::from_json_for(NAME, config, &[])
+    }
+
+    /// Parse the config table of executor `name`, which reads `extra` keys
+    /// of its own (skipped here); others are refused.
+    pub fn from_json_for(
+        name: &str,
+        config: &serde_json::Value,
+        extra: &[&str],
+    ) -> Result<PlannerConfig, ExecutorError> {
+        let mut out = PlannerConfig::default();
+        let table = match config {
+            serde_json::Value::Null => return Ok(out),
+            serde_json::Value::Object(t) => t,
+            other => {
+                return Err(ExecutorError::InvalidConfig(format!(
+                    "{name} config must be a table, got {other}"
+                )));
+            }
+        };
+        for (key, value) in table {
+            let slot = match key.as_str() {
+                "approach_height_m" => &mut out.approach_height_m,
+                "lift_height_m" => &mut out.lift_height_m,
+                "carry_velocity_scale" => &mut out.carry_velocity_scale,
+                "carry_cartesian_speed" => &mut out.carry_cartesian_speed,
+                k if extra.contains(&k) => continue,
+                _ => {
+                    return Err(ExecutorError::InvalidConfig(format!(
+                        "unknown key `{key}` in {name} config (known: {})",
+                        PlannerConfig::KEYS
+                            .iter()
+                            .chain(extra)
+                            .copied()
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    )));
+                }
+            };
+            *slot = value
+                .as_f64()
+                .filter(|v| v.is_finite() && *v > 0.0)
+                .ok_or_else(|| {
+                    ExecutorError::InvalidConfig(format!(
+                        "{name} config `{key}` must be a positive number, got {value}"
+                    ))
+                })?;
+        }
+        if out.carry_velocity_scale > 1.0 {
+            return Err(ExecutorError::InvalidConfig(format!(
+                "{name} config `carry_velocity_scale` must be at most 1, got {}",
+                out.carry_velocity_scale
+            )));
+        }
+        Ok(out)
+    }
+}
+
+/// The segments of a pick-and-place, in order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Segment {
+    Approach,
+    Descend,
+    Close,
+    Lift,
+    Transfer,
+    Lower,
+    Release,
+    Retreat,
+}
+
+impl Segment {
+    const ORDER: [Segment; 8] = [
+        Segment::Approach,
+        Segment::Descend,
+        Segment::Close,
+        Segment::Lift,
+        Segment::Transfer,
+        Segment::Lower,
+        Segment::Release,
+        Segment::Retreat,
+    ];
+
+    fn name(self) -> &'static str {
+        match self {
+            Segment::Approach => "approach",
+            Segment::Descend => "descend",
+            Segment::Close => "close",
+            Segment::Lift => "lift",
+            Segment::Transfer => "transfer",
+            Segment::Lower => "lower",
+            Segment::Release => "release",
+            Segment::Retreat => "retreat",
+        }
+    }
+
+    /// Whether the object is in the gripper during the segment.
+    fn carrying(self) -> bool {
+        matches!(self, Segment::Lift | Segment::Transfer | Segment::Lower)
+    }
+}
+
+/// Where one pick-and-place goes, fixed at its first step from the slot
+/// targets, the PICK grasp and the collision world. Public so that other
+/// executors planning some of these segments (the `openpi` executor's
+/// `handoff` guidance) place them exactly as this executor does.
+#[derive(Debug, Clone)]
+pub struct PickPlace {
+    /// Grasp and release places, as every pick-and-place executor reads them.
+    pub targets: PickPlaceTargets,
+    /// The collision world less the robot itself.
+    pub obstacles: Vec<SceneBox>,
+    /// Indices into `obstacles` of the grasped object and of the goal.
+    pub source: Vec<usize>,
+    pub goal: Vec<usize>,
+}
+
+/// One episode: where it goes and how far it got.
+#[derive(Debug, Clone)]
+struct Episode {
+    at: PickPlace,
+    next: usize,
+    /// What the planner said for each planned segment.
+    planned: Vec<SegmentPlan>,
+}
+
+/// The status a segment records when the planner did not answer.
+pub const UNREACHABLE_STATUS: &str = "planner unreachable";
+
+/// The planner executor, on any [`Planner`].
+pub struct MotionPlanner {
+    name: String,
+    config: PlannerConfig,
+    /// The robot the executor reads joints of and filters out of the
+    /// collision world; the planner must plan the same joints.
+    model: RobotModel,
+    planner: Box<dyn Planner>,
+    /// Whether the planner has said it plans `model`'s joints.
+    planner_checked: bool,
+    episode: Option<Episode>,
+}
+
+impl MotionPlanner {
+    /// The built-in `motion-planner`: pvla-motion in this process.
+    pub fn new(config: PlannerConfig) -> Result<MotionPlanner, ExecutorError> {
+        let model = RobotModel::wx250s();
+        let planner = Box::new(InProcessPlanner::new(model.clone()));
+        MotionPlanner::with_planner(NAME, config, model, planner)
+    }
+
+    /// Executor `name` planning with `planner`, which must plan `model`'s
+    /// joints under its names (asked at the first episode).
+    pub fn with_planner(
+        name: &str,
+        config: PlannerConfig,
+        model: RobotModel,
+        planner: Box<dyn Planner>,
+    ) -> Result<MotionPlanner, ExecutorError> {
+        Ok(MotionPlanner {
+            name: name.to_string(),
+            config,
+            model,
+            planner,
+            planner_checked: false,
+            episode: None,
+        })
+    }
+
+    /// Asks the planner what it plans, once: a planner of other joints is a
+    /// config error; one that does not answer fails this episode.
+    fn check_planner(&mut self) -> Result<Option<Failure>, ExecutorError> {
+        if self.planner_checked {
+            return Ok(None);
+        }
+        let d = match self.planner.describe() {
+            Ok(d) => d,
+            Err(e @ PlannerError::Unreachable { .. }) => {
+                return Ok(Some(Failure {
+                    stage: FailureStage::Planning,
+                    reason: format!("describe: {e}"),
+                }));
+            }
+            Err(e) => {
+                return Err(ExecutorError::Internal {
+                    executor: self.name.clone(),
+                    message: e.to_string(),
+                });
+            }
+        };
+        if d.joint_names != self.model.joint_names() {
+            return Err(ExecutorError::InvalidConfig(format!(
+                "{}: planner `{}` plans joints {:?} of robot `{}`, this executor drives {:?} of `{}`",
+                self.name,
+                d.planner,
+                d.joint_names,
+                d.robot,
+                self.model.joint_names(),
+                self.model.name
+            )));
+        }
+        self.planner_checked = true;
+        Ok(None)
+    }
+
+    /// What the planner said for every segment planned so far this episode.
+    pub fn segment_plans(&self) -> &[SegmentPlan] {
+        self.episode.as_ref().map_or(&[], |e| &e.planned)
+    }
+
+    /// The command of the next segment, planned from `robot`.
+    fn next_command(
+        &mut self,
+        robot: &RobotState,
+    ) -> Result<(Segment, Result<Command, Failure>), ExecutorError> {
+        let joints = arm_joints(&self.name, &self.model, robot)?;
+        let episode = self.episode.as_mut().ok_or_else(|| {
+            ExecutorError::InvalidRequest(format!(
+                "{}: no episode started (send step 0 first)",
+                self.name
+            ))
+        })?;
+        let segment = *Segment::ORDER.get(episode.next).ok_or_else(|| {
+            ExecutorError::InvalidRequest(format!(
+                "{}: the episode's pick-and-place is done; reset for the next one",
+                self.name
+            ))
+        })?;
+        episode.next += 1;
+        let target = |xy: DVec3, z: f64| ToolGoal {
+            position: [xy.x, xy.y, z],
+            orientation: GoalOrientation::TopDown {
+                yaw: Some(episode.at.targets.yaw),
+            },
+        };
+        let (goal, straight, excluded): (ToolGoal, bool, Vec<usize>) = match segment {
+            Segment::Close | Segment::Release => {
+                let action = if segment == Segment::Close {
+                    GripperAction::Close
+                } else {
+                    GripperAction::Open
+                };
+                return Ok((
+                    segment,
+                    Ok(Command::Gripper(GripperCommand {
+                        action,
+                        force_limit_n: None,
+                        opening_m: None,
+                    })),
+                ));
+            }
+            Segment::Approach => (
+                target(
+                    episode.at.targets.pinch,
+                    episode.at.targets.grasp_z + self.config.approach_height_m,
+                ),
+                false,
+                Vec::new(),
+            ),
+            Segment::Descend => (
+                target(episode.at.targets.pinch, episode.at.targets.grasp_z),
+                true,
+                episode.at.source.clone(),
+            ),
+            Segment::Lift => (
+                target(
+                    episode.at.targets.pinch,
+                    episode.at.targets.grasp_z + self.config.lift_height_m,
+                ),
+                true,
+                episode.at.source.clone(),
+            ),
+            Segment::Transfer => (
+                target(
+                    episode.at.targets.place,
+                    episode.at.targets.release_z + self.config.approach_height_m,
+                ),
+                false,
+                episode.at.source.clone(),
+            ),
+            Segment::Lower | Segment::Retreat => {
+                let z = if segment == Segment::Lower {
+                    episode.at.targets.release_z
+                } else {
+                    episode.at.targets.release_z + self.config.approach_height_m
+                };
+                let mut ex = episode.at.source.clone();
+                ex.extend(&episode.at.goal);
+                (target(episode.at.targets.place, z), true, ex)
+            }
+        };
+        let boxes = episode.at.obstacles_without(&excluded);
+        let (velocity_scale, cartesian_speed) = if segment.carrying() {
+            (
+                self.config.carry_velocity_scale,
+                self.config.carry_cartesian_speed,
+            )
+        } else {
+            default_speeds()
+        };
+        let request = PlanPoseRequest {
+            start: JointState {
+                joint_names: self.model.joint_names(),
+                positions: joints,
+            },
+            goal,
+            path: if straight {
+                PathKind::StraightLine
+            } else {
+                PathKind::FreeSpace
+            },
+            velocity_scale,
+            cartesian_speed,
+        };
+        let name = &self.name;
+        let planned = self
+            .planner
+            .set_world(&SetWorldRequest { cuboids: boxes })
+            .and_then(|()| self.planner.plan_pose(&request));
+        let plan = match planned {
+            Ok(plan) => plan,
+            Err(e @ PlannerError::Unreachable { .. }) => {
+                episode.planned.push(SegmentPlan {
+                    segment: segment.name().to_string(),
+                    status: UNREACHABLE_STATUS.to_string(),
+                    solve_time_s: 0.0,
+                });
+                return Ok((
+                    segment,
+                    Err(Failure {
+                        stage: FailureStage::Planning,
+                        reason: format!("{}: {e}", segment.name()),
+                    }),
+                ));
+            }
+            Err(e @ PlannerError::InvalidRequest { .. }) => {
+                return Err(ExecutorError::InvalidRequest(format!(
+                    "{name}: planning `{}`: {e}",
+                    segment.name()
+                )));
+            }
+            Err(e) => {
+                return Err(ExecutorError::Internal {
+                    executor: name.clone(),
+                    message: format!("planning `{}`: {e}", segment.name()),
+                });
+            }
+        };
+        episode.planned.push(SegmentPlan {
+            segment: segment.name().to_string(),
+            status: plan.status.clone(),
+            solve_time_s: plan.solve_time_s,
+        });
+        match plan.trajectory {
+            Some(trajectory) if plan.status == planner::status::SUCCESS => {
+                Ok((segment, Ok(Command::JointTrajectory(trajectory))))
+            }
+            _ => Ok((
+                segment,
+                Err(Failure {
+                    stage: FailureStage::Planning,
+                    reason: format!("{}: {}", segment.name(), plan.status),
+                }),
+            )),
+        }
+    }
+}
+
+impl PickPlace {
+    /// Reads the PICK target with its grasp, the PLACE target and the
+    /// collision world of step 0 of `request`; `executor` names the caller
+    /// in errors, `model` is the robot whose joints the request reports.
+    pub fn from_request(
+        executor: &str,
+        model: &RobotModel,
+        request: &ExecuteRequest,
+    ) -> Result<PickPlace, ExecutorError> {
+        let t = PickPlaceTargets::from_request(executor, request)?;
+        let start = arm_joints(executor, model, &request.robot)?;
+        let obstacles = without_robot(executor, model, &start, &request.collision.obstacles)?;
+        let near = |p: DVec3, margin: f64| -> Vec<usize> {
+            obstacles
+                .iter()
+                .enumerate()
+                .filter(|(_, b)| footprint_distance(b, p) <= margin)
+                .map(|(i, _)| i)
+                .collect()
+        };
+        let source = near(t.pinch, SOURCE_MARGIN);
+        let goal = near(t.place, GOAL_MARGIN);
+        Ok(PickPlace {
+            targets: t,
+            source,
+            goal,
+            obstacles,
+        })
+    }
+
+    /// The obstacles less those at `excluded` (indices into `obstacles`).
+    pub fn obstacles_without(&self, excluded: &[usize]) -> Vec<SceneBox> {
+        self.obstacles
+            .iter()
+            .enumerate()
+            .filter(|(i, _)| !excluded.contains(i))
+            .map(|(_, b)| b.clone())
+            .collect()
+    }
+}
+
+/// `obstacles` less those the robot penetrates at `q` (it is seeing itself).
+fn without_robot(
+    executor: &str,
+    model: &RobotModel,
+    q: &[f64],
+    obstacles: &[SceneBox],
+) -> Result<Vec<SceneBox>, ExecutorError> {
+    let mut kept = Vec::with_capacity(obstacles.len());
+    for b in obstacles {
+        let oriented = pvla_motion::OrientedBox::try_from(b).map_err(|e| {
+            ExecutorError::InvalidRequest(format!("{}: collision world: {e}", executor))
+        })?;
+        let distance = model
+            .min_obstacle_distance(q, std::slice::from_ref(&oriented))
+            .map_err(|e| ExecutorError::Internal {
+                executor: executor.to_string(),
+                message: e.to_string(),
+            })?;
+        if distance >= 0.0 {
+            kept.push(b.clone());
+        }
+    }
+    Ok(kept)
+}
+
+/// The arm's joints of `robot`, in the model's order, found by name.
+pub fn arm_joints(
+    executor: &str,
+    model: &RobotModel,
+    robot: &RobotState,
+) -> Result<Vec<f64>, ExecutorError> {
+    if robot.joint_names.len() != robot.positions.len() {
+        return Err(ExecutorError::InvalidRequest(format!(
+            "{executor}: robot state has {} joint names and {} positions",
+            robot.joint_names.len(),
+            robot.positions.len()
+        )));
+    }
+    model
+        .joint_names()
+        .iter()
+        .map(|name| {
+            let i = robot
+                .joint_names
+                .iter()
+                .position(|n| n == name)
+                .ok_or_else(|| {
+                    ExecutorError::InvalidRequest(format!(
+                        "{executor}: robot state has no joint `{name}` (it has {:?}); this planner drives a wx250s",
+                        robot.joint_names
+                    ))
+                })?;
+            let v = robot.positions[i];
+            if v.is_finite() {
+                Ok(v)
+            } else {
+                Err(ExecutorError::InvalidRequest(format!(
+                    "{executor}: joint `{name}` position {v} is not finite"
+                )))
+            }
+        })
+        .collect()
+}
+
+/// Distance in xy from `p` to the footprint of box `b` (0 inside).
+fn footprint_distance(b: &SceneBox, p: DVec3) -> f64 {
+    let q = DQuat::from_array(b.orientation_xyzw).normalize();
+    let local = q.inverse() * (p - DVec3::from_array(b.center));
+    let dx = (local.x.abs() - b.half_extents[0]).max(0.0);
+    let dy = (local.y.abs() - b.half_extents[1]).max(0.0);
+    (dx * dx + dy * dy).sqrt()
+}
+
+impl Executor for MotionPlanner {
+    fn describe(&self) -> ExecutorDescription {
+        ExecutorDescription {
+            name: self.name.clone(),
+            version: env!("CARGO_PKG_VERSION").into(),
+            kind: ExecutorKind::Planner,
+            slots: vec![
+                ConsumedSlot {
+                    slot: "pick".into(),
+                    kind: GeometryKind::Point,
+                    grasp: true,
+                },
+                ConsumedSlot {
+                    slot: "place".into(),
+                    kind: GeometryKind::Point,
+                    grasp: false,
+                },
+            ],
+            commands: vec![CommandKind::JointTrajectory, CommandKind::Gripper],
+            observe_every_step: false,
+            capabilities: vec!["collision_aware".into()],
+        }
+    }
+
+    fn reset(&mut self, _episode: &EpisodeSpec) -> Result<(), ExecutorError> {
+        self.episode = None;
+        Ok(())
+    }
+
+    fn execute(&mut self, request: &ExecuteRequest) -> Result<ExecuteStep, ExecutorError> {
+        if request.step == 0 {
+            self.episode = Some(Episode {
+                at: PickPlace::from_request(&self.name, &self.model, request)?,
+                next: 0,
+                planned: Vec::new(),
+            });
+            if let Some(failure) = self.check_planner()? {
+                return Ok(ExecuteStep {
+                    commands: Vec::new(),
+                    done: true,
+                    failure: Some(failure),
+                    timings: ExecutionTimings::default(),
+                    plans: Vec::new(),
+                    observe_next: false,
+                });
+            }
+        }
+        let before = self.segment_plans().len();
+        let (segment, command) = self.next_command(&request.robot)?;
+        // What the planner said in this call: its status and solve time,
+        // for the run's table.
+        let plans = self.segment_plans()[before..].to_vec();
+        let timings = ExecutionTimings {
+            planning_s: plans.iter().map(|p| p.solve_time_s).sum(),
+            execution_s: 0.0,
+        };
+        Ok(match command {
+            Ok(command) => ExecuteStep {
+                commands: vec![command],
+                done: segment == Segment::Retreat,
+                failure: None,
+                timings,
+                plans,
+                observe_next: false,
+            },
+            Err(failure) => ExecuteStep {
+                commands: Vec::new(),
+                done: true,
+                failure: Some(failure),
+                timings,
+                plans,
+                observe_next: false,
+            },
+        })
+    }
+}
+
+fn create(config: &serde_json::Value) -> Result<Box<dyn Executor>, ExecutorError> {
+    Ok(Box::new(MotionPlanner::from_config(config)?))
+}
+
+inventory::submit!(BuiltinExecutor { name: NAME, create });
+
+impl FromConfig for MotionPlanner {
+    fn from_config(config: &serde_json::Value) -> Result<Self, ExecutorError> {
+        MotionPlanner::new(PlannerConfig::from_json(config)?)
+    }
+}
+
+// The cdylib is a C ABI executor plugin; behind `plugin` so that binaries
+// linking the rlib carry no exported symbols.
+#[cfg(feature = "plugin")]
+pvla_executors::export_executor!(MotionPlanner);
