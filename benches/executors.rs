@@ -11,8 +11,7 @@
 //! point on `place`), inside the workspace sphere, so every call succeeds.
 #![allow(clippy::unwrap_used)]
 
-#[path = "../crates/executors/tests/support/mod.rs"]
-mod support;
+use pvla_test_support as support;
 
 use std::hint::black_box;
 use std::net::TcpListener;
@@ -20,11 +19,10 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use pointing_vla::executors::conformance::valid_request;
-use pointing_vla::executors::remote::{
-    BlockingTransport, ExecutorServer, RemoteExecutor, TransportConfig,
-};
-use pointing_vla::executors::{Executor, ExecutorError, FromConfig, PluginExecutor};
+use pointing_vla::conformance::valid_request;
+use pointing_vla::execution::{ExecutionError, Executor, FromConfig};
+use pointing_vla::plugin_host::PluginExecutor;
+use pointing_vla::remote::{BlockingTransport, ExecutorServer, RemoteExecutor, TransportConfig};
 use pointing_vla::transport::ZenohConfig;
 use pvla_example_reachability::ReachabilityExecutor;
 
@@ -64,7 +62,7 @@ fn execute_overhead(c: &mut Criterion) {
         .find_map(
             |_| match RemoteExecutor::connect(client.clone(), &key, Duration::from_secs(2)) {
                 Ok(remote) => Some(remote),
-                Err(ExecutorError::Unreachable { .. }) => {
+                Err(ExecutionError::Unreachable { .. }) => {
                     std::thread::sleep(Duration::from_millis(25));
                     None
                 }

@@ -61,8 +61,8 @@ fn shipped(n: u32) -> Fixture {
     let cfg = model.config().clone();
     let dir = tempfile::tempdir().expect("tempdir");
     let size = (cfg.backbone.image_width, cfg.backbone.image_height);
-    let mix = pvla_widowx_sim::dataset::SceneMix::default();
-    pvla_widowx_sim::dataset::generate(dir.path(), n, 9, size, mix, 2, |_| {}).expect("scenes");
+    let mix = pvla_datagen::SceneMix::default();
+    pvla_datagen::generate(dir.path(), n, 9, size, mix, 2, |_| {}).expect("scenes");
     let data = Dataset::load(dir.path(), None, cfg.heads.waypoints).expect("load");
     Fixture {
         _dir: dir,

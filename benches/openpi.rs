@@ -14,20 +14,15 @@
 //! calls. Run: `cargo bench --bench openpi`.
 #![allow(clippy::unwrap_used)]
 
-#[path = "../crates/executors/tests/support/mod.rs"]
-mod support;
-
 use std::hint::black_box;
 use std::net::TcpListener;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use pointing_vla::executors::conformance::valid_request;
-use pointing_vla::executors::remote::{
-    BlockingTransport, ExecutorServer, RemoteExecutor, TransportConfig,
-};
-use pointing_vla::executors::{Executor, ExecutorError, FromConfig};
+use pointing_vla::conformance::valid_request;
+use pointing_vla::execution::{ExecutionError, Executor, FromConfig};
+use pointing_vla::remote::{BlockingTransport, ExecutorServer, RemoteExecutor, TransportConfig};
 use pointing_vla::transport::ZenohConfig;
 use pvla_example_reachability::ReachabilityExecutor;
 use pvla_interface::{CameraModel, Observation, RgbImage};
@@ -117,7 +112,7 @@ fn zenoh_executor() -> (
         .find_map(
             |_| match RemoteExecutor::connect(client.clone(), &key, Duration::from_secs(2)) {
                 Ok(remote) => Some(remote),
-                Err(ExecutorError::Unreachable { .. }) => {
+                Err(ExecutionError::Unreachable { .. }) => {
                     std::thread::sleep(Duration::from_millis(25));
                     None
                 }

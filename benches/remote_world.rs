@@ -9,12 +9,12 @@
 use std::time::Duration;
 
 use criterion::Criterion;
-use pvla_executors::remote::{BlockingTransport, RemoteWorld, TransportConfig, serve_world};
-use pvla_executors::{ExecutorError, World};
+use pvla_execution::{ExecutionError, World};
 use pvla_interface::{
     ApplyReport, CameraModel, Command, CommandKind, DepthImage, EndEffectorDeltas, EpisodeSpec,
     Evaluation, Observation, RgbImage, RobotState, WorldDescription,
 };
+use pvla_remote::{BlockingTransport, RemoteWorld, TransportConfig, serve_world};
 use pvla_transport::{Backend, ZenohConfig};
 
 const W: u32 = 640;
@@ -81,20 +81,20 @@ impl World for Still {
             capabilities: vec![],
         }
     }
-    fn reset(&mut self, _: &EpisodeSpec) -> Result<Observation, ExecutorError> {
+    fn reset(&mut self, _: &EpisodeSpec) -> Result<Observation, ExecutionError> {
         Ok(self.observation.clone())
     }
-    fn observe(&mut self) -> Result<Observation, ExecutorError> {
+    fn observe(&mut self) -> Result<Observation, ExecutionError> {
         Ok(self.observation.clone())
     }
-    fn apply(&mut self, _: &Command) -> Result<ApplyReport, ExecutorError> {
+    fn apply(&mut self, _: &Command) -> Result<ApplyReport, ExecutionError> {
         Ok(ApplyReport {
             robot: self.observation.robot.clone(),
             time_s: 0.2,
             episode_over: false,
         })
     }
-    fn evaluate(&mut self) -> Result<Evaluation, ExecutorError> {
+    fn evaluate(&mut self) -> Result<Evaluation, ExecutionError> {
         Ok(Evaluation {
             success: true,
             failure: None,

@@ -78,7 +78,7 @@ run cartesian examples/bridge_widowx_cartesian.toml
 
 # The pure C executor (examples/c-plugin/cartesian_pick_place.c) against the
 # widowx-sim world, on the main contract.
-cc -std=c11 -O2 -shared -fPIC -I crates/executors/include \
+cc -std=c11 -O2 -shared -fPIC -I crates/execution/include \
     examples/c-plugin/cartesian_pick_place.c -o "$TMP/libcartesian.so" -lm
 cat > "$TMP/c_executor.toml" <<TOML
 extends = "$PWD/examples/bridge_widowx.toml"

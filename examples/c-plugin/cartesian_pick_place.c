@@ -26,7 +26,7 @@
  *   closing axis is (-sin yaw, cos yaw, 0). A parallel gripper is
  *   symmetric: yaw errors are taken modulo pi.
  *
- * Build:  cc -std=c11 -O2 -shared -fPIC -I crates/executors/include \
+ * Build:  cc -std=c11 -O2 -shared -fPIC -I crates/execution/include \
  *            examples/c-plugin/cartesian_pick_place.c -o libcartesian_pick_place.so -lm
  * Check:  pvla plugin check libcartesian_pick_place.so --config '{}'
  *

@@ -8,7 +8,7 @@
  * is {"center": [x, y, z], "radius": r} (robot frame, metres), parsed here
  * with a small strict JSON reader so that the plugin needs nothing but libc.
  *
- * Build:  cc -std=c11 -O2 -shared -fPIC -I crates/executors/include \
+ * Build:  cc -std=c11 -O2 -shared -fPIC -I crates/execution/include \
  *            examples/c-plugin/reachability.c -o libreachability.so -lm
  * Check:  pvla plugin check libreachability.so \
  *            --config '{"center": [0.3, 0.0, 0.1], "radius": 0.5}'

@@ -95,7 +95,7 @@ fn init_logging(verbose: u8, serving: bool) {
     use tracing_subscriber::EnvFilter;
     let default = match (verbose, serving) {
         (0, false) => "warn,zenoh=error",
-        (0, true) => "warn,zenoh=error,pvla_executors::remote=info",
+        (0, true) => "warn,zenoh=error,pvla_remote=info",
         (1, _) => "info,zenoh=warn",
         (2, _) => "debug,zenoh=info",
         _ => "trace",

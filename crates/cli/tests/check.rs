@@ -9,8 +9,7 @@
 //! those of the expectation.
 #![allow(clippy::unwrap_used)]
 
-#[path = "../../executors/tests/support/mod.rs"]
-mod support;
+use pvla_test_support as support;
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -152,21 +151,18 @@ fn plugins_that_cannot_be_loaded_are_refused() {
     let dir = tempfile::tempdir().unwrap();
     for (source, reason) in [
         (
-            "crates/executors/tests/plugins/missing_vtable.c",
+            "crates/test-support/plugins/missing_vtable.c",
             "does not export `pvla_executor_vtable`",
         ),
         (
-            "crates/executors/tests/plugins/wrong_abi.c",
+            "crates/test-support/plugins/wrong_abi.c",
             "executor ABI version",
         ),
         (
-            "crates/executors/tests/plugins/null_entry.c",
+            "crates/test-support/plugins/null_entry.c",
             "vtable entry `reset` is NULL",
         ),
-        (
-            "crates/executors/tests/plugins/crashes_in_create.c",
-            "signal",
-        ),
+        ("crates/test-support/plugins/crashes_in_create.c", "signal"),
     ] {
         let plugin = support::compile_c_plugin(source);
         let pipeline = plugin_pipeline(dir.path(), &plugin, None);

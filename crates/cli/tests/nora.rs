@@ -9,8 +9,7 @@
 #![allow(clippy::unwrap_used)]
 
 mod served;
-#[path = "../../executors/tests/support/mod.rs"]
-mod support;
+use pvla_test_support as support;
 
 use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
@@ -61,7 +60,8 @@ fn a_killed_and_restarted_nora_sidecar_costs_episodes_not_the_run() {
     let out = dir.path().join("run");
     let log = out.join("episodes.jsonl");
     let example = support::workspace_root().join("examples/nora15_widowx.toml");
-    let stats = support::workspace_root().join("plugins/executors/nora/tests/fixtures/norm_stats.json");
+    let stats =
+        support::workspace_root().join("plugins/executors/nora/tests/fixtures/norm_stats.json");
     let pipeline = dir.path().join("nora.toml");
     let episodes = 10;
     std::fs::write(

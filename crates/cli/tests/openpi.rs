@@ -13,14 +13,13 @@
 #[allow(dead_code)]
 #[path = "../../../plugins/executors/openpi/tests/support/scripted.rs"]
 mod scripted;
-#[path = "../../executors/tests/support/mod.rs"]
-mod support;
+use pvla_test_support as support;
 
 use std::collections::BTreeMap;
 use std::path::Path;
 use std::process::Command;
 
-use pvla_executors::World;
+use pvla_execution::World;
 use pvla_interface::EpisodeSpec;
 use pvla_openpi::server::PolicyServer;
 use pvla_widowx_sim::world::{SimConfig, WidowXWorld};

@@ -4,8 +4,7 @@
 #![allow(clippy::unwrap_used)]
 
 mod served;
-#[path = "../../executors/tests/support/mod.rs"]
-mod support;
+use pvla_test_support as support;
 
 use std::path::Path;
 use std::process::{Command, Output};
@@ -78,7 +77,7 @@ fn the_rust_plugin_passes_plugin_check() {
 
 #[test]
 fn a_crashing_plugin_is_reported_and_the_checker_survives() {
-    let plugin = support::compile_c_plugin("crates/executors/tests/plugins/crashes_in_execute.c");
+    let plugin = support::compile_c_plugin("crates/test-support/plugins/crashes_in_execute.c");
     let output = pvla(&["plugin", "check", plugin.to_str().unwrap()]);
     let table = stdout(&output);
     assert_eq!(output.status.code(), Some(1), "{table}");
@@ -101,7 +100,7 @@ fn a_crashing_plugin_is_reported_and_the_checker_survives() {
 /// swallowed by a handler of the runtime and the call does not pass.
 #[test]
 fn a_raised_sigsegv_fails_its_case() {
-    let plugin = support::compile_c_plugin("crates/executors/tests/plugins/raises_sigsegv.c");
+    let plugin = support::compile_c_plugin("crates/test-support/plugins/raises_sigsegv.c");
     let output = pvla(&["plugin", "check", plugin.to_str().unwrap()]);
     let table = stdout(&output);
     assert_eq!(output.status.code(), Some(1), "{table}");
@@ -114,7 +113,7 @@ fn a_raised_sigsegv_fails_its_case() {
 
 #[test]
 fn a_hanging_plugin_is_killed_and_reported() {
-    let plugin = support::compile_c_plugin("crates/executors/tests/plugins/hangs_in_execute.c");
+    let plugin = support::compile_c_plugin("crates/test-support/plugins/hangs_in_execute.c");
     let output = pvla(&[
         "plugin",
         "check",
@@ -133,7 +132,7 @@ fn a_hanging_plugin_is_killed_and_reported() {
 
 #[test]
 fn a_wrong_abi_version_fails_the_check_with_both_versions() {
-    let plugin = support::compile_c_plugin("crates/executors/tests/plugins/wrong_abi.c");
+    let plugin = support::compile_c_plugin("crates/test-support/plugins/wrong_abi.c");
     let output = pvla(&["plugin", "check", plugin.to_str().unwrap()]);
     let table = stdout(&output);
     assert_eq!(output.status.code(), Some(1), "{table}");
@@ -142,7 +141,7 @@ fn a_wrong_abi_version_fails_the_check_with_both_versions() {
         abi.contains("version 1")
             && abi.contains(&format!(
                 "version {}",
-                pvla_executors::abi::PVLA_EXECUTOR_ABI_VERSION
+                pvla_execution::abi::PVLA_EXECUTOR_ABI_VERSION
             )),
         "{table}"
     );
@@ -229,7 +228,7 @@ fn sha256sum(path: &Path) -> String {
 /// name and the check stops with a failure.
 #[test]
 fn in_process_honours_the_timeout() {
-    let plugin = support::compile_c_plugin("crates/executors/tests/plugins/hangs_in_execute.c");
+    let plugin = support::compile_c_plugin("crates/test-support/plugins/hangs_in_execute.c");
     let output = pvla(&[
         "plugin",
         "check",
@@ -249,7 +248,7 @@ fn in_process_honours_the_timeout() {
 /// An in-process crash leaves the name of the case that crashed.
 #[test]
 fn an_in_process_crash_names_its_case() {
-    let plugin = support::compile_c_plugin("crates/executors/tests/plugins/crashes_in_execute.c");
+    let plugin = support::compile_c_plugin("crates/test-support/plugins/crashes_in_execute.c");
     let output = pvla(&["plugin", "check", plugin.to_str().unwrap(), "--in-process"]);
     assert!(!output.status.success());
     let stderr = String::from_utf8_lossy(&output.stderr);
@@ -262,7 +261,7 @@ fn an_in_process_crash_names_its_case() {
 /// A malformed `--sha256` is a usage error, not a table of failures.
 #[test]
 fn a_malformed_sha256_is_a_usage_error() {
-    let plugin = support::compile_c_plugin("crates/executors/tests/plugins/crashes_in_execute.c");
+    let plugin = support::compile_c_plugin("crates/test-support/plugins/crashes_in_execute.c");
     let output = pvla(&[
         "plugin",
         "check",

@@ -8,8 +8,7 @@
 #![allow(clippy::unwrap_used)]
 
 mod served;
-#[path = "../../executors/tests/support/mod.rs"]
-mod support;
+use pvla_test_support as support;
 
 use std::process::Stdio;
 

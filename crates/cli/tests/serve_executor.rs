@@ -6,8 +6,7 @@
 //! succeeds with the same client.
 #![allow(clippy::unwrap_used)]
 
-#[path = "../../executors/tests/support/mod.rs"]
-mod support;
+use pvla_test_support as support;
 
 use std::io::{BufRead, BufReader};
 use std::net::TcpListener;
@@ -16,12 +15,10 @@ use std::process::{Child, Command, Stdio};
 use std::sync::Arc;
 use std::time::Duration;
 
+use pvla_conformance::valid_request;
 use pvla_contracts::FailureStage;
-use pvla_executors::conformance::valid_request;
-use pvla_executors::remote::{
-    BlockingTransport, RemoteExecutor, TransportConfig, unreachable_outcome,
-};
-use pvla_executors::{Executor, ExecutorError};
+use pvla_execution::{ExecutionError, Executor};
+use pvla_remote::{BlockingTransport, RemoteExecutor, TransportConfig, unreachable_outcome};
 use pvla_transport::ZenohConfig;
 
 const WORKSPACE_CONFIG: &str = r#"{"center": [0.3, 0.0, 0.1], "radius": 0.5}"#;
@@ -108,7 +105,9 @@ fn wait_reachable(remote: &RemoteExecutor) -> String {
     for _ in 0..400 {
         match remote.fetch_description() {
             Ok(description) => return description.name,
-            Err(ExecutorError::Unreachable { .. }) => std::thread::sleep(Duration::from_millis(25)),
+            Err(ExecutionError::Unreachable { .. }) => {
+                std::thread::sleep(Duration::from_millis(25))
+            }
             Err(other) => panic!("unexpected error while waiting for the server: {other}"),
         }
     }
@@ -130,7 +129,7 @@ fn client(listen: &str) -> Arc<BlockingTransport> {
 #[test]
 fn a_killed_server_is_unreachable_and_a_restarted_one_serves_the_next_request() {
     let reachability = support::compile_c_plugin("examples/c-plugin/reachability.c");
-    let hangs = support::compile_c_plugin("crates/executors/tests/plugins/hangs_in_execute.c");
+    let hangs = support::compile_c_plugin("crates/test-support/plugins/hangs_in_execute.c");
     let key = format!("pvla/executor/reach{}", std::process::id());
     let client_endpoint = free_endpoint();
     let transport = client(&client_endpoint);
@@ -140,7 +139,9 @@ fn a_killed_server_is_unreachable_and_a_restarted_one_serves_the_next_request() 
     let mut remote = loop {
         match RemoteExecutor::connect(transport.clone(), &key, Duration::from_secs(3)) {
             Ok(remote) => break remote,
-            Err(ExecutorError::Unreachable { .. }) => std::thread::sleep(Duration::from_millis(25)),
+            Err(ExecutionError::Unreachable { .. }) => {
+                std::thread::sleep(Duration::from_millis(25))
+            }
             Err(other) => panic!("connect: {other}"),
         }
     };
@@ -152,7 +153,7 @@ fn a_killed_server_is_unreachable_and_a_restarted_one_serves_the_next_request() 
     missing_place.targets.retain(|t| t.slot != "place");
     let err = remote.execute(&missing_place).unwrap_err();
     assert!(
-        matches!(&err, ExecutorError::Remote { message, .. } if message.contains("place")),
+        matches!(&err, ExecutionError::Remote { message, .. } if message.contains("place")),
         "{err}"
     );
     // The server survived its executor's error.
@@ -174,7 +175,7 @@ fn a_killed_server_is_unreachable_and_a_restarted_one_serves_the_next_request() 
     let (mut remote, result) = caller.join().unwrap();
     let err = result.unwrap_err();
     assert!(
-        matches!(&err, ExecutorError::Unreachable { key: k, .. } if k == &format!("{key}/execute")),
+        matches!(&err, ExecutionError::Unreachable { key: k, .. } if k == &format!("{key}/execute")),
         "{err}"
     );
     let recorded = unreachable_outcome(&err).expect("unreachable maps to an outcome");

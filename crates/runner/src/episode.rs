@@ -8,12 +8,8 @@ use pvla_contracts::{
     ExecuteOutcome, ExecutorDescription, Failure, FailureStage, GraspPose, GraspSource,
     Observation, Pipeline, QueryValues, ReleaseOver, SceneBox, SlotLift, SlotTarget,
 };
-use pvla_executors::remote::{
-    RemoteExecutor, RemoteWorld, UNREACHABLE_REASON, WORLD_UNREACHABLE_REASON, unreachable_outcome,
-};
-use pvla_executors::{
-    DriveLimits, Executor, ExecutorError, PluginExecutor, PluginWorld, World, create_builtin,
-    create_builtin_world, drive,
+use pvla_execution::{
+    DriveLimits, ExecutionError, Executor, World, create_builtin, create_builtin_world, drive,
 };
 use pvla_geometry::boundary::{
     PlaceLift, collision_from_observation, grasp_from_observation, place_from_observation,
@@ -24,6 +20,11 @@ use pvla_geometry::{
     footprint_top_centre, lift_pixel,
 };
 use pvla_interface::{CameraModel, WorldDescription};
+use pvla_plugin_host::{PluginExecutor, PluginWorld};
+use pvla_remote::{
+    RemoteExecutor, RemoteWorld, UNREACHABLE_REASON, WORLD_UNREACHABLE_REASON, unreachable_outcome,
+};
+use pvla_transport::{Backend, LcmConfig, TransportConfig, ZenohConfig};
 
 use crate::perception::{Perception, Reading};
 use crate::plan::PlannedEpisode;
@@ -37,8 +38,8 @@ pub fn open_executor(pipeline: &Pipeline) -> Result<Box<dyn Executor>> {
     match &pipeline.executor.source {
         ComponentSource::Builtin { name } => {
             create_builtin(&name.value, config).map_err(|e| match e {
-                ExecutorError::UnknownExecutor { .. } => {
-                    let hint = if pvla_executors::builtin_world_names().contains(&name.value.as_str()) {
+                ExecutionError::UnknownExecutor { .. } => {
+                    let hint = if pvla_execution::builtin_world_names().contains(&name.value.as_str()) {
                         format!(" (`{}` is a world: name it in [world], and an executor such as `motion-planner` here)", name.value)
                     } else {
                         String::new()
@@ -53,11 +54,76 @@ pub fn open_executor(pipeline: &Pipeline) -> Result<Box<dyn Executor>> {
             sha256.as_ref().map(|s| s.value.as_str()),
             config,
         )?)),
-        ComponentSource::Remote { .. } => Ok(Box::new(RemoteExecutor::from_pipeline(
-            &pipeline.executor,
-            &pipeline.transport,
-        )?)),
+        ComponentSource::Remote { .. } => Ok(Box::new(open_remote_executor(pipeline)?)),
     }
+}
+
+/// The transport settings of a pipeline's checked `[transport]` table;
+/// `None` for `kind = "local"`, where nothing crosses a process boundary.
+/// Multicast scouting is always off for pipelines.
+pub fn transport_config(transport: &pvla_contracts::Transport) -> Option<TransportConfig> {
+    match transport {
+        pvla_contracts::Transport::Local => None,
+        pvla_contracts::Transport::Zenoh {
+            listen,
+            connect,
+            config_file,
+        } => Some(TransportConfig {
+            kind: Backend::Zenoh,
+            zenoh: ZenohConfig {
+                listen: listen.clone(),
+                connect: connect.clone(),
+                config_file: config_file.as_ref().map(|p| p.value.clone()),
+                multicast_scouting: false,
+            },
+            lcm: LcmConfig::default(),
+        }),
+        pvla_contracts::Transport::Lcm { url } => Some(TransportConfig {
+            kind: Backend::Lcm,
+            zenoh: ZenohConfig::default(),
+            lcm: LcmConfig {
+                url: url.value.clone(),
+            },
+        }),
+    }
+}
+
+/// The transport a remote component `what` (`executor \`key\``) reaches
+/// over: the pipeline's, which must not be local.
+fn remote_transport(pipeline: &Pipeline, what: &str) -> Result<TransportConfig> {
+    transport_config(&pipeline.transport).ok_or_else(|| {
+        ExecutionError::InvalidConfig(format!(
+            "remote {what} needs a transport, but [transport] is local"
+        ))
+        .into()
+    })
+}
+
+/// The remote executor a pipeline's `[executor]` and `[transport]` name.
+/// The executor's `config` belongs to the serving process (`pvla
+/// serve-executor --config`), so a pipeline that gives one for a remote
+/// executor is refused rather than ignored.
+pub fn open_remote_executor(pipeline: &Pipeline) -> Result<RemoteExecutor> {
+    let executor = &pipeline.executor;
+    let ComponentSource::Remote { key, timeout_ms } = &executor.source else {
+        return Err(ExecutionError::InvalidConfig(
+            "[executor] does not name a `remote` executor".to_string(),
+        )
+        .into());
+    };
+    if executor.config.as_object().is_some_and(|c| !c.is_empty()) {
+        return Err(ExecutionError::InvalidConfig(format!(
+            "[executor] config {} is for the process serving `{}`: pass it to `pvla serve-executor --config`",
+            executor.config, key.value
+        ))
+        .into());
+    }
+    let settings = remote_transport(pipeline, &format!("executor `{}`", key.value))?;
+    Ok(RemoteExecutor::open(
+        &key.value,
+        &settings,
+        Duration::from_millis(*timeout_ms),
+    )?)
 }
 
 /// Construct the pipeline's world: built in, a plugin, or remote.
@@ -66,7 +132,7 @@ pub fn open_world(pipeline: &Pipeline) -> Result<Box<dyn World>> {
     match &pipeline.world.source {
         ComponentSource::Builtin { name } => {
             create_builtin_world(&name.value, config).map_err(|e| match e {
-                ExecutorError::UnknownWorld { .. } => {
+                ExecutionError::UnknownWorld { .. } => {
                     ContractsError::at(&name.at, e.to_string()).into()
                 }
                 other => other.into(),
@@ -77,11 +143,14 @@ pub fn open_world(pipeline: &Pipeline) -> Result<Box<dyn World>> {
             sha256.as_ref().map(|s| s.value.as_str()),
             config,
         )?)),
-        ComponentSource::Remote { key, timeout_ms } => Ok(Box::new(RemoteWorld::from_pipeline(
-            &key.value,
-            &pipeline.transport,
-            std::time::Duration::from_millis(*timeout_ms),
-        )?)),
+        ComponentSource::Remote { key, timeout_ms } => {
+            let settings = remote_transport(pipeline, &format!("world `{}`", key.value))?;
+            Ok(Box::new(RemoteWorld::connect(
+                &key.value,
+                &settings,
+                Duration::from_millis(*timeout_ms),
+            )?))
+        }
     }
 }
 
@@ -376,7 +445,7 @@ impl<'a> EpisodeRunner<'a> {
         spec: &pvla_contracts::EpisodeSpec,
         targets: Vec<SlotTarget>,
         observation: &Observation,
-    ) -> std::result::Result<pvla_executors::DriveReport, ExecutorError> {
+    ) -> std::result::Result<pvla_execution::DriveReport, ExecutionError> {
         let collision = match self.pipeline.executor.collision {
             CollisionSource::Simulator => CollisionWorld {
                 source: CollisionSource::Simulator,
@@ -386,7 +455,7 @@ impl<'a> EpisodeRunner<'a> {
                 source: CollisionSource::Depth,
                 obstacles: self
                     .depth_obstacles(observation)
-                    .map_err(ExecutorError::InvalidRequest)?,
+                    .map_err(ExecutionError::InvalidRequest)?,
             },
             CollisionSource::None => CollisionWorld::empty(),
         };
@@ -547,7 +616,7 @@ fn camera_for(
 
 /// The outcome recorded for an executor or world call that failed during
 /// execution: the remote proxy's "unreachable", or the error text.
-fn failed_call(error: &ExecutorError) -> ExecuteOutcome {
+fn failed_call(error: &ExecutionError) -> ExecuteOutcome {
     if let Some(outcome) = unreachable_outcome(error) {
         return outcome;
     }
@@ -760,4 +829,24 @@ pub fn check_camera(pipeline: &Pipeline, seen: &CameraModel) -> Result<()> {
         k.cx(),
         k.cy(),
     )))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_pipeline_transport_maps_to_settings() {
+        assert_eq!(transport_config(&pvla_contracts::Transport::Local), None);
+        let zenoh = pvla_contracts::Transport::Zenoh {
+            listen: vec!["tcp/127.0.0.1:7447".into()],
+            connect: vec!["tcp/10.0.0.2:7447".into()],
+            config_file: None,
+        };
+        let settings = transport_config(&zenoh).unwrap();
+        assert_eq!(settings.kind, Backend::Zenoh);
+        assert_eq!(settings.zenoh.listen, ["tcp/127.0.0.1:7447"]);
+        assert_eq!(settings.zenoh.connect, ["tcp/10.0.0.2:7447"]);
+        assert!(!settings.zenoh.multicast_scouting);
+    }
 }

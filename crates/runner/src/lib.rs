@@ -50,7 +50,7 @@ pub enum RunnerError {
     Grounding(#[from] pvla_grounding::GroundingError),
     /// The executor refused a call that is not an episode outcome.
     #[error("executor: {0}")]
-    Executor(#[from] pvla_executors::ExecutorError),
+    Executor(#[from] pvla_execution::ExecutionError),
     /// A pipeline head that does not fit the model it is read from.
     #[error("[heads.{head}]: {message}")]
     Head { head: String, message: String },

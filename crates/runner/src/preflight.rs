@@ -13,7 +13,7 @@
 //! reachable, not checked" and checks everything else.
 
 use pvla_contracts::{ComponentSource, ContractsError, Location, Pipeline};
-use pvla_executors::{Executor, ExecutorError, World};
+use pvla_execution::{ExecutionError, Executor, World};
 use pvla_grounding::readout::BackboneInfo;
 use pvla_interface::{ExecutorDescription, WorldDescription};
 
@@ -165,7 +165,13 @@ fn at_source(source: &ComponentSource, e: RunnerError) -> RunnerError {
         // A file that is not the pinned one is a disagreement with the pin.
         ComponentSource::Plugin {
             sha256: Some(pin), ..
-        } if matches!(e, RunnerError::Executor(ExecutorError::HashMismatch { .. })) => &pin.at,
+        } if matches!(
+            e,
+            RunnerError::Executor(ExecutionError::HashMismatch { .. })
+        ) =>
+        {
+            &pin.at
+        }
         ComponentSource::Plugin { path, .. } => &path.at,
         ComponentSource::Remote { key, .. } => &key.at,
     };
@@ -183,7 +189,7 @@ fn located(at: &Location, e: &RunnerError) -> RunnerError {
 fn reach<T>(opened: Result<T>) -> Result<Reached<T>> {
     match opened {
         Ok(d) => Ok(Reached::Described(d)),
-        Err(RunnerError::Executor(e @ ExecutorError::Unreachable { .. })) => {
+        Err(RunnerError::Executor(e @ ExecutionError::Unreachable { .. })) => {
             Ok(Reached::NotReachable(e.to_string()))
         }
         Err(e) => Err(e),

@@ -5,7 +5,7 @@ use std::collections::BTreeMap;
 use std::fmt;
 
 use pvla_contracts::{FailureStage, SegmentPlan};
-use pvla_executors::remote::{UNREACHABLE_REASON, WORLD_UNREACHABLE_REASON};
+use pvla_remote::{UNREACHABLE_REASON, WORLD_UNREACHABLE_REASON};
 use serde::{Deserialize, Serialize};
 
 use crate::record::EpisodeRecord;

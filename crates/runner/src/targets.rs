@@ -84,6 +84,13 @@ impl RecordedTargets {
     /// error naming the line.
     pub fn load(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).map_err(|e| RunnerError::io(path, e))?;
+        Self::parse(path, &text)
+    }
+
+    /// Read a targets file's `text`, as [`RecordedTargets::load`] reads a
+    /// file; `path` is what errors and records name (a program that made
+    /// the lines itself, such as a world's oracle in a test, names its own).
+    pub fn parse(path: &Path, text: &str) -> Result<Self> {
         let mut episodes = BTreeMap::new();
         let error = |line: usize, message: String| RunnerError::Log {
             path: path.to_path_buf(),

@@ -3,10 +3,10 @@
 //! heads are trained and scored on.
 #![allow(clippy::unwrap_used)]
 
+use pvla_datagen::{SceneMix, TRACE_POINTS, generate};
 use pvla_grounding::metrics::point_in_mask;
 use pvla_training::dataset::CandidateRole;
 use pvla_training::dataset::Dataset;
-use pvla_widowx_sim::dataset::{SceneMix, TRACE_POINTS, generate};
 
 #[test]
 fn the_simulator_writes_what_training_reads() {

@@ -19,7 +19,7 @@ pub mod world;
 
 use std::time::Instant;
 
-use pvla_executors::{Executor, ExecutorError, FromConfig, validate_request};
+use pvla_execution::{ExecutionError, Executor, FromConfig, validate_request};
 use pvla_interface::{
     ConsumedSlot, EpisodeSpec, ExecuteRequest, ExecuteStep, ExecutionTimings, ExecutorDescription,
     ExecutorKind, Failure, FailureStage, GeometryKind, SlotTarget,
@@ -47,17 +47,17 @@ pub struct ReachabilityExecutor {
 }
 
 impl ReachabilityExecutor {
-    pub fn new(config: ReachabilityConfig) -> Result<Self, ExecutorError> {
+    pub fn new(config: ReachabilityConfig) -> Result<Self, ExecutionError> {
         if let Some((i, v)) = config
             .center
             .iter()
             .enumerate()
             .find(|(_, v)| !v.is_finite())
         {
-            return Err(ExecutorError::InvalidConfig(format!("center[{i}] is {v}")));
+            return Err(ExecutionError::InvalidConfig(format!("center[{i}] is {v}")));
         }
         if !(config.radius.is_finite() && config.radius > 0.0) {
-            return Err(ExecutorError::InvalidConfig(format!(
+            return Err(ExecutionError::InvalidConfig(format!(
                 "radius is {}, must be finite and > 0",
                 config.radius
             )));
@@ -69,27 +69,27 @@ impl ReachabilityExecutor {
     fn target<'r>(
         request: &'r ExecuteRequest,
         slot: &str,
-    ) -> Result<&'r SlotTarget, ExecutorError> {
+    ) -> Result<&'r SlotTarget, ExecutionError> {
         request
             .targets
             .iter()
             .find(|t| t.slot == slot)
             .ok_or_else(|| {
-                ExecutorError::InvalidRequest(format!("the request has no `{slot}` target"))
+                ExecutionError::InvalidRequest(format!("the request has no `{slot}` target"))
             })
     }
 }
 
 impl FromConfig for ReachabilityExecutor {
-    fn from_config(config: &serde_json::Value) -> Result<Self, ExecutorError> {
+    fn from_config(config: &serde_json::Value) -> Result<Self, ExecutionError> {
         // serde would also read a struct from an array; a config is a table.
         if !config.is_object() {
-            return Err(ExecutorError::InvalidConfig(format!(
+            return Err(ExecutionError::InvalidConfig(format!(
                 "config must be a table, got {config}"
             )));
         }
         let config = ReachabilityConfig::deserialize(config).map_err(|e| {
-            ExecutorError::InvalidConfig(format!(
+            ExecutionError::InvalidConfig(format!(
                 "{e} in {config} (expected {{\"center\": [x, y, z], \"radius\": r}})"
             ))
         })?;
@@ -116,12 +116,12 @@ impl Executor for ReachabilityExecutor {
         }
     }
 
-    fn reset(&mut self, _episode: &EpisodeSpec) -> Result<(), ExecutorError> {
+    fn reset(&mut self, _episode: &EpisodeSpec) -> Result<(), ExecutionError> {
         // Nothing carries over between episodes.
         Ok(())
     }
 
-    fn execute(&mut self, request: &ExecuteRequest) -> Result<ExecuteStep, ExecutorError> {
+    fn execute(&mut self, request: &ExecuteRequest) -> Result<ExecuteStep, ExecutionError> {
         let started = Instant::now();
         // The SDK checks requests that come through the C ABI; checking here
         // too keeps direct (in-process) callers from planning towards a NaN.
@@ -131,7 +131,7 @@ impl Executor for ReachabilityExecutor {
             .iter()
             .find(|t| !SLOTS.contains(&t.slot.as_str()))
         {
-            return Err(ExecutorError::InvalidRequest(format!(
+            return Err(ExecutionError::InvalidRequest(format!(
                 "unknown slot `{}` (this executor consumes {})",
                 t.slot,
                 SLOTS.join(" and ")
@@ -168,5 +168,5 @@ impl Executor for ReachabilityExecutor {
     }
 }
 
-pvla_executors::export_executor!(ReachabilityExecutor);
-pvla_executors::export_world!(world::PointMassWorld);
+pvla_plugin_sdk::export_executor!(ReachabilityExecutor);
+pvla_plugin_sdk::export_world!(world::PointMassWorld);

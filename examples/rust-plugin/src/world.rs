@@ -9,7 +9,7 @@
 
 use std::collections::BTreeMap;
 
-use pvla_executors::{ExecutorError, FromConfig, World};
+use pvla_execution::{ExecutionError, FromConfig, World};
 use pvla_interface::{
     ApplyReport, CameraModel, Command, CommandKind, DepthImage, EpisodeSpec, Evaluation, Failure,
     FailureStage, GraspPose, GraspSource, GripperAction, Observation, Pose, RgbImage, RobotState,
@@ -36,7 +36,7 @@ pub struct PointMassWorld {
 }
 
 impl FromConfig for PointMassWorld {
-    fn from_config(config: &serde_json::Value) -> Result<Self, ExecutorError> {
+    fn from_config(config: &serde_json::Value) -> Result<Self, ExecutionError> {
         match config.as_object() {
             Some(keys) if keys.is_empty() => Ok(PointMassWorld {
                 position: START,
@@ -44,7 +44,7 @@ impl FromConfig for PointMassWorld {
                 rows: 0,
                 time_s: 0.0,
             }),
-            _ => Err(ExecutorError::InvalidConfig(format!(
+            _ => Err(ExecutionError::InvalidConfig(format!(
                 "the point-mass world takes no config keys, got {config}"
             ))),
         }
@@ -108,9 +108,9 @@ impl World for PointMassWorld {
         }
     }
 
-    fn reset(&mut self, episode: &EpisodeSpec) -> Result<Observation, ExecutorError> {
+    fn reset(&mut self, episode: &EpisodeSpec) -> Result<Observation, ExecutionError> {
         if episode.task != "reach_goal" {
-            return Err(ExecutorError::InvalidRequest(format!(
+            return Err(ExecutionError::InvalidRequest(format!(
                 "unknown task `{}` (tasks: reach_goal)",
                 episode.task
             )));
@@ -122,7 +122,7 @@ impl World for PointMassWorld {
         self.observe()
     }
 
-    fn observe(&mut self) -> Result<Observation, ExecutorError> {
+    fn observe(&mut self) -> Result<Observation, ExecutionError> {
         let camera = Self::camera();
         let pixels = (camera.width * camera.height) as usize;
         Ok(Observation {
@@ -143,12 +143,12 @@ impl World for PointMassWorld {
         })
     }
 
-    fn apply(&mut self, command: &Command) -> Result<ApplyReport, ExecutorError> {
+    fn apply(&mut self, command: &Command) -> Result<ApplyReport, ExecutionError> {
         command
             .validate()
-            .map_err(|e| ExecutorError::InvalidRequest(e.to_string()))?;
+            .map_err(|e| ExecutionError::InvalidRequest(e.to_string()))?;
         if self.rows >= STEP_BUDGET {
-            return Err(ExecutorError::InvalidRequest(format!(
+            return Err(ExecutionError::InvalidRequest(format!(
                 "the episode is over ({STEP_BUDGET} control steps)"
             )));
         }
@@ -168,7 +168,7 @@ impl World for PointMassWorld {
                 self.time_s += 0.5;
             }
             other => {
-                return Err(ExecutorError::InvalidRequest(format!(
+                return Err(ExecutionError::InvalidRequest(format!(
                     "the point-mass world does not accept `{}` commands",
                     other.kind()
                 )));
@@ -177,7 +177,7 @@ impl World for PointMassWorld {
         Ok(self.report())
     }
 
-    fn evaluate(&mut self) -> Result<Evaluation, ExecutorError> {
+    fn evaluate(&mut self) -> Result<Evaluation, ExecutionError> {
         let distance = self.distance_to_goal();
         let success = distance <= TOLERANCE_M;
         Ok(Evaluation {
@@ -191,7 +191,7 @@ impl World for PointMassWorld {
         })
     }
 
-    fn grasp_hint(&mut self, pick: [f64; 3]) -> Result<GraspPose, ExecutorError> {
+    fn grasp_hint(&mut self, pick: [f64; 3]) -> Result<GraspPose, ExecutionError> {
         Ok(GraspPose {
             position: pick,
             closing_axis: [0.0, 1.0, 0.0],

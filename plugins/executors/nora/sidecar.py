@@ -2,7 +2,7 @@
 """The NORA sidecar: NORA-1.5 as a Pointing-VLA policy executor over Zenoh.
 
 It serves the remote executor protocol of pvla-executors (protocol 2, wire
-schema 2: crates/executors/src/remote/mod.rs and crates/transport/README.md)
+schema 2: crates/remote/src/lib.rs and crates/transport/README.md)
 on `<key>/describe`, `<key>/reset` and `<key>/execute`. Each `execute` takes
 the request's observation (RGB, instruction), asks the model for one chunk
 and answers one `end_effector_deltas` command of its first `--horizon` rows

@@ -6,7 +6,7 @@
         [--size 256] [--camera agentview] [--env-cache 2]
 
 Run it with the venv `setup.sh` builds. It answers the world protocol
-(version 2, crates/executors/README.md section 6) on `K/describe`,
+(version 2, docs/plugins.md section 6) on `K/describe`,
 `K/reset`, `K/observe`, `K/apply`, `K/evaluate`, `K/collision_boxes` and
 `K/grasp_hint`, with wire-schema-2 msgpack envelopes
 (crates/transport/README.md), so `RemoteWorld` reaches it as it reaches

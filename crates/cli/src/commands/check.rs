@@ -20,11 +20,11 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use miette::{Diagnostic, GraphicalReportHandler, GraphicalTheme};
+use pvla_conformance::{Case, SubprocessRunner, Verdict};
 use pvla_contracts::camera::CameraSetup;
 use pvla_contracts::{
     ComponentSource, ContractsError, Pipeline, PipelineDiagnostic, Readout, Transport,
 };
-use pvla_executors::conformance::{Case, SubprocessRunner, Verdict};
 use pvla_geometry::DepthLookup;
 use pvla_runner::{CheckReport, Reached};
 use sha2::{Digest, Sha256};
@@ -53,12 +53,12 @@ fn check(args: &Args) -> Result<(Pipeline, CheckReport), ContractsError> {
     check_linked(
         &pipeline.executor.source,
         "executor",
-        &pvla_executors::builtin_names(),
+        &pvla_execution::builtin_names(),
     )?;
     check_linked(
         &pipeline.world.source,
         "world",
-        &pvla_executors::builtin_world_names(),
+        &pvla_execution::builtin_world_names(),
     )?;
     check_plugin_file(&pipeline.executor.source)?;
     check_plugin_file(&pipeline.world.source)?;
@@ -195,7 +195,7 @@ fn check_linked(
             linked.join(", ")
         )
     };
-    if what == "executor" && pvla_executors::builtin_world_names().contains(&name.value.as_str()) {
+    if what == "executor" && pvla_execution::builtin_world_names().contains(&name.value.as_str()) {
         help = format!(
             "`{}` is a world: name it in [world], and an executor such as `motion-planner` in [executor]",
             name.value

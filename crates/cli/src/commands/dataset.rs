@@ -194,11 +194,11 @@ fn widowx(
     reworded: f64,
     threads: usize,
 ) -> ExitCode {
-    let mix = pvla_widowx_sim::dataset::SceneMix {
+    let mix = pvla_datagen::SceneMix {
         instructed,
         reworded,
     };
-    let result = pvla_widowx_sim::dataset::generate(out, n, seed, size, mix, threads, |done| {
+    let result = pvla_datagen::generate(out, n, seed, size, mix, threads, |done| {
         if done % 50 == 0 || done == n {
             eprintln!("pvla dataset: {done}/{n} samples");
         }

@@ -13,10 +13,8 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
 
+use pvla_conformance::{Case, CaseResult, ConformanceOptions, SubprocessRunner, Verdict};
 use pvla_contracts::EpisodeSpec;
-use pvla_executors::conformance::{
-    self, Case, CaseResult, ConformanceOptions, SubprocessRunner, Verdict,
-};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -182,7 +180,7 @@ fn check(args: CheckArgs) -> ExitCode {
             options.plugin.display()
         );
         let timeout = Duration::from_secs(args.timeout_s);
-        conformance::run_suite(&options, |case| {
+        pvla_conformance::run_suite(&options, |case| {
             run_case_in_process(case, &options, timeout)
         })
     } else {
@@ -206,17 +204,17 @@ fn check(args: CheckArgs) -> ExitCode {
             "pvla plugin check {} (each case in its own process)",
             options.plugin.display()
         );
-        conformance::run_suite(&options, |case| runner.run(case))
+        pvla_conformance::run_suite(&options, |case| runner.run(case))
     };
     print_report(&report)
 }
 
 fn check_remote(args: CheckRemoteArgs) -> ExitCode {
-    let opened = pvla_executors::remote::check_world_key(&args.key)
+    let opened = pvla_remote::check_world_key(&args.key)
         .map_err(|e| e.to_string())
         .and_then(|()| args.transport.settings())
         .and_then(|settings| {
-            pvla_executors::remote::BlockingTransport::open(&settings)
+            pvla_remote::BlockingTransport::open(&settings)
                 .map_err(|e| format!("cannot open the transport: {e}"))
         });
     let transport = match opened {
@@ -232,7 +230,7 @@ fn check_remote(args: CheckRemoteArgs) -> ExitCode {
         transport.backend(),
         args.timeout_ms
     );
-    let report = conformance::run_remote_world_suite(
+    let report = pvla_conformance::run_remote_world_suite(
         &args.key,
         &transport,
         Duration::from_millis(args.timeout_ms),
@@ -241,7 +239,7 @@ fn check_remote(args: CheckRemoteArgs) -> ExitCode {
 }
 
 /// The table, the counts, and success when no case failed.
-fn print_report(report: &conformance::ConformanceReport) -> ExitCode {
+fn print_report(report: &pvla_conformance::ConformanceReport) -> ExitCode {
     print!("{}", report.table());
     println!(
         "{} cases, {} passed, {} skipped, {} failed",
@@ -274,7 +272,7 @@ fn run_case_in_process(case: Case, options: &ConformanceOptions, timeout: Durati
             std::process::exit(1);
         }
     });
-    let result = conformance::run_case(case, options);
+    let result = pvla_conformance::run_case(case, options);
     // The watchdog ends either way; a send error means it already fired.
     let _ = done.send(());
     let _ = watchdog.join();
@@ -293,7 +291,7 @@ fn run_case(args: RunCaseArgs) -> ExitCode {
             return ExitCode::from(2);
         }
     };
-    let result: CaseResult = conformance::run_case(case, &options);
+    let result: CaseResult = pvla_conformance::run_case(case, &options);
     match serde_json::to_string(&result) {
         Ok(line) => {
             println!("{line}");

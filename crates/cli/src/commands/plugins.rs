@@ -12,8 +12,8 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use pvla_contracts::{ComponentSource, ExecutorDescription, Pipeline};
-use pvla_executors::remote::RemoteExecutor;
-use pvla_executors::{Executor, PluginLibrary};
+use pvla_execution::Executor;
+use pvla_plugin_host::PluginLibrary;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -24,14 +24,14 @@ pub struct Args {
 
 pub fn run(args: Args) -> ExitCode {
     println!("built-in executors:");
-    let names = pvla_executors::builtin_names();
+    let names = pvla_execution::builtin_names();
     if names.is_empty() {
         println!("  (none linked into this binary)");
     }
     for name in names {
         // A built-in may need config to be created at all; say so rather
         // than guess one.
-        match pvla_executors::create_builtin(name, &serde_json::json!({})) {
+        match pvla_execution::create_builtin(name, &serde_json::json!({})) {
             Ok(executor) => println!("  {name}: {}", summary(&executor.describe())),
             Err(e) => println!("  {name}: (describe needs a config: {e})"),
         }
@@ -79,7 +79,7 @@ fn describe_pipeline_executor(path: &Path) -> Result<String, String> {
     let config = &pipeline.executor.config;
     match &pipeline.executor.source {
         ComponentSource::Builtin { name } => {
-            let executor = pvla_executors::create_builtin(&name.value, config)
+            let executor = pvla_execution::create_builtin(&name.value, config)
                 .map_err(|e| format!("{}: {e}", name.at))?;
             Ok(format!(
                 "built-in {}: {}",
@@ -103,7 +103,7 @@ fn describe_pipeline_executor(path: &Path) -> Result<String, String> {
             ))
         }
         ComponentSource::Remote { key, timeout_ms } => {
-            let executor = RemoteExecutor::from_pipeline(&pipeline.executor, &pipeline.transport)
+            let executor = pvla_runner::episode::open_remote_executor(&pipeline)
                 .map_err(|e| format!("{}: {e}", key.at))?;
             Ok(format!(
                 "remote {} over {} (timeout {timeout_ms} ms): {}",

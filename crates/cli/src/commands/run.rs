@@ -12,6 +12,21 @@ use pvla_runner::{EpisodeSelection, RunOptions, RunProgress, RunnerError, run_di
 pub struct Args {
     /// The pipeline file.
     pub pipeline: PathBuf,
+    #[command(flatten)]
+    pub plan: PlanArgs,
+    /// Read every slot's image point from this JSON Lines file instead of
+    /// the heads (no model is loaded): an oracle run with a world's ground
+    /// truth (`pvla sim oracle` and plugins/worlds/libero/oracle.py write
+    /// one), or points computed elsewhere. Lift, grasp, executor and world
+    /// are the pipeline's.
+    #[arg(long)]
+    pub targets: Option<PathBuf>,
+}
+
+/// Which episodes a run plans and where it writes them: what `pvla run`,
+/// `pvla sim oracle` and `pvla sim targets` share, with one meaning each.
+#[derive(Debug, clap::Args)]
+pub struct PlanArgs {
     /// Run directory (default: the pipeline's `[run] output`).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -37,56 +52,74 @@ pub struct Args {
     /// Do not write the per-episode overlay pictures.
     #[arg(long)]
     pub no_overlays: bool,
-    /// Read every slot's image point from this JSON Lines file instead of
-    /// the heads (no model is loaded): an oracle run with a world's ground
-    /// truth (plugins/worlds/libero/oracle.py writes one), or points computed
-    /// elsewhere. Lift, grasp, executor and world are the pipeline's.
-    #[arg(long)]
-    pub targets: Option<PathBuf>,
     /// Hide the progress bar.
     #[arg(long)]
     pub quiet: bool,
 }
 
+impl PlanArgs {
+    /// The run options these arguments give, reading points from `targets`.
+    pub fn options(&self, targets: Option<PathBuf>) -> Result<RunOptions, RunnerError> {
+        Ok(RunOptions {
+            out: self.out.clone(),
+            seed: self.seed,
+            tasks: self.tasks.clone(),
+            suite: self.suite.clone(),
+            episodes: self
+                .episodes
+                .as_deref()
+                .map(EpisodeSelection::parse)
+                .transpose()?,
+            resume: self.resume,
+            overlays: !self.no_overlays,
+            targets,
+        })
+    }
+}
+
 pub fn run(args: Args) -> ExitCode {
-    let pipeline = match Pipeline::load(&args.pipeline) {
+    with_pipeline(&args.pipeline, "pvla run", |pipeline| {
+        execute(
+            pipeline,
+            &args.plan.options(args.targets.clone())?,
+            args.plan.quiet,
+        )
+    })
+}
+
+/// Loads `path` and runs `f` on it; a pipeline error is rendered with its
+/// location, any other error is printed after `command`.
+pub fn with_pipeline(
+    path: &std::path::Path,
+    command: &str,
+    f: impl FnOnce(&Pipeline) -> Result<(), RunnerError>,
+) -> ExitCode {
+    let pipeline = match Pipeline::load(path) {
         Ok(p) => p,
         Err(e) => {
             eprint!("{}", super::check::render(&e));
             return ExitCode::FAILURE;
         }
     };
-    match execute(&pipeline, &args) {
+    match f(&pipeline) {
         Ok(()) => ExitCode::SUCCESS,
         Err(RunnerError::Pipeline(e)) => {
             eprint!("{}", super::check::render(&e));
             ExitCode::FAILURE
         }
         Err(e) => {
-            eprintln!("pvla run: {e}");
+            eprintln!("{command}: {e}");
             ExitCode::FAILURE
         }
     }
 }
 
-fn execute(pipeline: &Pipeline, args: &Args) -> Result<(), RunnerError> {
-    let options = RunOptions {
-        out: args.out.clone(),
-        seed: args.seed,
-        tasks: args.tasks.clone(),
-        suite: args.suite.clone(),
-        episodes: args
-            .episodes
-            .as_deref()
-            .map(EpisodeSelection::parse)
-            .transpose()?,
-        resume: args.resume,
-        overlays: !args.no_overlays,
-        targets: args.targets.clone(),
-    };
-    let dir = run_dir(pipeline, &options);
+/// Runs `pipeline` with `options`: the progress bar (unless `quiet`), the
+/// table at the end, and where the records are.
+pub fn execute(pipeline: &Pipeline, options: &RunOptions, quiet: bool) -> Result<(), RunnerError> {
+    let dir = run_dir(pipeline, options);
     let bar = ProgressBar::hidden();
-    if !args.quiet {
+    if !quiet {
         bar.set_draw_target(indicatif::ProgressDrawTarget::stderr());
     }
     bar.set_style(
@@ -96,7 +129,7 @@ fn execute(pipeline: &Pipeline, args: &Args) -> Result<(), RunnerError> {
         .expect("the template is valid"),
     );
     let mut successes = 0usize;
-    let summary = run_pipeline(pipeline, &options, |p| match p {
+    let summary = run_pipeline(pipeline, options, |p| match p {
         RunProgress::Started { total, done } => {
             bar.set_length(total as u64);
             bar.set_position(done as u64);

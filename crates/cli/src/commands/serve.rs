@@ -2,7 +2,7 @@
 //! world) in this process and answer its calls on a transport key, so a
 //! pipeline's `[executor] remote = "pvla/executor/<name>"` (or `[world]
 //! remote = "pvla/world/<name>"`) reaches it from another process or
-//! machine (protocol: `pvla_executors::remote`).
+//! machine (protocol: `pvla_remote`).
 //!
 //! It prints one `serving ...` line on stdout once its services are
 //! declared, then one line on stderr per call, and serves until killed. An
@@ -13,8 +13,9 @@ use std::path::Path;
 use std::process::ExitCode;
 use std::sync::Arc;
 
-use pvla_executors::remote::{BlockingTransport, ExecutorServer, TransportConfig, serve_world};
-use pvla_executors::{Executor, ExecutorError, PluginExecutor, PluginWorld, World};
+use pvla_execution::{ExecutionError, Executor, World};
+use pvla_plugin_host::{PluginExecutor, PluginWorld};
+use pvla_remote::{BlockingTransport, ExecutorServer, TransportConfig, serve_world};
 use pvla_transport::{Backend, LcmConfig, ZenohConfig};
 
 /// `pvla serve-executor`.
@@ -114,7 +115,7 @@ fn prepare(common: &Common) -> Result<(serde_json::Value, Arc<BlockingTransport>
 
 fn serve_executor(args: ExecutorArgs) -> Result<std::convert::Infallible, String> {
     let common = &args.common;
-    pvla_executors::remote::check_key(&common.key).map_err(|e| format!("--key: {e}"))?;
+    pvla_remote::check_key(&common.key).map_err(|e| format!("--key: {e}"))?;
     let (config, transport) = prepare(common)?;
     let executor = create_executor(&args.executor, common.sha256.as_deref(), &config)
         .map_err(|e| format!("--executor {}: {e}", args.executor))?;
@@ -133,7 +134,7 @@ fn serve_executor(args: ExecutorArgs) -> Result<std::convert::Infallible, String
 
 fn serve_world_command(args: WorldArgs) -> Result<std::convert::Infallible, String> {
     let common = &args.common;
-    pvla_executors::remote::check_world_key(&common.key).map_err(|e| format!("--key: {e}"))?;
+    pvla_remote::check_world_key(&common.key).map_err(|e| format!("--key: {e}"))?;
     let (config, transport) = prepare(common)?;
     let world = create_world(&args.world, common.sha256.as_deref(), &config)
         .map_err(|e| format!("--world {}: {e}", args.world))?;
@@ -204,9 +205,9 @@ fn is_path(name: &str) -> bool {
             .is_some_and(|e| e == "so" || e == "dylib" || e == "dll")
 }
 
-fn builtin_only(sha256: Option<&str>) -> Result<(), ExecutorError> {
+fn builtin_only(sha256: Option<&str>) -> Result<(), ExecutionError> {
     match sha256 {
-        Some(_) => Err(ExecutorError::InvalidConfig(
+        Some(_) => Err(ExecutionError::InvalidConfig(
             "--sha256 applies only to a plugin file".to_string(),
         )),
         None => Ok(()),
@@ -218,7 +219,7 @@ fn create_executor(
     executor: &str,
     sha256: Option<&str>,
     config: &serde_json::Value,
-) -> Result<Box<dyn Executor>, ExecutorError> {
+) -> Result<Box<dyn Executor>, ExecutionError> {
     if is_path(executor) {
         Ok(Box::new(PluginExecutor::open(
             Path::new(executor),
@@ -227,7 +228,7 @@ fn create_executor(
         )?))
     } else {
         builtin_only(sha256)?;
-        pvla_executors::create_builtin(executor, config)
+        pvla_execution::create_builtin(executor, config)
     }
 }
 
@@ -236,7 +237,7 @@ fn create_world(
     world: &str,
     sha256: Option<&str>,
     config: &serde_json::Value,
-) -> Result<Box<dyn World>, ExecutorError> {
+) -> Result<Box<dyn World>, ExecutionError> {
     if is_path(world) {
         Ok(Box::new(PluginWorld::open(
             Path::new(world),
@@ -245,6 +246,6 @@ fn create_world(
         )?))
     } else {
         builtin_only(sha256)?;
-        pvla_executors::create_builtin_world(world, config)
+        pvla_execution::create_builtin_world(world, config)
     }
 }

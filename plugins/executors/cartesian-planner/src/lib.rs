@@ -14,7 +14,7 @@
 //! Segments, as the joint-space `motion-planner`: open, approach above the
 //! grasp, descend, close, lift, transfer above the place point, lower,
 //! release, retreat. The grasp and place heights come from
-//! [`PickPlaceTargets`] (`pvla_executors::pick_place`), so both planners put
+//! [`PickPlaceTargets`] (`pvla_pick_place`), so both planners put
 //! the tool at the same places.
 //! Each move is a straight line at most `speed_m_s` fast (`carry_speed_m_s`
 //! with the object in the gripper), turning at most
@@ -63,14 +63,14 @@
 use std::time::Instant;
 
 use glam::{DMat3, DQuat, DVec2, DVec3, EulerRot};
-use pvla_executors::pick_place::PickPlaceTargets;
-use pvla_executors::{BuiltinExecutor, Executor, ExecutorError, FromConfig};
+use pvla_execution::{BuiltinExecutor, ExecutionError, Executor, FromConfig};
 use pvla_geometry::{DepthView, HeldOptions, HeldRegion, PosedCamera, held_object_centre};
 use pvla_interface::{
     Command, CommandKind, ConsumedSlot, DepthImage, EndEffectorDeltas, EpisodeSpec, ExecuteRequest,
     ExecuteStep, ExecutionTimings, ExecutorDescription, ExecutorKind, Failure, FailureStage,
-    GeometryKind, GripperAction, GripperCommand, Observation, Pose, SegmentPlan,
+    GeometryKind, GripperCommand, Observation, Pose, SegmentPlan,
 };
+use pvla_pick_place::{PickPlaceTargets, Segment};
 
 /// Executor name in the built-in registry.
 pub const NAME: &str = "cartesian-planner";
@@ -166,13 +166,13 @@ impl CartesianConfig {
     pub fn for_tool(
         approach_axis: DVec3,
         closing_axis: DVec3,
-    ) -> Result<CartesianConfig, ExecutorError> {
+    ) -> Result<CartesianConfig, ExecutionError> {
         let unit = |v: DVec3, key: &str| {
             let n = v.length();
             if v.is_finite() && n > 1e-9 {
                 Ok(v / n)
             } else {
-                Err(ExecutorError::InvalidConfig(format!(
+                Err(ExecutionError::InvalidConfig(format!(
                     "{NAME} config `{key}` must be a non-zero finite vector, got {v}"
                 )))
             }
@@ -182,7 +182,7 @@ impl CartesianConfig {
             unit(closing_axis, "closing_axis")?,
         );
         if a.dot(c).abs() > 1e-3 {
-            return Err(ExecutorError::InvalidConfig(format!(
+            return Err(ExecutionError::InvalidConfig(format!(
                 "{NAME} config `approach_axis` {a} and `closing_axis` {c} must be perpendicular"
             )));
         }
@@ -209,15 +209,15 @@ impl CartesianConfig {
     /// Parse the config table: `approach_axis` and `closing_axis` are
     /// required (they depend on the robot), the rest optional; unknown keys
     /// are refused.
-    pub fn from_json(config: &serde_json::Value) -> Result<CartesianConfig, ExecutorError> {
+    pub fn from_json(config: &serde_json::Value) -> Result<CartesianConfig, ExecutionError> {
         let table = config.as_object().ok_or_else(|| {
-            ExecutorError::InvalidConfig(format!(
+            ExecutionError::InvalidConfig(format!(
                 "{NAME} config must be a table with `approach_axis` and `closing_axis`, got {config}"
             ))
         })?;
-        let axis = |key: &str| -> Result<DVec3, ExecutorError> {
+        let axis = |key: &str| -> Result<DVec3, ExecutionError> {
             let value = table.get(key).ok_or_else(|| {
-                ExecutorError::InvalidConfig(format!(
+                ExecutionError::InvalidConfig(format!(
                     "{NAME} config needs `{key}`, a tool-frame axis of the robot \
                      (WidowX 250s: approach_axis = [1, 0, 0], closing_axis = [0, 1, 0]; \
                      LIBERO's Panda: [0, 0, 1] and [0, 1, 0])"
@@ -226,7 +226,7 @@ impl CartesianConfig {
             serde_json::from_value::<[f64; 3]>(value.clone())
                 .map(DVec3::from_array)
                 .map_err(|_| {
-                    ExecutorError::InvalidConfig(format!(
+                    ExecutionError::InvalidConfig(format!(
                         "{NAME} config `{key}` must be an array of three numbers, got {value}"
                     ))
                 })
@@ -239,7 +239,7 @@ impl CartesianConfig {
                     .filter(|n| (1..=u64::from(u32::MAX)).contains(n))
                     .map(|n| n as u32)
                     .ok_or_else(|| {
-                        ExecutorError::InvalidConfig(format!(
+                        ExecutionError::InvalidConfig(format!(
                             "{NAME} config `{key}` must be a whole number of at least 1, got {value}"
                         ))
                     })
@@ -251,7 +251,7 @@ impl CartesianConfig {
                         Some("keep_tilt") => GraspOrientation::KeepTilt,
                         Some("top_down") => GraspOrientation::TopDown,
                         _ => {
-                            return Err(ExecutorError::InvalidConfig(format!(
+                            return Err(ExecutionError::InvalidConfig(format!(
                                 "{NAME} config `orientation` must be \"keep_tilt\" or \"top_down\", got {value}"
                             )));
                         }
@@ -278,7 +278,7 @@ impl CartesianConfig {
                 "turn_tolerance_rad" => &mut out.turn_tolerance_rad,
                 "settle_tolerance_m" => &mut out.settle_tolerance_m,
                 _ => {
-                    return Err(ExecutorError::InvalidConfig(format!(
+                    return Err(ExecutionError::InvalidConfig(format!(
                         "unknown key `{key}` in {NAME} config (known: {})",
                         CartesianConfig::KEYS.join(", ")
                     )));
@@ -288,13 +288,13 @@ impl CartesianConfig {
                 .as_f64()
                 .filter(|v| v.is_finite() && *v > 0.0)
                 .ok_or_else(|| {
-                    ExecutorError::InvalidConfig(format!(
+                    ExecutionError::InvalidConfig(format!(
                         "{NAME} config `{key}` must be a positive number, got {value}"
                     ))
                 })?;
         }
         if out.settle_tolerance_m < out.tolerance_m {
-            return Err(ExecutorError::InvalidConfig(format!(
+            return Err(ExecutionError::InvalidConfig(format!(
                 "{NAME} config `settle_tolerance_m` ({}) must be at least `tolerance_m` ({})",
                 out.settle_tolerance_m, out.tolerance_m
             )));
@@ -383,72 +383,8 @@ impl CartesianConfig {
     }
 }
 
-/// The segments of a pick-and-place, in order.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Segment {
-    Open,
-    Approach,
-    Descend,
-    Close,
-    Lift,
-    Transfer,
-    Lower,
-    Release,
-    Retreat,
-}
-
-impl Segment {
-    const ORDER: [Segment; 9] = [
-        Segment::Open,
-        Segment::Approach,
-        Segment::Descend,
-        Segment::Close,
-        Segment::Lift,
-        Segment::Transfer,
-        Segment::Lower,
-        Segment::Release,
-        Segment::Retreat,
-    ];
-
-    fn name(self) -> &'static str {
-        match self {
-            Segment::Open => "open",
-            Segment::Approach => "approach",
-            Segment::Descend => "descend",
-            Segment::Close => "close",
-            Segment::Lift => "lift",
-            Segment::Transfer => "transfer",
-            Segment::Lower => "lower",
-            Segment::Release => "release",
-            Segment::Retreat => "retreat",
-        }
-    }
-
-    /// The stage a failure of this segment is counted at.
-    fn stage(self) -> FailureStage {
-        match self {
-            Segment::Open | Segment::Approach | Segment::Descend | Segment::Close => {
-                FailureStage::Grasp
-            }
-            Segment::Lift | Segment::Transfer => FailureStage::Transfer,
-            Segment::Lower | Segment::Release | Segment::Retreat => FailureStage::Place,
-        }
-    }
-
-    /// The gripper command of a gripper segment.
-    fn gripper(self) -> Option<GripperAction> {
-        match self {
-            Segment::Open | Segment::Release => Some(GripperAction::Open),
-            Segment::Close => Some(GripperAction::Close),
-            _ => None,
-        }
-    }
-
-    /// Whether the object is in the gripper during the move.
-    fn carrying(self) -> bool {
-        matches!(self, Segment::Lift | Segment::Transfer | Segment::Lower)
-    }
-}
+/// This planner starts with the jaws open to the grasp: every segment.
+const ORDER: [Segment; 9] = Segment::ALL;
 
 /// One episode's goals and progress.
 #[derive(Debug, Clone)]
@@ -477,7 +413,7 @@ impl Episode {
     /// controller asks again).
     fn wants_observation(&self) -> bool {
         self.first_depth.is_some()
-            && match Segment::ORDER.get(self.next) {
+            && match ORDER.get(self.next) {
                 Some(Segment::Lift) => self.rows_reach_goal,
                 Some(Segment::Transfer) => true,
                 _ => false,
@@ -599,7 +535,7 @@ impl CartesianPlanner {
             episode.calls = 0;
             episode.last_error = None;
         };
-        while let Some(&segment) = Segment::ORDER.get(episode.next) {
+        while let Some(&segment) = ORDER.get(episode.next) {
             // Lifted: the held object, measured again, before the transfer.
             if segment == Segment::Transfer
                 && let (Some(radius_m), Some(before)) =
@@ -712,21 +648,21 @@ impl Executor for CartesianPlanner {
         }
     }
 
-    fn reset(&mut self, _episode: &EpisodeSpec) -> Result<(), ExecutorError> {
+    fn reset(&mut self, _episode: &EpisodeSpec) -> Result<(), ExecutionError> {
         self.episode = None;
         Ok(())
     }
 
-    fn execute(&mut self, request: &ExecuteRequest) -> Result<ExecuteStep, ExecutorError> {
+    fn execute(&mut self, request: &ExecuteRequest) -> Result<ExecuteStep, ExecutionError> {
         let started = Instant::now();
         let tool = request.robot.end_effector.ok_or_else(|| {
-            ExecutorError::InvalidRequest(format!(
+            ExecutionError::InvalidRequest(format!(
                 "{NAME} servos on the tool pose, but the robot state carries no `end_effector` \
                  (the world does not report it)"
             ))
         })?;
         if !(tool.position.iter().chain(&tool.orientation_xyzw)).all(|v| v.is_finite()) {
-            return Err(ExecutorError::InvalidRequest(format!(
+            return Err(ExecutionError::InvalidRequest(format!(
                 "{NAME}: the reported tool pose {tool:?} is not finite"
             )));
         }
@@ -739,7 +675,7 @@ impl Executor for CartesianPlanner {
                         .as_ref()
                         .and_then(|o| o.depth.clone())
                         .ok_or_else(|| {
-                            ExecutorError::InvalidRequest(format!(
+                            ExecutionError::InvalidRequest(format!(
                                 "{NAME} config `held_object_radius_m` measures the held object \
                                  on depth images, but step 0's request has no observation with depth"
                             ))
@@ -803,12 +739,12 @@ impl Executor for CartesianPlanner {
 }
 
 impl FromConfig for CartesianPlanner {
-    fn from_config(config: &serde_json::Value) -> Result<Self, ExecutorError> {
+    fn from_config(config: &serde_json::Value) -> Result<Self, ExecutionError> {
         Ok(CartesianPlanner::new(CartesianConfig::from_json(config)?))
     }
 }
 
-fn create(config: &serde_json::Value) -> Result<Box<dyn Executor>, ExecutorError> {
+fn create(config: &serde_json::Value) -> Result<Box<dyn Executor>, ExecutionError> {
     Ok(Box::new(CartesianPlanner::from_config(config)?))
 }
 
@@ -817,12 +753,14 @@ inventory::submit!(BuiltinExecutor { name: NAME, create });
 // The cdylib is a C ABI executor plugin with `--features plugin` (see
 // Cargo.toml for why that is not a default).
 #[cfg(feature = "plugin")]
-pvla_executors::export_executor!(CartesianPlanner);
+pvla_plugin_sdk::export_executor!(CartesianPlanner);
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use pvla_interface::{CollisionWorld, GraspPose, GraspSource, RobotState, SlotTarget};
+    use pvla_interface::{
+        CollisionWorld, GraspPose, GraspSource, GripperAction, RobotState, SlotTarget,
+    };
     use serde_json::json;
 
     fn widowx() -> CartesianConfig {

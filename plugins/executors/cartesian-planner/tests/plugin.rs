@@ -3,20 +3,20 @@
 //! and describes itself through the ABI as the built-in does.
 #![allow(clippy::unwrap_used)]
 
-#[path = "../../../../crates/executors/tests/support/mod.rs"]
-mod support;
+use pvla_test_support as support;
 
 use pvla_cartesian_planner::CartesianPlanner;
-use pvla_executors::conformance::{self, Case, ConformanceOptions, PluginKind};
-use pvla_executors::{Executor, FromConfig, PluginExecutor};
+use pvla_conformance::{Case, ConformanceOptions, PluginKind};
+use pvla_execution::{Executor, FromConfig};
 use pvla_interface::EpisodeSpec;
+use pvla_plugin_host::PluginExecutor;
 use serde_json::json;
 
 #[test]
 fn the_cartesian_planner_plugin_passes_executor_conformance() {
     let plugin = support::build_rust_plugin_with("pvla-cartesian-planner", &["plugin"]);
     assert_eq!(
-        conformance::exported_kinds(&plugin).unwrap(),
+        pvla_conformance::exported_kinds(&plugin).unwrap(),
         [PluginKind::Executor]
     );
     // The conformance robot's tool points z down and x forward.
@@ -33,7 +33,8 @@ fn the_cartesian_planner_plugin_passes_executor_conformance() {
             seed: None,
         },
     };
-    let report = conformance::run_suite(&options, |case| conformance::run_case(case, &options));
+    let report =
+        pvla_conformance::run_suite(&options, |case| pvla_conformance::run_case(case, &options));
     assert!(report.passed(), "\n{}", report.table());
     assert_eq!(report.results.len(), Case::of(PluginKind::Executor).len());
     let loaded = PluginExecutor::open(&plugin, None, &config).unwrap();

@@ -1,10 +1,16 @@
 //! The Cartesian planner on real physics: the WidowX sim's canonical
-//! episodes with ground-truth targets and grasps from perception, the arm
-//! moved only by end-effector deltas through the sim's controller.
+//! episodes with ground-truth targets (the sim's oracle) and grasps from
+//! perception, run by the runner with the Cartesian pipeline
+//! (`examples/bridge_widowx_cartesian.toml`), the arm moved only by
+//! end-effector deltas through the sim's controller.
 #![allow(clippy::unwrap_used)]
 
+use std::path::Path;
+
 use pvla_cartesian_planner::{CartesianConfig, CartesianPlanner};
-use pvla_interface::{CollisionSource, EpisodeSpec};
+use pvla_contracts::Pipeline;
+use pvla_interface::EpisodeSpec;
+use pvla_runner::{EpisodeRunner, PlannedEpisode, RecordedTargets, SlotReader};
 use pvla_widowx_sim::oracle;
 use pvla_widowx_sim::world::{SimConfig, WidowXWorld};
 use serde_json::json;
@@ -15,20 +21,42 @@ fn world() -> WidowXWorld {
 
 #[test]
 fn canonical_episodes_succeed_on_end_effector_deltas_alone() {
-    let cfg = CartesianConfig::for_tool(glam::DVec3::X, glam::DVec3::Y).unwrap();
-    let mut planner = CartesianPlanner::new(cfg);
-    let mut w = world();
-    for (task, episode) in [("carrot_on_plate", 5), ("spoon_on_towel", 0)] {
-        let spec = EpisodeSpec {
-            task: task.into(),
-            episode,
+    let episodes = [
+        PlannedEpisode {
+            task: "carrot_on_plate".into(),
+            episode: 5,
             seed: None,
-        };
-        let result =
-            oracle::run_episode(&mut w, &mut planner, &spec, CollisionSource::None).unwrap();
-        assert!(result.success, "{task} #{episode}: {:?}", result.failure);
-        let report = result.report.unwrap();
-        let segments: Vec<&str> = report.plans.iter().map(|p| p.segment.as_str()).collect();
+        },
+        PlannedEpisode {
+            task: "spoon_on_towel".into(),
+            episode: 0,
+            seed: None,
+        },
+    ];
+    let mut reference = world();
+    let lines: Vec<String> = episodes
+        .iter()
+        .map(|p| oracle::targets_line(&mut reference, &p.spec()).unwrap())
+        .collect();
+    let targets = RecordedTargets::parse(Path::new("oracle"), &lines.join("\n")).unwrap();
+    let pipeline = Pipeline::load(
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../../examples/bridge_widowx_cartesian.toml"),
+    )
+    .unwrap();
+    let cfg = CartesianConfig::for_tool(glam::DVec3::X, glam::DVec3::Y).unwrap();
+    let mut runner = EpisodeRunner::new(
+        &pipeline,
+        SlotReader::Recorded(&targets),
+        Box::new(world()),
+        Box::new(CartesianPlanner::new(cfg)),
+    )
+    .unwrap();
+    for planned in &episodes {
+        let EpisodeSpec { task, episode, .. } = planned.spec();
+        let record = runner.run(planned).unwrap().record;
+        assert!(record.success, "{task} #{episode}: {:?}", record.failure);
+        let segments: Vec<&str> = record.plans.iter().map(|p| p.segment.as_str()).collect();
         assert_eq!(
             segments,
             [
@@ -37,6 +65,6 @@ fn canonical_episodes_succeed_on_end_effector_deltas_alone() {
             ],
             "{task}"
         );
-        assert!(report.plans.iter().all(|p| p.success()));
+        assert!(record.plans.iter().all(|p| p.success()));
     }
 }

@@ -9,8 +9,9 @@
 //!
 //! The segments are those the planner executor plans in the main job
 //! (approach, descend, lift, transfer, lower, retreat), recorded from oracle
-//! episodes of the `motion-planner` executor on the WidowX world (ground-truth
-//! slot points, grasps from perception, obstacles from depth): every
+//! episodes of the `motion-planner` executor on the WidowX world, run by
+//! the runner with the main job's pipeline (ground-truth slot points,
+//! grasps from perception, obstacles from depth): every
 //! `set_world` + `plan_pose` pair it sent, start joints included. Each
 //! recorded segment is then asked of both planners, so both plan exactly
 //! the same requests. Each plan is also checked in pvla-motion's model: the
@@ -23,7 +24,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use glam::DVec3;
-use pvla_interface::{CollisionSource, EpisodeSpec};
+use pvla_interface::EpisodeSpec;
 use pvla_motion::{OrientedBox, RobotModel};
 use pvla_motion_planner::planner::{
     InProcessPlanner, PlanJointRequest, PlanPoseRequest, PlanResult, Planner, PlannerDescription,
@@ -32,8 +33,9 @@ use pvla_motion_planner::planner::{
 use pvla_motion_planner::remote::RemotePlanner;
 use pvla_motion_planner::{MotionPlanner, PlannerError};
 use pvla_transport::ZenohConfig;
-use pvla_widowx_sim::oracle;
-use pvla_widowx_sim::world::{SimConfig, WidowXWorld};
+
+#[path = "../tests/oracle/mod.rs"]
+mod oracle;
 
 const TASKS: [&str; 4] = [
     "spoon_on_towel",
@@ -140,7 +142,17 @@ fn args() -> Result<Args, String> {
 /// episodes of each task.
 fn record(episodes: u32) -> Result<Vec<Recorded>, String> {
     let model = RobotModel::wx250s();
-    let mut world = WidowXWorld::new(SimConfig::default()).map_err(|e| e.to_string())?;
+    let specs: Vec<EpisodeSpec> = TASKS
+        .iter()
+        .flat_map(|task| {
+            (0..episodes).map(|episode| EpisodeSpec {
+                task: (*task).into(),
+                episode,
+                seed: None,
+            })
+        })
+        .collect();
+    let (pipeline, targets) = (oracle::main_pipeline(), oracle::targets(&specs));
     let mut out = Vec::new();
     for task in TASKS {
         for episode in 0..episodes {
@@ -150,7 +162,7 @@ fn record(episodes: u32) -> Result<Vec<Recorded>, String> {
                 world: None,
                 requests: Arc::clone(&requests),
             };
-            let mut executor = MotionPlanner::with_planner(
+            let executor = MotionPlanner::with_planner(
                 "motion-planner",
                 Default::default(),
                 model.clone(),
@@ -162,7 +174,8 @@ fn record(episodes: u32) -> Result<Vec<Recorded>, String> {
                 episode,
                 seed: None,
             };
-            oracle::run_episode(&mut world, &mut executor, &spec, CollisionSource::Depth)
+            oracle::runner(&pipeline, &targets, Box::new(executor))
+                .run(&oracle::planned(&spec))
                 .map_err(|e| format!("{task} episode {episode}: {e}"))?;
             let recorded = requests
                 .lock()

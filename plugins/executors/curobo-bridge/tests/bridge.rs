@@ -8,6 +8,8 @@
 //! sidecar's packages are missing.
 #![allow(clippy::unwrap_used)]
 
+mod oracle;
+
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -15,7 +17,7 @@ use std::time::{Duration, Instant};
 
 use glam::DVec3;
 use pvla_curobo_bridge::{PIP_INSTALL, Sidecar, SidecarOptions, python_ready};
-use pvla_interface::{CollisionSource, EpisodeSpec, FailureStage, SceneBox};
+use pvla_interface::{EpisodeSpec, FailureStage, SceneBox};
 use pvla_motion::{RobotDescription, RobotModel};
 use pvla_motion_planner::planner::{
     GoalOrientation, InProcessPlanner, JointState, PathKind, PlanJointRequest, PlanPoseRequest,
@@ -24,8 +26,6 @@ use pvla_motion_planner::planner::{
 use pvla_motion_planner::remote::{RemotePlanner, curobo_planner};
 use pvla_motion_planner::{MotionPlanner, PlannerError};
 use pvla_transport::ZenohConfig;
-use pvla_widowx_sim::oracle;
-use pvla_widowx_sim::world::{SimConfig, WidowXWorld};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde_json::json;
@@ -350,44 +350,36 @@ fn the_curobo_planner_executor_picks_and_places_on_the_widowx_world() {
     let port = free_port();
     let key = "pvla/planner/episodes";
     let _side = sidecar(&robot, port, key);
-    let mut executor = curobo_executor(port, key);
-    let mut world = WidowXWorld::new(SimConfig::default()).unwrap();
+    let specs = [spec("carrot_on_plate", 0), spec("spoon_on_towel", 0)];
+    let (pipeline, targets) = (oracle::main_pipeline(), oracle::targets(&specs));
+    let mut runner = oracle::runner(&pipeline, &targets, Box::new(curobo_executor(port, key)));
     let mut successes = 0;
-    for task in ["carrot_on_plate", "spoon_on_towel"] {
-        let result = oracle::run_episode(
-            &mut world,
-            &mut executor,
-            &spec(task, 0),
-            CollisionSource::Depth,
-        )
-        .unwrap();
+    for spec in &specs {
+        let run = runner.run(&oracle::planned(spec)).unwrap();
+        let (task, record) = (&spec.task, &run.record);
         // Every planned segment went through the sidecar.
-        let plans = executor.segment_plans();
+        let plans = &record.plans;
         assert!(!plans.is_empty(), "{task}: nothing planned");
         assert!(
             plans.iter().all(|p| p.status == status::SUCCESS)
-                == result
+                == record
                     .failure
                     .as_ref()
                     .is_none_or(|f| f.stage != FailureStage::Planning),
             "{task}: {plans:?} vs {:?}",
-            result.failure
+            record.failure
         );
         println!(
             "{task}: success {}, failure {:?}, segments {:?}",
-            result.success,
-            result.failure,
+            record.success,
+            record.failure,
             plans
                 .iter()
                 .map(|p| format!("{} {} {:.3} s", p.segment, p.status, p.solve_time_s))
                 .collect::<Vec<_>>()
         );
-        let report = result.report.as_ref().expect("the episode was driven");
-        assert!(report.robot_states.len() > 1, "{task}: the arm never moved");
-        // The planner's answers reach the drive report (and so the run's
-        // records and table) through the executor's steps.
-        assert_eq!(report.plans, plans, "{task}");
-        successes += usize::from(result.success);
+        assert!(run.robot_states.len() > 1, "{task}: the arm never moved");
+        successes += usize::from(record.success);
     }
     assert!(
         successes >= 1,
@@ -405,26 +397,15 @@ fn a_killed_sidecar_fails_the_episode_as_planning_and_the_run_goes_on() {
     let port = free_port();
     let key = "pvla/planner/restart";
     let side = sidecar(&robot, port, key);
-    let mut executor = curobo_executor(port, key);
-    let mut world = WidowXWorld::new(SimConfig::default()).unwrap();
     let task = "carrot_on_plate";
-    let first = oracle::run_episode(
-        &mut world,
-        &mut executor,
-        &spec(task, 0),
-        CollisionSource::Depth,
-    )
-    .unwrap();
-    assert!(first.report.is_some());
+    let specs: Vec<EpisodeSpec> = (0..24).map(|e| spec(task, e)).collect();
+    let (pipeline, targets) = (oracle::main_pipeline(), oracle::targets(&specs));
+    let mut runner = oracle::runner(&pipeline, &targets, Box::new(curobo_executor(port, key)));
+    let first = runner.run(&oracle::planned(&specs[0])).unwrap();
+    assert!(!first.record.plans.is_empty());
 
     side.kill();
-    let failed = oracle::run_episode(
-        &mut world,
-        &mut executor,
-        &spec(task, 1),
-        CollisionSource::Depth,
-    )
-    .unwrap();
+    let failed = runner.run(&oracle::planned(&specs[1])).unwrap().record;
     let failure = failed.failure.expect("no planner, no success");
     assert_eq!(failure.stage, FailureStage::Planning, "{failure:?}");
     assert!(
@@ -433,7 +414,7 @@ fn a_killed_sidecar_fails_the_episode_as_planning_and_the_run_goes_on() {
             .starts_with("approach: planner unreachable: `pvla/planner/restart/"),
         "{failure:?}"
     );
-    assert_eq!(executor.segment_plans()[0].status, "planner unreachable");
+    assert_eq!(failed.plans[0].status, "planner unreachable");
 
     // Back on the same endpoint: the executor's session reconnects and
     // the next episode is planned again.
@@ -441,24 +422,16 @@ fn a_killed_sidecar_fails_the_episode_as_planning_and_the_run_goes_on() {
     let deadline = Instant::now() + Duration::from_secs(30);
     let mut episode = 2;
     loop {
-        let result = oracle::run_episode(
-            &mut world,
-            &mut executor,
-            &spec(task, episode),
-            CollisionSource::Depth,
-        )
-        .unwrap();
-        let unreachable = result
+        let record = runner
+            .run(&oracle::planned(&specs[episode]))
+            .unwrap()
+            .record;
+        let unreachable = record
             .failure
             .as_ref()
             .is_some_and(|f| f.reason.contains("planner unreachable"));
         if !unreachable {
-            assert!(
-                executor
-                    .segment_plans()
-                    .iter()
-                    .any(|p| p.status == status::SUCCESS)
-            );
+            assert!(record.plans.iter().any(|p| p.status == status::SUCCESS));
             break;
         }
         assert!(

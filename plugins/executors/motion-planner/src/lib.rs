@@ -33,14 +33,14 @@ pub mod planner;
 pub mod remote;
 
 use glam::{DQuat, DVec3};
-use pvla_executors::pick_place::PickPlaceTargets;
-use pvla_executors::{BuiltinExecutor, Executor, ExecutorError, FromConfig};
+use pvla_execution::{BuiltinExecutor, ExecutionError, Executor, FromConfig};
 use pvla_interface::{
     Command, CommandKind, ConsumedSlot, EpisodeSpec, ExecuteRequest, ExecuteStep, ExecutionTimings,
-    ExecutorDescription, ExecutorKind, Failure, FailureStage, GeometryKind, GripperAction,
-    GripperCommand, RobotState, SceneBox, SegmentPlan,
+    ExecutorDescription, ExecutorKind, Failure, FailureStage, GeometryKind, GripperCommand,
+    RobotState, SceneBox, SegmentPlan,
 };
 use pvla_motion::RobotModel;
+use pvla_pick_place::{PickPlaceTargets, Segment};
 
 pub use error::PlannerError;
 use planner::{
@@ -93,7 +93,7 @@ impl PlannerConfig {
     ];
 
     /// Parse the config table; every key optional, unknown keys refused.
-    pub fn from_json(config: &serde_json::Value) -> Result<PlannerConfig, ExecutorError> {
+    pub fn from_json(config: &serde_json::Value) -> Result<PlannerConfig, ExecutionError> {
         PlannerConfig::from_json_for(NAME, config, &[])
     }
 
@@ -103,13 +103,13 @@ impl PlannerConfig {
         name: &str,
         config: &serde_json::Value,
         extra: &[&str],
-    ) -> Result<PlannerConfig, ExecutorError> {
+    ) -> Result<PlannerConfig, ExecutionError> {
         let mut out = PlannerConfig::default();
         let table = match config {
             serde_json::Value::Null => return Ok(out),
             serde_json::Value::Object(t) => t,
             other => {
-                return Err(ExecutorError::InvalidConfig(format!(
+                return Err(ExecutionError::InvalidConfig(format!(
                     "{name} config must be a table, got {other}"
                 )));
             }
@@ -122,7 +122,7 @@ impl PlannerConfig {
                 "carry_cartesian_speed" => &mut out.carry_cartesian_speed,
                 k if extra.contains(&k) => continue,
                 _ => {
-                    return Err(ExecutorError::InvalidConfig(format!(
+                    return Err(ExecutionError::InvalidConfig(format!(
                         "unknown key `{key}` in {name} config (known: {})",
                         PlannerConfig::KEYS
                             .iter()
@@ -137,13 +137,13 @@ impl PlannerConfig {
                 .as_f64()
                 .filter(|v| v.is_finite() && *v > 0.0)
                 .ok_or_else(|| {
-                    ExecutorError::InvalidConfig(format!(
+                    ExecutionError::InvalidConfig(format!(
                         "{name} config `{key}` must be a positive number, got {value}"
                     ))
                 })?;
         }
         if out.carry_velocity_scale > 1.0 {
-            return Err(ExecutorError::InvalidConfig(format!(
+            return Err(ExecutionError::InvalidConfig(format!(
                 "{name} config `carry_velocity_scale` must be at most 1, got {}",
                 out.carry_velocity_scale
             )));
@@ -152,49 +152,9 @@ impl PlannerConfig {
     }
 }
 
-/// The segments of a pick-and-place, in order.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Segment {
-    Approach,
-    Descend,
-    Close,
-    Lift,
-    Transfer,
-    Lower,
-    Release,
-    Retreat,
-}
-
-impl Segment {
-    const ORDER: [Segment; 8] = [
-        Segment::Approach,
-        Segment::Descend,
-        Segment::Close,
-        Segment::Lift,
-        Segment::Transfer,
-        Segment::Lower,
-        Segment::Release,
-        Segment::Retreat,
-    ];
-
-    fn name(self) -> &'static str {
-        match self {
-            Segment::Approach => "approach",
-            Segment::Descend => "descend",
-            Segment::Close => "close",
-            Segment::Lift => "lift",
-            Segment::Transfer => "transfer",
-            Segment::Lower => "lower",
-            Segment::Release => "release",
-            Segment::Retreat => "retreat",
-        }
-    }
-
-    /// Whether the object is in the gripper during the segment.
-    fn carrying(self) -> bool {
-        matches!(self, Segment::Lift | Segment::Transfer | Segment::Lower)
-    }
-}
+/// The segments this planner runs: from the approach (the arm starts with
+/// its jaws open).
+const ORDER: &[Segment] = Segment::ALL.split_at(1).1;
 
 /// Where one pick-and-place goes, fixed at its first step from the slot
 /// targets, the PICK grasp and the collision world. Public so that other
@@ -238,7 +198,7 @@ pub struct MotionPlanner {
 
 impl MotionPlanner {
     /// The built-in `motion-planner`: pvla-motion in this process.
-    pub fn new(config: PlannerConfig) -> Result<MotionPlanner, ExecutorError> {
+    pub fn new(config: PlannerConfig) -> Result<MotionPlanner, ExecutionError> {
         let model = RobotModel::wx250s();
         let planner = Box::new(InProcessPlanner::new(model.clone()));
         MotionPlanner::with_planner(NAME, config, model, planner)
@@ -251,7 +211,7 @@ impl MotionPlanner {
         config: PlannerConfig,
         model: RobotModel,
         planner: Box<dyn Planner>,
-    ) -> Result<MotionPlanner, ExecutorError> {
+    ) -> Result<MotionPlanner, ExecutionError> {
         Ok(MotionPlanner {
             name: name.to_string(),
             config,
@@ -264,7 +224,7 @@ impl MotionPlanner {
 
     /// Asks the planner what it plans, once: a planner of other joints is a
     /// config error; one that does not answer fails this episode.
-    fn check_planner(&mut self) -> Result<Option<Failure>, ExecutorError> {
+    fn check_planner(&mut self) -> Result<Option<Failure>, ExecutionError> {
         if self.planner_checked {
             return Ok(None);
         }
@@ -277,14 +237,14 @@ impl MotionPlanner {
                 }));
             }
             Err(e) => {
-                return Err(ExecutorError::Internal {
+                return Err(ExecutionError::Internal {
                     executor: self.name.clone(),
                     message: e.to_string(),
                 });
             }
         };
         if d.joint_names != self.model.joint_names() {
-            return Err(ExecutorError::InvalidConfig(format!(
+            return Err(ExecutionError::InvalidConfig(format!(
                 "{}: planner `{}` plans joints {:?} of robot `{}`, this executor drives {:?} of `{}`",
                 self.name,
                 d.planner,
@@ -307,16 +267,16 @@ impl MotionPlanner {
     fn next_command(
         &mut self,
         robot: &RobotState,
-    ) -> Result<(Segment, Result<Command, Failure>), ExecutorError> {
+    ) -> Result<(Segment, Result<Command, Failure>), ExecutionError> {
         let joints = arm_joints(&self.name, &self.model, robot)?;
         let episode = self.episode.as_mut().ok_or_else(|| {
-            ExecutorError::InvalidRequest(format!(
+            ExecutionError::InvalidRequest(format!(
                 "{}: no episode started (send step 0 first)",
                 self.name
             ))
         })?;
-        let segment = *Segment::ORDER.get(episode.next).ok_or_else(|| {
-            ExecutorError::InvalidRequest(format!(
+        let segment = *ORDER.get(episode.next).ok_or_else(|| {
+            ExecutionError::InvalidRequest(format!(
                 "{}: the episode's pick-and-place is done; reset for the next one",
                 self.name
             ))
@@ -329,16 +289,12 @@ impl MotionPlanner {
             },
         };
         let (goal, straight, excluded): (ToolGoal, bool, Vec<usize>) = match segment {
-            Segment::Close | Segment::Release => {
-                let action = if segment == Segment::Close {
-                    GripperAction::Close
-                } else {
-                    GripperAction::Open
-                };
+            // Not in `ORDER` (the jaws start open), but a gripper segment all the same.
+            Segment::Open | Segment::Close | Segment::Release => {
                 return Ok((
                     segment,
                     Ok(Command::Gripper(GripperCommand {
-                        action,
+                        action: segment.gripper().expect("a gripper segment"),
                         force_limit_n: None,
                         opening_m: None,
                     })),
@@ -429,13 +385,13 @@ impl MotionPlanner {
                 ));
             }
             Err(e @ PlannerError::InvalidRequest { .. }) => {
-                return Err(ExecutorError::InvalidRequest(format!(
+                return Err(ExecutionError::InvalidRequest(format!(
                     "{name}: planning `{}`: {e}",
                     segment.name()
                 )));
             }
             Err(e) => {
-                return Err(ExecutorError::Internal {
+                return Err(ExecutionError::Internal {
                     executor: name.clone(),
                     message: format!("planning `{}`: {e}", segment.name()),
                 });
@@ -469,7 +425,7 @@ impl PickPlace {
         executor: &str,
         model: &RobotModel,
         request: &ExecuteRequest,
-    ) -> Result<PickPlace, ExecutorError> {
+    ) -> Result<PickPlace, ExecutionError> {
         let t = PickPlaceTargets::from_request(executor, request)?;
         let start = arm_joints(executor, model, &request.robot)?;
         let obstacles = without_robot(executor, model, &start, &request.collision.obstacles)?;
@@ -508,15 +464,15 @@ fn without_robot(
     model: &RobotModel,
     q: &[f64],
     obstacles: &[SceneBox],
-) -> Result<Vec<SceneBox>, ExecutorError> {
+) -> Result<Vec<SceneBox>, ExecutionError> {
     let mut kept = Vec::with_capacity(obstacles.len());
     for b in obstacles {
         let oriented = pvla_motion::OrientedBox::try_from(b).map_err(|e| {
-            ExecutorError::InvalidRequest(format!("{}: collision world: {e}", executor))
+            ExecutionError::InvalidRequest(format!("{}: collision world: {e}", executor))
         })?;
         let distance = model
             .min_obstacle_distance(q, std::slice::from_ref(&oriented))
-            .map_err(|e| ExecutorError::Internal {
+            .map_err(|e| ExecutionError::Internal {
                 executor: executor.to_string(),
                 message: e.to_string(),
             })?;
@@ -532,9 +488,9 @@ pub fn arm_joints(
     executor: &str,
     model: &RobotModel,
     robot: &RobotState,
-) -> Result<Vec<f64>, ExecutorError> {
+) -> Result<Vec<f64>, ExecutionError> {
     if robot.joint_names.len() != robot.positions.len() {
-        return Err(ExecutorError::InvalidRequest(format!(
+        return Err(ExecutionError::InvalidRequest(format!(
             "{executor}: robot state has {} joint names and {} positions",
             robot.joint_names.len(),
             robot.positions.len()
@@ -549,7 +505,7 @@ pub fn arm_joints(
                 .iter()
                 .position(|n| n == name)
                 .ok_or_else(|| {
-                    ExecutorError::InvalidRequest(format!(
+                    ExecutionError::InvalidRequest(format!(
                         "{executor}: robot state has no joint `{name}` (it has {:?}); this planner drives a wx250s",
                         robot.joint_names
                     ))
@@ -558,7 +514,7 @@ pub fn arm_joints(
             if v.is_finite() {
                 Ok(v)
             } else {
-                Err(ExecutorError::InvalidRequest(format!(
+                Err(ExecutionError::InvalidRequest(format!(
                     "{executor}: joint `{name}` position {v} is not finite"
                 )))
             }
@@ -599,12 +555,12 @@ impl Executor for MotionPlanner {
         }
     }
 
-    fn reset(&mut self, _episode: &EpisodeSpec) -> Result<(), ExecutorError> {
+    fn reset(&mut self, _episode: &EpisodeSpec) -> Result<(), ExecutionError> {
         self.episode = None;
         Ok(())
     }
 
-    fn execute(&mut self, request: &ExecuteRequest) -> Result<ExecuteStep, ExecutorError> {
+    fn execute(&mut self, request: &ExecuteRequest) -> Result<ExecuteStep, ExecutionError> {
         if request.step == 0 {
             self.episode = Some(Episode {
                 at: PickPlace::from_request(&self.name, &self.model, request)?,
@@ -652,14 +608,14 @@ impl Executor for MotionPlanner {
     }
 }
 
-fn create(config: &serde_json::Value) -> Result<Box<dyn Executor>, ExecutorError> {
+fn create(config: &serde_json::Value) -> Result<Box<dyn Executor>, ExecutionError> {
     Ok(Box::new(MotionPlanner::from_config(config)?))
 }
 
 inventory::submit!(BuiltinExecutor { name: NAME, create });
 
 impl FromConfig for MotionPlanner {
-    fn from_config(config: &serde_json::Value) -> Result<Self, ExecutorError> {
+    fn from_config(config: &serde_json::Value) -> Result<Self, ExecutionError> {
         MotionPlanner::new(PlannerConfig::from_json(config)?)
     }
 }
@@ -667,4 +623,4 @@ impl FromConfig for MotionPlanner {
 // The cdylib is a C ABI executor plugin; behind `plugin` so that binaries
 // linking the rlib carry no exported symbols.
 #[cfg(feature = "plugin")]
-pvla_executors::export_executor!(MotionPlanner);
+pvla_plugin_sdk::export_executor!(MotionPlanner);

@@ -16,7 +16,7 @@
 
 use std::time::{Duration, Instant};
 
-use pvla_executors::{BuiltinExecutor, Executor, ExecutorError};
+use pvla_execution::{BuiltinExecutor, ExecutionError, Executor};
 use pvla_motion::RobotModel;
 use pvla_transport::ZenohConfig;
 use serde::de::{DeserializeOwned, IgnoredAny};
@@ -347,8 +347,9 @@ pub struct RemotePlannerConfig {
 }
 
 impl RemotePlannerConfig {
-    pub fn from_json(config: &serde_json::Value) -> Result<RemotePlannerConfig, ExecutorError> {
-        let invalid = |m: String| ExecutorError::InvalidConfig(format!("{CUROBO_NAME} config {m}"));
+    pub fn from_json(config: &serde_json::Value) -> Result<RemotePlannerConfig, ExecutionError> {
+        let invalid =
+            |m: String| ExecutionError::InvalidConfig(format!("{CUROBO_NAME} config {m}"));
         let get = |k: &str| config.as_object().and_then(|t| t.get(k));
         let key = match get("key") {
             None => DEFAULT_KEY.to_string(),
@@ -358,7 +359,7 @@ impl RemotePlannerConfig {
                 .to_string(),
         };
         check_key(&key).map_err(|e| invalid(format!("`key`: {e}")))?;
-        let endpoints = |k: &str, default: Vec<String>| -> Result<Vec<String>, ExecutorError> {
+        let endpoints = |k: &str, default: Vec<String>| -> Result<Vec<String>, ExecutionError> {
             match get(k) {
                 None => Ok(default),
                 Some(serde_json::Value::Array(items)) => items
@@ -374,7 +375,7 @@ impl RemotePlannerConfig {
                 ))),
             }
         };
-        let millis = |k: &str, default: u64| -> Result<Duration, ExecutorError> {
+        let millis = |k: &str, default: u64| -> Result<Duration, ExecutionError> {
             match get(k) {
                 None => Ok(Duration::from_millis(default)),
                 Some(v) => v
@@ -404,7 +405,7 @@ impl RemotePlannerConfig {
 /// served where `config` says. The sidecar is first asked at the first
 /// episode (so `pvla check` needs none running); until it answers, each
 /// episode is a planning failure naming the key.
-pub fn curobo_planner(config: &serde_json::Value) -> Result<MotionPlanner, ExecutorError> {
+pub fn curobo_planner(config: &serde_json::Value) -> Result<MotionPlanner, ExecutionError> {
     let planner_config = PlannerConfig::from_json_for(CUROBO_NAME, config, &REMOTE_KEYS)?;
     let remote = RemotePlannerConfig::from_json(config)?;
     let planner = RemotePlanner::open(
@@ -413,7 +414,7 @@ pub fn curobo_planner(config: &serde_json::Value) -> Result<MotionPlanner, Execu
         remote.timeout,
         remote.connect_timeout,
     )
-    .map_err(|e| ExecutorError::InvalidConfig(format!("{CUROBO_NAME}: {e}")))?;
+    .map_err(|e| ExecutionError::InvalidConfig(format!("{CUROBO_NAME}: {e}")))?;
     MotionPlanner::with_planner(
         CUROBO_NAME,
         planner_config,
@@ -422,7 +423,7 @@ pub fn curobo_planner(config: &serde_json::Value) -> Result<MotionPlanner, Execu
     )
 }
 
-fn create(config: &serde_json::Value) -> Result<Box<dyn Executor>, ExecutorError> {
+fn create(config: &serde_json::Value) -> Result<Box<dyn Executor>, ExecutionError> {
     Ok(Box::new(curobo_planner(config)?))
 }
 

@@ -18,7 +18,7 @@
 //!
 //! The sidecar is first reached at the first episode, so `pvla check` needs
 //! none running. A sidecar that does not answer is
-//! [`ExecutorError::Unreachable`]: the runner records the episode as
+//! [`ExecutionError::Unreachable`]: the runner records the episode as
 //! "executor unreachable" and goes on; the next episode connects again, so
 //! a restarted sidecar is used as soon as it is back.
 
@@ -26,12 +26,12 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Duration;
 
-use pvla_executors::remote::{BlockingTransport, RemoteExecutor, TransportConfig};
-use pvla_executors::{BuiltinExecutor, Executor, ExecutorError, FromConfig};
+use pvla_execution::{BuiltinExecutor, ExecutionError, Executor, FromConfig};
 use pvla_interface::{
     Command, CommandKind, ConsumedSlot, EpisodeSpec, ExecuteRequest, ExecuteStep,
     ExecutorDescription, ExecutorKind, GeometryKind,
 };
+use pvla_remote::{BlockingTransport, RemoteExecutor, TransportConfig};
 use pvla_transport::{Backend, LcmConfig, ZenohConfig};
 use serde_json::Value as Json;
 
@@ -147,8 +147,8 @@ impl NoraConfig {
     /// path relative to the working directory of `pvla` (the table reaches
     /// the executor as it is written), read here so that `pvla check`
     /// reports a bad file.
-    pub fn from_json(config: &Json) -> Result<NoraConfig, ExecutorError> {
-        let invalid = |m: String| ExecutorError::InvalidConfig(format!("{NAME} config: {m}"));
+    pub fn from_json(config: &Json) -> Result<NoraConfig, ExecutionError> {
+        let invalid = |m: String| ExecutionError::InvalidConfig(format!("{NAME} config: {m}"));
         let empty = serde_json::Map::new();
         let table = match config {
             Json::Null => &empty,
@@ -161,7 +161,7 @@ impl NoraConfig {
                 KEYS.join(", ")
             )));
         }
-        let string = |k: &str| -> Result<Option<String>, ExecutorError> {
+        let string = |k: &str| -> Result<Option<String>, ExecutionError> {
             match table.get(k) {
                 None => Ok(None),
                 Some(Json::String(s)) => Ok(Some(s.clone())),
@@ -169,7 +169,7 @@ impl NoraConfig {
             }
         };
         let key = string("key")?.unwrap_or_else(|| DEFAULT_KEY.into());
-        pvla_executors::remote::check_key(&key).map_err(|e| invalid(format!("`key`: {e}")))?;
+        pvla_remote::check_key(&key).map_err(|e| invalid(format!("`key`: {e}")))?;
         let connect = match table.get("connect") {
             None => vec![DEFAULT_ENDPOINT.to_string()],
             Some(Json::Array(items)) if !items.is_empty() => items
@@ -249,7 +249,7 @@ impl NoraExecutor {
     }
 
     /// Reaches the sidecar and reads what its actions are.
-    fn connect(&mut self) -> Result<Connected, ExecutorError> {
+    fn connect(&mut self) -> Result<Connected, ExecutionError> {
         let transport = match &self.transport {
             Some(t) => t.clone(),
             None => {
@@ -259,7 +259,7 @@ impl NoraExecutor {
                     lcm: LcmConfig::default(),
                 };
                 let t = Arc::new(BlockingTransport::open(&settings).map_err(|e| {
-                    ExecutorError::Transport {
+                    ExecutionError::Transport {
                         key: self.config.key.clone(),
                         message: e.to_string(),
                     }
@@ -270,7 +270,7 @@ impl NoraExecutor {
         let remote = RemoteExecutor::connect(transport, &self.config.key, self.config.timeout)?;
         let d = remote.describe();
         let refuse = |why: String| {
-            ExecutorError::InvalidConfig(format!(
+            ExecutionError::InvalidConfig(format!(
                 "{NAME}: the sidecar on `{}` ({} {}) {why}",
                 self.config.key, d.name, d.version
             ))
@@ -334,7 +334,7 @@ impl Executor for NoraExecutor {
         }
     }
 
-    fn reset(&mut self, episode: &EpisodeSpec) -> Result<(), ExecutorError> {
+    fn reset(&mut self, episode: &EpisodeSpec) -> Result<(), ExecutionError> {
         if self.sidecar.is_none() {
             self.sidecar = Some(self.connect()?);
         }
@@ -346,9 +346,9 @@ impl Executor for NoraExecutor {
         })
     }
 
-    fn execute(&mut self, request: &ExecuteRequest) -> Result<ExecuteStep, ExecutorError> {
+    fn execute(&mut self, request: &ExecuteRequest) -> Result<ExecuteStep, ExecutionError> {
         let sidecar = self.sidecar.as_mut().ok_or_else(|| {
-            ExecutorError::InvalidRequest(format!("{NAME}: execute before reset"))
+            ExecutionError::InvalidRequest(format!("{NAME}: execute before reset"))
         })?;
         let mut step = match sidecar.remote.execute(request) {
             Ok(step) => step,
@@ -366,7 +366,7 @@ impl Executor for NoraExecutor {
                         }
                     }
                     other => {
-                        return Err(ExecutorError::InvalidOutcome(format!(
+                        return Err(ExecutionError::InvalidOutcome(format!(
                             "{NAME}: a sidecar of normalized actions sent a {:?} command",
                             other.kind()
                         )));
@@ -379,12 +379,12 @@ impl Executor for NoraExecutor {
 }
 
 impl FromConfig for NoraExecutor {
-    fn from_config(config: &Json) -> Result<Self, ExecutorError> {
+    fn from_config(config: &Json) -> Result<Self, ExecutionError> {
         Ok(NoraExecutor::new(NoraConfig::from_json(config)?))
     }
 }
 
-fn create(config: &Json) -> Result<Box<dyn Executor>, ExecutorError> {
+fn create(config: &Json) -> Result<Box<dyn Executor>, ExecutionError> {
     Ok(Box::new(NoraExecutor::from_config(config)?))
 }
 

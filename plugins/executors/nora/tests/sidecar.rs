@@ -10,7 +10,7 @@ use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 
-use pvla_executors::{DriveLimits, Executor, ExecutorError, FromConfig, World, drive};
+use pvla_execution::{DriveLimits, ExecutionError, Executor, FromConfig, World, drive};
 use pvla_interface::{CollisionWorld, EpisodeSpec, ExecuteRequest, SlotTarget};
 use pvla_nora::NoraExecutor;
 use pvla_widowx_sim::world::{SimConfig, WidowXWorld};
@@ -221,9 +221,9 @@ fn no_sidecar_is_unreachable_and_a_late_one_is_used() {
     let config = json!({"connect": [endpoint], "timeout_ms": 1500, "statistics": fixture().to_str().unwrap()});
     let mut ex = NoraExecutor::from_config(&config).unwrap();
     let e = ex.reset(&spec(0)).unwrap_err();
-    assert!(matches!(e, ExecutorError::Unreachable { .. }), "{e}");
+    assert!(matches!(e, ExecutionError::Unreachable { .. }), "{e}");
     assert!(
-        pvla_executors::remote::unreachable_failure(&e)
+        pvla_remote::unreachable_failure(&e)
             .unwrap()
             .reason
             .starts_with("executor unreachable: `pvla/executor/nora/describe`"),
@@ -236,7 +236,7 @@ fn no_sidecar_is_unreachable_and_a_late_one_is_used() {
     loop {
         match ex.reset(&spec(0)) {
             Ok(()) => break,
-            Err(ExecutorError::Unreachable { .. }) if started.elapsed().as_secs() < 60 => {}
+            Err(ExecutionError::Unreachable { .. }) if started.elapsed().as_secs() < 60 => {}
             Err(e) => panic!("{e}"),
         }
     }

@@ -19,7 +19,7 @@
 
 use std::time::{Duration, Instant};
 
-use pvla_executors::{BuiltinExecutor, Executor, ExecutorError, FromConfig};
+use pvla_execution::{BuiltinExecutor, ExecutionError, Executor, FromConfig};
 use pvla_interface::{
     CommandKind, ConsumedSlot, EpisodeSpec, ExecuteRequest, ExecuteStep, ExecutionTimings,
     ExecutorDescription, ExecutorKind, GeometryKind,
@@ -69,9 +69,9 @@ fn call_policy(
     client: &mut Option<PolicyClient>,
     request: &ExecuteRequest,
     prompt: &str,
-) -> Result<PolicyStep, ExecutorError> {
+) -> Result<PolicyStep, ExecutionError> {
     let observation = request.observation.as_ref().ok_or_else(|| {
-        ExecutorError::InvalidRequest(format!(
+        ExecutionError::InvalidRequest(format!(
             "{NAME}: step {} carries no observation (a policy observes every step)",
             request.step
         ))
@@ -98,8 +98,8 @@ fn call_policy(
     })
 }
 
-fn failed(e: crate::OpenpiError) -> ExecutorError {
-    ExecutorError::Internal {
+fn failed(e: crate::OpenpiError) -> ExecutionError {
+    ExecutionError::Internal {
         executor: NAME.into(),
         message: e.to_string(),
     }
@@ -135,7 +135,7 @@ impl Executor for OpenpiExecutor {
         }
     }
 
-    fn reset(&mut self, _episode: &EpisodeSpec) -> Result<(), ExecutorError> {
+    fn reset(&mut self, _episode: &EpisodeSpec) -> Result<(), ExecutionError> {
         if self.client.is_none() {
             self.client = Some(
                 PolicyClient::connect(&self.config.uri, &options(&self.config)).map_err(failed)?,
@@ -147,7 +147,7 @@ impl Executor for OpenpiExecutor {
         Ok(())
     }
 
-    fn execute(&mut self, request: &ExecuteRequest) -> Result<ExecuteStep, ExecutorError> {
+    fn execute(&mut self, request: &ExecuteRequest) -> Result<ExecuteStep, ExecutionError> {
         let OpenpiExecutor {
             config,
             client,
@@ -185,12 +185,12 @@ impl Executor for OpenpiExecutor {
 }
 
 impl FromConfig for OpenpiExecutor {
-    fn from_config(config: &serde_json::Value) -> Result<Self, ExecutorError> {
+    fn from_config(config: &serde_json::Value) -> Result<Self, ExecutionError> {
         Ok(OpenpiExecutor::new(OpenpiConfig::from_json(config)?))
     }
 }
 
-fn create(config: &serde_json::Value) -> Result<Box<dyn Executor>, ExecutorError> {
+fn create(config: &serde_json::Value) -> Result<Box<dyn Executor>, ExecutionError> {
     Ok(Box::new(OpenpiExecutor::from_config(config)?))
 }
 

@@ -33,7 +33,7 @@
 //! contract's PICK and PLACE prompts) is this project's choice.
 
 use glam::DVec3;
-use pvla_executors::ExecutorError;
+use pvla_execution::ExecutionError;
 use pvla_interface::{
     Command, ExecuteRequest, ExecuteStep, ExecutionTimings, Failure, FailureStage, GripperAction,
     GripperCommand, RobotState, SegmentPlan,
@@ -88,13 +88,13 @@ const KEYS: &[&str] = &[
 
 impl HandoffConfig {
     /// Every key optional, unknown keys refused by name.
-    pub fn from_json(table: Option<&Json>) -> Result<HandoffConfig, ExecutorError> {
+    pub fn from_json(table: Option<&Json>) -> Result<HandoffConfig, ExecutionError> {
         let mut out = HandoffConfig::default();
         let Some(table) = table else {
             return Ok(out);
         };
         let invalid =
-            |m: String| ExecutorError::InvalidConfig(format!("{NAME} config `handoff`: {m}"));
+            |m: String| ExecutionError::InvalidConfig(format!("{NAME} config `handoff`: {m}"));
         let table = table
             .as_object()
             .ok_or_else(|| invalid(format!("must be a table, got {table}")))?;
@@ -204,15 +204,15 @@ impl Handoff {
     pub fn execute(
         &mut self,
         request: &ExecuteRequest,
-        policy: &mut dyn FnMut(&str) -> Result<PolicyStep, ExecutorError>,
-    ) -> Result<ExecuteStep, ExecutorError> {
+        policy: &mut dyn FnMut(&str) -> Result<PolicyStep, ExecutionError>,
+    ) -> Result<ExecuteStep, ExecutionError> {
         if request.step == 0 {
             let at = PickPlace::from_request(NAME, &self.model, request)?;
             self.episode = Some((at, Stage::Approach));
             self.check_planner()?;
         }
         let (at, stage) = self.episode.clone().ok_or_else(|| {
-            ExecutorError::InvalidRequest(format!(
+            ExecutionError::InvalidRequest(format!(
                 "{NAME}: no handoff episode started (send step 0 first)"
             ))
         })?;
@@ -351,13 +351,13 @@ impl Handoff {
     }
 
     /// Asks the planner once whether it plans the WidowX's joints.
-    fn check_planner(&mut self) -> Result<(), ExecutorError> {
+    fn check_planner(&mut self) -> Result<(), ExecutionError> {
         if self.planner_checked {
             return Ok(());
         }
         let d = self.planner.describe().map_err(planner_error)?;
         if d.joint_names != self.model.joint_names() {
-            return Err(ExecutorError::InvalidConfig(format!(
+            return Err(ExecutionError::InvalidConfig(format!(
                 "{NAME} handoff: planner `{}` plans joints {:?}, the WidowX's are {:?}",
                 d.planner,
                 d.joint_names,
@@ -380,7 +380,7 @@ impl Handoff {
         path: PathKind,
         excluded: &[usize],
         carrying: bool,
-    ) -> Result<ExecuteStep, ExecutorError> {
+    ) -> Result<ExecuteStep, ExecutionError> {
         let (velocity_scale, cartesian_speed) = if carrying {
             (
                 self.config.planner.carry_velocity_scale,
@@ -441,12 +441,12 @@ impl Handoff {
     }
 }
 
-fn planner_error(e: PlannerError) -> ExecutorError {
+fn planner_error(e: PlannerError) -> ExecutionError {
     match e {
         PlannerError::InvalidRequest { .. } => {
-            ExecutorError::InvalidRequest(format!("{NAME} handoff: {e}"))
+            ExecutionError::InvalidRequest(format!("{NAME} handoff: {e}"))
         }
-        other => ExecutorError::Internal {
+        other => ExecutionError::Internal {
             executor: NAME.into(),
             message: format!("handoff: {other}"),
         },
@@ -510,9 +510,9 @@ fn policy_step(step: PolicyStep) -> (ExecuteStep, Vec<f64>) {
 }
 
 /// The tool's position and orientation (xyzw) as the world reports them.
-fn tool(robot: &RobotState) -> Result<(DVec3, [f64; 4]), ExecutorError> {
+fn tool(robot: &RobotState) -> Result<(DVec3, [f64; 4]), ExecutionError> {
     let pose = robot.end_effector.ok_or_else(|| {
-        ExecutorError::InvalidRequest(format!(
+        ExecutionError::InvalidRequest(format!(
             "{NAME} handoff: the world reports no end-effector pose, which the handoff needs"
         ))
     })?;

@@ -26,7 +26,7 @@
 use std::collections::BTreeMap;
 
 use glam::{DQuat, EulerRot};
-use pvla_executors::ExecutorError;
+use pvla_execution::ExecutionError;
 use pvla_interface::{
     Command, EndEffectorDeltas, Failure, FailureStage, JointVelocities, Observation, RobotState,
     SlotTarget,
@@ -243,15 +243,15 @@ const KEYS: &[&str] = &[
     "handoff",
 ];
 
-fn invalid(m: String) -> ExecutorError {
-    ExecutorError::InvalidConfig(format!("{NAME} config: {m}"))
+fn invalid(m: String) -> ExecutionError {
+    ExecutionError::InvalidConfig(format!("{NAME} config: {m}"))
 }
 
 impl OpenpiConfig {
     /// Read the `[executor.config]` table: the preset's keys, then the
     /// table's own; unknown keys and values of the wrong kind are refused,
     /// naming the key.
-    pub fn from_json(config: &Json) -> Result<OpenpiConfig, ExecutorError> {
+    pub fn from_json(config: &Json) -> Result<OpenpiConfig, ExecutionError> {
         let table = config
             .as_object()
             .ok_or_else(|| invalid(format!("must be a table, got {config}")))?;
@@ -277,14 +277,14 @@ impl OpenpiConfig {
             merged_table.insert(k.clone(), v.clone());
         }
         let get = |key: &str| merged_table.get(key);
-        let string = |key: &str, default: &str| -> Result<String, ExecutorError> {
+        let string = |key: &str, default: &str| -> Result<String, ExecutionError> {
             match get(key) {
                 None => Ok(default.to_string()),
                 Some(Json::String(s)) => Ok(s.clone()),
                 Some(other) => Err(invalid(format!("`{key}` must be a string, got {other}"))),
             }
         };
-        let number = |key: &str| -> Result<f64, ExecutorError> {
+        let number = |key: &str| -> Result<f64, ExecutionError> {
             get(key)
                 .and_then(Json::as_f64)
                 .filter(|v| v.is_finite())
@@ -295,7 +295,7 @@ impl OpenpiConfig {
                     ))
                 })
         };
-        let count = |key: &str, default: u64| -> Result<u64, ExecutorError> {
+        let count = |key: &str, default: u64| -> Result<u64, ExecutionError> {
             match get(key) {
                 None => Ok(default),
                 Some(v) => v
@@ -474,7 +474,7 @@ impl OpenpiConfig {
         &self,
         template: &str,
         observation: &Observation,
-    ) -> Result<String, ExecutorError> {
+    ) -> Result<String, ExecutionError> {
         let mut values: BTreeMap<&str, &str> = observation
             .fields
             .iter()
@@ -491,7 +491,7 @@ impl OpenpiConfig {
                 + open;
             let name = &rest[open + 1..close];
             let value = values.get(name).ok_or_else(|| {
-                ExecutorError::InvalidRequest(format!(
+                ExecutionError::InvalidRequest(format!(
                     "{NAME}: the prompt uses `{{{name}}}`, which the observation lacks (it has {})",
                     values.keys().copied().collect::<Vec<_>>().join(", ")
                 ))
@@ -512,11 +512,11 @@ impl OpenpiConfig {
         robot: &RobotState,
         targets: &[SlotTarget],
         prompt: &str,
-    ) -> Result<Value, ExecutorError> {
+    ) -> Result<Value, ExecutionError> {
         observation
             .rgb
             .validate()
-            .map_err(|e| ExecutorError::InvalidRequest(format!("{NAME}: camera image: {e}")))?;
+            .map_err(|e| ExecutionError::InvalidRequest(format!("{NAME}: camera image: {e}")))?;
         let mut camera = observation.rgb.clone();
         if self.guidance == Guidance::Overlay {
             for t in targets {
@@ -533,7 +533,7 @@ impl OpenpiConfig {
             };
             let array = NdArray::from_u8(vec![size as usize, size as usize, 3], picture.data)
                 .map_err(|e| {
-                    ExecutorError::InvalidRequest(format!("{NAME}: image `{key}`: {e}"))
+                    ExecutionError::InvalidRequest(format!("{NAME}: image `{key}`: {e}"))
                 })?;
             entries.push((key.clone(), Value::NdArray(array)));
         }
@@ -543,7 +543,7 @@ impl OpenpiConfig {
                 values.extend(self.state_part(*part, robot, key)?);
             }
             let array = NdArray::from_f64(vec![values.len()], &values).map_err(|e| {
-                ExecutorError::InvalidRequest(format!("{NAME}: state `{key}`: {e}"))
+                ExecutionError::InvalidRequest(format!("{NAME}: state `{key}`: {e}"))
             })?;
             entries.push((key.clone(), Value::NdArray(array)));
         }
@@ -559,11 +559,11 @@ impl OpenpiConfig {
         part: StatePart,
         robot: &RobotState,
         key: &str,
-    ) -> Result<Vec<f64>, ExecutorError> {
+    ) -> Result<Vec<f64>, ExecutionError> {
         let n = self.arm_joints;
         let q = &robot.positions;
         let short = || {
-            ExecutorError::InvalidRequest(format!(
+            ExecutionError::InvalidRequest(format!(
                 "{NAME}: state `{key}` needs {n} arm joints and the gripper's, the robot reports {} positions ({})",
                 q.len(),
                 robot.joint_names.join(", ")
@@ -571,7 +571,7 @@ impl OpenpiConfig {
         };
         let pose = || {
             robot.end_effector.ok_or_else(|| {
-                ExecutorError::InvalidRequest(format!(
+                ExecutionError::InvalidRequest(format!(
                     "{NAME}: state `{key}` needs the end-effector pose, which the world does not report"
                 ))
             })
@@ -709,7 +709,7 @@ fn mark_colour(slot: &str) -> [u8; 3] {
 mod tests {
     use super::*;
 
-    fn config(extra: Json) -> Result<OpenpiConfig, ExecutorError> {
+    fn config(extra: Json) -> Result<OpenpiConfig, ExecutionError> {
         let mut t = json!({"preset": "widowx"});
         for (k, v) in extra.as_object().unwrap() {
             t[k] = v.clone();

@@ -1,5 +1,5 @@
 //! The `openpi` executor driving the WidowX world through whole episodes
-//! (`pvla_executors::drive`, as `pvla run` does), with a scripted test
+//! (`pvla_execution::drive`, as `pvla run` does), with a scripted test
 //! policy served over the real protocol on loopback (a stand-in for pi0.5:
 //! see `support/scripted.rs`). Then the failures: a server error, a server
 //! killed mid-episode, a server that never answers, a wrong action
@@ -11,7 +11,7 @@ mod support;
 use std::collections::BTreeMap;
 use std::sync::atomic::Ordering;
 
-use pvla_executors::{DriveLimits, ExecutorError, FromConfig, World, drive};
+use pvla_execution::{DriveLimits, ExecutionError, FromConfig, World, drive};
 use pvla_interface::{CollisionWorld, EpisodeSpec, Observation, SlotTarget};
 use pvla_openpi::OpenpiExecutor;
 use pvla_openpi::server::PolicyServer;
@@ -63,7 +63,7 @@ fn episode(
     n: u32,
 ) -> (
     Observation,
-    Result<pvla_executors::DriveReport, ExecutorError>,
+    Result<pvla_execution::DriveReport, ExecutionError>,
 ) {
     let first = world.reset(&spec(n)).unwrap();
     let report = drive(
@@ -260,7 +260,7 @@ fn handoff_plans_around_the_policy_s_contact() {
         &server.uri(),
         json!({"guidance": "handoff", "handoff": {"approach_height_m": approach}}),
     );
-    let d = pvla_executors::Executor::describe(&ex);
+    let d = pvla_execution::Executor::describe(&ex);
     assert!(d.slots[0].grasp && !d.slots[1].grasp, "{d:?}");
     let report = handoff_episode(&mut world, &mut reference, &mut ex, 0).unwrap();
     let prompts = std::mem::take(&mut *prompts.lock().unwrap());

@@ -23,12 +23,12 @@
 
 use std::time::Duration;
 
-use pvla_executors::remote::{RemoteWorld, TransportConfig};
-use pvla_executors::{BuiltinWorld, ExecutorError, World};
+use pvla_execution::{BuiltinWorld, ExecutionError, World};
 use pvla_interface::{
     ApplyReport, Command, EpisodeSpec, Evaluation, GraspPose, Observation, SceneBox,
     WorldDescription,
 };
+use pvla_remote::{RemoteWorld, TransportConfig};
 use pvla_transport::{Backend, ZenohConfig};
 use serde::de::DeserializeOwned;
 
@@ -69,9 +69,9 @@ struct LiberoConfig {
 impl LiberoConfig {
     /// Reads `config`; an unknown key or a value of the wrong type is an
     /// error naming the key.
-    fn from_json(config: &serde_json::Value) -> Result<Self, ExecutorError> {
+    fn from_json(config: &serde_json::Value) -> Result<Self, ExecutionError> {
         let invalid =
-            |message: String| ExecutorError::InvalidConfig(format!("world `{NAME}`: {message}"));
+            |message: String| ExecutionError::InvalidConfig(format!("world `{NAME}`: {message}"));
         let empty = serde_json::Map::new();
         let map = match config {
             serde_json::Value::Object(map) => map,
@@ -149,9 +149,9 @@ pub struct LiberoWorld {
 impl LiberoWorld {
     /// Starts the sidecar with `config` (the pipeline's `[world.config]`)
     /// and connects to it.
-    pub fn start(config: &serde_json::Value) -> Result<Self, ExecutorError> {
+    pub fn start(config: &serde_json::Value) -> Result<Self, ExecutionError> {
         let config = LiberoConfig::from_json(config)?;
-        let failed = |message: String| ExecutorError::WorldUnavailable {
+        let failed = |message: String| ExecutionError::WorldUnavailable {
             world: NAME.to_string(),
             message,
         };
@@ -205,32 +205,32 @@ impl World for LiberoWorld {
         self.remote.describe()
     }
 
-    fn reset(&mut self, episode: &EpisodeSpec) -> Result<Observation, ExecutorError> {
+    fn reset(&mut self, episode: &EpisodeSpec) -> Result<Observation, ExecutionError> {
         self.remote.reset(episode)
     }
 
-    fn observe(&mut self) -> Result<Observation, ExecutorError> {
+    fn observe(&mut self) -> Result<Observation, ExecutionError> {
         self.remote.observe()
     }
 
-    fn apply(&mut self, command: &Command) -> Result<ApplyReport, ExecutorError> {
+    fn apply(&mut self, command: &Command) -> Result<ApplyReport, ExecutionError> {
         self.remote.apply(command)
     }
 
-    fn evaluate(&mut self) -> Result<Evaluation, ExecutorError> {
+    fn evaluate(&mut self) -> Result<Evaluation, ExecutionError> {
         self.remote.evaluate()
     }
 
-    fn collision_boxes(&mut self) -> Result<Vec<SceneBox>, ExecutorError> {
+    fn collision_boxes(&mut self) -> Result<Vec<SceneBox>, ExecutionError> {
         self.remote.collision_boxes()
     }
 
-    fn grasp_hint(&mut self, pick: [f64; 3]) -> Result<GraspPose, ExecutorError> {
+    fn grasp_hint(&mut self, pick: [f64; 3]) -> Result<GraspPose, ExecutionError> {
         self.remote.grasp_hint(pick)
     }
 }
 
-fn create(config: &serde_json::Value) -> Result<Box<dyn World>, ExecutorError> {
+fn create(config: &serde_json::Value) -> Result<Box<dyn World>, ExecutionError> {
     Ok(Box::new(LiberoWorld::start(config)?))
 }
 

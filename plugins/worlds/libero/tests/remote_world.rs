@@ -12,14 +12,14 @@
 use std::time::{Duration, Instant};
 
 use glam::{DQuat, DVec3};
-use pvla_executors::ExecutorError;
-use pvla_executors::World;
-use pvla_executors::remote::RemoteWorld;
+use pvla_execution::ExecutionError;
+use pvla_execution::World;
 use pvla_interface::{
     Command, CommandKind, EndEffectorDeltas, EpisodeSpec, FailureStage, GripperAction,
     GripperCommand, JointTrajectory, Observation,
 };
 use pvla_libero_world::{Settle, Sidecar, SidecarOptions, venv_python};
+use pvla_remote::RemoteWorld;
 use pvla_transport::{
     Backend, BlockingTransport, CommandMsg, ErrorKind, Header, Message, TransportConfig,
     ZenohConfig,
@@ -251,7 +251,7 @@ fn libero_sidecar_serves_the_world_protocol() {
     world.reset(&spec).unwrap();
     let nan = deltas(vec![[0.0, 0.0, f64::NAN, 0.0, 0.0, 0.0, 1.0]]);
     match world.apply(&nan) {
-        Err(ExecutorError::InvalidRequest(m)) => assert!(m.contains("NaN"), "{m}"),
+        Err(ExecutionError::InvalidRequest(m)) => assert!(m.contains("NaN"), "{m}"),
         other => panic!("a NaN delta was not refused by the client: {other:?}"),
     }
     // ... and the sidecar refuses it on arrival too.
@@ -275,8 +275,8 @@ fn libero_sidecar_serves_the_world_protocol() {
     }
     // A step past the controller's range, a command kind it does not take,
     // an init state past the 50, a task it does not have.
-    let refused = |r: Result<(), ExecutorError>, want: &str| match r {
-        Err(ExecutorError::Remote { message, .. }) => {
+    let refused = |r: Result<(), ExecutionError>, want: &str| match r {
+        Err(ExecutionError::Remote { message, .. }) => {
             assert!(message.starts_with("invalid_request: "), "{message}");
             assert!(message.contains(want), "{message}");
         }
@@ -326,7 +326,7 @@ fn libero_sidecar_serves_the_world_protocol() {
         assert!(names.contains(&want), "{names:?}");
     }
     match world.grasp_hint([0.5, 0.0, 0.0]) {
-        Err(ExecutorError::NotOffered { what, .. }) => assert_eq!(what, "grasp_hint"),
+        Err(ExecutionError::NotOffered { what, .. }) => assert_eq!(what, "grasp_hint"),
         other => panic!("grasp_hint: {other:?}"),
     }
 

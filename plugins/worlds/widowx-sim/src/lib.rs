@@ -18,7 +18,6 @@
 
 pub mod arm;
 pub mod camera;
-pub mod dataset;
 pub mod episode;
 pub mod imaging;
 pub mod language;

@@ -1,6 +1,10 @@
 //! Ground-truth targets read from the simulator, for the oracle run that
 //! proves the world, the grasp from perception and the planner executor
 //! (`pvla sim oracle`): the targets a perfect head would give, nothing more.
+//! They leave this crate as the lines of a targets file ([`targets_line`]),
+//! which `pvla run --targets` reads in place of the heads: the oracle runs
+//! through the runner's one episode loop, with the pipeline's camera,
+//! `[grasp]`, executor and collision world, like any other run.
 //!
 //! The pick target is the point on top of the source's functional part
 //! nearest the object's centre of mass (what a depth lookup at the right pixel
@@ -11,14 +15,7 @@
 //! would: the grasp (yaw, centring, height) comes from perception.
 
 use glam::DVec3;
-use pvla_executors::{DriveLimits, DriveReport, Executor, World, drive};
-use pvla_geometry::GraspOptions;
-use pvla_geometry::boundary::{
-    camera_of, collision_from_observation, grasp_from_observation, tabletop_obstacle_options,
-};
-use pvla_interface::{
-    CollisionSource, CollisionWorld, EpisodeSpec, Failure, FailureStage, GeometryKind, SlotTarget,
-};
+use pvla_interface::EpisodeSpec;
 
 use crate::SimError;
 use crate::episode::{Episode, GOAL, SOURCE};
@@ -73,17 +70,6 @@ pub fn ground_truth(episode: &Episode) -> OracleTargets {
     }
 }
 
-/// One oracle episode's result.
-#[derive(Debug, Clone, PartialEq)]
-pub struct OracleResult {
-    pub episode: u32,
-    pub success: bool,
-    pub failure: Option<Failure>,
-    pub planning_s: f64,
-    /// The drive loop's report, when the episode got that far.
-    pub report: Option<DriveReport>,
-}
-
 /// The ground-truth targets of an episode with their normalized image points.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ProjectedTargets {
@@ -116,133 +102,33 @@ pub fn projected_targets(
     )
 }
 
-/// One oracle episode on the built-in world: its ground-truth targets, then
-/// [`run_with_targets`].
-pub fn run_episode(
-    world: &mut WidowXWorld,
-    planner: &mut dyn Executor,
-    spec: &EpisodeSpec,
-    collision: CollisionSource,
-) -> Result<OracleResult, SimError> {
-    match projected_targets(world, spec)? {
-        Some(targets) => run_with_targets(world, planner, spec, &targets, collision),
-        None => Ok(OracleResult {
-            episode: spec.episode,
-            success: false,
-            failure: Some(Failure {
-                stage: FailureStage::Other,
-                reason: "a target is behind the camera".into(),
-            }),
-            planning_s: 0.0,
-            report: None,
-        }),
-    }
-}
+/// What a targets line's `source` says for these targets.
+pub const TARGETS_SOURCE: &str = "widowx-sim ground truth";
 
-/// `targets` on `world` (any world: built in, a plugin, remote): reset,
-/// the grasp from perception (or the world's hint when it offers one), the
-/// collision world, then the same drive loop `pvla run` uses.
-pub fn run_with_targets(
-    world: &mut dyn World,
-    planner: &mut dyn Executor,
-    spec: &EpisodeSpec,
-    targets: &ProjectedTargets,
-    collision: CollisionSource,
-) -> Result<OracleResult, SimError> {
-    let sim = |e: pvla_executors::ExecutorError| SimError::InvalidArgument(e.to_string());
-    let observation = world.reset(spec).map_err(sim)?;
-    let ProjectedTargets {
-        targets,
-        pick_point,
-        place_point,
-    } = *targets;
-    let failed = |stage, reason: String| OracleResult {
-        episode: spec.episode,
-        success: false,
-        failure: Some(Failure { stage, reason }),
-        planning_s: 0.0,
-        report: None,
+/// The line of a targets file (`pvla run --targets`, the runner's
+/// `targets` module) for episode `spec`: slots `pick` and `place`, each its
+/// normalized image point and its robot-frame position, read from
+/// `reference` set to the episode. A target behind the camera is an error
+/// naming the episode.
+pub fn targets_line(reference: &mut WidowXWorld, spec: &EpisodeSpec) -> Result<String, SimError> {
+    let Some(t) = projected_targets(reference, spec)? else {
+        return Err(SimError::InvalidArgument(format!(
+            "task `{}` episode {}: a target is behind the camera",
+            spec.task, spec.episode
+        )));
     };
-    let (intrinsics, robot_from_camera) =
-        camera_of(&observation.camera).map_err(|e| SimError::InvalidArgument(e.to_string()))?;
-    let grasp = if world
-        .describe()
-        .capabilities
-        .iter()
-        .any(|c| c == "grasp_hint")
-    {
-        world
-            .grasp_hint(targets.pick.to_array())
-            .map_err(|e| e.to_string())
-    } else {
-        grasp_from_observation(
-            &observation,
-            &intrinsics,
-            &robot_from_camera,
-            pick_point,
-            None,
-            &GraspOptions::default(),
-        )
-        .map_err(|e| format!("grasp from perception: {e}"))
-    };
-    let grasp = match grasp {
-        Ok(g) => g,
-        Err(why) => return Ok(failed(FailureStage::Grasp, why)),
-    };
-    let collision = match collision {
-        CollisionSource::Depth => CollisionWorld {
-            source: CollisionSource::Depth,
-            obstacles: match collision_from_observation(
-                &observation,
-                &intrinsics,
-                &robot_from_camera,
-                &tabletop_obstacle_options()
-                    .map_err(|e| SimError::InvalidArgument(e.to_string()))?,
-            ) {
-                Ok(o) => o,
-                Err(why) => {
-                    return Ok(failed(
-                        FailureStage::Other,
-                        format!("collision world from depth: {why}"),
-                    ));
-                }
-            },
+    let slot = |point: [f64; 2], position: DVec3| serde_json::json!({ "point": point, "position": position.to_array() });
+    let mut line = serde_json::json!({
+        "task": spec.task,
+        "episode": spec.episode,
+        "source": TARGETS_SOURCE,
+        "slots": {
+            "pick": slot(t.pick_point, t.targets.pick),
+            "place": slot(t.place_point, t.targets.place),
         },
-        CollisionSource::Simulator => CollisionWorld {
-            source: CollisionSource::Simulator,
-            obstacles: world.collision_boxes().map_err(sim)?,
-        },
-        CollisionSource::None => CollisionWorld::empty(),
-    };
-    let target = |slot: &str, position: glam::DVec3, image_point, grasp| SlotTarget {
-        slot: slot.into(),
-        head: "oracle".into(),
-        kind: GeometryKind::Point,
-        position: position.to_array(),
-        orientation_xyzw: None,
-        image_point,
-        heatmap: None,
-        trajectory: None,
-        grasp,
-    };
-    let report = drive(
-        world,
-        planner,
-        spec,
-        vec![
-            target("pick", targets.pick, pick_point, Some(grasp)),
-            target("place", targets.place, place_point, None),
-        ],
-        &observation,
-        collision,
-        DriveLimits::default(),
-    )
-    .map_err(sim)?;
-    Ok(OracleResult {
-        episode: spec.episode,
-        success: report.outcome.success,
-        failure: report.outcome.failure.clone(),
-        planning_s: report.outcome.timings.planning_s,
-        report: Some(report),
-    })
+    });
+    if let Some(seed) = spec.seed {
+        line["seed"] = seed.into();
+    }
+    Ok(line.to_string())
 }

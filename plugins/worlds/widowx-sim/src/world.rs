@@ -23,7 +23,7 @@
 use std::collections::BTreeMap;
 
 use glam::{DQuat, DVec3};
-use pvla_executors::{BuiltinWorld, ExecutorError, FromConfig, World};
+use pvla_execution::{BuiltinWorld, ExecutionError, FromConfig, World};
 use pvla_interface::{
     ApplyReport, Command, CommandKind, DepthImage, EpisodeSpec, Evaluation, Failure, FailureStage,
     GraspPose, GraspSource, GripperAction, JointTrajectory, Observation, Pose, RgbImage,
@@ -73,13 +73,13 @@ impl Default for SimConfig {
 impl SimConfig {
     /// Parse `{"width": W, "height": H, "grasp_hint": "simulator" | "none"}`;
     /// every key optional (640x480, no hint).
-    pub fn from_json(config: &serde_json::Value) -> Result<SimConfig, ExecutorError> {
+    pub fn from_json(config: &serde_json::Value) -> Result<SimConfig, ExecutionError> {
         let mut out = SimConfig::default();
         let table = match config {
             serde_json::Value::Null => return Ok(out),
             serde_json::Value::Object(t) => t,
             other => {
-                return Err(ExecutorError::InvalidConfig(format!(
+                return Err(ExecutionError::InvalidConfig(format!(
                     "widowx-sim config must be a table, got {other}"
                 )));
             }
@@ -91,7 +91,7 @@ impl SimConfig {
                         .as_u64()
                         .and_then(|v| u32::try_from(v).ok())
                         .ok_or_else(|| {
-                            ExecutorError::InvalidConfig(format!(
+                            ExecutionError::InvalidConfig(format!(
                                 "widowx-sim config `{key}` must be a positive integer, got {value}"
                             ))
                         })?;
@@ -106,21 +106,21 @@ impl SimConfig {
                         Some("simulator") => true,
                         Some("none") => false,
                         _ => {
-                            return Err(ExecutorError::InvalidConfig(format!(
+                            return Err(ExecutionError::InvalidConfig(format!(
                                 "widowx-sim config `grasp_hint` must be \"simulator\" or \"none\", got {value}"
                             )));
                         }
                     }
                 }
                 _ => {
-                    return Err(ExecutorError::InvalidConfig(format!(
+                    return Err(ExecutionError::InvalidConfig(format!(
                         "unknown key `{key}` in widowx-sim config (known: width, height, grasp_hint)"
                     )));
                 }
             }
         }
         simpler_camera(out.width, out.height)
-            .map_err(|e| ExecutorError::InvalidConfig(e.to_string()))?;
+            .map_err(|e| ExecutionError::InvalidConfig(e.to_string()))?;
         Ok(out)
     }
 }
@@ -273,10 +273,10 @@ impl WidowXWorld {
         Ok(())
     }
 
-    fn apply_trajectory(&mut self, t: &JointTrajectory) -> Result<(), ExecutorError> {
+    fn apply_trajectory(&mut self, t: &JointTrajectory) -> Result<(), ExecutionError> {
         let names = self.robot.joint_names();
         if t.joint_names != names {
-            return Err(ExecutorError::InvalidRequest(format!(
+            return Err(ExecutionError::InvalidRequest(format!(
                 "joint_trajectory joints {:?} are not the arm's {:?}",
                 t.joint_names, names
             )));
@@ -286,7 +286,7 @@ impl WidowXWorld {
             .iter()
             .position(|r| self.robot.limit_violation(r, 1e-6).is_some())
         {
-            return Err(ExecutorError::InvalidRequest(format!(
+            return Err(ExecutionError::InvalidRequest(format!(
                 "joint_trajectory row {row} {:?} is outside the wx250s joint limits",
                 t.positions[row]
             )));
@@ -299,7 +299,7 @@ impl WidowXWorld {
             .map(|(a, b)| (a - b).abs())
             .fold(0.0, f64::max);
         if off > TRAJECTORY_START_TOLERANCE {
-            return Err(ExecutorError::InvalidRequest(format!(
+            return Err(ExecutionError::InvalidRequest(format!(
                 "joint_trajectory starts at {first:?}, {off:.3} rad from the arm's joints {q:?} (tolerance {TRAJECTORY_START_TOLERANCE})"
             )));
         }
@@ -310,7 +310,7 @@ impl WidowXWorld {
         Ok(())
     }
 
-    fn apply_deltas(&mut self, rate_hz: f64, actions: &[[f64; 7]]) -> Result<(), ExecutorError> {
+    fn apply_deltas(&mut self, rate_hz: f64, actions: &[[f64; 7]]) -> Result<(), ExecutionError> {
         let steps = ((PHYSICS_HZ / rate_hz).round() as usize).max(1);
         let options = IkOptions {
             restarts: 1,
@@ -348,10 +348,10 @@ impl WidowXWorld {
         joint_names: &[String],
         velocities: &[Vec<f64>],
         gripper: &[f64],
-    ) -> Result<(), ExecutorError> {
+    ) -> Result<(), ExecutionError> {
         let names = self.robot.joint_names();
         if joint_names != names.as_slice() {
-            return Err(ExecutorError::InvalidRequest(format!(
+            return Err(ExecutionError::InvalidRequest(format!(
                 "joint_velocities joints {joint_names:?} are not the arm's {names:?}"
             )));
         }
@@ -374,11 +374,11 @@ impl WidowXWorld {
     }
 
     /// The ground-truth grasp of the object box under `pick` (debugging aid).
-    fn simulator_grasp(&mut self, pick: DVec3) -> Result<GraspPose, ExecutorError> {
+    fn simulator_grasp(&mut self, pick: DVec3) -> Result<GraspPose, ExecutionError> {
         let running = self.running().map_err(internal)?;
         let scene = running.episode.scene_boxes();
         let support = scene_box_under(&scene, pick).ok_or_else(|| {
-            ExecutorError::InvalidRequest(format!(
+            ExecutionError::InvalidRequest(format!(
                 "widowx-sim grasp hint: no object box under the pick point {:?}",
                 pick.to_array()
             ))
@@ -408,15 +408,15 @@ impl WidowXWorld {
     }
 }
 
-fn internal(e: SimError) -> ExecutorError {
+fn internal(e: SimError) -> ExecutionError {
     match e {
         SimError::UnknownTask { .. } | SimError::EpisodeOutOfRange { .. } => {
-            ExecutorError::InvalidRequest(e.to_string())
+            ExecutionError::InvalidRequest(e.to_string())
         }
         SimError::InvalidArgument(m) if m.starts_with("no episode") => {
-            ExecutorError::InvalidRequest(format!("widowx-sim: {m}"))
+            ExecutionError::InvalidRequest(format!("widowx-sim: {m}"))
         }
-        other => ExecutorError::Internal {
+        other => ExecutionError::Internal {
             executor: NAME.into(),
             message: other.to_string(),
         },
@@ -485,20 +485,20 @@ impl World for WidowXWorld {
         }
     }
 
-    fn reset(&mut self, spec: &EpisodeSpec) -> Result<Observation, ExecutorError> {
+    fn reset(&mut self, spec: &EpisodeSpec) -> Result<Observation, ExecutionError> {
         self.start(spec).map_err(internal)
     }
 
-    fn observe(&mut self) -> Result<Observation, ExecutorError> {
+    fn observe(&mut self) -> Result<Observation, ExecutionError> {
         self.observation().map_err(internal)
     }
 
-    fn apply(&mut self, command: &Command) -> Result<ApplyReport, ExecutorError> {
+    fn apply(&mut self, command: &Command) -> Result<ApplyReport, ExecutionError> {
         command
             .validate()
-            .map_err(|e| ExecutorError::InvalidRequest(e.to_string()))?;
+            .map_err(|e| ExecutionError::InvalidRequest(e.to_string()))?;
         if self.running().map_err(internal)?.episode.finished() {
-            return Err(ExecutorError::InvalidRequest(
+            return Err(ExecutionError::InvalidRequest(
                 "widowx-sim: the episode's step limit is reached; evaluate it".into(),
             ));
         }
@@ -506,7 +506,7 @@ impl World for WidowXWorld {
             Command::JointTrajectory(t) => self.apply_trajectory(t)?,
             Command::Gripper(g) => {
                 if let Some(w) = g.opening_m {
-                    return Err(ExecutorError::InvalidRequest(format!(
+                    return Err(ExecutionError::InvalidRequest(format!(
                         "widowx-sim: the gripper opens fully; it cannot open to {w} m (opening_m)"
                     )));
                 }
@@ -529,7 +529,7 @@ impl World for WidowXWorld {
         })
     }
 
-    fn evaluate(&mut self) -> Result<Evaluation, ExecutorError> {
+    fn evaluate(&mut self) -> Result<Evaluation, ExecutionError> {
         // SimplerEnv judges at the end of the episode: the clock runs out
         // with the arm where the executor left it.
         while self.physics_step(None).map_err(internal)? {}
@@ -575,13 +575,13 @@ impl World for WidowXWorld {
         })
     }
 
-    fn collision_boxes(&mut self) -> Result<Vec<SceneBox>, ExecutorError> {
+    fn collision_boxes(&mut self) -> Result<Vec<SceneBox>, ExecutionError> {
         Ok(self.running().map_err(internal)?.episode.scene_boxes())
     }
 
-    fn grasp_hint(&mut self, pick: [f64; 3]) -> Result<GraspPose, ExecutorError> {
+    fn grasp_hint(&mut self, pick: [f64; 3]) -> Result<GraspPose, ExecutionError> {
         if !self.config.grasp_hint {
-            return Err(ExecutorError::NotOffered {
+            return Err(ExecutionError::NotOffered {
                 world: NAME.into(),
                 what: "grasp_hint (set grasp_hint = \"simulator\" in the world's config)",
             });
@@ -636,7 +636,7 @@ fn grasp_yaw(b: &SceneBox, _pick: DVec3) -> f64 {
     y
 }
 
-fn create(config: &serde_json::Value) -> Result<Box<dyn World>, ExecutorError> {
+fn create(config: &serde_json::Value) -> Result<Box<dyn World>, ExecutionError> {
     Ok(Box::new(WidowXWorld::from_config(config)?))
 }
 
@@ -645,7 +645,7 @@ inventory::submit!(BuiltinWorld { name: NAME, create });
 /// The plugin build (`libpvla_widowx_sim.so`) takes the same config table as
 /// the built-in world.
 impl FromConfig for WidowXWorld {
-    fn from_config(config: &serde_json::Value) -> Result<Self, ExecutorError> {
+    fn from_config(config: &serde_json::Value) -> Result<Self, ExecutionError> {
         WidowXWorld::new(SimConfig::from_json(config)?).map_err(internal)
     }
 }
@@ -655,4 +655,4 @@ impl FromConfig for WidowXWorld {
 // Behind the `plugin` feature so that the rlib linked into other binaries
 // does not carry the exported symbols (see Cargo.toml).
 #[cfg(feature = "plugin")]
-pvla_executors::export_world!(WidowXWorld);
+pvla_plugin_sdk::export_world!(WidowXWorld);

@@ -5,16 +5,20 @@
 //! through every path (the physics is deterministic).
 #![allow(clippy::unwrap_used)]
 
-#[path = "../../../../crates/executors/tests/support/mod.rs"]
-mod support;
+use pvla_test_support as support;
 
+use std::path::Path;
 use std::time::{Duration, Instant};
 
-use pvla_executors::conformance::{self, Case, ConformanceOptions, PluginKind};
-use pvla_executors::remote::{BlockingTransport, RemoteWorld, TransportConfig, serve_world};
-use pvla_executors::{DriveReport, ExecutorError, PluginWorld, World};
-use pvla_interface::{CollisionSource, EpisodeSpec};
+use pvla_conformance::{Case, ConformanceOptions, PluginKind};
+use pvla_contracts::Pipeline;
+use pvla_execution::{ExecutionError, World};
+use pvla_interface::EpisodeSpec;
 use pvla_motion_planner::{MotionPlanner, PlannerConfig};
+use pvla_plugin_host::PluginWorld;
+use pvla_remote::{BlockingTransport, RemoteWorld, TransportConfig, serve_world};
+use pvla_runner::episode::EpisodeRun;
+use pvla_runner::{EpisodeRunner, PlannedEpisode, RecordedTargets, SlotReader};
 use pvla_transport::{Backend, ZenohConfig};
 use pvla_widowx_sim::oracle;
 use pvla_widowx_sim::world::{SimConfig, WidowXWorld};
@@ -41,7 +45,7 @@ fn episode() -> EpisodeSpec {
 fn the_sim_plugin_passes_world_conformance() {
     let plugin = support::build_rust_plugin("pvla-widowx-sim");
     assert_eq!(
-        conformance::exported_kinds(&plugin).unwrap(),
+        pvla_conformance::exported_kinds(&plugin).unwrap(),
         [PluginKind::World]
     );
     let options = ConformanceOptions {
@@ -52,56 +56,66 @@ fn the_sim_plugin_passes_world_conformance() {
         failure_config: None,
         episode: episode(),
     };
-    let report = conformance::run_suite(&options, |case| conformance::run_case(case, &options));
+    let report =
+        pvla_conformance::run_suite(&options, |case| pvla_conformance::run_case(case, &options));
     assert!(report.passed(), "\n{}", report.table());
     assert_eq!(report.results.len(), Case::of(PluginKind::World).len());
 }
 
-/// One oracle episode through `world` with the ground-truth targets of a
-/// reference built-in world, so every path gets the same ones.
-fn oracle_episode(world: &mut dyn World) -> DriveReport {
-    let targets = oracle::projected_targets(&mut builtin(), &episode())
-        .unwrap()
-        .unwrap();
-    let mut planner = MotionPlanner::new(PlannerConfig::default()).unwrap();
-    oracle::run_with_targets(
+/// One oracle episode through `world`, run by the runner with the main
+/// job's pipeline and the built-in planner executor, on the ground-truth
+/// targets of a reference built-in world, so every path gets the same ones.
+fn oracle_episode(world: Box<dyn World>) -> EpisodeRun {
+    let line = oracle::targets_line(&mut builtin(), &episode()).unwrap();
+    let targets = RecordedTargets::parse(Path::new("oracle"), &line).unwrap();
+    let pipeline =
+        Pipeline::load(support::workspace_root().join("examples/bridge_widowx.toml")).unwrap();
+    let planner = MotionPlanner::new(PlannerConfig::default()).unwrap();
+    let planned = PlannedEpisode {
+        task: episode().task,
+        episode: episode().episode,
+        seed: None,
+    };
+    EpisodeRunner::new(
+        &pipeline,
+        SlotReader::Recorded(&targets),
         world,
-        &mut planner,
-        &episode(),
-        &targets,
-        CollisionSource::Depth,
+        Box::new(planner),
     )
     .unwrap()
-    .report
-    .expect("the episode reaches the drive loop")
+    .run(&planned)
+    .unwrap()
 }
 
 /// What must agree between two paths: everything but wall-clock timings.
-fn assert_same(a: &DriveReport, b: &DriveReport, what: &str) {
+fn assert_same(a: &EpisodeRun, b: &EpisodeRun, what: &str) {
     assert_eq!(
         a.robot_states, b.robot_states,
         "{what}: robot states differ"
     );
-    assert_eq!(a.evaluation, b.evaluation, "{what}: evaluations differ");
-    assert_eq!(a.outcome.success, b.outcome.success, "{what}");
-    assert_eq!(a.outcome.failure, b.outcome.failure, "{what}");
-    assert_eq!(
-        (a.executor_calls, a.commands),
-        (b.executor_calls, b.commands),
-        "{what}"
-    );
+    let (a, b) = (&a.record, &b.record);
+    assert_eq!(a.success, b.success, "{what}");
+    assert_eq!(a.failure, b.failure, "{what}");
+    assert_eq!(a.executor_calls, b.executor_calls, "{what}");
+    let statuses = |r: &pvla_runner::EpisodeRecord| -> Vec<(String, String)> {
+        r.plans
+            .iter()
+            .map(|p| (p.segment.clone(), p.status.clone()))
+            .collect()
+    };
+    assert_eq!(statuses(a), statuses(b), "{what}");
 }
 
 #[test]
 fn the_sim_plugin_runs_the_same_episode_as_the_builtin() {
     let plugin = support::build_rust_plugin("pvla-widowx-sim");
-    let mut loaded = PluginWorld::open(&plugin, None, &config()).unwrap();
-    let mut inside = builtin();
-    assert_eq!(loaded.describe(), inside.describe());
-    let direct = oracle_episode(&mut inside);
-    assert!(direct.outcome.success, "{:?}", direct.outcome);
-    assert!(direct.commands >= 8, "{} commands", direct.commands);
-    assert_same(&direct, &oracle_episode(&mut loaded), "plugin");
+    let loaded = PluginWorld::open(&plugin, None, &config()).unwrap();
+    assert_eq!(loaded.describe(), builtin().describe());
+    let direct = oracle_episode(Box::new(builtin()));
+    assert!(direct.record.success, "{:?}", direct.record.failure);
+    let commands = direct.robot_states.len() - 1;
+    assert!(commands >= 8, "{commands} commands");
+    assert_same(&direct, &oracle_episode(Box::new(loaded)), "plugin");
 }
 
 fn free_port() -> u16 {
@@ -131,17 +145,17 @@ fn the_sim_over_zenoh_runs_the_same_episode_as_in_process() {
     let _served = serve_world(Box::new(builtin()), &server, "pvla/world/sim").unwrap();
     let client = zenoh(vec![], vec![endpoint]);
     let deadline = Instant::now() + Duration::from_secs(10);
-    let mut remote = loop {
+    let remote = loop {
         match RemoteWorld::connect("pvla/world/sim", &client, Duration::from_secs(30)) {
             Ok(w) => break w,
-            Err(e @ ExecutorError::Unreachable { .. }) if Instant::now() < deadline => {
+            Err(e @ ExecutionError::Unreachable { .. }) if Instant::now() < deadline => {
                 eprintln!("not yet: {e}");
                 std::thread::sleep(Duration::from_millis(100));
             }
             Err(e) => panic!("never connected: {e}"),
         }
     };
-    let direct = oracle_episode(&mut builtin());
-    assert!(direct.outcome.success, "{:?}", direct.outcome);
-    assert_same(&direct, &oracle_episode(&mut remote), "zenoh");
+    let direct = oracle_episode(Box::new(builtin()));
+    assert!(direct.record.success, "{:?}", direct.record.failure);
+    assert_same(&direct, &oracle_episode(Box::new(remote)), "zenoh");
 }
