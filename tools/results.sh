@@ -54,27 +54,28 @@ mkdir -p "$OUT/eval"
     "$P" eval examples/train/heldout_instructed.toml
 } | tee "$OUT/eval/instructed_seed4.txt"
 
-# The world, the grasp from perception and the planner executor alone.
-mkdir -p "$OUT/oracle"
-"$P" sim oracle --task all | tee "$OUT/oracle/canonical.txt"
-"$P" sim oracle --task all --seed 7 --episodes 96 | tee "$OUT/oracle/seed_7.txt"
-"$P" sim oracle --task all --grasp-hint | tee "$OUT/oracle/canonical_grasp_hint.txt"
-"$P" sim oracle --task instructed | tee "$OUT/oracle/instructed.txt"
+# The world, the grasp from perception and the planner executor alone: the
+# pipelines with ground-truth targets (`pvla sim oracle` writes the plan's
+# targets and runs them through the runner, like any run).
+oracle() { # oracle <name> <pipeline> [args...]
+    local name=$1 pipeline=$2
+    shift 2
+    "$P" sim oracle "$pipeline" --out "$TMP/$name" --no-overlays --quiet "$@" | tee "$TMP/$name.txt"
+    keep "$TMP/$name" "oracle/$name"
+    cp "$TMP/$name.txt" "$OUT/oracle/$name/table.txt"
+}
+oracle canonical examples/bridge_widowx.toml
+oracle seed_7 examples/bridge_widowx.toml --seed 7 --episodes 96
+oracle canonical_grasp_hint examples/debug/bridge_widowx_grasp_hint.toml
+oracle instructed examples/bridge_widowx_instructed.toml
 # The same with the Cartesian planner (end-effector deltas through the
 # sim's controller, the executor LIBERO's Panda uses), and the main job with it.
-"$P" sim oracle --task all --executor cartesian-planner --collision none | tee "$OUT/oracle/canonical_cartesian.txt"
+oracle canonical_cartesian examples/bridge_widowx_cartesian.toml
 run cartesian examples/bridge_widowx_cartesian.toml
-# Its two grasp orientations on a validation draw (random layouts of seed 7).
-{
-    echo "# The Cartesian planner's two grasp orientations on a validation draw (random layouts of seed 7, 24 per task, ground-truth targets, perceived grasps):"
-    echo "# pvla sim oracle --task all --seed 7 --episodes 24 --executor cartesian-planner --collision none --executor-config '{\"approach_axis\":[1,0,0],\"closing_axis\":[0,1,0],\"orientation\":\"<mode>\"}'"
-    for mode in keep_tilt top_down; do
-        echo "== $mode"
-        "$P" sim oracle --task all --seed 7 --episodes 24 --executor cartesian-planner --collision none \
-            --executor-config "{\"approach_axis\":[1,0,0],\"closing_axis\":[0,1,0],\"orientation\":\"$mode\"}" |
-            grep -E '^(spoon|carrot|stack|eggplant)'
-    done
-} | tee "$OUT/oracle/cartesian_orientation_seed7.txt"
+# Its two grasp orientations on a validation draw (random layouts of seed 7,
+# 24 per task): keep_tilt (its default) and top_down.
+oracle cartesian_keep_tilt_seed7 examples/bridge_widowx_cartesian.toml --seed 7 --episodes 24
+oracle cartesian_top_down_seed7 examples/debug/bridge_widowx_cartesian_top_down.toml --seed 7 --episodes 24
 
 # The pure C executor (examples/c-plugin/cartesian_pick_place.c) against the
 # widowx-sim world, on the main contract.

@@ -216,7 +216,7 @@ fn a_run_reads_its_slot_points_from_a_targets_file() {
     let made = pvla(&[
         "sim",
         "targets",
-        "--task",
+        "--tasks",
         "stack_cube",
         "--episodes",
         "1",
@@ -232,7 +232,7 @@ fn a_run_reads_its_slot_points_from_a_targets_file() {
             .unwrap(),
     )
     .unwrap();
-    let again = pvla(&["sim", "targets", "--task", "stack_cube", "--out", file_s]);
+    let again = pvla(&["sim", "targets", "--tasks", "stack_cube", "--out", file_s]);
     assert!(
         !again.status.success(),
         "an existing file is not overwritten"

@@ -3,15 +3,6 @@
  * the conformance suite must flag it. */
 #include "common.h"
 
-static int32_t plugin_describe(void *executor, char **out) {
-    (void)executor;
-    *out = copy_string("{\"name\":\"accepts-nan\"" DESCRIPTION_TAIL);
-    return PVLA_STATUS_OK;
-}
+DESCRIBE_NAMED("accepts-nan")
 
-static int32_t plugin_execute(void *executor, const PvlaExecuteRequest *request, char **out) {
-    (void)executor;
-    (void)request;
-    *out = copy_string("{\"commands\":[],\"done\":true,\"timings\":{\"planning_s\":0,\"execution_s\":0}}");
-    return PVLA_STATUS_OK;
-}
+EXECUTE_ANSWERS("{\"commands\":[],\"done\":true,\"timings\":{\"planning_s\":0,\"execution_s\":0}}")

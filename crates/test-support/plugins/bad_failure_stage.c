@@ -27,11 +27,7 @@ static int32_t plugin_create(const char *config_json, void **executor_out, char 
     return PVLA_STATUS_OK;
 }
 
-static int32_t plugin_describe(void *executor, char **out) {
-    (void)executor;
-    *out = copy_string("{\"name\":\"bad-failure-stage\"" DESCRIPTION_TAIL);
-    return PVLA_STATUS_OK;
-}
+DESCRIBE_NAMED("bad-failure-stage")
 
 static int32_t plugin_execute(void *executor, const PvlaExecuteRequest *request, char **out) {
     int always_fail = *(int *)executor;

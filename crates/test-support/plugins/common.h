@@ -2,7 +2,8 @@
  * malloc'd strings, and the two exports. A plugin defines its own
  * describe and execute and includes this after them (and its own create,
  * after defining PLUGIN_OWN_CREATE). DESCRIPTION_TAIL is
- * the rest of a v2 executor description after its name. */
+ * the rest of a v2 executor description after its name; DESCRIBE_NAMED and
+ * EXECUTE_ANSWERS write the usual describe and execute. */
 #include <stdlib.h>
 #include <string.h>
 
@@ -41,6 +42,26 @@ static void plugin_free_string(char *s) { free(s); }
 
 static int32_t plugin_describe(void *executor, char **out);
 static int32_t plugin_execute(void *executor, const PvlaExecuteRequest *request, char **out);
+
+/* DESCRIBE_NAMED("x"): plugin_describe answering a valid description of an
+ * executor named "x" (name, then DESCRIPTION_TAIL). */
+#define DESCRIBE_NAMED(NAME)                                               \
+    static int32_t plugin_describe(void *executor, char **out) {           \
+        (void)executor;                                                    \
+        *out = copy_string("{\"name\":\"" NAME "\"" DESCRIPTION_TAIL);     \
+        return PVLA_STATUS_OK;                                             \
+    }
+
+/* EXECUTE_ANSWERS("{...}"): plugin_execute answering the same JSON to every
+ * request, whatever it holds. */
+#define EXECUTE_ANSWERS(JSON)                                                               \
+    static int32_t plugin_execute(void *executor, const PvlaExecuteRequest *request,        \
+                                  char **out) {                                             \
+        (void)executor;                                                                     \
+        (void)request;                                                                      \
+        *out = copy_string(JSON);                                                           \
+        return PVLA_STATUS_OK;                                                              \
+    }
 
 static const PvlaExecutorVtable VTABLE = {
     plugin_create, plugin_describe, plugin_reset, plugin_execute, plugin_destroy, plugin_free_string,

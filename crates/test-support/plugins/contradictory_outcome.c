@@ -2,11 +2,7 @@
  * failure without done, and negative timings. The host must refuse both. */
 #include "common.h"
 
-static int32_t plugin_describe(void *executor, char **out) {
-    (void)executor;
-    *out = copy_string("{\"name\":\"contradictory\"" DESCRIPTION_TAIL);
-    return PVLA_STATUS_OK;
-}
+DESCRIBE_NAMED("contradictory")
 
 /* The pick target's x chooses which contradiction to return. */
 static int32_t plugin_execute(void *executor, const PvlaExecuteRequest *request, char **out) {

@@ -2,11 +2,7 @@
  * memory bug might. The isolated conformance runner must report it. */
 #include "common.h"
 
-static int32_t plugin_describe(void *executor, char **out) {
-    (void)executor;
-    *out = copy_string("{\"name\":\"crashes\"" DESCRIPTION_TAIL);
-    return PVLA_STATUS_OK;
-}
+DESCRIBE_NAMED("crashes")
 
 static int32_t plugin_execute(void *executor, const PvlaExecuteRequest *request, char **out) {
     (void)executor;

@@ -7,9 +7,4 @@ static int32_t plugin_describe(void *executor, char **out) {
     return PVLA_STATUS_OK;
 }
 
-static int32_t plugin_execute(void *executor, const PvlaExecuteRequest *request, char **out) {
-    (void)executor;
-    (void)request;
-    *out = copy_string("{\"done\":true}");
-    return PVLA_STATUS_OK;
-}
+EXECUTE_ANSWERS("{\"done\":true}")

@@ -5,11 +5,7 @@
 
 #include "common.h"
 
-static int32_t plugin_describe(void *executor, char **out) {
-    (void)executor;
-    *out = copy_string("{\"name\":\"raises-sigsegv\"" DESCRIPTION_TAIL);
-    return PVLA_STATUS_OK;
-}
+DESCRIBE_NAMED("raises-sigsegv")
 
 static int32_t plugin_execute(void *executor, const PvlaExecuteRequest *request, char **out) {
     (void)executor;
