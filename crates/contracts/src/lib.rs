@@ -6,7 +6,8 @@
 //!   and the geometry each emits.
 //! - [`template`]: query templates such as `"pick up the {source}"`.
 //! - [`pipeline`]: the pipeline TOML file, loaded and validated into a
-//!   [`Pipeline`]; [`camera`] is its `[camera]` section.
+//!   [`Pipeline`], one module per section ([`camera`] is its `[camera]`
+//!   section); [`pipeline::schema`] lists every table's keys.
 //! - [`source`]: where each value of a pipeline file came from, for errors
 //!   that name `file:line:column`.
 //!
@@ -14,12 +15,12 @@
 //! `pvla-interface` (so that worlds, executors and plugins build without the
 //! TOML front-end); it is re-exported here for the pipeline's users.
 
-pub mod camera;
 mod document;
 pub mod error;
 pub mod heads;
 pub mod kinds;
 pub mod pipeline;
+pub use pipeline::camera;
 mod reader;
 pub mod source;
 pub mod template;
@@ -27,9 +28,11 @@ pub mod template;
 pub use error::{ContractsError, PipelineDiagnostic};
 pub use heads::{Head, HeadKind, HeadSpec, TextOutput};
 pub use kinds::{GeometryKind, Readout, TargetGeometry};
+#[doc(hidden)]
+pub use pipeline::Transport;
 pub use pipeline::{
-    Backbone, ComponentSource, Contract, ExecutorConfig, Pipeline, ReleaseOver, RunConfig, Slot,
-    SlotLift, Transport, WorldConfig,
+    BackboneSection, ComponentSource, Contract, ExecutorConfig, Pipeline, ReleaseOver, RunConfig,
+    Slot, SlotLift, TransportSection, WorldConfig,
 };
 pub use pvla_interface::{
     CameraModel, CollisionSource, CollisionWorld, ConsumedSlot, DepthImage,

@@ -57,31 +57,34 @@ impl CameraSetup {
     }
 }
 
+pub(super) const TABLE: &str = "[camera]";
+pub(super) const KEYS: &[&str] = &[
+    "preset",
+    "width",
+    "height",
+    "fx",
+    "fy",
+    "cx",
+    "cy",
+    "robot_from_camera",
+    "depth",
+];
+pub(super) const POSE_TABLE: &str = "[camera.robot_from_camera]";
+pub(super) const POSE_KEYS: &[&str] = &["translation", "rotation_xyzw", "rotation_wxyz"];
+pub(super) const DEPTH_TABLE: &str = "[camera.depth]";
+pub(super) const DEPTH_KEYS: &[&str] = &["policy", "k", "min_m", "max_m"];
+
 const INTRINSIC_KEYS: [&str; 6] = ["width", "height", "fx", "fy", "cx", "cy"];
 
-/// The geometry crate's verdict on a value, at that value.
-fn rejected(at: &Location, error: GeometryError) -> ContractsError {
-    PipelineDiagnostic::new(at.clone(), error.to_string())
+/// The geometry crate's verdict on a value of `table`, at that value.
+fn rejected(table: &str, at: &Location, error: GeometryError) -> ContractsError {
+    PipelineDiagnostic::new(at.clone(), format!("{table}: {error}"))
         .with_label("rejected")
         .into()
 }
 
-pub(crate) fn read(node: &Node) -> Result<CameraSetup> {
-    let t = TableReader::new(
-        node,
-        "[camera]",
-        &[
-            "preset",
-            "width",
-            "height",
-            "fx",
-            "fy",
-            "cx",
-            "cy",
-            "robot_from_camera",
-            "depth",
-        ],
-    )?;
+pub(super) fn read(node: &Node) -> Result<CameraSetup> {
+    let t = TableReader::new(node, TABLE, KEYS)?;
     let (preset, camera, robot_from_camera) = match t.opt_string("preset")? {
         Some(preset) => {
             if let Some(key) = INTRINSIC_KEYS
@@ -99,7 +102,7 @@ pub(crate) fn read(node: &Node) -> Result<CameraSetup> {
             let found = CameraPreset::by_name(&preset.value).map_err(|_| {
                 PipelineDiagnostic::new(
                     preset.at.clone(),
-                    format!("unknown camera preset `{}`", preset.value),
+                    format!("unknown camera preset `{}` in [camera]", preset.value),
                 )
                 .with_label("unknown preset")
                 .with_help(format!("known presets: {CAMERA_PRESET_NAMES}"))
@@ -146,7 +149,7 @@ fn read_intrinsics(t: &TableReader<'_>) -> Result<PinholeCamera> {
             _ if height.value == 0 => &height.at,
             _ => t.at,
         };
-        rejected(at, error)
+        rejected(TABLE, at, error)
     })
     .and_then(|camera| {
         // A principal point may leave the image (a crop), but not by more
@@ -161,7 +164,7 @@ fn read_intrinsics(t: &TableReader<'_>) -> Result<PinholeCamera> {
                 return Err(PipelineDiagnostic::new(
                     at.clone(),
                     format!(
-                        "principal point {name} = {value} lies far outside the {}x{} image (allowed: -{side} to {})",
+                        "principal point {name} = {value} lies far outside the {}x{} image of [camera] (allowed: -{side} to {})",
                         width.value,
                         height.value,
                         2.0 * side
@@ -178,11 +181,7 @@ fn read_intrinsics(t: &TableReader<'_>) -> Result<PinholeCamera> {
 
 fn read_pose(t: &TableReader<'_>) -> Result<RigidTransform> {
     let node = t.required("robot_from_camera")?;
-    let p = TableReader::new(
-        node,
-        "[camera.robot_from_camera]",
-        &["translation", "rotation_xyzw", "rotation_wxyz"],
-    )?;
+    let p = TableReader::new(node, POSE_TABLE, POSE_KEYS)?;
     let translation = DVec3::from_array(float_array::<3>(
         p.required("translation")?,
         &p.field("translation"),
@@ -190,12 +189,12 @@ fn read_pose(t: &TableReader<'_>) -> Result<RigidTransform> {
     let (q, transform) = match (p.get("rotation_xyzw"), p.get("rotation_wxyz")) {
         (Some(q), None) => {
             let xyzw = float_array::<4>(q, &p.field("rotation_xyzw"))?;
-            check_unit(q, xyzw)?;
+            check_unit(q, &p.field("rotation_xyzw"), xyzw)?;
             (q, RigidTransform::from_quat_xyzw(translation, xyzw))
         }
         (None, Some(q)) => {
             let wxyz = float_array::<4>(q, &p.field("rotation_wxyz"))?;
-            check_unit(q, wxyz)?;
+            check_unit(q, &p.field("rotation_wxyz"), wxyz)?;
             (q, RigidTransform::from_quat_wxyz(translation, wxyz))
         }
         (Some(_), Some(q)) => {
@@ -212,18 +211,18 @@ fn read_pose(t: &TableReader<'_>) -> Result<RigidTransform> {
             .into());
         }
     };
-    transform.map_err(|error| rejected(&q.at, error))
+    transform.map_err(|error| rejected(POSE_TABLE, &q.at, error))
 }
 
 /// A quaternion typed into a file must be unit to within 1e-3 (a few
 /// decimals); further off, it is more likely a wrong digit than a rotation
 /// the author meant, so it is refused rather than normalized.
-fn check_unit(node: &Node, q: [f64; 4]) -> Result<()> {
+fn check_unit(node: &Node, field: &str, q: [f64; 4]) -> Result<()> {
     let norm = q.iter().map(|c| c * c).sum::<f64>().sqrt();
     if (norm - 1.0).abs() > 1e-3 {
         return Err(ContractsError::at(
             &node.at,
-            format!("rotation must be a unit quaternion, its norm is {norm}"),
+            format!("{field}: rotation must be a unit quaternion, its norm is {norm}"),
         ));
     }
     Ok(())
@@ -231,11 +230,11 @@ fn check_unit(node: &Node, q: [f64; 4]) -> Result<()> {
 
 fn read_depth(t: &TableReader<'_>) -> Result<DepthPolicy> {
     let node = t.required("depth")?;
-    let d = TableReader::new(node, "[camera.depth]", &["policy", "k", "min_m", "max_m"])?;
+    let d = TableReader::new(node, DEPTH_TABLE, DEPTH_KEYS)?;
     let policy = d.string("policy")?;
     let window = |make: fn(u32) -> pvla_geometry::Result<DepthLookup>| -> Result<DepthLookup> {
         let k = d.u32("k")?;
-        make(k.value).map_err(|error| rejected(&k.at, error))
+        make(k.value).map_err(|error| rejected(DEPTH_TABLE, &k.at, error))
     };
     let lookup = match policy.value.as_str() {
         "exact" => {
@@ -252,14 +251,16 @@ fn read_depth(t: &TableReader<'_>) -> Result<DepthPolicy> {
         other => {
             return Err(PipelineDiagnostic::new(
                 policy.at.clone(),
-                format!("unknown depth policy `{other}`"),
+                format!("unknown depth policy `{other}` in [camera.depth]"),
             )
             .with_help("policies: exact, window, exact_or_window")
             .into());
         }
     };
     let range = match (d.opt_float("min_m")?, d.opt_float("max_m")?) {
-        (None, None) => DepthRange::new(0.0, f64::INFINITY).map_err(|e| rejected(&node.at, e))?,
+        (None, None) => {
+            DepthRange::new(0.0, f64::INFINITY).map_err(|e| rejected(DEPTH_TABLE, &node.at, e))?
+        }
         (Some(min), Some(max)) => DepthRange::new(min.value, max.value).map_err(|error| {
             // The range error is about min unless min alone is fine.
             let at = if min.value.is_finite() && min.value >= 0.0 {
@@ -267,7 +268,7 @@ fn read_depth(t: &TableReader<'_>) -> Result<DepthPolicy> {
             } else {
                 &min.at
             };
-            rejected(at, error)
+            rejected(DEPTH_TABLE, at, error)
         })?,
         (Some(_), None) => return Err(d.missing("max_m")),
         (None, Some(_)) => return Err(d.missing("min_m")),
