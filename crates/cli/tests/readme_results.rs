@@ -1,7 +1,8 @@
-//! The README's result tables agree with the committed artefacts: every
-//! table row whose last cell names a `docs/results/<dir>/` artefact shows
-//! that summary's per-task success rates, its average and its failure
-//! counts, as `pvla run` rounds them.
+//! The result tables agree with the committed artefacts: in the README's
+//! summary table and on `docs/results.md` (the Bridge, instructed, LIBERO
+//! tables), every table row whose last cell names a `docs/results/<dir>/`
+//! artefact shows that summary's per-task success rates, its average, its
+//! overall rate and count and its failure counts, as `pvla run` rounds them.
 #![allow(clippy::unwrap_used)]
 
 use std::path::{Path, PathBuf};
@@ -39,14 +40,17 @@ fn task_for(column: &str) -> Option<&'static str> {
     }
 }
 
-#[test]
-fn readme_tables_equal_their_summaries() {
-    let root = workspace_root();
-    let readme = std::fs::read_to_string(root.join("README.md")).unwrap();
-    let lines: Vec<&str> = readme.lines().collect();
+/// The pages whose tables hold figures, from the workspace root.
+const PAGES: [&str; 2] = ["README.md", "docs/results.md"];
+
+/// Check every artefact row of `page`; the artefacts checked.
+fn check_page(root: &Path, page: &str) -> Vec<String> {
+    let text = std::fs::read_to_string(root.join(page)).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
     let mut header: Option<Vec<String>> = None;
     let mut checked = Vec::new();
     for (i, line) in lines.iter().enumerate() {
+        let at = format!("{page}:{}", i + 1);
         if !line.trim_start().starts_with('|') {
             header = None;
             continue;
@@ -73,17 +77,14 @@ fn readme_tables_equal_their_summaries() {
         };
         let path = root.join("docs/results").join(dir).join("summary.json");
         let text = std::fs::read_to_string(&path).unwrap_or_else(|e| {
-            panic!(
-                "README.md:{}: names artefact `{dir}/`, but {}: {e}",
-                i + 1,
-                path.display()
-            )
+            panic!("{at}: names artefact `{dir}/`, but {}: {e}", path.display())
         });
         let summary: serde_json::Value = serde_json::from_str(&text).unwrap();
         let tasks = summary["tasks"].as_array().unwrap();
-        let at = |col: &str| head.iter().position(|h| h == col);
-        for (c, column) in head.iter().enumerate() {
-            let Some(object) = task_for(column) else {
+        let column = |col: &str| head.iter().position(|h| h == col);
+        let mut figures = 0;
+        for (c, name) in head.iter().enumerate() {
+            let Some(object) = task_for(name) else {
                 continue;
             };
             let task = tasks
@@ -91,21 +92,40 @@ fn readme_tables_equal_their_summaries() {
                 .find(|t| t["task"].as_str().unwrap().contains(object))
                 .unwrap_or_else(|| panic!("{}: no {object} task", path.display()));
             let want = format!("{:.1}", task["success_rate"].as_f64().unwrap());
+            assert_eq!(number(&row[c]), want, "{at}: {name} of `{dir}/`");
+            figures += 1;
+        }
+        let average = summary["average_success_rate"].as_f64().unwrap();
+        if let Some(c) = column("Avg") {
             assert_eq!(
                 number(&row[c]),
-                want,
-                "README.md:{}: {column} of `{dir}/`",
-                i + 1
+                format!("{average:.1}"),
+                "{at}: Avg of `{dir}/`"
             );
+            figures += 1;
         }
-        let avg = at("Avg").unwrap_or_else(|| panic!("README.md:{}: no Avg column", i + 1));
-        let want = format!("{:.1}", summary["average_success_rate"].as_f64().unwrap());
-        assert_eq!(
-            number(&row[avg]),
-            want,
-            "README.md:{}: Avg of `{dir}/`",
-            i + 1
-        );
+        // The whole run: its rate and its successes of its episodes.
+        if let Some(c) = column("success") {
+            assert_eq!(
+                number(&row[c]),
+                format!("{average:.1}%"),
+                "{at}: success of `{dir}/`"
+            );
+            figures += 1;
+        }
+        if let Some(c) = column("episodes") {
+            let successes: u64 = tasks
+                .iter()
+                .map(|t| t["successes"].as_u64().unwrap())
+                .sum();
+            let episodes = summary["episodes"].as_u64().unwrap();
+            assert_eq!(
+                row[c],
+                format!("{successes}/{episodes}"),
+                "{at}: episodes of `{dir}/`"
+            );
+            figures += 1;
+        }
         // "failed at grasp / transfer / place / planning[ / other]": summed over tasks.
         if let Some(c) = head.iter().position(|h| h.starts_with("failed at ")) {
             let kinds: Vec<String> = head[c]["failed at ".len()..]
@@ -125,14 +145,28 @@ fn readme_tables_equal_their_summaries() {
             assert_eq!(
                 row[c],
                 counts.join(" / "),
-                "README.md:{}: failures of `{dir}/`",
-                i + 1
+                "{at}: failures of `{dir}/`"
             );
+            figures += 1;
         }
+        assert!(
+            figures > 0,
+            "{at}: a row names `{dir}/` but shows none of its figures in a column this test knows"
+        );
         checked.push(dir.to_string());
     }
-    // The main job, its randomized seed, the ablations and the other
-    // executors and suites: a README that lost its artefact links fails here.
+    checked
+}
+
+#[test]
+fn result_tables_equal_their_summaries() {
+    let root = workspace_root();
+    let mut checked = Vec::new();
+    for page in PAGES {
+        checked.extend(check_page(&root, page));
+    }
+    // The main job, its randomized seed, the ablations, the other executors
+    // and suites, and LIBERO: a page that lost its artefact links fails here.
     for required in [
         "main",
         "random_2027",
@@ -140,11 +174,27 @@ fn readme_tables_equal_their_summaries() {
         "ablation_text_text",
         "curobo_metal",
         "c_executor",
+        "cartesian",
         "instructed",
+        "libero/model_spatial",
+        "libero/model_object",
+        "libero/oracle_spatial",
+        "libero/oracle_object",
     ] {
         assert!(
             checked.iter().any(|d| d == required),
-            "no README row names `{required}/`; checked {checked:?}"
+            "no row of {PAGES:?} names `{required}/`; checked {checked:?}"
+        );
+    }
+}
+
+#[test]
+fn the_readme_summary_is_checked() {
+    let checked = check_page(&workspace_root(), "README.md");
+    for required in ["main", "libero/model_spatial", "libero/model_object"] {
+        assert!(
+            checked.iter().any(|d| d == required),
+            "the README's summary table lost `{required}/`; it has {checked:?}"
         );
     }
 }
