@@ -1,5 +1,5 @@
 /*
- * pvla_executor.h: the Pointing-VLA executor plugin ABI, version 2.
+ * pvla_executor.h: the Pointing-VLA executor plugin ABI, version 3 (PVLA_EXECUTOR_ABI_VERSION).
  *
  * A plugin is a shared library (cc -shared -fPIC) that exports:
  *
