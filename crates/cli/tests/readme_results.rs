@@ -114,10 +114,7 @@ fn check_page(root: &Path, page: &str) -> Vec<String> {
             figures += 1;
         }
         if let Some(c) = column("episodes") {
-            let successes: u64 = tasks
-                .iter()
-                .map(|t| t["successes"].as_u64().unwrap())
-                .sum();
+            let successes: u64 = tasks.iter().map(|t| t["successes"].as_u64().unwrap()).sum();
             let episodes = summary["episodes"].as_u64().unwrap();
             assert_eq!(
                 row[c],
@@ -142,11 +139,7 @@ fn check_page(root: &Path, page: &str) -> Vec<String> {
                         .to_string()
                 })
                 .collect();
-            assert_eq!(
-                row[c],
-                counts.join(" / "),
-                "{at}: failures of `{dir}/`"
-            );
+            assert_eq!(row[c], counts.join(" / "), "{at}: failures of `{dir}/`");
             figures += 1;
         }
         assert!(

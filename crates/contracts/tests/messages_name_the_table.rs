@@ -59,7 +59,8 @@ fn message_of(child: &str) -> String {
 #[test]
 fn every_message_names_its_table() {
     let lcm = "[transport]\nkind = \"lcm\"\n[transport.lcm]\nurl = \"memq://\"\n";
-    let cases: Vec<(&str, String)> = vec![
+    let cases: Vec<(&str, String)> =
+        vec![
         ("[backbone]", "[backbone]\nweights = \"w\"\n".into()),
         ("[heads.place]", "[heads.place]\nqueries = 0\n".into()),
         ("[heads.pick]", "[heads.pick]\nheatmap = [1, 64]\n".into()),

@@ -58,9 +58,9 @@ fn documented(text: &str) -> BTreeMap<(String, Option<String>), Documented> {
     for (i, line) in text.lines().enumerate() {
         if let Some(heading) = line.strip_prefix("### ") {
             let spans = code_spans(heading);
-            let table = spans.first().unwrap_or_else(|| {
-                panic!("pipeline.md:{}: a ### heading names no table", i + 1)
-            });
+            let table = spans
+                .first()
+                .unwrap_or_else(|| panic!("pipeline.md:{}: a ### heading names no table", i + 1));
             let kind = spans.get(1).map(|k| {
                 k.strip_prefix("kind = \"")
                     .and_then(|k| k.strip_suffix('"'))
@@ -114,7 +114,10 @@ fn documented(text: &str) -> BTreeMap<(String, Option<String>), Documented> {
             "pipeline.md:{}: `{name}` listed twice in {key:?}",
             i + 1
         );
-        rows.push((name.to_string(), row.iter().map(|c| c.to_string()).collect()));
+        rows.push((
+            name.to_string(),
+            row.iter().map(|c| c.to_string()).collect(),
+        ));
     }
     out
 }
@@ -230,8 +233,8 @@ fn child_with_unlisted(table: &str, kind: Option<&str>) -> (String, String) {
             table.to_string(),
         ),
         (
-            "[backbone]" | "[contract]" | "[camera]" | "[camera.depth]" | "[executor]"
-            | "[grasp]" | "[run]",
+            "[backbone]" | "[contract]" | "[camera]" | "[camera.depth]" | "[executor]" | "[grasp]"
+            | "[run]",
             None,
         ) => (format!("{table}\n{k}"), table.to_string()),
         other => panic!("no child puts a key into {other:?}: add one here"),

@@ -21,8 +21,9 @@ use std::time::Duration;
 
 use miette::{Diagnostic, GraphicalReportHandler, GraphicalTheme};
 use pvla_contracts::camera::CameraSetup;
+use pvla_contracts::pipeline::{GRASP_NUMBERS, RELEASE_OVER};
 use pvla_contracts::{
-    ComponentSource, ContractsError, Pipeline, PipelineDiagnostic, Readout, Transport,
+    ComponentSource, ContractsError, Pipeline, PipelineDiagnostic, Readout, TransportSection,
 };
 use pvla_executors::conformance::{Case, SubprocessRunner, Verdict};
 use pvla_geometry::DepthLookup;
@@ -415,25 +416,14 @@ fn describe(pipeline: &Pipeline, report: &CheckReport) -> String {
         "  collision world from {}, at most {} calls per episode",
         pipeline.executor.collision, pipeline.executor.max_calls
     );
-    let g = &pipeline.grasp;
-    let _ = writeln!(
-        s,
-        "  grasp from perception: jaws open at most {} m (+{} m margin), compact below {} m, pads reach {} m below the top, pinch at {} of the height, depth read within {} m; the release puts the {} over the PLACE point",
-        g.max_opening_m,
-        g.opening_margin_m,
-        g.compact_extent_m,
-        g.max_grasp_depth_m,
-        g.grasp_height_fraction,
-        g.support_radius_m,
-        pipeline.release_over.as_str().replace('_', " ")
-    );
+    describe_grasp(&mut s, pipeline);
 
     let _ = writeln!(s, "\ntransport");
     match &pipeline.transport {
-        Transport::Local => {
+        TransportSection::Local => {
             let _ = writeln!(s, "  local (in process)");
         }
-        Transport::Zenoh {
+        TransportSection::Zenoh {
             listen,
             connect,
             config_file,
@@ -448,7 +438,7 @@ fn describe(pipeline: &Pipeline, report: &CheckReport) -> String {
                 let _ = writeln!(s, "  config file {}", file.value.display());
             }
         }
-        Transport::Lcm { url } => {
+        TransportSection::Lcm { url } => {
             let _ = writeln!(s, "  lcm, url {}", url.value);
         }
     }
@@ -483,6 +473,26 @@ fn describe(pipeline: &Pipeline, report: &CheckReport) -> String {
         ),
     };
     s
+}
+
+/// The grasp from perception: every `[grasp]` key with its value and
+/// meaning, from the reader's own table.
+fn describe_grasp(s: &mut String, pipeline: &Pipeline) {
+    let _ = writeln!(s, "\ngrasp from perception ([grasp] over the defaults)");
+    for number in GRASP_NUMBERS {
+        let _ = writeln!(
+            s,
+            "  {} = {}: {}",
+            number.key,
+            number.value(&pipeline.grasp),
+            number.meaning
+        );
+    }
+    let _ = writeln!(
+        s,
+        "  {RELEASE_OVER} = {}: what the release puts over the PLACE point",
+        pipeline.release_over.as_str()
+    );
 }
 
 /// What a world or executor said of itself, or why it could not be asked.
