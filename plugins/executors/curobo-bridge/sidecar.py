@@ -22,29 +22,44 @@ passed through untouched.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import sys
-import threading
 import time
-import traceback
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+sys.path.insert(0, os.path.join(HERE, "../../sidecar"))
 
 import msgpack  # noqa: E402
 import numpy as np  # noqa: E402
-import zenoh  # noqa: E402
 
+import pvla_sidecar  # noqa: E402
+from pvla_sidecar import WireError, invalid  # noqa: E402
 from robot import Robot  # noqa: E402
 
 PROTOCOL = 1
 INVALID_QUERY = "Invalid Query"
 
 
-class InvalidRequest(ValueError):
-    """A request the protocol does not allow: answered with an `error`
-    reply of kind `invalid_request`."""
+class PlannerEnvelope:
+    """The planner protocol's envelope, `{protocol, type, body}` (README.md):
+    not the wire schema's, so it stands in for `pvla_sidecar.SCHEMA_2`. A
+    request that does not decode is refused as `invalid_request`."""
+
+    def decode(self, payload: bytes) -> tuple[str, dict, object]:
+        try:
+            request = msgpack.unpackb(payload, raw=False)
+        except Exception as e:  # msgpack raises several unrelated types
+            raise WireError(f"the request is not msgpack: {e}") from None
+        if not isinstance(request, dict) or request.get("protocol") != PROTOCOL:
+            raise WireError(
+                f"this sidecar speaks planner protocol version {PROTOCOL}, the request is {request.get('protocol') if isinstance(request, dict) else request!r}"
+            )
+        return request.get("type"), {}, request.get("body")
+
+    def encode(self, kind: str, frame_id: str, body: dict, request_header: dict) -> bytes:
+        return msgpack.packb({"protocol": PROTOCOL, "type": kind, "body": body}, use_bin_type=True)
 
 
 # -- the boundary's conversions ---------------------------------------------
@@ -61,10 +76,10 @@ def cuboid_to_curobo(box: dict) -> dict:
     half = _vector(box, "half_extents", 3)
     quat = _vector(box, "orientation_xyzw", 4)
     if min(half) <= 0:
-        raise InvalidRequest(f"cuboid `{box.get('name')}`: half_extents {half} must be positive")
+        raise invalid(f"cuboid `{box.get('name')}`: half_extents {half} must be positive")
     norm = math.sqrt(sum(v * v for v in quat))
     if abs(norm - 1.0) > 1e-3:
-        raise InvalidRequest(f"cuboid `{box.get('name')}`: orientation_xyzw {quat} is not a unit quaternion")
+        raise invalid(f"cuboid `{box.get('name')}`: orientation_xyzw {quat} is not a unit quaternion")
     return {"name": str(box.get("name", "")), "pose": center + xyzw_to_wxyz(quat), "dims": [2.0 * h for h in half]}
 
 
@@ -79,20 +94,20 @@ def top_down_wxyz(yaw: float) -> list[float]:
 def _vector(body: dict, key: str, n: int) -> list[float]:
     v = body.get(key)
     if not isinstance(v, (list, tuple)) or len(v) != n:
-        raise InvalidRequest(f"`{key}` must be a list of {n} numbers, got {v!r}")
+        raise invalid(f"`{key}` must be a list of {n} numbers, got {v!r}")
     try:
         out = [float(x) for x in v]
     except (TypeError, ValueError):
-        raise InvalidRequest(f"`{key}` must be a list of {n} numbers, got {v!r}") from None
+        raise invalid(f"`{key}` must be a list of {n} numbers, got {v!r}") from None
     if not all(math.isfinite(x) for x in out):
-        raise InvalidRequest(f"`{key}` {out} is not finite")
+        raise invalid(f"`{key}` {out} is not finite")
     return out
 
 
 def _positive(body: dict, key: str) -> float:
     v = body.get(key)
     if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-        raise InvalidRequest(f"`{key}` must be a positive number, got {v!r}")
+        raise invalid(f"`{key}` must be a positive number, got {v!r}")
     return float(v)
 
 
@@ -274,7 +289,6 @@ class Bridge:
         self.robot = robot
         self.backend = backend
         self.world_set = False
-        self.lock = threading.Lock()
         if list(backend.joint_names) != robot.joint_names:
             raise SystemExit(f"the planner plans joints {backend.joint_names}, the robot file has {robot.joint_names}")
 
@@ -289,7 +303,7 @@ class Bridge:
     def set_world(self, body: dict) -> tuple[str, dict]:
         cuboids = body.get("cuboids")
         if not isinstance(cuboids, list):
-            raise InvalidRequest(f"`cuboids` must be a list, got {cuboids!r}")
+            raise invalid(f"`cuboids` must be a list, got {cuboids!r}")
         converted = [cuboid_to_curobo(c) for c in cuboids]
         self.backend.update_world(converted)
         self.world_set = True
@@ -299,7 +313,7 @@ class Bridge:
         state = body.get(key)
         if not isinstance(state, dict) or state.get("joint_names") != self.robot.joint_names:
             names = state.get("joint_names") if isinstance(state, dict) else state
-            raise InvalidRequest(f"`{key}` is over joints {names!r}, the robot has {self.robot.joint_names}")
+            raise invalid(f"`{key}` is over joints {names!r}, the robot has {self.robot.joint_names}")
         return _vector(state, "positions", self.robot.dof)
 
     def _plan(self, status, rows, dt, solve_time) -> tuple[str, dict]:
@@ -316,7 +330,7 @@ class Bridge:
         start = self._joints(body, "start")
         goal = body.get("goal")
         if not isinstance(goal, dict):
-            raise InvalidRequest(f"`goal` must be a map, got {goal!r}")
+            raise invalid(f"`goal` must be a map, got {goal!r}")
         position = _vector(goal, "position", 3)
         orientation = goal.get("orientation") or {}
         if orientation.get("kind") == "top_down":
@@ -329,15 +343,15 @@ class Bridge:
                 y = tool[:3, 1]
                 yaw = math.atan2(z[1], z[0]) if math.hypot(z[0], z[1]) > 1e-6 else math.atan2(-y[0], y[1])
             elif not isinstance(yaw, (int, float)) or not math.isfinite(yaw):
-                raise InvalidRequest(f"goal yaw {yaw!r} is not a finite number")
+                raise invalid(f"goal yaw {yaw!r} is not a finite number")
             quat = top_down_wxyz(float(yaw))
         elif orientation.get("kind") == "exact":
             quat = xyzw_to_wxyz(_vector(orientation, "xyzw", 4))
         else:
-            raise InvalidRequest(f"goal orientation {orientation!r} is neither top_down nor exact")
+            raise invalid(f"goal orientation {orientation!r} is neither top_down nor exact")
         path = body.get("path")
         if path not in ("free_space", "straight_line"):
-            raise InvalidRequest(f"`path` must be free_space or straight_line, got {path!r}")
+            raise invalid(f"`path` must be free_space or straight_line, got {path!r}")
         velocity_scale = _positive(body, "velocity_scale")
         cartesian_speed = _positive(body, "cartesian_speed")
         if not self.world_set:
@@ -352,27 +366,12 @@ class Bridge:
             return self._plan(INVALID_QUERY, None, 0.0, 0.0)
         return self._plan(*self.backend.plan_cspace(start, goal, min(velocity_scale, 1.0)))
 
-    def answer(self, call: str, query) -> None:
-        try:
-            payload = query.payload
-            if payload is None:
-                raise InvalidRequest(f"`{call}` request carries no payload")
-            request = msgpack.unpackb(payload.to_bytes(), raw=False)
-            if not isinstance(request, dict) or request.get("protocol") != PROTOCOL:
-                raise InvalidRequest(
-                    f"this sidecar speaks planner protocol version {PROTOCOL}, the request is {request.get('protocol') if isinstance(request, dict) else request!r}"
-                )
-            body = request.get("body")
-            if not isinstance(body, dict):
-                raise InvalidRequest(f"`{call}` request body must be a map, got {body!r}")
-            with self.lock:
-                kind, reply = getattr(self, call)(body)
-        except InvalidRequest as e:
-            kind, reply = "error", {"kind": "invalid_request", "message": str(e)}
-        except Exception as e:  # the planner failed: say so, keep serving
-            traceback.print_exc()
-            kind, reply = "error", {"kind": "internal", "message": f"{type(e).__name__}: {e}"}
-        query.reply(query.key_expr, msgpack.packb({"protocol": PROTOCOL, "type": kind, "body": reply}, use_bin_type=True))
+    def handle(self, call: str, kind, header: dict, body) -> tuple[str, None, dict]:
+        """One call of the planner protocol (the envelope's `type` is not read)."""
+        if not isinstance(body, dict):
+            raise invalid(f"`{call}` request body must be a map, got {body!r}")
+        reply_kind, reply = getattr(self, call)(body)
+        return reply_kind, None, reply
 
 
 CALLS = ("describe", "set_world", "plan_pose", "plan_joint")
@@ -392,13 +391,11 @@ def make_backend(kind: str, robot: Robot, robot_config: str):
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--robot", required=True, help="cuRobo robot configuration from `pvla robot export`")
-    parser.add_argument("--listen", action="append", default=[], help="Zenoh endpoint to listen on (repeatable)")
-    parser.add_argument("--connect", action="append", default=[], help="Zenoh endpoint to connect to (repeatable)")
     parser.add_argument("--key", default="pvla/planner/curobo")
     parser.add_argument("--backend", choices=("auto", "curobo", "double"), default="auto")
+    pvla_sidecar.add_session_arguments(parser)
     args = parser.parse_args()
-    if not args.key.startswith("pvla/planner/") or any(c in args.key[len("pvla/planner/"):] for c in "*$?#/"):
-        raise SystemExit(f"--key must be pvla/planner/<name>, got {args.key!r}")
+    pvla_sidecar.check_key(args.key, "pvla/planner/")
 
     robot = Robot(args.robot)
     backend = make_backend(args.backend, robot, args.robot)
@@ -407,26 +404,8 @@ def main() -> None:
     backend.warmup()
     warmup_s = time.perf_counter() - started
 
-    config = zenoh.Config()
-    config.insert_json5("mode", '"peer"')
-    config.insert_json5("scouting/multicast/enabled", "false")
-    config.insert_json5("listen/endpoints", json.dumps(args.listen))
-    config.insert_json5("connect/endpoints", json.dumps(args.connect))
-    session = zenoh.open(config)
-    queryables = [
-        session.declare_queryable(f"{args.key}/{call}", (lambda c: lambda q: bridge.answer(c, q))(call))
-        for call in CALLS
-    ]
-    print(f"ready {args.key} {backend.name} (warm-up {warmup_s:.2f} s)", flush=True)
-    try:
-        while True:
-            time.sleep(3600)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        for q in queryables:
-            q.undeclare()
-        session.close()
+    answer = pvla_sidecar.Answerer(bridge.handle, envelope=PlannerEnvelope(), undecodable="refuse")
+    pvla_sidecar.serve(args, args.key, CALLS, answer, f"ready {args.key} {backend.name} (warm-up {warmup_s:.2f} s)")
 
 
 if __name__ == "__main__":

@@ -32,23 +32,20 @@ executor `nora` unnormalizes them with the statistics of its pipeline.
 
 import argparse
 import json
+import os
 import sys
-import threading
 import time
-import traceback
 
-import msgpack
-import numpy as np
-import zenoh
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "../../sidecar"))
 
-SCHEMA = 2
-PROTOCOL = 2
+import numpy as np  # noqa: E402
+
+import pvla_sidecar  # noqa: E402
+from pvla_sidecar import invalid  # noqa: E402
+
 RATE_HZ = 5.0
 VERSION = "0.1.0"
-
-
-class InvalidRequest(ValueError):
-    """A request this sidecar cannot answer: the client's fault."""
+FRAME = "nora-sidecar"
 
 
 class StubModel:
@@ -102,57 +99,51 @@ def load_stats(path, key):
     return q01, q99, mask
 
 
-def reply(kind, body, correlation_id):
-    return msgpack.packb(
-        {
-            "schema": SCHEMA,
-            "type": kind,
-            "header": {"stamp_ns": time.time_ns(), "frame_id": "nora-sidecar", "correlation_id": correlation_id},
-            "body": body,
-        },
-        use_bin_type=True,
-    )
-
-
 class Sidecar:
     def __init__(self, model, horizon, stats):
         self.model = model
         self.horizon = horizon
         self.stats = stats
-        self.lock = threading.Lock()
         self.calls = 0
 
+    def handle(self, call, kind, header, body):
+        """One call; the envelope's kind is not checked (the body is)."""
+        reply_kind, reply = getattr(self, call)(body)
+        return reply_kind, FRAME, reply
+
     def describe(self, body):
+        if body.get("protocol") != pvla_sidecar.PROTOCOL:
+            raise invalid(f"this sidecar speaks remote protocol version {pvla_sidecar.PROTOCOL}, the client {body.get('protocol')}")
         capability = "actions:unnormalized" if self.stats else "actions:normalized"
-        description = {
-            "name": "nora-sidecar",
-            "version": VERSION,
-            "kind": "policy",
-            "slots": [{"slot": "pick", "kind": "point"}, {"slot": "place", "kind": "point"}],
-            "commands": ["end_effector_deltas"],
-            "observe_every_step": True,
-            "capabilities": [capability, f"model:{self.model.name}"],
-        }
-        return "description", {"protocol": PROTOCOL, "kind": "executor", "json": json.dumps(description)}
+        description = pvla_sidecar.executor_description(
+            name="nora-sidecar",
+            version=VERSION,
+            kind="policy",
+            slots=[{"slot": "pick", "kind": "point"}, {"slot": "place", "kind": "point"}],
+            commands=["end_effector_deltas"],
+            observe_every_step=True,
+            capabilities=[capability, f"model:{self.model.name}"],
+        )
+        return "description", pvla_sidecar.description("executor", description)
 
     def reset(self, body):
         for k in ("task", "episode"):
             if k not in body:
-                raise InvalidRequest(f"reset: episode_spec has no `{k}`")
-        return "control", {"protocol": PROTOCOL}
+                raise invalid(f"reset: episode_spec has no `{k}`")
+        return "control", {"protocol": pvla_sidecar.PROTOCOL}
 
     def execute(self, body):
         obs = body.get("observation")
         if not isinstance(obs, dict):
-            raise InvalidRequest(f"execute step {body.get('step')}: no observation (a policy observes every step)")
+            raise invalid(f"execute step {body.get('step')}: no observation (a policy observes every step)")
         rgb = obs.get("rgb") or {}
         w, h, data = rgb.get("width"), rgb.get("height"), rgb.get("data")
         if not isinstance(data, bytes) or not isinstance(w, int) or not isinstance(h, int) or len(data) != w * h * 3:
-            raise InvalidRequest(f"execute: observation rgb is not {w}x{h}x3 bytes")
+            raise invalid(f"execute: observation rgb is not {w}x{h}x3 bytes")
         image = np.frombuffer(data, np.uint8).reshape(h, w, 3)
         instruction = obs.get("instruction")
         if not isinstance(instruction, str):
-            raise InvalidRequest("execute: observation has no instruction")
+            raise invalid("execute: observation has no instruction")
         started = time.perf_counter()
         chunk = self.model.sample(image, instruction)
         seconds = time.perf_counter() - started
@@ -163,37 +154,11 @@ class Sidecar:
             q01, q99, mask = self.stats
             rows = np.where(mask, 0.5 * (rows + 1.0) * (q99 - q01) + q01, rows)
         self.calls += 1
-        return "execute_result", {
-            "commands": [{"type": "end_effector_deltas", "rate_hz": RATE_HZ, "actions": rows.tolist()}],
-            "done": False,
-            "timings": {"planning_s": seconds, "execution_s": 0.0},
-        }
-
-    def answer(self, call, query):
-        correlation_id = 0
-        try:
-            payload = query.payload
-            if payload is None:
-                raise InvalidRequest(f"`{call}` request carries no payload")
-            request = msgpack.unpackb(payload.to_bytes(), raw=False)
-            if not isinstance(request, dict) or request.get("schema") != SCHEMA:
-                raise InvalidRequest(f"this sidecar reads wire schema {SCHEMA}, the request is not")
-            correlation_id = request.get("header", {}).get("correlation_id", 0)
-            body = request.get("body")
-            if not isinstance(body, dict):
-                raise InvalidRequest(f"`{call}` request body must be a map")
-            if call == "describe" and body.get("protocol") != PROTOCOL:
-                raise InvalidRequest(
-                    f"this sidecar speaks remote protocol version {PROTOCOL}, the client {body.get('protocol')}"
-                )
-            with self.lock:
-                kind, out = getattr(self, call)(body)
-        except InvalidRequest as e:
-            kind, out = "error", {"kind": "invalid_request", "message": str(e)}
-        except Exception as e:  # the model failed: say so, keep serving
-            traceback.print_exc()
-            kind, out = "error", {"kind": "internal", "message": f"{type(e).__name__}: {e}"}
-        query.reply(query.key_expr, reply(kind, out, correlation_id))
+        return "execute_result", pvla_sidecar.execute_step(
+            commands=[{"type": "end_effector_deltas", "rate_hz": RATE_HZ, "actions": rows.tolist()}],
+            done=False,
+            timings={"planning_s": seconds, "execution_s": 0.0},
+        )
 
 
 CALLS = ("describe", "reset", "execute")
@@ -211,40 +176,18 @@ def main():
     parser.add_argument("--stats", help="NORA's norm_stats.json: send unnormalized actions")
     parser.add_argument("--unnorm-key", default="bridge_orig")
     parser.add_argument("--key", default="pvla/executor/nora")
-    parser.add_argument("--listen", action="append", default=[], help="Zenoh endpoint to listen on (repeatable)")
-    parser.add_argument("--connect", action="append", default=[], help="Zenoh endpoint to connect to (repeatable)")
+    pvla_sidecar.add_session_arguments(parser)
     args = parser.parse_args()
-    prefix = "pvla/executor/"
-    if not args.key.startswith(prefix) or not args.key[len(prefix):] or any(c in args.key[len(prefix):] for c in "*$?#/"):
-        raise SystemExit(f"--key must be pvla/executor/<name>, got {args.key!r}")
+    pvla_sidecar.check_key(args.key, "pvla/executor/")
     if args.horizon < 1:
         raise SystemExit(f"--horizon must be at least 1, got {args.horizon}")
 
     stats = load_stats(args.stats, args.unnorm_key) if args.stats else None
     model = StubModel() if args.stub else NoraModel(args.nora, args.model, args.num_steps, args.device)
-    sidecar = Sidecar(model, args.horizon, stats)
-
-    config = zenoh.Config()
-    config.insert_json5("mode", '"peer"')
-    config.insert_json5("scouting/multicast/enabled", "false")
-    config.insert_json5("listen/endpoints", json.dumps(args.listen))
-    config.insert_json5("connect/endpoints", json.dumps(args.connect))
-    session = zenoh.open(config)
-    queryables = [
-        session.declare_queryable(f"{args.key}/{call}", (lambda c: lambda q: sidecar.answer(c, q))(call))
-        for call in CALLS
-    ]
+    server = Sidecar(model, args.horizon, stats)
+    answer = pvla_sidecar.Answerer(server.handle, frame_id=FRAME, undecodable="refuse")
     sends = "unnormalized" if stats else "normalized"
-    print(f"ready {args.key} {model.name}, {sends} actions", flush=True)
-    try:
-        while True:
-            time.sleep(3600)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        for q in queryables:
-            q.undeclare()
-        session.close()
+    pvla_sidecar.serve(args, args.key, CALLS, answer, f"ready {args.key} {model.name}, {sends} actions")
 
 
 if __name__ == "__main__":

@@ -28,24 +28,21 @@ from __future__ import annotations
 import argparse
 import contextlib
 import importlib.metadata
-import json
 import os
-import queue
 import sys
 import time
-import traceback
 
 # Headless rendering: Mesa's OSMesa unless the caller chose (egl works too).
 os.environ.setdefault("MUJOCO_GL", "osmesa")
 if os.environ["MUJOCO_GL"] == "osmesa":
     os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+sys.path.insert(0, os.path.join(HERE, "../../sidecar"))
 
-import zenoh  # noqa: E402
-
+import pvla_sidecar  # noqa: E402
 import tasks  # noqa: E402
-import wire  # noqa: E402
 from world import LiberoWorld, Settle  # noqa: E402
 
 NAME = "libero-world"
@@ -70,40 +67,39 @@ class Server:
         self.version = version
 
     def describe(self, kind, body):
-        wire.control(kind, body, "describe")
-        description = self.world.describe(NAME, self.version)
-        return "description", "pvla-remote", {"protocol": wire.PROTOCOL, "kind": "world", "json": json.dumps(description)}
+        pvla_sidecar.control(kind, body, "describe", server="world")
+        return "description", "pvla-remote", pvla_sidecar.description("world", self.world.describe(NAME, self.version))
 
     def reset(self, kind, body):
-        wire.expect(kind, "episode_spec", "reset")
-        return "observation", "camera", self._observation(self.world.reset(wire.episode_spec(body)))
+        pvla_sidecar.expect(kind, "episode_spec", "reset")
+        return "observation", "camera", self._observation(self.world.reset(pvla_sidecar.episode_spec(body)))
 
     def observe(self, kind, body):
-        wire.control(kind, body, "observe")
+        pvla_sidecar.control(kind, body, "observe", server="world")
         return "observation", "camera", self._observation(self.world.observe())
 
     def apply(self, kind, body):
-        wire.expect(kind, "command", "apply")
-        report = self.world.apply(wire.command(body))
+        pvla_sidecar.expect(kind, "command", "apply")
+        report = self.world.apply(pvla_sidecar.command(body))
         robot = report["robot"]
-        return "apply_report", "base_link", {
-            "robot": wire.robot(robot["joint_names"], robot["positions"], robot["end_effector"]),
-            "time_s": float(report["time_s"]),
-            "episode_over": bool(report["episode_over"]),
-        }
+        return "apply_report", "base_link", pvla_sidecar.apply_report(
+            pvla_sidecar.robot(robot["joint_names"], robot["positions"], robot["end_effector"]),
+            report["time_s"],
+            report["episode_over"],
+        )
 
     def evaluate(self, kind, body):
-        wire.control(kind, body, "evaluate")
+        pvla_sidecar.control(kind, body, "evaluate", server="world")
         return "evaluation", "pvla-remote", self.world.evaluate()
 
     def collision_boxes(self, kind, body):
-        wire.control(kind, body, "collision_boxes")
+        pvla_sidecar.control(kind, body, "collision_boxes", server="world")
         return "scene_boxes", "base_link", {"boxes": self.world.collision_boxes()}
 
     def grasp_hint(self, kind, body):
-        wire.expect(kind, "grasp_hint_request", "grasp_hint")
-        wire.grasp_hint_request(body)
-        raise wire.Refusal(
+        pvla_sidecar.expect(kind, "grasp_hint_request", "grasp_hint")
+        pvla_sidecar.grasp_hint_request(body)
+        raise pvla_sidecar.Refusal(
             "not_offered",
             "libero-world offers no grasp hint: an executor grasps from perception (the depth image and the camera)",
         )
@@ -112,58 +108,31 @@ class Server:
     def _observation(o: dict) -> dict:
         cam = o["camera"]
         robot = o["robot"]
-        return wire.observation(
+        return pvla_sidecar.observation(
             o["rgb"],
             o["depth"],
-            wire.camera(cam["width"], cam["height"], cam["fx"], cam["fy"], cam["cx"], cam["cy"], cam["translation"], cam["rotation_xyzw"]),
-            wire.robot(robot["joint_names"], robot["positions"], robot["end_effector"]),
+            pvla_sidecar.camera(cam["width"], cam["height"], cam["fx"], cam["fy"], cam["cx"], cam["cy"], cam["translation"], cam["rotation_xyzw"]),
+            pvla_sidecar.robot(robot["joint_names"], robot["positions"], robot["end_effector"]),
             o["instruction"],
             o["fields"],
         )
 
-    def answer(self, call: str, query) -> None:
-        """Decodes, runs and replies to one query; never raises."""
-        started = time.perf_counter()
-        payload = query.payload
-        try:
-            if payload is None:
-                raise wire.WireError(f"request on `{query.key_expr}` carries no payload")
-            kind, header, body = wire.decode(payload.to_bytes())
-        except wire.WireError as e:
-            query.reply_err(str(e).encode())
-            log(call, f"undecodable request: {e}")
-            return
-        try:
-            reply_kind, frame, reply = getattr(self, call)(kind, body)
-        except wire.Refusal as r:
-            reply_kind, frame, reply = "error", "pvla-remote", wire.error_body(r)
-        except Exception as e:  # the simulator failed: say so, keep serving
-            traceback.print_exc()
-            reply_kind, frame, reply = "error", "pvla-remote", {"kind": "internal", "message": f"libero-world {call}: {type(e).__name__}: {e}"}
-        query.reply(query.key_expr, wire.encode(reply_kind, header, frame, reply))
-        detail = reply["message"] if reply_kind == "error" else reply_kind
-        log(call, f"{detail} ({time.perf_counter() - started:.3f} s)")
-
-
-def log(call: str, text: str) -> None:
-    print(f"{call}: {text}", file=sys.stderr, flush=True)
+    def handle(self, call: str, kind: str, header: dict, body: dict):
+        return getattr(self, call)(kind, body)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--listen", action="append", default=[], help="Zenoh endpoint to listen on (repeatable)")
-    parser.add_argument("--connect", action="append", default=[], help="Zenoh endpoint to connect to (repeatable)")
     parser.add_argument("--key", default="pvla/world/libero")
     parser.add_argument("--suites", default=",".join(tasks.SUITES), help=f"comma-separated, of {', '.join(tasks.SUITES)}")
     parser.add_argument("--size", type=int, default=256, help="square image side in pixels (openpi's LIBERO runs use 256)")
     parser.add_argument("--camera", default="agentview")
     parser.add_argument("--env-cache", type=int, default=2, help="envs kept built at once (one per task, LRU)")
     Settle.add_arguments(parser)
+    pvla_sidecar.add_session_arguments(parser)
     args = parser.parse_args()
     settle = Settle.from_arguments(args)
-    name = args.key[len(PREFIX) :] if args.key.startswith(PREFIX) else ""
-    if not name or any(c in name for c in "*$?#/"):
-        raise SystemExit(f"--key must be {PREFIX}<name> with a plain name, got {args.key!r}")
+    pvla_sidecar.check_key(args.key, PREFIX)
     suites = [s for s in args.suites.split(",") if s]
     unknown = [s for s in suites if s not in tasks.SUITES]
     if unknown or not suites:
@@ -183,37 +152,15 @@ def main() -> None:
         world.warm_up(next(iter(catalogue)))
     warmup_s = time.perf_counter() - started
 
-    config = zenoh.Config()
-    config.insert_json5("mode", '"peer"')
-    config.insert_json5("scouting/multicast/enabled", "false")
-    config.insert_json5("listen/endpoints", json.dumps(args.listen))
-    config.insert_json5("connect/endpoints", json.dumps(args.connect))
-    session = zenoh.open(config)
-    pending: queue.Queue = queue.Queue()
-    queryables = [
-        session.declare_queryable(f"{args.key}/{call}", (lambda c: lambda q: pending.put((c, q)))(call))
-        for call in CALLS
-    ]
     server = Server(world, versions())
+    answer = pvla_sidecar.Answerer(server.handle, name=NAME)
     pick_place = sum(1 for t in catalogue.values() if t.pick_place)
-    print(
+    ready = (
         f"ready {args.key} {NAME} {server.version}: {len(catalogue)} tasks ({pick_place} pick-and-place) "
         f"of {', '.join(suites)}, {args.size}x{args.size} {args.camera}, settle {settle.describe()}, MUJOCO_GL={os.environ['MUJOCO_GL']} "
-        f"(warm-up {warmup_s:.1f} s)",
-        flush=True,
+        f"(warm-up {warmup_s:.1f} s)"
     )
-    try:
-        while True:
-            call, query = pending.get()
-            server.answer(call, query)
-            # Ends the query: Zenoh tells the requester no more replies come.
-            query.drop()
-    except KeyboardInterrupt:
-        pass
-    finally:
-        for q in queryables:
-            q.undeclare()
-        session.close()
+    pvla_sidecar.serve(args, args.key, CALLS, answer, ready, main_thread=True)
 
 
 if __name__ == "__main__":

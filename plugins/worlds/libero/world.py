@@ -17,13 +17,18 @@ from __future__ import annotations
 
 import collections
 import math
+import os
+import sys
 import time
 
 import numpy as np
 
 import frames
 import tasks as catalogue_mod
-from wire import Refusal, invalid
+
+# The refusals are the shared sidecar module's (plugins/sidecar).
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "../../sidecar"))
+from pvla_sidecar import Refusal, invalid  # noqa: E402
 
 # After an init state is set the objects are not yet resting on their
 # supports: openpi's LIBERO evaluation (the published protocol) waits this
