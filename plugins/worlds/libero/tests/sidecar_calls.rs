@@ -25,9 +25,11 @@ fn unittest(test: &str, file: &Path) {
         eprintln!("\n!!!!!!!! SKIPPED {test}: python3 cannot import msgpack, numpy ({INSTALL}) !!!!!!!!\n");
         return;
     }
+    // Run as a script (each ends in `unittest.main()`): `-m unittest` takes
+    // module names or plain paths, not paths through `..`.
     let out = Command::new("python3")
-        .args(["-m", "unittest", "-v"])
         .arg(file)
+        .arg("-v")
         .output()
         .unwrap();
     assert!(
