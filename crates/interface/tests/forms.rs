@@ -293,13 +293,16 @@ fn c_bookkeeping(members: &[Member], m: &Member) -> bool {
     if m.name.starts_with("has_") && m.ty.ends_with("uint32_t") {
         return true;
     }
-    ["_len", "_count", "_width", "_height"].iter().any(|suffix| {
-        m.name.strip_suffix(suffix).is_some_and(|p| {
-            members.iter().any(|o| {
-                o.dims.first().is_some_and(|d| d == "*") && (o.name == p || o.name == format!("{p}s"))
+    ["_len", "_count", "_width", "_height"]
+        .iter()
+        .any(|suffix| {
+            m.name.strip_suffix(suffix).is_some_and(|p| {
+                members.iter().any(|o| {
+                    o.dims.first().is_some_and(|d| d == "*")
+                        && (o.name == p || o.name == format!("{p}s"))
+                })
             })
         })
-    })
 }
 
 /// How a Rust field appears in a form, where it is not a member of its own
@@ -538,11 +541,11 @@ fn boundaries() -> Vec<Boundary> {
             c: JSON_IN_C, python: NOT_IN_SIDECARS),
         boundary!(Failure, lcm: At(&["failure_t"]), c: JSON_IN_C, python: NOT_IN_SIDECARS),
         boundary!(JointTrajectory, lcm: At(&["joint_trajectory_t"]), c: JSON_IN_C,
-            python: Parses("command", || command_json(Command::JointTrajectory(JointTrajectory {
-                joint_names: vec!["a".into()],
-                dt: 0.1,
-                positions: vec![vec![0.0]],
-            })))),
+        python: Parses("command", || command_json(Command::JointTrajectory(JointTrajectory {
+            joint_names: vec!["a".into()],
+            dt: 0.1,
+            positions: vec![vec![0.0]],
+        })))),
         boundary!(ExecutionTimings, lcm: Not("inlined in execute_result_t (see ExecuteStep)"),
             c: JSON_IN_C, python: NOT_IN_SIDECARS),
         boundary!(ExecuteOutcome, lcm: Not("episode records only: it crosses no boundary"),
@@ -574,23 +577,23 @@ fn boundaries() -> Vec<Boundary> {
         boundary!(Evaluation, lcm: At(&["evaluation_t"]), c: JSON_IN_C,
             python: Not("the LIBERO world writes its evaluation in world.py (needs LIBERO to run)")),
         boundary!(GripperCommand, lcm: At(&["gripper_command_t"]), c: JSON_IN_C,
-            python: Parses("command", || command_json(Command::Gripper(GripperCommand {
-                action: GripperAction::Open,
-                force_limit_n: Some(5.0),
-                opening_m: Some(0.04),
-            })))),
+        python: Parses("command", || command_json(Command::Gripper(GripperCommand {
+            action: GripperAction::Open,
+            force_limit_n: Some(5.0),
+            opening_m: Some(0.04),
+        })))),
         boundary!(EndEffectorDeltas, lcm: At(&["end_effector_deltas_t"]), c: JSON_IN_C,
-            python: Parses("command", || command_json(Command::EndEffectorDeltas(EndEffectorDeltas {
-                rate_hz: 5.0,
-                actions: vec![[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]],
-            })))),
+        python: Parses("command", || command_json(Command::EndEffectorDeltas(EndEffectorDeltas {
+            rate_hz: 5.0,
+            actions: vec![[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]],
+        })))),
         boundary!(JointVelocities, lcm: At(&["joint_velocities_t"]), c: JSON_IN_C,
-            python: Parses("command", || command_json(Command::JointVelocities(JointVelocities {
-                rate_hz: 15.0,
-                joint_names: vec!["a".into()],
-                velocities: vec![vec![0.1]],
-                gripper: vec![1.0],
-            })))),
+        python: Parses("command", || command_json(Command::JointVelocities(JointVelocities {
+            rate_hz: 15.0,
+            joint_names: vec!["a".into()],
+            velocities: vec![vec![0.1]],
+            gripper: vec![1.0],
+        })))),
     ]
 }
 
@@ -847,7 +850,10 @@ fn every_type_of_the_crate_is_placed() {
          NOT_STRUCTS): {unplaced:?}"
     );
     let stale: Vec<_> = placed.difference(&declared).collect();
-    assert!(stale.is_empty(), "entries for types that are gone: {stale:?}");
+    assert!(
+        stale.is_empty(),
+        "entries for types that are gone: {stale:?}"
+    );
 }
 
 // -- enumerations -------------------------------------------------------------
@@ -922,7 +928,10 @@ fn the_enumerations_name_every_variant() {
             let member = lcm[s].iter().find(|x| x.name == m).unwrap();
             let got = lcm_codes(&member.comment, member.ty == "string");
             if got != want {
-                problems.push(format!("Lcm {s}.{m} documents {got:?}, {} has {want:?}", e.rust));
+                problems.push(format!(
+                    "Lcm {s}.{m} documents {got:?}, {} has {want:?}",
+                    e.rust
+                ));
             }
         }
         if let Some(prefix) = e.c {
@@ -1040,7 +1049,9 @@ print(json.dumps(out))
             Err(e) => e.to_string(),
         };
         if std::env::var("CI").is_ok_and(|v| v == "true") {
-            panic!("python3 cannot read {PYTHON_MODULE}, mandatory under CI=true ({PYTHON_INSTALL}): {why}");
+            panic!(
+                "python3 cannot read {PYTHON_MODULE}, mandatory under CI=true ({PYTHON_INSTALL}): {why}"
+            );
         }
         eprintln!(
             "\n!!!!!!!! SKIPPED the Python forms: python3 cannot read {PYTHON_MODULE} \
@@ -1092,7 +1103,11 @@ fn every_difference_says_why_and_is_used() {
     for b in boundaries() {
         for (form, place) in [("LCM", b.lcm), ("C", b.c), ("Python", b.python)] {
             if let Not(why) = place {
-                assert!(why.len() > 10, "{}: say why {form} does not carry it", b.rust);
+                assert!(
+                    why.len() > 10,
+                    "{}: say why {form} does not carry it",
+                    b.rust
+                );
             }
         }
     }

@@ -22,7 +22,9 @@ fn unittest(test: &str, file: &Path) {
             !std::env::var("CI").is_ok_and(|v| v == "true"),
             "{test} is mandatory under CI=true, and python3 cannot import msgpack, numpy: {INSTALL}"
         );
-        eprintln!("\n!!!!!!!! SKIPPED {test}: python3 cannot import msgpack, numpy ({INSTALL}) !!!!!!!!\n");
+        eprintln!(
+            "\n!!!!!!!! SKIPPED {test}: python3 cannot import msgpack, numpy ({INSTALL}) !!!!!!!!\n"
+        );
         return;
     }
     // Run as a script (each ends in `unittest.main()`): `-m unittest` takes
@@ -43,11 +45,17 @@ fn unittest(test: &str, file: &Path) {
 #[test]
 fn the_sidecar_answers_every_call_of_the_world_protocol() {
     let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/sidecar_calls.py");
-    unittest("the_sidecar_answers_every_call_of_the_world_protocol", &file);
+    unittest(
+        "the_sidecar_answers_every_call_of_the_world_protocol",
+        &file,
+    );
 }
 
 #[test]
 fn the_shared_sidecar_module_decodes_replies_and_builds() {
     let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../sidecar/test_pvla_sidecar.py");
-    unittest("the_shared_sidecar_module_decodes_replies_and_builds", &file);
+    unittest(
+        "the_shared_sidecar_module_decodes_replies_and_builds",
+        &file,
+    );
 }
