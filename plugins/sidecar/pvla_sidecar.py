@@ -43,6 +43,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import signal
 import sys
 import threading
@@ -275,12 +276,11 @@ def open_session(listen: list[str], connect: list[str]):
 
 
 def _watch_stdin() -> None:
-    import _thread
-
     def wait():
         while sys.stdin.buffer.read(65536):
             pass
-        _thread.interrupt_main()
+        # A real signal, so that a main thread asleep or waiting wakes up.
+        os.kill(os.getpid(), signal.SIGTERM)
 
     threading.Thread(target=wait, name="stdin", daemon=True).start()
 
@@ -314,13 +314,14 @@ def serve(args: argparse.Namespace, key: str, calls, answer, ready: str, main_th
 
         return direct
 
-    queryables = [session.declare_queryable(f"{key}/{call}", on_query(call)) for call in calls]
+    queryables = []
     # SIGTERM ends the loop as Ctrl-C does: the finally below still runs.
     signal.signal(signal.SIGTERM, signal.default_int_handler)
-    if getattr(args, "exit_on_stdin_close", False):
-        _watch_stdin()
-    print(ready, flush=True)
     try:
+        queryables = [session.declare_queryable(f"{key}/{call}", on_query(call)) for call in calls]
+        if getattr(args, "exit_on_stdin_close", False):
+            _watch_stdin()
+        print(ready, flush=True)
         while True:
             if not main_thread:
                 time.sleep(3600)
@@ -335,6 +336,10 @@ def serve(args: argparse.Namespace, key: str, calls, answer, ready: str, main_th
     except KeyboardInterrupt:
         pass
     finally:
+        # A second signal must not cut the cleanup short: an unclosed
+        # session can keep the process alive at exit.
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
         for q in queryables:
             q.undeclare()
         session.close()
