@@ -6,6 +6,7 @@
 //! `cargo bench --bench remote_world`
 #![allow(clippy::unwrap_used)]
 
+use pvla_test_support::zenoh_loopback as zenoh;
 use std::time::Duration;
 
 use criterion::Criterion;
@@ -14,8 +15,7 @@ use pvla_interface::{
     ApplyReport, CameraModel, Command, CommandKind, DepthImage, EndEffectorDeltas, EpisodeSpec,
     Evaluation, Observation, RgbImage, RobotState, WorldDescription,
 };
-use pvla_remote::{BlockingTransport, RemoteWorld, TransportConfig, serve_world};
-use pvla_transport::{Backend, ZenohConfig};
+use pvla_remote::{BlockingTransport, RemoteWorld, serve_world};
 
 const W: u32 = 640;
 const H: u32 = 480;
@@ -101,18 +101,6 @@ impl World for Still {
             facts: Default::default(),
             time_s: 0.0,
         })
-    }
-}
-
-fn zenoh(listen: Vec<String>, connect: Vec<String>) -> TransportConfig {
-    TransportConfig {
-        kind: Backend::Zenoh,
-        zenoh: ZenohConfig {
-            listen,
-            connect,
-            ..ZenohConfig::default()
-        },
-        ..TransportConfig::default()
     }
 }
 

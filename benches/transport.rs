@@ -14,6 +14,7 @@
 //! `cargo bench --bench transport [--features lcm]`
 #![allow(clippy::unwrap_used)]
 
+use pvla_test_support::free_port;
 use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -187,14 +188,6 @@ fn round_trips(
 
 fn echo() -> pointing_vla::transport::RequestHandler {
     Box::new(Ok)
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
 }
 
 /// Re-executes this bench in a private network namespace (feature `lcm`).

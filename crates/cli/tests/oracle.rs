@@ -93,7 +93,12 @@ fn the_oracle_gives_the_records_of_a_run_with_its_targets() {
     );
 
     let run_out = path(&run);
-    let mut args = vec!["run", "examples/bridge_widowx.toml", "--targets", &targets_out];
+    let mut args = vec![
+        "run",
+        "examples/bridge_widowx.toml",
+        "--targets",
+        &targets_out,
+    ];
     args.extend(PLAN);
     args.extend(["--out", &run_out]);
     args.extend(quiet);

@@ -7,9 +7,9 @@
 #![allow(clippy::unwrap_used)]
 
 use pvla_test_support as support;
+use pvla_test_support::free_endpoint;
 
 use std::io::{BufRead, BufReader};
-use std::net::TcpListener;
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::sync::Arc;
@@ -22,12 +22,6 @@ use pvla_remote::{BlockingTransport, RemoteExecutor, TransportConfig, unreachabl
 use pvla_transport::ZenohConfig;
 
 const WORKSPACE_CONFIG: &str = r#"{"center": [0.3, 0.0, 0.1], "radius": 0.5}"#;
-
-/// A TCP endpoint on 127.0.0.1 that nothing listens on right now.
-fn free_endpoint() -> String {
-    let listener = TcpListener::bind("127.0.0.1:0").unwrap();
-    format!("tcp/{}", listener.local_addr().unwrap())
-}
 
 /// A running `pvla serve-executor`, killed (SIGKILL) when dropped.
 struct Server {

@@ -28,8 +28,7 @@ pub mod template;
 pub use error::{ContractsError, PipelineDiagnostic};
 pub use heads::{Head, HeadKind, HeadSpec, TextOutput};
 pub use kinds::{GeometryKind, Readout, TargetGeometry};
-#[doc(hidden)]
-pub use pipeline::Transport;
+
 pub use pipeline::{
     BackboneSection, ComponentSource, Contract, ExecutorConfig, Pipeline, ReleaseOver, RunConfig,
     Slot, SlotLift, TransportSection, WorldConfig,

@@ -148,14 +148,15 @@ impl GroundingAdapter {
     ) -> Result<AdapterOutput> {
         let (b, n, _) = hidden.dims3()?;
         if n > self.cfg.max_positions {
-            return Err(GroundingError::Shape {
+            return Err(pvla_backbone::BackboneError::Shape {
                 what: "H_mm".into(),
                 got: hidden.dims().to_vec(),
                 expected: format!(
                     "at most adapter.max_positions = {} tokens",
                     self.cfg.max_positions
                 ),
-            });
+            }
+            .into());
         }
         let pos = self
             .pos

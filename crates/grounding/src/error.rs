@@ -8,33 +8,6 @@ pub enum GroundingError {
     /// A tensor operation failed inside candle.
     #[error("tensor operation failed: {0}")]
     Tensor(#[from] candle_core::Error),
-    /// A tensor that feeds a head holds NaN or infinity.
-    #[error("{what} contains a non-finite value ({value}) at flat index {index}")]
-    NonFinite {
-        what: String,
-        value: f32,
-        index: usize,
-    },
-    /// A tensor has a shape the receiver cannot work with.
-    #[error("{what} has shape {got:?}, expected {expected}")]
-    Shape {
-        what: String,
-        got: Vec<usize>,
-        expected: String,
-    },
-    /// A checkpoint file lacks a tensor the model needs.
-    #[error("checkpoint {file}: tensor `{tensor}` is missing")]
-    MissingTensor { file: PathBuf, tensor: String },
-    /// A checkpoint tensor has the wrong shape.
-    #[error(
-        "checkpoint {file}: tensor `{tensor}` has shape {got:?}, the model expects {expected:?}"
-    )]
-    TensorShape {
-        file: PathBuf,
-        tensor: String,
-        got: Vec<usize>,
-        expected: Vec<usize>,
-    },
     /// A checkpoint holds a tensor the model does not know (a renamed or foreign head).
     #[error("checkpoint {file}: tensor `{tensor}` is not part of the model")]
     UnexpectedTensor { file: PathBuf, tensor: String },

@@ -277,11 +277,12 @@ impl PointingHead {
 pub fn soft_argmax(logits: &Tensor) -> Result<Tensor> {
     let (b, h, w) = logits.dims3()?;
     if h < 2 || w < 2 {
-        return Err(GroundingError::Shape {
+        return Err(pvla_backbone::BackboneError::Shape {
             what: "Pointing heatmap".into(),
             got: logits.dims().to_vec(),
             expected: "[B, H_o, W_o] with both sides at least 2".into(),
-        });
+        }
+        .into());
     }
     let p = candle_nn::ops::softmax(&logits.reshape((b, h * w))?, D::Minus1)?;
     let dev = logits.device();
@@ -414,11 +415,12 @@ impl HeatmapDecoder {
     ) -> Result<Tensor> {
         let (b, c, h, w) = visual.dims4()?;
         if c != self.channels {
-            return Err(GroundingError::Shape {
+            return Err(pvla_backbone::BackboneError::Shape {
                 what: "F_vis".into(),
                 got: visual.dims().to_vec(),
                 expected: format!("[B, {}, h, w]", self.channels),
-            });
+            }
+            .into());
         }
         let film = self.film.forward(pooled)?.reshape((b, 2 * c, 1, 1))?;
         let gamma = (film.narrow(1, 0, c)? + 1.0)?;
@@ -444,11 +446,12 @@ impl HeatmapDecoder {
             })?;
             let (_, _, ih, iw) = pixels.dims4()?;
             if ih % ho != 0 || iw % wo != 0 {
-                return Err(GroundingError::Shape {
+                return Err(pvla_backbone::BackboneError::Shape {
                     what: format!("{head} pixel skip input"),
                     got: pixels.dims().to_vec(),
                     expected: format!("an image size that is a multiple of the {ho}x{wo} heatmap"),
-                });
+                }
+                .into());
             }
             let p = skip.stem.forward(pixels)?.gelu_erf()?;
             let p = p.avg_pool2d((ih / ho, iw / wo))?;
@@ -511,13 +514,14 @@ impl OfgHead {
 /// broken head, not a confident one.
 pub(crate) fn heatmap_peak(logits: &[f32], h: usize, w: usize) -> Result<[f32; 2]> {
     if let Some((index, &value)) = logits.iter().enumerate().find(|(_, v)| !v.is_finite()) {
-        return Err(GroundingError::NonFinite {
+        return Err(pvla_backbone::BackboneError::NonFinite {
             what: "heatmap".into(),
             value,
             index,
-        });
+        }
+        .into());
     }
-    let shape_error = |why: String| GroundingError::Shape {
+    let shape_error = |why: String| pvla_backbone::BackboneError::Shape {
         what: "heatmap".into(),
         got: vec![logits.len()],
         expected: format!("{h}x{w} values with both sides at least 2 ({why})"),

@@ -12,7 +12,7 @@
 
 use serde::Serialize;
 
-use crate::error::{GroundingError, Result};
+use crate::error::Result;
 
 /// Whether normalized point `p` lies in box `[x0, y0, x1, y1]` (inclusive).
 pub fn point_in_box(p: [f32; 2], b: [f32; 4]) -> bool {
@@ -67,14 +67,15 @@ pub struct TrajectoryErrors {
 /// Errors of one predicted trajectory against ground truth of the same length.
 pub fn trajectory_errors(pred: &[[f32; 2]], gt: &[[f32; 2]]) -> Result<TrajectoryErrors> {
     if pred.len() != gt.len() || gt.is_empty() {
-        return Err(GroundingError::Shape {
+        return Err(pvla_backbone::BackboneError::Shape {
             what: "predicted trajectory".into(),
             got: vec![pred.len()],
             expected: format!(
                 "{} waypoints (non-empty, as many as the ground truth)",
                 gt.len()
             ),
-        });
+        }
+        .into());
     }
     let n = gt.len() as f64;
     let (mut sx, mut sy, mut sd) = (0.0, 0.0, 0.0);
@@ -124,11 +125,12 @@ pub fn vabench_v(
     height: u32,
 ) -> Result<(f64, f64)> {
     if pred_px.is_empty() || gt_px.is_empty() {
-        return Err(GroundingError::Shape {
+        return Err(pvla_backbone::BackboneError::Shape {
             what: "VABench-V traces".into(),
             got: vec![pred_px.len(), gt_px.len()],
             expected: "both non-empty".into(),
-        });
+        }
+        .into());
     }
     let scale = |t: &[[f64; 2]]| -> Vec<[f64; 2]> {
         t.iter()

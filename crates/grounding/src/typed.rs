@@ -419,19 +419,21 @@ fn load_file(path: &Path, maps: &[&VarMap], device: &Device) -> Result<()> {
         let data = m.data().lock().expect("var map lock poisoned");
         for (name, var) in data.iter() {
             known.insert(name.clone());
-            let t = loaded
-                .get(name)
-                .ok_or_else(|| GroundingError::MissingTensor {
-                    file: PathBuf::from(path),
-                    tensor: name.clone(),
-                })?;
+            let t =
+                loaded
+                    .get(name)
+                    .ok_or_else(|| pvla_backbone::BackboneError::MissingTensor {
+                        file: PathBuf::from(path),
+                        tensor: name.clone(),
+                    })?;
             if t.dims() != var.dims() {
-                return Err(GroundingError::TensorShape {
+                return Err(pvla_backbone::BackboneError::TensorShape {
                     file: PathBuf::from(path),
                     tensor: name.clone(),
                     got: t.dims().to_vec(),
                     expected: var.dims().to_vec(),
-                });
+                }
+                .into());
             }
             updates.push((var.clone(), t.to_dtype(var.dtype())?));
         }

@@ -27,7 +27,7 @@ use std::process::{Command, Stdio};
 use serde::de::{self, Deserialize, Deserializer, Visitor};
 
 /// Where the C headers live, relative to the workspace root.
-const C_INCLUDE_DIR: &str = "crates/executors/include";
+const C_INCLUDE_DIR: &str = "crates/execution/include";
 /// The C headers whose structs are boundary forms.
 const C_HEADERS: &[&str] = &["pvla_executor.h", "pvla_world.h"];
 /// The LCM types, relative to the workspace root.

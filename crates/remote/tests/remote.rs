@@ -5,6 +5,7 @@
 //! the timeout and a restarted one answers the next call.
 #![allow(clippy::unwrap_used)]
 
+use pvla_test_support::{free_port, zenoh_loopback as zenoh};
 use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -20,7 +21,6 @@ use pvla_remote::{
     BlockingTransport, RemoteExecutor, RemoteWorld, TransportConfig, serve_executor, serve_world,
     unreachable_failure,
 };
-use pvla_transport::{Backend, ZenohConfig};
 
 /// A point mass moved by end-effector deltas: deterministic, with an image
 /// whose bytes depend on its position.
@@ -250,26 +250,6 @@ impl Executor for Stepper {
             plans: Vec::new(),
             observe_next: false,
         })
-    }
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
-fn zenoh(listen: Vec<String>, connect: Vec<String>) -> TransportConfig {
-    TransportConfig {
-        kind: Backend::Zenoh,
-        zenoh: ZenohConfig {
-            listen,
-            connect,
-            ..ZenohConfig::default()
-        },
-        ..TransportConfig::default()
     }
 }
 
@@ -619,7 +599,7 @@ fn a_hung_server_is_told_from_a_dead_one_and_a_panic_is_an_error() {
 #[test]
 fn a_remote_world_over_lcm_memq_answers_what_the_world_answers() {
     let settings = TransportConfig {
-        kind: Backend::Lcm,
+        kind: pvla_transport::Backend::Lcm,
         lcm: pvla_transport::LcmConfig {
             url: "memq://".into(),
         },

@@ -61,10 +61,10 @@ pub fn open_executor(pipeline: &Pipeline) -> Result<Box<dyn Executor>> {
 /// The transport settings of a pipeline's checked `[transport]` table;
 /// `None` for `kind = "local"`, where nothing crosses a process boundary.
 /// Multicast scouting is always off for pipelines.
-pub fn transport_config(transport: &pvla_contracts::Transport) -> Option<TransportConfig> {
+pub fn transport_config(transport: &pvla_contracts::TransportSection) -> Option<TransportConfig> {
     match transport {
-        pvla_contracts::Transport::Local => None,
-        pvla_contracts::Transport::Zenoh {
+        pvla_contracts::TransportSection::Local => None,
+        pvla_contracts::TransportSection::Zenoh {
             listen,
             connect,
             config_file,
@@ -78,7 +78,7 @@ pub fn transport_config(transport: &pvla_contracts::Transport) -> Option<Transpo
             },
             lcm: LcmConfig::default(),
         }),
-        pvla_contracts::Transport::Lcm { url } => Some(TransportConfig {
+        pvla_contracts::TransportSection::Lcm { url } => Some(TransportConfig {
             kind: Backend::Lcm,
             zenoh: ZenohConfig::default(),
             lcm: LcmConfig {
@@ -837,8 +837,11 @@ mod tests {
 
     #[test]
     fn a_pipeline_transport_maps_to_settings() {
-        assert_eq!(transport_config(&pvla_contracts::Transport::Local), None);
-        let zenoh = pvla_contracts::Transport::Zenoh {
+        assert_eq!(
+            transport_config(&pvla_contracts::TransportSection::Local),
+            None
+        );
+        let zenoh = pvla_contracts::TransportSection::Zenoh {
             listen: vec!["tcp/127.0.0.1:7447".into()],
             connect: vec!["tcp/10.0.0.2:7447".into()],
             config_file: None,

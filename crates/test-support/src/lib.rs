@@ -17,6 +17,8 @@ use std::process::Command;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
+use pvla_transport::{Backend, TransportConfig, ZenohConfig};
+
 pub use process::Announced;
 
 /// The workspace root: the nearest directory at or above this crate that
@@ -193,4 +195,19 @@ pub fn build_rust_plugin_with(package: &str, features: &[&str]) -> PathBuf {
         })
         .find(|f| f.extension().is_some_and(|e| e == "so"))
         .unwrap_or_else(|| panic!("cargo built no cdylib for {package}:\n{stdout}"))
+}
+
+/// Zenoh settings for a test peer on loopback: `listen` and `connect`
+/// endpoints (`tcp/127.0.0.1:<port>`), multicast scouting off.
+pub fn zenoh_loopback(listen: Vec<String>, connect: Vec<String>) -> TransportConfig {
+    TransportConfig {
+        kind: Backend::Zenoh,
+        zenoh: ZenohConfig {
+            listen,
+            connect,
+            multicast_scouting: false,
+            ..ZenohConfig::default()
+        },
+        ..TransportConfig::default()
+    }
 }

@@ -10,7 +10,7 @@ use candle_core::{D, DType, Device, IndexOp, Tensor};
 use pvla_contracts::TextOutput;
 
 use crate::dataset::Sample;
-use crate::error::{Result, TrainingError};
+use crate::error::Result;
 use crate::learner::Learner;
 use pvla_backbone::tokenizer::{BOS, EOS, PAD};
 use pvla_backbone::{BatchedOutput, Expert};
@@ -221,11 +221,12 @@ pub fn heads_loss(
             let mut flat = Vec::new();
             for s in batch {
                 if s.record.trace.len() != n_t {
-                    return Err(TrainingError::Shape {
+                    return Err(pvla_backbone::BackboneError::Shape {
                         what: format!("trace of sample {}", s.record.id),
                         got: vec![s.record.trace.len()],
                         expected: format!("{n_t} waypoints"),
-                    });
+                    }
+                    .into());
                 }
                 flat.extend(s.record.trace.iter().flatten().copied());
             }

@@ -145,19 +145,20 @@ impl CheckpointedAdamW {
                 ("second_moment", &self.second[i]),
             ] {
                 let name = format!("{kind}.{i}");
-                let t = loaded
-                    .get(&name)
-                    .ok_or_else(|| TrainingError::MissingTensor {
+                let t = loaded.get(&name).ok_or_else(|| {
+                    pvla_backbone::BackboneError::MissingTensor {
                         file: PathBuf::from(path),
                         tensor: name.clone(),
-                    })?;
+                    }
+                })?;
                 if t.dims() != var.dims() {
-                    return Err(TrainingError::TensorShape {
+                    return Err(pvla_backbone::BackboneError::TensorShape {
                         file: PathBuf::from(path),
                         tensor: name,
                         got: t.dims().to_vec(),
                         expected: var.dims().to_vec(),
-                    });
+                    }
+                    .into());
                 }
                 updates.push((slot, t.to_dtype(var.dtype())?));
             }

@@ -422,11 +422,12 @@ pub fn optimizer_step(
     }
     let norm = sq.sqrt();
     if !norm.is_finite() {
-        return Err(TrainingError::NonFinite {
+        return Err(pvla_backbone::BackboneError::NonFinite {
             what: "gradient norm".into(),
             value: norm as f32,
             index: 0,
-        });
+        }
+        .into());
     }
     if clip > 0.0 && norm > clip {
         let scale = clip / norm;
@@ -852,11 +853,12 @@ impl Trainer {
                 self.step_loss(index, stage, &state, &mut rng, &mut run.processed)?;
             last_loss = f64::from(loss.to_scalar::<f32>()?);
             if !last_loss.is_finite() {
-                return Err(TrainingError::NonFinite {
+                return Err(pvla_backbone::BackboneError::NonFinite {
                     what: format!("loss of stage `{}` at step {step}", stage.name),
                     value: last_loss as f32,
                     index: 0,
-                });
+                }
+                .into());
             }
             let grad_norm = optimizer_step(
                 &mut state.opt,

@@ -486,7 +486,11 @@ fn missing_or_misshaped_tensors_are_named() {
     candle_core::safetensors::save(&tensors, &file).unwrap();
     let err = model.load_part(&file).unwrap_err();
     assert!(
-        matches!(err, pvla_grounding::GroundingError::MissingTensor { ref tensor, .. } if tensor == "ln.weight"),
+        matches!(
+            err,
+            pvla_grounding::GroundingError::Backbone(pvla_backbone::BackboneError::MissingTensor { ref tensor, .. })
+                if tensor == "ln.weight"
+        ),
         "{err}"
     );
     assert!(err.to_string().contains("head_pointing.safetensors"));

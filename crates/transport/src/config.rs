@@ -14,7 +14,7 @@
 //! ```
 //!
 //! The pipeline file is read and checked by `pvla-contracts`
-//! (`pvla_contracts::Transport`); `pvla_runner::episode::transport_config`
+//! (`pvla_contracts::TransportSection`); `pvla_runner::episode::transport_config`
 //! turns that into these settings, so this crate needs nothing of the TOML
 //! front-end. `multicast_scouting` exists only here, for
 //! programs that opt in explicitly; pipelines always run with it off.

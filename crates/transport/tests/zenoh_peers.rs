@@ -6,6 +6,7 @@
 
 mod common;
 
+use pvla_test_support::free_port;
 use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
 use std::time::Duration;
@@ -17,14 +18,6 @@ use pvla_transport::{
 };
 
 const WAIT: Duration = Duration::from_secs(10);
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
 
 fn listener_config(port: u16) -> ZenohConfig {
     ZenohConfig {

@@ -16,6 +16,7 @@ mod summary;
 #[path = "common/zenoh_summary.rs"]
 mod zenoh_summary;
 
+use pvla_test_support::free_port;
 use std::io::{BufRead, BufReader, Lines, Write};
 use std::process::{Child, ChildStdout, Command, Stdio};
 use std::time::Duration;
@@ -97,14 +98,6 @@ fn listener(port: u16) -> ZenohConfig {
         listen: vec![format!("tcp/127.0.0.1:{port}")],
         ..ZenohConfig::default()
     }
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
 }
 
 /// Every sample, plus what makes each optional appear both present and

@@ -4,6 +4,7 @@
 
 #![allow(dead_code)] // each test binary uses part of this module
 
+pub use pvla_test_support::free_endpoint;
 use std::io::{BufRead, BufReader};
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
@@ -48,16 +49,6 @@ impl Drop for Served {
         let _ = self.0.kill();
         let _ = self.0.wait();
     }
-}
-
-/// A loopback TCP endpoint nobody listens on, in Zenoh's notation.
-pub fn free_endpoint() -> String {
-    let port = std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
-    format!("tcp/127.0.0.1:{port}")
 }
 
 /// The episode records a run has appended so far.

@@ -81,11 +81,6 @@ pub use run::RunConfig;
 pub use transport::TransportSection;
 pub use world::{DEFAULT_WORLD, WorldConfig};
 
-/// The old name of [`TransportSection`], kept only until `pvla-executors`'
-/// remote part (which still names it) takes transport configuration instead.
-#[doc(hidden)]
-pub type Transport = TransportSection;
-
 /// A validated pipeline.
 #[derive(Debug, Clone)]
 pub struct Pipeline {

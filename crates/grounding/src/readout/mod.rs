@@ -132,7 +132,7 @@ pub fn find(kind: &str) -> Result<&'static RegisteredBackbone> {
 /// The observation as an `image` crate buffer of the same size.
 fn to_image(image: &RgbImage) -> Result<image::RgbImage> {
     image::RgbImage::from_raw(image.width, image.height, image.data.clone()).ok_or_else(|| {
-        GroundingError::Shape {
+        pvla_backbone::BackboneError::Shape {
             what: "observation image".into(),
             got: vec![image.data.len()],
             expected: format!(
@@ -142,5 +142,6 @@ fn to_image(image: &RgbImage) -> Result<image::RgbImage> {
                 image.height
             ),
         }
+        .into()
     })
 }

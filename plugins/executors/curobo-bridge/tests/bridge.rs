@@ -10,6 +10,7 @@
 
 mod oracle;
 
+use pvla_test_support::free_port;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -64,14 +65,6 @@ fn export(dir: &Path) -> PathBuf {
     )
     .unwrap();
     config
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
 }
 
 fn sidecar(robot: &Path, port: u16, key: &str) -> Sidecar {

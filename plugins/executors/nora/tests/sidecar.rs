@@ -6,6 +6,7 @@
 //! SKIPPED loudly; under CI=true it fails instead.
 #![allow(clippy::unwrap_used)]
 
+use pvla_test_support::free_endpoint;
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -40,15 +41,6 @@ fn python(test: &str) -> bool {
 
 pub fn fixture() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/norm_stats.json")
-}
-
-fn free_endpoint() -> String {
-    let port = std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
-    format!("tcp/127.0.0.1:{port}")
 }
 
 /// The sidecar process, killed on drop.

@@ -9,6 +9,7 @@
 //! fails, naming `setup.sh`, rather than passing in silence.
 #![allow(clippy::unwrap_used)]
 
+use pvla_test_support::free_port;
 use std::time::{Duration, Instant};
 
 use glam::{DQuat, DVec3};
@@ -30,14 +31,6 @@ const KEY: &str = "pvla/world/libero";
 /// on 2 busy cores.
 const TIMEOUT: Duration = Duration::from_secs(120);
 const SIZE: u32 = 256;
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
 
 fn settings(port: u16) -> TransportConfig {
     TransportConfig {

@@ -6,6 +6,7 @@
 #![allow(clippy::unwrap_used)]
 
 use pvla_test_support as support;
+use pvla_test_support::{free_port, zenoh_loopback as zenoh};
 
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -16,10 +17,9 @@ use pvla_execution::{ExecutionError, World};
 use pvla_interface::EpisodeSpec;
 use pvla_motion_planner::{MotionPlanner, PlannerConfig};
 use pvla_plugin_host::PluginWorld;
-use pvla_remote::{BlockingTransport, RemoteWorld, TransportConfig, serve_world};
+use pvla_remote::{BlockingTransport, RemoteWorld, serve_world};
 use pvla_runner::episode::EpisodeRun;
 use pvla_runner::{EpisodeRunner, PlannedEpisode, RecordedTargets, SlotReader};
-use pvla_transport::{Backend, ZenohConfig};
 use pvla_widowx_sim::oracle;
 use pvla_widowx_sim::world::{SimConfig, WidowXWorld};
 use serde_json::json;
@@ -116,26 +116,6 @@ fn the_sim_plugin_runs_the_same_episode_as_the_builtin() {
     let commands = direct.robot_states.len() - 1;
     assert!(commands >= 8, "{commands} commands");
     assert_same(&direct, &oracle_episode(Box::new(loaded)), "plugin");
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
-fn zenoh(listen: Vec<String>, connect: Vec<String>) -> TransportConfig {
-    TransportConfig {
-        kind: Backend::Zenoh,
-        zenoh: ZenohConfig {
-            listen,
-            connect,
-            ..ZenohConfig::default()
-        },
-        ..TransportConfig::default()
-    }
 }
 
 #[test]
