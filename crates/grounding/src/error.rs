@@ -11,30 +11,8 @@ pub enum GroundingError {
     /// A checkpoint holds a tensor the model does not know (a renamed or foreign head).
     #[error("checkpoint {file}: tensor `{tensor}` is not part of the model")]
     UnexpectedTensor { file: PathBuf, tensor: String },
-    /// Reading or writing a file failed.
-    #[error("{path}: {source}")]
-    Io {
-        path: PathBuf,
-        source: std::io::Error,
-    },
-    /// A JSON or TOML document is malformed or violates the schema.
-    #[error("{path}: {message}")]
-    Format { path: PathBuf, message: String },
-    /// A configuration value is out of its valid range.
-    #[error("invalid configuration: {field} = {value}: {reason}")]
-    Config {
-        field: String,
-        value: String,
-        reason: String,
-    },
-    /// A named thing (head kind, stage, parameter group) is unknown.
-    #[error("unknown {what} `{name}`; known: {known}")]
-    Unknown {
-        what: &'static str,
-        name: String,
-        known: String,
-    },
-    /// The model has no component for the requested operation.
+    /// The model has no component for the requested operation (a readout
+    /// without the head asked of it).
     #[error("{0}")]
     Unsupported(String),
     /// An observation image that does not hold together (size against bytes).
@@ -53,17 +31,19 @@ pub type Result<T> = std::result::Result<T, GroundingError>;
 
 impl GroundingError {
     pub(crate) fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
-        GroundingError::Io {
+        pvla_backbone::BackboneError::Io {
             path: path.into(),
             source,
         }
+        .into()
     }
 
     pub(crate) fn config(field: &str, value: impl std::fmt::Display, reason: &str) -> Self {
-        GroundingError::Config {
+        pvla_backbone::BackboneError::Config {
             field: field.to_string(),
             value: value.to_string(),
             reason: reason.to_string(),
         }
+        .into()
     }
 }

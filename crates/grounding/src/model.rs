@@ -329,9 +329,11 @@ impl GroundingModel {
     /// Writes `model.json`, `tokenizer.json` and one safetensors file per part into `dir`.
     pub fn save(&self, dir: &Path) -> Result<()> {
         std::fs::create_dir_all(dir).map_err(|e| GroundingError::io(dir, e))?;
-        let json = serde_json::to_string_pretty(&self.cfg).map_err(|e| GroundingError::Format {
-            path: dir.join("model.json"),
-            message: e.to_string(),
+        let json = serde_json::to_string_pretty(&self.cfg).map_err(|e| {
+            pvla_backbone::BackboneError::Format {
+                path: dir.join("model.json"),
+                message: e.to_string(),
+            }
         })?;
         std::fs::write(dir.join("model.json"), json)
             .map_err(|e| GroundingError::io(dir.join("model.json"), e))?;
@@ -345,10 +347,11 @@ impl GroundingModel {
     pub fn load(dir: &Path, device: &Device) -> Result<Self> {
         let path = dir.join("model.json");
         let text = std::fs::read_to_string(&path).map_err(|e| GroundingError::io(&path, e))?;
-        let cfg: ModelConfig = serde_json::from_str(&text).map_err(|e| GroundingError::Format {
-            path: path.clone(),
-            message: e.to_string(),
-        })?;
+        let cfg: ModelConfig =
+            serde_json::from_str(&text).map_err(|e| pvla_backbone::BackboneError::Format {
+                path: path.clone(),
+                message: e.to_string(),
+            })?;
         let tok = Tokenizer::load(&dir.join("tokenizer.json"))?;
         let model = Self::new(cfg, tok, 0, device)?;
         model.load_weights(dir)?;

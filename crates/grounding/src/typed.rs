@@ -65,18 +65,23 @@ impl HeadsCheckpoint {
     pub fn read(dir: &Path) -> Result<Self> {
         let path = dir.join(HEADS_FILE);
         let text = std::fs::read_to_string(&path).map_err(|e| GroundingError::io(&path, e))?;
-        serde_json::from_str(&text).map_err(|e| GroundingError::Format {
-            path,
-            message: e.to_string(),
+        serde_json::from_str(&text).map_err(|e| {
+            pvla_backbone::BackboneError::Format {
+                path,
+                message: e.to_string(),
+            }
+            .into()
         })
     }
 
     /// Writes `dir/heads.json`.
     pub fn write(&self, dir: &Path) -> Result<()> {
         let path = dir.join(HEADS_FILE);
-        let text = serde_json::to_string_pretty(self).map_err(|e| GroundingError::Format {
-            path: path.clone(),
-            message: e.to_string(),
+        let text = serde_json::to_string_pretty(self).map_err(|e| {
+            pvla_backbone::BackboneError::Format {
+                path: path.clone(),
+                message: e.to_string(),
+            }
         })?;
         std::fs::write(&path, text).map_err(|e| GroundingError::io(&path, e))
     }
@@ -96,24 +101,25 @@ impl HeadsCheckpoint {
         let ckpt = Self::read(dir)?;
         let at = || dir.join(HEADS_FILE);
         if ckpt.kind != kind {
-            return Err(GroundingError::Format {
+            return Err(pvla_backbone::BackboneError::Format {
                 path: at(),
                 message: format!(
                     "the heads were trained on a `{}` backbone, not `{kind}`",
                     ckpt.kind
                 ),
-            });
+            }
+            .into());
         }
         let now = checkpoint_fingerprint(checkpoint, settings)?;
         if ckpt.fingerprint != now {
-            return Err(GroundingError::Format {
+            return Err(pvla_backbone::BackboneError::Format {
                 path: at(),
                 message: format!(
                     "the heads were trained on {} with fingerprint {}, but the backbone's is {now} now: the backbone changed, retrain the heads",
                     ckpt.checkpoint.display(),
                     ckpt.fingerprint
                 ),
-            });
+            }.into());
         }
         let heads = TypedHeads::new(ckpt.adapter, &ckpt.heads, &ckpt.experts, widths, 0, device)?;
         load_groups(heads.groups(), dir, device)?;
@@ -232,17 +238,20 @@ impl TypedHeads {
         if self.experts.contains(&e) {
             Ok(())
         } else {
-            Err(GroundingError::Unsupported(format!(
+            Err(pvla_backbone::BackboneError::Unsupported(format!(
                 "the model was built without the `{e}` expert (it has {:?})",
                 self.experts
-            )))
+            ))
+            .into())
         }
     }
 
     /// The adapter readout of expert `e` (not VTG).
     pub fn adapt(&self, enc: &BatchedOutput, e: Expert) -> Result<AdapterOutput> {
         let q = self.queries.get(&e).ok_or_else(|| {
-            GroundingError::Unsupported(format!("expert `{e}` does not read through the adapter"))
+            pvla_backbone::BackboneError::Unsupported(format!(
+                "expert `{e}` does not read through the adapter"
+            ))
         })?;
         self.adapter.forward(&enc.hidden, &enc.key_mask, q)
     }
@@ -336,7 +345,7 @@ impl TypedHeads {
 }
 
 fn missing_head(e: Expert) -> GroundingError {
-    GroundingError::Unsupported(format!("the model has no `{e}` head"))
+    pvla_backbone::BackboneError::Unsupported(format!("the model has no `{e}` head")).into()
 }
 
 /// Which file a group is stored in.
@@ -398,20 +407,23 @@ pub fn load_group_file(
         .unwrap_or_default()
         .to_string();
     let files = files(groups);
-    let maps = files.get(&name).ok_or_else(|| GroundingError::Unknown {
-        what: "checkpoint part",
-        name: name.clone(),
-        known: files.keys().cloned().collect::<Vec<_>>().join(", "),
-    })?;
+    let maps = files
+        .get(&name)
+        .ok_or_else(|| pvla_backbone::BackboneError::Unknown {
+            what: "checkpoint part",
+            name: name.clone(),
+            known: files.keys().cloned().collect::<Vec<_>>().join(", "),
+        })?;
     load_file(file, maps, device)
 }
 
 fn load_file(path: &Path, maps: &[&VarMap], device: &Device) -> Result<()> {
-    let loaded =
-        candle_core::safetensors::load(path, device).map_err(|e| GroundingError::Format {
+    let loaded = candle_core::safetensors::load(path, device).map_err(|e| {
+        pvla_backbone::BackboneError::Format {
             path: path.to_path_buf(),
             message: format!("cannot read safetensors: {e}"),
-        })?;
+        }
+    })?;
     let mut known = BTreeSet::new();
     // Check everything before writing anything, so a bad file leaves the model untouched.
     let mut updates = Vec::new();

@@ -8,35 +8,9 @@ pub enum TrainingError {
     /// A tensor operation failed inside candle.
     #[error("tensor operation failed: {0}")]
     Tensor(#[from] candle_core::Error),
-    /// Reading or writing a file failed.
-    #[error("{path}: {source}")]
-    Io {
-        path: PathBuf,
-        source: std::io::Error,
-    },
     /// An image file could not be decoded.
     #[error("{path}: cannot decode image: {message}")]
     Image { path: PathBuf, message: String },
-    /// A JSON or TOML document is malformed or violates the schema.
-    #[error("{path}: {message}")]
-    Format { path: PathBuf, message: String },
-    /// A configuration value is out of its valid range.
-    #[error("invalid configuration: {field} = {value}: {reason}")]
-    Config {
-        field: String,
-        value: String,
-        reason: String,
-    },
-    /// A named thing (head kind, stage, parameter group) is unknown.
-    #[error("unknown {what} `{name}`; known: {known}")]
-    Unknown {
-        what: &'static str,
-        name: String,
-        known: String,
-    },
-    /// The model has no component for the requested operation.
-    #[error("{0}")]
-    Unsupported(String),
     /// The backbone failed (loading, encoding, generating).
     #[error(transparent)]
     Backbone(#[from] pvla_backbone::BackboneError),
@@ -56,17 +30,19 @@ pub type Result<T> = std::result::Result<T, TrainingError>;
 
 impl TrainingError {
     pub(crate) fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
-        TrainingError::Io {
+        pvla_backbone::BackboneError::Io {
             path: path.into(),
             source,
         }
+        .into()
     }
 
     pub(crate) fn config(field: &str, value: impl std::fmt::Display, reason: &str) -> Self {
-        TrainingError::Config {
+        pvla_backbone::BackboneError::Config {
             field: field.to_string(),
             value: value.to_string(),
             reason: reason.to_string(),
         }
+        .into()
     }
 }

@@ -41,13 +41,14 @@ impl HeadKind {
         if name == "text" {
             return Ok(HeadKind::Text);
         }
-        Expert::parse(name)
-            .map(HeadKind::Typed)
-            .map_err(|_| TrainingError::Unknown {
+        Expert::parse(name).map(HeadKind::Typed).map_err(|_| {
+            pvla_backbone::BackboneError::Unknown {
                 what: "head kind",
                 name: name.to_string(),
                 known: "pointing, ofg, vtg, attention, text".into(),
-            })
+            }
+            .into()
+        })
     }
 
     /// The name.
@@ -199,7 +200,7 @@ pub fn evaluate(
             HeadKind::Typed(e) => evaluate_expert(model, samples, e, batch.max(1))?,
             HeadKind::Text => {
                 let embedded = model.embedded().ok_or_else(|| {
-                    TrainingError::Unsupported(
+                    pvla_backbone::BackboneError::Unsupported(
                         "the text head is scored on the embedded backbone; a frozen backbone's text answers are the released model's (`pvla run examples/embodied_r1_text.toml`)".into(),
                     )
                 })?;
@@ -541,10 +542,11 @@ impl EvalConfig {
     /// Reads a TOML file; relative paths are resolved against its directory.
     pub fn load(path: &std::path::Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).map_err(|e| TrainingError::io(path, e))?;
-        let mut cfg: EvalConfig = toml::from_str(&text).map_err(|e| TrainingError::Format {
-            path: path.to_path_buf(),
-            message: e.to_string(),
-        })?;
+        let mut cfg: EvalConfig =
+            toml::from_str(&text).map_err(|e| pvla_backbone::BackboneError::Format {
+                path: path.to_path_buf(),
+                message: e.to_string(),
+            })?;
         let base = path.parent().unwrap_or(std::path::Path::new("."));
         for p in [&mut cfg.checkpoint, &mut cfg.dataset] {
             if p.is_relative() {

@@ -59,7 +59,7 @@ impl FeatureCache {
         let current = match std::fs::read_to_string(&manifest) {
             Ok(text) => Some(
                 serde_json::from_str::<Manifest>(&text)
-                    .map_err(|e| TrainingError::Format {
+                    .map_err(|e| pvla_backbone::BackboneError::Format {
                         path: manifest.clone(),
                         message: format!("not a feature cache manifest: {e}"),
                     })?
@@ -80,7 +80,7 @@ impl FeatureCache {
             let text = serde_json::to_string(&Manifest {
                 fingerprint: fingerprint.to_string(),
             })
-            .map_err(|e| TrainingError::Format {
+            .map_err(|e| pvla_backbone::BackboneError::Format {
                 path: manifest.clone(),
                 message: e.to_string(),
             })?;
@@ -150,9 +150,12 @@ impl FeatureCache {
     }
 
     fn read(&self, path: &Path) -> Result<BackboneOutput> {
-        let bad = |message: String| TrainingError::Format {
-            path: path.to_path_buf(),
-            message,
+        let bad = |message: String| -> TrainingError {
+            pvla_backbone::BackboneError::Format {
+                path: path.to_path_buf(),
+                message,
+            }
+            .into()
         };
         let mut t = candle_core::safetensors::load(path, &self.device)
             .map_err(|e| bad(format!("not a cached encoding: {e}")))?;

@@ -148,11 +148,12 @@ pub struct FrozenHeads {
 
 fn open_backbone(kind: &str, checkpoint: &Path, device: &Device) -> Result<Qwen25Vl> {
     if !FROZEN_KINDS.contains(&kind) {
-        return Err(TrainingError::Unknown {
+        return Err(pvla_backbone::BackboneError::Unknown {
             what: "frozen backbone kind",
             name: kind.to_string(),
             known: FROZEN_KINDS.join(", "),
-        });
+        }
+        .into());
     }
     Ok(open_qwen2_5_vl(
         checkpoint,

@@ -16,7 +16,7 @@ use std::path::{Path, PathBuf};
 use candle_core::backprop::GradStore;
 use candle_core::{Tensor, Var};
 
-use crate::error::{Result, TrainingError};
+use crate::error::Result;
 
 /// AdamW hyper-parameters.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -122,21 +122,21 @@ impl CheckpointedAdamW {
     /// tensor is checked before any is written, so a bad file changes nothing.
     pub fn load(&mut self, path: &Path, steps: usize) -> Result<()> {
         let loaded = candle_core::safetensors::load(path, &self.vars_device()).map_err(|e| {
-            TrainingError::Format {
+            pvla_backbone::BackboneError::Format {
                 path: path.to_path_buf(),
                 message: format!("cannot read optimizer state: {e}"),
             }
         })?;
         let expected = 2 * self.vars.len();
         if loaded.len() != expected {
-            return Err(TrainingError::Format {
+            return Err(pvla_backbone::BackboneError::Format {
                 path: path.to_path_buf(),
                 message: format!(
                     "optimizer state holds {} tensors, this stage trains {} variables ({expected} moments)",
                     loaded.len(),
                     self.vars.len()
                 ),
-            });
+            }.into());
         }
         let mut updates = Vec::with_capacity(expected);
         for (i, var) in self.vars.iter().enumerate() {

@@ -260,10 +260,11 @@ impl TrainConfig {
     /// Reads and validates a TOML file; relative paths are resolved against its directory.
     pub fn load(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).map_err(|e| TrainingError::io(path, e))?;
-        let mut cfg: TrainConfig = toml::from_str(&text).map_err(|e| TrainingError::Format {
-            path: path.to_path_buf(),
-            message: e.to_string(),
-        })?;
+        let mut cfg: TrainConfig =
+            toml::from_str(&text).map_err(|e| pvla_backbone::BackboneError::Format {
+                path: path.to_path_buf(),
+                message: e.to_string(),
+            })?;
         let base = path.parent().unwrap_or(Path::new("."));
         let abs = |p: &Path| {
             if p.is_absolute() {
@@ -380,11 +381,12 @@ pub fn resolve_groups(model: &dyn Learner, stage: &StageConfig) -> Result<Vec<St
         } else if groups.contains_key(g) {
             out.insert(g.clone());
         } else {
-            return Err(TrainingError::Unknown {
+            return Err(pvla_backbone::BackboneError::Unknown {
                 what: "parameter group",
                 name: g.clone(),
                 known: groups.keys().cloned().collect::<Vec<_>>().join(", "),
-            });
+            }
+            .into());
         }
     }
     Ok(out.into_iter().collect())
@@ -461,10 +463,9 @@ pub fn snapshot_pointing(model: &dyn Learner) -> Result<PointingHead> {
 
 /// Detached copies of the Pointing head's tensors, by checkpoint name.
 fn pointing_tensors(model: &dyn Learner) -> Result<HashMap<String, Tensor>> {
-    let map = model
-        .groups()
-        .get("head.pointing")
-        .ok_or_else(|| TrainingError::Unsupported("the model has no pointing head".into()))?;
+    let map = model.groups().get("head.pointing").ok_or_else(|| {
+        pvla_backbone::BackboneError::Unsupported("the model has no pointing head".into())
+    })?;
     map.data()
         .lock()
         .expect("var map lock poisoned")
@@ -709,9 +710,12 @@ impl Trainer {
             return Ok(TrainState { stage: 0, step: 0 });
         }
         let text = std::fs::read_to_string(&p).map_err(|e| TrainingError::io(&p, e))?;
-        serde_json::from_str(&text).map_err(|e| TrainingError::Format {
-            path: p.clone(),
-            message: e.to_string(),
+        serde_json::from_str(&text).map_err(|e| {
+            pvla_backbone::BackboneError::Format {
+                path: p.clone(),
+                message: e.to_string(),
+            }
+            .into()
         })
     }
 
@@ -747,10 +751,11 @@ impl Trainer {
             }
         }
         let p = dir.join("train_state.json");
-        let text = serde_json::to_string(&state).map_err(|e| TrainingError::Format {
-            path: p.clone(),
-            message: e.to_string(),
-        })?;
+        let text =
+            serde_json::to_string(&state).map_err(|e| pvla_backbone::BackboneError::Format {
+                path: p.clone(),
+                message: e.to_string(),
+            })?;
         std::fs::write(&p, text).map_err(|e| TrainingError::io(&p, e))
     }
 
@@ -947,7 +952,7 @@ impl Trainer {
             let p = self.reference_path();
             Some(
                 candle_core::safetensors::load(&p, self.model.device()).map_err(|e| {
-                    TrainingError::Format {
+                    pvla_backbone::BackboneError::Format {
                         path: p.clone(),
                         message: format!("cannot read the GRPO reference head: {e}"),
                     }
@@ -1010,7 +1015,9 @@ impl Trainer {
             StageKind::Text => {
                 let batch = self.draw_batch(index, rng, processed);
                 let embedded = self.model.embedded().ok_or_else(|| {
-                    TrainingError::Unsupported("a text stage needs the embedded backbone".into())
+                    pvla_backbone::BackboneError::Unsupported(
+                        "a text stage needs the embedded backbone".into(),
+                    )
                 })?;
                 Ok((text_loss(embedded, &batch)?, None))
             }
@@ -1043,7 +1050,9 @@ impl Trainer {
                 let batch = self.draw_batch(index, rng, processed);
                 let noise_seed = rng.random::<u64>();
                 let reference = state.reference.as_ref().ok_or_else(|| {
-                    TrainingError::Unsupported("a GRPO stage without its reference head".into())
+                    pvla_backbone::BackboneError::Unsupported(
+                        "a GRPO stage without its reference head".into(),
+                    )
                 })?;
                 let (l, stats) = grpo_step_loss(
                     self.model.as_ref(),

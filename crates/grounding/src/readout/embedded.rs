@@ -9,7 +9,7 @@ use pvla_contracts::RgbImage;
 use super::{
     BackboneInfo, CheckpointPaths, ReadoutModel, RegisteredBackbone, TypedHeadsInfo, to_image,
 };
-use crate::error::{GroundingError, Result};
+use crate::error::Result;
 use crate::model::{GroundingModel, Prediction};
 
 /// The files `GroundingModel::load` reads first; the part files are named by
@@ -18,18 +18,18 @@ const REQUIRED: [&str; 2] = ["model.json", "tokenizer.json"];
 
 fn locate(paths: &CheckpointPaths) -> Result<()> {
     if let Some(heads) = paths.heads {
-        return Err(GroundingError::Unsupported(format!(
+        return Err(pvla_backbone::BackboneError::Unsupported(format!(
             "heads = `{}`: an embedded model's directory holds its own heads; `heads` names heads trained on a frozen backbone (qwen2_5_vl)",
             heads.display()
-        )));
+        )).into());
     }
     let dir = paths.checkpoint;
     for file in REQUIRED {
         if !dir.join(file).is_file() {
-            return Err(GroundingError::Unsupported(format!(
+            return Err(pvla_backbone::BackboneError::Unsupported(format!(
                 "no embedded model at `{}`: {file} is missing (a directory with model.json, tokenizer.json and the part files that `pvla train` writes to <out>/checkpoint)",
                 dir.display()
-            )));
+            )).into());
         }
     }
     Ok(())
@@ -94,10 +94,10 @@ impl ReadoutModel for Embedded {
         lora: Option<Expert>,
     ) -> Result<Prediction> {
         let input = self.input(image)?;
-        self.0
-            .predict_with_lora(&[&input], &[query], expert, lora)?
-            .pop()
-            .ok_or_else(|| GroundingError::Unsupported("no prediction for one image".into()))
+        super::only_prediction(
+            self.0
+                .predict_with_lora(&[&input], &[query], expert, lora)?,
+        )
     }
 
     fn generate(&self, image: &RgbImage, prompt: &str, max_new_tokens: usize) -> Result<String> {

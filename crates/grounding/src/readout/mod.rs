@@ -20,7 +20,7 @@ use candle_core::Device;
 use pvla_backbone::Expert;
 use pvla_contracts::RgbImage;
 
-use crate::error::{GroundingError, Result};
+use crate::error::Result;
 use crate::model::Prediction;
 
 /// What a loaded backbone reports about itself for one observation size.
@@ -122,11 +122,26 @@ pub fn find(kind: &str) -> Result<&'static RegisteredBackbone> {
     inventory::iter::<RegisteredBackbone>
         .into_iter()
         .find(|b| b.kind == kind)
-        .ok_or_else(|| GroundingError::Unknown {
-            what: "backbone kind",
-            name: kind.to_string(),
-            known: kinds().join(", "),
+        .ok_or_else(|| {
+            pvla_backbone::BackboneError::Unknown {
+                what: "backbone kind",
+                name: kind.to_string(),
+                known: kinds().join(", "),
+            }
+            .into()
         })
+}
+
+/// The one prediction of a one-image batch.
+fn only_prediction(mut predictions: Vec<Prediction>) -> Result<Prediction> {
+    match (predictions.pop(), predictions.is_empty()) {
+        (Some(prediction), true) => Ok(prediction),
+        (got, _) => Err(pvla_backbone::BackboneError::Unsupported(format!(
+            "{} predictions for one image",
+            predictions.len() + usize::from(got.is_some())
+        ))
+        .into()),
+    }
 }
 
 /// The observation as an `image` crate buffer of the same size.

@@ -12,7 +12,7 @@ use pvla_contracts::RgbImage;
 use super::{
     BackboneInfo, CheckpointPaths, ReadoutModel, RegisteredBackbone, TypedHeadsInfo, to_image,
 };
-use crate::error::{GroundingError, Result};
+use crate::error::Result;
 use crate::model::Prediction;
 use crate::typed::{BackboneWidths, HEADS_FILE, HeadsCheckpoint, TypedHeads};
 
@@ -21,10 +21,10 @@ fn locate(paths: &CheckpointPaths) -> Result<()> {
     if let Some(heads) = paths.heads
         && !heads.join(HEADS_FILE).is_file()
     {
-        return Err(GroundingError::Unsupported(format!(
+        return Err(pvla_backbone::BackboneError::Unsupported(format!(
             "heads = `{}`: no {HEADS_FILE} there (typed heads trained on this backbone are the checkpoint directory `pvla train` writes with [backbone] kind = \"qwen2_5_vl\", e.g. examples/train/embodied_r1_heads.toml)",
             heads.display()
-        )));
+        )).into());
     }
     Ok(())
 }
@@ -128,22 +128,24 @@ impl ReadoutModel for Qwen {
         lora: Option<Expert>,
     ) -> Result<Prediction> {
         let Some((_, heads)) = &self.heads else {
-            return Err(GroundingError::Unsupported(format!(
+            return Err(pvla_backbone::BackboneError::Unsupported(format!(
                 "a `{expert}` head needs typed heads trained on this qwen2_5_vl checkpoint: name them with [backbone] heads (`pvla train` with [backbone] kind = \"qwen2_5_vl\" writes them)"
-            )));
+            )).into());
         };
         if let Some(l) = lora {
-            return Err(GroundingError::Unsupported(format!(
+            return Err(pvla_backbone::BackboneError::Unsupported(format!(
                 "lora `{l}`: the qwen2_5_vl backbone is frozen under its typed heads and carries no LoRA state"
-            )));
+            )).into());
         }
         let out = self.model.encode(&to_image(image)?, query, None)?;
         let enc = BackboneOutput::batch(&[out])?;
         let (_, _, gh, gw) = enc.visual_features.dims4()?;
         let raw = heads.forward(&enc, expert)?;
-        TypedHeads::decode(&raw, (gh, gw), (image.width, image.height))?
-            .pop()
-            .ok_or_else(|| GroundingError::Unsupported("no prediction for one image".into()))
+        super::only_prediction(TypedHeads::decode(
+            &raw,
+            (gh, gw),
+            (image.width, image.height),
+        )?)
     }
 
     fn generate(&self, image: &RgbImage, prompt: &str, max_new_tokens: usize) -> Result<String> {
