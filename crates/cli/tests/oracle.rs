@@ -79,7 +79,10 @@ fn the_oracle_gives_the_records_of_a_run_with_its_targets() {
     args.extend(["--out", &oracle_out]);
     args.extend(quiet);
     let table = String::from_utf8(pvla(&args).stdout).unwrap();
-    assert!(table.contains("carrot_on_plate"), "{table}");
+    assert!(
+        table.contains("Carrot") && table.contains("Stack"),
+        "{table}"
+    );
 
     let targets_out = path(&targets);
     let mut args = vec!["sim", "targets", "examples/bridge_widowx.toml"];

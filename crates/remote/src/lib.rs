@@ -49,6 +49,7 @@
 
 mod executor;
 mod server;
+mod sidecar;
 mod world;
 
 use std::sync::Arc;
@@ -60,6 +61,7 @@ use pvla_transport::{ControlMsg, ErrorKind, Header, Message, TransportError};
 
 pub use executor::RemoteExecutor;
 pub use server::{ExecutorServer, WorldServer, serve_executor, serve_world};
+pub use sidecar::{SidecarNotReady, SidecarProcess};
 pub use world::RemoteWorld;
 
 use pvla_execution::ExecutionError;
@@ -260,7 +262,8 @@ pub fn unreachable_failure(error: &ExecutionError) -> Option<Failure> {
 /// ([`unreachable_failure`]): a failed episode. `None` for other errors.
 ///
 /// ```no_run
-/// # use pvla_execution::{Executor, remote::unreachable_outcome};
+/// # use pvla_execution::Executor;
+/// # use pvla_remote::unreachable_outcome;
 /// # fn episode(executor: &mut dyn Executor, request: &pvla_interface::ExecuteRequest)
 /// #     -> Result<Option<pvla_interface::ExecuteOutcome>, pvla_execution::ExecutionError> {
 /// match executor.execute(request) {

@@ -7,12 +7,11 @@
 //! `curobo-planner` executor reaches it; this crate only manages the
 //! process, for tests and for `check.sh`-style scripts.
 
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::sync::mpsc;
+use std::process::{Command, Stdio};
 use std::time::Duration;
 
+use pvla_remote::{SidecarNotReady, SidecarProcess};
 use thiserror::Error;
 
 /// The packages the sidecar imports, pinned as `.ci/run` installs them.
@@ -23,7 +22,7 @@ pub const PIP_INSTALL: &str =
 pub enum BridgeError {
     #[error("cannot start `python3 {script}`: {message}")]
     Spawn { script: PathBuf, message: String },
-    #[error("the sidecar did not report ready within {timeout:?}; it said: {said}")]
+    #[error("the sidecar did not report ready within {timeout:?}: {said}")]
     NotReady { timeout: Duration, said: String },
 }
 
@@ -44,11 +43,7 @@ pub fn python_ready() -> bool {
 }
 
 /// A running sidecar; killed when dropped.
-pub struct Sidecar {
-    child: Child,
-    /// The `ready ...` line it printed.
-    pub ready_line: String,
-}
+pub struct Sidecar(SidecarProcess);
 
 /// How to start a sidecar.
 #[derive(Debug, Clone)]
@@ -71,71 +66,31 @@ impl Sidecar {
     /// test's, so its complaints show).
     pub fn start(options: &SidecarOptions) -> Result<Sidecar, BridgeError> {
         let script = sidecar_script();
-        let mut child = Command::new(&options.python)
+        let mut command = Command::new(&options.python);
+        command
             .arg(&script)
             .arg("--robot")
             .arg(&options.robot)
             .args(["--listen", &options.listen, "--key", &options.key])
-            .args(["--backend", &options.backend])
-            .stdout(Stdio::piped())
-            .spawn()
-            .map_err(|e| BridgeError::Spawn {
-                script: script.clone(),
-                message: e.to_string(),
-            })?;
-        let stdout = child.stdout.take().ok_or_else(|| BridgeError::Spawn {
-            script: script.clone(),
-            message: "no stdout pipe".into(),
-        })?;
-        // Read lines on a thread, so a silent sidecar cannot hang the wait.
-        let (tx, rx) = mpsc::channel();
-        std::thread::spawn(move || {
-            for line in BufReader::new(stdout).lines() {
-                let Ok(line) = line else { break };
-                if tx.send(line).is_err() {
-                    break;
-                }
-            }
-        });
-        let mut said = Vec::new();
-        loop {
-            match rx.recv_timeout(options.ready_timeout) {
-                Ok(line) if line.starts_with("ready ") => {
-                    return Ok(Sidecar {
-                        child,
-                        ready_line: line,
-                    });
-                }
-                Ok(line) => said.push(line),
-                Err(_) => {
-                    let _ = child.kill();
-                    let _ = child.wait();
-                    let status = match child.try_wait() {
-                        Ok(Some(s)) => format!(" (exit: {s})"),
-                        _ => String::new(),
-                    };
-                    return Err(BridgeError::NotReady {
-                        timeout: options.ready_timeout,
-                        said: format!("{:?}{status}", said),
-                    });
-                }
-            }
-        }
+            .args(["--backend", &options.backend]);
+        SidecarProcess::start(command, options.ready_timeout)
+            .map(Sidecar)
+            .map_err(|e| match e {
+                SidecarNotReady::Spawn(message) => BridgeError::Spawn { script, message },
+                silent => BridgeError::NotReady {
+                    timeout: options.ready_timeout,
+                    said: silent.to_string(),
+                },
+            })
+    }
+
+    /// The `ready ...` line it printed.
+    pub fn ready_line(&self) -> &str {
+        self.0.ready_line()
     }
 
     /// Kills the sidecar now (what a crash looks like to the executor).
-    pub fn kill(mut self) {
-        self.stop();
-    }
-
-    fn stop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-impl Drop for Sidecar {
-    fn drop(&mut self) {
-        self.stop();
+    pub fn kill(self) {
+        self.0.kill();
     }
 }

@@ -238,9 +238,9 @@ fn statuses_pass_through_the_protocol_as_in_process() {
     let key = "pvla/planner/statuses";
     let side = sidecar(&robot, port, key);
     assert!(
-        side.ready_line.contains("planner double"),
+        side.ready_line().contains("planner double"),
         "{}",
-        side.ready_line
+        side.ready_line()
     );
     let mut remote = client(port, key);
     let description = remote.describe().unwrap();

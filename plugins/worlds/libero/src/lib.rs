@@ -7,11 +7,11 @@
 //! sidecar itself and reaches it that way; [`dataset`] generates training
 //! data from LIBERO's scenes (`pvla dataset generate --world libero`).
 
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::sync::mpsc;
-use std::time::{Duration, Instant};
+use std::process::Command;
+use std::time::Duration;
+
+use pvla_remote::{SidecarNotReady, SidecarProcess};
 
 use thiserror::Error;
 
@@ -34,12 +34,8 @@ pub enum LiberoError {
         script: PathBuf,
         message: String,
     },
-    #[error("the sidecar did not print `ready` within {timeout:?}{status}; its stdout: {said:?}")]
-    NotReady {
-        timeout: Duration,
-        status: String,
-        said: Vec<String>,
-    },
+    #[error("the sidecar did not come up: {0}")]
+    NotReady(pvla_remote::SidecarNotReady),
     /// The data set generator failed, or what it wrote does not read back.
     #[error("libero dataset: {0}")]
     Dataset(String),
@@ -131,22 +127,13 @@ impl Settle {
 }
 
 /// A running sidecar; killed when dropped.
-pub struct Sidecar {
-    child: Child,
-    /// The `ready ...` line it printed.
-    pub ready_line: String,
-}
+pub struct Sidecar(SidecarProcess);
 
 impl Sidecar {
     /// Starts the sidecar and waits for its `ready` line. Its stderr (one
     /// line per call) is the caller's.
     pub fn start(options: &SidecarOptions) -> Result<Sidecar, LiberoError> {
         let script = sidecar_script();
-        let spawn_error = |message: String| LiberoError::Spawn {
-            python: options.python.clone(),
-            script: script.clone(),
-            message,
-        };
         let mut command = Command::new(&options.python);
         command
             .arg(&script)
@@ -156,57 +143,20 @@ impl Sidecar {
             command.args(["--suites", &options.suites.join(",")]);
         }
         command.args(options.settle.args());
-        let mut child = command
-            .stdout(Stdio::piped())
-            .spawn()
-            .map_err(|e| spawn_error(e.to_string()))?;
-        let stdout = child
-            .stdout
-            .take()
-            .ok_or_else(|| spawn_error("no stdout pipe".into()))?;
-        // Lines are read on a thread, so a silent sidecar cannot hang the wait.
-        let (tx, rx) = mpsc::channel();
-        std::thread::spawn(move || {
-            for line in BufReader::new(stdout).lines() {
-                let Ok(line) = line else { break };
-                if tx.send(line).is_err() {
-                    break;
-                }
-            }
-        });
-        let deadline = Instant::now() + options.ready_timeout;
-        let mut said = Vec::new();
-        loop {
-            let left = deadline.saturating_duration_since(Instant::now());
-            match rx.recv_timeout(left) {
-                Ok(line) if line.starts_with("ready ") => {
-                    return Ok(Sidecar {
-                        child,
-                        ready_line: line,
-                    });
-                }
-                Ok(line) => said.push(line),
-                // Timed out, or stdout closed (the sidecar exited).
-                Err(_) => {
-                    let _ = child.kill();
-                    let status = match child.wait() {
-                        Ok(s) => format!(" (it ended: {s})"),
-                        Err(_) => String::new(),
-                    };
-                    return Err(LiberoError::NotReady {
-                        timeout: options.ready_timeout,
-                        status,
-                        said,
-                    });
-                }
-            }
-        }
+        SidecarProcess::start(command, options.ready_timeout)
+            .map(Sidecar)
+            .map_err(|e| match e {
+                SidecarNotReady::Spawn(message) => LiberoError::Spawn {
+                    python: options.python.clone(),
+                    script,
+                    message,
+                },
+                silent => LiberoError::NotReady(silent),
+            })
     }
-}
 
-impl Drop for Sidecar {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
+    /// The `ready ...` line it printed.
+    pub fn ready_line(&self) -> &str {
+        self.0.ready_line()
     }
 }

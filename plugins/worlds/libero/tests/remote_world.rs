@@ -102,7 +102,7 @@ fn libero_sidecar_serves_the_world_protocol() {
         })
         .unwrap()
     });
-    eprintln!("{}", sidecar.ready_line);
+    eprintln!("{}", sidecar.ready_line());
     let mut world = RemoteWorld::connect(KEY, &settings(port), TIMEOUT).unwrap();
 
     // describe

@@ -2,7 +2,8 @@
 //!
 //! The crate is the embedded default world (`widowx-sim`: observations in,
 //! commands out, its own success check; it makes no decision) and the
-//! source of the heads' training data:
+//! ground truth of the heads' training data (written by `pvla-datagen`,
+//! which adds the planner this crate does not depend on):
 //! - [`tasks`]: the four tasks, their instructions, step limits and 24
 //!   canonical layouts (with the SimplerEnv world -> `base_link` conversion);
 //! - [`objects`] and [`mesh`]: the objects with real dimensions, as meshes;
@@ -13,8 +14,8 @@
 //! - [`success`]: the Bridge success checks;
 //! - [`world`]: the `widowx-sim` world, built in and, as this crate's cdylib
 //!   (`libpvla_widowx_sim.so`), a C ABI world plugin;
-//! - [`oracle`]: ground-truth targets for the oracle run;
-//! - [`dataset`]: randomized labelled scenes for training the heads.
+//! - [`oracle`]: ground-truth targets, as the lines of a targets file for
+//!   `pvla run --targets` (`pvla sim oracle`).
 
 pub mod arm;
 pub mod camera;
