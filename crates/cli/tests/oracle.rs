@@ -114,7 +114,7 @@ fn the_oracle_gives_the_records_of_a_run_with_its_targets() {
     // not 5, 6, ...
     let seeds: Vec<u64> = a
         .iter()
-        .map(|r| r["episode"]["seed"].as_u64().unwrap())
+        .map(|r| r["seed"].as_u64().unwrap())
         .collect();
     assert!(seeds.iter().all(|s| *s != 5 && *s != 6), "{seeds:?}");
     let mut unique = seeds.clone();
