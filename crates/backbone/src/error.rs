@@ -85,14 +85,17 @@ pub enum BackboneError {
 pub type Result<T> = std::result::Result<T, BackboneError>;
 
 impl BackboneError {
-    pub(crate) fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+    /// Reading or writing `path` failed (for the crates built on this one,
+    /// which report the backbone's file and configuration errors as theirs).
+    pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
         BackboneError::Io {
             path: path.into(),
             source,
         }
     }
 
-    pub(crate) fn config(field: &str, value: impl std::fmt::Display, reason: &str) -> Self {
+    /// A configuration value out of its valid range.
+    pub fn config(field: &str, value: impl std::fmt::Display, reason: &str) -> Self {
         BackboneError::Config {
             field: field.to_string(),
             value: value.to_string(),

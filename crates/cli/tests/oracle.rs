@@ -112,10 +112,7 @@ fn the_oracle_gives_the_records_of_a_run_with_its_targets() {
     assert_eq!(a, b);
     // `--seed 5` draws the run's layout seeds: one per task and episode,
     // not 5, 6, ...
-    let seeds: Vec<u64> = a
-        .iter()
-        .map(|r| r["seed"].as_u64().unwrap())
-        .collect();
+    let seeds: Vec<u64> = a.iter().map(|r| r["seed"].as_u64().unwrap()).collect();
     assert!(seeds.iter().all(|s| *s != 5 && *s != 6), "{seeds:?}");
     let mut unique = seeds.clone();
     unique.sort_unstable();

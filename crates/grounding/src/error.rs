@@ -31,19 +31,10 @@ pub type Result<T> = std::result::Result<T, GroundingError>;
 
 impl GroundingError {
     pub(crate) fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
-        pvla_backbone::BackboneError::Io {
-            path: path.into(),
-            source,
-        }
-        .into()
+        pvla_backbone::BackboneError::io(path, source).into()
     }
 
     pub(crate) fn config(field: &str, value: impl std::fmt::Display, reason: &str) -> Self {
-        pvla_backbone::BackboneError::Config {
-            field: field.to_string(),
-            value: value.to_string(),
-            reason: reason.to_string(),
-        }
-        .into()
+        pvla_backbone::BackboneError::config(field, value, reason).into()
     }
 }
