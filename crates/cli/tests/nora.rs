@@ -11,8 +11,9 @@
 mod served;
 use pvla_test_support as support;
 
-use std::io::{BufRead, BufReader};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
+
+use pvla_test_support::Announced;
 
 use served::{free_endpoint, pvla, recorded, wait_for_records};
 
@@ -33,20 +34,12 @@ fn python_ready() -> bool {
     ok
 }
 
-fn sidecar(endpoint: &str) -> Child {
-    let mut child = Command::new("python3")
+fn sidecar(endpoint: &str) -> Announced {
+    let mut command = Command::new("python3");
+    command
         .arg(support::workspace_root().join("plugins/executors/nora/sidecar.py"))
-        .args(["--stub", "--listen", endpoint])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .unwrap();
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    assert!(line.starts_with("ready "), "{line:?}");
-    child
+        .args(["--stub", "--listen", endpoint]);
+    Announced::start(command, "ready ")
 }
 
 #[test]
@@ -55,7 +48,7 @@ fn a_killed_and_restarted_nora_sidecar_costs_episodes_not_the_run() {
         return;
     }
     let endpoint = free_endpoint();
-    let mut first = sidecar(&endpoint);
+    let first = sidecar(&endpoint);
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("run");
     let log = out.join("episodes.jsonl");
@@ -81,14 +74,12 @@ fn a_killed_and_restarted_nora_sidecar_costs_episodes_not_the_run() {
         .spawn()
         .unwrap();
     wait_for_records(&log, 2, &mut run);
-    let _ = first.kill();
-    let _ = first.wait();
+    first.kill();
     let killed_at = recorded(&log).len();
     wait_for_records(&log, killed_at + 2, &mut run);
-    let mut second = sidecar(&endpoint);
+    let second = sidecar(&endpoint);
     let output = run.wait_with_output().unwrap();
-    let _ = second.kill();
-    let _ = second.wait();
+    second.kill();
     let stdout = String::from_utf8_lossy(&output.stdout);
     assert!(
         output.status.success(),

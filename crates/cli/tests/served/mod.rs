@@ -5,9 +5,10 @@
 #![allow(dead_code)] // each test binary uses part of this module
 
 pub use pvla_test_support::free_endpoint;
-use std::io::{BufRead, BufReader};
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
+
+use pvla_test_support::Announced;
 use std::time::{Duration, Instant};
 
 /// The `pvla` binary under test, run in the workspace root.
@@ -18,36 +19,19 @@ pub fn pvla() -> Command {
 }
 
 /// A `pvla serve-*` child, killed on drop.
-pub struct Served(Child);
+pub struct Served(Announced);
 
 impl Served {
     /// Starts `pvla <args>` and waits for its `serving ...` line.
     pub fn start(args: &[&str]) -> Served {
-        let mut child = pvla()
-            .args(args)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap();
-        let mut line = String::new();
-        BufReader::new(child.stdout.take().unwrap())
-            .read_line(&mut line)
-            .unwrap();
-        assert!(line.starts_with("serving "), "{args:?}: {line}");
-        Served(child)
+        let mut command = pvla();
+        command.args(args).stderr(Stdio::null());
+        Served(Announced::start(command, "serving "))
     }
 
     /// Kills the server now, as a crash would.
-    pub fn kill(mut self) {
-        self.0.kill().unwrap();
-        self.0.wait().unwrap();
-    }
-}
-
-impl Drop for Served {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
+    pub fn kill(self) {
+        self.0.kill();
     }
 }
 

@@ -6,10 +6,9 @@
 //! SKIPPED loudly; under CI=true it fails instead.
 #![allow(clippy::unwrap_used)]
 
-use pvla_test_support::free_endpoint;
-use std::io::{BufRead, BufReader};
+use pvla_test_support::{Announced, free_endpoint};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 
 use pvla_execution::{DriveLimits, ExecutionError, Executor, FromConfig, World, drive};
 use pvla_interface::{CollisionWorld, EpisodeSpec, ExecuteRequest, SlotTarget};
@@ -43,38 +42,15 @@ pub fn fixture() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/norm_stats.json")
 }
 
-/// The sidecar process, killed on drop.
-struct Sidecar(Child);
-
-impl Sidecar {
-    /// Starts it with `args` listening on `endpoint`; returns once it says
-    /// `ready`.
-    fn start(endpoint: &str, args: &[&str]) -> Sidecar {
-        let mut child = Command::new("python3")
-            .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("sidecar.py"))
-            .args(["--stub", "--listen", endpoint])
-            .args(args)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .unwrap();
-        let mut line = String::new();
-        BufReader::new(child.stdout.take().unwrap())
-            .read_line(&mut line)
-            .unwrap();
-        assert!(
-            line.starts_with("ready pvla/executor/nora stub"),
-            "{line:?}"
-        );
-        Sidecar(child)
-    }
-}
-
-impl Drop for Sidecar {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
+/// The sidecar, started with `args` listening on `endpoint`, once it says
+/// `ready`; killed on drop.
+fn start_sidecar(endpoint: &str, args: &[&str]) -> Announced {
+    let mut command = Command::new("python3");
+    command
+        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("sidecar.py"))
+        .args(["--stub", "--listen", endpoint])
+        .args(args);
+    Announced::start(command, "ready pvla/executor/nora stub")
 }
 
 fn spec(episode: u32) -> EpisodeSpec {
@@ -167,7 +143,7 @@ fn the_stub_sidecar_speaks_the_protocol_and_either_side_unnormalizes() {
 
     // Normalized from the sidecar, unnormalized here.
     let endpoint = free_endpoint();
-    let sidecar = Sidecar::start(&endpoint, &[]);
+    let sidecar = start_sidecar(&endpoint, &[]);
     let config = json!({"connect": [endpoint], "timeout_ms": 5000, "statistics": stats});
     let mut ex = NoraExecutor::from_config(&config).unwrap();
     assert_golden(&first_rows(&mut ex, &mut world), "normalized sidecar");
@@ -198,7 +174,7 @@ fn the_stub_sidecar_speaks_the_protocol_and_either_side_unnormalizes() {
     // Unnormalized by the sidecar with the same fixture: the same rows, not
     // unnormalized twice (the executor has statistics, and must not use them).
     let endpoint = free_endpoint();
-    let _sidecar = Sidecar::start(&endpoint, &["--stats", stats]);
+    let _sidecar = start_sidecar(&endpoint, &["--stats", stats]);
     let config = json!({"connect": [endpoint], "timeout_ms": 5000, "statistics": stats});
     let mut ex = NoraExecutor::from_config(&config).unwrap();
     assert_golden(&first_rows(&mut ex, &mut world), "unnormalized sidecar");
@@ -221,7 +197,7 @@ fn no_sidecar_is_unreachable_and_a_late_one_is_used() {
             .starts_with("executor unreachable: `pvla/executor/nora/describe`"),
         "{e}"
     );
-    let _sidecar = Sidecar::start(&endpoint, &[]);
+    let _sidecar = start_sidecar(&endpoint, &[]);
     let mut world = WidowXWorld::new(SimConfig::default()).unwrap();
     // Zenoh reconnects to the endpoint on its own schedule: allow it a while.
     let started = std::time::Instant::now();

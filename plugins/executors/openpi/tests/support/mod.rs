@@ -6,9 +6,10 @@
 
 #![allow(dead_code)] // each test binary uses its own part of the support
 
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
+
+use pvla_test_support::Announced;
 
 pub mod scripted;
 
@@ -51,40 +52,37 @@ pub fn python(test: &str) -> Option<PathBuf> {
 
 /// A Python peer process, killed on drop.
 pub struct Peer {
-    pub child: Child,
+    /// `None` once killed.
+    process: Option<Announced>,
 }
 
 impl Peer {
     /// Start `script` of the peers directory; returns it and the port from
     /// its `listening <port>` line.
     pub fn start(python: &Path, script: &str) -> (Peer, u16) {
-        let mut child = Command::new(python)
+        let mut command = Command::new(python);
+        command
             .arg(peers_dir().join(script))
             .current_dir(peers_dir())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .unwrap();
-        let mut line = String::new();
-        BufReader::new(child.stdout.take().unwrap())
-            .read_line(&mut line)
-            .unwrap();
-        let port = line
+            .stderr(Stdio::inherit());
+        let process = Announced::start(command, "listening ");
+        let port = process
+            .line()
             .strip_prefix("listening ")
             .and_then(|p| p.trim().parse().ok())
-            .unwrap_or_else(|| panic!("{script} printed {line:?}"));
-        (Peer { child }, port)
+            .unwrap_or_else(|| panic!("{script} printed {:?}", process.line()));
+        (
+            Peer {
+                process: Some(process),
+            },
+            port,
+        )
     }
 
     /// SIGKILL, as a crashed server.
     pub fn kill(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-impl Drop for Peer {
-    fn drop(&mut self) {
-        self.kill();
+        if let Some(process) = self.process.take() {
+            process.kill();
+        }
     }
 }
