@@ -60,9 +60,9 @@ mkdir -p "$OUT/eval"
 oracle() { # oracle <name> <pipeline> [args...]
     local name=$1 pipeline=$2
     shift 2
-    "$P" sim oracle "$pipeline" --out "$TMP/$name" --no-overlays --quiet "$@" | tee "$TMP/$name.txt"
-    keep "$TMP/$name" "oracle/$name"
-    cp "$TMP/$name.txt" "$OUT/oracle/$name/table.txt"
+    "$P" sim oracle "$pipeline" --out "$TMP/oracle_$name" --no-overlays --quiet "$@" | tee "$TMP/oracle_$name.txt"
+    keep "$TMP/oracle_$name" "oracle/$name"
+    cp "$TMP/oracle_$name.txt" "$OUT/oracle/$name/table.txt"
 }
 oracle canonical examples/bridge_widowx.toml
 oracle seed_7 examples/bridge_widowx.toml --seed 7 --episodes 96

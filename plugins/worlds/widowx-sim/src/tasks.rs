@@ -387,7 +387,7 @@ pub const GOALS: [ObjectKind; 4] = [
 /// it); only the green cube stacks on the yellow one, and only the eggplant
 /// goes into the basket (the check wants the source's centre above the
 /// target's, which a spoon, a carrot or a cube lying on the basket's floor
-/// is not). Measured with `pvla sim oracle --task instructed`.
+/// is not). Measured with `pvla sim oracle examples/bridge_widowx_instructed.toml`.
 pub fn fits(source: ObjectKind, goal: ObjectKind) -> bool {
     match goal {
         ObjectKind::YellowCube => source == ObjectKind::GreenCube,
