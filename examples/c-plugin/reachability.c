@@ -224,8 +224,6 @@ failed:
 /* ---- The vtable --------------------------------------------------------- */
 
 static int32_t reachability_create(const char *config_json, void **executor_out, char **error_out) {
-    char error[400];
-    Reachability config;
     if (error_out == NULL) {
         return PVLA_STATUS_INVALID_CONFIG;
     }
@@ -233,16 +231,19 @@ static int32_t reachability_create(const char *config_json, void **executor_out,
         *error_out = format_string("create called with a NULL %s", config_json == NULL ? "config" : "handle pointer");
         return PVLA_STATUS_INVALID_CONFIG;
     }
-    if (!parse_config(config_json, &config, error, sizeof error)) {
-        *error_out = format_string("%s", error);
-        return PVLA_STATUS_INVALID_CONFIG;
-    }
+    /* The config is parsed straight into the handle, which is freed again
+     * when the config is refused: no handle leaves with a half-read config. */
     Reachability *executor = malloc(sizeof *executor);
     if (executor == NULL) {
         *error_out = format_string("out of memory");
         return PVLA_STATUS_INTERNAL;
     }
-    *executor = config;
+    char error[400];
+    if (!parse_config(config_json, executor, error, sizeof error)) {
+        free(executor);
+        *error_out = format_string("%s", error);
+        return PVLA_STATUS_INVALID_CONFIG;
+    }
     *executor_out = executor;
     return PVLA_STATUS_OK;
 }

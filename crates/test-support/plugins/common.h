@@ -1,7 +1,8 @@
 /* The parts every broken test plugin shares: a handle holding nothing,
  * malloc'd strings, and the two exports. A plugin defines its own
  * describe and execute and includes this after them (and its own create,
- * after defining PLUGIN_OWN_CREATE). DESCRIPTION_TAIL is
+ * after defining PLUGIN_OWN_CREATE; PLUGIN_RESET_NULL leaves the vtable's
+ * reset entry NULL). DESCRIPTION_TAIL is
  * the rest of a v2 executor description after its name; DESCRIBE_NAMED and
  * EXECUTE_ANSWERS write the usual describe and execute. */
 #include <stdlib.h>
@@ -29,12 +30,18 @@ static int32_t plugin_create(const char *config_json, void **executor_out, char 
 static int32_t plugin_create(const char *config_json, void **executor_out, char **error_out);
 #endif
 
+#ifndef PLUGIN_RESET_NULL
 static int32_t plugin_reset(void *executor, const char *episode_json, char **out) {
     (void)executor;
     (void)episode_json;
     *out = copy_string("{}");
     return PVLA_STATUS_OK;
 }
+#define PLUGIN_RESET_ENTRY plugin_reset
+#else
+/* A vtable whose `reset` is NULL, which the host must refuse at load. */
+#define PLUGIN_RESET_ENTRY NULL
+#endif
 
 static void plugin_destroy(void *executor) { free(executor); }
 
@@ -64,7 +71,7 @@ static int32_t plugin_execute(void *executor, const PvlaExecuteRequest *request,
     }
 
 static const PvlaExecutorVtable VTABLE = {
-    plugin_create, plugin_describe, plugin_reset, plugin_execute, plugin_destroy, plugin_free_string,
+    plugin_create, plugin_describe, PLUGIN_RESET_ENTRY, plugin_execute, plugin_destroy, plugin_free_string,
 };
 
 uint32_t pvla_executor_abi_version(void) { return PVLA_EXECUTOR_ABI_VERSION; }
