@@ -43,6 +43,7 @@
 #include <time.h>
 
 #include "pvla_executor.h"
+#include "host_string.h"
 
 #define PI 3.14159265358979323846
 #define RATE_HZ 5.0
@@ -69,24 +70,6 @@ typedef struct Controller {
     double approach_height_m;
     Phase phase;
 } Controller;
-
-static char *format_string(const char *format, ...) {
-    va_list args;
-    va_start(args, format);
-    int length = vsnprintf(NULL, 0, format, args);
-    va_end(args);
-    if (length < 0) {
-        return NULL;
-    }
-    char *text = malloc((size_t)length + 1);
-    if (text == NULL) {
-        return NULL;
-    }
-    va_start(args, format);
-    vsnprintf(text, (size_t)length + 1, format, args);
-    va_end(args);
-    return text;
-}
 
 /* ---- A strict JSON reader: what this plugin needs, and skipping the rest -- */
 

@@ -28,31 +28,12 @@
 #include <time.h>
 
 #include "pvla_executor.h"
+#include "host_string.h"
 
 typedef struct Reachability {
     double center[3]; /* robot frame, metres */
     double radius;    /* metres, > 0 */
 } Reachability;
-
-/* A malloc'd, printf-formatted string for the host (NULL if out of memory,
- * which the host reports as a broken call rather than crashing). */
-static char *format_string(const char *format, ...) {
-    va_list args;
-    va_start(args, format);
-    int length = vsnprintf(NULL, 0, format, args);
-    va_end(args);
-    if (length < 0) {
-        return NULL;
-    }
-    char *text = malloc((size_t)length + 1);
-    if (text == NULL) {
-        return NULL;
-    }
-    va_start(args, format);
-    vsnprintf(text, (size_t)length + 1, format, args);
-    va_end(args);
-    return text;
-}
 
 /* ---- A strict reader for the config object ------------------------------ */
 
