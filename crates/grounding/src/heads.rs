@@ -440,7 +440,7 @@ impl HeatmapDecoder {
         if let Some(skip) = &self.pixel_skip {
             let (ho, wo) = (h * self.upsample, w * self.upsample);
             let pixels = pixels.ok_or_else(|| {
-                pvla_backbone::BackboneError::Unsupported(format!(
+                crate::GroundingError::Unsupported(format!(
                     "this {head} head reads the input pixels, but the backbone gave none (it has no fixed input size)"
                 ))
             })?;

@@ -238,18 +238,17 @@ impl TypedHeads {
         if self.experts.contains(&e) {
             Ok(())
         } else {
-            Err(pvla_backbone::BackboneError::Unsupported(format!(
+            Err(crate::GroundingError::Unsupported(format!(
                 "the model was built without the `{e}` expert (it has {:?})",
                 self.experts
-            ))
-            .into())
+            )))
         }
     }
 
     /// The adapter readout of expert `e` (not VTG).
     pub fn adapt(&self, enc: &BatchedOutput, e: Expert) -> Result<AdapterOutput> {
         let q = self.queries.get(&e).ok_or_else(|| {
-            pvla_backbone::BackboneError::Unsupported(format!(
+            crate::GroundingError::Unsupported(format!(
                 "expert `{e}` does not read through the adapter"
             ))
         })?;
@@ -345,7 +344,7 @@ impl TypedHeads {
 }
 
 fn missing_head(e: Expert) -> GroundingError {
-    pvla_backbone::BackboneError::Unsupported(format!("the model has no `{e}` head")).into()
+    crate::GroundingError::Unsupported(format!("the model has no `{e}` head"))
 }
 
 /// Which file a group is stored in.

@@ -18,18 +18,18 @@ const REQUIRED: [&str; 2] = ["model.json", "tokenizer.json"];
 
 fn locate(paths: &CheckpointPaths) -> Result<()> {
     if let Some(heads) = paths.heads {
-        return Err(pvla_backbone::BackboneError::Unsupported(format!(
+        return Err(crate::GroundingError::Unsupported(format!(
             "heads = `{}`: an embedded model's directory holds its own heads; `heads` names heads trained on a frozen backbone (qwen2_5_vl)",
             heads.display()
-        )).into());
+        )));
     }
     let dir = paths.checkpoint;
     for file in REQUIRED {
         if !dir.join(file).is_file() {
-            return Err(pvla_backbone::BackboneError::Unsupported(format!(
+            return Err(crate::GroundingError::Unsupported(format!(
                 "no embedded model at `{}`: {file} is missing (a directory with model.json, tokenizer.json and the part files that `pvla train` writes to <out>/checkpoint)",
                 dir.display()
-            )).into());
+            )));
         }
     }
     Ok(())

@@ -136,11 +136,10 @@ pub fn find(kind: &str) -> Result<&'static RegisteredBackbone> {
 fn only_prediction(mut predictions: Vec<Prediction>) -> Result<Prediction> {
     match (predictions.pop(), predictions.is_empty()) {
         (Some(prediction), true) => Ok(prediction),
-        (got, _) => Err(pvla_backbone::BackboneError::Unsupported(format!(
+        (got, _) => Err(crate::GroundingError::Unsupported(format!(
             "{} predictions for one image",
             predictions.len() + usize::from(got.is_some())
-        ))
-        .into()),
+        ))),
     }
 }
 

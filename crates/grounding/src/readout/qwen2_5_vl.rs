@@ -21,10 +21,10 @@ fn locate(paths: &CheckpointPaths) -> Result<()> {
     if let Some(heads) = paths.heads
         && !heads.join(HEADS_FILE).is_file()
     {
-        return Err(pvla_backbone::BackboneError::Unsupported(format!(
+        return Err(crate::GroundingError::Unsupported(format!(
             "heads = `{}`: no {HEADS_FILE} there (typed heads trained on this backbone are the checkpoint directory `pvla train` writes with [backbone] kind = \"qwen2_5_vl\", e.g. examples/train/embodied_r1_heads.toml)",
             heads.display()
-        )).into());
+        )));
     }
     Ok(())
 }
@@ -128,14 +128,14 @@ impl ReadoutModel for Qwen {
         lora: Option<Expert>,
     ) -> Result<Prediction> {
         let Some((_, heads)) = &self.heads else {
-            return Err(pvla_backbone::BackboneError::Unsupported(format!(
+            return Err(crate::GroundingError::Unsupported(format!(
                 "a `{expert}` head needs typed heads trained on this qwen2_5_vl checkpoint: name them with [backbone] heads (`pvla train` with [backbone] kind = \"qwen2_5_vl\" writes them)"
-            )).into());
+            )));
         };
         if let Some(l) = lora {
-            return Err(pvla_backbone::BackboneError::Unsupported(format!(
+            return Err(crate::GroundingError::Unsupported(format!(
                 "lora `{l}`: the qwen2_5_vl backbone is frozen under its typed heads and carries no LoRA state"
-            )).into());
+            )));
         }
         let out = self.model.encode(&to_image(image)?, query, None)?;
         let enc = BackboneOutput::batch(&[out])?;
