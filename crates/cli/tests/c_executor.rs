@@ -11,47 +11,20 @@ use pvla_test_support as support;
 
 use std::path::Path;
 
-use served::{Served, free_endpoint, pvla};
+use served::{Served, free_endpoint, pipeline_extending, recorded, run_quietly};
 
-/// Run `pipeline` (a TOML text extending the main example) and return the
+/// Runs `sections` over the main example (two episodes) and returns the
 /// records without their timings.
 fn run(dir: &Path, name: &str, sections: &str) -> Vec<serde_json::Value> {
-    let example = support::workspace_root().join("examples/bridge_widowx.toml");
-    let out = dir.join(name);
-    let pipeline = dir.join(format!("{name}.toml"));
-    std::fs::write(
-        &pipeline,
-        format!(
-            "extends = {:?}\n{sections}\n[run]\ntasks = [\"carrot_on_plate\"]\nepisodes = 2\noutput = {:?}\n",
-            example.to_str().unwrap(),
-            out.to_str().unwrap()
-        ),
-    )
-    .unwrap();
-    let output = pvla()
-        .args([
-            "run",
-            pipeline.to_str().unwrap(),
-            "--quiet",
-            "--no-overlays",
-        ])
-        .output()
-        .unwrap();
-    let stdout = String::from_utf8_lossy(&output.stdout);
-    assert!(
-        output.status.success(),
-        "{name}: {stdout}\n{}",
-        String::from_utf8_lossy(&output.stderr)
-    );
+    let (pipeline, out) = pipeline_extending(dir, name, "examples/bridge_widowx.toml", sections, 2);
+    let stdout = run_quietly(&pipeline);
     assert!(
         stdout.contains("executor cartesian-pick-place-c, grasps from perception"),
         "{stdout}"
     );
-    std::fs::read_to_string(out.join("episodes.jsonl"))
-        .unwrap()
-        .lines()
-        .map(|l| {
-            let mut r: serde_json::Value = serde_json::from_str(l).unwrap();
+    recorded(&out.join("episodes.jsonl"))
+        .into_iter()
+        .map(|mut r| {
             let r = r.as_object_mut().unwrap();
             for timing in ["readout_s", "planning_s", "execution_s", "controller_s"] {
                 r.remove(timing);
@@ -87,24 +60,8 @@ fn a_pure_c_executor_runs_against_the_world_in_process_as_a_plugin_and_served() 
     assert_eq!(plugin, builtin);
 
     let (w, e) = (free_endpoint(), free_endpoint());
-    let _world = Served::start(&[
-        "serve-world",
-        "--world",
-        "widowx-sim",
-        "--key",
-        "pvla/world/sim",
-        "--listen",
-        &w,
-    ]);
-    let _executor = Served::start(&[
-        "serve-executor",
-        "--executor",
-        executor.to_str().unwrap(),
-        "--key",
-        "pvla/executor/cartesian",
-        "--listen",
-        &e,
-    ]);
+    let _world = Served::widowx_world("pvla/world/sim", &w);
+    let _executor = Served::executor(executor.to_str().unwrap(), "pvla/executor/cartesian", &e);
     let served = run(
         dir.path(),
         "served",

@@ -15,7 +15,10 @@ use std::process::{Command, Stdio};
 
 use pvla_test_support::Announced;
 
-use served::{free_endpoint, pvla, recorded, wait_for_records};
+use served::{
+    assert_each_episode_once, assert_unreachable_row, failure_reason, finish, free_endpoint,
+    pipeline_extending, recorded, spawn_run, wait_for_records,
+};
 
 fn python_ready() -> bool {
     let ok = Command::new("python3")
@@ -50,78 +53,49 @@ fn a_killed_and_restarted_nora_sidecar_costs_episodes_not_the_run() {
     let endpoint = free_endpoint();
     let first = sidecar(&endpoint);
     let dir = tempfile::tempdir().unwrap();
-    let out = dir.path().join("run");
-    let log = out.join("episodes.jsonl");
-    let example = support::workspace_root().join("examples/nora15_widowx.toml");
     let stats =
         support::workspace_root().join("plugins/executors/nora/tests/fixtures/norm_stats.json");
-    let pipeline = dir.path().join("nora.toml");
     let episodes = 10;
-    std::fs::write(
-        &pipeline,
-        format!(
-            "extends = {:?}\n[executor.config]\nconnect = [\"{endpoint}\"]\ntimeout_ms = 3000\nstatistics = {:?}\n[run]\ntasks = [\"carrot_on_plate\"]\nepisodes = {episodes}\noutput = {:?}\n",
-            example.to_str().unwrap(),
-            stats.to_str().unwrap(),
-            out.to_str().unwrap()
+    let (pipeline, out) = pipeline_extending(
+        dir.path(),
+        "nora",
+        "examples/nora15_widowx.toml",
+        &format!(
+            "[executor.config]\nconnect = [\"{endpoint}\"]\ntimeout_ms = 3000\nstatistics = {:?}\n",
+            stats.to_str().unwrap()
         ),
-    )
-    .unwrap();
-    let mut run = pvla()
-        .args(["run", pipeline.to_str().unwrap(), "--no-overlays"])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+        episodes,
+    );
+    let log = out.join("episodes.jsonl");
+    let mut run = spawn_run(&pipeline);
     wait_for_records(&log, 2, &mut run);
     first.kill();
     let killed_at = recorded(&log).len();
     wait_for_records(&log, killed_at + 2, &mut run);
     let second = sidecar(&endpoint);
-    let output = run.wait_with_output().unwrap();
+    let stdout = finish(&pipeline, run);
     second.kill();
-    let stdout = String::from_utf8_lossy(&output.stdout);
-    assert!(
-        output.status.success(),
-        "{stdout}\n{}",
-        String::from_utf8_lossy(&output.stderr)
-    );
 
     let records = recorded(&log);
-    let indices: Vec<u64> = records
-        .iter()
-        .map(|r| r["episode"].as_u64().unwrap())
-        .collect();
-    assert_eq!(
-        indices,
-        (0..episodes).collect::<Vec<u64>>(),
-        "lost or duplicated"
-    );
-    let reason = |r: &serde_json::Value| r["failure"]["reason"].as_str().unwrap_or("").to_string();
-    let ordinary =
-        |r: &serde_json::Value| r["executor_calls"] == 12 && !reason(r).contains("unreachable");
+    assert_each_episode_once(&records, episodes as u64);
+    let ordinary = |r: &serde_json::Value| {
+        r["executor_calls"] == 12 && !failure_reason(r).contains("unreachable")
+    };
     assert!(records[..2].iter().all(ordinary), "{records:#?}");
     let unreachable: Vec<usize> = (0..records.len())
-        .filter(|&i| reason(&records[i]).contains("executor unreachable"))
+        .filter(|&i| failure_reason(&records[i]).contains("executor unreachable"))
         .collect();
     // At least the two episodes recorded while it was down.
     assert!(
         unreachable.len() >= 2,
         "{:#?}",
-        records.iter().map(reason).collect::<Vec<_>>()
+        records.iter().map(failure_reason).collect::<Vec<_>>()
     );
     let last = *unreachable.last().unwrap();
     assert!(
         last + 1 < records.len() && records[last + 1..].iter().all(ordinary),
         "no ordinary episode after the restart: {:#?}",
-        records.iter().map(reason).collect::<Vec<_>>()
+        records.iter().map(failure_reason).collect::<Vec<_>>()
     );
-    let row = stdout
-        .lines()
-        .find(|l| l.starts_with("  of which unreachable"))
-        .unwrap_or_else(|| panic!("no unreachable row in\n{stdout}"));
-    assert!(
-        row.trim_end().ends_with(&unreachable.len().to_string()),
-        "{row}"
-    );
+    assert_unreachable_row(&stdout, unreachable.len());
 }

@@ -13,17 +13,19 @@
 #[allow(dead_code)]
 #[path = "../../../plugins/executors/openpi/tests/support/scripted.rs"]
 mod scripted;
+mod served;
 use pvla_test_support as support;
 
 use std::collections::BTreeMap;
 use std::path::Path;
-use std::process::Command;
 
 use pvla_execution::World;
 use pvla_interface::EpisodeSpec;
 use pvla_openpi::server::PolicyServer;
 use pvla_widowx_sim::world::{SimConfig, WidowXWorld};
 
+/// Two episodes of `examples/pi05_widowx.toml` against the policy at `uri`:
+/// the run's stdout and its records.
 fn run(
     dir: &Path,
     name: &str,
@@ -31,40 +33,17 @@ fn run(
     guidance: &str,
     extra: &str,
 ) -> (String, Vec<serde_json::Value>) {
-    let example = support::workspace_root().join("examples/pi05_widowx.toml");
-    let out = dir.join(name);
-    let pipeline = dir.join(format!("{name}.toml"));
-    std::fs::write(
-        &pipeline,
-        format!(
-            "extends = {:?}\n[executor.config]\nuri = {uri:?}\nguidance = {guidance:?}\ntimeout_ms = 5000\n{extra}\n[run]\ntasks = [\"carrot_on_plate\"]\nepisodes = 2\noutput = {:?}\n",
-            example.to_str().unwrap(),
-            out.to_str().unwrap()
+    let (pipeline, out) = served::pipeline_extending(
+        dir,
+        name,
+        "examples/pi05_widowx.toml",
+        &format!(
+            "[executor.config]\nuri = {uri:?}\nguidance = {guidance:?}\ntimeout_ms = 5000\n{extra}"
         ),
-    )
-    .unwrap();
-    let output = Command::new(env!("CARGO_BIN_EXE_pvla"))
-        .current_dir(support::workspace_root())
-        .args([
-            "run",
-            pipeline.to_str().unwrap(),
-            "--quiet",
-            "--no-overlays",
-        ])
-        .output()
-        .unwrap();
-    let stdout = String::from_utf8_lossy(&output.stdout).to_string();
-    assert!(
-        output.status.success(),
-        "{name}: {stdout}\n{}",
-        String::from_utf8_lossy(&output.stderr)
+        2,
     );
-    let records = std::fs::read_to_string(out.join("episodes.jsonl"))
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
-    (stdout, records)
+    let stdout = served::run_quietly(&pipeline);
+    (stdout, served::recorded(&out.join("episodes.jsonl")))
 }
 
 #[test]

@@ -300,15 +300,7 @@ fn dlopen_failures_carry_the_system_reason() {
 #[test]
 fn check_remote_passes_a_served_world_and_fails_an_absent_one() {
     let endpoint = served::free_endpoint();
-    let _world = served::Served::start(&[
-        "serve-world",
-        "--world",
-        "widowx-sim",
-        "--key",
-        "pvla/world/sim",
-        "--listen",
-        &endpoint,
-    ]);
+    let _world = served::Served::widowx_world("pvla/world/sim", &endpoint);
     let out = pvla(&[
         "plugin",
         "check-remote",

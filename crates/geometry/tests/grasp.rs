@@ -796,93 +796,25 @@ fn input_errors() {
     let cube = SceneBox::on_table(0.0, 0.3, 0.05, 0.3, DVec3::new(0.03, 0.02, 0.03));
     let depth = render_tabletop_depth(&camera, &t, 0.0, &[cube]);
     let point = image_point(&camera, &t, cube.top_centre()).unwrap();
-    let bad_options = [
-        (
-            "support_radius_m",
-            GraspOptions {
-                support_radius_m: 0.0,
-                ..Default::default()
-            },
-        ),
-        (
-            "min_object_height_m",
-            GraspOptions {
-                min_object_height_m: f64::NAN,
-                ..Default::default()
-            },
-        ),
-        (
-            "local_radius_m",
-            GraspOptions {
-                local_radius_m: 0.5,
-                ..Default::default()
-            },
-        ),
-        (
-            "max_object_height_m",
-            GraspOptions {
-                max_object_height_m: 0.003,
-                ..Default::default()
-            },
-        ),
-        (
-            "max_opening_m",
-            GraspOptions {
-                max_opening_m: -0.05,
-                ..Default::default()
-            },
-        ),
-        (
-            "opening_margin_m",
-            GraspOptions {
-                opening_margin_m: f64::INFINITY,
-                ..Default::default()
-            },
-        ),
-        (
-            "grasp_height_fraction",
-            GraspOptions {
-                grasp_height_fraction: 1.5,
-                ..Default::default()
-            },
-        ),
-        (
-            "width_percentile",
-            GraspOptions {
-                width_percentile: 0.3,
-                ..Default::default()
-            },
-        ),
-        (
-            "top_percentile",
-            GraspOptions {
-                top_percentile: 0.2,
-                ..Default::default()
-            },
-        ),
-        (
-            "heatmap_threshold",
-            GraspOptions {
-                heatmap_threshold: 0.0,
-                ..Default::default()
-            },
-        ),
-        (
-            "min_points",
-            GraspOptions {
-                min_points: 2,
-                ..Default::default()
-            },
-        ),
-        (
-            "max_depth_step_m",
-            GraspOptions {
-                max_depth_step_m: 0.0,
-                ..Default::default()
-            },
-        ),
+    // Each option set outside its range, one at a time.
+    type Edit = fn(&mut GraspOptions);
+    let bad_options: [(&str, Edit); 12] = [
+        ("support_radius_m", |o| o.support_radius_m = 0.0),
+        ("min_object_height_m", |o| o.min_object_height_m = f64::NAN),
+        ("local_radius_m", |o| o.local_radius_m = 0.5),
+        ("max_object_height_m", |o| o.max_object_height_m = 0.003),
+        ("max_opening_m", |o| o.max_opening_m = -0.05),
+        ("opening_margin_m", |o| o.opening_margin_m = f64::INFINITY),
+        ("grasp_height_fraction", |o| o.grasp_height_fraction = 1.5),
+        ("width_percentile", |o| o.width_percentile = 0.3),
+        ("top_percentile", |o| o.top_percentile = 0.2),
+        ("heatmap_threshold", |o| o.heatmap_threshold = 0.0),
+        ("min_points", |o| o.min_points = 2),
+        ("max_depth_step_m", |o| o.max_depth_step_m = 0.0),
     ];
-    for (name, options) in bad_options {
+    for (name, edit) in bad_options {
+        let mut options = GraspOptions::default();
+        edit(&mut options);
         let err = grasp_at(&camera, &depth, point, &options).unwrap_err();
         assert!(
             matches!(err, GeometryError::InvalidGraspOption { name: n, .. } if n == name),

@@ -81,6 +81,30 @@ fn all_groups(model: &GroundingModel) -> Vec<String> {
     model.groups().keys().cloned().collect()
 }
 
+/// AdamW without weight decay: the tests judge a loss, not a regulariser.
+fn adamw(vars: &[candle_core::Var], lr: f64) -> AdamW {
+    let params = ParamsAdamW {
+        lr,
+        weight_decay: 0.0,
+        ..Default::default()
+    };
+    AdamW::new(vars.to_vec(), params).unwrap()
+}
+
+/// `steps` AdamW steps at 5e-3 of expert `e`'s default objective on every group.
+fn fit_all(model: &GroundingModel, batch: &[&Sample], e: Expert, steps: usize) -> (f32, f32) {
+    let groups = all_groups(model);
+    fit(
+        model,
+        batch,
+        e,
+        &groups,
+        steps,
+        5e-3,
+        &LossWeights::default(),
+    )
+}
+
 fn fit(
     model: &GroundingModel,
     batch: &[&Sample],
@@ -91,15 +115,7 @@ fn fit(
     w: &LossWeights,
 ) -> (f32, f32) {
     let vars = trainable_vars(model.groups(), groups);
-    let mut opt = AdamW::new(
-        vars.clone(),
-        ParamsAdamW {
-            lr,
-            weight_decay: 0.0,
-            ..Default::default()
-        },
-    )
-    .unwrap();
+    let mut opt = adamw(&vars, lr);
     let first = expert_loss(model, batch, e, w)
         .unwrap()
         .to_scalar::<f32>()
@@ -117,15 +133,7 @@ fn fit(
 fn fit_text(model: &GroundingModel, batch: &[&Sample], groups: &[String], steps: usize, lr: f64) {
     let vars = trainable_vars(model.groups(), groups);
     assert!(!vars.is_empty(), "no variables in {groups:?}");
-    let mut opt = AdamW::new(
-        vars.clone(),
-        ParamsAdamW {
-            lr,
-            weight_decay: 0.0,
-            ..Default::default()
-        },
-    )
-    .unwrap();
+    let mut opt = adamw(&vars, lr);
     for _ in 0..steps {
         let loss = text_loss(model, batch).unwrap();
         optimizer_step(&mut opt, &vars, &loss, 1.0).unwrap();
@@ -154,15 +162,7 @@ fn pointing_head_overfits_a_tiny_batch() {
     let (_d, ds) = dataset(4, 11);
     let model = model_for(&ds, 1);
     let batch: Vec<&Sample> = ds.samples.iter().collect();
-    let (first, last) = fit(
-        &model,
-        &batch,
-        Expert::Pointing,
-        &all_groups(&model),
-        200,
-        5e-3,
-        &LossWeights::default(),
-    );
+    let (first, last) = fit_all(&model, &batch, Expert::Pointing, 200);
     assert!(
         last < 1e-3 && last < first / 20.0,
         "pointing loss {first} -> {last}"
@@ -183,15 +183,7 @@ fn pointing_pixel_path_overfits_a_tiny_batch() {
     let tok = Tokenizer::build(corpus.iter().map(String::as_str), 1, 512);
     let model = GroundingModel::new(cfg, tok, 3, &Device::Cpu).unwrap();
     let batch: Vec<&Sample> = ds.samples.iter().collect();
-    let (first, last) = fit(
-        &model,
-        &batch,
-        Expert::Pointing,
-        &all_groups(&model),
-        150,
-        5e-3,
-        &LossWeights::default(),
-    );
+    let (first, last) = fit_all(&model, &batch, Expert::Pointing, 150);
     // The heatmap term's floor is the Gaussian target's entropy (about 3.6
     // nats at sigma 1.5 cells), so judge the points themselves.
     assert!(last < first, "pointing pixel path loss {first} -> {last}");
@@ -251,15 +243,7 @@ fn vtg_head_overfits_a_tiny_batch() {
     let (_d, ds) = dataset(4, 13);
     let model = model_for(&ds, 3);
     let batch: Vec<&Sample> = ds.samples.iter().collect();
-    let (first, last) = fit(
-        &model,
-        &batch,
-        Expert::Vtg,
-        &all_groups(&model),
-        100,
-        5e-3,
-        &LossWeights::default(),
-    );
+    let (first, last) = fit_all(&model, &batch, Expert::Vtg, 100);
     assert!(
         last < 1e-3 && last < first / 20.0,
         "vtg loss {first} -> {last}"
@@ -276,15 +260,7 @@ fn attention_readout_overfits_a_tiny_batch() {
     let (_d, ds) = dataset(4, 14);
     let model = model_for(&ds, 4);
     let batch: Vec<&Sample> = ds.samples.iter().collect();
-    let (first, last) = fit(
-        &model,
-        &batch,
-        Expert::Attention,
-        &all_groups(&model),
-        100,
-        5e-3,
-        &LossWeights::default(),
-    );
+    let (first, last) = fit_all(&model, &batch, Expert::Attention, 100);
     assert!(
         last < 0.05 && last < first / 20.0,
         "attention loss {first} -> {last}"
@@ -388,30 +364,14 @@ fn grpo_raises_the_in_box_rate_of_an_offset_head() {
         s.record.place_point = [(b[2] + 0.05).min(1.0), s.record.place_point[1]];
     }
     let sb: Vec<&Sample> = shifted.iter().collect();
-    fit(
-        &model,
-        &sb,
-        Expert::Pointing,
-        &all_groups(&model),
-        100,
-        5e-3,
-        &LossWeights::default(),
-    );
+    fit_all(&model, &sb, Expert::Pointing, 100);
     let batch: Vec<&Sample> = ds.samples.iter().collect();
     let before = pib(&model, &batch, Expert::Pointing);
     assert_eq!(before, 0.0, "the offset head should miss every box");
     // Refine with GRPO only (no SFT term), on the true boxes, the pointing head alone.
     let reference = snapshot_pointing(&model).unwrap();
     let vars = trainable_vars(model.groups(), &["head.pointing".to_string()]);
-    let mut opt = AdamW::new(
-        vars.clone(),
-        ParamsAdamW {
-            lr: 5e-3,
-            weight_decay: 0.0,
-            ..Default::default()
-        },
-    )
-    .unwrap();
+    let mut opt = adamw(&vars, 5e-3);
     let cfg = GrpoConfig {
         samples: 16,
         lambda_sft: 0.0,
