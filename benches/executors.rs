@@ -11,19 +11,17 @@
 //! point on `place`), inside the workspace sphere, so every call succeeds.
 #![allow(clippy::unwrap_used)]
 
+mod common;
 use pvla_test_support as support;
 
 use std::hint::black_box;
-use std::net::TcpListener;
-use std::sync::Arc;
 use std::time::Duration;
 
+use common::ServedReachability;
 use criterion::{Criterion, criterion_group, criterion_main};
 use pointing_vla::conformance::valid_request;
-use pointing_vla::execution::{ExecutionError, Executor, FromConfig};
+use pointing_vla::execution::{Executor, FromConfig};
 use pointing_vla::plugin_host::PluginExecutor;
-use pointing_vla::remote::{BlockingTransport, ExecutorServer, RemoteExecutor, TransportConfig};
-use pointing_vla::transport::ZenohConfig;
 use pvla_example_reachability::ReachabilityExecutor;
 
 fn execute_overhead(c: &mut Criterion) {
@@ -35,47 +33,15 @@ fn execute_overhead(c: &mut Criterion) {
     let mut c_through_abi = PluginExecutor::open(&c_plugin, None, &config).unwrap();
     let request = valid_request(&direct.describe().slots).unwrap();
 
-    let endpoint = {
-        let listener = TcpListener::bind("127.0.0.1:0").unwrap();
-        format!("tcp/{}", listener.local_addr().unwrap())
-    };
-    let zenoh = |listen: Vec<String>, connect: Vec<String>| TransportConfig {
-        zenoh: ZenohConfig {
-            listen,
-            connect,
-            ..ZenohConfig::default()
-        },
-        ..TransportConfig::default()
-    };
-    let server_transport = BlockingTransport::open(&zenoh(vec![endpoint.clone()], vec![])).unwrap();
     let key = format!("pvla/executor/bench{}", std::process::id());
-    let _server = ExecutorServer::serve(
-        &server_transport,
-        &key,
-        Box::new(ReachabilityExecutor::from_config(&config).unwrap()),
-    )
-    .unwrap();
-    let client = Arc::new(BlockingTransport::open(&zenoh(vec![], vec![endpoint])).unwrap());
-    // The server's services reach the client's routing table shortly after
-    // the sessions connect.
-    let mut remote = (0..400)
-        .find_map(
-            |_| match RemoteExecutor::connect(client.clone(), &key, Duration::from_secs(2)) {
-                Ok(remote) => Some(remote),
-                Err(ExecutionError::Unreachable { .. }) => {
-                    std::thread::sleep(Duration::from_millis(25));
-                    None
-                }
-                Err(other) => panic!("connect to {key}: {other}"),
-            },
-        )
-        .expect("the in-process server becomes reachable");
+    let mut served = ServedReachability::start(&config, &key);
+    let remote = &mut served.remote;
 
     for executor in [
         &mut direct as &mut dyn Executor,
         &mut through_abi,
         &mut c_through_abi,
-        &mut remote,
+        &mut *remote,
     ] {
         let step = executor.execute(&request).unwrap();
         assert!(step.done && step.failure.is_none(), "{step:?}");

@@ -14,17 +14,16 @@
 //! calls. Run: `cargo bench --bench openpi`.
 #![allow(clippy::unwrap_used)]
 
+mod common;
+
 use std::hint::black_box;
-use std::net::TcpListener;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use common::ServedReachability;
 use criterion::{Criterion, criterion_group, criterion_main};
 use pointing_vla::conformance::valid_request;
-use pointing_vla::execution::{ExecutionError, Executor, FromConfig};
-use pointing_vla::remote::{BlockingTransport, ExecutorServer, RemoteExecutor, TransportConfig};
-use pointing_vla::transport::ZenohConfig;
-use pvla_example_reachability::ReachabilityExecutor;
+use pointing_vla::execution::Executor;
 use pvla_interface::{CameraModel, Observation, RgbImage};
 use pvla_openpi::codec::{NdArray, Value};
 use pvla_openpi::server::{Policy, PolicyServer};
@@ -78,51 +77,6 @@ fn percentiles(name: &str, mut call: impl FnMut()) {
     );
 }
 
-/// The remote executor, and what must outlive it: the server and both
-/// sessions.
-fn zenoh_executor() -> (
-    RemoteExecutor,
-    ExecutorServer,
-    BlockingTransport,
-    Arc<BlockingTransport>,
-) {
-    let config = serde_json::json!({"center": [0.3, 0.0, 0.1], "radius": 0.5});
-    let endpoint = {
-        let listener = TcpListener::bind("127.0.0.1:0").unwrap();
-        format!("tcp/{}", listener.local_addr().unwrap())
-    };
-    let zenoh = |listen: Vec<String>, connect: Vec<String>| TransportConfig {
-        zenoh: ZenohConfig {
-            listen,
-            connect,
-            ..ZenohConfig::default()
-        },
-        ..TransportConfig::default()
-    };
-    let server_transport = BlockingTransport::open(&zenoh(vec![endpoint.clone()], vec![])).unwrap();
-    let key = format!("pvla/executor/openpibench{}", std::process::id());
-    let server = ExecutorServer::serve(
-        &server_transport,
-        &key,
-        Box::new(ReachabilityExecutor::from_config(&config).unwrap()),
-    )
-    .unwrap();
-    let client = Arc::new(BlockingTransport::open(&zenoh(vec![], vec![endpoint])).unwrap());
-    let remote = (0..400)
-        .find_map(
-            |_| match RemoteExecutor::connect(client.clone(), &key, Duration::from_secs(2)) {
-                Ok(remote) => Some(remote),
-                Err(ExecutionError::Unreachable { .. }) => {
-                    std::thread::sleep(Duration::from_millis(25));
-                    None
-                }
-                Err(other) => panic!("connect to {key}: {other}"),
-            },
-        )
-        .expect("the in-process server becomes reachable");
-    (remote, server, server_transport, client)
-}
-
 fn policy_round_trip(c: &mut Criterion) {
     let actions: Vec<f32> = (0..120).map(|i| i as f32 / 120.0).collect();
     let reply = Value::map([(
@@ -142,7 +96,10 @@ fn policy_round_trip(c: &mut Criterion) {
     };
     assert_eq!(a.shape(), [15, 8]);
 
-    let (mut remote, _server, _server_transport, _client) = zenoh_executor();
+    let config = serde_json::json!({"center": [0.3, 0.0, 0.1], "radius": 0.5});
+    let key = format!("pvla/executor/openpibench{}", std::process::id());
+    let mut served = ServedReachability::start(&config, &key);
+    let remote = &mut served.remote;
     let mut request = valid_request(&remote.describe().slots).unwrap();
     request.observation = Some(Observation {
         rgb: RgbImage {

@@ -8,6 +8,8 @@
 #![cfg(feature = "lcm")]
 
 mod common;
+#[path = "common/hanging.rs"]
+mod hanging;
 #[path = "common/summary.rs"]
 mod summary;
 
@@ -326,21 +328,7 @@ fn lcm_hanging_server_child() {
         ..TransportConfig::default()
     })
     .unwrap();
-    let _service = transport
-        .serve(
-            "pvla/test/hang",
-            Box::new(|_| {
-                println!("REQUEST");
-                loop {
-                    std::thread::sleep(Duration::from_secs(60));
-                }
-            }),
-        )
-        .unwrap();
-    println!("READY");
-    loop {
-        std::thread::sleep(Duration::from_secs(60));
-    }
+    hanging::serve_forever(&transport);
 }
 
 #[test]
@@ -357,35 +345,18 @@ fn udpm_server_killed_mid_request_gives_a_timeout() {
     } else {
         return;
     }
-    let mut child = Command::new(std::env::current_exe().unwrap())
-        .args([
-            "--exact",
-            "lcm_hanging_server_child",
-            "--ignored",
-            "--nocapture",
-            "--test-threads=1",
-        ])
-        .env(HANGING_SERVER_ENV, "1")
-        .stdout(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
-    assert!(lines.any(|l| l.unwrap().contains("READY")));
+    let server =
+        hanging::HangingServer::start("lcm_hanging_server_child", (HANGING_SERVER_ENV, "1"));
     let client = BlockingTransport::open(&TransportConfig {
         kind: Backend::Lcm,
         lcm: LcmConfig { url: UDPM.into() },
         ..TransportConfig::default()
     })
     .unwrap();
-    let watcher = std::thread::spawn(move || {
-        let saw = lines.any(|l| l.unwrap().contains("REQUEST"));
-        child.kill().unwrap();
-        child.wait().unwrap();
-        saw
-    });
+    let watcher = std::thread::spawn(move || server.kill_after_request());
     let err = client
         .request(
-            "pvla/test/hang",
+            hanging::KEY,
             &common::execute_request().into(),
             Duration::from_secs(3),
         )

@@ -5,10 +5,10 @@
 #![cfg(feature = "zenoh")]
 
 mod common;
+#[path = "common/hanging.rs"]
+mod hanging;
 
 use pvla_test_support::free_port;
-use std::io::{BufRead, BufReader};
-use std::process::{Command, Stdio};
 use std::time::Duration;
 
 use pvla_transport::zenoh::ZenohTransport;
@@ -293,61 +293,31 @@ fn hanging_server_child() {
         ..TransportConfig::default()
     })
     .unwrap();
-    let _service = transport
-        .serve(
-            "pvla/test/hang",
-            Box::new(|_| {
-                println!("REQUEST");
-                loop {
-                    std::thread::sleep(Duration::from_secs(60));
-                }
-            }),
-        )
-        .unwrap();
-    println!("READY");
-    loop {
-        std::thread::sleep(Duration::from_secs(60));
-    }
+    hanging::serve_forever(&transport);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_server_killed_mid_request_gives_a_timeout() {
     let port = free_port();
-    let mut child = Command::new(std::env::current_exe().unwrap())
-        .args([
-            "--exact",
-            "hanging_server_child",
-            "--ignored",
-            "--nocapture",
-            "--test-threads=1",
-        ])
-        .env(HANGING_SERVER_ENV, port.to_string())
-        .stdout(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
-    assert!(lines.any(|l| l.unwrap().contains("READY")));
+    let server = hanging::HangingServer::start(
+        "hanging_server_child",
+        (HANGING_SERVER_ENV, &port.to_string()),
+    );
     let client = ZenohTransport::open(&connector_config(port)).await.unwrap();
-    client
-        .wait_for_service("pvla/test/hang", WAIT)
-        .await
-        .unwrap();
+    client.wait_for_service(hanging::KEY, WAIT).await.unwrap();
     let request = tokio::spawn(async move {
         client
             .request(
-                "pvla/test/hang",
+                hanging::KEY,
                 &common::heartbeat().into(),
                 Duration::from_secs(3),
             )
             .await
     });
-    let saw_request =
-        tokio::task::spawn_blocking(move || lines.any(|l| l.unwrap().contains("REQUEST")))
-            .await
-            .unwrap();
+    let saw_request = tokio::task::spawn_blocking(move || server.kill_after_request())
+        .await
+        .unwrap();
     assert!(saw_request, "the server never got the request");
-    child.kill().unwrap();
-    child.wait().unwrap();
     let err = request.await.unwrap().unwrap_err();
     assert!(matches!(err, TransportError::Timeout { .. }), "{err}");
 }
