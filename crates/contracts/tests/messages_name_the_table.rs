@@ -2,56 +2,13 @@
 //! of `pvla check`'s output knows where to look without the caret.
 #![allow(clippy::unwrap_used)]
 
-use pvla_contracts::Pipeline;
-
-/// A valid pipeline; each case below is a child that extends it.
-const BASE: &str = r#"
-[backbone]
-kind = "embedded"
-checkpoint = "model"
-
-[heads.pick]
-kind = "ofg"
-heatmap = [32, 48]
-
-[heads.place]
-kind = "pointing"
-
-[contract.slots.pick]
-head = "pick"
-consumes = "point"
-order = 0
-
-[contract.slots.place]
-head = "place"
-consumes = "point"
-order = 1
-
-[camera]
-preset = "simpler_env_3rd_view"
-
-[camera.depth]
-policy = "window"
-k = 5
-
-[executor]
-builtin = "motion-planner"
-
-[run]
-tasks = ["spoon_on_towel"]
-episodes = 1
-output = "runs/test"
-"#;
+mod common;
 
 const EXPLICIT_CAMERA: &str = "[camera]\nwidth = 640\nheight = 480\nfx = 600\nfy = 600\n\
                                cx = 320\ncy = 240\n[camera.depth]\npolicy = \"exact\"\n";
 
 fn message_of(child: &str) -> String {
-    let dir = tempfile::tempdir().unwrap();
-    std::fs::write(dir.path().join("base.toml"), BASE).unwrap();
-    let path = dir.path().join("child.toml");
-    std::fs::write(&path, format!("extends = \"base.toml\"\n{child}")).unwrap();
-    Pipeline::load(&path)
+    common::load_child(child)
         .expect_err("the case is refused")
         .to_string()
 }

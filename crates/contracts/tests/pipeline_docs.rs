@@ -13,7 +13,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use pvla_contracts::Pipeline;
+mod common;
 use pvla_contracts::pipeline::schema::{self, TableKeys};
 use pvla_contracts::pipeline::{
     DEFAULT_MAX_CALLS, DEFAULT_REMOTE_TIMEOUT_MS, GRASP_NUMBERS, RELEASE_OVER,
@@ -155,44 +155,6 @@ fn each_documented_table_lists_exactly_the_schemas_keys() {
     }
 }
 
-/// A valid pipeline for the children below to extend.
-const BASE: &str = r#"
-[backbone]
-kind = "embedded"
-checkpoint = "model"
-
-[heads.pick]
-kind = "ofg"
-heatmap = [32, 48]
-
-[heads.place]
-kind = "pointing"
-
-[contract.slots.pick]
-head = "pick"
-consumes = "point"
-order = 0
-
-[contract.slots.place]
-head = "place"
-consumes = "point"
-order = 1
-
-[camera]
-preset = "simpler_env_3rd_view"
-
-[camera.depth]
-policy = "exact"
-
-[executor]
-builtin = "motion-planner"
-
-[run]
-tasks = ["spoon_on_towel"]
-episodes = 1
-output = "runs/test"
-"#;
-
 const UNLISTED: &str = "zz_unlisted";
 
 /// The child file that puts [`UNLISTED`] into one table, and how the
@@ -239,17 +201,13 @@ fn child_with_unlisted(table: &str, kind: Option<&str>) -> (String, String) {
         ) => (format!("{table}\n{k}"), table.to_string()),
         other => panic!("no child puts a key into {other:?}: add one here"),
     };
-    (format!("extends = \"base.toml\"\n{text}"), name)
+    (text, name)
 }
 
 /// The keys the reader says `table` takes, asked with an unlisted key.
 fn keys_the_reader_takes(table: &str, kind: Option<&str>) -> Vec<String> {
-    let dir = tempfile::tempdir().unwrap();
-    std::fs::write(dir.path().join("base.toml"), BASE).unwrap();
     let (child, name) = child_with_unlisted(table, kind);
-    let path = dir.path().join("child.toml");
-    std::fs::write(&path, child).unwrap();
-    let err = Pipeline::load(&path).expect_err("an unlisted key is refused");
+    let err = common::load_child(&child).expect_err("an unlisted key is refused");
     let message = err.to_string();
     assert_eq!(
         message,

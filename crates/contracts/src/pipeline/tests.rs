@@ -6,44 +6,8 @@ use crate::kinds::{Readout, TargetGeometry};
 use pvla_geometry::DepthLookup;
 use pvla_interface::{CollisionSource, MAX_JSON_SAFE_SEED};
 
-const BASE: &str = r#"
-[backbone]
-kind = "embedded"
-checkpoint = "w/model"
-
-[heads.pick]
-kind = "ofg"
-heatmap = [32, 48]
-
-[heads.place]
-kind = "pointing"
-
-[contract.slots.place]
-head = "place"
-consumes = "point"
-order = 1
-
-[contract.slots.pick]
-head = "pick"
-consumes = "point"
-order = 0
-
-[camera]
-preset = "simpler_env_3rd_view"
-
-[camera.depth]
-policy = "window"
-k = 5
-
-[executor]
-builtin = "motion-planner"
-
-[run]
-tasks = ["spoon_on_towel"]
-episodes = 2
-seed = 3
-output = "runs/test"
-"#;
+/// A valid pipeline; each case below is a child file that extends it.
+const BASE: &str = include_str!("../../tests/fixtures/valid_pipeline.toml");
 
 /// Load `BASE` with `extra` appended through a child file, so `extra`
 /// overrides keys of a valid pipeline.
