@@ -236,6 +236,56 @@ pub struct ExecuteStep {
     pub observe_next: bool,
 }
 
+impl ExecuteStep {
+    /// `commands` to apply before the next call, which is wanted.
+    pub fn proceed(commands: Vec<Command>) -> ExecuteStep {
+        ExecuteStep {
+            commands,
+            done: false,
+            failure: None,
+            timings: ExecutionTimings::default(),
+            plans: Vec::new(),
+            observe_next: false,
+        }
+    }
+
+    /// The episode's last answer: `commands` (possibly none), then no more
+    /// calls, no failure.
+    pub fn finish(commands: Vec<Command>) -> ExecuteStep {
+        ExecuteStep {
+            done: true,
+            ..ExecuteStep::proceed(commands)
+        }
+    }
+
+    /// The executor gives up: no commands, no more calls, `failure`.
+    pub fn give_up(failure: Failure) -> ExecuteStep {
+        ExecuteStep {
+            failure: Some(failure),
+            ..ExecuteStep::finish(Vec::new())
+        }
+    }
+
+    /// One command to apply and a call after it, or the failure that ends
+    /// the episode: what a closed-loop executor answers each call.
+    pub fn next(command: Result<Command, Failure>) -> ExecuteStep {
+        match command {
+            Ok(command) => ExecuteStep::proceed(vec![command]),
+            Err(failure) => ExecuteStep::give_up(failure),
+        }
+    }
+
+    /// With the time this call spent.
+    pub fn timed(self, timings: ExecutionTimings) -> ExecuteStep {
+        ExecuteStep { timings, ..self }
+    }
+
+    /// With what the motion planner said in this call.
+    pub fn planned(self, plans: Vec<SegmentPlan>) -> ExecuteStep {
+        ExecuteStep { plans, ..self }
+    }
+}
+
 /// What a planner executor's motion planner said for one segment of the
 /// pick-and-place (`approach`, `descend`, `lift`, ...): the planner's status
 /// (cuRobo's vocabulary, e.g. `"Success"`, `"IK Fail"`, or `"planner
@@ -319,6 +369,16 @@ pub struct ExecutionTimings {
     pub planning_s: f64,
     /// Carrying it out: the world applying commands.
     pub execution_s: f64,
+}
+
+impl ExecutionTimings {
+    /// An executor's call: `planning_s` deciding, nothing carried out yet.
+    pub fn planning(planning_s: f64) -> ExecutionTimings {
+        ExecutionTimings {
+            planning_s,
+            execution_s: 0.0,
+        }
+    }
 }
 
 /// How one episode's execution ended: the world's judgement, the executor's
@@ -504,6 +564,18 @@ pub struct ConsumedSlot {
     /// [`GraspPose`] with it, computed by the runner from perception.
     #[serde(default)]
     pub grasp: bool,
+}
+
+impl ConsumedSlot {
+    /// A slot whose target the executor reads as a point; `grasp`: it closes
+    /// the gripper there and wants the grasp pose with it.
+    pub fn point(slot: &str, grasp: bool) -> ConsumedSlot {
+        ConsumedSlot {
+            slot: slot.into(),
+            kind: GeometryKind::Point,
+            grasp,
+        }
+    }
 }
 
 /// The two kinds of executor.

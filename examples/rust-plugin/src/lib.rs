@@ -154,17 +154,11 @@ impl Executor for ReachabilityExecutor {
             }
         }
         // Nothing to move: done at once, with the failure if there is one.
-        Ok(ExecuteStep {
-            commands: vec![],
-            done: true,
-            failure,
-            timings: ExecutionTimings {
-                planning_s: started.elapsed().as_secs_f64(),
-                execution_s: 0.0,
-            },
-            plans: Vec::new(),
-            observe_next: false,
-        })
+        let step = match failure {
+            Some(failure) => ExecuteStep::give_up(failure),
+            None => ExecuteStep::finish(Vec::new()),
+        };
+        Ok(step.timed(ExecutionTimings::planning(started.elapsed().as_secs_f64())))
     }
 }
 

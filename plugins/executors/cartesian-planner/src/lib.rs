@@ -68,7 +68,7 @@ use pvla_geometry::{DepthView, HeldOptions, HeldRegion, PosedCamera, held_object
 use pvla_interface::{
     Command, CommandKind, ConsumedSlot, DepthImage, EndEffectorDeltas, EpisodeSpec, ExecuteRequest,
     ExecuteStep, ExecutionTimings, ExecutorDescription, ExecutorKind, Failure, FailureStage,
-    GeometryKind, GripperCommand, Observation, Pose, SegmentPlan,
+    GripperCommand, Observation, Pose, SegmentPlan,
 };
 use pvla_pick_place::{PickPlaceTargets, Segment};
 
@@ -631,16 +631,8 @@ impl Executor for CartesianPlanner {
             version: env!("CARGO_PKG_VERSION").into(),
             kind: ExecutorKind::Planner,
             slots: vec![
-                ConsumedSlot {
-                    slot: "pick".into(),
-                    kind: GeometryKind::Point,
-                    grasp: true,
-                },
-                ConsumedSlot {
-                    slot: "place".into(),
-                    kind: GeometryKind::Point,
-                    grasp: false,
-                },
+                ConsumedSlot::point("pick", true),
+                ConsumedSlot::point("place", false),
             ],
             commands: vec![CommandKind::EndEffectorDeltas, CommandKind::Gripper],
             observe_every_step: false,
@@ -705,36 +697,16 @@ impl Executor for CartesianPlanner {
             .episode
             .as_ref()
             .is_some_and(Episode::wants_observation);
-        let timings = ExecutionTimings {
-            planning_s: started.elapsed().as_secs_f64(),
-            execution_s: 0.0,
-        };
-        Ok(match next {
+        let step = match next {
             Ok(Some(command)) => ExecuteStep {
-                commands: vec![command],
-                done: false,
-                failure: None,
-                timings,
-                plans,
                 observe_next,
+                ..ExecuteStep::proceed(vec![command])
             },
-            Ok(None) => ExecuteStep {
-                commands: Vec::new(),
-                done: true,
-                failure: None,
-                timings,
-                plans,
-                observe_next: false,
-            },
-            Err(failure) => ExecuteStep {
-                commands: Vec::new(),
-                done: true,
-                failure: Some(failure),
-                timings,
-                plans,
-                observe_next: false,
-            },
-        })
+            Ok(None) => ExecuteStep::finish(Vec::new()),
+            Err(failure) => ExecuteStep::give_up(failure),
+        };
+        let timings = ExecutionTimings::planning(started.elapsed().as_secs_f64());
+        Ok(step.timed(timings).planned(plans))
     }
 }
 
@@ -898,7 +870,7 @@ mod tests {
         let target = |slot: &str, position: [f64; 3], grasp| SlotTarget {
             slot: slot.into(),
             head: "test".into(),
-            kind: GeometryKind::Point,
+            kind: pvla_interface::GeometryKind::Point,
             position,
             orientation_xyzw: None,
             image_point: [0.5, 0.5],

@@ -36,8 +36,8 @@ use glam::{DQuat, DVec3};
 use pvla_execution::{BuiltinExecutor, ExecutionError, Executor, FromConfig};
 use pvla_interface::{
     Command, CommandKind, ConsumedSlot, EpisodeSpec, ExecuteRequest, ExecuteStep, ExecutionTimings,
-    ExecutorDescription, ExecutorKind, Failure, FailureStage, GeometryKind, GripperCommand,
-    RobotState, SceneBox, SegmentPlan,
+    ExecutorDescription, ExecutorKind, Failure, FailureStage, GripperCommand, RobotState, SceneBox,
+    SegmentPlan,
 };
 use pvla_motion::RobotModel;
 use pvla_pick_place::{PickPlaceTargets, Segment};
@@ -538,16 +538,8 @@ impl Executor for MotionPlanner {
             version: env!("CARGO_PKG_VERSION").into(),
             kind: ExecutorKind::Planner,
             slots: vec![
-                ConsumedSlot {
-                    slot: "pick".into(),
-                    kind: GeometryKind::Point,
-                    grasp: true,
-                },
-                ConsumedSlot {
-                    slot: "place".into(),
-                    kind: GeometryKind::Point,
-                    grasp: false,
-                },
+                ConsumedSlot::point("pick", true),
+                ConsumedSlot::point("place", false),
             ],
             commands: vec![CommandKind::JointTrajectory, CommandKind::Gripper],
             observe_every_step: false,
@@ -568,14 +560,7 @@ impl Executor for MotionPlanner {
                 planned: Vec::new(),
             });
             if let Some(failure) = self.check_planner()? {
-                return Ok(ExecuteStep {
-                    commands: Vec::new(),
-                    done: true,
-                    failure: Some(failure),
-                    timings: ExecutionTimings::default(),
-                    plans: Vec::new(),
-                    observe_next: false,
-                });
+                return Ok(ExecuteStep::give_up(failure));
             }
         }
         let before = self.segment_plans().len();
@@ -583,28 +568,12 @@ impl Executor for MotionPlanner {
         // What the planner said in this call: its status and solve time,
         // for the run's table.
         let plans = self.segment_plans()[before..].to_vec();
-        let timings = ExecutionTimings {
-            planning_s: plans.iter().map(|p| p.solve_time_s).sum(),
-            execution_s: 0.0,
+        let timings = ExecutionTimings::planning(plans.iter().map(|p| p.solve_time_s).sum());
+        let step = match command {
+            Ok(command) if segment == Segment::Retreat => ExecuteStep::finish(vec![command]),
+            command => ExecuteStep::next(command),
         };
-        Ok(match command {
-            Ok(command) => ExecuteStep {
-                commands: vec![command],
-                done: segment == Segment::Retreat,
-                failure: None,
-                timings,
-                plans,
-                observe_next: false,
-            },
-            Err(failure) => ExecuteStep {
-                commands: Vec::new(),
-                done: true,
-                failure: Some(failure),
-                timings,
-                plans,
-                observe_next: false,
-            },
-        })
+        Ok(step.timed(timings).planned(plans))
     }
 }
 

@@ -29,7 +29,7 @@ use std::time::Duration;
 use pvla_execution::{BuiltinExecutor, ExecutionError, Executor, FromConfig};
 use pvla_interface::{
     Command, CommandKind, ConsumedSlot, EpisodeSpec, ExecuteRequest, ExecuteStep,
-    ExecutorDescription, ExecutorKind, GeometryKind,
+    ExecutorDescription, ExecutorKind,
 };
 use pvla_remote::{BlockingTransport, RemoteExecutor, TransportConfig};
 use pvla_transport::{Backend, LcmConfig, ZenohConfig};
@@ -312,11 +312,6 @@ impl NoraExecutor {
 
 impl Executor for NoraExecutor {
     fn describe(&self) -> ExecutorDescription {
-        let point = |slot: &str| ConsumedSlot {
-            slot: slot.into(),
-            kind: GeometryKind::Point,
-            grasp: false,
-        };
         let mut capabilities = vec![format!("sidecar:{}", self.config.key)];
         if let Some((path, key, _)) = &self.config.statistics {
             capabilities.push(format!("statistics:{}#{key}", path.display()));
@@ -327,7 +322,10 @@ impl Executor for NoraExecutor {
             kind: ExecutorKind::Policy,
             // Read and recorded, as the `openpi` executor's `none` guidance
             // does, so that runs compare episode by episode.
-            slots: vec![point("pick"), point("place")],
+            slots: vec![
+                ConsumedSlot::point("pick", false),
+                ConsumedSlot::point("place", false),
+            ],
             commands: vec![CommandKind::EndEffectorDeltas],
             observe_every_step: true,
             capabilities,

@@ -22,7 +22,7 @@ use std::time::{Duration, Instant};
 use pvla_execution::{BuiltinExecutor, ExecutionError, Executor, FromConfig};
 use pvla_interface::{
     CommandKind, ConsumedSlot, EpisodeSpec, ExecuteRequest, ExecuteStep, ExecutionTimings,
-    ExecutorDescription, ExecutorKind, GeometryKind,
+    ExecutorDescription, ExecutorKind,
 };
 
 use crate::client::{ClientOptions, PolicyClient};
@@ -108,11 +108,6 @@ fn failed(e: crate::OpenpiError) -> ExecutionError {
 impl Executor for OpenpiExecutor {
     fn describe(&self) -> ExecutorDescription {
         let handoff = self.handoff.is_some();
-        let point = |slot: &str, grasp: bool| ConsumedSlot {
-            slot: slot.into(),
-            kind: GeometryKind::Point,
-            grasp,
-        };
         let mut commands = vec![match self.config.action_space {
             ActionSpace::EeDeltas => CommandKind::EndEffectorDeltas,
             ActionSpace::JointVelocities => CommandKind::JointVelocities,
@@ -125,7 +120,10 @@ impl Executor for OpenpiExecutor {
             version: env!("CARGO_PKG_VERSION").into(),
             kind: ExecutorKind::Policy,
             // The handoff's planned approach goes to the grasp from perception.
-            slots: vec![point("pick", handoff), point("place", false)],
+            slots: vec![
+                ConsumedSlot::point("pick", handoff),
+                ConsumedSlot::point("place", false),
+            ],
             commands,
             observe_every_step: true,
             capabilities: vec![
@@ -159,28 +157,7 @@ impl Executor for OpenpiExecutor {
             });
         }
         let step = call_policy(config, client, request, &config.prompt)?;
-        let timings = ExecutionTimings {
-            planning_s: step.seconds,
-            execution_s: 0.0,
-        };
-        Ok(match step.command {
-            Ok(command) => ExecuteStep {
-                commands: vec![command],
-                done: false,
-                failure: None,
-                timings,
-                plans: Vec::new(),
-                observe_next: false,
-            },
-            Err(failure) => ExecuteStep {
-                commands: Vec::new(),
-                done: true,
-                failure: Some(failure),
-                timings,
-                plans: Vec::new(),
-                observe_next: false,
-            },
-        })
+        Ok(ExecuteStep::next(step.command).timed(ExecutionTimings::planning(step.seconds)))
     }
 }
 

@@ -408,36 +408,20 @@ impl Handoff {
             .planner
             .plan_pose(&plan_request)
             .map_err(planner_error)?;
-        let timings = ExecutionTimings {
-            planning_s: plan.solve_time_s,
-            execution_s: 0.0,
-        };
         let plans = vec![SegmentPlan {
             segment: segment.to_string(),
             status: plan.status.clone(),
             solve_time_s: plan.solve_time_s,
         }];
-        Ok(match plan.trajectory {
-            Some(t) if plan.success() => ExecuteStep {
-                commands: vec![Command::JointTrajectory(t)],
-                done: false,
-                failure: None,
-                timings,
-                plans,
-                observe_next: false,
-            },
-            _ => ExecuteStep {
-                commands: Vec::new(),
-                done: true,
-                failure: Some(Failure {
-                    stage: FailureStage::Planning,
-                    reason: format!("{NAME} handoff `{segment}`: {}", plan.status),
-                }),
-                timings,
-                plans,
-                observe_next: false,
-            },
-        })
+        let step = match plan.trajectory {
+            Some(t) if plan.success() => ExecuteStep::proceed(vec![Command::JointTrajectory(t)]),
+            _ => ExecuteStep::give_up(Failure {
+                stage: FailureStage::Planning,
+                reason: format!("{NAME} handoff `{segment}`: {}", plan.status),
+            }),
+        };
+        let timings = ExecutionTimings::planning(plan.solve_time_s);
+        Ok(step.timed(timings).planned(plans))
     }
 }
 
@@ -454,59 +438,24 @@ fn planner_error(e: PlannerError) -> ExecutionError {
 }
 
 fn give_up(stage: FailureStage, reason: String) -> ExecuteStep {
-    ExecuteStep {
-        commands: Vec::new(),
-        done: true,
-        failure: Some(Failure { stage, reason }),
-        timings: ExecutionTimings::default(),
-        plans: Vec::new(),
-        observe_next: false,
-    }
+    ExecuteStep::give_up(Failure { stage, reason })
 }
 
 /// The step of a policy call and the gripper openings (world convention:
 /// 1 open, 0 closed) of its executed rows.
 fn policy_step(step: PolicyStep) -> (ExecuteStep, Vec<f64>) {
-    let timings = ExecutionTimings {
-        planning_s: step.seconds,
-        execution_s: 0.0,
+    let openings = match &step.command {
+        Ok(Command::EndEffectorDeltas(d)) => d.actions.iter().map(|a| a[6]).collect(),
+        Ok(Command::JointVelocities(v)) => v.gripper.clone(),
+        Ok(Command::Gripper(g)) => vec![if g.action == GripperAction::Open {
+            1.0
+        } else {
+            0.0
+        }],
+        Ok(Command::JointTrajectory(_)) | Err(_) => Vec::new(),
     };
-    match step.command {
-        Ok(command) => {
-            let openings = match &command {
-                Command::EndEffectorDeltas(d) => d.actions.iter().map(|a| a[6]).collect(),
-                Command::JointVelocities(v) => v.gripper.clone(),
-                Command::Gripper(g) => vec![if g.action == GripperAction::Open {
-                    1.0
-                } else {
-                    0.0
-                }],
-                Command::JointTrajectory(_) => Vec::new(),
-            };
-            (
-                ExecuteStep {
-                    commands: vec![command],
-                    done: false,
-                    failure: None,
-                    timings,
-                    plans: Vec::new(),
-                    observe_next: false,
-                },
-                openings,
-            )
-        }
-        Err(failure) => (
-            ExecuteStep {
-                commands: Vec::new(),
-                done: true,
-                failure: Some(failure),
-                timings,
-                plans: Vec::new(),
-                observe_next: false,
-            },
-            Vec::new(),
-        ),
-    }
+    let timings = ExecutionTimings::planning(step.seconds);
+    (ExecuteStep::next(step.command).timed(timings), openings)
 }
 
 /// The tool's position and orientation (xyzw) as the world reports them.
