@@ -11,7 +11,7 @@
 mod served;
 use pvla_test_support as support;
 
-use std::process::{Command, Stdio};
+use std::process::Command;
 
 use pvla_test_support::Announced;
 
@@ -21,20 +21,11 @@ use served::{
 };
 
 fn python_ready() -> bool {
-    let ok = Command::new("python3")
-        .args(["-c", "import zenoh, msgpack, numpy"])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .status()
-        .is_ok_and(|s| s.success());
-    if !ok {
-        let why = "python3 cannot import zenoh, msgpack, numpy (python3 -m pip install eclipse-zenoh==1.10.2 msgpack==1.2.4 numpy, as .ci/run does)";
-        if std::env::var("CI").is_ok_and(|v| v == "true") {
-            panic!("the NORA sidecar restart test is mandatory under CI=true: {why}");
-        }
-        eprintln!("\n!!!!!!!! SKIPPED the NORA sidecar restart test: {why} !!!!!!!!\n");
-    }
-    ok
+    support::require(
+        "python3 with zenoh, msgpack, numpy for the NORA sidecar (python3 -m pip install \
+         eclipse-zenoh==1.10.2 msgpack==1.2.4 numpy, as .ci/run does)",
+        support::python_has("zenoh, msgpack, numpy"),
+    )
 }
 
 fn sidecar(endpoint: &str) -> Announced {

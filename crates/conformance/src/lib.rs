@@ -264,6 +264,29 @@ pub struct ConformanceOptions {
 }
 
 impl ConformanceOptions {
+    /// The suite for `plugin` with `config`, as `pvla plugin check` runs it
+    /// by default: no pinned hash, the same config for a world the library
+    /// also exports, no failure config, task `conformance` episode 0.
+    pub fn new(plugin: impl Into<PathBuf>, config: serde_json::Value) -> ConformanceOptions {
+        ConformanceOptions {
+            plugin: plugin.into(),
+            sha256: None,
+            config,
+            world_config: None,
+            failure_config: None,
+            episode: EpisodeSpec {
+                task: "conformance".into(),
+                episode: 0,
+                seed: None,
+            },
+        }
+    }
+
+    /// Every case in this process, one after another.
+    pub fn run(&self) -> ConformanceReport {
+        run_suite(self, |case| run_case(case, self))
+    }
+
     fn config_for(&self, kind: PluginKind) -> &serde_json::Value {
         match (kind, &self.world_config) {
             (PluginKind::World, Some(config)) => config,

@@ -24,16 +24,8 @@ fn workspace_config() -> serde_json::Value {
 
 fn options(plugin: &Path) -> ConformanceOptions {
     ConformanceOptions {
-        plugin: plugin.to_path_buf(),
-        sha256: None,
-        config: workspace_config(),
         world_config: Some(json!({})),
-        failure_config: None,
-        episode: EpisodeSpec {
-            task: "conformance".into(),
-            episode: 0,
-            seed: None,
-        },
+        ..ConformanceOptions::new(plugin, workspace_config())
     }
 }
 
@@ -134,7 +126,7 @@ fn rust_plugin_reaches_inside_its_sphere_only() {
 fn c_plugin_passes_conformance() {
     let plugin = c_reachability();
     let opts = options(&plugin);
-    let report = pvla_conformance::run_suite(&opts, |case| pvla_conformance::run_case(case, &opts));
+    let report = opts.run();
     assert!(report.passed(), "\n{}", report.table());
     assert_eq!(report.results.len(), Case::EXECUTOR.len());
 }
@@ -143,7 +135,7 @@ fn c_plugin_passes_conformance() {
 fn rust_plugin_passes_conformance_as_executor_and_world() {
     let plugin = rust_reachability();
     let opts = options(&plugin);
-    let report = pvla_conformance::run_suite(&opts, |case| pvla_conformance::run_case(case, &opts));
+    let report = opts.run();
     assert!(report.passed(), "\n{}", report.table());
     assert_eq!(
         report.results.len(),
@@ -364,7 +356,7 @@ fn nan_targets_are_refused_by_the_host_and_flagged_by_conformance() {
 
     let mut opts = options(&plugin);
     opts.config = json!({});
-    let report = pvla_conformance::run_suite(&opts, |case| pvla_conformance::run_case(case, &opts));
+    let report = opts.run();
     let failed: Vec<Case> = report
         .results
         .iter()
@@ -401,7 +393,7 @@ fn an_invalid_stage_on_the_failure_path_fails_conformance() {
     let plugin = support::compile_c_plugin("crates/test-support/plugins/bad_failure_stage.c");
     let mut opts = options(&plugin);
     opts.config = json!({});
-    let report = pvla_conformance::run_suite(&opts, |case| pvla_conformance::run_case(case, &opts));
+    let report = opts.run();
     let verdict = |case: Case| {
         let r = report.results.iter().find(|r| r.case == case).unwrap();
         (r.verdict, r.detail.clone())

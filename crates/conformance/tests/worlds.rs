@@ -34,12 +34,8 @@ fn episode() -> EpisodeSpec {
 
 fn options(plugin: &Path, config: serde_json::Value) -> ConformanceOptions {
     ConformanceOptions {
-        plugin: plugin.to_path_buf(),
-        sha256: None,
-        config,
-        world_config: None,
-        failure_config: None,
         episode: episode(),
+        ..ConformanceOptions::new(plugin, config)
     }
 }
 
@@ -120,7 +116,7 @@ fn point_mass_world_passes_world_conformance_alone() {
     let plugin = point_mass();
     let mut opts = options(&plugin, json!({"center": [0.3, 0.0, 0.1], "radius": 0.5}));
     opts.world_config = Some(json!({}));
-    let report = pvla_conformance::run_suite(&opts, |case| pvla_conformance::run_case(case, &opts));
+    let report = opts.run();
     assert!(report.passed(), "\n{}", report.table());
     for case in Case::WORLD {
         assert!(
@@ -136,14 +132,14 @@ fn point_mass_world_passes_world_conformance_alone() {
 fn cartesian_pick_place_passes_conformance() {
     let plugin = cartesian();
     let opts = options(&plugin, json!({}));
-    let report = pvla_conformance::run_suite(&opts, |case| pvla_conformance::run_case(case, &opts));
+    let report = opts.run();
     assert!(report.passed(), "\n{}", report.table());
     assert_eq!(report.results.len(), Case::EXECUTOR.len());
     let opts = options(
         &plugin,
         json!({"max_step_m": 0.03, "approach_height_m": 0.05}),
     );
-    let report = pvla_conformance::run_suite(&opts, |case| pvla_conformance::run_case(case, &opts));
+    let report = opts.run();
     assert!(report.passed(), "\n{}", report.table());
 }
 

@@ -211,3 +211,31 @@ pub fn zenoh_loopback(listen: Vec<String>, connect: Vec<String>) -> TransportCon
         ..TransportConfig::default()
     }
 }
+
+/// Whether a test's external software is here (`available`). When it is
+/// not, the test fails under `CI=true` (where `.ci/run` installs it all) and
+/// is otherwise skipped, loudly: `what` names the missing software and how
+/// to install it. The line goes straight to the process's stderr, since
+/// `cargo test` shows a passing test's captured output to nobody.
+pub fn require(what: &str, available: bool) -> bool {
+    if available {
+        return true;
+    }
+    if std::env::var("CI").is_ok_and(|v| v == "true") {
+        panic!("{what} is required under CI=true but missing (see .ci/run)");
+    }
+    use std::io::Write;
+    let _ = writeln!(
+        std::io::stderr(),
+        "\n*** SKIPPED: {what} is missing (this test is mandatory under CI=true) ***\n"
+    );
+    false
+}
+
+/// Whether `python3 -c "import <modules>"` succeeds.
+pub fn python_has(modules: &str) -> bool {
+    Command::new("python3")
+        .args(["-c", &format!("import {modules}")])
+        .output()
+        .is_ok_and(|o| o.status.success())
+}

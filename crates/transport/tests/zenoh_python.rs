@@ -17,7 +17,7 @@ mod summary;
 mod zenoh_summary;
 
 use pvla_test_support::free_port;
-use std::io::{BufRead, BufReader, Lines, Write};
+use std::io::{BufRead, BufReader, Lines};
 use std::process::{Child, ChildStdout, Command, Stdio};
 use std::time::Duration;
 
@@ -39,27 +39,13 @@ fn script() -> std::path::PathBuf {
 
 const INSTALL: &str = "python3 -m pip install eclipse-zenoh==1.10.2 msgpack==1.2.4";
 
-/// Whether python3 can import `zenoh` and `msgpack`. When it cannot, the
-/// test fails under `CI=true` and is otherwise skipped with a line on
-/// stderr that says so (`cargo test` shows it; `--nocapture` is not needed).
+/// Whether python3 can import `zenoh` and `msgpack` (the test is skipped
+/// without, and fails under `CI=true`).
 fn python_ready(test: &str) -> bool {
-    if common::python_has("zenoh, msgpack") {
-        return true;
-    }
-    if std::env::var("CI").is_ok_and(|v| v == "true") {
-        panic!(
-            "python zenoh peer not installed (python3 cannot import zenoh, msgpack), \
-             and {test} is mandatory under CI=true: {INSTALL} (see .ci/run)"
-        );
-    }
-    // Straight to the process's stderr: `eprintln!` in a test is captured
-    // and shown only when the test fails, and a skip passes.
-    let _ = writeln!(
-        std::io::stderr(),
-        "\nSKIPPED: python zenoh peer not installed ({test}: python3 cannot import zenoh, \
-         msgpack; {INSTALL}; mandatory under CI=true)\n"
-    );
-    false
+    common::require(
+        &format!("the python zenoh peer for {test} (python3 with zenoh, msgpack: {INSTALL})"),
+        common::python_has("zenoh, msgpack"),
+    )
 }
 
 struct Peer {

@@ -365,23 +365,5 @@ pub fn samples() -> Vec<Message> {
     ]
 }
 
-/// Whether the external tools a test needs are here. Under CI (`CI=true`)
-/// a missing tool fails the test; elsewhere the test is skipped, loudly.
-pub fn require(what: &str, available: bool) -> bool {
-    if available {
-        return true;
-    }
-    if std::env::var("CI").is_ok_and(|v| v == "true") {
-        panic!("{what} is required under CI=true but missing (see .ci/run)");
-    }
-    eprintln!("\n*** SKIPPED: {what} is missing (this test is mandatory under CI=true) ***\n");
-    false
-}
-
-/// Whether `python3 -c "import <modules>"` succeeds.
-pub fn python_has(modules: &str) -> bool {
-    std::process::Command::new("python3")
-        .args(["-c", &format!("import {modules}")])
-        .output()
-        .is_ok_and(|o| o.status.success())
-}
+#[allow(unused_imports)] // the tests that need external software use these
+pub use pvla_test_support::{python_has, require};

@@ -8,7 +8,6 @@ use pvla_test_support as support;
 use pvla_cartesian_planner::CartesianPlanner;
 use pvla_conformance::{Case, ConformanceOptions, PluginKind};
 use pvla_execution::{Executor, FromConfig};
-use pvla_interface::EpisodeSpec;
 use pvla_plugin_host::PluginExecutor;
 use serde_json::json;
 
@@ -21,20 +20,8 @@ fn the_cartesian_planner_plugin_passes_executor_conformance() {
     );
     // The conformance robot's tool points z down and x forward.
     let config = json!({"approach_axis": [0, 0, 1], "closing_axis": [0, 1, 0]});
-    let options = ConformanceOptions {
-        plugin: plugin.clone(),
-        sha256: None,
-        config: config.clone(),
-        world_config: None,
-        failure_config: None,
-        episode: EpisodeSpec {
-            task: "conformance".into(),
-            episode: 0,
-            seed: None,
-        },
-    };
-    let report =
-        pvla_conformance::run_suite(&options, |case| pvla_conformance::run_case(case, &options));
+    let options = ConformanceOptions::new(plugin.clone(), config.clone());
+    let report = options.run();
     assert!(report.passed(), "\n{}", report.table());
     assert_eq!(report.results.len(), Case::of(PluginKind::Executor).len());
     let loaded = PluginExecutor::open(&plugin, None, &config).unwrap();

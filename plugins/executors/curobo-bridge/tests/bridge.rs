@@ -35,19 +35,13 @@ const TIMEOUT: Duration = Duration::from_secs(30);
 
 /// Whether the sidecar can run; under CI=true its absence fails the test.
 fn ready(test: &str) -> bool {
-    if python_ready() {
-        return true;
-    }
-    if std::env::var("CI").is_ok_and(|v| v == "true") {
-        panic!(
-            "the cuRobo sidecar's Python packages are missing (python3 cannot import zenoh, msgpack, numpy, yaml), and {test} is mandatory under CI=true: {PIP_INSTALL} (see .ci/run)"
-        );
-    }
-    let _ = writeln!(
-        std::io::stderr(),
-        "\nSKIPPED: {test}: python3 cannot import zenoh, msgpack, numpy, yaml ({PIP_INSTALL}; mandatory under CI=true)\n"
-    );
-    false
+    pvla_test_support::require(
+        &format!(
+            "the cuRobo sidecar's Python packages for {test} (python3 with zenoh, msgpack, \
+             numpy, yaml: {PIP_INSTALL})"
+        ),
+        python_ready(),
+    )
 }
 
 /// The exported robot files in a fresh directory; the cuRobo config's path.

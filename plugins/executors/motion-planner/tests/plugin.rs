@@ -7,7 +7,6 @@ use pvla_test_support as support;
 
 use pvla_conformance::{Case, ConformanceOptions, PluginKind};
 use pvla_execution::{Executor, FromConfig};
-use pvla_interface::EpisodeSpec;
 use pvla_motion_planner::MotionPlanner;
 use pvla_plugin_host::PluginExecutor;
 use serde_json::json;
@@ -19,20 +18,8 @@ fn the_planner_plugin_passes_executor_conformance() {
         pvla_conformance::exported_kinds(&plugin).unwrap(),
         [PluginKind::Executor]
     );
-    let options = ConformanceOptions {
-        plugin: plugin.clone(),
-        sha256: None,
-        config: json!({}),
-        world_config: None,
-        failure_config: None,
-        episode: EpisodeSpec {
-            task: "conformance".into(),
-            episode: 0,
-            seed: None,
-        },
-    };
-    let report =
-        pvla_conformance::run_suite(&options, |case| pvla_conformance::run_case(case, &options));
+    let options = ConformanceOptions::new(plugin.clone(), json!({}));
+    let report = options.run();
     assert!(report.passed(), "\n{}", report.table());
     assert_eq!(report.results.len(), Case::of(PluginKind::Executor).len());
     let loaded = PluginExecutor::open(&plugin, None, &json!({})).unwrap();

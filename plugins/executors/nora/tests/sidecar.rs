@@ -8,7 +8,7 @@
 
 use pvla_test_support::{Announced, free_endpoint};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::Command;
 
 use pvla_execution::{DriveLimits, ExecutionError, Executor, FromConfig, World, drive};
 use pvla_interface::{CollisionWorld, EpisodeSpec, ExecuteRequest, SlotTarget};
@@ -19,23 +19,10 @@ use serde_json::json;
 const PIP_INSTALL: &str = "python3 -m pip install eclipse-zenoh==1.10.2 msgpack==1.2.4 numpy";
 
 fn python(test: &str) -> bool {
-    let ok = Command::new("python3")
-        .args(["-c", "import zenoh, msgpack, numpy"])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .status()
-        .is_ok_and(|s| s.success());
-    if !ok {
-        if std::env::var("CI").is_ok_and(|v| v == "true") {
-            panic!(
-                "{test} is mandatory under CI=true, and python3 cannot import zenoh, msgpack, numpy: {PIP_INSTALL} (see .ci/run)"
-            );
-        }
-        eprintln!(
-            "\n!!!!!!!! SKIPPED {test}: python3 cannot import zenoh, msgpack, numpy ({PIP_INSTALL}) !!!!!!!!\n"
-        );
-    }
-    ok
+    pvla_test_support::require(
+        &format!("python3 with zenoh, msgpack, numpy for {test} ({PIP_INSTALL})"),
+        pvla_test_support::python_has("zenoh, msgpack, numpy"),
+    )
 }
 
 pub fn fixture() -> PathBuf {

@@ -49,15 +49,10 @@ fn the_sim_plugin_passes_world_conformance() {
         [PluginKind::World]
     );
     let options = ConformanceOptions {
-        plugin,
-        sha256: None,
-        config: config(),
-        world_config: None,
-        failure_config: None,
         episode: episode(),
+        ..ConformanceOptions::new(plugin, config())
     };
-    let report =
-        pvla_conformance::run_suite(&options, |case| pvla_conformance::run_case(case, &options));
+    let report = options.run();
     assert!(report.passed(), "\n{}", report.table());
     assert_eq!(report.results.len(), Case::of(PluginKind::World).len());
 }
