@@ -217,34 +217,22 @@ fn a_killed_server_is_unreachable_and_a_restarted_one_serves_the_next_request() 
 
 #[test]
 fn a_bad_key_or_config_is_refused_by_name() {
-    let output = Command::new(env!("CARGO_BIN_EXE_pvla"))
-        .args([
-            "serve-executor",
-            "--executor",
-            "nonexistent-builtin",
-            "--key",
-            "pvla/executor/a/b",
-        ])
-        .output()
-        .unwrap();
-    assert_eq!(output.status.code(), Some(1));
-    let stderr = String::from_utf8_lossy(&output.stderr);
-    assert!(stderr.contains("pvla/executor/a/b"), "{stderr}");
-
-    let output = Command::new(env!("CARGO_BIN_EXE_pvla"))
-        .args([
-            "serve-executor",
-            "--executor",
-            "nonexistent-builtin",
-            "--key",
-            "pvla/executor/x",
-        ])
-        .output()
-        .unwrap();
-    assert_eq!(output.status.code(), Some(1));
-    let stderr = String::from_utf8_lossy(&output.stderr);
-    assert!(
-        stderr.contains("unknown executor `nonexistent-builtin`"),
-        "{stderr}"
-    );
+    for (key, expected) in [
+        ("pvla/executor/a/b", "pvla/executor/a/b"),
+        ("pvla/executor/x", "unknown executor `nonexistent-builtin`"),
+    ] {
+        let output = Command::new(env!("CARGO_BIN_EXE_pvla"))
+            .args([
+                "serve-executor",
+                "--executor",
+                "nonexistent-builtin",
+                "--key",
+                key,
+            ])
+            .output()
+            .unwrap();
+        assert_eq!(output.status.code(), Some(1), "{key}");
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert!(stderr.contains(expected), "{key}: {stderr}");
+    }
 }

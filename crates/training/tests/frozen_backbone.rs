@@ -319,27 +319,7 @@ initial_log_sigma = -3.0
 }
 
 /// The paper's head stages and GRPO on a frozen backbone.
-const FROZEN_STAGES: &str = r#"
-[[stage]]
-name = "geometry-warmup"
-experts = ["pointing", "ofg"]
-train = ["adapter", "queries", "head"]
-steps = 3
-
-[[stage]]
-name = "ofg-source"
-experts = ["ofg"]
-train = ["adapter", "queries.ofg", "head.ofg"]
-steps = 2
-
-[[stage]]
-name = "pointing-grpo"
-kind = "grpo"
-experts = ["pointing"]
-train = ["head.pointing"]
-steps = 2
-grpo = { samples = 4 }
-"#;
+const FROZEN_STAGES: &str = include_str!("fixtures/frozen_backbone_stages.toml");
 
 #[test]
 fn pvla_train_runs_the_stage_schedule_on_a_frozen_backbone_and_resumes() {

@@ -41,33 +41,7 @@ vtg_heads = 2
 initial_log_sigma = -3.0
 "#;
 
-const STAGES: &str = r#"
-[[stage]]
-name = "pretrain"
-kind = "text"
-steps = 2
-train = ["backbone"]
-
-[[stage]]
-name = "warmup"
-experts = ["pointing", "ofg", "vtg", "attention"]
-train = ["adapter", "queries", "head"]
-steps = 2
-
-[[stage]]
-name = "lora"
-experts = ["pointing", "ofg"]
-train = ["lora"]
-steps = 2
-
-[[stage]]
-name = "grpo"
-kind = "grpo"
-experts = ["pointing"]
-train = ["head.pointing"]
-steps = 2
-grpo = { samples = 4 }
-"#;
+const STAGES: &str = include_str!("fixtures/all_experts_stages.toml");
 
 fn write_config(dir: &std::path::Path, out: &str, resume: bool) -> std::path::PathBuf {
     config_with_stages(dir, out, resume, STAGES)

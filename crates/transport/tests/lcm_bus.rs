@@ -194,20 +194,7 @@ fn the_blocking_facade_opens_lcm_from_config() {
     })
     .unwrap();
     assert_eq!(transport.backend(), "lcm");
-    let _service = transport
-        .serve("pvla/test/blocking", executor_handler())
-        .unwrap();
-    match transport
-        .request(
-            "pvla/test/blocking",
-            &common::execute_request().into(),
-            WAIT,
-        )
-        .unwrap()
-    {
-        Message::ExecuteResult(r) => assert!(r.step.done),
-        other => panic!("{other:?}"),
-    }
+    common::assert_serves_execute(&transport, "pvla/test/blocking", executor_handler());
     let err = BlockingTransport::open(&TransportConfig {
         kind: Backend::Lcm,
         lcm: LcmConfig {

@@ -334,20 +334,7 @@ fn the_blocking_facade_publishes_subscribes_and_requests() {
         subscription.recv_timeout(WAIT).unwrap().message,
         common::heartbeat().into()
     );
-    let _service = transport
-        .serve("pvla/test/blocking/execute", executor_handler())
-        .unwrap();
-    match transport
-        .request(
-            "pvla/test/blocking/execute",
-            &common::execute_request().into(),
-            WAIT,
-        )
-        .unwrap()
-    {
-        Message::ExecuteResult(r) => assert!(r.step.done),
-        other => panic!("{other:?}"),
-    }
+    common::assert_serves_execute(&transport, "pvla/test/blocking/execute", executor_handler());
     let err = subscription
         .recv_timeout(Duration::from_millis(50))
         .unwrap_err();

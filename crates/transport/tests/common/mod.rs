@@ -365,5 +365,23 @@ pub fn samples() -> Vec<Message> {
     ]
 }
 
+/// Serves `handler` on `key` of `transport` and asserts that an execute
+/// request sent there comes back as a result that is `done`.
+pub fn assert_serves_execute(
+    transport: &pvla_transport::BlockingTransport,
+    key: &str,
+    handler: pvla_transport::RequestHandler,
+) {
+    let _service = transport.serve(key, handler).unwrap();
+    let wait = std::time::Duration::from_secs(10);
+    match transport
+        .request(key, &execute_request().into(), wait)
+        .unwrap()
+    {
+        Message::ExecuteResult(r) => assert!(r.step.done),
+        other => panic!("{other:?}"),
+    }
+}
+
 #[allow(unused_imports)] // the tests that need external software use these
 pub use pvla_test_support::{python_has, require};
