@@ -26,16 +26,15 @@ struct Still {
 }
 
 fn camera() -> CameraModel {
-    CameraModel {
-        width: W,
-        height: H,
-        fx: 623.588,
-        fy: 623.588,
-        cx: 319.501,
-        cy: 239.545,
-        robot_from_camera_translation: [0.0, -0.16, 0.36],
-        robot_from_camera_rotation_xyzw: [-0.09263245, 0.35892478, 0.23209205, 0.8992917],
-    }
+    CameraModel::pinhole(
+        (W, H),
+        [623.588, 623.588],
+        [319.501, 239.545],
+        (
+            [0.0, -0.16, 0.36],
+            [-0.09263245, 0.35892478, 0.23209205, 0.8992917],
+        ),
+    )
 }
 
 impl Still {

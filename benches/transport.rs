@@ -58,16 +58,12 @@ fn observation() -> Message {
                 height: h,
                 data: (0..n).map(|i| 0.5 + (i % 97) as f32 * 0.01).collect(),
             }),
-            camera: CameraModel {
-                width: w,
-                height: h,
-                fx: 623.588,
-                fy: 623.588,
-                cx: 319.501,
-                cy: 239.545,
-                robot_from_camera_translation: [0.0, -0.16, 0.36],
-                robot_from_camera_rotation_xyzw: [-0.0926, 0.3589, 0.2321, 0.8993],
-            },
+            camera: CameraModel::pinhole(
+                (w, h),
+                [623.588, 623.588],
+                [319.501, 239.545],
+                ([0.0, -0.16, 0.36], [-0.0926, 0.3589, 0.2321, 0.8993]),
+            ),
             robot: RobotState {
                 joint_names: (0..6).map(|i| format!("joint{i}")).collect(),
                 positions: vec![0.1; 6],

@@ -817,16 +817,12 @@ pub fn conformance_observation(robot: &RobotState) -> Observation {
             height,
             data: vec![0.6; (width * height) as usize],
         }),
-        camera: CameraModel {
-            width,
-            height,
-            fx: 6.0,
-            fy: 6.0,
-            cx: 3.5,
-            cy: 2.5,
-            robot_from_camera_translation: [0.3, 0.0, 0.6],
-            robot_from_camera_rotation_xyzw: [1.0, 0.0, 0.0, 0.0],
-        },
+        camera: CameraModel::pinhole(
+            (width, height),
+            [6.0, 6.0],
+            [3.5, 2.5],
+            ([0.3, 0.0, 0.6], [1.0, 0.0, 0.0, 0.0]),
+        ),
         robot: robot.clone(),
         instruction: "put the spoon on the towel".into(),
         fields: BTreeMap::from([
@@ -871,18 +867,13 @@ pub fn valid_request(slots: &[ConsumedSlot]) -> Result<ExecuteRequest, String> {
             let t = (i as f64 + 0.5) / n;
             let image_point = [0.25 + 0.5 * t, 0.6];
             let position = [0.30, -0.10 + 0.20 * t, 0.05];
+            let head = format!("conformance_{}", slot.kind);
             let mut target = SlotTarget {
-                slot: slot.slot.clone(),
-                head: format!("conformance_{}", slot.kind),
-                kind: GeometryKind::Point,
-                position,
                 orientation_xyzw: Some([0.0, 0.0, 0.0, 1.0]),
-                image_point,
-                heatmap: None,
-                trajectory: None,
                 grasp: slot
                     .grasp
                     .then(|| conformance_grasp([position[0], position[1], 0.02])),
+                ..SlotTarget::point(&slot.slot, &head, position, image_point)
             };
             match slot.kind {
                 GeometryKind::Trajectory => {

@@ -40,7 +40,7 @@ pub use pvla_dataset::SceneMix;
 
 use pvla_execution::{DriveLimits, World, drive};
 use pvla_geometry::PosedCamera;
-use pvla_interface::{CollisionSource, CollisionWorld, EpisodeSpec, GeometryKind, SlotTarget};
+use pvla_interface::{CollisionSource, CollisionWorld, EpisodeSpec, SlotTarget};
 use pvla_motion_planner::{MotionPlanner, PlannerConfig};
 use pvla_widowx_sim::SimError;
 use pvla_widowx_sim::camera::simpler_camera;
@@ -359,15 +359,8 @@ fn scripted_episode(
         return Ok(false);
     };
     let target = |slot: &str, position: glam::DVec3, grasp| SlotTarget {
-        slot: slot.into(),
-        head: "ground_truth".into(),
-        kind: GeometryKind::Point,
-        position: position.to_array(),
-        orientation_xyzw: None,
-        image_point: [0.0, 0.0],
-        heatmap: None,
-        trajectory: None,
         grasp,
+        ..SlotTarget::point(slot, "ground_truth", position.to_array(), [0.0, 0.0])
     };
     let collision = CollisionWorld {
         source: CollisionSource::Simulator,

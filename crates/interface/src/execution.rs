@@ -57,6 +57,25 @@ pub struct SlotTarget {
     pub grasp: Option<GraspPose>,
 }
 
+impl SlotTarget {
+    /// A point target of `slot` from head `head`: the robot-frame `position`
+    /// lifted from `image_point`, no orientation, heatmap, trajectory or
+    /// grasp (set them with struct update syntax where there are some).
+    pub fn point(slot: &str, head: &str, position: [f64; 3], image_point: [f64; 2]) -> SlotTarget {
+        SlotTarget {
+            slot: slot.into(),
+            head: head.into(),
+            kind: GeometryKind::Point,
+            position,
+            orientation_xyzw: None,
+            image_point,
+            heatmap: None,
+            trajectory: None,
+            grasp: None,
+        }
+    }
+}
+
 /// Where a [`GraspPose`] came from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -536,6 +555,29 @@ pub struct CameraModel {
     pub robot_from_camera_translation: [f64; 3],
     /// Rotation of T_r<-c (OpenCV camera axes to robot axes), unit quaternion xyzw.
     pub robot_from_camera_rotation_xyzw: [f64; 4],
+}
+
+impl CameraModel {
+    /// A `width` x `height` pinhole camera with focal lengths `focal_px`
+    /// (fx, fy) and principal point `principal_px` (cx, cy), in pixels, at
+    /// `robot_from_camera` (translation, rotation xyzw) in the robot frame.
+    pub fn pinhole(
+        (width, height): (u32, u32),
+        [fx, fy]: [f64; 2],
+        [cx, cy]: [f64; 2],
+        (translation, rotation_xyzw): ([f64; 3], [f64; 4]),
+    ) -> CameraModel {
+        CameraModel {
+            width,
+            height,
+            fx,
+            fy,
+            cx,
+            cy,
+            robot_from_camera_translation: translation,
+            robot_from_camera_rotation_xyzw: rotation_xyzw,
+        }
+    }
 }
 
 /// What the robot sees at the start of an episode.

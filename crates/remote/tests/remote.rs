@@ -56,16 +56,12 @@ impl PointMass {
     }
 
     fn camera() -> CameraModel {
-        CameraModel {
-            width: 32,
-            height: 24,
-            fx: 30.0,
-            fy: 30.0,
-            cx: 16.0,
-            cy: 12.0,
-            robot_from_camera_translation: [0.0, 0.0, 1.0],
-            robot_from_camera_rotation_xyzw: [1.0, 0.0, 0.0, 0.0],
-        }
+        CameraModel::pinhole(
+            (32, 24),
+            [30.0, 30.0],
+            [16.0, 12.0],
+            ([0.0, 0.0, 1.0], [1.0, 0.0, 0.0, 0.0]),
+        )
     }
 
     fn observation(&self) -> Observation {
@@ -392,17 +388,8 @@ fn a_remote_executor_over_zenoh_runs_a_multi_step_episode() {
     let mut world = PointMass::new();
     executor.reset(&episode()).unwrap();
     let first = world.reset(&episode()).unwrap();
-    let target = pvla_interface::SlotTarget {
-        slot: "place".into(),
-        head: "pointing".into(),
-        kind: pvla_interface::GeometryKind::Point,
-        position: [0.12, -0.04, 0.0],
-        orientation_xyzw: None,
-        image_point: [0.5, 0.5],
-        heatmap: None,
-        trajectory: None,
-        grasp: None,
-    };
+    let target =
+        pvla_interface::SlotTarget::point("place", "pointing", [0.12, -0.04, 0.0], [0.5, 0.5]);
     let mut request = ExecuteRequest {
         step: 0,
         targets: vec![target],

@@ -74,16 +74,15 @@ pub fn trajectory_target() -> SpatialTarget {
 }
 
 pub fn camera(width: u32, height: u32) -> CameraModel {
-    CameraModel {
-        width,
-        height,
-        fx: 623.588,
-        fy: 623.588,
-        cx: 319.501,
-        cy: 239.545,
-        robot_from_camera_translation: [0.0, -0.16, 0.36],
-        robot_from_camera_rotation_xyzw: [-0.09263245, 0.35892478, 0.23209205, 0.8992917],
-    }
+    CameraModel::pinhole(
+        (width, height),
+        [623.588, 623.588],
+        [319.501, 239.545],
+        (
+            [0.0, -0.16, 0.36],
+            [-0.09263245, 0.35892478, 0.23209205, 0.8992917],
+        ),
+    )
 }
 
 pub fn robot() -> RobotState {

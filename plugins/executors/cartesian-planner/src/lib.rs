@@ -868,15 +868,8 @@ mod tests {
             object_centre: None,
         };
         let target = |slot: &str, position: [f64; 3], grasp| SlotTarget {
-            slot: slot.into(),
-            head: "test".into(),
-            kind: pvla_interface::GeometryKind::Point,
-            position,
-            orientation_xyzw: None,
-            image_point: [0.5, 0.5],
-            heatmap: None,
-            trajectory: None,
             grasp,
+            ..SlotTarget::point(slot, "test", position, [0.5, 0.5])
         };
         ExecuteRequest {
             step,
@@ -943,16 +936,12 @@ mod tests {
 
     /// A camera 1 m over (0.3, 0) looking straight down, 120x120 pixels.
     fn overhead() -> pvla_interface::CameraModel {
-        pvla_interface::CameraModel {
-            width: 120,
-            height: 120,
-            fx: 120.0,
-            fy: 120.0,
-            cx: 59.5,
-            cy: 59.5,
-            robot_from_camera_translation: [0.3, 0.0, 1.0],
-            robot_from_camera_rotation_xyzw: [1.0, 0.0, 0.0, 0.0],
-        }
+        pvla_interface::CameraModel::pinhole(
+            (120, 120),
+            [120.0, 120.0],
+            [59.5, 59.5],
+            ([0.3, 0.0, 1.0], [1.0, 0.0, 0.0, 0.0]),
+        )
     }
 
     /// What [`overhead`] sees of a flat disc (centre, radius, top) over a

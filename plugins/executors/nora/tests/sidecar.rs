@@ -51,17 +51,7 @@ fn spec(episode: u32) -> EpisodeSpec {
 fn targets(position: [f64; 3]) -> Vec<SlotTarget> {
     ["pick", "place"]
         .iter()
-        .map(|slot| SlotTarget {
-            slot: (*slot).into(),
-            head: (*slot).into(),
-            kind: pvla_interface::GeometryKind::Point,
-            position,
-            orientation_xyzw: None,
-            image_point: [0.5, 0.5],
-            heatmap: None,
-            trajectory: None,
-            grasp: None,
-        })
+        .map(|slot| SlotTarget::point(slot, slot, position, [0.5, 0.5]))
         .collect()
 }
 

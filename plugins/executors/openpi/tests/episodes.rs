@@ -42,17 +42,7 @@ fn executor(uri: &str, extra: serde_json::Value) -> OpenpiExecutor {
 fn targets(observation: &Observation) -> Vec<SlotTarget> {
     ["pick", "place"]
         .iter()
-        .map(|slot| SlotTarget {
-            slot: (*slot).into(),
-            head: (*slot).into(),
-            kind: pvla_interface::GeometryKind::Point,
-            position: ee(observation),
-            orientation_xyzw: None,
-            image_point: [0.5, 0.5],
-            heatmap: None,
-            trajectory: None,
-            grasp: None,
-        })
+        .map(|slot| SlotTarget::point(slot, slot, ee(observation), [0.5, 0.5]))
         .collect()
 }
 
@@ -225,15 +215,8 @@ fn handoff_plans_around_the_policy_s_contact() {
         let first = world.reset(&spec(n)).unwrap();
         let grasp = world.grasp_hint(truth.targets.pick.to_array()).unwrap();
         let target = |slot: &str, p: glam::DVec3, image_point, grasp| SlotTarget {
-            slot: slot.into(),
-            head: slot.into(),
-            kind: pvla_interface::GeometryKind::Point,
-            position: p.to_array(),
-            orientation_xyzw: None,
-            image_point,
-            heatmap: None,
-            trajectory: None,
             grasp,
+            ..SlotTarget::point(slot, slot, p.to_array(), image_point)
         };
         let targets = vec![
             target("pick", truth.targets.pick, truth.pick_point, Some(grasp)),
