@@ -214,8 +214,73 @@ fn column_name(task: &str) -> &str {
     }
 }
 
+/// The run table's layout: a label column, then one column per task and
+/// the all-task column.
+struct Table {
+    label_width: usize,
+    widths: Vec<usize>,
+}
+
+impl Table {
+    fn row(
+        &self,
+        f: &mut fmt::Formatter<'_>,
+        label: &str,
+        cells: Vec<String>,
+        all: String,
+    ) -> fmt::Result {
+        write!(f, "{label:<width$}", width = self.label_width)?;
+        for (c, w) in cells.iter().zip(&self.widths) {
+            write!(f, " {c:>w$}")?;
+        }
+        writeln!(f, " {all:>9}")
+    }
+
+    /// A row of per-task counts, their sum in the last column.
+    fn count_row(
+        &self,
+        f: &mut fmt::Formatter<'_>,
+        label: &str,
+        counts: Vec<usize>,
+    ) -> fmt::Result {
+        let total: usize = counts.iter().sum();
+        self.row(
+            f,
+            label,
+            counts.iter().map(usize::to_string).collect(),
+            total.to_string(),
+        )
+    }
+}
+
 impl fmt::Display for Summary {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        self.write_setup(f)?;
+        let statuses = self.plan_statuses();
+        let table = Table {
+            label_width: statuses
+                .iter()
+                .map(|s| s.len() + "  plans: ".len())
+                .fold(22, usize::max),
+            widths: self
+                .tasks
+                .iter()
+                .map(|t| column_name(&t.task).len().max(9))
+                .collect(),
+        };
+        self.write_outcomes(f, &table)?;
+        self.write_timings(f, &table)?;
+        if statuses.is_empty() {
+            return Ok(());
+        }
+        self.write_plans(f, &table, &statuses)
+    }
+}
+
+impl Summary {
+    /// What ran: the pipeline, the layouts, the world, executor and where
+    /// grasps, collision world and slot points came from.
+    fn write_setup(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         let layouts = match self.seed {
             None => "canonical layouts".to_string(),
             Some(s) => format!("randomized layouts, seed {s}"),
@@ -242,34 +307,12 @@ impl fmt::Display for Summary {
                 self.setup.targets
             )?;
         }
-        let width = self
-            .tasks
-            .iter()
-            .map(|t| column_name(&t.task).len().max(9))
-            .collect::<Vec<_>>();
-        let statuses = self.plan_statuses();
-        let label_width = statuses
-            .iter()
-            .map(|s| s.len() + "  plans: ".len())
-            .fold(22, usize::max);
-        let row = |f: &mut fmt::Formatter<'_>, label: &str, cells: Vec<String>, avg: String| {
-            write!(f, "{label:<label_width$}")?;
-            for (c, w) in cells.iter().zip(&width) {
-                write!(f, " {c:>w$}")?;
-            }
-            writeln!(f, " {avg:>9}")
-        };
-        // A row of per-task counts, their sum in the last column.
-        let count_row = |f: &mut fmt::Formatter<'_>, label: &str, counts: Vec<usize>| {
-            let total: usize = counts.iter().sum();
-            row(
-                f,
-                label,
-                counts.iter().map(usize::to_string).collect(),
-                total.to_string(),
-            )
-        };
-        row(
+        Ok(())
+    }
+
+    /// The task header, success and the failures by stage.
+    fn write_outcomes(&self, f: &mut fmt::Formatter<'_>, table: &Table) -> fmt::Result {
+        table.row(
             f,
             "",
             self.tasks
@@ -278,7 +321,7 @@ impl fmt::Display for Summary {
                 .collect(),
             "Avg".into(),
         )?;
-        row(
+        table.row(
             f,
             "success",
             self.tasks
@@ -287,7 +330,7 @@ impl fmt::Display for Summary {
                 .collect(),
             format!("{:.1}%", self.average_success_rate),
         )?;
-        row(
+        table.row(
             f,
             "  episodes",
             self.tasks
@@ -301,7 +344,7 @@ impl fmt::Display for Summary {
             ),
         )?;
         for stage in FailureStage::ALL {
-            count_row(
+            table.count_row(
                 f,
                 &format!("failed at {stage}"),
                 self.tasks
@@ -310,11 +353,16 @@ impl fmt::Display for Summary {
                     .collect(),
             )?;
         }
-        count_row(
+        table.count_row(
             f,
             "  of which unreachable",
             self.tasks.iter().map(|t| t.unreachable).collect(),
-        )?;
+        )
+    }
+
+    /// Mean times and executor calls per episode, per task and over all
+    /// episodes.
+    fn write_timings(&self, f: &mut fmt::Formatter<'_>, table: &Table) -> fmt::Result {
         let all = |g: fn(&TaskSummary) -> f64| {
             let n: usize = self.tasks.iter().map(|t| t.episodes).sum();
             if n == 0 {
@@ -365,19 +413,25 @@ impl fmt::Display for Summary {
                 "calls" => format!("{v:.1}"),
                 _ => format!("{:.2} s", v * scale),
             };
-            row(
+            table.row(
                 f,
                 label,
                 self.tasks.iter().map(|t| fmt_v(g(t))).collect(),
                 fmt_v(all(g)),
             )?;
         }
-        if statuses.is_empty() {
-            return Ok(());
-        }
-        // A planner executor's segments: how its planner answered, and how
-        // long it took per kind of segment.
-        count_row(
+        Ok(())
+    }
+
+    /// A planner executor's segments: how its planner answered, and how
+    /// long it took per kind of segment.
+    fn write_plans(
+        &self,
+        f: &mut fmt::Formatter<'_>,
+        table: &Table,
+        statuses: &[String],
+    ) -> fmt::Result {
+        table.count_row(
             f,
             "planned segments",
             self.tasks
@@ -385,8 +439,8 @@ impl fmt::Display for Summary {
                 .map(|t| t.plan_statuses.values().sum())
                 .collect(),
         )?;
-        for status in &statuses {
-            count_row(
+        for status in statuses {
+            table.count_row(
                 f,
                 &format!("  plans: {status}"),
                 self.tasks
@@ -414,7 +468,7 @@ impl fmt::Display for Summary {
                 .fold((0, 0.0), |(n, sum), s| {
                     (n + s.planned, sum + s.mean_solve_s * s.planned as f64)
                 });
-            row(
+            table.row(
                 f,
                 &format!("solve {segment} (mean)"),
                 self.tasks
@@ -433,9 +487,7 @@ impl fmt::Display for Summary {
         }
         Ok(())
     }
-}
 
-impl Summary {
     /// Every planner status of the run: `Success` first, then the others
     /// alphabetically.
     fn plan_statuses(&self) -> Vec<String> {

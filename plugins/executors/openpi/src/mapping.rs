@@ -247,11 +247,14 @@ fn invalid(m: String) -> ExecutionError {
     ExecutionError::InvalidConfig(format!("{NAME} config: {m}"))
 }
 
-impl OpenpiConfig {
-    /// Read the `[executor.config]` table: the preset's keys, then the
-    /// table's own; unknown keys and values of the wrong kind are refused,
-    /// naming the key.
-    pub fn from_json(config: &Json) -> Result<OpenpiConfig, ExecutionError> {
+/// The chosen preset's keys overridden by the table's own, read by typed
+/// getters whose errors name the key.
+struct Merged(serde_json::Map<String, Json>);
+
+impl Merged {
+    /// The preset the table names, with the table's keys over it; unknown
+    /// keys are refused.
+    fn of(config: &Json) -> Result<(String, Merged), ExecutionError> {
         let table = config
             .as_object()
             .ok_or_else(|| invalid(format!("must be a table, got {config}")))?;
@@ -270,128 +273,170 @@ impl OpenpiConfig {
             })?
             .as_str()
             .ok_or_else(|| invalid("`preset` must be a string".into()))?;
-        let mut merged = preset(name)
-            .ok_or_else(|| invalid(format!("unknown preset `{name}` (known: {PRESETS})")))?;
-        let merged_table = merged.as_object_mut().expect("presets are tables");
+        let Some(Json::Object(mut merged)) = preset(name) else {
+            return Err(invalid(format!(
+                "unknown preset `{name}` (known: {PRESETS})"
+            )));
+        };
         for (k, v) in table {
-            merged_table.insert(k.clone(), v.clone());
+            merged.insert(k.clone(), v.clone());
         }
-        let get = |key: &str| merged_table.get(key);
-        let string = |key: &str, default: &str| -> Result<String, ExecutionError> {
-            match get(key) {
-                None => Ok(default.to_string()),
-                Some(Json::String(s)) => Ok(s.clone()),
-                Some(other) => Err(invalid(format!("`{key}` must be a string, got {other}"))),
-            }
+        Ok((name.to_string(), Merged(merged)))
+    }
+
+    fn get(&self, key: &str) -> Option<&Json> {
+        self.0.get(key)
+    }
+
+    /// What `key` holds, for an error message.
+    fn shown(&self, key: &str) -> String {
+        self.get(key).map_or("nothing".into(), Json::to_string)
+    }
+
+    fn string(&self, key: &str, default: &str) -> Result<String, ExecutionError> {
+        match self.get(key) {
+            None => Ok(default.to_string()),
+            Some(Json::String(s)) => Ok(s.clone()),
+            Some(other) => Err(invalid(format!("`{key}` must be a string, got {other}"))),
+        }
+    }
+
+    fn optional_string(&self, key: &str) -> Result<Option<String>, ExecutionError> {
+        match self.get(key) {
+            None => Ok(None),
+            Some(Json::String(s)) => Ok(Some(s.clone())),
+            Some(other) => Err(invalid(format!("`{key}` must be a string, got {other}"))),
+        }
+    }
+
+    fn number(&self, key: &str) -> Result<f64, ExecutionError> {
+        self.get(key)
+            .and_then(Json::as_f64)
+            .filter(|v| v.is_finite())
+            .ok_or_else(|| {
+                invalid(format!(
+                    "`{key}` must be a finite number, got {}",
+                    self.shown(key)
+                ))
+            })
+    }
+
+    fn count(&self, key: &str, default: u64) -> Result<u64, ExecutionError> {
+        match self.get(key) {
+            None => Ok(default),
+            Some(v) => v
+                .as_u64()
+                .filter(|&n| n > 0)
+                .ok_or_else(|| invalid(format!("`{key}` must be a positive integer, got {v}"))),
+        }
+    }
+
+    fn boolean(&self, key: &str) -> Result<bool, ExecutionError> {
+        match self.get(key) {
+            Some(Json::Bool(b)) => Ok(*b),
+            _ => Err(invalid(format!(
+                "`{key}` must be true or false, got {}",
+                self.shown(key)
+            ))),
+        }
+    }
+
+    /// The value named by the string at `key` (`default` when absent)
+    /// among `choices`.
+    fn choice<T: Copy>(
+        &self,
+        key: &str,
+        default: &str,
+        choices: &[(&str, T)],
+    ) -> Result<T, ExecutionError> {
+        let name = self.string(key, default)?;
+        if let Some((_, value)) = choices.iter().find(|(n, _)| *n == name) {
+            return Ok(*value);
+        }
+        let quoted: Vec<String> = choices.iter().map(|(n, _)| format!("{n:?}")).collect();
+        let (last, rest) = quoted.split_last().expect("a choice of at least one");
+        let listed = if rest.is_empty() {
+            last.clone()
+        } else {
+            format!("{} or {last}", rest.join(", "))
         };
-        let number = |key: &str| -> Result<f64, ExecutionError> {
-            get(key)
-                .and_then(Json::as_f64)
-                .filter(|v| v.is_finite())
-                .ok_or_else(|| {
-                    invalid(format!(
-                        "`{key}` must be a finite number, got {}",
-                        get(key).map_or("nothing".into(), Json::to_string)
-                    ))
-                })
-        };
-        let count = |key: &str, default: u64| -> Result<u64, ExecutionError> {
-            match get(key) {
-                None => Ok(default),
-                Some(v) => v
-                    .as_u64()
-                    .filter(|&n| n > 0)
-                    .ok_or_else(|| invalid(format!("`{key}` must be a positive integer, got {v}"))),
-            }
-        };
-        let uri = string("uri", "ws://127.0.0.1:8000")?;
-        crate::client::socket_addr(&uri).map_err(|e| invalid(format!("`uri`: {e}")))?;
-        let api_key = match get("api_key") {
-            None => None,
-            Some(Json::String(s)) => Some(s.clone()),
-            Some(other) => return Err(invalid(format!("`api_key` must be a string, got {other}"))),
-        };
-        let images = match get("images") {
-            Some(Json::Object(t)) if !t.is_empty() => t
-                .iter()
-                .map(|(k, v)| {
-                    let source = match v.as_str() {
-                        Some("camera") => ImageSource::Camera,
-                        Some("black") => ImageSource::Black,
-                        _ => {
-                            return Err(invalid(format!(
-                                "`images.{k}` must be \"camera\" or \"black\", got {v}"
-                            )));
-                        }
-                    };
-                    Ok((k.clone(), source))
-                })
-                .collect::<Result<Vec<_>, _>>()?,
-            other => {
+        Err(invalid(format!("`{key}` must be {listed}, got {name:?}")))
+    }
+
+    /// `images`: observation key -> where its picture comes from.
+    fn images(&self) -> Result<Vec<(String, ImageSource)>, ExecutionError> {
+        let t = match self.get("images") {
+            Some(Json::Object(t)) if !t.is_empty() => t,
+            _ => {
                 return Err(invalid(format!(
                     "`images` must be a non-empty table of observation key -> \"camera\" | \"black\", got {}",
-                    other.map_or("nothing".into(), Json::to_string)
+                    self.shown("images")
                 )));
             }
         };
-        let state = match get("state") {
-            Some(Json::Object(t)) => t
-                .iter()
-                .map(|(k, v)| {
-                    let parts = v
-                        .as_array()
-                        .filter(|a| !a.is_empty())
-                        .ok_or_else(|| {
-                            invalid(format!("`state.{k}` must be a non-empty list, got {v}"))
-                        })?
-                        .iter()
-                        .map(|p| {
-                            p.as_str().and_then(StatePart::parse).ok_or_else(|| {
-                                invalid(format!(
-                                    "`state.{k}` holds {p}, not one of joints, gripper, gripper_qpos, ee_position, ee_axis_angle, ee_euler, ee_quaternion"
-                                ))
-                            })
+        t.iter()
+            .map(|(k, v)| {
+                let source = match v.as_str() {
+                    Some("camera") => ImageSource::Camera,
+                    Some("black") => ImageSource::Black,
+                    _ => {
+                        return Err(invalid(format!(
+                            "`images.{k}` must be \"camera\" or \"black\", got {v}"
+                        )));
+                    }
+                };
+                Ok((k.clone(), source))
+            })
+            .collect()
+    }
+
+    /// `state`: observation key -> the robot state parts it concatenates.
+    fn state(&self) -> Result<Vec<(String, Vec<StatePart>)>, ExecutionError> {
+        let Some(Json::Object(t)) = self.get("state") else {
+            return Err(invalid(format!(
+                "`state` must be a table of observation key -> list of state parts, got {}",
+                self.shown("state")
+            )));
+        };
+        t.iter()
+            .map(|(k, v)| {
+                let parts = v
+                    .as_array()
+                    .filter(|a| !a.is_empty())
+                    .ok_or_else(|| invalid(format!("`state.{k}` must be a non-empty list, got {v}")))?
+                    .iter()
+                    .map(|p| {
+                        p.as_str().and_then(StatePart::parse).ok_or_else(|| {
+                            invalid(format!(
+                                "`state.{k}` holds {p}, not one of joints, gripper, gripper_qpos, ee_position, ee_axis_angle, ee_euler, ee_quaternion"
+                            ))
                         })
-                        .collect::<Result<Vec<_>, _>>()?;
-                    Ok((k.clone(), parts))
-                })
-                .collect::<Result<Vec<_>, _>>()?,
-            other => {
-                return Err(invalid(format!(
-                    "`state` must be a table of observation key -> list of state parts, got {}",
-                    other.map_or("nothing".into(), Json::to_string)
-                )));
-            }
-        };
-        let action_space = match string("action_space", "")?.as_str() {
-            "joint_velocities" => ActionSpace::JointVelocities,
-            "ee_deltas" => ActionSpace::EeDeltas,
-            other => {
-                return Err(invalid(format!(
-                    "`action_space` must be \"joint_velocities\" or \"ee_deltas\", got {other:?}"
-                )));
-            }
-        };
-        let rotation = match string("rotation", "")?.as_str() {
-            "euler_xyz" => Rotation::EulerXyz,
-            "axis_angle" => Rotation::AxisAngle,
-            other => {
-                return Err(invalid(format!(
-                    "`rotation` must be \"euler_xyz\" or \"axis_angle\", got {other:?}"
-                )));
-            }
-        };
-        let guidance = match string("guidance", "none")?.as_str() {
-            "none" => Guidance::None,
-            "overlay" => Guidance::Overlay,
-            "handoff" => Guidance::Handoff,
-            other => {
-                return Err(invalid(format!(
-                    "`guidance` must be \"none\", \"overlay\" or \"handoff\", got {other:?}"
-                )));
-            }
-        };
-        let handoff = match (guidance, get("handoff")) {
+                    })
+                    .collect::<Result<Vec<_>, _>>()?;
+                Ok((k.clone(), parts))
+            })
+            .collect()
+    }
+}
+
+impl OpenpiConfig {
+    /// Read the `[executor.config]` table: the preset's keys, then the
+    /// table's own; unknown keys and values of the wrong kind are refused,
+    /// naming the key.
+    pub fn from_json(config: &Json) -> Result<OpenpiConfig, ExecutionError> {
+        let (preset, m) = Merged::of(config)?;
+        let uri = m.string("uri", "ws://127.0.0.1:8000")?;
+        crate::client::socket_addr(&uri).map_err(|e| invalid(format!("`uri`: {e}")))?;
+        let guidance = m.choice(
+            "guidance",
+            "none",
+            &[
+                ("none", Guidance::None),
+                ("overlay", Guidance::Overlay),
+                ("handoff", Guidance::Handoff),
+            ],
+        )?;
+        let handoff = match (guidance, m.get("handoff")) {
             (Guidance::Handoff, table) => Some(HandoffConfig::from_json(table)?),
             (_, None) => None,
             (other, Some(_)) => {
@@ -401,48 +446,54 @@ impl OpenpiConfig {
                 )));
             }
         };
-        let binarize_gripper = match get("binarize_gripper") {
-            Some(Json::Bool(b)) => *b,
-            other => {
-                return Err(invalid(format!(
-                    "`binarize_gripper` must be true or false, got {}",
-                    other.map_or("nothing".into(), Json::to_string)
-                )));
-            }
-        };
-        let control_hz = number("control_hz")?;
+        let control_hz = m.number("control_hz")?;
         if control_hz <= 0.0 {
             return Err(invalid(format!(
                 "`control_hz` must be positive, got {control_hz}"
             )));
         }
-        let (gripper_open, gripper_closed) = (number("gripper_open")?, number("gripper_closed")?);
+        let (gripper_open, gripper_closed) =
+            (m.number("gripper_open")?, m.number("gripper_closed")?);
         if gripper_open == gripper_closed {
             return Err(invalid(format!(
                 "`gripper_open` and `gripper_closed` are both {gripper_open}"
             )));
         }
-        let image_size = count("image_size", 224)?;
+        let image_size = m.count("image_size", 224)?;
         Ok(OpenpiConfig {
-            preset: name.to_string(),
+            preset,
             uri,
-            api_key,
-            timeout_ms: count("timeout_ms", 30_000)?,
-            connect_timeout_ms: count("connect_timeout_ms", 5_000)?,
-            prompt: string("prompt", "{instruction}")?,
+            api_key: m.optional_string("api_key")?,
+            timeout_ms: m.count("timeout_ms", 30_000)?,
+            connect_timeout_ms: m.count("connect_timeout_ms", 5_000)?,
+            prompt: m.string("prompt", "{instruction}")?,
             image_size: u32::try_from(image_size)
                 .map_err(|_| invalid(format!("`image_size` {image_size} is too large")))?,
-            images,
-            state,
-            action_space,
-            arm_joints: count("arm_joints", 0)? as usize,
-            rotation,
-            translation_scale: number("translation_scale")?,
-            rotation_scale: number("rotation_scale")?,
+            images: m.images()?,
+            state: m.state()?,
+            action_space: m.choice(
+                "action_space",
+                "",
+                &[
+                    ("joint_velocities", ActionSpace::JointVelocities),
+                    ("ee_deltas", ActionSpace::EeDeltas),
+                ],
+            )?,
+            arm_joints: m.count("arm_joints", 0)? as usize,
+            rotation: m.choice(
+                "rotation",
+                "",
+                &[
+                    ("euler_xyz", Rotation::EulerXyz),
+                    ("axis_angle", Rotation::AxisAngle),
+                ],
+            )?,
+            translation_scale: m.number("translation_scale")?,
+            rotation_scale: m.number("rotation_scale")?,
             gripper_open,
             gripper_closed,
-            binarize_gripper,
-            open_loop_horizon: count("open_loop_horizon", 0)? as usize,
+            binarize_gripper: m.boolean("binarize_gripper")?,
+            open_loop_horizon: m.count("open_loop_horizon", 0)? as usize,
             control_hz,
             guidance,
             handoff,
