@@ -294,6 +294,19 @@ fn excerpt(text: &str) -> String {
 fn describe(pipeline: &Pipeline, report: &CheckReport) -> String {
     let mut s = String::new();
     let _ = writeln!(s, "{}: valid pipeline", pipeline.path.display());
+    describe_backbone(&mut s, pipeline, report);
+    describe_slots(&mut s, pipeline);
+    describe_camera(&mut s, &pipeline.camera);
+    describe_world_and_executor(&mut s, pipeline, report);
+    describe_grasp(&mut s, pipeline);
+    describe_transport(&mut s, &pipeline.transport);
+    describe_run(&mut s, &pipeline.run, report);
+    s
+}
+
+/// The backbone, its checkpoint and what it gives the heads at the
+/// camera's image size.
+fn describe_backbone(s: &mut String, pipeline: &Pipeline, report: &CheckReport) {
     let _ = writeln!(s, "\nbackbone");
     let backbone = &pipeline.backbone;
     let _ = writeln!(
@@ -326,7 +339,10 @@ fn describe(pipeline: &Pipeline, report: &CheckReport) -> String {
     for note in &info.notes {
         let _ = writeln!(s, "  {note}");
     }
+}
 
+/// The contract: each slot's head, geometry, template and lift.
+fn describe_slots(s: &mut String, pipeline: &Pipeline) {
     let _ = writeln!(s, "\nslots (execution order): slot -> head -> geometry");
     for slot in &pipeline.contract.slots {
         let head = &pipeline.heads[&slot.head];
@@ -383,13 +399,14 @@ fn describe(pipeline: &Pipeline, report: &CheckReport) -> String {
             pipeline.contract.task_fields.join(", ")
         );
     }
+}
 
-    describe_camera(&mut s, &pipeline.camera);
-
+/// Where the world and the executor come from and what they answered.
+fn describe_world_and_executor(s: &mut String, pipeline: &Pipeline, report: &CheckReport) {
     let _ = writeln!(s, "\nworld");
-    describe_source(&mut s, &pipeline.world.source);
+    describe_source(s, &pipeline.world.source);
     let _ = writeln!(s, "  config {}", pipeline.world.config);
-    describe_reached(&mut s, &report.world, |w| {
+    describe_reached(s, &report.world, |w| {
         format!(
             "`{}` {}, robot {}, accepts {}",
             w.name,
@@ -400,9 +417,9 @@ fn describe(pipeline: &Pipeline, report: &CheckReport) -> String {
     });
 
     let _ = writeln!(s, "\nexecutor");
-    describe_source(&mut s, &pipeline.executor.source);
+    describe_source(s, &pipeline.executor.source);
     let _ = writeln!(s, "  config {}", pipeline.executor.config);
-    describe_reached(&mut s, &report.executor, |e| {
+    describe_reached(s, &report.executor, |e| {
         format!(
             "`{}` {} ({}), sends {}",
             e.name,
@@ -416,10 +433,12 @@ fn describe(pipeline: &Pipeline, report: &CheckReport) -> String {
         "  collision world from {}, at most {} calls per episode",
         pipeline.executor.collision, pipeline.executor.max_calls
     );
-    describe_grasp(&mut s, pipeline);
+}
 
+/// The transport between this process and remote components.
+fn describe_transport(s: &mut String, transport: &TransportSection) {
     let _ = writeln!(s, "\ntransport");
-    match &pipeline.transport {
+    match transport {
         TransportSection::Local => {
             let _ = writeln!(s, "  local (in process)");
         }
@@ -442,8 +461,10 @@ fn describe(pipeline: &Pipeline, report: &CheckReport) -> String {
             let _ = writeln!(s, "  lcm, url {}", url.value);
         }
     }
+}
 
-    let run = &pipeline.run;
+/// The episodes a run plans.
+fn describe_run(s: &mut String, run: &pvla_contracts::RunConfig, report: &CheckReport) {
     let tasks: Vec<&str> = run.tasks.iter().map(|t| t.value.as_str()).collect();
     let _ = writeln!(s, "\nrun");
     match &run.suite {
@@ -472,7 +493,6 @@ fn describe(pipeline: &Pipeline, report: &CheckReport) -> String {
             "  episodes planned: unknown (the world that names the suite's tasks did not answer)"
         ),
     };
-    s
 }
 
 /// The grasp from perception: every `[grasp]` key with its value and
