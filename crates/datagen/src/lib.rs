@@ -178,6 +178,132 @@ fn jittered_lighting(rng: &mut ChaCha8Rng) -> Lighting {
     }
 }
 
+/// The image-space labels of one rendered layout: the masks and boxes of
+/// the source, its functional part and the goal, and the PICK and PLACE
+/// points (pick snapped onto the functional part).
+struct Labels {
+    source_mask: Vec<bool>,
+    part_mask: Vec<bool>,
+    goal_mask: Vec<bool>,
+    source_bbox: [f64; 4],
+    part_bbox: [f64; 4],
+    goal_bbox: [f64; 4],
+    pick_point: [f64; 2],
+    place_point: [f64; 2],
+}
+
+impl Labels {
+    /// `None` when a labelled object or point is out of view.
+    fn of(
+        episode: &Episode,
+        frame: &Frame,
+        camera: &PosedCamera,
+        targets: &oracle::OracleTargets,
+    ) -> Option<Labels> {
+        let (w, h) = (frame.width, frame.height);
+        let source_id = Episode::instance_of(SOURCE);
+        let goal_id = Episode::instance_of(GOAL);
+        let functional = episode.world.objects[SOURCE].model.functional_part as u8;
+        let source_mask = frame.mask(|i, _| i == source_id);
+        let part_mask = frame.mask(|i, p| i == source_id && p == functional);
+        let goal_mask = frame.mask(|i, _| i == goal_id);
+        let source_bbox = bbox(&source_mask, w, h)?;
+        let part_bbox = bbox(&part_mask, w, h)?;
+        let goal_bbox = bbox(&goal_mask, w, h)?;
+        let pick_projected = camera.project_normalized(targets.pick)?;
+        let pick_point = snap_to_mask(pick_projected, &part_mask, w, h)?;
+        let place_point = camera.project_normalized(targets.place)?;
+        Some(Labels {
+            source_mask,
+            part_mask,
+            goal_mask,
+            source_bbox,
+            part_bbox,
+            goal_bbox,
+            pick_point,
+            place_point,
+        })
+    }
+}
+
+/// The scene's task (an instructed sample's source with a receptacle it
+/// fits, drawn from `rng`) and its task key: the instructed suite's
+/// (`instructed_spoon`) for an instructed sample, so per-task figures keep
+/// the two apart.
+fn task_assignment(
+    task: Task,
+    instructed: bool,
+    rng: &mut ChaCha8Rng,
+) -> (tasks::Assignment, String) {
+    if instructed {
+        let goals = tasks::goals_for(task.source());
+        let goal = goals[rng.random_range(0..goals.len())];
+        let key = SuiteTask {
+            task,
+            suite: Suite::Instructed,
+        }
+        .key();
+        (tasks::instructed(task.source(), goal), key)
+    } else {
+        (task.assignment(), task.key().to_string())
+    }
+}
+
+/// Every visible object past the source and the goal, with its kind.
+fn visible_distractors(episode: &Episode, frame: &Frame) -> Vec<(Distractor, ObjectKind)> {
+    (2..episode.world.objects.len())
+        .filter_map(|index| {
+            let mask = frame.mask(|i, _| i == Episode::instance_of(index));
+            let b = bbox(&mask, frame.width, frame.height)?;
+            let model = &episode.world.objects[index].model;
+            let distractor = Distractor {
+                description: model.description.clone(),
+                bbox: narrow(b),
+                role: candidate_role(model.kind),
+                instruction: None,
+            };
+            Some((distractor, model.kind))
+        })
+        .collect()
+}
+
+/// Each candidate's counterfactual: the instruction naming it instead of
+/// the source or the goal it could stand for.
+fn counterfactuals(
+    distractors: Vec<(Distractor, ObjectKind)>,
+    goal_kind: ObjectKind,
+    wording: &language::Wording,
+) -> Vec<Distractor> {
+    distractors
+        .into_iter()
+        .map(|(mut d, kind)| {
+            d.instruction = d.role.map(|role| match role {
+                CandidateRole::Source => {
+                    language::instruction(goal_kind, &d.description, &wording.goal)
+                }
+                CandidateRole::Goal => language::instruction(kind, &wording.source, &d.description),
+            });
+            d
+        })
+        .collect()
+}
+
+/// The source's path through the finished scripted episode, in normalized
+/// image coordinates, resampled to the trace's waypoints.
+fn source_trace(sim: &WidowXWorld, camera: &PosedCamera) -> Vec<[f32; 2]> {
+    let track: Vec<[f64; 2]> = sim
+        .episode()
+        .expect("run keeps the episode")
+        .source_track()
+        .iter()
+        .filter_map(|p| camera.project_normalized(*p))
+        .collect();
+    resample(&track, TRACE_POINTS)
+        .into_iter()
+        .map(narrow)
+        .collect()
+}
+
 /// Make the labelled scene `id` at `camera`'s size, drawing from `rng`.
 pub fn labelled_scene(
     id: u32,
@@ -196,21 +322,7 @@ pub fn labelled_scene(
         .map_err(|e| SimError::InvalidArgument(e.to_string()))?;
     let instructed = draw_fraction(mix.instructed, rng);
     let reworded = draw_fraction(mix.reworded, rng);
-    // An instructed sample names the task's source and any receptacle it
-    // fits, among other sources and receptacles; its key is the instructed
-    // suite's (`instructed_spoon`), so per-task figures keep the two apart.
-    let (assignment, key) = if instructed {
-        let goals = tasks::goals_for(task.source());
-        let goal = goals[rng.random_range(0..goals.len())];
-        let key = SuiteTask {
-            task,
-            suite: Suite::Instructed,
-        }
-        .key();
-        (tasks::instructed(task.source(), goal), key)
-    } else {
-        (task.assignment(), task.key().to_string())
-    };
+    let (assignment, key) = task_assignment(task, instructed, rng);
     for _ in 0..MAX_ATTEMPTS {
         let layout = if instructed {
             assignment.instructed_layout(rng)
@@ -220,61 +332,17 @@ pub fn labelled_scene(
         let lighting = jittered_lighting(rng);
         let episode = Episode::new(assignment.clone(), layout.clone())?;
         let frame = episode.render(camera, &lighting);
-        let (w, h) = (frame.width, frame.height);
-        let source_id = Episode::instance_of(SOURCE);
-        let goal_id = Episode::instance_of(GOAL);
-        let functional = episode.world.objects[SOURCE].model.functional_part as u8;
-        let source_mask = frame.mask(|i, _| i == source_id);
-        let part_mask = frame.mask(|i, p| i == source_id && p == functional);
-        let goal_mask = frame.mask(|i, _| i == goal_id);
-        let (Some(source_bbox), Some(part_bbox), Some(goal_bbox)) = (
-            bbox(&source_mask, w, h),
-            bbox(&part_mask, w, h),
-            bbox(&goal_mask, w, h),
-        ) else {
-            continue;
-        };
         let targets = oracle::ground_truth(&episode);
-        let Some(pick_projected) = camera.project_normalized(targets.pick) else {
+        let Some(labels) = Labels::of(&episode, &frame, camera, &targets) else {
             continue;
         };
-        let Some(pick_point) = snap_to_mask(pick_projected, &part_mask, w, h) else {
-            continue;
-        };
-        let Some(place_point) = camera.project_normalized(targets.place) else {
-            continue;
-        };
-        let mut distractors = Vec::new();
-        let mut distractor_kinds = Vec::new();
-        for index in 2..episode.world.objects.len() {
-            let mask = frame.mask(|i, _| i == Episode::instance_of(index));
-            if let Some(b) = bbox(&mask, w, h) {
-                let model = &episode.world.objects[index].model;
-                distractors.push(Distractor {
-                    description: model.description.clone(),
-                    bbox: narrow(b),
-                    role: candidate_role(model.kind),
-                    instruction: None,
-                });
-                distractor_kinds.push(model.kind);
-            }
-        }
+        let distractors = visible_distractors(&episode, &frame);
         // The scripted episode that gives the trace.
         let observation = sim.start_with(assignment.clone(), layout)?;
         if !scripted_episode(&mut sim, &mut planner, &key, &observation, &targets)? {
             continue;
         }
-        let track: Vec<[f64; 2]> = sim
-            .episode()
-            .expect("run keeps the episode")
-            .source_track()
-            .iter()
-            .filter_map(|p| camera.project_normalized(*p))
-            .collect();
-        let trace = resample(&track, TRACE_POINTS)
-            .into_iter()
-            .map(narrow)
-            .collect();
+        let trace = source_trace(&sim, camera);
         let scene: Vec<ObjectKind> = episode.world.objects.iter().map(|o| o.model.kind).collect();
         let wording = reworded
             .then(|| language::reworded(&scene, rng))
@@ -284,18 +352,9 @@ pub fn labelled_scene(
                 source: episode.world.objects[SOURCE].model.description.clone(),
                 goal: episode.world.objects[GOAL].model.description.clone(),
             });
-        // Each candidate's counterfactual: the instruction naming it instead.
-        for (d, kind) in distractors.iter_mut().zip(&distractor_kinds) {
-            d.instruction = d.role.map(|role| match role {
-                CandidateRole::Source => {
-                    language::instruction(assignment.goal, &d.description, &wording.goal)
-                }
-                CandidateRole::Goal => {
-                    language::instruction(*kind, &wording.source, &d.description)
-                }
-            });
-        }
+        let distractors = counterfactuals(distractors, assignment.goal, &wording);
         let files = SampleFiles::for_id(id);
+        let (w, h) = (frame.width, frame.height);
         let rgb = if (native.width(), native.height()) == (w, h) {
             frame.rgb_image()
         } else {
@@ -316,11 +375,11 @@ pub fn labelled_scene(
             source_mask: files.source_mask,
             part_mask: files.part_mask,
             goal_mask: files.goal_mask,
-            pick_point: narrow(pick_point),
-            source_bbox: narrow(source_bbox),
-            part_bbox: narrow(part_bbox),
-            goal_bbox: narrow(goal_bbox),
-            place_point: narrow(place_point),
+            pick_point: narrow(labels.pick_point),
+            source_bbox: narrow(labels.source_bbox),
+            part_bbox: narrow(labels.part_bbox),
+            goal_bbox: narrow(labels.goal_bbox),
+            place_point: narrow(labels.place_point),
             trace,
             distractors,
         };
@@ -333,9 +392,9 @@ pub fn labelled_scene(
             rgb,
             sample,
             frame,
-            source_mask,
-            part_mask,
-            goal_mask,
+            source_mask: labels.source_mask,
+            part_mask: labels.part_mask,
+            goal_mask: labels.goal_mask,
         });
     }
     Err(SimError::InvalidArgument(format!(
