@@ -282,65 +282,16 @@ impl MotionPlanner {
             ))
         })?;
         episode.next += 1;
-        let target = |xy: DVec3, z: f64| ToolGoal {
-            position: [xy.x, xy.y, z],
-            orientation: GoalOrientation::TopDown {
-                yaw: Some(episode.at.targets.yaw),
-            },
+        let Some(motion) = episode.at.motion(segment, &self.config) else {
+            return Ok((
+                segment,
+                Ok(Command::Gripper(GripperCommand {
+                    action: segment.gripper().expect("a gripper segment"),
+                    force_limit_n: None,
+                    opening_m: None,
+                })),
+            ));
         };
-        let (goal, straight, excluded): (ToolGoal, bool, Vec<usize>) = match segment {
-            // Not in `ORDER` (the jaws start open), but a gripper segment all the same.
-            Segment::Open | Segment::Close | Segment::Release => {
-                return Ok((
-                    segment,
-                    Ok(Command::Gripper(GripperCommand {
-                        action: segment.gripper().expect("a gripper segment"),
-                        force_limit_n: None,
-                        opening_m: None,
-                    })),
-                ));
-            }
-            Segment::Approach => (
-                target(
-                    episode.at.targets.pinch,
-                    episode.at.targets.grasp_z + self.config.approach_height_m,
-                ),
-                false,
-                Vec::new(),
-            ),
-            Segment::Descend => (
-                target(episode.at.targets.pinch, episode.at.targets.grasp_z),
-                true,
-                episode.at.source.clone(),
-            ),
-            Segment::Lift => (
-                target(
-                    episode.at.targets.pinch,
-                    episode.at.targets.grasp_z + self.config.lift_height_m,
-                ),
-                true,
-                episode.at.source.clone(),
-            ),
-            Segment::Transfer => (
-                target(
-                    episode.at.targets.place,
-                    episode.at.targets.release_z + self.config.approach_height_m,
-                ),
-                false,
-                episode.at.source.clone(),
-            ),
-            Segment::Lower | Segment::Retreat => {
-                let z = if segment == Segment::Lower {
-                    episode.at.targets.release_z
-                } else {
-                    episode.at.targets.release_z + self.config.approach_height_m
-                };
-                let mut ex = episode.at.source.clone();
-                ex.extend(&episode.at.goal);
-                (target(episode.at.targets.place, z), true, ex)
-            }
-        };
-        let boxes = episode.at.obstacles_without(&excluded);
         let (velocity_scale, cartesian_speed) = if segment.carrying() {
             (
                 self.config.carry_velocity_scale,
@@ -354,70 +305,136 @@ impl MotionPlanner {
                 joint_names: self.model.joint_names(),
                 positions: joints,
             },
-            goal,
-            path: if straight {
-                PathKind::StraightLine
-            } else {
-                PathKind::FreeSpace
-            },
+            goal: motion.goal,
+            path: motion.path,
             velocity_scale,
             cartesian_speed,
         };
-        let name = &self.name;
+        let boxes = episode.at.obstacles_without(&motion.excluded);
         let planned = self
             .planner
             .set_world(&SetWorldRequest { cuboids: boxes })
             .and_then(|()| self.planner.plan_pose(&request));
-        let plan = match planned {
-            Ok(plan) => plan,
-            Err(e @ PlannerError::Unreachable { .. }) => {
-                episode.planned.push(SegmentPlan {
-                    segment: segment.name().to_string(),
-                    status: UNREACHABLE_STATUS.to_string(),
-                    solve_time_s: 0.0,
-                });
-                return Ok((
-                    segment,
-                    Err(Failure {
-                        stage: FailureStage::Planning,
-                        reason: format!("{}: {e}", segment.name()),
-                    }),
-                ));
-            }
-            Err(e @ PlannerError::InvalidRequest { .. }) => {
-                return Err(ExecutionError::InvalidRequest(format!(
-                    "{name}: planning `{}`: {e}",
-                    segment.name()
-                )));
-            }
-            Err(e) => {
-                return Err(ExecutionError::Internal {
-                    executor: name.clone(),
-                    message: format!("planning `{}`: {e}", segment.name()),
-                });
-            }
-        };
-        episode.planned.push(SegmentPlan {
-            segment: segment.name().to_string(),
-            status: plan.status.clone(),
-            solve_time_s: plan.solve_time_s,
-        });
-        match plan.trajectory {
-            Some(trajectory) if plan.status == planner::status::SUCCESS => {
-                Ok((segment, Ok(Command::JointTrajectory(trajectory))))
-            }
-            _ => Ok((
-                segment,
-                Err(Failure {
-                    stage: FailureStage::Planning,
-                    reason: format!("{}: {}", segment.name(), plan.status),
-                }),
-            )),
-        }
+        let command = segment_command(&self.name, segment, planned, &mut episode.planned)?;
+        Ok((segment, command))
     }
 }
 
+/// A segment's planner answer as the episode's next command, or the
+/// failure that ends it; what the planner said is appended to `log`. A
+/// planner that did not answer fails the segment; a request it refused is
+/// this executor's error.
+fn segment_command(
+    name: &str,
+    segment: Segment,
+    planned: Result<planner::PlanResult, PlannerError>,
+    log: &mut Vec<SegmentPlan>,
+) -> Result<Result<Command, Failure>, ExecutionError> {
+    let plan = match planned {
+        Ok(plan) => plan,
+        Err(e @ PlannerError::Unreachable { .. }) => {
+            log.push(SegmentPlan {
+                segment: segment.name().to_string(),
+                status: UNREACHABLE_STATUS.to_string(),
+                solve_time_s: 0.0,
+            });
+            return Ok(Err(Failure {
+                stage: FailureStage::Planning,
+                reason: format!("{}: {e}", segment.name()),
+            }));
+        }
+        Err(e @ PlannerError::InvalidRequest { .. }) => {
+            return Err(ExecutionError::InvalidRequest(format!(
+                "{name}: planning `{}`: {e}",
+                segment.name()
+            )));
+        }
+        Err(e) => {
+            return Err(ExecutionError::Internal {
+                executor: name.to_string(),
+                message: format!("planning `{}`: {e}", segment.name()),
+            });
+        }
+    };
+    log.push(SegmentPlan {
+        segment: segment.name().to_string(),
+        status: plan.status.clone(),
+        solve_time_s: plan.solve_time_s,
+    });
+    Ok(match plan.trajectory {
+        Some(trajectory) if plan.status == planner::status::SUCCESS => {
+            Ok(Command::JointTrajectory(trajectory))
+        }
+        _ => Err(Failure {
+            stage: FailureStage::Planning,
+            reason: format!("{}: {}", segment.name(), plan.status),
+        }),
+    })
+}
+
+/// Where a tool segment takes the tool, along which kind of path, and the
+/// obstacle boxes it may touch (the held source, the goal it lowers onto).
+struct SegmentMotion {
+    goal: ToolGoal,
+    path: PathKind,
+    excluded: Vec<usize>,
+}
+
 impl PickPlace {
+    /// The motion of tool segment `segment` at `config`'s heights; `None`
+    /// for a gripper segment.
+    fn motion(&self, segment: Segment, config: &PlannerConfig) -> Option<SegmentMotion> {
+        let t = &self.targets;
+        let goal = |xy: DVec3, z: f64| ToolGoal {
+            position: [xy.x, xy.y, z],
+            orientation: GoalOrientation::TopDown { yaw: Some(t.yaw) },
+        };
+        let with_goal = || {
+            let mut excluded = self.source.clone();
+            excluded.extend(&self.goal);
+            excluded
+        };
+        let (goal, path, excluded) = match segment {
+            // Not in `ORDER` (the jaws start open), but a gripper segment all the same.
+            Segment::Open | Segment::Close | Segment::Release => return None,
+            Segment::Approach => (
+                goal(t.pinch, t.grasp_z + config.approach_height_m),
+                PathKind::FreeSpace,
+                Vec::new(),
+            ),
+            Segment::Descend => (
+                goal(t.pinch, t.grasp_z),
+                PathKind::StraightLine,
+                self.source.clone(),
+            ),
+            Segment::Lift => (
+                goal(t.pinch, t.grasp_z + config.lift_height_m),
+                PathKind::StraightLine,
+                self.source.clone(),
+            ),
+            Segment::Transfer => (
+                goal(t.place, t.release_z + config.approach_height_m),
+                PathKind::FreeSpace,
+                self.source.clone(),
+            ),
+            Segment::Lower => (
+                goal(t.place, t.release_z),
+                PathKind::StraightLine,
+                with_goal(),
+            ),
+            Segment::Retreat => (
+                goal(t.place, t.release_z + config.approach_height_m),
+                PathKind::StraightLine,
+                with_goal(),
+            ),
+        };
+        Some(SegmentMotion {
+            goal,
+            path,
+            excluded,
+        })
+    }
+
     /// Reads the PICK target with its grasp, the PLACE target and the
     /// collision world of step 0 of `request`; `executor` names the caller
     /// in errors, `model` is the robot whose joints the request reports.
