@@ -617,51 +617,21 @@ pub fn compute_grasp(
     // Footprint cells of 1.5 pixels at the seed's depth: every cell of a top
     // face seen at 45 degrees is hit, none is much finer than a pixel.
     let cell_m = 1.5 * d0 / camera.fx().min(camera.fy());
-    let mut disc_centre = seed_xy;
-    let mut part = None;
-    for _ in 0..LOCAL_ITERATIONS {
-        let local = local_part(&window, &segment, disc_centre, options)?;
-        let weights = heatmap_weights(&window, &local, target, (width, height), options)?;
-        let (major, eigenvalue_ratio) = principal_axis(
-            &window,
-            &local,
-            &weights,
-            disc_centre,
-            options.local_radius_m,
-            cell_m,
-        );
-        let closing = major.perp();
-        let xy = |k: usize| {
-            let p = window.points[k];
-            DVec2::new(p.x.into(), p.y.into()) - seed_xy
-        };
-        let (lo, hi) = robust_extent(&window, &local, seed_xy, closing, options);
-        // The ridge on the strip across the jaws at the pinch.
-        let along_pinch = (disc_centre - seed_xy).dot(major);
-        let strip: Vec<usize> = local
-            .iter()
-            .copied()
-            .filter(|&k| (xy(k).dot(major) - along_pinch).abs() <= RIDGE_STRIP_HALF_M)
-            .collect();
-        let (ridge, _) = ridge_of(&strip, &heights, options);
-        let (middle, width) = if ridge.len() >= options.min_points {
-            let (crest_lo, crest_hi) = robust_extent(&window, &ridge, seed_xy, closing, options);
-            let middle = (crest_lo + crest_hi) / 2.0;
-            (middle, 2.0 * (middle - lo).max(hi - middle))
-        } else {
-            ((lo + hi) / 2.0, hi - lo)
-        };
-        disc_centre = seed_xy + major * along_pinch + closing * middle;
-        part = Some((local, closing, eigenvalue_ratio, width, middle));
-    }
-    let (local, mut closing, eigenvalue_ratio, object_width_m, middle) =
-        part.expect("at least one iteration");
+    let fit = LocalFit::around(
+        &window,
+        &segment,
+        &heights,
+        seed_xy,
+        cell_m,
+        (target, (width, height)),
+        options,
+    )?;
     // 7b. A compact object is pinched at the middle of its top.
-    let pinch_xy =
-        compact_top(&window, &segment, &heights, options).map_or(disc_centre, |(centre, _)| centre);
+    let pinch_xy = compact_top(&window, &segment, &heights, options)
+        .map_or(fit.disc_centre, |(centre, _)| centre);
 
     // 8. Heights.
-    let mut local_heights: Vec<f64> = local.iter().map(|&k| f64::from(heights[k])).collect();
+    let mut local_heights: Vec<f64> = fit.local.iter().map(|&k| f64::from(heights[k])).collect();
     let object_height_m = quantile(&mut local_heights, options.top_percentile).max(0.0);
     let grasp_height = (object_height_m * options.grasp_height_fraction)
         .max(object_height_m - options.max_grasp_depth_m)
@@ -669,23 +639,7 @@ pub fn compute_grasp(
         .min(object_height_m);
     let support_z_m = plane.z_at(pinch_xy.x, pinch_xy.y);
 
-    // 8b. The width where the pads close: the local points they reach,
-    // mirrored about the same centre as in step 7.
-    let floor = grasp_height - options.pad_reach_m;
-    let at_pads = options.pad_reach_m.is_finite().then(|| {
-        local
-            .iter()
-            .copied()
-            .filter(|&k| f64::from(heights[k]) >= floor)
-            .collect::<Vec<usize>>()
-    });
-    let object_width_m = match at_pads {
-        Some(points) if points.len() >= options.min_points => {
-            let (lo, hi) = robust_extent(&window, &points, seed_xy, closing, options);
-            2.0 * (middle - lo).max(hi - middle)
-        }
-        _ => object_width_m,
-    };
+    let object_width_m = fit.width_at_pads(&window, &heights, grasp_height, seed_xy, options);
     if object_width_m > options.max_opening_m {
         return Err(GeometryError::ObjectTooWide {
             width_m: object_width_m,
@@ -695,42 +649,25 @@ pub fn compute_grasp(
 
     // 9. The hand's clearance.
     let pinch_z = support_z_m + grasp_height;
-    let mut pinch_xy = pinch_xy;
-    let mut object_width_m = object_width_m;
-    let mut hand_blocked_points = 0;
-    if options.hand_half_length_m > 0.0 {
-        let hand = Hand::new(&window, &segment, pinch_z + options.hand_height_m, options);
-        hand_blocked_points = hand.blocked(pinch_xy, closing);
-        if hand_blocked_points >= options.min_points {
-            let major = closing.perp();
-            if let Some(moved) = hand.slide(&segment, pinch_xy, closing, major) {
-                pinch_xy = moved;
-                hand_blocked_points = 0;
-            } else if let (lo, hi) = hand.extent(&segment, pinch_xy, major)
-                && hi - lo <= options.max_opening_m
-                && hand.blocked(pinch_xy, major) < options.min_points
-            {
-                closing = major;
-                object_width_m = hi - lo;
-                hand_blocked_points = 0;
-            }
-        }
-    }
-
-    // Yaw in (-pi/2, pi/2], with the axis recomputed from it so both agree.
-    let mut yaw = f64::atan2(-closing.x, closing.y);
-    if yaw <= -std::f64::consts::FRAC_PI_2 {
-        yaw += std::f64::consts::PI;
-    } else if yaw > std::f64::consts::FRAC_PI_2 {
-        yaw -= std::f64::consts::PI;
-    }
-    closing = DVec2::new(-yaw.sin(), yaw.cos());
+    let cleared = HandClearance::of(
+        &window,
+        &segment,
+        pinch_z,
+        Jaws {
+            pinch_xy,
+            closing: fit.closing,
+            width_m: object_width_m,
+        },
+        options,
+    );
+    let (yaw, closing) = half_turn_yaw(cleared.jaws.closing);
 
     // 10. The footprint's middle, if the whole footprint is in the window.
     let footprint_centre = (!segment_cut).then(|| footprint_middle(&window, &segment, options));
 
+    let object_width_m = cleared.jaws.width_m;
     Ok(GraspPose {
-        position: pinch_xy.extend(pinch_z),
+        position: cleared.jaws.pinch_xy.extend(pinch_z),
         closing_axis: closing.extend(0.0),
         yaw_rad: yaw,
         object_width_m,
@@ -738,13 +675,181 @@ pub fn compute_grasp(
         support_z_m,
         top_z_m: support_z_m + object_height_m,
         object_height_m,
-        points_used: local.len(),
+        points_used: fit.local.len(),
         segment_points: segment.len(),
-        eigenvalue_ratio,
+        eigenvalue_ratio: fit.eigenvalue_ratio,
         seed_pixel: seed,
-        hand_blocked_points,
+        hand_blocked_points: cleared.blocked_points,
         footprint_centre,
     })
+}
+
+/// Steps 5-7: the local part around the pinch, its closing axis, width and
+/// centre across the jaws, refit [`LOCAL_ITERATIONS`] times about the
+/// recentred disc.
+struct LocalFit {
+    local: Vec<usize>,
+    closing: DVec2,
+    eigenvalue_ratio: f64,
+    width_m: f64,
+    /// The middle across the jaws, from the seed along `closing`.
+    middle: f64,
+    disc_centre: DVec2,
+}
+
+impl LocalFit {
+    fn around(
+        window: &Window,
+        segment: &[usize],
+        heights: &[f32],
+        seed_xy: DVec2,
+        cell_m: f64,
+        (target, image_size): (&GraspTarget<'_>, (u32, u32)),
+        options: &GraspOptions,
+    ) -> Result<LocalFit> {
+        let mut disc_centre = seed_xy;
+        let mut part = None;
+        for _ in 0..LOCAL_ITERATIONS {
+            let local = local_part(window, segment, disc_centre, options)?;
+            let weights = heatmap_weights(window, &local, target, image_size, options)?;
+            let (major, eigenvalue_ratio) = principal_axis(
+                window,
+                &local,
+                &weights,
+                disc_centre,
+                options.local_radius_m,
+                cell_m,
+            );
+            let closing = major.perp();
+            let xy = |k: usize| {
+                let p = window.points[k];
+                DVec2::new(p.x.into(), p.y.into()) - seed_xy
+            };
+            let (lo, hi) = robust_extent(window, &local, seed_xy, closing, options);
+            // The ridge on the strip across the jaws at the pinch.
+            let along_pinch = (disc_centre - seed_xy).dot(major);
+            let strip: Vec<usize> = local
+                .iter()
+                .copied()
+                .filter(|&k| (xy(k).dot(major) - along_pinch).abs() <= RIDGE_STRIP_HALF_M)
+                .collect();
+            let (ridge, _) = ridge_of(&strip, heights, options);
+            let (middle, width) = if ridge.len() >= options.min_points {
+                let (crest_lo, crest_hi) = robust_extent(window, &ridge, seed_xy, closing, options);
+                let middle = (crest_lo + crest_hi) / 2.0;
+                (middle, 2.0 * (middle - lo).max(hi - middle))
+            } else {
+                ((lo + hi) / 2.0, hi - lo)
+            };
+            disc_centre = seed_xy + major * along_pinch + closing * middle;
+            part = Some((local, closing, eigenvalue_ratio, width, middle));
+        }
+        let (local, closing, eigenvalue_ratio, width_m, middle) =
+            part.expect("at least one iteration");
+        Ok(LocalFit {
+            local,
+            closing,
+            eigenvalue_ratio,
+            width_m,
+            middle,
+            disc_centre,
+        })
+    }
+
+    /// 8b. The width where the pads close: the local points they reach at
+    /// `grasp_height`, mirrored about the same middle as in step 7 (the
+    /// fit's own width when too few are reached).
+    fn width_at_pads(
+        &self,
+        window: &Window,
+        heights: &[f32],
+        grasp_height: f64,
+        seed_xy: DVec2,
+        options: &GraspOptions,
+    ) -> f64 {
+        let floor = grasp_height - options.pad_reach_m;
+        let at_pads = options.pad_reach_m.is_finite().then(|| {
+            self.local
+                .iter()
+                .copied()
+                .filter(|&k| f64::from(heights[k]) >= floor)
+                .collect::<Vec<usize>>()
+        });
+        match at_pads {
+            Some(points) if points.len() >= options.min_points => {
+                let (lo, hi) = robust_extent(window, &points, seed_xy, self.closing, options);
+                2.0 * (self.middle - lo).max(hi - self.middle)
+            }
+            _ => self.width_m,
+        }
+    }
+}
+
+/// Where the jaws close: the pinch in xy, the closing axis, the width
+/// between the pads.
+#[derive(Debug, Clone, Copy)]
+struct Jaws {
+    pinch_xy: DVec2,
+    closing: DVec2,
+    width_m: f64,
+}
+
+/// Step 9: the jaws after making room for the hand, and how many segment
+/// points still block it.
+struct HandClearance {
+    jaws: Jaws,
+    blocked_points: usize,
+}
+
+impl HandClearance {
+    /// A hand blocked at `jaws` slides along the closing axis's normal, or
+    /// else turns to close across the other axis when the object fits the
+    /// opening that way and the hand is free there.
+    fn of(
+        window: &Window,
+        segment: &[usize],
+        pinch_z: f64,
+        jaws: Jaws,
+        options: &GraspOptions,
+    ) -> HandClearance {
+        let mut cleared = HandClearance {
+            jaws,
+            blocked_points: 0,
+        };
+        if options.hand_half_length_m <= 0.0 {
+            return cleared;
+        }
+        let hand = Hand::new(window, segment, pinch_z + options.hand_height_m, options);
+        cleared.blocked_points = hand.blocked(jaws.pinch_xy, jaws.closing);
+        if cleared.blocked_points < options.min_points {
+            return cleared;
+        }
+        let major = jaws.closing.perp();
+        if let Some(moved) = hand.slide(segment, jaws.pinch_xy, jaws.closing, major) {
+            cleared.jaws.pinch_xy = moved;
+            cleared.blocked_points = 0;
+        } else if let (lo, hi) = hand.extent(segment, jaws.pinch_xy, major)
+            && hi - lo <= options.max_opening_m
+            && hand.blocked(jaws.pinch_xy, major) < options.min_points
+        {
+            cleared.jaws.closing = major;
+            cleared.jaws.width_m = hi - lo;
+            cleared.blocked_points = 0;
+        }
+        cleared
+    }
+}
+
+/// The yaw of closing axis `closing` in (-pi/2, pi/2], and the axis
+/// recomputed from it so both agree.
+fn half_turn_yaw(closing: DVec2) -> (f64, DVec2) {
+    let mut yaw = f64::atan2(-closing.x, closing.y);
+    if yaw <= -std::f64::consts::FRAC_PI_2 {
+        yaw += std::f64::consts::PI;
+    } else if yaw > std::f64::consts::FRAC_PI_2 {
+        yaw -= std::f64::consts::PI;
+    }
+    (yaw, DVec2::new(-yaw.sin(), yaw.cos()))
 }
 
 /// The robust extent (lo, hi) of window `points` along unit `axis`, measured
