@@ -6,7 +6,7 @@
 //!   a [`CameraModel`] as intrinsics plus T_r<-c and back.
 //! - [`grasp_from_observation`]: the PICK grasp from the depth image
 //!   ([`compute_grasp`]), as the boundary's [`GraspPose`].
-//! - [`place_from_observation`]: a PLACE point moved by a [`PlaceLift`]:
+//! - [`place_from_observation`]: a PLACE point moved by a [`PlaceRefinement`]:
 //!   to the centre of a small block's top
 //!   ([`compact_top_centre`](crate::compact_top_centre)) or the middle of a
 //!   container's or a plate's footprint, at its top
@@ -117,12 +117,13 @@ pub fn grasp_from_observation(
     })
 }
 
-/// A PLACE lift on a depth image:
+/// A PLACE point refined on a depth image (a slot's `lift` past the
+/// point itself):
 /// [`compact_top_centre`](crate::compact_top_centre) (the middle of a
 /// block's top) or [`footprint_top_centre`](crate::footprint_top_centre)
 /// (the middle of a basket or a plate, at its top); `None` where the point
 /// stays.
-pub type PlaceLift = fn(
+pub type PlaceRefinement = fn(
     &DepthView<'_>,
     &PinholeCamera,
     &RigidTransform,
@@ -130,10 +131,10 @@ pub type PlaceLift = fn(
     &GraspOptions,
 ) -> Result<Option<DVec3>>;
 
-/// `lift` at normalized image `point` on the observation's depth image,
+/// `refine` at normalized image `point` on the observation's depth image,
 /// with `camera` rescaled to it.
 pub fn place_from_observation(
-    lift: PlaceLift,
+    refine: PlaceRefinement,
     observation: &Observation,
     camera: &PinholeCamera,
     robot_from_camera: &RigidTransform,
@@ -142,7 +143,7 @@ pub fn place_from_observation(
 ) -> Result<Option<[f64; 3]>> {
     let (view, camera) = depth_and_camera(observation, camera)?;
     let point = NormalizedPoint::new(point[0], point[1])?;
-    Ok(lift(&view, &camera, robot_from_camera, point, options)?.map(|c| c.to_array()))
+    Ok(refine(&view, &camera, robot_from_camera, point, options)?.map(|c| c.to_array()))
 }
 
 /// Highest point (robot frame, metres) [`tabletop_obstacle_options`] keeps.

@@ -12,7 +12,7 @@ use pvla_execution::{
     DriveLimits, ExecutionError, Executor, World, create_builtin, create_builtin_world, drive,
 };
 use pvla_geometry::boundary::{
-    PlaceLift, collision_from_observation, grasp_from_observation, place_from_observation,
+    PlaceRefinement, collision_from_observation, grasp_from_observation, place_from_observation,
     tabletop_obstacle_options,
 };
 use pvla_geometry::{
@@ -351,7 +351,7 @@ impl<'a> EpisodeRunner<'a> {
                         return Ok((p, position));
                     }
                     let (point_position, depth_m) = self.lift(p, &observation)?;
-                    let moved = self.place_lift(slot.lift, p, &observation)?;
+                    let moved = self.refined_place(slot.lift, p, &observation)?;
                     record.point_position = moved.map(|_| point_position);
                     let position = moved.unwrap_or(point_position);
                     record.position = Some(position);
@@ -519,14 +519,14 @@ impl<'a> EpisodeRunner<'a> {
     /// footprint of the object under it, at its top, seen whole within its
     /// `radius_m` (default the `[grasp]` support radius;
     /// `footprint_centre`); `None` where the point stays.
-    fn place_lift(
+    fn refined_place(
         &self,
         lift: SlotLift,
         point: [f64; 2],
         observation: &Observation,
     ) -> std::result::Result<Option<[f64; 3]>, String> {
         let grasp = self.pipeline.grasp;
-        let (lift_fn, options, what): (PlaceLift, GraspOptions, &str) = match lift {
+        let (refine, options, what): (PlaceRefinement, GraspOptions, &str) = match lift {
             SlotLift::Point => return Ok(None),
             SlotLift::CompactTop => (compact_top_centre, grasp, "compact top"),
             SlotLift::FootprintCentre { radius_m } => (
@@ -540,7 +540,7 @@ impl<'a> EpisodeRunner<'a> {
         };
         let setup = &self.pipeline.camera;
         place_from_observation(
-            lift_fn,
+            refine,
             observation,
             &setup.camera,
             &setup.robot_from_camera,

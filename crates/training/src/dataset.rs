@@ -214,10 +214,10 @@ pub fn write_synthetic(dir: &Path, n: usize, width: u32, height: u32, seed: u64)
         let trace: Vec<[f32; 2]> = (0..8)
             .map(|t| {
                 let f = t as f32 / 7.0;
-                let lift = 0.15 * (std::f32::consts::PI * f).sin();
+                let arc = 0.15 * (std::f32::consts::PI * f).sin();
                 [
                     start[0] + f * (place[0] - start[0]),
-                    (start[1] + f * (place[1] - start[1]) - lift).max(0.0),
+                    (start[1] + f * (place[1] - start[1]) - arc).max(0.0),
                 ]
             })
             .collect();

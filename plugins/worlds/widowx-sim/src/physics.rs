@@ -531,14 +531,14 @@ mod tests {
         world.set_gripper(GripperCommand::Close);
         settle(&mut world, 300);
         let touching = world.fingers_touching(0);
-        let lift = DVec3::new(0.0, 0.1, 0.1);
+        let raise = DVec3::new(0.0, 0.1, 0.1);
         for k in 1..=1000 {
             let s = k as f64 / 1000.0;
-            world.set_arm_links(frames(DAffine3::from_translation(lift * s) * gripper).links);
+            world.set_arm_links(frames(DAffine3::from_translation(raise * s) * gripper).links);
             world.step();
         }
         let end = world.object_pose(0).1;
-        ((end - (rest + lift)).length(), touching)
+        ((end - (rest + raise)).length(), touching)
     }
 
     #[test]
