@@ -4,7 +4,7 @@
 //! ```
 //! use pvla_interface::{
 //!     ConsumedSlot, EpisodeSpec, ExecuteRequest, ExecuteStep, ExecutorDescription,
-//!     ExecutorKind, GeometryKind,
+//!     ExecutorKind,
 //! };
 //! use pvla_execution::{Executor, ExecutionError, FromConfig};
 //!
@@ -26,7 +26,7 @@
 //!             name: "done-at-once".into(),
 //!             version: "0.1.0".into(),
 //!             kind: ExecutorKind::Planner,
-//!             slots: vec![ConsumedSlot { slot: "pick".into(), kind: GeometryKind::Point, grasp: false }],
+//!             slots: vec![ConsumedSlot::point("pick", false)],
 //!             commands: vec![],
 //!             observe_every_step: false,
 //!             capabilities: vec![],
@@ -36,7 +36,9 @@
 //!         Ok(())
 //!     }
 //!     fn execute(&mut self, _: &ExecuteRequest) -> Result<ExecuteStep, ExecutionError> {
-//!         Ok(ExecuteStep { commands: vec![], done: true, failure: None, timings: Default::default(), plans: vec![], observe_next: false })
+//!         // Nothing to do: the last answer at once (`proceed` asks for another
+//!         // call, `give_up` ends with a failure).
+//!         Ok(ExecuteStep::finish(vec![]))
 //!     }
 //! }
 //!
