@@ -39,6 +39,8 @@ enum Command {
     Plugin(commands::plugin::Args),
     /// Run a pipeline over its episodes and print the success table.
     Run(commands::run::Args),
+    /// Join the shard directories of one run (`pvla run --shard I/N`) into one run and table.
+    Merge(commands::merge::Args),
     /// Train the grounding experts through the configured stage schedule.
     #[cfg(feature = "training")]
     Train(commands::train::Args),
@@ -75,6 +77,7 @@ fn main() -> ExitCode {
         Command::Plugins(args) => commands::plugins::run(args),
         Command::Plugin(args) => commands::plugin::run(args),
         Command::Run(args) => commands::run::run(args),
+        Command::Merge(args) => commands::merge::run(args),
         #[cfg(feature = "training")]
         Command::Train(args) => commands::train::run(args),
         #[cfg(feature = "training")]

@@ -204,6 +204,55 @@ fn variant_changes(parent: &Table, child: &Table) -> bool {
     matches!((variant(parent), variant(child)), (Some(a), Some(b)) if a != b)
 }
 
+/// The sha256 (hex) of the merged tree's values, keys in order, without
+/// `[run] output`: two pipelines that would run the same thing (shards of
+/// one run written to different directories, a file and a child that only
+/// moves the output) have the same fingerprint; any other difference of a
+/// value changes it. Locations, comments and formatting do not count.
+pub(crate) fn fingerprint(root: &Node) -> String {
+    use sha2::{Digest, Sha256};
+    let mut text = String::new();
+    render(&root.value, &mut Vec::new(), &mut text);
+    Sha256::digest(text.as_bytes())
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
+}
+
+/// `value` in one canonical form; `path` is the key path to it.
+fn render(value: &Value, path: &mut Vec<String>, out: &mut String) {
+    match value {
+        Value::String(s) => out.push_str(&format!("s{s:?}")),
+        Value::Integer(i) => out.push_str(&format!("i{i}")),
+        // The bits: 0.1 and 0.10000000000000001 are the same float.
+        Value::Float(f) => out.push_str(&format!("f{:016x}", f.to_bits())),
+        Value::Boolean(b) => out.push_str(&format!("b{b}")),
+        Value::Datetime(d) => out.push_str(&format!("d{d:?}")),
+        Value::Array(items) => {
+            out.push('[');
+            for item in items {
+                render(&item.value, path, out);
+                out.push(',');
+            }
+            out.push(']');
+        }
+        Value::Table(table) => {
+            out.push('{');
+            for (key, entry) in &table.entries {
+                if path.len() == 1 && path[0] == "run" && key == "output" {
+                    continue;
+                }
+                out.push_str(&format!("{key:?}="));
+                path.push(key.clone());
+                render(&entry.node.value, path, out);
+                path.pop();
+                out.push(';');
+            }
+            out.push('}');
+        }
+    }
+}
+
 /// Load `path` and every file it `extends`, merged into one tree.
 pub(crate) fn load(path: &Path) -> Result<Node, ContractsError> {
     let text = std::fs::read_to_string(path).map_err(|source| ContractsError::Read {
@@ -361,6 +410,33 @@ mod tests {
         let y = get(&root, &["a", "y"]);
         assert!(y.at.path().ends_with("child.toml"));
         assert_eq!(y.at.line_column(), (4, 5));
+    }
+
+    #[test]
+    fn the_fingerprint_is_of_the_values_without_the_output() {
+        let dir = tempfile::tempdir().unwrap();
+        let base = "[run]\noutput = \"runs/a\"\nepisodes = 4\n[grasp]\nx = 0.1\n";
+        let a = write(dir.path(), "a.toml", base);
+        let moved = write(
+            dir.path(),
+            "moved.toml",
+            "# another output, the same run\nextends = \"a.toml\"\n[run]\noutput = \"runs/b\"\n",
+        );
+        let same_float = write(
+            dir.path(),
+            "f.toml",
+            "extends = \"a.toml\"\n[grasp]\nx = 0.10\n",
+        );
+        let other = write(
+            dir.path(),
+            "o.toml",
+            "extends = \"a.toml\"\n[run]\nepisodes = 5\n",
+        );
+        let print = |p: &Path| fingerprint(&load(p).unwrap());
+        assert_eq!(print(&a).len(), 64);
+        assert_eq!(print(&a), print(&moved));
+        assert_eq!(print(&a), print(&same_float));
+        assert_ne!(print(&a), print(&other));
     }
 
     #[test]

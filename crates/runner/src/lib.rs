@@ -16,6 +16,7 @@
 //! per episode, and a resumed run skips exactly the episodes already there.
 
 pub mod episode;
+pub mod merge;
 pub mod overlay;
 pub mod perception;
 pub mod plan;
@@ -28,8 +29,9 @@ pub mod targets;
 use std::path::PathBuf;
 
 pub use episode::{EpisodeRunner, SlotReader, open_executor, open_world};
+pub use merge::merge_shards;
 pub use perception::{Perception, Reading};
-pub use plan::{EpisodePlan, EpisodeSelection, PlannedEpisode};
+pub use plan::{EpisodePlan, EpisodeSelection, PlannedEpisode, Shard};
 pub use preflight::{CheckReport, Opened, Reached, check_pipeline, open_pipeline};
 pub use record::{EpisodeLog, EpisodeRecord, SlotRecord};
 pub use run::{RunOptions, RunProgress, run_dir, run_pipeline};
@@ -82,6 +84,9 @@ pub enum RunnerError {
     /// `--resume` against a run directory of another pipeline or plan.
     #[error("cannot resume in {}: {message}", dir.display())]
     Resume { dir: PathBuf, message: String },
+    /// `pvla merge` of directories that are not the shards of one run.
+    #[error("cannot merge {}: {message}", dir.display())]
+    Merge { dir: PathBuf, message: String },
 }
 
 impl RunnerError {

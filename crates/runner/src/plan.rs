@@ -74,6 +74,60 @@ impl EpisodeSelection {
     }
 }
 
+/// One slice of a run, for the tasks of a cluster job array: episode `k` of
+/// the plan (in plan order) is shard `k mod count`'s, so every shard gets
+/// a share of every task and the slices are fixed by the plan alone.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub struct Shard {
+    pub index: u32,
+    pub count: u32,
+}
+
+impl Shard {
+    /// `"I/N"`: shard `I` of `N`, `0 <= I < N`.
+    pub fn parse(text: &str) -> Result<Shard> {
+        let bad = |message: String| RunnerError::Argument {
+            argument: format!("--shard `{text}`"),
+            message,
+        };
+        let (i, n) = text
+            .trim()
+            .split_once('/')
+            .ok_or_else(|| bad("expected I/N, e.g. 0/4 (the first of four shards)".into()))?;
+        let number = |s: &str, what: &str| {
+            s.trim()
+                .parse::<u32>()
+                .map_err(|_| bad(format!("{what} `{s}` is not a whole number")))
+        };
+        let (index, count) = (number(i, "index")?, number(n, "count")?);
+        if count == 0 {
+            return Err(bad("a run has at least one shard".into()));
+        }
+        if index >= count {
+            return Err(bad(format!(
+                "the index counts from 0, so shards of {count} are 0/{count} to {}/{count}",
+                count - 1
+            )));
+        }
+        Ok(Shard { index, count })
+    }
+
+    /// This shard's episodes of `plan`, in plan order.
+    pub fn select(&self, plan: &[PlannedEpisode]) -> Vec<PlannedEpisode> {
+        plan.iter()
+            .enumerate()
+            .filter(|(k, _)| *k as u64 % u64::from(self.count) == u64::from(self.index))
+            .map(|(_, e)| e.clone())
+            .collect()
+    }
+}
+
+impl std::fmt::Display for Shard {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}/{}", self.index, self.count)
+    }
+}
+
 /// One episode to run.
 #[derive(Debug, Clone, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 pub struct PlannedEpisode {
@@ -169,6 +223,39 @@ fn splitmix(mut z: u64) -> u64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn shards_parse_and_slice_the_plan_round_robin() {
+        assert_eq!(Shard::parse(" 2/5 ").unwrap(), Shard { index: 2, count: 5 });
+        for bad in ["5/5", "0/0", "-1/3", "1", "a/b", "1/2/3"] {
+            let message = Shard::parse(bad).unwrap_err().to_string();
+            assert!(message.contains(&format!("--shard `{bad}`")), "{message}");
+        }
+        let plan = EpisodePlan::new(
+            &["a".to_string(), "b".to_string()],
+            &EpisodeSelection::First(5),
+            None,
+        )
+        .unwrap()
+        .episodes;
+        let slices: Vec<Vec<PlannedEpisode>> = (0..3)
+            .map(|index| Shard { index, count: 3 }.select(&plan))
+            .collect();
+        assert_eq!(slices.iter().map(Vec::len).collect::<Vec<_>>(), [4, 3, 3]);
+        // Together the whole plan, each episode once; every slice holds
+        // episodes of both tasks.
+        let mut all: Vec<PlannedEpisode> = slices.concat();
+        all.sort();
+        let mut expected = plan.clone();
+        expected.sort();
+        assert_eq!(all, expected);
+        assert!(
+            slices
+                .iter()
+                .all(|s| s.iter().any(|e| e.task == "a") && s.iter().any(|e| e.task == "b"))
+        );
+        assert_eq!(Shard { index: 0, count: 1 }.select(&plan), plan);
+    }
 
     #[test]
     fn selections_parse_counts_lists_and_ranges() {

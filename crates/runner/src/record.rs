@@ -16,7 +16,7 @@ use pvla_contracts::{ExecuteOutcome, Failure, GeometryKind, GraspPose, SegmentPl
 use serde::{Deserialize, Serialize};
 
 use crate::perception::Reading;
-use crate::plan::PlannedEpisode;
+use crate::plan::{PlannedEpisode, Shard};
 use crate::{Result, RunnerError};
 
 /// Version of the record layout.
@@ -152,11 +152,32 @@ impl EpisodeRecord {
 pub struct RunIdentity {
     /// The pipeline file, as given.
     pub pipeline: PathBuf,
-    /// Every planned episode, in order.
+    /// Every episode this directory runs, in order (a shard's slice).
     pub plan: Vec<PlannedEpisode>,
     /// The targets file the slots read instead of the heads.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub targets: Option<PathBuf>,
+    /// [`pvla_contracts::Pipeline::fingerprint`]; absent in runs recorded
+    /// before it existed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fingerprint: Option<String>,
+    /// The run this directory is a slice of, when it is a shard.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shard: Option<ShardOf>,
+}
+
+/// A shard's place in its run: which slice, and the whole run's plan (so
+/// `pvla merge` knows what the shards together must hold).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ShardOf {
+    #[serde(flatten)]
+    pub shard: Shard,
+    pub run_plan: Vec<PlannedEpisode>,
+}
+
+/// The first 12 hex digits of a fingerprint, for messages.
+pub(crate) fn short(fingerprint: &str) -> &str {
+    &fingerprint[..fingerprint.len().min(12)]
 }
 
 fn targets_text(targets: Option<&Path>) -> String {
@@ -218,6 +239,33 @@ impl EpisodeLog {
                 ),
             });
         }
+        if let (Some(was), Some(now)) = (&recorded.fingerprint, &identity.fingerprint)
+            && was != now
+        {
+            return Err(RunnerError::Resume {
+                dir: dir.to_path_buf(),
+                message: format!(
+                    "`{}` has changed since the run began (fingerprint {} then, {} now): \
+                     start a new run directory",
+                    identity.pipeline.display(),
+                    short(was),
+                    short(now)
+                ),
+            });
+        }
+        let shard_of = |i: &RunIdentity| i.shard.as_ref().map(|s| s.shard);
+        if shard_of(&recorded) != shard_of(identity) {
+            let shown =
+                |s: Option<Shard>| s.map_or("the whole run".to_string(), |s| format!("shard {s}"));
+            return Err(RunnerError::Resume {
+                dir: dir.to_path_buf(),
+                message: format!(
+                    "it holds {}, not {}",
+                    shown(shard_of(&recorded)),
+                    shown(shard_of(identity))
+                ),
+            });
+        }
         if recorded.plan != identity.plan {
             return Err(RunnerError::Resume {
                 dir: dir.to_path_buf(),
@@ -237,34 +285,7 @@ impl EpisodeLog {
         file.read_to_end(&mut bytes)
             .map_err(|e| RunnerError::io(&path, e))?;
         let complete = bytes.iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
-        let mut records = Vec::new();
-        let mut seen = BTreeSet::new();
-        for (i, line) in bytes[..complete].split(|&b| b == b'\n').enumerate() {
-            if line.is_empty() {
-                continue;
-            }
-            let record: EpisodeRecord =
-                serde_json::from_slice(line).map_err(|e| RunnerError::Log {
-                    path: path.clone(),
-                    line: i + 1,
-                    message: format!("not an episode record: {e}"),
-                })?;
-            if !identity.plan.contains(&record.episode) {
-                return Err(RunnerError::Log {
-                    path: path.clone(),
-                    line: i + 1,
-                    message: format!("episode {:?} is not in this run's plan", record.episode),
-                });
-            }
-            if !seen.insert(record.episode.clone()) {
-                return Err(RunnerError::Log {
-                    path: path.clone(),
-                    line: i + 1,
-                    message: format!("episode {:?} is recorded twice", record.episode),
-                });
-            }
-            records.push(record);
-        }
+        let records = parse_records(&path, &bytes[..complete], &identity.plan)?;
         if complete < bytes.len() {
             // The fragment a kill left behind: the episode it belonged to
             // was not recorded, so the resumed run does it again.
@@ -274,6 +295,21 @@ impl EpisodeLog {
                 .map_err(|e| RunnerError::io(&path, e))?;
         }
         Ok((EpisodeLog { path, file }, records))
+    }
+
+    /// The records of a finished log, read only: a partial last line (a run
+    /// killed mid-episode) is an error here, since only a resume may drop
+    /// it.
+    pub fn read(path: &Path, plan: &[PlannedEpisode]) -> Result<Vec<EpisodeRecord>> {
+        let bytes = std::fs::read(path).map_err(|e| RunnerError::io(path, e))?;
+        if !bytes.is_empty() && bytes.last() != Some(&b'\n') {
+            return Err(RunnerError::Log {
+                path: path.to_path_buf(),
+                line: bytes.split(|&b| b == b'\n').count(),
+                message: "a partial record: the run was killed mid-episode; resume it first".into(),
+            });
+        }
+        parse_records(path, &bytes, plan)
     }
 
     /// Append one record and flush it to the file.
@@ -290,6 +326,39 @@ impl EpisodeLog {
     pub fn path(&self) -> &Path {
         &self.path
     }
+}
+
+/// The records of a log's complete lines `bytes`: each must be an episode
+/// of `plan`, none twice.
+fn parse_records(path: &Path, bytes: &[u8], plan: &[PlannedEpisode]) -> Result<Vec<EpisodeRecord>> {
+    let mut records = Vec::new();
+    let mut seen = BTreeSet::new();
+    for (i, line) in bytes.split(|&b| b == b'\n').enumerate() {
+        if line.is_empty() {
+            continue;
+        }
+        let record: EpisodeRecord = serde_json::from_slice(line).map_err(|e| RunnerError::Log {
+            path: path.to_path_buf(),
+            line: i + 1,
+            message: format!("not an episode record: {e}"),
+        })?;
+        if !plan.contains(&record.episode) {
+            return Err(RunnerError::Log {
+                path: path.to_path_buf(),
+                line: i + 1,
+                message: format!("episode {:?} is not in this run's plan", record.episode),
+            });
+        }
+        if !seen.insert(record.episode.clone()) {
+            return Err(RunnerError::Log {
+                path: path.to_path_buf(),
+                line: i + 1,
+                message: format!("episode {:?} is recorded twice", record.episode),
+            });
+        }
+        records.push(record);
+    }
+    Ok(records)
 }
 
 fn write_identity(dir: &Path, identity: &RunIdentity) -> Result<()> {
@@ -332,6 +401,8 @@ mod tests {
             pipeline: "p.toml".into(),
             plan: (0..n).map(episode).collect(),
             targets: None,
+            fingerprint: Some("f".repeat(64)),
+            shard: None,
         }
     }
 

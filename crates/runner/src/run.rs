@@ -7,9 +7,9 @@ use pvla_interface::WorldDescription;
 
 use crate::episode::{EpisodeRunner, SlotReader, planned_tasks};
 use crate::overlay;
-use crate::plan::{EpisodePlan, EpisodeSelection};
+use crate::plan::{EpisodePlan, EpisodeSelection, Shard};
 use crate::preflight::{Opened, open_pipeline};
-use crate::record::{EpisodeLog, EpisodeRecord, RunIdentity};
+use crate::record::{EpisodeLog, EpisodeRecord, RunIdentity, ShardOf};
 use crate::summary::{ExecutionSetup, Summary};
 use crate::targets::RecordedTargets;
 use crate::{Result, RunnerError};
@@ -35,6 +35,8 @@ pub struct RunOptions {
     /// Read every slot's point from this targets file instead of the heads
     /// ([`crate::targets`]); no model is loaded.
     pub targets: Option<PathBuf>,
+    /// Run only this slice of the plan (`pvla merge` joins the shards).
+    pub shard: Option<Shard>,
 }
 
 /// Where a run stands, for a progress display.
@@ -90,8 +92,26 @@ pub fn run_pipeline(
         options.tasks.as_deref(),
         options.suite.as_deref(),
     )?;
-    let plan = EpisodePlan::new(&tasks, &selection, seed)?;
+    let mut plan = EpisodePlan::new(&tasks, &selection, seed)?;
     check_tasks(&plan, &description)?;
+    let shard = options.shard.map(|shard| ShardOf {
+        shard,
+        run_plan: plan.episodes.clone(),
+    });
+    if let Some(s) = &shard {
+        plan.episodes = s.shard.select(&s.run_plan);
+        if plan.episodes.is_empty() {
+            return Err(RunnerError::Argument {
+                argument: format!("--shard {}", s.shard),
+                message: format!(
+                    "the run has {} episodes, so shard {} gets none: use at most {} shards",
+                    s.run_plan.len(),
+                    s.shard,
+                    s.run_plan.len()
+                ),
+            });
+        }
+    }
     let reader = match (&recorded, &perception) {
         (Some(targets), _) => {
             targets.check(pipeline, &plan.episodes)?;
@@ -105,6 +125,8 @@ pub fn run_pipeline(
         pipeline: pipeline.path.clone(),
         plan: plan.episodes.clone(),
         targets: options.targets.clone(),
+        fingerprint: Some(pipeline.fingerprint.clone()),
+        shard,
     };
     let mut runner = EpisodeRunner::new(pipeline, reader, world, executor)?;
     let setup = ExecutionSetup {
@@ -177,7 +199,7 @@ fn check_tasks(plan: &EpisodePlan, world: &WorldDescription) -> Result<()> {
     }
 }
 
-fn write_summary(dir: &Path, summary: &Summary) -> Result<()> {
+pub(crate) fn write_summary(dir: &Path, summary: &Summary) -> Result<()> {
     let path = dir.join("summary.json");
     let text = serde_json::to_string_pretty(summary).expect("the summary serializes");
     std::fs::write(&path, text).map_err(|e| RunnerError::io(&path, e))

@@ -4,6 +4,7 @@ pub mod check;
 pub mod dataset;
 #[cfg(feature = "training")]
 pub mod eval;
+pub mod merge;
 pub mod plugin;
 pub mod plugins;
 pub mod robot;

@@ -6,7 +6,9 @@ use std::process::ExitCode;
 
 use indicatif::{ProgressBar, ProgressStyle};
 use pvla_contracts::Pipeline;
-use pvla_runner::{EpisodeSelection, RunOptions, RunProgress, RunnerError, run_dir, run_pipeline};
+use pvla_runner::{
+    EpisodeSelection, RunOptions, RunProgress, RunnerError, Shard, run_dir, run_pipeline,
+};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -21,6 +23,12 @@ pub struct Args {
     /// are the pipeline's.
     #[arg(long)]
     pub targets: Option<PathBuf>,
+    /// Run only shard I of N (`0/4` to `3/4`): episode k of the plan is
+    /// shard k mod N's, so each shard holds a share of every task. Each
+    /// shard writes its own run directory (`--out`); `pvla merge` joins
+    /// them into the whole run (docs/cluster.md).
+    #[arg(long)]
+    pub shard: Option<String>,
 }
 
 /// Which episodes a run plans and where it writes them: what `pvla run`,
@@ -73,17 +81,18 @@ impl PlanArgs {
             resume: self.resume,
             overlays: !self.no_overlays,
             targets,
+            shard: None,
         })
     }
 }
 
 pub fn run(args: Args) -> ExitCode {
     with_pipeline(&args.pipeline, "pvla run", |pipeline| {
-        execute(
-            pipeline,
-            &args.plan.options(args.targets.clone())?,
-            args.plan.quiet,
-        )
+        let options = RunOptions {
+            shard: args.shard.as_deref().map(Shard::parse).transpose()?,
+            ..args.plan.options(args.targets.clone())?
+        };
+        execute(pipeline, &options, args.plan.quiet)
     })
 }
 

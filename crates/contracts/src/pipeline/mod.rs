@@ -86,6 +86,9 @@ pub use world::{DEFAULT_WORLD, WorldConfig};
 pub struct Pipeline {
     /// The file that was loaded (the last link of its `extends` chain).
     pub path: PathBuf,
+    /// What the pipeline runs, as a sha256 of its merged values without
+    /// `[run] output` (shards of one run share it; `pvla merge` checks it).
+    pub fingerprint: String,
     pub backbone: BackboneSection,
     pub heads: BTreeMap<String, Head>,
     pub contract: Contract,
@@ -163,6 +166,7 @@ impl Pipeline {
         };
         Ok(Pipeline {
             path: path.to_path_buf(),
+            fingerprint: document::fingerprint(root),
             backbone,
             heads,
             contract,
