@@ -1,5 +1,5 @@
-//! `pvla run --shard I/N` and `pvla merge`: three shards of a run, merged,
-//! hold the serial run's records and summary; a shard killed mid-episode
+//! `pvla run --workers 2`, `--shard I/N` and `pvla merge`: two workers, and
+//! three shards of a run merged, hold the serial run's records and summary; a shard killed mid-episode
 //! and resumed loses and repeats nothing; `pvla merge` refuses a missing
 //! shard, a shard given twice, an unfinished shard and a shard of another
 //! pipeline, naming the directory; bad `--shard` values are refused.
@@ -54,24 +54,35 @@ fn counts(dir: &Path) -> serde_json::Value {
     serde_json::json!({"tasks": tasks, "episodes": summary["episodes"], "setup": summary["setup"]})
 }
 
+/// `pvla run PIPELINE --quiet --no-overlays --episodes 5 ARGS...`.
+fn pvla_run(pipeline: &Path, args: &[&str]) -> std::process::Output {
+    pvla()
+        .args([
+            "run",
+            pipeline.to_str().unwrap(),
+            "--quiet",
+            "--no-overlays",
+        ])
+        .args(["--episodes", "5"])
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+/// Shard `shard` into `out`, resuming it when `resume`.
 fn run_shard(pipeline: &Path, shard: &str, out: &Path, resume: bool) -> std::process::Output {
-    let mut command = pvla();
-    command.args([
-        "run",
-        pipeline.to_str().unwrap(),
-        "--quiet",
-        "--no-overlays",
-        "--episodes",
-        "5",
-        "--shard",
-        shard,
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+    let out = out.to_str().unwrap();
+    let mut args = vec!["--shard", shard, "--out", out];
     if resume {
-        command.arg("--resume");
+        args.push("--resume");
     }
-    command.output().unwrap()
+    pvla_run(pipeline, &args)
+}
+
+/// `output` failed and its stderr says `expected`.
+fn assert_refused(output: &std::process::Output, expected: &str) {
+    assert!(!output.status.success(), "not refused: {expected}");
+    assert!(stderr(output).contains(expected), "{}", stderr(output));
 }
 
 fn merge(shards: &[&Path], out: &Path) -> std::process::Output {
@@ -103,21 +114,29 @@ fn merged_shards_are_the_serial_run_and_merge_refuses_what_is_not_one_run() {
     )
     .unwrap();
     let serial = root.join("serial");
-    let output = pvla()
-        .args([
-            "run",
-            pipeline.to_str().unwrap(),
-            "--quiet",
-            "--no-overlays",
-            "--episodes",
-            "5",
-            "--out",
-            serial.to_str().unwrap(),
-        ])
-        .output()
-        .unwrap();
+    let output = pvla_run(&pipeline, &["--out", serial.to_str().unwrap()]);
     assert!(output.status.success(), "{}", stderr(&output));
     assert_eq!(outcomes(&serial).len(), 10);
+
+    // Two workers: the same records, in the order they finished.
+    let parallel = root.join("workers");
+    let output = pvla_run(
+        &pipeline,
+        &["--workers", "2", "--out", parallel.to_str().unwrap()],
+    );
+    assert!(output.status.success(), "{}", stderr(&output));
+    let in_plan_order = |dir: &Path| {
+        let mut records = outcomes(dir);
+        records.sort_by_key(|r| {
+            (
+                r["task"].as_str().unwrap().to_string(),
+                r["episode"].as_u64(),
+            )
+        });
+        records
+    };
+    assert_eq!(in_plan_order(&parallel), in_plan_order(&serial));
+    assert_eq!(counts(&parallel), counts(&serial));
 
     let shard_dirs: Vec<_> = (0..3).map(|i| root.join(format!("shard{i}"))).collect();
     for (i, d) in shard_dirs.iter().enumerate() {
@@ -143,12 +162,8 @@ fn merged_shards_are_the_serial_run_and_merge_refuses_what_is_not_one_run() {
     .unwrap();
     let all: Vec<&Path> = shard_dirs.iter().map(|d| d.as_path()).collect();
     let refused = merge(&all, &root.join("early"));
-    assert!(!refused.status.success());
-    assert!(
-        stderr(&refused).contains("partial record") && stderr(&refused).contains("shard1"),
-        "{}",
-        stderr(&refused)
-    );
+    assert_refused(&refused, "partial record");
+    assert_refused(&refused, "shard1");
     let output = run_shard(&pipeline, "1/3", &shard_dirs[1], true);
     assert!(output.status.success(), "resume: {}", stderr(&output));
     assert_eq!(outcomes(&shard_dirs[1]).len(), 3);
@@ -167,17 +182,9 @@ fn merged_shards_are_the_serial_run_and_merge_refuses_what_is_not_one_run() {
 
     // A missing shard, a shard twice.
     let output = merge(&all[..2], &root.join("m1"));
-    assert!(
-        stderr(&output).contains("missing: 2/3"),
-        "{}",
-        stderr(&output)
-    );
+    assert_refused(&output, "missing: 2/3");
     let output = merge(&[all[0], all[1], all[2], all[0]], &root.join("m2"));
-    assert!(
-        stderr(&output).contains("shard 0/3 is given twice"),
-        "{}",
-        stderr(&output)
-    );
+    assert_refused(&output, "shard 0/3 is given twice");
     // An unfinished shard: the last record gone.
     let log = shard_dirs[2].join("episodes.jsonl");
     let kept: Vec<String> = std::fs::read_to_string(&log)
@@ -189,12 +196,8 @@ fn merged_shards_are_the_serial_run_and_merge_refuses_what_is_not_one_run() {
     let saved = std::fs::read_to_string(&log).unwrap();
     std::fs::write(&log, kept.concat()).unwrap();
     let output = merge(&all, &root.join("m3"));
-    assert!(
-        stderr(&output).contains("recorded 2 of its 3 episodes")
-            && stderr(&output).contains("--resume"),
-        "{}",
-        stderr(&output)
-    );
+    assert_refused(&output, "recorded 2 of its 3 episodes");
+    assert_refused(&output, "--resume");
     std::fs::write(&log, saved).unwrap();
     // A shard of another pipeline (another grasp option).
     let other = root.join("other.toml");
@@ -210,19 +213,32 @@ fn merged_shards_are_the_serial_run_and_merge_refuses_what_is_not_one_run() {
     let output = run_shard(&other, "2/3", &foreign, false);
     assert!(output.status.success(), "{}", stderr(&output));
     let output = merge(&[all[0], all[1], &foreign], &root.join("m4"));
-    assert!(
-        stderr(&output).contains("a shard of another pipeline")
-            && stderr(&output).contains("foreign"),
-        "{}",
-        stderr(&output)
-    );
+    assert_refused(&output, "a shard of another pipeline");
+    assert_refused(&output, "foreign");
     // An output that already holds a run.
-    let output = merge(&all, &merged);
-    assert!(!output.status.success());
-    assert!(
-        stderr(&output).contains("already holds a run"),
-        "{}",
-        stderr(&output)
+    assert_refused(&merge(&all, &merged), "already holds a run");
+}
+
+#[test]
+fn bad_worker_counts_are_refused_before_anything_runs() {
+    let main = Path::new("examples/bridge_widowx.toml");
+    assert_refused(
+        &pvla_run(main, &["--workers", "0"]),
+        "--workers 0: a run needs at least one worker",
+    );
+    // A remote world serves one episode at a time: refused before any
+    // connection is tried.
+    let dir = tempfile::tempdir().unwrap();
+    let (remote, _) = pipeline_extending(
+        dir.path(),
+        "remote",
+        "examples/bridge_widowx.toml",
+        "[world]\nremote = \"pvla/world/sim\"\n[transport]\nkind = \"zenoh\"\n[transport.zenoh]\nconnect = [\"tcp/127.0.0.1:9\"]\n",
+        2,
+    );
+    assert_refused(
+        &pvla_run(&remote, &["--workers", "2"]),
+        "the world is remote (`pvla/world/sim`)",
     );
 }
 
@@ -234,21 +250,11 @@ fn bad_shard_values_are_refused_by_name() {
         ("a/2", "index `a` is not a whole number"),
         ("2", "expected I/N"),
     ] {
-        let output = pvla()
-            .args([
-                "run",
-                "examples/bridge_widowx.toml",
-                "--shard",
-                shard,
-                "--quiet",
-            ])
-            .output()
-            .unwrap();
-        assert!(!output.status.success(), "{shard}");
-        let message = stderr(&output);
-        assert!(
-            message.contains(&format!("--shard `{shard}`")) && message.contains(expected),
-            "{shard}: {message}"
+        let output = pvla_run(
+            Path::new("examples/bridge_widowx.toml"),
+            &["--shard", shard],
         );
+        assert_refused(&output, &format!("--shard `{shard}`"));
+        assert_refused(&output, expected);
     }
 }

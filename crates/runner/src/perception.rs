@@ -18,6 +18,7 @@
 //! does not parse is a failed reading, not a point.
 
 use std::collections::BTreeMap;
+use std::sync::Mutex;
 use std::time::Instant;
 
 use candle_core::Device;
@@ -69,9 +70,12 @@ pub struct Reading {
     pub readout_s: f64,
 }
 
-/// A loaded backbone with the heads of a pipeline bound to it.
+/// A loaded backbone with the heads of a pipeline bound to it. The workers
+/// of a run share one: a readout holds the model for its encode and head
+/// (the backbone's own threads already use the cores), while the worlds
+/// step in parallel.
 pub struct Perception {
-    model: Box<dyn ReadoutModel>,
+    model: Mutex<Box<dyn ReadoutModel>>,
     heads: BTreeMap<String, BoundHead>,
 }
 
@@ -120,12 +124,23 @@ impl Perception {
             };
             heads.insert(slot.head.clone(), bound);
         }
-        Ok(Perception { model, heads })
+        Ok(Perception {
+            model: Mutex::new(model),
+            heads,
+        })
     }
 
     /// What the backbone reports for a `width` x `height` observation.
     pub fn backbone_info(&self, width: u32, height: u32) -> Result<BackboneInfo> {
-        Ok(self.model.info(width, height)?)
+        Ok(self.model()?.info(width, height)?)
+    }
+
+    /// The model, for one readout at a time.
+    fn model(&self) -> Result<std::sync::MutexGuard<'_, Box<dyn ReadoutModel>>> {
+        self.model.lock().map_err(|_| RunnerError::Head {
+            head: "(backbone)".into(),
+            message: "unusable: another worker's readout panicked while holding it".into(),
+        })
     }
 
     /// Read `slot`'s head for `query` on `image` (any size; the backbone
@@ -138,6 +153,7 @@ impl Perception {
                 head: slot.head.clone(),
                 message: "not bound: Perception::open was given another pipeline".into(),
             })?;
+        let model = self.model()?;
         let started = Instant::now();
         let mut reading = Reading {
             head: slot.head.clone(),
@@ -151,7 +167,7 @@ impl Perception {
         };
         match bound {
             BoundHead::Typed { expert, lora } => {
-                let prediction = self.model.read_typed(image, query, expert, lora)?;
+                let prediction = model.read_typed(image, query, expert, lora)?;
                 reading.readout_s = started.elapsed().as_secs_f64();
                 fill_typed(&mut reading, prediction);
             }
@@ -160,10 +176,10 @@ impl Perception {
                 max_new_tokens,
             } => {
                 let prompt = text_baseline::slot_prompt(query, output);
-                let text = self.model.generate(image, &prompt, max_new_tokens)?;
+                let text = model.generate(image, &prompt, max_new_tokens)?;
                 reading.readout_s = started.elapsed().as_secs_f64();
                 // Text coordinates are pixels of the backbone's own input.
-                let frame = self.model.info(image.width, image.height)?.text_frame;
+                let frame = model.info(image.width, image.height)?.text_frame;
                 fill_text(&mut reading, &text, frame, slot);
                 reading.text = Some(text);
             }

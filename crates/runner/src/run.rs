@@ -1,13 +1,17 @@
 //! A whole run: the plan, the log, the overlays and the summary.
 
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc;
 
-use pvla_contracts::Pipeline;
+use pvla_contracts::{ComponentSource, Pipeline};
 use pvla_interface::WorldDescription;
 
-use crate::episode::{EpisodeRunner, SlotReader, planned_tasks};
+use crate::episode::{
+    EpisodeRun, EpisodeRunner, SlotReader, open_executor, open_world, planned_tasks,
+};
 use crate::overlay;
-use crate::plan::{EpisodePlan, EpisodeSelection, Shard};
+use crate::plan::{EpisodePlan, EpisodeSelection, PlannedEpisode, Shard};
 use crate::preflight::{Opened, open_pipeline};
 use crate::record::{EpisodeLog, EpisodeRecord, RunIdentity, ShardOf};
 use crate::summary::{ExecutionSetup, Summary};
@@ -37,6 +41,8 @@ pub struct RunOptions {
     pub targets: Option<PathBuf>,
     /// Run only this slice of the plan (`pvla merge` joins the shards).
     pub shard: Option<Shard>,
+    /// Episodes in flight at once (default: `[run] workers`).
+    pub workers: Option<u32>,
 }
 
 /// Where a run stands, for a progress display.
@@ -72,6 +78,7 @@ pub fn run_pipeline(
         .clone()
         .unwrap_or(EpisodeSelection::First(pipeline.run.episodes));
     let seed = options.seed.or(pipeline.run.seed);
+    let workers = requested_workers(pipeline, options)?;
     // Load the model and executor before touching the directory, so a
     // pipeline that cannot run leaves no half-made run behind; the world
     // names a suite's tasks.
@@ -150,14 +157,20 @@ pub fn run_pipeline(
         total,
         done: records.len(),
     });
-    for planned in &plan.episodes {
-        if records.iter().any(|r| &r.episode == planned) {
-            continue;
-        }
-        let run = runner.run(planned)?;
+    let pending: Vec<PlannedEpisode> = plan
+        .episodes
+        .iter()
+        .filter(|planned| !records.iter().any(|r| &r.episode == *planned))
+        .cloned()
+        .collect();
+    // At most one worker per episode left.
+    let workers = (workers as usize).min(pending.len()).max(1);
+    // Every finished episode, whichever worker ran it: its overlay, its
+    // line in the log, the progress display. Only this thread writes.
+    let mut finish = |run: EpisodeRun| -> Result<()> {
         let mut record = run.record;
         if let (true, Some(observation)) = (options.overlays, &run.observation) {
-            let name = format!("overlays/{}.png", planned.stem());
+            let name = format!("overlays/{}.png", record.episode.stem());
             let picture = overlay::draw(&observation.rgb, &run.readings)?;
             overlay::save(&picture, &dir.join(&name))?;
             record.overlay = Some(name);
@@ -169,6 +182,20 @@ pub fn run_pipeline(
             done: records.len(),
             total,
         });
+        Ok(())
+    };
+    if workers == 1 {
+        for planned in &pending {
+            finish(runner.run(planned)?)?;
+        }
+    } else {
+        let mut runners = vec![runner];
+        for _ in 1..workers {
+            let world = open_world(pipeline)?;
+            let executor = open_executor(pipeline)?;
+            runners.push(EpisodeRunner::new(pipeline, reader, world, executor)?);
+        }
+        run_workers(runners, &pending, &mut finish)?;
     }
     // Plan order, whatever order a resumed log has.
     records.sort_by_key(|r| plan.episodes.iter().position(|p| p == &r.episode));
@@ -181,6 +208,81 @@ pub fn run_pipeline(
     );
     write_summary(&dir, &summary)?;
     Ok(summary)
+}
+
+/// How many workers the run asks for: `--workers`, else `[run] workers`.
+/// A remote world or executor serves one episode at a time, so it takes
+/// one worker.
+fn requested_workers(pipeline: &Pipeline, options: &RunOptions) -> Result<u32> {
+    let asked = options.workers.unwrap_or(pipeline.run.workers);
+    if asked == 0 {
+        return Err(RunnerError::Argument {
+            argument: "--workers 0".into(),
+            message: "a run needs at least one worker".into(),
+        });
+    }
+    if asked > 1 {
+        for (what, source) in [
+            ("world", &pipeline.world.source),
+            ("executor", &pipeline.executor.source),
+        ] {
+            if let ComponentSource::Remote { key, .. } = source {
+                return Err(RunnerError::Argument {
+                    argument: format!("--workers {asked}"),
+                    message: format!(
+                        "the {what} is remote (`{}`): its server runs one episode at a time, \
+                         so workers would share it; serve one per machine and run shards \
+                         instead (docs/cluster.md)",
+                        key.value
+                    ),
+                });
+            }
+        }
+    }
+    Ok(asked)
+}
+
+/// The `pending` episodes on `runners`, one thread each: runner `w` takes
+/// episodes `w`, `w + n`, `w + 2n`, ... of `pending` (a fixed schedule:
+/// a run with the same workers gives every world the same sequence), and
+/// `finish` takes each finished episode on this thread as it comes. The
+/// first error stops every worker after its current episode; the episodes
+/// finished by then are recorded.
+fn run_workers(
+    runners: Vec<EpisodeRunner<'_>>,
+    pending: &[PlannedEpisode],
+    finish: &mut dyn FnMut(EpisodeRun) -> Result<()>,
+) -> Result<()> {
+    let n = runners.len();
+    let stop = AtomicBool::new(false);
+    std::thread::scope(|scope| {
+        let (sender, finished) = mpsc::channel::<Result<EpisodeRun>>();
+        for (w, mut runner) in runners.into_iter().enumerate() {
+            let sender = sender.clone();
+            let stop = &stop;
+            scope.spawn(move || {
+                for planned in pending.iter().skip(w).step_by(n) {
+                    if stop.load(Ordering::Relaxed) {
+                        break;
+                    }
+                    let run = runner.run(planned);
+                    let failed = run.is_err();
+                    if sender.send(run).is_err() || failed {
+                        break;
+                    }
+                }
+            });
+        }
+        drop(sender);
+        let mut first_error = None;
+        for run in finished {
+            if let Err(e) = run.and_then(&mut *finish) {
+                stop.store(true, Ordering::Relaxed);
+                first_error.get_or_insert(e);
+            }
+        }
+        first_error.map_or(Ok(()), Err)
+    })
 }
 
 /// Every planned task (`--tasks` may name others than `[run]`'s) must be

@@ -29,6 +29,11 @@ pub struct Args {
     /// them into the whole run (docs/cluster.md).
     #[arg(long)]
     pub shard: Option<String>,
+    /// Episodes in flight at once (default: `[run] workers`, else 1), each
+    /// worker with its own world and executor; the records are the serial
+    /// run's, in the log in the order they finish.
+    #[arg(long)]
+    pub workers: Option<u32>,
 }
 
 /// Which episodes a run plans and where it writes them: what `pvla run`,
@@ -82,6 +87,7 @@ impl PlanArgs {
             overlays: !self.no_overlays,
             targets,
             shard: None,
+            workers: None,
         })
     }
 }
@@ -90,6 +96,7 @@ pub fn run(args: Args) -> ExitCode {
     with_pipeline(&args.pipeline, "pvla run", |pipeline| {
         let options = RunOptions {
             shard: args.shard.as_deref().map(Shard::parse).transpose()?,
+            workers: args.workers,
             ..args.plan.options(args.targets.clone())?
         };
         execute(pipeline, &options, args.plan.quiet)

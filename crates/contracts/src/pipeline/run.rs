@@ -10,7 +10,7 @@ use crate::source::Located;
 use pvla_interface::MAX_JSON_SAFE_SEED;
 
 pub(super) const TABLE: &str = "[run]";
-pub(super) const KEYS: &[&str] = &["tasks", "suite", "episodes", "seed", "output"];
+pub(super) const KEYS: &[&str] = &["tasks", "suite", "episodes", "seed", "workers", "output"];
 
 /// `[run]`.
 #[derive(Debug, Clone, PartialEq)]
@@ -25,6 +25,9 @@ pub struct RunConfig {
     /// Randomized layouts drawn from this seed; `None`: the executor's
     /// canonical layouts.
     pub seed: Option<u64>,
+    /// Episodes in flight at once, each worker with its own world and
+    /// executor (`pvla run --workers` overrides it).
+    pub workers: u32,
     pub output: Located<PathBuf>,
 }
 
@@ -85,11 +88,22 @@ pub(super) fn read(node: &Node) -> Result<RunConfig> {
     } else {
         None
     };
+    let workers = match t.opt_u32("workers")? {
+        None => 1,
+        Some(w) if w.value == 0 => {
+            return Err(ContractsError::at(
+                &w.at,
+                "`workers` in [run] must be at least 1",
+            ));
+        }
+        Some(w) => w.value,
+    };
     Ok(RunConfig {
         tasks,
         suite,
         episodes: episodes.value,
         seed,
+        workers,
         output: t.path("output")?,
     })
 }
