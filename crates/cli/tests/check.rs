@@ -527,3 +527,43 @@ fn an_error_on_a_huge_line_is_capped() {
     assert!(stderr.len() < 4096, "{} bytes of error", stderr.len());
     assert!(stderr.contains("huge.toml:2:"), "{stderr}");
 }
+
+/// The shipped model records the templates its heads were trained with:
+/// the default templates pass quietly; a held-out phrasing is a warning
+/// (not an error) that names the nearest trained template.
+#[test]
+fn a_template_the_heads_were_not_trained_with_is_a_warning_naming_the_nearest() {
+    let root = workspace_root();
+    let out = pvla(&root, &["check", "examples/bridge_widowx.toml"]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    assert!(
+        !text(&out.stdout).contains("warning:"),
+        "{}",
+        text(&out.stdout)
+    );
+
+    let out = pvla(
+        &root,
+        &["check", "examples/phrasings/slot_phrase_alone.toml"],
+    );
+    let stdout = text(&out.stdout);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    assert_eq!(
+        stdout.matches("warning: not a phrasing").count(),
+        2,
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains("the nearest is \"{instruction}. Pick up {source}.\""),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains("the nearest is \"{instruction}. Place it on {goal}.\""),
+        "{stdout}"
+    );
+    assert!(
+        text(&out.stderr).contains("slot `pick`: the template \"Pick up {source}.\""),
+        "{}",
+        text(&out.stderr)
+    );
+}

@@ -58,6 +58,53 @@ pub struct ModelConfig {
     /// baseline decodes with the base weights.
     #[serde(default)]
     pub text_lora: bool,
+    /// The query templates the heads were trained with (written by
+    /// [`GroundingModel::save`]; empty in a checkpoint from before it).
+    #[serde(default, skip_serializing_if = "Phrasings::is_empty")]
+    pub phrasings: Phrasings,
+}
+
+/// The slot query templates a model's heads were trained with, by the slot
+/// they serve: what `pvla check` holds a pipeline's templates against (a
+/// model reads the words it was trained on; a template of none of these
+/// is a phrasing it has not seen).
+#[derive(Debug, Clone, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Phrasings {
+    /// The PICK slot's (the OFG head's) templates.
+    #[serde(default)]
+    pub pick: Vec<String>,
+    /// The PLACE slot's (the Pointing head's) templates.
+    #[serde(default)]
+    pub place: Vec<String>,
+}
+
+impl Phrasings {
+    /// What this crate's training queries are: [`QueryTarget::query`]
+    /// renders the paper's two templates, and nothing else.
+    pub fn trained() -> Phrasings {
+        Phrasings {
+            pick: vec![DEFAULT_PICK_TEMPLATE.to_string()],
+            place: vec![DEFAULT_PLACE_TEMPLATE.to_string()],
+        }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.pick.is_empty() && self.place.is_empty()
+    }
+
+    /// The templates `expert`'s head was trained with: OFG the PICK ones,
+    /// Pointing the PLACE ones, the attention readout both (it serves
+    /// either slot); none for VTG, whose query is the instruction.
+    pub fn of(&self, expert: Expert) -> Vec<&str> {
+        let (pick, place) = (self.pick.iter(), self.place.iter());
+        match expert {
+            Expert::Ofg => pick.map(String::as_str).collect(),
+            Expert::Pointing => place.map(String::as_str).collect(),
+            Expert::Attention => pick.chain(place).map(String::as_str).collect(),
+            Expert::Vtg => Vec::new(),
+        }
+    }
 }
 
 fn all_experts() -> Vec<Expert> {
@@ -72,6 +119,7 @@ impl Default for ModelConfig {
             heads: HeadsConfig::default(),
             experts: all_experts(),
             text_lora: false,
+            phrasings: Phrasings::default(),
         }
     }
 }
@@ -329,7 +377,13 @@ impl GroundingModel {
     /// Writes `model.json`, `tokenizer.json` and one safetensors file per part into `dir`.
     pub fn save(&self, dir: &Path) -> Result<()> {
         std::fs::create_dir_all(dir).map_err(|e| GroundingError::io(dir, e))?;
-        let json = serde_json::to_string_pretty(&self.cfg).map_err(|e| {
+        // The heads were trained on `QueryTarget::query`'s templates: the
+        // checkpoint says so.
+        let config = ModelConfig {
+            phrasings: Phrasings::trained(),
+            ..self.cfg.clone()
+        };
+        let json = serde_json::to_string_pretty(&config).map_err(|e| {
             pvla_backbone::BackboneError::Format {
                 path: dir.join("model.json"),
                 message: e.to_string(),

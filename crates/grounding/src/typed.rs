@@ -34,7 +34,7 @@ use crate::heads::{
     HeadsConfig, OfgHead, PointingHead, VtgHead, attention_readout, attention_visual_scores,
     heatmap_peaks,
 };
-use crate::model::{HeadOutput, Prediction};
+use crate::model::{HeadOutput, Phrasings, Prediction};
 
 /// The file of a heads checkpoint's configuration.
 pub const HEADS_FILE: &str = "heads.json";
@@ -58,6 +58,10 @@ pub struct HeadsCheckpoint {
     pub heads: HeadsConfig,
     /// The experts.
     pub experts: Vec<Expert>,
+    /// The query templates the heads were trained with (absent in heads
+    /// from before it was recorded).
+    #[serde(default, skip_serializing_if = "Phrasings::is_empty")]
+    pub phrasings: Phrasings,
 }
 
 impl HeadsCheckpoint {

@@ -30,7 +30,7 @@ use std::path::PathBuf;
 
 pub use episode::{EpisodeRunner, SlotReader, open_executor, open_world};
 pub use merge::merge_shards;
-pub use perception::{Perception, Reading};
+pub use perception::{Perception, Reading, UnseenPhrasing};
 pub use plan::{EpisodePlan, EpisodeSelection, PlannedEpisode, Shard};
 pub use preflight::{CheckReport, Opened, Reached, check_pipeline, open_pipeline};
 pub use record::{EpisodeLog, EpisodeRecord, SlotRecord};

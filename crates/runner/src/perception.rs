@@ -27,7 +27,7 @@ use pvla_contracts::{
     ContractsError, GeometryKind, HeadSpec, Heatmap, Pipeline, PipelineDiagnostic, RgbImage, Slot,
     TextOutput,
 };
-use pvla_grounding::model::Prediction;
+use pvla_grounding::model::{Phrasings, Prediction};
 use pvla_grounding::readout::{self, BackboneInfo, CheckpointPaths, ReadoutModel, TypedHeadsInfo};
 use pvla_grounding::text_baseline::{self, Parsed};
 
@@ -77,6 +77,90 @@ pub struct Reading {
 pub struct Perception {
     model: Mutex<Box<dyn ReadoutModel>>,
     heads: BTreeMap<String, BoundHead>,
+    unseen_phrasings: Vec<UnseenPhrasing>,
+}
+
+/// A slot whose template is none of the phrasings its head was trained
+/// with: a warning, not an error (a model may follow a new phrasing; the
+/// shipped one mostly does not, see examples/phrasings).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct UnseenPhrasing {
+    pub slot: String,
+    pub template: String,
+    /// The trained template nearest to it (fewest words changed).
+    pub nearest: String,
+}
+
+impl std::fmt::Display for UnseenPhrasing {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "slot `{}`: the template {:?} is none of the phrasings its head was trained with; \
+             the nearest is {:?} (a model may not follow words it has not seen: \
+             examples/phrasings/README.md)",
+            self.slot, self.template, self.nearest
+        )
+    }
+}
+
+/// The slots of `pipeline` whose templates their heads were not trained
+/// with, when the checkpoint records its phrasings.
+fn unseen_phrasings(
+    pipeline: &Pipeline,
+    phrasings: Option<&Phrasings>,
+    heads: &BTreeMap<String, BoundHead>,
+) -> Vec<UnseenPhrasing> {
+    let Some(phrasings) = phrasings else {
+        return Vec::new();
+    };
+    let mut unseen = Vec::new();
+    for slot in &pipeline.contract.slots {
+        let trained = match heads.get(&slot.head) {
+            Some(BoundHead::Typed { expert, .. }) => phrasings.of(*expert),
+            // The text baseline learns both slots' queries.
+            Some(BoundHead::Text { .. }) => phrasings.of(Expert::Attention),
+            None => Vec::new(),
+        };
+        let template = slot.template.text();
+        if trained.is_empty() || trained.contains(&template) {
+            continue;
+        }
+        let nearest = trained
+            .iter()
+            .min_by_key(|t| words_changed(template, t))
+            .expect("not empty");
+        unseen.push(UnseenPhrasing {
+            slot: slot.name.clone(),
+            template: template.to_string(),
+            nearest: nearest.to_string(),
+        });
+    }
+    unseen
+}
+
+/// The word-level edit distance between two templates (case and
+/// punctuation ignored): how many words to insert, drop or replace.
+fn words_changed(a: &str, b: &str) -> usize {
+    let words = |s: &str| -> Vec<String> {
+        s.split_whitespace()
+            .map(|w| {
+                w.trim_matches(|c: char| c.is_ascii_punctuation() && c != '{' && c != '}')
+                    .to_lowercase()
+            })
+            .filter(|w| !w.is_empty())
+            .collect()
+    };
+    let (a, b) = (words(a), words(b));
+    let mut previous: Vec<usize> = (0..=b.len()).collect();
+    for (i, wa) in a.iter().enumerate() {
+        let mut row = vec![i + 1];
+        for (j, wb) in b.iter().enumerate() {
+            let replace = previous[j] + usize::from(wa != wb);
+            row.push(replace.min(previous[j + 1] + 1).min(row[j] + 1));
+        }
+        previous = row;
+    }
+    previous[b.len()]
 }
 
 impl Perception {
@@ -124,10 +208,24 @@ impl Perception {
             };
             heads.insert(slot.head.clone(), bound);
         }
+        let unseen_phrasings = unseen_phrasings(
+            pipeline,
+            typed.as_ref().and_then(|t| t.phrasings.as_ref()),
+            &heads,
+        );
+        for unseen in &unseen_phrasings {
+            tracing::warn!("{unseen}");
+        }
         Ok(Perception {
             model: Mutex::new(model),
             heads,
+            unseen_phrasings,
         })
+    }
+
+    /// The slots whose templates their heads were not trained with.
+    pub fn unseen_phrasings(&self) -> &[UnseenPhrasing] {
+        &self.unseen_phrasings
     }
 
     /// What the backbone reports for a `width` x `height` observation.
@@ -400,4 +498,23 @@ fn names(experts: &[Expert]) -> String {
         .map(|e| e.as_str())
         .collect::<Vec<_>>()
         .join(", ")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::words_changed;
+
+    #[test]
+    fn words_changed_counts_words_not_case_or_punctuation() {
+        let pick = "{instruction}. Pick up {source}.";
+        assert_eq!(words_changed(pick, pick), 0);
+        assert_eq!(words_changed("{INSTRUCTION} pick UP {source}", pick), 0);
+        // "Pick up {source}." drops one word; "Grab {source}." also replaces one.
+        assert_eq!(words_changed("Pick up {source}.", pick), 1);
+        assert_eq!(words_changed("Grab {source}.", pick), 3);
+        let place = "{instruction}. Place it on {goal}.";
+        assert!(
+            words_changed("Set it on {goal}.", place) < words_changed("Set it on {goal}.", pick)
+        );
+    }
 }

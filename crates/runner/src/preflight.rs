@@ -20,7 +20,7 @@ use pvla_interface::{ExecutorDescription, WorldDescription};
 use crate::episode::{
     EpisodeRunner, check_slots, check_world, open_executor, open_world, planned_tasks,
 };
-use crate::perception::Perception;
+use crate::perception::{Perception, UnseenPhrasing};
 use crate::plan::{EpisodePlan, EpisodeSelection};
 use crate::{Result, RunnerError};
 
@@ -59,6 +59,8 @@ pub struct CheckReport {
     pub executor: Reached<ExecutorDescription>,
     /// Episodes `[run]` plans (unknown when a suite's world did not answer).
     pub episodes: Option<usize>,
+    /// Slots whose templates their heads were not trained with (warnings).
+    pub unseen_phrasings: Vec<UnseenPhrasing>,
 }
 
 /// A component that was opened and described, or a remote one that did not
@@ -82,9 +84,11 @@ impl<T> Reached<T> {
 /// remote component that does not answer is reported, not an error.
 pub fn check_pipeline(pipeline: &Pipeline) -> Result<CheckReport> {
     let camera = &pipeline.camera.camera;
-    let backbone = open_perception(pipeline)?
+    let perception = open_perception(pipeline)?;
+    let backbone = perception
         .backbone_info(camera.width(), camera.height())
         .map_err(|e| located(&pipeline.backbone.checkpoint.at, &e))?;
+    let unseen_phrasings = perception.unseen_phrasings().to_vec();
     // The order of `open_pipeline`, so that both stop at the same error.
     let world = reach(open_world(pipeline).map(|w| w.describe()))
         .map_err(|e| at_source(&pipeline.world.source, e))?;
@@ -121,6 +125,7 @@ pub fn check_pipeline(pipeline: &Pipeline) -> Result<CheckReport> {
         world,
         executor,
         episodes,
+        unseen_phrasings,
     })
 }
 

@@ -272,6 +272,7 @@ fn typed_heads_trained_on_a_frozen_qwen_are_read_through_backbone_heads() {
         adapter,
         heads: heads_cfg,
         experts: experts.to_vec(),
+        phrasings: Default::default(),
     };
     ckpt.write(&heads_dir).unwrap();
     save_groups(typed.groups(), &heads_dir).unwrap();

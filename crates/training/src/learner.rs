@@ -205,6 +205,8 @@ impl FrozenHeads {
                 adapter,
                 heads: *heads,
                 experts: experts.to_vec(),
+                // Trained on `QueryTarget::query`'s templates.
+                phrasings: pvla_grounding::model::Phrasings::trained(),
             },
             backbone: model,
             heads: typed,

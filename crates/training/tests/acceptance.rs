@@ -61,6 +61,7 @@ fn model_config() -> ModelConfig {
         },
         experts: Expert::ALL.to_vec(),
         text_lora: false,
+        phrasings: Default::default(),
     }
 }
 

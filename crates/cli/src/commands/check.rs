@@ -295,7 +295,7 @@ fn describe(pipeline: &Pipeline, report: &CheckReport) -> String {
     let mut s = String::new();
     let _ = writeln!(s, "{}: valid pipeline", pipeline.path.display());
     describe_backbone(&mut s, pipeline, report);
-    describe_slots(&mut s, pipeline);
+    describe_slots(&mut s, pipeline, report);
     describe_camera(&mut s, &pipeline.camera);
     describe_world_and_executor(&mut s, pipeline, report);
     describe_grasp(&mut s, pipeline);
@@ -341,8 +341,9 @@ fn describe_backbone(s: &mut String, pipeline: &Pipeline, report: &CheckReport) 
     }
 }
 
-/// The contract: each slot's head, geometry, template and lift.
-fn describe_slots(s: &mut String, pipeline: &Pipeline) {
+/// The contract: each slot's head, geometry, template (with a warning when
+/// its head was not trained with it) and lift.
+fn describe_slots(s: &mut String, pipeline: &Pipeline, report: &CheckReport) {
     let _ = writeln!(s, "\nslots (execution order): slot -> head -> geometry");
     for slot in &pipeline.contract.slots {
         let head = &pipeline.heads[&slot.head];
@@ -371,6 +372,18 @@ fn describe_slots(s: &mut String, pipeline: &Pipeline) {
             ""
         };
         let _ = writeln!(s, "     template{default}: {:?}", slot.template.text());
+        for unseen in report
+            .unseen_phrasings
+            .iter()
+            .filter(|u| u.slot == slot.name)
+        {
+            let _ = writeln!(
+                s,
+                "     warning: not a phrasing the head was trained with; the nearest is {:?} \
+                 (a model may not follow words it has not seen: examples/phrasings/README.md)",
+                unseen.nearest
+            );
+        }
         match slot.lift {
             pvla_contracts::SlotLift::Point => {}
             pvla_contracts::SlotLift::FootprintCentre {

@@ -83,6 +83,7 @@ impl ReadoutModel for Embedded {
             queries: c.adapter.queries,
             waypoints: c.heads.waypoints,
             ofg_heatmap: (gh * s, gw * s),
+            phrasings: (!c.phrasings.is_empty()).then(|| c.phrasings.clone()),
         }))
     }
 

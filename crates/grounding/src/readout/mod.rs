@@ -21,7 +21,7 @@ use pvla_backbone::Expert;
 use pvla_contracts::RgbImage;
 
 use crate::error::Result;
-use crate::model::Prediction;
+use crate::model::{Phrasings, Prediction};
 
 /// What a loaded backbone reports about itself for one observation size.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -63,6 +63,9 @@ pub struct TypedHeadsInfo {
     pub waypoints: usize,
     /// The OFG heatmap (rows, columns) for this observation size.
     pub ofg_heatmap: (usize, usize),
+    /// The query templates the heads were trained with; `None` when the
+    /// checkpoint does not record them.
+    pub phrasings: Option<Phrasings>,
 }
 
 /// A backbone opened from its checkpoint, with the typed heads it carries.

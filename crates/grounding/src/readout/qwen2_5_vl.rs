@@ -117,6 +117,7 @@ impl ReadoutModel for Qwen {
             queries: ckpt.adapter.queries,
             waypoints: ckpt.heads.waypoints,
             ofg_heatmap: (gh * s, gw * s),
+            phrasings: (!ckpt.phrasings.is_empty()).then(|| ckpt.phrasings.clone()),
         }))
     }
 
