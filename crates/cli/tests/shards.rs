@@ -137,6 +137,25 @@ fn merged_shards_are_the_serial_run_and_merge_refuses_what_is_not_one_run() {
     };
     assert_eq!(in_plan_order(&parallel), in_plan_order(&serial));
     assert_eq!(counts(&parallel), counts(&serial));
+    // The workers' run killed mid-way (three records kept, a fragment of
+    // the fourth) and resumed with two workers: nothing lost or repeated.
+    let log = parallel.join("episodes.jsonl");
+    let full = std::fs::read_to_string(&log).unwrap();
+    let kept: String = full.lines().take(3).map(|l| format!("{l}\n")).collect();
+    let fourth = full.lines().nth(3).unwrap();
+    std::fs::write(&log, format!("{kept}{}", &fourth[..30])).unwrap();
+    let output = pvla_run(
+        &pipeline,
+        &[
+            "--workers",
+            "2",
+            "--resume",
+            "--out",
+            parallel.to_str().unwrap(),
+        ],
+    );
+    assert!(output.status.success(), "resume: {}", stderr(&output));
+    assert_eq!(in_plan_order(&parallel), in_plan_order(&serial));
 
     let shard_dirs: Vec<_> = (0..3).map(|i| root.join(format!("shard{i}"))).collect();
     for (i, d) in shard_dirs.iter().enumerate() {

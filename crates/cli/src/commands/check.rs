@@ -493,9 +493,13 @@ fn describe_run(s: &mut String, run: &pvla_contracts::RunConfig, report: &CheckR
         Some(seed) => format!("randomized layouts from seed {seed}"),
         None => "canonical layouts".to_string(),
     };
+    let workers = match run.workers {
+        1 => String::new(),
+        n => format!(", {n} workers"),
+    };
     let _ = writeln!(
         s,
-        "  {} episodes per task, {layouts}, output {}",
+        "  {} episodes per task, {layouts}{workers}, output {}",
         run.episodes,
         run.output.value.display()
     );
