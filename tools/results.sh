@@ -53,6 +53,12 @@ mkdir -p "$OUT/eval"
     echo "# pvla eval examples/train/heldout_instructed.toml (data: pvla dataset generate --out data/instructed-test --n 128 --seed 4 --width 128 --height 96 --instructed 1.0)"
     "$P" eval examples/train/heldout_instructed.toml
 } | tee "$OUT/eval/instructed_seed4.txt"
+# The same scenes with the queries in each phrasing of
+# examples/phrasings/phrasings.toml: the paper's, and the held-out ones.
+{
+    echo "# pvla eval examples/train/heldout_phrasings.toml (data: pvla dataset generate --out data/instructed-test --n 128 --seed 4 --width 128 --height 96 --instructed 1.0)"
+    "$P" eval examples/train/heldout_phrasings.toml
+} | tee "$OUT/eval/phrasings_seed4.txt"
 
 # The world, the grasp from perception and the planner executor alone: the
 # pipelines with ground-truth targets (`pvla sim oracle` writes the plan's

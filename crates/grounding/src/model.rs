@@ -64,6 +64,24 @@ pub struct ModelConfig {
     pub phrasings: Phrasings,
 }
 
+/// One phrasing of the two slots' queries: a PICK and a PLACE template.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SlotPhrasing {
+    pub pick: String,
+    pub place: String,
+}
+
+impl SlotPhrasing {
+    /// The paper's `T_pick` and `T_place`, the pipeline's default templates.
+    pub fn paper() -> SlotPhrasing {
+        SlotPhrasing {
+            pick: DEFAULT_PICK_TEMPLATE.to_string(),
+            place: DEFAULT_PLACE_TEMPLATE.to_string(),
+        }
+    }
+}
+
 /// The slot query templates a model's heads were trained with, by the slot
 /// they serve: what `pvla check` holds a pipeline's templates against (a
 /// model reads the words it was trained on; a template of none of these
@@ -141,9 +159,20 @@ impl QueryTarget {
     /// and `place` slot templates (so a model trained here reads the queries a
     /// default contract builds), or the bare instruction for a trace.
     pub fn query(self, instruction: &str, source: &str, goal: &str) -> Result<String> {
+        self.phrased(&SlotPhrasing::paper(), (instruction, source, goal))
+    }
+
+    /// The query in `phrasing` (its PICK or PLACE template, any of the
+    /// builtin variables) for `(instruction, source, goal)`; a trace's is
+    /// the instruction whatever the phrasing.
+    pub fn phrased(
+        self,
+        phrasing: &SlotPhrasing,
+        (instruction, source, goal): (&str, &str, &str),
+    ) -> Result<String> {
         let template = match self {
-            QueryTarget::Pick => DEFAULT_PICK_TEMPLATE,
-            QueryTarget::Place => DEFAULT_PLACE_TEMPLATE,
+            QueryTarget::Pick => phrasing.pick.as_str(),
+            QueryTarget::Place => phrasing.place.as_str(),
             QueryTarget::Trace => return Ok(instruction.to_string()),
         };
         let fields = BTreeMap::from([

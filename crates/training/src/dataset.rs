@@ -11,7 +11,7 @@ use pvla_contracts::TextOutput;
 
 use crate::error::{Result, TrainingError};
 use pvla_grounding::metrics::Mask;
-use pvla_grounding::model::QueryTarget;
+use pvla_grounding::model::{QueryTarget, SlotPhrasing};
 
 pub use pvla_dataset::{CandidateRole, Distractor, Manifest, SampleRecord};
 
@@ -28,6 +28,9 @@ pub struct Sample {
     pub part_mask: Mask,
     /// Goal mask.
     pub goal_mask: Mask,
+    /// The phrasing its queries are asked in; `None`: the paper's
+    /// templates (what training uses).
+    pub phrasing: Option<SlotPhrasing>,
 }
 
 /// A loaded data set.
@@ -114,6 +117,7 @@ impl Dataset {
                     part_mask: load_mask(&dir.join(&record.part_mask), size)?,
                     goal_mask: load_mask(&dir.join(&record.goal_mask), size)?,
                     record,
+                    phrasing: None,
                 })
             })
             .collect::<Result<Vec<_>>>()?;

@@ -22,7 +22,7 @@ use crate::learner::{FrozenHeads, Learner};
 use crate::objective::{target_region, text_example};
 use pvla_backbone::Expert;
 use pvla_grounding::metrics::{Rate, point_in_box, point_in_mask, trajectory_errors, vabench_v};
-use pvla_grounding::model::{GroundingModel, Prediction, QueryTarget};
+use pvla_grounding::model::{GroundingModel, Prediction, QueryTarget, SlotPhrasing};
 use pvla_grounding::text_baseline::{Parsed, parse};
 use pvla_grounding::typed::{HEADS_FILE, TypedHeads};
 
@@ -183,6 +183,87 @@ impl PointTally {
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct EvalReport {
     /// One row per head.
+    pub heads: Vec<HeadReport>,
+    /// The point heads again, the queries asked in each phrasing of the
+    /// config's `phrasings` file.
+    pub phrasings: Vec<PhrasingReport>,
+}
+
+/// Whether a phrasing family may be trained on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PhrasingSplit {
+    /// Training may draw its queries from it.
+    Train,
+    /// Never trained on: what following a new phrasing is measured with.
+    Heldout,
+}
+
+impl PhrasingSplit {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            PhrasingSplit::Train => "train",
+            PhrasingSplit::Heldout => "heldout",
+        }
+    }
+}
+
+/// One `[[phrasing]]` of a phrasings file.
+#[derive(Debug, Clone, PartialEq, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PhrasingFamily {
+    pub name: String,
+    pub split: PhrasingSplit,
+    /// The PICK slot's template.
+    pub pick: String,
+    /// The PLACE slot's template.
+    pub place: String,
+}
+
+impl PhrasingFamily {
+    pub fn phrasing(&self) -> SlotPhrasing {
+        SlotPhrasing {
+            pick: self.pick.clone(),
+            place: self.place.clone(),
+        }
+    }
+}
+
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PhrasingsFile {
+    phrasing: Vec<PhrasingFamily>,
+}
+
+/// Reads a phrasings file (`examples/phrasings/phrasings.toml`): every
+/// family named once, every template one a contract could hold.
+pub fn load_phrasings(path: &std::path::Path) -> Result<Vec<PhrasingFamily>> {
+    let text = std::fs::read_to_string(path).map_err(|e| TrainingError::io(path, e))?;
+    let bad = |message: String| pvla_backbone::BackboneError::Format {
+        path: path.to_path_buf(),
+        message,
+    };
+    let file: PhrasingsFile = toml::from_str(&text).map_err(|e| bad(e.to_string()))?;
+    for (i, f) in file.phrasing.iter().enumerate() {
+        if file.phrasing[..i].iter().any(|g| g.name == f.name) {
+            return Err(bad(format!("phrasing `{}` is named twice", f.name)).into());
+        }
+        for template in [&f.pick, &f.place] {
+            pvla_contracts::template::QueryTemplate::parse(
+                template,
+                &pvla_contracts::template::BUILTIN_VARIABLES,
+            )
+            .map_err(|e| bad(format!("phrasing `{}`: {e}", f.name)))?;
+        }
+    }
+    Ok(file.phrasing)
+}
+
+/// The point heads' scores with the queries in one phrasing.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PhrasingReport {
+    pub name: String,
+    pub split: PhrasingSplit,
     pub heads: Vec<HeadReport>,
 }
 
@@ -489,6 +570,22 @@ impl fmt::Display for EvalReport {
                 )?;
             }
         }
+        if !self.phrasings.is_empty() {
+            writeln!(
+                f,
+                "\nby phrasing: PIB% per head (counterfactual: % moved to the named candidate / % stayed)"
+            )?;
+        }
+        for p in &self.phrasings {
+            write!(f, "  {:<18} {:<8}", p.name, p.split.as_str())?;
+            for r in &p.heads {
+                let c = r.counterfactual.map_or(String::new(), |c| {
+                    format!(" ({:.1}/{:.1})", c.moved, c.stayed)
+                });
+                write!(f, "  {} {}{c}", r.head, o(r.pib, 1))?;
+            }
+            writeln!(f)?;
+        }
         Ok(())
     }
 }
@@ -522,6 +619,10 @@ pub struct EvalConfig {
     /// Longest text answer.
     #[serde(default = "default_tokens")]
     pub max_new_tokens: usize,
+    /// Score the point heads again in each phrasing of this file
+    /// (`examples/phrasings/phrasings.toml`).
+    #[serde(default)]
+    pub phrasings: Option<std::path::PathBuf>,
 }
 
 fn default_heads() -> Vec<String> {
@@ -548,7 +649,10 @@ impl EvalConfig {
                 message: e.to_string(),
             })?;
         let base = path.parent().unwrap_or(std::path::Path::new("."));
-        for p in [&mut cfg.checkpoint, &mut cfg.dataset] {
+        for p in [&mut cfg.checkpoint, &mut cfg.dataset]
+            .into_iter()
+            .chain(cfg.phrasings.as_mut())
+        {
             if p.is_relative() {
                 *p = base.join(&*p);
             }
@@ -576,13 +680,39 @@ impl EvalConfig {
             model.heads_config().waypoints,
         )?;
         let samples: Vec<&Sample> = ds.samples.iter().collect();
-        evaluate(
+        let mut report = evaluate(
             model.as_ref(),
             &samples,
             &kinds,
             self.batch_size,
             self.max_new_tokens,
-        )
+        )?;
+        let Some(path) = &self.phrasings else {
+            return Ok(report);
+        };
+        let points: Vec<HeadKind> = kinds
+            .iter()
+            .copied()
+            .filter(|k| matches!(k, HeadKind::Typed(e) if *e != Expert::Vtg))
+            .collect();
+        for family in load_phrasings(path)? {
+            let phrased: Vec<Sample> = ds
+                .samples
+                .iter()
+                .map(|s| Sample {
+                    phrasing: Some(family.phrasing()),
+                    ..s.clone()
+                })
+                .collect();
+            let phrased: Vec<&Sample> = phrased.iter().collect();
+            let scored = evaluate(model.as_ref(), &phrased, &points, self.batch_size, 0)?;
+            report.phrasings.push(PhrasingReport {
+                name: family.name,
+                split: family.split,
+                heads: scored.heads,
+            });
+        }
+        Ok(report)
     }
 }
 

@@ -29,7 +29,12 @@ pub fn prompts(batch: &[&Sample], e: Expert) -> Result<Vec<String>> {
 /// The query of sample `s` for expert `e` (`None`: the text baseline).
 pub fn query(s: &Sample, e: Option<Expert>) -> Result<String> {
     let r = &s.record;
-    Ok(QueryTarget::for_expert(e, r.id).query(&r.instruction, &r.source, &r.goal)?)
+    let target = QueryTarget::for_expert(e, r.id);
+    let fields = (r.instruction.as_str(), r.source.as_str(), r.goal.as_str());
+    Ok(match &s.phrasing {
+        Some(phrasing) => target.phrased(phrasing, fields)?,
+        None => target.query(fields.0, fields.1, fields.2)?,
+    })
 }
 
 /// The normalized point a sample asks of expert `e` (`None`: the text
