@@ -296,7 +296,36 @@ impl<'a> EpisodeRunner<'a> {
         } else {
             Duration::ZERO
         };
+        let world_lost = run
+            .record
+            .failure
+            .as_ref()
+            .is_some_and(|f| f.reason.starts_with(WORLD_UNREACHABLE_REASON));
+        if world_lost && !matches!(self.pipeline.world.source, ComponentSource::Remote { .. }) {
+            self.restart_world();
+        }
         Ok(run)
+    }
+
+    /// A world of this process that cannot be reached has lost what it
+    /// runs on (LIBERO's sidecar died): start it again for the next
+    /// episode. A remote world is its server's to restart; the backoff waits
+    /// for it. A world that cannot be started now is tried again after the
+    /// next episode that finds it unreachable.
+    fn restart_world(&mut self) {
+        match open_world(self.pipeline) {
+            Ok(world) => {
+                tracing::warn!(
+                    "world `{}` was unreachable: started it again",
+                    self.world_description.name
+                );
+                self.world = world;
+            }
+            Err(e) => tracing::warn!(
+                "world `{}` was unreachable and did not start again: {e}",
+                self.world_description.name
+            ),
+        }
     }
 
     fn run_once(&mut self, planned: &PlannedEpisode) -> Result<EpisodeRun> {
